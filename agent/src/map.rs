@@ -1,0 +1,518 @@
+//! Occupancy grids: ROS `map_server` maps (YAML + image) and `nav_msgs/OccupancyGrid` data, as
+//! one plain type, and the geometry that places its cells in the map frame.
+//!
+//! Pixels are converted exactly as ROS `map_server` does (`image_loader.cpp`): the mean of the
+//! colour channels (the alpha channel included in trinary mode), inverted unless `negate`,
+//! scaled to `occ = (255 - mean) / 255`, then `occ > occupied_thresh` is 100, `occ <
+//! free_thresh` is 0, and in between is -1 (trinary), `1 + 98 (occ - free) / (occ_th - free)`
+//! (scale, -1 where fully transparent), or the mean itself (raw). Image row 0 is the top of
+//! the map; grid row 0 is the bottom.
+//!
+//! ```no_run
+//! use fleet_agent::map::OccupancyGrid;
+//!
+//! let grid = OccupancyGrid::load_yaml("maps/mrpb/office02/map.yaml")?;
+//! println!("{} x {} cells of {} m", grid.geometry.width, grid.geometry.height, grid.geometry.resolution);
+//! # Ok::<(), fleet_agent::map::MapError>(())
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// The most cells a grid may have (a 16384 x 16384 map). A larger size in a header or a
+/// message is taken as corrupt rather than allocated.
+pub const MAX_CELLS: u64 = 1 << 28;
+
+/// Cell value of an occupied cell in an `OccupancyGrid`.
+pub const OCCUPIED: i8 = 100;
+
+/// Why a map could not be loaded or built.
+#[derive(Debug, thiserror::Error)]
+pub enum MapError {
+    #[error("cannot read map file {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("bad map YAML {path}: {source}")]
+    Yaml {
+        path: PathBuf,
+        source: serde_yaml::Error,
+    },
+    #[error("bad map YAML {path}: {reason}")]
+    Field { path: PathBuf, reason: String },
+    #[error("cannot read map image {path}: {source}")]
+    Image {
+        path: PathBuf,
+        source: image::ImageError,
+    },
+    #[error("grid of {width} x {height} cells has {len} values")]
+    SizeMismatch { width: u32, height: u32, len: usize },
+    #[error("grid of {width} x {height} cells is beyond the limit of {MAX_CELLS} cells")]
+    TooLarge { width: u64, height: u64 },
+    #[error("grid of {width} x {height} cells has no cell")]
+    Empty { width: u32, height: u32 },
+    #[error("grid resolution must be a finite number of metres above 0, got {0}")]
+    Resolution(f64),
+    #[error("grid origin must be finite, got ({x}, {y}, yaw {yaw})")]
+    Origin { x: f64, y: f64, yaw: f64 },
+}
+
+/// A pose in the plane: position in metres, heading in radians (counter-clockwise).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Pose2 {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+}
+
+/// Where a grid's cells lie in the map frame.
+///
+/// Cell `(i, j)` (column `i`, row `j`, row 0 at the bottom) has its centre at
+/// `origin + R(yaw) ((i + 0.5) res, (j + 0.5) res)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridGeometry {
+    /// Metres per cell.
+    pub resolution: f64,
+    pub width: u32,
+    pub height: u32,
+    /// Pose of the lower-left corner of the lower-left cell.
+    pub origin: Pose2,
+}
+
+impl GridGeometry {
+    /// Checks the geometry: a positive resolution, a finite origin, a size with at least one
+    /// cell and at most [`MAX_CELLS`].
+    pub fn validate(&self) -> Result<(), MapError> {
+        if !(self.resolution.is_finite() && self.resolution > 0.0) {
+            return Err(MapError::Resolution(self.resolution));
+        }
+        let o = self.origin;
+        if !(o.x.is_finite() && o.y.is_finite() && o.yaw.is_finite()) {
+            return Err(MapError::Origin {
+                x: o.x,
+                y: o.y,
+                yaw: o.yaw,
+            });
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(MapError::Empty {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        if self.width as u64 * self.height as u64 > MAX_CELLS {
+            return Err(MapError::TooLarge {
+                width: self.width as u64,
+                height: self.height as u64,
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// The continuous cell coordinates `(u, v)` of the map-frame point `(x, y)`: cell `(i, j)`
+    /// has its centre at `(u, v) = (i, j)`.
+    pub fn to_cell(&self, x: f64, y: f64) -> (f64, f64) {
+        let (dx, dy) = (x - self.origin.x, y - self.origin.y);
+        let (s, c) = self.origin.yaw.sin_cos();
+        // Rotate by -yaw into the grid's axes.
+        let (gx, gy) = (c * dx + s * dy, -s * dx + c * dy);
+        (gx / self.resolution - 0.5, gy / self.resolution - 0.5)
+    }
+
+    /// The map-frame centre of cell `(i, j)`.
+    pub fn cell_centre(&self, i: u32, j: u32) -> (f64, f64) {
+        let gx = (i as f64 + 0.5) * self.resolution;
+        let gy = (j as f64 + 0.5) * self.resolution;
+        let (s, c) = self.origin.yaw.sin_cos();
+        (
+            self.origin.x + c * gx - s * gy,
+            self.origin.y + s * gx + c * gy,
+        )
+    }
+}
+
+/// How unknown cells (value -1) count for the distance to the closest obstacle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum UnknownCells {
+    /// Unknown cells are free (the default of `metrics.md`).
+    #[default]
+    Free,
+    /// Unknown cells are obstacles.
+    Obstacle,
+}
+
+/// An occupancy grid as `nav_msgs/OccupancyGrid` holds it: row-major from the bottom row,
+/// values 0 (free) to 100 (occupied), -1 unknown.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    pub geometry: GridGeometry,
+    pub data: Vec<i8>,
+}
+
+impl OccupancyGrid {
+    /// A grid from its geometry and cell values; the number of values must match the size.
+    pub fn new(geometry: GridGeometry, data: Vec<i8>) -> Result<OccupancyGrid, MapError> {
+        geometry.validate()?;
+        if data.len() != geometry.cells() {
+            return Err(MapError::SizeMismatch {
+                width: geometry.width,
+                height: geometry.height,
+                len: data.len(),
+            });
+        }
+        Ok(OccupancyGrid { geometry, data })
+    }
+
+    /// Whether each cell is an obstacle: value 100, and -1 too when `unknown` says so.
+    pub fn obstacle_mask(&self, unknown: UnknownCells) -> Vec<bool> {
+        self.data
+            .iter()
+            .map(|&v| v == OCCUPIED || (unknown == UnknownCells::Obstacle && v == -1))
+            .collect()
+    }
+
+    /// Loads a `map_server` map from its YAML file; the image path is relative to the YAML's
+    /// folder unless absolute.
+    pub fn load_yaml(path: impl AsRef<Path>) -> Result<OccupancyGrid, MapError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| MapError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let meta = MapYaml::parse(&text, path)?;
+        let image_path = match path.parent() {
+            Some(dir) if meta.image.is_relative() => dir.join(&meta.image),
+            _ => meta.image.clone(),
+        };
+        let image = image::ImageReader::open(&image_path)
+            .map_err(|source| MapError::Io {
+                path: image_path.clone(),
+                source,
+            })?
+            .with_guessed_format()
+            .map_err(|source| MapError::Io {
+                path: image_path.clone(),
+                source,
+            })?
+            .decode()
+            .map_err(|source| MapError::Image {
+                path: image_path.clone(),
+                source,
+            })?;
+        OccupancyGrid::from_image(&image, &meta)
+    }
+
+    /// Converts a decoded map image as `map_server` does, with the settings of its YAML.
+    pub fn from_image(
+        image: &image::DynamicImage,
+        meta: &MapYaml,
+    ) -> Result<OccupancyGrid, MapError> {
+        use image::DynamicImage as D;
+        let geometry = GridGeometry {
+            resolution: meta.resolution,
+            width: image.width(),
+            height: image.height(),
+            origin: Pose2 {
+                x: meta.origin[0],
+                y: meta.origin[1],
+                yaw: meta.origin[2],
+            },
+        };
+        geometry.validate()?;
+        // The pixel bytes, their number of channels and whether the last one is alpha, as
+        // SDL hands them to map_server. Deeper images are reduced to 8 bits first.
+        let (bytes, channels, alpha): (std::borrow::Cow<[u8]>, usize, bool) = match image {
+            D::ImageLuma8(i) => (i.as_raw().into(), 1, false),
+            D::ImageLumaA8(i) => (i.as_raw().into(), 2, true),
+            D::ImageRgb8(i) => (i.as_raw().into(), 3, false),
+            D::ImageRgba8(i) => (i.as_raw().into(), 4, true),
+            other if other.color().has_alpha() => (other.to_rgba8().into_raw().into(), 4, true),
+            other if other.color().channel_count() >= 3 => {
+                (other.to_rgb8().into_raw().into(), 3, false)
+            }
+            other => (other.to_luma8().into_raw().into(), 1, false),
+        };
+        let (w, h) = (geometry.width as usize, geometry.height as usize);
+        let avg_channels = if meta.mode == MapMode::Trinary || !alpha {
+            channels
+        } else {
+            channels - 1
+        };
+        let mut data = vec![0_i8; w * h];
+        for (row, pixels) in bytes.chunks_exact(w * channels).enumerate().take(h) {
+            let out_row = &mut data[(h - 1 - row) * w..(h - row) * w];
+            for (cell, p) in out_row.iter_mut().zip(pixels.chunks_exact(channels)) {
+                let sum: u32 = p[..avg_channels].iter().map(|&b| b as u32).sum();
+                let alpha_value = if channels == 1 { 1 } else { p[channels - 1] };
+                *cell = meta.convert(sum as f64 / avg_channels as f64, alpha_value);
+            }
+        }
+        OccupancyGrid::new(geometry, data)
+    }
+}
+
+/// How `map_server` turns pixel values into occupancy (`mode` in the YAML).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapMode {
+    #[default]
+    Trinary,
+    Scale,
+    Raw,
+}
+
+/// The settings of a `map_server` YAML file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapYaml {
+    pub image: PathBuf,
+    pub resolution: f64,
+    /// `[x, y, yaw]` of the lower-left corner of the lower-left pixel.
+    pub origin: [f64; 3],
+    pub negate: bool,
+    pub occupied_thresh: f64,
+    pub free_thresh: f64,
+    pub mode: MapMode,
+}
+
+/// The YAML as written; `negate` may be 0/1 or a boolean.
+#[derive(Deserialize)]
+struct RawMapYaml {
+    image: PathBuf,
+    resolution: f64,
+    origin: Vec<f64>,
+    negate: IntOrBool,
+    occupied_thresh: f64,
+    free_thresh: f64,
+    #[serde(default)]
+    mode: MapMode,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum IntOrBool {
+    Int(i64),
+    Bool(bool),
+}
+
+impl MapYaml {
+    /// Parses the text of a map YAML; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<MapYaml, MapError> {
+        let raw: RawMapYaml = serde_yaml::from_str(text).map_err(|source| MapError::Yaml {
+            path: path.to_owned(),
+            source,
+        })?;
+        let field = |reason: String| MapError::Field {
+            path: path.to_owned(),
+            reason,
+        };
+        let origin: [f64; 3] = raw.origin.as_slice().try_into().map_err(|_| {
+            field(format!(
+                "`origin` must be [x, y, yaw], got {} numbers",
+                raw.origin.len()
+            ))
+        })?;
+        for (name, value) in [
+            ("occupied_thresh", raw.occupied_thresh),
+            ("free_thresh", raw.free_thresh),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(field(format!("`{name}` must be in [0, 1], got {value}")));
+            }
+        }
+        if raw.free_thresh > raw.occupied_thresh {
+            return Err(field(format!(
+                "`free_thresh` ({}) is above `occupied_thresh` ({})",
+                raw.free_thresh, raw.occupied_thresh
+            )));
+        }
+        let negate = match raw.negate {
+            IntOrBool::Int(i) => i != 0,
+            IntOrBool::Bool(b) => b,
+        };
+        Ok(MapYaml {
+            image: raw.image,
+            resolution: raw.resolution,
+            origin,
+            negate,
+            occupied_thresh: raw.occupied_thresh,
+            free_thresh: raw.free_thresh,
+            mode: raw.mode,
+        })
+    }
+
+    /// The occupancy value of a pixel whose channels average `color_avg` (0..=255), with
+    /// alpha `alpha` (0..=255; 1 for images without alpha), as `map_server` computes it.
+    pub fn convert(&self, color_avg: f64, alpha: u8) -> i8 {
+        let color_avg = if self.negate {
+            255.0 - color_avg
+        } else {
+            color_avg
+        };
+        if self.mode == MapMode::Raw {
+            // map_server stores the value as an unsigned char into the int8 grid.
+            return color_avg as u8 as i8;
+        }
+        let occ = (255.0 - color_avg) / 255.0;
+        if occ > self.occupied_thresh {
+            OCCUPIED
+        } else if occ < self.free_thresh {
+            0
+        } else if self.mode == MapMode::Trinary || alpha == 0 {
+            -1
+        } else {
+            let ratio = (occ - self.free_thresh) / (self.occupied_thresh - self.free_thresh);
+            (1.0 + 98.0 * ratio) as u8 as i8
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn yaml(extra: &str) -> MapYaml {
+        let text = format!(
+            "image: m.pgm\nresolution: 0.05\norigin: [1.0, 2.0, 0.0]\nnegate: 0\n\
+             occupied_thresh: 0.65\nfree_thresh: 0.196\n{extra}"
+        );
+        MapYaml::parse(&text, Path::new("m.yaml")).unwrap()
+    }
+
+    #[test]
+    fn trinary_pixels_by_hand() {
+        let m = yaml("");
+        // occ = (255 - p) / 255: 0 -> 1.0 (occupied), 254 -> 0.0039 (free), 205 -> 0.196
+        // (not < 0.196: unknown), 89 -> 0.651 (occupied), 90 -> 0.647 (unknown),
+        // 206 -> 0.192 (free).
+        for (p, want) in [(0, 100), (254, 0), (205, -1), (89, 100), (90, -1), (206, 0)] {
+            assert_eq!(m.convert(p as f64, 1), want, "pixel {p}");
+        }
+    }
+
+    #[test]
+    fn negate_swaps_black_and_white() {
+        let m = yaml("").with_negate(true);
+        assert_eq!(m.convert(255.0, 1), 100);
+        assert_eq!(m.convert(0.0, 1), 0);
+    }
+
+    #[test]
+    fn scale_mode_interpolates_and_respects_transparency() {
+        let m = yaml("mode: scale\n");
+        // p = 128: occ = 127/255 = 0.498; ratio = (0.498 - 0.196) / (0.65 - 0.196) = 0.6653;
+        // 1 + 98 * 0.6653 = 66.2 -> 66.
+        assert_eq!(m.convert(128.0, 255), 66);
+        assert_eq!(m.convert(128.0, 0), -1);
+        assert_eq!(m.convert(0.0, 0), 100);
+    }
+
+    #[test]
+    fn raw_mode_keeps_the_value() {
+        let m = yaml("mode: raw\n");
+        assert_eq!(m.convert(42.0, 1), 42);
+        assert_eq!(m.convert(100.0, 1), 100);
+        // Above 127 the byte wraps into the int8 grid, as in map_server.
+        assert_eq!(m.convert(254.0, 1), -2);
+    }
+
+    #[test]
+    fn image_rows_are_flipped_and_rgba_is_averaged() {
+        // 2 x 2 RGBA image: top row black (occupied), white; bottom row white, (205,205,205,255).
+        let img = image::RgbaImage::from_raw(
+            2,
+            2,
+            vec![
+                0, 0, 0, 255, 255, 255, 255, 255, //
+                255, 255, 255, 255, 205, 205, 205, 255,
+            ],
+        )
+        .unwrap();
+        let img = image::DynamicImage::ImageRgba8(img);
+        // Trinary averages the alpha in: black -> (0+0+0+255)/4 = 63.75, occ = 0.75 -> 100;
+        // (205*3+255)/4 = 217.5, occ = 0.147 -> free.
+        let g = OccupancyGrid::from_image(&img, &yaml("")).unwrap();
+        assert_eq!(g.data, vec![0, 0, 100, 0]);
+        // Scale leaves alpha out: 205 -> occ 0.196 -> ratio 0 -> 1.
+        let g = OccupancyGrid::from_image(&img, &yaml("mode: scale\n")).unwrap();
+        assert_eq!(g.data, vec![0, 1, 100, 0]);
+    }
+
+    #[test]
+    fn bad_yaml_is_a_clear_error() {
+        let p = Path::new("x.yaml");
+        let err = MapYaml::parse("image: a.pgm\nresolution: 0.05\n", p).unwrap_err();
+        assert!(err.to_string().contains("missing field"), "{err}");
+        assert!(err.to_string().contains("x.yaml"), "{err}");
+        let text = "image: a.pgm\nresolution: 0.05\norigin: [0, 0]\nnegate: 0\n\
+                    occupied_thresh: 0.65\nfree_thresh: 0.196\n";
+        let err = MapYaml::parse(text, p).unwrap_err();
+        assert!(err.to_string().contains("[x, y, yaw]"), "{err}");
+        let err = MapYaml::parse("{{{", p).unwrap_err();
+        assert!(matches!(err, MapError::Yaml { .. }), "{err}");
+    }
+
+    #[test]
+    fn grid_size_must_match_its_data_and_be_sane() {
+        let geo = |w, h, res| GridGeometry {
+            resolution: res,
+            width: w,
+            height: h,
+            origin: Pose2::default(),
+        };
+        let err = OccupancyGrid::new(geo(3, 2, 0.1), vec![0; 5]).unwrap_err();
+        assert_eq!(err.to_string(), "grid of 3 x 2 cells has 5 values");
+        assert!(matches!(
+            OccupancyGrid::new(geo(100_000, 100_000, 0.1), vec![]),
+            Err(MapError::TooLarge { .. })
+        ));
+        assert!(matches!(
+            OccupancyGrid::new(geo(0, 5, 0.1), vec![]),
+            Err(MapError::Empty { .. })
+        ));
+        assert!(matches!(
+            OccupancyGrid::new(geo(1, 1, 0.0), vec![0]),
+            Err(MapError::Resolution(_))
+        ));
+        assert!(matches!(
+            OccupancyGrid::new(geo(1, 1, f64::NAN), vec![0]),
+            Err(MapError::Resolution(_))
+        ));
+    }
+
+    #[test]
+    fn rotated_origin_places_cells_by_its_yaw() {
+        let g = GridGeometry {
+            resolution: 0.5,
+            width: 4,
+            height: 4,
+            origin: Pose2 {
+                x: 1.0,
+                y: 2.0,
+                yaw: std::f64::consts::FRAC_PI_2,
+            },
+        };
+        // The grid's x axis points along the map's +y: cell (1, 0) has its centre at grid
+        // (0.75, 0.25), i.e. map (1 - 0.25, 2 + 0.75).
+        let (x, y) = g.cell_centre(1, 0);
+        assert!(
+            (x - 0.75).abs() < 1e-12 && (y - 2.75).abs() < 1e-12,
+            "{x} {y}"
+        );
+        let (u, v) = g.to_cell(x, y);
+        assert!((u - 1.0).abs() < 1e-12 && v.abs() < 1e-12, "{u} {v}");
+    }
+
+    impl MapYaml {
+        fn with_negate(mut self, negate: bool) -> MapYaml {
+            self.negate = negate;
+            self
+        }
+    }
+}

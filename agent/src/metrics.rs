@@ -1,0 +1,547 @@
+//! The metrics engine: the six MRPB metrics of one run, one record at a time.
+//!
+//! This is the only implementation of the metrics in fleet-eval: the live agent feeds it
+//! records as commands arrive, `fleet-agent evaluate` feeds it the lines of a log, and the
+//! aggregator re-evaluates archived records with it. Its state is O(1) per run (running
+//! minimum, the open danger interval, the last two positions, the last velocity and time,
+//! sums); no record is kept.
+//!
+//! The definitions are those of `metrics.md`:
+//!
+//! | metric | definition |
+//! |---|---|
+//! | `min_obstacle_distance` | min d_i |
+//! | `time_in_danger` | Σ over maximal runs a..b with d_k <= d_safe of (t_b - t_a), / (t_N - t_1) · 100 |
+//! | `travel_time` | t_N - t_1 |
+//! | `mean_planning_time` | mean of c_i over the records that carry a planner timing |
+//! | `path_smoothness` | Σ_{i=2}^{N-1} ‖x_{i+1} - 2 x_i + x_{i-1}‖² |
+//! | `velocity_smoothness` | (1/(N-1)) Σ_{i=1}^{N-1} \|v_{i+1} - v_i\| / (t_{i+1} - t_i) |
+//!
+//! ```
+//! use fleet_agent::metrics::{MetricsEngine, Record};
+//!
+//! let mut engine = MetricsEngine::new(0.5).unwrap();
+//! for (t, x, d) in [(0.0, 0.0, 1.0), (1.0, 1.0, 0.4), (2.0, 2.0, 0.3), (3.0, 3.0, 1.0)] {
+//!     engine.push(&Record::new(t, x, 0.0, 0.0, 1.0, 0.0, Some(d), Some(0.01))).unwrap();
+//! }
+//! let m = engine.metrics();
+//! assert_eq!(m.travel_time, Some(3.0));
+//! assert_eq!(m.min_obstacle_distance, Some(0.3));
+//! // One danger run, from t = 1 to t = 2: 1 s of 3 s.
+//! assert!((m.time_in_danger.unwrap() - 100.0 / 3.0).abs() < 1e-12);
+//! ```
+
+use fleet_proto::metrics::Metrics;
+use serde::{Deserialize, Serialize};
+
+/// One local-planning call: the robot's state when a velocity command was issued.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Record {
+    /// Time of the call, seconds; strictly increasing within a run.
+    pub t: f64,
+    /// Position in the map frame, metres.
+    pub x: f64,
+    pub y: f64,
+    /// Heading in the map frame, radians.
+    pub theta: f64,
+    /// Measured linear velocity, m/s.
+    pub v: f64,
+    /// Measured angular velocity, rad/s.
+    pub omega: f64,
+    /// Distance to the closest obstacle, metres; `None` when the map has no obstacle at all
+    /// (the distance is unbounded).
+    pub d: Option<f64>,
+    /// Planner compute time of this call, seconds; `None` when no timing is available.
+    pub c: Option<f64>,
+}
+
+impl Record {
+    /// A record from its eight fields, in the order of the MRPB log.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        t: f64,
+        x: f64,
+        y: f64,
+        theta: f64,
+        v: f64,
+        omega: f64,
+        d: Option<f64>,
+        c: Option<f64>,
+    ) -> Record {
+        Record {
+            t,
+            x,
+            y,
+            theta,
+            v,
+            omega,
+            d,
+            c,
+        }
+    }
+
+    /// The first field that makes this record unusable on its own (not counting the order of
+    /// time, which needs the run): a non-finite number, or a negative distance or compute time.
+    pub fn check(&self) -> Result<(), Rejection> {
+        let fields = [
+            ("t", Some(self.t)),
+            ("x", Some(self.x)),
+            ("y", Some(self.y)),
+            ("theta", Some(self.theta)),
+            ("v", Some(self.v)),
+            ("omega", Some(self.omega)),
+            ("d", self.d),
+            ("c", self.c),
+        ];
+        for (name, value) in fields {
+            if let Some(value) = value {
+                if !value.is_finite() {
+                    return Err(Rejection::NonFinite { field: name });
+                }
+            }
+        }
+        for (name, value) in [("d", self.d), ("c", self.c)] {
+            if value.is_some_and(|v| v < 0.0) {
+                return Err(Rejection::Negative { field: name });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a record was not used.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("field `{field}` is not a finite number")]
+    NonFinite { field: &'static str },
+    #[error("field `{field}` is negative")]
+    Negative { field: &'static str },
+    #[error("time {t} is not after the previous record's time {previous}")]
+    TimeNotIncreasing { t: f64, previous: f64 },
+}
+
+/// How many records were rejected, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RejectionCounts {
+    /// A field was NaN or infinite.
+    pub non_finite: u64,
+    /// A distance or compute time was negative.
+    pub negative: u64,
+    /// The time was not after the previous accepted record's.
+    pub time_not_increasing: u64,
+}
+
+impl RejectionCounts {
+    /// All rejected records.
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.negative + self.time_not_increasing
+    }
+
+    /// Counts one rejection.
+    pub fn count(&mut self, rejection: &Rejection) {
+        match rejection {
+            Rejection::NonFinite { .. } => self.non_finite += 1,
+            Rejection::Negative { .. } => self.negative += 1,
+            Rejection::TimeNotIncreasing { .. } => self.time_not_increasing += 1,
+        }
+    }
+}
+
+/// The settings a run is evaluated with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Safety distance, metres: a record with `d <= d_safe` is in danger.
+    pub d_safe: f64,
+}
+
+/// Why settings were refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SettingsError {
+    #[error("d_safe must be a finite distance of at least 0 m, got {0}")]
+    DSafe(f64),
+}
+
+/// The streaming evaluator of one run.
+#[derive(Debug, Clone)]
+pub struct MetricsEngine {
+    d_safe: f64,
+    rejected: RejectionCounts,
+    n: u64,
+    t_first: f64,
+    t_last: f64,
+    d_min: Option<f64>,
+    /// Time of the first record of the danger run still open, if any.
+    danger_start: Option<f64>,
+    danger_time: f64,
+    c_sum: f64,
+    c_n: u64,
+    /// The last two accepted positions, the latest first.
+    pos: [[f64; 2]; 2],
+    path_sum: f64,
+    v_last: f64,
+    velocity_sum: f64,
+}
+
+impl MetricsEngine {
+    /// An engine for a run evaluated with safety distance `d_safe` (metres).
+    pub fn new(d_safe: f64) -> Result<MetricsEngine, SettingsError> {
+        MetricsEngine::with_settings(Settings { d_safe })
+    }
+
+    /// An engine for a run evaluated with `settings`.
+    pub fn with_settings(settings: Settings) -> Result<MetricsEngine, SettingsError> {
+        if !(settings.d_safe.is_finite() && settings.d_safe >= 0.0) {
+            return Err(SettingsError::DSafe(settings.d_safe));
+        }
+        Ok(MetricsEngine {
+            d_safe: settings.d_safe,
+            rejected: RejectionCounts::default(),
+            n: 0,
+            t_first: 0.0,
+            t_last: 0.0,
+            d_min: None,
+            danger_start: None,
+            danger_time: 0.0,
+            c_sum: 0.0,
+            c_n: 0,
+            pos: [[0.0; 2]; 2],
+            path_sum: 0.0,
+            v_last: 0.0,
+            velocity_sum: 0.0,
+        })
+    }
+
+    /// The safety distance this run is evaluated with.
+    pub fn d_safe(&self) -> f64 {
+        self.d_safe
+    }
+
+    /// Records accepted so far (N).
+    pub fn records(&self) -> u64 {
+        self.n
+    }
+
+    /// Records rejected so far, by reason.
+    pub fn rejected(&self) -> RejectionCounts {
+        self.rejected
+    }
+
+    /// Counts a record that never reached the engine (for instance a log line or a message
+    /// that could not be decoded) among the rejected ones.
+    pub fn count_rejection(&mut self, rejection: &Rejection) {
+        self.rejected.count(rejection);
+    }
+
+    /// Time of the last accepted record, if any.
+    pub fn last_time(&self) -> Option<f64> {
+        (self.n > 0).then_some(self.t_last)
+    }
+
+    /// Adds one record to the run. A record that is not finite, has a negative distance or
+    /// compute time, or whose time is not after the previous accepted record's is rejected:
+    /// it is counted, the error says why, and the metrics are as if it never came.
+    pub fn push(&mut self, r: &Record) -> Result<(), Rejection> {
+        let checked = r.check().and_then(|()| {
+            if self.n > 0 && r.t <= self.t_last {
+                Err(Rejection::TimeNotIncreasing {
+                    t: r.t,
+                    previous: self.t_last,
+                })
+            } else {
+                Ok(())
+            }
+        });
+        if let Err(rejection) = checked {
+            self.rejected.count(&rejection);
+            return Err(rejection);
+        }
+
+        let p = [r.x, r.y];
+        if self.n == 0 {
+            self.t_first = r.t;
+        } else {
+            self.velocity_sum += (r.v - self.v_last).abs() / (r.t - self.t_last);
+            if self.n >= 2 {
+                let [p1, p0] = self.pos;
+                let ax = p[0] - 2.0 * p1[0] + p0[0];
+                let ay = p[1] - 2.0 * p1[1] + p0[1];
+                self.path_sum += ax * ax + ay * ay;
+            }
+        }
+
+        if let Some(d) = r.d {
+            self.d_min = Some(self.d_min.map_or(d, |m| m.min(d)));
+        }
+        let in_danger = r.d.is_some_and(|d| d <= self.d_safe);
+        match (in_danger, self.danger_start) {
+            (true, None) => self.danger_start = Some(r.t),
+            (false, Some(start)) => {
+                // The run of danger ended at the previous record.
+                self.danger_time += self.t_last - start;
+                self.danger_start = None;
+            }
+            _ => {}
+        }
+
+        if let Some(c) = r.c {
+            self.c_sum += c;
+            self.c_n += 1;
+        }
+
+        self.pos = [p, self.pos[0]];
+        self.v_last = r.v;
+        self.t_last = r.t;
+        self.n += 1;
+        Ok(())
+    }
+
+    /// The metrics of the records so far. The engine is not consumed: a live run can be
+    /// looked at while it goes on. A danger run still open counts up to the last record.
+    pub fn metrics(&self) -> Metrics {
+        if self.n == 0 {
+            return Metrics::default();
+        }
+        let travel_time = self.t_last - self.t_first;
+        let danger_time = self.danger_time + self.danger_start.map_or(0.0, |s| self.t_last - s);
+        Metrics {
+            min_obstacle_distance: self.d_min,
+            time_in_danger: (travel_time > 0.0).then(|| danger_time / travel_time * 100.0),
+            travel_time: Some(travel_time),
+            mean_planning_time: (self.c_n > 0).then(|| self.c_sum / self.c_n as f64),
+            path_smoothness: Some(self.path_sum),
+            velocity_smoothness: (self.n >= 2).then(|| self.velocity_sum / (self.n - 1) as f64),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(t: f64, x: f64, y: f64, v: f64, d: f64, c: f64) -> Record {
+        Record::new(t, x, y, 0.0, v, 0.0, Some(d), Some(c))
+    }
+
+    fn run(d_safe: f64, records: &[Record]) -> (Metrics, MetricsEngine) {
+        let mut e = MetricsEngine::new(d_safe).unwrap();
+        for r in records {
+            let _ = e.push(r);
+        }
+        (e.metrics(), e)
+    }
+
+    fn close(a: Option<f64>, b: f64) -> bool {
+        a.is_some_and(|a| (a - b).abs() <= 1e-12 * b.abs().max(1.0))
+    }
+
+    #[test]
+    fn five_records_by_hand() {
+        // t:  0    0.5  1.5  2.0  3.0
+        // x:  0    1    2    2    2        y: 0 0 0 1 3
+        // v:  0    1    1    0.5  0
+        // d:  1.0  0.4  0.6  0.5  0.2      (d_safe 0.5)
+        // c:  0.1  0.2  0.3  0.1  0.3
+        let rs = [
+            rec(0.0, 0.0, 0.0, 0.0, 1.0, 0.1),
+            rec(0.5, 1.0, 0.0, 1.0, 0.4, 0.2),
+            rec(1.5, 2.0, 0.0, 1.0, 0.6, 0.3),
+            rec(2.0, 2.0, 1.0, 0.5, 0.5, 0.1),
+            rec(3.0, 2.0, 3.0, 0.0, 0.2, 0.3),
+        ];
+        let (m, e) = run(0.5, &rs);
+        assert_eq!(e.records(), 5);
+        // d_o = min(1.0, 0.4, 0.6, 0.5, 0.2) = 0.2
+        assert_eq!(m.min_obstacle_distance, Some(0.2));
+        // T = 3.0 - 0.0
+        assert_eq!(m.travel_time, Some(3.0));
+        // danger runs: {record 2} alone adds 0.5 - 0.5 = 0; {records 4, 5} (0.5 <= 0.5, open at
+        // the end) adds 3.0 - 2.0 = 1.0. p_o = 1.0 / 3.0 * 100.
+        assert!(close(m.time_in_danger, 100.0 / 3.0));
+        // C = (0.1 + 0.2 + 0.3 + 0.1 + 0.3) / 5 = 0.2
+        assert!(close(m.mean_planning_time, 0.2));
+        // second differences x_{i+1} - 2 x_i + x_{i-1}:
+        // i=2: (2,0) - 2(1,0) + (0,0) = (0,0)      -> 0
+        // i=3: (2,1) - 2(2,0) + (1,0) = (-1,1)     -> 2
+        // i=4: (2,3) - 2(2,1) + (2,0) = (0,1)      -> 1
+        assert!(close(m.path_smoothness, 3.0));
+        // |dv|/dt: 1/0.5 = 2, 0/1 = 0, 0.5/0.5 = 1, 0.5/1 = 0.5; sum 3.5, / (N-1 = 4) = 0.875
+        assert!(close(m.velocity_smoothness, 0.875));
+    }
+
+    #[test]
+    fn no_record_leaves_every_metric_absent() {
+        let (m, _) = run(0.5, &[]);
+        assert_eq!(m, Metrics::default());
+    }
+
+    #[test]
+    fn one_record() {
+        let (m, _) = run(0.5, &[rec(4.0, 1.0, 2.0, 0.3, 0.2, 0.05)]);
+        assert_eq!(m.min_obstacle_distance, Some(0.2));
+        assert_eq!(m.travel_time, Some(0.0));
+        assert_eq!(m.mean_planning_time, Some(0.05));
+        assert_eq!(m.path_smoothness, Some(0.0));
+        // T = 0: p_o undefined; N - 1 = 0: f_vs undefined.
+        assert_eq!(m.time_in_danger, None);
+        assert_eq!(m.velocity_smoothness, None);
+    }
+
+    #[test]
+    fn two_records() {
+        let (m, _) = run(
+            0.5,
+            &[
+                rec(1.0, 0.0, 0.0, 0.2, 0.3, 0.1),
+                rec(3.0, 1.0, 0.0, 0.6, 0.8, 0.3),
+            ],
+        );
+        assert_eq!(m.travel_time, Some(2.0));
+        // A single record in danger (the first) adds t_1 - t_1 = 0.
+        assert_eq!(m.time_in_danger, Some(0.0));
+        // No i in 2..=N-1: the sum is empty.
+        assert_eq!(m.path_smoothness, Some(0.0));
+        // |0.6 - 0.2| / 2 / 1
+        assert!(close(m.velocity_smoothness, 0.2));
+        assert!(close(m.mean_planning_time, 0.2));
+    }
+
+    #[test]
+    fn danger_run_open_at_the_end_counts_to_the_last_record() {
+        let rs = [
+            rec(0.0, 0.0, 0.0, 0.0, 2.0, 0.0),
+            rec(1.0, 0.0, 0.0, 0.0, 2.0, 0.0),
+            rec(2.0, 0.0, 0.0, 0.0, 0.1, 0.0),
+            rec(4.0, 0.0, 0.0, 0.0, 0.1, 0.0),
+        ];
+        // (4 - 2) / 4 * 100 = 50
+        assert_eq!(run(0.5, &rs).0.time_in_danger, Some(50.0));
+    }
+
+    #[test]
+    fn a_whole_run_in_danger_is_all_of_it() {
+        let rs = [
+            rec(0.0, 0.0, 0.0, 0.0, 0.1, 0.0),
+            rec(2.0, 0.0, 0.0, 0.0, 0.1, 0.0),
+        ];
+        assert_eq!(run(0.5, &rs).0.time_in_danger, Some(100.0));
+    }
+
+    #[test]
+    fn single_record_in_danger_between_safe_ones_adds_nothing() {
+        let rs = [
+            rec(0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+            rec(1.0, 0.0, 0.0, 0.0, 0.1, 0.0),
+            rec(2.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+        ];
+        assert_eq!(run(0.5, &rs).0.time_in_danger, Some(0.0));
+    }
+
+    #[test]
+    fn distance_equal_to_d_safe_is_in_danger() {
+        let rs = [
+            rec(0.0, 0.0, 0.0, 0.0, 0.5, 0.0),
+            rec(1.0, 0.0, 0.0, 0.0, 0.5, 0.0),
+            rec(2.0, 0.0, 0.0, 0.0, 0.500_000_1, 0.0),
+        ];
+        // Records 1 and 2 are in danger (d <= d_safe), record 3 is not: (1 - 0) / 2 * 100.
+        assert_eq!(run(0.5, &rs).0.time_in_danger, Some(50.0));
+    }
+
+    #[test]
+    fn two_separate_danger_runs_add_up() {
+        // danger at t = 1, 2 (adds 1) and t = 4, 6, 7 (adds 3); T = 8 -> 4/8 = 50%.
+        let d = [1.0, 0.1, 0.1, 1.0, 0.1, 0.1, 0.1, 1.0];
+        let t = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 7.0, 8.0];
+        let rs: Vec<_> = t
+            .iter()
+            .zip(d)
+            .map(|(&t, d)| rec(t, 0.0, 0.0, 0.0, d, 0.0))
+            .collect();
+        assert_eq!(run(0.5, &rs).0.time_in_danger, Some(50.0));
+    }
+
+    #[test]
+    fn no_planner_timing_leaves_mean_planning_time_absent() {
+        let rs = [
+            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
+            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
+        ];
+        let (m, _) = run(0.5, &rs);
+        assert_eq!(m.mean_planning_time, None);
+        assert_eq!(m.travel_time, Some(1.0));
+    }
+
+    #[test]
+    fn timing_from_some_records_is_averaged_over_those() {
+        let rs = [
+            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
+            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), Some(0.2)),
+            Record::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), Some(0.4)),
+        ];
+        assert!(close(run(0.5, &rs).0.mean_planning_time, 0.3));
+    }
+
+    #[test]
+    fn no_obstacle_means_no_minimum_and_no_danger() {
+        let rs = [
+            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, None, Some(0.1)),
+            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, None, Some(0.1)),
+        ];
+        let (m, _) = run(0.5, &rs);
+        assert_eq!(m.min_obstacle_distance, None);
+        assert_eq!(m.time_in_danger, Some(0.0));
+    }
+
+    #[test]
+    fn rejected_records_are_counted_and_leave_the_metrics_alone() {
+        let good = [
+            rec(0.0, 0.0, 0.0, 0.0, 1.0, 0.1),
+            rec(1.0, 1.0, 0.0, 1.0, 0.4, 0.1),
+            rec(2.0, 2.0, 0.5, 1.0, 0.3, 0.1),
+        ];
+        let mut bad = vec![good[0], good[1]];
+        bad.push(rec(f64::NAN, 9.0, 9.0, 9.0, 0.0, 9.0)); // non-finite t
+        bad.push(rec(1.5, 9.0, 9.0, 9.0, 0.0, 9.0).with_d(f64::INFINITY)); // non-finite d
+        bad.push(rec(1.0, 9.0, 9.0, 9.0, 0.0, 9.0)); // same time as the previous
+        bad.push(rec(0.5, 9.0, 9.0, 9.0, 0.0, 9.0)); // time going backwards
+        bad.push(rec(1.7, 9.0, 9.0, 9.0, -0.1, 9.0)); // negative distance
+        bad.push(rec(1.8, 9.0, 9.0, 9.0, 0.1, -1.0)); // negative compute time
+        bad.push(good[2]);
+        let (m_good, _) = run(0.5, &good);
+        let (m_bad, e) = run(0.5, &bad);
+        assert_eq!(m_bad, m_good);
+        assert_eq!(e.records(), 3);
+        let r = e.rejected();
+        assert_eq!((r.non_finite, r.time_not_increasing, r.negative), (2, 2, 2));
+        assert_eq!(r.total(), 6);
+    }
+
+    #[test]
+    fn rejection_says_which_field_and_which_times() {
+        let mut e = MetricsEngine::new(0.5).unwrap();
+        e.push(&rec(2.0, 0.0, 0.0, 0.0, 1.0, 0.1)).unwrap();
+        let err = e.push(&rec(1.5, 0.0, 0.0, 0.0, 1.0, 0.1)).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "time 1.5 is not after the previous record's time 2"
+        );
+        let err = e
+            .push(&Record::new(3.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, None, None))
+            .unwrap_err();
+        assert_eq!(err.to_string(), "field `y` is not a finite number");
+    }
+
+    #[test]
+    fn d_safe_must_be_a_distance() {
+        assert!(MetricsEngine::new(f64::NAN).is_err());
+        assert!(MetricsEngine::new(-0.1).is_err());
+        assert!(MetricsEngine::new(0.0).is_ok());
+    }
+
+    impl Record {
+        fn with_d(mut self, d: f64) -> Record {
+            self.d = Some(d);
+            self
+        }
+    }
+}

@@ -1,0 +1,26 @@
+//! # fleet-proto
+//!
+//! The messages that the fleet-eval agent publishes and the aggregator reads, as plain serde
+//! types, with their JSON Schemas. One definition of each: the agent serialises these types,
+//! the aggregator deserialises the same ones.
+//!
+//! - [`metrics`]: the six MRPB metrics of one run, under the names that every report uses.
+//! - [`summary`]: summary statistics of a metric over many runs (mean, std, quantiles,
+//!   Student-t and Wilson intervals), as the fleet statistics report them.
+//! - [`schema`]: the JSON Schemas of the messages.
+//!
+//! ```
+//! use fleet_proto::metrics::Metrics;
+//!
+//! let m = Metrics { travel_time: Some(12.5), ..Metrics::default() };
+//! let json = serde_json::to_value(&m).unwrap();
+//! // Undefined metrics are `null`, never 0 or NaN.
+//! assert!(json["time_in_danger"].is_null());
+//! assert_eq!(json["travel_time"], 12.5);
+//! let back: Metrics = serde_json::from_value(json).unwrap();
+//! assert_eq!(back, m);
+//! ```
+
+pub mod metrics;
+pub mod schema;
+pub mod summary;
