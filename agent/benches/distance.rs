@@ -1,1 +1,43 @@
-fn main() {}
+//! Distance transform throughput: the 760 x 760 `shopping_mall` map and a 4000 x 4000 grid
+//! with 2% random obstacles. Criterion reports cells per second (`Melem/s` = Mcells/s).
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use fleet_agent::distance::DistanceField;
+use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+use rand::{Rng, SeedableRng};
+
+fn maps_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/mrpb")
+}
+
+fn bench(c: &mut Criterion) {
+    let mall = OccupancyGrid::load_yaml(maps_dir().join("shopping_mall/map.yaml"))
+        .expect("the shopping_mall map ships with the repository");
+    let mut g = c.benchmark_group("distance_transform");
+    g.throughput(Throughput::Elements(mall.data.len() as u64));
+    g.bench_function("shopping_mall_760x760", |b| {
+        b.iter(|| DistanceField::from_grid(&mall, UnknownCells::Free))
+    });
+
+    let (w, h) = (4000_u32, 4000_u32);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(42);
+    let data: Vec<i8> = (0..w * h)
+        .map(|_| if rng.gen_bool(0.02) { 100 } else { 0 })
+        .collect();
+    let geometry = GridGeometry {
+        resolution: 0.05,
+        width: w,
+        height: h,
+        origin: Pose2::default(),
+    };
+    let big = OccupancyGrid::new(geometry, data).expect("valid grid");
+    g.throughput(Throughput::Elements(big.data.len() as u64));
+    g.sample_size(10);
+    g.bench_function("random_4000x4000_2pct", |b| {
+        b.iter(|| DistanceField::from_grid(&big, UnknownCells::Free))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

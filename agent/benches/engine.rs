@@ -1,1 +1,47 @@
-fn main() {}
+//! One record through the metrics engine, with the distance sampled (bicubic) from the field of
+//! the `office02` map at the record's position, as `fleet-agent evaluate --map` and the live
+//! agent do it.
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use fleet_agent::distance::DistanceField;
+use fleet_agent::map::{OccupancyGrid, UnknownCells};
+use fleet_agent::metrics::{MetricsEngine, Record};
+
+fn bench(c: &mut Criterion) {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/mrpb/office02/map.yaml");
+    let grid = OccupancyGrid::load_yaml(path).expect("the office02 map ships with the repository");
+    let field = DistanceField::from_grid(&grid, UnknownCells::Free);
+    // A path that wanders over the map, precomputed so that only the engine is measured.
+    let poses: Vec<(f64, f64)> = (0..4096)
+        .map(|k| {
+            let s = k as f64 * 0.01;
+            (
+                -12.0 + 24.0 * (0.5 + 0.5 * (s * 0.7).sin()),
+                -12.0 + 24.0 * (0.5 + 0.5 * (s * 1.3).cos()),
+            )
+        })
+        .collect();
+    let mut g = c.benchmark_group("engine");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("record_with_bicubic_sample", |b| {
+        let mut engine = MetricsEngine::new(0.5).expect("valid d_safe");
+        let mut k = 0_usize;
+        let mut t = 0.0;
+        b.iter(|| {
+            let (x, y) = poses[k & 4095];
+            k += 1;
+            t += 0.05;
+            let d = field.sample(black_box(x), black_box(y));
+            let r = Record::new(t, x, y, 0.0, 0.4, 0.1, d, Some(0.002));
+            let _ = engine.push(black_box(&r));
+        });
+        black_box(engine.metrics());
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -241,15 +241,11 @@ impl MetricsEngine {
     /// compute time, or whose time is not after the previous accepted record's is rejected:
     /// it is counted, the error says why, and the metrics are as if it never came.
     pub fn push(&mut self, r: &Record) -> Result<(), Rejection> {
-        let checked = r.check().and_then(|()| {
-            if self.n > 0 && r.t <= self.t_last {
-                Err(Rejection::TimeNotIncreasing {
-                    t: r.t,
-                    previous: self.t_last,
-                })
-            } else {
-                Ok(())
+        let checked = r.check().and_then(|()| match self.last_time() {
+            Some(previous) if r.t <= previous => {
+                Err(Rejection::TimeNotIncreasing { t: r.t, previous })
             }
+            _ => Ok(()),
         });
         if let Err(rejection) = checked {
             self.rejected.count(&rejection);

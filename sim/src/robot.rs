@@ -1,0 +1,409 @@
+//! The simulated robot: a disc-shaped differential-drive (unicycle) base with velocity and
+//! acceleration limits, integrated in fixed steps.
+//!
+//! At each step the commanded velocities are first clamped to the velocity limits, then the
+//! robot's velocities move towards them by at most `acceleration × dt` (braking is limited
+//! the same way), and the pose follows the exact unicycle arc of those velocities over the
+//! step: `x' = x + v/ω (sin(θ + ω dt) - sin θ)`, `y' = y - v/ω (cos(θ + ω dt) - cos θ)`,
+//! `θ' = θ + ω dt` (a straight segment when ω = 0).
+//!
+//! The robot collides when the distance from its centre to the closest obstacle (the
+//! distance field's bicubic sample) is below its radius.
+//!
+//! ```
+//! use fleet_agent::map::Pose2;
+//! use fleet_sim::robot::{Command, Robot, RobotLimits};
+//!
+//! let mut robot = Robot::new(RobotLimits::default(), Pose2::default())?;
+//! // Full speed asked from rest: 1 m/s² reaches 0.02 m/s in one 0.02 s step.
+//! robot.step(Command { v: 5.0, omega: 0.0 }, 0.02);
+//! assert!((robot.state().v - 0.02).abs() < 1e-12);
+//! # Ok::<(), fleet_sim::robot::RobotError>(())
+//! ```
+
+use fleet_agent::distance::DistanceField;
+use fleet_agent::map::Pose2;
+
+use crate::maps::clearance;
+
+/// A velocity command: linear `v` (m/s, forward positive) and angular `omega` (rad/s,
+/// counter-clockwise positive), as in `geometry_msgs/Twist`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Command {
+    pub v: f64,
+    pub omega: f64,
+}
+
+impl Command {
+    /// Standing still.
+    pub const STOP: Command = Command { v: 0.0, omega: 0.0 };
+}
+
+/// What the robot is doing: its pose in the map frame and its current velocities.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RobotState {
+    pub pose: Pose2,
+    /// Linear velocity, m/s.
+    pub v: f64,
+    /// Angular velocity, rad/s.
+    pub omega: f64,
+}
+
+/// The robot's shape and limits.
+///
+/// The defaults describe a Pioneer 3-DX-like base as the ROS local planners are usually
+/// configured for one:
+///
+/// | field | default | where it comes from |
+/// | --- | --- | --- |
+/// | `radius` | 0.25 m | a disc approximating the Pioneer 3-DX body (455 mm × 381 mm) |
+/// | `v_min` | 0.0 m/s | `dwa_local_planner` `min_vel_x` default: no reversing |
+/// | `v_max` | 0.5 m/s | Nav2 RPP `desired_linear_vel` default (`dwa_local_planner` `max_vel_x` is 0.55); the P3-DX can do 1.2 m/s |
+/// | `w_max` | 1.0 rad/s | `dwa_local_planner` `max_vel_theta` default |
+/// | `acc_lin` | 1.0 m/s² | `dwa_local_planner` `acc_lim_trans` default |
+/// | `acc_ang` | 2.0 rad/s² | conservative, below the 3.2 rad/s² of `dwa_local_planner` `acc_lim_theta` and Nav2 RPP `max_angular_accel` |
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotLimits {
+    /// Radius of the robot's disc, m.
+    pub radius: f64,
+    /// Lowest linear velocity, m/s (negative allows reversing).
+    pub v_min: f64,
+    /// Highest linear velocity, m/s.
+    pub v_max: f64,
+    /// Highest angular speed either way, rad/s.
+    pub w_max: f64,
+    /// Linear acceleration (and deceleration) limit, m/s².
+    pub acc_lin: f64,
+    /// Angular acceleration (and deceleration) limit, rad/s².
+    pub acc_ang: f64,
+}
+
+impl Default for RobotLimits {
+    fn default() -> RobotLimits {
+        RobotLimits {
+            radius: 0.25,
+            v_min: 0.0,
+            v_max: 0.5,
+            w_max: 1.0,
+            acc_lin: 1.0,
+            acc_ang: 2.0,
+        }
+    }
+}
+
+/// Why a robot could not be built or stepped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RobotError {
+    #[error("robot {name} must be a finite number above 0, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+    #[error("robot v_min ({v_min}) must be finite and at most v_max ({v_max})")]
+    VelocityRange { v_min: f64, v_max: f64 },
+    #[error("robot pose must be finite, got ({x}, {y}, yaw {yaw})")]
+    Pose { x: f64, y: f64, yaw: f64 },
+}
+
+impl RobotLimits {
+    /// Checks that every limit is a finite positive number (`v_min` finite, at most
+    /// `v_max`).
+    pub fn validate(&self) -> Result<(), RobotError> {
+        for (name, value) in [
+            ("radius", self.radius),
+            ("v_max", self.v_max),
+            ("w_max", self.w_max),
+            ("acc_lin", self.acc_lin),
+            ("acc_ang", self.acc_ang),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(RobotError::NotPositive { name, value });
+            }
+        }
+        if !(self.v_min.is_finite() && self.v_min <= self.v_max) {
+            return Err(RobotError::VelocityRange {
+                v_min: self.v_min,
+                v_max: self.v_max,
+            });
+        }
+        Ok(())
+    }
+
+    /// The command clamped to the velocity limits; a non-finite component becomes 0.
+    pub fn clamp(&self, cmd: Command) -> Command {
+        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+        Command {
+            v: finite(cmd.v).clamp(self.v_min, self.v_max),
+            omega: finite(cmd.omega).clamp(-self.w_max, self.w_max),
+        }
+    }
+
+    /// The velocities reached after `dt` seconds of driving towards `cmd` (clamped) from
+    /// `(v, omega)` under the acceleration limits.
+    pub fn accelerate(&self, v: f64, omega: f64, cmd: Command, dt: f64) -> (f64, f64) {
+        let target = self.clamp(cmd);
+        let (dv, dw) = (self.acc_lin * dt, self.acc_ang * dt);
+        (
+            v + (target.v - v).clamp(-dv, dv),
+            omega + (target.omega - omega).clamp(-dw, dw),
+        )
+    }
+}
+
+/// The pose reached from `pose` after driving at constant `(v, omega)` for `dt` seconds (the
+/// exact unicycle arc), heading wrapped to (-π, π].
+#[inline]
+pub fn integrate(pose: Pose2, v: f64, omega: f64, dt: f64) -> Pose2 {
+    let dtheta = omega * dt;
+    let (x, y) = if dtheta.abs() < 1e-9 {
+        // Straight (second-order term for the tiny turn keeps it smooth).
+        let mid = pose.yaw + 0.5 * dtheta;
+        (pose.x + v * dt * mid.cos(), pose.y + v * dt * mid.sin())
+    } else {
+        let r = v / omega;
+        let (s0, c0) = pose.yaw.sin_cos();
+        let (s1, c1) = (pose.yaw + dtheta).sin_cos();
+        (pose.x + r * (s1 - s0), pose.y - r * (c1 - c0))
+    };
+    Pose2 {
+        x,
+        y,
+        yaw: wrap_angle(pose.yaw + dtheta),
+    }
+}
+
+/// The angle wrapped to (-π, π].
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    if a > -PI && a <= PI {
+        return a;
+    }
+    let w = (a + PI).rem_euclid(TAU) - PI;
+    if w <= -PI {
+        w + TAU
+    } else {
+        w
+    }
+}
+
+/// A differential-drive robot: its limits and current state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robot {
+    limits: RobotLimits,
+    state: RobotState,
+}
+
+impl Robot {
+    /// A robot at rest at `pose`.
+    pub fn new(limits: RobotLimits, pose: Pose2) -> Result<Robot, RobotError> {
+        limits.validate()?;
+        if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
+            return Err(RobotError::Pose {
+                x: pose.x,
+                y: pose.y,
+                yaw: pose.yaw,
+            });
+        }
+        Ok(Robot {
+            limits,
+            state: RobotState {
+                pose: Pose2 {
+                    yaw: wrap_angle(pose.yaw),
+                    ..pose
+                },
+                v: 0.0,
+                omega: 0.0,
+            },
+        })
+    }
+
+    /// The robot's limits.
+    pub fn limits(&self) -> &RobotLimits {
+        &self.limits
+    }
+
+    /// The robot's current pose and velocities.
+    pub fn state(&self) -> RobotState {
+        self.state
+    }
+
+    /// Advances the robot by `dt` seconds driving towards `cmd`: the velocities change first
+    /// (clamped, acceleration-limited), then the pose follows their arc.
+    pub fn step(&mut self, cmd: Command, dt: f64) {
+        let s = &mut self.state;
+        let (v, omega) = self.limits.accelerate(s.v, s.omega, cmd, dt);
+        s.v = v;
+        s.omega = omega;
+        s.pose = integrate(s.pose, v, omega, dt);
+    }
+
+    /// The distance from the robot's centre to the closest obstacle, m (infinite without
+    /// obstacle).
+    pub fn clearance(&self, field: &DistanceField) -> f64 {
+        clearance(field, self.state.pose.x, self.state.pose.y)
+    }
+
+    /// Whether the robot touches an obstacle: its centre is closer than its radius.
+    pub fn in_collision(&self, field: &DistanceField) -> bool {
+        self.clearance(field) < self.limits.radius
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fleet_agent::map::{GridGeometry, OccupancyGrid, UnknownCells};
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-9
+    }
+
+    #[test]
+    fn commands_are_clamped_to_the_velocity_limits() {
+        let l = RobotLimits::default();
+        assert_eq!(
+            l.clamp(Command { v: 3.0, omega: -4.0 }),
+            Command { v: 0.5, omega: -1.0 }
+        );
+        assert_eq!(
+            l.clamp(Command { v: -1.0, omega: 0.3 }),
+            Command { v: 0.0, omega: 0.3 }
+        );
+        assert_eq!(
+            l.clamp(Command {
+                v: f64::NAN,
+                omega: f64::INFINITY
+            }),
+            Command::STOP
+        );
+    }
+
+    #[test]
+    fn acceleration_is_limited_per_step() {
+        let mut r = Robot::new(RobotLimits::default(), Pose2::default()).unwrap();
+        let full = Command { v: 0.5, omega: 1.0 };
+        // 1 m/s² and 2 rad/s² over 0.02 s: +0.02 m/s and +0.04 rad/s per step.
+        r.step(full, 0.02);
+        assert!(close(r.state().v, 0.02) && close(r.state().omega, 0.04));
+        for _ in 0..9 {
+            r.step(full, 0.02);
+        }
+        // After 0.2 s: 0.2 m/s and 0.4 rad/s.
+        assert!(close(r.state().v, 0.2) && close(r.state().omega, 0.4));
+        // v reaches 0.5 after 0.5 s, omega 1.0 after 0.5 s, then stay.
+        for _ in 0..40 {
+            r.step(full, 0.02);
+        }
+        assert!(close(r.state().v, 0.5) && close(r.state().omega, 1.0));
+        // Braking is limited too: one step of STOP takes 0.02 m/s and 0.04 rad/s off.
+        r.step(Command::STOP, 0.02);
+        assert!(close(r.state().v, 0.48) && close(r.state().omega, 0.96));
+    }
+
+    #[test]
+    fn velocities_never_leave_the_limits() {
+        let l = RobotLimits::default();
+        let mut r = Robot::new(l, Pose2::default()).unwrap();
+        let cmds = [(9.0, 9.0), (-9.0, -9.0), (0.3, -0.2), (1e9, -1e9)];
+        for k in 0..400 {
+            let (v, omega) = cmds[(k / 37) % cmds.len()];
+            let before = r.state();
+            r.step(Command { v, omega }, 0.02);
+            let s = r.state();
+            assert!(s.v >= l.v_min - 1e-12 && s.v <= l.v_max + 1e-12);
+            assert!(s.omega.abs() <= l.w_max + 1e-12);
+            assert!((s.v - before.v).abs() <= l.acc_lin * 0.02 + 1e-12);
+            assert!((s.omega - before.omega).abs() <= l.acc_ang * 0.02 + 1e-12);
+        }
+    }
+
+    #[test]
+    fn straight_and_arc_integration_by_hand() {
+        // Straight: 0.5 m/s for 2 s heading 90 degrees: (0, 1).
+        let p = integrate(
+            Pose2 {
+                x: 0.0,
+                y: 0.0,
+                yaw: FRAC_PI_2,
+            },
+            0.5,
+            0.0,
+            2.0,
+        );
+        assert!(close(p.x, 0.0) && close(p.y, 1.0) && close(p.yaw, FRAC_PI_2));
+        // Quarter circle of radius 1 (v = 0.5, omega = 0.5) from the origin heading +x:
+        // ends at (1, 1) heading +y after pi s.
+        let p = integrate(Pose2::default(), 0.5, 0.5, PI);
+        assert!(close(p.x, 1.0) && close(p.y, 1.0) && close(p.yaw, FRAC_PI_2));
+        // Turning on the spot does not move.
+        let p = integrate(Pose2::default(), 0.0, 1.0, 1.0);
+        assert!(close(p.x, 0.0) && close(p.y, 0.0) && close(p.yaw, 1.0));
+    }
+
+    #[test]
+    fn angles_wrap_into_minus_pi_pi() {
+        assert!(close(wrap_angle(3.0 * PI), PI));
+        assert!(close(wrap_angle(-PI), PI));
+        assert!(close(wrap_angle(-3.5 * PI), 0.5 * PI));
+        assert!(close(wrap_angle(0.25), 0.25));
+    }
+
+    #[test]
+    fn bad_limits_and_poses_are_refused() {
+        let l = RobotLimits {
+            acc_lin: 0.0,
+            ..RobotLimits::default()
+        };
+        assert_eq!(
+            Robot::new(l, Pose2::default()).unwrap_err().to_string(),
+            "robot acc_lin must be a finite number above 0, got 0"
+        );
+        let l = RobotLimits {
+            v_min: 1.0,
+            ..RobotLimits::default()
+        };
+        assert!(matches!(
+            Robot::new(l, Pose2::default()),
+            Err(RobotError::VelocityRange { .. })
+        ));
+        let p = Pose2 {
+            x: f64::NAN,
+            ..Pose2::default()
+        };
+        assert!(matches!(
+            Robot::new(RobotLimits::default(), p),
+            Err(RobotError::Pose { .. })
+        ));
+    }
+
+    #[test]
+    fn collision_is_centre_closer_than_the_radius() {
+        // 2 m x 1 m of 0.05 m cells, wall in the leftmost column (centre x = 0.025).
+        let geometry = GridGeometry {
+            resolution: 0.05,
+            width: 40,
+            height: 20,
+            origin: Pose2::default(),
+        };
+        let mut cells = vec![0_i8; 800];
+        for j in 0..20 {
+            cells[j * 40] = 100;
+        }
+        let field =
+            DistanceField::from_grid(&OccupancyGrid::new(geometry, cells).unwrap(), UnknownCells::Free);
+        let at = |x: f64| {
+            Robot::new(
+                RobotLimits::default(),
+                Pose2 {
+                    x,
+                    y: 0.525,
+                    yaw: 0.0,
+                },
+            )
+            .unwrap()
+        };
+        // Cell centres at x = 0.025 + 0.05 k: distance 0.05 k.
+        assert!(at(0.225).in_collision(&field)); // 0.20 m
+        assert!(!at(0.325).in_collision(&field)); // 0.30 m
+        assert!((at(0.325).clearance(&field) - 0.30).abs() < 1e-6);
+    }
+}
