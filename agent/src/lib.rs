@@ -9,6 +9,9 @@
 //! - [`runlog`]: run logs on disk (MRPB text format and CSV), read one record at a time.
 //! - [`evaluate`]: offline evaluation of logs, the engine of `fleet-agent evaluate`.
 //! - [`output`]: tables, JSON and CSV of results.
+//! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
+//! - [`runs`]: pairing messages into records and cutting them into runs (the live agent's core).
+//! - [`spool`]: finished reports on disk until an aggregator acknowledges them.
 //!
 //! The core types take values and return values: no network, no clock, no thread of their
 //! own, so they are tested and benchmarked as they are.
@@ -44,3 +47,6 @@ pub mod map;
 pub mod metrics;
 pub mod output;
 pub mod runlog;
+pub mod runs;
+pub mod spool;
+pub mod topics;

@@ -32,6 +32,7 @@
 //! ```
 
 use fleet_proto::metrics::Metrics;
+pub use fleet_proto::report::RejectionCounts;
 use serde::{Deserialize, Serialize};
 
 /// One local-planning call: the robot's state when a velocity command was issued.
@@ -118,31 +119,23 @@ pub enum Rejection {
     Negative { field: &'static str },
     #[error("time {t} is not after the previous record's time {previous}")]
     TimeNotIncreasing { t: f64, previous: f64 },
+    /// Live agent: a command came before any map, so there is no distance to evaluate.
+    #[error("no map has arrived yet")]
+    NoMap,
+    /// Live agent: a command came before any odometry, so there is no pose.
+    #[error("no odometry has arrived yet")]
+    NoOdometry,
 }
 
-/// How many records were rejected, by reason.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct RejectionCounts {
-    /// A field was NaN or infinite.
-    pub non_finite: u64,
-    /// A distance or compute time was negative.
-    pub negative: u64,
-    /// The time was not after the previous accepted record's.
-    pub time_not_increasing: u64,
-}
-
-impl RejectionCounts {
-    /// All rejected records.
-    pub fn total(&self) -> u64 {
-        self.non_finite + self.negative + self.time_not_increasing
-    }
-
-    /// Counts one rejection.
-    pub fn count(&mut self, rejection: &Rejection) {
-        match rejection {
-            Rejection::NonFinite { .. } => self.non_finite += 1,
-            Rejection::Negative { .. } => self.negative += 1,
-            Rejection::TimeNotIncreasing { .. } => self.time_not_increasing += 1,
+impl Rejection {
+    /// Adds this rejection to `counts`.
+    pub fn count_in(&self, counts: &mut RejectionCounts) {
+        match self {
+            Rejection::NonFinite { .. } => counts.non_finite += 1,
+            Rejection::Negative { .. } => counts.negative += 1,
+            Rejection::TimeNotIncreasing { .. } => counts.time_not_increasing += 1,
+            Rejection::NoMap => counts.no_map += 1,
+            Rejection::NoOdometry => counts.no_odometry += 1,
         }
     }
 }
@@ -161,8 +154,9 @@ pub enum SettingsError {
     DSafe(f64),
 }
 
-/// The streaming evaluator of one run.
-#[derive(Debug, Clone)]
+/// The streaming evaluator of one run. Its whole state is a few numbers; it serialises, so a
+/// live run's metrics can be checkpointed and survive a restart of the agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MetricsEngine {
     d_safe: f64,
     rejected: RejectionCounts,
@@ -226,10 +220,10 @@ impl MetricsEngine {
         self.rejected
     }
 
-    /// Counts a record that never reached the engine (for instance a log line or a message
-    /// that could not be decoded) among the rejected ones.
+    /// Counts a record that could not even be formed (see [`Rejection::NoMap`]) among the
+    /// rejected ones.
     pub fn count_rejection(&mut self, rejection: &Rejection) {
-        self.rejected.count(rejection);
+        rejection.count_in(&mut self.rejected);
     }
 
     /// Time of the last accepted record, if any.
@@ -248,7 +242,7 @@ impl MetricsEngine {
             _ => Ok(()),
         });
         if let Err(rejection) = checked {
-            self.rejected.count(&rejection);
+            rejection.count_in(&mut self.rejected);
             return Err(rejection);
         }
 

@@ -7,6 +7,9 @@
 //! - [`metrics`]: the six MRPB metrics of one run, under the names that every report uses.
 //! - [`summary`]: summary statistics of a metric over many runs (mean, std, quantiles,
 //!   Student-t and Wilson intervals), as the fleet statistics report them.
+//! - [`report`]: run reports, live record batches, acknowledgements, run events, status.
+//! - [`keys`]: the Zenoh key expressions of the fleet.
+//! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
 //!
 //! ```
@@ -21,6 +24,9 @@
 //! assert_eq!(back, m);
 //! ```
 
+pub mod keys;
 pub mod metrics;
+pub mod report;
+pub mod ros;
 pub mod schema;
 pub mod summary;

@@ -1,0 +1,444 @@
+//! A robot's local topics: their names, the Zenoh keys they arrive on (as
+//! `zenoh-bridge-ros2dds` or `rmw_zenoh` expose them), and the decoding of their payloads into
+//! plain inputs for the run tracker.
+//!
+//! Decoding never panics: a payload that is not valid CDR, has an unexpected encoding, or
+//! holds a grid of absurd size or inconsistent data is an [`InputError`] that the caller
+//! counts against the topic.
+
+use fleet_proto::report::{Pose2D, RunEvent};
+use fleet_proto::ros;
+
+use crate::map::{GridGeometry, MapError, OccupancyGrid, Pose2};
+
+/// The topics the agent reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    Odometry,
+    CmdVel,
+    Map,
+    Goal,
+    ComputeTime,
+    RunEvent,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 6] = [
+        Topic::Odometry,
+        Topic::CmdVel,
+        Topic::Map,
+        Topic::Goal,
+        Topic::ComputeTime,
+        Topic::RunEvent,
+    ];
+
+    /// The short name used in counters and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Odometry => "odom",
+            Topic::CmdVel => "cmd_vel",
+            Topic::Map => "map",
+            Topic::Goal => "goal_pose",
+            Topic::ComputeTime => "compute_time",
+            Topic::RunEvent => "run_event",
+        }
+    }
+}
+
+/// The ROS topic names, relative to the robot's namespace unless they start with `/`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicNames {
+    pub odom: String,
+    pub cmd_vel: String,
+    pub map: String,
+    pub goal: String,
+    pub compute_time: String,
+    pub run_event: String,
+}
+
+impl Default for TopicNames {
+    fn default() -> TopicNames {
+        TopicNames {
+            odom: "odom".into(),
+            cmd_vel: "cmd_vel".into(),
+            map: "map".into(),
+            goal: "goal_pose".into(),
+            compute_time: "local_planner/compute_time".into(),
+            run_event: "fleet/run_event".into(),
+        }
+    }
+}
+
+impl TopicNames {
+    /// The name of `topic`.
+    pub fn get(&self, topic: Topic) -> &str {
+        match topic {
+            Topic::Odometry => &self.odom,
+            Topic::CmdVel => &self.cmd_vel,
+            Topic::Map => &self.map,
+            Topic::Goal => &self.goal,
+            Topic::ComputeTime => &self.compute_time,
+            Topic::RunEvent => &self.run_event,
+        }
+    }
+
+    /// The topic's full ROS name without the leading `/`, in namespace `ns`.
+    pub fn resolve(&self, ns: &str, topic: Topic) -> String {
+        let name = self.get(topic);
+        match name.strip_prefix('/') {
+            Some(absolute) => absolute.to_owned(),
+            None => {
+                let ns = ns.trim_matches('/');
+                if ns.is_empty() {
+                    name.to_owned()
+                } else {
+                    format!("{ns}/{name}")
+                }
+            }
+        }
+    }
+}
+
+/// How ROS topics appear as Zenoh keys.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyFormat {
+    /// `zenoh-bridge-ros2dds`: the topic name without its leading `/`.
+    Bridge,
+    /// ROS 2's `rmw_zenoh`: `<domain>/<topic>/<type>/<hash>`.
+    RmwZenoh { domain: u32 },
+}
+
+impl KeyFormat {
+    /// The key expression to subscribe to for a resolved topic name.
+    pub fn subscription(&self, resolved: &str) -> String {
+        match self {
+            KeyFormat::Bridge => resolved.to_owned(),
+            KeyFormat::RmwZenoh { domain } => format!("{domain}/{resolved}/*/*"),
+        }
+    }
+}
+
+/// Which ROS type the command topic carries.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum CmdVelType {
+    /// `geometry_msgs/msg/Twist`.
+    Twist,
+    /// `geometry_msgs/msg/TwistStamped`.
+    TwistStamped,
+    /// Told by the payload: a Twist is exactly 52 bytes (header + six f64), anything else is
+    /// taken as a TwistStamped.
+    #[default]
+    Auto,
+}
+
+/// One message of a robot, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Input {
+    Odometry {
+        stamp: f64,
+        pose: Pose2D,
+        v: f64,
+        omega: f64,
+    },
+    /// A velocity command: one local-planning call. `stamp` is the TwistStamped header stamp
+    /// when there is one (and it is not zero).
+    Command {
+        stamp: Option<f64>,
+    },
+    Map(OccupancyGrid),
+    Goal {
+        stamp: f64,
+        pose: Pose2D,
+    },
+    ComputeTime(f64),
+    RunEvent(RunEvent),
+}
+
+/// Why a message was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    #[error("{topic}: unexpected encoding {encoding:?}")]
+    Encoding {
+        topic: &'static str,
+        encoding: String,
+    },
+    #[error("{topic}: {source}")]
+    Cdr {
+        topic: &'static str,
+        source: ros::CdrError,
+    },
+    #[error("{topic}: bad grid: {source}")]
+    Grid {
+        topic: &'static str,
+        source: MapError,
+    },
+    #[error("{topic}: bad JSON: {source}")]
+    Json {
+        topic: &'static str,
+        source: serde_json::Error,
+    },
+    #[error("{topic}: {reason}")]
+    Invalid { topic: &'static str, reason: String },
+}
+
+/// Encodings a CDR topic may arrive with: none at all (the bridge sets none), raw bytes, or
+/// CDR named explicitly.
+fn cdr_encoding_ok(encoding: &str) -> bool {
+    let base = encoding.split(';').next().unwrap_or("");
+    matches!(
+        base,
+        "" | "zenoh/bytes" | "application/cdr" | "application/octet-stream"
+    )
+}
+
+/// Decodes one message of `topic`. `encoding` is the Zenoh encoding of the sample as text.
+pub fn decode(
+    topic: Topic,
+    payload: &[u8],
+    encoding: &str,
+    cmd_vel_type: CmdVelType,
+) -> Result<Input, InputError> {
+    let name = topic.name();
+    if topic == Topic::RunEvent {
+        let base = encoding.split(';').next().unwrap_or("");
+        if !matches!(
+            base,
+            "" | "application/json" | "text/json" | "text/plain" | "zenoh/bytes" | "zenoh/string"
+        ) {
+            return Err(InputError::Encoding {
+                topic: name,
+                encoding: encoding.to_owned(),
+            });
+        }
+        let event: RunEvent =
+            serde_json::from_slice(payload).map_err(|source| InputError::Json {
+                topic: name,
+                source,
+            })?;
+        return Ok(Input::RunEvent(event));
+    }
+    if !cdr_encoding_ok(encoding) {
+        return Err(InputError::Encoding {
+            topic: name,
+            encoding: encoding.to_owned(),
+        });
+    }
+    let cdr = |source| InputError::Cdr {
+        topic: name,
+        source,
+    };
+    match topic {
+        Topic::Odometry => {
+            let o: ros::Odometry = ros::decode(payload).map_err(cdr)?;
+            let p = o.pose.pose;
+            Ok(Input::Odometry {
+                stamp: o.header.stamp.seconds(),
+                pose: Pose2D {
+                    x: p.position.x,
+                    y: p.position.y,
+                    theta: p.orientation.yaw(),
+                },
+                v: o.twist.twist.linear.x,
+                omega: o.twist.twist.angular.z,
+            })
+        }
+        Topic::CmdVel => {
+            let stamped = match cmd_vel_type {
+                CmdVelType::Twist => false,
+                CmdVelType::TwistStamped => true,
+                CmdVelType::Auto => payload.len() != 52,
+            };
+            if stamped {
+                let t: ros::TwistStamped = ros::decode(payload).map_err(cdr)?;
+                let s = t.header.stamp;
+                Ok(Input::Command {
+                    stamp: (s != ros::Time::default()).then(|| s.seconds()),
+                })
+            } else {
+                let _: ros::Twist = ros::decode(payload).map_err(cdr)?;
+                Ok(Input::Command { stamp: None })
+            }
+        }
+        Topic::Map => {
+            let g: ros::OccupancyGrid = ros::decode(payload).map_err(cdr)?;
+            let o = g.info.origin;
+            let geometry = GridGeometry {
+                resolution: g.info.resolution as f64,
+                width: g.info.width,
+                height: g.info.height,
+                origin: Pose2 {
+                    x: o.position.x,
+                    y: o.position.y,
+                    yaw: o.orientation.yaw(),
+                },
+            };
+            let grid = OccupancyGrid::new(geometry, g.data).map_err(|source| InputError::Grid {
+                topic: name,
+                source,
+            })?;
+            Ok(Input::Map(grid))
+        }
+        Topic::Goal => {
+            let p: ros::PoseStamped = ros::decode(payload).map_err(cdr)?;
+            let pose = Pose2D {
+                x: p.pose.position.x,
+                y: p.pose.position.y,
+                theta: p.pose.orientation.yaw(),
+            };
+            if !(pose.x.is_finite() && pose.y.is_finite()) {
+                return Err(InputError::Invalid {
+                    topic: name,
+                    reason: format!("goal ({}, {}) is not finite", pose.x, pose.y),
+                });
+            }
+            Ok(Input::Goal {
+                stamp: p.header.stamp.seconds(),
+                pose,
+            })
+        }
+        Topic::ComputeTime => {
+            let f: ros::Float64 = ros::decode(payload).map_err(cdr)?;
+            Ok(Input::ComputeTime(f.data))
+        }
+        Topic::RunEvent => unreachable!("handled above"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topic_names_resolve_in_the_namespace_or_absolutely() {
+        let mut names = TopicNames::default();
+        assert_eq!(names.resolve("/bot1/", Topic::Odometry), "bot1/odom");
+        assert_eq!(names.resolve("", Topic::Odometry), "odom");
+        assert_eq!(
+            names.resolve("a/b", Topic::ComputeTime),
+            "a/b/local_planner/compute_time"
+        );
+        names.odom = "/localization/odom".into();
+        assert_eq!(names.resolve("bot1", Topic::Odometry), "localization/odom");
+        let rmw = KeyFormat::RmwZenoh { domain: 0 };
+        assert_eq!(rmw.subscription("bot1/odom"), "0/bot1/odom/*/*");
+        assert_eq!(KeyFormat::Bridge.subscription("bot1/odom"), "bot1/odom");
+    }
+
+    #[test]
+    fn twist_or_twist_stamped_by_size() {
+        let twist = ros::encode(&ros::Twist::default()).unwrap();
+        assert_eq!(twist.len(), 52);
+        assert_eq!(
+            decode(Topic::CmdVel, &twist, "", CmdVelType::Auto).unwrap(),
+            Input::Command { stamp: None }
+        );
+        let stamped = ros::TwistStamped {
+            header: ros::Header {
+                stamp: ros::Time {
+                    sec: 5,
+                    nanosec: 500_000_000,
+                },
+                frame_id: "base_link".into(),
+            },
+            twist: ros::Twist::default(),
+        };
+        let bytes = ros::encode(&stamped).unwrap();
+        assert_eq!(
+            decode(Topic::CmdVel, &bytes, "", CmdVelType::Auto).unwrap(),
+            Input::Command { stamp: Some(5.5) }
+        );
+    }
+
+    #[test]
+    fn bad_payloads_are_errors() {
+        let twist = ros::encode(&ros::Twist::default()).unwrap();
+        let e = decode(Topic::Odometry, &twist, "", CmdVelType::Auto).unwrap_err();
+        assert!(e.to_string().starts_with("odom: malformed CDR"), "{e}");
+        let e = decode(Topic::CmdVel, &twist, "application/json", CmdVelType::Auto).unwrap_err();
+        assert!(matches!(e, InputError::Encoding { .. }), "{e}");
+        let grid = ros::OccupancyGrid {
+            info: ros::MapMetaData {
+                resolution: 0.05,
+                width: 10,
+                height: 10,
+                ..Default::default()
+            },
+            data: vec![0; 99],
+            ..Default::default()
+        };
+        let e = decode(
+            Topic::Map,
+            &ros::encode(&grid).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "map: bad grid: grid of 10 x 10 cells has 99 values"
+        );
+        let e = decode(
+            Topic::RunEvent,
+            b"{\"event\": 3}",
+            "application/json",
+            CmdVelType::Auto,
+        )
+        .unwrap_err();
+        assert!(matches!(e, InputError::Json { .. }), "{e}");
+        let e = decode(
+            Topic::RunEvent,
+            br#"{"event": "end", "outcome": "exploded"}"#,
+            "application/json",
+            CmdVelType::Auto,
+        )
+        .unwrap_err();
+        assert!(matches!(e, InputError::Json { .. }), "{e}");
+    }
+
+    #[test]
+    fn run_event_and_goal_decode() {
+        let e = decode(
+            Topic::RunEvent,
+            br#"{"event": "end", "outcome": "collided"}"#,
+            "application/json",
+            CmdVelType::Auto,
+        )
+        .unwrap();
+        assert_eq!(
+            e,
+            Input::RunEvent(RunEvent {
+                event: "end".into(),
+                outcome: Some(fleet_proto::report::Outcome::Collided)
+            })
+        );
+        let goal = ros::PoseStamped {
+            header: ros::Header {
+                stamp: ros::Time { sec: 3, nanosec: 0 },
+                frame_id: "map".into(),
+            },
+            pose: ros::Pose {
+                position: ros::Point {
+                    x: 1.0,
+                    y: 2.0,
+                    z: 0.0,
+                },
+                orientation: ros::Quaternion::from_yaw(0.5),
+            },
+        };
+        match decode(
+            Topic::Goal,
+            &ros::encode(&goal).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap()
+        {
+            Input::Goal { stamp, pose } => {
+                assert_eq!(stamp, 3.0);
+                assert_eq!((pose.x, pose.y), (1.0, 2.0));
+                assert!((pose.theta - 0.5).abs() < 1e-12);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}

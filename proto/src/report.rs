@@ -1,0 +1,195 @@
+//! What an agent publishes about a robot's runs, and what the aggregator answers: run reports,
+//! live records in batches, acknowledgements, run events and the agent's status.
+
+use std::collections::BTreeMap;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::Metrics;
+
+/// How a run ended.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    /// The robot came within the goal tolerance of the goal.
+    Reached,
+    /// The distance to the closest obstacle fell below the robot's radius.
+    Collided,
+    /// The run lasted longer than the run timeout.
+    Timeout,
+    /// The run was cut short: a run event, a new goal, or the agent shutting down.
+    Aborted,
+}
+
+impl Outcome {
+    /// The four outcomes, in report order.
+    pub const ALL: [Outcome; 4] = [
+        Outcome::Reached,
+        Outcome::Collided,
+        Outcome::Timeout,
+        Outcome::Aborted,
+    ];
+
+    /// The name in reports and query parameters.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Reached => "reached",
+            Outcome::Collided => "collided",
+            Outcome::Timeout => "timeout",
+            Outcome::Aborted => "aborted",
+        }
+    }
+
+    /// The outcome called `name`, if any.
+    pub fn from_name(name: &str) -> Option<Outcome> {
+        Outcome::ALL.into_iter().find(|o| o.name() == name)
+    }
+}
+
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A pose in the map frame: metres and radians.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Pose2D {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+}
+
+/// Records rejected by the metrics engine, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RejectionCounts {
+    /// A field was NaN or infinite.
+    pub non_finite: u64,
+    /// A distance or compute time was negative.
+    pub negative: u64,
+    /// The time was not after the previous accepted record's.
+    pub time_not_increasing: u64,
+    /// The command came before any map (live agent): there was no distance to evaluate.
+    #[serde(default)]
+    pub no_map: u64,
+    /// The command came before any odometry (live agent): there was no pose.
+    #[serde(default)]
+    pub no_odometry: u64,
+}
+
+impl RejectionCounts {
+    /// All rejected records.
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.negative + self.time_not_increasing + self.no_map + self.no_odometry
+    }
+}
+
+/// The report of one finished run, published once on
+/// `<prefix>/robots/<robot>/runs/<run_id>/report`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RunReport {
+    pub robot: String,
+    pub planner: String,
+    /// Unique across robots and restarts of the agent.
+    pub run_id: String,
+    /// The map the robot drove on, as the agent was told (`--map-name`); `null` if unknown.
+    pub map: Option<String>,
+    /// The robot's pose at the first record of the run; `null` if the run has no record.
+    pub start: Option<Pose2D>,
+    pub goal: Pose2D,
+    pub outcome: Outcome,
+    /// Why the run ended, in words (`"within 0.3 m of the goal"`, `"new goal"`, ...).
+    pub reason: String,
+    /// Robot clock (ROS time, seconds since the Unix epoch) when the goal arrived.
+    pub started_at: f64,
+    /// Robot clock when the run ended.
+    pub ended_at: f64,
+    /// Records used by the metrics (N).
+    pub records: u64,
+    /// Records the metrics engine refused, in all.
+    pub rejected_records: u64,
+    /// Records refused, by reason.
+    pub rejections: RejectionCounts,
+    /// Messages refused during the run (malformed CDR, absurd grids, ...), by topic.
+    #[serde(default)]
+    pub rejected_messages: BTreeMap<String, u64>,
+    /// Live records not published (congestion), counted; the metrics still include them.
+    #[serde(default)]
+    pub samples_dropped: u64,
+    /// The safety distance the metrics were computed with, metres.
+    pub d_safe: f64,
+    pub metrics: Metrics,
+    /// The agent that wrote the report (`fleet-agent <version>`).
+    #[serde(default)]
+    pub agent: String,
+}
+
+/// One record of a run as published live: the fields of an MRPB log line.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Sample {
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub omega: f64,
+    /// `null` when the map has no obstacle.
+    pub d: Option<f64>,
+    /// `null` when there is no planner timing.
+    pub c: Option<f64>,
+}
+
+/// Live records of a run in progress, published a few times a second on
+/// `<prefix>/robots/<robot>/runs/<run_id>/samples`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SampleBatch {
+    pub robot: String,
+    pub run_id: String,
+    /// 0, 1, 2, ... per run: a gap means a batch was lost on the way.
+    pub seq: u64,
+    pub records: Vec<Sample>,
+    /// Records of this run not published so far because of congestion.
+    pub dropped: u64,
+}
+
+/// An aggregator's acknowledgement of a report, put on
+/// `<prefix>/robots/<robot>/runs/<run_id>/ack` once the report is safely archived. The agent
+/// then removes the report from its spool.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct Ack {
+    pub robot: String,
+    pub run_id: String,
+    /// The acknowledging aggregator's name.
+    pub aggregator: String,
+}
+
+/// A run event from the robot's own stack, on `<ns>/fleet/run_event` (JSON):
+/// `{"event": "end", "outcome": "reached"}` ends the active run with that outcome.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RunEvent {
+    pub event: String,
+    #[serde(default)]
+    pub outcome: Option<Outcome>,
+}
+
+/// The agent's periodic status, on `<prefix>/robots/<robot>/status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct AgentStatus {
+    pub robot: String,
+    pub planner: String,
+    /// The run in progress, if any.
+    pub active_run: Option<String>,
+    /// Reports waiting in the spool for an acknowledgement.
+    pub spooled_reports: u64,
+    /// Messages received, by topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Messages refused, by topic.
+    pub rejected_messages: BTreeMap<String, u64>,
+    /// Live records not published because of congestion, since the agent started.
+    pub samples_dropped: u64,
+    /// Messages dropped because the agent's input queue was full, since it started.
+    pub queue_overflows: u64,
+}

@@ -1,0 +1,435 @@
+//! The ROS 2 messages a robot's local topics carry, as serde types that follow the `.msg`
+//! definitions field by field, and their CDR encoding (little-endian, with the 4-byte
+//! encapsulation header that DDS, `zenoh-bridge-ros2dds` and `rmw_zenoh` put in front).
+//!
+//! The agent decodes these; the simulator encodes them. Field order is the wire order: do not
+//! reorder.
+//!
+//! ```
+//! use fleet_proto::ros::{self, Float64};
+//!
+//! let bytes = ros::encode(&Float64 { data: 0.25 }).unwrap();
+//! // Encapsulation header CDR_LE (00 01 00 00), then the float.
+//! assert_eq!(&bytes[..4], &[0, 1, 0, 0]);
+//! assert_eq!(ros::decode::<Float64>(&bytes).unwrap().data, 0.25);
+//! ```
+
+use serde::{Deserialize, Serialize};
+use serde_big_array::BigArray;
+
+/// Why a CDR payload could not be decoded or encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum CdrError {
+    #[error("payload of {0} bytes is too short for a CDR message")]
+    TooShort(usize),
+    #[error("unknown CDR encapsulation {0:02x} {1:02x}")]
+    Encapsulation(u8, u8),
+    #[error("malformed CDR: {0}")]
+    Malformed(String),
+}
+
+/// Decodes a CDR payload (encapsulation header included) into `T`.
+pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, CdrError> {
+    if bytes.len() < 4 {
+        return Err(CdrError::TooShort(bytes.len()));
+    }
+    // CDR_BE = 00 00, CDR_LE = 00 01; PL_CDR and XCDR2 are not what ROS 2 topics carry. The
+    // two option bytes that follow are ignored, as DDS readers do. Every length in the body is
+    // checked against the bytes there are before anything is allocated.
+    let body = &bytes[4..];
+    let decoded = match (bytes[0], bytes[1]) {
+        (0, 1) => cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(body),
+        (0, 0) => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body),
+        (a, b) => return Err(CdrError::Encapsulation(a, b)),
+    };
+    decoded
+        .map(|(value, _)| value)
+        .map_err(|e| CdrError::Malformed(e.to_string()))
+}
+
+/// Encodes `value` as little-endian CDR with its encapsulation header.
+pub fn encode<T: Serialize>(value: &T) -> Result<Vec<u8>, CdrError> {
+    let mut out = vec![0x00, 0x01, 0x00, 0x00];
+    cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut out, value)
+        .map_err(|e| CdrError::Malformed(e.to_string()))?;
+    Ok(out)
+}
+
+/// `builtin_interfaces/msg/Time`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// Seconds as a float.
+    pub fn seconds(&self) -> f64 {
+        self.sec as f64 + self.nanosec as f64 * 1e-9
+    }
+
+    /// The time closest to `seconds` (which must be finite and within the i32 range).
+    pub fn from_seconds(seconds: f64) -> Time {
+        let sec = seconds.floor();
+        let mut nanosec = ((seconds - sec) * 1e9).round() as u32;
+        let mut sec = sec as i32;
+        if nanosec >= 1_000_000_000 {
+            sec += 1;
+            nanosec -= 1_000_000_000;
+        }
+        Time { sec, nanosec }
+    }
+}
+
+/// `std_msgs/msg/Header`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+/// `geometry_msgs/msg/Point`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Point {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Vector3`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Quaternion`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Default for Quaternion {
+    fn default() -> Quaternion {
+        Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
+    }
+}
+
+impl Quaternion {
+    /// The rotation by `yaw` radians about z.
+    pub fn from_yaw(yaw: f64) -> Quaternion {
+        let (s, c) = (yaw / 2.0).sin_cos();
+        Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: s,
+            w: c,
+        }
+    }
+
+    /// The heading about z (the yaw of the ZYX Euler angles), radians in (-pi, pi].
+    pub fn yaw(&self) -> f64 {
+        let (x, y, z, w) = (self.x, self.y, self.z, self.w);
+        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+    }
+}
+
+/// `geometry_msgs/msg/Pose`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub position: Point,
+    pub orientation: Quaternion,
+}
+
+/// `geometry_msgs/msg/PoseWithCovariance`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseWithCovariance {
+    pub pose: Pose,
+    #[serde(with = "BigArray")]
+    pub covariance: [f64; 36],
+}
+
+/// `geometry_msgs/msg/Twist`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist {
+    pub linear: Vector3,
+    pub angular: Vector3,
+}
+
+/// `geometry_msgs/msg/TwistWithCovariance`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TwistWithCovariance {
+    pub twist: Twist,
+    #[serde(with = "BigArray")]
+    pub covariance: [f64; 36],
+}
+
+/// `geometry_msgs/msg/TwistStamped`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TwistStamped {
+    pub header: Header,
+    pub twist: Twist,
+}
+
+/// `geometry_msgs/msg/PoseStamped`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
+/// `nav_msgs/msg/Odometry`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub pose: PoseWithCovariance,
+    pub twist: TwistWithCovariance,
+}
+
+/// `nav_msgs/msg/MapMetaData`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct MapMetaData {
+    pub map_load_time: Time,
+    pub resolution: f32,
+    pub width: u32,
+    pub height: u32,
+    pub origin: Pose,
+}
+
+/// `nav_msgs/msg/OccupancyGrid`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct OccupancyGrid {
+    pub header: Header,
+    pub info: MapMetaData,
+    pub data: Vec<i8>,
+}
+
+/// `std_msgs/msg/Float64`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Float64 {
+    pub data: f64,
+}
+
+/// The ROS 2 type names, as `rmw_zenoh` writes them in its key expressions.
+pub mod type_names {
+    pub const ODOMETRY: &str = "nav_msgs::msg::dds_::Odometry_";
+    pub const TWIST: &str = "geometry_msgs::msg::dds_::Twist_";
+    pub const TWIST_STAMPED: &str = "geometry_msgs::msg::dds_::TwistStamped_";
+    pub const OCCUPANCY_GRID: &str = "nav_msgs::msg::dds_::OccupancyGrid_";
+    pub const POSE_STAMPED: &str = "geometry_msgs::msg::dds_::PoseStamped_";
+    pub const FLOAT64: &str = "std_msgs::msg::dds_::Float64_";
+}
+
+#[cfg(test)]
+mod tests {
+    //! The byte strings here are written out by hand from the CDR rules (XCDR1, little-endian):
+    //! after the 4-byte encapsulation header, each primitive is aligned to its own size counted
+    //! from the start of the body; a string is a u32 length that counts the closing NUL, the
+    //! bytes, the NUL; a sequence is a u32 count then its elements; fixed arrays have no count.
+
+    use super::*;
+
+    const LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+    fn f64le(v: f64) -> [u8; 8] {
+        v.to_le_bytes()
+    }
+
+    /// Pads `buf` so that the body (after the header) is aligned to `n`.
+    fn align(buf: &mut Vec<u8>, n: usize) {
+        while !(buf.len() - 4).is_multiple_of(n) {
+            buf.push(0);
+        }
+    }
+
+    fn string(buf: &mut Vec<u8>, s: &str) {
+        align(buf, 4);
+        buf.extend_from_slice(&(s.len() as u32 + 1).to_le_bytes());
+        buf.extend_from_slice(s.as_bytes());
+        buf.push(0);
+    }
+
+    fn header(buf: &mut Vec<u8>, sec: i32, nanosec: u32, frame: &str) {
+        buf.extend_from_slice(&sec.to_le_bytes());
+        buf.extend_from_slice(&nanosec.to_le_bytes());
+        string(buf, frame);
+    }
+
+    fn f64s(buf: &mut Vec<u8>, values: &[f64]) {
+        align(buf, 8);
+        for &v in values {
+            buf.extend_from_slice(&f64le(v));
+        }
+    }
+
+    #[test]
+    fn float64_by_hand() {
+        let mut b = LE.to_vec();
+        b.extend_from_slice(&f64le(0.0125));
+        assert_eq!(decode::<Float64>(&b).unwrap().data, 0.0125);
+        assert_eq!(encode(&Float64 { data: 0.0125 }).unwrap(), b);
+    }
+
+    #[test]
+    fn twist_by_hand() {
+        let mut b = LE.to_vec();
+        f64s(&mut b, &[0.4, 0.0, 0.0, 0.0, 0.0, -0.3]);
+        let t: Twist = decode(&b).unwrap();
+        assert_eq!((t.linear.x, t.angular.z), (0.4, -0.3));
+    }
+
+    #[test]
+    fn odometry_by_hand() {
+        // header: stamp 12 s 500000000 ns, frame "map" -> length 4 ("map" + NUL) at body
+        // offset 8, bytes at 12..16; child_frame_id "base_link" -> length 10 at 16 (aligned),
+        // bytes 20..30; then the pose's f64s align to 32 (2 bytes of padding).
+        let mut b = LE.to_vec();
+        header(&mut b, 12, 500_000_000, "map");
+        string(&mut b, "base_link");
+        assert_eq!(b.len() - 4, 30);
+        let mut pose = vec![
+            1.5,
+            -2.0,
+            0.0,
+            0.0,
+            0.0,
+            0.382_683_432_365_089_8,
+            0.923_879_532_511_286_7,
+        ];
+        let cov: Vec<f64> = (0..36).map(|k| k as f64 * 0.01).collect();
+        pose.extend(&cov);
+        f64s(&mut b, &pose);
+        assert_eq!(b.len() - 4, 32 + 43 * 8);
+        let mut twist = vec![0.3, 0.0, 0.0, 0.0, 0.0, 0.2];
+        twist.extend(&cov);
+        f64s(&mut b, &twist);
+        let o: Odometry = decode(&b).unwrap();
+        assert_eq!(
+            o.header.stamp,
+            Time {
+                sec: 12,
+                nanosec: 500_000_000
+            }
+        );
+        assert_eq!(o.header.frame_id, "map");
+        assert_eq!(o.child_frame_id, "base_link");
+        assert_eq!(o.pose.pose.position.x, 1.5);
+        assert!((o.pose.pose.orientation.yaw() - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        assert_eq!(o.pose.covariance[35], 35.0 * 0.01);
+        assert_eq!(o.twist.twist.linear.x, 0.3);
+        assert_eq!(o.twist.twist.angular.z, 0.2);
+        // Our encoder writes the same bytes.
+        assert_eq!(encode(&o).unwrap(), b);
+    }
+
+    #[test]
+    fn occupancy_grid_by_hand() {
+        // header (frame "map" ends at body 16); info: map_load_time (8 bytes, 16..24),
+        // resolution f32 at 24, width u32 at 28, height u32 at 32, origin pose f64s aligned
+        // to 40 (4 bytes of padding); data: u32 count then int8s.
+        let mut b = LE.to_vec();
+        header(&mut b, 3, 0, "map");
+        b.extend_from_slice(&[0; 8]);
+        b.extend_from_slice(&0.05_f32.to_le_bytes());
+        b.extend_from_slice(&3_u32.to_le_bytes());
+        b.extend_from_slice(&2_u32.to_le_bytes());
+        assert_eq!(b.len() - 4, 36);
+        f64s(&mut b, &[-1.0, -2.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(b.len() - 4, 40 + 56);
+        b.extend_from_slice(&6_u32.to_le_bytes());
+        b.extend_from_slice(&[0, 100, 0xff, 0, 0, 100]);
+        let g: OccupancyGrid = decode(&b).unwrap();
+        assert_eq!(
+            (g.info.width, g.info.height, g.info.resolution),
+            (3, 2, 0.05)
+        );
+        assert_eq!(g.info.origin.position.y, -2.0);
+        assert_eq!(g.data, vec![0, 100, -1, 0, 0, 100]);
+        assert_eq!(encode(&g).unwrap(), b);
+    }
+
+    #[test]
+    fn pose_stamped_and_twist_stamped_by_hand() {
+        let mut b = LE.to_vec();
+        header(&mut b, 7, 1, "map");
+        f64s(&mut b, &[4.0, 5.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        let p: PoseStamped = decode(&b).unwrap();
+        assert_eq!(p.pose.position.x, 4.0);
+        assert!((p.pose.orientation.yaw() - std::f64::consts::PI).abs() < 1e-12);
+
+        let mut b = LE.to_vec();
+        header(&mut b, 7, 250_000_000, "");
+        f64s(&mut b, &[0.5, 0.0, 0.0, 0.0, 0.0, 0.1]);
+        let t: TwistStamped = decode(&b).unwrap();
+        assert_eq!(t.header.stamp.seconds(), 7.25);
+        assert_eq!(t.twist.linear.x, 0.5);
+    }
+
+    #[test]
+    fn malformed_payloads_are_errors_not_panics() {
+        assert!(matches!(
+            decode::<Float64>(&[0, 1]),
+            Err(CdrError::TooShort(2))
+        ));
+        assert!(matches!(
+            decode::<Float64>(&[0, 1, 0, 0, 1, 2]),
+            Err(CdrError::Malformed(_))
+        ));
+        assert!(matches!(
+            decode::<Float64>(&[0x00, 0x03, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+            Err(CdrError::Encapsulation(0, 3))
+        ));
+        // A string length far past the end of the payload.
+        let mut b = LE.to_vec();
+        b.extend_from_slice(&[0; 8]);
+        b.extend_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode::<PoseStamped>(&b).is_err());
+        // A grid whose count promises more bytes than there are.
+        let g = OccupancyGrid {
+            data: vec![0; 4],
+            ..OccupancyGrid::default()
+        };
+        let mut bytes = encode(&g).unwrap();
+        bytes.truncate(bytes.len() - 2);
+        assert!(decode::<OccupancyGrid>(&bytes).is_err());
+        // Random bytes never panic.
+        let mut x = 12345_u64;
+        for len in 0..200 {
+            let mut bytes = vec![0, 1, 0, 0];
+            for _ in 0..len {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                bytes.push((x >> 33) as u8);
+            }
+            let _ = decode::<Odometry>(&bytes);
+            let _ = decode::<OccupancyGrid>(&bytes);
+        }
+    }
+
+    #[test]
+    fn time_round_trips_through_seconds() {
+        let t = Time::from_seconds(12.75);
+        assert_eq!(
+            t,
+            Time {
+                sec: 12,
+                nanosec: 750_000_000
+            }
+        );
+        assert_eq!(
+            Time::from_seconds(1.999_999_999_9),
+            Time { sec: 2, nanosec: 0 }
+        );
+    }
+}
