@@ -12,6 +12,8 @@
 //! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
 //! - [`runs`]: pairing messages into records and cutting them into runs (the live agent's core).
 //! - [`spool`]: finished reports on disk until an aggregator acknowledges them.
+//! - [`live`]: the live agent, the Zenoh edge around the run tracker.
+//! - [`net`]: Zenoh session settings shared by the programs.
 //!
 //! The core types take values and return values: no network, no clock, no thread of their
 //! own, so they are tested and benchmarked as they are.
@@ -43,8 +45,10 @@
 
 pub mod distance;
 pub mod evaluate;
+pub mod live;
 pub mod map;
 pub mod metrics;
+pub mod net;
 pub mod output;
 pub mod runlog;
 pub mod runs;

@@ -7,8 +7,12 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use fleet_agent::distance::DistanceField;
 use fleet_agent::evaluate::evaluate_log;
+use fleet_agent::live::{self, AgentOptions};
 use fleet_agent::map::{OccupancyGrid, UnknownCells};
+use fleet_agent::net::ZenohArgs;
 use fleet_agent::output::{render, Format};
+use fleet_agent::runs::TrackerConfig;
+use fleet_agent::topics::{CmdVelType, KeyFormat, TopicNames};
 
 /// Measures how a robot's local planner drives, with the metrics of the MRPB benchmark:
 /// minimum distance to obstacles, share of time in danger, travel time, planning time, path and
@@ -22,6 +26,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Runs on a robot: reads its ROS 2 topics over Zenoh, computes the metrics of every run
+    /// as it happens, publishes live records and a report per run.
+    ///
+    /// A goal on the goal topic starts a run; each velocity command is one record, paired
+    /// with the latest odometry, grid and compute time. A run ends reached, collided,
+    /// timeout or aborted. Reports are written to the spool before they are published and
+    /// stay there until an aggregator acknowledges them.
+    Run(Box<RunArgs>),
     /// Evaluates run logs offline and prints one result per log (and a summary for several).
     ///
     /// A log is either MRPB's text format, one planner call a line with eight space-separated
@@ -48,6 +60,172 @@ enum Command {
     },
 }
 
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The robot's name in the fleet keys.
+    #[arg(long)]
+    robot: String,
+    /// The local planner the robot drives with (dwa, teb, rpp, mpc, ...).
+    #[arg(long)]
+    planner: String,
+    /// The robot's ROS namespace (`bot1` for `/bot1/odom`).
+    #[arg(long, default_value = "")]
+    namespace: String,
+    /// The prefix of every fleet key.
+    #[arg(long, default_value = "fleet")]
+    prefix: String,
+    /// Safety distance in metres: a record with d <= d_safe is in danger.
+    #[arg(long, default_value_t = 0.5, value_name = "M")]
+    d_safe: f64,
+    /// A run is reached within this distance of its goal, metres.
+    #[arg(long, default_value_t = 0.3, value_name = "M")]
+    goal_tolerance: f64,
+    /// A run is collided when the distance to the closest obstacle falls below this, metres.
+    #[arg(long, default_value_t = 0.25, value_name = "M")]
+    robot_radius: f64,
+    /// A run is timeout after this long on the robot's clock, seconds.
+    #[arg(long, default_value_t = 300.0, value_name = "S")]
+    run_timeout: f64,
+    /// The map's name, for the reports.
+    #[arg(long)]
+    map_name: Option<String>,
+    /// A map_server map to use until the robot publishes a grid.
+    #[arg(long, value_name = "MAP.yaml")]
+    map: Option<PathBuf>,
+    /// Count unknown cells as obstacles (by default they are free).
+    #[arg(long)]
+    unknown_is_obstacle: bool,
+    /// Where reports wait for an acknowledgement
+    /// [default: $XDG_STATE_HOME/fleet-agent/<robot>, else ~/.local/state/fleet-agent/<robot>].
+    #[arg(long, value_name = "DIR")]
+    spool: Option<PathBuf>,
+    /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
+    /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
+    #[arg(long, value_parser = ["bridge", "rmw-zenoh"], default_value = "bridge")]
+    keys: String,
+    /// The ROS domain, with --keys rmw-zenoh.
+    #[arg(long, default_value_t = 0)]
+    domain: u32,
+    /// The type on the command topic.
+    #[arg(long, value_enum, default_value_t = CmdVelType::Auto)]
+    cmd_vel_type: CmdVelType,
+    /// Odometry topic (relative to the namespace unless it starts with /).
+    #[arg(long, default_value = "odom")]
+    odom_topic: String,
+    /// Velocity command topic.
+    #[arg(long, default_value = "cmd_vel")]
+    cmd_vel_topic: String,
+    /// Occupancy grid topic.
+    #[arg(long, default_value = "map")]
+    map_topic: String,
+    /// Goal topic.
+    #[arg(long, default_value = "goal_pose")]
+    goal_topic: String,
+    /// Planner compute time topic (std_msgs/Float64, seconds).
+    #[arg(long, default_value = "local_planner/compute_time")]
+    compute_time_topic: String,
+    /// Run event topic (JSON {"event": "end", "outcome": "..."}).
+    #[arg(long, default_value = "fleet/run_event")]
+    run_event_topic: String,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn default_spool(robot: &str) -> PathBuf {
+    let base = std::env::var_os("XDG_STATE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))
+        .unwrap_or_else(|| PathBuf::from("."));
+    base.join("fleet-agent").join(robot)
+}
+
+fn load_field(path: &std::path::Path, unknown_is_obstacle: bool) -> anyhow::Result<DistanceField> {
+    let grid = OccupancyGrid::load_yaml(path)
+        .with_context(|| format!("cannot load the map {}", path.display()))?;
+    let unknown = if unknown_is_obstacle {
+        UnknownCells::Obstacle
+    } else {
+        UnknownCells::Free
+    };
+    Ok(DistanceField::from_grid(&grid, unknown))
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let mut tracker = TrackerConfig::new(&args.robot, &args.planner);
+    tracker.map = args.map_name.clone();
+    tracker.d_safe = args.d_safe;
+    tracker.goal_tolerance = args.goal_tolerance;
+    tracker.robot_radius = args.robot_radius;
+    tracker.run_timeout = args.run_timeout;
+    let spool = args
+        .spool
+        .clone()
+        .unwrap_or_else(|| default_spool(&args.robot));
+    let mut options = AgentOptions::new(tracker, spool);
+    options.namespace = args.namespace.clone();
+    options.prefix = args.prefix.clone();
+    options.key_format = if args.keys == "rmw-zenoh" {
+        KeyFormat::RmwZenoh {
+            domain: args.domain,
+        }
+    } else {
+        KeyFormat::Bridge
+    };
+    options.cmd_vel_type = args.cmd_vel_type;
+    options.unknown = if args.unknown_is_obstacle {
+        UnknownCells::Obstacle
+    } else {
+        UnknownCells::Free
+    };
+    options.topics = TopicNames {
+        odom: args.odom_topic.clone(),
+        cmd_vel: args.cmd_vel_topic.clone(),
+        map: args.map_topic.clone(),
+        goal: args.goal_topic.clone(),
+        compute_time: args.compute_time_topic.clone(),
+        run_event: args.run_event_topic.clone(),
+    };
+    if let Some(path) = &args.map {
+        options.static_field = Some(std::sync::Arc::new(load_field(
+            path,
+            args.unknown_is_obstacle,
+        )?));
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    runtime.block_on(async {
+        let session = args.zenoh.open().await?;
+        live::run(session.clone(), options, shutdown_signal()).await?;
+        let _ = session.close().await;
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -67,6 +245,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Run(args) => run_agent(*args),
         Command::Evaluate {
             logs,
             map,
@@ -78,16 +257,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 anyhow::bail!("--d-safe must be a distance of at least 0 m, got {d_safe}");
             }
             let field = match &map {
-                Some(path) => {
-                    let grid = OccupancyGrid::load_yaml(path)
-                        .with_context(|| format!("cannot load the map {}", path.display()))?;
-                    let unknown = if unknown_is_obstacle {
-                        UnknownCells::Obstacle
-                    } else {
-                        UnknownCells::Free
-                    };
-                    Some(DistanceField::from_grid(&grid, unknown))
-                }
+                Some(path) => Some(load_field(path, unknown_is_obstacle)?),
                 None => None,
             };
             let mut results = Vec::new();

@@ -343,6 +343,8 @@ impl RunTracker {
     }
 
     fn command(&mut self, stamp: Option<f64>, out: &mut Vec<Output>) {
+        // The latest compute time belongs to this call, run or no run.
+        let c = self.compute_time.take();
         let Some(run) = &mut self.run else {
             return;
         };
@@ -357,7 +359,6 @@ impl RunTracker {
         let t = stamp.unwrap_or(odom.stamp);
         let p = odom.pose;
         let d = field.sample(p.x, p.y);
-        let c = self.compute_time.take();
         let record = Record::new(t, p.x, p.y, p.theta, odom.v, odom.omega, d, c);
         if run.engine.push(&record).is_err() {
             return;

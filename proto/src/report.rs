@@ -184,6 +184,9 @@ pub struct AgentStatus {
     pub active_run: Option<String>,
     /// Reports waiting in the spool for an acknowledgement.
     pub spooled_reports: u64,
+    /// Whether a distance field is ready (from a received grid or a static map).
+    #[serde(default)]
+    pub has_map: bool,
     /// Messages received, by topic.
     pub messages: BTreeMap<String, u64>,
     /// Messages refused, by topic.

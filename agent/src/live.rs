@@ -1,0 +1,492 @@
+//! The live agent: a robot's topics in over Zenoh, run reports and live records out, nothing
+//! lost. This is the edge around the sans-IO [`RunTracker`]: Zenoh subscriptions feed one
+//! ordered queue, the distance field is rebuilt off the record path, reports go to the spool
+//! before they go out, and the spool is served to aggregators until they acknowledge.
+
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use fleet_proto::keys;
+use fleet_proto::report::{Ack, AgentStatus, RunReport, SampleBatch};
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::Session;
+
+use crate::distance::DistanceField;
+use crate::map::UnknownCells;
+use crate::runs::{Output, RunTracker, TrackerConfig};
+use crate::spool::Spool;
+use crate::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
+
+/// Everything the live agent needs to know.
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    pub tracker: TrackerConfig,
+    /// The robot's ROS namespace (`bot1` for `/bot1/odom`); may be empty.
+    pub namespace: String,
+    /// The prefix of every fleet key.
+    pub prefix: String,
+    pub topics: TopicNames,
+    pub key_format: KeyFormat,
+    pub cmd_vel_type: CmdVelType,
+    pub unknown: UnknownCells,
+    /// Where finished reports wait for an acknowledgement.
+    pub spool_dir: PathBuf,
+    /// A distance field to use until the robot publishes a grid (from `--map`).
+    pub static_field: Option<Arc<DistanceField>>,
+    /// How often live records go out.
+    pub batch_period: Duration,
+    /// How often the status goes out and the active run is checkpointed.
+    pub status_period: Duration,
+    /// Messages that may wait between Zenoh and the tracker; more are dropped and counted.
+    pub queue_capacity: usize,
+    /// Live-record batches that may wait to be sent; more are dropped and counted.
+    pub sample_queue: usize,
+}
+
+impl AgentOptions {
+    /// Defaults for a robot: bridge keys, no namespace, prefix `fleet`.
+    pub fn new(tracker: TrackerConfig, spool_dir: impl Into<PathBuf>) -> AgentOptions {
+        AgentOptions {
+            tracker,
+            namespace: String::new(),
+            prefix: keys::DEFAULT_PREFIX.to_owned(),
+            topics: TopicNames::default(),
+            key_format: KeyFormat::Bridge,
+            cmd_vel_type: CmdVelType::Auto,
+            unknown: UnknownCells::Free,
+            spool_dir: spool_dir.into(),
+            static_field: None,
+            batch_period: Duration::from_millis(250),
+            status_period: Duration::from_secs(1),
+            queue_capacity: 8192,
+            sample_queue: 64,
+        }
+    }
+}
+
+enum Event {
+    Message {
+        topic: Topic,
+        payload: Vec<u8>,
+        encoding: String,
+    },
+    Field {
+        generation: u64,
+        field: Arc<DistanceField>,
+    },
+    Ack(Vec<u8>),
+    AggregatorUp(String),
+}
+
+/// Logs a refused message, at most at powers of two of its count (1, 2, 4, 8, ...).
+fn log_rejection(
+    counts: &mut BTreeMap<&'static str, u64>,
+    topic: Topic,
+    why: &dyn std::fmt::Display,
+) {
+    let n = counts.entry(topic.name()).or_default();
+    *n += 1;
+    if n.is_power_of_two() {
+        tracing::warn!("refused message #{n} on {}: {why}", topic.name());
+    }
+}
+
+/// Runs the agent on `session` until `shutdown` resolves, then ends the active run as
+/// `aborted`, spools and publishes its report, and returns.
+pub async fn run(
+    session: Session,
+    options: AgentOptions,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
+    let o = options;
+    let robot = o.tracker.robot.clone();
+    keys::check_chunk("robot name", &robot)?;
+    keys::check_chunk("planner name", &o.tracker.planner)?;
+    keys::check_prefix(&o.prefix)?;
+    let prefix = o.prefix.clone();
+    let spool = Spool::open(&o.spool_dir)?;
+    let mut tracker = RunTracker::new(o.tracker.clone())?;
+    if let Some(field) = &o.static_field {
+        tracker.set_field(field.clone());
+    }
+
+    let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
+    let overflows = Arc::new(AtomicU64::new(0));
+    let mut subscribers = Vec::new();
+    for topic in Topic::ALL {
+        let key = o
+            .key_format
+            .subscription(&o.topics.resolve(&o.namespace, topic));
+        let (tx, overflows) = (tx.clone(), overflows.clone());
+        let sub = session
+            .declare_subscriber(&key)
+            .callback(move |sample| {
+                let event = Event::Message {
+                    topic,
+                    payload: sample.payload().to_bytes().into_owned(),
+                    encoding: sample.encoding().to_string(),
+                };
+                if tx.try_send(event).is_err() {
+                    overflows.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+        tracing::info!("{}: listening on {key}", topic.name());
+        subscribers.push(sub);
+    }
+    let ack_tx = tx.clone();
+    let acks = session
+        .declare_subscriber(keys::robot_acks(&prefix, &robot))
+        .callback(move |sample| {
+            let _ = ack_tx.try_send(Event::Ack(sample.payload().to_bytes().into_owned()));
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to acknowledgements: {e}"))?;
+    let up_tx = tx.clone();
+    let aggregators = session
+        .liveliness()
+        .declare_subscriber(keys::all_aggregators_alive(&prefix))
+        .callback(move |sample| {
+            if sample.kind() == zenoh::sample::SampleKind::Put {
+                let _ = up_tx.try_send(Event::AggregatorUp(sample.key_expr().to_string()));
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot watch aggregators: {e}"))?;
+
+    // The spool, served to whoever asks (an aggregator catching up).
+    let queryable = session
+        .declare_queryable(keys::robot_runs(&prefix, &robot))
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare the spool queryable: {e}"))?;
+    let serve_spool = {
+        let (spool, prefix, robot) = (spool.clone(), prefix.clone(), robot.clone());
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let reports = match tokio::task::block_in_place(|| spool.reports()) {
+                    Ok(c) => c.reports,
+                    Err(e) => {
+                        tracing::warn!("cannot read the spool for a query: {e}");
+                        continue;
+                    }
+                };
+                for report in reports {
+                    let key = keys::run_report(&prefix, &robot, &report.run_id);
+                    let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
+                        continue;
+                    };
+                    if !query.key_expr().intersects(&ke) {
+                        continue;
+                    }
+                    let Ok(json) = serde_json::to_vec(&report) else {
+                        continue;
+                    };
+                    if let Err(e) = query
+                        .reply(ke, json)
+                        .encoding(Encoding::APPLICATION_JSON)
+                        .await
+                    {
+                        tracing::warn!("cannot answer a spool query: {e}");
+                    }
+                }
+            }
+        })
+    };
+
+    // Live records go out from their own task: a congested link never stalls the record
+    // path, and batches that cannot wait are dropped and counted.
+    let (sample_tx, sample_rx) = flume::bounded::<(String, Vec<u8>)>(o.sample_queue);
+    let send_samples = {
+        let session = session.clone();
+        tokio::spawn(async move {
+            while let Ok((key, json)) = sample_rx.recv_async().await {
+                if let Err(e) = session
+                    .put(&key, json)
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .congestion_control(CongestionControl::Block)
+                    .await
+                {
+                    tracing::warn!("cannot publish live records on {key}: {e}");
+                }
+            }
+        })
+    };
+
+    let _token = session
+        .liveliness()
+        .declare_token(keys::robot_alive(&prefix, &robot))
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
+
+    let mut edge = Edge {
+        session: session.clone(),
+        prefix: prefix.clone(),
+        robot: robot.clone(),
+        spool: spool.clone(),
+        sample_tx,
+        samples_dropped: 0,
+        field_generation: 0,
+        tx: tx.clone(),
+        rejections: BTreeMap::new(),
+        options: o.clone(),
+    };
+
+    // A run that a crash interrupted is reported as aborted, with its metrics so far.
+    match spool.take_active() {
+        Ok(Some(run)) => {
+            tracing::warn!(
+                "run {} was interrupted by a restart: reporting it aborted",
+                run.run_id
+            );
+            let report = run.into_report(
+                fleet_proto::report::Outcome::Aborted,
+                "the agent stopped during the run and restarted",
+            );
+            edge.finish(&report).await?;
+        }
+        Ok(None) => {}
+        Err(e) => tracing::warn!("{e}"),
+    }
+    // Offer what the spool holds to whoever listens now.
+    edge.republish_spool().await;
+
+    let mut batch_tick = tokio::time::interval(o.batch_period);
+    let mut status_tick = tokio::time::interval(o.status_period);
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            event = rx.recv_async() => {
+                let Ok(event) = event else { break };
+                edge.event(&mut tracker, event).await?;
+            }
+            _ = batch_tick.tick() => {
+                while let Some(batch) = tracker.take_batch() {
+                    edge.send_batch(&mut tracker, batch);
+                }
+            }
+            _ = status_tick.tick() => {
+                edge.status(&tracker, overflows.load(Ordering::Relaxed)).await;
+                if let Some(run) = tracker.active() {
+                    if let Err(e) = tokio::task::block_in_place(|| spool.save_active(run)) {
+                        tracing::warn!("cannot checkpoint the active run: {e}");
+                    }
+                }
+            }
+            () = &mut shutdown => break,
+        }
+    }
+
+    for output in tracker.shutdown() {
+        edge.output(&mut tracker, output).await?;
+    }
+    drop(subscribers);
+    drop(acks);
+    drop(aggregators);
+    serve_spool.abort();
+    // Let the last live records go out before the session closes.
+    drop(edge);
+    let _ = tokio::time::timeout(Duration::from_secs(2), send_samples).await;
+    Ok(())
+}
+
+/// The agent's side effects: Zenoh puts, the spool, field building.
+struct Edge {
+    session: Session,
+    prefix: String,
+    robot: String,
+    spool: Spool,
+    sample_tx: flume::Sender<(String, Vec<u8>)>,
+    samples_dropped: u64,
+    field_generation: u64,
+    tx: flume::Sender<Event>,
+    rejections: BTreeMap<&'static str, u64>,
+    options: AgentOptions,
+}
+
+impl Edge {
+    async fn event(&mut self, tracker: &mut RunTracker, event: Event) -> anyhow::Result<()> {
+        match event {
+            Event::Message {
+                topic,
+                payload,
+                encoding,
+            } => {
+                tracker.count_message(topic);
+                match topics::decode(topic, &payload, &encoding, self.options.cmd_vel_type) {
+                    Ok(Input::Map(grid)) => self.build_field(grid),
+                    Ok(input) => {
+                        let outputs = tracker.handle(input, || uuid::Uuid::now_v7().to_string());
+                        for output in outputs {
+                            self.output(tracker, output).await?;
+                        }
+                    }
+                    Err(why) => {
+                        tracker.reject_message(topic);
+                        log_rejection(&mut self.rejections, topic, &why);
+                    }
+                }
+            }
+            Event::Field { generation, field } => {
+                if generation == self.field_generation {
+                    tracing::info!(
+                        "distance field ready: {} x {} cells",
+                        field.geometry().width,
+                        field.geometry().height
+                    );
+                    tracker.set_field(field);
+                }
+            }
+            Event::Ack(payload) => match serde_json::from_slice::<Ack>(&payload) {
+                Ok(ack) if ack.robot == self.robot => {
+                    match tokio::task::block_in_place(|| self.spool.remove(&ack.run_id)) {
+                        Ok(true) => tracing::info!(
+                            "run {} acknowledged by {}: removed from the spool",
+                            ack.run_id,
+                            ack.aggregator
+                        ),
+                        Ok(false) => {}
+                        Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+                    }
+                }
+                Ok(ack) => {
+                    tracing::warn!("acknowledgement for another robot {:?} ignored", ack.robot)
+                }
+                Err(e) => tracing::warn!("malformed acknowledgement ignored: {e}"),
+            },
+            Event::AggregatorUp(key) => {
+                tracing::info!("aggregator up ({key}): offering the spool");
+                self.republish_spool().await;
+            }
+        }
+        Ok(())
+    }
+
+    /// Builds the distance field of a new grid on a blocking thread; the record path goes on
+    /// with the previous field until this one is ready.
+    fn build_field(&mut self, grid: crate::map::OccupancyGrid) {
+        self.field_generation += 1;
+        let generation = self.field_generation;
+        let (tx, unknown) = (self.tx.clone(), self.options.unknown);
+        tokio::task::spawn_blocking(move || {
+            let field = Arc::new(DistanceField::from_grid(&grid, unknown));
+            let _ = tx.send(Event::Field { generation, field });
+        });
+    }
+
+    async fn output(&mut self, tracker: &mut RunTracker, output: Output) -> anyhow::Result<()> {
+        match output {
+            Output::RunStarted { run_id, goal } => {
+                tracing::info!("run {run_id} started: goal ({:.2}, {:.2})", goal.x, goal.y);
+                if let Some(run) = tracker.active() {
+                    if let Err(e) = tokio::task::block_in_place(|| self.spool.save_active(run)) {
+                        tracing::warn!("cannot checkpoint the active run: {e}");
+                    }
+                }
+            }
+            Output::Samples(batch) => self.send_batch(tracker, batch),
+            Output::RunEnded(report) => {
+                tracing::info!(
+                    "run {} ended {}: {} ({} records)",
+                    report.run_id,
+                    report.outcome,
+                    report.reason,
+                    report.records
+                );
+                self.finish(&report).await?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Stores a finished report durably, then publishes it reliably.
+    async fn finish(&mut self, report: &RunReport) -> anyhow::Result<()> {
+        tokio::task::block_in_place(|| -> anyhow::Result<()> {
+            self.spool
+                .put(report)
+                .with_context(|| format!("cannot spool the report of run {}", report.run_id))?;
+            self.spool.clear_active()?;
+            Ok(())
+        })?;
+        self.publish_report(report).await;
+        Ok(())
+    }
+
+    async fn publish_report(&self, report: &RunReport) {
+        let key = keys::run_report(&self.prefix, &self.robot, &report.run_id);
+        let Ok(json) = serde_json::to_vec(report) else {
+            return;
+        };
+        if let Err(e) = self
+            .session
+            .put(&key, json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            // The report stays in the spool; an aggregator will query it.
+            tracing::warn!("cannot publish the report on {key}: {e}");
+        }
+    }
+
+    async fn republish_spool(&self) {
+        match tokio::task::block_in_place(|| self.spool.reports()) {
+            Ok(contents) => {
+                for (path, why) in &contents.corrupt {
+                    tracing::warn!(
+                        "spooled report {} is unreadable and was set aside: {why}",
+                        path.display()
+                    );
+                }
+                for report in &contents.reports {
+                    self.publish_report(report).await;
+                }
+            }
+            Err(e) => tracing::warn!("cannot read the spool: {e}"),
+        }
+    }
+
+    fn send_batch(&mut self, tracker: &mut RunTracker, batch: SampleBatch) {
+        let key = keys::run_samples(&self.prefix, &self.robot, &batch.run_id);
+        let n = batch.records.len() as u64;
+        let Ok(json) = serde_json::to_vec(&batch) else {
+            return;
+        };
+        if self.sample_tx.try_send((key, json)).is_err() {
+            self.samples_dropped += n;
+            tracker.count_dropped_samples(n);
+        }
+    }
+
+    async fn status(&self, tracker: &RunTracker, queue_overflows: u64) {
+        let spooled = tokio::task::block_in_place(|| self.spool.reports())
+            .map(|c| c.reports.len() as u64)
+            .unwrap_or(0);
+        let counters = tracker.counters();
+        let status = AgentStatus {
+            robot: self.robot.clone(),
+            planner: tracker.config().planner.clone(),
+            active_run: tracker.active().map(|r| r.run_id.clone()),
+            spooled_reports: spooled,
+            has_map: tracker.has_field(),
+            messages: counters.messages.clone(),
+            rejected_messages: counters.rejected_messages.clone(),
+            samples_dropped: self.samples_dropped,
+            queue_overflows,
+        };
+        let key = keys::robot_status(&self.prefix, &self.robot);
+        if let Ok(json) = serde_json::to_vec(&status) {
+            let _ = self
+                .session
+                .put(&key, json)
+                .encoding(Encoding::APPLICATION_JSON)
+                .await;
+        }
+    }
+}

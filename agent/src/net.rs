@@ -1,0 +1,140 @@
+//! Zenoh session settings shared by every fleet-eval program: `--connect`, `--listen`,
+//! `--mode`, `--config ZENOH.json5`, `--no-multicast-scouting`.
+
+use std::path::PathBuf;
+
+/// Zenoh settings from the command line.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// A Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh mode: `peer` (the default) talks to peers directly; `client` goes through a router.
+    #[arg(long, value_name = "MODE", value_parser = ["peer", "client"])]
+    pub mode: Option<String>,
+    /// A Zenoh JSON5 configuration file (TLS, authentication, ...); the options above are
+    /// applied on top of it.
+    #[arg(long = "config", value_name = "ZENOH.json5")]
+    pub config: Option<PathBuf>,
+    /// Turn off multicast scouting (peers are then found only through --connect/--listen).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+}
+
+/// Why the Zenoh settings were refused.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("cannot read the Zenoh config {path}: {reason}")]
+    ConfigFile { path: PathBuf, reason: String },
+    #[error("bad Zenoh setting {key} = {value}: {reason}")]
+    Setting {
+        key: &'static str,
+        value: String,
+        reason: String,
+    },
+    #[error("cannot open the Zenoh session: {0}")]
+    Open(String),
+}
+
+impl ZenohArgs {
+    /// Settings for a test or a demo on one machine: listen or connect on loopback, no
+    /// multicast scouting.
+    pub fn loopback(listen: Option<u16>, connect: &[u16]) -> ZenohArgs {
+        ZenohArgs {
+            listen: listen
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .into_iter()
+                .collect(),
+            connect: connect
+                .iter()
+                .map(|p| format!("tcp/127.0.0.1:{p}"))
+                .collect(),
+            no_multicast_scouting: true,
+            ..ZenohArgs::default()
+        }
+    }
+
+    /// The Zenoh configuration these settings describe.
+    pub fn to_config(&self) -> Result<zenoh::Config, NetError> {
+        let mut config = match &self.config {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| NetError::ConfigFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?,
+            None => zenoh::Config::default(),
+        };
+        let mut set = |key: &'static str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| NetError::Setting {
+                    key,
+                    value,
+                    reason: e.to_string(),
+                })
+        };
+        if let Some(mode) = &self.mode {
+            set("mode", format!("{mode:?}"))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set("listen/endpoints", json_list(&self.listen))?;
+        }
+        if self.no_multicast_scouting {
+            set("scouting/multicast/enabled", "false".into())?;
+        }
+        Ok(config)
+    }
+
+    /// Opens a Zenoh session with these settings.
+    pub async fn open(&self) -> Result<zenoh::Session, NetError> {
+        let config = self.to_config()?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| NetError::Open(e.to_string()))
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_land_in_the_config() {
+        let args = ZenohArgs {
+            mode: Some("client".into()),
+            ..ZenohArgs::loopback(Some(7000), &[7001])
+        };
+        let config = args.to_config().unwrap();
+        let json = format!("{config}");
+        assert!(json.contains("tcp/127.0.0.1:7000"), "{json}");
+        assert!(json.contains("tcp/127.0.0.1:7001"), "{json}");
+        assert!(json.contains("\"client\""), "{json}");
+    }
+
+    #[test]
+    fn bad_settings_are_errors() {
+        let args = ZenohArgs {
+            connect: vec!["not an endpoint".into()],
+            ..ZenohArgs::default()
+        };
+        assert!(args.to_config().is_err());
+        let args = ZenohArgs {
+            config: Some("/nonexistent/zenoh.json5".into()),
+            ..ZenohArgs::default()
+        };
+        let err = args.to_config().unwrap_err();
+        assert!(
+            err.to_string().contains("/nonexistent/zenoh.json5"),
+            "{err}"
+        );
+    }
+}

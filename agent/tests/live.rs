@@ -1,0 +1,705 @@
+//! The live agent over real Zenoh sessions on loopback (multicast scouting off, one port per
+//! test): a scripted test robot publishes CDR topics as `zenoh-bridge-ros2dds` would, and an
+//! aggregator-like client reads what the agent publishes.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use fleet_agent::distance::DistanceField;
+use fleet_agent::live::{self, AgentOptions};
+use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+use fleet_agent::metrics::{MetricsEngine, Record};
+use fleet_agent::net::ZenohArgs;
+use fleet_agent::runs::TrackerConfig;
+use fleet_agent::topics::KeyFormat;
+use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, SampleBatch};
+use fleet_proto::ros;
+use tokio::sync::oneshot;
+use zenoh::Session;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+async fn session(listen: Option<u16>, connect: &[u16]) -> Session {
+    ZenohArgs::loopback(listen, connect)
+        .open()
+        .await
+        .expect("zenoh session")
+}
+
+/// The test map: 20 m x 10 m of 0.1 m cells, a wall along the bottom row (y = 0.05).
+fn grid_msg() -> ros::OccupancyGrid {
+    let (w, h) = (200_u32, 100_u32);
+    let data: Vec<i8> = (0..w * h).map(|k| if k < w { 100 } else { 0 }).collect();
+    ros::OccupancyGrid {
+        header: ros::Header {
+            stamp: ros::Time { sec: 0, nanosec: 0 },
+            frame_id: "map".into(),
+        },
+        info: ros::MapMetaData {
+            resolution: 0.1,
+            width: w,
+            height: h,
+            ..Default::default()
+        },
+        data,
+    }
+}
+
+/// The same map as the agent will build it, for the offline expectation.
+fn field() -> DistanceField {
+    let g = grid_msg();
+    let geometry = GridGeometry {
+        resolution: g.info.resolution as f64,
+        width: g.info.width,
+        height: g.info.height,
+        origin: Pose2::default(),
+    };
+    DistanceField::from_grid(
+        &OccupancyGrid::new(geometry, g.data).unwrap(),
+        UnknownCells::Free,
+    )
+}
+
+/// A test robot behind a bridge: publishes its topics under `<ns>/`.
+struct TestRobot {
+    session: Session,
+    ns: String,
+    /// The records the agent should form, worked out on this side.
+    expected: Vec<Record>,
+    pose: (f64, f64, f64),
+    v: f64,
+    t: f64,
+    compute_time: Option<f64>,
+    /// The goal of the run the agent should see as active (`None` once the rules of the
+    /// interface say it ended: within 0.3 m of the goal, or closer than 0.25 m to a wall).
+    goal: Option<(f64, f64)>,
+    field: DistanceField,
+}
+
+impl TestRobot {
+    fn new(session: Session, ns: &str) -> TestRobot {
+        TestRobot {
+            session,
+            ns: ns.to_owned(),
+            expected: Vec::new(),
+            pose: (0.0, 0.0, 0.0),
+            v: 0.0,
+            t: 1000.0,
+            compute_time: None,
+            goal: None,
+            field: field(),
+        }
+    }
+
+    async fn put(&self, topic: &str, bytes: Vec<u8>) {
+        self.session
+            .put(format!("{}/{topic}", self.ns), bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("put");
+    }
+
+    async fn map(&self) {
+        self.put("map", ros::encode(&grid_msg()).unwrap()).await;
+    }
+
+    async fn goal(&mut self, x: f64, y: f64) {
+        self.goal = Some((x, y));
+        let msg = ros::PoseStamped {
+            header: ros::Header {
+                stamp: ros::Time::from_seconds(self.t),
+                frame_id: "map".into(),
+            },
+            pose: ros::Pose {
+                position: ros::Point { x, y, z: 0.0 },
+                orientation: ros::Quaternion::from_yaw(0.0),
+            },
+        };
+        self.put("goal_pose", ros::encode(&msg).unwrap()).await;
+    }
+
+    async fn odom(&mut self, x: f64, y: f64, theta: f64, v: f64, dt: f64) {
+        self.t += dt;
+        self.pose = (x, y, theta);
+        self.v = v;
+        if let Some((gx, gy)) = self.goal {
+            let d = self.field.sample(x, y).unwrap();
+            if (x - gx).hypot(y - gy) <= 0.3 || d < 0.25 {
+                self.goal = None;
+            }
+        }
+        let mut cov = [0.0; 36];
+        cov[0] = 0.01;
+        let msg = ros::Odometry {
+            header: ros::Header {
+                stamp: ros::Time::from_seconds(self.t),
+                frame_id: "map".into(),
+            },
+            child_frame_id: "base_link".into(),
+            pose: ros::PoseWithCovariance {
+                pose: ros::Pose {
+                    position: ros::Point { x, y, z: 0.0 },
+                    orientation: ros::Quaternion::from_yaw(theta),
+                },
+                covariance: cov,
+            },
+            twist: ros::TwistWithCovariance {
+                twist: ros::Twist {
+                    linear: ros::Vector3 {
+                        x: v,
+                        y: 0.0,
+                        z: 0.0,
+                    },
+                    angular: ros::Vector3 {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.1,
+                    },
+                },
+                covariance: cov,
+            },
+        };
+        self.put("odom", ros::encode(&msg).unwrap()).await;
+    }
+
+    async fn compute_time(&mut self, c: f64) {
+        self.compute_time = Some(c);
+        self.put(
+            "local_planner/compute_time",
+            ros::encode(&ros::Float64 { data: c }).unwrap(),
+        )
+        .await;
+    }
+
+    /// One planner call; a record of the run if a run is active.
+    async fn cmd(&mut self, field: &DistanceField) {
+        let msg = ros::Twist {
+            linear: ros::Vector3 {
+                x: self.v,
+                y: 0.0,
+                z: 0.0,
+            },
+            angular: ros::Vector3::default(),
+        };
+        self.put("cmd_vel", ros::encode(&msg).unwrap()).await;
+        let (x, y, theta) = self.pose;
+        let c = self.compute_time.take();
+        if self.goal.is_some() {
+            let theta = ros::Quaternion::from_yaw(theta).yaw();
+            // The stamp as the wire carries it, in whole nanoseconds.
+            let t = ros::Time::from_seconds(self.t).seconds();
+            self.expected.push(Record::new(
+                t,
+                x,
+                y,
+                theta,
+                self.v,
+                0.1,
+                field.sample(x, y),
+                c,
+            ));
+        }
+    }
+
+    /// Drives in a straight line along x from `from` to `to` at `v`, odometry at 50 Hz and a
+    /// command (with its compute time) every 2nd odometry (25 Hz).
+    async fn drive(
+        &mut self,
+        field: &DistanceField,
+        from: f64,
+        to: f64,
+        y: f64,
+        v: f64,
+        steps: usize,
+    ) {
+        for k in 1..=steps {
+            let x = from + (to - from) * k as f64 / steps as f64;
+            self.odom(x, y, 0.0, v, 0.02).await;
+            if k % 2 == 0 {
+                self.compute_time(0.001 * (k % 7) as f64 + 0.002).await;
+                self.cmd(field).await;
+            }
+        }
+    }
+}
+
+struct Fleet {
+    port: u16,
+    reports: flume::Receiver<RunReport>,
+    samples: flume::Receiver<SampleBatch>,
+    status: flume::Receiver<AgentStatus>,
+    client: Session,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// A client session that listens, with subscribers on what the agents publish.
+async fn fleet() -> Fleet {
+    let port = free_port();
+    let client = session(Some(port), &[]).await;
+    let (rtx, reports) = flume::unbounded();
+    let (stx, samples) = flume::unbounded();
+    let (qtx, status) = flume::unbounded();
+    let r = client
+        .declare_subscriber("fleet/robots/*/runs/*/report")
+        .callback(move |s| {
+            let _ = rtx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("report JSON"));
+        })
+        .await
+        .unwrap();
+    let s = client
+        .declare_subscriber("fleet/robots/*/runs/*/samples")
+        .callback(move |s| {
+            let _ =
+                stx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("samples JSON"));
+        })
+        .await
+        .unwrap();
+    let q = client
+        .declare_subscriber("fleet/robots/*/status")
+        .callback(move |s| {
+            let _ = qtx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("status JSON"));
+        })
+        .await
+        .unwrap();
+    Fleet {
+        port,
+        reports,
+        samples,
+        status,
+        client,
+        _subs: vec![r, s, q],
+    }
+}
+
+struct Agent {
+    stop: Option<oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Agent {
+    async fn stop(mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        self.task
+            .await
+            .expect("agent task")
+            .expect("agent ran cleanly");
+    }
+}
+
+fn options(spool: &std::path::Path, robot: &str) -> AgentOptions {
+    let mut tracker = TrackerConfig::new(robot, "dwa");
+    tracker.map = Some("test_corridor".into());
+    tracker.run_timeout = 30.0;
+    let mut o = AgentOptions::new(tracker, spool);
+    o.namespace = robot.to_owned();
+    o.status_period = Duration::from_millis(100);
+    o.batch_period = Duration::from_millis(50);
+    o
+}
+
+async fn start_agent(fleet: &Fleet, o: AgentOptions) -> Agent {
+    let robot = o.tracker.robot.clone();
+    let s = session(None, &[fleet.port]).await;
+    let (stop, rx) = oneshot::channel();
+    let task = tokio::spawn(async move {
+        let result = live::run(s.clone(), o, async {
+            let _ = rx.await;
+        })
+        .await;
+        let _ = s.close().await;
+        result
+    });
+    // The token is declared once every subscription is in place.
+    wait_alive(&fleet.client, &robot).await;
+    Agent {
+        stop: Some(stop),
+        task,
+    }
+}
+
+async fn wait_alive(client: &Session, robot: &str) {
+    let key = format!("fleet/robots/{robot}/alive");
+    for _ in 0..200 {
+        let replies = client.liveliness().get(&key).await.unwrap();
+        if replies.recv_async().await.is_ok() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    panic!("agent {robot} never came up");
+}
+
+/// Waits until the agent says its distance field is ready.
+async fn wait_map(fleet: &Fleet) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let status = tokio::time::timeout_at(deadline, fleet.status.recv_async())
+            .await
+            .expect("a status with a map")
+            .unwrap();
+        if status.has_map {
+            return;
+        }
+    }
+}
+
+async fn next_report(fleet: &Fleet) -> RunReport {
+    tokio::time::timeout(Duration::from_secs(10), fleet.reports.recv_async())
+        .await
+        .expect("a report within 10 s")
+        .unwrap()
+}
+
+/// The metrics the engine gives offline on the records the robot side worked out.
+fn offline(records: &[Record]) -> fleet_proto::metrics::Metrics {
+    let mut e = MetricsEngine::new(0.5).unwrap();
+    for r in records {
+        e.push(r).unwrap();
+    }
+    e.metrics()
+}
+
+/// A robot's session, once the agent's subscription on `key` matches it (puts made before
+/// that would be lost).
+async fn robot_session(fleet: &Fleet, key: &str) -> Session {
+    let s = session(None, &[fleet.port]).await;
+    let publisher = s.declare_publisher(key.to_owned()).await.unwrap();
+    for _ in 0..400 {
+        if publisher.matching_status().await.unwrap().matching() {
+            return s;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("no subscriber on {key}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scripted_run_report_equals_the_offline_engine() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let agent = start_agent(&fleet, options(spool.path(), "bot1")).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot1/odom").await, "bot1");
+    robot.map().await;
+    wait_map(&fleet).await;
+
+    robot.odom(2.0, 0.6, 0.0, 0.0, 0.02).await;
+    robot.goal(8.0, 1.2).await;
+    // Close to the wall (d = 0.55, then 0.45 in danger), then away.
+    robot.drive(&field, 2.0, 5.0, 0.6, 0.5, 150).await;
+    robot.drive(&field, 5.0, 6.0, 0.5, 0.3, 50).await;
+    robot.drive(&field, 6.0, 8.0, 1.2, 0.6, 100).await;
+    let report = next_report(&fleet).await;
+
+    assert_eq!(report.robot, "bot1");
+    assert_eq!(report.planner, "dwa");
+    assert_eq!(report.map.as_deref(), Some("test_corridor"));
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert_eq!((report.goal.x, report.goal.y), (8.0, 1.2));
+    assert_eq!(report.d_safe, 0.5);
+    assert_eq!(report.rejected_records, 0);
+    assert_eq!(report.records, robot.expected.len() as u64);
+    let want = offline(&robot.expected);
+    assert_eq!(
+        report.metrics, want,
+        "the report's metrics are the engine's on the same records"
+    );
+    assert!(report.metrics.time_in_danger.unwrap() > 0.0);
+    assert!(report.metrics.mean_planning_time.is_some());
+
+    // The live records that went out are the records of the run, in order.
+    let mut live = Vec::new();
+    while let Ok(batch) = fleet.samples.try_recv() {
+        assert_eq!(batch.run_id, report.run_id);
+        live.extend(batch.records);
+    }
+    assert_eq!(live.len(), robot.expected.len());
+    assert!(live
+        .iter()
+        .zip(&robot.expected)
+        .all(|(s, r)| s.t == r.t && s.x == r.x && s.d == r.d));
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot2");
+    o.tracker.run_timeout = 3.0;
+    let agent = start_agent(&fleet, o).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot2/odom").await, "bot2");
+    robot.map().await;
+    wait_map(&fleet).await;
+
+    // Run 1: reached.
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(4.0, 5.0).await;
+    robot.drive(&field, 2.0, 4.0, 5.0, 0.5, 100).await;
+    let r1 = next_report(&fleet).await;
+    assert_eq!(r1.outcome, Outcome::Reached);
+    let want1 = offline(&robot.expected);
+    assert_eq!(r1.metrics, want1);
+
+    // Run 2, right after: its goal is replaced half way.
+    robot.expected.clear();
+    robot.goal(9.0, 5.0).await;
+    robot.drive(&field, 4.0, 5.0, 5.0, 0.5, 40).await;
+    let first_half = offline(&robot.expected);
+    robot.expected.clear();
+    robot.goal(5.0, 8.0).await;
+    let r2 = next_report(&fleet).await;
+    assert_eq!(r2.outcome, Outcome::Aborted);
+    assert_eq!(r2.reason, "a new goal arrived");
+    assert_eq!(r2.metrics, first_half);
+    assert_ne!(r2.run_id, r1.run_id);
+
+    // Run 3 (the replacement goal): the robot dawdles past the 3 s timeout.
+    robot.drive(&field, 5.0, 5.2, 5.0, 0.05, 200).await;
+    let r3 = next_report(&fleet).await;
+    assert_eq!(r3.outcome, Outcome::Timeout);
+
+    // Run 4: into the wall.
+    robot.expected.clear();
+    robot.goal(9.0, 5.0).await;
+    for k in 1..=60 {
+        let y = 5.0 - k as f64 * 0.08;
+        robot.odom(5.2, y, -1.57, 0.4, 0.02).await;
+        robot.cmd(&field).await;
+    }
+    let r4 = next_report(&fleet).await;
+    assert_eq!(r4.outcome, Outcome::Collided);
+    assert!(
+        r4.reason.contains("below the robot radius"),
+        "{}",
+        r4.reason
+    );
+    assert_eq!(r4.metrics, offline(&robot.expected));
+    let ids = [&r1.run_id, &r2.run_id, &r3.run_id, &r4.run_id];
+    for (i, a) in ids.iter().enumerate() {
+        assert!(ids[i + 1..].iter().all(|b| b != a), "run ids are unique");
+    }
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let agent = start_agent(&fleet, options(spool.path(), "bot3")).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot3/odom").await, "bot3");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(6.0, 5.0).await;
+    robot.drive(&field, 2.0, 4.0, 5.0, 0.5, 60).await;
+
+    // Garbage on every topic, and a grid whose data does not match its size.
+    for topic in [
+        "odom",
+        "cmd_vel",
+        "goal_pose",
+        "local_planner/compute_time",
+        "map",
+    ] {
+        robot.put(topic, vec![0, 1, 0, 0, 0xde, 0xad]).await;
+    }
+    let mut bad_grid = grid_msg();
+    bad_grid.data.truncate(100);
+    robot.put("map", ros::encode(&bad_grid).unwrap()).await;
+    robot.put("fleet/run_event", b"{not json".to_vec()).await;
+    robot
+        .session
+        .put(
+            "bot3/odom",
+            ros::encode(&ros::Float64 { data: 1.0 }).unwrap(),
+        )
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .await
+        .unwrap();
+
+    robot.drive(&field, 4.0, 6.0, 5.0, 0.5, 60).await;
+    let report = next_report(&fleet).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert_eq!(report.metrics, offline(&robot.expected));
+    let m = &report.rejected_messages;
+    assert_eq!(m.get("odom"), Some(&2), "{m:?}");
+    assert_eq!(m.get("cmd_vel"), Some(&1), "{m:?}");
+    assert_eq!(m.get("goal_pose"), Some(&1), "{m:?}");
+    assert_eq!(m.get("compute_time"), Some(&1), "{m:?}");
+    assert_eq!(m.get("map"), Some(&2), "{m:?}");
+    assert_eq!(m.get("run_event"), Some(&1), "{m:?}");
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let field = field();
+    let agent = start_agent(&fleet, options(spool.path(), "bot4")).await;
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot4/odom").await, "bot4");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(3.0, 5.0).await;
+    robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
+    let finished = next_report(&fleet).await;
+    // A second run, cut by the agent stopping.
+    robot.goal(9.0, 5.0).await;
+    robot.drive(&field, 3.0, 3.5, 5.0, 0.5, 20).await;
+    agent.stop().await;
+    let aborted = next_report(&fleet).await;
+    assert_eq!(aborted.outcome, Outcome::Aborted);
+    assert_eq!(aborted.reason, "the agent shut down");
+
+    // Nobody acknowledged: both are still in the spool after a restart, and an
+    // aggregator-like client that joins late gets them from the agent's queryable.
+    let agent = start_agent(&fleet, options(spool.path(), "bot4")).await;
+    let get = |client: Session| async move {
+        let replies = client
+            .get("fleet/robots/bot4/runs/**")
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
+        let mut got = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                let r: RunReport = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                got.push(r);
+            }
+        }
+        got.sort_by(|a, b| a.started_at.total_cmp(&b.started_at));
+        got
+    };
+    let late = session(None, &[fleet.port]).await;
+    let got = get(late.clone()).await;
+    assert_eq!(got.len(), 2, "{got:?}");
+    assert_eq!(got[0], finished);
+    assert_eq!(got[1], aborted);
+
+    // Acknowledge the first: it leaves the spool, the other stays.
+    let ack = Ack {
+        robot: "bot4".into(),
+        run_id: finished.run_id.clone(),
+        aggregator: "test".into(),
+    };
+    late.put(
+        format!("fleet/robots/bot4/runs/{}/ack", finished.run_id),
+        serde_json::to_vec(&ack).unwrap(),
+    )
+    .congestion_control(zenoh::qos::CongestionControl::Block)
+    .await
+    .unwrap();
+    let path = spool.path().join(format!("{}.json", finished.run_id));
+    for _ in 0..200 {
+        if !path.exists() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(!path.exists(), "acknowledged report left the spool");
+    let got = get(late.clone()).await;
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].run_id, aborted.run_id);
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rmw_zenoh_keys_and_twist_stamped() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot5");
+    o.key_format = KeyFormat::RmwZenoh { domain: 7 };
+    o.static_field = Some(Arc::new(field()));
+    let agent = start_agent(&fleet, o).await;
+    let robot = robot_session(&fleet, "7/bot5/odom/x/y").await;
+    let put = |topic: &'static str, ty: &'static str, bytes: Vec<u8>| {
+        let robot = robot.clone();
+        async move {
+            robot
+                .put(format!("7/bot5/{topic}/{ty}/RIHS01_0123"), bytes)
+                .attachment(vec![0_u8; 33])
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .unwrap();
+        }
+    };
+    let goal = ros::PoseStamped {
+        pose: ros::Pose {
+            position: ros::Point {
+                x: 3.0,
+                y: 5.0,
+                z: 0.0,
+            },
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    use ros::type_names as ty;
+    let odom = |t: f64, x: f64| ros::Odometry {
+        header: ros::Header {
+            stamp: ros::Time::from_seconds(t),
+            frame_id: "map".into(),
+        },
+        child_frame_id: "base_link".into(),
+        pose: ros::PoseWithCovariance {
+            pose: ros::Pose {
+                position: ros::Point { x, y: 5.0, z: 0.0 },
+                ..Default::default()
+            },
+            covariance: [0.0; 36],
+        },
+        twist: ros::TwistWithCovariance {
+            twist: ros::Twist {
+                linear: ros::Vector3 {
+                    x: 0.5,
+                    y: 0.0,
+                    z: 0.0,
+                },
+                ..Default::default()
+            },
+            covariance: [0.0; 36],
+        },
+    };
+    put("odom", ty::ODOMETRY, ros::encode(&odom(10.0, 2.0)).unwrap()).await;
+    put("goal_pose", ty::POSE_STAMPED, ros::encode(&goal).unwrap()).await;
+    for k in 1..=20 {
+        let x = 2.0 + 0.05 * k as f64;
+        put(
+            "odom",
+            ty::ODOMETRY,
+            ros::encode(&odom(10.0 + 0.1 * k as f64, x)).unwrap(),
+        )
+        .await;
+        // The command's own stamp, a little after the odometry's, is the record's time.
+        let cmd = ros::TwistStamped {
+            header: ros::Header {
+                stamp: ros::Time::from_seconds(10.0 + 0.1 * k as f64 + 0.01),
+                frame_id: "base_link".into(),
+            },
+            twist: ros::Twist::default(),
+        };
+        put("cmd_vel", ty::TWIST_STAMPED, ros::encode(&cmd).unwrap()).await;
+    }
+    let report = next_report(&fleet).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    // The odometry at k = 14 puts the robot at x = 2.7, 0.3 m from the goal: the run ends
+    // there, with the commands 1 to 13 as records, stamped 10.11 to 11.31.
+    assert_eq!(report.records, 13);
+    let tt = report.metrics.travel_time.unwrap();
+    assert!((tt - 1.2).abs() < 1e-6, "{tt}");
+    assert_eq!(report.started_at, 10.0);
+    agent.stop().await;
+}
