@@ -282,6 +282,10 @@ pub async fn run(
             () = &mut shutdown => break,
         }
     }
+    // What already arrived is part of the run.
+    while let Ok(event) = rx.try_recv() {
+        edge.event(&mut tracker, event).await?;
+    }
 
     for output in tracker.shutdown() {
         edge.output(&mut tracker, output).await?;

@@ -338,13 +338,18 @@ async fn wait_alive(client: &Session, robot: &str) {
 
 /// Waits until the agent says its distance field is ready.
 async fn wait_map(fleet: &Fleet) {
+    wait_status(fleet, |s| s.has_map).await;
+}
+
+/// Waits for a status of the agent that satisfies `ok`.
+async fn wait_status(fleet: &Fleet, ok: impl Fn(&AgentStatus) -> bool) {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
     loop {
         let status = tokio::time::timeout_at(deadline, fleet.status.recv_async())
             .await
-            .expect("a status with a map")
+            .expect("the status awaited")
             .unwrap();
-        if status.has_map {
+        if ok(&status) {
             return;
         }
     }
@@ -554,15 +559,14 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
     robot.goal(3.0, 5.0).await;
     robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
     let finished = next_report(&fleet).await;
-    // A second run, cut by the agent stopping.
+    // A second run, cut by the agent stopping once it has seen all 25 + 10 commands.
     robot.goal(9.0, 5.0).await;
     robot.drive(&field, 3.0, 3.5, 5.0, 0.5, 20).await;
+    wait_status(&fleet, |s| s.messages.get("cmd_vel") == Some(&35)).await;
     agent.stop().await;
-    let aborted = next_report(&fleet).await;
-    assert_eq!(aborted.outcome, Outcome::Aborted);
-    assert_eq!(aborted.reason, "the agent shut down");
 
-    // Nobody acknowledged: both are still in the spool after a restart, and an
+    // Nobody acknowledged: both are still in the spool after a restart (the second one as
+    // aborted by the shutdown, whether or not its last publication made it out), and an
     // aggregator-like client that joins late gets them from the agent's queryable.
     let agent = start_agent(&fleet, options(spool.path(), "bot4")).await;
     let get = |client: Session| async move {
@@ -584,10 +588,14 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
         got
     };
     let late = session(None, &[fleet.port]).await;
+    wait_alive(&late, "bot4").await;
     let got = get(late.clone()).await;
     assert_eq!(got.len(), 2, "{got:?}");
     assert_eq!(got[0], finished);
-    assert_eq!(got[1], aborted);
+    let aborted = got[1].clone();
+    assert_eq!(aborted.outcome, Outcome::Aborted);
+    assert_eq!(aborted.reason, "the agent shut down");
+    assert_eq!(aborted.records, robot.expected.len() as u64 - finished.records);
 
     // Acknowledge the first: it leaves the spool, the other stays.
     let ack = Ack {
