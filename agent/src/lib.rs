@@ -13,6 +13,7 @@
 //! - [`runs`]: pairing messages into records and cutting them into runs (the live agent's core).
 //! - [`spool`]: finished reports on disk until an aggregator acknowledges them.
 //! - [`live`]: the live agent, the Zenoh edge around the run tracker.
+//! - [`replay`]: a recorded robot (a ROS 2 bag in MCAP) through the same tracker, offline.
 //! - [`net`]: Zenoh session settings shared by the programs.
 //!
 //! The core types take values and return values: no network, no clock, no thread of their
@@ -50,6 +51,7 @@ pub mod map;
 pub mod metrics;
 pub mod net;
 pub mod output;
+pub mod replay;
 pub mod runlog;
 pub mod runs;
 pub mod spool;

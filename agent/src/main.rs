@@ -10,7 +10,8 @@ use fleet_agent::evaluate::evaluate_log;
 use fleet_agent::live::{self, AgentOptions};
 use fleet_agent::map::{OccupancyGrid, UnknownCells};
 use fleet_agent::net::ZenohArgs;
-use fleet_agent::output::{render, Format};
+use fleet_agent::output::{render, render_reports, Format};
+use fleet_agent::replay::{replay, ReplayOptions};
 use fleet_agent::runs::TrackerConfig;
 use fleet_agent::topics::{CmdVelType, KeyFormat, TopicNames};
 
@@ -34,6 +35,9 @@ enum Command {
     /// timeout or aborted. Reports are written to the spool before they are published and
     /// stay there until an aggregator acknowledges them.
     Run(Box<RunArgs>),
+    /// Evaluates a recorded robot: a ROS 2 bag in MCAP (profile ros2, CDR messages) through
+    /// the same pipeline as the live agent; prints one report per run.
+    Replay(Box<ReplayArgs>),
     /// Evaluates run logs offline and prints one result per log (and a summary for several).
     ///
     /// A log is either MRPB's text format, one planner call a line with eight space-separated
@@ -60,20 +64,9 @@ enum Command {
     },
 }
 
+/// The run settings shared by `run` and `replay`.
 #[derive(clap::Args)]
-struct RunArgs {
-    /// The robot's name in the fleet keys.
-    #[arg(long)]
-    robot: String,
-    /// The local planner the robot drives with (dwa, teb, rpp, mpc, ...).
-    #[arg(long)]
-    planner: String,
-    /// The robot's ROS namespace (`bot1` for `/bot1/odom`).
-    #[arg(long, default_value = "")]
-    namespace: String,
-    /// The prefix of every fleet key.
-    #[arg(long, default_value = "fleet")]
-    prefix: String,
+struct TrackerArgs {
     /// Safety distance in metres: a record with d <= d_safe is in danger.
     #[arg(long, default_value_t = 0.5, value_name = "M")]
     d_safe: f64,
@@ -89,23 +82,12 @@ struct RunArgs {
     /// The map's name, for the reports.
     #[arg(long)]
     map_name: Option<String>,
-    /// A map_server map to use until the robot publishes a grid.
-    #[arg(long, value_name = "MAP.yaml")]
-    map: Option<PathBuf>,
+    /// The robot's ROS namespace (`bot1` for `/bot1/odom`).
+    #[arg(long, default_value = "")]
+    namespace: String,
     /// Count unknown cells as obstacles (by default they are free).
     #[arg(long)]
     unknown_is_obstacle: bool,
-    /// Where reports wait for an acknowledgement
-    /// [default: $XDG_STATE_HOME/fleet-agent/<robot>, else ~/.local/state/fleet-agent/<robot>].
-    #[arg(long, value_name = "DIR")]
-    spool: Option<PathBuf>,
-    /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
-    /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
-    #[arg(long, value_parser = ["bridge", "rmw-zenoh"], default_value = "bridge")]
-    keys: String,
-    /// The ROS domain, with --keys rmw-zenoh.
-    #[arg(long, default_value_t = 0)]
-    domain: u32,
     /// The type on the command topic.
     #[arg(long, value_enum, default_value_t = CmdVelType::Auto)]
     cmd_vel_type: CmdVelType,
@@ -127,8 +109,86 @@ struct RunArgs {
     /// Run event topic (JSON {"event": "end", "outcome": "..."}).
     #[arg(long, default_value = "fleet/run_event")]
     run_event_topic: String,
+}
+
+impl TrackerArgs {
+    fn tracker(&self, robot: &str, planner: &str) -> TrackerConfig {
+        let mut tracker = TrackerConfig::new(robot, planner);
+        tracker.map = self.map_name.clone();
+        tracker.d_safe = self.d_safe;
+        tracker.goal_tolerance = self.goal_tolerance;
+        tracker.robot_radius = self.robot_radius;
+        tracker.run_timeout = self.run_timeout;
+        tracker
+    }
+
+    fn topics(&self) -> TopicNames {
+        TopicNames {
+            odom: self.odom_topic.clone(),
+            cmd_vel: self.cmd_vel_topic.clone(),
+            map: self.map_topic.clone(),
+            goal: self.goal_topic.clone(),
+            compute_time: self.compute_time_topic.clone(),
+            run_event: self.run_event_topic.clone(),
+        }
+    }
+
+    fn unknown(&self) -> UnknownCells {
+        if self.unknown_is_obstacle {
+            UnknownCells::Obstacle
+        } else {
+            UnknownCells::Free
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The robot's name in the fleet keys.
+    #[arg(long)]
+    robot: String,
+    /// The local planner the robot drives with (dwa, teb, rpp, mpc, ...).
+    #[arg(long)]
+    planner: String,
+    /// The prefix of every fleet key.
+    #[arg(long, default_value = "fleet")]
+    prefix: String,
+    /// A map_server map to use until the robot publishes a grid.
+    #[arg(long, value_name = "MAP.yaml")]
+    map: Option<PathBuf>,
+    /// Where reports wait for an acknowledgement
+    /// [default: $XDG_STATE_HOME/fleet-agent/<robot>, else ~/.local/state/fleet-agent/<robot>].
+    #[arg(long, value_name = "DIR")]
+    spool: Option<PathBuf>,
+    /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
+    /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
+    #[arg(long, value_parser = ["bridge", "rmw-zenoh"], default_value = "bridge")]
+    keys: String,
+    /// The ROS domain, with --keys rmw-zenoh.
+    #[arg(long, default_value_t = 0)]
+    domain: u32,
+    #[command(flatten)]
+    run: TrackerArgs,
     #[command(flatten)]
     zenoh: ZenohArgs,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// A ROS 2 bag recorded with the MCAP storage plugin.
+    #[arg(value_name = "BAG.mcap")]
+    bag: PathBuf,
+    /// The robot's name for the reports.
+    #[arg(long, default_value = "robot")]
+    robot: String,
+    /// The local planner the robot drove with.
+    #[arg(long, default_value = "unknown")]
+    planner: String,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    format: Format,
+    #[command(flatten)]
+    run: TrackerArgs,
 }
 
 fn default_spool(robot: &str) -> PathBuf {
@@ -173,18 +233,12 @@ async fn shutdown_signal() {
 }
 
 fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
-    let mut tracker = TrackerConfig::new(&args.robot, &args.planner);
-    tracker.map = args.map_name.clone();
-    tracker.d_safe = args.d_safe;
-    tracker.goal_tolerance = args.goal_tolerance;
-    tracker.robot_radius = args.robot_radius;
-    tracker.run_timeout = args.run_timeout;
     let spool = args
         .spool
         .clone()
         .unwrap_or_else(|| default_spool(&args.robot));
-    let mut options = AgentOptions::new(tracker, spool);
-    options.namespace = args.namespace.clone();
+    let mut options = AgentOptions::new(args.run.tracker(&args.robot, &args.planner), spool);
+    options.namespace = args.run.namespace.clone();
     options.prefix = args.prefix.clone();
     options.key_format = if args.keys == "rmw-zenoh" {
         KeyFormat::RmwZenoh {
@@ -193,25 +247,12 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     } else {
         KeyFormat::Bridge
     };
-    options.cmd_vel_type = args.cmd_vel_type;
-    options.unknown = if args.unknown_is_obstacle {
-        UnknownCells::Obstacle
-    } else {
-        UnknownCells::Free
-    };
-    options.topics = TopicNames {
-        odom: args.odom_topic.clone(),
-        cmd_vel: args.cmd_vel_topic.clone(),
-        map: args.map_topic.clone(),
-        goal: args.goal_topic.clone(),
-        compute_time: args.compute_time_topic.clone(),
-        run_event: args.run_event_topic.clone(),
-    };
+    options.cmd_vel_type = args.run.cmd_vel_type;
+    options.unknown = args.run.unknown();
+    options.topics = args.run.topics();
     if let Some(path) = &args.map {
-        options.static_field = Some(std::sync::Arc::new(load_field(
-            path,
-            args.unknown_is_obstacle,
-        )?));
+        let field = load_field(path, args.run.unknown_is_obstacle)?;
+        options.static_field = Some(std::sync::Arc::new(field));
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -223,6 +264,41 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
         let _ = session.close().await;
         anyhow::Ok(())
     })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn replay_bag(args: ReplayArgs) -> anyhow::Result<ExitCode> {
+    let file = std::fs::File::open(&args.bag)
+        .with_context(|| format!("cannot open the bag {}", args.bag.display()))?;
+    let options = ReplayOptions {
+        tracker: args.run.tracker(&args.robot, &args.planner),
+        namespace: args.run.namespace.clone(),
+        topics: args.run.topics(),
+        cmd_vel_type: args.run.cmd_vel_type,
+        unknown: args.run.unknown(),
+    };
+    let result = replay(std::io::BufReader::new(file), &options)?;
+    print!("{}", render_reports(args.format, &result.reports));
+    for (topic, n) in &result.rejected {
+        eprintln!(
+            "fleet-agent: {}: {n} messages on {topic} refused",
+            args.bag.display()
+        );
+    }
+    if result.messages.is_empty() {
+        eprintln!(
+            "fleet-agent: {}: no message on the robot's topics (namespace {:?})",
+            args.bag.display(),
+            args.run.namespace
+        );
+    }
+    if let Some(error) = result.error {
+        eprintln!(
+            "fleet-agent: {}: reading stopped early: {error}",
+            args.bag.display()
+        );
+        return Ok(ExitCode::FAILURE);
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -246,6 +322,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Run(args) => run_agent(*args),
+        Command::Replay(args) => replay_bag(*args),
         Command::Evaluate {
             logs,
             map,

@@ -4,6 +4,7 @@ use std::fmt::Write as _;
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
 use fleet_proto::metrics::Metric;
+use fleet_proto::report::RunReport;
 use fleet_proto::summary::MetricSummary;
 use serde::Serialize;
 
@@ -146,5 +147,84 @@ pub fn render(format: Format, evaluations: &[Evaluation]) -> String {
         Format::Table => table(evaluations),
         Format::Json => json(evaluations),
         Format::Csv => csv(evaluations),
+    }
+}
+
+/// Run reports as a table: one row per run.
+pub fn reports_table(reports: &[RunReport]) -> String {
+    let mut t = Table::new();
+    t.load_preset(UTF8_FULL_CONDENSED);
+    let mut head: Vec<String> = ["robot", "planner", "run", "outcome", "records", "rejected"]
+        .map(str::to_owned)
+        .to_vec();
+    head.extend(Metric::ALL.map(header));
+    t.set_header(head);
+    for r in reports {
+        let mut row = vec![
+            Cell::new(&r.robot),
+            Cell::new(&r.planner),
+            Cell::new(&r.run_id),
+            Cell::new(r.outcome),
+            Cell::new(r.records).set_alignment(CellAlignment::Right),
+            Cell::new(r.rejected_records).set_alignment(CellAlignment::Right),
+        ];
+        row.extend(
+            Metric::ALL
+                .map(|m| Cell::new(show(r.metrics.get(m))).set_alignment(CellAlignment::Right)),
+        );
+        t.add_row(row);
+    }
+    let mut out = format!("{t}\n");
+    if let Some(r) = reports.first() {
+        let _ = writeln!(out, "d_safe = {} m", r.d_safe);
+    }
+    out
+}
+
+/// Run reports as CSV: one row per run, absent metrics empty.
+pub fn reports_csv(reports: &[RunReport]) -> String {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut head = vec![
+        "robot",
+        "planner",
+        "map",
+        "run_id",
+        "outcome",
+        "started_at",
+        "ended_at",
+        "records",
+        "rejected_records",
+        "d_safe",
+    ];
+    head.extend(Metric::ALL.map(Metric::name));
+    let _ = w.write_record(&head);
+    for r in reports {
+        let mut row = vec![
+            r.robot.clone(),
+            r.planner.clone(),
+            r.map.clone().unwrap_or_default(),
+            r.run_id.clone(),
+            r.outcome.to_string(),
+            r.started_at.to_string(),
+            r.ended_at.to_string(),
+            r.records.to_string(),
+            r.rejected_records.to_string(),
+            r.d_safe.to_string(),
+        ];
+        row.extend(
+            Metric::ALL.map(|m| r.metrics.get(m).map(|v| v.to_string()).unwrap_or_default()),
+        );
+        let _ = w.write_record(&row);
+    }
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
+}
+
+/// Run reports in `format`; JSON is `{"reports": [...]}`.
+pub fn render_reports(format: Format, reports: &[RunReport]) -> String {
+    match format {
+        Format::Table => reports_table(reports),
+        Format::Json => serde_json::to_string_pretty(&serde_json::json!({ "reports": reports }))
+            .unwrap_or_default(),
+        Format::Csv => reports_csv(reports),
     }
 }

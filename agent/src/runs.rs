@@ -305,8 +305,13 @@ impl RunTracker {
 
     /// Ends the run in progress as `aborted` because the agent is stopping.
     pub fn shutdown(&mut self) -> Vec<Output> {
+        self.abort("the agent shut down")
+    }
+
+    /// Ends the run in progress as `aborted`, for `reason`.
+    pub fn abort(&mut self, reason: &str) -> Vec<Output> {
         let mut out = Vec::new();
-        self.end(Outcome::Aborted, "the agent shut down", &mut out);
+        self.end(Outcome::Aborted, reason, &mut out);
         out
     }
 

@@ -595,7 +595,10 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
     let aborted = got[1].clone();
     assert_eq!(aborted.outcome, Outcome::Aborted);
     assert_eq!(aborted.reason, "the agent shut down");
-    assert_eq!(aborted.records, robot.expected.len() as u64 - finished.records);
+    assert_eq!(
+        aborted.records,
+        robot.expected.len() as u64 - finished.records
+    );
 
     // Acknowledge the first: it leaves the spool, the other stays.
     let ack = Ack {
@@ -710,4 +713,80 @@ async fn rmw_zenoh_keys_and_twist_stamped() {
     assert!((tt - 1.2).abs() < 1e-6, "{tt}");
     assert_eq!(report.started_at, 10.0);
     agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let spawn = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_fleet-agent"))
+            .args([
+                "run",
+                "--robot",
+                "bot6",
+                "--planner",
+                "rpp",
+                "--namespace",
+                "bot6",
+            ])
+            .arg("--spool")
+            .arg(spool.path())
+            .args(["--connect", &format!("tcp/127.0.0.1:{}", fleet.port)])
+            .arg("--no-multicast-scouting")
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("fleet-agent starts")
+    };
+    let mut child = spawn();
+    wait_alive(&fleet.client, "bot6").await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot6/odom").await, "bot6");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(9.0, 5.0).await;
+    robot.drive(&field, 2.0, 4.0, 5.0, 0.4, 100).await;
+
+    // Wait for a checkpoint that holds every record sent, then kill the agent outright.
+    let active = spool.path().join("active.json");
+    let sent = robot.expected.len() as u64;
+    let mut checkpointed = 0;
+    for _ in 0..300 {
+        if let Ok(bytes) = std::fs::read(&active) {
+            if let Ok(run) = serde_json::from_slice::<fleet_agent::runs::ActiveRun>(&bytes) {
+                checkpointed = run.engine.records();
+                if checkpointed == sent {
+                    break;
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(checkpointed, sent, "the checkpoint caught up with the run");
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+
+    // The restarted agent reports the interrupted run as aborted, with the metrics of the
+    // records it had checkpointed.
+    let mut child = spawn();
+    let report = next_report(&fleet).await;
+    assert_eq!(report.outcome, Outcome::Aborted);
+    assert_eq!(
+        report.reason,
+        "the agent stopped during the run and restarted"
+    );
+    assert_eq!(report.records, sent);
+    assert_eq!(report.metrics, offline(&robot.expected));
+    assert_eq!(report.planner, "rpp");
+    assert!(
+        !active.exists(),
+        "the checkpoint is cleared once the report is spooled"
+    );
+    assert!(spool
+        .path()
+        .join(format!("{}.json", report.run_id))
+        .exists());
+    let _ = child.kill();
+    let _ = child.wait();
 }
