@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Measures fleet-agent at a robot's rates: CPU share and resident memory of the agent process
+# while examples/robot_rates publishes odometry at 50 Hz, commands at 20 Hz and a 760 x 760
+# grid. Usage: scripts/measure-agent.sh [SECONDS]   (default 60)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs=${1:-60}
+port=$((20000 + RANDOM % 20000))
+cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates
+spool=$(mktemp -d)
+target/release/examples/robot_rates "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" &
+robot=$!
+sleep 1
+target/release/fleet-agent run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
+  --connect "tcp/127.0.0.1:$port" --no-multicast-scouting &
+agent=$!
+sleep 5   # warm-up: connection, first grid, distance field
+ticks=$(getconf CLK_TCK)
+read -r u0 s0 < <(awk '{print $14, $15}' /proc/$agent/stat)
+t0=$(date +%s.%N)
+peak=0
+for _ in $(seq "$secs"); do
+  sleep 1
+  rss=$(awk '/VmRSS/ {print $2}' /proc/$agent/status)
+  (( rss > peak )) && peak=$rss
+done
+read -r u1 s1 < <(awk '{print $14, $15}' /proc/$agent/stat)
+t1=$(date +%s.%N)
+kill -INT $agent; wait $agent || true
+kill $robot 2>/dev/null; wait $robot 2>/dev/null || true
+rm -rf "$spool"
+awk -v u0="$u0" -v s0="$s0" -v u1="$u1" -v s1="$s1" -v t0="$t0" -v t1="$t1" -v hz="$ticks" -v peak="$peak" 'BEGIN {
+  cpu = ((u1 - u0) + (s1 - s0)) / hz; wall = t1 - t0;
+  printf "fleet-agent over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", wall, 100 * cpu / wall, cpu, peak / 1024 }'
