@@ -11,6 +11,7 @@
 //! - [`keys`]: the Zenoh key expressions of the fleet.
 //! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
+//! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
 //!
 //! ```
 //! use fleet_proto::metrics::Metrics;
@@ -29,4 +30,5 @@ pub mod metrics;
 pub mod report;
 pub mod ros;
 pub mod schema;
+pub mod stats;
 pub mod summary;

@@ -1,0 +1,169 @@
+//! Query latency of the statistics index with 100k runs collected.
+//!
+//! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind, then
+//! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use criterion::Criterion;
+use fleet_aggregator::stats::StatsIndex;
+use fleet_proto::metrics::Metrics;
+use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
+use fleet_proto::stats::StatsFilter;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+const RUNS: usize = 100_000;
+const PLANNERS: [&str; 4] = ["apf", "dwa", "mpc", "teb"];
+/// 2026-12-01T00:00:00Z; runs start over the following 30 days.
+const T0: f64 = 1_796_083_200.0;
+
+fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
+    let planner = PLANNERS[rng.gen_range(0..PLANNERS.len())];
+    let outcome = match rng.gen_range(0..100) {
+        0..=79 => Outcome::Reached,
+        80..=89 => Outcome::Collided,
+        90..=96 => Outcome::Timeout,
+        _ => Outcome::Aborted,
+    };
+    let started_at = T0 + rng.gen_range(0.0..30.0 * 86_400.0);
+    let travel = rng.gen_range(20.0..90.0);
+    let d_o = rng.gen_range(0.1..2.0);
+    let c = rng.gen_range(0.001..0.05);
+    RunReport {
+        robot: format!("robot{:02}", rng.gen_range(0..50)),
+        planner: planner.into(),
+        run_id: format!("run-{i:06}"),
+        map: Some(format!("map{}", rng.gen_range(0..10))),
+        start: None,
+        goal: Pose2D::default(),
+        outcome,
+        reason: String::new(),
+        started_at,
+        ended_at: started_at + travel,
+        records: 500,
+        rejected_records: 0,
+        rejections: RejectionCounts::default(),
+        rejected_messages: Default::default(),
+        samples_dropped: 0,
+        d_safe: 0.5,
+        metrics: Metrics {
+            min_obstacle_distance: rng.gen_bool(0.95).then_some(d_o),
+            time_in_danger: Some(rng.gen_range(0.0..40.0)),
+            travel_time: Some(travel),
+            mean_planning_time: rng.gen_bool(0.9).then_some(c),
+            path_smoothness: Some(rng.gen_range(0.0..3.0)),
+            velocity_smoothness: Some(rng.gen_range(0.0..1.5)),
+        },
+        agent: String::new(),
+    }
+}
+
+fn filter(query: &str) -> StatsFilter {
+    let pairs = query.split('&').filter_map(|p| p.split_once('='));
+    match StatsFilter::from_query(pairs) {
+        Ok(f) => f,
+        Err(e) => panic!("bad bench query {query}: {e}"),
+    }
+}
+
+fn percentiles(index: &StatsIndex, name: &str, f: &StatsFilter) {
+    let mut times: Vec<Duration> = (0..1000)
+        .map(|_| {
+            let t = Instant::now();
+            black_box(index.query(black_box(f)));
+            t.elapsed()
+        })
+        .collect();
+    times.sort();
+    let runs = index.query(f).runs;
+    println!(
+        "query {name:<22} runs {runs:>6}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
+        times[500].as_secs_f64() * 1e3,
+        times[990].as_secs_f64() * 1e3,
+        times[999].as_secs_f64() * 1e3
+    );
+}
+
+fn main() {
+    let mut rng = StdRng::seed_from_u64(7);
+    let reports: Vec<RunReport> = (0..RUNS).map(|i| random_report(&mut rng, i)).collect();
+    let t = Instant::now();
+    let mut index = StatsIndex::new();
+    for r in reports.iter().cloned() {
+        index.insert(r);
+    }
+    let insert = t.elapsed();
+    println!(
+        "insert {RUNS} random reports: {:.1} ms ({:.2} us/report)",
+        insert.as_secs_f64() * 1e3,
+        insert.as_secs_f64() * 1e6 / RUNS as f64
+    );
+
+    {
+        use fleet_proto::summary::{student_t_975, MetricSummary};
+        let mut v: Vec<f64> = (0..25_000).map(|_| rng.gen_range(0.0..10.0)).collect();
+        v.sort_by(f64::total_cmp);
+        let t = Instant::now();
+        for _ in 0..100 {
+            black_box(MetricSummary::from_sorted(black_box(&v)));
+        }
+        println!(
+            "from_sorted 25k: {:.3} ms",
+            t.elapsed().as_secs_f64() * 10.0
+        );
+        let t = Instant::now();
+        for k in 0..100 {
+            black_box(student_t_975(black_box(25_000 + k)));
+        }
+        println!("student_t_975: {:.3} us", t.elapsed().as_secs_f64() * 1e4);
+        let t = Instant::now();
+        for k in 0..100 {
+            black_box(student_t_975(black_box(20 + k)));
+        }
+        println!(
+            "student_t_975 small dof: {:.3} us",
+            t.elapsed().as_secs_f64() * 1e4
+        );
+    }
+    let since = T0 + 15.0 * 86_400.0;
+    let queries = [
+        ("no filter", StatsFilter::default()),
+        ("planner=dwa", filter("planner=dwa")),
+        ("map+outcome", filter("map=map3&outcome=reached")),
+        ("robot=robot07", filter("robot=robot07")),
+        ("since (half)", filter(&format!("since={since}"))),
+        (
+            "planner+since",
+            filter(&format!("planner=teb&since={since}")),
+        ),
+    ];
+    for (name, f) in &queries {
+        percentiles(&index, name, f);
+    }
+
+    let mut c = Criterion::default()
+        .configure_from_args()
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_secs(1));
+    {
+        let mut g = c.benchmark_group("stats_query_100k");
+        for (name, f) in &queries {
+            g.bench_function(*name, |b| b.iter(|| black_box(index.query(black_box(f)))));
+        }
+        g.finish();
+    }
+    c.bench_function("stats_insert_one_into_100k", |b| {
+        let mut i = RUNS;
+        b.iter_batched(
+            || {
+                i += 1;
+                random_report(&mut rng, i)
+            },
+            |r| black_box(index.insert(r)),
+            criterion::BatchSize::SmallInput,
+        )
+    });
+    c.final_summary();
+}

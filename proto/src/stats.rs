@@ -1,0 +1,532 @@
+//! Fleet statistics: what an aggregator answers on `<prefix>/stats`, and the filter a query
+//! selects runs with.
+//!
+//! ```json
+//! {"filters": {"planner": [], "map": [], "robot": [], "outcome": [], "since": null},
+//!  "runs": 12,
+//!  "planners": [{"planner": "dwa", "runs": 12, "robots": 4,
+//!    "outcomes": {"reached": 10, "collided": 1, "timeout": 1, "aborted": 0},
+//!    "success_rate": 0.833, "success_rate_ci95": [0.552, 0.953],
+//!    "metrics": {"min_obstacle_distance": {"n": 12, "mean": 0.41, ...}, ...all six...}}]}
+//! ```
+//!
+//! Conventions:
+//! - Each run counts once, by `(robot, run_id)`, however often it was delivered.
+//! - A metric's summary covers the selected runs where the metric is defined (`n` may be
+//!   smaller than `runs`); the statistics are those of [`MetricSummary`].
+//! - `success_rate` is `reached / runs`, with the Wilson 95% interval.
+//! - Planners are listed by name; a planner with no selected run is not listed.
+//!
+//! Stats from several aggregators are merged by their runs, not by their summaries: collect
+//! the reports of each (`<prefix>/runs/**`), keep one per `(robot, run_id)`, and compute
+//! [`FleetStats::from_reports`] over the union.
+//!
+//! A query selects runs with [`StatsFilter::from_query`]: `planner`, `map`, `robot` and
+//! `outcome` may each repeat or hold a list (`planner=dwa,teb`), and a run matches when it
+//! matches every parameter given and, for each, one of its values. `since` keeps the runs that
+//! started at or after a time (RFC 3339 or seconds since the Unix epoch, compared with the
+//! robot clock's `started_at`).
+
+use std::collections::HashSet;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::Metric;
+use crate::report::{Outcome, RunReport};
+use crate::summary::{wilson_ci95, MetricSummary};
+
+/// The query parameters [`StatsFilter::from_query`] knows.
+pub const FILTER_PARAMETERS: [&str; 5] = ["planner", "map", "robot", "outcome", "since"];
+
+/// Which runs a statistics query covers. An empty list selects every value of its field.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StatsFilter {
+    /// Planners to include; empty: all.
+    #[serde(default)]
+    pub planner: Vec<String>,
+    /// Maps to include; empty: all. A run whose map is unknown (`null`) matches only when
+    /// this list is empty.
+    #[serde(default)]
+    pub map: Vec<String>,
+    /// Robots to include; empty: all.
+    #[serde(default)]
+    pub robot: Vec<String>,
+    /// Outcomes to include; empty: all.
+    #[serde(default)]
+    pub outcome: Vec<Outcome>,
+    /// Only runs with `started_at >= since` (robot clock, seconds since the Unix epoch).
+    #[serde(default)]
+    pub since: Option<f64>,
+}
+
+/// Why a statistics query was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FilterError {
+    #[error("unknown query parameter `{name}` (known: planner, map, robot, outcome, since)")]
+    UnknownParameter { name: String },
+    #[error("query parameter `{name}` has no value")]
+    EmptyValue { name: String },
+    #[error("unknown outcome `{value}` (known: reached, collided, timeout, aborted)")]
+    UnknownOutcome { value: String },
+    #[error(
+        "`since={value}` is not a time: {reason} (give RFC 3339, e.g. 2026-12-13T04:00:00Z \
+         or 2026-12-13T06:00:00+02:00, or seconds since the Unix epoch, e.g. 1797134400.5)"
+    )]
+    BadSince { value: String, reason: String },
+    #[error("`since` is given twice (`{first}` and `{second}`)")]
+    RepeatedSince { first: String, second: String },
+}
+
+impl StatsFilter {
+    /// Parses the parameters of a query (`planner=dwa,teb&outcome=reached&since=...`, already
+    /// split into name/value pairs and unescaped by the caller). Lists are separated by `,`
+    /// or `|` (Zenoh's list separator); blanks around items are ignored. Unknown parameters,
+    /// unknown outcomes and times that do not parse are errors.
+    pub fn from_query<'a>(
+        params: impl IntoIterator<Item = (&'a str, &'a str)>,
+    ) -> Result<StatsFilter, FilterError> {
+        let mut filter = StatsFilter::default();
+        let mut since_text: Option<String> = None;
+        for (name, value) in params {
+            let items: Vec<&str> = value
+                .split([',', '|'])
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .collect();
+            if items.is_empty() {
+                if FILTER_PARAMETERS.contains(&name) {
+                    return Err(FilterError::EmptyValue { name: name.into() });
+                }
+                return Err(FilterError::UnknownParameter { name: name.into() });
+            }
+            match name {
+                "planner" => push_unique(&mut filter.planner, &items),
+                "map" => push_unique(&mut filter.map, &items),
+                "robot" => push_unique(&mut filter.robot, &items),
+                "outcome" => {
+                    for item in items {
+                        let outcome = Outcome::from_name(item)
+                            .ok_or_else(|| FilterError::UnknownOutcome { value: item.into() })?;
+                        if !filter.outcome.contains(&outcome) {
+                            filter.outcome.push(outcome);
+                        }
+                    }
+                }
+                "since" => {
+                    let text = value.trim();
+                    if let Some(first) = &since_text {
+                        return Err(FilterError::RepeatedSince {
+                            first: first.clone(),
+                            second: text.into(),
+                        });
+                    }
+                    filter.since = Some(parse_time(text)?);
+                    since_text = Some(text.into());
+                }
+                _ => return Err(FilterError::UnknownParameter { name: name.into() }),
+            }
+        }
+        Ok(filter)
+    }
+
+    /// The filter as query parameters, the inverse of [`StatsFilter::from_query`]
+    /// (`planner=dwa,teb&since=1797134400`); empty for the filter that selects everything.
+    /// Values are not escaped.
+    pub fn to_query_string(&self) -> String {
+        let mut parts = Vec::new();
+        for (name, values) in [
+            ("planner", &self.planner),
+            ("map", &self.map),
+            ("robot", &self.robot),
+        ] {
+            if !values.is_empty() {
+                parts.push(format!("{name}={}", values.join(",")));
+            }
+        }
+        if !self.outcome.is_empty() {
+            let names: Vec<&str> = self.outcome.iter().map(|o| o.name()).collect();
+            parts.push(format!("outcome={}", names.join(",")));
+        }
+        if let Some(since) = self.since {
+            parts.push(format!("since={since}"));
+        }
+        parts.join("&")
+    }
+
+    /// Whether the filter selects every run.
+    pub fn is_everything(&self) -> bool {
+        self.planner.is_empty()
+            && self.map.is_empty()
+            && self.robot.is_empty()
+            && self.outcome.is_empty()
+            && self.since.is_none()
+    }
+
+    /// Whether `report` is one of the runs the filter selects.
+    pub fn matches(&self, report: &RunReport) -> bool {
+        (self.planner.is_empty() || self.planner.iter().any(|p| *p == report.planner))
+            && (self.map.is_empty()
+                || report
+                    .map
+                    .as_deref()
+                    .is_some_and(|m| self.map.iter().any(|f| f == m)))
+            && (self.robot.is_empty() || self.robot.iter().any(|r| *r == report.robot))
+            && (self.outcome.is_empty() || self.outcome.contains(&report.outcome))
+            && self.since.map_or(true, |since| report.started_at >= since)
+    }
+}
+
+fn push_unique(list: &mut Vec<String>, items: &[&str]) {
+    for item in items {
+        if !list.iter().any(|x| x == item) {
+            list.push((*item).to_owned());
+        }
+    }
+}
+
+/// Parses a time: seconds since the Unix epoch, or RFC 3339 with `Z` or an offset.
+fn parse_time(text: &str) -> Result<f64, FilterError> {
+    let bad = |reason: String| FilterError::BadSince {
+        value: text.into(),
+        reason,
+    };
+    if text.is_empty() {
+        return Err(bad("it is empty".into()));
+    }
+    if let Ok(seconds) = text.parse::<f64>() {
+        return if seconds.is_finite() {
+            Ok(seconds)
+        } else {
+            Err(bad("the number is not finite".into()))
+        };
+    }
+    use time::format_description::well_known::Rfc3339;
+    match time::OffsetDateTime::parse(text, &Rfc3339) {
+        // Whole seconds and the fraction apart: exact for whole and binary fractions.
+        Ok(t) => Ok(t.unix_timestamp() as f64 + f64::from(t.nanosecond()) / 1e9),
+        Err(e) => Err(bad(format!(
+            "neither a number of seconds nor an RFC 3339 time ({e})"
+        ))),
+    }
+}
+
+/// How the selected runs of a planner ended.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct OutcomeCounts {
+    pub reached: u64,
+    pub collided: u64,
+    pub timeout: u64,
+    pub aborted: u64,
+}
+
+impl OutcomeCounts {
+    /// The count of one outcome.
+    pub fn get(&self, outcome: Outcome) -> u64 {
+        match outcome {
+            Outcome::Reached => self.reached,
+            Outcome::Collided => self.collided,
+            Outcome::Timeout => self.timeout,
+            Outcome::Aborted => self.aborted,
+        }
+    }
+
+    /// Adds `n` runs that ended with `outcome`.
+    pub fn add(&mut self, outcome: Outcome, n: u64) {
+        match outcome {
+            Outcome::Reached => self.reached += n,
+            Outcome::Collided => self.collided += n,
+            Outcome::Timeout => self.timeout += n,
+            Outcome::Aborted => self.aborted += n,
+        }
+    }
+
+    /// All runs counted.
+    pub fn total(&self) -> u64 {
+        self.reached + self.collided + self.timeout + self.aborted
+    }
+}
+
+/// The summaries of the six metrics, in report order.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct MetricSummaries {
+    pub min_obstacle_distance: MetricSummary,
+    pub time_in_danger: MetricSummary,
+    pub travel_time: MetricSummary,
+    pub mean_planning_time: MetricSummary,
+    pub path_smoothness: MetricSummary,
+    pub velocity_smoothness: MetricSummary,
+}
+
+impl MetricSummaries {
+    /// Builds the six summaries from a function of the metric.
+    pub fn from_fn(mut f: impl FnMut(Metric) -> MetricSummary) -> MetricSummaries {
+        MetricSummaries {
+            min_obstacle_distance: f(Metric::MinObstacleDistance),
+            time_in_danger: f(Metric::TimeInDanger),
+            travel_time: f(Metric::TravelTime),
+            mean_planning_time: f(Metric::MeanPlanningTime),
+            path_smoothness: f(Metric::PathSmoothness),
+            velocity_smoothness: f(Metric::VelocitySmoothness),
+        }
+    }
+
+    /// The summary of one metric.
+    pub fn get(&self, metric: Metric) -> &MetricSummary {
+        match metric {
+            Metric::MinObstacleDistance => &self.min_obstacle_distance,
+            Metric::TimeInDanger => &self.time_in_danger,
+            Metric::TravelTime => &self.travel_time,
+            Metric::MeanPlanningTime => &self.mean_planning_time,
+            Metric::PathSmoothness => &self.path_smoothness,
+            Metric::VelocitySmoothness => &self.velocity_smoothness,
+        }
+    }
+}
+
+/// The statistics of one planner over the selected runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PlannerStats {
+    pub planner: String,
+    /// Selected runs of this planner.
+    pub runs: u64,
+    /// Distinct robots among them.
+    pub robots: u64,
+    pub outcomes: OutcomeCounts,
+    /// `reached / runs`; `null` without runs.
+    pub success_rate: Option<f64>,
+    /// Wilson score 95% interval of the success rate.
+    pub success_rate_ci95: Option<[f64; 2]>,
+    pub metrics: MetricSummaries,
+}
+
+impl PlannerStats {
+    /// Fills `success_rate` and its interval from the outcome counts.
+    pub fn success_rate_of(outcomes: &OutcomeCounts) -> (Option<f64>, Option<[f64; 2]>) {
+        let runs = outcomes.total();
+        let rate = (runs > 0).then(|| outcomes.reached as f64 / runs as f64);
+        (rate, wilson_ci95(outcomes.reached, runs))
+    }
+}
+
+/// The answer to a statistics query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FleetStats {
+    /// The filter the query asked for.
+    pub filters: StatsFilter,
+    /// Selected runs, all planners together.
+    pub runs: u64,
+    /// One entry per planner with selected runs, by name.
+    pub planners: Vec<PlannerStats>,
+}
+
+impl FleetStats {
+    /// The statistics of `reports` under `filter`, computed directly from the reports: the
+    /// reference that an aggregator's index agrees with, and the way to merge the run sets of
+    /// several aggregators. Reports are deduplicated on `(robot, run_id)`, the first kept.
+    /// Cost: O(n log n) in the number of reports.
+    pub fn from_reports<'a>(
+        filter: &StatsFilter,
+        reports: impl IntoIterator<Item = &'a RunReport>,
+    ) -> FleetStats {
+        let mut seen: HashSet<(&str, &str)> = HashSet::new();
+        let mut selected: Vec<&RunReport> = reports
+            .into_iter()
+            .filter(|r| seen.insert((r.robot.as_str(), r.run_id.as_str())) && filter.matches(r))
+            .collect();
+        selected.sort_by(|a, b| a.planner.cmp(&b.planner));
+        let mut planners = Vec::new();
+        for group in selected.chunk_by(|a, b| a.planner == b.planner) {
+            let mut outcomes = OutcomeCounts::default();
+            let mut robots: HashSet<&str> = HashSet::new();
+            for r in group {
+                outcomes.add(r.outcome, 1);
+                robots.insert(&r.robot);
+            }
+            let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&outcomes);
+            planners.push(PlannerStats {
+                planner: group[0].planner.clone(),
+                runs: group.len() as u64,
+                robots: robots.len() as u64,
+                outcomes,
+                success_rate,
+                success_rate_ci95,
+                metrics: MetricSummaries::from_fn(|m| {
+                    MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
+                }),
+            });
+        }
+        FleetStats {
+            filters: filter.clone(),
+            runs: selected.len() as u64,
+            planners,
+        }
+    }
+
+    /// The statistics of one planner, if it has selected runs.
+    pub fn planner(&self, name: &str) -> Option<&PlannerStats> {
+        self.planners.iter().find(|p| p.planner == name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::Metrics;
+    use crate::report::{Pose2D, RejectionCounts};
+
+    fn q(s: &str) -> Result<StatsFilter, FilterError> {
+        let pairs: Vec<(&str, &str)> = s
+            .split('&')
+            .filter(|p| !p.is_empty())
+            .map(|p| p.split_once('=').unwrap_or((p, "")))
+            .collect();
+        StatsFilter::from_query(pairs)
+    }
+
+    fn report(robot: &str, run: &str, planner: &str, outcome: Outcome, t: f64) -> RunReport {
+        RunReport {
+            robot: robot.into(),
+            planner: planner.into(),
+            run_id: run.into(),
+            map: Some("office02".into()),
+            start: None,
+            goal: Pose2D::default(),
+            outcome,
+            reason: String::new(),
+            started_at: t,
+            ended_at: t + 10.0,
+            records: 10,
+            rejected_records: 0,
+            rejections: RejectionCounts::default(),
+            rejected_messages: Default::default(),
+            samples_dropped: 0,
+            d_safe: 0.5,
+            metrics: Metrics {
+                travel_time: Some(t),
+                ..Metrics::default()
+            },
+            agent: String::new(),
+        }
+    }
+
+    #[test]
+    fn lists_repeat_and_split() {
+        let f =
+            q("planner=dwa,teb&planner=apf| dwa&outcome=reached,collided&map=a&robot=r1").unwrap();
+        assert_eq!(f.planner, ["dwa", "teb", "apf"]);
+        assert_eq!(f.outcome, [Outcome::Reached, Outcome::Collided]);
+        assert_eq!(f.map, ["a"]);
+        assert_eq!(f.robot, ["r1"]);
+        assert_eq!(f.since, None);
+        assert!(q("").unwrap().is_everything());
+        let back = q(&f.to_query_string()).unwrap();
+        assert_eq!(back, f);
+    }
+
+    #[test]
+    fn since_takes_rfc3339_and_epoch_seconds() {
+        let z = q("since=2026-12-13T04:00:00Z").unwrap().since.unwrap();
+        let off = q("since=2026-12-13T06:00:00+02:00").unwrap().since.unwrap();
+        let frac = q("since=2026-12-13T04:00:00.25Z").unwrap().since.unwrap();
+        assert_eq!(z, 1_797_134_400.0);
+        assert_eq!(off, z);
+        assert_eq!(frac, z + 0.25);
+        assert_eq!(
+            q("since=1797134400.5").unwrap().since,
+            Some(1_797_134_400.5)
+        );
+        assert_eq!(q("since=0").unwrap().since, Some(0.0));
+    }
+
+    #[test]
+    fn bad_queries_say_what_is_wrong() {
+        let e = q("outcome=reached,crashed").unwrap_err();
+        assert_eq!(
+            e,
+            FilterError::UnknownOutcome {
+                value: "crashed".into()
+            }
+        );
+        assert!(e.to_string().contains("crashed"), "{e}");
+        let e = q("since=yesterday").unwrap_err();
+        assert!(
+            matches!(&e, FilterError::BadSince { value, .. } if value == "yesterday"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("RFC 3339"), "{e}");
+        assert!(matches!(
+            q("since=2026-13-13T04:00:00Z"),
+            Err(FilterError::BadSince { .. })
+        ));
+        assert!(matches!(
+            q("since=1e999"),
+            Err(FilterError::BadSince { .. })
+        ));
+        assert!(matches!(q("since=1-2"), Err(FilterError::BadSince { .. })));
+        let e = q("planer=dwa").unwrap_err();
+        assert_eq!(
+            e,
+            FilterError::UnknownParameter {
+                name: "planer".into()
+            }
+        );
+        assert!(e.to_string().contains("planer"));
+        assert!(matches!(q("planner="), Err(FilterError::EmptyValue { .. })));
+        assert!(matches!(
+            q("since=1&since=2"),
+            Err(FilterError::RepeatedSince { .. })
+        ));
+    }
+
+    #[test]
+    fn matches_every_given_parameter() {
+        let r = report("r1", "a", "dwa", Outcome::Reached, 100.0);
+        assert!(StatsFilter::default().matches(&r));
+        assert!(q("planner=teb,dwa&outcome=reached&since=100")
+            .unwrap()
+            .matches(&r));
+        assert!(!q("since=100.5").unwrap().matches(&r));
+        assert!(!q("robot=r2").unwrap().matches(&r));
+        assert!(!q("map=other").unwrap().matches(&r));
+        let mut no_map = r.clone();
+        no_map.map = None;
+        assert!(!q("map=office02").unwrap().matches(&no_map));
+        assert!(StatsFilter::default().matches(&no_map));
+    }
+
+    #[test]
+    fn from_reports_by_hand() {
+        // dwa: r1/a reached (tt 1), r2/b collided (tt 3), r1/a again (a duplicate, ignored);
+        // teb: r1/c reached (tt 5).
+        let reports = [
+            report("r1", "a", "dwa", Outcome::Reached, 1.0),
+            report("r2", "b", "dwa", Outcome::Collided, 3.0),
+            report("r1", "a", "dwa", Outcome::Reached, 1.0),
+            report("r1", "c", "teb", Outcome::Reached, 5.0),
+        ];
+        let s = FleetStats::from_reports(&StatsFilter::default(), &reports);
+        assert_eq!(s.runs, 3);
+        let dwa = s.planner("dwa").unwrap();
+        assert_eq!((dwa.runs, dwa.robots), (2, 2));
+        assert_eq!((dwa.outcomes.reached, dwa.outcomes.collided), (1, 1));
+        assert_eq!(dwa.success_rate, Some(0.5));
+        assert_eq!(dwa.metrics.travel_time.mean, Some(2.0));
+        assert_eq!(dwa.metrics.travel_time.median, Some(2.0));
+        assert_eq!(dwa.metrics.path_smoothness.n, 0);
+        assert_eq!(s.planners[1].planner, "teb");
+        let json = serde_json::to_value(&s).unwrap();
+        let keys: Vec<&String> = json["planners"][0]["metrics"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .collect();
+        assert_eq!(keys.len(), 6);
+        assert_eq!(json["planners"][0]["outcomes"]["collided"], 1);
+        let back: FleetStats = serde_json::from_value(json).unwrap();
+        assert_eq!(back, s);
+        let only_teb = FleetStats::from_reports(&q("since=4").unwrap(), &reports);
+        assert_eq!(only_teb.runs, 1);
+        assert_eq!(only_teb.planners.len(), 1);
+    }
+}
