@@ -1,1 +1,77 @@
-fn main() {}
+//! Simulation speed with DWA at 10 Hz (physics at 50 Hz): simulated robot-seconds per wall
+//! second. Criterion's throughput counts simulated robot-seconds as elements, so its
+//! `elem/s` figure is robot-seconds per second (`Kelem/s` = thousands).
+//!
+//! - `one_robot`: one robot on `office02` task 1, 10 simulated seconds per iteration.
+//! - `fifty_robots`: 50 robots on seeded random `office02` tasks, stepped in turn one tick
+//!   each, 10 simulated seconds per iteration (500 robot-seconds).
+
+use std::sync::Arc;
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use fleet_sim::episode::{Episode, EpisodeConfig};
+use fleet_sim::maps::SimMap;
+use fleet_sim::planners::PlannerKind;
+use fleet_sim::robot::RobotLimits;
+use fleet_sim::scenario::{mrpb_tasks_for, PreparedTask, TaskPlanner};
+
+/// Simulated seconds per iteration.
+const SECONDS: f64 = 10.0;
+
+fn episode(map: &Arc<SimMap>, task: &PreparedTask) -> Episode {
+    Episode::with_planner(
+        map.clone(),
+        task,
+        PlannerKind::Dwa,
+        RobotLimits::default(),
+        EpisodeConfig::default(),
+    )
+    .expect("valid episode settings")
+}
+
+fn bench(c: &mut Criterion) {
+    let map = Arc::new(SimMap::builtin("office02").expect("built-in map"));
+    let limits = RobotLimits::default();
+    let mut planner = TaskPlanner::new(&map, limits).expect("valid limits");
+    let task = mrpb_tasks_for("office02").expect("MRPB tasks").remove(0);
+    let task = planner.prepare(&task).expect("reachable task");
+    let fleet = planner.random_tasks(50, 2024).expect("random tasks");
+    let ticks = (SECONDS / EpisodeConfig::default().physics_dt).round() as usize;
+
+    let mut g = c.benchmark_group("dwa_10hz");
+    g.throughput(Throughput::Elements(SECONDS as u64));
+    g.bench_function("one_robot", |b| {
+        b.iter_batched(
+            || episode(&map, &task),
+            |mut e| {
+                for _ in 0..ticks {
+                    if e.step().is_none() {
+                        break;
+                    }
+                }
+                e
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    g.throughput(Throughput::Elements(SECONDS as u64 * fleet.len() as u64));
+    g.sample_size(20);
+    g.bench_function("fifty_robots", |b| {
+        b.iter_batched(
+            || fleet.iter().map(|t| episode(&map, t)).collect::<Vec<_>>(),
+            |mut robots| {
+                for _ in 0..ticks {
+                    for e in robots.iter_mut() {
+                        e.step();
+                    }
+                }
+                robots
+            },
+            BatchSize::LargeInput,
+        )
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -71,7 +71,9 @@ impl Default for AStarConfig {
 /// Which end of a path.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Endpoint {
+    /// The start.
     Start,
+    /// The goal.
     Goal,
 }
 
@@ -87,34 +89,67 @@ impl fmt::Display for Endpoint {
 /// Why no path could be had.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PathError {
+    /// An endpoint is off the grid.
     #[error("{which} ({x:.3}, {y:.3}) is outside the map")]
-    OutsideMap { which: Endpoint, x: f64, y: f64 },
+    OutsideMap {
+        /// Which endpoint.
+        which: Endpoint,
+        /// Its position, m.
+        x: f64,
+        /// Its position, m.
+        y: f64,
+    },
+    /// An endpoint's cell is not traversable.
     #[error(
         "{which} ({x:.3}, {y:.3}) is inside an obstacle or its inflation: {clearance:.3} m from \
          the closest obstacle where the robot needs {required:.3} m (radius + margin)"
     )]
     Blocked {
+        /// Which endpoint.
         which: Endpoint,
+        /// Its position, m.
         x: f64,
+        /// Its position, m.
         y: f64,
+        /// Its cell's clearance, m.
         clearance: f64,
+        /// The clearance a cell needs, m.
         required: f64,
     },
+    /// No traversable way joins the start to the goal.
     #[error(
         "goal ({:.3}, {:.3}) is unreachable from start ({:.3}, {:.3}): no way through cells at \
          least {required:.3} m from obstacles", goal[0], goal[1], start[0], start[1]
     )]
     Unreachable {
+        /// The start, m.
         start: [f64; 2],
+        /// The goal, m.
         goal: [f64; 2],
+        /// The clearance a cell needs, m.
         required: f64,
     },
+    /// A point given to [`GlobalPath::new`] is not finite.
     #[error("path point {index} is not finite: ({x}, {y})")]
-    NotFinite { index: usize, x: f64, y: f64 },
+    NotFinite {
+        /// Its index.
+        index: usize,
+        /// Its coordinates.
+        x: f64,
+        /// Its coordinates.
+        y: f64,
+    },
+    /// [`GlobalPath::new`] was given no point.
     #[error("a path needs at least one point")]
     Empty,
+    /// An A* setting is negative or not finite.
     #[error("A* {name} must be a finite number of at least 0, got {value}")]
-    Config { name: &'static str, value: f64 },
+    Config {
+        /// The setting's name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
 }
 
 /// The closest point of a path to a query point.
@@ -171,6 +206,11 @@ impl GlobalPath {
         &self.points
     }
 
+    /// The arc length from the start to each point, m.
+    pub fn arc_lengths(&self) -> &[f64] {
+        &self.s
+    }
+
     /// Length of the path, m.
     pub fn length(&self) -> f64 {
         self.s[self.s.len() - 1]
@@ -209,7 +249,11 @@ impl GlobalPath {
         let k = self.segment_at(s);
         let (a, b) = (self.points[k], self.points[k + 1]);
         let len = self.s[k + 1] - self.s[k];
-        let t = if len > 0.0 { (s - self.s[k]) / len } else { 0.0 };
+        let t = if len > 0.0 {
+            (s - self.s[k]) / len
+        } else {
+            0.0
+        };
         [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
     }
 
@@ -254,7 +298,11 @@ impl GlobalPath {
             };
             // Keep the point inside [s_min, s_max].
             let s = (self.s[k] + t.clamp(0.0, 1.0) * len).clamp(s_min, s_max);
-            let tt = if len > 0.0 { (s - self.s[k]) / len } else { 0.0 };
+            let tt = if len > 0.0 {
+                (s - self.s[k]) / len
+            } else {
+                0.0
+            };
             let p = [a[0] + tt * dx, a[1] + tt * dy];
             let d = dist(q, p);
             if d < best.distance {
@@ -384,7 +432,8 @@ impl<'a> PathPlanner<'a> {
             && self.cost[j as usize * self.width + i as usize].is_finite()
     }
 
-    /// The clearance of cell `(i, j)`, m (infinite on a map without obstacle).
+    /// The clearance of the cell of index `idx` (`j * width + i`), m (infinite on a map
+    /// without obstacle).
     fn cell_clearance(&self, idx: usize) -> f64 {
         self.field
             .values()
@@ -457,17 +506,15 @@ impl<'a> PathPlanner<'a> {
         let w = self.width;
         let (gi, gj) = ((g_idx % w) as f32, (g_idx / w) as f32);
         let octile = |idx: usize| -> f32 {
-            let (dx, dy) = (
-                ((idx % w) as f32 - gi).abs(),
-                ((idx / w) as f32 - gj).abs(),
-            );
+            let (dx, dy) = (((idx % w) as f32 - gi).abs(), ((idx / w) as f32 - gj).abs());
             let (lo, hi) = if dx < dy { (dx, dy) } else { (dy, dx) };
             (hi - lo) + std::f32::consts::SQRT_2 * lo
         };
         self.g[s_idx] = 0.0;
         self.seen[s_idx] = gen;
         self.parent[s_idx] = s_idx as u32;
-        self.heap.push(Reverse((octile(s_idx).to_bits(), s_idx as u32)));
+        self.heap
+            .push(Reverse((octile(s_idx).to_bits(), s_idx as u32)));
         let mut found = false;
         while let Some(Reverse((_, idx))) = self.heap.pop() {
             let idx = idx as usize;
@@ -550,7 +597,8 @@ impl<'a> PathPlanner<'a> {
                 let need = run_min.min(cap) - tolerance;
                 if self.segment_clear(points[anchor], points[k], need, 0.5 * res) {
                     best = k;
-                } else if dist(points[anchor], points[k]) > 3.0 + dist(points[anchor], points[best]) {
+                } else if dist(points[anchor], points[k]) > 3.0 + dist(points[anchor], points[best])
+                {
                     // Far past the last visible point: give up on this anchor.
                     break;
                 }
@@ -572,33 +620,36 @@ impl<'a> PathPlanner<'a> {
         })
     }
 
-    /// The traversable cells reachable from cell `start` (index `j * width + i`), in the
-    /// order a breadth-first search meets them; empty if `start` is not traversable.
-    pub(crate) fn component(&mut self, start: usize) -> Vec<usize> {
-        if start >= self.cost.len() || !self.cost[start].is_finite() {
-            return Vec::new();
-        }
-        let gen = self.next_generation();
-        let mut out = vec![start];
-        self.seen[start] = gen;
-        let mut head = 0;
-        while head < out.len() {
-            let idx = out[head];
-            head += 1;
-            let mut next = [0_usize; 8];
-            let mut count = 0;
-            for (n, _) in self.neighbours(idx) {
-                next[count] = n;
-                count += 1;
+    /// The connected component of every cell: cells reachable from one another through
+    /// traversable cells share a label; untraversable cells get `u32::MAX`.
+    pub(crate) fn component_labels(&mut self) -> Vec<u32> {
+        let mut labels = vec![u32::MAX; self.cost.len()];
+        let mut queue = Vec::new();
+        let mut next_label = 0_u32;
+        for seed in 0..self.cost.len() {
+            if labels[seed] != u32::MAX || !self.cost[seed].is_finite() {
+                continue;
             }
-            for &n in &next[..count] {
-                if self.seen[n] != gen {
-                    self.seen[n] = gen;
-                    out.push(n);
+            labels[seed] = next_label;
+            queue.clear();
+            queue.push(seed);
+            while let Some(idx) = queue.pop() {
+                let mut next = [0_usize; 8];
+                let mut count = 0;
+                for (n, _) in self.neighbours(idx) {
+                    next[count] = n;
+                    count += 1;
+                }
+                for &n in &next[..count] {
+                    if labels[n] == u32::MAX {
+                        labels[n] = next_label;
+                        queue.push(n);
+                    }
                 }
             }
+            next_label += 1;
         }
-        out
+        labels
     }
 
     /// The indices (`j * width + i`) of all traversable cells.
@@ -661,7 +712,11 @@ mod tests {
         while s <= path.length() {
             let [x, y] = path.point_at(s);
             let c = map.clearance(x, y);
-            assert!(c >= radius, "{}: ({x:.3}, {y:.3}) only {c:.3} m clear", map.name());
+            assert!(
+                c >= radius,
+                "{}: ({x:.3}, {y:.3}) only {c:.3} m clear",
+                map.name()
+            );
             s += 0.05;
         }
     }
@@ -672,13 +727,17 @@ mod tests {
             ("office02", (-12.547, 8.542), (13.059, 1.702)),
             ("room02", (1.843, -5.211), (-6.867, -0.597)),
             ("maze", (8.671, -12.264), (2.881, 10.824)),
-            ("empty_world", (0.0, 0.0), (5.0, -2.0)),
+            ("open_room", (0.0, 0.0), (5.0, -2.0)),
         ];
         for (name, start, goal) in tasks {
-            let map = SimMap::builtin(name).unwrap();
+            let map = if name == "open_room" {
+                crate::testutil::open_room(20.0)
+            } else {
+                SimMap::builtin(name).unwrap()
+            };
             let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
             let path = astar.plan(start, goal).unwrap();
-            let straight = ((goal.0 - start.0) as f64).hypot(goal.1 - start.1);
+            let straight = (goal.0 - start.0).hypot(goal.1 - start.1);
             assert!(path.length() >= straight - 1e-9, "{name}");
             assert_eq!(path.start(), [start.0, start.1]);
             assert_eq!(path.goal(), [goal.0, goal.1]);
@@ -699,7 +758,7 @@ mod tests {
 
     #[test]
     fn the_open_map_path_is_nearly_straight() {
-        let map = SimMap::builtin("empty_world").unwrap();
+        let map = crate::testutil::open_room(20.0);
         let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
         let path = astar.plan((0.0, 0.0), (5.0, -2.0)).unwrap();
         let straight = 5.0_f64.hypot(2.0);
@@ -722,7 +781,16 @@ mod tests {
         );
         assert!(err.to_string().starts_with("start ("), "{err}");
         let err = astar.plan(free, (x, y)).unwrap_err();
-        assert!(matches!(err, PathError::Blocked { which: Endpoint::Goal, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                PathError::Blocked {
+                    which: Endpoint::Goal,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let err = astar.plan(free, (100.0, 0.0)).unwrap_err();
         assert_eq!(err.to_string(), "goal (100.000, 0.000) is outside the map");
     }

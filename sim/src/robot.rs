@@ -30,7 +30,9 @@ use crate::maps::clearance;
 /// counter-clockwise positive), as in `geometry_msgs/Twist`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Command {
+    /// Linear velocity, m/s.
     pub v: f64,
+    /// Angular velocity, rad/s.
     pub omega: f64,
 }
 
@@ -42,6 +44,7 @@ impl Command {
 /// What the robot is doing: its pose in the map frame and its current velocities.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct RobotState {
+    /// Pose in the map frame.
     pub pose: Pose2,
     /// Linear velocity, m/s.
     pub v: f64,
@@ -94,12 +97,32 @@ impl Default for RobotLimits {
 /// Why a robot could not be built or stepped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RobotError {
+    /// A limit that must be positive is not.
     #[error("robot {name} must be a finite number above 0, got {value}")]
-    NotPositive { name: &'static str, value: f64 },
+    NotPositive {
+        /// The limit's name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// The linear velocity range is empty or not finite.
     #[error("robot v_min ({v_min}) must be finite and at most v_max ({v_max})")]
-    VelocityRange { v_min: f64, v_max: f64 },
+    VelocityRange {
+        /// Lowest linear velocity, m/s.
+        v_min: f64,
+        /// Highest linear velocity, m/s.
+        v_max: f64,
+    },
+    /// The starting pose is not finite.
     #[error("robot pose must be finite, got ({x}, {y}, yaw {yaw})")]
-    Pose { x: f64, y: f64, yaw: f64 },
+    Pose {
+        /// Position, m.
+        x: f64,
+        /// Position, m.
+        y: f64,
+        /// Heading, rad.
+        yaw: f64,
+    },
 }
 
 impl RobotLimits {
@@ -130,8 +153,9 @@ impl RobotLimits {
     pub fn clamp(&self, cmd: Command) -> Command {
         let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
         Command {
-            v: finite(cmd.v).clamp(self.v_min, self.v_max),
-            omega: finite(cmd.omega).clamp(-self.w_max, self.w_max),
+            // max/min rather than clamp: no panic on limits that were never validated.
+            v: finite(cmd.v).max(self.v_min).min(self.v_max),
+            omega: finite(cmd.omega).max(-self.w_max).min(self.w_max),
         }
     }
 
@@ -141,8 +165,8 @@ impl RobotLimits {
         let target = self.clamp(cmd);
         let (dv, dw) = (self.acc_lin * dt, self.acc_ang * dt);
         (
-            v + (target.v - v).clamp(-dv, dv),
-            omega + (target.omega - omega).clamp(-dw, dw),
+            v + (target.v - v).max(-dv).min(dv),
+            omega + (target.omega - omega).max(-dw).min(dw),
         )
     }
 }
@@ -261,11 +285,20 @@ mod tests {
     fn commands_are_clamped_to_the_velocity_limits() {
         let l = RobotLimits::default();
         assert_eq!(
-            l.clamp(Command { v: 3.0, omega: -4.0 }),
-            Command { v: 0.5, omega: -1.0 }
+            l.clamp(Command {
+                v: 3.0,
+                omega: -4.0
+            }),
+            Command {
+                v: 0.5,
+                omega: -1.0
+            }
         );
         assert_eq!(
-            l.clamp(Command { v: -1.0, omega: 0.3 }),
+            l.clamp(Command {
+                v: -1.0,
+                omega: 0.3
+            }),
             Command { v: 0.0, omega: 0.3 }
         );
         assert_eq!(
@@ -388,8 +421,10 @@ mod tests {
         for j in 0..20 {
             cells[j * 40] = 100;
         }
-        let field =
-            DistanceField::from_grid(&OccupancyGrid::new(geometry, cells).unwrap(), UnknownCells::Free);
+        let field = DistanceField::from_grid(
+            &OccupancyGrid::new(geometry, cells).unwrap(),
+            UnknownCells::Free,
+        );
         let at = |x: f64| {
             Robot::new(
                 RobotLimits::default(),

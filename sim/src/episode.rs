@@ -1,0 +1,730 @@
+//! One robot driving one task in simulated time, closed loop: physics, odometry, the local
+//! planner, and the judge of the outcome, one tick at a time.
+//!
+//! Time advances in physics steps of `physics_dt` (0.02 s: odometry at 50 Hz). Tick `k`
+//! happens at `t = k × physics_dt` and, in this order:
+//!
+//! 1. reads the odometry at `t` (the true state, plus Gaussian noise if asked for);
+//! 2. judges the true state: [`Outcome::Collided`] if the robot's centre is closer to an
+//!    obstacle than its radius, else [`Outcome::Reached`] within `goal_tolerance` of the goal,
+//!    else [`Outcome::Timeout`] at the task's timeout; an ended episode ticks no more;
+//! 3. on control ticks, calls the planner with the odometry: the first tick at or after each
+//!    multiple of the control period (`1 / control_rate`), so 10 Hz runs every 5th tick and
+//!    20 Hz alternates 2 and 3 ticks; the command (plus Gaussian noise if asked for) is held
+//!    until the next control tick;
+//! 4. integrates the robot over `physics_dt` towards the held command.
+//!
+//! Each tick comes out as a plain [`Tick`] (what a ROS 2 layer publishes as `/odom` and
+//! `/cmd_vel`, with the planner's compute time). The core has no clock: the compute time
+//! is measured only when the caller hands [`Episode::step_timed`] one, e.g.
+//! `let t0 = Instant::now(); episode.step_timed(&mut || t0.elapsed())`.
+//!
+//! Noise comes from its own generator seeded from [`NoiseConfig::seed`], so the same seed
+//! gives the same trajectory; without noise (the default) the episode is deterministic
+//! anyway.
+
+use std::fmt;
+use std::sync::Arc;
+use std::time::Duration;
+
+use fleet_agent::map::Pose2;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::global_path::GlobalPath;
+use crate::maps::SimMap;
+use crate::planners::{LocalPlanner, PlannerError, PlannerKind};
+use crate::robot::{wrap_angle, Command, Robot, RobotError, RobotLimits, RobotState};
+use crate::scenario::{PreparedTask, Task};
+
+/// Gaussian noise, all standard deviations 0 (off) by default.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NoiseConfig {
+    /// Seed of the noise generator.
+    pub seed: u64,
+    /// Odometry position noise, m (each axis, each tick).
+    pub odom_position: f64,
+    /// Odometry heading noise, rad.
+    pub odom_yaw: f64,
+    /// Odometry velocity noise, m/s for `v` and rad/s for `omega`.
+    pub odom_velocity: f64,
+    /// Noise on the executed linear command, m/s (drawn at each control tick).
+    pub command_v: f64,
+    /// Noise on the executed angular command, rad/s.
+    pub command_omega: f64,
+}
+
+impl NoiseConfig {
+    fn is_off(&self) -> bool {
+        [
+            self.odom_position,
+            self.odom_yaw,
+            self.odom_velocity,
+            self.command_v,
+            self.command_omega,
+        ]
+        .iter()
+        .all(|&s| s == 0.0)
+    }
+}
+
+/// Settings of an episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeConfig {
+    /// Physics and odometry step, s. Default 0.02 (50 Hz).
+    pub physics_dt: f64,
+    /// Planner calls per second, Hz. Default 10 (10 to 20 is usual).
+    pub control_rate: f64,
+    /// Distance to the goal that counts as reached, m. Default 0.3.
+    pub goal_tolerance: f64,
+    /// Timeout instead of the task's, s.
+    pub timeout: Option<f64>,
+    /// Noise on odometry and commands; off by default.
+    pub noise: NoiseConfig,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> EpisodeConfig {
+        EpisodeConfig {
+            physics_dt: 0.02,
+            control_rate: 10.0,
+            goal_tolerance: 0.3,
+            timeout: None,
+            noise: NoiseConfig::default(),
+        }
+    }
+}
+
+impl EpisodeConfig {
+    /// Checks the settings: positive step, rate, tolerance and timeout, a control rate no
+    /// faster than the physics, non-negative noise.
+    pub fn validate(&self) -> Result<(), EpisodeError> {
+        let positive = |name, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(EpisodeError::NotPositive { name, value })
+            }
+        };
+        positive("physics_dt", self.physics_dt)?;
+        positive("control_rate", self.control_rate)?;
+        positive("goal_tolerance", self.goal_tolerance)?;
+        if let Some(t) = self.timeout {
+            positive("timeout", t)?;
+        }
+        if self.control_rate * self.physics_dt > 1.0 + 1e-9 {
+            return Err(EpisodeError::ControlFasterThanPhysics {
+                rate: self.control_rate,
+                physics: 1.0 / self.physics_dt,
+            });
+        }
+        let n = self.noise;
+        for (name, value) in [
+            ("odom_position", n.odom_position),
+            ("odom_yaw", n.odom_yaw),
+            ("odom_velocity", n.odom_velocity),
+            ("command_v", n.command_v),
+            ("command_omega", n.command_omega),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(EpisodeError::Noise { name, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why an episode could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EpisodeError {
+    /// A setting that must be positive is not.
+    #[error("episode {name} must be a finite number above 0, got {value}")]
+    NotPositive {
+        /// The setting's name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// The planner would run more often than the physics steps.
+    #[error("control rate {rate} Hz is faster than the physics ({physics} Hz)")]
+    ControlFasterThanPhysics {
+        /// Control rate, Hz.
+        rate: f64,
+        /// Physics rate, Hz.
+        physics: f64,
+    },
+    /// A noise standard deviation is negative or not finite.
+    #[error("noise {name} must be a finite standard deviation of at least 0, got {value}")]
+    Noise {
+        /// The setting's name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// The planner could not be built.
+    #[error(transparent)]
+    Planner(#[from] PlannerError),
+    /// The robot could not be placed at the task's start.
+    #[error("task {map}/{test}: {source}")]
+    Robot {
+        /// The task's map.
+        map: String,
+        /// The task's name.
+        test: String,
+        /// What was wrong.
+        source: RobotError,
+    },
+}
+
+/// How an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Outcome {
+    /// The robot came within the goal tolerance without touching anything.
+    Reached,
+    /// The robot touched an obstacle.
+    Collided,
+    /// Time ran out.
+    Timeout,
+}
+
+impl Outcome {
+    /// The outcome's name: `reached`, `collided`, `timeout`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Reached => "reached",
+            Outcome::Collided => "collided",
+            Outcome::Timeout => "timeout",
+        }
+    }
+}
+
+impl fmt::Display for Outcome {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What the robot reports about itself: `nav_msgs/Odometry`'s pose and twist.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Odometry {
+    /// Pose in the map frame (the simulator's odometry frame is the map frame).
+    pub pose: Pose2,
+    /// Measured linear velocity, m/s.
+    pub v: f64,
+    /// Measured angular velocity, rad/s.
+    pub omega: f64,
+}
+
+/// A planner call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlTick {
+    /// The command the planner answered (before command noise).
+    pub command: Command,
+    /// The planner's compute time, s, when the caller gave a clock.
+    pub compute_time: Option<f64>,
+}
+
+/// What happened at one tick, all at its `time`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tick {
+    /// Tick number, from 0.
+    pub index: u64,
+    /// Simulated time, s.
+    pub time: f64,
+    /// The odometry sample (noisy if noise is on).
+    pub odometry: Odometry,
+    /// The true state.
+    pub truth: RobotState,
+    /// True distance from the robot's centre to the closest obstacle, m (infinite on a map
+    /// without obstacle).
+    pub clearance: f64,
+    /// The planner call, on control ticks.
+    pub control: Option<ControlTick>,
+    /// How the episode ended, on its last tick.
+    pub outcome: Option<Outcome>,
+}
+
+/// Totals of an episode so far.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeSummary {
+    /// How it ended, once it has.
+    pub outcome: Option<Outcome>,
+    /// Simulated time of the last tick, s.
+    pub time: f64,
+    /// Distance driven, m.
+    pub distance: f64,
+    /// Smallest clearance met, m.
+    pub min_clearance: f64,
+    /// Planner calls.
+    pub planner_calls: u64,
+    /// Sum of the measured compute times, s (0 without clock).
+    pub compute_time: f64,
+}
+
+/// One robot on one task (see the module docs).
+pub struct Episode {
+    map: Arc<SimMap>,
+    task: Task,
+    path: GlobalPath,
+    timeout: f64,
+    planner: Box<dyn LocalPlanner>,
+    robot: Robot,
+    config: EpisodeConfig,
+    period: f64,
+    noise: Option<StdRng>,
+    /// Next tick's number.
+    index: u64,
+    /// Control ticks so far.
+    controls: u64,
+    /// The command being executed (after noise).
+    held: Command,
+    summary: EpisodeSummary,
+    last_position: (f64, f64),
+}
+
+impl fmt::Debug for Episode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Episode")
+            .field("map", &self.map.name())
+            .field("task", &self.task)
+            .field("planner", &self.planner.name())
+            .field("state", &self.robot.state())
+            .field("summary", &self.summary)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A zero-mean Gaussian sample of standard deviation `sigma` (Box-Muller).
+fn gaussian(rng: &mut StdRng, sigma: f64) -> f64 {
+    if sigma == 0.0 {
+        return 0.0;
+    }
+    let u1: f64 = 1.0 - rng.gen::<f64>(); // (0, 1]
+    let u2: f64 = rng.gen();
+    sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+impl Episode {
+    /// An episode of `planner` driving a robot with `limits` on the prepared task, on
+    /// `map` (the map the task was prepared on).
+    pub fn new(
+        map: Arc<SimMap>,
+        task: &PreparedTask,
+        mut planner: Box<dyn LocalPlanner>,
+        limits: RobotLimits,
+        config: EpisodeConfig,
+    ) -> Result<Episode, EpisodeError> {
+        config.validate()?;
+        let robot = Robot::new(limits, task.task.start).map_err(|source| EpisodeError::Robot {
+            map: task.task.map.clone(),
+            test: task.task.test.clone(),
+            source,
+        })?;
+        planner.reset();
+        let start = robot.state().pose;
+        Ok(Episode {
+            map,
+            task: task.task.clone(),
+            path: task.path.clone(),
+            timeout: config.timeout.unwrap_or(task.timeout),
+            planner,
+            robot,
+            period: 1.0 / config.control_rate,
+            noise: (!config.noise.is_off()).then(|| StdRng::seed_from_u64(config.noise.seed)),
+            config,
+            index: 0,
+            controls: 0,
+            held: Command::STOP,
+            summary: EpisodeSummary {
+                outcome: None,
+                time: 0.0,
+                distance: 0.0,
+                min_clearance: f64::INFINITY,
+                planner_calls: 0,
+                compute_time: 0.0,
+            },
+            last_position: (start.x, start.y),
+        })
+    }
+
+    /// An episode of a planner of `kind` with its default settings.
+    pub fn with_planner(
+        map: Arc<SimMap>,
+        task: &PreparedTask,
+        kind: PlannerKind,
+        limits: RobotLimits,
+        config: EpisodeConfig,
+    ) -> Result<Episode, EpisodeError> {
+        config.validate()?;
+        let planner = kind.build(&limits, 1.0 / config.control_rate)?;
+        Episode::new(map, task, planner, limits, config)
+    }
+
+    /// Runs one tick without measuring the planner's compute time; `None` once the episode
+    /// has ended (the tick that ends it carries the outcome).
+    pub fn step(&mut self) -> Option<Tick> {
+        self.tick(None)
+    }
+
+    /// Runs one tick, measuring the planner's compute time as the difference of two calls
+    /// of `clock` around it (any monotonic clock: `Instant::elapsed` of a fixed instant).
+    pub fn step_timed(&mut self, clock: &mut dyn FnMut() -> Duration) -> Option<Tick> {
+        self.tick(Some(clock))
+    }
+
+    /// Runs to the end; the summary.
+    pub fn run(&mut self) -> EpisodeSummary {
+        while self.step().is_some() {}
+        self.summary
+    }
+
+    fn tick(&mut self, clock: Option<&mut dyn FnMut() -> Duration>) -> Option<Tick> {
+        if self.summary.outcome.is_some() {
+            return None;
+        }
+        let index = self.index;
+        let time = index as f64 * self.config.physics_dt;
+        let truth = self.robot.state();
+        let clearance = self.robot.clearance(self.map.field());
+        let (x, y) = (truth.pose.x, truth.pose.y);
+        self.summary.distance += (x - self.last_position.0).hypot(y - self.last_position.1);
+        self.last_position = (x, y);
+        self.summary.time = time;
+        self.summary.min_clearance = self.summary.min_clearance.min(clearance);
+        let odometry = self.odometry(truth);
+        let goal = self.task.goal;
+        let outcome = if clearance < self.robot.limits().radius {
+            Some(Outcome::Collided)
+        } else if (goal.x - x).hypot(goal.y - y) <= self.config.goal_tolerance {
+            Some(Outcome::Reached)
+        } else if time >= self.timeout - 1e-9 {
+            Some(Outcome::Timeout)
+        } else {
+            None
+        };
+        let mut tick = Tick {
+            index,
+            time,
+            odometry,
+            truth,
+            clearance,
+            control: None,
+            outcome,
+        };
+        if outcome.is_some() {
+            self.summary.outcome = outcome;
+            return Some(tick);
+        }
+        if time >= self.controls as f64 * self.period - 1e-9 {
+            self.controls += 1;
+            let seen = RobotState {
+                pose: odometry.pose,
+                v: odometry.v,
+                omega: odometry.omega,
+            };
+            let field = self.map.field();
+            let (command, compute_time) = match clock {
+                Some(clock) => {
+                    let t0 = clock();
+                    let cmd = self.planner.plan(&seen, &self.path, field);
+                    let t1 = clock();
+                    (cmd, Some(t1.saturating_sub(t0).as_secs_f64()))
+                }
+                None => (self.planner.plan(&seen, &self.path, field), None),
+            };
+            self.summary.planner_calls += 1;
+            self.summary.compute_time += compute_time.unwrap_or(0.0);
+            self.held = match self.noise.as_mut() {
+                Some(rng) => Command {
+                    v: command.v + gaussian(rng, self.config.noise.command_v),
+                    omega: command.omega + gaussian(rng, self.config.noise.command_omega),
+                },
+                None => command,
+            };
+            tick.control = Some(ControlTick {
+                command,
+                compute_time,
+            });
+        }
+        self.robot.step(self.held, self.config.physics_dt);
+        self.index += 1;
+        Some(tick)
+    }
+
+    /// The odometry of the true state, with noise if on.
+    fn odometry(&mut self, truth: RobotState) -> Odometry {
+        let clean = Odometry {
+            pose: truth.pose,
+            v: truth.v,
+            omega: truth.omega,
+        };
+        let (Some(rng), n) = (self.noise.as_mut(), self.config.noise) else {
+            return clean;
+        };
+        Odometry {
+            pose: Pose2 {
+                x: truth.pose.x + gaussian(rng, n.odom_position),
+                y: truth.pose.y + gaussian(rng, n.odom_position),
+                yaw: wrap_angle(truth.pose.yaw + gaussian(rng, n.odom_yaw)),
+            },
+            v: truth.v + gaussian(rng, n.odom_velocity),
+            omega: truth.omega + gaussian(rng, n.odom_velocity),
+        }
+    }
+
+    /// How the episode ended, once it has.
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.summary.outcome
+    }
+
+    /// The totals so far.
+    pub fn summary(&self) -> EpisodeSummary {
+        self.summary
+    }
+
+    /// The task.
+    pub fn task(&self) -> &Task {
+        &self.task
+    }
+
+    /// The global path followed.
+    pub fn path(&self) -> &GlobalPath {
+        &self.path
+    }
+
+    /// The timeout in force, s.
+    pub fn timeout(&self) -> f64 {
+        self.timeout
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Arc<SimMap> {
+        &self.map
+    }
+
+    /// The planner's name.
+    pub fn planner_name(&self) -> &'static str {
+        self.planner.name()
+    }
+
+    /// The robot's true state now (before the next tick).
+    pub fn state(&self) -> RobotState {
+        self.robot.state()
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &EpisodeConfig {
+        &self.config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::TaskPlanner;
+
+    fn open_task(start: Pose2, goal: Pose2) -> (Arc<SimMap>, PreparedTask) {
+        let map = crate::testutil::open_room(20.0);
+        let task = Task {
+            map: map.name().to_owned(),
+            test: "t".into(),
+            start,
+            goal,
+        };
+        let prepared = TaskPlanner::new(&map, RobotLimits::default())
+            .unwrap()
+            .prepare(&task)
+            .unwrap();
+        (Arc::new(map), prepared)
+    }
+
+    fn pose(x: f64, y: f64, yaw: f64) -> Pose2 {
+        Pose2 { x, y, yaw }
+    }
+
+    #[test]
+    fn every_planner_drives_across_an_open_room() {
+        let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 1.0, 0.0));
+        for kind in PlannerKind::ALL {
+            let mut ep = Episode::with_planner(
+                map.clone(),
+                &task,
+                kind,
+                RobotLimits::default(),
+                EpisodeConfig::default(),
+            )
+            .unwrap();
+            let s = ep.run();
+            assert_eq!(s.outcome, Some(Outcome::Reached), "{kind}: {s:?}");
+            // 6.08 m less the 0.3 m tolerance at 0.5 m/s is at least 11.6 s.
+            assert!(s.time > 11.5 && s.time < 20.0, "{kind}: {s:?}");
+            assert!(ep.step().is_none());
+        }
+    }
+
+    #[test]
+    fn ticks_are_50_hz_and_the_planner_10_hz() {
+        let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 0.0, 0.0));
+        let mut ep = Episode::with_planner(
+            map,
+            &task,
+            PlannerKind::Rpp,
+            RobotLimits::default(),
+            EpisodeConfig::default(),
+        )
+        .unwrap();
+        let mut fake_now = Duration::ZERO;
+        let mut clock = || {
+            fake_now += Duration::from_millis(1);
+            fake_now
+        };
+        let ticks: Vec<Tick> = (0..11).filter_map(|_| ep.step_timed(&mut clock)).collect();
+        assert_eq!(ticks.len(), 11);
+        for (k, t) in ticks.iter().enumerate() {
+            assert_eq!(t.index, k as u64);
+            assert!((t.time - 0.02 * k as f64).abs() < 1e-12);
+            assert_eq!(t.control.is_some(), k % 5 == 0, "tick {k}");
+            if let Some(c) = t.control {
+                assert_eq!(c.compute_time, Some(0.001));
+            }
+        }
+        assert_eq!(ticks[0].odometry.pose, pose(-3.0, 0.0, 0.0));
+        assert!(ticks[10].odometry.pose.x > -3.0);
+    }
+
+    #[test]
+    fn twenty_hz_control_averages_twenty_calls_a_second() {
+        let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 0.0, 0.0));
+        let config = EpisodeConfig {
+            control_rate: 20.0,
+            ..EpisodeConfig::default()
+        };
+        let mut ep =
+            Episode::with_planner(map, &task, PlannerKind::Dwa, RobotLimits::default(), config)
+                .unwrap();
+        let calls = (0..50)
+            .filter_map(|_| ep.step())
+            .filter(|t| t.control.is_some())
+            .count();
+        assert_eq!(calls, 20);
+    }
+
+    #[test]
+    fn driving_into_a_wall_is_a_collision() {
+        /// Full speed ahead, whatever the path.
+        struct Blind;
+        impl LocalPlanner for Blind {
+            fn name(&self) -> &'static str {
+                "blind"
+            }
+            fn reset(&mut self) {}
+            fn plan(
+                &mut self,
+                _: &RobotState,
+                _: &GlobalPath,
+                _: &fleet_agent::distance::DistanceField,
+            ) -> Command {
+                Command { v: 0.5, omega: 0.0 }
+            }
+        }
+        let (map, task) = open_task(pose(8.0, 0.0, 0.0), pose(0.0, 0.0, 0.0));
+        let mut ep = Episode::new(
+            map,
+            &task,
+            Box::new(Blind),
+            RobotLimits::default(),
+            EpisodeConfig::default(),
+        )
+        .unwrap();
+        let s = ep.run();
+        assert_eq!(s.outcome, Some(Outcome::Collided));
+        // The wall's cells are centred at x = 9.975; contact at 9.725.
+        assert!(
+            ep.state().pose.x > 9.7 && ep.state().pose.x < 9.74,
+            "{:?}",
+            ep.state()
+        );
+    }
+
+    #[test]
+    fn standing_still_times_out() {
+        struct Idle;
+        impl LocalPlanner for Idle {
+            fn name(&self) -> &'static str {
+                "idle"
+            }
+            fn reset(&mut self) {}
+            fn plan(
+                &mut self,
+                _: &RobotState,
+                _: &GlobalPath,
+                _: &fleet_agent::distance::DistanceField,
+            ) -> Command {
+                Command::STOP
+            }
+        }
+        let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 0.0, 0.0));
+        let config = EpisodeConfig {
+            timeout: Some(2.0),
+            ..EpisodeConfig::default()
+        };
+        let mut ep =
+            Episode::new(map, &task, Box::new(Idle), RobotLimits::default(), config).unwrap();
+        let s = ep.run();
+        assert_eq!(s.outcome, Some(Outcome::Timeout));
+        assert!((s.time - 2.0).abs() < 1e-9);
+        assert_eq!(s.planner_calls, 20);
+        assert_eq!(task.timeout, 60.0);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 0.0, 0.0));
+        let with = |config: EpisodeConfig| {
+            Episode::with_planner(
+                map.clone(),
+                &task,
+                PlannerKind::Apf,
+                RobotLimits::default(),
+                config,
+            )
+            .unwrap_err()
+            .to_string()
+        };
+        let d = EpisodeConfig::default();
+        assert_eq!(
+            with(EpisodeConfig {
+                physics_dt: 0.0,
+                ..d
+            }),
+            "episode physics_dt must be a finite number above 0, got 0"
+        );
+        assert!(with(EpisodeConfig {
+            control_rate: 100.0,
+            ..d
+        })
+        .contains("faster than the physics"));
+        let noise = NoiseConfig {
+            odom_yaw: -1.0,
+            ..NoiseConfig::default()
+        };
+        assert!(with(EpisodeConfig { noise, ..d }).starts_with("noise odom_yaw"));
+    }
+
+    #[test]
+    fn episodes_can_move_to_another_thread() {
+        fn send<T: Send>() {}
+        send::<Episode>();
+        send::<Tick>();
+    }
+
+    #[test]
+    fn gaussian_has_the_asked_spread() {
+        let mut rng = StdRng::seed_from_u64(3);
+        let xs: Vec<f64> = (0..20000).map(|_| gaussian(&mut rng, 0.5)).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
+        assert!(mean.abs() < 0.02, "{mean}");
+        assert!((var.sqrt() - 0.5).abs() < 0.02, "{}", var.sqrt());
+    }
+}
