@@ -165,15 +165,15 @@ impl StatsFilter {
 
     /// Whether `report` is one of the runs the filter selects.
     pub fn matches(&self, report: &RunReport) -> bool {
-        (self.planner.is_empty() || self.planner.iter().any(|p| *p == report.planner))
+        (self.planner.is_empty() || self.planner.contains(&report.planner))
             && (self.map.is_empty()
                 || report
                     .map
                     .as_deref()
                     .is_some_and(|m| self.map.iter().any(|f| f == m)))
-            && (self.robot.is_empty() || self.robot.iter().any(|r| *r == report.robot))
+            && (self.robot.is_empty() || self.robot.contains(&report.robot))
             && (self.outcome.is_empty() || self.outcome.contains(&report.outcome))
-            && self.since.map_or(true, |since| report.started_at >= since)
+            && self.since.is_none_or(|since| report.started_at >= since)
     }
 }
 
