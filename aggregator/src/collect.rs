@@ -379,8 +379,13 @@ impl Collector {
             .map(|i| i.get(&report.robot, &report.run_id).is_some())
             .unwrap_or(false);
         if known {
-            // Counted once; acknowledge again, the agent may have missed it.
-            self.accept(report).await;
+            // Counted once. If it was archived, acknowledge again: the agent may have missed
+            // the first acknowledgement. Without an archive nothing is ever acknowledged.
+            if self.sink.is_some() {
+                self.accept(report).await;
+            } else {
+                self.insert(report);
+            }
             return;
         }
         match &self.sink {

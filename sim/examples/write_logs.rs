@@ -17,15 +17,22 @@ use fleet_sim::robot::RobotLimits;
 use fleet_sim::scenario::{mrpb_tasks_for, TaskPlanner};
 
 fn main() -> anyhow::Result<()> {
-    let out = std::env::args().nth(1).unwrap_or_else(|| "examples/runs".into());
+    let out = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "examples/runs".into());
     std::fs::create_dir_all(&out)?;
     let map = Arc::new(SimMap::builtin("office02")?);
     let limits = RobotLimits::default();
     let task = mrpb_tasks_for("office02")?.remove(0);
     let prepared = TaskPlanner::new(&map, limits)?.prepare(&task)?;
     for kind in [PlannerKind::Dwa, PlannerKind::Rpp, PlannerKind::Apf] {
-        let mut episode =
-            Episode::with_planner(map.clone(), &prepared, kind, limits, EpisodeConfig::default())?;
+        let mut episode = Episode::with_planner(
+            map.clone(),
+            &prepared,
+            kind,
+            limits,
+            EpisodeConfig::default(),
+        )?;
         let path = format!("{out}/office02_task{}_{}.log", task.test, kind.name());
         let mut file = std::io::BufWriter::new(std::fs::File::create(&path)?);
         let start = Instant::now();
@@ -35,7 +42,10 @@ fn main() -> anyhow::Result<()> {
                 continue;
             };
             let o = tick.odometry;
-            let d = map.field().sample(o.pose.x, o.pose.y).unwrap_or(f64::INFINITY);
+            let d = map
+                .field()
+                .sample(o.pose.x, o.pose.y)
+                .unwrap_or(f64::INFINITY);
             let c = control.compute_time.unwrap_or(0.0);
             writeln!(
                 file,
@@ -44,7 +54,10 @@ fn main() -> anyhow::Result<()> {
             )?;
         }
         file.flush()?;
-        println!("{path}: {}", episode.outcome().map_or("unfinished", |o| o.name()));
+        println!(
+            "{path}: {}",
+            episode.outcome().map_or("unfinished", |o| o.name())
+        );
     }
     Ok(())
 }

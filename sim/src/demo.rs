@@ -224,18 +224,6 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         let mut drivers = Vec::new();
         for robot in robots.clone() {
             let session = zenoh.open().await?;
-            // Wait until the robot's agent hears it: puts before that would be lost.
-            let publisher = session
-                .declare_publisher(format!("{}/odom", robot.name))
-                .await
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            for _ in 0..600 {
-                if publisher.matching_status().await.map(|m| m.matching()).unwrap_or(false) {
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            drop(publisher);
             let dtx = dtx.clone();
             drivers.push(tokio::spawn(async move {
                 let result = fleet::drive(session.clone(), robot, dtx).await;

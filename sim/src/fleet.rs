@@ -44,6 +44,10 @@ pub struct SimRobot {
     pub pause: f64,
     /// Unix time of the simulation clock's zero.
     pub epoch: f64,
+    /// How long to wait, at most, for a subscriber (the robot's agent) before publishing.
+    pub match_wait: Duration,
+    /// Wall time between the first map and the first goal.
+    pub map_lead: Duration,
 }
 
 /// One finished run, as the simulator saw it.
@@ -158,13 +162,33 @@ pub async fn drive(
         session,
         ns: robot.name.clone(),
     };
+    // Puts before a subscriber has matched would be lost: give the robot's agent a moment to
+    // be there (a robot without an agent drives anyway, after the wait).
+    if let Ok(probe) = p.session.declare_publisher(format!("{}/odom", p.ns)).await {
+        let deadline = Instant::now() + robot.match_wait;
+        while Instant::now() < deadline {
+            if probe
+                .matching_status()
+                .await
+                .map(|m| m.matching())
+                .unwrap_or(false)
+            {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+    // The map goes out first, and the agent gets a moment to build its distance field
+    // before the first goal, as a robot's map server comes up before its first mission.
+    p.put("map", ros::encode(&grid_message(&robot.map, robot.epoch))?)
+        .await?;
+    tokio::time::sleep(robot.map_lead).await;
     let wall0 = Instant::now();
     // Simulated time since the start of the robot, s.
     let mut sim = 0.0_f64;
     let stamp = |sim: f64| robot.epoch + sim;
     let map_msg = ros::encode(&grid_message(&robot.map, stamp(0.0)))?;
-    p.put("map", map_msg.clone()).await?;
-    let mut last_map = Instant::now();
+    let mut last_map;
     let pace = |sim: f64| {
         let target = wall0 + Duration::from_secs_f64(sim / robot.speedup);
         tokio::time::sleep_until(target.into())
@@ -209,6 +233,9 @@ pub async fn drive(
                 covariance: [0.0; 36],
             },
         };
+        // The map again with each run, then the robot at its start, then the goal.
+        p.put("map", map_msg.clone()).await?;
+        last_map = Instant::now();
         p.cdr("odom", &at_start).await?;
         p.cdr("goal_pose", &goal).await?;
         let run_start = sim;
@@ -370,6 +397,8 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
             map_period: Duration::from_secs(30),
             pause: 1.0,
             epoch: plan.epoch,
+            match_wait: Duration::from_secs(10),
+            map_lead: Duration::from_secs(2),
         });
     }
     Ok((robots, skipped))
