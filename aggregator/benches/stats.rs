@@ -7,10 +7,11 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use fleet_aggregator::stats::StatsIndex;
+use fleet_aggregator::stats::{summarize_chunks, StatsIndex};
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
 use fleet_proto::stats::StatsFilter;
+use fleet_proto::summary::MetricSummary;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -101,31 +102,24 @@ fn main() {
         insert.as_secs_f64() * 1e6 / RUNS as f64
     );
 
+    // Why the index does not summarise with MetricSummary::from_sorted (Welford's update).
     {
-        use fleet_proto::summary::{student_t_975, MetricSummary};
         let mut v: Vec<f64> = (0..25_000).map(|_| rng.gen_range(0.0..10.0)).collect();
         v.sort_by(f64::total_cmp);
-        let t = Instant::now();
-        for _ in 0..100 {
-            black_box(MetricSummary::from_sorted(black_box(&v)));
-        }
-        println!(
-            "from_sorted 25k: {:.3} ms",
+        let time = |f: &dyn Fn()| {
+            let t = Instant::now();
+            for _ in 0..100 {
+                f();
+            }
             t.elapsed().as_secs_f64() * 10.0
-        );
-        let t = Instant::now();
-        for k in 0..100 {
-            black_box(student_t_975(black_box(25_000 + k)));
-        }
-        println!("student_t_975: {:.3} us", t.elapsed().as_secs_f64() * 1e4);
-        let t = Instant::now();
-        for k in 0..100 {
-            black_box(student_t_975(black_box(20 + k)));
-        }
-        println!(
-            "student_t_975 small dof: {:.3} us",
-            t.elapsed().as_secs_f64() * 1e4
-        );
+        };
+        let welford = time(&|| {
+            black_box(MetricSummary::from_sorted(black_box(&v)));
+        });
+        let two_pass = time(&|| {
+            black_box(summarize_chunks(black_box(&[&v])));
+        });
+        println!("summary of 25k sorted values: from_sorted {welford:.3} ms, summarize_chunks {two_pass:.3} ms");
     }
     let since = T0 + 15.0 * 86_400.0;
     let queries = [

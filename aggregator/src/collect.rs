@@ -36,6 +36,20 @@ pub trait Sink: Send + Sync + 'static {
     fn samples(&self, batch: &SampleBatch) -> bool;
 }
 
+impl Sink for crate::archive::Archive {
+    fn report(
+        &self,
+        report: &RunReport,
+        durable: Box<dyn FnOnce(Result<(), String>) + Send>,
+    ) -> Result<(), String> {
+        crate::archive::Archive::report(self, report.clone(), durable).map_err(|e| e.to_string())
+    }
+
+    fn samples(&self, batch: &SampleBatch) -> bool {
+        crate::archive::Archive::samples(self, batch.clone())
+    }
+}
+
 /// The aggregator's settings.
 #[derive(Debug, Clone)]
 pub struct CollectorOptions {
@@ -48,6 +62,9 @@ pub struct CollectorOptions {
     pub query_timeout: Duration,
     /// Received messages that may wait for the collector; more are dropped and counted.
     pub queue_capacity: usize,
+    /// Runs already archived (read back from earlier sessions' files): counted from the
+    /// start, acknowledged again if an agent offers them.
+    pub preload: Vec<RunReport>,
 }
 
 impl CollectorOptions {
@@ -58,6 +75,7 @@ impl CollectorOptions {
             resync_period: Duration::from_secs(10),
             query_timeout: Duration::from_secs(5),
             queue_capacity: 65536,
+            preload: Vec::new(),
         }
     }
 }
@@ -124,13 +142,22 @@ pub async fn run(
     sink: Option<Arc<dyn Sink>>,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<Arc<Shared>> {
-    let o = options;
+    let mut o = options;
     keys::check_chunk("aggregator name", &o.name)?;
     keys::check_prefix(&o.prefix)?;
+    let mut index = StatsIndex::new();
+    let preloaded = std::mem::take(&mut o.preload);
+    let mut runs = 0;
+    for report in preloaded {
+        if index.insert(report) == Inserted::New {
+            runs += 1;
+        }
+    }
     let shared = Arc::new(Shared {
-        index: Mutex::new(StatsIndex::new()),
+        index: Mutex::new(index),
         status: Mutex::new(CollectorStatus {
             name: o.name.clone(),
+            runs,
             ..CollectorStatus::default()
         }),
     });

@@ -1,13 +1,16 @@
 //! `fleet-aggregator`: collects runs from a fleet, archives them, serves statistics.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use fleet_agent::net::ZenohArgs;
-use fleet_aggregator::collect::{self, CollectorOptions};
+use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
+use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::table::{render, StatsFormat};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
@@ -29,6 +32,28 @@ enum Command {
     Run(Box<RunArgs>),
     /// Asks the running aggregators for fleet statistics and prints them.
     Stats(Box<StatsArgs>),
+    /// Computes the same statistics offline from archived sessions; with --d-safe, first
+    /// re-evaluates every archived run's live records with the metrics engine.
+    Report(ReportArgs),
+    /// Rewrites an MCAP file that a crash left unfinished into a valid indexed file with every
+    /// message of its complete chunks.
+    Recover {
+        #[arg(value_name = "FILE.mcap")]
+        file: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// Archive files, or folders of them.
+    #[arg(required = true, value_name = "ARCHIVE.mcap")]
+    archives: Vec<PathBuf>,
+    /// Re-evaluate the runs from their archived live records with this safety distance, m.
+    #[arg(long, value_name = "M")]
+    d_safe: Option<f64>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
+    format: StatsFormat,
 }
 
 #[derive(clap::Args)]
@@ -42,6 +67,19 @@ struct RunArgs {
     /// How often to ask the agents' spools for reports not seen yet, seconds.
     #[arg(long, default_value_t = 10.0, value_name = "S")]
     resync: f64,
+    /// Where the MCAP files of the sessions go. Earlier sessions' files there are read back
+    /// at start (and recovered first if a crash left them unfinished).
+    #[arg(long, default_value = "fleet-archive", value_name = "DIR")]
+    archive: PathBuf,
+    /// Do not archive; then no report is acknowledged (agents keep them in their spools).
+    #[arg(long)]
+    no_archive: bool,
+    /// Start a new archive file past this size, MiB.
+    #[arg(long, default_value_t = 256, value_name = "MIB")]
+    rotate_mib: u64,
+    /// Start a new archive file past this age, minutes.
+    #[arg(long, default_value_t = 60.0, value_name = "MIN")]
+    rotate_minutes: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -135,15 +173,148 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let mut options = CollectorOptions::new(&args.name);
     options.prefix = args.prefix.clone();
     options.resync_period = Duration::from_secs_f64(args.resync);
+    let archive = if args.no_archive {
+        None
+    } else {
+        options.preload = load_archive(&args.archive)?;
+        let session = format!(
+            "session-{}",
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0)
+        );
+        let mut config = ArchiveConfig::new(&args.archive, session);
+        config.max_bytes = args.rotate_mib.max(1) << 20;
+        config.max_duration = Duration::from_secs_f64(args.rotate_minutes.max(0.1) * 60.0);
+        config.settings = [
+            ("aggregator", args.name.clone()),
+            ("prefix", args.prefix.clone()),
+            ("version", env!("CARGO_PKG_VERSION").to_owned()),
+            ("resync_seconds", args.resync.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect();
+        Some(Arc::new(Archive::start(config)?))
+    };
     runtime()?.block_on(async {
         let session = args.zenoh.open().await?;
-        let shared = collect::run(session.clone(), options, None, shutdown_signal()).await?;
-        let runs = shared.index.lock().map(|i| i.len()).unwrap_or(0);
-        tracing::info!("stopping with {runs} runs collected");
+        let sink = archive.clone().map(|a| a as Arc<dyn Sink>);
+        let shared = collect::run(session.clone(), options, sink, shutdown_signal()).await?;
+        let stats = shared
+            .index
+            .lock()
+            .ok()
+            .map(|i| i.query(&StatsFilter::default()));
+        if let Some(archive) = &archive {
+            let files = tokio::task::block_in_place(|| archive.finish(stats.clone()))?;
+            for f in files {
+                tracing::info!("archive file {}", f.display());
+            }
+        }
+        tracing::info!(
+            "stopping with {} runs collected",
+            stats.map_or(0, |s| s.runs)
+        );
         let _ = session.close().await;
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// Reads back the reports of earlier sessions in `dir`, recovering unfinished files first.
+fn load_archive(dir: &Path) -> anyhow::Result<Vec<RunReport>> {
+    let mut reports = Vec::new();
+    for file in archive::files_in(dir)? {
+        if !archive::is_finished(&file)? {
+            let r = archive::recover(&file)?;
+            tracing::warn!(
+                "{} was left unfinished: recovered {} messages ({})",
+                file.display(),
+                r.messages,
+                r.damage.unwrap_or_default()
+            );
+        }
+        let contents = archive::read_archive(&file)?;
+        if let Some(e) = contents.error {
+            tracing::warn!("{}: read up to damage: {e}", file.display());
+        }
+        reports.extend(contents.reports);
+    }
+    Ok(reports)
+}
+
+/// `fleet-aggregator report`: the statistics of archived sessions, offline.
+fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
+    let mut files = Vec::new();
+    for path in &args.archives {
+        if path.is_dir() {
+            files.extend(archive::files_in(path)?);
+        } else {
+            files.push(path.clone());
+        }
+    }
+    let mut reports = Vec::new();
+    let mut records = Vec::new();
+    let mut damaged = false;
+    for file in &files {
+        let c = archive::read_archive(file)?;
+        if let Some(e) = c.error {
+            eprintln!(
+                "fleet-aggregator: {}: read up to damage: {e}",
+                file.display()
+            );
+            damaged = true;
+        }
+        reports.extend(c.reports);
+        records.extend(c.records);
+    }
+    if let Some(d_safe) = args.d_safe {
+        reevaluate(&mut reports, &records, d_safe)?;
+    }
+    let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
+    print!("{}", render(args.format, &stats));
+    Ok(if damaged {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Recomputes each run's metrics from its archived live records with `d_safe`, through the
+/// metrics engine the agents run. A run without archived records keeps nothing it cannot
+/// back: its metrics are dropped to absent.
+fn reevaluate(
+    reports: &mut [RunReport],
+    records: &[archive::LiveRecord],
+    d_safe: f64,
+) -> anyhow::Result<()> {
+    use std::collections::BTreeMap;
+    let mut by_run: BTreeMap<(&str, &str), Vec<&archive::LiveRecord>> = BTreeMap::new();
+    for r in records {
+        by_run
+            .entry((r.robot.as_str(), r.run_id.as_str()))
+            .or_default()
+            .push(r);
+    }
+    for report in reports.iter_mut() {
+        let mut engine = fleet_agent::metrics::MetricsEngine::new(d_safe)?;
+        let mut run = by_run
+            .remove(&(report.robot.as_str(), report.run_id.as_str()))
+            .unwrap_or_default();
+        run.sort_by(|a, b| a.record.t.total_cmp(&b.record.t));
+        run.dedup_by(|a, b| a.record.t == b.record.t);
+        for r in run {
+            let f = r.record;
+            let _ = engine.push(&fleet_agent::metrics::Record::new(
+                f.t, f.x, f.y, f.theta, f.v, f.omega, f.d, f.c,
+            ));
+        }
+        report.metrics = engine.metrics();
+        report.d_safe = d_safe;
+    }
+    Ok(())
 }
 
 /// Asks `<prefix>/stats` of every aggregator. With one answer, that is the fleet's statistics.
@@ -224,6 +395,20 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run(*args),
         Command::Stats(args) => stats(*args),
+        Command::Report(args) => report(args),
+        Command::Recover { file } => archive::recover(&file)
+            .map(|r| {
+                println!(
+                    "{}: {} messages kept{}",
+                    file.display(),
+                    r.messages,
+                    r.damage
+                        .map(|d| format!(" (damage: {d})"))
+                        .unwrap_or_default()
+                );
+                ExitCode::SUCCESS
+            })
+            .map_err(anyhow::Error::from),
     };
     match result {
         Ok(code) => code,

@@ -154,6 +154,8 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
                 &endpoint,
                 "--no-multicast-scouting",
             ])
+            .arg("--archive")
+            .arg(&archive)
             .env("RUST_LOG", "info"),
         &logs.join("aggregator.log"),
     )?;

@@ -178,7 +178,7 @@ fn show_logs(dir: &Path) -> String {
 async fn six_robots_two_planners_stats_equal_the_agents_reports() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
-    let _agg = aggregator(port, dir.path(), "main");
+    let mut agg = aggregator(port, dir.path(), "main");
     let client = zenoh::open(zenoh_client(port)).await.unwrap();
     wait_alive(&client, "fleet/aggregators/main/alive").await;
     let (tx, rx) = flume::unbounded::<RunReport>();
@@ -286,6 +286,8 @@ async fn an_aggregator_killed_and_restarted_counts_every_run_once() {
                 ])
                 .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
                 .args(["--no-multicast-scouting", "--resync", "1"])
+                .arg("--archive")
+                .arg(dir.join("archive"))
                 .env("RUST_LOG", "info"),
             &dir.join("aggregator.log"),
         )
@@ -314,5 +316,23 @@ async fn an_aggregator_killed_and_restarted_counts_every_run_once() {
     assert_eq!(s.runs, 6, "every run once: {}", show_logs(dir.path()));
     let per_planner: Vec<u64> = s.planners.iter().map(|p| p.runs).collect();
     assert_eq!(per_planner, vec![3, 3]);
+    // The file the crash left was recovered at the restart, and every file reads back whole.
+    let files = fleet_aggregator::archive::files_in(&dir.path().join("archive")).unwrap();
+    assert!(files.len() >= 2, "{files:?}");
+    let mut archived = std::collections::BTreeSet::new();
+    for f in &files[..files.len() - 1] {
+        assert!(
+            fleet_aggregator::archive::is_finished(f).unwrap(),
+            "{}",
+            f.display()
+        );
+        let c = fleet_aggregator::archive::read_archive(f).unwrap();
+        assert_eq!(c.error, None);
+        archived.extend(c.reports.into_iter().map(|r| (r.robot, r.run_id)));
+    }
+    assert!(
+        !archived.is_empty(),
+        "runs acknowledged before the crash are in its file"
+    );
     drop(agents);
 }
