@@ -26,7 +26,10 @@ fn header(t: f64) -> ros::Header {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let endpoint = args.get(1).cloned().unwrap_or_else(|| "tcp/127.0.0.1:7447".into());
+    let endpoint = args
+        .get(1)
+        .cloned()
+        .unwrap_or_else(|| "tcp/127.0.0.1:7447".into());
     let ns = args.get(2).cloned().unwrap_or_else(|| "bot1".into());
     let seconds: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60.0);
     let zenoh = ZenohArgs {
@@ -35,7 +38,8 @@ async fn main() -> anyhow::Result<()> {
         ..ZenohArgs::default()
     };
     let session = zenoh.open().await?;
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/mrpb/shopping_mall/map.yaml");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../maps/mrpb/shopping_mall/map.yaml");
     let grid = OccupancyGrid::load_yaml(&path)?;
     let g = &grid.geometry;
     let map = ros::encode(&ros::OccupancyGrid {
@@ -45,7 +49,11 @@ async fn main() -> anyhow::Result<()> {
             width: g.width,
             height: g.height,
             origin: ros::Pose {
-                position: ros::Point { x: g.origin.x, y: g.origin.y, z: 0.0 },
+                position: ros::Point {
+                    x: g.origin.x,
+                    y: g.origin.y,
+                    z: 0.0,
+                },
                 ..Default::default()
             },
             ..Default::default()
@@ -56,7 +64,10 @@ async fn main() -> anyhow::Result<()> {
         let key = format!("{ns}/{topic}");
         let session = session.clone();
         async move {
-            let _ = session.put(key, bytes).congestion_control(CongestionControl::Block).await;
+            let _ = session
+                .put(key, bytes)
+                .congestion_control(CongestionControl::Block)
+                .await;
         }
     };
     // Give the agent time to connect before the grid goes out.
@@ -77,7 +88,11 @@ async fn main() -> anyhow::Result<()> {
             let goal = ros::PoseStamped {
                 header: header(t),
                 pose: ros::Pose {
-                    position: ros::Point { x: 100.0, y: 0.0, z: 0.0 },
+                    position: ros::Point {
+                        x: 100.0,
+                        y: 0.0,
+                        z: 0.0,
+                    },
                     ..Default::default()
                 },
             };
@@ -98,8 +113,16 @@ async fn main() -> anyhow::Result<()> {
             },
             twist: ros::TwistWithCovariance {
                 twist: ros::Twist {
-                    linear: ros::Vector3 { x: 0.3, y: 0.0, z: 0.0 },
-                    angular: ros::Vector3 { x: 0.0, y: 0.0, z: 0.1 },
+                    linear: ros::Vector3 {
+                        x: 0.3,
+                        y: 0.0,
+                        z: 0.0,
+                    },
+                    angular: ros::Vector3 {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.1,
+                    },
                 },
                 covariance: [0.0; 36],
             },
@@ -107,7 +130,11 @@ async fn main() -> anyhow::Result<()> {
         put("odom", ros::encode(&odom)?).await;
         if k % 5 == 0 || k % 5 == 2 {
             // 20 Hz: two commands every 5 odometry ticks of 20 ms.
-            put("local_planner/compute_time", ros::encode(&ros::Float64 { data: 0.004 })?).await;
+            put(
+                "local_planner/compute_time",
+                ros::encode(&ros::Float64 { data: 0.004 })?,
+            )
+            .await;
             put("cmd_vel", ros::encode(&ros::Twist::default())?).await;
         }
         k += 1;
