@@ -128,6 +128,9 @@ pub struct ArchiveCounters {
 
 type Durable = Box<dyn FnOnce(Result<(), String>) + Send>;
 
+/// The writer thread: it returns the files it wrote.
+type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
+
 enum Cmd {
     Report(Box<RunReport>, Durable),
     Samples(SampleBatch),
@@ -138,7 +141,7 @@ enum Cmd {
 pub struct Archive {
     tx: flume::Sender<Cmd>,
     counters: Arc<ArchiveCounters>,
-    thread: std::sync::Mutex<Option<std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>>>,
+    thread: std::sync::Mutex<Option<WriterThread>>,
 }
 
 impl Archive {

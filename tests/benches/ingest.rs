@@ -1,0 +1,106 @@
+//! Ingest with archiving, through Zenoh: agents-like publishers put live-record batches (and a
+//! report per run) on loopback; the aggregator's collector, in this process with its MCAP
+//! archive, takes them; the clock stops when the archive has written every record. Reports
+//! records per second and what was dropped (the target: nothing).
+//!
+//! `cargo bench -p fleet-tests --bench ingest`
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fleet_agent::net::ZenohArgs;
+use fleet_aggregator::archive::{Archive, ArchiveConfig};
+use fleet_aggregator::collect::{self, CollectorOptions, Sink};
+use fleet_proto::report::{Sample, SampleBatch};
+
+const ROBOTS: usize = 20;
+const BATCH: usize = 64;
+const RECORDS: usize = 1_000_000;
+
+fn main() {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(async {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let port = fleet_tests::free_port();
+        let archive = Arc::new(Archive::start(ArchiveConfig::new(dir.path(), "bench")).expect("archive"));
+        let session = ZenohArgs::loopback(Some(port), &[]).open().await.expect("session");
+        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+        let sink = archive.clone() as Arc<dyn Sink>;
+        let collector = tokio::spawn(collect::run(session, CollectorOptions::new("bench"), Some(sink), async {
+            let _ = rx.await;
+        }));
+        let publisher = ZenohArgs::loopback(None, &[port]).open().await.expect("session");
+        let probe = publisher
+            .declare_publisher("fleet/robots/robot0/runs/run0/samples")
+            .await
+            .expect("publisher");
+        while !probe.matching_status().await.map(|m| m.matching()).unwrap_or(false) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        drop(probe);
+        let batches: Vec<(String, Vec<u8>)> = (0..RECORDS / BATCH)
+            .map(|k| {
+                let robot = format!("robot{}", k % ROBOTS);
+                let run_id = "run0".to_owned();
+                let seq = (k / ROBOTS) as u64;
+                let records = (0..BATCH)
+                    .map(|i| Sample {
+                        t: 1000.0 + (seq as usize * BATCH + i) as f64 * 0.05,
+                        x: i as f64 * 0.01,
+                        y: 2.0,
+                        theta: 0.1,
+                        v: 0.4,
+                        omega: 0.0,
+                        d: Some(0.8),
+                        c: Some(0.002),
+                    })
+                    .collect();
+                let b = SampleBatch { robot: robot.clone(), run_id: run_id.clone(), seq, records, dropped: 0 };
+                (format!("fleet/robots/{robot}/runs/{run_id}/samples"), serde_json::to_vec(&b).expect("json"))
+            })
+            .collect();
+        let total = (RECORDS / BATCH * BATCH) as u64;
+        let start = Instant::now();
+        for (key, json) in batches {
+            publisher
+                .put(key, json)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .expect("put");
+        }
+        let put_done = start.elapsed();
+        let c = archive.counters();
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while c.records_written.load(Ordering::Relaxed) + c.records_dropped.load(Ordering::Relaxed) < total
+            && Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let elapsed = start.elapsed();
+        let written = c.records_written.load(Ordering::Relaxed);
+        println!(
+            "ingest: {written} of {total} live records from {ROBOTS} robots (batches of {BATCH}) through Zenoh into MCAP in {:.2} s: {:.0} records/s (puts done after {:.2} s); dropped by the archive {}, sender waits {}",
+            elapsed.as_secs_f64(),
+            written as f64 / elapsed.as_secs_f64(),
+            put_done.as_secs_f64(),
+            c.records_dropped.load(Ordering::Relaxed),
+            c.waits.load(Ordering::Relaxed),
+        );
+        let _ = stop.send(());
+        if let Ok(Ok(shared)) = collector.await {
+            if let Ok(s) = shared.status.lock() {
+                println!(
+                    "collector: {} batches, {} records, {} batches lost on the way, {} queue overflows",
+                    s.sample_batches, s.samples, s.sample_batches_lost, s.queue_overflows
+                );
+            }
+        }
+        let _ = tokio::task::block_in_place(|| archive.finish(None));
+        publisher.close().await.ok();
+    });
+}
