@@ -30,6 +30,17 @@ use mcap::records::{MessageHeader, Metadata};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+/// The longest record a reader accepts: a corrupt length field must be an error, not an
+/// allocation of exabytes.
+const RECORD_LIMIT: usize = 256 << 20;
+
+/// A message reader that refuses absurd record lengths.
+fn reader<R: std::io::Read>(source: R) -> mcap::io::MessageReader<R> {
+    let options =
+        mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT);
+    mcap::io::MessageReader::new_with_options(source, options)
+}
+
 /// The MCAP magic that ends a finished file.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
@@ -272,15 +283,28 @@ impl SessionWriter {
     }
 
     fn open(&mut self) -> Result<(), ArchiveError> {
-        self.index += 1;
-        let path = self
-            .config
-            .dir
-            .join(format!("{}-{:03}.mcap", self.config.session, self.index));
-        let file = File::create(&path).map_err(|source| ArchiveError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        // Never overwrite: a session name met again (a restart within the same second)
+        // continues its numbering after the files already there.
+        let (path, file) = loop {
+            self.index += 1;
+            let path = self
+                .config
+                .dir
+                .join(format!("{}-{:03}.mcap", self.config.session, self.index));
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(file) => break (path, file),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(source) => return Err(ArchiveError::Io { path, source }),
+            }
+        };
+        // Make the new file's name durable.
+        if let Ok(d) = File::open(&self.config.dir) {
+            let _ = d.sync_all();
+        }
         let sync = file.try_clone().map_err(|source| ArchiveError::Io {
             path: path.clone(),
             source,
@@ -517,7 +541,7 @@ pub fn read_archive(path: &Path) -> Result<ArchiveContents, ArchiveError> {
         source,
     })?;
     let mut out = ArchiveContents::default();
-    for message in mcap::io::MessageReader::new(std::io::BufReader::new(file)) {
+    for message in reader(std::io::BufReader::new(file)) {
         let message = match message {
             Ok(m) => m,
             Err(e) => {
@@ -603,7 +627,7 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
     let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
     let mut messages = 0;
     let mut damage = None;
-    for message in mcap::io::MessageReader::new(std::io::BufReader::new(input)) {
+    for message in reader(std::io::BufReader::new(input)) {
         let message = match message {
             Ok(m) => m,
             Err(e) => {

@@ -181,7 +181,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             "session-{}",
             std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
+                .map(|d| d.as_millis())
                 .unwrap_or(0)
         );
         let mut config = ArchiveConfig::new(&args.archive, session);

@@ -29,6 +29,8 @@ fn aggregator(port: u16, dir: &Path, name: &str) -> Proc {
                 &format!("tcp/127.0.0.1:{port}"),
             ])
             .args(["--no-multicast-scouting", "--resync", "1"])
+            .arg("--archive")
+            .arg(dir.join("archive"))
             .env("RUST_LOG", "info"),
         &dir.join(format!("aggregator-{name}.log")),
     )
@@ -214,7 +216,7 @@ async fn six_robots_two_planners_stats_equal_the_agents_reports() {
     assert_eq!(reports.len(), 6, "{}", show_logs(dir.path()));
     let served = wait_runs(&client, 6, Duration::from_secs(20)).await;
     let direct = FleetStats::from_reports(&StatsFilter::default(), &reports);
-    assert_eq!(served.runs, 6);
+    assert_eq!(served.runs, 6, "{served:?}\n{}", show_logs(dir.path()));
     assert_close(&served, &direct);
     assert_eq!(served.planners.len(), 2);
     for p in &served.planners {
@@ -260,7 +262,57 @@ async fn six_robots_two_planners_stats_equal_the_agents_reports() {
         csv.lines().count() == 3 && csv.contains("\napf,3,3,") && csv.contains("\nrpp,3,3,"),
         "{csv}"
     );
+
+    // Every report acknowledged: the agents' spools empty out.
+    let spooled = || -> usize {
+        (1..=6)
+            .map(|i| {
+                std::fs::read_dir(dir.path().join("spool").join(format!("robot{i}")))
+                    .map(|d| {
+                        d.flatten()
+                            .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+                            .count()
+                    })
+                    .unwrap_or(0)
+            })
+            .sum()
+    };
+    for _ in 0..100 {
+        if spooled() == 0 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(spooled(), 0, "acknowledged reports leave the spools");
+
+    // The session's archive, finished cleanly on SIGINT, gives the same statistics offline,
+    // and so does re-evaluating its live records with the metrics engine at the same d_safe.
     drop(agents);
+    assert!(agg.signal_and_wait(Signal::SIGINT).success());
+    let report = |extra: &[&str]| -> FleetStats {
+        let out = Command::new(bin("fleet-aggregator"))
+            .arg("report")
+            .arg(dir.path().join("archive"))
+            .args(["--format", "json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    assert_close(&report(&[]), &served);
+    assert_close(&report(&["--d-safe", "0.5"]).planners, &served.planners);
+    // A larger d_safe re-evaluates to more time in danger.
+    let strict = report(&["--d-safe", "1.0"]);
+    for (s, l) in strict.planners.iter().zip(&served.planners) {
+        let a = s.metrics.time_in_danger.mean.unwrap();
+        let b = l.metrics.time_in_danger.mean.unwrap();
+        assert!(a > b, "{a} > {b}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,0 +1,314 @@
+//! The MCAP archive with real files: what a reader (Foxglove, the `mcap` crate) sees, the
+//! fleet statistics at the end, recovery after truncation at every kind of offset (exactly
+//! the messages of the complete chunks), and damaged input that must never panic.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use fleet_aggregator::archive::{is_finished, read_archive, recover, Archive, ArchiveConfig};
+use fleet_proto::metrics::Metrics;
+use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Sample, SampleBatch};
+use fleet_proto::stats::{FleetStats, StatsFilter};
+
+fn report(robot: &str, run: &str, ended_at: f64) -> RunReport {
+    RunReport {
+        robot: robot.into(),
+        planner: "dwa".into(),
+        run_id: run.into(),
+        map: Some("office02".into()),
+        start: Some(Pose2D::default()),
+        goal: Pose2D {
+            x: 3.0,
+            y: 4.0,
+            theta: 0.5,
+        },
+        outcome: Outcome::Reached,
+        reason: "within 0.3 m of the goal".into(),
+        started_at: ended_at - 30.0,
+        ended_at,
+        records: 600,
+        rejected_records: 1,
+        rejections: RejectionCounts {
+            non_finite: 1,
+            ..RejectionCounts::default()
+        },
+        rejected_messages: BTreeMap::from([("/odom".to_owned(), 2)]),
+        samples_dropped: 0,
+        d_safe: 0.5,
+        metrics: Metrics {
+            travel_time: Some(30.0),
+            min_obstacle_distance: Some(0.4),
+            ..Metrics::default()
+        },
+        agent: "fleet-agent test".into(),
+    }
+}
+
+fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {
+    SampleBatch {
+        robot: robot.into(),
+        run_id: run.into(),
+        seq,
+        records: (0..n)
+            .map(|k| Sample {
+                t: 1_800_000_000.0 + seq as f64 * 10.0 + k as f64 * 0.1,
+                x: k as f64,
+                y: -(k as f64),
+                theta: 0.1,
+                v: 0.5,
+                omega: 0.0,
+                d: (k % 3 != 0).then_some(1.0),
+                c: Some(0.01),
+            })
+            .collect(),
+        dropped: 0,
+    }
+}
+
+/// Queues a report and waits until the archive says it is on disk.
+fn report_durably(archive: &Archive, r: RunReport) {
+    let (tx, rx) = mpsc::channel();
+    let sent = archive.report(
+        r,
+        Box::new(move |result| {
+            let _ = tx.send(result);
+        }),
+    );
+    assert!(sent.is_ok(), "{sent:?}");
+    let durable = rx.recv_timeout(Duration::from_secs(10));
+    assert_eq!(durable, Ok(Ok(())));
+}
+
+#[test]
+fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ArchiveConfig::new(dir.path(), "readers");
+    config.settings = BTreeMap::from([("prefix".to_owned(), "fleet".to_owned())]);
+    let archive = Archive::start(config).unwrap();
+    for robot in ["alpha", "beta", "gamma"] {
+        assert!(archive.samples(batch(robot, "run1", 0, 25)));
+        report_durably(&archive, report(robot, "run1", 1_800_000_100.0));
+    }
+    let stats = FleetStats::from_reports(
+        &StatsFilter::default(),
+        &[report("alpha", "run1", 1.0), report("beta", "run1", 1.0)],
+    );
+    let files = archive.finish(Some(stats.clone())).unwrap();
+    assert_eq!(files.len(), 1);
+    let path = &files[0];
+    assert!(is_finished(path).unwrap());
+
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let mut topics: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    topics.sort();
+    assert_eq!(topics.len(), 6, "{topics:?}");
+    for robot in ["alpha", "beta", "gamma"] {
+        assert!(
+            topics.contains(&format!("/{robot}/report").as_str()),
+            "{topics:?}"
+        );
+    }
+    for c in summary.channels.values() {
+        assert_eq!(c.message_encoding, "json", "{}", c.topic);
+        let schema = c.schema.as_ref().expect("a schema");
+        assert_eq!(schema.encoding, "jsonschema", "{}", c.topic);
+        // The schema is the JSON Schema of the message type, valid JSON naming its fields.
+        let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let props = s["properties"].as_object().expect("properties");
+        if c.topic.ends_with("/report") {
+            assert_eq!(schema.name, "fleet_eval.RunReport");
+            assert!(props.contains_key("run_id") && props.contains_key("metrics"));
+        } else {
+            assert_eq!(schema.name, "fleet_eval.LiveRecord");
+            assert!(props.contains_key("robot") && props.contains_key("t"));
+        }
+    }
+    // Every message is JSON that the schema's type reads; log times are ns of robot time.
+    let mut messages = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if m.channel.topic.ends_with("/report") {
+            let r: RunReport = serde_json::from_value(json).unwrap();
+            assert_eq!(m.log_time, 1_800_000_100_000_000_000);
+            assert_eq!(r.run_id, "run1");
+        } else {
+            assert!(json["t"].as_f64().unwrap() >= 1.8e9);
+            assert!(m.log_time >= 1_800_000_000_000_000_000);
+        }
+        messages += 1;
+    }
+    assert_eq!(messages, 3 * 26);
+
+    let meta: BTreeMap<String, BTreeMap<String, String>> = summary
+        .metadata_indexes
+        .iter()
+        .map(|i| {
+            let m = mcap::read::metadata(&bytes, i).unwrap();
+            (m.name, m.metadata)
+        })
+        .collect();
+    assert_eq!(meta["session"]["prefix"], "fleet");
+    let back: FleetStats = serde_json::from_str(&meta["fleet_stats"]["json"]).unwrap();
+    assert_eq!(back, stats);
+
+    let contents = read_archive(path).unwrap();
+    assert_eq!(contents.error, None);
+    assert_eq!(contents.reports.len(), 3);
+    assert_eq!(
+        contents.reports[0],
+        report("alpha", "run1", 1_800_000_100.0)
+    );
+    assert_eq!(contents.records.len(), 75);
+}
+
+/// The messages of each complete chunk of a finished file, by the chunk's end offset.
+fn messages_by_chunk_end(bytes: &[u8]) -> Vec<(u64, usize)> {
+    let summary = mcap::Summary::read(bytes).unwrap().expect("a summary");
+    let mut out: Vec<(u64, usize)> = summary
+        .chunk_indexes
+        .iter()
+        .map(|ci| {
+            let n = summary.stream_chunk(bytes, ci).unwrap().count();
+            (ci.chunk_start_offset + ci.chunk_length, n)
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn truncated_files_recover_exactly_the_messages_of_their_complete_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ArchiveConfig::new(dir.path(), "cut");
+    config.flush_interval = Duration::from_millis(15);
+    let archive = Archive::start(config).unwrap();
+    for k in 0..8u64 {
+        assert!(archive.samples(batch("bot", &format!("r{k}"), k, 30)));
+        report_durably(
+            &archive,
+            report("bot", &format!("r{k}"), 1_800_000_000.0 + k as f64),
+        );
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let files = archive.finish(None).unwrap();
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let chunks = messages_by_chunk_end(&bytes);
+    assert!(chunks.len() >= 4, "{chunks:?}");
+    let data_end = chunks.last().unwrap().0 as usize;
+
+    // Cuts: inside the header, at and around each chunk's end, in the middle of each chunk,
+    // and in the summary section.
+    let mut cuts = vec![0, 4, 8, 20];
+    let mut start = 0;
+    for &(end, _) in &chunks {
+        let end = end as usize;
+        cuts.extend([end - 1, end, end + 1, (start + end) / 2]);
+        start = end;
+    }
+    cuts.extend([data_end + 30, bytes.len() - 9, bytes.len() - 1]);
+    for cut in cuts {
+        let cut = cut.min(bytes.len());
+        let path = dir.path().join(format!("cut-{cut}.mcap"));
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let r = recover(&path).unwrap();
+        let expected: usize = chunks
+            .iter()
+            .filter(|(end, _)| *end as usize <= cut)
+            .map(|(_, n)| n)
+            .sum();
+        assert_eq!(
+            r.messages as usize,
+            expected,
+            "cut at {cut} of {}: {r:?}",
+            bytes.len()
+        );
+        assert!(is_finished(&path).unwrap(), "cut at {cut}");
+        let c = read_archive(&path).unwrap();
+        assert_eq!(c.error, None, "cut at {cut}");
+        assert_eq!(c.reports.len() + c.records.len(), expected, "cut at {cut}");
+        // The recovered file is itself a valid indexed MCAP.
+        let again = std::fs::read(&path).unwrap();
+        assert!(
+            mcap::Summary::read(&again).unwrap().is_some(),
+            "cut at {cut}"
+        );
+    }
+}
+
+#[test]
+fn damaged_files_are_errors_or_partial_reads_never_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let archive = Archive::start(ArchiveConfig::new(dir.path(), "dmg")).unwrap();
+    assert!(archive.samples(batch("bot", "r", 0, 200)));
+    report_durably(&archive, report("bot", "r", 1_800_000_000.0));
+    let files = archive.finish(None).unwrap();
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rand = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    for case in 0..60 {
+        let mut damaged = bytes.clone();
+        match case % 3 {
+            // Flip a few bytes anywhere.
+            0 => {
+                for _ in 0..4 {
+                    let i = (rand() as usize) % damaged.len();
+                    damaged[i] ^= 1 << (rand() % 8);
+                }
+            }
+            // Zero a block, as a power cut may leave.
+            1 => {
+                let i = (rand() as usize) % damaged.len();
+                let end = (i + 4096).min(damaged.len());
+                damaged[i..end].fill(0);
+            }
+            // Cut anywhere, then append garbage.
+            _ => {
+                damaged.truncate((rand() as usize) % damaged.len());
+                damaged.extend((0..64).map(|_| rand() as u8));
+            }
+        }
+        let path = dir.path().join(format!("damaged-{case}.mcap"));
+        std::fs::write(&path, &damaged).unwrap();
+        let _ = read_archive(&path);
+        let _ = is_finished(&path);
+        let _ = recover(&path);
+        let _ = read_archive(&path);
+    }
+    let empty = dir.path().join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let _ = read_archive(&empty);
+    let _ = recover(&empty);
+    assert!(read_archive(Path::new("/nonexistent/x.mcap")).is_err());
+}
+
+#[test]
+fn a_new_archive_never_overwrites_an_earlier_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let first = Archive::start(ArchiveConfig::new(dir.path(), "same")).unwrap();
+    report_durably(&first, report("bot", "r1", 1_800_000_000.0));
+    let first_files = first.finish(None).unwrap();
+    let second = Archive::start(ArchiveConfig::new(dir.path(), "same")).unwrap();
+    report_durably(&second, report("bot", "r2", 1_800_000_001.0));
+    let second_files = second.finish(None).unwrap();
+    let mut reports = Vec::new();
+    for f in first_files.iter().chain(&second_files) {
+        reports.extend(read_archive(f).unwrap().reports);
+    }
+    let mut ids: Vec<String> = reports.into_iter().map(|r| r.run_id).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids, ["r1", "r2"], "{first_files:?} {second_files:?}");
+}
