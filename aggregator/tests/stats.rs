@@ -142,7 +142,7 @@ fn direct(reports: &[RunReport], f: &StatsFilter) -> FleetStats {
             && (f.map.is_empty() || r.map.as_ref().is_some_and(|m| f.map.contains(m)))
             && (f.robot.is_empty() || f.robot.contains(&r.robot))
             && (f.outcome.is_empty() || f.outcome.contains(&r.outcome))
-            && f.since.map_or(true, |t| r.started_at >= t);
+            && f.since.is_none_or(|t| r.started_at >= t);
         if keep {
             by_planner.entry(&r.planner).or_default().push(r);
         }
