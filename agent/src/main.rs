@@ -9,7 +9,7 @@ use fleet_agent::distance::DistanceField;
 use fleet_agent::evaluate::evaluate_log;
 use fleet_agent::live::{self, AgentOptions};
 use fleet_agent::map::{OccupancyGrid, UnknownCells};
-use fleet_agent::net::ZenohArgs;
+use fleet_agent::net::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_agent::output::{render, render_reports, Format};
 use fleet_agent::replay::{replay, ReplayOptions};
 use fleet_agent::runs::TrackerConfig;
@@ -210,28 +210,6 @@ fn load_field(path: &std::path::Path, unknown_is_obstacle: bool) -> anyhow::Resu
     Ok(DistanceField::from_grid(&grid, unknown))
 }
 
-async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
-}
-
 fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     let spool = args
         .spool
@@ -303,13 +281,7 @@ fn replay_bag(args: ReplayArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_logging();
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

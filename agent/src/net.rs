@@ -1,5 +1,6 @@
-//! Zenoh session settings shared by every fleet-eval program: `--connect`, `--listen`,
-//! `--mode`, `--config ZENOH.json5`, `--no-multicast-scouting`.
+//! What every fleet-eval program shares at its edge: Zenoh session settings (`--connect`,
+//! `--listen`, `--mode`, `--config ZENOH.json5`, `--no-multicast-scouting`), logging through
+//! `tracing` (`RUST_LOG`), and waiting for SIGINT or SIGTERM.
 
 use std::path::PathBuf;
 
@@ -96,6 +97,40 @@ impl ZenohArgs {
         zenoh::open(config)
             .await
             .map_err(|e| NetError::Open(e.to_string()))
+    }
+}
+
+/// Logs to standard error through `tracing`, filtered by `RUST_LOG` (default: warnings).
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+/// Resolves on SIGINT (Ctrl-C) or, on Unix, SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
     }
 }
 

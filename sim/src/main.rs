@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_agent::net::ZenohArgs;
+use fleet_agent::net::{init_logging, ZenohArgs};
 use fleet_sim::demo::{self, DemoOptions};
 use fleet_sim::episode::{EpisodeConfig, NoiseConfig};
 use fleet_sim::fleet::{self, FleetPlan, TaskSource};
@@ -199,13 +199,7 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Demo(d)) => demo::run(DemoOptions {
