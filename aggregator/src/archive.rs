@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_proto::report::{RunReport, SampleBatch};
+use fleet_proto::report::{RunReport, Sample, SampleBatch};
 use fleet_proto::schema::schema_of;
 use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
@@ -44,19 +44,6 @@ fn reader<R: std::io::Read>(source: R) -> mcap::io::MessageReader<R> {
 /// The MCAP magic that ends a finished file.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
-/// One live record as archived: the run it belongs to and the fields of an MRPB log line.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct LiveRecordFields {
-    pub t: f64,
-    pub x: f64,
-    pub y: f64,
-    pub theta: f64,
-    pub v: f64,
-    pub omega: f64,
-    pub d: Option<f64>,
-    pub c: Option<f64>,
-}
-
 /// One live record in the archive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LiveRecord {
@@ -64,8 +51,9 @@ pub struct LiveRecord {
     pub run_id: String,
     /// The batch it came in.
     pub seq: u64,
+    /// The fields of an MRPB log line, as the agent published them.
     #[serde(flatten)]
-    pub record: LiveRecordFields,
+    pub record: Sample,
 }
 
 /// Why the archive failed.
@@ -416,16 +404,7 @@ impl SessionWriter {
                         robot: batch.robot.clone(),
                         run_id: batch.run_id.clone(),
                         seq: batch.seq,
-                        record: LiveRecordFields {
-                            t: s.t,
-                            x: s.x,
-                            y: s.y,
-                            theta: s.theta,
-                            v: s.v,
-                            omega: s.omega,
-                            d: s.d,
-                            c: s.c,
-                        },
+                        record: s,
                     };
                     let json = serde_json::to_vec(&record).unwrap_or_default();
                     self.write(channel, s.t, &json)?;
