@@ -64,7 +64,7 @@ pub enum ArchiveError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("archive {path}: {source}")]
+    #[error("archive {path}: {}", with_causes(.source))]
     Mcap {
         path: PathBuf,
         source: mcap::McapError,
@@ -76,6 +76,24 @@ pub enum ArchiveError {
     },
     #[error("the archive's writer thread has stopped")]
     Stopped,
+    #[error("the archive failed earlier: {0}")]
+    Failed(String),
+}
+
+/// An error and its causes on one line ("I/O error ...: File too large"): an MCAP error alone
+/// does not say which I/O error it wraps.
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        cause = c.source();
+    }
+    text
 }
 
 /// How to archive.
@@ -123,9 +141,34 @@ pub struct ArchiveCounters {
     /// Total time senders waited, microseconds.
     pub wait_micros: AtomicU64,
     pub files: AtomicU64,
+    /// Why the writer stopped, if it failed (a full disk, say); nothing is archived after.
+    pub failure: std::sync::Mutex<Option<String>>,
 }
 
-type Durable = Box<dyn FnOnce(Result<(), String>) + Send>;
+/// What a report's sender is told once the report is on disk, or why it never will be.
+pub type DurableFn = Box<dyn FnOnce(Result<(), String>) + Send>;
+
+/// A report's durability callback, called exactly once: with `Ok` once the report is on disk,
+/// or with an error. Dropped uncalled (the writer failed, its queue was discarded), it says so.
+struct Durable(Option<DurableFn>);
+
+impl Durable {
+    fn done(mut self, result: Result<(), String>) {
+        if let Some(f) = self.0.take() {
+            f(result);
+        }
+    }
+}
+
+impl Drop for Durable {
+    fn drop(&mut self) {
+        if let Some(f) = self.0.take() {
+            f(Err(
+                "the archive stopped before the report was on disk".into()
+            ));
+        }
+    }
+}
 
 /// The writer thread: it returns the files it wrote.
 type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
@@ -171,26 +214,41 @@ impl Archive {
         &self.counters
     }
 
-    fn send_waiting(&self, cmd: Cmd) -> Result<(), ArchiveError> {
-        match self.tx.try_send(cmd) {
-            Ok(()) => Ok(()),
+    /// Why the writer failed, if it did. After a failure every report is refused (queued ones
+    /// are told through their callbacks) and nothing more is written.
+    pub fn failure(&self) -> Option<String> {
+        self.counters.failure.lock().ok().and_then(|f| f.clone())
+    }
+
+    /// Queues a report (waiting, measured, if the queue is full); `durable` fires once it is
+    /// on disk, or with the error that kept it off. If the report cannot even be queued, the
+    /// error is returned and `durable` is not called.
+    pub fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)));
+        let refused = match self.tx.try_send(cmd) {
+            Ok(()) => return Ok(()),
             Err(flume::TrySendError::Full(cmd)) => {
                 let start = Instant::now();
-                let r = self.tx.send(cmd).map_err(|_| ArchiveError::Stopped);
+                let r = self.tx.send(cmd);
                 self.counters.waits.fetch_add(1, Ordering::Relaxed);
                 self.counters
                     .wait_micros
                     .fetch_add(start.elapsed().as_micros() as u64, Ordering::Relaxed);
-                r
+                match r {
+                    Ok(()) => return Ok(()),
+                    Err(flume::SendError(cmd)) => cmd,
+                }
             }
-            Err(flume::TrySendError::Disconnected(_)) => Err(ArchiveError::Stopped),
+            Err(flume::TrySendError::Disconnected(cmd)) => cmd,
+        };
+        // Not queued: the caller hears it from the error, not from the callback.
+        if let Cmd::Report(_, mut durable) = refused {
+            durable.0.take();
         }
-    }
-
-    /// Queues a report (waiting, measured, if the queue is full); `durable` fires once it is
-    /// on disk.
-    pub fn report(&self, report: RunReport, durable: Durable) -> Result<(), ArchiveError> {
-        self.send_waiting(Cmd::Report(Box::new(report), durable))
+        Err(match self.failure() {
+            Some(why) => ArchiveError::Failed(why),
+            None => ArchiveError::Stopped,
+        })
     }
 
     /// Queues live records; if the queue is full they are dropped and counted (the report
@@ -379,7 +437,7 @@ impl SessionWriter {
         match cmd {
             Cmd::Report(report, durable) => {
                 let Some(file) = self.file.as_mut() else {
-                    durable(Err("the archive is closed".into()));
+                    durable.done(Err("the archive is closed".into()));
                     return Ok(true);
                 };
                 let (channel, _) = Self::channels(file, &report.robot)?;
@@ -445,7 +503,7 @@ impl SessionWriter {
         }
         self.dirty = false;
         for durable in self.waiting.drain(..) {
-            durable(Ok(()));
+            durable.done(Ok(()));
         }
         Ok(())
     }
@@ -478,7 +536,24 @@ impl SessionWriter {
         Ok(())
     }
 
+    /// Writes until finished. On an error, the reports written since the last flush are told
+    /// they are not durable, the failure is recorded for [`Archive::failure`], and the queue is
+    /// dropped (each queued report's callback then says the archive stopped).
     fn run(&mut self, rx: flume::Receiver<Cmd>) -> Result<Vec<PathBuf>, ArchiveError> {
+        let result = self.write_all(&rx);
+        if let Err(e) = &result {
+            tracing::error!("{e}: the archive stops; reports are no longer acknowledged");
+            if let Ok(mut f) = self.counters.failure.lock() {
+                *f = Some(e.to_string());
+            }
+            for durable in self.waiting.drain(..) {
+                durable.done(Err(format!("not on disk: {e}")));
+            }
+        }
+        result
+    }
+
+    fn write_all(&mut self, rx: &flume::Receiver<Cmd>) -> Result<Vec<PathBuf>, ArchiveError> {
         loop {
             let deadline = self.last_flush + self.config.flush_interval;
             match rx.recv_deadline(deadline) {
@@ -548,11 +623,21 @@ pub fn read_archive(path: &Path) -> Result<ArchiveContents, ArchiveError> {
 
 /// Whether a file ends as a finished MCAP does (its closing magic).
 pub fn is_finished(path: &Path) -> Result<bool, ArchiveError> {
-    let bytes = std::fs::read(path).map_err(|source| ArchiveError::Io {
+    use std::io::{Read, Seek, SeekFrom};
+    let io = |source| ArchiveError::Io {
         path: path.to_owned(),
         source,
-    })?;
-    Ok(bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC))
+    };
+    let mut file = File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    if len < 2 * MAGIC.len() as u64 {
+        return Ok(false);
+    }
+    let mut tail = [0u8; MAGIC.len()];
+    file.seek(SeekFrom::End(-(MAGIC.len() as i64)))
+        .and_then(|_| file.read_exact(&mut tail))
+        .map_err(io)?;
+    Ok(tail == MAGIC)
 }
 
 /// The MCAP files in `dir`, in name order.
@@ -583,71 +668,113 @@ pub struct Recovered {
     pub damage: Option<String>,
 }
 
-/// Rewrites a file that a crash left unfinished into a valid indexed MCAP holding every message
-/// of its complete chunks (same channels, schemas and times), in place: the new file is written
-/// beside it, flushed, then renamed over it.
+/// Rewrites a file that a crash left unfinished into a valid indexed MCAP holding every
+/// record of its complete chunks and everything before them: schemas, channels, messages (same
+/// times), metadata (the `session` settings) and attachments, plus a `recovered` metadata
+/// record saying what broke. In place: the new file is written beside it, `fsync`ed, renamed
+/// over it, and the folder is `fsync`ed.
 pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::Read;
+
     let io = |source| ArchiveError::Io {
         path: path.to_owned(),
         source,
     };
-    let input = File::open(path).map_err(io)?;
+    let mut input = std::io::BufReader::new(File::open(path).map_err(io)?);
     let tmp = path.with_extension("mcap.recovering");
-    let out = File::create(&tmp).map_err(|source| ArchiveError::Io {
+    let tmp_io = |source| ArchiveError::Io {
         path: tmp.clone(),
         source,
-    })?;
+    };
+    let out = File::create(&tmp).map_err(tmp_io)?;
     let mut writer = mcap::WriteOptions::new()
         .profile("fleet-eval")
+        .library(concat!("fleet-aggregator ", env!("CARGO_PKG_VERSION")))
         .compression(Some(mcap::Compression::Zstd))
         .create(out)
         .map_err(SessionWriter::mcap_err(&tmp))?;
-    let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
+    let werr = SessionWriter::mcap_err;
+    // Old ids to new ones.
     let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
     let mut messages = 0;
     let mut damage = None;
-    for message in reader(std::io::BufReader::new(input)) {
-        let message = match message {
-            Ok(m) => m,
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
+    );
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let read = loop {
+                    match input.read(reader.insert(need)) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => return Err(io(e)),
+                    }
+                };
+                reader.notify_read(read);
+                continue;
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
             Err(e) => {
                 damage = Some(e.to_string());
                 break;
             }
         };
-        let ch = &message.channel;
-        let id = match channels.get(&ch.id) {
-            Some(&id) => id,
-            None => {
-                let schema_id = match &ch.schema {
-                    Some(s) => match schemas.get(&s.id) {
-                        Some(&id) => id,
-                        None => {
-                            let id = writer
-                                .add_schema(&s.name, &s.encoding, &s.data)
-                                .map_err(SessionWriter::mcap_err(&tmp))?;
-                            schemas.insert(s.id, id);
-                            id
-                        }
-                    },
-                    None => 0,
-                };
-                let id = writer
-                    .add_channel(schema_id, &ch.topic, &ch.message_encoding, &ch.metadata)
-                    .map_err(SessionWriter::mcap_err(&tmp))?;
-                channels.insert(ch.id, id);
-                id
+        let record = match mcap::parse_record(opcode, data) {
+            Ok(r) => r,
+            Err(e) => {
+                damage = Some(e.to_string());
+                break;
             }
         };
-        let header = MessageHeader {
-            channel_id: id,
-            sequence: message.sequence,
-            log_time: message.log_time,
-            publish_time: message.publish_time,
-        };
-        writer
-            .write_to_known_channel(&header, &message.data)
-            .map_err(SessionWriter::mcap_err(&tmp))?;
-        messages += 1;
+        match record {
+            Record::Schema { header, data } => {
+                let id = writer
+                    .add_schema(&header.name, &header.encoding, &data)
+                    .map_err(werr(&tmp))?;
+                schemas.insert(header.id, id);
+            }
+            Record::Channel(ch) => {
+                // A channel whose schema never appeared keeps no schema (id 0).
+                let schema = schemas.get(&ch.schema_id).copied().unwrap_or(0);
+                let id = writer
+                    .add_channel(schema, &ch.topic, &ch.message_encoding, &ch.metadata)
+                    .map_err(werr(&tmp))?;
+                channels.insert(ch.id, id);
+            }
+            Record::Message { header, data } => {
+                let Some(&channel_id) = channels.get(&header.channel_id) else {
+                    damage = Some(format!(
+                        "a message on channel {} that was never declared",
+                        header.channel_id
+                    ));
+                    break;
+                };
+                let header = MessageHeader {
+                    channel_id,
+                    ..header
+                };
+                writer
+                    .write_to_known_channel(&header, &data)
+                    .map_err(werr(&tmp))?;
+                messages += 1;
+            }
+            Record::Metadata(m) => writer.write_metadata(&m).map_err(werr(&tmp))?,
+            Record::Attachment { header, data, .. } => writer
+                .attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })
+                .map_err(werr(&tmp))?,
+            // The rest is index and summary, rebuilt by the writer.
+            _ => {}
+        }
     }
     writer
         .write_metadata(&Metadata {
@@ -657,16 +784,22 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
                 damage.clone().unwrap_or_else(|| "none".into()),
             )]),
         })
-        .map_err(SessionWriter::mcap_err(&tmp))?;
-    writer.finish().map_err(SessionWriter::mcap_err(&tmp))?;
+        .map_err(werr(&tmp))?;
+    writer.finish().map_err(werr(&tmp))?;
     drop(writer);
     File::open(&tmp)
         .and_then(|f| f.sync_all())
-        .map_err(|source| ArchiveError::Io {
-            path: tmp.clone(),
-            source,
-        })?;
+        .map_err(tmp_io)?;
     std::fs::rename(&tmp, path).map_err(io)?;
+    // Make the rename itself durable.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(|source| ArchiveError::Io {
+                path: dir.to_owned(),
+                source,
+            })?;
+    }
     Ok(Recovered { messages, damage })
 }
 
@@ -774,7 +907,46 @@ mod tests {
         assert_eq!(c.error, None);
         assert_eq!(c.reports.len(), 1);
         assert_eq!(c.records.len(), 10);
+        // The session's settings survive, and the recovery says what broke.
+        let bytes = std::fs::read(&copy).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let metadata: BTreeMap<String, BTreeMap<String, String>> = summary
+            .metadata_indexes
+            .iter()
+            .map(|i| {
+                let m = mcap::read::metadata(&bytes, i).unwrap();
+                (m.name, m.metadata)
+            })
+            .collect();
+        assert_eq!(metadata["session"]["session"], "crash");
+        assert_eq!(metadata["session"]["file_index"], "1");
+        assert_ne!(metadata["recovered"]["damage"], "none");
+        assert!(!dir.path().join("copy.mcap.recovering").exists());
         drop(archive);
+    }
+
+    #[test]
+    fn a_report_the_archive_cannot_take_is_an_error_and_its_callback_stays_silent() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "closed")).unwrap();
+        archive.finish(None).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let err = archive
+            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap_err();
+        assert!(matches!(err, ArchiveError::Stopped), "{err}");
+        assert!(rx.recv_timeout(Duration::from_millis(100)).is_err());
+        assert_eq!(archive.failure(), None);
+    }
+
+    #[test]
+    fn a_dropped_durability_callback_reports_that_the_report_is_not_on_disk() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        drop(Durable(Some(Box::new(move |r| tx.send(r).unwrap()))));
+        let r = rx.recv().unwrap();
+        assert!(r
+            .unwrap_err()
+            .contains("stopped before the report was on disk"));
     }
 
     #[test]

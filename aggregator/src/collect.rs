@@ -34,6 +34,10 @@ pub trait Sink: Send + Sync + 'static {
     ) -> Result<(), String>;
     /// Queues live records; returns false if they were dropped (counted by the sink).
     fn samples(&self, batch: &SampleBatch) -> bool;
+    /// Why the sink stopped taking reports for good, if it did (a full disk, say).
+    fn failure(&self) -> Option<String> {
+        None
+    }
 }
 
 impl Sink for crate::archive::Archive {
@@ -47,6 +51,10 @@ impl Sink for crate::archive::Archive {
 
     fn samples(&self, batch: &SampleBatch) -> bool {
         crate::archive::Archive::samples(self, batch.clone())
+    }
+
+    fn failure(&self) -> Option<String> {
+        crate::archive::Archive::failure(self)
     }
 }
 
@@ -108,6 +116,11 @@ pub struct CollectorStatus {
     pub robots_up: BTreeSet<String>,
     /// Reports archived and acknowledged.
     pub acknowledged: u64,
+    /// Runs counted although the archive could not take their report: not acknowledged, so
+    /// their agents keep them.
+    pub not_archived: u64,
+    /// Why the archive stopped, if it did; from then on reports are counted, not acknowledged.
+    pub archive_error: Option<String>,
 }
 
 /// State shared between the collector's tasks and its queryables.
@@ -246,6 +259,7 @@ pub async fn run(
         tx: tx.clone(),
         last_seq: BTreeMap::new(),
         pending: BTreeSet::new(),
+        unarchived: BTreeSet::new(),
     };
     tokio::pin!(shutdown);
     loop {
@@ -286,6 +300,8 @@ struct Collector {
     last_seq: BTreeMap<(String, String), u64>,
     /// Reports handed to the archive, not yet durable.
     pending: BTreeSet<(String, String)>,
+    /// Runs counted whose report the archive could not take: never acknowledged.
+    unarchived: BTreeSet<(String, String)>,
 }
 
 impl Collector {
@@ -312,11 +328,7 @@ impl Collector {
                     .remove(&(report.robot.clone(), report.run_id.clone()));
                 match result {
                     Ok(()) => self.accept(*report).await,
-                    Err(e) => tracing::error!(
-                        "report {}/{} could not be archived, not acknowledged: {e}",
-                        report.robot,
-                        report.run_id
-                    ),
+                    Err(e) => self.not_archived(*report, &e),
                 }
             }
             Event::RobotUp(robot) => {
@@ -408,14 +420,14 @@ impl Collector {
         if known {
             // Counted once. If it was archived, acknowledge again: the agent may have missed
             // the first acknowledgement. Without an archive nothing is ever acknowledged.
-            if self.sink.is_some() {
+            if self.sink.is_some() && !self.unarchived.contains(&id) {
                 self.accept(report).await;
             } else {
                 self.insert(report);
             }
             return;
         }
-        match &self.sink {
+        match self.sink.clone().filter(|s| s.failure().is_none()) {
             Some(sink) => {
                 let tx = self.tx.clone();
                 let boxed = Box::new(report.clone());
@@ -429,8 +441,12 @@ impl Collector {
                     Ok(()) => {
                         self.pending.insert(id);
                     }
-                    Err(e) => tracing::error!("cannot archive report {key}: {e}"),
+                    Err(e) => self.not_archived(report, &e.to_string()),
                 }
+            }
+            None if self.sink.is_some() => {
+                let why = self.sink.as_ref().and_then(|s| s.failure());
+                self.not_archived(report, why.as_deref().unwrap_or("the archive failed"));
             }
             None => {
                 // Without an archive the report is counted but not acknowledged: the agent
@@ -456,6 +472,27 @@ impl Collector {
             }
         }
         inserted
+    }
+
+    /// Counts a report the archive could not take, without acknowledging it: its agent keeps
+    /// it in its spool for an aggregator whose archive works.
+    fn not_archived(&mut self, report: RunReport, why: &str) {
+        tracing::error!(
+            "report {}/{} could not be archived, not acknowledged: {why}",
+            report.robot,
+            report.run_id
+        );
+        let id = (report.robot.clone(), report.run_id.clone());
+        if self.insert(report) == Inserted::New {
+            self.unarchived.insert(id);
+            if let Ok(mut s) = self.shared.status.lock() {
+                s.not_archived += 1;
+            }
+        }
+        let failure = self.sink.as_ref().and_then(|s| s.failure());
+        if let (Some(f), Ok(mut s)) = (failure, self.shared.status.lock()) {
+            s.archive_error = Some(f);
+        }
     }
 
     /// Counts a durable report (once) and acknowledges it to its agent.
@@ -524,9 +561,23 @@ impl Collector {
             s.samples_dropped_by_agents = s.samples_dropped_by_agents.max(batch.dropped);
             if !archived {
                 s.samples_dropped_by_archive += batch.records.len() as u64;
+                if s.archive_error.is_none() {
+                    s.archive_error = self.sink.as_ref().and_then(|k| k.failure());
+                }
             }
         }
     }
+}
+
+/// The statistics filter a query's parameters give (`planner`, `map`, `robot`, `outcome`,
+/// `since`).
+fn filter_of(query: &zenoh::query::Query) -> Result<StatsFilter, fleet_proto::stats::FilterError> {
+    let params: Vec<(String, String)> = query
+        .parameters()
+        .iter()
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect();
+    StatsFilter::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))
 }
 
 /// Declares the queryables: `<prefix>/stats`, `<prefix>/stats/<planner>`,
@@ -546,14 +597,7 @@ async fn serve(
         let (shared, stats_key) = (shared.clone(), stats_key.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                let params: Vec<(String, String)> = query
-                    .parameters()
-                    .iter()
-                    .map(|(k, v)| (k.to_owned(), v.to_owned()))
-                    .collect();
-                let mut filter = match StatsFilter::from_query(
-                    params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                ) {
+                let mut filter = match filter_of(&query) {
                     Ok(f) => f,
                     Err(e) => {
                         let _ = query.reply_err(e.to_string()).await;
@@ -586,9 +630,18 @@ async fn serve(
         let (shared, prefix) = (shared.clone(), o.prefix.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
+                // The statistics' filter parameters select runs here too.
+                let filter = match filter_of(&query) {
+                    Ok(f) => f,
+                    Err(e) => {
+                        let _ = query.reply_err(e.to_string()).await;
+                        continue;
+                    }
+                };
                 let matching: Vec<(String, Vec<u8>)> = match shared.index.lock() {
                     Ok(index) => index
                         .reports()
+                        .filter(|r| filter.matches(r))
                         .filter_map(|r| {
                             let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
                             let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;

@@ -334,8 +334,8 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
                 timeout.as_secs_f64()
             ),
             1 => answers.remove(0),
-            _ => {
-                let runs = format!("{}/runs/**", args.prefix);
+            aggregators => {
+                let runs = format!("{}/runs/**?{}", args.prefix, filter.to_query_string());
                 let replies = session
                     .get(&runs)
                     .target(QueryTarget::All)
@@ -344,14 +344,47 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
                     .await
                     .map_err(|e| anyhow::anyhow!("cannot query {runs}: {e}"))?;
                 let mut reports: Vec<RunReport> = Vec::new();
+                let mut unreadable = 0u64;
                 while let Ok(reply) = replies.recv_async().await {
-                    if let Ok(sample) = reply.result() {
-                        if let Ok(r) = serde_json::from_slice(&sample.payload().to_bytes()) {
-                            reports.push(r);
+                    match reply.result() {
+                        Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
+                            Ok(r) => reports.push(r),
+                            Err(e) => {
+                                unreadable += 1;
+                                tracing::warn!("{} is not a run report: {e}", sample.key_expr());
+                            }
+                        },
+                        Err(e) => {
+                            let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                            anyhow::bail!("an aggregator refused {runs}: {why}");
                         }
                     }
                 }
-                FleetStats::from_reports(&filter, &reports)
+                let stats = FleetStats::from_reports(&filter, &reports);
+                let answered: u64 = answers.iter().map(|a| a.runs).sum();
+                // Runs never disappear from an aggregator: fewer than one of them counted
+                // means answers were lost on the way.
+                let most = answers.iter().map(|a| a.runs).max().unwrap_or(0);
+                if stats.runs < most {
+                    anyhow::bail!(
+                        "the aggregators' runs did not all arrive within {:.1} s ({} distinct, \
+                         but one aggregator alone counts {most}); try a longer --timeout",
+                        timeout.as_secs_f64(),
+                        stats.runs
+                    );
+                }
+                eprintln!(
+                    "{aggregators} aggregators answered with {answered} runs in all; their \
+                     {} collected runs merged by (robot, run_id) into {} distinct runs{}",
+                    reports.len(),
+                    stats.runs,
+                    if unreadable > 0 {
+                        format!(" ({unreadable} unreadable answers left out)")
+                    } else {
+                        String::new()
+                    }
+                );
+                stats
             }
         };
         let _ = session.close().await;

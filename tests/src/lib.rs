@@ -1,9 +1,16 @@
 //! What the end-to-end tests in `tests/tests/` share: the programs, built once; free loopback
-//! ports; child processes that are killed when a test ends, however it ends.
+//! ports; child processes that are killed when a test ends, however it ends; and the Zenoh
+//! client side of a test (waiting for a liveliness token, asking statistics, putting reports).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
+use std::time::Duration;
+
+use fleet_proto::metrics::Metrics;
+use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
+use fleet_proto::stats::FleetStats;
+use zenoh::query::{ConsolidationMode, QueryTarget};
 
 /// The folder the programs are built into, beside the running test (`target/<profile>`).
 fn target_dir() -> PathBuf {
@@ -94,4 +101,172 @@ impl Drop for Proc {
             let _ = self.child.wait();
         }
     }
+}
+
+/// Waits (up to 30 s) until the liveliness token `key` is seen; panics otherwise.
+pub async fn wait_alive(session: &zenoh::Session, key: &str) {
+    for _ in 0..600 {
+        let replies = session
+            .liveliness()
+            .get(key)
+            .await
+            .expect("liveliness query");
+        if replies.recv_async().await.is_ok() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("{key} never came up");
+}
+
+/// Every answer to `fleet/stats`, one per aggregator that answered within 3 s.
+pub async fn stats(session: &zenoh::Session) -> Vec<FleetStats> {
+    let replies = session
+        .get("fleet/stats")
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(Duration::from_secs(3))
+        .await
+        .expect("stats query");
+    let mut out = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(s) = reply.result() {
+            out.push(serde_json::from_slice(&s.payload().to_bytes()).expect("statistics JSON"));
+        }
+    }
+    out
+}
+
+/// The status of aggregator `name` (`fleet/aggregators/<name>/status`), or `Null` if it did
+/// not answer within a second.
+pub async fn aggregator_status(session: &zenoh::Session, name: &str) -> serde_json::Value {
+    let key = format!("fleet/aggregators/{name}/status");
+    let Ok(replies) = session.get(&key).timeout(Duration::from_secs(1)).await else {
+        return serde_json::Value::Null;
+    };
+    match replies.recv_async().await {
+        Ok(reply) => match reply.result() {
+            Ok(s) => serde_json::from_slice(&s.payload().to_bytes()).unwrap_or_default(),
+            Err(_) => serde_json::Value::Null,
+        },
+        Err(_) => serde_json::Value::Null,
+    }
+}
+
+/// Polls the status of aggregator `name` until `done` holds (up to `within`); returns the
+/// last status seen either way.
+pub async fn wait_status(
+    session: &zenoh::Session,
+    name: &str,
+    within: Duration,
+    done: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        let status = aggregator_status(session, name).await;
+        if done(&status) || std::time::Instant::now() > deadline {
+            return status;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Puts `payload` on `key` with blocking congestion control, as agents put reports.
+pub async fn put(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
+    session
+        .put(key, payload)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .expect("put");
+}
+
+/// Puts `report` on its robot's report key, as its agent would.
+pub async fn put_report(session: &zenoh::Session, report: &RunReport) {
+    let key = format!(
+        "fleet/robots/{}/runs/{}/report",
+        report.robot, report.run_id
+    );
+    put(
+        session,
+        &key,
+        serde_json::to_vec(report).expect("report JSON"),
+    )
+    .await;
+}
+
+/// A finished run of `robot` with `planner` on `room02` that reached its goal in `travel_time`.
+pub fn run_report(robot: &str, run_id: &str, planner: &str, travel_time: f64) -> RunReport {
+    RunReport {
+        robot: robot.into(),
+        planner: planner.into(),
+        run_id: run_id.into(),
+        map: Some("room02".into()),
+        start: Some(Pose2D::default()),
+        goal: Pose2D {
+            x: 1.0,
+            y: 2.0,
+            theta: 0.0,
+        },
+        outcome: Outcome::Reached,
+        reason: "within 0.3 m of the goal".into(),
+        started_at: 1000.0,
+        ended_at: 1000.0 + travel_time,
+        records: 100,
+        rejected_records: 0,
+        rejections: RejectionCounts::default(),
+        rejected_messages: Default::default(),
+        samples_dropped: 0,
+        d_safe: 0.5,
+        metrics: Metrics {
+            travel_time: Some(travel_time),
+            ..Metrics::default()
+        },
+        agent: "test".into(),
+    }
+}
+
+/// Asserts that two values are equal as JSON, numbers to 1e-9 relative: the index sums in
+/// another order than a direct computation, so the last bits of a mean or a std may differ.
+pub fn assert_close<T: serde::Serialize + std::fmt::Debug>(a: &T, b: &T) {
+    fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+        use serde_json::Value as V;
+        match (a, b) {
+            (V::Number(x), V::Number(y)) => {
+                let (x, y) = (
+                    x.as_f64().unwrap_or(f64::NAN),
+                    y.as_f64().unwrap_or(f64::NAN),
+                );
+                (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1e-12)
+            }
+            (V::Array(x), V::Array(y)) => {
+                x.len() == y.len() && x.iter().zip(y).all(|(x, y)| close(x, y))
+            }
+            (V::Object(x), V::Object(y)) => {
+                x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
+            }
+            _ => a == b,
+        }
+    }
+    let (ja, jb) = (
+        serde_json::to_value(a).expect("JSON"),
+        serde_json::to_value(b).expect("JSON"),
+    );
+    assert!(close(&ja, &jb), "the statistics differ:\n{a:?}\n{b:?}");
+}
+
+/// The last lines of every `*.log` in `dir`, to show when a test fails.
+pub fn show_logs(dir: &Path) -> String {
+    let mut out = String::new();
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        if entry.path().extension().is_some_and(|e| e == "log") {
+            let text = std::fs::read_to_string(entry.path()).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(8).collect();
+            out.push_str(&format!("== {}\n", entry.path().display()));
+            for l in tail.into_iter().rev() {
+                out.push_str(l);
+                out.push('\n');
+            }
+        }
+    }
+    out
 }

@@ -6,40 +6,8 @@ use std::time::Duration;
 
 use fleet_agent::net::ZenohArgs;
 use fleet_aggregator::collect::{self, CollectorOptions, Shared};
-use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
-use fleet_tests::free_port;
+use fleet_tests::{free_port, put, run_report, wait_alive};
 use tokio::sync::oneshot;
-
-fn report(robot: &str, run_id: &str, planner: &str) -> RunReport {
-    RunReport {
-        robot: robot.into(),
-        planner: planner.into(),
-        run_id: run_id.into(),
-        map: Some("room02".into()),
-        start: Some(Pose2D::default()),
-        goal: Pose2D {
-            x: 1.0,
-            y: 2.0,
-            theta: 0.0,
-        },
-        outcome: Outcome::Reached,
-        reason: "within 0.3 m of the goal".into(),
-        started_at: 1000.0,
-        ended_at: 1010.0,
-        records: 100,
-        rejected_records: 0,
-        rejections: RejectionCounts::default(),
-        rejected_messages: Default::default(),
-        samples_dropped: 0,
-        d_safe: 0.5,
-        metrics: Metrics {
-            travel_time: Some(10.0),
-            ..Metrics::default()
-        },
-        agent: "test".into(),
-    }
-}
 
 struct Running {
     stop: oneshot::Sender<()>,
@@ -60,35 +28,12 @@ async fn start(args: ZenohArgs) -> Running {
     Running { stop, task }
 }
 
-async fn put(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
-    session
-        .put(key, payload)
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .await
-        .unwrap();
-}
-
-async fn wait_token(session: &zenoh::Session) {
-    for _ in 0..200 {
-        let replies = session
-            .liveliness()
-            .get("fleet/aggregators/test/alive")
-            .await
-            .unwrap();
-        if replies.recv_async().await.is_ok() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
-    panic!("the aggregator never came up");
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_foreign_messages_are_counted_and_ignored() {
     let port = free_port();
     let agg = start(ZenohArgs::loopback(Some(port), &[])).await;
     let client = ZenohArgs::loopback(None, &[port]).open().await.unwrap();
-    wait_token(&client).await;
+    wait_alive(&client, "fleet/aggregators/test/alive").await;
     // A publisher that matches before the first put.
     let probe = client
         .declare_publisher("fleet/robots/x/runs/y/report")
@@ -111,7 +56,7 @@ async fn malformed_and_foreign_messages_are_counted_and_ignored() {
     )
     .await;
     // A valid report whose key names another run.
-    let r = report("bot1", "r3", "dwa");
+    let r = run_report("bot1", "r3", "dwa", 10.0);
     put(
         &client,
         "fleet/robots/bot1/runs/other/report",
@@ -125,7 +70,7 @@ async fn malformed_and_foreign_messages_are_counted_and_ignored() {
     )
     .await;
     // A robot and a planner nobody announced: accepted.
-    let stranger = report("stranger", "r5", "teb");
+    let stranger = run_report("stranger", "r5", "teb", 10.0);
     put(
         &client,
         "fleet/robots/stranger/runs/r5/report",
@@ -216,7 +161,7 @@ async fn without_credentials_a_client_neither_publishes_nor_reads() {
     .open()
     .await
     .unwrap();
-    wait_token(&good).await;
+    wait_alive(&good, "fleet/aggregators/test/alive").await;
     let probe = good
         .declare_publisher("fleet/robots/a/runs/b/report")
         .await
@@ -227,7 +172,7 @@ async fn without_credentials_a_client_neither_publishes_nor_reads() {
     put(
         &good,
         "fleet/robots/a/runs/b/report",
-        serde_json::to_vec(&report("a", "b", "dwa")).unwrap(),
+        serde_json::to_vec(&run_report("a", "b", "dwa", 10.0)).unwrap(),
     )
     .await;
 
@@ -236,7 +181,7 @@ async fn without_credentials_a_client_neither_publishes_nor_reads() {
     if let Ok(bad) = bad {
         bad.put(
             "fleet/robots/c/runs/d/report",
-            serde_json::to_vec(&report("c", "d", "dwa")).unwrap(),
+            serde_json::to_vec(&run_report("c", "d", "dwa", 10.0)).unwrap(),
         )
         .await
         .unwrap();

@@ -7,9 +7,8 @@ use std::time::{Duration, Instant};
 
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
-use fleet_tests::{bin, free_port, Proc};
+use fleet_tests::{assert_close, bin, free_port, show_logs, stats, wait_alive, Proc};
 use nix::sys::signal::Signal;
-use zenoh::query::{ConsolidationMode, QueryTarget};
 
 fn zenoh_client(port: u16) -> zenoh::Config {
     fleet_agent::net::ZenohArgs::loopback(None, &[port])
@@ -84,34 +83,6 @@ fn sim(port: u16, dir: &Path, robots: usize, runs: usize) -> Proc {
     )
 }
 
-async fn wait_alive(session: &zenoh::Session, key: &str) {
-    for _ in 0..600 {
-        let replies = session.liveliness().get(key).await.unwrap();
-        if replies.recv_async().await.is_ok() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!("{key} never came up");
-}
-
-async fn stats(session: &zenoh::Session) -> Vec<FleetStats> {
-    let replies = session
-        .get("fleet/stats")
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(Duration::from_secs(3))
-        .await
-        .unwrap();
-    let mut out = Vec::new();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(s) = reply.result() {
-            out.push(serde_json::from_slice(&s.payload().to_bytes()).unwrap());
-        }
-    }
-    out
-}
-
 /// Waits until the aggregator counts `n` runs.
 async fn wait_runs(session: &zenoh::Session, n: u64, within: Duration) -> FleetStats {
     let deadline = Instant::now() + within;
@@ -126,54 +97,6 @@ async fn wait_runs(session: &zenoh::Session, n: u64, within: Duration) -> FleetS
         }
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
-}
-
-/// Equal as JSON, numbers to 1e-9 relative: the index sums in another order than a direct
-/// computation, so the last bits of a mean or a std may differ.
-fn assert_close<T: serde::Serialize + std::fmt::Debug>(a: &T, b: &T) {
-    fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
-        use serde_json::Value as V;
-        match (a, b) {
-            (V::Number(x), V::Number(y)) => {
-                let (x, y) = (
-                    x.as_f64().unwrap_or(f64::NAN),
-                    y.as_f64().unwrap_or(f64::NAN),
-                );
-                (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1e-12)
-            }
-            (V::Array(x), V::Array(y)) => {
-                x.len() == y.len() && x.iter().zip(y).all(|(x, y)| close(x, y))
-            }
-            (V::Object(x), V::Object(y)) => {
-                x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
-            }
-            _ => a == b,
-        }
-    }
-    let (ja, jb) = (
-        serde_json::to_value(a).unwrap(),
-        serde_json::to_value(b).unwrap(),
-    );
-    assert!(
-        close(&ja, &jb),
-        "served statistics differ from the direct ones:\n{a:?}\n{b:?}"
-    );
-}
-
-fn show_logs(dir: &Path) -> String {
-    let mut out = String::new();
-    for entry in std::fs::read_dir(dir).unwrap().flatten() {
-        if entry.path().extension().is_some_and(|e| e == "log") {
-            let text = std::fs::read_to_string(entry.path()).unwrap_or_default();
-            let tail: Vec<&str> = text.lines().rev().take(8).collect();
-            out.push_str(&format!("== {}\n", entry.path().display()));
-            for l in tail.into_iter().rev() {
-                out.push_str(l);
-                out.push('\n');
-            }
-        }
-    }
-    out
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

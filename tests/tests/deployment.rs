@@ -1,0 +1,259 @@
+//! The aggregator as a real fleet deploys it, in real processes over Zenoh on loopback: one
+//! aggregator per site with a query across both, an archive whose disk fills up, and links
+//! secured with mutual TLS and passwords (the example configurations of `config/`).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use fleet_proto::report::RunReport;
+use fleet_proto::stats::{FleetStats, StatsFilter};
+use fleet_tests::{
+    assert_close, bin, free_port, put_report, run_report, show_logs, stats, wait_alive,
+    wait_status, Proc,
+};
+use nix::sys::signal::Signal;
+
+fn loopback(listen: Option<u16>, connect: &[u16]) -> zenoh::Config {
+    fleet_agent::net::ZenohArgs::loopback(listen, connect)
+        .to_config()
+        .expect("config")
+}
+
+/// `fleet-aggregator run` named `name`, listening on `port`, archiving into `dir/<name>`.
+fn aggregator_command(dir: &Path, name: &str, port: u16) -> Command {
+    let mut cmd = Command::new(bin("fleet-aggregator"));
+    cmd.args(["run", "--name", name])
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--no-multicast-scouting", "--resync", "3600"])
+        .arg("--archive")
+        .arg(dir.join(name));
+    cmd
+}
+
+/// `fleet-aggregator stats` with `args`; its JSON output and its standard error.
+fn stats_command(args: &[&str], cwd: &Path) -> (Result<FleetStats, String>, String) {
+    let out = Command::new(bin("fleet-aggregator"))
+        .arg("stats")
+        .args(args)
+        .args(["--format", "json", "--timeout", "3"])
+        .current_dir(cwd)
+        .output()
+        .expect("fleet-aggregator stats runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    if !out.status.success() {
+        return (Err(stderr.clone()), stderr);
+    }
+    (
+        serde_json::from_slice(&out.stdout).map_err(|e| e.to_string()),
+        stderr,
+    )
+}
+
+/// Two sites, each with its own aggregator and archive. One robot worked at both sites, so
+/// both aggregators hold its runs: a fleet query merges the two run sets and counts each run
+/// once, equal to the statistics of the distinct reports computed directly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_aggregators_one_query_counts_each_run_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let (port_a, port_b) = (free_port(), free_port());
+    let _a = Proc::spawn(
+        "site-a",
+        &mut aggregator_command(dir.path(), "site-a", port_a),
+        &dir.path().join("site-a.log"),
+    );
+    let _b = Proc::spawn(
+        "site-b",
+        &mut aggregator_command(dir.path(), "site-b", port_b),
+        &dir.path().join("site-b.log"),
+    );
+    // Each site's robots reach their own aggregator only.
+    let site_a = zenoh::open(loopback(None, &[port_a])).await.unwrap();
+    let site_b = zenoh::open(loopback(None, &[port_b])).await.unwrap();
+    wait_alive(&site_a, "fleet/aggregators/site-a/alive").await;
+    wait_alive(&site_b, "fleet/aggregators/site-b/alive").await;
+
+    let only_a: Vec<RunReport> = (0..3)
+        .map(|k| run_report("a1", &format!("a1-{k}"), "dwa", 10.0 + k as f64))
+        .collect();
+    let only_b: Vec<RunReport> = (0..2)
+        .map(|k| run_report("b1", &format!("b1-{k}"), "rpp", 20.0 + 3.0 * k as f64))
+        .collect();
+    let both: Vec<RunReport> = (0..2)
+        .map(|k| run_report("roamer", &format!("r-{k}"), "dwa", 30.0 + 5.0 * k as f64))
+        .collect();
+    for r in &only_a {
+        put_report(&site_a, r).await;
+    }
+    for r in &only_b {
+        put_report(&site_b, r).await;
+    }
+    for r in &both {
+        put_report(&site_a, r).await;
+        put_report(&site_b, r).await;
+    }
+    let a = wait_status(&site_a, "site-a", Duration::from_secs(20), |s| {
+        s["runs"] == 5
+    })
+    .await;
+    let b = wait_status(&site_b, "site-b", Duration::from_secs(20), |s| {
+        s["runs"] == 4
+    })
+    .await;
+    assert_eq!(a["runs"], 5, "{a}\n{}", show_logs(dir.path()));
+    assert_eq!(b["runs"], 4, "{b}\n{}", show_logs(dir.path()));
+
+    // Asked separately, the sites overlap: 5 + 4 runs for 7 distinct ones.
+    let mut separately = Vec::new();
+    for site in [&site_a, &site_b] {
+        separately.extend(stats(site).await.iter().map(|s| s.runs));
+    }
+    assert_eq!(separately, vec![5, 4]);
+
+    let distinct: Vec<RunReport> = only_a.iter().chain(&only_b).chain(&both).cloned().collect();
+    let connect = [
+        "--connect",
+        &format!("tcp/127.0.0.1:{port_a}"),
+        "--connect",
+        &format!("tcp/127.0.0.1:{port_b}"),
+        "--no-multicast-scouting",
+    ];
+    let (merged, stderr) = stats_command(&connect, dir.path());
+    let merged = merged.unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(merged.runs, 7, "{stderr}");
+    assert_close(
+        &merged,
+        &FleetStats::from_reports(&StatsFilter::default(), &distinct),
+    );
+    assert!(
+        stderr.contains("2 aggregators") && stderr.contains("7 distinct"),
+        "the merge says what it did: {stderr}"
+    );
+    let dwa = merged.planners.iter().find(|p| p.planner == "dwa").unwrap();
+    assert_eq!((dwa.runs, dwa.robots), (5, 2));
+
+    // A filtered query merges the same way.
+    let mut args = connect.to_vec();
+    args.extend(["--planner", "dwa"]);
+    let (filtered, stderr) = stats_command(&args, dir.path());
+    let filtered = filtered.unwrap_or_else(|e| panic!("{e}"));
+    let filter = StatsFilter {
+        planner: vec!["dwa".into()],
+        ..StatsFilter::default()
+    };
+    assert_eq!(filtered.runs, 5, "{stderr}");
+    assert_close(&filtered, &FleetStats::from_reports(&filter, &distinct));
+
+    // One site alone answers its own statistics, unmerged.
+    let (one, _) = stats_command(
+        &[
+            "--connect",
+            &format!("tcp/127.0.0.1:{port_b}"),
+            "--no-multicast-scouting",
+        ],
+        dir.path(),
+    );
+    assert_eq!(one.unwrap().runs, 4);
+}
+
+/// A report as big as `bytes` of incompressible text, so that writing it fills a small disk.
+fn huge_report(robot: &str, run_id: &str, bytes: usize) -> RunReport {
+    let mut r = run_report(robot, run_id, "dwa", 12.0);
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    r.reason = (0..bytes)
+        .map(|_| {
+            // xorshift64: text zstd cannot shrink much.
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            char::from(b'!' + (x % 90) as u8)
+        })
+        .collect();
+    r
+}
+
+/// The archive's disk fills up mid-session (the aggregator runs under a file-size limit, so
+/// its writes fail as on a full disk): the report that did not fit and every later one are
+/// counted but never acknowledged, so the agents keep them; the status says why; the report
+/// archived before is still in the file; the program ends with an error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn when_the_archive_disk_fills_reports_are_counted_but_not_acknowledged() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let inner = aggregator_command(dir.path(), "full", port);
+    // bash counts `ulimit -f` in KiB; an ignored SIGXFSZ turns the limit into EFBIG errors.
+    let mut cmd = Command::new("bash");
+    cmd.arg("-c")
+        .arg("ulimit -f 256; trap '' XFSZ; exec \"$0\" \"$@\"")
+        .arg(inner.get_program())
+        .args(inner.get_args());
+    let mut agg = Proc::spawn("full", &mut cmd, &dir.path().join("full.log"));
+    let client = zenoh::open(loopback(None, &[port])).await.unwrap();
+    wait_alive(&client, "fleet/aggregators/full/alive").await;
+    let (tx, acks) = flume::unbounded::<String>();
+    let _sub = client
+        .declare_subscriber("fleet/robots/*/runs/*/ack")
+        .callback(move |s| {
+            let _ = tx.send(s.key_expr().to_string());
+        })
+        .await
+        .unwrap();
+    let ack_of = |robot: &str, run: &str| format!("fleet/robots/{robot}/runs/{run}/ack");
+
+    // Before the disk fills: archived, then acknowledged.
+    put_report(&client, &run_report("bot1", "before", "dwa", 10.0)).await;
+    let first = acks.recv_timeout(Duration::from_secs(10));
+    assert_eq!(
+        first,
+        Ok(ack_of("bot1", "before")),
+        "{}",
+        show_logs(dir.path())
+    );
+
+    // A report bigger than the space left, then a small one.
+    let huge = huge_report("bot1", "huge", 1 << 20);
+    put_report(&client, &huge).await;
+    let s = wait_status(&client, "full", Duration::from_secs(20), |s| {
+        s["runs"] == 2 && !s["archive_error"].is_null()
+    })
+    .await;
+    assert_eq!(s["runs"], 2, "{s}\n{}", show_logs(dir.path()));
+    assert_eq!(s["not_archived"], 1, "{s}");
+    let why = s["archive_error"].as_str().unwrap_or_default().to_owned();
+    assert!(why.contains("too large"), "the status says why: {why}");
+    put_report(&client, &run_report("bot2", "after", "rpp", 14.0)).await;
+    // Offered again (an agent's spool resync): counted once, still not acknowledged.
+    put_report(&client, &huge).await;
+    let s = wait_status(&client, "full", Duration::from_secs(20), |s| {
+        s["runs"] == 3 && s["duplicate_reports"] == 1
+    })
+    .await;
+    assert_eq!(
+        (&s["runs"], &s["not_archived"], &s["duplicate_reports"]),
+        (&3.into(), &2.into(), &1.into()),
+        "{s}"
+    );
+    assert_eq!(s["acknowledged"], 1, "{s}");
+    assert_eq!(stats(&client).await[0].runs, 3);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let later: Vec<String> = acks.try_iter().collect();
+    assert!(
+        later.is_empty(),
+        "no acknowledgement after the failure: {later:?}"
+    );
+
+    // The program ends with the error; the report archived before the failure reads back.
+    let status = agg.signal_and_wait(Signal::SIGTERM);
+    assert!(!status.success(), "a failed archive is a failed session");
+    let log = std::fs::read_to_string(dir.path().join("full.log")).unwrap();
+    assert!(log.contains("too large"), "{log}");
+    let files = fleet_aggregator::archive::files_in(&dir.path().join("full")).unwrap();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let copy = dir.path().join("copy.mcap");
+    std::fs::copy(&files[0], &copy).unwrap();
+    fleet_aggregator::archive::recover(&copy).unwrap();
+    let contents = fleet_aggregator::archive::read_archive(&copy).unwrap();
+    let runs: BTreeSet<String> = contents.reports.into_iter().map(|r| r.run_id).collect();
+    assert_eq!(runs, BTreeSet::from(["before".to_owned()]));
+}
