@@ -43,6 +43,25 @@ pub fn bin(name: &str) -> PathBuf {
         if dir.file_name().is_some_and(|p| p == "release") {
             cmd.arg("--release");
         }
+        // What cargo sets for a running test is not the build's business: build scripts that
+        // watch these (ring watches CARGO_MANIFEST_DIR) would rebuild zenoh's TLS stack here
+        // and again for the next test build.
+        for (name, _) in std::env::vars_os() {
+            let name = name.to_string_lossy();
+            if name.starts_with("CARGO_PKG_")
+                || name.starts_with("CARGO_BIN_")
+                || [
+                    "CARGO_MANIFEST_DIR",
+                    "CARGO_MANIFEST_PATH",
+                    "CARGO_CRATE_NAME",
+                    "CARGO_PRIMARY_PACKAGE",
+                    "CARGO_TARGET_TMPDIR",
+                ]
+                .contains(&name.as_ref())
+            {
+                cmd.env_remove(name.as_ref());
+            }
+        }
         let status = cmd
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .status()

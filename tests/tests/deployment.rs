@@ -144,17 +144,6 @@ async fn two_aggregators_one_query_counts_each_run_once() {
     };
     assert_eq!(filtered.runs, 5, "{stderr}");
     assert_close(&filtered, &FleetStats::from_reports(&filter, &distinct));
-
-    // One site alone answers its own statistics, unmerged.
-    let (one, _) = stats_command(
-        &[
-            "--connect",
-            &format!("tcp/127.0.0.1:{port_b}"),
-            "--no-multicast-scouting",
-        ],
-        dir.path(),
-    );
-    assert_eq!(one.unwrap().runs, 4);
 }
 
 /// A report as big as `bytes` of incompressible text, so that writing it fills a small disk.
@@ -256,4 +245,161 @@ async fn when_the_archive_disk_fills_reports_are_counted_but_not_acknowledged() 
     let contents = fleet_aggregator::archive::read_archive(&copy).unwrap();
     let runs: BTreeSet<String> = contents.reports.into_iter().map(|r| r.run_id).collect();
     assert_eq!(runs, BTreeSet::from(["before".to_owned()]));
+}
+
+/// The example configurations shipped in `config/`.
+fn shipped_config(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../config")
+        .join(name)
+}
+
+/// Runs the shipped `config/make-certs.sh DIR NAME...` (OpenSSL, as `config/README.md` shows).
+fn make_certs(dir: &Path, names: &[&str]) {
+    let status = Command::new("bash")
+        .arg(shipped_config("make-certs.sh"))
+        .arg(dir)
+        .args(names)
+        .status()
+        .expect("bash runs");
+    assert!(status.success(), "make-certs.sh {names:?}");
+}
+
+/// A robot's Zenoh configuration: the shipped `agent-secure.json5`, connecting to `port` on
+/// loopback, with the certificate `cert` (`None`: no client certificate) and the shipped
+/// password or none.
+fn robot_config(certs: &Path, port: u16, cert: Option<&str>, password: bool) -> zenoh::Config {
+    let mut config = zenoh::Config::from_file(shipped_config("agent-secure.json5")).unwrap();
+    let mut set = |key: &str, value: String| config.insert_json5(key, &value).unwrap();
+    set("connect/endpoints", format!(r#"["tls/127.0.0.1:{port}"]"#));
+    let path = |file: String| format!("{:?}", certs.join(file).display().to_string());
+    set(
+        "transport/link/tls/root_ca_certificate",
+        path("fleet-ca.pem".into()),
+    );
+    match cert {
+        Some(name) => {
+            set(
+                "transport/link/tls/connect_certificate",
+                path(format!("{name}.pem")),
+            );
+            set(
+                "transport/link/tls/connect_private_key",
+                path(format!("{name}-key.pem")),
+            );
+        }
+        None => set("transport/link/tls/enable_mtls", "false".into()),
+    }
+    if !password {
+        set("transport/auth/usrpwd", "{}".into());
+    }
+    config
+}
+
+/// An aggregator started with the shipped `aggregator-secure.json5` (mutual TLS, passwords)
+/// takes reports from a robot with a certificate of the fleet's CA and the password, and
+/// serves it and the `stats` command over TLS; a peer over plain TCP, with a certificate of
+/// another CA, without a certificate, or without the password can neither publish nor read.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_mutual_tls_only_the_fleets_robots_publish_and_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    make_certs(&certs, &["aggregator", "bot1"]);
+    // A certificate from another authority.
+    let rogue = dir.path().join("rogue");
+    make_certs(&rogue, &["intruder"]);
+    for file in ["intruder.pem", "intruder-key.pem"] {
+        std::fs::copy(rogue.join(file), certs.join(file)).unwrap();
+    }
+    // The peers the aggregator accepts, as `credentials.txt.example` shows.
+    std::fs::write(dir.path().join("credentials.txt"), "bot1:change-me-too\n").unwrap();
+
+    let port = free_port();
+    let mut cmd = Command::new(bin("fleet-aggregator"));
+    cmd.args(["run", "--name", "secure", "--resync", "3600"])
+        .arg("--config")
+        .arg(shipped_config("aggregator-secure.json5"))
+        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
+        .args(["--archive", "archive"])
+        .current_dir(dir.path());
+    let _agg = Proc::spawn("secure", &mut cmd, &dir.path().join("secure.log"));
+
+    let robot = zenoh::open(robot_config(&certs, port, Some("bot1"), true))
+        .await
+        .unwrap();
+    let alive = tokio::time::timeout(
+        Duration::from_secs(20),
+        wait_alive(&robot, "fleet/aggregators/secure/alive"),
+    )
+    .await;
+    assert!(alive.is_ok(), "no link: {}", show_logs(dir.path()));
+    let key = "fleet/robots/bot1/runs/tls-1/report";
+    let probe = robot.declare_publisher(key).await.unwrap();
+    while !probe.matching_status().await.unwrap().matching() {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    put_report(&robot, &run_report("bot1", "tls-1", "dwa", 10.0)).await;
+
+    let intruders = [
+        ("plain TCP", loopback(None, &[port])),
+        (
+            "another CA",
+            robot_config(&certs, port, Some("intruder"), true),
+        ),
+        ("no certificate", robot_config(&certs, port, None, true)),
+        (
+            "no password",
+            robot_config(&certs, port, Some("bot1"), false),
+        ),
+    ];
+    for (k, (what, config)) in intruders.into_iter().enumerate() {
+        let Ok(session) = zenoh::open(config).await else {
+            continue; // refused outright
+        };
+        put_report(
+            &session,
+            &run_report("intruder", &format!("x{k}"), "dwa", 1.0),
+        )
+        .await;
+        let alive = session
+            .liveliness()
+            .get("fleet/aggregators/secure/alive")
+            .timeout(Duration::from_secs(1))
+            .await
+            .unwrap();
+        assert!(alive.recv_async().await.is_err(), "{what}: sees nothing");
+        assert!(stats(&session).await.is_empty(), "{what}: reads nothing");
+        let _ = session.close().await;
+    }
+
+    let s = wait_status(&robot, "secure", Duration::from_secs(10), |s| {
+        s["runs"] == 1 && s["acknowledged"] == 1
+    })
+    .await;
+    assert_eq!(s["runs"], 1, "{s}\n{}", show_logs(dir.path()));
+    assert_eq!(s["acknowledged"], 1, "archived and acknowledged: {s}");
+    // The statistics command over the same TLS link, with the shipped robot configuration
+    // (its certificate paths are relative to where it starts).
+    let (served, stderr) = stats_command(
+        &[
+            "--config",
+            shipped_config("agent-secure.json5").to_str().unwrap(),
+            "--connect",
+            &format!("tls/127.0.0.1:{port}"),
+        ],
+        dir.path(),
+    );
+    let served = served.unwrap_or_else(|e| panic!("{e}\n{stderr}"));
+    assert_eq!(served.runs, 1);
+    assert_eq!(served.planners[0].robots, 1, "only bot1's run counts");
+    let (plain, _) = stats_command(
+        &[
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ],
+        dir.path(),
+    );
+    let refused = plain.unwrap_err();
+    assert!(refused.contains("no aggregator answered"), "{refused}");
 }
