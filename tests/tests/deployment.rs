@@ -403,3 +403,60 @@ async fn over_mutual_tls_only_the_fleets_robots_publish_and_read() {
     let refused = plain.unwrap_err();
     assert!(refused.contains("no aggregator answered"), "{refused}");
 }
+
+/// A fleet across sites connects through Zenoh routers, everything else in client mode (the
+/// README's deployment): a router (opened here in-process, as `zenohd` would run), an
+/// aggregator process and robots as clients; reports get in, are acknowledged, and the
+/// `stats` command reads them through the router.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn in_client_mode_through_a_router_reports_arrive_and_statistics_come_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let router_port = free_port();
+    let mut router = loopback(Some(router_port), &[]);
+    router.insert_json5("mode", r#""router""#).unwrap();
+    let _router = zenoh::open(router).await.unwrap();
+    let router_endpoint = format!("tcp/127.0.0.1:{router_port}");
+    let client_mode = ["--mode", "client", "--connect", &router_endpoint];
+
+    let mut cmd = Command::new(bin("fleet-aggregator"));
+    cmd.args(["run", "--name", "central", "--resync", "3600"])
+        .args(client_mode)
+        .arg("--archive")
+        .arg(dir.path().join("archive"));
+    let _agg = Proc::spawn("central", &mut cmd, &dir.path().join("central.log"));
+
+    let mut robot_config = loopback(None, &[router_port]);
+    robot_config.insert_json5("mode", r#""client""#).unwrap();
+    let robot = zenoh::open(robot_config).await.unwrap();
+    wait_alive(&robot, "fleet/aggregators/central/alive").await;
+    let (tx, acks) = flume::unbounded::<String>();
+    let _sub = robot
+        .declare_subscriber("fleet/robots/*/runs/*/ack")
+        .callback(move |s| {
+            let _ = tx.send(s.key_expr().to_string());
+        })
+        .await
+        .unwrap();
+    let reports = [
+        run_report("bot1", "c-1", "dwa", 11.0),
+        run_report("bot2", "c-2", "apf", 13.0),
+    ];
+    for r in &reports {
+        put_report(&robot, r).await;
+    }
+    let mut acked = BTreeSet::new();
+    while acked.len() < 2 {
+        match tokio::time::timeout(Duration::from_secs(20), acks.recv_async()).await {
+            Ok(Ok(key)) => acked.insert(key),
+            _ => break,
+        };
+    }
+    assert_eq!(acked.len(), 2, "{}", show_logs(dir.path()));
+
+    let (served, stderr) = stats_command(&client_mode, dir.path());
+    let served = served.unwrap_or_else(|e| panic!("{e}\n{stderr}"));
+    assert_close(
+        &served,
+        &FleetStats::from_reports(&StatsFilter::default(), &reports),
+    );
+}
