@@ -668,13 +668,13 @@ pub struct Recovered {
     pub damage: Option<String>,
 }
 
-/// Rewrites a file that a crash left unfinished into a valid indexed MCAP holding every
-/// record of its complete chunks and everything before them: schemas, channels, messages (same
-/// times), metadata (the `session` settings) and attachments, plus a `recovered` metadata
-/// record saying what broke. In place: the new file is written beside it, `fsync`ed, renamed
-/// over it, and the folder is `fsync`ed.
-pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
-    use mcap::records::Record;
+/// Streams every record of the MCAP file at `path` to `f`, chunks decompressed, until the end,
+/// the first damage (a truncated or corrupt record), or `f` returning `Some(why)`. Returns why
+/// it stopped early, if it did.
+fn each_record(
+    path: &Path,
+    mut f: impl FnMut(mcap::records::Record<'_>) -> Result<Option<String>, ArchiveError>,
+) -> Result<Option<String>, ArchiveError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::io::Read;
 
@@ -683,6 +683,65 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
         source,
     };
     let mut input = std::io::BufReader::new(File::open(path).map_err(io)?);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
+    );
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let read = loop {
+                    match input.read(reader.insert(need)) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => return Err(io(e)),
+                    }
+                };
+                reader.notify_read(read);
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                let record = match mcap::parse_record(opcode, data) {
+                    Ok(r) => r,
+                    Err(e) => return Ok(Some(e.to_string())),
+                };
+                if let Some(why) = f(record)? {
+                    return Ok(Some(why));
+                }
+            }
+            Err(e) => return Ok(Some(e.to_string())),
+        }
+    }
+    Ok(None)
+}
+
+/// The metadata records of an archive file by name (`session`, `fleet_stats`, `recovered`),
+/// read front to back, so an unfinished file gives those before its damage too.
+pub fn read_metadata(
+    path: &Path,
+) -> Result<BTreeMap<String, BTreeMap<String, String>>, ArchiveError> {
+    let mut out = BTreeMap::new();
+    each_record(path, |record| {
+        if let mcap::records::Record::Metadata(m) = record {
+            out.insert(m.name, m.metadata);
+        }
+        Ok(None)
+    })?;
+    Ok(out)
+}
+
+/// Rewrites a file that a crash left unfinished into a valid indexed MCAP holding every
+/// record of its complete chunks and everything before them: schemas, channels, messages (same
+/// times), metadata (the `session` settings) and attachments, plus a `recovered` metadata
+/// record saying what broke. In place: the new file is written beside it, `fsync`ed, renamed
+/// over it, and the folder is `fsync`ed.
+pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
+    use mcap::records::Record;
+
+    let io = |source| ArchiveError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    // Fail early on a missing file, before creating anything beside it.
+    File::open(path).map_err(io)?;
     let tmp = path.with_extension("mcap.recovering");
     let tmp_io = |source| ArchiveError::Io {
         path: tmp.clone(),
@@ -700,36 +759,7 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
     let mut schemas: BTreeMap<u16, u16> = BTreeMap::new();
     let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
     let mut messages = 0;
-    let mut damage = None;
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
-    );
-    while let Some(event) = reader.next_event() {
-        let (opcode, data) = match event {
-            Ok(LinearReadEvent::ReadRequest(need)) => {
-                let read = loop {
-                    match input.read(reader.insert(need)) {
-                        Ok(n) => break n,
-                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                        Err(e) => return Err(io(e)),
-                    }
-                };
-                reader.notify_read(read);
-                continue;
-            }
-            Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
-            Err(e) => {
-                damage = Some(e.to_string());
-                break;
-            }
-        };
-        let record = match mcap::parse_record(opcode, data) {
-            Ok(r) => r,
-            Err(e) => {
-                damage = Some(e.to_string());
-                break;
-            }
-        };
+    let damage = each_record(path, |record| {
         match record {
             Record::Schema { header, data } => {
                 let id = writer
@@ -747,11 +777,10 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
             }
             Record::Message { header, data } => {
                 let Some(&channel_id) = channels.get(&header.channel_id) else {
-                    damage = Some(format!(
+                    return Ok(Some(format!(
                         "a message on channel {} that was never declared",
                         header.channel_id
-                    ));
-                    break;
+                    )));
                 };
                 let header = MessageHeader {
                     channel_id,
@@ -775,7 +804,8 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
             // The rest is index and summary, rebuilt by the writer.
             _ => {}
         }
-    }
+        Ok(None)
+    })?;
     writer
         .write_metadata(&Metadata {
             name: "recovered".into(),
@@ -908,16 +938,15 @@ mod tests {
         assert_eq!(c.reports.len(), 1);
         assert_eq!(c.records.len(), 10);
         // The session's settings survive, and the recovery says what broke.
-        let bytes = std::fs::read(&copy).unwrap();
-        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-        let metadata: BTreeMap<String, BTreeMap<String, String>> = summary
-            .metadata_indexes
-            .iter()
-            .map(|i| {
-                let m = mcap::read::metadata(&bytes, i).unwrap();
-                (m.name, m.metadata)
-            })
-            .collect();
+        let metadata = read_metadata(&copy).unwrap();
+        assert_eq!(
+            metadata,
+            read_metadata(&path)
+                .unwrap()
+                .into_iter()
+                .chain([("recovered".to_owned(), metadata["recovered"].clone(),)])
+                .collect()
+        );
         assert_eq!(metadata["session"]["session"], "crash");
         assert_eq!(metadata["session"]["file_index"], "1");
         assert_ne!(metadata["recovered"]["damage"], "none");

@@ -7,7 +7,9 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use fleet_aggregator::archive::{is_finished, read_archive, recover, Archive, ArchiveConfig};
+use fleet_aggregator::archive::{
+    is_finished, read_archive, read_metadata, recover, Archive, ArchiveConfig,
+};
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Sample, SampleBatch};
 use fleet_proto::stats::{FleetStats, StatsFilter};
@@ -147,7 +149,9 @@ fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
     }
     assert_eq!(messages, 3 * 26);
 
-    let meta: BTreeMap<String, BTreeMap<String, String>> = summary
+    let meta = read_metadata(path).unwrap();
+    // The reader agrees with the file's own metadata index.
+    let indexed: BTreeMap<String, BTreeMap<String, String>> = summary
         .metadata_indexes
         .iter()
         .map(|i| {
@@ -155,6 +159,7 @@ fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
             (m.name, m.metadata)
         })
         .collect();
+    assert_eq!(meta, indexed);
     assert_eq!(meta["session"]["prefix"], "fleet");
     let back: FleetStats = serde_json::from_str(&meta["fleet_stats"]["json"]).unwrap();
     assert_eq!(back, stats);
