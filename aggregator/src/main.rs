@@ -30,7 +30,8 @@ enum Command {
     /// Collects reports and live records, acknowledges each report once archived, serves
     /// `<prefix>/stats`, `<prefix>/stats/<planner>` and `<prefix>/runs/<robot>/<run_id>`.
     Run(Box<RunArgs>),
-    /// Asks the running aggregators for fleet statistics and prints them.
+    /// Asks the running aggregators for fleet statistics and prints them. When several answer
+    /// (one per site, say), their runs are merged by (robot, run_id), each counted once.
     Stats(Box<StatsArgs>),
     /// Computes the same statistics offline from archived sessions; with --d-safe, first
     /// re-evaluates every archived run's live records with the metrics engine.
