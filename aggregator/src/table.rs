@@ -3,7 +3,7 @@
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
 use fleet_proto::metrics::Metric;
-use fleet_proto::stats::FleetStats;
+use fleet_proto::stats::{FleetStats, PlannerStats};
 use fleet_proto::summary::MetricSummary;
 
 /// Output formats of `fleet-aggregator stats` and `report`.
@@ -41,6 +41,19 @@ fn success(rate: Option<f64>, ci: Option<[f64; 2]>) -> String {
     }
 }
 
+/// The leading columns of a planner's row in every format: planner, runs, robots, outcomes.
+fn counts(p: &PlannerStats) -> [String; 7] {
+    [
+        p.planner.clone(),
+        p.runs.to_string(),
+        p.robots.to_string(),
+        p.outcomes.reached.to_string(),
+        p.outcomes.collided.to_string(),
+        p.outcomes.timeout.to_string(),
+        p.outcomes.aborted.to_string(),
+    ]
+}
+
 fn rows(stats: &FleetStats) -> (Vec<String>, Vec<Vec<String>>) {
     let mut head: Vec<String> = [
         "planner",
@@ -59,16 +72,8 @@ fn rows(stats: &FleetStats) -> (Vec<String>, Vec<Vec<String>>) {
         .planners
         .iter()
         .map(|p| {
-            let mut row = vec![
-                p.planner.clone(),
-                p.runs.to_string(),
-                p.robots.to_string(),
-                p.outcomes.reached.to_string(),
-                p.outcomes.collided.to_string(),
-                p.outcomes.timeout.to_string(),
-                p.outcomes.aborted.to_string(),
-                success(p.success_rate, p.success_rate_ci95),
-            ];
+            let mut row = counts(p).to_vec();
+            row.push(success(p.success_rate, p.success_rate_ci95));
             row.extend(Metric::ALL.map(|m| mean_std(p.metrics.get(m))));
             row
         })
@@ -134,18 +139,12 @@ pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
             let _ = w.write_record(&head);
             let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             for p in &stats.planners {
-                let mut row = vec![
-                    p.planner.clone(),
-                    p.runs.to_string(),
-                    p.robots.to_string(),
-                    p.outcomes.reached.to_string(),
-                    p.outcomes.collided.to_string(),
-                    p.outcomes.timeout.to_string(),
-                    p.outcomes.aborted.to_string(),
+                let mut row = counts(p).to_vec();
+                row.extend([
                     opt(p.success_rate),
                     opt(p.success_rate_ci95.map(|c| c[0])),
                     opt(p.success_rate_ci95.map(|c| c[1])),
-                ];
+                ]);
                 for m in Metric::ALL {
                     let s = p.metrics.get(m);
                     row.push(s.n.to_string());

@@ -190,6 +190,22 @@ pub async fn wait_status(
     }
 }
 
+/// Every acknowledgement the aggregators put (`fleet/robots/*/runs/*/ack`), by key, while the
+/// returned subscriber lives.
+pub async fn acknowledgements(
+    session: &zenoh::Session,
+) -> (zenoh::pubsub::Subscriber<()>, flume::Receiver<String>) {
+    let (tx, rx) = flume::unbounded::<String>();
+    let sub = session
+        .declare_subscriber("fleet/robots/*/runs/*/ack")
+        .callback(move |s| {
+            let _ = tx.send(s.key_expr().to_string());
+        })
+        .await
+        .expect("ack subscriber");
+    (sub, rx)
+}
+
 /// Puts `payload` on `key` with blocking congestion control, as agents put reports.
 pub async fn put(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
     session

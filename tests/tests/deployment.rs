@@ -10,8 +10,8 @@ use std::time::Duration;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 use fleet_tests::{
-    assert_close, bin, free_port, put_report, run_report, show_logs, stats, wait_alive,
-    wait_status, Proc,
+    acknowledgements, assert_close, bin, free_port, put_report, run_report, show_logs, stats,
+    wait_alive, wait_status, Proc,
 };
 use nix::sys::signal::Signal;
 
@@ -180,14 +180,7 @@ async fn when_the_archive_disk_fills_reports_are_counted_but_not_acknowledged() 
     let mut agg = Proc::spawn("full", &mut cmd, &dir.path().join("full.log"));
     let client = zenoh::open(loopback(None, &[port])).await.unwrap();
     wait_alive(&client, "fleet/aggregators/full/alive").await;
-    let (tx, acks) = flume::unbounded::<String>();
-    let _sub = client
-        .declare_subscriber("fleet/robots/*/runs/*/ack")
-        .callback(move |s| {
-            let _ = tx.send(s.key_expr().to_string());
-        })
-        .await
-        .unwrap();
+    let (_sub, acks) = acknowledgements(&client).await;
     let ack_of = |robot: &str, run: &str| format!("fleet/robots/{robot}/runs/{run}/ack");
 
     // Before the disk fills: archived, then acknowledged.
@@ -429,14 +422,7 @@ async fn in_client_mode_through_a_router_reports_arrive_and_statistics_come_back
     robot_config.insert_json5("mode", r#""client""#).unwrap();
     let robot = zenoh::open(robot_config).await.unwrap();
     wait_alive(&robot, "fleet/aggregators/central/alive").await;
-    let (tx, acks) = flume::unbounded::<String>();
-    let _sub = robot
-        .declare_subscriber("fleet/robots/*/runs/*/ack")
-        .callback(move |s| {
-            let _ = tx.send(s.key_expr().to_string());
-        })
-        .await
-        .unwrap();
+    let (_sub, acks) = acknowledgements(&robot).await;
     let reports = [
         run_report("bot1", "c-1", "dwa", 11.0),
         run_report("bot2", "c-2", "apf", 13.0),
