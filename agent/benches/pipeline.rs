@@ -13,35 +13,14 @@ use fleet_agent::topics::{decode, CmdVelType, Input, Topic};
 use fleet_proto::ros;
 
 fn odom(t: f64, x: f64, y: f64) -> Vec<u8> {
-    ros::encode(&ros::Odometry {
-        header: ros::Header {
-            stamp: ros::Time::from_seconds(t),
-            frame_id: "map".into(),
-        },
-        child_frame_id: "base_link".into(),
-        pose: ros::PoseWithCovariance {
-            pose: ros::Pose {
-                position: ros::Point { x, y, z: 0.0 },
-                orientation: ros::Quaternion::from_yaw(0.3),
-            },
-            covariance: [0.0; 36],
-        },
-        twist: ros::TwistWithCovariance {
-            twist: ros::Twist {
-                linear: ros::Vector3 {
-                    x: 0.4,
-                    y: 0.0,
-                    z: 0.0,
-                },
-                angular: ros::Vector3 {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.1,
-                },
-            },
-            covariance: [0.0; 36],
-        },
-    })
+    ros::encode(&ros::Odometry::planar(
+        ros::Header::at(t, "map"),
+        x,
+        y,
+        0.3,
+        0.4,
+        0.1,
+    ))
     .expect("encodes")
 }
 

@@ -17,10 +17,7 @@ use fleet_proto::ros;
 use zenoh::qos::CongestionControl;
 
 fn header(t: f64) -> ros::Header {
-    ros::Header {
-        stamp: ros::Time::from_seconds(t),
-        frame_id: "map".into(),
-    }
+    ros::Header::at(t, "map")
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
@@ -101,32 +98,7 @@ async fn main() -> anyhow::Result<()> {
         // A loop around the mall's centre.
         let s = k as f64 * 0.002;
         let (x, y) = (-2.0 + 3.0 * s.cos(), 3.0 * s.sin());
-        let odom = ros::Odometry {
-            header: header(t),
-            child_frame_id: "base_link".into(),
-            pose: ros::PoseWithCovariance {
-                pose: ros::Pose {
-                    position: ros::Point { x, y, z: 0.0 },
-                    orientation: ros::Quaternion::from_yaw(s + 1.57),
-                },
-                covariance: [0.0; 36],
-            },
-            twist: ros::TwistWithCovariance {
-                twist: ros::Twist {
-                    linear: ros::Vector3 {
-                        x: 0.3,
-                        y: 0.0,
-                        z: 0.0,
-                    },
-                    angular: ros::Vector3 {
-                        x: 0.0,
-                        y: 0.0,
-                        z: 0.1,
-                    },
-                },
-                covariance: [0.0; 36],
-            },
-        };
+        let odom = ros::Odometry::planar(header(t), x, y, s + 1.57, 0.3, 0.1);
         put("odom", ros::encode(&odom)?).await;
         if k % 5 == 0 || k % 5 == 2 {
             // 20 Hz: two commands every 5 odometry ticks of 20 ms.

@@ -135,35 +135,9 @@ impl TestRobot {
         }
         let mut cov = [0.0; 36];
         cov[0] = 0.01;
-        let msg = ros::Odometry {
-            header: ros::Header {
-                stamp: ros::Time::from_seconds(self.t),
-                frame_id: "map".into(),
-            },
-            child_frame_id: "base_link".into(),
-            pose: ros::PoseWithCovariance {
-                pose: ros::Pose {
-                    position: ros::Point { x, y, z: 0.0 },
-                    orientation: ros::Quaternion::from_yaw(theta),
-                },
-                covariance: cov,
-            },
-            twist: ros::TwistWithCovariance {
-                twist: ros::Twist {
-                    linear: ros::Vector3 {
-                        x: v,
-                        y: 0.0,
-                        z: 0.0,
-                    },
-                    angular: ros::Vector3 {
-                        x: 0.0,
-                        y: 0.0,
-                        z: 0.1,
-                    },
-                },
-                covariance: cov,
-            },
-        };
+        let mut msg = ros::Odometry::planar(ros::Header::at(self.t, "map"), x, y, theta, v, 0.1);
+        msg.pose.covariance = cov;
+        msg.twist.covariance = cov;
         self.put("odom", ros::encode(&msg).unwrap()).await;
     }
 
@@ -659,31 +633,8 @@ async fn rmw_zenoh_keys_and_twist_stamped() {
         ..Default::default()
     };
     use ros::type_names as ty;
-    let odom = |t: f64, x: f64| ros::Odometry {
-        header: ros::Header {
-            stamp: ros::Time::from_seconds(t),
-            frame_id: "map".into(),
-        },
-        child_frame_id: "base_link".into(),
-        pose: ros::PoseWithCovariance {
-            pose: ros::Pose {
-                position: ros::Point { x, y: 5.0, z: 0.0 },
-                ..Default::default()
-            },
-            covariance: [0.0; 36],
-        },
-        twist: ros::TwistWithCovariance {
-            twist: ros::Twist {
-                linear: ros::Vector3 {
-                    x: 0.5,
-                    y: 0.0,
-                    z: 0.0,
-                },
-                ..Default::default()
-            },
-            covariance: [0.0; 36],
-        },
-    };
+    let odom =
+        |t: f64, x: f64| ros::Odometry::planar(ros::Header::at(t, "map"), x, 5.0, 0.0, 0.5, 0.0);
     put("odom", ty::ODOMETRY, ros::encode(&odom(10.0, 2.0)).unwrap()).await;
     put("goal_pose", ty::POSE_STAMPED, ros::encode(&goal).unwrap()).await;
     for k in 1..=20 {

@@ -91,10 +91,7 @@ impl Bag {
 }
 
 fn header(t: f64) -> ros::Header {
-    ros::Header {
-        stamp: ros::Time::from_seconds(t),
-        frame_id: "map".into(),
-    }
+    ros::Header::at(t, "map")
 }
 
 /// 10 m x 10 m of 0.1 m cells, walled along its left column.
@@ -115,33 +112,7 @@ fn grid() -> ros::OccupancyGrid {
 }
 
 fn odom(t: f64, x: f64, y: f64, v: f64) -> Vec<u8> {
-    ros::encode(&ros::Odometry {
-        header: header(t),
-        child_frame_id: "base_link".into(),
-        pose: ros::PoseWithCovariance {
-            pose: ros::Pose {
-                position: ros::Point { x, y, z: 0.0 },
-                orientation: ros::Quaternion::from_yaw(1.0),
-            },
-            covariance: [0.0; 36],
-        },
-        twist: ros::TwistWithCovariance {
-            twist: ros::Twist {
-                linear: ros::Vector3 {
-                    x: v,
-                    y: 0.0,
-                    z: 0.0,
-                },
-                angular: ros::Vector3 {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.2,
-                },
-            },
-            covariance: [0.0; 36],
-        },
-    })
-    .unwrap()
+    ros::encode(&ros::Odometry::planar(header(t), x, y, 1.0, v, 0.2)).unwrap()
 }
 
 fn goal(t: f64, x: f64, y: f64) -> Vec<u8> {

@@ -196,6 +196,49 @@ pub struct Odometry {
     pub twist: TwistWithCovariance,
 }
 
+impl Header {
+    /// A header stamped `stamp` (seconds) in frame `frame_id`.
+    pub fn at(stamp: f64, frame_id: &str) -> Header {
+        Header {
+            stamp: Time::from_seconds(stamp),
+            frame_id: frame_id.to_owned(),
+        }
+    }
+}
+
+impl Odometry {
+    /// A planar robot's odometry, child frame `base_link`: at (`x`, `y`) heading `yaw`,
+    /// moving forward at `v` m/s and turning at `omega` rad/s, covariances zero.
+    pub fn planar(header: Header, x: f64, y: f64, yaw: f64, v: f64, omega: f64) -> Odometry {
+        Odometry {
+            header,
+            child_frame_id: "base_link".into(),
+            pose: PoseWithCovariance {
+                pose: Pose {
+                    position: Point { x, y, z: 0.0 },
+                    orientation: Quaternion::from_yaw(yaw),
+                },
+                covariance: [0.0; 36],
+            },
+            twist: TwistWithCovariance {
+                twist: Twist {
+                    linear: Vector3 {
+                        x: v,
+                        y: 0.0,
+                        z: 0.0,
+                    },
+                    angular: Vector3 {
+                        x: 0.0,
+                        y: 0.0,
+                        z: omega,
+                    },
+                },
+                covariance: [0.0; 36],
+            },
+        }
+    }
+}
+
 /// `nav_msgs/msg/MapMetaData`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct MapMetaData {
@@ -238,6 +281,26 @@ mod tests {
     //! bytes, the NUL; a sequence is a u32 count then its elements; fixed arrays have no count.
 
     use super::*;
+
+    #[test]
+    fn planar_odometry_holds_what_it_was_given() {
+        let o = Odometry::planar(Header::at(12.5, "map"), 1.0, -2.0, 2.0, 0.4, -0.3);
+        assert_eq!(
+            o.header.stamp,
+            Time {
+                sec: 12,
+                nanosec: 500_000_000
+            }
+        );
+        assert_eq!(o.header.frame_id, "map");
+        assert_eq!(o.child_frame_id, "base_link");
+        let p = o.pose.pose.position;
+        assert_eq!((p.x, p.y, p.z), (1.0, -2.0, 0.0));
+        assert!((o.pose.pose.orientation.yaw() - 2.0).abs() < 1e-12);
+        assert_eq!(o.twist.twist.linear.x, 0.4);
+        assert_eq!(o.twist.twist.angular.z, -0.3);
+        assert_eq!(o.pose.covariance, [0.0; 36]);
+    }
 
     const LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 

@@ -62,19 +62,12 @@ pub struct RunDone {
     pub duration: f64,
 }
 
-fn header(stamp: f64, frame: &str) -> ros::Header {
-    ros::Header {
-        stamp: ros::Time::from_seconds(stamp),
-        frame_id: frame.to_owned(),
-    }
-}
-
 /// The robot's map as an `OccupancyGrid` message.
 pub fn grid_message(map: &SimMap, stamp: f64) -> ros::OccupancyGrid {
     let g = map.grid();
     let o = g.geometry.origin;
     ros::OccupancyGrid {
-        header: header(stamp, "map"),
+        header: ros::Header::at(stamp, "map"),
         info: ros::MapMetaData {
             map_load_time: ros::Time::from_seconds(stamp),
             resolution: g.geometry.resolution as f32,
@@ -100,36 +93,17 @@ pub fn odometry_message(tick: &Tick, stamp: f64) -> ros::Odometry {
     for k in [0, 7, 14, 21, 28, 35] {
         cov[k] = 1e-6;
     }
-    ros::Odometry {
-        header: header(stamp, "map"),
-        child_frame_id: "base_link".into(),
-        pose: ros::PoseWithCovariance {
-            pose: ros::Pose {
-                position: ros::Point {
-                    x: o.pose.x,
-                    y: o.pose.y,
-                    z: 0.0,
-                },
-                orientation: ros::Quaternion::from_yaw(o.pose.yaw),
-            },
-            covariance: cov,
-        },
-        twist: ros::TwistWithCovariance {
-            twist: ros::Twist {
-                linear: ros::Vector3 {
-                    x: o.v,
-                    y: 0.0,
-                    z: 0.0,
-                },
-                angular: ros::Vector3 {
-                    x: 0.0,
-                    y: 0.0,
-                    z: o.omega,
-                },
-            },
-            covariance: cov,
-        },
-    }
+    let mut msg = ros::Odometry::planar(
+        ros::Header::at(stamp, "map"),
+        o.pose.x,
+        o.pose.y,
+        o.pose.yaw,
+        o.v,
+        o.omega,
+    );
+    msg.pose.covariance = cov;
+    msg.twist.covariance = cov;
+    msg
 }
 
 struct Publisher {
@@ -204,7 +178,7 @@ pub async fn drive(
         // The robot is placed at the task's start; odometry says so before the goal goes out.
         let start = task.task.start;
         let goal = ros::PoseStamped {
-            header: header(stamp(sim), "map"),
+            header: ros::Header::at(stamp(sim), "map"),
             pose: ros::Pose {
                 position: ros::Point {
                     x: task.task.goal.x,
@@ -214,25 +188,14 @@ pub async fn drive(
                 orientation: ros::Quaternion::from_yaw(task.task.goal.yaw),
             },
         };
-        let at_start = ros::Odometry {
-            header: header(stamp(sim), "map"),
-            child_frame_id: "base_link".into(),
-            pose: ros::PoseWithCovariance {
-                pose: ros::Pose {
-                    position: ros::Point {
-                        x: start.x,
-                        y: start.y,
-                        z: 0.0,
-                    },
-                    orientation: ros::Quaternion::from_yaw(start.yaw),
-                },
-                covariance: [0.0; 36],
-            },
-            twist: ros::TwistWithCovariance {
-                twist: ros::Twist::default(),
-                covariance: [0.0; 36],
-            },
-        };
+        let at_start = ros::Odometry::planar(
+            ros::Header::at(stamp(sim), "map"),
+            start.x,
+            start.y,
+            start.yaw,
+            0.0,
+            0.0,
+        );
         // The map again with each run, then the robot at its start, then the goal.
         p.put("map", map_msg.clone()).await?;
         last_map = Instant::now();
