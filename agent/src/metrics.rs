@@ -56,6 +56,29 @@ pub struct Record {
     pub c: Option<f64>,
 }
 
+/// A record as published live (the same eight fields, the wire's type).
+impl From<Record> for fleet_proto::report::Sample {
+    fn from(r: Record) -> Self {
+        fleet_proto::report::Sample {
+            t: r.t,
+            x: r.x,
+            y: r.y,
+            theta: r.theta,
+            v: r.v,
+            omega: r.omega,
+            d: r.d,
+            c: r.c,
+        }
+    }
+}
+
+/// A live record back into the engine's type, to re-evaluate an archived run.
+impl From<fleet_proto::report::Sample> for Record {
+    fn from(s: fleet_proto::report::Sample) -> Self {
+        Record::new(s.t, s.x, s.y, s.theta, s.v, s.omega, s.d, s.c)
+    }
+}
+
 impl Record {
     /// A record from its eight fields, in the order of the MRPB log.
     #[allow(clippy::too_many_arguments)]
@@ -307,6 +330,15 @@ impl MetricsEngine {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_record_survives_the_trip_through_its_live_form() {
+        let r = Record::new(1.5, 2.0, -3.0, 0.25, 0.5, -0.1, Some(0.7), None);
+        let s = fleet_proto::report::Sample::from(r);
+        assert_eq!((s.t, s.x, s.y, s.theta), (1.5, 2.0, -3.0, 0.25));
+        assert_eq!((s.v, s.omega, s.d, s.c), (0.5, -0.1, Some(0.7), None));
+        assert_eq!(Record::from(s), r);
+    }
 
     fn rec(t: f64, x: f64, y: f64, v: f64, d: f64, c: f64) -> Record {
         Record::new(t, x, y, 0.0, v, 0.0, Some(d), Some(c))

@@ -370,16 +370,7 @@ impl RunTracker {
         }
         run.start.get_or_insert(p);
         run.last_time = run.last_time.max(t);
-        self.pending.push(Sample {
-            t,
-            x: p.x,
-            y: p.y,
-            theta: p.theta,
-            v: odom.v,
-            omega: odom.omega,
-            d,
-            c,
-        });
+        self.pending.push(Sample::from(record));
         self.check_end(t, p, d, out);
     }
 

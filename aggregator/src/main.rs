@@ -285,10 +285,7 @@ fn reevaluate(
         run.sort_by(|a, b| a.record.t.total_cmp(&b.record.t));
         run.dedup_by(|a, b| a.record.t == b.record.t);
         for r in run {
-            let f = r.record;
-            let _ = engine.push(&fleet_agent::metrics::Record::new(
-                f.t, f.x, f.y, f.theta, f.v, f.omega, f.d, f.c,
-            ));
+            let _ = engine.push(&fleet_agent::metrics::Record::from(r.record));
         }
         report.metrics = engine.metrics();
         report.d_safe = d_safe;
