@@ -11,8 +11,8 @@
 
 use std::time::{Duration, Instant};
 
-use fleet_agent::map::OccupancyGrid;
-use fleet_agent::net::ZenohArgs;
+use fleet_core::map::OccupancyGrid;
+use fleet_edge::ZenohArgs;
 use fleet_proto::ros;
 use zenoh::qos::CongestionControl;
 
@@ -45,14 +45,7 @@ async fn main() -> anyhow::Result<()> {
             resolution: g.resolution as f32,
             width: g.width,
             height: g.height,
-            origin: ros::Pose {
-                position: ros::Point {
-                    x: g.origin.x,
-                    y: g.origin.y,
-                    z: 0.0,
-                },
-                ..Default::default()
-            },
+            origin: fleet_core::geometry::to_ros(&g.origin),
             ..Default::default()
         },
         data: grid.data.clone(),

@@ -8,9 +8,9 @@ use fleet_proto::metrics::{Metric, Metrics};
 use fleet_proto::summary::MetricSummary;
 use serde::Serialize;
 
-use crate::distance::DistanceField;
-use crate::metrics::{MetricsEngine, RejectionCounts, SettingsError};
-use crate::runlog::{LogError, LogFormat, LogReader, LogRecord};
+use fleet_core::distance::DistanceField;
+use fleet_core::metrics::{MetricsEngine, RejectionCounts, SettingsError};
+use fleet_core::runlog::{LogError, LogFormat, LogReader, LogRecord};
 
 /// Where the distances `d` of an evaluation came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -79,7 +79,7 @@ pub fn evaluate_reader(
         lines += 1;
         if let Some(field) = map {
             if record.x.is_finite() && record.y.is_finite() {
-                record.d = field.sample(record.x, record.y);
+                record.d = field.sample(fleet_core::geometry::Point2::new(record.x, record.y));
             }
         }
         if let Err(why) = engine.push(&record) {

@@ -17,11 +17,11 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
-use crate::distance::DistanceField;
-use crate::map::UnknownCells;
-use crate::runs::{Output, RunTracker, TrackerConfig};
+use fleet_core::distance::DistanceField;
+use fleet_core::map::UnknownCells;
+use fleet_core::runs::{Output, RunTracker, TrackerConfig};
 use crate::spool::Spool;
-use crate::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
+use fleet_core::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
 
 /// Everything the live agent needs to know.
 #[derive(Debug, Clone)]
@@ -374,7 +374,7 @@ impl Edge {
 
     /// Builds the distance field of a new grid on a blocking thread; the record path goes on
     /// with the previous field until this one is ready.
-    fn build_field(&mut self, grid: crate::map::OccupancyGrid) {
+    fn build_field(&mut self, grid: fleet_core::map::OccupancyGrid) {
         self.field_generation += 1;
         let generation = self.field_generation;
         let (tx, unknown) = (self.tx.clone(), self.options.unknown);

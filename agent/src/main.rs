@@ -5,15 +5,15 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 use fleet_agent::evaluate::evaluate_log;
 use fleet_agent::live::{self, AgentOptions};
-use fleet_agent::map::{OccupancyGrid, UnknownCells};
-use fleet_agent::net::{init_logging, shutdown_signal, ZenohArgs};
+use fleet_core::map::{OccupancyGrid, UnknownCells};
+use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_agent::output::{render, render_reports, Format};
 use fleet_agent::replay::{replay, ReplayOptions};
-use fleet_agent::runs::TrackerConfig;
-use fleet_agent::topics::{CmdVelType, KeyFormat, TopicNames};
+use fleet_core::runs::TrackerConfig;
+use fleet_core::topics::{CmdVelType, KeyFormat, TopicNames};
 
 /// Measures how a robot's local planner drives, with the metrics of the MRPB benchmark:
 /// minimum distance to obstacles, share of time in danger, travel time, planning time, path and
@@ -88,8 +88,8 @@ struct TrackerArgs {
     /// Count unknown cells as obstacles (by default they are free).
     #[arg(long)]
     unknown_is_obstacle: bool,
-    /// The type on the command topic.
-    #[arg(long, value_enum, default_value_t = CmdVelType::Auto)]
+    /// The type on the command topic: twist, twist-stamped, or auto (told by the payload).
+    #[arg(long, default_value_t = CmdVelType::Auto, value_parser = clap::builder::ValueParser::new(str::parse::<CmdVelType>))]
     cmd_vel_type: CmdVelType,
     /// Odometry topic (relative to the namespace unless it starts with /).
     #[arg(long, default_value = "odom")]

@@ -12,10 +12,10 @@ use std::sync::Arc;
 
 use fleet_proto::report::RunReport;
 
-use crate::distance::DistanceField;
-use crate::map::UnknownCells;
-use crate::runs::{Output, RunTracker, TrackerConfig, TrackerError};
-use crate::topics::{self, CmdVelType, Input, Topic, TopicNames};
+use fleet_core::distance::DistanceField;
+use fleet_core::map::UnknownCells;
+use fleet_core::runs::{Output, RunTracker, TrackerConfig, TrackerError};
+use fleet_core::topics::{self, CmdVelType, Input, Topic, TopicNames};
 
 /// How to read a bag.
 #[derive(Debug, Clone)]

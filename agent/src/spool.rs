@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use fleet_proto::report::RunReport;
 
-use crate::runs::ActiveRun;
+use fleet_core::runs::ActiveRun;
 
 const ACTIVE: &str = "active.json";
 

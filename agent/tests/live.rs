@@ -5,13 +5,14 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 use fleet_agent::live::{self, AgentOptions};
-use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
-use fleet_agent::metrics::{MetricsEngine, Record};
-use fleet_agent::net::ZenohArgs;
-use fleet_agent::runs::TrackerConfig;
-use fleet_agent::topics::KeyFormat;
+use fleet_core::geometry::{self, Point2, Pose2};
+use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
+use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_edge::ZenohArgs;
+use fleet_core::runs::TrackerConfig;
+use fleet_core::topics::KeyFormat;
 use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, SampleBatch};
 use fleet_proto::ros;
 use tokio::sync::oneshot;
@@ -57,7 +58,7 @@ fn field() -> DistanceField {
         resolution: g.info.resolution as f64,
         width: g.info.width,
         height: g.info.height,
-        origin: Pose2::default(),
+        origin: Pose2::identity(),
     };
     DistanceField::from_grid(
         &OccupancyGrid::new(geometry, g.data).unwrap(),
@@ -128,7 +129,7 @@ impl TestRobot {
         self.pose = (x, y, theta);
         self.v = v;
         if let Some((gx, gy)) = self.goal {
-            let d = self.field.sample(x, y).unwrap();
+            let d = self.field.sample(Point2::new(x, y)).unwrap();
             if (x - gx).hypot(y - gy) <= 0.3 || d < 0.25 {
                 self.goal = None;
             }
@@ -164,19 +165,14 @@ impl TestRobot {
         let (x, y, theta) = self.pose;
         let c = self.compute_time.take();
         if self.goal.is_some() {
-            let theta = ros::Quaternion::from_yaw(theta).yaw();
+            // The heading as it comes back from the wire's quaternion.
+                let theta = geometry::yaw(&geometry::planar(&ros::Pose {
+                    orientation: ros::Quaternion::from_yaw(theta),
+                    ..Default::default()
+                }));
             // The stamp as the wire carries it, in whole nanoseconds.
             let t = ros::Time::from_seconds(self.t).seconds();
-            self.expected.push(Record::new(
-                t,
-                x,
-                y,
-                theta,
-                self.v,
-                0.1,
-                field.sample(x, y),
-                c,
-            ));
+            self.expected.push(Record { t, x, y, theta, v: self.v, omega: 0.1, d: field.sample(Point2::new(x, y)), c });
         }
     }
 
@@ -705,7 +701,7 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
     let mut checkpointed = 0;
     for _ in 0..300 {
         if let Ok(bytes) = std::fs::read(&active) {
-            if let Ok(run) = serde_json::from_slice::<fleet_agent::runs::ActiveRun>(&bytes) {
+            if let Ok(run) = serde_json::from_slice::<fleet_core::runs::ActiveRun>(&bytes) {
                 checkpointed = run.engine.records();
                 if checkpointed == sent {
                     break;

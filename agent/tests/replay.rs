@@ -7,9 +7,10 @@ use std::io::BufWriter;
 use std::path::Path;
 use std::process::Command;
 
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
-use fleet_agent::metrics::{MetricsEngine, Record};
+use fleet_core::distance::DistanceField;
+use fleet_core::geometry::{self, Point2, Pose2};
+use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
+use fleet_core::metrics::{MetricsEngine, Record};
 use fleet_proto::ros;
 use mcap::records::MessageHeader;
 
@@ -135,7 +136,7 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
         resolution: g.info.resolution as f64,
         width: 100,
         height: 100,
-        origin: Pose2::default(),
+        origin: Pose2::identity(),
     };
     let field = DistanceField::from_grid(
         &OccupancyGrid::new(geometry, g.data.clone()).unwrap(),
@@ -181,19 +182,14 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
             };
             bag.write("/bot/cmd_vel", stamp, &ros::encode(&cmd).unwrap());
             if run < 2 {
-                let theta = ros::Quaternion::from_yaw(1.0).yaw();
+                // The heading as it comes back from the wire's quaternion.
+                let theta = geometry::yaw(&geometry::planar(&ros::Pose {
+                    orientation: ros::Quaternion::from_yaw(1.0),
+                    ..Default::default()
+                }));
                 let v = 0.5 + 0.001 * k as f64;
                 let st = ros::Time::from_seconds(stamp).seconds();
-                runs[run].push(Record::new(
-                    st,
-                    x,
-                    y,
-                    theta,
-                    v,
-                    0.2,
-                    field.sample(x, y),
-                    Some(c),
-                ));
+                runs[run].push(Record { t: st, x, y, theta, v, omega: 0.2, d: field.sample(Point2::new(x, y)), c: Some(c) });
             }
         }
     }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput};
 use fleet_aggregator::archive::{read_archive, Archive, ArchiveConfig};
-use fleet_proto::report::{Sample, SampleBatch};
+use fleet_proto::report::{Record, SampleBatch};
 
 const ROBOTS: usize = 20;
 const BATCH: usize = 50;
@@ -30,7 +30,7 @@ fn batches(records: usize) -> Vec<SampleBatch> {
                 records: (0..BATCH)
                     .map(|k| {
                         let t = 1_800_000_000.0 + (seq as f64 * BATCH as f64 + k as f64) * 0.05;
-                        Sample {
+                        Record {
                             t,
                             x: (t * 0.1).sin() * 10.0,
                             y: (t * 0.1).cos() * 10.0,

@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_proto::report::{RunReport, Sample, SampleBatch};
+use fleet_proto::report::{RunReport, Record, SampleBatch};
 use fleet_proto::schema::schema_of;
 use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
@@ -53,7 +53,7 @@ pub struct LiveRecord {
     pub seq: u64,
     /// The fields of an MRPB log line, as the agent published them.
     #[serde(flatten)]
-    pub record: Sample,
+    pub record: Record,
 }
 
 /// Why the archive failed.
@@ -837,7 +837,7 @@ pub fn recover(path: &Path) -> Result<Recovered, ArchiveError> {
 mod tests {
     use super::*;
     use fleet_proto::metrics::Metrics;
-    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, Sample};
+    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, Record};
 
     fn report(robot: &str, run: &str) -> RunReport {
         RunReport {
@@ -868,7 +868,7 @@ mod tests {
             run_id: run.into(),
             seq: 0,
             records: (0..n)
-                .map(|k| Sample {
+                .map(|k| Record {
                     t: 100.0 + k as f64,
                     x: k as f64,
                     y: 0.0,

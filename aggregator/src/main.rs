@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_agent::net::{init_logging, shutdown_signal, ZenohArgs};
+use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::table::{render, StatsFormat};
@@ -278,14 +278,14 @@ fn reevaluate(
             .push(r);
     }
     for report in reports.iter_mut() {
-        let mut engine = fleet_agent::metrics::MetricsEngine::new(d_safe)?;
+        let mut engine = fleet_core::metrics::MetricsEngine::new(d_safe)?;
         let mut run = by_run
             .remove(&(report.robot.as_str(), report.run_id.as_str()))
             .unwrap_or_default();
         run.sort_by(|a, b| a.record.t.total_cmp(&b.record.t));
         run.dedup_by(|a, b| a.record.t == b.record.t);
         for r in run {
-            let _ = engine.push(&fleet_agent::metrics::Record::from(r.record));
+            let _ = engine.push(&r.record);
         }
         report.metrics = engine.metrics();
         report.d_safe = d_safe;

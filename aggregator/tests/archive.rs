@@ -11,7 +11,7 @@ use fleet_aggregator::archive::{
     is_finished, read_archive, read_metadata, recover, Archive, ArchiveConfig,
 };
 use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Sample, SampleBatch};
+use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Record, SampleBatch};
 use fleet_proto::stats::{FleetStats, StatsFilter};
 
 fn report(robot: &str, run: &str, ended_at: f64) -> RunReport {
@@ -54,7 +54,7 @@ fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {
         run_id: run.into(),
         seq,
         records: (0..n)
-            .map(|k| Sample {
+            .map(|k| Record {
                 t: 1_800_000_000.0 + seq as f64 * 10.0 + k as f64 * 0.1,
                 x: k as f64,
                 y: -(k as f64),

@@ -127,18 +127,26 @@ pub struct RunReport {
     pub agent: String,
 }
 
-/// One record of a run as published live: the fields of an MRPB log line.
+/// One local-planning call of a run: the robot's state when a velocity command was issued,
+/// the fields of an MRPB log line. The metrics engine takes it, the agent publishes it live
+/// (in a [`SampleBatch`]) and the archive keeps it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct Sample {
+pub struct Record {
+    /// Time of the call, seconds; strictly increasing within a run.
     pub t: f64,
+    /// Position in the map frame, metres.
     pub x: f64,
     pub y: f64,
+    /// Heading in the map frame, radians.
     pub theta: f64,
+    /// Measured linear velocity, m/s.
     pub v: f64,
+    /// Measured angular velocity, rad/s.
     pub omega: f64,
-    /// `null` when the map has no obstacle.
+    /// Distance to the closest obstacle, metres; `null` when the map has no obstacle at all
+    /// (the distance is unbounded).
     pub d: Option<f64>,
-    /// `null` when there is no planner timing.
+    /// Planner compute time of this call, seconds; `null` when there is no planner timing.
     pub c: Option<f64>,
 }
 
@@ -150,7 +158,7 @@ pub struct SampleBatch {
     pub run_id: String,
     /// 0, 1, 2, ... per run: a gap means a batch was lost on the way.
     pub seq: u64,
-    pub records: Vec<Sample>,
+    pub records: Vec<Record>,
     /// Records of this run not published so far because of congestion.
     pub dropped: u64,
 }

@@ -135,12 +135,6 @@ impl Quaternion {
             w: c,
         }
     }
-
-    /// The heading about z (the yaw of the ZYX Euler angles), radians in (-pi, pi].
-    pub fn yaw(&self) -> f64 {
-        let (x, y, z, w) = (self.x, self.y, self.z, self.w);
-        (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
-    }
 }
 
 /// `geometry_msgs/msg/Pose`.
@@ -296,7 +290,7 @@ mod tests {
         assert_eq!(o.child_frame_id, "base_link");
         let p = o.pose.pose.position;
         assert_eq!((p.x, p.y, p.z), (1.0, -2.0, 0.0));
-        assert!((o.pose.pose.orientation.yaw() - 2.0).abs() < 1e-12);
+        assert_eq!(o.pose.pose.orientation, Quaternion::from_yaw(2.0));
         assert_eq!(o.twist.twist.linear.x, 0.4);
         assert_eq!(o.twist.twist.angular.z, -0.3);
         assert_eq!(o.pose.covariance, [0.0; 36]);
@@ -387,7 +381,8 @@ mod tests {
         assert_eq!(o.header.frame_id, "map");
         assert_eq!(o.child_frame_id, "base_link");
         assert_eq!(o.pose.pose.position.x, 1.5);
-        assert!((o.pose.pose.orientation.yaw() - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        let q = o.pose.pose.orientation;
+        assert_eq!((q.x, q.y, q.z, q.w), (0.0, 0.0, 0.382_683_432_365_089_8, 0.923_879_532_511_286_7));
         assert_eq!(o.pose.covariance[35], 35.0 * 0.01);
         assert_eq!(o.twist.twist.linear.x, 0.3);
         assert_eq!(o.twist.twist.angular.z, 0.2);
@@ -428,7 +423,8 @@ mod tests {
         f64s(&mut b, &[4.0, 5.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
         let p: PoseStamped = decode(&b).unwrap();
         assert_eq!(p.pose.position.x, 4.0);
-        assert!((p.pose.orientation.yaw() - std::f64::consts::PI).abs() < 1e-12);
+        let q = p.pose.orientation;
+        assert_eq!((q.x, q.y, q.z, q.w), (0.0, 0.0, 1.0, 0.0));
 
         let mut b = LE.to_vec();
         header(&mut b, 7, 250_000_000, "");

@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
             let o = tick.odometry;
             let d = map
                 .field()
-                .sample(o.pose.x, o.pose.y)
+                .sample(Point2::new(o.pose.x, o.pose.y))
                 .unwrap_or(f64::INFINITY);
             let c = control.compute_time.unwrap_or(0.0);
             writeln!(

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use fleet_agent::net::ZenohArgs;
+use fleet_edge::ZenohArgs;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::FleetStats;
 

@@ -27,7 +27,7 @@ use std::fmt;
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_agent::map::Pose2;
+use fleet_core::map::Pose2;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -622,7 +622,7 @@ mod tests {
                 &mut self,
                 _: &RobotState,
                 _: &GlobalPath,
-                _: &fleet_agent::distance::DistanceField,
+                _: &fleet_core::distance::DistanceField,
             ) -> Command {
                 Command { v: 0.5, omega: 0.0 }
             }
@@ -658,7 +658,7 @@ mod tests {
                 &mut self,
                 _: &RobotState,
                 _: &GlobalPath,
-                _: &fleet_agent::distance::DistanceField,
+                _: &fleet_core::distance::DistanceField,
             ) -> Command {
                 Command::STOP
             }

@@ -3,7 +3,7 @@
 //!
 //! A cell is traversable when its distance-field value (from its centre to the closest
 //! obstacle cell's centre) is at least `radius + margin`; cells outside the grid are not.
-//! Unknown cells count as the map says ([`UnknownCells::Free`](fleet_agent::map::UnknownCells)
+//! Unknown cells count as the map says ([`UnknownCells::Free`](fleet_core::map::UnknownCells)
 //! by default): the distance field already holds that choice. A diagonal step needs both
 //! cells beside it traversable, so paths never squeeze between two cells that touch at a
 //! corner.
@@ -38,7 +38,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fmt;
 
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 
 use crate::maps::clearance;
 
@@ -669,7 +669,7 @@ impl<'a> PathPlanner<'a> {
 mod tests {
     use super::*;
     use crate::maps::SimMap;
-    use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+    use fleet_core::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
 
     fn path_of(points: &[[f64; 2]]) -> GlobalPath {
         GlobalPath::new(points.to_vec()).unwrap()

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_agent::net::{init_logging, ZenohArgs};
+use fleet_edge::{init_logging, ZenohArgs};
 use fleet_sim::demo::{self, DemoOptions};
 use fleet_sim::episode::{EpisodeConfig, NoiseConfig};
 use fleet_sim::fleet::{self, FleetPlan, TaskSource};

@@ -18,8 +18,8 @@
 
 use std::path::Path;
 
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{MapError, MapYaml, OccupancyGrid, UnknownCells};
+use fleet_core::distance::DistanceField;
+use fleet_core::map::{MapError, MapYaml, OccupancyGrid, UnknownCells};
 
 /// A map compiled into the library: its name, the text of its YAML and the bytes of its image.
 struct Embedded {
@@ -184,7 +184,7 @@ pub fn clearance(field: &DistanceField, x: f64, y: f64) -> f64 {
     if !(x.is_finite() && y.is_finite()) {
         return 0.0;
     }
-    field.sample(x, y).unwrap_or(f64::INFINITY)
+    field.sample(Point2::new(x, y)).unwrap_or(f64::INFINITY)
 }
 
 #[cfg(test)]

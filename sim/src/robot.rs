@@ -11,7 +11,7 @@
 //! distance field's bicubic sample) is below its radius.
 //!
 //! ```
-//! use fleet_agent::map::Pose2;
+//! use fleet_core::map::Pose2;
 //! use fleet_sim::robot::{Command, Robot, RobotLimits};
 //!
 //! let mut robot = Robot::new(RobotLimits::default(), Pose2::default())?;
@@ -21,8 +21,8 @@
 //! # Ok::<(), fleet_sim::robot::RobotError>(())
 //! ```
 
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::Pose2;
+use fleet_core::distance::DistanceField;
+use fleet_core::map::Pose2;
 
 use crate::maps::clearance;
 
@@ -274,7 +274,7 @@ impl Robot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_agent::map::{GridGeometry, OccupancyGrid, UnknownCells};
+    use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
     use std::f64::consts::{FRAC_PI_2, PI};
 
     fn close(a: f64, b: f64) -> bool {

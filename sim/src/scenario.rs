@@ -26,7 +26,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use fleet_agent::map::Pose2;
+use fleet_core::map::Pose2;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 

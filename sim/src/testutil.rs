@@ -1,6 +1,6 @@
 //! Worlds built in code for unit tests.
 
-use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+use fleet_core::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
 
 use crate::maps::SimMap;
 

@@ -5,8 +5,8 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_agent::net::ZenohArgs;
-use fleet_agent::topics::{decode, CmdVelType, Input, Topic, TopicNames};
+use fleet_edge::ZenohArgs;
+use fleet_core::topics::{decode, CmdVelType, Input, Topic, TopicNames};
 use fleet_sim::episode::EpisodeConfig;
 use fleet_sim::fleet::{self, FleetPlan, SimRobot, TaskSource};
 use fleet_sim::maps::SimMap;

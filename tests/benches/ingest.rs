@@ -9,10 +9,10 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_agent::net::ZenohArgs;
+use fleet_edge::ZenohArgs;
 use fleet_aggregator::archive::{Archive, ArchiveConfig};
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
-use fleet_proto::report::{Sample, SampleBatch};
+use fleet_proto::report::{Record, SampleBatch};
 
 const ROBOTS: usize = 20;
 const BATCH: usize = 64;
@@ -49,7 +49,7 @@ fn main() {
                 let run_id = "run0".to_owned();
                 let seq = (k / ROBOTS) as u64;
                 let records = (0..BATCH)
-                    .map(|i| Sample {
+                    .map(|i| Record {
                         t: 1000.0 + (seq as usize * BATCH + i) as f64 * 0.05,
                         x: i as f64 * 0.01,
                         y: 2.0,

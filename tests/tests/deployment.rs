@@ -16,7 +16,7 @@ use fleet_tests::{
 use nix::sys::signal::Signal;
 
 fn loopback(listen: Option<u16>, connect: &[u16]) -> zenoh::Config {
-    fleet_agent::net::ZenohArgs::loopback(listen, connect)
+    fleet_edge::ZenohArgs::loopback(listen, connect)
         .to_config()
         .expect("config")
 }

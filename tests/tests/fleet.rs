@@ -11,7 +11,7 @@ use fleet_tests::{assert_close, bin, free_port, show_logs, stats, wait_alive, Pr
 use nix::sys::signal::Signal;
 
 fn zenoh_client(port: u16) -> zenoh::Config {
-    fleet_agent::net::ZenohArgs::loopback(None, &[port])
+    fleet_edge::ZenohArgs::loopback(None, &[port])
         .to_config()
         .expect("config")
 }
@@ -244,7 +244,7 @@ async fn an_aggregator_killed_and_restarted_counts_every_run_once() {
     let port = free_port();
     // The robots' agents listen for each other through the test's own router-like session.
     let client = {
-        let args = fleet_agent::net::ZenohArgs::loopback(Some(port), &[]);
+        let args = fleet_edge::ZenohArgs::loopback(Some(port), &[]);
         zenoh::open(args.to_config().unwrap()).await.unwrap()
     };
     let agg_port = free_port();

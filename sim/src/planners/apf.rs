@@ -20,7 +20,7 @@
 //! and make it dominate closer in; the carrot on the path is what keeps the robot out of the
 //! local minima a plain goal attractor gets caught in.
 
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 
 use super::{check, lookahead_point, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;

@@ -27,8 +27,8 @@
 //! multiply metres. When no trajectory is admissible the planner stops (zero command); a
 //! disc turning on the spot cannot hit anything, so the next window has a way out.
 
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::Pose2;
+use fleet_core::distance::DistanceField;
+use fleet_core::map::Pose2;
 
 use super::{check, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;

@@ -27,7 +27,7 @@ pub mod rpp;
 use std::fmt;
 use std::str::FromStr;
 
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 
 use crate::global_path::{GlobalPath, Projection};
 use crate::robot::{Command, RobotError, RobotLimits, RobotState};

@@ -33,7 +33,7 @@
 //! 5 cm. When `v κ` exceeds the robot's angular limit both speeds are scaled down together,
 //! keeping the curvature, rather than letting the base clamp the turn.
 
-use fleet_agent::distance::DistanceField;
+use fleet_core::distance::DistanceField;
 
 use super::{check, lookahead_point, to_robot_frame, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;
@@ -327,7 +327,7 @@ impl LocalPlanner for Rpp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_agent::map::Pose2;
+    use fleet_core::map::Pose2;
 
     fn at(x: f64, y: f64, yaw: f64, v: f64) -> RobotState {
         RobotState {

@@ -15,20 +15,22 @@
 //! at 0.
 //!
 //! ```
-//! use fleet_agent::distance::DistanceField;
-//! use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+//! use fleet_core::distance::DistanceField;
+//! use fleet_core::geometry::{Point2, Pose2};
+//! use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 //!
 //! // A 5 x 1 corridor of 1 m cells with an obstacle in the middle.
-//! let geometry = GridGeometry { resolution: 1.0, width: 5, height: 1, origin: Pose2::default() };
+//! let geometry = GridGeometry { resolution: 1.0, width: 5, height: 1, origin: Pose2::identity() };
 //! let grid = OccupancyGrid::new(geometry, vec![0, 0, 100, 0, 0]).unwrap();
 //! let field = DistanceField::from_grid(&grid, UnknownCells::Free);
 //! assert_eq!(field.cell(0, 0), Some(2.0));
 //! // At the centre of cell 0 (x = 0.5 m) the sample is the cell's value.
-//! assert_eq!(field.sample(0.5, 0.5), Some(2.0));
+//! assert_eq!(field.sample(Point2::new(0.5, 0.5)), Some(2.0));
 //! ```
 
 use rayon::prelude::*;
 
+use crate::geometry::Point2;
 use crate::map::{GridGeometry, OccupancyGrid, UnknownCells};
 
 /// Marks "no obstacle in this column" in the column pass.
@@ -41,9 +43,7 @@ pub struct DistanceField {
     geometry: GridGeometry,
     /// Row-major from the bottom row; empty when the grid has no obstacle.
     metres: Vec<f32>,
-    /// cos and sin of the origin's yaw, and 1 / resolution, for sampling.
-    cos: f64,
-    sin: f64,
+    /// 1 / resolution, for sampling.
     inv_res: f64,
 }
 
@@ -68,12 +68,9 @@ impl DistanceField {
         } else {
             Vec::new()
         };
-        let (sin, cos) = geometry.origin.yaw.sin_cos();
         DistanceField {
             geometry,
             metres,
-            cos,
-            sin,
             inv_res: 1.0 / geometry.resolution,
         }
     }
@@ -105,15 +102,14 @@ impl DistanceField {
             .map(|&d| d as f64)
     }
 
-    /// The distance to the closest obstacle at the map-frame point `(x, y)`, in metres, by
+    /// The distance to the closest obstacle at the map-frame point `p`, in metres, by
     /// bicubic interpolation; `None` if the grid has no obstacle. Points outside the grid take
     /// the border cells' values (clamped indices). Coordinates must be finite.
     #[inline]
-    pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
-        let (dx, dy) = (x - self.geometry.origin.x, y - self.geometry.origin.y);
-        let u = (self.cos * dx + self.sin * dy) * self.inv_res - 0.5;
-        let v = (-self.sin * dx + self.cos * dy) * self.inv_res - 0.5;
-        self.sample_cell(u, v)
+    pub fn sample(&self, p: Point2<f64>) -> Option<f64> {
+        // Into the grid's frame (the origin's rotation is a unit complex: no trigonometry).
+        let g = self.geometry.origin.inverse_transform_point(&p);
+        self.sample_cell(g.x * self.inv_res - 0.5, g.y * self.inv_res - 0.5)
     }
 
     /// The bicubic sample at continuous cell coordinates `(u, v)`: cell `(i, j)` has its
@@ -289,7 +285,7 @@ impl RowScratch {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::Pose2;
+    use crate::geometry::{pose, Pose2};
     use rand::{Rng, SeedableRng};
 
     fn brute_force(width: usize, height: usize, mask: &[bool]) -> Vec<f32> {
@@ -358,19 +354,15 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let (w, h) = (23, 17);
         let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(0.05)).collect();
-        let origin = Pose2 {
-            x: -1.3,
-            y: 2.1,
-            yaw: 0.0,
-        };
+        let origin = pose(-1.3, 2.1, 0.0);
         field(w as u32, h as u32, 0.05, origin, &mask)
     }
 
     #[test]
     fn no_obstacle_gives_no_distance() {
-        let f = field(4, 3, 0.1, Pose2::default(), &[false; 12]);
+        let f = field(4, 3, 0.1, Pose2::identity(), &[false; 12]);
         assert!(!f.has_obstacle());
-        assert_eq!(f.sample(0.2, 0.1), None);
+        assert_eq!(f.sample(Point2::new(0.2, 0.1)), None);
         assert_eq!(f.cell(1, 1), None);
         assert!(squared_edt(4, 3, &[false; 12])
             .iter()
@@ -379,16 +371,16 @@ mod tests {
 
     #[test]
     fn all_obstacle_is_zero_everywhere() {
-        let f = field(4, 3, 0.1, Pose2::default(), &[true; 12]);
+        let f = field(4, 3, 0.1, Pose2::identity(), &[true; 12]);
         assert!(f.values().iter().all(|&d| d == 0.0));
-        assert_eq!(f.sample(0.17, 0.22), Some(0.0));
+        assert_eq!(f.sample(Point2::new(0.17, 0.22)), Some(0.0));
     }
 
     #[test]
     fn field_is_in_metres() {
         let mut mask = vec![false; 20];
         mask[0] = true;
-        let f = field(5, 4, 0.05, Pose2::default(), &mask);
+        let f = field(5, 4, 0.05, Pose2::identity(), &mask);
         // Cell (3, 4 - 1 = 3): sqrt(9 + 9) * 0.05.
         let want = (18.0_f64).sqrt() * 0.05;
         assert!((f.cell(3, 3).unwrap() - want).abs() < 1e-7);
@@ -400,8 +392,7 @@ mod tests {
         let g = *f.geometry();
         for j in 0..g.height {
             for i in 0..g.width {
-                let (x, y) = g.cell_centre(i, j);
-                let s = f.sample(x, y).unwrap();
+                let s = f.sample(g.cell_centre(i, j)).unwrap();
                 let c = f.cell(i, j).unwrap();
                 assert!((s - c).abs() < 1e-9, "cell ({i}, {j}): {s} vs {c}");
             }
@@ -440,7 +431,7 @@ mod tests {
         // 0, 1, 2, 3, 4, 5 cells. Catmull-Rom reproduces a linear function exactly.
         let mut mask = vec![false; 6];
         mask[0] = true;
-        let f = field(6, 1, 1.0, Pose2::default(), &mask);
+        let f = field(6, 1, 1.0, Pose2::identity(), &mask);
         for u in [1.25, 2.5, 3.75] {
             assert!((f.sample_cell(u, 0.0).unwrap() - u).abs() < 1e-12);
         }
@@ -455,7 +446,7 @@ mod tests {
         // An obstacle cell between free ones: the cubic undershoots, the clamp keeps 0.
         let mut mask = vec![false; 9];
         mask[4] = true;
-        let f = field(9, 1, 1.0, Pose2::default(), &mask);
+        let f = field(9, 1, 1.0, Pose2::identity(), &mask);
         for k in 0..80 {
             assert!(f.sample_cell(k as f64 * 0.1, 0.0).unwrap() >= 0.0);
         }
@@ -469,33 +460,29 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
         let (w, h) = (13_u32, 7_u32);
         let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(0.1)).collect();
-        let straight = field(w, h, 0.1, Pose2::default(), &mask);
+        let straight = field(w, h, 0.1, Pose2::identity(), &mask);
         let yaw = 0.7_f64;
-        let origin = Pose2 {
-            x: 3.0,
-            y: -2.0,
-            yaw,
-        };
+        let origin = pose(3.0, -2.0, yaw);
         let rotated = field(w, h, 0.1, origin, &mask);
         for _ in 0..500 {
             let (gx, gy) = (rng.gen_range(0.0..1.3), rng.gen_range(0.0..0.7));
             let (s, c) = yaw.sin_cos();
             let (x, y) = (3.0 + c * gx - s * gy, -2.0 + s * gx + c * gy);
-            let a = rotated.sample(x, y).unwrap();
-            let b = straight.sample(gx, gy).unwrap();
+            let a = rotated.sample(Point2::new(x, y)).unwrap();
+            let b = straight.sample(Point2::new(gx, gy)).unwrap();
             assert!((a - b).abs() < 1e-9, "({gx}, {gy}): {a} vs {b}");
         }
-        let (x, y) = rotated.geometry().cell_centre(5, 2);
-        let got = rotated.sample(x, y).unwrap();
+        let c = rotated.geometry().cell_centre(5, 2);
+        let got = rotated.sample(c).unwrap();
         assert!((got - rotated.cell(5, 2).unwrap()).abs() < 1e-9);
         // And the rotation matters: without it the point lands elsewhere.
-        assert!(x > 3.0 && y > -2.0);
+        assert!(c.x > 3.0 && c.y > -2.0);
     }
 
     #[test]
     fn far_outside_points_clamp_to_the_border() {
         let f = random_field(9);
-        let far = f.sample(1e12, -1e12).unwrap();
+        let far = f.sample(Point2::new(1e12, -1e12)).unwrap();
         let g = *f.geometry();
         assert_eq!(far, f.cell(g.width - 1, 0).unwrap());
     }

@@ -2,8 +2,9 @@
 //! with 2% random obstacles. Criterion reports cells per second (`Melem/s` = Mcells/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Pose2;
+use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 use rand::{Rng, SeedableRng};
 
 fn maps_dir() -> std::path::PathBuf {
@@ -28,7 +29,7 @@ fn bench(c: &mut Criterion) {
         resolution: 0.05,
         width: w,
         height: h,
-        origin: Pose2::default(),
+        origin: Pose2::identity(),
     };
     let big = OccupancyGrid::new(geometry, data).expect("valid grid");
     g.throughput(Throughput::Elements(big.data.len() as u64));

@@ -6,10 +6,10 @@ use std::hint::black_box;
 use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{OccupancyGrid, UnknownCells};
-use fleet_agent::runs::{RunTracker, TrackerConfig};
-use fleet_agent::topics::{decode, CmdVelType, Input, Topic};
+use fleet_core::distance::DistanceField;
+use fleet_core::map::{OccupancyGrid, UnknownCells};
+use fleet_core::runs::{RunTracker, TrackerConfig};
+use fleet_core::topics::{decode, CmdVelType, Input, Topic};
 use fleet_proto::ros;
 
 fn odom(t: f64, x: f64, y: f64) -> Vec<u8> {
@@ -51,13 +51,14 @@ fn bench(c: &mut Criterion) {
         let mut tracker = RunTracker::new(config).expect("valid settings");
         tracker.set_field(field.clone());
         let goal = decode(Topic::Goal, &goal, "", CmdVelType::Auto).expect("goal");
-        let Input::Goal { pose, .. } = goal else {
+        let Input::Goal { mut pose, .. } = goal else {
             unreachable!()
         };
+        pose.translation.x = 50.0;
         tracker.handle(
             Input::Goal {
                 stamp: 0.0,
-                pose: fleet_proto::report::Pose2D { x: 50.0, ..pose },
+                pose,
             },
             || "run".into(),
         );

@@ -11,7 +11,7 @@
 //! file and the line.
 //!
 //! ```
-//! use fleet_agent::runlog::{LogFormat, LogReader};
+//! use fleet_core::runlog::{LogFormat, LogReader};
 //!
 //! let text = "0.0 1 2 0 0.5 0 1.2 0.01\n0.1 1.05 2 0 0.5 0 1.1 0.02\n";
 //! let reader = LogReader::new("run.log", text.as_bytes()).unwrap();
@@ -258,7 +258,7 @@ fn mrpb_records(
                 Err(e) => return Some(Err(e)),
             }
         }
-        let record = Record::new(v[0], v[1], v[2], v[3], v[4], v[5], Some(v[6]), Some(v[7]));
+        let record = Record { t: v[0], x: v[1], y: v[2], theta: v[3], v: v[4], omega: v[5], d: Some(v[6]), c: Some(v[7]) };
         Some(Ok(LogRecord {
             line: line_no,
             record,
@@ -319,7 +319,7 @@ fn csv_records(
             }
         }
         let n = |k: usize| v[k].unwrap_or(f64::NAN);
-        let record = Record::new(n(0), n(1), n(2), n(3), n(4), n(5), v[6], v[7]);
+        let record = Record { t: n(0), x: n(1), y: n(2), theta: n(3), v: n(4), omega: n(5), d: v[6], c: v[7] };
         Some(Ok(LogRecord { line, record }))
     })
 }

@@ -1,7 +1,7 @@
 //! Property test: the streaming metrics engine equals the batch formulas of `metrics.md`,
 //! written out here a second time over the whole list of records.
 
-use fleet_agent::metrics::{MetricsEngine, Record};
+use fleet_core::metrics::{MetricsEngine, Record};
 use fleet_proto::metrics::Metrics;
 use proptest::prelude::*;
 
@@ -83,7 +83,7 @@ fn raw_record() -> impl Strategy<Value = (f64, Record, bool)> {
         prop::bool::weighted(0.05),
     )
         .prop_map(|(dt, x, y, theta, v, d, c, spoil)| {
-            let r = Record::new(0.0, x, y, theta, v, 0.1, d, c);
+            let r = Record { t: 0.0, x, y, theta, v, omega: 0.1, d, c };
             (dt, r, spoil)
         })
 }

@@ -1,6 +1,18 @@
-//! What every fleet-eval program shares at its edge: Zenoh session settings (`--connect`,
-//! `--listen`, `--mode`, `--config ZENOH.json5`, `--no-multicast-scouting`), logging through
-//! `tracing` (`RUST_LOG`), and waiting for SIGINT or SIGTERM.
+//! # fleet-edge
+//!
+//! What every fleet-eval program (`fleet-agent`, `fleet-aggregator`, `fleet-sim`) shares at
+//! its edge: Zenoh session settings (`--connect`, `--listen`, `--mode`, `--config
+//! ZENOH.json5`, `--no-multicast-scouting`), logging through `tracing` (`RUST_LOG`), and
+//! waiting for SIGINT or SIGTERM. The sans-IO core (`fleet-core`) never depends on it.
+//!
+//! ```no_run
+//! # async fn run() -> Result<(), fleet_edge::NetError> {
+//! // Two programs on one machine: one listens on loopback, the other connects to it.
+//! let session = fleet_edge::ZenohArgs::loopback(Some(7447), &[]).open().await?;
+//! fleet_edge::shutdown_signal().await;
+//! session.close().await.ok();
+//! # Ok(()) }
+//! ```
 
 use std::path::PathBuf;
 

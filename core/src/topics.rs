@@ -6,10 +6,11 @@
 //! holds a grid of absurd size or inconsistent data is an [`InputError`] that the caller
 //! counts against the topic.
 
-use fleet_proto::report::{Pose2D, RunEvent};
+use fleet_proto::report::RunEvent;
 use fleet_proto::ros;
 
-use crate::map::{GridGeometry, MapError, OccupancyGrid, Pose2};
+use crate::geometry::{self, Pose2};
+use crate::map::{GridGeometry, MapError, OccupancyGrid};
 
 /// The topics the agent reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -119,7 +120,7 @@ impl KeyFormat {
 }
 
 /// Which ROS type the command topic carries.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum CmdVelType {
     /// `geometry_msgs/msg/Twist`.
     Twist,
@@ -131,12 +132,39 @@ pub enum CmdVelType {
     Auto,
 }
 
+impl std::str::FromStr for CmdVelType {
+    type Err = String;
+
+    /// `twist`, `twist-stamped` or `auto`, as the command line writes them.
+    fn from_str(s: &str) -> Result<CmdVelType, String> {
+        match s {
+            "twist" => Ok(CmdVelType::Twist),
+            "twist-stamped" => Ok(CmdVelType::TwistStamped),
+            "auto" => Ok(CmdVelType::Auto),
+            other => Err(format!(
+                "unknown command type {other:?}: expected twist, twist-stamped or auto"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for CmdVelType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            CmdVelType::Twist => "twist",
+            CmdVelType::TwistStamped => "twist-stamped",
+            CmdVelType::Auto => "auto",
+        })
+    }
+}
+
 /// One message of a robot, decoded.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Input {
     Odometry {
         stamp: f64,
-        pose: Pose2D,
+        /// The pose as the odometry gives it, in its header's frame.
+        pose: Pose2,
         v: f64,
         omega: f64,
     },
@@ -148,7 +176,7 @@ pub enum Input {
     Map(OccupancyGrid),
     Goal {
         stamp: f64,
-        pose: Pose2D,
+        pose: Pose2,
     },
     ComputeTime(f64),
     RunEvent(RunEvent),
@@ -230,14 +258,9 @@ pub fn decode(
     match topic {
         Topic::Odometry => {
             let o: ros::Odometry = ros::decode(payload).map_err(cdr)?;
-            let p = o.pose.pose;
             Ok(Input::Odometry {
                 stamp: o.header.stamp.seconds(),
-                pose: Pose2D {
-                    x: p.position.x,
-                    y: p.position.y,
-                    theta: p.orientation.yaw(),
-                },
+                pose: geometry::planar(&o.pose.pose),
                 v: o.twist.twist.linear.x,
                 omega: o.twist.twist.angular.z,
             })
@@ -261,16 +284,11 @@ pub fn decode(
         }
         Topic::Map => {
             let g: ros::OccupancyGrid = ros::decode(payload).map_err(cdr)?;
-            let o = g.info.origin;
             let geometry = GridGeometry {
                 resolution: g.info.resolution as f64,
                 width: g.info.width,
                 height: g.info.height,
-                origin: Pose2 {
-                    x: o.position.x,
-                    y: o.position.y,
-                    yaw: o.orientation.yaw(),
-                },
+                origin: geometry::planar(&g.info.origin),
             };
             let grid = OccupancyGrid::new(geometry, g.data).map_err(|source| InputError::Grid {
                 topic: name,
@@ -280,15 +298,12 @@ pub fn decode(
         }
         Topic::Goal => {
             let p: ros::PoseStamped = ros::decode(payload).map_err(cdr)?;
-            let pose = Pose2D {
-                x: p.pose.position.x,
-                y: p.pose.position.y,
-                theta: p.pose.orientation.yaw(),
-            };
-            if !(pose.x.is_finite() && pose.y.is_finite()) {
+            let pose = geometry::planar(&p.pose);
+            let (x, y) = (pose.translation.x, pose.translation.y);
+            if !(x.is_finite() && y.is_finite()) {
                 return Err(InputError::Invalid {
                     topic: name,
-                    reason: format!("goal ({}, {}) is not finite", pose.x, pose.y),
+                    reason: format!("goal ({x}, {y}) is not finite"),
                 });
             }
             Ok(Input::Goal {
@@ -435,8 +450,8 @@ mod tests {
         {
             Input::Goal { stamp, pose } => {
                 assert_eq!(stamp, 3.0);
-                assert_eq!((pose.x, pose.y), (1.0, 2.0));
-                assert!((pose.theta - 0.5).abs() < 1e-12);
+                assert_eq!((pose.translation.x, pose.translation.y), (1.0, 2.0));
+                assert!((geometry::yaw(&pose) - 0.5).abs() < 1e-12);
             }
             other => panic!("{other:?}"),
         }

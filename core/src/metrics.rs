@@ -18,11 +18,12 @@
 //! | `velocity_smoothness` | (1/(N-1)) Σ_{i=1}^{N-1} \|v_{i+1} - v_i\| / (t_{i+1} - t_i) |
 //!
 //! ```
-//! use fleet_agent::metrics::{MetricsEngine, Record};
+//! use fleet_core::metrics::{MetricsEngine, Record};
 //!
 //! let mut engine = MetricsEngine::new(0.5).unwrap();
 //! for (t, x, d) in [(0.0, 0.0, 1.0), (1.0, 1.0, 0.4), (2.0, 2.0, 0.3), (3.0, 3.0, 1.0)] {
-//!     engine.push(&Record::new(t, x, 0.0, 0.0, 1.0, 0.0, Some(d), Some(0.01))).unwrap();
+//!     let record = Record { t, x, y: 0.0, theta: 0.0, v: 1.0, omega: 0.0, d: Some(d), c: Some(0.01) };
+//!     engine.push(&record).unwrap();
 //! }
 //! let m = engine.metrics();
 //! assert_eq!(m.travel_time, Some(3.0));
@@ -32,105 +33,40 @@
 //! ```
 
 use fleet_proto::metrics::Metrics;
+/// One local-planning call: the robot's state when a velocity command was issued, the fields
+/// of an MRPB log line. The wire's type: what the engine takes is what the agent publishes
+/// live and what the archive keeps.
+pub use fleet_proto::report::Record;
 pub use fleet_proto::report::RejectionCounts;
 use serde::{Deserialize, Serialize};
 
-/// One local-planning call: the robot's state when a velocity command was issued.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Record {
-    /// Time of the call, seconds; strictly increasing within a run.
-    pub t: f64,
-    /// Position in the map frame, metres.
-    pub x: f64,
-    pub y: f64,
-    /// Heading in the map frame, radians.
-    pub theta: f64,
-    /// Measured linear velocity, m/s.
-    pub v: f64,
-    /// Measured angular velocity, rad/s.
-    pub omega: f64,
-    /// Distance to the closest obstacle, metres; `None` when the map has no obstacle at all
-    /// (the distance is unbounded).
-    pub d: Option<f64>,
-    /// Planner compute time of this call, seconds; `None` when no timing is available.
-    pub c: Option<f64>,
-}
-
-/// A record as published live (the same eight fields, the wire's type).
-impl From<Record> for fleet_proto::report::Sample {
-    fn from(r: Record) -> Self {
-        fleet_proto::report::Sample {
-            t: r.t,
-            x: r.x,
-            y: r.y,
-            theta: r.theta,
-            v: r.v,
-            omega: r.omega,
-            d: r.d,
-            c: r.c,
-        }
-    }
-}
-
-/// A live record back into the engine's type, to re-evaluate an archived run.
-impl From<fleet_proto::report::Sample> for Record {
-    fn from(s: fleet_proto::report::Sample) -> Self {
-        Record::new(s.t, s.x, s.y, s.theta, s.v, s.omega, s.d, s.c)
-    }
-}
-
-impl Record {
-    /// A record from its eight fields, in the order of the MRPB log.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        t: f64,
-        x: f64,
-        y: f64,
-        theta: f64,
-        v: f64,
-        omega: f64,
-        d: Option<f64>,
-        c: Option<f64>,
-    ) -> Record {
-        Record {
-            t,
-            x,
-            y,
-            theta,
-            v,
-            omega,
-            d,
-            c,
-        }
-    }
-
-    /// The first field that makes this record unusable on its own (not counting the order of
-    /// time, which needs the run): a non-finite number, or a negative distance or compute time.
-    pub fn check(&self) -> Result<(), Rejection> {
-        let fields = [
-            ("t", Some(self.t)),
-            ("x", Some(self.x)),
-            ("y", Some(self.y)),
-            ("theta", Some(self.theta)),
-            ("v", Some(self.v)),
-            ("omega", Some(self.omega)),
-            ("d", self.d),
-            ("c", self.c),
-        ];
-        for (name, value) in fields {
-            if let Some(value) = value {
-                if !value.is_finite() {
-                    return Err(Rejection::NonFinite { field: name });
-                }
+/// The first field that makes a record unusable on its own (not counting the order of time,
+/// which needs the run): a non-finite number, or a negative distance or compute time.
+pub fn check(record: &Record) -> Result<(), Rejection> {
+    let r = record;
+    let fields = [
+        ("t", Some(r.t)),
+        ("x", Some(r.x)),
+        ("y", Some(r.y)),
+        ("theta", Some(r.theta)),
+        ("v", Some(r.v)),
+        ("omega", Some(r.omega)),
+        ("d", r.d),
+        ("c", r.c),
+    ];
+    for (name, value) in fields {
+        if let Some(value) = value {
+            if !value.is_finite() {
+                return Err(Rejection::NonFinite { field: name });
             }
         }
-        for (name, value) in [("d", self.d), ("c", self.c)] {
-            if value.is_some_and(|v| v < 0.0) {
-                return Err(Rejection::Negative { field: name });
-            }
-        }
-        Ok(())
     }
+    for (name, value) in [("d", r.d), ("c", r.c)] {
+        if value.is_some_and(|v| v < 0.0) {
+            return Err(Rejection::Negative { field: name });
+        }
+    }
+    Ok(())
 }
 
 /// Why a record was not used.
@@ -163,13 +99,6 @@ impl Rejection {
     }
 }
 
-/// The settings a run is evaluated with.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Settings {
-    /// Safety distance, metres: a record with `d <= d_safe` is in danger.
-    pub d_safe: f64,
-}
-
 /// Why settings were refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SettingsError {
@@ -200,18 +129,14 @@ pub struct MetricsEngine {
 }
 
 impl MetricsEngine {
-    /// An engine for a run evaluated with safety distance `d_safe` (metres).
+    /// An engine for a run evaluated with safety distance `d_safe` (metres): a record with
+    /// `d <= d_safe` is in danger.
     pub fn new(d_safe: f64) -> Result<MetricsEngine, SettingsError> {
-        MetricsEngine::with_settings(Settings { d_safe })
-    }
-
-    /// An engine for a run evaluated with `settings`.
-    pub fn with_settings(settings: Settings) -> Result<MetricsEngine, SettingsError> {
-        if !(settings.d_safe.is_finite() && settings.d_safe >= 0.0) {
-            return Err(SettingsError::DSafe(settings.d_safe));
+        if !(d_safe.is_finite() && d_safe >= 0.0) {
+            return Err(SettingsError::DSafe(d_safe));
         }
         Ok(MetricsEngine {
-            d_safe: settings.d_safe,
+            d_safe,
             rejected: RejectionCounts::default(),
             n: 0,
             t_first: 0.0,
@@ -258,7 +183,7 @@ impl MetricsEngine {
     /// compute time, or whose time is not after the previous accepted record's is rejected:
     /// it is counted, the error says why, and the metrics are as if it never came.
     pub fn push(&mut self, r: &Record) -> Result<(), Rejection> {
-        let checked = r.check().and_then(|()| match self.last_time() {
+        let checked = check(r).and_then(|()| match self.last_time() {
             Some(previous) if r.t <= previous => {
                 Err(Rejection::TimeNotIncreasing { t: r.t, previous })
             }
@@ -331,17 +256,8 @@ impl MetricsEngine {
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_record_survives_the_trip_through_its_live_form() {
-        let r = Record::new(1.5, 2.0, -3.0, 0.25, 0.5, -0.1, Some(0.7), None);
-        let s = fleet_proto::report::Sample::from(r);
-        assert_eq!((s.t, s.x, s.y, s.theta), (1.5, 2.0, -3.0, 0.25));
-        assert_eq!((s.v, s.omega, s.d, s.c), (0.5, -0.1, Some(0.7), None));
-        assert_eq!(Record::from(s), r);
-    }
-
     fn rec(t: f64, x: f64, y: f64, v: f64, d: f64, c: f64) -> Record {
-        Record::new(t, x, y, 0.0, v, 0.0, Some(d), Some(c))
+        Record { t, x, y, theta: 0.0, v, omega: 0.0, d: Some(d), c: Some(c) }
     }
 
     fn run(d_safe: f64, records: &[Record]) -> (Metrics, MetricsEngine) {
@@ -485,8 +401,8 @@ mod tests {
     #[test]
     fn no_planner_timing_leaves_mean_planning_time_absent() {
         let rs = [
-            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
-            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
+            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
+            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
         ];
         let (m, _) = run(0.5, &rs);
         assert_eq!(m.mean_planning_time, None);
@@ -496,9 +412,9 @@ mod tests {
     #[test]
     fn timing_from_some_records_is_averaged_over_those() {
         let rs = [
-            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), None),
-            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), Some(0.2)),
-            Record::new(2.0, 0.0, 0.0, 0.0, 0.0, 0.0, Some(1.0), Some(0.4)),
+            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
+            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: Some(0.2) },
+            Record { t: 2.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: Some(0.4) },
         ];
         assert!(close(run(0.5, &rs).0.mean_planning_time, 0.3));
     }
@@ -506,8 +422,8 @@ mod tests {
     #[test]
     fn no_obstacle_means_no_minimum_and_no_danger() {
         let rs = [
-            Record::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, None, Some(0.1)),
-            Record::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, None, Some(0.1)),
+            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: Some(0.1) },
+            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: Some(0.1) },
         ];
         let (m, _) = run(0.5, &rs);
         assert_eq!(m.min_obstacle_distance, None);
@@ -523,7 +439,10 @@ mod tests {
         ];
         let mut bad = vec![good[0], good[1]];
         bad.push(rec(f64::NAN, 9.0, 9.0, 9.0, 0.0, 9.0)); // non-finite t
-        bad.push(rec(1.5, 9.0, 9.0, 9.0, 0.0, 9.0).with_d(f64::INFINITY)); // non-finite d
+        bad.push(Record {
+            d: Some(f64::INFINITY),
+            ..rec(1.5, 9.0, 9.0, 9.0, 0.0, 9.0)
+        }); // non-finite d
         bad.push(rec(1.0, 9.0, 9.0, 9.0, 0.0, 9.0)); // same time as the previous
         bad.push(rec(0.5, 9.0, 9.0, 9.0, 0.0, 9.0)); // time going backwards
         bad.push(rec(1.7, 9.0, 9.0, 9.0, -0.1, 9.0)); // negative distance
@@ -548,7 +467,7 @@ mod tests {
             "time 1.5 is not after the previous record's time 2"
         );
         let err = e
-            .push(&Record::new(3.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, None, None))
+            .push(&Record { t: 3.0, x: 0.0, y: f64::NAN, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: None })
             .unwrap_err();
         assert_eq!(err.to_string(), "field `y` is not a finite number");
     }
@@ -558,12 +477,5 @@ mod tests {
         assert!(MetricsEngine::new(f64::NAN).is_err());
         assert!(MetricsEngine::new(-0.1).is_err());
         assert!(MetricsEngine::new(0.0).is_ok());
-    }
-
-    impl Record {
-        fn with_d(mut self, d: f64) -> Record {
-            self.d = Some(d);
-            self
-        }
     }
 }

@@ -9,20 +9,53 @@
 //! the map; grid row 0 is the bottom.
 //!
 //! ```no_run
-//! use fleet_agent::map::OccupancyGrid;
+//! use fleet_core::map::OccupancyGrid;
 //!
 //! let grid = OccupancyGrid::load_yaml("maps/mrpb/office02/map.yaml")?;
 //! println!("{} x {} cells of {} m", grid.geometry.width, grid.geometry.height, grid.geometry.resolution);
-//! # Ok::<(), fleet_agent::map::MapError>(())
+//! # Ok::<(), fleet_core::map::MapError>(())
 //! ```
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use crate::geometry::{pose, Point2, Pose2};
+
 /// The most cells a grid may have (a 16384 x 16384 map). A larger size in a header or a
 /// message is taken as corrupt rather than allocated.
 pub const MAX_CELLS: u64 = 1 << 28;
+
+/// Expands `$callback![...]` with the names of the ten MRPB maps (Wen et al., "MRPB 1.0: A
+/// Unified Benchmark for the Evaluation of Mobile Robot Local Planning Approaches", ICRA
+/// 2021) as string literals, in alphabetical order: the one list of them, for code that
+/// needs literals (`include_bytes!` of each map); [`MRPB_MAPS`] is the same list as values.
+#[macro_export]
+macro_rules! with_mrpb_maps {
+    ($callback:ident) => {
+        $callback![
+            "empty_world",
+            "maze",
+            "narrow_graph",
+            "office01add",
+            "office02",
+            "office02_partially_unknown",
+            "room02",
+            "shopping_mall",
+            "shopping_mall_partially_unknown",
+            "track",
+        ]
+    };
+}
+
+macro_rules! names {
+    ($($name:literal),* $(,)?) => {
+        [$($name),*]
+    };
+}
+
+/// The names of the ten MRPB maps, in alphabetical order (see [`with_mrpb_maps`]).
+pub const MRPB_MAPS: [&str; 10] = with_mrpb_maps!(names);
 
 /// Cell value of an occupied cell in an `OccupancyGrid`.
 pub const OCCUPIED: i8 = 100;
@@ -59,14 +92,6 @@ pub enum MapError {
     Origin { x: f64, y: f64, yaw: f64 },
 }
 
-/// A pose in the plane: position in metres, heading in radians (counter-clockwise).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Pose2 {
-    pub x: f64,
-    pub y: f64,
-    pub yaw: f64,
-}
-
 /// Where a grid's cells lie in the map frame.
 ///
 /// Cell `(i, j)` (column `i`, row `j`, row 0 at the bottom) has its centre at
@@ -88,12 +113,12 @@ impl GridGeometry {
         if !(self.resolution.is_finite() && self.resolution > 0.0) {
             return Err(MapError::Resolution(self.resolution));
         }
-        let o = self.origin;
-        if !(o.x.is_finite() && o.y.is_finite() && o.yaw.is_finite()) {
+        let (o, r) = (self.origin.translation, self.origin.rotation);
+        if !(o.x.is_finite() && o.y.is_finite() && r.re.is_finite() && r.im.is_finite()) {
             return Err(MapError::Origin {
                 x: o.x,
                 y: o.y,
-                yaw: o.yaw,
+                yaw: r.angle(),
             });
         }
         if self.width == 0 || self.height == 0 {
@@ -116,25 +141,20 @@ impl GridGeometry {
         self.width as usize * self.height as usize
     }
 
-    /// The continuous cell coordinates `(u, v)` of the map-frame point `(x, y)`: cell `(i, j)`
+    /// The continuous cell coordinates `(u, v)` of the map-frame point `p`: cell `(i, j)`
     /// has its centre at `(u, v) = (i, j)`.
-    pub fn to_cell(&self, x: f64, y: f64) -> (f64, f64) {
-        let (dx, dy) = (x - self.origin.x, y - self.origin.y);
-        let (s, c) = self.origin.yaw.sin_cos();
-        // Rotate by -yaw into the grid's axes.
-        let (gx, gy) = (c * dx + s * dy, -s * dx + c * dy);
-        (gx / self.resolution - 0.5, gy / self.resolution - 0.5)
+    pub fn to_cell(&self, p: Point2<f64>) -> (f64, f64) {
+        let g = self.origin.inverse_transform_point(&p);
+        (g.x / self.resolution - 0.5, g.y / self.resolution - 0.5)
     }
 
     /// The map-frame centre of cell `(i, j)`.
-    pub fn cell_centre(&self, i: u32, j: u32) -> (f64, f64) {
-        let gx = (i as f64 + 0.5) * self.resolution;
-        let gy = (j as f64 + 0.5) * self.resolution;
-        let (s, c) = self.origin.yaw.sin_cos();
-        (
-            self.origin.x + c * gx - s * gy,
-            self.origin.y + s * gx + c * gy,
-        )
+    pub fn cell_centre(&self, i: u32, j: u32) -> Point2<f64> {
+        let g = Point2::new(
+            (i as f64 + 0.5) * self.resolution,
+            (j as f64 + 0.5) * self.resolution,
+        );
+        self.origin * g
     }
 }
 
@@ -179,7 +199,8 @@ impl OccupancyGrid {
     }
 
     /// Loads a `map_server` map from its YAML file; the image path is relative to the YAML's
-    /// folder unless absolute.
+    /// folder unless absolute. The one function here that opens files: it reads the two and
+    /// hands their bytes to [`OccupancyGrid::from_files`].
     pub fn load_yaml(path: impl AsRef<Path>) -> Result<OccupancyGrid, MapError> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| MapError::Io {
@@ -191,22 +212,36 @@ impl OccupancyGrid {
             Some(dir) if meta.image.is_relative() => dir.join(&meta.image),
             _ => meta.image.clone(),
         };
-        let image = image::ImageReader::open(&image_path)
-            .map_err(|source| MapError::Io {
-                path: image_path.clone(),
-                source,
-            })?
+        let image = std::fs::read(&image_path).map_err(|source| MapError::Io {
+            path: image_path.clone(),
+            source,
+        })?;
+        OccupancyGrid::from_image_bytes(&image, &image_path, &meta)
+    }
+
+    /// A `map_server` map from the text of its YAML and the bytes of its image, as they were
+    /// read (from files, an archive, or embedded in a program); `yaml_path` names the YAML in
+    /// errors and the image's folder is not looked at.
+    pub fn from_files(yaml: &str, yaml_path: &Path, image: &[u8]) -> Result<OccupancyGrid, MapError> {
+        let meta = MapYaml::parse(yaml, yaml_path)?;
+        OccupancyGrid::from_image_bytes(image, &meta.image, &meta)
+    }
+
+    /// Decodes a map image (PGM, PNG; the format told by its bytes) and converts it with the
+    /// settings of its YAML; `name` names the image in errors.
+    pub fn from_image_bytes(image: &[u8], name: &Path, meta: &MapYaml) -> Result<OccupancyGrid, MapError> {
+        let image = image::ImageReader::new(std::io::Cursor::new(image))
             .with_guessed_format()
             .map_err(|source| MapError::Io {
-                path: image_path.clone(),
+                path: name.to_owned(),
                 source,
             })?
             .decode()
             .map_err(|source| MapError::Image {
-                path: image_path.clone(),
+                path: name.to_owned(),
                 source,
             })?;
-        OccupancyGrid::from_image(&image, &meta)
+        OccupancyGrid::from_image(&image, meta)
     }
 
     /// Converts a decoded map image as `map_server` does, with the settings of its YAML.
@@ -219,11 +254,7 @@ impl OccupancyGrid {
             resolution: meta.resolution,
             width: image.width(),
             height: image.height(),
-            origin: Pose2 {
-                x: meta.origin[0],
-                y: meta.origin[1],
-                yaw: meta.origin[2],
-            },
+            origin: pose(meta.origin[0], meta.origin[1], meta.origin[2]),
         };
         geometry.validate()?;
         // The pixel bytes, their number of channels and whether the last one is alpha, as
@@ -464,7 +495,7 @@ mod tests {
             resolution: res,
             width: w,
             height: h,
-            origin: Pose2::default(),
+            origin: Pose2::identity(),
         };
         let err = OccupancyGrid::new(geo(3, 2, 0.1), vec![0; 5]).unwrap_err();
         assert_eq!(err.to_string(), "grid of 3 x 2 cells has 5 values");
@@ -492,20 +523,17 @@ mod tests {
             resolution: 0.5,
             width: 4,
             height: 4,
-            origin: Pose2 {
-                x: 1.0,
-                y: 2.0,
-                yaw: std::f64::consts::FRAC_PI_2,
-            },
+            origin: pose(1.0, 2.0, std::f64::consts::FRAC_PI_2),
         };
         // The grid's x axis points along the map's +y: cell (1, 0) has its centre at grid
         // (0.75, 0.25), i.e. map (1 - 0.25, 2 + 0.75).
-        let (x, y) = g.cell_centre(1, 0);
+        let c = g.cell_centre(1, 0);
+        let (x, y) = (c.x, c.y);
         assert!(
             (x - 0.75).abs() < 1e-12 && (y - 2.75).abs() < 1e-12,
             "{x} {y}"
         );
-        let (u, v) = g.to_cell(x, y);
+        let (u, v) = g.to_cell(c);
         assert!((u - 1.0).abs() < 1e-12 && v.abs() < 1e-12, "{u} {v}");
     }
 

@@ -5,9 +5,10 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{OccupancyGrid, UnknownCells};
-use fleet_agent::metrics::{MetricsEngine, Record};
+use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Point2;
+use fleet_core::map::{OccupancyGrid, UnknownCells};
+use fleet_core::metrics::{MetricsEngine, Record};
 
 fn bench(c: &mut Criterion) {
     let path =
@@ -34,8 +35,8 @@ fn bench(c: &mut Criterion) {
             let (x, y) = poses[k & 4095];
             k += 1;
             t += 0.05;
-            let d = field.sample(black_box(x), black_box(y));
-            let r = Record::new(t, x, y, 0.0, 0.4, 0.1, d, Some(0.002));
+            let d = field.sample(Point2::new(black_box(x), black_box(y)));
+            let r = Record { t, x, y, theta: 0.0, v: 0.4, omega: 0.1, d, c: Some(0.002) };
             let _ = engine.push(black_box(&r));
         });
         black_box(engine.metrics());

@@ -14,10 +14,11 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use fleet_proto::report::{Outcome, Pose2D, RunEvent, RunReport, Sample, SampleBatch};
+use fleet_proto::report::{Outcome, Pose2D, RunEvent, RunReport, SampleBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::distance::DistanceField;
+use crate::geometry::{self, Point2, Pose2};
 use crate::metrics::{MetricsEngine, Record, Rejection, SettingsError};
 use crate::topics::{Input, Topic};
 
@@ -70,7 +71,7 @@ pub enum TrackerError {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Odom {
     stamp: f64,
-    pose: Pose2D,
+    pose: Pose2,
     v: f64,
     omega: f64,
 }
@@ -146,7 +147,7 @@ pub struct RunTracker {
     compute_time: Option<f64>,
     field: Option<Arc<DistanceField>>,
     run: Option<ActiveRun>,
-    pending: Vec<Sample>,
+    pending: Vec<Record>,
     counters: Counters,
 }
 
@@ -234,9 +235,7 @@ impl RunTracker {
                 omega,
             } => {
                 if !(stamp.is_finite()
-                    && pose.x.is_finite()
-                    && pose.y.is_finite()
-                    && pose.theta.is_finite()
+                    && geometry::is_finite(&pose)
                     && v.is_finite()
                     && omega.is_finite())
                 {
@@ -257,8 +256,9 @@ impl RunTracker {
                 if let Some(run) = &mut self.run {
                     run.last_time = run.last_time.max(stamp);
                 }
-                let d = self.distance_at(pose);
-                self.check_end(stamp, pose, d, &mut out);
+                let p = Point2::from(pose.translation.vector);
+                let d = self.distance_at(p);
+                self.check_end(stamp, p, d, &mut out);
             }
             Input::Command { stamp } => self.command(stamp, &mut out),
             Input::ComputeTime(c) => {
@@ -272,6 +272,7 @@ impl RunTracker {
                 self.end(Outcome::Aborted, "a new goal arrived", &mut out);
                 let now = self.odom.map_or(stamp, |o| o.stamp);
                 let run_id = run_id();
+                let pose = geometry::to_wire(&pose);
                 self.run = Some(ActiveRun {
                     run_id: run_id.clone(),
                     goal: pose,
@@ -323,7 +324,7 @@ impl RunTracker {
             return None;
         }
         let n = self.pending.len().min(self.config.max_batch);
-        let records: Vec<Sample> = self.pending.drain(..n).collect();
+        let records: Vec<Record> = self.pending.drain(..n).collect();
         let batch = SampleBatch {
             robot: run.robot.clone(),
             run_id: run.run_id.clone(),
@@ -343,8 +344,8 @@ impl RunTracker {
         }
     }
 
-    fn distance_at(&self, pose: Pose2D) -> Option<f64> {
-        self.field.as_ref().and_then(|f| f.sample(pose.x, pose.y))
+    fn distance_at(&self, p: Point2<f64>) -> Option<f64> {
+        self.field.as_ref().and_then(|f| f.sample(p))
     }
 
     fn command(&mut self, stamp: Option<f64>, out: &mut Vec<Output>) {
@@ -362,23 +363,36 @@ impl RunTracker {
             return;
         };
         let t = stamp.unwrap_or(odom.stamp);
-        let p = odom.pose;
-        let d = field.sample(p.x, p.y);
-        let record = Record::new(t, p.x, p.y, p.theta, odom.v, odom.omega, d, c);
+        let p = Point2::from(odom.pose.translation.vector);
+        let d = field.sample(p);
+        let record = Record {
+            t,
+            x: p.x,
+            y: p.y,
+            theta: geometry::yaw(&odom.pose),
+            v: odom.v,
+            omega: odom.omega,
+            d,
+            c,
+        };
         if run.engine.push(&record).is_err() {
             return;
         }
-        run.start.get_or_insert(p);
+        run.start.get_or_insert(Pose2D {
+            x: record.x,
+            y: record.y,
+            theta: record.theta,
+        });
         run.last_time = run.last_time.max(t);
-        self.pending.push(Sample::from(record));
+        self.pending.push(record);
         self.check_end(t, p, d, out);
     }
 
-    fn check_end(&mut self, t: f64, p: Pose2D, d: Option<f64>, out: &mut Vec<Output>) {
+    fn check_end(&mut self, t: f64, p: Point2<f64>, d: Option<f64>, out: &mut Vec<Output>) {
         let Some(run) = &self.run else {
             return;
         };
-        let to_goal = (p.x - run.goal.x).hypot(p.y - run.goal.y);
+        let to_goal = (p - geometry::position(&run.goal)).norm();
         if d.is_some_and(|d| d < self.config.robot_radius) {
             let reason = format!(
                 "{:.3} m from an obstacle, below the robot radius {} m",
@@ -412,7 +426,8 @@ impl RunTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{GridGeometry, Pose2};
+    use crate::geometry::pose;
+    use crate::map::GridGeometry;
 
     /// A 20 m x 20 m map of 0.1 m cells, walled along its left edge (x = 0).
     fn field() -> Arc<DistanceField> {
@@ -422,7 +437,7 @@ mod tests {
             resolution: 0.1,
             width: w,
             height: h,
-            origin: Pose2::default(),
+            origin: Pose2::identity(),
         };
         Arc::new(DistanceField::from_mask(geometry, &mask))
     }
@@ -436,7 +451,7 @@ mod tests {
     fn odom(stamp: f64, x: f64, y: f64, v: f64) -> Input {
         Input::Odometry {
             stamp,
-            pose: Pose2D { x, y, theta: 0.0 },
+            pose: pose(x, y, 0.0),
             v,
             omega: 0.0,
         }
@@ -445,7 +460,7 @@ mod tests {
     fn goal(x: f64, y: f64) -> Input {
         Input::Goal {
             stamp: 0.0,
-            pose: Pose2D { x, y, theta: 0.0 },
+            pose: pose(x, y, 0.0),
         }
     }
 

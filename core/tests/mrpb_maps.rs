@@ -3,26 +3,16 @@
 
 use std::path::{Path, PathBuf};
 
-use fleet_agent::distance::DistanceField;
-use fleet_agent::map::{MapError, OccupancyGrid, UnknownCells};
+use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Point2;
+use fleet_core::map::{MapError, OccupancyGrid, UnknownCells};
 use rand::{Rng, SeedableRng};
 
 fn maps_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/mrpb")
 }
 
-const MAPS: [&str; 10] = [
-    "empty_world",
-    "maze",
-    "narrow_graph",
-    "office01add",
-    "office02",
-    "office02_partially_unknown",
-    "room02",
-    "shopping_mall",
-    "shopping_mall_partially_unknown",
-    "track",
-];
+use fleet_core::map::MRPB_MAPS as MAPS;
 
 /// Width, height and the offset of the first pixel, from the PGM header (P5: magic, width,
 /// height, maxval, one whitespace byte, then the pixels), read independently of the decoder.
@@ -67,7 +57,7 @@ fn every_map_loads_with_its_size_resolution_and_origin() {
             "{name}"
         );
         assert_eq!(grid.geometry.resolution, 0.05, "{name}");
-        assert_eq!(grid.geometry.origin.yaw, 0.0, "{name}");
+        assert_eq!(fleet_core::geometry::yaw(&grid.geometry.origin), 0.0, "{name}");
         let occupied = grid.data.iter().filter(|&&v| v == 100).count();
         assert!(occupied > 0, "{name} has walls");
         assert!(
@@ -137,7 +127,7 @@ fn task_starts_and_goals_are_in_free_space() {
         let field = DistanceField::from_grid(&grid, UnknownCells::Free);
         for (x, y) in [(f[2], f[3]), (f[5], f[6])] {
             let (x, y): (f64, f64) = (x.parse().unwrap(), y.parse().unwrap());
-            let d = field.sample(x, y).unwrap();
+            let d = field.sample(Point2::new(x, y)).unwrap();
             // The Pioneer 3-DX the maps are sized for has a radius of about 0.25 m.
             assert!(d > 0.25, "{line}: d = {d} at ({x}, {y})");
         }
@@ -189,8 +179,8 @@ fn negated_pgm_with_rotated_origin() {
     // Cell (0, 0) is free; its nearest obstacle is (0, 1), one cell away. With the origin
     // rotated by +90 degrees the grid's x axis is the map's +y, so cell (0, 0)'s centre is at
     // map (10 - 0.5, 0.5).
-    let d = field.sample(9.5, 0.5).unwrap();
+    let d = field.sample(Point2::new(9.5, 0.5)).unwrap();
     assert!((d - 1.0).abs() < 1e-9, "{d}");
     // Cell (2, 0), the obstacle, is at map (10 - 0.5, 2.5).
-    assert!(field.sample(9.5, 2.5).unwrap().abs() < 1e-9);
+    assert!(field.sample(Point2::new(9.5, 2.5)).unwrap().abs() < 1e-9);
 }
