@@ -17,10 +17,10 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
+use crate::spool::Spool;
 use fleet_core::distance::DistanceField;
 use fleet_core::map::UnknownCells;
 use fleet_core::runs::{Output, RunTracker, TrackerConfig};
-use crate::spool::Spool;
 use fleet_core::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
 
 /// Everything the live agent needs to know.

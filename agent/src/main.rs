@@ -5,15 +5,15 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_core::distance::DistanceField;
 use fleet_agent::evaluate::evaluate_log;
 use fleet_agent::live::{self, AgentOptions};
-use fleet_core::map::{OccupancyGrid, UnknownCells};
-use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_agent::output::{render, render_reports, Format};
 use fleet_agent::replay::{replay, ReplayOptions};
+use fleet_core::distance::DistanceField;
+use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_core::runs::TrackerConfig;
 use fleet_core::topics::{CmdVelType, KeyFormat, TopicNames};
+use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 
 /// Measures how a robot's local planner drives, with the metrics of the MRPB benchmark:
 /// minimum distance to obstacles, share of time in danger, travel time, planning time, path and

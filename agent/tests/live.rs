@@ -5,14 +5,14 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_core::distance::DistanceField;
 use fleet_agent::live::{self, AgentOptions};
+use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{self, Point2, Pose2};
 use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 use fleet_core::metrics::{MetricsEngine, Record};
-use fleet_edge::ZenohArgs;
 use fleet_core::runs::TrackerConfig;
 use fleet_core::topics::KeyFormat;
+use fleet_edge::ZenohArgs;
 use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, SampleBatch};
 use fleet_proto::ros;
 use tokio::sync::oneshot;
@@ -166,13 +166,22 @@ impl TestRobot {
         let c = self.compute_time.take();
         if self.goal.is_some() {
             // The heading as it comes back from the wire's quaternion.
-                let theta = geometry::yaw(&geometry::planar(&ros::Pose {
-                    orientation: ros::Quaternion::from_yaw(theta),
-                    ..Default::default()
-                }));
+            let theta = geometry::yaw(&geometry::planar(&ros::Pose {
+                orientation: ros::Quaternion::from_yaw(theta),
+                ..Default::default()
+            }));
             // The stamp as the wire carries it, in whole nanoseconds.
             let t = ros::Time::from_seconds(self.t).seconds();
-            self.expected.push(Record { t, x, y, theta, v: self.v, omega: 0.1, d: field.sample(Point2::new(x, y)), c });
+            self.expected.push(Record {
+                t,
+                x,
+                y,
+                theta,
+                v: self.v,
+                omega: 0.1,
+                d: field.sample(Point2::new(x, y)),
+                c,
+            });
         }
     }
 

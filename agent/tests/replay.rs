@@ -189,7 +189,16 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
                 }));
                 let v = 0.5 + 0.001 * k as f64;
                 let st = ros::Time::from_seconds(stamp).seconds();
-                runs[run].push(Record { t: st, x, y, theta, v, omega: 0.2, d: field.sample(Point2::new(x, y)), c: Some(c) });
+                runs[run].push(Record {
+                    t: st,
+                    x,
+                    y,
+                    theta,
+                    v,
+                    omega: 0.2,
+                    d: field.sample(Point2::new(x, y)),
+                    c: Some(c),
+                });
             }
         }
     }

@@ -36,7 +36,16 @@ fn bench(c: &mut Criterion) {
             k += 1;
             t += 0.05;
             let d = field.sample(Point2::new(black_box(x), black_box(y)));
-            let r = Record { t, x, y, theta: 0.0, v: 0.4, omega: 0.1, d, c: Some(0.002) };
+            let r = Record {
+                t,
+                x,
+                y,
+                theta: 0.0,
+                v: 0.4,
+                omega: 0.1,
+                d,
+                c: Some(0.002),
+            };
             let _ = engine.push(black_box(&r));
         });
         black_box(engine.metrics());

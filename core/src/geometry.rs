@@ -162,7 +162,10 @@ mod tests {
         assert_eq!((planar.translation.x, planar.translation.y), (1.0, -2.0));
         assert!((yaw(&planar) - 2.5).abs() < 1e-12);
         let back = to_ros(&planar);
-        assert_eq!((back.position.x, back.position.y, back.position.z), (1.0, -2.0, 0.0));
+        assert_eq!(
+            (back.position.x, back.position.y, back.position.z),
+            (1.0, -2.0, 0.0)
+        );
         assert!((yaw(&super::planar(&back)) - 2.5).abs() < 1e-12);
         let nan = ros::Pose {
             orientation: ros::Quaternion {

@@ -222,14 +222,22 @@ impl OccupancyGrid {
     /// A `map_server` map from the text of its YAML and the bytes of its image, as they were
     /// read (from files, an archive, or embedded in a program); `yaml_path` names the YAML in
     /// errors and the image's folder is not looked at.
-    pub fn from_files(yaml: &str, yaml_path: &Path, image: &[u8]) -> Result<OccupancyGrid, MapError> {
+    pub fn from_files(
+        yaml: &str,
+        yaml_path: &Path,
+        image: &[u8],
+    ) -> Result<OccupancyGrid, MapError> {
         let meta = MapYaml::parse(yaml, yaml_path)?;
         OccupancyGrid::from_image_bytes(image, &meta.image, &meta)
     }
 
     /// Decodes a map image (PGM, PNG; the format told by its bytes) and converts it with the
     /// settings of its YAML; `name` names the image in errors.
-    pub fn from_image_bytes(image: &[u8], name: &Path, meta: &MapYaml) -> Result<OccupancyGrid, MapError> {
+    pub fn from_image_bytes(
+        image: &[u8],
+        name: &Path,
+        meta: &MapYaml,
+    ) -> Result<OccupancyGrid, MapError> {
         let image = image::ImageReader::new(std::io::Cursor::new(image))
             .with_guessed_format()
             .map_err(|source| MapError::Io {

@@ -257,7 +257,16 @@ mod tests {
     use super::*;
 
     fn rec(t: f64, x: f64, y: f64, v: f64, d: f64, c: f64) -> Record {
-        Record { t, x, y, theta: 0.0, v, omega: 0.0, d: Some(d), c: Some(c) }
+        Record {
+            t,
+            x,
+            y,
+            theta: 0.0,
+            v,
+            omega: 0.0,
+            d: Some(d),
+            c: Some(c),
+        }
     }
 
     fn run(d_safe: f64, records: &[Record]) -> (Metrics, MetricsEngine) {
@@ -401,8 +410,26 @@ mod tests {
     #[test]
     fn no_planner_timing_leaves_mean_planning_time_absent() {
         let rs = [
-            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
-            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
+            Record {
+                t: 0.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: Some(1.0),
+                c: None,
+            },
+            Record {
+                t: 1.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: Some(1.0),
+                c: None,
+            },
         ];
         let (m, _) = run(0.5, &rs);
         assert_eq!(m.mean_planning_time, None);
@@ -412,9 +439,36 @@ mod tests {
     #[test]
     fn timing_from_some_records_is_averaged_over_those() {
         let rs = [
-            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: None },
-            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: Some(0.2) },
-            Record { t: 2.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: Some(1.0), c: Some(0.4) },
+            Record {
+                t: 0.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: Some(1.0),
+                c: None,
+            },
+            Record {
+                t: 1.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: Some(1.0),
+                c: Some(0.2),
+            },
+            Record {
+                t: 2.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: Some(1.0),
+                c: Some(0.4),
+            },
         ];
         assert!(close(run(0.5, &rs).0.mean_planning_time, 0.3));
     }
@@ -422,8 +476,26 @@ mod tests {
     #[test]
     fn no_obstacle_means_no_minimum_and_no_danger() {
         let rs = [
-            Record { t: 0.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: Some(0.1) },
-            Record { t: 1.0, x: 0.0, y: 0.0, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: Some(0.1) },
+            Record {
+                t: 0.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: None,
+                c: Some(0.1),
+            },
+            Record {
+                t: 1.0,
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: None,
+                c: Some(0.1),
+            },
         ];
         let (m, _) = run(0.5, &rs);
         assert_eq!(m.min_obstacle_distance, None);
@@ -467,7 +539,16 @@ mod tests {
             "time 1.5 is not after the previous record's time 2"
         );
         let err = e
-            .push(&Record { t: 3.0, x: 0.0, y: f64::NAN, theta: 0.0, v: 0.0, omega: 0.0, d: None, c: None })
+            .push(&Record {
+                t: 3.0,
+                x: 0.0,
+                y: f64::NAN,
+                theta: 0.0,
+                v: 0.0,
+                omega: 0.0,
+                d: None,
+                c: None,
+            })
             .unwrap_err();
         assert_eq!(err.to_string(), "field `y` is not a finite number");
     }

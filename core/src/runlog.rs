@@ -258,7 +258,16 @@ fn mrpb_records(
                 Err(e) => return Some(Err(e)),
             }
         }
-        let record = Record { t: v[0], x: v[1], y: v[2], theta: v[3], v: v[4], omega: v[5], d: Some(v[6]), c: Some(v[7]) };
+        let record = Record {
+            t: v[0],
+            x: v[1],
+            y: v[2],
+            theta: v[3],
+            v: v[4],
+            omega: v[5],
+            d: Some(v[6]),
+            c: Some(v[7]),
+        };
         Some(Ok(LogRecord {
             line: line_no,
             record,
@@ -319,7 +328,16 @@ fn csv_records(
             }
         }
         let n = |k: usize| v[k].unwrap_or(f64::NAN);
-        let record = Record { t: n(0), x: n(1), y: n(2), theta: n(3), v: n(4), omega: n(5), d: v[6], c: v[7] };
+        let record = Record {
+            t: n(0),
+            x: n(1),
+            y: n(2),
+            theta: n(3),
+            v: n(4),
+            omega: n(5),
+            d: v[6],
+            c: v[7],
+        };
         Some(Ok(LogRecord { line, record }))
     })
 }

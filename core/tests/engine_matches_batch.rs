@@ -83,7 +83,16 @@ fn raw_record() -> impl Strategy<Value = (f64, Record, bool)> {
         prop::bool::weighted(0.05),
     )
         .prop_map(|(dt, x, y, theta, v, d, c, spoil)| {
-            let r = Record { t: 0.0, x, y, theta, v, omega: 0.1, d, c };
+            let r = Record {
+                t: 0.0,
+                x,
+                y,
+                theta,
+                v,
+                omega: 0.1,
+                d,
+                c,
+            };
             (dt, r, spoil)
         })
 }

@@ -57,7 +57,11 @@ fn every_map_loads_with_its_size_resolution_and_origin() {
             "{name}"
         );
         assert_eq!(grid.geometry.resolution, 0.05, "{name}");
-        assert_eq!(fleet_core::geometry::yaw(&grid.geometry.origin), 0.0, "{name}");
+        assert_eq!(
+            fleet_core::geometry::yaw(&grid.geometry.origin),
+            0.0,
+            "{name}"
+        );
         let occupied = grid.data.iter().filter(|&&v| v == 100).count();
         assert!(occupied > 0, "{name} has walls");
         assert!(

@@ -127,6 +127,134 @@ pub struct RunReport {
     pub agent: String,
 }
 
+impl RunReport {
+    /// A builder of a report of `robot`'s run `run_id` with `planner`: what tests, examples
+    /// and other producers of reports start from. Unset fields are empty: no map, no start,
+    /// the goal at the origin, `reached` within 0.3 m, times 0, no record, no metric, no
+    /// rejection, `d_safe` 0.5 m.
+    ///
+    /// ```
+    /// use fleet_proto::metrics::Metrics;
+    /// use fleet_proto::report::{Outcome, RunReport};
+    ///
+    /// let report = RunReport::builder("bot1", "run-1", "dwa")
+    ///     .map("office02")
+    ///     .outcome(Outcome::Collided)
+    ///     .times(100.0, 112.5)
+    ///     .metrics(Metrics { travel_time: Some(12.5), ..Metrics::default() })
+    ///     .build();
+    /// assert_eq!(report.ended_at - report.started_at, 12.5);
+    /// assert_eq!(report.reason, "test report");
+    /// ```
+    pub fn builder(
+        robot: impl Into<String>,
+        run_id: impl Into<String>,
+        planner: impl Into<String>,
+    ) -> RunReportBuilder {
+        RunReportBuilder(RunReport {
+            robot: robot.into(),
+            planner: planner.into(),
+            run_id: run_id.into(),
+            map: None,
+            start: None,
+            goal: Pose2D::default(),
+            outcome: Outcome::Reached,
+            reason: "test report".into(),
+            started_at: 0.0,
+            ended_at: 0.0,
+            records: 0,
+            rejected_records: 0,
+            rejections: RejectionCounts::default(),
+            rejected_messages: BTreeMap::new(),
+            samples_dropped: 0,
+            d_safe: 0.5,
+            metrics: Metrics::default(),
+            agent: "test".into(),
+        })
+    }
+}
+
+/// Builds a [`RunReport`] field by field (see [`RunReport::builder`]).
+#[derive(Debug, Clone, PartialEq)]
+#[must_use]
+pub struct RunReportBuilder(RunReport);
+
+impl RunReportBuilder {
+    pub fn map(mut self, map: impl Into<String>) -> Self {
+        self.0.map = Some(map.into());
+        self
+    }
+
+    pub fn start(mut self, start: Pose2D) -> Self {
+        self.0.start = Some(start);
+        self
+    }
+
+    pub fn goal(mut self, goal: Pose2D) -> Self {
+        self.0.goal = goal;
+        self
+    }
+
+    pub fn outcome(mut self, outcome: Outcome) -> Self {
+        self.0.outcome = outcome;
+        self
+    }
+
+    pub fn reason(mut self, reason: impl Into<String>) -> Self {
+        self.0.reason = reason.into();
+        self
+    }
+
+    /// When the run started and ended, on the robot's clock.
+    pub fn times(mut self, started_at: f64, ended_at: f64) -> Self {
+        self.0.started_at = started_at;
+        self.0.ended_at = ended_at;
+        self
+    }
+
+    pub fn records(mut self, records: u64) -> Self {
+        self.0.records = records;
+        self
+    }
+
+    /// Records refused, by reason; `rejected_records` is their total.
+    pub fn rejections(mut self, rejections: RejectionCounts) -> Self {
+        self.0.rejected_records = rejections.total();
+        self.0.rejections = rejections;
+        self
+    }
+
+    /// Messages refused during the run, `count` of `topic`.
+    pub fn rejected_messages(mut self, topic: impl Into<String>, count: u64) -> Self {
+        self.0.rejected_messages.insert(topic.into(), count);
+        self
+    }
+
+    pub fn samples_dropped(mut self, dropped: u64) -> Self {
+        self.0.samples_dropped = dropped;
+        self
+    }
+
+    pub fn d_safe(mut self, d_safe: f64) -> Self {
+        self.0.d_safe = d_safe;
+        self
+    }
+
+    pub fn metrics(mut self, metrics: Metrics) -> Self {
+        self.0.metrics = metrics;
+        self
+    }
+
+    pub fn agent(mut self, agent: impl Into<String>) -> Self {
+        self.0.agent = agent.into();
+        self
+    }
+
+    pub fn build(self) -> RunReport {
+        self.0
+    }
+}
+
 /// One local-planning call of a run: the robot's state when a velocity command was issued,
 /// the fields of an MRPB log line. The metrics engine takes it, the agent publishes it live
 /// (in a [`SampleBatch`]) and the archive keeps it.

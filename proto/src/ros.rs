@@ -382,7 +382,10 @@ mod tests {
         assert_eq!(o.child_frame_id, "base_link");
         assert_eq!(o.pose.pose.position.x, 1.5);
         let q = o.pose.pose.orientation;
-        assert_eq!((q.x, q.y, q.z, q.w), (0.0, 0.0, 0.382_683_432_365_089_8, 0.923_879_532_511_286_7));
+        assert_eq!(
+            (q.x, q.y, q.z, q.w),
+            (0.0, 0.0, 0.382_683_432_365_089_8, 0.923_879_532_511_286_7)
+        );
         assert_eq!(o.pose.covariance[35], 35.0 * 0.01);
         assert_eq!(o.twist.twist.linear.x, 0.3);
         assert_eq!(o.twist.twist.angular.z, 0.2);

@@ -373,7 +373,7 @@ impl FleetStats {
 mod tests {
     use super::*;
     use crate::metrics::Metrics;
-    use crate::report::{Pose2D, RejectionCounts};
+    use crate::report::RunReport;
 
     fn q(s: &str) -> Result<StatsFilter, FilterError> {
         let pairs: Vec<(&str, &str)> = s
@@ -385,29 +385,16 @@ mod tests {
     }
 
     fn report(robot: &str, run: &str, planner: &str, outcome: Outcome, t: f64) -> RunReport {
-        RunReport {
-            robot: robot.into(),
-            planner: planner.into(),
-            run_id: run.into(),
-            map: Some("office02".into()),
-            start: None,
-            goal: Pose2D::default(),
-            outcome,
-            reason: String::new(),
-            started_at: t,
-            ended_at: t + 10.0,
-            records: 10,
-            rejected_records: 0,
-            rejections: RejectionCounts::default(),
-            rejected_messages: Default::default(),
-            samples_dropped: 0,
-            d_safe: 0.5,
-            metrics: Metrics {
+        RunReport::builder(robot, run, planner)
+            .map("office02")
+            .outcome(outcome)
+            .times(t, t + 10.0)
+            .records(10)
+            .metrics(Metrics {
                 travel_time: Some(t),
                 ..Metrics::default()
-            },
-            agent: String::new(),
-        }
+            })
+            .build()
     }
 
     #[test]

@@ -9,9 +9,9 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_edge::ZenohArgs;
 use fleet_aggregator::archive::{Archive, ArchiveConfig};
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
+use fleet_edge::ZenohArgs;
 use fleet_proto::report::{Record, SampleBatch};
 
 const ROBOTS: usize = 20;

@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
+use fleet_proto::report::{Pose2D, RunReport};
 use fleet_proto::stats::FleetStats;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 
@@ -231,33 +231,22 @@ pub async fn put_report(session: &zenoh::Session, report: &RunReport) {
 
 /// A finished run of `robot` with `planner` on `room02` that reached its goal in `travel_time`.
 pub fn run_report(robot: &str, run_id: &str, planner: &str, travel_time: f64) -> RunReport {
-    RunReport {
-        robot: robot.into(),
-        planner: planner.into(),
-        run_id: run_id.into(),
-        map: Some("room02".into()),
-        start: Some(Pose2D::default()),
-        goal: Pose2D {
+    RunReport::builder(robot, run_id, planner)
+        .map("room02")
+        .start(Pose2D::default())
+        .goal(Pose2D {
             x: 1.0,
             y: 2.0,
             theta: 0.0,
-        },
-        outcome: Outcome::Reached,
-        reason: "within 0.3 m of the goal".into(),
-        started_at: 1000.0,
-        ended_at: 1000.0 + travel_time,
-        records: 100,
-        rejected_records: 0,
-        rejections: RejectionCounts::default(),
-        rejected_messages: Default::default(),
-        samples_dropped: 0,
-        d_safe: 0.5,
-        metrics: Metrics {
+        })
+        .reason("within 0.3 m of the goal")
+        .times(1000.0, 1000.0 + travel_time)
+        .records(100)
+        .metrics(Metrics {
             travel_time: Some(travel_time),
             ..Metrics::default()
-        },
-        agent: "test".into(),
-    }
+        })
+        .build()
 }
 
 /// Asserts that two values are equal as JSON, numbers to 1e-9 relative: the index sums in

@@ -4,8 +4,8 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_edge::ZenohArgs;
 use fleet_aggregator::collect::{self, CollectorOptions, Shared};
+use fleet_edge::ZenohArgs;
 use fleet_tests::{free_port, put, run_report, wait_alive};
 use tokio::sync::oneshot;
 
