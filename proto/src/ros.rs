@@ -257,6 +257,50 @@ pub struct Float64 {
     pub data: f64,
 }
 
+/// `geometry_msgs/msg/PoseWithCovarianceStamped` (what `amcl_pose` carries).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseWithCovarianceStamped {
+    pub header: Header,
+    pub pose: PoseWithCovariance,
+}
+
+/// `geometry_msgs/msg/Transform`: the pose of a child frame in its parent frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/TransformStamped`: `header.frame_id` is the parent frame.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage`, the type of `/tf` and `/tf_static`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TFMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+/// `sensor_msgs/msg/LaserScan`: ranges in metres from `angle_min`, one every
+/// `angle_increment` radians counter-clockwise, in the laser's frame (`header.frame_id`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LaserScan {
+    pub header: Header,
+    pub angle_min: f32,
+    pub angle_max: f32,
+    pub angle_increment: f32,
+    pub time_increment: f32,
+    pub scan_time: f32,
+    pub range_min: f32,
+    pub range_max: f32,
+    pub ranges: Vec<f32>,
+    pub intensities: Vec<f32>,
+}
+
 /// The ROS 2 type names, as `rmw_zenoh` writes them in its key expressions.
 pub mod type_names {
     pub const ODOMETRY: &str = "nav_msgs::msg::dds_::Odometry_";
@@ -265,6 +309,10 @@ pub mod type_names {
     pub const OCCUPANCY_GRID: &str = "nav_msgs::msg::dds_::OccupancyGrid_";
     pub const POSE_STAMPED: &str = "geometry_msgs::msg::dds_::PoseStamped_";
     pub const FLOAT64: &str = "std_msgs::msg::dds_::Float64_";
+    pub const TF_MESSAGE: &str = "tf2_msgs::msg::dds_::TFMessage_";
+    pub const POSE_WITH_COVARIANCE_STAMPED: &str =
+        "geometry_msgs::msg::dds_::PoseWithCovarianceStamped_";
+    pub const LASER_SCAN: &str = "sensor_msgs::msg::dds_::LaserScan_";
 }
 
 #[cfg(test)]
@@ -435,6 +483,96 @@ mod tests {
         let t: TwistStamped = decode(&b).unwrap();
         assert_eq!(t.header.stamp.seconds(), 7.25);
         assert_eq!(t.twist.linear.x, 0.5);
+    }
+
+    fn u32s(buf: &mut Vec<u8>, values: &[u32]) {
+        align(buf, 4);
+        for &v in values {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+
+    fn f32s(buf: &mut Vec<u8>, values: &[f32]) {
+        align(buf, 4);
+        for &v in values {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+
+    #[test]
+    fn tf_message_by_hand() {
+        // A sequence of two TransformStamped: u32 count 2 at body 0; each element: header
+        // (stamp 8 bytes, frame string), child frame string, then 7 f64 aligned to 8.
+        let mut b = LE.to_vec();
+        u32s(&mut b, &[2]);
+        header(&mut b, 3, 500_000_000, "map"); // body 4..12 stamp, 12..16 len 4, "map\0" 16..20
+        assert_eq!(b.len() - 4, 20);
+        string(&mut b, "odom"); // len at 20, "odom\0" 24..29
+        assert_eq!(b.len() - 4, 29);
+        f64s(&mut b, &[1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0]); // aligned to 32
+        assert_eq!(b.len() - 4, 32 + 56);
+        header(&mut b, 3, 0, "/odom"); // stamp at 88 (4-aligned already)
+        string(&mut b, "robot1/base_footprint");
+        f64s(&mut b, &[0.5, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        let m: TFMessage = decode(&b).unwrap();
+        assert_eq!(m.transforms.len(), 2);
+        let (a, c) = (&m.transforms[0], &m.transforms[1]);
+        assert_eq!(a.header.frame_id, "map");
+        assert_eq!(a.header.stamp.seconds(), 3.5);
+        assert_eq!(a.child_frame_id, "odom");
+        assert_eq!(a.transform.translation.x, 1.0);
+        assert_eq!(a.transform.translation.y, 2.0);
+        assert_eq!(a.transform.rotation.w, 1.0);
+        assert_eq!(c.header.frame_id, "/odom");
+        assert_eq!(c.child_frame_id, "robot1/base_footprint");
+        assert_eq!(c.transform.rotation.z, 1.0);
+        assert_eq!(encode(&m).unwrap(), b);
+        // An empty message is a count of zero.
+        let empty: TFMessage = decode(&[0, 1, 0, 0, 0, 0, 0, 0]).unwrap();
+        assert!(empty.transforms.is_empty());
+        // A count far beyond the payload is an error, not an allocation.
+        let mut b = LE.to_vec();
+        u32s(&mut b, &[u32::MAX]);
+        assert!(decode::<TFMessage>(&b).is_err());
+    }
+
+    #[test]
+    fn pose_with_covariance_stamped_by_hand() {
+        let mut b = LE.to_vec();
+        header(&mut b, 10, 0, "map"); // ends at body 16
+        let mut values = vec![2.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        values.extend((0..36).map(|k| k as f64));
+        f64s(&mut b, &values); // aligned at 16 already
+        assert_eq!(b.len() - 4, 16 + 43 * 8);
+        let p: PoseWithCovarianceStamped = decode(&b).unwrap();
+        assert_eq!(p.header.frame_id, "map");
+        assert_eq!(p.pose.pose.position.x, 2.0);
+        assert_eq!(p.pose.pose.position.y, -1.0);
+        assert_eq!(p.pose.covariance[35], 35.0);
+        assert_eq!(encode(&p).unwrap(), b);
+    }
+
+    #[test]
+    fn laser_scan_by_hand() {
+        // header (frame "base_scan": len at 8, 10 bytes 12..22), then seven f32 aligned to 4
+        // (24..52), ranges: count at 52 then f32s, intensities: count then f32s.
+        let mut b = LE.to_vec();
+        header(&mut b, 1, 0, "base_scan");
+        assert_eq!(b.len() - 4, 22);
+        f32s(&mut b, &[-1.5, 1.5, 1.0, 0.0, 0.1, 0.1, 12.0]);
+        assert_eq!(b.len() - 4, 24 + 28);
+        u32s(&mut b, &[4]);
+        f32s(&mut b, &[1.0, f32::INFINITY, 0.05, 2.5]);
+        u32s(&mut b, &[0]);
+        let scan: LaserScan = decode(&b).unwrap();
+        assert_eq!(scan.header.frame_id, "base_scan");
+        assert_eq!((scan.angle_min, scan.angle_max), (-1.5, 1.5));
+        assert_eq!(scan.angle_increment, 1.0);
+        assert_eq!((scan.range_min, scan.range_max), (0.1, 12.0));
+        assert_eq!(scan.ranges.len(), 4);
+        assert_eq!(scan.ranges[1], f32::INFINITY);
+        assert!(scan.intensities.is_empty());
+        assert_eq!(encode(&scan).unwrap(), b);
     }
 
     #[test]
