@@ -12,6 +12,7 @@
 //! - [`distance`]: the exact Euclidean distance transform and its bicubic sampler.
 //! - [`runlog`]: run logs (MRPB text format and CSV), read one record at a time.
 //! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
+//! - [`tf`]: the TF buffer, transforms between a robot's frames at a given time.
 //! - [`runs`]: pairing messages into records and cutting them into runs (the run tracker).
 //!
 //! ```
@@ -46,4 +47,5 @@ pub mod map;
 pub mod metrics;
 pub mod runlog;
 pub mod runs;
+pub mod tf;
 pub mod topics;
