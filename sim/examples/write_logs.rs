@@ -10,6 +10,7 @@ use std::io::Write;
 use std::sync::Arc;
 use std::time::Instant;
 
+use fleet_core::geometry::{yaw, Point2};
 use fleet_sim::episode::{Episode, EpisodeConfig};
 use fleet_sim::maps::SimMap;
 use fleet_sim::planners::PlannerKind;
@@ -42,15 +43,16 @@ fn main() -> anyhow::Result<()> {
                 continue;
             };
             let o = tick.odometry;
+            let (x, y, theta) = (o.pose.translation.x, o.pose.translation.y, yaw(&o.pose));
             let d = map
                 .field()
-                .sample(Point2::new(o.pose.x, o.pose.y))
+                .sample(Point2::new(x, y))
                 .unwrap_or(f64::INFINITY);
             let c = control.compute_time.unwrap_or(0.0);
             writeln!(
                 file,
                 "{:.3} {:.4} {:.4} {:.4} {:.4} {:.4} {:.4} {:.6}",
-                tick.time, o.pose.x, o.pose.y, o.pose.yaw, o.v, o.omega, d, c
+                tick.time, x, y, theta, o.v, o.omega, d, c
             )?;
         }
         file.flush()?;

@@ -5,9 +5,9 @@
 //! happens at `t = k × physics_dt` and, in this order:
 //!
 //! 1. reads the odometry at `t` (the true state, plus Gaussian noise if asked for);
-//! 2. judges the true state: [`Outcome::Collided`] if the robot's centre is closer to an
-//!    obstacle than its radius, else [`Outcome::Reached`] within `goal_tolerance` of the goal,
-//!    else [`Outcome::Timeout`] at the task's timeout; an ended episode ticks no more;
+//! 2. judges the true state: [`EpisodeEnd::Collided`] if the robot's centre is closer to an
+//!    obstacle than its radius, else [`EpisodeEnd::Reached`] within `goal_tolerance` of the
+//!    goal, else [`EpisodeEnd::Timeout`] at the task's timeout; an ended episode ticks no more;
 //! 3. on control ticks, calls the planner with the odometry: the first tick at or after each
 //!    multiple of the control period (`1 / control_rate`), so 10 Hz runs every 5th tick and
 //!    20 Hz alternates 2 and 3 ticks; the command (plus Gaussian noise if asked for) is held
@@ -27,14 +27,14 @@ use std::fmt;
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_core::map::Pose2;
+use fleet_core::geometry::{Point2, Pose2, UnitComplex};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use crate::global_path::GlobalPath;
 use crate::maps::SimMap;
 use crate::planners::{LocalPlanner, PlannerError, PlannerKind};
-use crate::robot::{wrap_angle, Command, Robot, RobotError, RobotLimits, RobotState};
+use crate::robot::{position, Command, Robot, RobotError, RobotLimits, RobotState};
 use crate::scenario::{PreparedTask, Task};
 
 /// Gaussian noise, all standard deviations 0 (off) by default.
@@ -176,9 +176,10 @@ pub enum EpisodeError {
     },
 }
 
-/// How an episode ended.
+/// How an episode ended, as the simulator judges it from the true state (the agent judges
+/// the run from the robot's topics on its own; the fleet's reports carry that outcome).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Outcome {
+pub enum EpisodeEnd {
     /// The robot came within the goal tolerance without touching anything.
     Reached,
     /// The robot touched an obstacle.
@@ -187,26 +188,27 @@ pub enum Outcome {
     Timeout,
 }
 
-impl Outcome {
-    /// The outcome's name: `reached`, `collided`, `timeout`.
+impl EpisodeEnd {
+    /// The ending's name: `reached`, `collided`, `timeout`.
     pub fn name(self) -> &'static str {
         match self {
-            Outcome::Reached => "reached",
-            Outcome::Collided => "collided",
-            Outcome::Timeout => "timeout",
+            EpisodeEnd::Reached => "reached",
+            EpisodeEnd::Collided => "collided",
+            EpisodeEnd::Timeout => "timeout",
         }
     }
 }
 
-impl fmt::Display for Outcome {
+impl fmt::Display for EpisodeEnd {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
     }
 }
 
-/// What the robot reports about itself: `nav_msgs/Odometry`'s pose and twist.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Odometry {
+/// One odometry reading of the simulated robot: the pose and twist it reports about itself
+/// (what goes out as `nav_msgs/Odometry`), the true state plus noise if noise is on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryReading {
     /// Pose in the map frame (the simulator's odometry frame is the map frame).
     pub pose: Pose2,
     /// Measured linear velocity, m/s.
@@ -232,7 +234,7 @@ pub struct Tick {
     /// Simulated time, s.
     pub time: f64,
     /// The odometry sample (noisy if noise is on).
-    pub odometry: Odometry,
+    pub odometry: OdometryReading,
     /// The true state.
     pub truth: RobotState,
     /// True distance from the robot's centre to the closest obstacle, m (infinite on a map
@@ -241,14 +243,14 @@ pub struct Tick {
     /// The planner call, on control ticks.
     pub control: Option<ControlTick>,
     /// How the episode ended, on its last tick.
-    pub outcome: Option<Outcome>,
+    pub outcome: Option<EpisodeEnd>,
 }
 
 /// Totals of an episode so far.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeSummary {
     /// How it ended, once it has.
-    pub outcome: Option<Outcome>,
+    pub outcome: Option<EpisodeEnd>,
     /// Simulated time of the last tick, s.
     pub time: f64,
     /// Distance driven, m.
@@ -279,7 +281,7 @@ pub struct Episode {
     /// The command being executed (after noise).
     held: Command,
     summary: EpisodeSummary,
-    last_position: (f64, f64),
+    last_position: Point2<f64>,
 }
 
 impl fmt::Debug for Episode {
@@ -321,7 +323,7 @@ impl Episode {
             source,
         })?;
         planner.reset();
-        let start = robot.state().pose;
+        let start = robot.state().position();
         Ok(Episode {
             map,
             task: task.task.clone(),
@@ -343,7 +345,7 @@ impl Episode {
                 planner_calls: 0,
                 compute_time: 0.0,
             },
-            last_position: (start.x, start.y),
+            last_position: start,
         })
     }
 
@@ -386,19 +388,19 @@ impl Episode {
         let time = index as f64 * self.config.physics_dt;
         let truth = self.robot.state();
         let clearance = self.robot.clearance(self.map.field());
-        let (x, y) = (truth.pose.x, truth.pose.y);
-        self.summary.distance += (x - self.last_position.0).hypot(y - self.last_position.1);
-        self.last_position = (x, y);
+        let here = truth.position();
+        self.summary.distance += (here - self.last_position).norm();
+        self.last_position = here;
         self.summary.time = time;
         self.summary.min_clearance = self.summary.min_clearance.min(clearance);
         let odometry = self.odometry(truth);
-        let goal = self.task.goal;
+        let goal = position(&self.task.goal);
         let outcome = if clearance < self.robot.limits().radius {
-            Some(Outcome::Collided)
-        } else if (goal.x - x).hypot(goal.y - y) <= self.config.goal_tolerance {
-            Some(Outcome::Reached)
+            Some(EpisodeEnd::Collided)
+        } else if (goal - here).norm() <= self.config.goal_tolerance {
+            Some(EpisodeEnd::Reached)
         } else if time >= self.timeout - 1e-9 {
-            Some(Outcome::Timeout)
+            Some(EpisodeEnd::Timeout)
         } else {
             None
         };
@@ -452,8 +454,8 @@ impl Episode {
     }
 
     /// The odometry of the true state, with noise if on.
-    fn odometry(&mut self, truth: RobotState) -> Odometry {
-        let clean = Odometry {
+    fn odometry(&mut self, truth: RobotState) -> OdometryReading {
+        let clean = OdometryReading {
             pose: truth.pose,
             v: truth.v,
             omega: truth.omega,
@@ -461,19 +463,18 @@ impl Episode {
         let (Some(rng), n) = (self.noise.as_mut(), self.config.noise) else {
             return clean;
         };
-        Odometry {
-            pose: Pose2 {
-                x: truth.pose.x + gaussian(rng, n.odom_position),
-                y: truth.pose.y + gaussian(rng, n.odom_position),
-                yaw: wrap_angle(truth.pose.yaw + gaussian(rng, n.odom_yaw)),
-            },
+        let x = truth.pose.translation.x + gaussian(rng, n.odom_position);
+        let y = truth.pose.translation.y + gaussian(rng, n.odom_position);
+        let rotation = truth.pose.rotation * UnitComplex::new(gaussian(rng, n.odom_yaw));
+        OdometryReading {
+            pose: Pose2::from_parts(Point2::new(x, y).into(), rotation),
             v: truth.v + gaussian(rng, n.odom_velocity),
             omega: truth.omega + gaussian(rng, n.odom_velocity),
         }
     }
 
     /// How the episode ended, once it has.
-    pub fn outcome(&self) -> Option<Outcome> {
+    pub fn outcome(&self) -> Option<EpisodeEnd> {
         self.summary.outcome
     }
 
@@ -522,6 +523,7 @@ impl Episode {
 mod tests {
     use super::*;
     use crate::scenario::TaskPlanner;
+    use fleet_core::geometry::pose;
 
     fn open_task(start: Pose2, goal: Pose2) -> (Arc<SimMap>, PreparedTask) {
         let map = crate::testutil::open_room(20.0);
@@ -538,10 +540,6 @@ mod tests {
         (Arc::new(map), prepared)
     }
 
-    fn pose(x: f64, y: f64, yaw: f64) -> Pose2 {
-        Pose2 { x, y, yaw }
-    }
-
     #[test]
     fn every_planner_drives_across_an_open_room() {
         let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 1.0, 0.0));
@@ -555,7 +553,7 @@ mod tests {
             )
             .unwrap();
             let s = ep.run();
-            assert_eq!(s.outcome, Some(Outcome::Reached), "{kind}: {s:?}");
+            assert_eq!(s.outcome, Some(EpisodeEnd::Reached), "{kind}: {s:?}");
             // 6.08 m less the 0.3 m tolerance at 0.5 m/s is at least 11.6 s.
             assert!(s.time > 11.5 && s.time < 20.0, "{kind}: {s:?}");
             assert!(ep.step().is_none());
@@ -589,7 +587,7 @@ mod tests {
             }
         }
         assert_eq!(ticks[0].odometry.pose, pose(-3.0, 0.0, 0.0));
-        assert!(ticks[10].odometry.pose.x > -3.0);
+        assert!(ticks[10].odometry.pose.translation.x > -3.0);
     }
 
     #[test]
@@ -637,10 +635,10 @@ mod tests {
         )
         .unwrap();
         let s = ep.run();
-        assert_eq!(s.outcome, Some(Outcome::Collided));
+        assert_eq!(s.outcome, Some(EpisodeEnd::Collided));
         // The wall's cells are centred at x = 9.975; contact at 9.725.
         assert!(
-            ep.state().pose.x > 9.7 && ep.state().pose.x < 9.74,
+            ep.state().position().x > 9.7 && ep.state().position().x < 9.74,
             "{:?}",
             ep.state()
         );
@@ -671,7 +669,7 @@ mod tests {
         let mut ep =
             Episode::new(map, &task, Box::new(Idle), RobotLimits::default(), config).unwrap();
         let s = ep.run();
-        assert_eq!(s.outcome, Some(Outcome::Timeout));
+        assert_eq!(s.outcome, Some(EpisodeEnd::Timeout));
         assert!((s.time - 2.0).abs() < 1e-9);
         assert_eq!(s.planner_calls, 20);
         assert_eq!(task.timeout, 60.0);

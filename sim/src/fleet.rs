@@ -13,13 +13,14 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_proto::report::{Outcome as ReportOutcome, RunEvent};
+use fleet_core::geometry::{self, yaw};
+use fleet_proto::report::{Outcome, RunEvent};
 use fleet_proto::ros;
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
-use crate::episode::{Episode, EpisodeConfig, Outcome, Tick};
+use crate::episode::{Episode, EpisodeConfig, EpisodeEnd, Tick};
 use crate::maps::SimMap;
 use crate::planners::PlannerKind;
 use crate::robot::RobotLimits;
@@ -57,7 +58,7 @@ pub struct RunDone {
     pub planner: &'static str,
     pub map: String,
     pub task: String,
-    pub outcome: Outcome,
+    pub outcome: EpisodeEnd,
     /// Simulated duration, s.
     pub duration: f64,
 }
@@ -65,7 +66,6 @@ pub struct RunDone {
 /// The robot's map as an `OccupancyGrid` message.
 pub fn grid_message(map: &SimMap, stamp: f64) -> ros::OccupancyGrid {
     let g = map.grid();
-    let o = g.geometry.origin;
     ros::OccupancyGrid {
         header: ros::Header::at(stamp, "map"),
         info: ros::MapMetaData {
@@ -73,14 +73,7 @@ pub fn grid_message(map: &SimMap, stamp: f64) -> ros::OccupancyGrid {
             resolution: g.geometry.resolution as f32,
             width: g.geometry.width,
             height: g.geometry.height,
-            origin: ros::Pose {
-                position: ros::Point {
-                    x: o.x,
-                    y: o.y,
-                    z: 0.0,
-                },
-                orientation: ros::Quaternion::from_yaw(o.yaw),
-            },
+            origin: geometry::to_ros(&g.geometry.origin),
         },
         data: g.data.clone(),
     }
@@ -93,17 +86,27 @@ pub fn odometry_message(tick: &Tick, stamp: f64) -> ros::Odometry {
     for k in [0, 7, 14, 21, 28, 35] {
         cov[k] = 1e-6;
     }
-    let mut msg = ros::Odometry::planar(
-        ros::Header::at(stamp, "map"),
-        o.pose.x,
-        o.pose.y,
-        o.pose.yaw,
-        o.v,
-        o.omega,
-    );
+    let mut msg = planar_odometry(stamp, &o.pose, o.v, o.omega);
     msg.pose.covariance = cov;
     msg.twist.covariance = cov;
     msg
+}
+
+/// The odometry message of a robot at `pose` driving at `(v, omega)`, stamped `stamp`.
+fn planar_odometry(stamp: f64, pose: &geometry::Pose2, v: f64, omega: f64) -> ros::Odometry {
+    let header = ros::Header::at(stamp, "map");
+    let (x, y) = (pose.translation.x, pose.translation.y);
+    ros::Odometry::planar(header, x, y, yaw(pose), v, omega)
+}
+
+impl From<EpisodeEnd> for Outcome {
+    fn from(end: EpisodeEnd) -> Outcome {
+        match end {
+            EpisodeEnd::Reached => Outcome::Reached,
+            EpisodeEnd::Collided => Outcome::Collided,
+            EpisodeEnd::Timeout => Outcome::Timeout,
+        }
+    }
 }
 
 struct Publisher {
@@ -179,23 +182,9 @@ pub async fn drive(
         let start = task.task.start;
         let goal = ros::PoseStamped {
             header: ros::Header::at(stamp(sim), "map"),
-            pose: ros::Pose {
-                position: ros::Point {
-                    x: task.task.goal.x,
-                    y: task.task.goal.y,
-                    z: 0.0,
-                },
-                orientation: ros::Quaternion::from_yaw(task.task.goal.yaw),
-            },
+            pose: geometry::to_ros(&task.task.goal),
         };
-        let at_start = ros::Odometry::planar(
-            ros::Header::at(stamp(sim), "map"),
-            start.x,
-            start.y,
-            start.yaw,
-            0.0,
-            0.0,
-        );
+        let at_start = planar_odometry(stamp(sim), &start, 0.0, 0.0);
         // The map again with each run, then the robot at its start, then the goal.
         p.put("map", map_msg.clone()).await?;
         last_map = Instant::now();
@@ -237,14 +226,10 @@ pub async fn drive(
                 sim = now;
             }
         }
-        let outcome = outcome.unwrap_or(Outcome::Timeout);
+        let outcome = outcome.unwrap_or(EpisodeEnd::Timeout);
         let event = RunEvent {
             event: "end".into(),
-            outcome: Some(match outcome {
-                Outcome::Reached => ReportOutcome::Reached,
-                Outcome::Collided => ReportOutcome::Collided,
-                Outcome::Timeout => ReportOutcome::Timeout,
-            }),
+            outcome: Some(outcome.into()),
         };
         p.session
             .put(

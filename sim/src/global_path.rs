@@ -24,12 +24,13 @@
 //! grid moves without moving the path closer to walls.
 //!
 //! ```
+//! use fleet_core::geometry::Point2;
 //! use fleet_sim::global_path::{AStarConfig, PathPlanner};
 //! use fleet_sim::maps::SimMap;
 //!
 //! let map = SimMap::builtin("room02")?;
 //! let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default())?;
-//! let path = astar.plan((3.395, 6.140), (-4.187, -3.091))?;
+//! let path = astar.plan(Point2::new(3.395, 6.140), Point2::new(-4.187, -3.091))?;
 //! assert!(path.length() > 9.0);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -39,6 +40,7 @@ use std::collections::BinaryHeap;
 use std::fmt;
 
 use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Point2;
 
 use crate::maps::clearance;
 
@@ -119,13 +121,13 @@ pub enum PathError {
     /// No traversable way joins the start to the goal.
     #[error(
         "goal ({:.3}, {:.3}) is unreachable from start ({:.3}, {:.3}): no way through cells at \
-         least {required:.3} m from obstacles", goal[0], goal[1], start[0], start[1]
+         least {required:.3} m from obstacles", goal.x, goal.y, start.x, start.y
     )]
     Unreachable {
         /// The start, m.
-        start: [f64; 2],
+        start: Point2<f64>,
         /// The goal, m.
-        goal: [f64; 2],
+        goal: Point2<f64>,
         /// The clearance a cell needs, m.
         required: f64,
     },
@@ -158,7 +160,7 @@ pub struct Projection {
     /// Arc length of the closest point from the path's start, m.
     pub s: f64,
     /// The closest point.
-    pub point: [f64; 2],
+    pub point: Point2<f64>,
     /// Distance from the query point to it, m.
     pub distance: f64,
 }
@@ -167,24 +169,24 @@ pub struct Projection {
 /// each point.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GlobalPath {
-    points: Vec<[f64; 2]>,
+    points: Vec<Point2<f64>>,
     /// `s[k]`: arc length from the start to point `k`.
     s: Vec<f64>,
 }
 
 impl GlobalPath {
     /// A path through `points` (at least one, all finite); repeated points are dropped.
-    pub fn new(points: Vec<[f64; 2]>) -> Result<GlobalPath, PathError> {
+    pub fn new(points: Vec<Point2<f64>>) -> Result<GlobalPath, PathError> {
         if points.is_empty() {
             return Err(PathError::Empty);
         }
-        let mut kept: Vec<[f64; 2]> = Vec::with_capacity(points.len());
+        let mut kept: Vec<Point2<f64>> = Vec::with_capacity(points.len());
         for (index, p) in points.into_iter().enumerate() {
-            if !(p[0].is_finite() && p[1].is_finite()) {
+            if !(p.x.is_finite() && p.y.is_finite()) {
                 return Err(PathError::NotFinite {
                     index,
-                    x: p[0],
-                    y: p[1],
+                    x: p.x,
+                    y: p.y,
                 });
             }
             if kept.last() != Some(&p) {
@@ -195,14 +197,14 @@ impl GlobalPath {
         let mut total = 0.0;
         s.push(0.0);
         for w in kept.windows(2) {
-            total += dist(w[0], w[1]);
+            total += (w[1] - w[0]).norm();
             s.push(total);
         }
         Ok(GlobalPath { points: kept, s })
     }
 
     /// The path's points, start first.
-    pub fn points(&self) -> &[[f64; 2]] {
+    pub fn points(&self) -> &[Point2<f64>] {
         &self.points
     }
 
@@ -217,12 +219,12 @@ impl GlobalPath {
     }
 
     /// The first point.
-    pub fn start(&self) -> [f64; 2] {
+    pub fn start(&self) -> Point2<f64> {
         self.points[0]
     }
 
     /// The last point.
-    pub fn goal(&self) -> [f64; 2] {
+    pub fn goal(&self) -> Point2<f64> {
         self.points[self.points.len() - 1]
     }
 
@@ -239,7 +241,7 @@ impl GlobalPath {
     }
 
     /// The point at arc length `s` from the start (clamped to the path).
-    pub fn point_at(&self, s: f64) -> [f64; 2] {
+    pub fn point_at(&self, s: f64) -> Point2<f64> {
         if self.points.len() < 2 || s <= 0.0 {
             return self.points[0];
         }
@@ -254,7 +256,7 @@ impl GlobalPath {
         } else {
             0.0
         };
-        [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
+        a + (b - a) * t
     }
 
     /// The path's heading (radians) at arc length `s`: the direction of the segment there; 0
@@ -264,13 +266,12 @@ impl GlobalPath {
             return 0.0;
         }
         let k = self.segment_at(s);
-        let (a, b) = (self.points[k], self.points[k + 1]);
-        (b[1] - a[1]).atan2(b[0] - a[0])
+        let d = self.points[k + 1] - self.points[k];
+        d.y.atan2(d.x)
     }
 
-    /// The closest point to `(x, y)` among the points of arc length in `[s_min, s_max]`.
-    pub fn project(&self, x: f64, y: f64, s_min: f64, s_max: f64) -> Projection {
-        let q = [x, y];
+    /// The closest point to `q` among the points of arc length in `[s_min, s_max]`.
+    pub fn project(&self, q: Point2<f64>, s_min: f64, s_max: f64) -> Projection {
         let n = self.points.len();
         let s_min = s_min.clamp(0.0, self.length());
         let s_max = s_max.clamp(s_min, self.length());
@@ -278,7 +279,7 @@ impl GlobalPath {
             return Projection {
                 s: 0.0,
                 point: self.points[0],
-                distance: dist(q, self.points[0]),
+                distance: (q - self.points[0]).norm(),
             };
         }
         let (k0, k1) = (self.segment_at(s_min), self.segment_at(s_max));
@@ -288,11 +289,11 @@ impl GlobalPath {
             distance: f64::INFINITY,
         };
         for k in k0..=k1 {
-            let (a, b) = (self.points[k], self.points[k + 1]);
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let a = self.points[k];
+            let d = self.points[k + 1] - a;
             let len = self.s[k + 1] - self.s[k];
             let t = if len > 0.0 {
-                ((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / (len * len)
+                (q - a).dot(&d) / (len * len)
             } else {
                 0.0
             };
@@ -303,23 +304,18 @@ impl GlobalPath {
             } else {
                 0.0
             };
-            let p = [a[0] + tt * dx, a[1] + tt * dy];
-            let d = dist(q, p);
-            if d < best.distance {
+            let p = a + d * tt;
+            let distance = (q - p).norm();
+            if distance < best.distance {
                 best = Projection {
                     s,
                     point: p,
-                    distance: d,
+                    distance,
                 };
             }
         }
         best
     }
-}
-
-#[inline]
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
 /// 8-connected A* over one distance field, with its buffers kept between searches.
@@ -414,9 +410,9 @@ impl<'a> PathPlanner<'a> {
         self.field
     }
 
-    /// The cell holding the map-frame point `(x, y)`, if it is on the grid.
-    pub fn cell_of(&self, x: f64, y: f64) -> Option<(u32, u32)> {
-        let (u, v) = self.field.geometry().to_cell(x, y);
+    /// The cell holding the map-frame point `p`, if it is on the grid.
+    pub fn cell_of(&self, p: Point2<f64>) -> Option<(u32, u32)> {
+        let (u, v) = self.field.geometry().to_cell(p);
         let (i, j) = (u.round(), v.round());
         if i >= 0.0 && j >= 0.0 && (i as usize) < self.width && (j as usize) < self.height {
             Some((i as u32, j as u32))
@@ -442,10 +438,10 @@ impl<'a> PathPlanner<'a> {
     }
 
     /// Checks that an endpoint is on the grid and traversable; gives its cell index.
-    fn endpoint(&self, which: Endpoint, p: (f64, f64)) -> Result<usize, PathError> {
-        let (x, y) = p;
+    fn endpoint(&self, which: Endpoint, p: Point2<f64>) -> Result<usize, PathError> {
+        let (x, y) = (p.x, p.y);
         let (i, j) = self
-            .cell_of(x, y)
+            .cell_of(p)
             .ok_or(PathError::OutsideMap { which, x, y })?;
         let idx = j as usize * self.width + i as usize;
         if !self.cost[idx].is_finite() {
@@ -499,7 +495,7 @@ impl<'a> PathPlanner<'a> {
     }
 
     /// The shortest (inflation-weighted) path from `start` to `goal`, map-frame metres.
-    pub fn plan(&mut self, start: (f64, f64), goal: (f64, f64)) -> Result<GlobalPath, PathError> {
+    pub fn plan(&mut self, start: Point2<f64>, goal: Point2<f64>) -> Result<GlobalPath, PathError> {
         let s_idx = self.endpoint(Endpoint::Start, start)?;
         let g_idx = self.endpoint(Endpoint::Goal, goal)?;
         let gen = self.next_generation();
@@ -550,8 +546,8 @@ impl<'a> PathPlanner<'a> {
         }
         if !found {
             return Err(PathError::Unreachable {
-                start: [start.0, start.1],
-                goal: [goal.0, goal.1],
+                start,
+                goal,
                 required: self.required,
             });
         }
@@ -563,19 +559,16 @@ impl<'a> PathPlanner<'a> {
         }
         cells.reverse();
         let geometry = *self.field.geometry();
-        let mut points: Vec<[f64; 2]> = cells
+        let mut points: Vec<Point2<f64>> = cells
             .iter()
-            .map(|&c| {
-                let (x, y) = geometry.cell_centre((c % w) as u32, (c / w) as u32);
-                [x, y]
-            })
+            .map(|&c| geometry.cell_centre((c % w) as u32, (c / w) as u32))
             .collect();
         let mut clear: Vec<f64> = cells.iter().map(|&c| self.cell_clearance(c)).collect();
         // The exact endpoints instead of their cells' centres.
-        points.insert(0, [start.0, start.1]);
-        clear.insert(0, clearance(self.field, start.0, start.1));
-        points.push([goal.0, goal.1]);
-        clear.push(clearance(self.field, goal.0, goal.1));
+        points.insert(0, start);
+        clear.insert(0, clearance(self.field, start));
+        points.push(goal);
+        clear.push(clearance(self.field, goal));
         if self.config.shortcut {
             points = self.shortcut(&points, &clear);
         }
@@ -583,7 +576,7 @@ impl<'a> PathPlanner<'a> {
     }
 
     /// Line-of-sight shortening (see the module docs).
-    fn shortcut(&self, points: &[[f64; 2]], clear: &[f64]) -> Vec<[f64; 2]> {
+    fn shortcut(&self, points: &[Point2<f64>], clear: &[f64]) -> Vec<Point2<f64>> {
         let res = self.field.geometry().resolution;
         let cap = self.required + 0.5;
         let tolerance = 0.25 * res;
@@ -597,7 +590,8 @@ impl<'a> PathPlanner<'a> {
                 let need = run_min.min(cap) - tolerance;
                 if self.segment_clear(points[anchor], points[k], need, 0.5 * res) {
                     best = k;
-                } else if dist(points[anchor], points[k]) > 3.0 + dist(points[anchor], points[best])
+                } else if (points[k] - points[anchor]).norm()
+                    > 3.0 + (points[best] - points[anchor]).norm()
                 {
                     // Far past the last visible point: give up on this anchor.
                     break;
@@ -611,12 +605,12 @@ impl<'a> PathPlanner<'a> {
 
     /// Whether every point of the segment `a`-`b`, sampled every `step` m, is at least `need`
     /// from obstacles.
-    fn segment_clear(&self, a: [f64; 2], b: [f64; 2], need: f64, step: f64) -> bool {
-        let n = (dist(a, b) / step).ceil().max(1.0) as usize;
+    fn segment_clear(&self, a: Point2<f64>, b: Point2<f64>, need: f64, step: f64) -> bool {
+        let d = b - a;
+        let n = (d.norm() / step).ceil().max(1.0) as usize;
         (0..=n).all(|k| {
             let t = k as f64 / n as f64;
-            let (x, y) = (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]));
-            clearance(self.field, x, y) >= need
+            clearance(self.field, a + d * t) >= need
         })
     }
 
@@ -669,53 +663,56 @@ impl<'a> PathPlanner<'a> {
 mod tests {
     use super::*;
     use crate::maps::SimMap;
-    use fleet_core::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
-
-    fn path_of(points: &[[f64; 2]]) -> GlobalPath {
-        GlobalPath::new(points.to_vec()).unwrap()
-    }
+    use crate::testutil::path_of;
+    use fleet_core::geometry::Pose2;
+    use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 
     #[test]
     fn arc_length_and_points_by_hand() {
         let p = path_of(&[[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]);
         assert_eq!(p.length(), 7.0);
-        assert_eq!(p.point_at(1.5), [1.5, 0.0]);
-        assert_eq!(p.point_at(5.0), [3.0, 2.0]);
-        assert_eq!(p.point_at(99.0), [3.0, 4.0]);
-        assert_eq!(p.point_at(-1.0), [0.0, 0.0]);
+        assert_eq!(p.point_at(1.5), Point2::new(1.5, 0.0));
+        assert_eq!(p.point_at(5.0), Point2::new(3.0, 2.0));
+        assert_eq!(p.point_at(99.0), Point2::new(3.0, 4.0));
+        assert_eq!(p.point_at(-1.0), Point2::new(0.0, 0.0));
         assert!((p.heading_at(4.0) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-        let pr = p.project(4.0, 1.0, 0.0, 7.0);
-        assert_eq!(pr.point, [3.0, 1.0]);
+        let pr = p.project(Point2::new(4.0, 1.0), 0.0, 7.0);
+        assert_eq!(pr.point, Point2::new(3.0, 1.0));
         assert_eq!(pr.s, 4.0);
         assert_eq!(pr.distance, 1.0);
         // Restricted to the first segment, the closest point is its end.
-        let pr = p.project(4.0, 1.0, 0.0, 2.0);
-        assert_eq!(pr.point, [2.0, 0.0]);
+        let pr = p.project(Point2::new(4.0, 1.0), 0.0, 2.0);
+        assert_eq!(pr.point, Point2::new(2.0, 0.0));
     }
 
     #[test]
     fn bad_paths_are_refused() {
         assert_eq!(GlobalPath::new(vec![]), Err(PathError::Empty));
         assert!(matches!(
-            GlobalPath::new(vec![[0.0, 0.0], [f64::NAN, 1.0]]),
+            GlobalPath::new(vec![Point2::new(0.0, 0.0), Point2::new(f64::NAN, 1.0)]),
             Err(PathError::NotFinite { index: 1, .. })
         ));
         let single = path_of(&[[1.0, 1.0], [1.0, 1.0]]);
         assert_eq!(single.points().len(), 1);
         assert_eq!(single.length(), 0.0);
-        assert_eq!(single.project(2.0, 1.0, 0.0, 1.0).distance, 1.0);
+        assert_eq!(
+            single.project(Point2::new(2.0, 1.0), 0.0, 1.0).distance,
+            1.0
+        );
     }
 
     /// Every point of the path, sampled every cell, clears the robot.
     fn assert_in_free_space(map: &SimMap, path: &GlobalPath, radius: f64) {
         let mut s = 0.0;
         while s <= path.length() {
-            let [x, y] = path.point_at(s);
-            let c = map.clearance(x, y);
+            let p = path.point_at(s);
+            let c = map.clearance(p);
             assert!(
                 c >= radius,
-                "{}: ({x:.3}, {y:.3}) only {c:.3} m clear",
-                map.name()
+                "{}: ({:.3}, {:.3}) only {c:.3} m clear",
+                map.name(),
+                p.x,
+                p.y
             );
             s += 0.05;
         }
@@ -724,10 +721,22 @@ mod tests {
     #[test]
     fn finds_paths_for_the_mrpb_tasks_in_free_space() {
         let tasks = [
-            ("office02", (-12.547, 8.542), (13.059, 1.702)),
-            ("room02", (1.843, -5.211), (-6.867, -0.597)),
-            ("maze", (8.671, -12.264), (2.881, 10.824)),
-            ("open_room", (0.0, 0.0), (5.0, -2.0)),
+            (
+                "office02",
+                Point2::new(-12.547, 8.542),
+                Point2::new(13.059, 1.702),
+            ),
+            (
+                "room02",
+                Point2::new(1.843, -5.211),
+                Point2::new(-6.867, -0.597),
+            ),
+            (
+                "maze",
+                Point2::new(8.671, -12.264),
+                Point2::new(2.881, 10.824),
+            ),
+            ("open_room", Point2::new(0.0, 0.0), Point2::new(5.0, -2.0)),
         ];
         for (name, start, goal) in tasks {
             let map = if name == "open_room" {
@@ -737,10 +746,10 @@ mod tests {
             };
             let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
             let path = astar.plan(start, goal).unwrap();
-            let straight = (goal.0 - start.0).hypot(goal.1 - start.1);
+            let straight = (goal - start).norm();
             assert!(path.length() >= straight - 1e-9, "{name}");
-            assert_eq!(path.start(), [start.0, start.1]);
-            assert_eq!(path.goal(), [goal.0, goal.1]);
+            assert_eq!(path.start(), start);
+            assert_eq!(path.goal(), goal);
             assert_in_free_space(&map, &path, 0.25);
             // Without shortcuts too, and the shortcut path is no longer.
             let cfg = AStarConfig {
@@ -760,7 +769,9 @@ mod tests {
     fn the_open_map_path_is_nearly_straight() {
         let map = crate::testutil::open_room(20.0);
         let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
-        let path = astar.plan((0.0, 0.0), (5.0, -2.0)).unwrap();
+        let path = astar
+            .plan(Point2::new(0.0, 0.0), Point2::new(5.0, -2.0))
+            .unwrap();
         let straight = 5.0_f64.hypot(2.0);
         assert!(path.length() < straight * 1.02, "{}", path.length());
     }
@@ -772,15 +783,15 @@ mod tests {
         // A wall cell of office02: find an occupied cell and aim at its centre.
         let g = map.grid().geometry;
         let k = map.grid().data.iter().position(|&c| c == 100).unwrap();
-        let (x, y) = g.cell_centre((k % g.width as usize) as u32, (k / g.width as usize) as u32);
-        let free = (-12.547, 8.542);
-        let err = astar.plan((x, y), free).unwrap_err();
+        let wall = g.cell_centre((k % g.width as usize) as u32, (k / g.width as usize) as u32);
+        let free = Point2::new(-12.547, 8.542);
+        let err = astar.plan(wall, free).unwrap_err();
         assert!(
             matches!(err, PathError::Blocked { which: Endpoint::Start, clearance, .. } if clearance == 0.0),
             "{err}"
         );
         assert!(err.to_string().starts_with("start ("), "{err}");
-        let err = astar.plan(free, (x, y)).unwrap_err();
+        let err = astar.plan(free, wall).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -791,7 +802,7 @@ mod tests {
             ),
             "{err}"
         );
-        let err = astar.plan(free, (100.0, 0.0)).unwrap_err();
+        let err = astar.plan(free, Point2::new(100.0, 0.0)).unwrap_err();
         assert_eq!(err.to_string(), "goal (100.000, 0.000) is outside the map");
     }
 
@@ -802,7 +813,7 @@ mod tests {
             resolution: 0.05,
             width: 60,
             height: 20,
-            origin: Pose2::default(),
+            origin: Pose2::identity(),
         };
         let mut cells = vec![0_i8; 1200];
         for j in 0..20 {
@@ -818,12 +829,21 @@ mod tests {
             UnknownCells::Free,
         );
         let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
-        let err = astar.plan((0.75, 0.5), (2.25, 0.5)).unwrap_err();
+        let err = astar
+            .plan(Point2::new(0.75, 0.5), Point2::new(2.25, 0.5))
+            .unwrap_err();
         assert!(matches!(err, PathError::Unreachable { .. }), "{err}");
         assert!(err.to_string().contains("unreachable"), "{err}");
         // The same search twice gives the same answer (buffers are reset).
-        assert_eq!(astar.plan((0.75, 0.5), (2.25, 0.5)).unwrap_err(), err);
-        let ok = astar.plan((0.75, 0.5), (0.9, 0.55)).unwrap();
+        assert_eq!(
+            astar
+                .plan(Point2::new(0.75, 0.5), Point2::new(2.25, 0.5))
+                .unwrap_err(),
+            err
+        );
+        let ok = astar
+            .plan(Point2::new(0.75, 0.5), Point2::new(0.9, 0.55))
+            .unwrap();
         assert!(ok.length() < 0.3);
     }
 
@@ -831,6 +851,8 @@ mod tests {
     fn a_robot_too_wide_for_the_corridor_gets_no_path() {
         let map = SimMap::builtin("maze").unwrap();
         let mut astar = PathPlanner::new(map.field(), 2.0, AStarConfig::default()).unwrap();
-        assert!(astar.plan((8.671, -12.264), (2.881, 10.824)).is_err());
+        assert!(astar
+            .plan(Point2::new(8.671, -12.264), Point2::new(2.881, 10.824))
+            .is_err());
     }
 }

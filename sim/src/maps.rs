@@ -19,6 +19,7 @@
 use std::path::Path;
 
 use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Point2;
 use fleet_core::map::{MapError, MapYaml, OccupancyGrid, UnknownCells};
 
 /// A map compiled into the library: its name, the text of its YAML and the bytes of its image.
@@ -169,22 +170,23 @@ impl SimMap {
         self.unknown
     }
 
-    /// The distance from `(x, y)` to the closest obstacle in metres; infinite on a map
-    /// without obstacle.
-    pub fn clearance(&self, x: f64, y: f64) -> f64 {
-        clearance(&self.field, x, y)
+    /// The distance from the map-frame point `p` to the closest obstacle in metres; infinite
+    /// on a map without obstacle.
+    pub fn clearance(&self, p: Point2<f64>) -> f64 {
+        clearance(&self.field, p)
     }
 }
 
-/// The distance from `(x, y)` to the closest obstacle of `field` in metres (bicubic
-/// sample); infinite when the field has no obstacle. Non-finite points are infinitely far
-/// from nothing: they give 0, so that a robot that lost its pose counts as colliding.
+/// The distance from the map-frame point `p` to the closest obstacle of `field` in metres
+/// (bicubic sample); infinite when the field has no obstacle. Non-finite points are
+/// infinitely far from nothing: they give 0, so that a robot that lost its pose counts as
+/// colliding.
 #[inline]
-pub fn clearance(field: &DistanceField, x: f64, y: f64) -> f64 {
-    if !(x.is_finite() && y.is_finite()) {
+pub fn clearance(field: &DistanceField, p: Point2<f64>) -> f64 {
+    if !(p.x.is_finite() && p.y.is_finite()) {
         return 0.0;
     }
-    field.sample(Point2::new(x, y)).unwrap_or(f64::INFINITY)
+    field.sample(p).unwrap_or(f64::INFINITY)
 }
 
 #[cfg(test)]
@@ -231,6 +233,6 @@ mod tests {
     #[test]
     fn clearance_of_a_non_finite_point_is_zero() {
         let map = SimMap::builtin("empty_world").unwrap();
-        assert_eq!(map.clearance(f64::NAN, 0.0), 0.0);
+        assert_eq!(map.clearance(Point2::new(f64::NAN, 0.0)), 0.0);
     }
 }

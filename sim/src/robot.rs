@@ -10,11 +10,15 @@
 //! The robot collides when the distance from its centre to the closest obstacle (the
 //! distance field's bicubic sample) is below its radius.
 //!
+//! A pose is a [`Pose2`] (an [`Isometry2`](fleet_core::geometry::Isometry2)): its rotation's
+//! unit complex carries the heading's cosine and sine, so stepping turns it by a product of
+//! unit complexes, without wrapping angles.
+//!
 //! ```
-//! use fleet_core::map::Pose2;
+//! use fleet_core::geometry::Pose2;
 //! use fleet_sim::robot::{Command, Robot, RobotLimits};
 //!
-//! let mut robot = Robot::new(RobotLimits::default(), Pose2::default())?;
+//! let mut robot = Robot::new(RobotLimits::default(), Pose2::identity())?;
 //! // Full speed asked from rest: 1 m/s² reaches 0.02 m/s in one 0.02 s step.
 //! robot.step(Command { v: 5.0, omega: 0.0 }, 0.02);
 //! assert!((robot.state().v - 0.02).abs() < 1e-12);
@@ -22,7 +26,7 @@
 //! ```
 
 use fleet_core::distance::DistanceField;
-use fleet_core::map::Pose2;
+use fleet_core::geometry::{self, Point2, Pose2, UnitComplex, Vector2};
 
 use crate::maps::clearance;
 
@@ -42,7 +46,7 @@ impl Command {
 }
 
 /// What the robot is doing: its pose in the map frame and its current velocities.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotState {
     /// Pose in the map frame.
     pub pose: Pose2,
@@ -125,6 +129,30 @@ pub enum RobotError {
     },
 }
 
+impl Default for RobotState {
+    /// At rest at the origin, heading +x.
+    fn default() -> RobotState {
+        RobotState {
+            pose: Pose2::identity(),
+            v: 0.0,
+            omega: 0.0,
+        }
+    }
+}
+
+impl RobotState {
+    /// Where the robot's centre is, in the map frame.
+    pub fn position(&self) -> Point2<f64> {
+        position(&self.pose)
+    }
+}
+
+/// The point a pose stands at: the position of a robot's centre, of a task's start or goal.
+#[inline]
+pub fn position(pose: &Pose2) -> Point2<f64> {
+    pose.translation.vector.into()
+}
+
 impl RobotLimits {
     /// Checks that every limit is a finite positive number (`v_min` finite, at most
     /// `v_max`).
@@ -172,40 +200,26 @@ impl RobotLimits {
 }
 
 /// The pose reached from `pose` after driving at constant `(v, omega)` for `dt` seconds (the
-/// exact unicycle arc), heading wrapped to (-π, π].
+/// exact unicycle arc). The heading turns by the unit complex of `omega dt` (one `sin_cos`),
+/// and the chord is computed from the cosines and sines before and after the turn.
 #[inline]
 pub fn integrate(pose: Pose2, v: f64, omega: f64, dt: f64) -> Pose2 {
     let dtheta = omega * dt;
-    let (x, y) = if dtheta.abs() < 1e-9 {
-        // Straight (second-order term for the tiny turn keeps it smooth).
-        let mid = pose.yaw + 0.5 * dtheta;
-        (pose.x + v * dt * mid.cos(), pose.y + v * dt * mid.sin())
+    let turn = UnitComplex::new(dtheta);
+    let (c0, s0) = (pose.rotation.re, pose.rotation.im);
+    let rotation = pose.rotation * turn;
+    let step = if dtheta.abs() < 1e-9 {
+        // Straight (the heading half-way through the tiny turn keeps it smooth).
+        let mid = pose.rotation * UnitComplex::new(0.5 * dtheta);
+        Vector2::new(mid.re, mid.im) * (v * dt)
     } else {
         let r = v / omega;
-        let (s0, c0) = pose.yaw.sin_cos();
-        let (s1, c1) = (pose.yaw + dtheta).sin_cos();
-        (pose.x + r * (s1 - s0), pose.y - r * (c1 - c0))
+        Vector2::new(r * (rotation.im - s0), -r * (rotation.re - c0))
     };
-    Pose2 {
-        x,
-        y,
-        yaw: wrap_angle(pose.yaw + dtheta),
-    }
-}
-
-/// The angle wrapped to (-π, π].
-#[inline]
-pub fn wrap_angle(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    if a > -PI && a <= PI {
-        return a;
-    }
-    let w = (a + PI).rem_euclid(TAU) - PI;
-    if w <= -PI {
-        w + TAU
-    } else {
-        w
-    }
+    let mut end = Pose2::from_parts((pose.translation.vector + step).into(), rotation);
+    // Products of unit complexes drift from norm 1 by rounding; one cheap step brings it back.
+    end.rotation.renormalize_fast();
+    end
 }
 
 /// A differential-drive robot: its limits and current state.
@@ -219,20 +233,17 @@ impl Robot {
     /// A robot at rest at `pose`.
     pub fn new(limits: RobotLimits, pose: Pose2) -> Result<Robot, RobotError> {
         limits.validate()?;
-        if !(pose.x.is_finite() && pose.y.is_finite() && pose.yaw.is_finite()) {
+        if !geometry::is_finite(&pose) {
             return Err(RobotError::Pose {
-                x: pose.x,
-                y: pose.y,
-                yaw: pose.yaw,
+                x: pose.translation.x,
+                y: pose.translation.y,
+                yaw: geometry::yaw(&pose),
             });
         }
         Ok(Robot {
             limits,
             state: RobotState {
-                pose: Pose2 {
-                    yaw: wrap_angle(pose.yaw),
-                    ..pose
-                },
+                pose,
                 v: 0.0,
                 omega: 0.0,
             },
@@ -262,7 +273,7 @@ impl Robot {
     /// The distance from the robot's centre to the closest obstacle, m (infinite without
     /// obstacle).
     pub fn clearance(&self, field: &DistanceField) -> f64 {
-        clearance(field, self.state.pose.x, self.state.pose.y)
+        clearance(field, self.state.position())
     }
 
     /// Whether the robot touches an obstacle: its centre is closer than its radius.
@@ -274,6 +285,7 @@ impl Robot {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fleet_core::geometry::{pose, yaw};
     use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
     use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -312,7 +324,7 @@ mod tests {
 
     #[test]
     fn acceleration_is_limited_per_step() {
-        let mut r = Robot::new(RobotLimits::default(), Pose2::default()).unwrap();
+        let mut r = Robot::new(RobotLimits::default(), Pose2::identity()).unwrap();
         let full = Command { v: 0.5, omega: 1.0 };
         // 1 m/s² and 2 rad/s² over 0.02 s: +0.02 m/s and +0.04 rad/s per step.
         r.step(full, 0.02);
@@ -335,7 +347,7 @@ mod tests {
     #[test]
     fn velocities_never_leave_the_limits() {
         let l = RobotLimits::default();
-        let mut r = Robot::new(l, Pose2::default()).unwrap();
+        let mut r = Robot::new(l, Pose2::identity()).unwrap();
         let cmds = [(9.0, 9.0), (-9.0, -9.0), (0.3, -0.2), (1e9, -1e9)];
         for k in 0..400 {
             let (v, omega) = cmds[(k / 37) % cmds.len()];
@@ -352,32 +364,29 @@ mod tests {
     #[test]
     fn straight_and_arc_integration_by_hand() {
         // Straight: 0.5 m/s for 2 s heading 90 degrees: (0, 1).
-        let p = integrate(
-            Pose2 {
-                x: 0.0,
-                y: 0.0,
-                yaw: FRAC_PI_2,
-            },
-            0.5,
-            0.0,
-            2.0,
-        );
-        assert!(close(p.x, 0.0) && close(p.y, 1.0) && close(p.yaw, FRAC_PI_2));
+        let p = integrate(pose(0.0, 0.0, FRAC_PI_2), 0.5, 0.0, 2.0);
+        assert!((position(&p) - Point2::new(0.0, 1.0)).norm() < 1e-9);
+        assert!(close(yaw(&p), FRAC_PI_2));
         // Quarter circle of radius 1 (v = 0.5, omega = 0.5) from the origin heading +x:
         // ends at (1, 1) heading +y after pi s.
-        let p = integrate(Pose2::default(), 0.5, 0.5, PI);
-        assert!(close(p.x, 1.0) && close(p.y, 1.0) && close(p.yaw, FRAC_PI_2));
+        let p = integrate(Pose2::identity(), 0.5, 0.5, PI);
+        assert!((position(&p) - Point2::new(1.0, 1.0)).norm() < 1e-9);
+        assert!(close(yaw(&p), FRAC_PI_2));
         // Turning on the spot does not move.
-        let p = integrate(Pose2::default(), 0.0, 1.0, 1.0);
-        assert!(close(p.x, 0.0) && close(p.y, 0.0) && close(p.yaw, 1.0));
+        let p = integrate(Pose2::identity(), 0.0, 1.0, 1.0);
+        assert!(position(&p).coords.norm() < 1e-12 && close(yaw(&p), 1.0));
     }
 
     #[test]
-    fn angles_wrap_into_minus_pi_pi() {
-        assert!(close(wrap_angle(3.0 * PI), PI));
-        assert!(close(wrap_angle(-PI), PI));
-        assert!(close(wrap_angle(-3.5 * PI), 0.5 * PI));
-        assert!(close(wrap_angle(0.25), 0.25));
+    fn headings_stay_unit_and_within_minus_pi_pi() {
+        // Thirteen and three quarter turns on the spot in 0.02 s steps: the heading ends at
+        // -π/2 and the rotation is still a unit complex.
+        let mut p = Pose2::identity();
+        for _ in 0..1375 {
+            p = integrate(p, 0.0, PI, 0.02);
+        }
+        assert!(close(yaw(&p), -FRAC_PI_2), "{}", yaw(&p));
+        assert!((p.rotation.norm() - 1.0).abs() < 1e-12);
     }
 
     #[test]
@@ -387,7 +396,7 @@ mod tests {
             ..RobotLimits::default()
         };
         assert_eq!(
-            Robot::new(l, Pose2::default()).unwrap_err().to_string(),
+            Robot::new(l, Pose2::identity()).unwrap_err().to_string(),
             "robot acc_lin must be a finite number above 0, got 0"
         );
         let l = RobotLimits {
@@ -395,13 +404,10 @@ mod tests {
             ..RobotLimits::default()
         };
         assert!(matches!(
-            Robot::new(l, Pose2::default()),
+            Robot::new(l, Pose2::identity()),
             Err(RobotError::VelocityRange { .. })
         ));
-        let p = Pose2 {
-            x: f64::NAN,
-            ..Pose2::default()
-        };
+        let p = pose(f64::NAN, 0.0, 0.0);
         assert!(matches!(
             Robot::new(RobotLimits::default(), p),
             Err(RobotError::Pose { .. })
@@ -415,7 +421,7 @@ mod tests {
             resolution: 0.05,
             width: 40,
             height: 20,
-            origin: Pose2::default(),
+            origin: Pose2::identity(),
         };
         let mut cells = vec![0_i8; 800];
         for j in 0..20 {
@@ -425,17 +431,7 @@ mod tests {
             &OccupancyGrid::new(geometry, cells).unwrap(),
             UnknownCells::Free,
         );
-        let at = |x: f64| {
-            Robot::new(
-                RobotLimits::default(),
-                Pose2 {
-                    x,
-                    y: 0.525,
-                    yaw: 0.0,
-                },
-            )
-            .unwrap()
-        };
+        let at = |x: f64| Robot::new(RobotLimits::default(), pose(x, 0.525, 0.0)).unwrap();
         // Cell centres at x = 0.025 + 0.05 k: distance 0.05 k.
         assert!(at(0.225).in_collision(&field)); // 0.20 m
         assert!(!at(0.325).in_collision(&field)); // 0.30 m

@@ -26,13 +26,13 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use fleet_core::map::Pose2;
+use fleet_core::geometry::{pose, Pose2};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use crate::global_path::{AStarConfig, GlobalPath, PathError, PathPlanner};
 use crate::maps::SimMap;
-use crate::robot::{RobotError, RobotLimits};
+use crate::robot::{position, RobotError, RobotLimits};
 
 /// The MRPB task list as shipped in `maps/mrpb/tasks.csv`:
 /// `map,test,start_x,start_y,start_yaw,goal_x,goal_y,goal_yaw`.
@@ -165,16 +165,8 @@ pub fn parse_tasks(text: &str) -> Result<Vec<Task>, ScenarioError> {
         tasks.push(Task {
             map: fields[0].to_owned(),
             test: fields[1].to_owned(),
-            start: Pose2 {
-                x: numbers[0],
-                y: numbers[1],
-                yaw: numbers[2],
-            },
-            goal: Pose2 {
-                x: numbers[3],
-                y: numbers[4],
-                yaw: numbers[5],
-            },
+            start: pose(numbers[0], numbers[1], numbers[2]),
+            goal: pose(numbers[3], numbers[4], numbers[5]),
         });
     }
     Ok(tasks)
@@ -293,7 +285,7 @@ impl<'a> TaskPlanner<'a> {
         }
         let path = self
             .astar
-            .plan((task.start.x, task.start.y), (task.goal.x, task.goal.y))
+            .plan(position(&task.start), position(&task.goal))
             .map_err(|source| ScenarioError::Path {
                 map: task.map.clone(),
                 test: task.test.clone(),
@@ -336,21 +328,19 @@ impl<'a> TaskPlanner<'a> {
                 |rng: &mut StdRng| cells.traversable[rng.gen_range(0..cells.traversable.len())];
             'starts: for _ in 0..STARTS {
                 let start = pick(rng);
-                let (sx, sy) = centre(start);
+                let s = centre(start);
                 for _ in 0..GOALS {
                     let goal = pick(rng);
-                    let (gx, gy) = centre(goal);
-                    if cells.labels[goal] == cells.labels[start]
-                        && (gx - sx).hypot(gy - sy) >= min_distance
-                    {
-                        found = Some(((sx, sy), (gx, gy)));
+                    let g = centre(goal);
+                    if cells.labels[goal] == cells.labels[start] && (g - s).norm() >= min_distance {
+                        found = Some((s, g));
                         break 'starts;
                     }
                 }
             }
         }
         self.cells = Some(cells);
-        let Some(((sx, sy), (gx, gy))) = found else {
+        let Some((s, g)) = found else {
             return Err(ScenarioError::NoRandomTask {
                 map: self.map.name().to_owned(),
                 min_distance,
@@ -361,16 +351,8 @@ impl<'a> TaskPlanner<'a> {
         let task = Task {
             map: self.map.name().to_owned(),
             test: format!("random-{index}"),
-            start: Pose2 {
-                x: sx,
-                y: sy,
-                yaw: yaw(),
-            },
-            goal: Pose2 {
-                x: gx,
-                y: gy,
-                yaw: yaw(),
-            },
+            start: pose(s.x, s.y, yaw()),
+            goal: pose(g.x, g.y, yaw()),
         };
         self.prepare(&task)
     }
@@ -400,14 +382,7 @@ mod tests {
         assert_eq!(tasks.len(), 25);
         let office = mrpb_tasks_for("office02").unwrap();
         assert_eq!(office.len(), 3);
-        assert_eq!(
-            office[0].start,
-            Pose2 {
-                x: -12.547,
-                y: 8.542,
-                yaw: 0.0
-            }
-        );
+        assert_eq!(office[0].start, pose(-12.547, 8.542, 0.0));
         for t in &tasks {
             assert!(builtin_names().any(|n| n == t.map), "{}", t.map);
         }
@@ -449,7 +424,7 @@ mod tests {
         let map = SimMap::builtin("office02").unwrap();
         let mut planner = TaskPlanner::new(&map, RobotLimits::default()).unwrap();
         let mut task = mrpb_tasks_for("office02").unwrap().remove(0);
-        task.goal.x = 1000.0;
+        task.goal.translation.x = 1000.0;
         let e = planner.prepare(&task).unwrap_err();
         assert!(
             e.to_string()
@@ -473,11 +448,11 @@ mod tests {
         let c = planner.random_tasks(4, 12).unwrap();
         assert_ne!(a, c);
         for t in &a {
-            let (s, g) = (t.task.start, t.task.goal);
-            assert!((s.x - g.x).hypot(s.y - g.y) >= 5.0);
-            assert!(map.clearance(s.x, s.y) >= 0.3 && map.clearance(g.x, g.y) >= 0.3);
+            let (s, g) = (position(&t.task.start), position(&t.task.goal));
+            assert!((s - g).norm() >= 5.0);
+            assert!(map.clearance(s) >= 0.3 && map.clearance(g) >= 0.3);
             assert!(t.path.length() >= 5.0);
-            assert_eq!(t.path.start(), [s.x, s.y]);
+            assert_eq!(t.path.start(), s);
         }
         assert_eq!(a[2].task.test, "random-3");
     }

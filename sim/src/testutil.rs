@@ -1,7 +1,9 @@
-//! Worlds built in code for unit tests.
+//! Worlds and paths built in code for unit tests.
 
-use fleet_core::map::{GridGeometry, OccupancyGrid, Pose2, UnknownCells};
+use fleet_core::geometry::{pose, Point2};
+use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 
+use crate::global_path::GlobalPath;
 use crate::maps::SimMap;
 
 /// A square room of `side` metres centred on the origin, 0.05 m cells, walled by its border
@@ -12,11 +14,7 @@ pub(crate) fn open_room(side: f64) -> SimMap {
         resolution: 0.05,
         width: n,
         height: n,
-        origin: Pose2 {
-            x: -side / 2.0,
-            y: -side / 2.0,
-            yaw: 0.0,
-        },
+        origin: pose(-side / 2.0, -side / 2.0, 0.0),
     };
     let mut cells = vec![0_i8; (n * n) as usize];
     for j in 0..n {
@@ -28,4 +26,9 @@ pub(crate) fn open_room(side: f64) -> SimMap {
     }
     let grid = OccupancyGrid::new(geometry, cells).expect("a valid grid");
     SimMap::from_grid("open_room", grid, UnknownCells::Free)
+}
+
+/// The path through the points `[x, y]`.
+pub(crate) fn path_of(points: &[[f64; 2]]) -> GlobalPath {
+    GlobalPath::new(points.iter().map(|&p| Point2::from(p)).collect()).expect("a valid path")
 }

@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use fleet_sim::episode::{Episode, EpisodeConfig, EpisodeSummary, Outcome};
+use fleet_sim::episode::{Episode, EpisodeConfig, EpisodeEnd, EpisodeSummary};
 use fleet_sim::maps::SimMap;
 use fleet_sim::planners::PlannerKind;
 use fleet_sim::robot::RobotLimits;
@@ -93,7 +93,7 @@ fn every_planner_reaches_two_thirds_of_the_mrpb_tasks() {
                     .unwrap_or("?"),
             ))
             .or_default();
-        e.0 += usize::from(outcome == Outcome::Reached);
+        e.0 += usize::from(outcome == EpisodeEnd::Reached);
         e.1 += 1;
     }
     println!();

@@ -5,8 +5,8 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_edge::ZenohArgs;
 use fleet_core::topics::{decode, CmdVelType, Input, Topic, TopicNames};
+use fleet_edge::ZenohArgs;
 use fleet_sim::episode::EpisodeConfig;
 use fleet_sim::fleet::{self, FleetPlan, SimRobot, TaskSource};
 use fleet_sim::maps::SimMap;
@@ -121,7 +121,9 @@ async fn same_seed_same_trajectory_at_any_speedup() {
     let poses = |got: Vec<(Topic, Input)>| -> Vec<(f64, f64, f64)> {
         got.into_iter()
             .filter_map(|(_, i)| match i {
-                Input::Odometry { stamp, pose, .. } => Some((stamp, pose.x, pose.y)),
+                Input::Odometry { stamp, pose, .. } => {
+                    Some((stamp, pose.translation.x, pose.translation.y))
+                }
                 _ => None,
             })
             .collect()

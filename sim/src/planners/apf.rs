@@ -21,11 +21,12 @@
 //! local minima a plain goal attractor gets caught in.
 
 use fleet_core::distance::DistanceField;
+use fleet_core::geometry::{Point2, Vector2};
 
 use super::{check, lookahead_point, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;
 use crate::maps::clearance;
-use crate::robot::{wrap_angle, Command, RobotLimits, RobotState};
+use crate::robot::{Command, RobotLimits, RobotState};
 
 /// Settings of the potential field planner.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,23 +113,27 @@ impl Apf {
         &self.config
     }
 
-    /// The repulsive force at `(x, y)` and the clearance from the robot's edge there.
-    pub fn repulsion(&self, x: f64, y: f64, field: &DistanceField) -> ([f64; 2], f64) {
+    /// The repulsive force at the robot's centre `p` and the clearance from the robot's edge
+    /// there.
+    pub fn repulsion(&self, p: Point2<f64>, field: &DistanceField) -> (Vector2<f64>, f64) {
         let c = &self.config;
-        let d = clearance(field, x, y);
+        let d = clearance(field, p);
         let rho = (d - self.limits.radius).max(0.01);
         if !d.is_finite() || rho >= c.influence_distance {
-            return ([0.0, 0.0], rho);
+            return (Vector2::zeros(), rho);
         }
         let h = field.geometry().resolution;
-        let gx = (clearance(field, x + h, y) - clearance(field, x - h, y)) / (2.0 * h);
-        let gy = (clearance(field, x, y + h) - clearance(field, x, y - h)) / (2.0 * h);
-        let norm = gx.hypot(gy);
+        let (dx, dy) = (Vector2::new(h, 0.0), Vector2::new(0.0, h));
+        let gradient = Vector2::new(
+            clearance(field, p + dx) - clearance(field, p - dx),
+            clearance(field, p + dy) - clearance(field, p - dy),
+        ) / (2.0 * h);
+        let norm = gradient.norm();
         if norm < 1e-9 {
-            return ([0.0, 0.0], rho);
+            return (Vector2::zeros(), rho);
         }
         let magnitude = c.repulsive_gain * (1.0 / rho - 1.0 / c.influence_distance) / (rho * rho);
-        ([magnitude * gx / norm, magnitude * gy / norm], rho)
+        (gradient * magnitude / norm, rho)
     }
 }
 
@@ -144,21 +149,22 @@ impl LocalPlanner for Apf {
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command {
         let c = self.config;
         let l = self.limits;
-        let pose = state.pose;
-        let here = self.tracker.update(path, pose.x, pose.y);
-        let (carrot, _) = lookahead_point(path, here.s, pose.x, pose.y, c.carrot_distance);
-        let (ax, ay) = (carrot[0] - pose.x, carrot[1] - pose.y);
-        let a_norm = ax.hypot(ay);
+        let position = state.position();
+        let here = self.tracker.update(path, position);
+        let (carrot, _) = lookahead_point(path, here.s, position, c.carrot_distance);
+        let to_carrot = carrot - position;
+        let a_norm = to_carrot.norm();
         if a_norm < 1e-9 {
             return Command::STOP;
         }
-        let attract = [
-            c.attractive_gain * ax / a_norm,
-            c.attractive_gain * ay / a_norm,
-        ];
-        let (repel, rho) = self.repulsion(pose.x, pose.y, field);
-        let (fx, fy) = (attract[0] + repel[0], attract[1] + repel[1]);
-        let error = wrap_angle(fy.atan2(fx) - pose.yaw);
+        let attract = to_carrot * c.attractive_gain / a_norm;
+        let (repel, rho) = self.repulsion(position, field);
+        // The total force in the robot's frame: its direction there is the heading error.
+        let force = state
+            .pose
+            .rotation
+            .inverse_transform_vector(&(attract + repel));
+        let error = force.y.atan2(force.x);
         let omega = (c.heading_gain * error).max(-l.w_max).min(l.w_max);
         if error.abs() > c.max_drive_angle {
             return Command { v: 0.0, omega };
@@ -181,12 +187,13 @@ impl LocalPlanner for Apf {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testutil::path_of;
 
     #[test]
     fn drives_straight_in_the_open_and_turns_towards_the_path() {
         let map = crate::testutil::open_room(20.0);
         let mut apf = Apf::new(ApfConfig::default(), RobotLimits::default(), 0.1).unwrap();
-        let path = GlobalPath::new(vec![[0.0, 0.0], [5.0, 0.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [5.0, 0.0]]);
         let state = RobotState::default();
         let cmd = apf.plan(&state, &path, map.field());
         assert!(
@@ -195,7 +202,7 @@ mod tests {
         );
         // Path to the left: e = pi/2, omega = 2 x pi/2 clamped to 1; the linear speed is
         // v_max cos(pi/2) = 0, floored at the minimum speed.
-        let path = GlobalPath::new(vec![[0.0, 0.0], [0.0, 5.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [0.0, 5.0]]);
         apf.reset();
         let cmd = apf.plan(&state, &path, map.field());
         assert!((cmd.omega - 1.0).abs() < 1e-12, "{cmd:?}");
@@ -208,10 +215,13 @@ mod tests {
         let map = crate::testutil::open_room(20.0);
         let apf = Apf::new(ApfConfig::default(), RobotLimits::default(), 0.1).unwrap();
         let x = -10.0 + 0.025 + 0.25 + 0.15;
-        let (f, rho) = apf.repulsion(x, 0.0, map.field());
+        let (f, rho) = apf.repulsion(Point2::new(x, 0.0), map.field());
         assert!((rho - 0.15).abs() < 0.01, "{rho}");
-        assert!(f[0] > 0.0 && f[1].abs() < 1e-6, "{f:?}");
+        assert!(f.x > 0.0 && f.y.abs() < 1e-6, "{f:?}");
         // Far from walls: nothing.
-        assert_eq!(apf.repulsion(0.0, 0.0, map.field()).0, [0.0, 0.0]);
+        assert_eq!(
+            apf.repulsion(Point2::origin(), map.field()).0,
+            Vector2::zeros()
+        );
     }
 }

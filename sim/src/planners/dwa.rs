@@ -28,7 +28,7 @@
 //! disc turning on the spot cannot hit anything, so the next window has a way out.
 
 use fleet_core::distance::DistanceField;
-use fleet_core::map::Pose2;
+use fleet_core::geometry::{Point2, UnitComplex, Vector2};
 
 use super::{check, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;
@@ -190,15 +190,15 @@ impl LocalPlanner for Dwa {
         let c = self.config;
         let l = self.limits;
         let pose = state.pose;
-        let here = self.tracker.update(path, pose.x, pose.y);
+        let position = state.position();
+        let here = self.tracker.update(path, position);
         let s_local = (here.s + c.local_goal_distance).min(path.length());
-        let goal = path.goal();
-        let near_goal = (goal[0] - pose.x).hypot(goal[1] - pose.y) <= c.goal_align_distance;
+        let near_goal = (path.goal() - position).norm() <= c.goal_align_distance;
         // Distances of a point to the path and, along it, to the local goal; searched near
         // the robot's own projection.
         let (s_lo, s_hi) = (here.s - 0.5, s_local + 0.5);
-        let score_point = |x: f64, y: f64| -> (f64, f64) {
-            let p = path.project(x, y, s_lo, s_hi);
+        let score_point = |p: Point2<f64>| -> (f64, f64) {
+            let p = path.project(p, s_lo, s_hi);
             (p.distance, (s_local - p.s).max(0.0) + p.distance)
         };
 
@@ -226,28 +226,27 @@ impl LocalPlanner for Dwa {
         let mut best: Option<(f64, Command)> = None;
         for v in samples(v_lo, v_hi, c.v_samples) {
             for omega in samples(w_lo, w_hi, c.w_samples) {
-                // The arc of (v, omega), step by step: the heading turns by a fixed rotation
-                // each step (no sin/cos in the loop), the position follows the exact chord.
+                // The arc of (v, omega), step by step: the heading turns by a fixed unit
+                // complex each step (no sin/cos in the loop), the position follows the exact
+                // chord between the headings' cosines and sines.
                 let turn = omega * c.sim_step;
-                let (sd, cd) = turn.sin_cos();
-                let (mut sn, mut cs) = pose.yaw.sin_cos();
-                let (mut x, mut y) = (pose.x, pose.y);
+                let step = UnitComplex::new(turn);
+                let mut heading = pose.rotation;
+                let mut p = position;
                 let mut nearest = f64::INFINITY;
                 let mut admissible = true;
                 // Turning on the spot stays where it is: one check is enough.
                 let checks = if v == 0.0 { 1 } else { steps };
                 for _ in 0..checks {
-                    let (c1, s1) = (cs * cd - sn * sd, sn * cd + cs * sd);
-                    if turn.abs() < 1e-9 {
-                        x += v * c.sim_step * cs;
-                        y += v * c.sim_step * sn;
+                    let next = heading * step;
+                    p += if turn.abs() < 1e-9 {
+                        Vector2::new(heading.re, heading.im) * (v * c.sim_step)
                     } else {
                         let r = v / omega;
-                        x += r * (s1 - sn);
-                        y -= r * (c1 - cs);
-                    }
-                    (cs, sn) = (c1, s1);
-                    let d = clearance(field, x, y);
+                        Vector2::new(r * (next.im - heading.im), -r * (next.re - heading.re))
+                    };
+                    heading = next;
+                    let d = clearance(field, p);
                     if d < need {
                         admissible = false;
                         break;
@@ -259,22 +258,16 @@ impl LocalPlanner for Dwa {
                 }
                 // The cost falls with the distance: the worst point is the nearest one.
                 let worst = self.cell_cost(nearest);
-                let p = Pose2 {
-                    x,
-                    y,
-                    yaw: pose.yaw + turn * steps as f64,
-                };
-                let (path_d, goal_d) = score_point(p.x, p.y);
+                let (path_d, goal_d) = score_point(p);
                 let mut cost = c.path_distance_bias * path_d
                     + c.goal_distance_bias * goal_d
                     + c.occdist_scale * worst;
                 if !near_goal {
-                    let (s, co) = p.yaw.sin_cos();
-                    let f = (
-                        p.x + c.forward_point_distance * co,
-                        p.y + c.forward_point_distance * s,
-                    );
-                    let (fp, fg) = score_point(f.0, f.1);
+                    // The heading at the end of the whole horizon (also when turning on the
+                    // spot was checked once).
+                    let end = pose.rotation * UnitComplex::new(turn * steps as f64);
+                    let f = p + Vector2::new(end.re, end.im) * c.forward_point_distance;
+                    let (fp, fg) = score_point(f);
                     cost += c.path_distance_bias * fp + c.goal_distance_bias * fg;
                 }
                 match best {
@@ -290,6 +283,7 @@ impl LocalPlanner for Dwa {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testutil::path_of;
 
     #[test]
     fn window_samples_cover_the_range() {
@@ -302,13 +296,12 @@ mod tests {
     #[test]
     fn commands_stay_in_the_dynamic_window() {
         let map = crate::testutil::open_room(20.0);
-        let path = GlobalPath::new(vec![[0.0, 0.0], [0.0, 5.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [0.0, 5.0]]);
         let limits = RobotLimits::default();
         let mut dwa = Dwa::new(DwaConfig::default(), limits, 0.1).unwrap();
         let state = RobotState {
-            pose: Pose2::default(),
             v: 0.3,
-            omega: 0.0,
+            ..RobotState::default()
         };
         let cmd = dwa.plan(&state, &path, map.field());
         // Window: v in [0.2, 0.4], omega in [-0.2, 0.2]. The path is to the left: turn left.
@@ -319,12 +312,11 @@ mod tests {
     #[test]
     fn heads_along_a_straight_path_at_speed() {
         let map = crate::testutil::open_room(20.0);
-        let path = GlobalPath::new(vec![[0.0, 0.0], [5.0, 0.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [5.0, 0.0]]);
         let mut dwa = Dwa::new(DwaConfig::default(), RobotLimits::default(), 0.1).unwrap();
         let state = RobotState {
-            pose: Pose2::default(),
             v: 0.45,
-            omega: 0.0,
+            ..RobotState::default()
         };
         let cmd = dwa.plan(&state, &path, map.field());
         assert!(

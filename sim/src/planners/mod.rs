@@ -28,6 +28,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use fleet_core::distance::DistanceField;
+use fleet_core::geometry::Point2;
 
 use crate::global_path::{GlobalPath, Projection};
 use crate::robot::{Command, RobotError, RobotLimits, RobotState};
@@ -189,48 +190,36 @@ impl PathTracker {
         self.s = None;
     }
 
-    /// The robot's projection on the path, near the previous one.
-    pub fn update(&mut self, path: &GlobalPath, x: f64, y: f64) -> Projection {
-        let p = match self.s {
+    /// The projection of the robot at `p` on the path, near the previous one.
+    pub fn update(&mut self, path: &GlobalPath, p: Point2<f64>) -> Projection {
+        let here = match self.s {
             Some(s) => {
-                let p = path.project(x, y, s - Self::BACK, s + Self::AHEAD);
-                if p.distance > Self::LOST {
-                    path.project(x, y, 0.0, f64::INFINITY)
+                let near = path.project(p, s - Self::BACK, s + Self::AHEAD);
+                if near.distance > Self::LOST {
+                    path.project(p, 0.0, f64::INFINITY)
                 } else {
-                    p
+                    near
                 }
             }
-            None => path.project(x, y, 0.0, f64::INFINITY),
+            None => path.project(p, 0.0, f64::INFINITY),
         };
-        self.s = Some(p.s);
-        p
+        self.s = Some(here.s);
+        here
     }
 }
 
-/// The point `(x, y)` in the frame of a robot at `(px, py)` heading `yaw`.
-#[inline]
-pub(crate) fn to_robot_frame(px: f64, py: f64, yaw: f64, x: f64, y: f64) -> (f64, f64) {
-    let (s, c) = yaw.sin_cos();
-    let (dx, dy) = (x - px, y - py);
-    (c * dx + s * dy, -s * dx + c * dy)
-}
-
-/// The first point ahead of `s0` along the path that is `lookahead` metres from `(x, y)`
-/// (where the path leaves the circle of that radius, found exactly on the segment that
-/// crosses it), or the path's end if the whole rest of the path is inside; with its arc
-/// length.
+/// The first point ahead of `s0` along the path that is `lookahead` metres from `q` (where
+/// the path leaves the circle of that radius, found exactly on the segment that crosses it),
+/// or the path's end if the whole rest of the path is inside; with its arc length.
 pub(crate) fn lookahead_point(
     path: &GlobalPath,
     s0: f64,
-    x: f64,
-    y: f64,
+    q: Point2<f64>,
     lookahead: f64,
-) -> ([f64; 2], f64) {
-    let q = [x, y];
-    let dist = |p: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]);
+) -> (Point2<f64>, f64) {
     let s0 = s0.clamp(0.0, path.length());
     let mut a = path.point_at(s0);
-    if dist(a) >= lookahead {
+    if (a - q).norm() >= lookahead {
         return (a, s0);
     }
     let (points, s) = (path.points(), path.arc_lengths());
@@ -239,20 +228,18 @@ pub(crate) fn lookahead_point(
     let first = s.partition_point(|&sk| sk <= s0);
     for k in first..points.len() {
         let b = points[k];
-        if dist(b) >= lookahead {
+        if (b - q).norm() >= lookahead {
             // |a + t (b - a) - q| = lookahead, with |a - q| < lookahead: the positive root.
-            let d = [b[0] - a[0], b[1] - a[1]];
-            let f = [a[0] - q[0], a[1] - q[1]];
-            let qa = d[0] * d[0] + d[1] * d[1];
-            let qb = 2.0 * (f[0] * d[0] + f[1] * d[1]);
-            let qc = f[0] * f[0] + f[1] * f[1] - lookahead * lookahead;
+            let (d, f) = (b - a, a - q);
+            let qa = d.norm_squared();
+            let qb = 2.0 * f.dot(&d);
+            let qc = f.norm_squared() - lookahead * lookahead;
             let t = if qa > 0.0 {
                 ((-qb + (qb * qb - 4.0 * qa * qc).max(0.0).sqrt()) / (2.0 * qa)).clamp(0.0, 1.0)
             } else {
                 0.0
             };
-            let p = [a[0] + t * d[0], a[1] + t * d[1]];
-            return (p, sa + t * (s[k] - sa));
+            return (a + d * t, sa + t * (s[k] - sa));
         }
         a = b;
         sa = s[k];
@@ -263,6 +250,7 @@ pub(crate) fn lookahead_point(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testutil::path_of;
 
     #[test]
     fn names_round_trip() {
@@ -295,32 +283,26 @@ mod tests {
 
     #[test]
     fn lookahead_point_on_a_straight_path() {
-        let path = GlobalPath::new(vec![[0.0, 0.0], [10.0, 0.0]]).unwrap();
-        let (p, s) = lookahead_point(&path, 2.0, 2.0, 0.0, 0.6);
-        assert!((p[0] - 2.6).abs() < 1e-9 && p[1].abs() < 1e-12 && (s - 2.6).abs() < 1e-9);
+        let path = path_of(&[[0.0, 0.0], [10.0, 0.0]]);
+        let (p, s) = lookahead_point(&path, 2.0, Point2::new(2.0, 0.0), 0.6);
+        assert!((p.x - 2.6).abs() < 1e-9 && p.y.abs() < 1e-12 && (s - 2.6).abs() < 1e-9);
         // Near the end: the end itself.
-        let (p, _) = lookahead_point(&path, 9.8, 9.8, 0.0, 0.6);
-        assert_eq!(p, [10.0, 0.0]);
+        let (p, _) = lookahead_point(&path, 9.8, Point2::new(9.8, 0.0), 0.6);
+        assert_eq!(p, Point2::new(10.0, 0.0));
     }
 
     #[test]
     fn tracker_stays_on_its_stretch_of_a_hairpin() {
         // Out along y = 0, back along y = 0.4: a point at y = 0.25 is closer to the way back,
         // but a robot that has been driving out stays on the way out.
-        let path = GlobalPath::new(vec![[0.0, 0.0], [5.0, 0.0], [5.0, 0.4], [0.0, 0.4]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [5.0, 0.0], [5.0, 0.4], [0.0, 0.4]]);
         let mut t = PathTracker::default();
         for k in 0..10 {
-            t.update(&path, 0.2 * k as f64, 0.0);
+            t.update(&path, Point2::new(0.2 * k as f64, 0.0));
         }
-        let p = t.update(&path, 2.0, 0.25);
+        let p = t.update(&path, Point2::new(2.0, 0.25));
         assert!(p.s < 5.0, "{p:?}");
         let mut fresh = PathTracker::default();
-        assert!(fresh.update(&path, 2.0, 0.25).s > 5.0);
-    }
-
-    #[test]
-    fn robot_frame_by_hand() {
-        let (x, y) = to_robot_frame(1.0, 1.0, std::f64::consts::FRAC_PI_2, 1.0, 3.0);
-        assert!((x - 2.0).abs() < 1e-12 && y.abs() < 1e-12);
+        assert!(fresh.update(&path, Point2::new(2.0, 0.25)).s > 5.0);
     }
 }

@@ -35,10 +35,10 @@
 
 use fleet_core::distance::DistanceField;
 
-use super::{check, lookahead_point, to_robot_frame, LocalPlanner, PathTracker, PlannerError};
+use super::{check, lookahead_point, LocalPlanner, PathTracker, PlannerError};
 use crate::global_path::GlobalPath;
 use crate::maps::clearance;
-use crate::robot::{integrate, Command, RobotLimits, RobotState};
+use crate::robot::{integrate, position, Command, RobotLimits, RobotState};
 
 /// Settings of Regulated Pure Pursuit: Nav2's names and defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -246,7 +246,7 @@ impl Rpp {
         while t < horizon {
             p = integrate(p, cmd.v, cmd.omega, dt);
             t += dt;
-            if clearance(field, p.x, p.y) < self.limits.radius {
+            if clearance(field, position(&p)) < self.limits.radius {
                 return true;
             }
         }
@@ -265,16 +265,17 @@ impl LocalPlanner for Rpp {
 
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command {
         let c = self.config;
-        let pose = state.pose;
-        let here = self.tracker.update(path, pose.x, pose.y);
+        let position = state.position();
+        let here = self.tracker.update(path, position);
         let lookahead = self.lookahead(state.v);
-        let (carrot, _) = lookahead_point(path, here.s, pose.x, pose.y, lookahead);
-        let (cx, cy) = to_robot_frame(pose.x, pose.y, pose.yaw, carrot[0], carrot[1]);
-        let carrot_dist = cx.hypot(cy);
+        let (carrot, _) = lookahead_point(path, here.s, position, lookahead);
+        // The carrot in the robot's frame: x ahead, y to the left.
+        let carrot = state.pose.inverse_transform_point(&carrot);
+        let (cy, carrot_dist) = (carrot.y, carrot.coords.norm());
         if carrot_dist < 1e-9 {
             return Command::STOP;
         }
-        let angle = cy.atan2(cx);
+        let angle = carrot.y.atan2(carrot.x);
         if c.use_rotate_to_heading && angle.abs() > c.rotate_to_heading_min_angle {
             return self.rotate_towards(angle, state.omega);
         }
@@ -294,7 +295,7 @@ impl LocalPlanner for Rpp {
             }
             let mut cost_vel = v;
             if c.use_cost_regulated_linear_velocity_scaling {
-                let edge = clearance(field, pose.x, pose.y) - self.limits.radius;
+                let edge = clearance(field, position) - self.limits.radius;
                 if edge < c.cost_scaling_dist {
                     cost_vel *= c.cost_scaling_gain * edge.max(0.0) / c.cost_scaling_dist;
                 }
@@ -327,11 +328,12 @@ impl LocalPlanner for Rpp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_core::map::Pose2;
+    use crate::testutil::path_of;
+    use fleet_core::geometry::pose;
 
     fn at(x: f64, y: f64, yaw: f64, v: f64) -> RobotState {
         RobotState {
-            pose: Pose2 { x, y, yaw },
+            pose: pose(x, y, yaw),
             v,
             omega: 0.0,
         }
@@ -340,7 +342,7 @@ mod tests {
     #[test]
     fn full_speed_on_a_straight_path_in_the_open() {
         let map = crate::testutil::open_room(20.0);
-        let path = GlobalPath::new(vec![[0.0, 0.0], [5.0, 0.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [5.0, 0.0]]);
         let mut rpp = Rpp::new(RppConfig::default(), RobotLimits::default(), 0.1).unwrap();
         let cmd = rpp.plan(&at(0.0, 0.0, 0.0, 0.5), &path, map.field());
         assert!(
@@ -352,7 +354,7 @@ mod tests {
     #[test]
     fn rotates_on_the_spot_towards_a_carrot_behind() {
         let map = crate::testutil::open_room(20.0);
-        let path = GlobalPath::new(vec![[0.0, 0.0], [-5.0, 0.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [-5.0, 0.0]]);
         let mut rpp = Rpp::new(RppConfig::default(), RobotLimits::default(), 0.1).unwrap();
         // Heading +x, the path goes to -x; turn at most 3.2 rad/s² x 0.1 s = 0.32 rad/s.
         let cmd = rpp.plan(&at(0.0, 0.0, 0.1, 0.0), &path, map.field());
@@ -367,7 +369,7 @@ mod tests {
         // (0.25, y) with 0.0625 + y^2 = 0.09, y = 0.1658, 0.586 rad off the heading (no turn
         // on the spot). kappa = 2 y / 0.09 = 3.685, r = 0.271 < 0.9: v = 0.5 x 0.271 / 0.9 =
         // 0.151, raised to the 0.25 floor; omega = 0.25 kappa = 0.92.
-        let path = GlobalPath::new(vec![[0.0, 0.0], [0.25, 0.0], [0.25, 3.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [0.25, 0.0], [0.25, 3.0]]);
         let mut rpp = Rpp::new(RppConfig::default(), RobotLimits::default(), 0.1).unwrap();
         let cmd = rpp.plan(&at(0.0, 0.0, 0.0, 0.0), &path, map.field());
         let y = (0.09_f64 - 0.0625).sqrt();
@@ -375,7 +377,7 @@ mod tests {
         assert!((cmd.v - 0.25).abs() < 1e-9, "{cmd:?}");
         assert!((cmd.omega - 0.25 * kappa).abs() < 1e-9, "{cmd:?}");
         // A sharper turn: omega = v kappa beyond 1 rad/s scales both down.
-        let path = GlobalPath::new(vec![[0.0, 0.0], [0.22, 0.0], [0.22, 3.0]]).unwrap();
+        let path = path_of(&[[0.0, 0.0], [0.22, 0.0], [0.22, 3.0]]);
         rpp.reset();
         let cmd = rpp.plan(&at(0.0, 0.0, 0.0, 0.0), &path, map.field());
         let y = (0.09_f64 - 0.0484).sqrt();
