@@ -503,11 +503,6 @@ impl Episode {
         &self.map
     }
 
-    /// The planner's name.
-    pub fn planner_name(&self) -> &'static str {
-        self.planner.name()
-    }
-
     /// The robot's true state now (before the next tick).
     pub fn state(&self) -> RobotState {
         self.robot.state()

@@ -400,11 +400,6 @@ impl<'a> PathPlanner<'a> {
         })
     }
 
-    /// The clearance a cell needs to be traversable (radius + margin), m.
-    pub fn required_clearance(&self) -> f64 {
-        self.required
-    }
-
     /// The field the planner searches.
     pub fn field(&self) -> &'a DistanceField {
         self.field

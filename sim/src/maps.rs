@@ -89,7 +89,6 @@ pub struct SimMap {
     name: String,
     grid: OccupancyGrid,
     field: DistanceField,
-    unknown: UnknownCells,
 }
 
 impl SimMap {
@@ -146,7 +145,6 @@ impl SimMap {
             name: name.into(),
             grid,
             field,
-            unknown,
         }
     }
 
@@ -163,11 +161,6 @@ impl SimMap {
     /// The distance field of the grid's obstacles.
     pub fn field(&self) -> &DistanceField {
         &self.field
-    }
-
-    /// How unknown cells count.
-    pub fn unknown_cells(&self) -> UnknownCells {
-        self.unknown
     }
 
     /// The distance from the map-frame point `p` to the closest obstacle in metres; infinite
