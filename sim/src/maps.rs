@@ -20,7 +20,7 @@ use std::path::Path;
 
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::Point2;
-use fleet_core::map::{MapError, MapYaml, OccupancyGrid, UnknownCells};
+use fleet_core::map::{MapError, MapYaml, OccupancyGrid, UnknownCells, MRPB_MAPS};
 
 /// A map compiled into the library: its name, the text of its YAML and the bytes of its image.
 struct Embedded {
@@ -29,6 +29,7 @@ struct Embedded {
     image: &'static [u8],
 }
 
+/// The embedded maps of the names `fleet_core::with_mrpb_maps!` gives.
 macro_rules! embedded {
     ($($name:literal),* $(,)?) => {
         [$(Embedded {
@@ -40,19 +41,9 @@ macro_rules! embedded {
 }
 
 /// The MRPB maps (Wen et al., "MRPB 1.0: A Unified Benchmark for the Evaluation of Mobile
-/// Robot Local Planning Approaches", ICRA 2021), 0.05 m per cell, as shipped in `maps/mrpb`.
-static EMBEDDED: [Embedded; 10] = embedded![
-    "empty_world",
-    "maze",
-    "narrow_graph",
-    "office01add",
-    "office02",
-    "office02_partially_unknown",
-    "room02",
-    "shopping_mall",
-    "shopping_mall_partially_unknown",
-    "track",
-];
+/// Robot Local Planning Approaches", ICRA 2021), 0.05 m per cell, as shipped in `maps/mrpb`:
+/// the names of [`MRPB_MAPS`], in its order.
+static EMBEDDED: [Embedded; MRPB_MAPS.len()] = fleet_core::with_mrpb_maps!(embedded);
 
 /// The names of the built-in maps, in alphabetical order.
 pub fn builtin_names() -> impl Iterator<Item = &'static str> {
@@ -195,6 +186,11 @@ mod tests {
             assert!(g.width >= 50 && g.height >= 50, "{name}");
             assert!(map.field().has_obstacle(), "{name}");
         }
+    }
+
+    #[test]
+    fn the_builtin_maps_are_the_mrpb_maps() {
+        assert!(builtin_names().eq(MRPB_MAPS));
     }
 
     #[test]
