@@ -518,6 +518,7 @@ impl Episode {
 mod tests {
     use super::*;
     use crate::scenario::TaskPlanner;
+    use fleet_core::distance::DistanceField;
     use fleet_core::geometry::pose;
 
     fn open_task(start: Pose2, goal: Pose2) -> (Arc<SimMap>, PreparedTask) {
@@ -533,6 +534,21 @@ mod tests {
             .prepare(&task)
             .unwrap();
         (Arc::new(map), prepared)
+    }
+
+    /// A planner that answers the same command whatever the path and the obstacles.
+    struct Fixed(Command);
+
+    impl LocalPlanner for Fixed {
+        fn name(&self) -> &'static str {
+            "fixed"
+        }
+
+        fn reset(&mut self) {}
+
+        fn plan(&mut self, _: &RobotState, _: &GlobalPath, _: &DistanceField) -> Command {
+            self.0
+        }
     }
 
     #[test]
@@ -604,27 +620,11 @@ mod tests {
 
     #[test]
     fn driving_into_a_wall_is_a_collision() {
-        /// Full speed ahead, whatever the path.
-        struct Blind;
-        impl LocalPlanner for Blind {
-            fn name(&self) -> &'static str {
-                "blind"
-            }
-            fn reset(&mut self) {}
-            fn plan(
-                &mut self,
-                _: &RobotState,
-                _: &GlobalPath,
-                _: &fleet_core::distance::DistanceField,
-            ) -> Command {
-                Command { v: 0.5, omega: 0.0 }
-            }
-        }
         let (map, task) = open_task(pose(8.0, 0.0, 0.0), pose(0.0, 0.0, 0.0));
         let mut ep = Episode::new(
             map,
             &task,
-            Box::new(Blind),
+            Box::new(Fixed(Command { v: 0.5, omega: 0.0 })),
             RobotLimits::default(),
             EpisodeConfig::default(),
         )
@@ -641,28 +641,19 @@ mod tests {
 
     #[test]
     fn standing_still_times_out() {
-        struct Idle;
-        impl LocalPlanner for Idle {
-            fn name(&self) -> &'static str {
-                "idle"
-            }
-            fn reset(&mut self) {}
-            fn plan(
-                &mut self,
-                _: &RobotState,
-                _: &GlobalPath,
-                _: &fleet_core::distance::DistanceField,
-            ) -> Command {
-                Command::STOP
-            }
-        }
         let (map, task) = open_task(pose(-3.0, 0.0, 0.0), pose(3.0, 0.0, 0.0));
         let config = EpisodeConfig {
             timeout: Some(2.0),
             ..EpisodeConfig::default()
         };
-        let mut ep =
-            Episode::new(map, &task, Box::new(Idle), RobotLimits::default(), config).unwrap();
+        let mut ep = Episode::new(
+            map,
+            &task,
+            Box::new(Fixed(Command::STOP)),
+            RobotLimits::default(),
+            config,
+        )
+        .unwrap();
         let s = ep.run();
         assert_eq!(s.outcome, Some(EpisodeEnd::Timeout));
         assert!((s.time - 2.0).abs() < 1e-9);

@@ -270,6 +270,12 @@ impl GlobalPath {
         d.y.atan2(d.x)
     }
 
+    /// How far the goal is from a point projected on the path at `here`: back to the path,
+    /// then along it to its end, m.
+    pub fn remaining(&self, here: &Projection) -> f64 {
+        (self.length() - here.s).max(0.0) + here.distance
+    }
+
     /// The closest point to `q` among the points of arc length in `[s_min, s_max]`.
     pub fn project(&self, q: Point2<f64>, s_min: f64, s_max: f64) -> Projection {
         let n = self.points.len();
@@ -660,7 +666,6 @@ mod tests {
     use crate::maps::SimMap;
     use crate::testutil::path_of;
     use fleet_core::geometry::Pose2;
-    use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 
     #[test]
     fn arc_length_and_points_by_hand() {
@@ -675,6 +680,7 @@ mod tests {
         assert_eq!(pr.point, Point2::new(3.0, 1.0));
         assert_eq!(pr.s, 4.0);
         assert_eq!(pr.distance, 1.0);
+        assert_eq!(p.remaining(&pr), 4.0);
         // Restricted to the first segment, the closest point is its end.
         let pr = p.project(Point2::new(4.0, 1.0), 0.0, 2.0);
         assert_eq!(pr.point, Point2::new(2.0, 0.0));
@@ -804,25 +810,9 @@ mod tests {
     #[test]
     fn unreachable_goal_is_an_error() {
         // A 3 m x 1 m corridor cut by a wall in the middle.
-        let geometry = GridGeometry {
-            resolution: 0.05,
-            width: 60,
-            height: 20,
-            origin: Pose2::identity(),
-        };
-        let mut cells = vec![0_i8; 1200];
-        for j in 0..20 {
-            for i in 0..60 {
-                if i == 0 || i == 59 || j == 0 || j == 19 || i == 30 {
-                    cells[j * 60 + i] = 100;
-                }
-            }
-        }
-        let map = SimMap::from_grid(
-            "cut",
-            OccupancyGrid::new(geometry, cells).unwrap(),
-            UnknownCells::Free,
-        );
+        let map = crate::testutil::walled("cut", (60, 20), Pose2::identity(), |i, j| {
+            i == 0 || i == 59 || j == 0 || j == 19 || i == 30
+        });
         let mut astar = PathPlanner::new(map.field(), 0.25, AStarConfig::default()).unwrap();
         let err = astar
             .plan(Point2::new(0.75, 0.5), Point2::new(2.25, 0.5))

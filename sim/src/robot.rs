@@ -5,7 +5,8 @@
 //! robot's velocities move towards them by at most `acceleration × dt` (braking is limited
 //! the same way), and the pose follows the exact unicycle arc of those velocities over the
 //! step: `x' = x + v/ω (sin(θ + ω dt) - sin θ)`, `y' = y - v/ω (cos(θ + ω dt) - cos θ)`,
-//! `θ' = θ + ω dt` (a straight segment when ω = 0).
+//! `θ' = θ + ω dt` (a straight segment when ω = 0), computed as a [`Rollout`] step. The
+//! planners roll their commands out with the same [`Rollout`].
 //!
 //! The robot collides when the distance from its centre to the closest obstacle (the
 //! distance field's bicubic sample) is below its radius.
@@ -200,26 +201,67 @@ impl RobotLimits {
 }
 
 /// The pose reached from `pose` after driving at constant `(v, omega)` for `dt` seconds (the
-/// exact unicycle arc). The heading turns by the unit complex of `omega dt` (one `sin_cos`),
-/// and the chord is computed from the cosines and sines before and after the turn.
+/// exact unicycle arc): the first step of its [`Rollout`].
 #[inline]
 pub fn integrate(pose: Pose2, v: f64, omega: f64, dt: f64) -> Pose2 {
-    let dtheta = omega * dt;
-    let turn = UnitComplex::new(dtheta);
-    let (c0, s0) = (pose.rotation.re, pose.rotation.im);
-    let rotation = pose.rotation * turn;
-    let step = if dtheta.abs() < 1e-9 {
-        // Straight (the heading half-way through the tiny turn keeps it smooth).
-        let mid = pose.rotation * UnitComplex::new(0.5 * dtheta);
-        Vector2::new(mid.re, mid.im) * (v * dt)
-    } else {
-        let r = v / omega;
-        Vector2::new(r * (rotation.im - s0), -r * (rotation.re - c0))
-    };
-    let mut end = Pose2::from_parts((pose.translation.vector + step).into(), rotation);
+    let mut end = Rollout::new(pose, v, omega, dt).step();
     // Products of unit complexes drift from norm 1 by rounding; one cheap step brings it back.
     end.rotation.renormalize_fast();
     end
+}
+
+/// The poses a robot driving at constant `(v, omega)` from `pose` passes every `dt` seconds,
+/// on the exact unicycle arc, the first one `dt` after `pose`: how the robot moves over a
+/// physics step, and how the planners roll a command out to check it.
+///
+/// Each step moves along the chord of the arc, of length `2 v/ω sin(ω dt / 2)` (`v dt` when
+/// `ω dt` is below 1e-9 rad) at the heading half-way through the turn, then turns the heading
+/// by `ω dt`: the trigonometry is done once, when the rollout is made, and a step costs two
+/// products of unit complexes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rollout {
+    pose: Pose2,
+    /// The heading's turn over one step.
+    turn: UnitComplex<f64>,
+    /// One step's displacement in the frame of the heading at the step's start.
+    chord: Vector2<f64>,
+}
+
+impl Rollout {
+    /// The rollout of `(v, omega)` from `pose` in steps of `dt` seconds.
+    #[inline]
+    pub fn new(pose: Pose2, v: f64, omega: f64, dt: f64) -> Rollout {
+        let dtheta = omega * dt;
+        let half = UnitComplex::new(0.5 * dtheta);
+        let length = if dtheta.abs() < 1e-9 {
+            v * dt
+        } else {
+            2.0 * v / omega * half.im
+        };
+        Rollout {
+            pose,
+            turn: UnitComplex::new(dtheta),
+            chord: Vector2::new(half.re, half.im) * length,
+        }
+    }
+
+    /// The pose one step further.
+    #[inline]
+    pub fn step(&mut self) -> Pose2 {
+        let p = &mut self.pose;
+        p.translation.vector += p.rotation * self.chord;
+        p.rotation *= self.turn;
+        *p
+    }
+}
+
+impl Iterator for Rollout {
+    type Item = Pose2;
+
+    #[inline]
+    fn next(&mut self) -> Option<Pose2> {
+        Some(self.step())
+    }
 }
 
 /// A differential-drive robot: its limits and current state.
@@ -286,7 +328,6 @@ impl Robot {
 mod tests {
     use super::*;
     use fleet_core::geometry::{pose, yaw};
-    use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
     use std::f64::consts::{FRAC_PI_2, PI};
 
     fn close(a: f64, b: f64) -> bool {
@@ -378,6 +419,37 @@ mod tests {
     }
 
     #[test]
+    fn rollout_steps_follow_the_closed_form_arc() {
+        let start = pose(1.0, -2.0, 0.7);
+        for (v, omega) in [
+            (0.5, 0.0),
+            (0.4, 0.8),
+            (0.3, -1e-12),
+            (0.0, 1.0),
+            (0.5, -0.6),
+        ] {
+            for (k, p) in Rollout::new(start, v, omega, 0.1).take(17).enumerate() {
+                let t = 0.1 * (k + 1) as f64;
+                let theta = 0.7 + omega * t;
+                let want = if omega.abs() < 1e-9 {
+                    Point2::new(1.0 + v * t * 0.7_f64.cos(), -2.0 + v * t * 0.7_f64.sin())
+                } else {
+                    let r = v / omega;
+                    Point2::new(
+                        1.0 + r * (theta.sin() - 0.7_f64.sin()),
+                        -2.0 - r * (theta.cos() - 0.7_f64.cos()),
+                    )
+                };
+                assert!(
+                    (position(&p) - want).norm() < 1e-12,
+                    "{v} {omega} {k}: {p:?}, not {want:?}"
+                );
+                assert!((p.rotation.angle_to(&UnitComplex::new(theta))).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
     fn headings_stay_unit_and_within_minus_pi_pi() {
         // Thirteen and three quarter turns on the spot in 0.02 s steps: the heading ends at
         // -π/2 and the rotation is still a unit complex.
@@ -417,24 +489,12 @@ mod tests {
     #[test]
     fn collision_is_centre_closer_than_the_radius() {
         // 2 m x 1 m of 0.05 m cells, wall in the leftmost column (centre x = 0.025).
-        let geometry = GridGeometry {
-            resolution: 0.05,
-            width: 40,
-            height: 20,
-            origin: Pose2::identity(),
-        };
-        let mut cells = vec![0_i8; 800];
-        for j in 0..20 {
-            cells[j * 40] = 100;
-        }
-        let field = DistanceField::from_grid(
-            &OccupancyGrid::new(geometry, cells).unwrap(),
-            UnknownCells::Free,
-        );
+        let map = crate::testutil::walled("wall", (40, 20), Pose2::identity(), |i, _| i == 0);
+        let field = map.field();
         let at = |x: f64| Robot::new(RobotLimits::default(), pose(x, 0.525, 0.0)).unwrap();
         // Cell centres at x = 0.025 + 0.05 k: distance 0.05 k.
-        assert!(at(0.225).in_collision(&field)); // 0.20 m
-        assert!(!at(0.325).in_collision(&field)); // 0.30 m
-        assert!((at(0.325).clearance(&field) - 0.30).abs() < 1e-6);
+        assert!(at(0.225).in_collision(field)); // 0.20 m
+        assert!(!at(0.325).in_collision(field)); // 0.30 m
+        assert!((at(0.325).clearance(field) - 0.30).abs() < 1e-6);
     }
 }

@@ -23,7 +23,7 @@
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{Point2, Vector2};
 
-use super::{check, lookahead_point, LocalPlanner, PathTracker, PlannerError};
+use super::{lookahead_point, LocalPlanner, PlannerBase, PlannerError};
 use crate::global_path::GlobalPath;
 use crate::maps::clearance;
 use crate::robot::{Command, RobotLimits, RobotState};
@@ -71,8 +71,7 @@ impl Default for ApfConfig {
 #[derive(Debug, Clone)]
 pub struct Apf {
     config: ApfConfig,
-    limits: RobotLimits,
-    tracker: PathTracker,
+    base: PlannerBase,
 }
 
 impl Apf {
@@ -84,12 +83,12 @@ impl Apf {
         limits: RobotLimits,
         control_period: f64,
     ) -> Result<Apf, PlannerError> {
-        limits.validate()?;
         let c = &config;
-        check(
+        let base = PlannerBase::new(
             "apf",
+            limits,
+            control_period,
             &[
-                ("control_period", control_period, true),
                 ("carrot_distance", c.carrot_distance, true),
                 ("attractive_gain", c.attractive_gain, true),
                 ("repulsive_gain", c.repulsive_gain, false),
@@ -101,11 +100,7 @@ impl Apf {
                 ("min_speed", c.min_speed, false),
             ],
         )?;
-        Ok(Apf {
-            config,
-            limits,
-            tracker: PathTracker::default(),
-        })
+        Ok(Apf { config, base })
     }
 
     /// The planner's settings.
@@ -118,7 +113,7 @@ impl Apf {
     pub fn repulsion(&self, p: Point2<f64>, field: &DistanceField) -> (Vector2<f64>, f64) {
         let c = &self.config;
         let d = clearance(field, p);
-        let rho = (d - self.limits.radius).max(0.01);
+        let rho = (d - self.base.limits.radius).max(0.01);
         if !d.is_finite() || rho >= c.influence_distance {
             return (Vector2::zeros(), rho);
         }
@@ -143,14 +138,14 @@ impl LocalPlanner for Apf {
     }
 
     fn reset(&mut self) {
-        self.tracker.reset();
+        self.base.reset();
     }
 
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command {
         let c = self.config;
-        let l = self.limits;
+        let l = self.base.limits;
+        let here = self.base.locate(state, path);
         let position = state.position();
-        let here = self.tracker.update(path, position);
         let (carrot, _) = lookahead_point(path, here.s, position, c.carrot_distance);
         let to_carrot = carrot - position;
         let a_norm = to_carrot.norm();
@@ -173,7 +168,7 @@ impl LocalPlanner for Apf {
         if rho < c.slow_distance {
             v *= rho / c.slow_distance;
         }
-        let remaining = (path.length() - here.s).max(0.0) + here.distance;
+        let remaining = path.remaining(&here);
         if remaining < c.approach_distance {
             v *= remaining / c.approach_distance;
         }

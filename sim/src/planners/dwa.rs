@@ -30,10 +30,10 @@
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{Point2, UnitComplex, Vector2};
 
-use super::{check, LocalPlanner, PathTracker, PlannerError};
+use super::{LocalPlanner, PlannerBase, PlannerError};
 use crate::global_path::GlobalPath;
 use crate::maps::clearance;
-use crate::robot::{Command, RobotLimits, RobotState};
+use crate::robot::{self, Command, RobotLimits, RobotState, Rollout};
 
 /// Settings of the DWA planner. Defaults after `dwa_local_planner` where it has the setting.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,9 +92,7 @@ impl Default for DwaConfig {
 #[derive(Debug, Clone)]
 pub struct Dwa {
     config: DwaConfig,
-    limits: RobotLimits,
-    period: f64,
-    tracker: PathTracker,
+    base: PlannerBase,
 }
 
 impl Dwa {
@@ -105,12 +103,12 @@ impl Dwa {
         limits: RobotLimits,
         control_period: f64,
     ) -> Result<Dwa, PlannerError> {
-        limits.validate()?;
         let c = &config;
-        check(
+        let base = PlannerBase::new(
             "dwa",
+            limits,
+            control_period,
             &[
-                ("control_period", control_period, true),
                 ("sim_time", c.sim_time, true),
                 ("sim_step", c.sim_step, true),
                 ("v_samples", c.v_samples as f64, true),
@@ -134,12 +132,7 @@ impl Dwa {
                 value: c.sim_step,
             });
         }
-        Ok(Dwa {
-            config,
-            limits,
-            period: control_period,
-            tracker: PathTracker::default(),
-        })
+        Ok(Dwa { config, base })
     }
 
     /// The planner's settings.
@@ -149,7 +142,7 @@ impl Dwa {
 
     /// `costmap_2d`'s inflation cost at centre distance `d` from the closest obstacle.
     fn cell_cost(&self, d: f64) -> f64 {
-        let r = self.limits.radius;
+        let r = self.base.limits.radius;
         if d < r {
             253.0
         } else if d > self.config.inflation_radius {
@@ -183,15 +176,15 @@ impl LocalPlanner for Dwa {
     }
 
     fn reset(&mut self) {
-        self.tracker.reset();
+        self.base.reset();
     }
 
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command {
         let c = self.config;
-        let l = self.limits;
+        let l = self.base.limits;
         let pose = state.pose;
+        let here = self.base.locate(state, path);
         let position = state.position();
-        let here = self.tracker.update(path, position);
         let s_local = (here.s + c.local_goal_distance).min(path.length());
         let near_goal = (path.goal() - position).norm() <= c.goal_align_distance;
         // Distances of a point to the path and, along it, to the local goal; searched near
@@ -202,7 +195,7 @@ impl LocalPlanner for Dwa {
             (p.distance, (s_local - p.s).max(0.0) + p.distance)
         };
 
-        let (dv, dw) = (l.acc_lin * self.period, l.acc_ang * self.period);
+        let (dv, dw) = (l.acc_lin * self.base.period, l.acc_ang * self.base.period);
         let (v_lo, v_hi) = ((state.v - dv).max(l.v_min), (state.v + dv).min(l.v_max));
         let (w_lo, w_hi) = (
             (state.omega - dw).max(-l.w_max),
@@ -226,26 +219,14 @@ impl LocalPlanner for Dwa {
         let mut best: Option<(f64, Command)> = None;
         for v in samples(v_lo, v_hi, c.v_samples) {
             for omega in samples(w_lo, w_hi, c.w_samples) {
-                // The arc of (v, omega), step by step: the heading turns by a fixed unit
-                // complex each step (no sin/cos in the loop), the position follows the exact
-                // chord between the headings' cosines and sines.
-                let turn = omega * c.sim_step;
-                let step = UnitComplex::new(turn);
-                let mut heading = pose.rotation;
+                // The arc of (v, omega), step by step (no trigonometry in the loop).
                 let mut p = position;
                 let mut nearest = f64::INFINITY;
                 let mut admissible = true;
                 // Turning on the spot stays where it is: one check is enough.
                 let checks = if v == 0.0 { 1 } else { steps };
-                for _ in 0..checks {
-                    let next = heading * step;
-                    p += if turn.abs() < 1e-9 {
-                        Vector2::new(heading.re, heading.im) * (v * c.sim_step)
-                    } else {
-                        let r = v / omega;
-                        Vector2::new(r * (next.im - heading.im), -r * (next.re - heading.re))
-                    };
-                    heading = next;
+                for step in Rollout::new(pose, v, omega, c.sim_step).take(checks) {
+                    p = robot::position(&step);
                     let d = clearance(field, p);
                     if d < need {
                         admissible = false;
@@ -265,7 +246,7 @@ impl LocalPlanner for Dwa {
                 if !near_goal {
                     // The heading at the end of the whole horizon (also when turning on the
                     // spot was checked once).
-                    let end = pose.rotation * UnitComplex::new(turn * steps as f64);
+                    let end = pose.rotation * UnitComplex::new(omega * c.sim_step * steps as f64);
                     let f = p + Vector2::new(end.re, end.im) * c.forward_point_distance;
                     let (fp, fg) = score_point(f);
                     cost += c.path_distance_bias * fp + c.goal_distance_bias * fg;

@@ -84,8 +84,8 @@ pub enum PlannerError {
     Limits(#[from] RobotError),
 }
 
-/// Checks a planner's setting: `positive` (finite, above 0) or else finite and at least 0.
-pub(crate) fn check(
+/// Checks a planner's settings: `positive` (finite, above 0) or else finite and at least 0.
+fn check(
     planner: &'static str,
     settings: &[(&'static str, f64, bool)],
 ) -> Result<(), PlannerError> {
@@ -166,6 +166,48 @@ impl FromStr for PlannerKind {
 
     fn from_str(s: &str) -> Result<PlannerKind, PlannerError> {
         PlannerKind::from_name(s)
+    }
+}
+
+/// What each planner here holds besides its own settings: the robot's limits, the control
+/// period, and the robot's progress along the path.
+#[derive(Debug, Clone)]
+pub(crate) struct PlannerBase {
+    /// The robot's limits.
+    pub(crate) limits: RobotLimits,
+    /// Seconds between two calls.
+    pub(crate) period: f64,
+    tracker: PathTracker,
+}
+
+impl PlannerBase {
+    /// Checks the robot's limits, the control period (a finite number above 0) and the
+    /// `planner`'s own `settings` (`(name, value, positive)`: finite and above 0 if
+    /// `positive`, else finite and at least 0), in that order.
+    pub(crate) fn new(
+        planner: &'static str,
+        limits: RobotLimits,
+        control_period: f64,
+        settings: &[(&'static str, f64, bool)],
+    ) -> Result<PlannerBase, PlannerError> {
+        limits.validate()?;
+        check(planner, &[("control_period", control_period, true)])?;
+        check(planner, settings)?;
+        Ok(PlannerBase {
+            limits,
+            period: control_period,
+            tracker: PathTracker::default(),
+        })
+    }
+
+    /// Forgets the progress along the path.
+    pub(crate) fn reset(&mut self) {
+        self.tracker.reset();
+    }
+
+    /// The projection on the path of the robot in `state`, near the previous one.
+    pub(crate) fn locate(&mut self, state: &RobotState, path: &GlobalPath) -> Projection {
+        self.tracker.update(path, state.position())
     }
 }
 

@@ -35,10 +35,10 @@
 
 use fleet_core::distance::DistanceField;
 
-use super::{check, lookahead_point, LocalPlanner, PathTracker, PlannerError};
+use super::{lookahead_point, LocalPlanner, PlannerBase, PlannerError};
 use crate::global_path::GlobalPath;
 use crate::maps::clearance;
-use crate::robot::{integrate, position, Command, RobotLimits, RobotState};
+use crate::robot::{position, Command, RobotLimits, RobotState, Rollout};
 
 /// Settings of Regulated Pure Pursuit: Nav2's names and defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -116,9 +116,7 @@ impl Default for RppConfig {
 #[derive(Debug, Clone)]
 pub struct Rpp {
     config: RppConfig,
-    limits: RobotLimits,
-    period: f64,
-    tracker: PathTracker,
+    base: PlannerBase,
 }
 
 impl Rpp {
@@ -129,12 +127,12 @@ impl Rpp {
         limits: RobotLimits,
         control_period: f64,
     ) -> Result<Rpp, PlannerError> {
-        limits.validate()?;
         let c = &config;
-        check(
+        let base = PlannerBase::new(
             "rpp",
+            limits,
+            control_period,
             &[
-                ("control_period", control_period, true),
                 ("desired_linear_vel", c.desired_linear_vel, true),
                 ("lookahead_dist", c.lookahead_dist, true),
                 ("min_lookahead_dist", c.min_lookahead_dist, true),
@@ -188,12 +186,7 @@ impl Rpp {
                 value: c.min_lookahead_dist,
             });
         }
-        Ok(Rpp {
-            config,
-            limits,
-            period: control_period,
-            tracker: PathTracker::default(),
-        })
+        Ok(Rpp { config, base })
     }
 
     /// The planner's settings.
@@ -216,8 +209,8 @@ impl Rpp {
     /// Turning on the spot towards `angle`, as fast as the angular acceleration allows.
     fn rotate_towards(&self, angle: f64, omega_now: f64) -> Command {
         let c = &self.config;
-        let target = c.rotate_to_heading_angular_vel.min(self.limits.w_max) * angle.signum();
-        let dw = c.max_angular_accel * self.period;
+        let target = c.rotate_to_heading_angular_vel.min(self.base.limits.w_max) * angle.signum();
+        let dw = c.max_angular_accel * self.base.period;
         Command {
             v: 0.0,
             omega: target.max(omega_now - dw).min(omega_now + dw),
@@ -241,16 +234,15 @@ impl Rpp {
             .config
             .max_allowed_time_to_collision_up_to_carrot
             .min(carrot_dist / cmd.v.abs());
-        let mut p = state.pose;
+        // Steps while the time before them is below the horizon.
         let mut t = 0.0;
-        while t < horizon {
-            p = integrate(p, cmd.v, cmd.omega, dt);
-            t += dt;
-            if clearance(field, position(&p)) < self.limits.radius {
-                return true;
-            }
-        }
-        false
+        Rollout::new(state.pose, cmd.v, cmd.omega, dt)
+            .take_while(|_| {
+                let within = t < horizon;
+                t += dt;
+                within
+            })
+            .any(|p| clearance(field, position(&p)) < self.base.limits.radius)
     }
 }
 
@@ -260,13 +252,13 @@ impl LocalPlanner for Rpp {
     }
 
     fn reset(&mut self) {
-        self.tracker.reset();
+        self.base.reset();
     }
 
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command {
         let c = self.config;
+        let here = self.base.locate(state, path);
         let position = state.position();
-        let here = self.tracker.update(path, position);
         let lookahead = self.lookahead(state.v);
         let (carrot, _) = lookahead_point(path, here.s, position, lookahead);
         // The carrot in the robot's frame: x ahead, y to the left.
@@ -281,7 +273,7 @@ impl LocalPlanner for Rpp {
         }
         let curvature = 2.0 * cy / (carrot_dist * carrot_dist);
 
-        let v_top = c.desired_linear_vel.min(self.limits.v_max);
+        let v_top = c.desired_linear_vel.min(self.base.limits.v_max);
         let mut v = v_top;
         let regulate =
             c.use_regulated_linear_velocity_scaling || c.use_cost_regulated_linear_velocity_scaling;
@@ -295,7 +287,7 @@ impl LocalPlanner for Rpp {
             }
             let mut cost_vel = v;
             if c.use_cost_regulated_linear_velocity_scaling {
-                let edge = clearance(field, position) - self.limits.radius;
+                let edge = clearance(field, position) - self.base.limits.radius;
                 if edge < c.cost_scaling_dist {
                     cost_vel *= c.cost_scaling_gain * edge.max(0.0) / c.cost_scaling_dist;
                 }
@@ -305,15 +297,15 @@ impl LocalPlanner for Rpp {
                 .max(c.regulated_linear_scaling_min_speed);
         }
         // Approach: slow down over the last stretch of the path.
-        let remaining = (path.length() - here.s).max(0.0) + here.distance;
+        let remaining = path.remaining(&here);
         if remaining < c.approach_velocity_scaling_dist {
             v = (v * remaining / c.approach_velocity_scaling_dist)
                 .max(c.min_approach_linear_velocity);
         }
         v = v.min(v_top);
         let mut omega = v * curvature;
-        if omega.abs() > self.limits.w_max {
-            let k = self.limits.w_max / omega.abs();
+        if omega.abs() > self.base.limits.w_max {
+            let k = self.base.limits.w_max / omega.abs();
             v *= k;
             omega *= k;
         }
