@@ -1,16 +1,21 @@
 //! # fleet-sim
 //!
-//! The sans-IO core of the fleet-eval simulator: disc-shaped differential-drive robots
-//! driving real local planners on occupancy maps, in simulated time. Plain types fed with
-//! values: no threads, no clock, no network, and no file but the optional map YAML loader.
-//! A later IO layer publishes each [`Tick`](episode::Tick) as ROS 2 topics.
+//! The fleet-eval simulator: disc-shaped differential-drive robots driving real local
+//! planners on occupancy maps, in simulated time. Its core is sans-IO: plain types fed with
+//! values, no threads, no clock, no network, and no file but the optional map YAML loader;
+//! the [`fleet`] edge publishes each [`Tick`](episode::Tick) as ROS 2 topics on Zenoh.
+//!
+//! Geometry is fleet-core's, on nalgebra: a robot's pose, a task's start and goal are
+//! [`Pose2`](fleet_core::geometry::Pose2) isometries, positions and the points of a path are
+//! [`Point2`](fleet_core::geometry::Point2)s, and the maps' distance fields are
+//! [`DistanceField`](fleet_core::distance::DistanceField)s, the same the agent measures with.
 //!
 //! ```
 //! use std::sync::Arc;
-//! use fleet_sim::episode::{Episode, EpisodeConfig};
+//! use fleet_sim::episode::{Episode, EpisodeConfig, EpisodeEnd};
 //! use fleet_sim::maps::SimMap;
 //! use fleet_sim::planners::PlannerKind;
-//! use fleet_sim::robot::RobotLimits;
+//! use fleet_sim::robot::{position, RobotLimits};
 //! use fleet_sim::scenario::{mrpb_tasks_for, TaskPlanner};
 //!
 //! let map = Arc::new(SimMap::builtin("office02")?);
@@ -22,9 +27,14 @@
 //! let config = EpisodeConfig::default();
 //! let mut episode = Episode::with_planner(map.clone(), &prepared, PlannerKind::Dwa, limits, config)?;
 //! while let Some(tick) = episode.step() {
-//!     if let Some(outcome) = tick.outcome {
-//!         println!("{outcome} after {:.1} s", tick.time);
+//!     if let Some(end) = tick.outcome {
+//!         println!("{end} after {:.1} s", tick.time);
 //!     }
+//! }
+//! if episode.outcome() == Some(EpisodeEnd::Reached) {
+//!     // Within the goal tolerance of the goal, without touching anything.
+//!     let left = (position(&task.goal) - episode.state().position()).norm();
+//!     assert!(left <= config.goal_tolerance);
 //! }
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
@@ -34,12 +44,14 @@
 //! - [`maps`]: the ten MRPB maps embedded in the library, any `map_server` YAML, and their
 //!   distance fields.
 //! - [`scenario`]: the MRPB tasks, random reachable tasks, global paths and timeouts.
-//! - [`global_path`]: 8-connected A* on the grid inflated by the robot's radius.
-//! - [`robot`]: the unicycle with velocity and acceleration limits.
+//! - [`global_path`]: 8-connected A* on the grid inflated by the robot's radius, and the
+//!   path the planners follow.
+//! - [`robot`]: the unicycle with velocity and acceleration limits, and the
+//!   [`Rollout`](robot::Rollout) of its arc that the planners check commands with.
 //! - [`planners`]: the [`LocalPlanner`](planners::LocalPlanner) trait and DWA, Regulated
 //!   Pure Pursuit and a potential field.
 //! - [`episode`]: one robot on one task, tick by tick, to `reached`, `collided` or
-//!   `timeout`.
+//!   `timeout` (an [`EpisodeEnd`](episode::EpisodeEnd)).
 //!
 //! And at the edge:
 //!
