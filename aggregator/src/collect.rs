@@ -20,41 +20,35 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
+use crate::archive::{Archive, ArchiveError, DurableFn, NotDurable};
 use crate::stats::{Inserted, StatsIndex};
 
 /// Where the collector puts what it receives. The archive implements it; the collector only
 /// needs to know when a report is durable, to acknowledge it.
 pub trait Sink: Send + Sync + 'static {
-    /// Queues a report; `durable` is called once it is safely on disk (or with the error
-    /// that kept it off). Returns an error if the report could not even be queued.
-    fn report(
-        &self,
-        report: &RunReport,
-        durable: Box<dyn FnOnce(Result<(), String>) + Send>,
-    ) -> Result<(), String>;
+    /// Queues a report; `durable` is called once it is safely on disk (or with the reason
+    /// that kept it off). Returns an error if the report could not even be queued; `durable`
+    /// is then not called.
+    fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError>;
     /// Queues live records; returns false if they were dropped (counted by the sink).
-    fn samples(&self, batch: &SampleBatch) -> bool;
+    fn samples(&self, batch: SampleBatch) -> bool;
     /// Why the sink stopped taking reports for good, if it did (a full disk, say).
-    fn failure(&self) -> Option<String> {
+    fn failure(&self) -> Option<Arc<ArchiveError>> {
         None
     }
 }
 
-impl Sink for crate::archive::Archive {
-    fn report(
-        &self,
-        report: &RunReport,
-        durable: Box<dyn FnOnce(Result<(), String>) + Send>,
-    ) -> Result<(), String> {
-        crate::archive::Archive::report(self, report.clone(), durable).map_err(|e| e.to_string())
+impl Sink for Archive {
+    fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        Archive::report(self, report, durable)
     }
 
-    fn samples(&self, batch: &SampleBatch) -> bool {
-        crate::archive::Archive::samples(self, batch.clone())
+    fn samples(&self, batch: SampleBatch) -> bool {
+        Archive::samples(self, batch)
     }
 
-    fn failure(&self) -> Option<String> {
-        crate::archive::Archive::failure(self)
+    fn failure(&self) -> Option<Arc<ArchiveError>> {
+        Archive::failure(self)
     }
 }
 
@@ -140,7 +134,7 @@ enum Event {
     },
     Durable {
         report: Box<RunReport>,
-        result: Result<(), String>,
+        result: Result<(), NotDurable>,
     },
     RobotUp(String),
     RobotDown(String),
@@ -431,22 +425,25 @@ impl Collector {
             Some(sink) => {
                 let tx = self.tx.clone();
                 let boxed = Box::new(report.clone());
-                let done = Box::new(move |result: Result<(), String>| {
+                let done = Box::new(move |result: Result<(), NotDurable>| {
                     let _ = tx.send(Event::Durable {
                         report: boxed,
                         result,
                     });
                 });
-                match sink.report(&report, done) {
+                match sink.report(report.clone(), done) {
                     Ok(()) => {
                         self.pending.insert(id);
                     }
-                    Err(e) => self.not_archived(report, &e.to_string()),
+                    Err(e) => self.not_archived(report, &e),
                 }
             }
             None if self.sink.is_some() => {
                 let why = self.sink.as_ref().and_then(|s| s.failure());
-                self.not_archived(report, why.as_deref().unwrap_or("the archive failed"));
+                match why {
+                    Some(why) => self.not_archived(report, &why),
+                    None => self.not_archived(report, &"the archive failed"),
+                }
             }
             None => {
                 // Without an archive the report is counted but not acknowledged: the agent
@@ -476,7 +473,7 @@ impl Collector {
 
     /// Counts a report the archive could not take, without acknowledging it: its agent keeps
     /// it in its spool for an aggregator whose archive works.
-    fn not_archived(&mut self, report: RunReport, why: &str) {
+    fn not_archived(&mut self, report: RunReport, why: &dyn std::fmt::Display) {
         tracing::error!(
             "report {}/{} could not be archived, not acknowledged: {why}",
             report.robot,
@@ -491,7 +488,7 @@ impl Collector {
         }
         let failure = self.sink.as_ref().and_then(|s| s.failure());
         if let (Some(f), Ok(mut s)) = (failure, self.shared.status.lock()) {
-            s.archive_error = Some(f);
+            s.archive_error = Some(f.to_string());
         }
     }
 
@@ -553,7 +550,7 @@ impl Collector {
             None if batch.seq > 0 => batch.seq,
             _ => 0,
         };
-        let archived = self.sink.as_ref().is_none_or(|s| s.samples(&batch));
+        let archived = self.sink.as_ref().is_none_or(|s| s.samples(batch.clone()));
         if let Ok(mut s) = self.shared.status.lock() {
             s.sample_batches += 1;
             s.samples += batch.records.len() as u64;
@@ -562,7 +559,11 @@ impl Collector {
             if !archived {
                 s.samples_dropped_by_archive += batch.records.len() as u64;
                 if s.archive_error.is_none() {
-                    s.archive_error = self.sink.as_ref().and_then(|k| k.failure());
+                    s.archive_error = self
+                        .sink
+                        .as_ref()
+                        .and_then(|k| k.failure())
+                        .map(|f| f.to_string());
                 }
             }
         }

@@ -12,6 +12,8 @@
 //! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
 //! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
+//! - [`archive`]: the layout of the MCAP archives (topics, metadata names, record limit) and
+//!   the archived live record.
 //!
 //! ```
 //! use fleet_proto::metrics::Metrics;
@@ -25,6 +27,7 @@
 //! assert_eq!(back, m);
 //! ```
 
+pub mod archive;
 pub mod keys;
 pub mod metrics;
 pub mod report;

@@ -1,0 +1,534 @@
+//! The archive's writer: the [`Archive`] handle, and the thread behind its bounded queue that
+//! writes the session's files, rotates them by size and age, closes a chunk and `fsync`s at
+//! least every flush interval, tells each report's sender once it is on disk, and records the
+//! failure that stops it.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+use fleet_proto::archive as layout;
+use fleet_proto::report::{RunReport, SampleBatch};
+use fleet_proto::schema::schema_of;
+use fleet_proto::stats::FleetStats;
+use mcap::records::{MessageHeader, Metadata};
+
+use super::{
+    write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn, LiveRecord, NotDurable,
+};
+
+/// A report's durability callback, called exactly once: with `Ok` once the report is on disk,
+/// or with an error. Dropped uncalled (the writer failed, its queue was discarded), it says so.
+struct Durable(Option<DurableFn>);
+
+impl Durable {
+    fn done(mut self, result: Result<(), NotDurable>) {
+        if let Some(f) = self.0.take() {
+            f(result);
+        }
+    }
+}
+
+impl Drop for Durable {
+    fn drop(&mut self) {
+        if let Some(f) = self.0.take() {
+            f(Err(NotDurable::Stopped));
+        }
+    }
+}
+
+/// The writer thread: it returns the files it wrote.
+type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
+
+enum Cmd {
+    Report(Box<RunReport>, Durable),
+    Samples(SampleBatch),
+    Finish(Option<Box<FleetStats>>),
+}
+
+/// The handle to a running archive.
+pub struct Archive {
+    tx: flume::Sender<Cmd>,
+    counters: Arc<ArchiveCounters>,
+    thread: std::sync::Mutex<Option<WriterThread>>,
+}
+
+impl Archive {
+    /// Starts the writer thread; the first file is created at once.
+    pub fn start(config: ArchiveConfig) -> Result<Archive, ArchiveError> {
+        std::fs::create_dir_all(&config.dir).map_err(ArchiveError::io(&config.dir))?;
+        let counters = Arc::new(ArchiveCounters::default());
+        let (tx, rx) = flume::bounded(config.capacity);
+        let mut writer = SessionWriter::new(config, counters.clone())?;
+        let thread = std::thread::Builder::new()
+            .name("archive".into())
+            .spawn(move || writer.run(rx))
+            .map_err(ArchiveError::io(std::path::Path::new("archive thread")))?;
+        Ok(Archive {
+            tx,
+            counters,
+            thread: std::sync::Mutex::new(Some(thread)),
+        })
+    }
+
+    pub fn counters(&self) -> &ArchiveCounters {
+        &self.counters
+    }
+
+    /// Why the writer failed, if it did. After a failure every report is refused (queued ones
+    /// are told through their callbacks) and nothing more is written.
+    pub fn failure(&self) -> Option<Arc<ArchiveError>> {
+        self.counters.failure.lock().ok().and_then(|f| f.clone())
+    }
+
+    /// Queues a report (waiting, measured, if the queue is full); `durable` fires once it is
+    /// on disk, or with the error that kept it off. If the report cannot even be queued, the
+    /// error is returned and `durable` is not called.
+    pub fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)));
+        let refused = match self.tx.try_send(cmd) {
+            Ok(()) => return Ok(()),
+            Err(flume::TrySendError::Full(cmd)) => {
+                let start = Instant::now();
+                let r = self.tx.send(cmd);
+                self.counters.waits.fetch_add(1, Ordering::Relaxed);
+                self.counters
+                    .wait_micros
+                    .fetch_add(start.elapsed().as_micros() as u64, Ordering::Relaxed);
+                match r {
+                    Ok(()) => return Ok(()),
+                    Err(flume::SendError(cmd)) => cmd,
+                }
+            }
+            Err(flume::TrySendError::Disconnected(cmd)) => cmd,
+        };
+        // Not queued: the caller hears it from the error, not from the callback.
+        if let Cmd::Report(_, mut durable) = refused {
+            durable.0.take();
+        }
+        Err(match self.failure() {
+            Some(why) => ArchiveError::Failed(why),
+            None => ArchiveError::Stopped,
+        })
+    }
+
+    /// Queues live records; if the queue is full they are dropped and counted (the report
+    /// of the run still gets through). Returns whether they were queued.
+    pub fn samples(&self, batch: SampleBatch) -> bool {
+        let n = batch.records.len() as u64;
+        match self.tx.try_send(Cmd::Samples(batch)) {
+            Ok(()) => true,
+            Err(_) => {
+                self.counters
+                    .records_dropped
+                    .fetch_add(n, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Finishes the session: the statistics as metadata, the last file's summary. Returns
+    /// the files written.
+    pub fn finish(&self, stats: Option<FleetStats>) -> Result<Vec<PathBuf>, ArchiveError> {
+        let _ = self.tx.send(Cmd::Finish(stats.map(Box::new)));
+        let thread = self.thread.lock().ok().and_then(|mut t| t.take());
+        match thread {
+            Some(t) => t.join().unwrap_or(Err(ArchiveError::Stopped)),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+struct OpenFile {
+    path: PathBuf,
+    writer: mcap::Writer<File>,
+    sync: File,
+    opened: Instant,
+    /// Schema ids and channel ids by robot: (report, records).
+    channels: BTreeMap<String, (u16, u16)>,
+    schemas: (u16, u16),
+}
+
+struct SessionWriter {
+    config: ArchiveConfig,
+    counters: Arc<ArchiveCounters>,
+    file: Option<OpenFile>,
+    index: u32,
+    files: Vec<PathBuf>,
+    /// Durability callbacks of reports written since the last flush.
+    waiting: Vec<Durable>,
+    last_flush: Instant,
+    dirty: bool,
+    sequence: u32,
+}
+
+impl SessionWriter {
+    fn new(
+        config: ArchiveConfig,
+        counters: Arc<ArchiveCounters>,
+    ) -> Result<SessionWriter, ArchiveError> {
+        let mut w = SessionWriter {
+            config,
+            counters,
+            file: None,
+            index: 0,
+            files: Vec::new(),
+            waiting: Vec::new(),
+            last_flush: Instant::now(),
+            dirty: false,
+            sequence: 0,
+        };
+        w.open()?;
+        Ok(w)
+    }
+
+    fn open(&mut self) -> Result<(), ArchiveError> {
+        // Never overwrite: a session name met again (a restart within the same second)
+        // continues its numbering after the files already there.
+        let (path, file) = loop {
+            self.index += 1;
+            let path = self
+                .config
+                .dir
+                .join(format!("{}-{:03}.mcap", self.config.session, self.index));
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(file) => break (path, file),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(source) => return Err(ArchiveError::Io { path, source }),
+            }
+        };
+        // Make the new file's name durable.
+        if let Ok(d) = File::open(&self.config.dir) {
+            let _ = d.sync_all();
+        }
+        let sync = file.try_clone().map_err(ArchiveError::io(&path))?;
+        let mut writer = write_options()
+            .create(file)
+            .map_err(ArchiveError::mcap(&path))?;
+        let report_schema = serde_json::to_vec(&schema_of::<RunReport>()).unwrap_or_default();
+        let record_schema = serde_json::to_vec(&schema_of::<LiveRecord>()).unwrap_or_default();
+        let schemas = (
+            writer
+                .add_schema(
+                    layout::REPORT_SCHEMA,
+                    layout::SCHEMA_ENCODING,
+                    &report_schema,
+                )
+                .map_err(ArchiveError::mcap(&path))?,
+            writer
+                .add_schema(
+                    layout::RECORD_SCHEMA,
+                    layout::SCHEMA_ENCODING,
+                    &record_schema,
+                )
+                .map_err(ArchiveError::mcap(&path))?,
+        );
+        let mut settings = self.config.settings.clone();
+        settings.insert(layout::SESSION_NAME.into(), self.config.session.clone());
+        settings.insert(layout::FILE_INDEX.into(), self.index.to_string());
+        writer
+            .write_metadata(&Metadata {
+                name: layout::SESSION.into(),
+                metadata: settings,
+            })
+            .map_err(ArchiveError::mcap(&path))?;
+        self.counters.files.fetch_add(1, Ordering::Relaxed);
+        self.files.push(path.clone());
+        self.file = Some(OpenFile {
+            path,
+            writer,
+            sync,
+            opened: Instant::now(),
+            channels: BTreeMap::new(),
+            schemas,
+        });
+        Ok(())
+    }
+
+    fn channels(file: &mut OpenFile, robot: &str) -> Result<(u16, u16), ArchiveError> {
+        if let Some(&c) = file.channels.get(robot) {
+            return Ok(c);
+        }
+        let meta = BTreeMap::from([("robot".to_owned(), robot.to_owned())]);
+        let report = file
+            .writer
+            .add_channel(
+                file.schemas.0,
+                &layout::report_topic(robot),
+                layout::MESSAGE_ENCODING,
+                &meta,
+            )
+            .map_err(ArchiveError::mcap(&file.path))?;
+        let records = file
+            .writer
+            .add_channel(
+                file.schemas.1,
+                &layout::records_topic(robot),
+                layout::MESSAGE_ENCODING,
+                &meta,
+            )
+            .map_err(ArchiveError::mcap(&file.path))?;
+        file.channels.insert(robot.to_owned(), (report, records));
+        Ok((report, records))
+    }
+
+    fn write(&mut self, channel: u16, time: f64, data: &[u8]) -> Result<(), ArchiveError> {
+        let Some(file) = self.file.as_mut() else {
+            return Err(ArchiveError::Stopped);
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let ns = if time.is_finite() && time > 0.0 {
+            (time * 1e9) as u64
+        } else {
+            0
+        };
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: self.sequence,
+            log_time: ns,
+            publish_time: ns,
+        };
+        file.writer
+            .write_to_known_channel(&header, data)
+            .map_err(ArchiveError::mcap(&file.path))?;
+        self.dirty = true;
+        Ok(())
+    }
+
+    fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
+        match cmd {
+            Cmd::Report(report, durable) => {
+                let Some(file) = self.file.as_mut() else {
+                    durable.done(Err(NotDurable::Closed));
+                    return Ok(true);
+                };
+                let (channel, _) = Self::channels(file, &report.robot)?;
+                let json = serde_json::to_vec(&*report).map_err(|source| ArchiveError::Json {
+                    path: file.path.clone(),
+                    source,
+                })?;
+                self.write(channel, report.ended_at, &json)?;
+                self.counters
+                    .reports_written
+                    .fetch_add(1, Ordering::Relaxed);
+                self.waiting.push(durable);
+            }
+            Cmd::Samples(batch) => {
+                let Some(file) = self.file.as_mut() else {
+                    return Ok(true);
+                };
+                let (_, channel) = Self::channels(file, &batch.robot)?;
+                let n = batch.records.len() as u64;
+                for s in batch.records {
+                    let record = LiveRecord {
+                        robot: batch.robot.clone(),
+                        run_id: batch.run_id.clone(),
+                        seq: batch.seq,
+                        record: s,
+                    };
+                    let json = serde_json::to_vec(&record).unwrap_or_default();
+                    self.write(channel, s.t, &json)?;
+                }
+                self.counters
+                    .records_written
+                    .fetch_add(n, Ordering::Relaxed);
+            }
+            Cmd::Finish(stats) => {
+                if let (Some(stats), Some(file)) = (stats, self.file.as_mut()) {
+                    let json = serde_json::to_string(&stats).unwrap_or_default();
+                    file.writer
+                        .write_metadata(&Metadata {
+                            name: layout::FLEET_STATS.into(),
+                            metadata: BTreeMap::from([(layout::FLEET_STATS_JSON.to_owned(), json)]),
+                        })
+                        .map_err(ArchiveError::mcap(&file.path))?;
+                }
+                self.close()?;
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Closes the current chunk, writes it out, `fsync`s, then tells the waiting reports.
+    fn flush(&mut self) -> Result<(), ArchiveError> {
+        self.last_flush = Instant::now();
+        if !self.dirty {
+            return Ok(());
+        }
+        if let Some(file) = self.file.as_mut() {
+            file.writer
+                .flush()
+                .map_err(ArchiveError::mcap(&file.path))?;
+            file.sync
+                .sync_data()
+                .map_err(ArchiveError::io(&file.path))?;
+        }
+        self.dirty = false;
+        for durable in self.waiting.drain(..) {
+            durable.done(Ok(()));
+        }
+        Ok(())
+    }
+
+    fn close(&mut self) -> Result<(), ArchiveError> {
+        self.flush()?;
+        if let Some(mut file) = self.file.take() {
+            file.writer
+                .finish()
+                .map_err(ArchiveError::mcap(&file.path))?;
+            drop(file.writer);
+            file.sync.sync_all().map_err(ArchiveError::io(&file.path))?;
+        }
+        Ok(())
+    }
+
+    fn rotate_if_due(&mut self) -> Result<(), ArchiveError> {
+        let due = match &self.file {
+            Some(f) => {
+                let size = f.sync.metadata().map(|m| m.len()).unwrap_or(0);
+                size >= self.config.max_bytes || f.opened.elapsed() >= self.config.max_duration
+            }
+            None => false,
+        };
+        if due {
+            self.close()?;
+            self.open()?;
+        }
+        Ok(())
+    }
+
+    /// Writes until finished. On an error, the reports written since the last flush are told
+    /// they are not durable, the failure is recorded for [`Archive::failure`], and the queue is
+    /// dropped (each queued report's callback then says the archive stopped).
+    fn run(&mut self, rx: flume::Receiver<Cmd>) -> Result<Vec<PathBuf>, ArchiveError> {
+        let failure = match self.write_all(&rx) {
+            Ok(files) => return Ok(files),
+            Err(e) => Arc::new(e),
+        };
+        tracing::error!("{failure}: the archive stops; reports are no longer acknowledged");
+        if let Ok(mut f) = self.counters.failure.lock() {
+            *f = Some(failure.clone());
+        }
+        for durable in self.waiting.drain(..) {
+            durable.done(Err(NotDurable::WriteFailed(failure.clone())));
+        }
+        Err(ArchiveError::Writer(failure))
+    }
+
+    fn write_all(&mut self, rx: &flume::Receiver<Cmd>) -> Result<Vec<PathBuf>, ArchiveError> {
+        loop {
+            let deadline = self.last_flush + self.config.flush_interval;
+            match rx.recv_deadline(deadline) {
+                Ok(cmd) => {
+                    if !self.handle(cmd)? {
+                        return Ok(self.files.clone());
+                    }
+                }
+                Err(flume::RecvTimeoutError::Timeout) => {}
+                Err(flume::RecvTimeoutError::Disconnected) => {
+                    self.close()?;
+                    return Ok(self.files.clone());
+                }
+            }
+            if self.last_flush.elapsed() >= self.config.flush_interval {
+                self.flush()?;
+                self.rotate_if_due()?;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+    use crate::archive::testing::{batch, report};
+    use crate::archive::{is_finished, read_archive};
+
+    #[test]
+    fn reports_and_records_read_back_with_their_schemas_and_metadata() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "s")).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        archive.samples(batch("bot1", "r1", 5));
+        archive
+            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap();
+        archive.samples(batch("bot2", "r2", 3));
+        assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        let files = archive.finish(None).unwrap();
+        assert_eq!(files.len(), 1);
+        let c = read_archive(&files[0]).unwrap();
+        assert_eq!(c.error, None);
+        assert_eq!(c.reports, vec![report("bot1", "r1")]);
+        assert_eq!(c.records.len(), 8);
+        assert!(is_finished(&files[0]).unwrap());
+        // The encodings any MCAP reader needs.
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
+        assert!(
+            topics.contains(&"/bot1/report".to_owned())
+                && topics.contains(&"/bot2/records".to_owned())
+        );
+        for c in summary.channels.values() {
+            assert_eq!(c.message_encoding, "json");
+            assert_eq!(c.schema.as_ref().unwrap().encoding, "jsonschema");
+        }
+    }
+
+    #[test]
+    fn a_report_the_archive_cannot_take_is_an_error_and_its_callback_stays_silent() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "closed")).unwrap();
+        archive.finish(None).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let err = archive
+            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap_err();
+        assert!(matches!(err, ArchiveError::Stopped), "{err}");
+        assert!(rx.recv_timeout(Duration::from_millis(100)).is_err());
+        assert!(archive.failure().is_none());
+    }
+
+    #[test]
+    fn a_dropped_durability_callback_reports_that_the_report_is_not_on_disk() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        drop(Durable(Some(Box::new(move |r| tx.send(r).unwrap()))));
+        let r = rx.recv().unwrap();
+        assert!(r
+            .unwrap_err()
+            .to_string()
+            .contains("stopped before the report was on disk"));
+    }
+
+    #[test]
+    fn files_rotate_by_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = ArchiveConfig::new(dir.path(), "rot");
+        config.max_bytes = 2000;
+        config.flush_interval = Duration::from_millis(10);
+        let archive = Archive::start(config).unwrap();
+        for k in 0..6 {
+            archive.samples(batch("bot1", &format!("r{k}"), 50));
+            std::thread::sleep(Duration::from_millis(40));
+        }
+        let files = archive.finish(None).unwrap();
+        assert!(files.len() >= 2, "{files:?}");
+        let total: usize = files
+            .iter()
+            .map(|f| read_archive(f).unwrap().records.len())
+            .sum();
+        assert_eq!(total, 300);
+        assert!(files.iter().all(|f| is_finished(f).unwrap()));
+    }
+}
