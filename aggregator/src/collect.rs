@@ -1,27 +1,29 @@
-//! The aggregator's Zenoh edge: collects every robot's reports and live records, archives
-//! them, acknowledges each report once it is durable, catches up with agents' spools, follows
-//! robots through their liveliness tokens, and answers statistics and run queries.
+//! The aggregator's Zenoh edge: subscriptions to every robot's reports and live records feed
+//! the [`Intake`], whose actions it performs (archive, acknowledge, log); it catches up with
+//! agents' spools, follows robots through their liveliness tokens, and answers statistics,
+//! run and status queries.
 //!
-//! Each run counts once, whatever is delivered twice: the report path dedupes on
+//! Each run counts once, whatever is delivered twice: the intake dedupes on
 //! `(robot, run_id)` through the [`StatsIndex`]; a report seen again is acknowledged again (its
 //! agent may have missed the first acknowledgement) and not counted.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::VecDeque;
 use std::future::Future;
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
 use fleet_proto::stats::StatsFilter;
-use serde::Serialize;
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
 use crate::archive::{Archive, ArchiveError, DurableFn, NotDurable};
-use crate::stats::{Inserted, StatsIndex};
+use crate::intake::{Action, Intake, Refusal};
+use crate::stats::StatsIndex;
 
 /// Where the collector puts what it receives. The archive implements it; the collector only
 /// needs to know when a report is durable, to acknowledge it.
@@ -82,45 +84,45 @@ impl CollectorOptions {
     }
 }
 
-/// What the collector counted; served on `<prefix>/aggregators/<name>/status`.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct CollectorStatus {
-    pub name: String,
-    /// Runs collected (each once).
-    pub runs: u64,
-    /// Reports received again (counted once).
-    pub duplicate_reports: u64,
-    /// Reports for a known run with different content (the first is kept).
-    pub conflicting_reports: u64,
-    /// Messages on the fleet keys that were not valid reports or record batches, by key kind.
-    pub rejected: BTreeMap<String, u64>,
-    /// Live-record batches received.
-    pub sample_batches: u64,
-    /// Live records received.
-    pub samples: u64,
-    /// Batches missing by their sequence numbers (lost on the way).
-    pub sample_batches_lost: u64,
-    /// Live records the agents said they could not send.
-    pub samples_dropped_by_agents: u64,
-    /// Live records the archive could not take.
-    pub samples_dropped_by_archive: u64,
+pub use crate::intake::CollectorStatus;
+
+/// State shared between the collector's tasks and its queryables: the intake (statistics index
+/// and counters) behind a lock, and the counter of the Zenoh callbacks.
+pub struct Shared {
+    intake: Mutex<Intake>,
     /// Messages dropped because the collector's queue was full.
-    pub queue_overflows: u64,
-    /// Robots whose agent is up now.
-    pub robots_up: BTreeSet<String>,
-    /// Reports archived and acknowledged.
-    pub acknowledged: u64,
-    /// Runs counted although the archive could not take their report: not acknowledged, so
-    /// their agents keep them.
-    pub not_archived: u64,
-    /// Why the archive stopped, if it did; from then on reports are counted, not acknowledged.
-    pub archive_error: Option<String>,
+    overflows: AtomicU64,
 }
 
-/// State shared between the collector's tasks and its queryables.
-pub struct Shared {
-    pub index: Mutex<StatsIndex>,
-    pub status: Mutex<CollectorStatus>,
+/// The statistics index, locked: the collector waits while it is held.
+pub struct IndexGuard<'a>(MutexGuard<'a, Intake>);
+
+impl std::ops::Deref for IndexGuard<'_> {
+    type Target = StatsIndex;
+
+    fn deref(&self) -> &StatsIndex {
+        self.0.index()
+    }
+}
+
+impl Shared {
+    /// The intake, locked. A panic elsewhere while it was held leaves it as it was: each of
+    /// its steps changes it only once it has decided.
+    fn intake(&self) -> MutexGuard<'_, Intake> {
+        self.intake.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// The statistics index of the runs collected.
+    pub fn index(&self) -> IndexGuard<'_> {
+        IndexGuard(self.intake())
+    }
+
+    /// The counters now.
+    pub fn status(&self) -> CollectorStatus {
+        let mut status = self.intake().status().clone();
+        status.queue_overflows = self.overflows.load(Ordering::Relaxed);
+        status
+    }
 }
 
 enum Event {
@@ -133,7 +135,8 @@ enum Event {
         payload: Vec<u8>,
     },
     Durable {
-        report: Box<RunReport>,
+        robot: String,
+        run_id: String,
         result: Result<(), NotDurable>,
     },
     RobotUp(String),
@@ -152,29 +155,17 @@ pub async fn run(
     let mut o = options;
     keys::check_chunk("aggregator name", &o.name)?;
     keys::check_prefix(&o.prefix)?;
-    let mut index = StatsIndex::new();
-    let preloaded = std::mem::take(&mut o.preload);
-    let mut runs = 0;
-    for report in preloaded {
-        if index.insert(report) == Inserted::New {
-            runs += 1;
-        }
-    }
+    let mut intake = Intake::new(&o.name, &o.prefix, sink.is_some());
+    intake.preload(std::mem::take(&mut o.preload));
     let shared = Arc::new(Shared {
-        index: Mutex::new(index),
-        status: Mutex::new(CollectorStatus {
-            name: o.name.clone(),
-            runs,
-            ..CollectorStatus::default()
-        }),
+        intake: Mutex::new(intake),
+        overflows: AtomicU64::new(0),
     });
     let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
     let overflow = {
         let shared = shared.clone();
         move || {
-            if let Ok(mut s) = shared.status.lock() {
-                s.queue_overflows += 1;
-            }
+            shared.overflows.fetch_add(1, Ordering::Relaxed);
         }
     };
 
@@ -251,9 +242,6 @@ pub async fn run(
         shared: shared.clone(),
         sink,
         tx: tx.clone(),
-        last_seq: BTreeMap::new(),
-        pending: BTreeSet::new(),
-        unarchived: BTreeSet::new(),
     };
     tokio::pin!(shutdown);
     loop {
@@ -269,7 +257,7 @@ pub async fn run(
     // Reports already handed to the archive: wait a little for their durability, so that
     // their acknowledgements go out.
     let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
-    while !c.pending.is_empty() {
+    while shared.intake().pending_reports() > 0 {
         match tokio::time::timeout_at(deadline, rx.recv_async()).await {
             Ok(Ok(event @ Event::Durable { .. })) => c.event(event).await,
             Ok(Ok(_)) => {}
@@ -284,61 +272,126 @@ pub async fn run(
     Ok(shared)
 }
 
+/// The collector's main loop: events into the intake, its actions out.
 struct Collector {
     session: Session,
     options: CollectorOptions,
     shared: Arc<Shared>,
     sink: Option<Arc<dyn Sink>>,
     tx: flume::Sender<Event>,
-    /// Last sequence number seen per (robot, run_id), to count lost batches.
-    last_seq: BTreeMap<(String, String), u64>,
-    /// Reports handed to the archive, not yet durable.
-    pending: BTreeSet<(String, String)>,
-    /// Runs counted whose report the archive could not take: never acknowledged.
-    unarchived: BTreeSet<(String, String)>,
 }
 
 impl Collector {
-    fn reject(&self, what: &str, why: &dyn std::fmt::Display) {
-        let n = match self.shared.status.lock() {
-            Ok(mut s) => {
-                let n = s.rejected.entry(what.to_owned()).or_default();
-                *n += 1;
-                *n
-            }
-            Err(_) => 1,
-        };
-        if n.is_power_of_two() {
-            tracing::warn!("rejected {what} #{n}: {why}");
+    /// The intake, locked, told first whether the archive has failed.
+    fn intake(&self) -> MutexGuard<'_, Intake> {
+        let mut intake = self.shared.intake();
+        if let Some(failure) = self.sink.as_ref().and_then(|s| s.failure()) {
+            intake.archive_failed(failure);
         }
+        intake
     }
 
     async fn event(&mut self, event: Event) {
-        match event {
-            Event::Report { key, payload } => self.report(&key, &payload).await,
-            Event::Samples { key, payload } => self.samples(&key, &payload),
-            Event::Durable { report, result } => {
-                self.pending
-                    .remove(&(report.robot.clone(), report.run_id.clone()));
-                match result {
-                    Ok(()) => self.accept(*report).await,
-                    Err(e) => self.not_archived(*report, &e),
-                }
-            }
+        let actions = match event {
+            Event::Report { key, payload } => self.intake().report(&key, &payload),
+            Event::Samples { key, payload } => self.intake().samples(&key, &payload),
+            Event::Durable {
+                robot,
+                run_id,
+                result,
+            } => self.intake().durable(&robot, &run_id, result),
             Event::RobotUp(robot) => {
                 tracing::info!("robot {robot} is up");
-                if let Ok(mut s) = self.shared.status.lock() {
-                    s.robots_up.insert(robot);
-                }
+                self.intake().robot_up(robot);
                 self.resync().await;
+                return;
             }
             Event::RobotDown(robot) => {
                 tracing::info!("robot {robot} left");
-                if let Ok(mut s) = self.shared.status.lock() {
-                    s.robots_up.remove(&robot);
+                self.intake().robot_down(&robot);
+                return;
+            }
+            Event::Resync => {
+                self.resync().await;
+                return;
+            }
+        };
+        self.perform(actions).await;
+    }
+
+    /// Performs the intake's actions in order, with those that their outcomes give.
+    async fn perform(&self, actions: Vec<Action>) {
+        let mut queue = VecDeque::from(actions);
+        while let Some(action) = queue.pop_front() {
+            match action {
+                Action::Archive(report) => {
+                    let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
+                    let refused = match &self.sink {
+                        Some(sink) => {
+                            let tx = self.tx.clone();
+                            let (robot, run_id) = (robot.clone(), run_id.clone());
+                            let done: DurableFn = Box::new(move |result| {
+                                let _ = tx.send(Event::Durable {
+                                    robot,
+                                    run_id,
+                                    result,
+                                });
+                            });
+                            sink.report(*report, done).err()
+                        }
+                        None => Some(ArchiveError::Stopped),
+                    };
+                    if let Some(e) = refused {
+                        let why = NotDurable::Refused(Arc::new(e));
+                        queue.extend(self.intake().durable(&robot, &run_id, Err(why)));
+                    }
+                }
+                Action::Acknowledge(ack) => self.acknowledge(&ack).await,
+                Action::ArchiveSamples(batch) => {
+                    let n = batch.records.len() as u64;
+                    if let Some(sink) = &self.sink {
+                        if !sink.samples(batch) {
+                            self.intake().samples_dropped(n);
+                        }
+                    }
+                }
+                Action::Rejected {
+                    kind,
+                    reason,
+                    count,
+                } => {
+                    if count.is_power_of_two() {
+                        tracing::warn!("rejected {kind} #{count}: {reason}");
+                    }
+                }
+                Action::Refused {
+                    robot,
+                    run_id,
+                    reason: reason @ Refusal::NotArchived(_),
+                } => tracing::error!("report {robot}/{run_id} {reason}"),
+                Action::Refused { reason, .. } => tracing::error!("{reason}"),
+                Action::Collected { robot, run_id } => {
+                    tracing::info!("run {robot}/{run_id} collected");
                 }
             }
-            Event::Resync => self.resync().await,
+        }
+    }
+
+    /// Puts an acknowledgement to the run's agent.
+    async fn acknowledge(&self, ack: &Ack) {
+        let key = keys::run_ack(&self.options.prefix, &ack.robot, &ack.run_id);
+        let Ok(json) = serde_json::to_vec(ack) else {
+            return;
+        };
+        match self
+            .session
+            .put(&key, json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            Ok(()) => self.intake().acknowledged(),
+            Err(e) => tracing::warn!("cannot acknowledge {}/{}: {e}", ack.robot, ack.run_id),
         }
     }
 
@@ -375,198 +428,6 @@ impl Collector {
                 }
             }
         });
-    }
-
-    async fn report(&mut self, key: &str, payload: &[u8]) {
-        let Some(RobotKey::Report { robot, run_id }) =
-            keys::parse_robot_key(&self.options.prefix, key)
-        else {
-            self.reject("report", &format!("not a report key: {key}"));
-            return;
-        };
-        let report: RunReport = match serde_json::from_slice(payload) {
-            Ok(r) => r,
-            Err(e) => {
-                self.reject("report", &format!("{key}: not a run report: {e}"));
-                return;
-            }
-        };
-        if report.robot != robot || report.run_id != run_id {
-            self.reject(
-                "report",
-                &format!(
-                    "{key}: the report says robot {:?} run {:?}",
-                    report.robot, report.run_id
-                ),
-            );
-            return;
-        }
-        let id = (report.robot.clone(), report.run_id.clone());
-        if self.pending.contains(&id) {
-            return; // on its way to the archive already
-        }
-        let known = self
-            .shared
-            .index
-            .lock()
-            .map(|i| i.get(&report.robot, &report.run_id).is_some())
-            .unwrap_or(false);
-        if known {
-            // Counted once. If it was archived, acknowledge again: the agent may have missed
-            // the first acknowledgement. Without an archive nothing is ever acknowledged.
-            if self.sink.is_some() && !self.unarchived.contains(&id) {
-                self.accept(report).await;
-            } else {
-                self.insert(report);
-            }
-            return;
-        }
-        match self.sink.clone().filter(|s| s.failure().is_none()) {
-            Some(sink) => {
-                let tx = self.tx.clone();
-                let boxed = Box::new(report.clone());
-                let done = Box::new(move |result: Result<(), NotDurable>| {
-                    let _ = tx.send(Event::Durable {
-                        report: boxed,
-                        result,
-                    });
-                });
-                match sink.report(report.clone(), done) {
-                    Ok(()) => {
-                        self.pending.insert(id);
-                    }
-                    Err(e) => self.not_archived(report, &e),
-                }
-            }
-            None if self.sink.is_some() => {
-                let why = self.sink.as_ref().and_then(|s| s.failure());
-                match why {
-                    Some(why) => self.not_archived(report, &why),
-                    None => self.not_archived(report, &"the archive failed"),
-                }
-            }
-            None => {
-                // Without an archive the report is counted but not acknowledged: the agent
-                // keeps it until an archiving aggregator takes it.
-                self.insert(report);
-            }
-        }
-    }
-
-    fn insert(&self, report: RunReport) -> Inserted {
-        let inserted = match self.shared.index.lock() {
-            Ok(mut index) => index.insert(report),
-            Err(_) => return Inserted::Duplicate,
-        };
-        if let Ok(mut s) = self.shared.status.lock() {
-            match inserted {
-                Inserted::New => s.runs += 1,
-                Inserted::Duplicate => s.duplicate_reports += 1,
-                Inserted::Conflict => s.conflicting_reports += 1,
-                Inserted::Full => {
-                    tracing::error!("the statistics index is full: report refused");
-                }
-            }
-        }
-        inserted
-    }
-
-    /// Counts a report the archive could not take, without acknowledging it: its agent keeps
-    /// it in its spool for an aggregator whose archive works.
-    fn not_archived(&mut self, report: RunReport, why: &dyn std::fmt::Display) {
-        tracing::error!(
-            "report {}/{} could not be archived, not acknowledged: {why}",
-            report.robot,
-            report.run_id
-        );
-        let id = (report.robot.clone(), report.run_id.clone());
-        if self.insert(report) == Inserted::New {
-            self.unarchived.insert(id);
-            if let Ok(mut s) = self.shared.status.lock() {
-                s.not_archived += 1;
-            }
-        }
-        let failure = self.sink.as_ref().and_then(|s| s.failure());
-        if let (Some(f), Ok(mut s)) = (failure, self.shared.status.lock()) {
-            s.archive_error = Some(f.to_string());
-        }
-    }
-
-    /// Counts a durable report (once) and acknowledges it to its agent.
-    async fn accept(&self, report: RunReport) {
-        let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
-        if self.insert(report) == Inserted::New {
-            tracing::info!("run {robot}/{run_id} collected");
-        }
-        let ack = Ack {
-            robot: robot.clone(),
-            run_id: run_id.clone(),
-            aggregator: self.options.name.clone(),
-        };
-        let key = keys::run_ack(&self.options.prefix, &robot, &run_id);
-        let Ok(json) = serde_json::to_vec(&ack) else {
-            return;
-        };
-        match self
-            .session
-            .put(&key, json)
-            .encoding(Encoding::APPLICATION_JSON)
-            .congestion_control(CongestionControl::Block)
-            .await
-        {
-            Ok(()) => {
-                if let Ok(mut s) = self.shared.status.lock() {
-                    s.acknowledged += 1;
-                }
-            }
-            Err(e) => tracing::warn!("cannot acknowledge {robot}/{run_id}: {e}"),
-        }
-    }
-
-    fn samples(&mut self, key: &str, payload: &[u8]) {
-        let Some(RobotKey::Samples { robot, run_id }) =
-            keys::parse_robot_key(&self.options.prefix, key)
-        else {
-            self.reject("samples", &format!("not a samples key: {key}"));
-            return;
-        };
-        let batch: SampleBatch = match serde_json::from_slice(payload) {
-            Ok(b) => b,
-            Err(e) => {
-                self.reject(
-                    "samples",
-                    &format!("{key}: not a batch of live records: {e}"),
-                );
-                return;
-            }
-        };
-        if batch.robot != robot || batch.run_id != run_id {
-            self.reject("samples", &format!("{key}: the batch names another run"));
-            return;
-        }
-        let id = (batch.robot.clone(), batch.run_id.clone());
-        let lost = match self.last_seq.insert(id, batch.seq) {
-            Some(last) if batch.seq > last + 1 => batch.seq - last - 1,
-            None if batch.seq > 0 => batch.seq,
-            _ => 0,
-        };
-        let archived = self.sink.as_ref().is_none_or(|s| s.samples(batch.clone()));
-        if let Ok(mut s) = self.shared.status.lock() {
-            s.sample_batches += 1;
-            s.samples += batch.records.len() as u64;
-            s.sample_batches_lost += lost;
-            s.samples_dropped_by_agents = s.samples_dropped_by_agents.max(batch.dropped);
-            if !archived {
-                s.samples_dropped_by_archive += batch.records.len() as u64;
-                if s.archive_error.is_none() {
-                    s.archive_error = self
-                        .sink
-                        .as_ref()
-                        .and_then(|k| k.failure())
-                        .map(|f| f.to_string());
-                }
-            }
-        }
     }
 }
 
@@ -609,10 +470,7 @@ async fn serve(
                 if let Some(planner) = key.strip_prefix(&format!("{stats_key}/")) {
                     filter.planner = vec![planner.to_owned()];
                 }
-                let stats = match shared.index.lock() {
-                    Ok(index) => index.query(&filter),
-                    Err(_) => continue,
-                };
+                let stats = shared.index().query(&filter);
                 if let Ok(json) = serde_json::to_vec(&stats) {
                     let _ = query
                         .reply(query.key_expr().clone(), json)
@@ -639,21 +497,19 @@ async fn serve(
                         continue;
                     }
                 };
-                let matching: Vec<(String, Vec<u8>)> = match shared.index.lock() {
-                    Ok(index) => index
-                        .reports()
-                        .filter(|r| filter.matches(r))
-                        .filter_map(|r| {
-                            let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
-                            let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
-                            if !query.key_expr().intersects(&ke) {
-                                return None;
-                            }
-                            Some((key, serde_json::to_vec(r).ok()?))
-                        })
-                        .collect(),
-                    Err(_) => continue,
-                };
+                let matching: Vec<(String, Vec<u8>)> = shared
+                    .index()
+                    .reports()
+                    .filter(|r| filter.matches(r))
+                    .filter_map(|r| {
+                        let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
+                        let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
+                        if !query.key_expr().intersects(&ke) {
+                            return None;
+                        }
+                        Some((key, serde_json::to_vec(r).ok()?))
+                    })
+                    .collect();
                 for (key, json) in matching {
                     let _ = query
                         .reply(key, json)
@@ -670,11 +526,7 @@ async fn serve(
         .map_err(|e| anyhow::anyhow!("cannot declare {status_key}: {e}"))?;
     tasks.push(tokio::spawn(async move {
         while let Ok(query) = q.recv_async().await {
-            let json = match shared.status.lock() {
-                Ok(s) => serde_json::to_vec(&*s).ok(),
-                Err(_) => None,
-            };
-            if let Some(json) = json {
+            if let Ok(json) = serde_json::to_vec(&shared.status()) {
                 let _ = query
                     .reply(query.key_expr().clone(), json)
                     .encoding(Encoding::APPLICATION_JSON)

@@ -15,5 +15,6 @@
 
 pub mod archive;
 pub mod collect;
+pub mod intake;
 pub mod stats;
 pub mod table;

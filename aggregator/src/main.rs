@@ -181,11 +181,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         let session = args.zenoh.open().await?;
         let sink = archive.clone().map(|a| a as Arc<dyn Sink>);
         let shared = collect::run(session.clone(), options, sink, shutdown_signal()).await?;
-        let stats = shared
-            .index
-            .lock()
-            .ok()
-            .map(|i| i.query(&StatsFilter::default()));
+        let stats = Some(shared.index().query(&StatsFilter::default()));
         if let Some(archive) = &archive {
             let files = tokio::task::block_in_place(|| archive.finish(stats.clone()))?;
             for f in files {

@@ -93,12 +93,11 @@ fn main() {
         );
         let _ = stop.send(());
         if let Ok(Ok(shared)) = collector.await {
-            if let Ok(s) = shared.status.lock() {
-                println!(
-                    "collector: {} batches, {} records, {} batches lost on the way, {} queue overflows",
-                    s.sample_batches, s.samples, s.sample_batches_lost, s.queue_overflows
-                );
-            }
+            let s = shared.status();
+            println!(
+                "collector: {} batches, {} records, {} batches lost on the way, {} queue overflows",
+                s.sample_batches, s.samples, s.sample_batches_lost, s.queue_overflows
+            );
         }
         let _ = tokio::task::block_in_place(|| archive.finish(None));
         publisher.close().await.ok();

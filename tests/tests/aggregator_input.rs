@@ -113,7 +113,7 @@ async fn malformed_and_foreign_messages_are_counted_and_ignored() {
     assert!(reply.result().is_err());
     let _ = agg.stop.send(());
     let shared = agg.task.await.unwrap().unwrap();
-    assert_eq!(shared.index.lock().unwrap().len(), 1);
+    assert_eq!(shared.index().len(), 1);
 }
 
 /// A Zenoh configuration that listens with user/password authentication.

@@ -1,0 +1,812 @@
+//! The aggregator's intake, sans-IO: what to do with each report and batch of live records
+//! the fleet sends, decided on plain values. [`collect`](crate::collect) feeds it what arrives
+//! over Zenoh and what the archive says, and performs the [`Action`]s it answers with.
+//!
+//! - A report (published, or a spool's answer to a resync) is decoded and checked against its
+//!   key, then counted once by `(robot, run_id)` through the [`StatsIndex`]. A new run goes to
+//!   the archive ([`Action::Archive`]) and is counted and acknowledged only once the archive
+//!   says it is durable ([`Intake::durable`]). A run seen before is acknowledged again (its
+//!   agent may have missed the first acknowledgement) and counted as a duplicate, or as a
+//!   conflict if its content differs (the first report is kept, and acknowledged again all the
+//!   same).
+//! - A report the archive cannot take, or could not make durable, is counted without an
+//!   acknowledgement, so that its agent keeps it for an aggregator whose archive works; once
+//!   the archive failed ([`Intake::archive_failed`]), every new report is.
+//! - Without an archive, reports are counted and never acknowledged.
+//! - A batch of live records goes to the archive; gaps in its run's `seq` count lost batches.
+//! - Anything else on the fleet's keys is rejected and counted by kind.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+
+use fleet_proto::keys::{self, RobotKey};
+use fleet_proto::report::{Ack, RunReport, SampleBatch};
+use serde::Serialize;
+
+use crate::archive::{ArchiveError, NotDurable};
+use crate::stats::{Inserted, StatsIndex};
+
+/// What the collector counted; served on `<prefix>/aggregators/<name>/status`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CollectorStatus {
+    pub name: String,
+    /// Runs collected (each once).
+    pub runs: u64,
+    /// Reports received again (counted once).
+    pub duplicate_reports: u64,
+    /// Reports for a known run with different content (the first is kept).
+    pub conflicting_reports: u64,
+    /// Messages on the fleet keys that were not valid reports or record batches, by key kind.
+    pub rejected: BTreeMap<String, u64>,
+    /// Live-record batches received.
+    pub sample_batches: u64,
+    /// Live records received.
+    pub samples: u64,
+    /// Batches missing by their sequence numbers (lost on the way).
+    pub sample_batches_lost: u64,
+    /// Live records the agents said they could not send.
+    pub samples_dropped_by_agents: u64,
+    /// Live records the archive could not take.
+    pub samples_dropped_by_archive: u64,
+    /// Messages dropped because the collector's queue was full.
+    pub queue_overflows: u64,
+    /// Robots whose agent is up now.
+    pub robots_up: BTreeSet<String>,
+    /// Reports archived and acknowledged.
+    pub acknowledged: u64,
+    /// Runs counted although the archive could not take their report: not acknowledged, so
+    /// their agents keep them.
+    pub not_archived: u64,
+    /// Why the archive stopped, if it did; from then on reports are counted, not acknowledged.
+    pub archive_error: Option<String>,
+}
+
+/// The kind of message on a fleet key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MessageKind {
+    /// A run report, `<prefix>/robots/<robot>/runs/<run_id>/report`.
+    Report,
+    /// A batch of live records, `<prefix>/robots/<robot>/runs/<run_id>/samples`.
+    Samples,
+}
+
+impl MessageKind {
+    /// The name under which [`CollectorStatus::rejected`] counts this kind.
+    pub fn name(self) -> &'static str {
+        match self {
+            MessageKind::Report => "report",
+            MessageKind::Samples => "samples",
+        }
+    }
+}
+
+impl std::fmt::Display for MessageKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Why a message on a fleet key was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Rejection {
+    #[error("not a {kind} key: {key}")]
+    NotItsKey { kind: MessageKind, key: String },
+    #[error("{key}: not a run report: {error}")]
+    NotAReport { key: String, error: String },
+    #[error("{key}: the report says robot {robot:?} run {run_id:?}")]
+    ReportOfAnotherRun {
+        key: String,
+        robot: String,
+        run_id: String,
+    },
+    #[error("{key}: not a batch of live records: {error}")]
+    NotABatch { key: String, error: String },
+    #[error("{key}: the batch names another run")]
+    BatchOfAnotherRun { key: String },
+}
+
+/// Why a report was not acknowledged, or not counted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    /// The archive did not take the report, or did not make it durable: the run is counted,
+    /// not acknowledged.
+    #[error("could not be archived, not acknowledged: {0}")]
+    NotArchived(NotDurable),
+    /// The statistics index holds as many runs as it can: the report is not counted.
+    #[error("the statistics index is full: report refused")]
+    IndexFull,
+}
+
+/// What the intake asks its caller to do, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Hand this report to the archive, then tell [`Intake::durable`] whether it is on disk,
+    /// also when the archive refuses it at once.
+    Archive(Box<RunReport>),
+    /// Put this acknowledgement on the run's `ack` key; once it went out,
+    /// [`Intake::acknowledged`].
+    Acknowledge(Ack),
+    /// Hand these live records to the archive; if it drops them, [`Intake::samples_dropped`].
+    ArchiveSamples(SampleBatch),
+    /// A message was rejected; it is the `count`-th of its kind (already counted). For the log.
+    Rejected {
+        kind: MessageKind,
+        reason: Rejection,
+        count: u64,
+    },
+    /// A report was not acknowledged or not counted (already counted). For the log.
+    Refused {
+        robot: String,
+        run_id: String,
+        reason: Refusal,
+    },
+    /// A run was counted for the first time, its report on disk. For the log.
+    Collected { robot: String, run_id: String },
+}
+
+/// A run's key.
+type RunId = (String, String);
+
+/// The intake's state: the statistics index, the counters, the reports on their way to the
+/// archive, the runs it could not archive, the last batch of each run.
+#[derive(Debug)]
+pub struct Intake {
+    /// This aggregator's name, in its acknowledgements.
+    name: String,
+    prefix: String,
+    /// Whether reports go to an archive (and are acknowledged once there).
+    archiving: bool,
+    /// Why the archive stopped for good, if it did.
+    failure: Option<Arc<ArchiveError>>,
+    index: StatsIndex,
+    status: CollectorStatus,
+    /// Last sequence number seen per run, to count lost batches.
+    last_seq: BTreeMap<RunId, u64>,
+    /// Reports handed to the archive, not yet durable.
+    pending: BTreeMap<RunId, RunReport>,
+    /// Runs counted whose report the archive could not take: never acknowledged.
+    unarchived: BTreeSet<RunId>,
+}
+
+impl Intake {
+    /// The intake of the aggregator `name` on the fleet keys under `prefix`; `archiving`
+    /// says whether reports go to an archive.
+    pub fn new(name: impl Into<String>, prefix: impl Into<String>, archiving: bool) -> Intake {
+        let name = name.into();
+        Intake {
+            status: CollectorStatus {
+                name: name.clone(),
+                ..CollectorStatus::default()
+            },
+            name,
+            prefix: prefix.into(),
+            archiving,
+            failure: None,
+            index: StatsIndex::new(),
+            last_seq: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            unarchived: BTreeSet::new(),
+        }
+    }
+
+    /// Counts runs already archived (read back from earlier sessions' files): from now on
+    /// they are known, and acknowledged again if an agent offers them.
+    pub fn preload(&mut self, reports: impl IntoIterator<Item = RunReport>) {
+        for report in reports {
+            if self.index.insert(report) == Inserted::New {
+                self.status.runs += 1;
+            }
+        }
+    }
+
+    /// The statistics index of the runs counted.
+    pub fn index(&self) -> &StatsIndex {
+        &self.index
+    }
+
+    /// The counters.
+    pub fn status(&self) -> &CollectorStatus {
+        &self.status
+    }
+
+    /// Reports handed to the archive whose durability is not known yet.
+    pub fn pending_reports(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// The archive stopped for good: from now on new reports are counted, not archived.
+    pub fn archive_failed(&mut self, failure: Arc<ArchiveError>) {
+        self.failure = Some(failure);
+    }
+
+    /// A robot's agent is up.
+    pub fn robot_up(&mut self, robot: String) {
+        self.status.robots_up.insert(robot);
+    }
+
+    /// A robot's agent left.
+    pub fn robot_down(&mut self, robot: &str) {
+        self.status.robots_up.remove(robot);
+    }
+
+    /// A report received on `key`: published by its agent, or its agent's spool answering a
+    /// resync (the same thing to the intake).
+    pub fn report(&mut self, key: &str, payload: &[u8]) -> Vec<Action> {
+        let Some(RobotKey::Report { robot, run_id }) = keys::parse_robot_key(&self.prefix, key)
+        else {
+            return self.reject(
+                MessageKind::Report,
+                Rejection::NotItsKey {
+                    kind: MessageKind::Report,
+                    key: key.to_owned(),
+                },
+            );
+        };
+        let report: RunReport = match serde_json::from_slice(payload) {
+            Ok(r) => r,
+            Err(e) => {
+                let reason = Rejection::NotAReport {
+                    key: key.to_owned(),
+                    error: e.to_string(),
+                };
+                return self.reject(MessageKind::Report, reason);
+            }
+        };
+        if report.robot != robot || report.run_id != run_id {
+            let reason = Rejection::ReportOfAnotherRun {
+                key: key.to_owned(),
+                robot: report.robot,
+                run_id: report.run_id,
+            };
+            return self.reject(MessageKind::Report, reason);
+        }
+        self.run_report(report)
+    }
+
+    /// A decoded report whose key named its robot and run.
+    pub fn run_report(&mut self, report: RunReport) -> Vec<Action> {
+        let id = (report.robot.clone(), report.run_id.clone());
+        if self.pending.contains_key(&id) {
+            return Vec::new(); // on its way to the archive already
+        }
+        if self.index.get(&report.robot, &report.run_id).is_some() {
+            // Counted once. If it was archived, acknowledge again: the agent may have missed
+            // the first acknowledgement. Without an archive nothing is ever acknowledged.
+            if self.archiving && !self.unarchived.contains(&id) {
+                return self.accept(report);
+            }
+            let mut actions = Vec::new();
+            self.insert(report, &mut actions);
+            return actions;
+        }
+        if !self.archiving {
+            // Counted but not acknowledged: the agent keeps it until an archiving aggregator
+            // takes it.
+            let mut actions = Vec::new();
+            self.insert(report, &mut actions);
+            return actions;
+        }
+        if let Some(failure) = &self.failure {
+            let why = NotDurable::Refused(failure.clone());
+            return self.not_archived(report, why);
+        }
+        let action = Action::Archive(Box::new(report.clone()));
+        self.pending.insert(id, report);
+        vec![action]
+    }
+
+    /// What the archive said of a report of an [`Action::Archive`]: on disk (then it is
+    /// counted and acknowledged) or not (then it is counted, not acknowledged).
+    pub fn durable(
+        &mut self,
+        robot: &str,
+        run_id: &str,
+        result: Result<(), NotDurable>,
+    ) -> Vec<Action> {
+        let Some(report) = self.pending.remove(&(robot.to_owned(), run_id.to_owned())) else {
+            return Vec::new(); // not a report this intake handed over
+        };
+        match result {
+            Ok(()) => self.accept(report),
+            Err(why) => self.not_archived(report, why),
+        }
+    }
+
+    /// An [`Action::Acknowledge`] went out.
+    pub fn acknowledged(&mut self) {
+        self.status.acknowledged += 1;
+    }
+
+    /// A batch of live records received on `key`.
+    pub fn samples(&mut self, key: &str, payload: &[u8]) -> Vec<Action> {
+        let Some(RobotKey::Samples { robot, run_id }) = keys::parse_robot_key(&self.prefix, key)
+        else {
+            return self.reject(
+                MessageKind::Samples,
+                Rejection::NotItsKey {
+                    kind: MessageKind::Samples,
+                    key: key.to_owned(),
+                },
+            );
+        };
+        let batch: SampleBatch = match serde_json::from_slice(payload) {
+            Ok(b) => b,
+            Err(e) => {
+                let reason = Rejection::NotABatch {
+                    key: key.to_owned(),
+                    error: e.to_string(),
+                };
+                return self.reject(MessageKind::Samples, reason);
+            }
+        };
+        if batch.robot != robot || batch.run_id != run_id {
+            let reason = Rejection::BatchOfAnotherRun {
+                key: key.to_owned(),
+            };
+            return self.reject(MessageKind::Samples, reason);
+        }
+        self.sample_batch(batch)
+    }
+
+    /// A decoded batch of live records whose key named its robot and run.
+    pub fn sample_batch(&mut self, batch: SampleBatch) -> Vec<Action> {
+        let id = (batch.robot.clone(), batch.run_id.clone());
+        let lost = match self.last_seq.insert(id, batch.seq) {
+            Some(last) if batch.seq > last + 1 => batch.seq - last - 1,
+            None if batch.seq > 0 => batch.seq,
+            _ => 0,
+        };
+        let s = &mut self.status;
+        s.sample_batches += 1;
+        s.samples += batch.records.len() as u64;
+        s.sample_batches_lost += lost;
+        s.samples_dropped_by_agents = s.samples_dropped_by_agents.max(batch.dropped);
+        if self.archiving {
+            vec![Action::ArchiveSamples(batch)]
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// The archive dropped the `records` live records of an [`Action::ArchiveSamples`].
+    pub fn samples_dropped(&mut self, records: u64) {
+        self.status.samples_dropped_by_archive += records;
+        if self.status.archive_error.is_none() {
+            self.status.archive_error = self.failure.as_ref().map(|f| f.to_string());
+        }
+    }
+
+    /// Counts a rejected message.
+    fn reject(&mut self, kind: MessageKind, reason: Rejection) -> Vec<Action> {
+        let count = self
+            .status
+            .rejected
+            .entry(kind.name().to_owned())
+            .or_default();
+        *count += 1;
+        vec![Action::Rejected {
+            kind,
+            reason,
+            count: *count,
+        }]
+    }
+
+    /// Counts a report once (a refusal of the index goes to `actions`).
+    fn insert(&mut self, report: RunReport, actions: &mut Vec<Action>) -> Inserted {
+        let id = (report.robot.clone(), report.run_id.clone());
+        let inserted = self.index.insert(report);
+        match inserted {
+            Inserted::New => self.status.runs += 1,
+            Inserted::Duplicate => self.status.duplicate_reports += 1,
+            Inserted::Conflict => self.status.conflicting_reports += 1,
+            Inserted::Full => actions.push(Action::Refused {
+                robot: id.0,
+                run_id: id.1,
+                reason: Refusal::IndexFull,
+            }),
+        }
+        inserted
+    }
+
+    /// Counts a durable report (once) and acknowledges it to its agent.
+    fn accept(&mut self, report: RunReport) -> Vec<Action> {
+        let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
+        let mut actions = Vec::new();
+        if self.insert(report, &mut actions) == Inserted::New {
+            actions.push(Action::Collected {
+                robot: robot.clone(),
+                run_id: run_id.clone(),
+            });
+        }
+        actions.push(Action::Acknowledge(Ack {
+            robot,
+            run_id,
+            aggregator: self.name.clone(),
+        }));
+        actions
+    }
+
+    /// Counts a report the archive could not take, without acknowledging it: its agent keeps
+    /// it in its spool for an aggregator whose archive works.
+    fn not_archived(&mut self, report: RunReport, why: NotDurable) -> Vec<Action> {
+        let id = (report.robot.clone(), report.run_id.clone());
+        let mut actions = vec![Action::Refused {
+            robot: id.0.clone(),
+            run_id: id.1.clone(),
+            reason: Refusal::NotArchived(why),
+        }];
+        if self.insert(report, &mut actions) == Inserted::New {
+            self.unarchived.insert(id);
+            self.status.not_archived += 1;
+        }
+        if let Some(f) = &self.failure {
+            self.status.archive_error = Some(f.to_string());
+        }
+        actions
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fleet_proto::metrics::Metrics;
+    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, Sample};
+
+    fn report(robot: &str, run_id: &str, travel_time: f64) -> RunReport {
+        RunReport {
+            robot: robot.into(),
+            planner: "dwa".into(),
+            run_id: run_id.into(),
+            map: None,
+            start: None,
+            goal: Pose2D::default(),
+            outcome: Outcome::Reached,
+            reason: String::new(),
+            started_at: 100.0,
+            ended_at: 110.0,
+            records: 2,
+            rejected_records: 0,
+            rejections: RejectionCounts::default(),
+            rejected_messages: Default::default(),
+            samples_dropped: 0,
+            d_safe: 0.5,
+            metrics: Metrics {
+                travel_time: Some(travel_time),
+                ..Metrics::default()
+            },
+            agent: String::new(),
+        }
+    }
+
+    fn key(r: &RunReport) -> String {
+        format!("fleet/robots/{}/runs/{}/report", r.robot, r.run_id)
+    }
+
+    fn json(r: &RunReport) -> Vec<u8> {
+        serde_json::to_vec(r).unwrap()
+    }
+
+    fn ack(robot: &str, run_id: &str) -> Action {
+        Action::Acknowledge(Ack {
+            robot: robot.into(),
+            run_id: run_id.into(),
+            aggregator: "main".into(),
+        })
+    }
+
+    fn archiving() -> Intake {
+        Intake::new("main", "fleet", true)
+    }
+
+    /// Feeds a report; if the intake archives it, says it is durable and sends its
+    /// acknowledgements. Returns every action.
+    fn deliver(intake: &mut Intake, r: &RunReport) -> Vec<Action> {
+        let mut actions = intake.report(&key(r), &json(r));
+        if let Some(Action::Archive(_)) = actions.first() {
+            actions.extend(intake.durable(&r.robot, &r.run_id, Ok(())));
+        }
+        for a in &actions {
+            if let Action::Acknowledge(_) = a {
+                intake.acknowledged();
+            }
+        }
+        actions
+    }
+
+    fn failure() -> Arc<ArchiveError> {
+        Arc::new(ArchiveError::Io {
+            path: "archive/s-001.mcap".into(),
+            source: std::io::Error::other("File too large"),
+        })
+    }
+
+    #[test]
+    fn a_new_report_is_counted_and_acknowledged_once_durable() {
+        let mut intake = archiving();
+        let r = report("bot1", "r1", 40.0);
+        let actions = intake.report(&key(&r), &json(&r));
+        assert_eq!(actions, [Action::Archive(Box::new(r.clone()))]);
+        // Not counted before it is on disk.
+        assert_eq!((intake.status().runs, intake.pending_reports()), (0, 1));
+        // Offered again meanwhile: it is on its way already.
+        assert_eq!(intake.report(&key(&r), &json(&r)), []);
+        let actions = intake.durable("bot1", "r1", Ok(()));
+        assert_eq!(
+            actions,
+            [
+                Action::Collected {
+                    robot: "bot1".into(),
+                    run_id: "r1".into()
+                },
+                ack("bot1", "r1")
+            ]
+        );
+        intake.acknowledged();
+        let s = intake.status();
+        assert_eq!((s.runs, s.duplicate_reports, s.acknowledged), (1, 0, 1));
+        assert_eq!(intake.pending_reports(), 0);
+        assert_eq!(intake.index().get("bot1", "r1"), Some(&r));
+        // A durability nobody asked for changes nothing.
+        assert_eq!(intake.durable("bot1", "r9", Ok(())), []);
+    }
+
+    #[test]
+    fn a_duplicate_report_is_acknowledged_again_and_counted_once() {
+        let mut intake = archiving();
+        let r = report("bot1", "r1", 40.0);
+        deliver(&mut intake, &r);
+        let again = deliver(&mut intake, &r);
+        assert_eq!(again, [ack("bot1", "r1")], "not archived twice");
+        let s = intake.status();
+        assert_eq!(
+            (
+                s.runs,
+                s.duplicate_reports,
+                s.conflicting_reports,
+                s.acknowledged
+            ),
+            (1, 1, 0, 2)
+        );
+        assert_eq!(intake.index().len(), 1);
+    }
+
+    #[test]
+    fn a_conflicting_report_keeps_the_first_and_is_acknowledged_again() {
+        let mut intake = archiving();
+        let first = report("bot1", "r1", 40.0);
+        deliver(&mut intake, &first);
+        let changed = report("bot1", "r1", 99.0);
+        let actions = deliver(&mut intake, &changed);
+        assert_eq!(actions, [ack("bot1", "r1")]);
+        let s = intake.status();
+        assert_eq!(
+            (s.runs, s.duplicate_reports, s.conflicting_reports),
+            (1, 0, 1)
+        );
+        assert_eq!(intake.index().get("bot1", "r1"), Some(&first));
+    }
+
+    #[test]
+    fn a_report_the_archive_refuses_is_counted_and_never_acknowledged() {
+        let mut intake = archiving();
+        let r = report("bot1", "r1", 40.0);
+        assert!(matches!(
+            intake.report(&key(&r), &json(&r))[..],
+            [Action::Archive(_)]
+        ));
+        // The archive refused it at once (its writer had stopped).
+        let why = NotDurable::Refused(Arc::new(ArchiveError::Stopped));
+        let actions = intake.durable("bot1", "r1", Err(why.clone()));
+        assert_eq!(
+            actions,
+            [Action::Refused {
+                robot: "bot1".into(),
+                run_id: "r1".into(),
+                reason: Refusal::NotArchived(why)
+            }]
+        );
+        let s = intake.status();
+        assert_eq!((s.runs, s.not_archived, s.acknowledged), (1, 1, 0));
+        // No failure known: the status names none.
+        assert_eq!(s.archive_error, None);
+        // Offered again (a resync): counted once, still not acknowledged, not archived again.
+        assert_eq!(intake.report(&key(&r), &json(&r)), []);
+        let s = intake.status();
+        assert_eq!((s.runs, s.not_archived, s.duplicate_reports), (1, 1, 1));
+    }
+
+    #[test]
+    fn after_a_durability_failure_reports_are_counted_not_archived() {
+        let mut intake = archiving();
+        let before = report("bot1", "before", 10.0);
+        deliver(&mut intake, &before);
+        // The write failed: the writer tells the report, and the archive is failed for good.
+        let lost = report("bot1", "lost", 20.0);
+        assert!(matches!(
+            intake.report(&key(&lost), &json(&lost))[..],
+            [Action::Archive(_)]
+        ));
+        let f = failure();
+        intake.archive_failed(f.clone());
+        let actions = intake.durable("bot1", "lost", Err(NotDurable::WriteFailed(f.clone())));
+        assert!(
+            matches!(
+                &actions[..],
+                [Action::Refused {
+                    reason: Refusal::NotArchived(NotDurable::WriteFailed(_)),
+                    ..
+                }]
+            ),
+            "{actions:?}"
+        );
+        let s = intake.status();
+        assert_eq!((s.runs, s.not_archived, s.acknowledged), (2, 1, 1));
+        assert_eq!(s.archive_error.as_deref(), Some(f.to_string().as_str()));
+        // A new report is not even handed to the archive.
+        let after = report("bot2", "after", 30.0);
+        let actions = intake.report(&key(&after), &json(&after));
+        assert_eq!(
+            actions,
+            [Action::Refused {
+                robot: "bot2".into(),
+                run_id: "after".into(),
+                reason: Refusal::NotArchived(NotDurable::Refused(f.clone()))
+            }]
+        );
+        // The run archived before is still acknowledged again when offered.
+        assert_eq!(deliver(&mut intake, &before), [ack("bot1", "before")]);
+        let s = intake.status();
+        assert_eq!(
+            (s.runs, s.not_archived, s.duplicate_reports, s.acknowledged),
+            (3, 2, 1, 2)
+        );
+    }
+
+    #[test]
+    fn resynced_reports_from_a_spool_archive_the_new_and_acknowledge_the_known() {
+        let mut intake = archiving();
+        // Runs archived by an earlier session.
+        let old: Vec<RunReport> = (0..3)
+            .map(|k| report("bot1", &format!("old{k}"), 1.0))
+            .collect();
+        intake.preload(old.clone());
+        assert_eq!(intake.status().runs, 3);
+        // The spool answers with two of the old runs and a new one.
+        let new = report("bot1", "new", 2.0);
+        let mut actions = Vec::new();
+        for r in [&old[0], &new, &old[2]] {
+            actions.extend(intake.report(&key(r), &json(r)));
+        }
+        assert_eq!(
+            actions,
+            [
+                ack("bot1", "old0"),
+                Action::Archive(Box::new(new.clone())),
+                ack("bot1", "old2")
+            ]
+        );
+        assert_eq!(
+            intake.durable("bot1", "new", Ok(()))[1..],
+            [ack("bot1", "new")]
+        );
+        let s = intake.status();
+        assert_eq!((s.runs, s.duplicate_reports), (4, 2));
+    }
+
+    #[test]
+    fn without_an_archive_reports_are_counted_and_never_acknowledged() {
+        let mut intake = Intake::new("main", "fleet", false);
+        let r = report("bot1", "r1", 40.0);
+        assert_eq!(intake.report(&key(&r), &json(&r)), []);
+        assert_eq!(intake.report(&key(&r), &json(&r)), []);
+        let s = intake.status();
+        assert_eq!((s.runs, s.duplicate_reports, s.acknowledged), (1, 1, 0));
+        let b = batch("bot1", "r1", 0, 3);
+        assert_eq!(intake.samples(&samples_key(&b), &batch_json(&b)), []);
+        assert_eq!(intake.status().samples, 3);
+    }
+
+    #[test]
+    fn messages_that_are_not_reports_or_batches_are_rejected_by_kind() {
+        let mut intake = archiving();
+        let r = report("bot1", "r3", 1.0);
+        let inputs: [(&str, Vec<u8>); 3] = [
+            ("fleet/robots/bot1/runs/r1/report", b"not json".to_vec()),
+            ("fleet/robots/bot1/runs/other/report", json(&r)),
+            ("fleet/elsewhere", json(&r)),
+        ];
+        let mut counts = Vec::new();
+        for (key, payload) in &inputs {
+            match &intake.report(key, payload)[..] {
+                [Action::Rejected {
+                    kind: MessageKind::Report,
+                    reason,
+                    count,
+                }] => counts.push((reason.clone(), *count)),
+                other => panic!("{key}: {other:?}"),
+            }
+        }
+        assert!(matches!(counts[0], (Rejection::NotAReport { .. }, 1)));
+        assert_eq!(
+            counts[1].0.to_string(),
+            "fleet/robots/bot1/runs/other/report: the report says robot \"bot1\" run \"r3\""
+        );
+        assert!(matches!(counts[2], (Rejection::NotItsKey { .. }, 3)));
+        let b = batch("bot1", "r1", 0, 3);
+        let actions = intake.samples("fleet/robots/bot1/runs/r2/samples", &batch_json(&b));
+        assert!(matches!(
+            actions[..],
+            [Action::Rejected {
+                kind: MessageKind::Samples,
+                reason: Rejection::BatchOfAnotherRun { .. },
+                count: 1
+            }]
+        ));
+        assert_eq!(
+            intake.status().rejected,
+            BTreeMap::from([("report".to_owned(), 3), ("samples".to_owned(), 1)])
+        );
+        assert_eq!(intake.status().runs, 0);
+    }
+
+    fn batch(robot: &str, run_id: &str, seq: u64, n: usize) -> SampleBatch {
+        SampleBatch {
+            robot: robot.into(),
+            run_id: run_id.into(),
+            seq,
+            records: (0..n)
+                .map(|k| Sample {
+                    t: k as f64,
+                    x: 0.0,
+                    y: 0.0,
+                    theta: 0.0,
+                    v: 0.5,
+                    omega: 0.0,
+                    d: Some(1.0),
+                    c: None,
+                })
+                .collect(),
+            dropped: 0,
+        }
+    }
+
+    fn samples_key(b: &SampleBatch) -> String {
+        format!("fleet/robots/{}/runs/{}/samples", b.robot, b.run_id)
+    }
+
+    fn batch_json(b: &SampleBatch) -> Vec<u8> {
+        serde_json::to_vec(b).unwrap()
+    }
+
+    #[test]
+    fn gaps_in_a_runs_batch_numbers_count_lost_batches() {
+        let mut intake = archiving();
+        for (run, seq) in [("r1", 0), ("r1", 1), ("r1", 4), ("r1", 5), ("r2", 2)] {
+            let b = batch("bot1", run, seq, 10);
+            let actions = intake.samples(&samples_key(&b), &batch_json(&b));
+            assert_eq!(actions, [Action::ArchiveSamples(b)]);
+        }
+        let s = intake.status();
+        // r1 misses 2 and 3; r2 misses 0 and 1.
+        assert_eq!(
+            (s.sample_batches, s.samples, s.sample_batches_lost),
+            (5, 50, 4)
+        );
+        // Agents' own drops: the largest count a batch gave.
+        let mut b = batch("bot1", "r1", 6, 2);
+        b.dropped = 7;
+        intake.samples(&samples_key(&b), &batch_json(&b));
+        assert_eq!(intake.status().samples_dropped_by_agents, 7);
+        assert_eq!(intake.status().sample_batches_lost, 4);
+        // The archive dropped a batch: counted; the failure, once known, named.
+        intake.samples_dropped(2);
+        assert_eq!(intake.status().samples_dropped_by_archive, 2);
+        assert_eq!(intake.status().archive_error, None);
+        let f = failure();
+        intake.archive_failed(f.clone());
+        intake.samples_dropped(3);
+        let s = intake.status();
+        assert_eq!(s.samples_dropped_by_archive, 5);
+        assert_eq!(s.archive_error, Some(f.to_string()));
+    }
+}
