@@ -7,7 +7,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use fleet_aggregator::stats::{summarize_chunks, StatsIndex};
+use fleet_aggregator::stats::StatsIndex;
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
 use fleet_proto::stats::StatsFilter;
@@ -87,6 +87,17 @@ fn percentiles(index: &StatsIndex, name: &str, f: &StatsFilter) {
     );
 }
 
+/// Mean and sample variance by Welford's update, for comparison.
+fn welford(xs: &[f64]) -> (f64, f64) {
+    let (mut mean, mut m2) = (0.0_f64, 0.0_f64);
+    for (k, &x) in xs.iter().enumerate() {
+        let delta = x - mean;
+        mean += delta / (k + 1) as f64;
+        m2 += delta * (x - mean);
+    }
+    (mean, m2 / (xs.len().max(2) - 1) as f64)
+}
+
 fn main() {
     let mut rng = StdRng::seed_from_u64(7);
     let reports: Vec<RunReport> = (0..RUNS).map(|i| random_report(&mut rng, i)).collect();
@@ -102,7 +113,7 @@ fn main() {
         insert.as_secs_f64() * 1e6 / RUNS as f64
     );
 
-    // Why the index does not summarise with MetricSummary::from_sorted (Welford's update).
+    // Why the summaries (fleet_proto::summary) take the two-pass sums, not Welford's update.
     {
         let mut v: Vec<f64> = (0..25_000).map(|_| rng.gen_range(0.0..10.0)).collect();
         v.sort_by(f64::total_cmp);
@@ -114,12 +125,12 @@ fn main() {
             t.elapsed().as_secs_f64() * 10.0
         };
         let welford = time(&|| {
-            black_box(MetricSummary::from_sorted(black_box(&v)));
+            black_box(welford(black_box(&v)));
         });
         let two_pass = time(&|| {
-            black_box(summarize_chunks(black_box(&[&v])));
+            black_box(MetricSummary::from_sorted(black_box(&v)));
         });
-        println!("summary of 25k sorted values: from_sorted {welford:.3} ms, summarize_chunks {two_pass:.3} ms");
+        println!("summary of 25k sorted values: Welford's update {welford:.3} ms, from_sorted (two-pass) {two_pass:.3} ms");
     }
     let since = T0 + 15.0 * 86_400.0;
     let queries = [

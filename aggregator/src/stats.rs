@@ -6,49 +6,52 @@
 //!
 //! A run is identified by `(robot, run_id)`. A report delivered again with the same content
 //! (equal, or equal as JSON) is a [`Inserted::Duplicate`]; one with different content is a
-//! [`Inserted::Conflict`]: the first is kept and the conflict counted. Several aggregators merge by their run sets, never
-//! by their summaries: feed the other aggregators' reports to [`StatsIndex::merge_from`] (or
-//! compute [`FleetStats::from_reports`] over the union), and each run still counts once.
+//! [`Inserted::Conflict`]: the first is kept and the conflict counted. Several aggregators merge
+//! by their run sets, never by their summaries: feed the other aggregators' reports to
+//! [`StatsIndex::merge_from`] (or compute [`FleetStats::from_reports`] over the union), and
+//! each run still counts once.
 //!
 //! # Data structure
 //!
 //! - Runs get dense indices in arrival order. Each run belongs to a *bucket*, a dense id of
 //!   its `(planner, map, robot, outcome)`; the index keeps, per run, its bucket and its
-//!   `started_at`, and per bucket its number of runs.
-//! - Per planner and metric, two *columns* of the metric's defined values over the planner's
-//!   runs: one sorted by value (each entry with its run index), one sorted by bucket, then
-//!   value (each entry with its run's `started_at`). A column is a list of sorted blocks of at
-//!   most 1 024 entries, so an insert costs two binary searches and a short memmove, and
-//!   reading a column or a bucket's range of it goes through memory in order.
+//!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
+//!   arrival order (NaN where a metric is undefined).
+//! - Per planner and metric, a *column* of the metric's defined values over the planner's
+//!   runs, sorted by value, each entry with its run index. A column is a list of sorted blocks
+//!   of at most 1 024 entries, so an insert costs two binary searches and a short memmove, and
+//!   reading a column goes through memory in order.
 //!
 //! # Queries
 //!
 //! The categorical part of the filter (planner, map, robot, outcome) selects buckets. Without
-//! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, one
-//! pass over the runs marks the selected ones in a bitmask (N bits: 12.5 KB for 100k runs)
-//! and counts them per bucket. Then, for each planner with selected runs, the selected values
-//! of each metric are gathered in increasing order, in the cheapest of three ways:
+//! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
+//! selected runs of each bucket are counted either in the buckets or by one pass over the runs
+//! that also marks them in a bitmask (N bits: 12.5 KB for 100k runs), whichever costs less.
+//! Then, for each planner with selected runs, the selected values of each metric are read in
+//! one of three ways (see `Plan`):
 //!
 //! - every run of the planner is selected: the value-sorted column as it is, no copy;
-//! - a small share is selected: the selected buckets' ranges of the bucket-sorted column
-//!   (keeping the runs started since `since`), each range already sorted, merged pairwise;
-//! - otherwise: the value-sorted column read through the bitmask of selected runs.
+//! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
+//!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
+//!   come out unsorted, and two quickselects give the order statistics).
 //!
-//! Either way the selected values come out sorted, and [`summarize_chunks`] summarises them:
-//! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values`
-//! over the filtered reports (the same order statistics, interpolated by the same
-//! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (see
-//! [`summarize_chunks`] for why they are not computed with Welford's update).
+//! The summaries are [`MetricSummary::from_sorted_chunks`] and
+//! [`MetricSummary::from_unsorted`]: `n`, `min`, `median`, `p95` and `max` are exactly those of
+//! `MetricSummary::from_values` over the filtered reports (the same order statistics,
+//! interpolated by the same `quantile_sorted`); mean, std and `ci95` agree with it to
+//! floating-point rounding (the same two-pass sums, in another order).
 //!
-//! # Complexity (N runs, B buckets; n_p runs of planner p, k_p of them selected in m_p buckets)
+//! # Complexity (N runs, B buckets; n_p runs of planner p, k_p of them selected in m_p buckets
+//! holding r_p runs)
 //!
 //! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
-//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if `since` is given or
-//!   a planner is read through it; then per selected planner and metric O(1) blocks + O(n_p)
-//!   to summarise when it is selected whole, else min(O(n_p) through the mask,
-//!   O(m_p log n_p + k_p log m_p) by merging). At 100k runs that is about a millisecond on one
-//!   core (see `benches/stats.rs`).
-//! - Memory: 32 bytes per defined metric value, plus the reports themselves.
+//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made; then per
+//!   selected planner and metric O(n_p) when it is selected whole or read through the mask,
+//!   O(m_p + r_p) when gathered (quickselect is linear). At 100k runs that is about a
+//!   millisecond on one core (see `benches/stats.rs`).
+//! - Memory: 68 bytes per run (its bucket, start time and row) and 12 per defined metric
+//!   value (its column entry), plus the reports themselves.
 
 use std::collections::HashMap;
 use std::hash::Hash;
@@ -56,7 +59,7 @@ use std::hash::Hash;
 use fleet_proto::metrics::Metric;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
-use fleet_proto::summary::{quantile_sorted, student_t_975, MetricSummary};
+use fleet_proto::summary::MetricSummary;
 
 /// What [`StatsIndex::insert`] did with a report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -454,14 +457,14 @@ impl StatsIndex {
             let plan = self.plan(data, &s, mask.is_some());
             let metrics = match plan {
                 Plan::Whole => MetricSummaries::from_fn(|m| {
-                    summarize_chunks(&data.by_value[metric_index(m)].chunks())
+                    MetricSummary::from_sorted_chunks(&data.by_value[metric_index(m)].chunks())
                 }),
                 Plan::Scan => {
                     let mask = mask.get_or_insert_with(|| self.select_runs(&bucket_ok, from).0);
                     MetricSummaries::from_fn(|m| {
                         // `scratch` is reused without clearing: only its first k count.
                         let k = data.by_value[metric_index(m)].select_into(mask, &mut scratch);
-                        summarize_chunks(&[&scratch[..k]])
+                        MetricSummary::from_sorted(&scratch[..k])
                     })
                 }
                 Plan::Gather => {
@@ -488,7 +491,9 @@ impl StatsIndex {
                     for (out, &n) in gathered.iter_mut().zip(&len) {
                         out.truncate(n);
                     }
-                    MetricSummaries::from_fn(|m| summarize_unsorted(&mut gathered[metric_index(m)]))
+                    MetricSummaries::from_fn(|m| {
+                        MetricSummary::from_unsorted(&mut gathered[metric_index(m)])
+                    })
                 }
             };
             let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&s.outcomes);
@@ -575,193 +580,6 @@ impl StatsIndex {
     }
 }
 
-/// The summary of finite values sorted in increasing order and given as consecutive slices
-/// (the blocks of a column, or one slice), with the conventions of [`MetricSummary`]: `n`,
-/// `min`, `max`, `median` and `p95` are the very numbers [`MetricSummary::from_sorted`] gives
-/// for the concatenation (each quantile is [`quantile_sorted`] of the two order statistics
-/// around it, which is the same arithmetic); `ci95` uses the same [`student_t_975`].
-///
-/// The mean and the variance come from the corrected two-pass algorithm (the sum, then the
-/// sums of the deviations from that mean and of their squares, four lanes at a time) rather
-/// than from Welford's update: as accurate, and about ten times faster since no division
-/// sits in the loop, which is what keeps a query at 100k runs within milliseconds. They agree
-/// with `from_sorted` to floating-point rounding (relative 1e-12 in practice).
-pub fn summarize_chunks(chunks: &[&[f64]]) -> MetricSummary {
-    let n: usize = chunks.iter().map(|c| c.len()).sum();
-    let first = chunks.iter().find_map(|c| c.first());
-    let last = chunks.iter().rev().find_map(|c| c.last());
-    let (Some(&min), Some(&max)) = (first, last) else {
-        return MetricSummary::from_sorted(&[]);
-    };
-    debug_assert!(chunks
-        .iter()
-        .flat_map(|c| c.iter())
-        .zip(chunks.iter().flat_map(|c| c.iter()).skip(1))
-        .all(|(a, b)| a <= b));
-    let median = quantile_of_chunks(chunks, n, 0.5);
-    let p95 = quantile_of_chunks(chunks, n, 0.95);
-    summary(chunks, n, [min, median, p95, max])
-}
-
-/// The summary of finite values in any order, with the conventions of [`MetricSummary`]:
-/// the same numbers as [`summarize_chunks`] of the sorted values, without sorting them. The
-/// order statistics come from two quickselects (`select_nth_unstable_by`, O(n) each: the
-/// p95's lower order statistic, then the median's among the values below it) and linear
-/// passes over the parts those leave; they are exactly those of the sorted values. `values`
-/// is left reordered.
-pub fn summarize_unsorted(values: &mut [f64]) -> MetricSummary {
-    let n = values.len();
-    if n == 0 {
-        return MetricSummary::from_sorted(&[]);
-    }
-    let (mlo, mhi, mfrac) = type7_positions(n, 0.5);
-    let (plo, phi, pfrac) = type7_positions(n, 0.95);
-    // mlo <= plo, mhi <= phi; hi = lo, or lo + 1.
-    let (below_p, p_lo, above_p) = values.select_nth_unstable_by(plo, f64::total_cmp);
-    let p_lo = *p_lo;
-    let p_hi = if phi == plo {
-        p_lo
-    } else {
-        min_of(above_p).unwrap_or(p_lo)
-    };
-    let max = max_of(above_p).unwrap_or(p_lo);
-    let (m_lo, m_hi, min) = if mlo == plo {
-        (p_lo, p_hi, min_of(below_p).unwrap_or(p_lo))
-    } else {
-        let (below_m, m_lo, between) = below_p.select_nth_unstable_by(mlo, f64::total_cmp);
-        let m_lo = *m_lo;
-        let m_hi = if mhi == mlo {
-            m_lo
-        } else {
-            // Position mlo + 1: the smallest of those between, or p_lo if none is.
-            min_of(between).unwrap_or(p_lo)
-        };
-        (m_lo, m_hi, min_of(below_m).unwrap_or(m_lo))
-    };
-    let median = quantile_sorted(&[m_lo, m_hi], mfrac);
-    let p95 = quantile_sorted(&[p_lo, p_hi], pfrac);
-    summary(&[values], n, [min, median, p95, max])
-}
-
-/// The smallest value in `total_cmp` order, if any.
-fn min_of(xs: &[f64]) -> Option<f64> {
-    xs.iter()
-        .copied()
-        .reduce(|a, b| if b.total_cmp(&a).is_lt() { b } else { a })
-}
-
-/// The largest value in `total_cmp` order, if any.
-fn max_of(xs: &[f64]) -> Option<f64> {
-    xs.iter()
-        .copied()
-        .reduce(|a, b| if b.total_cmp(&a).is_gt() { b } else { a })
-}
-
-/// The positions `(lo, hi)` of the two order statistics that the type-7 `p`-quantile of `n`
-/// sorted values interpolates between, and the fraction between them (as in
-/// `quantile_sorted`).
-fn type7_positions(n: usize, p: f64) -> (usize, usize, f64) {
-    let h = (n - 1) as f64 * p.clamp(0.0, 1.0);
-    let lo = h.floor() as usize;
-    (lo, (lo + 1).min(n - 1), h - lo as f64)
-}
-
-/// The summary of `n > 0` finite values given as slices, from their order statistics
-/// `[min, median, p95, max]`: mean and std by the corrected two-pass algorithm, `ci95` by
-/// Student's t.
-fn summary(chunks: &[&[f64]], n: usize, [min, median, p95, max]: [f64; 4]) -> MetricSummary {
-    let nf = n as f64;
-    let mean0 = chunks.iter().map(|c| sum4(c, |x| x)).sum::<f64>() / nf;
-    let (mut dev, mut sq) = (0.0, 0.0);
-    for c in chunks {
-        let (d, q) = sum4_pair(c, |x| {
-            let d = x - mean0;
-            (d, d * d)
-        });
-        dev += d;
-        sq += q;
-    }
-    let mean = (mean0 + dev / nf).clamp(min, max);
-    let std = (n >= 2).then(|| ((sq - dev * dev / nf).max(0.0) / (nf - 1.0)).sqrt());
-    let ci95 = std.map(|s| {
-        let half = student_t_975(n as u64 - 1) * s / nf.sqrt();
-        [mean - half, mean + half]
-    });
-    MetricSummary {
-        n: n as u64,
-        mean: Some(mean),
-        std,
-        min: Some(min),
-        median: Some(median),
-        p95: Some(p95),
-        max: Some(max),
-        ci95,
-    }
-}
-
-/// The `p`-quantile (type 7) of `n > 0` sorted values given as consecutive slices.
-fn quantile_of_chunks(chunks: &[&[f64]], n: usize, p: f64) -> f64 {
-    if let [one] = chunks {
-        return quantile_sorted(one, p);
-    }
-    // The two order statistics that quantile_sorted would interpolate between, interpolated
-    // by quantile_sorted itself: (n - 1) p = lo + frac gives [x_lo, x_hi] at frac, the same
-    // arithmetic.
-    let (lo, hi, frac) = type7_positions(n, p);
-    let (Some(a), Some(b)) = (nth_of_chunks(chunks, lo), nth_of_chunks(chunks, hi)) else {
-        return f64::NAN; // unreachable: lo <= hi < n
-    };
-    quantile_sorted(&[a, b], frac)
-}
-
-/// The `i`-th value of slices taken end to end.
-fn nth_of_chunks(chunks: &[&[f64]], mut i: usize) -> Option<f64> {
-    for c in chunks {
-        if i < c.len() {
-            return Some(c[i]);
-        }
-        i -= c.len();
-    }
-    None
-}
-
-/// Sum of `f(x)` over `xs`, in four independent lanes (which the compiler vectorises).
-fn sum4(xs: &[f64], f: impl Fn(f64) -> f64) -> f64 {
-    let mut lanes = [0.0f64; 4];
-    let mut chunks = xs.chunks_exact(4);
-    for c in &mut chunks {
-        for k in 0..4 {
-            lanes[k] += f(c[k]);
-        }
-    }
-    let rest: f64 = chunks.remainder().iter().map(|&x| f(x)).sum();
-    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + rest
-}
-
-/// The two sums of `f(x)` over `xs`, in four lanes each.
-fn sum4_pair(xs: &[f64], f: impl Fn(f64) -> (f64, f64)) -> (f64, f64) {
-    let mut a = [0.0f64; 4];
-    let mut b = [0.0f64; 4];
-    let mut chunks = xs.chunks_exact(4);
-    for c in &mut chunks {
-        for k in 0..4 {
-            let (x, y) = f(c[k]);
-            a[k] += x;
-            b[k] += y;
-        }
-    }
-    let (mut ra, mut rb) = (0.0, 0.0);
-    for &x in chunks.remainder() {
-        let (p, q) = f(x);
-        ra += p;
-        rb += q;
-    }
-    (
-        (a[0] + a[1]) + (a[2] + a[3]) + ra,
-        (b[0] + b[1]) + (b[2] + b[3]) + rb,
-    )
-}
-
 /// Whether two reports say the same: equal, or equal as JSON (the form they travel in, where
 /// a NaN, which is never equal to itself, is `null`).
 fn same_content(a: &RunReport, b: &RunReport) -> bool {
@@ -816,47 +634,6 @@ mod tests {
         let k = c.select_into(&mask, &mut some);
         // Runs 0, 1, 3 and 9999 hold 0, 7919, 3757 and 2081.
         assert_eq!(some[..k], [0.0, 2081.0, 3757.0, 7919.0]);
-    }
-
-    #[test]
-    fn summaries_of_chunks_match_from_sorted() {
-        let values: Vec<f64> = (0..1001).map(|i| ((i * 37) % 1001) as f64 * 0.37).collect();
-        let mut sorted = values.clone();
-        sorted.sort_by(f64::total_cmp);
-        let want = MetricSummary::from_sorted(&sorted);
-        for split in [1, 2, 7, 500, 1000] {
-            let chunks: Vec<&[f64]> = sorted.chunks(split).collect();
-            let got = summarize_chunks(&chunks);
-            assert_eq!(
-                (got.n, got.min, got.median, got.p95, got.max),
-                (want.n, want.min, want.median, want.p95, want.max),
-                "split {split}"
-            );
-            let (gm, wm) = (got.mean.unwrap(), want.mean.unwrap());
-            assert!((gm - wm).abs() <= 1e-12 * wm.abs(), "{gm} {wm}");
-            let (gs, ws) = (got.std.unwrap(), want.std.unwrap());
-            assert!((gs - ws).abs() <= 1e-12 * ws, "{gs} {ws}");
-        }
-        for len in [1usize, 2, 3, 4, 20, 21, 1001] {
-            let mut unsorted: Vec<f64> = values[..len].to_vec();
-            let mut sorted = unsorted.clone();
-            sorted.sort_by(f64::total_cmp);
-            let want = MetricSummary::from_sorted(&sorted);
-            let got = summarize_unsorted(&mut unsorted);
-            assert_eq!(
-                (got.n, got.min, got.median, got.p95, got.max),
-                (want.n, want.min, want.median, want.p95, want.max),
-                "len {len}"
-            );
-            let (gm, wm) = (got.mean.unwrap(), want.mean.unwrap());
-            assert!((gm - wm).abs() <= 1e-12 * wm.abs().max(1.0), "{gm} {wm}");
-        }
-        assert_eq!(summarize_unsorted(&mut []), MetricSummary::from_sorted(&[]));
-        assert_eq!(summarize_chunks(&[]), MetricSummary::from_sorted(&[]));
-        assert_eq!(
-            summarize_chunks(&[&[], &[2.5], &[]]),
-            MetricSummary::from_sorted(&[2.5])
-        );
     }
 
     /// Every way of reading a planner gives the statistics of the direct computation.
