@@ -407,12 +407,11 @@ impl StatsIndex {
         let since = filter.since;
         let from = since.unwrap_or(f64::NEG_INFINITY);
         // With `since`, the selected runs of each bucket are counted either in the buckets
-        // (when few are selected) or, in order, by the pass over all runs that also makes the
-        // mask (when visiting the buckets would cost more: ~250 ns a bucket, ~2 ns a run).
+        // or, in order, by the pass over all runs that also makes the mask, whichever costs
+        // less (see `cost`).
         let mut mask: Option<Vec<u64>> = None;
-        let selected = bucket_ok.iter().filter(|&&ok| ok).count() as u64;
         let run_pass_hits = match since {
-            Some(_) if 125 * selected > self.run_bucket.len() as u64 => {
+            Some(_) if !self.count_in_buckets(&bucket_ok) => {
                 let (m, hits) = self.select_runs(&bucket_ok, from);
                 mask = Some(m);
                 Some(hits)
@@ -534,14 +533,22 @@ impl StatsIndex {
             .collect()
     }
 
+    /// Whether counting the runs started since `since` bucket by bucket costs less than the
+    /// pass over every run (which makes the mask too); see [`cost`].
+    fn count_in_buckets(&self, bucket_ok: &[bool]) -> bool {
+        let (mut buckets, mut runs) = (0u64, 0u64);
+        for (b, &ok) in self.buckets.iter().zip(bucket_ok) {
+            if ok {
+                buckets += 1;
+                runs += b.started.len() as u64;
+            }
+        }
+        cost::count_in_buckets(buckets, runs, self.run_bucket.len() as u64)
+    }
+
     /// Chooses how to read a planner's selected values: whole columns when every run is
-    /// selected; otherwise the cheaper, by estimated nanoseconds (measured on a 2-core VM
-    /// whose memory latency makes each bucket visited cost about as much as 50 runs read in
-    /// order), of
-    /// - reading its six value-sorted columns through the mask: ~24 ns per run of the
-    ///   planner, plus ~2 per run of the fleet to build the mask if not built yet;
-    /// - gathering the selected buckets: ~250 ns per bucket, ~5 per run read, and ~48 per
-    ///   selected run for the six quickselects and sums.
+    /// selected; otherwise the cheaper of reading its columns through the mask and gathering
+    /// its selected buckets, by the work each does (see [`cost`]).
     fn plan(&self, data: &PlannerData, s: &PlannerSelection, have_mask: bool) -> Plan {
         if s.runs == data.runs {
             return Plan::Whole;
@@ -550,18 +557,18 @@ impl StatsIndex {
         if let Some(plan) = self.force_plan {
             return plan;
         }
-        let mask_cost = if have_mask {
+        let mask_runs = if have_mask {
             0
         } else {
-            2 * self.run_bucket.len() as u64
+            self.run_bucket.len() as u64
         };
-        let scan = 24 * data.runs + mask_cost;
-        let gather = 250 * s.buckets.len() as u64 + 5 * s.bucket_runs + 48 * s.runs;
-        if gather <= scan {
-            Plan::Gather
-        } else {
-            Plan::Scan
-        }
+        cost::cheaper(
+            data.runs,
+            mask_runs,
+            s.buckets.len() as u64,
+            s.bucket_runs,
+            s.runs,
+        )
     }
 
     /// The mask of runs in a selected bucket that started at or after `since`, and the count
@@ -577,6 +584,77 @@ impl StatsIndex {
             hits[b as usize] += bit;
         }
         (mask, hits)
+    }
+}
+
+/// The work of each way of reading a query's selected runs, counted in *words*: one 8-byte
+/// value read or written in order, which the processor streams in ahead of use. The weights
+/// count what each loop touches, so they hold on any machine; the one hardware property is
+/// [`MISS`](cost::MISS), the price of a read no prefetcher sees coming, which matters only
+/// when buckets hold few runs each. Work both ways share (the two summary passes over each
+/// selected value) is left out.
+mod cost {
+    use super::Plan;
+
+    /// A read no prefetcher sees coming (the start of a bucket's arrays, somewhere in the
+    /// heap), in words: the memory latency (about 100 ns) over the time one word streams in
+    /// (0.3 to 1 ns) is 100 to 300 on current hardware; the upper end, since at 100k runs a
+    /// bucket's arrays are rarely in cache.
+    pub const MISS: u64 = 256;
+
+    /// The pass over every run of the fleet that makes the mask, per run: its bucket and start
+    /// time read; the bucket's flag, the bucket's count and the mask's word (small arrays,
+    /// cache-resident) read or updated.
+    pub const MASK_PER_RUN: u64 = 4;
+
+    /// Counting a bucket's runs started since `since`: its start times are a miss away, then
+    /// one word a run.
+    pub const COUNT_PER_BUCKET: u64 = MISS;
+    pub const COUNT_PER_RUN: u64 = 1;
+
+    /// Reading a planner's six columns through the mask, per run of the planner: per metric,
+    /// the value, its run index (with the mask bit it looks up) and the branch-free write.
+    pub const SCAN_PER_RUN: u64 = 6 * 3;
+
+    /// Gathering, per selected bucket: its start times and its rows, each a miss away.
+    pub const GATHER_PER_BUCKET: u64 = 2 * MISS;
+
+    /// Gathering, per run of the selected buckets: its start time and its row of six values
+    /// read, six values written (branch-free, selected or not).
+    pub const GATHER_PER_RUN: u64 = 1 + 6 + 6;
+
+    /// Gathering, per selected run: per metric, what the sorted column gives for free. Two
+    /// quickselects, linear: about 2.4 k comparisons for the p95's order statistic near the
+    /// top of k values, then 3.2 k for the median's among the 95% below it (Knuth's expected
+    /// 2n + 2j ln(n/j) + 2(n - j) ln(n/(n - j)) for rank j of n), and about k for the passes
+    /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
+    pub const GATHER_PER_SELECTED: u64 = 6 * 7;
+
+    /// Whether counting since `since` in the `buckets` selected buckets (holding `runs` runs)
+    /// costs less than the pass over all `fleet` runs.
+    pub fn count_in_buckets(buckets: u64, runs: u64, fleet: u64) -> bool {
+        COUNT_PER_BUCKET * buckets + COUNT_PER_RUN * runs <= MASK_PER_RUN * fleet
+    }
+
+    /// The cheaper way to read a planner of `planner_runs` runs, `selected` of them selected
+    /// in `buckets` buckets holding `bucket_runs` runs, when the mask is still to be made over
+    /// `mask_runs` runs (0 if it is made): through the mask, or gathering the buckets.
+    pub fn cheaper(
+        planner_runs: u64,
+        mask_runs: u64,
+        buckets: u64,
+        bucket_runs: u64,
+        selected: u64,
+    ) -> Plan {
+        let scan = SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs;
+        let gather = GATHER_PER_BUCKET * buckets
+            + GATHER_PER_RUN * bucket_runs
+            + GATHER_PER_SELECTED * selected;
+        if gather <= scan {
+            Plan::Gather
+        } else {
+            Plan::Scan
+        }
     }
 }
 
@@ -634,6 +712,35 @@ mod tests {
         let k = c.select_into(&mask, &mut some);
         // Runs 0, 1, 3 and 9999 hold 0, 7919, 3757 and 2081.
         assert_eq!(some[..k], [0.0, 2081.0, 3757.0, 7919.0]);
+    }
+
+    /// The choices at 100k runs (4 planners, 50 robots, 10 maps, 4 outcomes: 8 000 buckets,
+    /// as in `benches/stats.rs`).
+    #[test]
+    fn the_cost_rule_picks_the_plan_that_does_less() {
+        let fleet = 100_000;
+        // robot=robot07: a planner's 500 runs in 40 buckets, against its whole 25k columns.
+        assert_eq!(cost::cheaper(25_000, fleet, 40, 500, 500), Plan::Gather);
+        // map=map3&outcome=reached: 2 000 runs in 50 buckets.
+        assert_eq!(cost::cheaper(25_000, fleet, 50, 2_000, 2_000), Plan::Gather);
+        // since (half): every bucket visited for half the runs, mask made or not.
+        assert_eq!(cost::cheaper(25_000, 0, 2_000, 25_000, 12_500), Plan::Scan);
+        assert_eq!(
+            cost::cheaper(25_000, fleet, 2_000, 25_000, 12_500),
+            Plan::Scan
+        );
+        // A thousand runs alone in their buckets: gathering costs a miss each, cheaper than
+        // making the mask, dearer than reading through a mask already made.
+        assert_eq!(
+            cost::cheaper(25_000, fleet, 1_000, 1_000, 1_000),
+            Plan::Gather
+        );
+        assert_eq!(cost::cheaper(25_000, 0, 1_000, 1_000, 1_000), Plan::Scan);
+        // Counting since `since`: in the buckets of one robot; by the pass over the runs for
+        // every bucket, or for one planner's 2 000.
+        assert!(cost::count_in_buckets(160, 2_000, fleet));
+        assert!(!cost::count_in_buckets(8_000, fleet, fleet));
+        assert!(!cost::count_in_buckets(2_000, 25_000, fleet));
     }
 
     /// Every way of reading a planner gives the statistics of the direct computation.
