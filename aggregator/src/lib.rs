@@ -14,6 +14,7 @@
 //!   caught up with, statistics and runs served.
 
 pub mod archive;
+pub mod client;
 pub mod collect;
 pub mod intake;
 pub mod stats;

@@ -10,11 +10,11 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use fleet_agent::net::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
+use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::table::{render, StatsFormat};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
-use zenoh::query::{ConsolidationMode, QueryTarget};
 
 /// Collects the run reports of every robot of a fleet over Zenoh, records each evaluation
 /// session to MCAP, and answers per-planner statistics to any Zenoh client.
@@ -289,102 +289,28 @@ fn reevaluate(
     Ok(())
 }
 
-/// Asks `<prefix>/stats` of every aggregator. With one answer, that is the fleet's statistics.
-/// With several (one aggregator per site, say), their runs may overlap: the statistics are
-/// then recomputed from the union of their runs (`<prefix>/runs/**`), each `(robot, run_id)`
-/// counted once.
+/// Asks `<prefix>/stats` of every aggregator and prints the statistics; several aggregators'
+/// runs are merged ([`client::fleet_stats`]), and the merge says what it did on stderr.
 fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     let params = args.parameters();
     let filter = StatsFilter::from_query(params.iter().map(|(k, v)| (*k, v.as_str())))
         .context("bad filter")?;
     let timeout = Duration::from_secs_f64(args.timeout.max(0.1));
-    let stats = runtime()?.block_on(async {
+    let answer = runtime()?.block_on(async {
         let session = args.zenoh.open().await?;
-        let selector = format!("{}/stats?{}", args.prefix, filter.to_query_string());
-        let replies = session
-            .get(&selector)
-            .target(QueryTarget::All)
-            .consolidation(ConsolidationMode::None)
-            .timeout(timeout)
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot query {selector}: {e}"))?;
-        let mut answers: Vec<FleetStats> = Vec::new();
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
-                    Ok(s) => answers.push(s),
-                    Err(e) => tracing::warn!("an aggregator's answer is not statistics: {e}"),
-                },
-                Err(e) => {
-                    let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                    anyhow::bail!("the aggregator refused the query: {why}");
-                }
-            }
-        }
-        let stats = match answers.len() {
-            0 => anyhow::bail!(
-                "no aggregator answered on {}/stats within {:.1} s",
-                args.prefix,
-                timeout.as_secs_f64()
-            ),
-            1 => answers.remove(0),
-            aggregators => {
-                let runs = format!("{}/runs/**?{}", args.prefix, filter.to_query_string());
-                let replies = session
-                    .get(&runs)
-                    .target(QueryTarget::All)
-                    .consolidation(ConsolidationMode::None)
-                    .timeout(timeout)
-                    .await
-                    .map_err(|e| anyhow::anyhow!("cannot query {runs}: {e}"))?;
-                let mut reports: Vec<RunReport> = Vec::new();
-                let mut unreadable = 0u64;
-                while let Ok(reply) = replies.recv_async().await {
-                    match reply.result() {
-                        Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
-                            Ok(r) => reports.push(r),
-                            Err(e) => {
-                                unreadable += 1;
-                                tracing::warn!("{} is not a run report: {e}", sample.key_expr());
-                            }
-                        },
-                        Err(e) => {
-                            let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                            anyhow::bail!("an aggregator refused {runs}: {why}");
-                        }
-                    }
-                }
-                let stats = FleetStats::from_reports(&filter, &reports);
-                let answered: u64 = answers.iter().map(|a| a.runs).sum();
-                // Runs never disappear from an aggregator: fewer than one of them counted
-                // means answers were lost on the way.
-                let most = answers.iter().map(|a| a.runs).max().unwrap_or(0);
-                if stats.runs < most {
-                    anyhow::bail!(
-                        "the aggregators' runs did not all arrive within {:.1} s ({} distinct, \
-                         but one aggregator alone counts {most}); try a longer --timeout",
-                        timeout.as_secs_f64(),
-                        stats.runs
-                    );
-                }
-                eprintln!(
-                    "{aggregators} aggregators answered with {answered} runs in all; their \
-                     {} collected runs merged by (robot, run_id) into {} distinct runs{}",
-                    reports.len(),
-                    stats.runs,
-                    if unreadable > 0 {
-                        format!(" ({unreadable} unreadable answers left out)")
-                    } else {
-                        String::new()
-                    }
-                );
-                stats
-            }
-        };
+        let answer = client::fleet_stats(&session, &args.prefix, &filter, timeout).await;
         let _ = session.close().await;
-        anyhow::Ok(stats)
+        match answer {
+            Err(e @ client::ClientError::Incomplete { .. }) => {
+                anyhow::bail!("{e}; try a longer --timeout")
+            }
+            answer => anyhow::Ok(answer?),
+        }
     })?;
-    print!("{}", render(args.format, &stats));
+    if let client::Answer::Merged(merged) = &answer {
+        eprintln!("{merged}");
+    }
+    print!("{}", render(args.format, answer.stats()));
     Ok(ExitCode::SUCCESS)
 }
 

@@ -1,0 +1,348 @@
+//! Fleet statistics from the running aggregators, for any Rust client: the query that
+//! `fleet-aggregator stats` makes ([`fleet_stats`]), and the merge of several aggregators'
+//! answers ([`merge`]), which needs no network.
+//!
+//! One aggregator's answer on `<prefix>/stats` is the fleet's statistics. Several aggregators
+//! (one per site, say) may have collected the same runs: their statistics cannot be added, so
+//! their runs (`<prefix>/runs/**`, the same filter) are merged by `(robot, run_id)`, each
+//! counted once, and the statistics recomputed with [`FleetStats::from_reports`].
+
+use std::time::Duration;
+
+use fleet_proto::report::RunReport;
+use fleet_proto::stats::{FleetStats, StatsFilter};
+use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::Session;
+
+/// What several aggregators answered.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Answers {
+    /// Each aggregator's statistics, from `<prefix>/stats`.
+    pub stats: Vec<FleetStats>,
+    /// Their collected runs, from `<prefix>/runs/**`, all together: a run that several
+    /// aggregators collected comes once from each.
+    pub reports: Vec<RunReport>,
+    /// Answers to the run query that were not run reports (left out).
+    pub unreadable: u64,
+}
+
+/// The merged statistics of several aggregators, and how they were merged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Merged {
+    /// The statistics of the distinct runs.
+    pub stats: FleetStats,
+    /// Aggregators that answered.
+    pub aggregators: usize,
+    /// Their runs added up (a run collected by two counted twice).
+    pub answered: u64,
+    /// Collected runs received, before merging.
+    pub collected: usize,
+    /// Answers to the run query that were not run reports (left out).
+    pub unreadable: u64,
+}
+
+impl std::fmt::Display for Merged {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} aggregators answered with {} runs in all; their {} collected runs merged by \
+             (robot, run_id) into {} distinct runs",
+            self.aggregators, self.answered, self.collected, self.stats.runs
+        )?;
+        if self.unreadable > 0 {
+            write!(f, " ({} unreadable answers left out)", self.unreadable)?;
+        }
+        Ok(())
+    }
+}
+
+/// Why several aggregators' answers do not merge.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MergeError {
+    /// Fewer distinct runs arrived than one aggregator alone counts: runs never disappear
+    /// from an aggregator, so answers were lost on the way.
+    #[error(
+        "the aggregators' runs did not all arrive ({distinct} distinct, but one aggregator \
+         alone counts {most})"
+    )]
+    Undercount { distinct: u64, most: u64 },
+}
+
+/// Merges several aggregators' answers: the statistics of their runs under `filter`, each
+/// `(robot, run_id)` counted once (the first report of a run kept). Refuses a merge with fewer
+/// distinct runs than one of the aggregators counts.
+pub fn merge(filter: &StatsFilter, answers: &Answers) -> Result<Merged, MergeError> {
+    let stats = FleetStats::from_reports(filter, &answers.reports);
+    let most = answers.stats.iter().map(|a| a.runs).max().unwrap_or(0);
+    if stats.runs < most {
+        return Err(MergeError::Undercount {
+            distinct: stats.runs,
+            most,
+        });
+    }
+    Ok(Merged {
+        aggregators: answers.stats.len(),
+        answered: answers.stats.iter().map(|a| a.runs).sum(),
+        collected: answers.reports.len(),
+        unreadable: answers.unreadable,
+        stats,
+    })
+}
+
+/// The fleet's statistics, from one aggregator or merged from several.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Answer {
+    /// The one aggregator's statistics.
+    One(FleetStats),
+    /// Several aggregators' runs, merged.
+    Merged(Merged),
+}
+
+impl Answer {
+    /// The statistics.
+    pub fn stats(&self) -> &FleetStats {
+        match self {
+            Answer::One(s) => s,
+            Answer::Merged(m) => &m.stats,
+        }
+    }
+
+    /// The statistics, owned.
+    pub fn into_stats(self) -> FleetStats {
+        match self {
+            Answer::One(s) => s,
+            Answer::Merged(m) => m.stats,
+        }
+    }
+}
+
+/// Why the aggregators gave no statistics.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The query could not be sent (its reason in the message, not as a source, so that a
+    /// report of the chain does not say it twice).
+    #[error("cannot query {selector}: {error}")]
+    Query {
+        selector: String,
+        error: zenoh::Error,
+    },
+    #[error("the aggregator refused the query: {why}")]
+    Refused { why: String },
+    #[error("an aggregator refused {selector}: {why}")]
+    RunsRefused { selector: String, why: String },
+    #[error("no aggregator answered on {prefix}/stats within {:.1} s", timeout.as_secs_f64())]
+    NoAnswer { prefix: String, timeout: Duration },
+    #[error(
+        "the aggregators' runs did not all arrive within {:.1} s ({distinct} distinct, but one \
+         aggregator alone counts {most})",
+        timeout.as_secs_f64()
+    )]
+    Incomplete {
+        timeout: Duration,
+        distinct: u64,
+        most: u64,
+    },
+}
+
+/// Asks `<prefix>/stats` of every aggregator, waiting `timeout` for the answers. With one
+/// answer, that is the fleet's statistics; with several, their runs are asked for too
+/// (`<prefix>/runs/**`, same filter) and merged ([`merge`]).
+pub async fn fleet_stats(
+    session: &Session,
+    prefix: &str,
+    filter: &StatsFilter,
+    timeout: Duration,
+) -> Result<Answer, ClientError> {
+    let query = filter.to_query_string();
+    let selector = format!("{prefix}/stats?{query}");
+    let replies = session
+        .get(&selector)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|error| ClientError::Query {
+            selector: selector.clone(),
+            error,
+        })?;
+    let mut answers = Answers::default();
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
+                Ok(s) => answers.stats.push(s),
+                Err(e) => tracing::warn!("an aggregator's answer is not statistics: {e}"),
+            },
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::Refused { why });
+            }
+        }
+    }
+    match answers.stats.len() {
+        0 => {
+            return Err(ClientError::NoAnswer {
+                prefix: prefix.to_owned(),
+                timeout,
+            })
+        }
+        1 => return Ok(Answer::One(answers.stats.remove(0))),
+        _ => {}
+    }
+    let selector = format!("{prefix}/runs/**?{query}");
+    let replies = session
+        .get(&selector)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|error| ClientError::Query {
+            selector: selector.clone(),
+            error,
+        })?;
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
+                Ok(r) => answers.reports.push(r),
+                Err(e) => {
+                    answers.unreadable += 1;
+                    tracing::warn!("{} is not a run report: {e}", sample.key_expr());
+                }
+            },
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::RunsRefused { selector, why });
+            }
+        }
+    }
+    match merge(filter, &answers) {
+        Ok(merged) => Ok(Answer::Merged(merged)),
+        Err(MergeError::Undercount { distinct, most }) => Err(ClientError::Incomplete {
+            timeout,
+            distinct,
+            most,
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fleet_proto::metrics::Metrics;
+    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts};
+
+    fn report(robot: &str, run_id: &str, planner: &str, travel_time: f64) -> RunReport {
+        RunReport {
+            robot: robot.into(),
+            planner: planner.into(),
+            run_id: run_id.into(),
+            map: Some("office02".into()),
+            start: None,
+            goal: Pose2D::default(),
+            outcome: Outcome::Reached,
+            reason: String::new(),
+            started_at: 100.0,
+            ended_at: 110.0,
+            records: 2,
+            rejected_records: 0,
+            rejections: RejectionCounts::default(),
+            rejected_messages: Default::default(),
+            samples_dropped: 0,
+            d_safe: 0.5,
+            metrics: Metrics {
+                travel_time: Some(travel_time),
+                ..Metrics::default()
+            },
+            agent: String::new(),
+        }
+    }
+
+    /// Two sites: a has 5 runs, b has 4, 2 of them the same: 7 distinct runs.
+    fn two_sites() -> (Vec<RunReport>, Vec<RunReport>, Vec<RunReport>) {
+        let only_a: Vec<RunReport> = (0..3)
+            .map(|k| report("a1", &format!("r{k}"), "dwa", 10.0 + f64::from(k)))
+            .collect();
+        let only_b: Vec<RunReport> = (0..2)
+            .map(|k| report("b1", &format!("r{k}"), "teb", 20.0 + f64::from(k)))
+            .collect();
+        let both: Vec<RunReport> = (0..2)
+            .map(|k| report("ab", &format!("r{k}"), "dwa", 30.0 + f64::from(k)))
+            .collect();
+        (only_a, only_b, both)
+    }
+
+    fn answers_of(sites: &[Vec<RunReport>]) -> Answers {
+        let all = StatsFilter::default();
+        Answers {
+            stats: sites
+                .iter()
+                .map(|runs| FleetStats::from_reports(&all, runs))
+                .collect(),
+            reports: sites.concat(),
+            unreadable: 0,
+        }
+    }
+
+    #[test]
+    fn several_aggregators_merge_by_robot_and_run_id() {
+        let (only_a, only_b, both) = two_sites();
+        let a = [only_a.clone(), both.clone()].concat();
+        let b = [only_b.clone(), both.clone()].concat();
+        let answers = answers_of(&[a, b]);
+        let all = StatsFilter::default();
+        let merged = merge(&all, &answers).unwrap();
+        let distinct = [only_a, only_b, both].concat();
+        assert_eq!(merged.stats, FleetStats::from_reports(&all, &distinct));
+        assert_eq!(
+            (
+                merged.stats.runs,
+                merged.aggregators,
+                merged.answered,
+                merged.collected
+            ),
+            (7, 2, 9, 9)
+        );
+        let dwa = &merged.stats.planners[0];
+        assert_eq!((dwa.planner.as_str(), dwa.runs, dwa.robots), ("dwa", 5, 2));
+        let said = merged.to_string();
+        assert!(
+            said.contains("2 aggregators") && said.contains("7 distinct"),
+            "{said}"
+        );
+        assert!(!said.contains("unreadable"), "{said}");
+        // A filter applies to the merged runs too.
+        let dwa_only = StatsFilter {
+            planner: vec!["dwa".into()],
+            ..StatsFilter::default()
+        };
+        assert_eq!(merge(&dwa_only, &answers).unwrap().stats.runs, 5);
+    }
+
+    #[test]
+    fn fewer_distinct_runs_than_one_aggregator_counts_is_an_undercount() {
+        let (only_a, only_b, both) = two_sites();
+        let a = [only_a.clone(), both.clone()].concat();
+        let b = [only_b, both].concat();
+        let mut answers = answers_of(&[a, b]);
+        // Site a's five runs, but only three of them arrived (and none of b's).
+        answers.reports = only_a;
+        answers.unreadable = 2;
+        assert_eq!(
+            merge(&StatsFilter::default(), &answers),
+            Err(MergeError::Undercount {
+                distinct: 3,
+                most: 5
+            })
+        );
+        // As many as the largest aggregator counts is enough: the runs may overlap.
+        let (only_a, _, both) = two_sites();
+        answers.reports = [only_a, both].concat();
+        let merged = merge(&StatsFilter::default(), &answers).unwrap();
+        assert_eq!(merged.stats.runs, 5);
+        assert!(
+            merged
+                .to_string()
+                .ends_with(" (2 unreadable answers left out)"),
+            "{merged}"
+        );
+    }
+}
