@@ -5,13 +5,23 @@
 //!
 //! The core is sans-IO or plain files, tested and benchmarked without a network:
 //!
+//! - [`intake`]: what to do with each report and batch of live records, decided on plain
+//!   values: decoding and checking, each run counted once, acknowledgements only after
+//!   durability, runs the archive could not take, lost batches, the collector's counters.
 //! - [`stats`]: the statistics index. Every run counted once by `(robot, run_id)`, the
 //!   [`fleet_proto::stats::FleetStats`] of any filter in milliseconds at 100k runs.
 //! - [`archive`]: the MCAP archive of evaluation sessions: a writer on its own thread behind
 //!   a bounded queue (measured back-pressure, reports acknowledged once on disk), rotation,
 //!   recovery of files a crash left unfinished, and reading archives back.
-//! - [`collect`]: the Zenoh edge: reports and live records in, acknowledgements out, spools
-//!   caught up with, statistics and runs served.
+//! - [`table`]: statistics printed as a table, Markdown, CSV or JSON.
+//!
+//! At the Zenoh edge:
+//!
+//! - [`collect`]: subscriptions into the intake and its actions performed (archive,
+//!   acknowledgements), spools caught up with, robots followed, statistics, runs and status
+//!   served.
+//! - [`client`]: fleet statistics for any Rust client: the query of one or several
+//!   aggregators, and the merge of several aggregators' runs (which needs no network).
 
 pub mod archive;
 pub mod client;
