@@ -64,9 +64,10 @@ pub fn replay(bag: impl Read, options: &ReplayOptions) -> Result<Replay, ReplayE
         .collect();
     let mut out = Replay::default();
     let mut outputs = Vec::new();
-    // A corrupt length field must be an error, not an allocation of exabytes.
-    let reader_options =
-        mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(1 << 30);
+    // A corrupt length field must be an error, not an allocation of exabytes: the same limit
+    // as the archive's reader.
+    let reader_options = mcap::sans_io::LinearReaderOptions::default()
+        .with_record_length_limit(fleet_proto::archive::RECORD_LIMIT);
     for message in mcap::io::MessageReader::new_with_options(bag, reader_options) {
         let message = match message {
             Ok(m) => m,

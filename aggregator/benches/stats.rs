@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use criterion::Criterion;
 use fleet_aggregator::stats::StatsIndex;
 use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
+use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::StatsFilter;
 use fleet_proto::summary::MetricSummary;
 use rand::rngs::StdRng;
@@ -32,33 +32,23 @@ fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
     let travel = rng.gen_range(20.0..90.0);
     let d_o = rng.gen_range(0.1..2.0);
     let c = rng.gen_range(0.001..0.05);
-    RunReport {
-        robot: format!("robot{:02}", rng.gen_range(0..50)),
-        planner: planner.into(),
-        run_id: format!("run-{i:06}"),
-        map: Some(format!("map{}", rng.gen_range(0..10))),
-        start: None,
-        goal: Pose2D::default(),
-        outcome,
-        reason: String::new(),
-        started_at,
-        ended_at: started_at + travel,
-        records: 500,
-        rejected_records: 0,
-        rejections: RejectionCounts::default(),
-        rejected_messages: Default::default(),
-        samples_dropped: 0,
-        d_safe: 0.5,
-        metrics: Metrics {
-            min_obstacle_distance: rng.gen_bool(0.95).then_some(d_o),
-            time_in_danger: Some(rng.gen_range(0.0..40.0)),
-            travel_time: Some(travel),
-            mean_planning_time: rng.gen_bool(0.9).then_some(c),
-            path_smoothness: Some(rng.gen_range(0.0..3.0)),
-            velocity_smoothness: Some(rng.gen_range(0.0..1.5)),
-        },
-        agent: String::new(),
-    }
+    let robot = format!("robot{:02}", rng.gen_range(0..50));
+    let map = format!("map{}", rng.gen_range(0..10));
+    let metrics = Metrics {
+        min_obstacle_distance: rng.gen_bool(0.95).then_some(d_o),
+        time_in_danger: Some(rng.gen_range(0.0..40.0)),
+        travel_time: Some(travel),
+        mean_planning_time: rng.gen_bool(0.9).then_some(c),
+        path_smoothness: Some(rng.gen_range(0.0..3.0)),
+        velocity_smoothness: Some(rng.gen_range(0.0..1.5)),
+    };
+    RunReport::builder(robot, format!("run-{i:06}"), planner)
+        .map(map)
+        .outcome(outcome)
+        .times(started_at, started_at + travel)
+        .records(500)
+        .metrics(metrics)
+        .build()
 }
 
 fn filter(query: &str) -> StatsFilter {

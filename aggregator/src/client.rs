@@ -228,32 +228,17 @@ pub async fn fleet_stats(
 mod tests {
     use super::*;
     use fleet_proto::metrics::Metrics;
-    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts};
 
     fn report(robot: &str, run_id: &str, planner: &str, travel_time: f64) -> RunReport {
-        RunReport {
-            robot: robot.into(),
-            planner: planner.into(),
-            run_id: run_id.into(),
-            map: Some("office02".into()),
-            start: None,
-            goal: Pose2D::default(),
-            outcome: Outcome::Reached,
-            reason: String::new(),
-            started_at: 100.0,
-            ended_at: 110.0,
-            records: 2,
-            rejected_records: 0,
-            rejections: RejectionCounts::default(),
-            rejected_messages: Default::default(),
-            samples_dropped: 0,
-            d_safe: 0.5,
-            metrics: Metrics {
+        RunReport::builder(robot, run_id, planner)
+            .map("office02")
+            .times(100.0, 110.0)
+            .records(2)
+            .metrics(Metrics {
                 travel_time: Some(travel_time),
                 ..Metrics::default()
-            },
-            agent: String::new(),
-        }
+            })
+            .build()
     }
 
     /// Two sites: a has 5 runs, b has 4, 2 of them the same: 7 distinct runs.

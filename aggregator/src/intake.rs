@@ -450,32 +450,17 @@ impl Intake {
 mod tests {
     use super::*;
     use fleet_proto::metrics::Metrics;
-    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, Record};
+    use fleet_proto::report::Record;
 
     fn report(robot: &str, run_id: &str, travel_time: f64) -> RunReport {
-        RunReport {
-            robot: robot.into(),
-            planner: "dwa".into(),
-            run_id: run_id.into(),
-            map: None,
-            start: None,
-            goal: Pose2D::default(),
-            outcome: Outcome::Reached,
-            reason: String::new(),
-            started_at: 100.0,
-            ended_at: 110.0,
-            records: 2,
-            rejected_records: 0,
-            rejections: RejectionCounts::default(),
-            rejected_messages: Default::default(),
-            samples_dropped: 0,
-            d_safe: 0.5,
-            metrics: Metrics {
+        RunReport::builder(robot, run_id, "dwa")
+            .times(100.0, 110.0)
+            .records(2)
+            .metrics(Metrics {
                 travel_time: Some(travel_time),
                 ..Metrics::default()
-            },
-            agent: String::new(),
-        }
+            })
+            .build()
     }
 
     fn key(r: &RunReport) -> String {

@@ -8,11 +8,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
 use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::table::{render, StatsFormat};
+use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 

@@ -747,7 +747,6 @@ mod tests {
     #[test]
     fn every_plan_matches_the_direct_computation() {
         use fleet_proto::metrics::Metrics;
-        use fleet_proto::report::{Pose2D, RejectionCounts};
         let mut seed = 12345u64;
         let mut next = move |n: u64| {
             seed = seed
@@ -758,33 +757,27 @@ mod tests {
         let mut reports = Vec::new();
         for i in 0..600 {
             let v = |x: u64| (x != 0).then_some(x as f64 * 0.25);
-            reports.push(RunReport {
-                robot: format!("r{}", next(5)),
-                planner: ["dwa", "teb", "apf"][next(3) as usize].into(),
-                run_id: format!("run{i}"),
-                map: [None, Some("a".to_owned()), Some("b".to_owned())][next(3) as usize].clone(),
-                start: None,
-                goal: Pose2D::default(),
-                outcome: Outcome::ALL[next(4) as usize],
-                reason: String::new(),
-                started_at: next(50) as f64,
-                ended_at: 0.0,
-                records: 0,
-                rejected_records: 0,
-                rejections: RejectionCounts::default(),
-                rejected_messages: Default::default(),
-                samples_dropped: 0,
-                d_safe: 0.5,
-                metrics: Metrics {
-                    min_obstacle_distance: v(next(40)),
-                    time_in_danger: v(next(40)),
-                    travel_time: v(next(400)),
-                    mean_planning_time: v(next(4)),
-                    path_smoothness: Some(next(1000) as f64 * 1e-3),
-                    velocity_smoothness: Some(-(next(9) as f64)),
-                },
-                agent: String::new(),
-            });
+            // In the order the generator has always drawn them.
+            let robot = format!("r{}", next(5));
+            let planner = ["dwa", "teb", "apf"][next(3) as usize];
+            let map = [None, Some("a"), Some("b")][next(3) as usize];
+            let outcome = Outcome::ALL[next(4) as usize];
+            let started_at = next(50) as f64;
+            let metrics = Metrics {
+                min_obstacle_distance: v(next(40)),
+                time_in_danger: v(next(40)),
+                travel_time: v(next(400)),
+                mean_planning_time: v(next(4)),
+                path_smoothness: Some(next(1000) as f64 * 1e-3),
+                velocity_smoothness: Some(-(next(9) as f64)),
+            };
+            let mut report = RunReport::builder(robot, format!("run{i}"), planner)
+                .outcome(outcome)
+                .times(started_at, 0.0)
+                .metrics(metrics)
+                .build();
+            report.map = map.map(str::to_owned);
+            reports.push(report);
         }
         let filters = [
             "",

@@ -11,41 +11,33 @@ use fleet_aggregator::archive::{
     is_finished, read_archive, read_metadata, recover, Archive, ArchiveConfig,
 };
 use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Record, SampleBatch};
+use fleet_proto::report::{Pose2D, Record, RejectionCounts, RunReport, SampleBatch};
 use fleet_proto::stats::{FleetStats, StatsFilter};
 
 fn report(robot: &str, run: &str, ended_at: f64) -> RunReport {
-    RunReport {
-        robot: robot.into(),
-        planner: "dwa".into(),
-        run_id: run.into(),
-        map: Some("office02".into()),
-        start: Some(Pose2D::default()),
-        goal: Pose2D {
+    RunReport::builder(robot, run, "dwa")
+        .map("office02")
+        .start(Pose2D::default())
+        .goal(Pose2D {
             x: 3.0,
             y: 4.0,
             theta: 0.5,
-        },
-        outcome: Outcome::Reached,
-        reason: "within 0.3 m of the goal".into(),
-        started_at: ended_at - 30.0,
-        ended_at,
-        records: 600,
-        rejected_records: 1,
-        rejections: RejectionCounts {
+        })
+        .reason("within 0.3 m of the goal")
+        .times(ended_at - 30.0, ended_at)
+        .records(600)
+        .rejections(RejectionCounts {
             non_finite: 1,
             ..RejectionCounts::default()
-        },
-        rejected_messages: BTreeMap::from([("/odom".to_owned(), 2)]),
-        samples_dropped: 0,
-        d_safe: 0.5,
-        metrics: Metrics {
+        })
+        .rejected_messages("/odom", 2)
+        .metrics(Metrics {
             travel_time: Some(30.0),
             min_obstacle_distance: Some(0.4),
             ..Metrics::default()
-        },
-        agent: "fleet-agent test".into(),
-    }
+        })
+        .agent("fleet-agent test")
+        .build()
 }
 
 fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {

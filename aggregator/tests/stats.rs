@@ -5,7 +5,7 @@ use std::collections::{BTreeMap, HashSet};
 
 use fleet_aggregator::stats::{Inserted, StatsIndex};
 use fleet_proto::metrics::{Metric, Metrics};
-use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport};
+use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, StatsFilter};
 use fleet_proto::summary::{wilson_ci95, MetricSummary};
 use proptest::prelude::*;
@@ -23,26 +23,14 @@ fn report(
     started_at: f64,
     metrics: Metrics,
 ) -> RunReport {
-    RunReport {
-        robot: robot.into(),
-        planner: planner.into(),
-        run_id: run_id.into(),
-        map: map.map(str::to_owned),
-        start: None,
-        goal: Pose2D::default(),
-        outcome,
-        reason: "test".into(),
-        started_at,
-        ended_at: started_at + 30.0,
-        records: 100,
-        rejected_records: 0,
-        rejections: RejectionCounts::default(),
-        rejected_messages: Default::default(),
-        samples_dropped: 0,
-        d_safe: 0.5,
-        metrics,
-        agent: "test".into(),
-    }
+    let mut report = RunReport::builder(robot, run_id, planner)
+        .outcome(outcome)
+        .times(started_at, started_at + 30.0)
+        .records(100)
+        .metrics(metrics)
+        .build();
+    report.map = map.map(str::to_owned);
+    report
 }
 
 /// A metric value: usually defined, sometimes absent, rarely non-finite; values repeat often

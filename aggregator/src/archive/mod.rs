@@ -218,30 +218,13 @@ fn write_options() -> mcap::WriteOptions {
 /// Reports and batches for the tests of the archive's modules.
 #[cfg(test)]
 mod testing {
-    use fleet_proto::metrics::Metrics;
-    use fleet_proto::report::{Outcome, Pose2D, RejectionCounts, RunReport, Record, SampleBatch};
+    use fleet_proto::report::{Record, RunReport, SampleBatch};
 
     pub fn report(robot: &str, run: &str) -> RunReport {
-        RunReport {
-            robot: robot.into(),
-            planner: "dwa".into(),
-            run_id: run.into(),
-            map: None,
-            start: None,
-            goal: Pose2D::default(),
-            outcome: Outcome::Reached,
-            reason: String::new(),
-            started_at: 100.0,
-            ended_at: 110.0,
-            records: 2,
-            rejected_records: 0,
-            rejections: RejectionCounts::default(),
-            rejected_messages: Default::default(),
-            samples_dropped: 0,
-            d_safe: 0.5,
-            metrics: Metrics::default(),
-            agent: String::new(),
-        }
+        RunReport::builder(robot, run, "dwa")
+            .times(100.0, 110.0)
+            .records(2)
+            .build()
     }
 
     pub fn batch(robot: &str, run: &str, n: usize) -> SampleBatch {
