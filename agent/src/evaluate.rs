@@ -92,10 +92,9 @@ pub fn evaluate_reader(
     let rejections = engine.rejected();
     if rejections.total() > 0 {
         tracing::info!(
-            "{file}: {} of {lines} records rejected ({} non-finite, {} negative, {} with time not increasing)",
+            "{file}: {} of {lines} records rejected ({} non-finite, {} with time not increasing)",
             rejections.total(),
             rejections.non_finite,
-            rejections.negative,
             rejections.time_not_increasing
         );
     }

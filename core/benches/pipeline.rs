@@ -55,7 +55,14 @@ fn bench(c: &mut Criterion) {
             unreachable!()
         };
         pose.translation.x = 50.0;
-        tracker.handle(Input::Goal { stamp: 0.0, pose }, || "run".into());
+        tracker.handle(
+            Input::Goal {
+                stamp: 0.0,
+                frame: String::new(),
+                pose,
+            },
+            || "run".into(),
+        );
         let mut k = 0_usize;
         // Time goes on across iterations: replay the odometry with a growing offset.
         let mut lap = 0.0;

@@ -41,7 +41,9 @@ pub use fleet_proto::report::RejectionCounts;
 use serde::{Deserialize, Serialize};
 
 /// The first field that makes a record unusable on its own (not counting the order of time,
-/// which needs the run): a non-finite number, or a negative distance or compute time.
+/// which needs the run): a non-finite number. A negative `d` is a signed distance (a robot
+/// overlapping an obstacle, as laser-based tools write it) and is kept: refusing it would
+/// make a run's safety look better than it was.
 pub fn check(record: &Record) -> Result<(), Rejection> {
     let r = record;
     let fields = [
@@ -61,11 +63,6 @@ pub fn check(record: &Record) -> Result<(), Rejection> {
             }
         }
     }
-    for (name, value) in [("d", r.d), ("c", r.c)] {
-        if value.is_some_and(|v| v < 0.0) {
-            return Err(Rejection::Negative { field: name });
-        }
-    }
     Ok(())
 }
 
@@ -74,16 +71,21 @@ pub fn check(record: &Record) -> Result<(), Rejection> {
 pub enum Rejection {
     #[error("field `{field}` is not a finite number")]
     NonFinite { field: &'static str },
-    #[error("field `{field}` is negative")]
-    Negative { field: &'static str },
     #[error("time {t} is not after the previous record's time {previous}")]
     TimeNotIncreasing { t: f64, previous: f64 },
-    /// Live agent: a command came before any map, so there is no distance to evaluate.
+    /// Live agent: a command came before any map (costmap, scan), so there is no distance
+    /// to evaluate.
     #[error("no map has arrived yet")]
     NoMap,
     /// Live agent: a command came before any odometry, so there is no pose.
     #[error("no odometry has arrived yet")]
     NoOdometry,
+    /// Live agent: TF could not give the pose in the map frame (or in the costmap's).
+    #[error("no transform to the map frame at the pose's stamp")]
+    NoTransform,
+    /// Live agent: the pose was older than the maximum pose age at the command's time.
+    #[error("the pose is older than the maximum pose age")]
+    StalePose,
 }
 
 impl Rejection {
@@ -91,10 +93,11 @@ impl Rejection {
     pub fn count_in(&self, counts: &mut RejectionCounts) {
         match self {
             Rejection::NonFinite { .. } => counts.non_finite += 1,
-            Rejection::Negative { .. } => counts.negative += 1,
             Rejection::TimeNotIncreasing { .. } => counts.time_not_increasing += 1,
             Rejection::NoMap => counts.no_map += 1,
             Rejection::NoOdometry => counts.no_odometry += 1,
+            Rejection::NoTransform => counts.no_transform += 1,
+            Rejection::StalePose => counts.stale_pose += 1,
         }
     }
 }
@@ -179,8 +182,8 @@ impl MetricsEngine {
         (self.n > 0).then_some(self.t_last)
     }
 
-    /// Adds one record to the run. A record that is not finite, has a negative distance or
-    /// compute time, or whose time is not after the previous accepted record's is rejected:
+    /// Adds one record to the run. A record that is not finite, or whose time is not after
+    /// the previous accepted record's is rejected:
     /// it is counted, the error says why, and the metrics are as if it never came.
     pub fn push(&mut self, r: &Record) -> Result<(), Rejection> {
         let checked = check(r).and_then(|()| match self.last_time() {
@@ -517,16 +520,31 @@ mod tests {
         }); // non-finite d
         bad.push(rec(1.0, 9.0, 9.0, 9.0, 0.0, 9.0)); // same time as the previous
         bad.push(rec(0.5, 9.0, 9.0, 9.0, 0.0, 9.0)); // time going backwards
-        bad.push(rec(1.7, 9.0, 9.0, 9.0, -0.1, 9.0)); // negative distance
-        bad.push(rec(1.8, 9.0, 9.0, 9.0, 0.1, -1.0)); // negative compute time
         bad.push(good[2]);
         let (m_good, _) = run(0.5, &good);
         let (m_bad, e) = run(0.5, &bad);
         assert_eq!(m_bad, m_good);
         assert_eq!(e.records(), 3);
         let r = e.rejected();
-        assert_eq!((r.non_finite, r.time_not_increasing, r.negative), (2, 2, 2));
-        assert_eq!(r.total(), 6);
+        assert_eq!((r.non_finite, r.time_not_increasing, r.negative), (2, 2, 0));
+        assert_eq!(r.total(), 4);
+    }
+
+    #[test]
+    fn a_negative_distance_is_a_signed_distance_and_counts() {
+        // The robot overlaps an obstacle by 5 cm at t = 1: the closest distance is -0.05, and
+        // the record is in danger (t = 1 to 2 of 2 s, then safe).
+        let records = [
+            rec(0.0, 0.0, 0.0, 1.0, 0.8, 0.1),
+            rec(1.0, 1.0, 0.0, 1.0, -0.05, 0.1),
+            rec(2.0, 2.0, 0.0, 1.0, 0.3, 0.1),
+            rec(3.0, 3.0, 0.0, 1.0, 0.9, 0.1),
+        ];
+        let (m, e) = run(0.5, &records);
+        assert_eq!(e.records(), 4);
+        assert_eq!(e.rejected().total(), 0);
+        assert_eq!(m.min_obstacle_distance, Some(-0.05));
+        assert!((m.time_in_danger.unwrap() - 100.0 / 3.0).abs() < 1e-12);
     }
 
     #[test]

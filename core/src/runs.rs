@@ -2,25 +2,54 @@
 //!
 //! The [`RunTracker`] is fed the robot's decoded messages in the order they arrived and
 //! answers with what to publish. A goal starts a run; each velocity command while a run is
-//! active is one record, paired with the latest odometry (pose and measured velocity), the
-//! latest distance field (`d` at the pose) and the latest compute time (`c`, used once). A run
-//! ends `reached` (within the goal tolerance of the goal), `collided` (`d` below the robot
-//! radius), `timeout` (longer than the run timeout on the robot's clock) or `aborted` (a run
-//! event, a new goal, or [`RunTracker::shutdown`]).
+//! active is one record, paired with the latest odometry (measured velocity, and the pose
+//! unless another source gives it), the latest distance (`d` at the pose) and the latest
+//! compute time (`c`, used once). A run ends `reached` (within the goal tolerance of the
+//! goal), `collided` (`d` below the robot radius), `timeout` (longer than the run timeout on
+//! the robot's clock) or `aborted` (a run event, a new goal, a clock reset, or
+//! [`RunTracker::shutdown`]).
+//!
+//! **Poses** ([`PoseSource`]): the odometry's pose as it is when its frame is the map frame,
+//! else the odometry's child frame looked up in the map frame through the robot's TF at the
+//! odometry's stamp (`auto`); or always one of the two (`odom`, `tf`); or a localization's
+//! pose topic (`topic`). The map frame is the grid's `header.frame_id` unless set. A goal is
+//! brought from its own frame into the map frame the same way. A pose older than the
+//! maximum pose age at the command's time is not a record (`stale_pose`); one that TF cannot
+//! give is not either (`no_transform`).
+//!
+//! **Distances** ([`DistanceSource`]): the static map's field at the map pose; or the latest
+//! local costmap's field (its lethal cells) at the robot's pose in the costmap's frame; or
+//! the nearest valid beam of the latest laser scan, from the robot's base.
+//!
+//! **Clocks**: time is the robot's clock throughout; the tracker reads no clock of its own.
+//! A stamp more than [`CLOCK_RESET`] seconds before the latest one seen is a new clock (a
+//! simulator starting an episode, a bag played again): the run in progress ends `aborted` if
+//! it has records, and the pose, TF history, compute time, costmap and scan from before are
+//! forgotten. Smaller steps back are jitter: that odometry is refused.
 //!
 //! The record's time is the TwistStamped stamp when there is one, else the odometry stamp.
-//! Time is the robot's clock throughout: the tracker reads no clock of its own.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use fleet_proto::report::{Outcome, Pose2D, RunEvent, RunReport, SampleBatch};
+pub use fleet_proto::report::{DistanceSource, PoseSource};
+use fleet_proto::report::{Outcome, Pose2D, RunEvent, RunReport, RunSources, SampleBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::distance::DistanceField;
 use crate::geometry::{self, Point2, Pose2};
 use crate::metrics::{MetricsEngine, Record, Rejection, SettingsError};
-use crate::topics::{Input, Topic};
+use crate::tf::{self, TfBuffer, TfConfig, TfInsertError};
+use crate::topics::{Input, StampedTransform, Topic};
+
+/// How far back a robot's clock must go to be a new clock rather than jitter, seconds.
+pub const CLOCK_RESET: f64 = 1.0;
+
+/// The map frame when neither the settings nor a received grid name one.
+pub const DEFAULT_MAP_FRAME: &str = "map";
+
+/// The robot's frame when the odometry leaves `child_frame_id` empty.
+pub const DEFAULT_BASE_FRAME: &str = "base_link";
 
 /// The settings of a robot's tracker.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,11 +68,24 @@ pub struct TrackerConfig {
     pub run_timeout: f64,
     /// Live records per batch at most; more are sent in the next.
     pub max_batch: usize,
+    /// Where poses come from.
+    pub pose_source: PoseSource,
+    /// Where distances come from.
+    pub distance_source: DistanceSource,
+    /// The map frame; `None` takes the grid's `header.frame_id` (or `map` before any grid).
+    pub map_frame: Option<String>,
+    /// The robot's frame; `None` takes the odometry's `child_frame_id`.
+    pub base_frame: Option<String>,
+    /// A pose older than this at the command's time is not used, seconds.
+    pub max_pose_age: f64,
+    /// The TF buffer's limits.
+    pub tf: TfConfig,
 }
 
 impl TrackerConfig {
     /// Defaults for the robot and planner named: d_safe 0.5 m, goal tolerance 0.3 m, robot
-    /// radius 0.25 m (a Pioneer 3-DX, which the MRPB maps are sized for), timeout 300 s.
+    /// radius 0.25 m (a Pioneer 3-DX, which the MRPB maps are sized for), timeout 300 s, poses
+    /// `auto`, distances from the map, poses at most 0.5 s old.
     pub fn new(robot: impl Into<String>, planner: impl Into<String>) -> TrackerConfig {
         TrackerConfig {
             robot: robot.into(),
@@ -54,6 +96,12 @@ impl TrackerConfig {
             robot_radius: 0.25,
             run_timeout: 300.0,
             max_batch: 256,
+            pose_source: PoseSource::Auto,
+            distance_source: DistanceSource::Map,
+            map_frame: None,
+            base_frame: None,
+            max_pose_age: 0.5,
+            tf: TfConfig::default(),
         }
     }
 }
@@ -68,12 +116,30 @@ pub enum TrackerError {
 }
 
 /// The latest odometry.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 struct Odom {
     stamp: f64,
+    frame: String,
+    child_frame: String,
     pose: Pose2,
     v: f64,
     omega: f64,
+}
+
+/// The latest pose estimate of a localization.
+#[derive(Debug, Clone, PartialEq)]
+struct Estimate {
+    stamp: f64,
+    frame: String,
+    pose: Pose2,
+}
+
+/// A distance field and the frame its grid lies in.
+#[derive(Debug, Clone)]
+struct Field {
+    /// `None` for a map given without a frame (a `map_server` file): the map frame.
+    frame: Option<String>,
+    field: Arc<DistanceField>,
 }
 
 /// The state of a run in progress. It serialises: the agent checkpoints it to disk so that a
@@ -92,6 +158,9 @@ pub struct ActiveRun {
     pub robot: String,
     pub planner: String,
     pub map: Option<String>,
+    /// Where the run's records came from, once its first record is in.
+    #[serde(default)]
+    pub sources: Option<RunSources>,
 }
 
 impl ActiveRun {
@@ -117,6 +186,7 @@ impl ActiveRun {
             d_safe: self.engine.d_safe(),
             metrics: self.engine.metrics(),
             agent: concat!("fleet-agent ", env!("CARGO_PKG_VERSION")).to_owned(),
+            sources: self.sources,
         }
     }
 }
@@ -131,6 +201,8 @@ pub enum Output {
     /// A run ended: store the report, then publish it. Its last live records come just
     /// before, as [`Output::Samples`].
     RunEnded(Box<RunReport>),
+    /// The robot's clock went back from `from` to `to` (seconds): a new clock.
+    ClockReset { from: f64, to: f64 },
 }
 
 /// Counters of what the tracker saw, for the agent's status.
@@ -138,17 +210,34 @@ pub enum Output {
 pub struct Counters {
     pub messages: BTreeMap<String, u64>,
     pub rejected_messages: BTreeMap<String, u64>,
+    /// Clock resets seen.
+    pub clock_resets: u64,
 }
 
 /// Pairs one robot's messages into records and cuts them into runs.
 pub struct RunTracker {
     config: TrackerConfig,
     odom: Option<Odom>,
+    estimate: Option<Estimate>,
     compute_time: Option<f64>,
-    field: Option<Arc<DistanceField>>,
+    map: Option<Field>,
+    costmap: Option<Field>,
+    /// The latest scan's distance (`None` inside: no valid beam), its stamp and frame.
+    scan: Option<(f64, String, Option<f64>)>,
+    tf: TfBuffer,
+    /// The latest stamp of the robot's clock seen since the last reset.
+    clock: Option<f64>,
     run: Option<ActiveRun>,
     pending: Vec<Record>,
     counters: Counters,
+}
+
+/// A pose of the robot for a record: where in the map, since when, from what.
+struct Located {
+    stamp: f64,
+    map_pose: Pose2,
+    source: PoseSource,
+    base_frame: String,
 }
 
 impl RunTracker {
@@ -159,16 +248,22 @@ impl RunTracker {
             ("goal tolerance", config.goal_tolerance),
             ("robot radius", config.robot_radius),
             ("run timeout", config.run_timeout),
+            ("maximum pose age", config.max_pose_age),
         ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(TrackerError::Positive { name, value });
             }
         }
         Ok(RunTracker {
+            tf: TfBuffer::new(config.tf),
             config,
             odom: None,
+            estimate: None,
             compute_time: None,
-            field: None,
+            map: None,
+            costmap: None,
+            scan: None,
+            clock: None,
             run: None,
             pending: Vec::new(),
             counters: Counters::default(),
@@ -189,14 +284,102 @@ impl RunTracker {
         &self.counters
     }
 
-    /// Installs the distance field of the latest grid; records from now on use it.
-    pub fn set_field(&mut self, field: Arc<DistanceField>) {
-        self.field = Some(field);
+    /// The robot's TF as received so far.
+    pub fn tf(&self) -> &TfBuffer {
+        &self.tf
     }
 
-    /// Whether a distance field is installed.
+    /// Installs the distance field of a static map given without a frame (a `map_server`
+    /// file): it lies in the map frame. Records from now on use it.
+    pub fn set_field(&mut self, field: Arc<DistanceField>) {
+        self.map = Some(Field { frame: None, field });
+    }
+
+    /// Installs the distance field of the latest grid received on the map topic, in `frame`
+    /// (which becomes the map frame unless the settings name one).
+    pub fn set_map_field(&mut self, frame: &str, field: Arc<DistanceField>) {
+        let frame = tf::frame_name(frame);
+        self.map = Some(Field {
+            frame: (!frame.is_empty()).then(|| frame.to_owned()),
+            field,
+        });
+    }
+
+    /// Installs the distance field of the local costmap stamped `stamp` in `frame` (its lethal
+    /// cells as obstacles). A costmap from before the latest clock reset is dropped.
+    pub fn set_costmap_field(&mut self, frame: &str, stamp: f64, field: Arc<DistanceField>) {
+        if self.clock.is_some_and(|c| stamp > c + CLOCK_RESET) {
+            return;
+        }
+        let frame = tf::frame_name(frame);
+        self.costmap = Some(Field {
+            frame: (!frame.is_empty()).then(|| frame.to_owned()),
+            field,
+        });
+    }
+
+    /// Whether the distance source has what it needs (a field, or a scan).
     pub fn has_field(&self) -> bool {
-        self.field.is_some()
+        match self.config.distance_source {
+            DistanceSource::Map => self.map.is_some(),
+            DistanceSource::LocalCostmap => self.costmap.is_some(),
+            DistanceSource::Scan => self.scan.is_some(),
+        }
+    }
+
+    /// The map frame: as set, else the latest grid's, else `map`.
+    pub fn map_frame(&self) -> &str {
+        self.config
+            .map_frame
+            .as_deref()
+            .map(tf::frame_name)
+            .or_else(|| self.map.as_ref().and_then(|m| m.frame.as_deref()))
+            .unwrap_or(DEFAULT_MAP_FRAME)
+    }
+
+    /// What the records would come from now: the sources and the frames resolved so far.
+    pub fn sources(&self) -> RunSources {
+        let base_frame = self.base_frame().to_owned();
+        let pose = match (self.config.pose_source, &self.odom) {
+            (PoseSource::Auto, Some(o)) if tf::frame_name(&o.frame) == self.map_frame() => {
+                PoseSource::Odom
+            }
+            (PoseSource::Auto, _) => PoseSource::Tf,
+            (source, _) => source,
+        };
+        RunSources {
+            pose,
+            distance: self.config.distance_source,
+            map_frame: self.map_frame().to_owned(),
+            base_frame,
+            distance_frame: self.distance_frame(),
+        }
+    }
+
+    fn base_frame(&self) -> &str {
+        if let Some(base) = &self.config.base_frame {
+            return tf::frame_name(base);
+        }
+        match &self.odom {
+            Some(o) if !o.child_frame.is_empty() => tf::frame_name(&o.child_frame),
+            _ => DEFAULT_BASE_FRAME,
+        }
+    }
+
+    fn distance_frame(&self) -> String {
+        match self.config.distance_source {
+            DistanceSource::Map => self.map_frame().to_owned(),
+            DistanceSource::LocalCostmap => self
+                .costmap
+                .as_ref()
+                .and_then(|c| c.frame.clone())
+                .unwrap_or_default(),
+            DistanceSource::Scan => self
+                .scan
+                .as_ref()
+                .map(|s| tf::frame_name(&s.1).to_owned())
+                .unwrap_or_default(),
+        }
     }
 
     /// Counts a message of `topic` that arrived.
@@ -222,14 +405,56 @@ impl RunTracker {
         }
     }
 
-    /// Feeds one decoded message (a [`Input::Map`] is the caller's: it builds the field off the
-    /// record path and calls [`set_field`](Self::set_field)). `run_id` names the run that a
-    /// goal would start. Returns what to publish, in order.
+    /// Takes a stamp of the robot's clock from a live stream (odometry, commands, goals,
+    /// scans, costmaps: not TF, whose stamps localizations post-date, nor latched topics). A
+    /// stamp far behind the latest is a new clock.
+    fn clock(&mut self, stamp: f64, out: &mut Vec<Output>) {
+        match self.clock {
+            Some(latest) if stamp < latest - CLOCK_RESET => self.reset(latest, stamp, out),
+            Some(latest) if stamp <= latest => return,
+            _ => {}
+        }
+        self.clock = Some(stamp);
+    }
+
+    /// The robot's clock went back from `from` to `to`: forget what belongs to the old one.
+    fn reset(&mut self, from: f64, to: f64, out: &mut Vec<Output>) {
+        self.counters.clock_resets += 1;
+        out.push(Output::ClockReset { from, to });
+        match &mut self.run {
+            Some(run) if run.engine.records() > 0 => {
+                let reason = format!(
+                    "the robot's clock went back from {from:.3} s to {to:.3} s (a simulator reset or a replayed bag)"
+                );
+                self.end(Outcome::Aborted, reason, out);
+            }
+            // A run that has no record yet goes on, on the new clock.
+            Some(run) => {
+                run.started_at = to;
+                run.last_time = to;
+            }
+            None => {}
+        }
+        self.odom = None;
+        self.estimate = None;
+        self.compute_time = None;
+        self.costmap = None;
+        self.scan = None;
+        self.tf.clear_dynamic();
+        self.clock = Some(to);
+    }
+
+    /// Feeds one decoded message. A [`Input::Map`] or [`Input::Costmap`] is the caller's too:
+    /// it builds the field off the record path and calls [`set_map_field`](Self::set_map_field)
+    /// or [`set_costmap_field`](Self::set_costmap_field); here it only moves the clock.
+    /// `run_id` names the run that a goal would start. Returns what to publish, in order.
     pub fn handle(&mut self, input: Input, run_id: impl FnOnce() -> String) -> Vec<Output> {
         let mut out = Vec::new();
         match input {
             Input::Odometry {
                 stamp,
+                frame,
+                child_frame,
                 pose,
                 v,
                 omega,
@@ -242,13 +467,16 @@ impl RunTracker {
                     self.reject_message(Topic::Odometry);
                     return out;
                 }
-                if self.odom.is_some_and(|o| stamp < o.stamp) {
-                    // Odometry going back in time is not a pose to trust.
+                self.clock(stamp, &mut out);
+                if self.odom.as_ref().is_some_and(|o| stamp < o.stamp) {
+                    // Odometry going back in time (by less than a reset) is not a pose to trust.
                     self.reject_message(Topic::Odometry);
                     return out;
                 }
                 self.odom = Some(Odom {
                     stamp,
+                    frame,
+                    child_frame,
                     pose,
                     v,
                     omega,
@@ -256,11 +484,23 @@ impl RunTracker {
                 if let Some(run) = &mut self.run {
                     run.last_time = run.last_time.max(stamp);
                 }
-                let p = Point2::from(pose.translation.vector);
-                let d = self.distance_at(p);
-                self.check_end(stamp, p, d, &mut out);
+                // The goal and the obstacles are checked at each pose, record or not.
+                if let Ok(located) = self.locate() {
+                    let p = Point2::from(located.map_pose.translation.vector);
+                    let d = self.distance_at(&located).unwrap_or(None);
+                    self.check_end(stamp, p, d, &mut out);
+                }
             }
-            Input::Command { stamp } => self.command(stamp, &mut out),
+            Input::Command { stamp } => {
+                if let Some(stamp) = stamp {
+                    if !stamp.is_finite() {
+                        self.reject_message(Topic::CmdVel);
+                        return out;
+                    }
+                    self.clock(stamp, &mut out);
+                }
+                self.command(stamp, &mut out)
+            }
             Input::ComputeTime(c) => {
                 if c.is_finite() && c >= 0.0 {
                     self.compute_time = Some(c);
@@ -268,14 +508,34 @@ impl RunTracker {
                     self.reject_message(Topic::ComputeTime);
                 }
             }
-            Input::Goal { stamp, pose } => {
+            Input::Goal { stamp, frame, pose } => {
+                if !stamp.is_finite() {
+                    self.reject_message(Topic::Goal);
+                    return out;
+                }
+                // A goal stamped zero (as `ros2 topic pub` sends it) is not a clock reading.
+                if stamp != 0.0 {
+                    self.clock(stamp, &mut out);
+                }
+                let at = if stamp != 0.0 {
+                    stamp
+                } else {
+                    self.odom.as_ref().map_or(0.0, |o| o.stamp)
+                };
+                let Some(goal) = self.to_map_frame(&frame, at, &pose) else {
+                    self.reject_message(Topic::Goal);
+                    return out;
+                };
                 self.end(Outcome::Aborted, "a new goal arrived", &mut out);
-                let now = self.odom.map_or(stamp, |o| o.stamp);
+                let now = match &self.odom {
+                    Some(o) => o.stamp,
+                    None => at,
+                };
                 let run_id = run_id();
-                let pose = geometry::to_wire(&pose);
+                let goal = geometry::to_wire(&goal);
                 self.run = Some(ActiveRun {
                     run_id: run_id.clone(),
-                    goal: pose,
+                    goal,
                     start: None,
                     started_at: now,
                     last_time: now,
@@ -287,9 +547,10 @@ impl RunTracker {
                     robot: self.config.robot.clone(),
                     planner: self.config.planner.clone(),
                     map: self.config.map.clone(),
+                    sources: None,
                 });
                 self.pending.clear();
-                out.push(Output::RunStarted { run_id, goal: pose });
+                out.push(Output::RunStarted { run_id, goal });
             }
             Input::RunEvent(RunEvent { event, outcome }) => {
                 if event == "end" {
@@ -299,9 +560,89 @@ impl RunTracker {
                     self.reject_message(Topic::RunEvent);
                 }
             }
-            Input::Map(_) => {}
+            Input::Transforms {
+                is_static,
+                transforms,
+            } => self.transforms(is_static, transforms),
+            Input::PoseEstimate { stamp, frame, pose } => {
+                if !(stamp.is_finite() && geometry::is_finite(&pose)) {
+                    self.reject_message(Topic::PoseEstimate);
+                    return out;
+                }
+                self.clock(stamp, &mut out);
+                self.estimate = Some(Estimate { stamp, frame, pose });
+            }
+            Input::Scan {
+                stamp,
+                frame,
+                points,
+            } => {
+                if !stamp.is_finite() {
+                    self.reject_message(Topic::Scan);
+                    return out;
+                }
+                self.clock(stamp, &mut out);
+                self.scan(stamp, frame, &points);
+            }
+            Input::Costmap { stamp, .. } => {
+                if stamp.is_finite() {
+                    self.clock(stamp, &mut out);
+                }
+            }
+            Input::Map { .. } => {}
         }
         out
+    }
+
+    fn transforms(&mut self, is_static: bool, transforms: Vec<StampedTransform>) {
+        let mut refused = false;
+        for t in transforms {
+            let mut result = self
+                .tf
+                .insert(&t.parent, &t.child, t.stamp, t.transform, is_static);
+            if let Err(TfInsertError::TooOld { stamp, .. }) = result {
+                // Older than what the buffer holds, yet on the robot's current clock: what
+                // the buffer holds is from before a clock reset it had not seen.
+                if self.clock.is_some_and(|c| (stamp - c).abs() <= CLOCK_RESET) {
+                    self.tf.clear_dynamic();
+                    result = self
+                        .tf
+                        .insert(&t.parent, &t.child, t.stamp, t.transform, is_static);
+                }
+            }
+            refused |= result.is_err();
+        }
+        if refused {
+            self.reject_message(if is_static {
+                Topic::TfStatic
+            } else {
+                Topic::Tf
+            });
+        }
+    }
+
+    /// The nearest valid beam of a scan, from the robot's base.
+    fn scan(&mut self, stamp: f64, frame: String, points: &[Point2<f64>]) {
+        let base = self.base_frame().to_owned();
+        let laser = tf::frame_name(&frame);
+        let to_base = if laser.is_empty() || laser == base {
+            Ok(tf::Transform3::identity())
+        } else {
+            self.tf.lookup(&base, laser, stamp)
+        };
+        let Ok(to_base) = to_base else {
+            // Without the laser's place on the robot its ranges mean nothing here.
+            self.reject_message(Topic::Scan);
+            return;
+        };
+        let d = points
+            .iter()
+            .map(|p| {
+                let q = to_base * nalgebra::Point3::new(p.x, p.y, 0.0);
+                q.x.hypot(q.y)
+            })
+            .min_by(f64::total_cmp);
+        self.scan = Some((stamp, frame, d));
     }
 
     /// Ends the run in progress as `aborted` because the agent is stopping.
@@ -344,32 +685,136 @@ impl RunTracker {
         }
     }
 
-    fn distance_at(&self, p: Point2<f64>) -> Option<f64> {
-        self.field.as_ref().and_then(|f| f.sample(p))
+    /// `pose` given in `frame` at `stamp`, in the map frame; `None` when TF cannot say.
+    fn to_map_frame(&self, frame: &str, stamp: f64, pose: &Pose2) -> Option<Pose2> {
+        let frame = tf::frame_name(frame);
+        let map = self.map_frame();
+        if frame.is_empty() || frame == map {
+            return Some(*pose);
+        }
+        let to_map = self.tf.lookup(map, frame, stamp).ok()?;
+        Some(tf::planar(&to_map) * pose)
+    }
+
+    /// The robot's pose in the map frame for a record, from the configured source.
+    fn locate(&self) -> Result<Located, Rejection> {
+        let map = self.map_frame();
+        if self.config.pose_source == PoseSource::Topic {
+            let e = self.estimate.as_ref().ok_or(Rejection::NoOdometry)?;
+            let frame = tf::frame_name(&e.frame);
+            let map_pose = self
+                .to_map_frame(frame, e.stamp, &e.pose)
+                .ok_or(Rejection::NoTransform)?;
+            return Ok(Located {
+                stamp: e.stamp,
+                map_pose,
+                source: PoseSource::Topic,
+                base_frame: frame.to_owned(),
+            });
+        }
+        let o = self.odom.as_ref().ok_or(Rejection::NoOdometry)?;
+        let base = self.base_frame().to_owned();
+        let as_is = match self.config.pose_source {
+            PoseSource::Odom => true,
+            PoseSource::Auto => tf::frame_name(&o.frame) == map,
+            _ => false,
+        };
+        if as_is {
+            return Ok(Located {
+                stamp: o.stamp,
+                map_pose: o.pose,
+                source: PoseSource::Odom,
+                base_frame: base,
+            });
+        }
+        let map_pose = self
+            .tf
+            .lookup_planar(map, &base, o.stamp)
+            .map_err(|_| Rejection::NoTransform)?;
+        Ok(Located {
+            stamp: o.stamp,
+            map_pose,
+            source: PoseSource::Tf,
+            base_frame: base,
+        })
+    }
+
+    /// `d` at a located pose, from the configured source: `Err` when the source has nothing
+    /// yet (or TF cannot place the robot in the costmap's frame), `Ok(None)` when it sees no
+    /// obstacle.
+    fn distance_at(&self, located: &Located) -> Result<Option<f64>, Rejection> {
+        match self.config.distance_source {
+            DistanceSource::Map => {
+                let map = self.map.as_ref().ok_or(Rejection::NoMap)?;
+                Ok(map
+                    .field
+                    .sample(Point2::from(located.map_pose.translation.vector)))
+            }
+            DistanceSource::LocalCostmap => {
+                let costmap = self.costmap.as_ref().ok_or(Rejection::NoMap)?;
+                let frame = costmap.frame.as_deref().unwrap_or("");
+                let p = self.position_in(frame, located)?;
+                Ok(costmap.field.sample(p))
+            }
+            DistanceSource::Scan => Ok(self.scan.as_ref().ok_or(Rejection::NoMap)?.2),
+        }
+    }
+
+    /// Where the robot is in `frame` at the located pose's stamp.
+    fn position_in(&self, frame: &str, located: &Located) -> Result<Point2<f64>, Rejection> {
+        let map = self.map_frame();
+        if frame.is_empty() || frame == map {
+            return Ok(Point2::from(located.map_pose.translation.vector));
+        }
+        // The odometry's own frame needs no TF: its pose is there already.
+        if let Some(o) = &self.odom {
+            if located.source != PoseSource::Topic && tf::frame_name(&o.frame) == frame {
+                return Ok(Point2::from(o.pose.translation.vector));
+            }
+        }
+        let t = self
+            .tf
+            .lookup(frame, &located.base_frame, located.stamp)
+            .map_err(|_| Rejection::NoTransform)?;
+        Ok(Point2::new(t.translation.x, t.translation.y))
     }
 
     fn command(&mut self, stamp: Option<f64>, out: &mut Vec<Output>) {
         // The latest compute time belongs to this call, run or no run.
         let c = self.compute_time.take();
+        if self.run.is_none() {
+            return;
+        }
+        let found = self.locate().and_then(|located| {
+            let now = stamp.or(self.clock).unwrap_or(located.stamp);
+            if now - located.stamp > self.config.max_pose_age {
+                return Err(Rejection::StalePose);
+            }
+            let d = self.distance_at(&located)?;
+            Ok((located, d))
+        });
+        let sources = self.sources();
         let Some(run) = &mut self.run else {
             return;
         };
-        let Some(odom) = self.odom else {
+        let (located, d) = match found {
+            Ok(found) => found,
+            Err(rejection) => {
+                run.engine.count_rejection(&rejection);
+                return;
+            }
+        };
+        let Some(odom) = &self.odom else {
             run.engine.count_rejection(&Rejection::NoOdometry);
             return;
         };
-        let Some(field) = &self.field else {
-            run.engine.count_rejection(&Rejection::NoMap);
-            return;
-        };
-        let t = stamp.unwrap_or(odom.stamp);
-        let p = Point2::from(odom.pose.translation.vector);
-        let d = field.sample(p);
+        let t = stamp.unwrap_or(located.stamp);
+        let p = Point2::from(located.map_pose.translation.vector);
         let record = Record {
             t,
             x: p.x,
             y: p.y,
-            theta: geometry::yaw(&odom.pose),
+            theta: geometry::yaw(&located.map_pose),
             v: odom.v,
             omega: odom.omega,
             d,
@@ -382,6 +827,11 @@ impl RunTracker {
             x: record.x,
             y: record.y,
             theta: record.theta,
+        });
+        run.sources.get_or_insert(RunSources {
+            pose: located.source,
+            base_frame: located.base_frame,
+            ..sources
         });
         run.last_time = run.last_time.max(t);
         self.pending.push(record);
@@ -427,7 +877,7 @@ impl RunTracker {
 mod tests {
     use super::*;
     use crate::geometry::pose;
-    use crate::map::GridGeometry;
+    use crate::map::{GridGeometry, OccupancyGrid};
 
     /// A 20 m x 20 m map of 0.1 m cells, walled along its left edge (x = 0).
     fn field() -> Arc<DistanceField> {
@@ -448,19 +898,48 @@ mod tests {
         t
     }
 
+    /// Odometry in the map frame, as a simulator's ground truth gives it.
     fn odom(stamp: f64, x: f64, y: f64, v: f64) -> Input {
+        odom_in("map", stamp, x, y, v)
+    }
+
+    fn odom_in(frame: &str, stamp: f64, x: f64, y: f64, v: f64) -> Input {
         Input::Odometry {
             stamp,
+            frame: frame.into(),
+            child_frame: "base_footprint".into(),
             pose: pose(x, y, 0.0),
             v,
             omega: 0.0,
         }
     }
 
+    /// A goal stamped zero, without a frame, as `ros2 topic pub` sends it.
     fn goal(x: f64, y: f64) -> Input {
+        goal_at(0.0, "", x, y)
+    }
+
+    fn goal_at(stamp: f64, frame: &str, x: f64, y: f64) -> Input {
         Input::Goal {
-            stamp: 0.0,
+            stamp,
+            frame: frame.into(),
             pose: pose(x, y, 0.0),
+        }
+    }
+
+    /// `parent -> child` at `stamp`: translated by (x, y), turned by `yaw`.
+    fn tf_at(parent: &str, child: &str, stamp: f64, x: f64, y: f64, yaw: f64) -> Input {
+        Input::Transforms {
+            is_static: false,
+            transforms: vec![StampedTransform {
+                parent: parent.into(),
+                child: child.into(),
+                stamp,
+                transform: crate::tf::Transform3::from_parts(
+                    nalgebra::Translation3::new(x, y, 0.0),
+                    crate::tf::yaw_rotation(yaw),
+                ),
+            }],
         }
     }
 
@@ -732,6 +1211,297 @@ mod tests {
         assert_eq!(back, run);
         let report = back.into_report(Outcome::Aborted, "restarted");
         assert_eq!(report.metrics, run.engine.metrics());
+    }
+
+    /// A nav2-like robot: odometry in `odom`, spawned at map (3, 2) heading 0.5 rad, and
+    /// `map -> odom` on TF; odometry `odom -> base_footprint` on TF too.
+    fn nav2_step(t: &mut RunTracker, stamp: f64, ox: f64, oy: f64) -> Vec<Output> {
+        feed(
+            t,
+            vec![
+                tf_at("map", "odom", stamp, 3.0, 2.0, 0.5),
+                tf_at("odom", "base_footprint", stamp, ox, oy, 0.0),
+                odom_in("odom", stamp, ox, oy, 0.4),
+                cmd(),
+            ],
+        )
+    }
+
+    /// Where odometry pose (x, y) in `odom` is in the map, by hand: rotate by 0.5, add (3, 2).
+    fn map_of(x: f64, y: f64) -> (f64, f64) {
+        let (s, c) = 0.5_f64.sin_cos();
+        (3.0 + c * x - s * y, 2.0 + s * x + c * y)
+    }
+
+    fn records_of(out: &[Output]) -> Vec<Record> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Samples(b) => Some(b.records.clone()),
+                _ => None,
+            })
+            .flatten()
+            .collect()
+    }
+
+    #[test]
+    fn through_tf_records_hold_map_poses_and_a_map_goal_is_reached() {
+        let mut t = tracker();
+        let (gx, gy) = map_of(2.0, 0.0);
+        let mut out = feed(&mut t, vec![goal_at(10.0, "map", gx, gy)]);
+        for k in 0..=10 {
+            out.extend(nav2_step(&mut t, 10.0 + 0.1 * k as f64, 0.2 * k as f64, 0.0));
+        }
+        let r = reports(&out);
+        assert_eq!(r.len(), 1, "{out:?}");
+        assert_eq!(r[0].outcome, Outcome::Reached);
+        let sources = r[0].sources.clone().unwrap();
+        assert_eq!(sources.pose, PoseSource::Tf);
+        assert_eq!(sources.map_frame, "map");
+        assert_eq!(sources.base_frame, "base_footprint");
+        let records = records_of(&out);
+        // The run ends at the pose within 0.3 m of the goal (x = 1.8 in odom), at its record.
+        assert_eq!(records.len(), r[0].records as usize);
+        for (k, rec) in records.iter().enumerate() {
+            let (x, y) = map_of(0.2 * k as f64, 0.0);
+            assert!((rec.x - x).abs() < 1e-9 && (rec.y - y).abs() < 1e-9, "{k}: {rec:?}");
+            assert!((rec.theta - 0.5).abs() < 1e-9);
+            // d from the map field at the map pose (the wall at x = 0.05).
+            assert!((rec.d.unwrap() - (x - 0.05)).abs() < 1e-4, "{rec:?}");
+        }
+    }
+
+    #[test]
+    fn the_odometry_alone_is_not_taken_for_a_map_pose() {
+        let mut t = RunTracker::new(TrackerConfig {
+            pose_source: PoseSource::Odom,
+            ..TrackerConfig::new("bot", "dwa")
+        })
+        .unwrap();
+        t.set_field(field());
+        let mut out = feed(&mut t, vec![goal_at(10.0, "map", 5.0, 5.0)]);
+        out.extend(nav2_step(&mut t, 10.0, 1.0, 0.0));
+        out.extend(t.shutdown());
+        let rec = records_of(&out)[0];
+        // As it is: (1, 0), not the map pose.
+        assert_eq!((rec.x, rec.y), (1.0, 0.0));
+        assert_eq!(reports(&out)[0].sources.clone().unwrap().pose, PoseSource::Odom);
+    }
+
+    #[test]
+    fn a_goal_in_another_frame_is_brought_into_the_map_frame() {
+        let mut t = tracker();
+        feed(&mut t, vec![tf_at("map", "odom", 5.0, 3.0, 2.0, 0.5)]);
+        // A goal 1 m ahead along odom's x axis, given in odom.
+        feed(&mut t, vec![goal_at(5.0, "/odom", 1.0, 0.0)]);
+        let goal = t.active().unwrap().goal;
+        let (x, y) = map_of(1.0, 0.0);
+        assert!((goal.x - x).abs() < 1e-9 && (goal.y - y).abs() < 1e-9, "{goal:?}");
+        assert!((goal.theta - 0.5).abs() < 1e-9);
+        // A goal in a frame TF does not know is refused.
+        feed(&mut t, vec![goal_at(5.0, "elsewhere", 1.0, 0.0)]);
+        assert_eq!(t.counters().rejected_messages["goal_pose"], 1);
+    }
+
+    #[test]
+    fn without_the_transform_a_command_is_not_a_record() {
+        let mut t = tracker();
+        feed(
+            &mut t,
+            vec![goal_at(10.0, "map", 50.0, 50.0), odom_in("odom", 10.0, 1.0, 0.0, 0.1), cmd()],
+        );
+        // map -> odom came, but only up to 10 s: at 11 s it would be extrapolation.
+        feed(
+            &mut t,
+            vec![
+                tf_at("map", "odom", 10.0, 3.0, 2.0, 0.5),
+                tf_at("odom", "base_footprint", 11.0, 1.0, 0.0, 0.0),
+                odom_in("odom", 11.0, 1.0, 0.0, 0.1),
+                cmd(),
+            ],
+        );
+        let r = t.active().unwrap();
+        assert_eq!(r.engine.rejected().no_transform, 2);
+        assert_eq!(r.engine.records(), 0);
+    }
+
+    #[test]
+    fn a_stale_pose_is_not_a_record() {
+        let mut t = tracker();
+        let stamped = |s: f64| Input::Command { stamp: Some(s) };
+        feed(
+            &mut t,
+            vec![odom(10.0, 5.0, 5.0, 0.0), goal(15.0, 5.0), stamped(10.2), stamped(10.7)],
+        );
+        let r = t.active().unwrap();
+        assert_eq!(r.engine.records(), 1);
+        assert_eq!(r.engine.rejected().stale_pose, 1);
+    }
+
+    /// Two episodes of an episodic simulator: the clock restarts and the robot respawns.
+    fn episode(t: &mut RunTracker, t0: f64, goal_first: bool) -> Vec<Output> {
+        let mut out = Vec::new();
+        let g = goal_at(t0, "map", 7.0, 5.0);
+        if goal_first {
+            out.extend(feed(t, vec![g.clone()]));
+        }
+        out.extend(feed(t, vec![odom(t0, 5.0, 5.0, 0.0)]));
+        if !goal_first {
+            out.extend(feed(t, vec![g]));
+        }
+        for k in 1..=10 {
+            let s = t0 + 0.1 * k as f64;
+            out.extend(feed(t, vec![odom(s, 5.0 + 0.2 * k as f64, 5.0, 2.0), cmd()]));
+        }
+        out
+    }
+
+    #[test]
+    fn a_clock_reset_ends_the_run_and_the_next_episode_is_evaluated() {
+        for goal_first in [true, false] {
+            let mut t = tracker();
+            // Episode 1 stops short of its goal (the simulator resets it at 100.5 s).
+            let mut out = feed(&mut t, vec![goal_at(100.0, "map", 9.0, 5.0), odom(100.0, 5.0, 5.0, 0.0)]);
+            for k in 1..=5 {
+                out.extend(feed(&mut t, vec![odom(100.0 + 0.1 * k as f64, 5.0 + 0.1 * k as f64, 5.0, 1.0), cmd()]));
+            }
+            t.handle(Input::ComputeTime(0.5), String::new);
+            // Episode 2 on a clock from 0 (its first messages at 0.05 s).
+            out.extend(episode(&mut t, 0.05, goal_first));
+            let r = reports(&out);
+            assert_eq!(r.len(), 2, "goal first {goal_first}: {out:?}");
+            assert_eq!(r[0].outcome, Outcome::Aborted);
+            assert!(r[0].reason.contains("clock went back from 100.500 s to 0.050 s"), "{}", r[0].reason);
+            assert_eq!(r[0].records, 5);
+            assert_eq!(r[1].outcome, Outcome::Reached, "goal first {goal_first}");
+            assert_eq!(r[1].started_at, 0.05);
+            // Poses of episode 2 only: records at x = 5.2 to 6.6 (the odometry at 6.8 is within
+            // 0.3 m of the goal at 7), 0.7 s, v constant.
+            assert_eq!(r[1].records, 8);
+            assert!((r[1].metrics.travel_time.unwrap() - 0.7).abs() < 1e-9);
+            assert_eq!(r[1].metrics.velocity_smoothness, Some(0.0));
+            assert!(r[1].metrics.path_smoothness.unwrap() < 1e-12);
+            // The compute time of the old clock was forgotten.
+            assert_eq!(r[1].metrics.mean_planning_time, None);
+            assert!(out.iter().any(|o| matches!(o, Output::ClockReset { .. })));
+            assert_eq!(t.counters().clock_resets, 1);
+        }
+    }
+
+    #[test]
+    fn jitter_and_zero_stamped_goals_are_not_resets() {
+        let mut t = tracker();
+        feed(&mut t, vec![odom(100.0, 5.0, 5.0, 0.0), goal(15.0, 5.0), cmd()]);
+        // 0.5 s back: jitter, refused as today.
+        feed(&mut t, vec![odom(99.5, 5.0, 5.0, 0.0)]);
+        assert_eq!(t.counters().rejected_messages["odom"], 1);
+        // A goal stamped zero takes the odometry's time.
+        let out = feed(&mut t, vec![goal(20.0, 5.0)]);
+        assert!(!out.iter().any(|o| matches!(o, Output::ClockReset { .. })));
+        assert_eq!(t.active().unwrap().started_at, 100.0);
+        assert_eq!(t.counters().clock_resets, 0);
+    }
+
+    #[test]
+    fn the_local_costmap_gives_d_at_the_pose_in_its_frame() {
+        let mut t = RunTracker::new(TrackerConfig {
+            distance_source: DistanceSource::LocalCostmap,
+            ..TrackerConfig::new("bot", "dwa")
+        })
+        .unwrap();
+        // A 4 m x 4 m window in odom around (1, 0), an obstacle cell whose centre is at
+        // odom (2.05, 0.05): the robot at odom (1, 0) is sqrt(1.05² + 0.05²) from it.
+        let geometry = GridGeometry {
+            resolution: 0.1,
+            width: 40,
+            height: 40,
+            origin: pose(-1.0, -2.0, 0.0),
+        };
+        let mut mask = vec![false; 1600];
+        mask[20 * 40 + 30] = true;
+        let field = Arc::new(DistanceField::from_mask(geometry, &mask));
+        let mut out = feed(&mut t, vec![goal_at(10.0, "map", 50.0, 50.0)]);
+        out.extend(nav2_step(&mut t, 10.0, 1.0, 0.0));
+        assert_eq!(t.active().unwrap().engine.rejected().no_map, 1);
+        t.handle(Input::Costmap { stamp: 10.0, frame: "odom".into(), grid: OccupancyGrid::new(geometry, vec![0; 1600]).unwrap() }, String::new);
+        t.set_costmap_field("odom", 10.0, field.clone());
+        out.extend(nav2_step(&mut t, 10.1, 1.0, 0.0));
+        out.extend(t.shutdown());
+        let rec = records_of(&out)[0];
+        let want = field.sample(Point2::new(1.0, 0.0)).unwrap();
+        assert!((want - 1.05_f64.hypot(0.05)).abs() < 0.02);
+        assert_eq!(rec.d, Some(want));
+        let sources = reports(&out)[0].sources.clone().unwrap();
+        assert_eq!(sources.distance, DistanceSource::LocalCostmap);
+        assert_eq!(sources.distance_frame, "odom");
+    }
+
+    #[test]
+    fn the_scan_gives_the_nearest_beam_from_the_base() {
+        let mut t = RunTracker::new(TrackerConfig {
+            distance_source: DistanceSource::Scan,
+            ..TrackerConfig::new("bot", "dwa")
+        })
+        .unwrap();
+        // The laser 0.2 m ahead of the base, turned 90° left.
+        feed(
+            &mut t,
+            vec![Input::Transforms {
+                is_static: true,
+                transforms: vec![StampedTransform {
+                    parent: "base_footprint".into(),
+                    child: "base_scan".into(),
+                    stamp: 0.0,
+                    transform: crate::tf::Transform3::from_parts(
+                        nalgebra::Translation3::new(0.2, 0.0, 0.0),
+                        crate::tf::yaw_rotation(std::f64::consts::FRAC_PI_2),
+                    ),
+                }],
+            }],
+        );
+        let mut out = feed(&mut t, vec![odom(10.0, 5.0, 5.0, 0.0), goal(15.0, 5.0)]);
+        // Beams at laser (1, 0) -> base (0.2, 1): 1.0198 m; laser (0, 1.5) -> base (-1.3, 0).
+        let scan = Input::Scan {
+            stamp: 10.0,
+            frame: "base_scan".into(),
+            points: vec![Point2::new(1.0, 0.0), Point2::new(0.0, 1.5)],
+        };
+        out.extend(feed(&mut t, vec![scan, cmd()]));
+        out.extend(t.shutdown());
+        let rec = records_of(&out)[0];
+        assert!((rec.d.unwrap() - 0.2_f64.hypot(1.0)).abs() < 1e-12, "{rec:?}");
+        assert_eq!(reports(&out)[0].sources.clone().unwrap().distance_frame, "base_scan");
+    }
+
+    #[test]
+    fn a_pose_topic_gives_the_pose() {
+        let mut t = RunTracker::new(TrackerConfig {
+            pose_source: PoseSource::Topic,
+            ..TrackerConfig::new("bot", "dwa")
+        })
+        .unwrap();
+        t.set_field(field());
+        let estimate = Input::PoseEstimate {
+            stamp: 10.0,
+            frame: "map".into(),
+            pose: pose(4.0, 6.0, 1.0),
+        };
+        let mut out = feed(&mut t, vec![odom_in("odom", 10.0, 0.0, 0.0, 0.3), estimate, goal(15.0, 5.0), cmd()]);
+        out.extend(t.shutdown());
+        let rec = records_of(&out)[0];
+        assert_eq!((rec.x, rec.y, rec.v), (4.0, 6.0, 0.3));
+        assert!((rec.theta - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn transforms_of_a_new_clock_replace_those_of_the_old_one() {
+        let mut t = tracker();
+        for k in 0..20 {
+            feed(&mut t, vec![tf_at("map", "odom", 100.0 + k as f64, 3.0, 2.0, 0.5)]);
+        }
+        // The clock restarts (odometry at 1 s), then TF of the new clock arrives.
+        feed(&mut t, vec![odom(119.0, 0.0, 0.0, 0.0), odom(1.0, 0.0, 0.0, 0.0)]);
+        feed(&mut t, vec![tf_at("map", "odom", 1.0, 1.0, 0.0, 0.0)]);
+        assert!(t.tf().lookup("map", "odom", 1.0).is_ok());
     }
 
     #[test]

@@ -9,7 +9,8 @@
 use fleet_proto::report::RunEvent;
 use fleet_proto::ros;
 
-use crate::geometry::{self, Pose2};
+use crate::geometry::{self, Point2, Pose2};
+use crate::tf::{self, Transform3};
 use crate::map::{GridGeometry, MapError, OccupancyGrid};
 
 /// The topics the agent reads.
@@ -21,16 +22,31 @@ pub enum Topic {
     Goal,
     ComputeTime,
     RunEvent,
+    /// `tf2_msgs/TFMessage`: the robot's moving frames.
+    Tf,
+    /// `tf2_msgs/TFMessage`: the robot's fixed frames (published once, transient-local).
+    TfStatic,
+    /// `geometry_msgs/PoseWithCovarianceStamped`: a localization's estimate (`amcl_pose`).
+    PoseEstimate,
+    /// `nav_msgs/OccupancyGrid`: nav2's rolling local costmap.
+    Costmap,
+    /// `sensor_msgs/LaserScan`.
+    Scan,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 6] = [
+    pub const ALL: [Topic; 11] = [
         Topic::Odometry,
         Topic::CmdVel,
         Topic::Map,
         Topic::Goal,
         Topic::ComputeTime,
         Topic::RunEvent,
+        Topic::Tf,
+        Topic::TfStatic,
+        Topic::PoseEstimate,
+        Topic::Costmap,
+        Topic::Scan,
     ];
 
     /// The short name used in counters and reports.
@@ -42,7 +58,18 @@ impl Topic {
             Topic::Goal => "goal_pose",
             Topic::ComputeTime => "compute_time",
             Topic::RunEvent => "run_event",
+            Topic::Tf => "tf",
+            Topic::TfStatic => "tf_static",
+            Topic::PoseEstimate => "pose",
+            Topic::Costmap => "local_costmap",
+            Topic::Scan => "scan",
         }
+    }
+
+    /// Whether the robot publishes this topic once, transient-local (nav2's `/map` and
+    /// `/tf_static`): a late subscriber must ask the publisher's cache for it.
+    pub fn is_latched(self) -> bool {
+        matches!(self, Topic::Map | Topic::TfStatic)
     }
 }
 
@@ -55,6 +82,11 @@ pub struct TopicNames {
     pub goal: String,
     pub compute_time: String,
     pub run_event: String,
+    pub tf: String,
+    pub tf_static: String,
+    pub pose: String,
+    pub costmap: String,
+    pub scan: String,
 }
 
 impl Default for TopicNames {
@@ -66,6 +98,11 @@ impl Default for TopicNames {
             goal: "goal_pose".into(),
             compute_time: "local_planner/compute_time".into(),
             run_event: "fleet/run_event".into(),
+            tf: "tf".into(),
+            tf_static: "tf_static".into(),
+            pose: "amcl_pose".into(),
+            costmap: "local_costmap/costmap".into(),
+            scan: "scan".into(),
         }
     }
 }
@@ -80,6 +117,11 @@ impl TopicNames {
             Topic::Goal => &self.goal,
             Topic::ComputeTime => &self.compute_time,
             Topic::RunEvent => &self.run_event,
+            Topic::Tf => &self.tf,
+            Topic::TfStatic => &self.tf_static,
+            Topic::PoseEstimate => &self.pose,
+            Topic::Costmap => &self.costmap,
+            Topic::Scan => &self.scan,
         }
     }
 
@@ -158,12 +200,26 @@ impl std::fmt::Display for CmdVelType {
     }
 }
 
-/// One message of a robot, decoded.
+/// One stamped transform of a TF message: the pose of `child` in `parent` at `stamp`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StampedTransform {
+    pub parent: String,
+    pub child: String,
+    pub stamp: f64,
+    pub transform: Transform3,
+}
+
+/// One message of a robot, decoded. Frame names are as the message wrote them (a leading
+/// `/` is the reader's to ignore: [`crate::tf::frame_name`]).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Input {
     Odometry {
         stamp: f64,
-        /// The pose as the odometry gives it, in its header's frame.
+        /// The frame the pose is given in (`header.frame_id`: `odom` on a nav2 robot).
+        frame: String,
+        /// The robot's frame (`child_frame_id`: `base_footprint` or `base_link`).
+        child_frame: String,
+        /// The pose as the odometry gives it, in `frame`.
         pose: Pose2,
         v: f64,
         omega: f64,
@@ -173,13 +229,44 @@ pub enum Input {
     Command {
         stamp: Option<f64>,
     },
-    Map(OccupancyGrid),
+    /// A map, in its `frame` (the map frame of the robot).
+    Map {
+        frame: String,
+        grid: OccupancyGrid,
+    },
     Goal {
+        /// Zero when the sender left the stamp empty (as `ros2 topic pub` does).
         stamp: f64,
+        /// The frame the goal is given in; empty when the sender left it empty.
+        frame: String,
         pose: Pose2,
     },
     ComputeTime(f64),
     RunEvent(RunEvent),
+    /// The transforms of a TF message, `is_static` for `/tf_static`.
+    Transforms {
+        is_static: bool,
+        transforms: Vec<StampedTransform>,
+    },
+    /// A localization's estimate of the robot's pose, in `frame`.
+    PoseEstimate {
+        stamp: f64,
+        frame: String,
+        pose: Pose2,
+    },
+    /// A local costmap, in its `frame` (usually `odom`), stamped.
+    Costmap {
+        stamp: f64,
+        frame: String,
+        grid: OccupancyGrid,
+    },
+    /// A laser scan's valid beams (finite, within the range limits) as points in the laser's
+    /// `frame`, metres.
+    Scan {
+        stamp: f64,
+        frame: String,
+        points: Vec<Point2<f64>>,
+    },
 }
 
 /// Why a message was refused.
@@ -217,6 +304,31 @@ fn cdr_encoding_ok(encoding: &str) -> bool {
         base,
         "" | "zenoh/bytes" | "application/cdr" | "application/octet-stream"
     )
+}
+
+/// The valid beams of a scan as points in its frame: finite ranges within
+/// `range_min..=range_max`, beam `i` at angle `angle_min + i angle_increment`. A scan whose
+/// angles are not finite numbers is refused.
+pub fn scan_points(scan: &ros::LaserScan) -> Result<Vec<Point2<f64>>, String> {
+    let (a0, da) = (scan.angle_min as f64, scan.angle_increment as f64);
+    let (lo, hi) = (scan.range_min as f64, scan.range_max as f64);
+    if !(a0.is_finite() && da.is_finite() && lo.is_finite()) || hi.is_nan() {
+        return Err(format!(
+            "scan angles or range limits are not finite (angle_min {a0}, angle_increment {da}, range_min {lo}, range_max {hi})"
+        ));
+    }
+    Ok(scan
+        .ranges
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &r)| {
+            let r = r as f64;
+            (r.is_finite() && r >= lo && r <= hi).then(|| {
+                let (sin, cos) = (a0 + i as f64 * da).sin_cos();
+                Point2::new(r * cos, r * sin)
+            })
+        })
+        .collect())
 }
 
 /// Decodes one message of `topic`. `encoding` is the Zenoh encoding of the sample as text.
@@ -261,6 +373,8 @@ pub fn decode(
             Ok(Input::Odometry {
                 stamp: o.header.stamp.seconds(),
                 pose: geometry::planar(&o.pose.pose),
+                frame: o.header.frame_id,
+                child_frame: o.child_frame_id,
                 v: o.twist.twist.linear.x,
                 omega: o.twist.twist.angular.z,
             })
@@ -282,7 +396,7 @@ pub fn decode(
                 Ok(Input::Command { stamp: None })
             }
         }
-        Topic::Map => {
+        Topic::Map | Topic::Costmap => {
             let g: ros::OccupancyGrid = ros::decode(payload).map_err(cdr)?;
             let geometry = GridGeometry {
                 resolution: g.info.resolution as f64,
@@ -294,7 +408,16 @@ pub fn decode(
                 topic: name,
                 source,
             })?;
-            Ok(Input::Map(grid))
+            let frame = g.header.frame_id;
+            if topic == Topic::Map {
+                Ok(Input::Map { frame, grid })
+            } else {
+                Ok(Input::Costmap {
+                    stamp: g.header.stamp.seconds(),
+                    frame,
+                    grid,
+                })
+            }
         }
         Topic::Goal => {
             let p: ros::PoseStamped = ros::decode(payload).map_err(cdr)?;
@@ -308,12 +431,49 @@ pub fn decode(
             }
             Ok(Input::Goal {
                 stamp: p.header.stamp.seconds(),
+                frame: p.header.frame_id,
                 pose,
             })
         }
         Topic::ComputeTime => {
             let f: ros::Float64 = ros::decode(payload).map_err(cdr)?;
             Ok(Input::ComputeTime(f.data))
+        }
+        Topic::Tf | Topic::TfStatic => {
+            let m: ros::TFMessage = ros::decode(payload).map_err(cdr)?;
+            let transforms = m
+                .transforms
+                .into_iter()
+                .map(|t| StampedTransform {
+                    stamp: t.header.stamp.seconds(),
+                    transform: tf::from_ros(&t.transform),
+                    parent: t.header.frame_id,
+                    child: t.child_frame_id,
+                })
+                .collect();
+            Ok(Input::Transforms {
+                is_static: topic == Topic::TfStatic,
+                transforms,
+            })
+        }
+        Topic::PoseEstimate => {
+            let p: ros::PoseWithCovarianceStamped = ros::decode(payload).map_err(cdr)?;
+            Ok(Input::PoseEstimate {
+                stamp: p.header.stamp.seconds(),
+                pose: geometry::planar(&p.pose.pose),
+                frame: p.header.frame_id,
+            })
+        }
+        Topic::Scan => {
+            let scan: ros::LaserScan = ros::decode(payload).map_err(cdr)?;
+            Ok(Input::Scan {
+                stamp: scan.header.stamp.seconds(),
+                points: scan_points(&scan).map_err(|reason| InputError::Invalid {
+                    topic: name,
+                    reason,
+                })?,
+                frame: scan.header.frame_id,
+            })
         }
         Topic::RunEvent => unreachable!("handled above"),
     }
@@ -448,8 +608,9 @@ mod tests {
         )
         .unwrap()
         {
-            Input::Goal { stamp, pose } => {
+            Input::Goal { stamp, frame, pose } => {
                 assert_eq!(stamp, 3.0);
+                assert_eq!(frame, "map");
                 assert_eq!((pose.translation.x, pose.translation.y), (1.0, 2.0));
                 assert!((geometry::yaw(&pose) - 0.5).abs() < 1e-12);
             }

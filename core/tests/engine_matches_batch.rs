@@ -78,7 +78,8 @@ fn raw_record() -> impl Strategy<Value = (f64, Record, bool)> {
         -50.0f64..50.0,
         -3.2f64..3.2,
         -1.0f64..2.0,
-        prop_oneof![3 => (0.0f64..2.0).prop_map(Some), 1 => Just(None)],
+        // d may be negative: a signed distance, kept.
+        prop_oneof![3 => (-0.5f64..2.0).prop_map(Some), 1 => Just(None)],
         prop_oneof![3 => (0.0f64..0.1).prop_map(Some), 1 => Just(None)],
         prop::bool::weighted(0.05),
     )

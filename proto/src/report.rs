@@ -68,23 +68,140 @@ pub struct Pose2D {
 pub struct RejectionCounts {
     /// A field was NaN or infinite.
     pub non_finite: u64,
-    /// A distance or compute time was negative.
+    /// A distance or compute time was negative: counted by earlier agents; a negative
+    /// `d` is now a signed distance, kept, and this stays 0.
+    #[serde(default)]
     pub negative: u64,
     /// The time was not after the previous accepted record's.
     pub time_not_increasing: u64,
-    /// The command came before any map (live agent): there was no distance to evaluate.
+    /// The command came before any map, costmap or scan (live agent): there was no distance
+    /// to evaluate.
     #[serde(default)]
     pub no_map: u64,
     /// The command came before any odometry (live agent): there was no pose.
     #[serde(default)]
     pub no_odometry: u64,
+    /// The pose in the map frame (or in the costmap's frame) could not be looked up through
+    /// TF at the pose's stamp: a frame missing, or the stamp outside the transforms received.
+    #[serde(default)]
+    pub no_transform: u64,
+    /// The pose was older than the maximum pose age at the command's time.
+    #[serde(default)]
+    pub stale_pose: u64,
 }
 
 impl RejectionCounts {
     /// All rejected records.
     pub fn total(&self) -> u64 {
-        self.non_finite + self.negative + self.time_not_increasing + self.no_map + self.no_odometry
+        self.non_finite
+            + self.negative
+            + self.time_not_increasing
+            + self.no_map
+            + self.no_odometry
+            + self.no_transform
+            + self.stale_pose
     }
+}
+
+/// Where a run's poses come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseSource {
+    /// The odometry as it is when its frame is the map frame, else through TF (a setting
+    /// only: reports say which of the two a run used).
+    #[default]
+    Auto,
+    /// The odometry's pose as it is.
+    Odom,
+    /// The odometry's child frame looked up in the map frame through TF.
+    Tf,
+    /// A localization's pose topic (`geometry_msgs/PoseWithCovarianceStamped`).
+    Topic,
+}
+
+/// Where a run's distances to the closest obstacle come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum DistanceSource {
+    /// The static map (`<ns>/map` or `--map`).
+    #[default]
+    Map,
+    /// nav2's rolling local costmap: lethal cells are obstacles.
+    LocalCostmap,
+    /// The laser scan: the nearest valid beam's end, from the robot's base.
+    Scan,
+}
+
+impl PoseSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseSource::Auto => "auto",
+            PoseSource::Odom => "odom",
+            PoseSource::Tf => "tf",
+            PoseSource::Topic => "topic",
+        }
+    }
+}
+
+impl DistanceSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            DistanceSource::Map => "map",
+            DistanceSource::LocalCostmap => "local-costmap",
+            DistanceSource::Scan => "scan",
+        }
+    }
+}
+
+impl std::fmt::Display for PoseSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::fmt::Display for DistanceSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PoseSource {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<PoseSource, String> {
+        [PoseSource::Auto, PoseSource::Odom, PoseSource::Tf, PoseSource::Topic]
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown pose source {s:?}: expected auto, odom, tf or topic"))
+    }
+}
+
+impl std::str::FromStr for DistanceSource {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<DistanceSource, String> {
+        [DistanceSource::Map, DistanceSource::LocalCostmap, DistanceSource::Scan]
+            .into_iter()
+            .find(|d| d.name() == s)
+            .ok_or_else(|| {
+                format!("unknown distance source {s:?}: expected map, local-costmap or scan")
+            })
+    }
+}
+
+/// Where a run's records came from: the pose and distance sources and their frames.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RunSources {
+    /// `odom`, `tf` or `topic` (what `auto` resolved to at the run's first record).
+    pub pose: PoseSource,
+    pub distance: DistanceSource,
+    /// The frame of the poses in the records (the map frame).
+    pub map_frame: String,
+    /// The robot's frame whose pose the records hold (the odometry's child frame), or the
+    /// pose topic's frame.
+    pub base_frame: String,
+    /// The frame `d` was measured in: the map frame, the costmap's, or the laser's.
+    pub distance_frame: String,
 }
 
 /// The report of one finished run, published once on
@@ -125,6 +242,10 @@ pub struct RunReport {
     /// The agent that wrote the report (`fleet-agent <version>`).
     #[serde(default)]
     pub agent: String,
+    /// Where the records' poses and distances came from; `null` in reports of agents that
+    /// did not say (they took the odometry and the static map).
+    #[serde(default)]
+    pub sources: Option<RunSources>,
 }
 
 impl RunReport {
@@ -170,6 +291,7 @@ impl RunReport {
             d_safe: 0.5,
             metrics: Metrics::default(),
             agent: "test".into(),
+            sources: None,
         })
     }
 }
@@ -247,6 +369,11 @@ impl RunReportBuilder {
 
     pub fn agent(mut self, agent: impl Into<String>) -> Self {
         self.0.agent = agent.into();
+        self
+    }
+
+    pub fn sources(mut self, sources: RunSources) -> Self {
+        self.0.sources = Some(sources);
         self
     }
 
@@ -331,4 +458,11 @@ pub struct AgentStatus {
     pub samples_dropped: u64,
     /// Messages dropped because the agent's input queue was full, since it started.
     pub queue_overflows: u64,
+    /// Where the agent takes poses and distances from, with the frames it resolved so far
+    /// (`null` from agents that did not say).
+    #[serde(default)]
+    pub sources: Option<RunSources>,
+    /// Robot clock resets seen (a simulator starting a new episode), since it started.
+    #[serde(default)]
+    pub clock_resets: u64,
 }
