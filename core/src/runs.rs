@@ -1249,7 +1249,12 @@ mod tests {
         let (gx, gy) = map_of(2.0, 0.0);
         let mut out = feed(&mut t, vec![goal_at(10.0, "map", gx, gy)]);
         for k in 0..=10 {
-            out.extend(nav2_step(&mut t, 10.0 + 0.1 * k as f64, 0.2 * k as f64, 0.0));
+            out.extend(nav2_step(
+                &mut t,
+                10.0 + 0.1 * k as f64,
+                0.2 * k as f64,
+                0.0,
+            ));
         }
         let r = reports(&out);
         assert_eq!(r.len(), 1, "{out:?}");
@@ -1263,7 +1268,10 @@ mod tests {
         assert_eq!(records.len(), r[0].records as usize);
         for (k, rec) in records.iter().enumerate() {
             let (x, y) = map_of(0.2 * k as f64, 0.0);
-            assert!((rec.x - x).abs() < 1e-9 && (rec.y - y).abs() < 1e-9, "{k}: {rec:?}");
+            assert!(
+                (rec.x - x).abs() < 1e-9 && (rec.y - y).abs() < 1e-9,
+                "{k}: {rec:?}"
+            );
             assert!((rec.theta - 0.5).abs() < 1e-9);
             // d from the map field at the map pose (the wall at x = 0.05).
             assert!((rec.d.unwrap() - (x - 0.05)).abs() < 1e-4, "{rec:?}");
@@ -1284,7 +1292,10 @@ mod tests {
         let rec = records_of(&out)[0];
         // As it is: (1, 0), not the map pose.
         assert_eq!((rec.x, rec.y), (1.0, 0.0));
-        assert_eq!(reports(&out)[0].sources.clone().unwrap().pose, PoseSource::Odom);
+        assert_eq!(
+            reports(&out)[0].sources.clone().unwrap().pose,
+            PoseSource::Odom
+        );
     }
 
     #[test]
@@ -1295,7 +1306,10 @@ mod tests {
         feed(&mut t, vec![goal_at(5.0, "/odom", 1.0, 0.0)]);
         let goal = t.active().unwrap().goal;
         let (x, y) = map_of(1.0, 0.0);
-        assert!((goal.x - x).abs() < 1e-9 && (goal.y - y).abs() < 1e-9, "{goal:?}");
+        assert!(
+            (goal.x - x).abs() < 1e-9 && (goal.y - y).abs() < 1e-9,
+            "{goal:?}"
+        );
         assert!((goal.theta - 0.5).abs() < 1e-9);
         // A goal in a frame TF does not know is refused.
         feed(&mut t, vec![goal_at(5.0, "elsewhere", 1.0, 0.0)]);
@@ -1307,7 +1321,11 @@ mod tests {
         let mut t = tracker();
         feed(
             &mut t,
-            vec![goal_at(10.0, "map", 50.0, 50.0), odom_in("odom", 10.0, 1.0, 0.0, 0.1), cmd()],
+            vec![
+                goal_at(10.0, "map", 50.0, 50.0),
+                odom_in("odom", 10.0, 1.0, 0.0, 0.1),
+                cmd(),
+            ],
         );
         // map -> odom came, but only up to 10 s: at 11 s it would be extrapolation.
         feed(
@@ -1330,7 +1348,12 @@ mod tests {
         let stamped = |s: f64| Input::Command { stamp: Some(s) };
         feed(
             &mut t,
-            vec![odom(10.0, 5.0, 5.0, 0.0), goal(15.0, 5.0), stamped(10.2), stamped(10.7)],
+            vec![
+                odom(10.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                stamped(10.2),
+                stamped(10.7),
+            ],
         );
         let r = t.active().unwrap();
         assert_eq!(r.engine.records(), 1);
@@ -1350,7 +1373,10 @@ mod tests {
         }
         for k in 1..=10 {
             let s = t0 + 0.1 * k as f64;
-            out.extend(feed(t, vec![odom(s, 5.0 + 0.2 * k as f64, 5.0, 2.0), cmd()]));
+            out.extend(feed(
+                t,
+                vec![odom(s, 5.0 + 0.2 * k as f64, 5.0, 2.0), cmd()],
+            ));
         }
         out
     }
@@ -1360,9 +1386,18 @@ mod tests {
         for goal_first in [true, false] {
             let mut t = tracker();
             // Episode 1 stops short of its goal (the simulator resets it at 100.5 s).
-            let mut out = feed(&mut t, vec![goal_at(100.0, "map", 9.0, 5.0), odom(100.0, 5.0, 5.0, 0.0)]);
+            let mut out = feed(
+                &mut t,
+                vec![goal_at(100.0, "map", 9.0, 5.0), odom(100.0, 5.0, 5.0, 0.0)],
+            );
             for k in 1..=5 {
-                out.extend(feed(&mut t, vec![odom(100.0 + 0.1 * k as f64, 5.0 + 0.1 * k as f64, 5.0, 1.0), cmd()]));
+                out.extend(feed(
+                    &mut t,
+                    vec![
+                        odom(100.0 + 0.1 * k as f64, 5.0 + 0.1 * k as f64, 5.0, 1.0),
+                        cmd(),
+                    ],
+                ));
             }
             t.handle(Input::ComputeTime(0.5), String::new);
             // Episode 2 on a clock from 0 (its first messages at 0.05 s).
@@ -1370,7 +1405,12 @@ mod tests {
             let r = reports(&out);
             assert_eq!(r.len(), 2, "goal first {goal_first}: {out:?}");
             assert_eq!(r[0].outcome, Outcome::Aborted);
-            assert!(r[0].reason.contains("clock went back from 100.500 s to 0.050 s"), "{}", r[0].reason);
+            assert!(
+                r[0].reason
+                    .contains("clock went back from 100.500 s to 0.050 s"),
+                "{}",
+                r[0].reason
+            );
             assert_eq!(r[0].records, 5);
             assert_eq!(r[1].outcome, Outcome::Reached, "goal first {goal_first}");
             assert_eq!(r[1].started_at, 0.05);
@@ -1390,7 +1430,10 @@ mod tests {
     #[test]
     fn jitter_and_zero_stamped_goals_are_not_resets() {
         let mut t = tracker();
-        feed(&mut t, vec![odom(100.0, 5.0, 5.0, 0.0), goal(15.0, 5.0), cmd()]);
+        feed(
+            &mut t,
+            vec![odom(100.0, 5.0, 5.0, 0.0), goal(15.0, 5.0), cmd()],
+        );
         // 0.5 s back: jitter, refused as today.
         feed(&mut t, vec![odom(99.5, 5.0, 5.0, 0.0)]);
         assert_eq!(t.counters().rejected_messages["odom"], 1);
@@ -1422,7 +1465,14 @@ mod tests {
         let mut out = feed(&mut t, vec![goal_at(10.0, "map", 50.0, 50.0)]);
         out.extend(nav2_step(&mut t, 10.0, 1.0, 0.0));
         assert_eq!(t.active().unwrap().engine.rejected().no_map, 1);
-        t.handle(Input::Costmap { stamp: 10.0, frame: "odom".into(), grid: OccupancyGrid::new(geometry, vec![0; 1600]).unwrap() }, String::new);
+        t.handle(
+            Input::Costmap {
+                stamp: 10.0,
+                frame: "odom".into(),
+                grid: OccupancyGrid::new(geometry, vec![0; 1600]).unwrap(),
+            },
+            String::new,
+        );
         t.set_costmap_field("odom", 10.0, field.clone());
         out.extend(nav2_step(&mut t, 10.1, 1.0, 0.0));
         out.extend(t.shutdown());
@@ -1468,8 +1518,14 @@ mod tests {
         out.extend(feed(&mut t, vec![scan, cmd()]));
         out.extend(t.shutdown());
         let rec = records_of(&out)[0];
-        assert!((rec.d.unwrap() - 0.2_f64.hypot(1.0)).abs() < 1e-12, "{rec:?}");
-        assert_eq!(reports(&out)[0].sources.clone().unwrap().distance_frame, "base_scan");
+        assert!(
+            (rec.d.unwrap() - 0.2_f64.hypot(1.0)).abs() < 1e-12,
+            "{rec:?}"
+        );
+        assert_eq!(
+            reports(&out)[0].sources.clone().unwrap().distance_frame,
+            "base_scan"
+        );
     }
 
     #[test]
@@ -1485,7 +1541,15 @@ mod tests {
             frame: "map".into(),
             pose: pose(4.0, 6.0, 1.0),
         };
-        let mut out = feed(&mut t, vec![odom_in("odom", 10.0, 0.0, 0.0, 0.3), estimate, goal(15.0, 5.0), cmd()]);
+        let mut out = feed(
+            &mut t,
+            vec![
+                odom_in("odom", 10.0, 0.0, 0.0, 0.3),
+                estimate,
+                goal(15.0, 5.0),
+                cmd(),
+            ],
+        );
         out.extend(t.shutdown());
         let rec = records_of(&out)[0];
         assert_eq!((rec.x, rec.y, rec.v), (4.0, 6.0, 0.3));
@@ -1496,10 +1560,16 @@ mod tests {
     fn transforms_of_a_new_clock_replace_those_of_the_old_one() {
         let mut t = tracker();
         for k in 0..20 {
-            feed(&mut t, vec![tf_at("map", "odom", 100.0 + k as f64, 3.0, 2.0, 0.5)]);
+            feed(
+                &mut t,
+                vec![tf_at("map", "odom", 100.0 + k as f64, 3.0, 2.0, 0.5)],
+            );
         }
         // The clock restarts (odometry at 1 s), then TF of the new clock arrives.
-        feed(&mut t, vec![odom(119.0, 0.0, 0.0, 0.0), odom(1.0, 0.0, 0.0, 0.0)]);
+        feed(
+            &mut t,
+            vec![odom(119.0, 0.0, 0.0, 0.0), odom(1.0, 0.0, 0.0, 0.0)],
+        );
         feed(&mut t, vec![tf_at("map", "odom", 1.0, 1.0, 0.0, 0.0)]);
         assert!(t.tf().lookup("map", "odom", 1.0).is_ok());
     }

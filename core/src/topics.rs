@@ -10,8 +10,8 @@ use fleet_proto::report::RunEvent;
 use fleet_proto::ros;
 
 use crate::geometry::{self, Point2, Pose2};
-use crate::tf::{self, Transform3};
 use crate::map::{GridGeometry, MapError, OccupancyGrid};
+use crate::tf::{self, Transform3};
 
 /// The topics the agent reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -613,6 +613,147 @@ mod tests {
                 assert_eq!(frame, "map");
                 assert_eq!((pose.translation.x, pose.translation.y), (1.0, 2.0));
                 assert!((geometry::yaw(&pose) - 0.5).abs() < 1e-12);
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn tf_scan_pose_and_costmap_decode() {
+        let m = ros::TFMessage {
+            transforms: vec![ros::TransformStamped {
+                header: ros::Header::at(2.5, "/map"),
+                child_frame_id: "robot1/odom".into(),
+                transform: ros::Transform {
+                    translation: ros::Vector3 {
+                        x: 1.0,
+                        y: 2.0,
+                        z: 0.0,
+                    },
+                    rotation: ros::Quaternion::from_yaw(0.25),
+                },
+            }],
+        };
+        let bytes = ros::encode(&m).unwrap();
+        match decode(Topic::TfStatic, &bytes, "", CmdVelType::Auto).unwrap() {
+            Input::Transforms {
+                is_static,
+                transforms,
+            } => {
+                assert!(is_static);
+                let t = &transforms[0];
+                assert_eq!(
+                    (t.parent.as_str(), t.child.as_str(), t.stamp),
+                    ("/map", "robot1/odom", 2.5)
+                );
+                assert_eq!(t.transform.translation.x, 1.0);
+                let yaw = geometry::yaw_of(&t.transform.rotation);
+                assert!((yaw - 0.25).abs() < 1e-12);
+            }
+            other => panic!("{other:?}"),
+        }
+
+        // Beams every 90° from -90°: 1 m, infinity, 0.05 m (below range_min), 2 m at 180°, NaN.
+        let scan = ros::LaserScan {
+            header: ros::Header::at(3.0, "base_scan"),
+            angle_min: -std::f32::consts::FRAC_PI_2,
+            angle_max: std::f32::consts::PI,
+            angle_increment: std::f32::consts::FRAC_PI_2,
+            range_min: 0.1,
+            range_max: 12.0,
+            ranges: vec![1.0, f32::INFINITY, 0.05, 2.0, f32::NAN],
+            ..Default::default()
+        };
+        match decode(
+            Topic::Scan,
+            &ros::encode(&scan).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap()
+        {
+            Input::Scan {
+                stamp,
+                frame,
+                points,
+            } => {
+                assert_eq!((stamp, frame.as_str()), (3.0, "base_scan"));
+                assert_eq!(points.len(), 2);
+                assert!(
+                    (points[0] - Point2::new(0.0, -1.0)).norm() < 1e-6,
+                    "{points:?}"
+                );
+                assert!(
+                    (points[1] - Point2::new(-2.0, 0.0)).norm() < 1e-6,
+                    "{points:?}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        let bad = ros::LaserScan {
+            angle_increment: f32::NAN,
+            ..scan
+        };
+        let e = decode(
+            Topic::Scan,
+            &ros::encode(&bad).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap_err();
+        assert!(e.to_string().starts_with("scan: scan angles"), "{e}");
+
+        let estimate = ros::PoseWithCovarianceStamped {
+            header: ros::Header::at(4.0, "map"),
+            pose: ros::PoseWithCovariance {
+                pose: ros::Pose {
+                    position: ros::Point {
+                        x: 1.5,
+                        y: -1.0,
+                        z: 0.0,
+                    },
+                    orientation: ros::Quaternion::from_yaw(-1.0),
+                },
+                covariance: [0.0; 36],
+            },
+        };
+        match decode(
+            Topic::PoseEstimate,
+            &ros::encode(&estimate).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap()
+        {
+            Input::PoseEstimate { stamp, frame, pose } => {
+                assert_eq!((stamp, frame.as_str()), (4.0, "map"));
+                assert_eq!((pose.translation.x, pose.translation.y), (1.5, -1.0));
+                assert!((geometry::yaw(&pose) + 1.0).abs() < 1e-12);
+            }
+            other => panic!("{other:?}"),
+        }
+
+        let costmap = ros::OccupancyGrid {
+            header: ros::Header::at(5.0, "odom"),
+            info: ros::MapMetaData {
+                resolution: 0.05,
+                width: 2,
+                height: 1,
+                ..Default::default()
+            },
+            data: vec![0, 100],
+        };
+        match decode(
+            Topic::Costmap,
+            &ros::encode(&costmap).unwrap(),
+            "",
+            CmdVelType::Auto,
+        )
+        .unwrap()
+        {
+            Input::Costmap { stamp, frame, grid } => {
+                assert_eq!((stamp, frame.as_str()), (5.0, "odom"));
+                assert_eq!(grid.data, vec![0, 100]);
             }
             other => panic!("{other:?}"),
         }
