@@ -76,12 +76,30 @@ enum Event {
         payload: Vec<u8>,
         encoding: String,
     },
+    /// A distance field built off the record path.
     Field {
-        generation: u64,
+        source: FieldSource,
+        frame: String,
+        stamp: f64,
         field: Arc<DistanceField>,
     },
     Ack(Vec<u8>),
     AggregatorUp(String),
+}
+
+/// The grids whose distance fields the agent builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FieldSource {
+    Map,
+    Costmap,
+}
+
+/// One source's field builds: at most one in flight, and of the grids that arrive meanwhile
+/// only the newest waits (memory stays bounded by two grids whatever the rate).
+#[derive(Default)]
+struct Builds {
+    busy: bool,
+    next: Option<(String, f64, fleet_core::map::OccupancyGrid)>,
 }
 
 /// Logs a refused message, at most at powers of two of its count (1, 2, 4, 8, ...).
@@ -112,6 +130,12 @@ pub async fn run(
     let prefix = o.prefix.clone();
     let spool = Spool::open(&o.spool_dir)?;
     let mut tracker = RunTracker::new(o.tracker.clone())?;
+    tracing::info!(
+        "poses from {} (map frame {}), distances from {}",
+        o.tracker.pose_source,
+        o.tracker.map_frame.as_deref().unwrap_or("of the grid"),
+        o.tracker.distance_source
+    );
     if let Some(field) = &o.static_field {
         tracker.set_field(field.clone());
     }
@@ -119,7 +143,8 @@ pub async fn run(
     let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
     let overflows = Arc::new(AtomicU64::new(0));
     let mut subscribers = Vec::new();
-    for topic in Topic::ALL {
+    let topics = o.tracker.topics();
+    for &topic in &topics {
         let key = o
             .key_format
             .subscription(&o.topics.resolve(&o.namespace, topic));
@@ -140,6 +165,45 @@ pub async fn run(
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
         tracing::info!("{}: listening on {key}", topic.name());
         subscribers.push(sub);
+    }
+    // nav2 publishes the map and the fixed frames once (transient-local): an agent started
+    // after the robot asks the publisher's cache for them. The subscription above stays: a
+    // bridge replays latched topics to a subscriber when it first matches one.
+    for &topic in topics.iter().filter(|t| t.is_latched()) {
+        let resolved = o.topics.resolve(&o.namespace, topic);
+        let selector = match topic {
+            Topic::Map => format!("{}?_max=1", o.key_format.history(&resolved)),
+            _ => o.key_format.history(&resolved),
+        };
+        let (session, tx) = (session.clone(), tx.clone());
+        tokio::spawn(async move {
+            let replies = session
+                .get(&selector)
+                .accept_replies(zenoh::query::ReplyKeyExpr::Any)
+                .target(zenoh::query::QueryTarget::All)
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(Duration::from_secs(5))
+                .await;
+            let replies = match replies {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::warn!("cannot ask for the history of {}: {e}", topic.name());
+                    return;
+                }
+            };
+            let mut n = 0;
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    n += 1;
+                    let _ = tx.try_send(Event::Message {
+                        topic,
+                        payload: sample.payload().to_bytes().into_owned(),
+                        encoding: sample.encoding().to_string(),
+                    });
+                }
+            }
+            tracing::info!("{}: {n} message(s) from its publisher's history ({selector})", topic.name());
+        });
     }
     let ack_tx = tx.clone();
     let acks = session
@@ -232,7 +296,8 @@ pub async fn run(
         spool: spool.clone(),
         sample_tx,
         samples_dropped: 0,
-        field_generation: 0,
+        map_builds: Builds::default(),
+        costmap_builds: Builds::default(),
         tx: tx.clone(),
         rejections: BTreeMap::new(),
         options: o.clone(),
@@ -308,7 +373,8 @@ struct Edge {
     spool: Spool,
     sample_tx: flume::Sender<(String, Vec<u8>)>,
     samples_dropped: u64,
-    field_generation: u64,
+    map_builds: Builds,
+    costmap_builds: Builds,
     tx: flume::Sender<Event>,
     rejections: BTreeMap<&'static str, u64>,
     options: AgentOptions,
@@ -324,7 +390,16 @@ impl Edge {
             } => {
                 tracker.count_message(topic);
                 match topics::decode(topic, &payload, &encoding, self.options.cmd_vel_type) {
-                    Ok(Input::Map(grid)) => self.build_field(grid),
+                    Ok(Input::Map { frame, grid }) => {
+                        self.build_field(FieldSource::Map, frame, 0.0, grid)
+                    }
+                    Ok(Input::Costmap { stamp, frame, grid }) => {
+                        // The tracker sees the stamp now (the clock); the field comes later.
+                        for output in tracker.costmap_arrived(stamp) {
+                            self.output(tracker, output).await?;
+                        }
+                        self.build_field(FieldSource::Costmap, frame, stamp, grid)
+                    }
                     Ok(input) => {
                         let outputs = tracker.handle(input, || uuid::Uuid::now_v7().to_string());
                         for output in outputs {
@@ -337,14 +412,30 @@ impl Edge {
                     }
                 }
             }
-            Event::Field { generation, field } => {
-                if generation == self.field_generation {
-                    tracing::info!(
-                        "distance field ready: {} x {} cells",
-                        field.geometry().width,
-                        field.geometry().height
-                    );
-                    tracker.set_field(field);
+            Event::Field {
+                source,
+                frame,
+                stamp,
+                field,
+            } => {
+                let builds = match source {
+                    FieldSource::Map => {
+                        tracing::info!(
+                            "distance field ready: {} x {} cells in frame {frame:?}",
+                            field.geometry().width,
+                            field.geometry().height
+                        );
+                        tracker.set_map_field(&frame, field);
+                        &mut self.map_builds
+                    }
+                    FieldSource::Costmap => {
+                        tracker.set_costmap_field(&frame, stamp, field);
+                        &mut self.costmap_builds
+                    }
+                };
+                builds.busy = false;
+                if let Some((frame, stamp, grid)) = builds.next.take() {
+                    self.build_field(source, frame, stamp, grid);
                 }
             }
             Event::Ack(payload) => match serde_json::from_slice::<Ack>(&payload) {
@@ -373,14 +464,37 @@ impl Edge {
     }
 
     /// Builds the distance field of a new grid on a blocking thread; the record path goes on
-    /// with the previous field until this one is ready.
-    fn build_field(&mut self, grid: fleet_core::map::OccupancyGrid) {
-        self.field_generation += 1;
-        let generation = self.field_generation;
+    /// with the previous field until this one is ready. One build per source at a time: a
+    /// grid that arrives meanwhile waits, replaced by any newer one.
+    fn build_field(
+        &mut self,
+        source: FieldSource,
+        frame: String,
+        stamp: f64,
+        grid: fleet_core::map::OccupancyGrid,
+    ) {
+        let builds = match source {
+            FieldSource::Map => &mut self.map_builds,
+            FieldSource::Costmap => &mut self.costmap_builds,
+        };
+        if builds.busy {
+            builds.next = Some((frame, stamp, grid));
+            return;
+        }
+        builds.busy = true;
         let (tx, unknown) = (self.tx.clone(), self.options.unknown);
+        let lethal = self.options.tracker.lethal_cost;
         tokio::task::spawn_blocking(move || {
-            let field = Arc::new(DistanceField::from_grid(&grid, unknown));
-            let _ = tx.send(Event::Field { generation, field });
+            let field = Arc::new(match source {
+                FieldSource::Map => DistanceField::from_grid(&grid, unknown),
+                FieldSource::Costmap => DistanceField::from_costmap(&grid, lethal),
+            });
+            let _ = tx.send(Event::Field {
+                source,
+                frame,
+                stamp,
+                field,
+            });
         });
     }
 
@@ -395,6 +509,9 @@ impl Edge {
                 }
             }
             Output::Samples(batch) => self.send_batch(tracker, batch),
+            Output::ClockReset { from, to } => tracing::info!(
+                "the robot's clock went back from {from:.3} s to {to:.3} s: a new clock (a simulator reset?)"
+            ),
             Output::RunEnded(report) => {
                 tracing::info!(
                     "run {} ended {}: {} ({} records)",
@@ -483,6 +600,8 @@ impl Edge {
             rejected_messages: counters.rejected_messages.clone(),
             samples_dropped: self.samples_dropped,
             queue_overflows,
+            sources: Some(tracker.sources()),
+            clock_resets: counters.clock_resets,
         };
         let key = keys::robot_status(&self.prefix, &self.robot);
         if let Ok(json) = serde_json::to_vec(&status) {

@@ -12,6 +12,7 @@ use fleet_agent::replay::{replay, ReplayOptions};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_core::runs::TrackerConfig;
+use fleet_core::runs::{DistanceSource, PoseSource};
 use fleet_core::topics::{CmdVelType, KeyFormat, TopicNames};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 
@@ -109,6 +110,42 @@ struct TrackerArgs {
     /// Run event topic (JSON {"event": "end", "outcome": "..."}).
     #[arg(long, default_value = "fleet/run_event")]
     run_event_topic: String,
+    /// Where poses come from: auto (the odometry when its frame is the map frame, else its
+    /// child frame through TF), odom (the odometry as it is), tf, or topic (--pose-topic).
+    #[arg(long, default_value_t = PoseSource::Auto, value_parser = clap::builder::ValueParser::new(str::parse::<PoseSource>))]
+    pose_source: PoseSource,
+    /// With --pose-source topic: a geometry_msgs/PoseWithCovarianceStamped topic.
+    #[arg(long, default_value = "amcl_pose")]
+    pose_topic: String,
+    /// The map frame [default: the grid's header.frame_id, else `map`].
+    #[arg(long)]
+    map_frame: Option<String>,
+    /// The robot's frame [default: the odometry's child_frame_id].
+    #[arg(long)]
+    base_frame: Option<String>,
+    /// A command whose pose is older than this is not a record (counted as stale_pose),
+    /// seconds.
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    max_pose_age: f64,
+    /// Where the distance to the closest obstacle comes from: map (the static grid),
+    /// local-costmap (nav2's rolling costmap, --costmap-topic) or scan (--scan-topic).
+    #[arg(long, default_value_t = DistanceSource::Map, value_parser = clap::builder::ValueParser::new(str::parse::<DistanceSource>))]
+    distance_from: DistanceSource,
+    /// With --distance-from local-costmap: a nav_msgs/OccupancyGrid topic.
+    #[arg(long, default_value = "local_costmap/costmap")]
+    costmap_topic: String,
+    /// Costmap cells of at least this cost are obstacles (nav2's lethal cost is 100).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(i8).range(1..=100))]
+    lethal_cost: i8,
+    /// With --distance-from scan: a sensor_msgs/LaserScan topic.
+    #[arg(long, default_value = "scan")]
+    scan_topic: String,
+    /// The robot's TF topic (tf2_msgs/TFMessage).
+    #[arg(long, default_value = "tf")]
+    tf_topic: String,
+    /// The robot's static TF topic.
+    #[arg(long, default_value = "tf_static")]
+    tf_static_topic: String,
 }
 
 impl TrackerArgs {
@@ -119,6 +156,12 @@ impl TrackerArgs {
         tracker.goal_tolerance = self.goal_tolerance;
         tracker.robot_radius = self.robot_radius;
         tracker.run_timeout = self.run_timeout;
+        tracker.pose_source = self.pose_source;
+        tracker.distance_source = self.distance_from;
+        tracker.map_frame = self.map_frame.clone();
+        tracker.base_frame = self.base_frame.clone();
+        tracker.max_pose_age = self.max_pose_age;
+        tracker.lethal_cost = self.lethal_cost;
         tracker
     }
 
@@ -130,6 +173,11 @@ impl TrackerArgs {
             goal: self.goal_topic.clone(),
             compute_time: self.compute_time_topic.clone(),
             run_event: self.run_event_topic.clone(),
+            tf: self.tf_topic.clone(),
+            tf_static: self.tf_static_topic.clone(),
+            pose: self.pose_topic.clone(),
+            costmap: self.costmap_topic.clone(),
+            scan: self.scan_topic.clone(),
         }
     }
 

@@ -2,20 +2,20 @@
 //! encoding `ros2msg`, message encoding `cdr`) fed through the same decoding, pairing and
 //! metrics as the live agent, one message at a time.
 //!
-//! Messages are taken in the bag's order (log time, as `ros2 bag record` writes them). A grid
-//! is turned into its distance field on the spot: offline there is no record path to keep
-//! moving. A run still open at the end of the bag is reported `aborted`.
+//! Messages are taken in the bag's order (log time, as `ros2 bag record` writes them): the
+//! odometry, commands, goals and compute times, and as the settings need them `/tf`,
+//! `/tf_static`, the pose topic, the local costmap and the scan, as they were recorded. A map
+//! or a costmap is turned into its distance field on the spot: offline there is no record
+//! path to keep moving. A run still open at the end of the bag is reported `aborted`.
 
 use std::collections::BTreeMap;
 use std::io::Read;
-use std::sync::Arc;
 
 use fleet_proto::report::RunReport;
 
-use fleet_core::distance::DistanceField;
 use fleet_core::map::UnknownCells;
 use fleet_core::runs::{Output, RunTracker, TrackerConfig, TrackerError};
-use fleet_core::topics::{self, CmdVelType, Input, Topic, TopicNames};
+use fleet_core::topics::{self, CmdVelType, Topic, TopicNames};
 
 /// How to read a bag.
 #[derive(Debug, Clone)]
@@ -53,7 +53,9 @@ pub enum ReplayError {
 /// Replays the bag read from `bag`.
 pub fn replay(bag: impl Read, options: &ReplayOptions) -> Result<Replay, ReplayError> {
     let mut tracker = RunTracker::new(options.tracker.clone())?;
-    let names: Vec<(String, Topic)> = Topic::ALL
+    let names: Vec<(String, Topic)> = options
+        .tracker
+        .topics()
         .into_iter()
         .map(|t| {
             (
@@ -94,10 +96,11 @@ pub fn replay(bag: impl Read, options: &ReplayOptions) -> Result<Replay, ReplayE
             other => other,
         };
         match topics::decode(topic, &message.data, encoding, cmd_vel_type) {
-            Ok(Input::Map(grid)) => {
-                tracker.set_field(Arc::new(DistanceField::from_grid(&grid, options.unknown)))
-            }
-            Ok(input) => outputs.extend(tracker.handle(input, || uuid::Uuid::now_v7().to_string())),
+            Ok(input) => outputs.extend(tracker.handle_building_fields(
+                input,
+                options.unknown,
+                || uuid::Uuid::now_v7().to_string(),
+            )),
             Err(why) => {
                 tracing::debug!("refused message on {}: {why}", message.channel.topic);
                 tracker.reject_message(topic);

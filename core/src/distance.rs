@@ -54,6 +54,11 @@ impl DistanceField {
         DistanceField::from_mask(grid.geometry, &grid.obstacle_mask(unknown))
     }
 
+    /// The field of a costmap: obstacles are cells of cost at least `lethal`.
+    pub fn from_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
+        DistanceField::from_mask(grid.geometry, &grid.cost_mask(lethal))
+    }
+
     /// The field of an obstacle mask (row-major from the bottom row, `geometry.cells()` long).
     ///
     /// # Panics

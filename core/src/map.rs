@@ -198,6 +198,13 @@ impl OccupancyGrid {
             .collect()
     }
 
+    /// Whether each cell is an obstacle in a costmap: a cost of at least `lethal` (nav2's
+    /// lethal cost is 100; the inflated costs below it are not obstacles, unknown cells -1
+    /// are not either).
+    pub fn cost_mask(&self, lethal: i8) -> Vec<bool> {
+        self.data.iter().map(|&v| v >= lethal).collect()
+    }
+
     /// Loads a `map_server` map from its YAML file; the image path is relative to the YAML's
     /// folder unless absolute. The one function here that opens files: it reads the two and
     /// hands their bytes to [`OccupancyGrid::from_files`].

@@ -80,6 +80,8 @@ pub struct TrackerConfig {
     pub max_pose_age: f64,
     /// The TF buffer's limits.
     pub tf: TfConfig,
+    /// Costmap cells of at least this cost are obstacles (nav2's lethal cost, 100).
+    pub lethal_cost: i8,
 }
 
 impl TrackerConfig {
@@ -102,7 +104,22 @@ impl TrackerConfig {
             base_frame: None,
             max_pose_age: 0.5,
             tf: TfConfig::default(),
+            lethal_cost: 100,
         }
+    }
+
+    /// The topics these settings read: the odometry, commands, map, goal, compute time, run
+    /// events and TF always; the pose topic, the costmap or the scan when a source needs it.
+    pub fn topics(&self) -> Vec<Topic> {
+        Topic::ALL
+            .into_iter()
+            .filter(|t| match t {
+                Topic::PoseEstimate => self.pose_source == PoseSource::Topic,
+                Topic::Costmap => self.distance_source == DistanceSource::LocalCostmap,
+                Topic::Scan => self.distance_source == DistanceSource::Scan,
+                _ => true,
+            })
+            .collect()
     }
 }
 
@@ -584,14 +601,49 @@ impl RunTracker {
                 self.clock(stamp, &mut out);
                 self.scan(stamp, frame, &points);
             }
-            Input::Costmap { stamp, .. } => {
-                if stamp.is_finite() {
-                    self.clock(stamp, &mut out);
-                }
-            }
+            Input::Costmap { stamp, .. } => out = self.costmap_arrived(stamp),
             Input::Map { .. } => {}
         }
         out
+    }
+
+    /// A costmap stamped `stamp` arrived (its field is being built): its stamp is a reading of
+    /// the robot's clock. What [`handle`](Self::handle) does with an [`Input::Costmap`], for a
+    /// caller that keeps the grid to build its field.
+    pub fn costmap_arrived(&mut self, stamp: f64) -> Vec<Output> {
+        let mut out = Vec::new();
+        if stamp.is_finite() {
+            self.clock(stamp, &mut out);
+        } else {
+            self.reject_message(Topic::Costmap);
+        }
+        out
+    }
+
+    /// [`handle`](Self::handle), with the distance field of a map or a costmap built on the
+    /// spot (offline, where there is no record path to keep moving): `unknown` says how the
+    /// map's unknown cells count.
+    pub fn handle_building_fields(
+        &mut self,
+        input: Input,
+        unknown: crate::map::UnknownCells,
+        run_id: impl FnOnce() -> String,
+    ) -> Vec<Output> {
+        match input {
+            Input::Map { frame, grid } => {
+                self.set_map_field(&frame, Arc::new(DistanceField::from_grid(&grid, unknown)));
+                Vec::new()
+            }
+            Input::Costmap { stamp, frame, grid } => {
+                let field = Arc::new(DistanceField::from_costmap(&grid, self.config.lethal_cost));
+                let out = self.costmap_arrived(stamp);
+                if stamp.is_finite() {
+                    self.set_costmap_field(&frame, stamp, field);
+                }
+                out
+            }
+            input => self.handle(input, run_id),
+        }
     }
 
     fn transforms(&mut self, is_static: bool, transforms: Vec<StampedTransform>) {

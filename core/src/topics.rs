@@ -159,6 +159,14 @@ impl KeyFormat {
             KeyFormat::RmwZenoh { domain } => format!("{domain}/{resolved}/*/*"),
         }
     }
+
+    /// The key expression to query for the history a latched (transient-local) topic keeps
+    /// for late joiners: the cache of `zenoh-bridge-ros2dds` (1.5.1 and later) and of
+    /// `rmw_zenoh` are those of a Zenoh advanced publisher, whose queryable answers on
+    /// `<key>/@adv/...` with samples on `<key>` (the query must accept replies on any key).
+    pub fn history(&self, resolved: &str) -> String {
+        format!("{}/@adv/**", self.subscription(resolved))
+    }
 }
 
 /// Which ROS type the command topic carries.
