@@ -202,7 +202,10 @@ pub async fn run(
                     });
                 }
             }
-            tracing::info!("{}: {n} message(s) from its publisher's history ({selector})", topic.name());
+            tracing::info!(
+                "{}: {n} message(s) from its publisher's history ({selector})",
+                topic.name()
+            );
         });
     }
     let ack_tx = tx.clone();

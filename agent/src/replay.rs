@@ -96,11 +96,11 @@ pub fn replay(bag: impl Read, options: &ReplayOptions) -> Result<Replay, ReplayE
             other => other,
         };
         match topics::decode(topic, &message.data, encoding, cmd_vel_type) {
-            Ok(input) => outputs.extend(tracker.handle_building_fields(
-                input,
-                options.unknown,
-                || uuid::Uuid::now_v7().to_string(),
-            )),
+            Ok(input) => {
+                outputs.extend(tracker.handle_building_fields(input, options.unknown, || {
+                    uuid::Uuid::now_v7().to_string()
+                }))
+            }
             Err(why) => {
                 tracing::debug!("refused message on {}: {why}", message.channel.topic);
                 tracker.reject_message(topic);

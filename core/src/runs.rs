@@ -22,10 +22,13 @@
 //! the nearest valid beam of the latest laser scan, from the robot's base.
 //!
 //! **Clocks**: time is the robot's clock throughout; the tracker reads no clock of its own.
-//! A stamp more than [`CLOCK_RESET`] seconds before the latest one seen is a new clock (a
-//! simulator starting an episode, a bag played again): the run in progress ends `aborted` if
-//! it has records, and the pose, TF history, compute time, costmap and scan from before are
-//! forgotten. Smaller steps back are jitter: that odometry is refused.
+//! The clock is the latest stamp of the live streams (odometry, stamped commands, goals,
+//! scans, costmaps; TF only when it goes back, since localizations post-date their
+//! transforms). A stamp more than [`CLOCK_RESET`] seconds before the latest one is a new clock
+//! (a simulator starting an episode, a bag played again), whichever of the new episode's
+//! messages comes first: the run in progress ends `aborted` if it has records, and the pose,
+//! TF history, compute time, costmap and scan from before are forgotten. Smaller steps back
+//! are jitter: that odometry is refused.
 //!
 //! The record's time is the TwistStamped stamp when there is one, else the odometry stamp.
 
@@ -580,7 +583,7 @@ impl RunTracker {
             Input::Transforms {
                 is_static,
                 transforms,
-            } => self.transforms(is_static, transforms),
+            } => self.transforms(is_static, transforms, &mut out),
             Input::PoseEstimate { stamp, frame, pose } => {
                 if !(stamp.is_finite() && geometry::is_finite(&pose)) {
                     self.reject_message(Topic::PoseEstimate);
@@ -646,9 +649,24 @@ impl RunTracker {
         }
     }
 
-    fn transforms(&mut self, is_static: bool, transforms: Vec<StampedTransform>) {
+    fn transforms(
+        &mut self,
+        is_static: bool,
+        transforms: Vec<StampedTransform>,
+        out: &mut Vec<Output>,
+    ) {
         let mut refused = false;
         for t in transforms {
+            // A moving frame's stamp far behind the clock is a new clock (TF of a new episode
+            // may come before its odometry); one ahead does not move the clock: localizations
+            // post-date their transforms. A stamp of zero is no reading at all.
+            if !is_static && t.stamp != 0.0 && t.stamp.is_finite() {
+                if let Some(latest) = self.clock {
+                    if t.stamp < latest - CLOCK_RESET {
+                        self.reset(latest, t.stamp, out);
+                    }
+                }
+            }
             let mut result = self
                 .tf
                 .insert(&t.parent, &t.child, t.stamp, t.transform, is_static);
@@ -1477,6 +1495,31 @@ mod tests {
             assert!(out.iter().any(|o| matches!(o, Output::ClockReset { .. })));
             assert_eq!(t.counters().clock_resets, 1);
         }
+    }
+
+    #[test]
+    fn transforms_of_a_new_episode_that_come_first_start_its_clock() {
+        let mut t = tracker();
+        feed(&mut t, vec![goal_at(100.0, "map", 50.0, 50.0)]);
+        for k in 0..5 {
+            nav2_step(&mut t, 100.0 + 0.1 * k as f64, 0.1 * k as f64, 0.0);
+        }
+        assert_eq!(t.active().unwrap().engine.records(), 5);
+        // The new episode's TF comes before its odometry: the run ends at its first transform,
+        // and the new episode's transforms are kept, not taken for the old clock's.
+        let out = nav2_step(&mut t, 0.2, 0.0, 0.0);
+        assert!(reports(&out)[0].reason.contains("clock went back"));
+        let pose = t.tf().lookup_planar("map", "base_footprint", 0.2).unwrap();
+        assert!((pose.translation.x - 3.0).abs() < 1e-9, "{pose:?}");
+        // Post-dated transforms do not move the clock: odometry 0.8 s behind them is fine.
+        feed(
+            &mut t,
+            vec![
+                tf_at("map", "odom", 1.0, 3.0, 2.0, 0.5),
+                odom_in("odom", 0.25, 0.0, 0.0, 0.0),
+            ],
+        );
+        assert_eq!(t.counters().clock_resets, 1);
     }
 
     #[test]
