@@ -1,0 +1,849 @@
+//! The agent on a robot that shows itself as nav2 does, over real Zenoh sessions on loopback
+//! (multicast scouting off, one port per test). The robot here is written to ROS's
+//! conventions, not to our simulator's: its odometry is in its own `bot/odom` frame, which
+//! starts where the robot spawned and drifts; a localization publishes `map -> bot/odom` on
+//! `bot/tf` at 20 Hz, post-dated by 0.1 s as AMCL does, undoing the drift; `bot/odom ->
+//! bot/base_footprint` goes on `bot/tf` at the odometry's rate; the map and the laser's mount
+//! are published once, transient-local, before the agent starts, and served from a publication
+//! cache as `zenoh-bridge-ros2dds` serves them; an episodic simulator restarts the clock at
+//! each episode and respawns the robot.
+//!
+//! Every expected record is worked out on the robot's side from the ground truth (the
+//! robot's pose in the map frame), and each report must equal the offline engine on those
+//! records, field by field.
+
+use std::time::Duration;
+
+use fleet_agent::live::{self, AgentOptions};
+use fleet_core::distance::DistanceField;
+use fleet_core::geometry::{self, pose, Point2, Pose2};
+use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
+use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_core::runs::{DistanceSource, PoseSource, TrackerConfig};
+use fleet_edge::ZenohArgs;
+use fleet_proto::metrics::Metrics;
+use fleet_proto::report::{AgentStatus, Outcome, RunReport, SampleBatch};
+use fleet_proto::ros;
+use tokio::sync::oneshot;
+use zenoh::Session;
+
+const MAP: &str = "map";
+const ODOM: &str = "bot/odom";
+const BASE: &str = "bot/base_footprint";
+const LASER: &str = "bot/base_scan";
+/// Odometry period, seconds (50 Hz); a command every second odometry (25 Hz).
+const DT: f64 = 0.02;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+async fn session(listen: Option<u16>, connect: &[u16]) -> Session {
+    ZenohArgs::loopback(listen, connect)
+        .open()
+        .await
+        .expect("zenoh session")
+}
+
+/// The world, in the map frame: a wall below y = 0.1, and a box that the static map lacks.
+fn in_wall(x: f64, y: f64) -> bool {
+    let _ = x;
+    y < 0.1
+}
+
+fn in_box(x: f64, y: f64) -> bool {
+    (14.0..14.4).contains(&x) && (1.4..1.8).contains(&y)
+}
+
+/// The static map: 30 m x 12 m of 0.1 m cells with the wall (the bottom row), not the box.
+fn map_msg() -> ros::OccupancyGrid {
+    let (w, h) = (300_u32, 120_u32);
+    let data: Vec<i8> = (0..w * h).map(|k| if k < w { 100 } else { 0 }).collect();
+    ros::OccupancyGrid {
+        header: ros::Header::at(0.0, MAP),
+        info: ros::MapMetaData {
+            resolution: 0.1,
+            width: w,
+            height: h,
+            ..Default::default()
+        },
+        data,
+    }
+}
+
+fn map_field() -> DistanceField {
+    let g = map_msg();
+    let geometry = GridGeometry {
+        // The resolution as the wire carries it (an f32).
+        resolution: g.info.resolution as f64,
+        width: g.info.width,
+        height: g.info.height,
+        origin: Pose2::identity(),
+    };
+    DistanceField::from_grid(
+        &OccupancyGrid::new(geometry, g.data).expect("grid"),
+        UnknownCells::Free,
+    )
+}
+
+/// The laser's mount on the robot: 0.15 m ahead, 0.2 m up, turned 0.1 rad.
+fn laser_mount() -> Pose2 {
+    pose(0.15, 0.0, 0.1)
+}
+
+fn transform(parent: &str, child: &str, stamp: f64, p: &Pose2, z: f64) -> ros::TransformStamped {
+    let mut t = geometry::to_ros(p);
+    t.position.z = z;
+    ros::TransformStamped {
+        header: ros::Header::at(stamp, parent),
+        child_frame_id: child.into(),
+        transform: ros::Transform {
+            translation: ros::Vector3 {
+                x: t.position.x,
+                y: t.position.y,
+                z: t.position.z,
+            },
+            rotation: t.orientation,
+        },
+    }
+}
+
+/// A latched topic as `zenoh-bridge-ros2dds` (1.5.1 and later) serves it to late joiners:
+/// the message goes out once to the first subscriber that matches (the bridge's DDS reader is
+/// created then, and nav2's transient-local writer replays it), and from then on the
+/// publication cache of a Zenoh advanced publisher answers queries on `<key>/@adv/...`
+/// with the message on `<key>`, to queries that accept replies on any key.
+struct Latched {
+    _token: zenoh::liveliness::LivelinessToken,
+    _tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+async fn latch(session: &Session, key: &str, payload: Vec<u8>) -> Latched {
+    let cache_key = format!("{key}/@adv/pub/{}/uhlc/_", session.zid());
+    let token = session
+        .liveliness()
+        .declare_token(cache_key.clone())
+        .await
+        .expect("token");
+    let cached = std::sync::Arc::new(std::sync::Mutex::new(None::<Vec<u8>>));
+    let publisher = session
+        .declare_publisher(key.to_owned())
+        .await
+        .expect("publisher");
+    let replay = {
+        let (cached, payload) = (cached.clone(), payload.clone());
+        tokio::spawn(async move {
+            loop {
+                if publisher
+                    .matching_status()
+                    .await
+                    .expect("status")
+                    .matching()
+                {
+                    publisher.put(payload.clone()).await.expect("put");
+                    *cached.lock().expect("cache") = Some(payload);
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        })
+    };
+    let queryable = session
+        .declare_queryable(cache_key)
+        .await
+        .expect("queryable");
+    let key = key.to_owned();
+    let serve = tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let message = cached.lock().expect("cache").clone();
+            if let Some(message) = message {
+                // A reply on `key` to a query on `key/@adv/**` needs `_anyke`, as with the
+                // bridge: without it the reply is refused.
+                let _ = query.reply(key.clone(), message).await;
+            }
+        }
+    });
+    Latched {
+        _token: token,
+        _tasks: vec![replay, serve],
+    }
+}
+
+/// What the agent measures `d` against, as the robot side works it out.
+#[derive(Clone, Copy, PartialEq)]
+enum Measure {
+    Map,
+    Costmap,
+    Scan,
+}
+
+/// A robot driving straight lines, its odometry drifting, on an episodic simulator's clock.
+struct Nav2Robot {
+    session: Session,
+    measure: Measure,
+    map_field: DistanceField,
+    t: f64,
+    /// The truth: the robot's pose in the map frame.
+    truth: Pose2,
+    /// Where the odometry frame started (the spawn pose), at time `t0`.
+    spawn: Pose2,
+    t0: f64,
+    /// Odometry drift per second: x, y (metres), heading (radians).
+    drift: (f64, f64, f64),
+    next_localization: f64,
+    steps: u64,
+    goal: Option<Point2<f64>>,
+    /// Expected records of the active run, and of the runs ended so far.
+    expected: Vec<Record>,
+    runs: Vec<Vec<Record>>,
+    /// The latest costmap's field, in the odometry frame; the latest scan's `d`.
+    costmap: Option<DistanceField>,
+    scan_d: Option<f64>,
+}
+
+impl Nav2Robot {
+    async fn put(&self, topic: &str, bytes: Vec<u8>) {
+        self.session
+            .put(format!("bot/{topic}"), bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("put");
+    }
+
+    /// `map -> odom` at `t`: the spawn pose, then the drift accumulated since.
+    fn map_to_odom(&self, t: f64) -> Pose2 {
+        let s = t - self.t0;
+        self.spawn * pose(self.drift.0 * s, self.drift.1 * s, self.drift.2 * s)
+    }
+
+    /// The odometry's pose: the truth seen from the drifted odometry frame.
+    fn odom_pose(&self) -> Pose2 {
+        self.map_to_odom(self.t).inverse() * self.truth
+    }
+
+    /// A new episode: the clock restarts at `t0`, the robot respawns at `spawn`.
+    fn respawn(&mut self, t0: f64, spawn: Pose2) {
+        self.t = t0;
+        self.t0 = t0;
+        self.spawn = spawn;
+        self.truth = spawn;
+        self.next_localization = t0;
+        self.costmap = None;
+        self.scan_d = None;
+    }
+
+    async fn goal(&mut self, target: Point2<f64>) {
+        self.goal = Some(target);
+        let msg = ros::PoseStamped {
+            header: ros::Header::at(self.t, MAP),
+            pose: geometry::to_ros(&pose(target.x, target.y, 0.0)),
+        };
+        self.put("goal_pose", ros::encode(&msg).expect("cdr")).await;
+    }
+
+    /// One odometry period: localization when due, TF, odometry, and every second period a
+    /// planner call; then the clock moves on.
+    async fn step(&mut self, v: f64) {
+        let t = self.t;
+        while self.next_localization <= t + 1e-9 {
+            // Post-dated by 0.1 s (AMCL's transform tolerance); the first one of an episode
+            // is stamped at its start, so that every odometry stamp lies between two.
+            let stamp = if self.next_localization == self.t0 {
+                self.t0
+            } else {
+                self.next_localization + 0.1
+            };
+            let m = ros::TFMessage {
+                transforms: vec![transform(MAP, ODOM, stamp, &self.map_to_odom(stamp), 0.0)],
+            };
+            self.put("tf", ros::encode(&m).expect("cdr")).await;
+            if self.next_localization == self.t0 {
+                let m = ros::TFMessage {
+                    transforms: vec![transform(
+                        MAP,
+                        ODOM,
+                        t + 0.1,
+                        &self.map_to_odom(t + 0.1),
+                        0.0,
+                    )],
+                };
+                self.put("tf", ros::encode(&m).expect("cdr")).await;
+            }
+            self.next_localization += 0.05;
+        }
+        let o = self.odom_pose();
+        let m = ros::TFMessage {
+            transforms: vec![transform(ODOM, BASE, t, &o, 0.0)],
+        };
+        self.put("tf", ros::encode(&m).expect("cdr")).await;
+        let mut odom = ros::Odometry::planar(ros::Header::at(t, ODOM), 0.0, 0.0, 0.0, v, 0.0);
+        odom.child_frame_id = BASE.into();
+        odom.pose.pose = geometry::to_ros(&o);
+        self.put("odom", ros::encode(&odom).expect("cdr")).await;
+        if self.measure == Measure::Costmap && self.steps % 10 == 0 {
+            self.publish_costmap().await;
+        }
+        if self.measure == Measure::Scan && self.steps % 5 == 0 {
+            self.publish_scan().await;
+        }
+        // The agent ends the run at the first pose within 0.3 m of the goal.
+        let here = Point2::from(self.truth.translation.vector);
+        if self.goal.is_some_and(|g| (here - g).norm() <= 0.3) {
+            self.goal = None;
+            self.runs.push(std::mem::take(&mut self.expected));
+        }
+        if self.steps % 2 == 1 {
+            let c = 0.002 + 0.0005 * (self.steps % 5) as f64;
+            self.put(
+                "local_planner/compute_time",
+                ros::encode(&ros::Float64 { data: c }).expect("cdr"),
+            )
+            .await;
+            self.put("cmd_vel", ros::encode(&ros::Twist::default()).expect("cdr"))
+                .await;
+            if self.goal.is_some() {
+                let d = match self.measure {
+                    Measure::Map => self.map_field.sample(here),
+                    Measure::Costmap => self
+                        .costmap
+                        .as_ref()
+                        .and_then(|f| f.sample(Point2::from(o.translation.vector))),
+                    Measure::Scan => self.scan_d,
+                };
+                self.expected.push(Record {
+                    // The stamp as the wire carries it, in whole nanoseconds.
+                    t: ros::Time::from_seconds(t).seconds(),
+                    x: here.x,
+                    y: here.y,
+                    theta: geometry::yaw(&self.truth),
+                    v,
+                    omega: 0.0,
+                    d,
+                    c: Some(c),
+                });
+            }
+        }
+        self.steps += 1;
+        self.truth *= pose(v * DT, 0.0, 0.0);
+        self.t += DT;
+    }
+
+    /// nav2's rolling window: 6 m x 6 m of 0.05 m cells in the odometry frame around the
+    /// robot, aligned to the 0.05 m grid; lethal (100) where a cell's centre is in the wall or
+    /// the box, inflated (50) within 0.3 m of a lethal cell.
+    async fn publish_costmap(&mut self) {
+        let (res, n) = (0.05, 120_usize);
+        let o = self.odom_pose();
+        let ox = ((o.translation.x / res).floor() - 60.0) * res;
+        let oy = ((o.translation.y / res).floor() - 60.0) * res;
+        let to_map = self.map_to_odom(self.t);
+        let mut data = vec![0_i8; n * n];
+        for j in 0..n {
+            for i in 0..n {
+                let c =
+                    to_map * Point2::new(ox + (i as f64 + 0.5) * res, oy + (j as f64 + 0.5) * res);
+                if in_wall(c.x, c.y) || in_box(c.x, c.y) {
+                    data[j * n + i] = 100;
+                }
+            }
+        }
+        let lethal: Vec<usize> = (0..n * n).filter(|&k| data[k] == 100).collect();
+        for &k in &lethal {
+            let (i, j) = ((k % n) as i64, (k / n) as i64);
+            for dj in -6_i64..=6 {
+                for di in -6_i64..=6 {
+                    let (a, b) = (i + di, j + dj);
+                    if di * di + dj * dj <= 36
+                        && (0..n as i64).contains(&a)
+                        && (0..n as i64).contains(&b)
+                    {
+                        let cell = &mut data[b as usize * n + a as usize];
+                        if *cell == 0 {
+                            *cell = 50;
+                        }
+                    }
+                }
+            }
+        }
+        let msg = ros::OccupancyGrid {
+            header: ros::Header::at(self.t, ODOM),
+            info: ros::MapMetaData {
+                resolution: res as f32,
+                width: n as u32,
+                height: n as u32,
+                origin: geometry::to_ros(&pose(ox, oy, 0.0)),
+                ..Default::default()
+            },
+            data: data.clone(),
+        };
+        let geometry = GridGeometry {
+            resolution: res as f32 as f64,
+            width: n as u32,
+            height: n as u32,
+            origin: geometry::planar(&msg.info.origin),
+        };
+        // Only the lethal cells are obstacles: the engine's field on the published window.
+        let mask: Vec<bool> = data.iter().map(|&v| v >= 100).collect();
+        self.costmap = Some(DistanceField::from_mask(geometry, &mask));
+        self.put("local_costmap/costmap", ros::encode(&msg).expect("cdr"))
+            .await;
+    }
+
+    /// 360 beams of 1° from the laser, ray-cast on the wall and the box, 0.1 to 12 m.
+    async fn publish_scan(&mut self) {
+        let laser = self.truth * laser_mount();
+        let (lx, ly) = (laser.translation.x, laser.translation.y);
+        let a0 = -std::f32::consts::PI;
+        let inc = std::f32::consts::PI / 180.0;
+        let mut ranges = Vec::with_capacity(360);
+        let mut nearest = f64::INFINITY;
+        for i in 0..360 {
+            let a = a0 as f64 + i as f64 * inc as f64;
+            let (s, c) = (geometry::yaw(&laser) + a).sin_cos();
+            let mut r = f64::INFINITY;
+            if s < 0.0 {
+                r = r.min((ly - 0.1) / -s);
+            }
+            // The box by its four sides (slabs).
+            let (tx0, tx1) = ((14.0 - lx) / c, (14.4 - lx) / c);
+            let (ty0, ty1) = ((1.4 - ly) / s, (1.8 - ly) / s);
+            let t_in = tx0.min(tx1).max(ty0.min(ty1));
+            let t_out = tx0.max(tx1).min(ty0.max(ty1));
+            if t_in <= t_out && t_in > 0.0 {
+                r = r.min(t_in);
+            }
+            let r32 = if r <= 12.0 { r as f32 } else { f32::INFINITY };
+            ranges.push(r32);
+            if r32.is_finite() && r32 >= 0.1 {
+                // The beam's end in the base frame: the mount, then the beam in the laser.
+                let (sa, ca) = a.sin_cos();
+                let p = laser_mount() * Point2::new(r32 as f64 * ca, r32 as f64 * sa);
+                nearest = nearest.min(p.x.hypot(p.y));
+            }
+        }
+        self.scan_d = nearest.is_finite().then_some(nearest);
+        let msg = ros::LaserScan {
+            header: ros::Header::at(self.t, LASER),
+            angle_min: a0,
+            angle_max: a0 + 359.0 * inc,
+            angle_increment: inc,
+            time_increment: 0.0,
+            scan_time: 0.1,
+            range_min: 0.1,
+            range_max: 12.0,
+            ranges,
+            intensities: Vec::new(),
+        };
+        self.put("scan", ros::encode(&msg).expect("cdr")).await;
+    }
+
+    /// An episode: respawn at `spawn` on a clock from `t0`, a goal `length` m ahead, driven
+    /// to at 0.5 m/s. The goal goes first or after the first odometry.
+    async fn episode(&mut self, t0: f64, spawn: Pose2, length: f64, goal_first: bool) {
+        self.respawn(t0, spawn);
+        self.drive(length, goal_first).await;
+    }
+
+    /// Drives from where the robot is to a goal `length` m ahead.
+    async fn drive(&mut self, length: f64, goal_first: bool) {
+        let goal = self.truth * Point2::new(length, 0.0);
+        if goal_first {
+            self.goal(goal).await;
+            self.step(0.5).await;
+        } else {
+            self.step(0.5).await;
+            self.goal(goal).await;
+        }
+        let steps = (length / 0.5 / DT) as usize + 20;
+        for _ in 0..steps {
+            self.step(0.5).await;
+        }
+        assert!(self.goal.is_none(), "the robot reached its goal");
+    }
+}
+
+struct Fleet {
+    port: u16,
+    reports: flume::Receiver<RunReport>,
+    samples: flume::Receiver<SampleBatch>,
+    status: flume::Receiver<AgentStatus>,
+    _client: Session,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+async fn fleet() -> Fleet {
+    let port = free_port();
+    let client = session(Some(port), &[]).await;
+    let (rtx, reports) = flume::unbounded();
+    let (stx, samples) = flume::unbounded();
+    let (qtx, status) = flume::unbounded();
+    let mut subs = Vec::new();
+    for (key, kind) in [
+        ("fleet/robots/*/runs/*/report", 0),
+        ("fleet/robots/*/runs/*/samples", 1),
+        ("fleet/robots/*/status", 2),
+    ] {
+        let (rtx, stx, qtx) = (rtx.clone(), stx.clone(), qtx.clone());
+        let sub = client
+            .declare_subscriber(key)
+            .callback(move |s| {
+                let bytes = s.payload().to_bytes();
+                match kind {
+                    0 => drop(rtx.send(serde_json::from_slice(&bytes).expect("report"))),
+                    1 => drop(stx.send(serde_json::from_slice(&bytes).expect("samples"))),
+                    _ => drop(qtx.send(serde_json::from_slice(&bytes).expect("status"))),
+                }
+            })
+            .await
+            .expect("subscriber");
+        subs.push(sub);
+    }
+    Fleet {
+        port,
+        reports,
+        samples,
+        status,
+        _client: client,
+        _subs: subs,
+    }
+}
+
+/// The robot's session, with the map and the laser's mount latched before any agent runs.
+async fn robot(fleet: &Fleet, measure: Measure) -> (Nav2Robot, Vec<Latched>) {
+    let s = session(None, &[fleet.port]).await;
+    let statics = ros::TFMessage {
+        transforms: vec![transform(BASE, LASER, 0.0, &laser_mount(), 0.2)],
+    };
+    let latched = vec![
+        latch(&s, "bot/map", ros::encode(&map_msg()).expect("cdr")).await,
+        latch(&s, "bot/tf_static", ros::encode(&statics).expect("cdr")).await,
+    ];
+    let robot = Nav2Robot {
+        session: s,
+        measure,
+        map_field: map_field(),
+        t: 0.0,
+        truth: Pose2::identity(),
+        spawn: Pose2::identity(),
+        t0: 0.0,
+        drift: (0.02, -0.01, 0.01),
+        next_localization: 0.0,
+        steps: 0,
+        goal: None,
+        expected: Vec::new(),
+        runs: Vec::new(),
+        costmap: None,
+        scan_d: None,
+    };
+    (robot, latched)
+}
+
+/// Starts the agent, after the robot published its latched topics, and waits until its
+/// subscriptions match every topic the robot publishes and it has what `ready` asks.
+async fn start_agent(
+    fleet: &Fleet,
+    robot: &Nav2Robot,
+    tracker: TrackerConfig,
+    spool: &std::path::Path,
+    ready: impl Fn(&AgentStatus) -> bool,
+) -> (
+    oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<()>>,
+) {
+    let mut o = AgentOptions::new(tracker, spool);
+    o.namespace = "bot".into();
+    o.status_period = Duration::from_millis(100);
+    o.batch_period = Duration::from_millis(50);
+    let s = session(None, &[fleet.port]).await;
+    let (stop, rx) = oneshot::channel();
+    let task = tokio::spawn(async move {
+        let result = live::run(s.clone(), o, async {
+            let _ = rx.await;
+        })
+        .await;
+        let _ = s.close().await;
+        result
+    });
+    let mut topics = vec![
+        "odom",
+        "tf",
+        "cmd_vel",
+        "goal_pose",
+        "local_planner/compute_time",
+    ];
+    match robot.measure {
+        Measure::Costmap => topics.push("local_costmap/costmap"),
+        Measure::Scan => topics.push("scan"),
+        Measure::Map => {}
+    }
+    for topic in topics {
+        let publisher = robot
+            .session
+            .declare_publisher(format!("bot/{topic}"))
+            .await
+            .expect("publisher");
+        let mut matched = false;
+        for _ in 0..500 {
+            if publisher
+                .matching_status()
+                .await
+                .expect("status")
+                .matching()
+            {
+                matched = true;
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        assert!(matched, "the agent subscribes to bot/{topic}");
+    }
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let status = tokio::time::timeout_at(deadline, fleet.status.recv_async())
+            .await
+            .expect("the agent got the latched topics within 10 s")
+            .expect("status");
+        if ready(&status) {
+            break;
+        }
+    }
+    (stop, task)
+}
+
+fn offline(records: &[Record]) -> Metrics {
+    let mut e = MetricsEngine::new(0.5).expect("d_safe");
+    for r in records {
+        e.push(r).expect("a valid record");
+    }
+    e.metrics()
+}
+
+/// Equal up to the rounding of the way there: stamps to whole nanoseconds, quaternions,
+/// interpolation between transforms (a few 1e-10 m on poses here).
+fn close(a: Option<f64>, b: Option<f64>) -> bool {
+    match (a, b) {
+        (Some(a), Some(b)) => (a - b).abs() <= 1e-8 * a.abs().max(b.abs()).max(1.0),
+        (a, b) => a == b,
+    }
+}
+
+/// The reports and live records of `n` runs equal the engine on the robot's expected ones.
+async fn check_runs(fleet: &Fleet, robot: &Nav2Robot, n: usize) -> Vec<RunReport> {
+    let mut reports = Vec::new();
+    for _ in 0..n {
+        let r = tokio::time::timeout(Duration::from_secs(15), fleet.reports.recv_async())
+            .await
+            .expect("a report within 15 s")
+            .expect("report");
+        reports.push(r);
+    }
+    // The live records go out from their own queue: wait for all of them.
+    let mut live: std::collections::BTreeMap<String, Vec<Record>> = Default::default();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while reports
+        .iter()
+        .any(|r| live.get(&r.run_id).map_or(0, Vec::len) < r.records as usize)
+    {
+        let b = tokio::time::timeout_at(deadline, fleet.samples.recv_async())
+            .await
+            .expect("every live record within 10 s")
+            .expect("samples");
+        live.entry(b.run_id).or_default().extend(b.records);
+    }
+    assert_eq!(robot.runs.len(), n);
+    for (report, want) in reports.iter().zip(&robot.runs) {
+        assert_eq!(report.outcome, Outcome::Reached, "{report:?}");
+        assert_eq!(report.rejected_records, 0, "{:?}", report.rejections);
+        assert_eq!(report.records, want.len() as u64, "{}", report.run_id);
+        let m = offline(want);
+        let pairs = [
+            (
+                "min_obstacle_distance",
+                report.metrics.min_obstacle_distance,
+                m.min_obstacle_distance,
+            ),
+            (
+                "time_in_danger",
+                report.metrics.time_in_danger,
+                m.time_in_danger,
+            ),
+            ("travel_time", report.metrics.travel_time, m.travel_time),
+            (
+                "mean_planning_time",
+                report.metrics.mean_planning_time,
+                m.mean_planning_time,
+            ),
+            (
+                "path_smoothness",
+                report.metrics.path_smoothness,
+                m.path_smoothness,
+            ),
+            (
+                "velocity_smoothness",
+                report.metrics.velocity_smoothness,
+                m.velocity_smoothness,
+            ),
+        ];
+        for (name, got, want) in pairs {
+            assert!(close(got, want), "{name}: {got:?} vs {want:?}");
+        }
+        let records = &live[&report.run_id];
+        assert_eq!(records.len(), want.len());
+        for (got, want) in records.iter().zip(want) {
+            assert_eq!(got.t, want.t);
+            assert_eq!(got.c, want.c);
+            for (a, b) in [
+                (got.x, want.x),
+                (got.y, want.y),
+                (got.theta, want.theta),
+                (got.v, want.v),
+            ] {
+                assert!((a - b).abs() < 1e-8, "{got:?} vs {want:?}");
+            }
+            assert!(close(got.d, want.d), "{got:?} vs {want:?}");
+        }
+    }
+    reports
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drifting_robot_through_tf_across_simulator_resets() {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot(&fleet, Measure::Map).await;
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.run_timeout = 60.0;
+    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
+    })
+    .await;
+
+    // Three episodes on a clock that starts again at 0.5 s each time: the first, then one
+    // whose goal comes before its first odometry, then one whose odometry comes first.
+    // (Goals 5 mm off the 1 cm grid of poses: no pose is at exactly the goal tolerance.)
+    robot.episode(0.5, pose(3.0, 2.0, 0.4), 4.005, false).await;
+    robot.episode(0.5, pose(12.0, 3.0, -0.2), 4.005, true).await;
+    robot.episode(0.5, pose(20.0, 6.0, 2.0), 3.005, false).await;
+    let reports = check_runs(&fleet, &robot, 3).await;
+    for r in &reports {
+        let sources = r.sources.clone().expect("sources");
+        assert_eq!(sources.pose, PoseSource::Tf);
+        assert_eq!(sources.map_frame, MAP);
+        assert_eq!(sources.base_frame, BASE);
+        assert_eq!(sources.distance, DistanceSource::Map);
+        assert_eq!(r.started_at, 0.5);
+    }
+    // The odometry alone is not the map pose: off by the spawn pose and the drift.
+    let first = &robot.runs[0][10];
+    assert!((first.x - 3.0).abs() > 0.1);
+    let _ = stop.send(());
+    agent.await.expect("agent task").expect("agent ran cleanly");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_local_costmap_sees_what_the_map_does_not() {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot(&fleet, Measure::Costmap).await;
+    // A costmap in the odometry frame stays put only if the odometry does not drift.
+    robot.drift = (0.0, 0.0, 0.0);
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.distance_source = DistanceSource::LocalCostmap;
+    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.messages.get("map").is_some_and(|&n| n >= 1)
+    })
+    .await;
+    // Past the box, 0.75 m above it. The agent has the first window before the run starts.
+    robot.respawn(0.5, pose(12.0, 3.0, -0.2));
+    robot.publish_costmap().await;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while !tokio::time::timeout_at(deadline, fleet.status.recv_async())
+        .await
+        .expect("the first costmap's field within 10 s")
+        .expect("status")
+        .has_map
+    {}
+    robot.drive(4.005, true).await;
+    let reports = check_runs(&fleet, &robot, 1).await;
+    let sources = reports[0].sources.clone().expect("sources");
+    assert_eq!(sources.distance, DistanceSource::LocalCostmap);
+    assert_eq!(sources.distance_frame, ODOM);
+    // The box made d smaller than the static map says.
+    let map = map_field();
+    let closer = robot.runs[0]
+        .iter()
+        .filter(|r| {
+            r.d.unwrap_or(f64::INFINITY) + 0.5 < map.sample(Point2::new(r.x, r.y)).unwrap_or(0.0)
+        })
+        .count();
+    assert!(closer > 10, "{closer} records see the box");
+    let _ = stop.send(());
+    agent.await.expect("agent task").expect("agent ran cleanly");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_scan_through_the_lasers_mount() {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot(&fleet, Measure::Scan).await;
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.distance_source = DistanceSource::Scan;
+    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.messages.get("tf_static").is_some_and(|&n| n >= 1)
+    })
+    .await;
+    robot
+        .episode(0.5, pose(12.0, 3.0, -0.2), 4.005, false)
+        .await;
+    let reports = check_runs(&fleet, &robot, 1).await;
+    let sources = reports[0].sources.clone().expect("sources");
+    assert_eq!(sources.distance, DistanceSource::Scan);
+    assert_eq!(sources.distance_frame, LASER);
+    let _ = stop.send(());
+    agent.await.expect("agent task").expect("agent ran cleanly");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
+    let fleet = fleet().await;
+    let (robot, _latched) = robot(&fleet, Measure::Map).await;
+    // Someone else subscribed first: the one live replay went to them, as with a bridge whose
+    // DDS reader already exists. The agent can only get the map and the mount from the cache.
+    let other = session(None, &[fleet.port]).await;
+    let (tx, first) = flume::unbounded();
+    let _sub = other
+        .declare_subscriber("bot/map")
+        .callback(move |_| drop(tx.send(())))
+        .await
+        .expect("subscriber");
+    let (tx2, first_static) = flume::unbounded();
+    let _sub2 = other
+        .declare_subscriber("bot/tf_static")
+        .callback(move |_| drop(tx2.send(())))
+        .await
+        .expect("subscriber");
+    for rx in [&first, &first_static] {
+        tokio::time::timeout(Duration::from_secs(10), rx.recv_async())
+            .await
+            .expect("the live replay to the first subscriber")
+            .expect("replay");
+    }
+    let spool = tempfile::tempdir().expect("tempdir");
+    let (stop, agent) = start_agent(
+        &fleet,
+        &robot,
+        TrackerConfig::new("bot", "dwa"),
+        spool.path(),
+        |s| {
+            s.has_map
+                && s.messages.get("map") == Some(&1)
+                && s.messages.get("tf_static") == Some(&1)
+        },
+    )
+    .await;
+    let _ = stop.send(());
+    agent.await.expect("agent task").expect("agent ran cleanly");
+}
