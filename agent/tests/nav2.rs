@@ -491,11 +491,17 @@ async fn fleet() -> Fleet {
             .declare_subscriber(key)
             .callback(move |s| {
                 let bytes = s.payload().to_bytes();
-                match kind {
-                    0 => drop(rtx.send(serde_json::from_slice(&bytes).expect("report"))),
-                    1 => drop(stx.send(serde_json::from_slice(&bytes).expect("samples"))),
-                    _ => drop(qtx.send(serde_json::from_slice(&bytes).expect("status"))),
-                }
+                let _ = match kind {
+                    0 => rtx
+                        .send(serde_json::from_slice(&bytes).expect("report"))
+                        .is_ok(),
+                    1 => stx
+                        .send(serde_json::from_slice(&bytes).expect("samples"))
+                        .is_ok(),
+                    _ => qtx
+                        .send(serde_json::from_slice(&bytes).expect("status"))
+                        .is_ok(),
+                };
             })
             .await
             .expect("subscriber");
@@ -816,13 +822,17 @@ async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
     let (tx, first) = flume::unbounded();
     let _sub = other
         .declare_subscriber("bot/map")
-        .callback(move |_| drop(tx.send(())))
+        .callback(move |_| {
+            let _ = tx.send(());
+        })
         .await
         .expect("subscriber");
     let (tx2, first_static) = flume::unbounded();
     let _sub2 = other
         .declare_subscriber("bot/tf_static")
-        .callback(move |_| drop(tx2.send(())))
+        .callback(move |_| {
+            let _ = tx2.send(());
+        })
         .await
         .expect("subscriber");
     for rx in [&first, &first_static] {

@@ -169,10 +169,15 @@ impl std::str::FromStr for PoseSource {
     type Err = String;
 
     fn from_str(s: &str) -> Result<PoseSource, String> {
-        [PoseSource::Auto, PoseSource::Odom, PoseSource::Tf, PoseSource::Topic]
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown pose source {s:?}: expected auto, odom, tf or topic"))
+        [
+            PoseSource::Auto,
+            PoseSource::Odom,
+            PoseSource::Tf,
+            PoseSource::Topic,
+        ]
+        .into_iter()
+        .find(|p| p.name() == s)
+        .ok_or_else(|| format!("unknown pose source {s:?}: expected auto, odom, tf or topic"))
     }
 }
 
@@ -180,12 +185,16 @@ impl std::str::FromStr for DistanceSource {
     type Err = String;
 
     fn from_str(s: &str) -> Result<DistanceSource, String> {
-        [DistanceSource::Map, DistanceSource::LocalCostmap, DistanceSource::Scan]
-            .into_iter()
-            .find(|d| d.name() == s)
-            .ok_or_else(|| {
-                format!("unknown distance source {s:?}: expected map, local-costmap or scan")
-            })
+        [
+            DistanceSource::Map,
+            DistanceSource::LocalCostmap,
+            DistanceSource::Scan,
+        ]
+        .into_iter()
+        .find(|d| d.name() == s)
+        .ok_or_else(|| {
+            format!("unknown distance source {s:?}: expected map, local-costmap or scan")
+        })
     }
 }
 
