@@ -1,18 +1,27 @@
 #!/usr/bin/env bash
 # Measures fleet-agent at a robot's rates: CPU share and resident memory of the agent process
 # while examples/robot_rates publishes odometry at 50 Hz, commands at 20 Hz and a 760 x 760
-# grid. Usage: scripts/measure-agent.sh [SECONDS]   (default 60)
+# grid; with --nav2, as a nav2 robot does: TF at 50 Hz (odom -> base) and 20 Hz (map -> odom),
+# a 200 x 200 local costmap at 5 Hz and a scan at 10 Hz, the agent measuring d on the costmap.
+# Usage: scripts/measure-agent.sh [--nav2] [SECONDS]   (default 60)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+mode=""
+agent_args=()
+if [[ "${1:-}" == "--nav2" ]]; then
+  mode=nav2
+  agent_args=(--distance-from local-costmap)
+  shift
+fi
 secs=${1:-60}
 port=$((20000 + RANDOM % 20000))
 cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates
 spool=$(mktemp -d)
-target/release/examples/robot_rates "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" &
+target/release/examples/robot_rates "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" $mode &
 robot=$!
 sleep 1
 target/release/fleet-agent run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
-  --connect "tcp/127.0.0.1:$port" --no-multicast-scouting &
+  --connect "tcp/127.0.0.1:$port" --no-multicast-scouting "${agent_args[@]}" &
 agent=$!
 sleep 5   # warm-up: connection, first grid, distance field
 ticks=$(getconf CLK_TCK)

@@ -1,5 +1,7 @@
-//! Distance transform throughput: the 760 x 760 `shopping_mall` map and a 4000 x 4000 grid
-//! with 2% random obstacles. Criterion reports cells per second (`Melem/s` = Mcells/s).
+//! Distance transform throughput: the 760 x 760 `shopping_mall` map, a 4000 x 4000 grid with
+//! 2% random obstacles, and a local costmap's 200 x 200 window of the mall (what the agent
+//! builds five times a second with `--distance-from local-costmap`). Criterion reports cells
+//! per second (`Melem/s` = Mcells/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fleet_core::distance::DistanceField;
@@ -18,6 +20,26 @@ fn bench(c: &mut Criterion) {
     g.throughput(Throughput::Elements(mall.data.len() as u64));
     g.bench_function("shopping_mall_760x760", |b| {
         b.iter(|| DistanceField::from_grid(&mall, UnknownCells::Free))
+    });
+
+    // A 200 x 200 window of the mall around its centre, its lethal cells the obstacles.
+    let (mw, n) = (mall.geometry.width as usize, 200_usize);
+    let (i0, j0) = (mw / 2 - n / 2, mall.geometry.height as usize / 2 - n / 2);
+    let window: Vec<i8> = (0..n * n)
+        .map(|k| mall.data[(j0 + k / n) * mw + i0 + k % n])
+        .collect();
+    let costmap = OccupancyGrid::new(
+        GridGeometry {
+            width: n as u32,
+            height: n as u32,
+            ..mall.geometry
+        },
+        window,
+    )
+    .expect("valid window");
+    g.throughput(Throughput::Elements((n * n) as u64));
+    g.bench_function("local_costmap_200x200", |b| {
+        b.iter(|| DistanceField::from_costmap(&costmap, 100))
     });
 
     let (w, h) = (4000_u32, 4000_u32);
