@@ -16,11 +16,12 @@ fi
 secs=${1:-60}
 port=$((20000 + RANDOM % 20000))
 cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates
+bin="${CARGO_TARGET_DIR:-target}/release"
 spool=$(mktemp -d)
-target/release/examples/robot_rates "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" $mode &
+"$bin/examples/robot_rates" "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" $mode &
 robot=$!
 sleep 1
-target/release/fleet-agent run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
+"$bin/fleet-agent" run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
   --connect "tcp/127.0.0.1:$port" --no-multicast-scouting "${agent_args[@]}" &
 agent=$!
 sleep 5   # warm-up: connection, first grid, distance field

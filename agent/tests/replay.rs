@@ -64,6 +64,16 @@ impl Bag {
                 "tf2_msgs/msg/TFMessage",
                 "geometry_msgs/TransformStamped[] transforms\n",
             ),
+            (
+                "/bot/tf",
+                "tf2_msgs/msg/TFMessage",
+                "geometry_msgs/TransformStamped[] transforms\n",
+            ),
+            (
+                "/bot/local_costmap/costmap",
+                "nav_msgs/msg/OccupancyGrid",
+                GRID_MSG,
+            ),
         ] {
             let schema = writer.add_schema(ty, "ros2msg", def.as_bytes()).unwrap();
             channels.insert(
@@ -274,4 +284,152 @@ fn a_truncated_bag_is_an_error_not_a_panic() {
     assert!(!err.contains("panicked"), "{err}");
     // What was read before the cut is still reported.
     assert!(String::from_utf8_lossy(&out.stdout).contains("aborted"));
+}
+
+/// `parent -> child` at `t`: the pose `p` of the child in the parent.
+fn tf_msg(parent: &str, child: &str, t: f64, p: &Pose2) -> Vec<u8> {
+    let pose = geometry::to_ros(p);
+    ros::encode(&ros::TFMessage {
+        transforms: vec![ros::TransformStamped {
+            header: ros::Header::at(t, parent),
+            child_frame_id: child.into(),
+            transform: ros::Transform {
+                translation: ros::Vector3 {
+                    x: pose.position.x,
+                    y: pose.position.y,
+                    z: 0.0,
+                },
+                rotation: pose.orientation,
+            },
+        }],
+    })
+    .unwrap()
+}
+
+/// A nav2 robot's bag: odometry in `odom` (which starts at map (2, 3) turned 0.5 rad), TF
+/// `map -> odom` at 20 Hz and `odom -> base_footprint` at 50 Hz, and a local costmap in
+/// `odom` with an obstacle; replayed with the distances from the costmap, the records hold
+/// the map-frame poses and the costmap's distances.
+#[test]
+fn a_nav2_bag_replays_through_tf_and_the_local_costmap() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nav2.mcap");
+    let spawn = geometry::pose(2.0, 3.0, 0.5);
+    // The costmap: 8 m x 8 m of 0.1 m cells in odom, from (-2, -2), one lethal cell at odom
+    // (2.05, 1.05) and an inflated one beside it (not an obstacle).
+    let (n, res) = (80_usize, 0.1_f64);
+    let mut cells = vec![0_i8; n * n];
+    cells[30 * n + 40] = 100;
+    cells[30 * n + 41] = 99;
+    let costmap = ros::OccupancyGrid {
+        header: ros::Header::at(100.0, "odom"),
+        info: ros::MapMetaData {
+            resolution: res as f32,
+            width: n as u32,
+            height: n as u32,
+            origin: geometry::to_ros(&geometry::pose(-2.0, -2.0, 0.0)),
+            ..Default::default()
+        },
+        data: cells.clone(),
+    };
+    let geometry = GridGeometry {
+        resolution: res as f32 as f64,
+        width: n as u32,
+        height: n as u32,
+        origin: geometry::planar(&costmap.info.origin),
+    };
+    let mask: Vec<bool> = cells.iter().map(|&v| v == 100).collect();
+    let field = DistanceField::from_mask(geometry, &mask);
+
+    let mut bag = Bag::create(&path);
+    bag.write(
+        "/bot/local_costmap/costmap",
+        100.0,
+        &ros::encode(&costmap).unwrap(),
+    );
+    let goal_map = spawn * Point2::new(3.0, 0.0);
+    let mut expected = Vec::new();
+    let mut reached = false;
+    for k in 0..=150 {
+        let t = 100.0 + 0.02 * k as f64;
+        // Straight along odom's x axis at 1 m/s; odom itself is where the robot spawned.
+        let in_odom = geometry::pose(0.02 * k as f64, 0.0, 0.0);
+        if k % 5 == 0 || k % 5 == 3 {
+            bag.write("/bot/tf", t, &tf_msg("map", "odom", t, &spawn));
+        }
+        bag.write("/bot/tf", t, &tf_msg("odom", "base_footprint", t, &in_odom));
+        let mut odom = ros::Odometry::planar(ros::Header::at(t, "odom"), 0.0, 0.0, 0.0, 1.0, 0.0);
+        odom.child_frame_id = "base_footprint".into();
+        odom.pose.pose = geometry::to_ros(&in_odom);
+        bag.write("/bot/odom", t, &ros::encode(&odom).unwrap());
+        if k == 0 {
+            bag.write("/bot/goal_pose", t, &goal(t, goal_map.x, goal_map.y));
+        }
+        let map_pose = spawn * in_odom;
+        if (Point2::from(map_pose.translation.vector) - goal_map).norm() <= 0.3 {
+            reached = true;
+        }
+        if k % 2 == 1 {
+            let stamp = t + 0.005;
+            let cmd = ros::TwistStamped {
+                header: header(stamp),
+                twist: ros::Twist::default(),
+            };
+            bag.write("/bot/cmd_vel", stamp, &ros::encode(&cmd).unwrap());
+            if !reached {
+                expected.push(Record {
+                    t: ros::Time::from_seconds(stamp).seconds(),
+                    x: map_pose.translation.x,
+                    y: map_pose.translation.y,
+                    theta: 0.5,
+                    v: 1.0,
+                    omega: 0.0,
+                    d: field.sample(Point2::from(in_odom.translation.vector)),
+                    c: None,
+                });
+            }
+        }
+    }
+    bag.writer.finish().unwrap();
+
+    let out = Command::new(env!("CARGO_BIN_EXE_fleet-agent"))
+        .args([
+            "replay",
+            "nav2.mcap",
+            "--namespace",
+            "bot",
+            "--format",
+            "json",
+        ])
+        .args(["--distance-from", "local-costmap"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let reports = json["reports"].as_array().unwrap();
+    assert_eq!(reports.len(), 1, "{json:#}");
+    let r = &reports[0];
+    assert_eq!(r["outcome"], "reached", "{r:#}");
+    assert_eq!(r["rejected_records"], 0, "{r:#}");
+    assert_eq!(r["records"], expected.len());
+    assert_eq!(r["sources"]["pose"], "tf");
+    assert_eq!(r["sources"]["distance"], "local-costmap");
+    assert_eq!(r["sources"]["distance_frame"], "odom");
+    let want = metrics(&expected);
+    for (name, value) in want.as_object().unwrap() {
+        let (a, b) = (r["metrics"][name].as_f64(), value.as_f64());
+        let ok = match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9 * a.abs().max(1.0),
+            (a, b) => a == b,
+        };
+        assert!(ok, "{name}: {a:?} vs {b:?}");
+    }
+    // The obstacle is in the costmap only: the closest distance is the costmap's.
+    let d_o = r["metrics"]["min_obstacle_distance"].as_f64().unwrap();
+    assert!(d_o < 1.2, "{d_o}");
 }

@@ -253,11 +253,11 @@ pub struct RunTracker {
 }
 
 /// A pose of the robot for a record: where in the map, since when, from what.
-struct Located {
+struct Located<'a> {
     stamp: f64,
     map_pose: Pose2,
     source: PoseSource,
-    base_frame: String,
+    base_frame: &'a str,
 }
 
 impl RunTracker {
@@ -767,7 +767,7 @@ impl RunTracker {
     }
 
     /// The robot's pose in the map frame for a record, from the configured source.
-    fn locate(&self) -> Result<Located, Rejection> {
+    fn locate(&self) -> Result<Located<'_>, Rejection> {
         let map = self.map_frame();
         if self.config.pose_source == PoseSource::Topic {
             let e = self.estimate.as_ref().ok_or(Rejection::NoOdometry)?;
@@ -779,11 +779,11 @@ impl RunTracker {
                 stamp: e.stamp,
                 map_pose,
                 source: PoseSource::Topic,
-                base_frame: frame.to_owned(),
+                base_frame: frame,
             });
         }
         let o = self.odom.as_ref().ok_or(Rejection::NoOdometry)?;
-        let base = self.base_frame().to_owned();
+        let base = self.base_frame();
         let as_is = match self.config.pose_source {
             PoseSource::Odom => true,
             PoseSource::Auto => tf::frame_name(&o.frame) == map,
@@ -799,7 +799,7 @@ impl RunTracker {
         }
         let map_pose = self
             .tf
-            .lookup_planar(map, &base, o.stamp)
+            .lookup_planar(map, base, o.stamp)
             .map_err(|_| Rejection::NoTransform)?;
         Ok(Located {
             stamp: o.stamp,
@@ -844,7 +844,7 @@ impl RunTracker {
         }
         let t = self
             .tf
-            .lookup(frame, &located.base_frame, located.stamp)
+            .lookup(frame, located.base_frame, located.stamp)
             .map_err(|_| Rejection::NoTransform)?;
         Ok(Point2::new(t.translation.x, t.translation.y))
     }
@@ -863,11 +863,20 @@ impl RunTracker {
             let d = self.distance_at(&located)?;
             Ok((located, d))
         });
-        let sources = self.sources();
+        // Where the run's records come from, once, at its first record.
+        let sources = match (&found, &self.run) {
+            (Ok((located, _)), Some(run)) if run.sources.is_none() => Some(RunSources {
+                pose: located.source,
+                base_frame: located.base_frame.to_owned(),
+                ..self.sources()
+            }),
+            _ => None,
+        };
+        let found = found.map(|(l, d)| ((l.stamp, l.map_pose), d));
         let Some(run) = &mut self.run else {
             return;
         };
-        let (located, d) = match found {
+        let ((stamp_of_pose, map_pose), d) = match found {
             Ok(found) => found,
             Err(rejection) => {
                 run.engine.count_rejection(&rejection);
@@ -878,13 +887,13 @@ impl RunTracker {
             run.engine.count_rejection(&Rejection::NoOdometry);
             return;
         };
-        let t = stamp.unwrap_or(located.stamp);
-        let p = Point2::from(located.map_pose.translation.vector);
+        let t = stamp.unwrap_or(stamp_of_pose);
+        let p = Point2::from(map_pose.translation.vector);
         let record = Record {
             t,
             x: p.x,
             y: p.y,
-            theta: geometry::yaw(&located.map_pose),
+            theta: geometry::yaw(&map_pose),
             v: odom.v,
             omega: odom.omega,
             d,
@@ -898,11 +907,9 @@ impl RunTracker {
             y: record.y,
             theta: record.theta,
         });
-        run.sources.get_or_insert(RunSources {
-            pose: located.source,
-            base_frame: located.base_frame,
-            ..sources
-        });
+        if run.sources.is_none() {
+            run.sources = sources;
+        }
         run.last_time = run.last_time.max(t);
         self.pending.push(record);
         self.check_end(t, p, d, out);

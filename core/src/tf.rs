@@ -128,7 +128,8 @@ struct Frame {
 #[derive(Debug, Clone, Default)]
 pub struct TfBuffer {
     config: TfConfig,
-    ids: HashMap<String, usize>,
+    /// Frame names to their index, with a fast hash: a lookup hashes two names per record.
+    ids: HashMap<String, usize, foldhash::fast::RandomState>,
     frames: Vec<Frame>,
 }
 
@@ -155,12 +156,20 @@ pub fn pose_from_ros(p: &ros::Pose) -> Transform3 {
     )
 }
 
-/// The planar pose of a transform: its x and y and its heading (see [`geometry::yaw_of`]).
+/// The planar pose of a transform: its x and y and its heading (see [`geometry::yaw_of`]),
+/// without trigonometry: the rotated x axis, normalised in the plane (a frame pitched
+/// straight up has no heading and takes 0).
 pub fn planar(t: &Transform3) -> geometry::Pose2 {
-    geometry::pose(
-        t.translation.x,
-        t.translation.y,
-        geometry::yaw_of(&t.rotation),
+    let heading = t.rotation * Vector3::x();
+    let heading = nalgebra::Complex::new(heading.x, heading.y);
+    let rotation = if heading.re.is_finite() && heading.im.is_finite() {
+        nalgebra::Unit::try_new(heading, 0.0).unwrap_or_else(geometry::UnitComplex::identity)
+    } else {
+        geometry::UnitComplex::new_unchecked(heading)
+    };
+    geometry::Isometry2::from_parts(
+        nalgebra::Translation2::new(t.translation.x, t.translation.y),
+        rotation,
     )
 }
 
@@ -185,7 +194,7 @@ impl TfBuffer {
     pub fn new(config: TfConfig) -> TfBuffer {
         TfBuffer {
             config,
-            ids: HashMap::new(),
+            ids: HashMap::default(),
             frames: Vec::new(),
         }
     }
@@ -403,41 +412,52 @@ impl TfBuffer {
             return Ok(Transform3::identity());
         }
         // The common ancestor first, from the parent links alone: a transform above it is not
-        // needed and may well not exist at this stamp. Chains are short (a robot has a
-        // handful of levels); inserts refuse loops, and the walks are bounded all the same.
-        let bound = self.frames.len();
-        let mut source_chain = vec![s];
-        while let Some(parent) = self.frames[source_chain[source_chain.len() - 1]].parent {
-            if source_chain.len() > bound {
-                break;
-            }
-            source_chain.push(parent);
-        }
-        let mut target_chain = vec![t];
-        let common = loop {
-            let here = target_chain[target_chain.len() - 1];
-            if let Some(k) = source_chain.iter().position(|&f| f == here) {
-                break k;
-            }
-            match self.frames[here].parent {
-                Some(parent) if target_chain.len() <= bound => target_chain.push(parent),
-                _ => {
-                    return Err(TfError::NotConnected {
-                        target: self.frames[t].name.clone(),
-                        from: self.frames[s].name.clone(),
-                    })
+        // needed and may well not exist at this stamp. Both frames are brought to the same
+        // depth, then climb together until they meet: no allocation. Inserts refuse loops;
+        // the walks are bounded by the number of frames all the same.
+        let depth = |mut f: usize| {
+            let mut d = 0;
+            while let Some(p) = self.frames[f].parent {
+                if d > self.frames.len() {
+                    break;
                 }
+                f = p;
+                d += 1;
             }
+            d
         };
-        // source -> ancestor and target -> ancestor, each the product of the hops below it.
+        let (mut a, mut b) = (s, t);
+        let (mut da, mut db) = (depth(s), depth(t));
         let mut source_to = Transform3::identity();
-        for &f in &source_chain[..common] {
-            source_to = self.to_parent(f, stamp)? * source_to;
-        }
         let mut target_to = Transform3::identity();
-        for &f in &target_chain[..target_chain.len() - 1] {
-            target_to = self.to_parent(f, stamp)? * target_to;
+        let not_connected = || TfError::NotConnected {
+            target: self.frames[t].name.clone(),
+            from: self.frames[s].name.clone(),
+        };
+        while da > db {
+            source_to = self.to_parent(a, stamp)? * source_to;
+            a = self.frames[a].parent.ok_or_else(not_connected)?;
+            da -= 1;
         }
+        while db > da {
+            target_to = self.to_parent(b, stamp)? * target_to;
+            b = self.frames[b].parent.ok_or_else(not_connected)?;
+            db -= 1;
+        }
+        let mut steps = 0;
+        while a != b {
+            let (Some(pa), Some(pb)) = (self.frames[a].parent, self.frames[b].parent) else {
+                return Err(not_connected());
+            };
+            steps += 1;
+            if steps > self.frames.len() {
+                return Err(not_connected());
+            }
+            source_to = self.to_parent(a, stamp)? * source_to;
+            target_to = self.to_parent(b, stamp)? * target_to;
+            (a, b) = (pa, pb);
+        }
+        // `source_to` maps source to the common ancestor, `target_to` target to it.
         Ok(target_to.inverse() * source_to)
     }
 

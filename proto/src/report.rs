@@ -260,8 +260,8 @@ pub struct RunReport {
 impl RunReport {
     /// A builder of a report of `robot`'s run `run_id` with `planner`: what tests, examples
     /// and other producers of reports start from. Unset fields are empty: no map, no start,
-    /// the goal at the origin, `reached` within 0.3 m, times 0, no record, no metric, no
-    /// rejection, `d_safe` 0.5 m.
+    /// the goal at the origin, `reached`, no reason, times 0, no record, no metric, no
+    /// rejection, `d_safe` 0.5 m, no agent, no sources.
     ///
     /// ```
     /// use fleet_proto::metrics::Metrics;
@@ -274,7 +274,7 @@ impl RunReport {
     ///     .metrics(Metrics { travel_time: Some(12.5), ..Metrics::default() })
     ///     .build();
     /// assert_eq!(report.ended_at - report.started_at, 12.5);
-    /// assert_eq!(report.reason, "test report");
+    /// assert_eq!(report.outcome, Outcome::Collided);
     /// ```
     pub fn builder(
         robot: impl Into<String>,
@@ -289,7 +289,7 @@ impl RunReport {
             start: None,
             goal: Pose2D::default(),
             outcome: Outcome::Reached,
-            reason: "test report".into(),
+            reason: String::new(),
             started_at: 0.0,
             ended_at: 0.0,
             records: 0,
@@ -299,7 +299,7 @@ impl RunReport {
             samples_dropped: 0,
             d_safe: 0.5,
             metrics: Metrics::default(),
-            agent: "test".into(),
+            agent: String::new(),
             sources: None,
         })
     }
