@@ -5,65 +5,27 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_agent::live::{self, AgentOptions};
+use fleet_agent::live::AgentOptions;
 use fleet_core::distance::DistanceField;
-use fleet_core::geometry::{self, Point2, Pose2};
-use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
-use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_core::geometry::{self, Point2};
+use fleet_core::metrics::Record;
 use fleet_core::runs::TrackerConfig;
 use fleet_core::topics::KeyFormat;
-use fleet_edge::ZenohArgs;
-use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, SampleBatch};
+use fleet_proto::report::{Ack, Outcome, RunReport};
 use fleet_proto::ros;
-use tokio::sync::oneshot;
 use zenoh::Session;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
-async fn session(listen: Option<u16>, connect: &[u16]) -> Session {
-    ZenohArgs::loopback(listen, connect)
-        .open()
-        .await
-        .expect("zenoh session")
-}
+mod common;
+use common::{fleet, matched, next_report, offline, session, wait_status, Agent, Fleet};
 
 /// The test map: 20 m x 10 m of 0.1 m cells, a wall along the bottom row (y = 0.05).
 fn grid_msg() -> ros::OccupancyGrid {
-    let (w, h) = (200_u32, 100_u32);
-    let data: Vec<i8> = (0..w * h).map(|k| if k < w { 100 } else { 0 }).collect();
-    ros::OccupancyGrid {
-        header: ros::Header {
-            stamp: ros::Time { sec: 0, nanosec: 0 },
-            frame_id: "map".into(),
-        },
-        info: ros::MapMetaData {
-            resolution: 0.1,
-            width: w,
-            height: h,
-            ..Default::default()
-        },
-        data,
-    }
+    common::map_msg(200, 100, |_, row| row == 0)
 }
 
 /// The same map as the agent will build it, for the offline expectation.
 fn field() -> DistanceField {
-    let g = grid_msg();
-    let geometry = GridGeometry {
-        resolution: g.info.resolution as f64,
-        width: g.info.width,
-        height: g.info.height,
-        origin: Pose2::identity(),
-    };
-    DistanceField::from_grid(
-        &OccupancyGrid::new(geometry, g.data).unwrap(),
-        UnknownCells::Free,
-    )
+    common::map_field(&grid_msg())
 }
 
 /// A test robot behind a bridge: publishes its topics under `<ns>/`.
@@ -98,11 +60,7 @@ impl TestRobot {
     }
 
     async fn put(&self, topic: &str, bytes: Vec<u8>) {
-        self.session
-            .put(format!("{}/{topic}", self.ns), bytes)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .expect("put");
+        common::put(&self.session, format!("{}/{topic}", self.ns), bytes).await;
     }
 
     async fn map(&self) {
@@ -207,100 +165,19 @@ impl TestRobot {
     }
 }
 
-struct Fleet {
-    port: u16,
-    reports: flume::Receiver<RunReport>,
-    samples: flume::Receiver<SampleBatch>,
-    status: flume::Receiver<AgentStatus>,
-    client: Session,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-}
-
-/// A client session that listens, with subscribers on what the agents publish.
-async fn fleet() -> Fleet {
-    let port = free_port();
-    let client = session(Some(port), &[]).await;
-    let (rtx, reports) = flume::unbounded();
-    let (stx, samples) = flume::unbounded();
-    let (qtx, status) = flume::unbounded();
-    let r = client
-        .declare_subscriber("fleet/robots/*/runs/*/report")
-        .callback(move |s| {
-            let _ = rtx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("report JSON"));
-        })
-        .await
-        .unwrap();
-    let s = client
-        .declare_subscriber("fleet/robots/*/runs/*/samples")
-        .callback(move |s| {
-            let _ =
-                stx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("samples JSON"));
-        })
-        .await
-        .unwrap();
-    let q = client
-        .declare_subscriber("fleet/robots/*/status")
-        .callback(move |s| {
-            let _ = qtx.send(serde_json::from_slice(&s.payload().to_bytes()).expect("status JSON"));
-        })
-        .await
-        .unwrap();
-    Fleet {
-        port,
-        reports,
-        samples,
-        status,
-        client,
-        _subs: vec![r, s, q],
-    }
-}
-
-struct Agent {
-    stop: Option<oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<anyhow::Result<()>>,
-}
-
-impl Agent {
-    async fn stop(mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        self.task
-            .await
-            .expect("agent task")
-            .expect("agent ran cleanly");
-    }
-}
-
 fn options(spool: &std::path::Path, robot: &str) -> AgentOptions {
     let mut tracker = TrackerConfig::new(robot, "dwa");
     tracker.map = Some("test_corridor".into());
     tracker.run_timeout = 30.0;
-    let mut o = AgentOptions::new(tracker, spool);
-    o.namespace = robot.to_owned();
-    o.status_period = Duration::from_millis(100);
-    o.batch_period = Duration::from_millis(50);
-    o
+    common::options(tracker, spool, robot)
 }
 
 async fn start_agent(fleet: &Fleet, o: AgentOptions) -> Agent {
     let robot = o.tracker.robot.clone();
-    let s = session(None, &[fleet.port]).await;
-    let (stop, rx) = oneshot::channel();
-    let task = tokio::spawn(async move {
-        let result = live::run(s.clone(), o, async {
-            let _ = rx.await;
-        })
-        .await;
-        let _ = s.close().await;
-        result
-    });
+    let agent = Agent::spawn(fleet, o).await;
     // The token is declared once every subscription is in place.
     wait_alive(&fleet.client, &robot).await;
-    Agent {
-        stop: Some(stop),
-        task,
-    }
+    agent
 }
 
 async fn wait_alive(client: &Session, robot: &str) {
@@ -320,48 +197,12 @@ async fn wait_map(fleet: &Fleet) {
     wait_status(fleet, |s| s.has_map).await;
 }
 
-/// Waits for a status of the agent that satisfies `ok`.
-async fn wait_status(fleet: &Fleet, ok: impl Fn(&AgentStatus) -> bool) {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    loop {
-        let status = tokio::time::timeout_at(deadline, fleet.status.recv_async())
-            .await
-            .expect("the status awaited")
-            .unwrap();
-        if ok(&status) {
-            return;
-        }
-    }
-}
-
-async fn next_report(fleet: &Fleet) -> RunReport {
-    tokio::time::timeout(Duration::from_secs(10), fleet.reports.recv_async())
-        .await
-        .expect("a report within 10 s")
-        .unwrap()
-}
-
-/// The metrics the engine gives offline on the records the robot side worked out.
-fn offline(records: &[Record]) -> fleet_proto::metrics::Metrics {
-    let mut e = MetricsEngine::new(0.5).unwrap();
-    for r in records {
-        e.push(r).unwrap();
-    }
-    e.metrics()
-}
-
 /// A robot's session, once the agent's subscription on `key` matches it (puts made before
 /// that would be lost).
 async fn robot_session(fleet: &Fleet, key: &str) -> Session {
     let s = session(None, &[fleet.port]).await;
-    let publisher = s.declare_publisher(key.to_owned()).await.unwrap();
-    for _ in 0..400 {
-        if publisher.matching_status().await.unwrap().matching() {
-            return s;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("no subscriber on {key}");
+    assert!(matched(&s, key, 400).await, "no subscriber on {key}");
+    s
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -380,7 +221,7 @@ async fn scripted_run_report_equals_the_offline_engine() {
     robot.drive(&field, 2.0, 5.0, 0.6, 0.5, 150).await;
     robot.drive(&field, 5.0, 6.0, 0.5, 0.3, 50).await;
     robot.drive(&field, 6.0, 8.0, 1.2, 0.6, 100).await;
-    let report = next_report(&fleet).await;
+    let report = next_report(&fleet, 10).await;
 
     assert_eq!(report.robot, "bot1");
     assert_eq!(report.planner, "dwa");
@@ -428,7 +269,7 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(4.0, 5.0).await;
     robot.drive(&field, 2.0, 4.0, 5.0, 0.5, 100).await;
-    let r1 = next_report(&fleet).await;
+    let r1 = next_report(&fleet, 10).await;
     assert_eq!(r1.outcome, Outcome::Reached);
     let want1 = offline(&robot.expected);
     assert_eq!(r1.metrics, want1);
@@ -440,7 +281,7 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
     let first_half = offline(&robot.expected);
     robot.expected.clear();
     robot.goal(5.0, 8.0).await;
-    let r2 = next_report(&fleet).await;
+    let r2 = next_report(&fleet, 10).await;
     assert_eq!(r2.outcome, Outcome::Aborted);
     assert_eq!(r2.reason, "a new goal arrived");
     assert_eq!(r2.metrics, first_half);
@@ -448,7 +289,7 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
 
     // Run 3 (the replacement goal): the robot dawdles past the 3 s timeout.
     robot.drive(&field, 5.0, 5.2, 5.0, 0.05, 200).await;
-    let r3 = next_report(&fleet).await;
+    let r3 = next_report(&fleet, 10).await;
     assert_eq!(r3.outcome, Outcome::Timeout);
 
     // Run 4: into the wall.
@@ -459,7 +300,7 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
         robot.odom(5.2, y, -1.57, 0.4, 0.02).await;
         robot.cmd(&field).await;
     }
-    let r4 = next_report(&fleet).await;
+    let r4 = next_report(&fleet, 10).await;
     assert_eq!(r4.outcome, Outcome::Collided);
     assert!(
         r4.reason.contains("below the robot radius"),
@@ -512,7 +353,7 @@ async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
         .unwrap();
 
     robot.drive(&field, 4.0, 6.0, 5.0, 0.5, 60).await;
-    let report = next_report(&fleet).await;
+    let report = next_report(&fleet, 10).await;
     assert_eq!(report.outcome, Outcome::Reached);
     assert_eq!(report.metrics, offline(&robot.expected));
     let m = &report.rejected_messages;
@@ -537,7 +378,7 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(3.0, 5.0).await;
     robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
-    let finished = next_report(&fleet).await;
+    let finished = next_report(&fleet, 10).await;
     // A second run, cut by the agent stopping once it has seen all 25 + 10 commands.
     robot.goal(9.0, 5.0).await;
     robot.drive(&field, 3.0, 3.5, 5.0, 0.5, 20).await;
@@ -660,7 +501,7 @@ async fn rmw_zenoh_keys_and_twist_stamped() {
         };
         put("cmd_vel", ty::TWIST_STAMPED, ros::encode(&cmd).unwrap()).await;
     }
-    let report = next_report(&fleet).await;
+    let report = next_report(&fleet, 10).await;
     assert_eq!(report.outcome, Outcome::Reached);
     // The odometry at k = 14 puts the robot at x = 2.7, 0.3 m from the goal: the run ends
     // there, with the commands 1 to 13 as records, stamped 10.11 to 11.31.
@@ -726,7 +567,7 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
     // The restarted agent reports the interrupted run as aborted, with the metrics of the
     // records it had checkpointed.
     let mut child = spawn();
-    let report = next_report(&fleet).await;
+    let report = next_report(&fleet, 10).await;
     assert_eq!(report.outcome, Outcome::Aborted);
     assert_eq!(
         report.reason,

@@ -14,18 +14,16 @@
 
 use std::time::Duration;
 
-use fleet_agent::live::{self, AgentOptions};
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{self, pose, Point2, Pose2};
-use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
-use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_core::metrics::Record;
 use fleet_core::runs::{DistanceSource, PoseSource, TrackerConfig};
-use fleet_edge::ZenohArgs;
-use fleet_proto::metrics::Metrics;
-use fleet_proto::report::{AgentStatus, Outcome, RunReport, SampleBatch};
+use fleet_proto::report::{AgentStatus, Outcome, RunReport};
 use fleet_proto::ros;
-use tokio::sync::oneshot;
 use zenoh::Session;
+
+mod common;
+use common::{fleet, matched, next_report, offline, session, transform, wait_status, Agent, Fleet};
 
 const MAP: &str = "map";
 const ODOM: &str = "bot/odom";
@@ -33,20 +31,6 @@ const BASE: &str = "bot/base_footprint";
 const LASER: &str = "bot/base_scan";
 /// Odometry period, seconds (50 Hz); a command every second odometry (25 Hz).
 const DT: f64 = 0.02;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
-async fn session(listen: Option<u16>, connect: &[u16]) -> Session {
-    ZenohArgs::loopback(listen, connect)
-        .open()
-        .await
-        .expect("zenoh session")
-}
 
 /// The world, in the map frame: a wall below y = 0.1, and a box that the static map lacks.
 fn in_wall(x: f64, y: f64) -> bool {
@@ -60,55 +44,16 @@ fn in_box(x: f64, y: f64) -> bool {
 
 /// The static map: 30 m x 12 m of 0.1 m cells with the wall (the bottom row), not the box.
 fn map_msg() -> ros::OccupancyGrid {
-    let (w, h) = (300_u32, 120_u32);
-    let data: Vec<i8> = (0..w * h).map(|k| if k < w { 100 } else { 0 }).collect();
-    ros::OccupancyGrid {
-        header: ros::Header::at(0.0, MAP),
-        info: ros::MapMetaData {
-            resolution: 0.1,
-            width: w,
-            height: h,
-            ..Default::default()
-        },
-        data,
-    }
+    common::map_msg(300, 120, |_, row| row == 0)
 }
 
 fn map_field() -> DistanceField {
-    let g = map_msg();
-    let geometry = GridGeometry {
-        // The resolution as the wire carries it (an f32).
-        resolution: g.info.resolution as f64,
-        width: g.info.width,
-        height: g.info.height,
-        origin: Pose2::identity(),
-    };
-    DistanceField::from_grid(
-        &OccupancyGrid::new(geometry, g.data).expect("grid"),
-        UnknownCells::Free,
-    )
+    common::map_field(&map_msg())
 }
 
 /// The laser's mount on the robot: 0.15 m ahead, 0.2 m up, turned 0.1 rad.
 fn laser_mount() -> Pose2 {
     pose(0.15, 0.0, 0.1)
-}
-
-fn transform(parent: &str, child: &str, stamp: f64, p: &Pose2, z: f64) -> ros::TransformStamped {
-    let mut t = geometry::to_ros(p);
-    t.position.z = z;
-    ros::TransformStamped {
-        header: ros::Header::at(stamp, parent),
-        child_frame_id: child.into(),
-        transform: ros::Transform {
-            translation: ros::Vector3 {
-                x: t.position.x,
-                y: t.position.y,
-                z: t.position.z,
-            },
-            rotation: t.orientation,
-        },
-    }
 }
 
 /// A latched topic as `zenoh-bridge-ros2dds` (1.5.1 and later) serves it to late joiners:
@@ -206,11 +151,7 @@ struct Nav2Robot {
 
 impl Nav2Robot {
     async fn put(&self, topic: &str, bytes: Vec<u8>) {
-        self.session
-            .put(format!("bot/{topic}"), bytes)
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .await
-            .expect("put");
+        common::put(&self.session, format!("bot/{topic}"), bytes).await;
     }
 
     /// `map -> odom` at `t`: the spawn pose, then the drift accumulated since.
@@ -368,23 +309,8 @@ impl Nav2Robot {
                 }
             }
         }
-        let msg = ros::OccupancyGrid {
-            header: ros::Header::at(self.t, ODOM),
-            info: ros::MapMetaData {
-                resolution: res as f32,
-                width: n as u32,
-                height: n as u32,
-                origin: geometry::to_ros(&pose(ox, oy, 0.0)),
-                ..Default::default()
-            },
-            data: data.clone(),
-        };
-        let geometry = GridGeometry {
-            resolution: res as f32 as f64,
-            width: n as u32,
-            height: n as u32,
-            origin: geometry::planar(&msg.info.origin),
-        };
+        let header = ros::Header::at(self.t, ODOM);
+        let (msg, geometry) = common::costmap(header, res, n, &pose(ox, oy, 0.0), data.clone());
         // Only the lethal cells are obstacles: the engine's field on the published window.
         let mask: Vec<bool> = data.iter().map(|&v| v >= 100).collect();
         self.costmap = Some(DistanceField::from_mask(geometry, &mask));
@@ -465,58 +391,6 @@ impl Nav2Robot {
     }
 }
 
-struct Fleet {
-    port: u16,
-    reports: flume::Receiver<RunReport>,
-    samples: flume::Receiver<SampleBatch>,
-    status: flume::Receiver<AgentStatus>,
-    _client: Session,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-}
-
-async fn fleet() -> Fleet {
-    let port = free_port();
-    let client = session(Some(port), &[]).await;
-    let (rtx, reports) = flume::unbounded();
-    let (stx, samples) = flume::unbounded();
-    let (qtx, status) = flume::unbounded();
-    let mut subs = Vec::new();
-    for (key, kind) in [
-        ("fleet/robots/*/runs/*/report", 0),
-        ("fleet/robots/*/runs/*/samples", 1),
-        ("fleet/robots/*/status", 2),
-    ] {
-        let (rtx, stx, qtx) = (rtx.clone(), stx.clone(), qtx.clone());
-        let sub = client
-            .declare_subscriber(key)
-            .callback(move |s| {
-                let bytes = s.payload().to_bytes();
-                let _ = match kind {
-                    0 => rtx
-                        .send(serde_json::from_slice(&bytes).expect("report"))
-                        .is_ok(),
-                    1 => stx
-                        .send(serde_json::from_slice(&bytes).expect("samples"))
-                        .is_ok(),
-                    _ => qtx
-                        .send(serde_json::from_slice(&bytes).expect("status"))
-                        .is_ok(),
-                };
-            })
-            .await
-            .expect("subscriber");
-        subs.push(sub);
-    }
-    Fleet {
-        port,
-        reports,
-        samples,
-        status,
-        _client: client,
-        _subs: subs,
-    }
-}
-
 /// The robot's session, with the map and the laser's mount latched before any agent runs.
 async fn robot(fleet: &Fleet, measure: Measure) -> (Nav2Robot, Vec<Latched>) {
     let s = session(None, &[fleet.port]).await;
@@ -555,24 +429,8 @@ async fn start_agent(
     tracker: TrackerConfig,
     spool: &std::path::Path,
     ready: impl Fn(&AgentStatus) -> bool,
-) -> (
-    oneshot::Sender<()>,
-    tokio::task::JoinHandle<anyhow::Result<()>>,
-) {
-    let mut o = AgentOptions::new(tracker, spool);
-    o.namespace = "bot".into();
-    o.status_period = Duration::from_millis(100);
-    o.batch_period = Duration::from_millis(50);
-    let s = session(None, &[fleet.port]).await;
-    let (stop, rx) = oneshot::channel();
-    let task = tokio::spawn(async move {
-        let result = live::run(s.clone(), o, async {
-            let _ = rx.await;
-        })
-        .await;
-        let _ = s.close().await;
-        result
-    });
+) -> Agent {
+    let agent = Agent::spawn(fleet, common::options(tracker, spool, "bot")).await;
     let mut topics = vec![
         "odom",
         "tf",
@@ -586,45 +444,15 @@ async fn start_agent(
         Measure::Map => {}
     }
     for topic in topics {
-        let publisher = robot
-            .session
-            .declare_publisher(format!("bot/{topic}"))
-            .await
-            .expect("publisher");
-        let mut matched = false;
-        for _ in 0..500 {
-            if publisher
-                .matching_status()
-                .await
-                .expect("status")
-                .matching()
-            {
-                matched = true;
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        assert!(matched, "the agent subscribes to bot/{topic}");
+        let key = format!("bot/{topic}");
+        assert!(
+            matched(&robot.session, &key, 500).await,
+            "the agent subscribes to {key}"
+        );
     }
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    loop {
-        let status = tokio::time::timeout_at(deadline, fleet.status.recv_async())
-            .await
-            .expect("the agent got the latched topics within 10 s")
-            .expect("status");
-        if ready(&status) {
-            break;
-        }
-    }
-    (stop, task)
-}
-
-fn offline(records: &[Record]) -> Metrics {
-    let mut e = MetricsEngine::new(0.5).expect("d_safe");
-    for r in records {
-        e.push(r).expect("a valid record");
-    }
-    e.metrics()
+    // The latched topics have come.
+    wait_status(fleet, ready).await;
+    agent
 }
 
 /// Equal up to the rounding of the way there: stamps to whole nanoseconds, quaternions,
@@ -640,11 +468,7 @@ fn close(a: Option<f64>, b: Option<f64>) -> bool {
 async fn check_runs(fleet: &Fleet, robot: &Nav2Robot, n: usize) -> Vec<RunReport> {
     let mut reports = Vec::new();
     for _ in 0..n {
-        let r = tokio::time::timeout(Duration::from_secs(15), fleet.reports.recv_async())
-            .await
-            .expect("a report within 15 s")
-            .expect("report");
-        reports.push(r);
+        reports.push(next_report(fleet, 15).await);
     }
     // The live records go out from their own queue: wait for all of them.
     let mut live: std::collections::BTreeMap<String, Vec<Record>> = Default::default();
@@ -722,7 +546,7 @@ async fn a_drifting_robot_through_tf_across_simulator_resets() {
     let spool = tempfile::tempdir().expect("tempdir");
     let mut tracker = TrackerConfig::new("bot", "dwa");
     tracker.run_timeout = 60.0;
-    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
         s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
     })
     .await;
@@ -745,8 +569,7 @@ async fn a_drifting_robot_through_tf_across_simulator_resets() {
     // The odometry alone is not the map pose: off by the spawn pose and the drift.
     let first = &robot.runs[0][10];
     assert!((first.x - 3.0).abs() > 0.1);
-    let _ = stop.send(());
-    agent.await.expect("agent task").expect("agent ran cleanly");
+    agent.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -758,20 +581,14 @@ async fn the_local_costmap_sees_what_the_map_does_not() {
     let spool = tempfile::tempdir().expect("tempdir");
     let mut tracker = TrackerConfig::new("bot", "dwa");
     tracker.distance_source = DistanceSource::LocalCostmap;
-    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
         s.messages.get("map").is_some_and(|&n| n >= 1)
     })
     .await;
     // Past the box, 0.75 m above it. The agent has the first window before the run starts.
     robot.respawn(0.5, pose(12.0, 3.0, -0.2));
     robot.publish_costmap().await;
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    while !tokio::time::timeout_at(deadline, fleet.status.recv_async())
-        .await
-        .expect("the first costmap's field within 10 s")
-        .expect("status")
-        .has_map
-    {}
+    wait_status(&fleet, |s| s.has_map).await;
     robot.drive(4.005, true).await;
     let reports = check_runs(&fleet, &robot, 1).await;
     let sources = reports[0].sources.clone().expect("sources");
@@ -786,8 +603,7 @@ async fn the_local_costmap_sees_what_the_map_does_not() {
         })
         .count();
     assert!(closer > 10, "{closer} records see the box");
-    let _ = stop.send(());
-    agent.await.expect("agent task").expect("agent ran cleanly");
+    agent.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -797,7 +613,7 @@ async fn the_scan_through_the_lasers_mount() {
     let spool = tempfile::tempdir().expect("tempdir");
     let mut tracker = TrackerConfig::new("bot", "dwa");
     tracker.distance_source = DistanceSource::Scan;
-    let (stop, agent) = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
         s.messages.get("tf_static").is_some_and(|&n| n >= 1)
     })
     .await;
@@ -808,8 +624,7 @@ async fn the_scan_through_the_lasers_mount() {
     let sources = reports[0].sources.clone().expect("sources");
     assert_eq!(sources.distance, DistanceSource::Scan);
     assert_eq!(sources.distance_frame, LASER);
-    let _ = stop.send(());
-    agent.await.expect("agent task").expect("agent ran cleanly");
+    agent.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -842,7 +657,7 @@ async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
             .expect("replay");
     }
     let spool = tempfile::tempdir().expect("tempdir");
-    let (stop, agent) = start_agent(
+    let agent = start_agent(
         &fleet,
         &robot,
         TrackerConfig::new("bot", "dwa"),
@@ -854,6 +669,5 @@ async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
         },
     )
     .await;
-    let _ = stop.send(());
-    agent.await.expect("agent task").expect("agent ran cleanly");
+    agent.stop().await;
 }

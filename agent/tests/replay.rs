@@ -9,10 +9,11 @@ use std::process::Command;
 
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{self, Point2, Pose2};
-use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
-use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_core::metrics::Record;
 use fleet_proto::ros;
 use mcap::records::MessageHeader;
+
+mod common;
 
 const ODOMETRY_MSG: &str = "std_msgs/Header header\nstring child_frame_id\n\
     geometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n";
@@ -107,19 +108,7 @@ fn header(t: f64) -> ros::Header {
 
 /// 10 m x 10 m of 0.1 m cells, walled along its left column.
 fn grid() -> ros::OccupancyGrid {
-    let (w, h) = (100_u32, 100_u32);
-    ros::OccupancyGrid {
-        header: header(0.0),
-        info: ros::MapMetaData {
-            resolution: 0.1,
-            width: w,
-            height: h,
-            ..Default::default()
-        },
-        data: (0..w * h)
-            .map(|k| if k % w == 0 { 100 } else { 0 })
-            .collect(),
-    }
+    common::map_msg(100, 100, |column, _| column == 0)
 }
 
 fn odom(t: f64, x: f64, y: f64, v: f64) -> Vec<u8> {
@@ -141,17 +130,7 @@ fn goal(t: f64, x: f64, y: f64) -> Vec<u8> {
 /// of each run as the interface defines them, worked out here.
 fn write_bag(path: &Path) -> [Vec<Record>; 2] {
     let g = grid();
-    let geometry = GridGeometry {
-        // The grid carries its resolution as an f32.
-        resolution: g.info.resolution as f64,
-        width: 100,
-        height: 100,
-        origin: Pose2::identity(),
-    };
-    let field = DistanceField::from_grid(
-        &OccupancyGrid::new(geometry, g.data.clone()).unwrap(),
-        UnknownCells::Free,
-    );
+    let field = common::map_field(&g);
     let mut bag = Bag::create(path);
     bag.write("/bot/map", 99.0, &ros::encode(&g).unwrap());
     let mut runs = [Vec::new(), Vec::new()];
@@ -216,12 +195,27 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
     runs
 }
 
+/// The offline engine's metrics on `records`, as the JSON output carries them.
 fn metrics(records: &[Record]) -> serde_json::Value {
-    let mut e = MetricsEngine::new(0.5).unwrap();
-    for r in records {
-        e.push(r).unwrap();
-    }
-    serde_json::to_value(e.metrics()).unwrap()
+    serde_json::to_value(common::offline(records)).unwrap()
+}
+
+/// `fleet-agent replay` with `args` and `--format json`, run in `dir`: it succeeds, and this
+/// is what it printed.
+fn replay_json(dir: &Path, args: &[&str]) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_fleet-agent"))
+        .arg("replay")
+        .args(args)
+        .args(["--format", "json"])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 #[test]
@@ -230,9 +224,9 @@ fn a_ros2_bag_replays_into_the_reports_of_its_runs() {
     let path = dir.path().join("robot.mcap");
     let runs = write_bag(&path);
     assert!(!runs[0].is_empty() && !runs[1].is_empty());
-    let out = Command::new(env!("CARGO_BIN_EXE_fleet-agent"))
-        .args([
-            "replay",
+    let json = replay_json(
+        dir.path(),
+        &[
             "robot.mcap",
             "--namespace",
             "bot",
@@ -240,17 +234,8 @@ fn a_ros2_bag_replays_into_the_reports_of_its_runs() {
             "bot",
             "--planner",
             "teb",
-        ])
-        .args(["--format", "json"])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let reports = json["reports"].as_array().unwrap();
     // Run 1 reaches its goal (within 0.3 m of (1, 4)) before the second goal, which starts
     // run 2; the end of the bag cuts run 2.
@@ -288,20 +273,8 @@ fn a_truncated_bag_is_an_error_not_a_panic() {
 
 /// `parent -> child` at `t`: the pose `p` of the child in the parent.
 fn tf_msg(parent: &str, child: &str, t: f64, p: &Pose2) -> Vec<u8> {
-    let pose = geometry::to_ros(p);
     ros::encode(&ros::TFMessage {
-        transforms: vec![ros::TransformStamped {
-            header: ros::Header::at(t, parent),
-            child_frame_id: child.into(),
-            transform: ros::Transform {
-                translation: ros::Vector3 {
-                    x: pose.position.x,
-                    y: pose.position.y,
-                    z: 0.0,
-                },
-                rotation: pose.orientation,
-            },
-        }],
+        transforms: vec![common::transform(parent, child, t, p, 0.0)],
     })
     .unwrap()
 }
@@ -321,23 +294,13 @@ fn a_nav2_bag_replays_through_tf_and_the_local_costmap() {
     let mut cells = vec![0_i8; n * n];
     cells[30 * n + 40] = 100;
     cells[30 * n + 41] = 99;
-    let costmap = ros::OccupancyGrid {
-        header: ros::Header::at(100.0, "odom"),
-        info: ros::MapMetaData {
-            resolution: res as f32,
-            width: n as u32,
-            height: n as u32,
-            origin: geometry::to_ros(&geometry::pose(-2.0, -2.0, 0.0)),
-            ..Default::default()
-        },
-        data: cells.clone(),
-    };
-    let geometry = GridGeometry {
-        resolution: res as f32 as f64,
-        width: n as u32,
-        height: n as u32,
-        origin: geometry::planar(&costmap.info.origin),
-    };
+    let (costmap, geometry) = common::costmap(
+        ros::Header::at(100.0, "odom"),
+        res,
+        n,
+        &geometry::pose(-2.0, -2.0, 0.0),
+        cells.clone(),
+    );
     let mask: Vec<bool> = cells.iter().map(|&v| v == 100).collect();
     let field = DistanceField::from_mask(geometry, &mask);
 
@@ -392,25 +355,16 @@ fn a_nav2_bag_replays_through_tf_and_the_local_costmap() {
     }
     bag.writer.finish().unwrap();
 
-    let out = Command::new(env!("CARGO_BIN_EXE_fleet-agent"))
-        .args([
-            "replay",
+    let json = replay_json(
+        dir.path(),
+        &[
             "nav2.mcap",
             "--namespace",
             "bot",
-            "--format",
-            "json",
-        ])
-        .args(["--distance-from", "local-costmap"])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+            "--distance-from",
+            "local-costmap",
+        ],
     );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let reports = json["reports"].as_array().unwrap();
     assert_eq!(reports.len(), 1, "{json:#}");
     let r = &reports[0];

@@ -11,7 +11,8 @@ use std::time::Duration;
 
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
-use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::{ConsolidationMode, QueryTarget, Reply};
 use zenoh::Session;
 
 /// What several aggregators answered.
@@ -155,16 +156,7 @@ pub async fn fleet_stats(
 ) -> Result<Answer, ClientError> {
     let query = filter.to_query_string();
     let selector = format!("{prefix}/stats?{query}");
-    let replies = session
-        .get(&selector)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .await
-        .map_err(|error| ClientError::Query {
-            selector: selector.clone(),
-            error,
-        })?;
+    let replies = ask(session, &selector, timeout).await?;
     let mut answers = Answers::default();
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {
@@ -189,16 +181,7 @@ pub async fn fleet_stats(
         _ => {}
     }
     let selector = format!("{prefix}/runs/**?{query}");
-    let replies = session
-        .get(&selector)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .await
-        .map_err(|error| ClientError::Query {
-            selector: selector.clone(),
-            error,
-        })?;
+    let replies = ask(session, &selector, timeout).await?;
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {
             Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
@@ -224,20 +207,33 @@ pub async fn fleet_stats(
     }
 }
 
+/// Asks every aggregator on `selector`, their replies taken as they come for `timeout`.
+async fn ask(
+    session: &Session,
+    selector: &str,
+    timeout: Duration,
+) -> Result<FifoChannelHandler<Reply>, ClientError> {
+    session
+        .get(selector)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|error| ClientError::Query {
+            selector: selector.to_owned(),
+            error,
+        })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_proto::metrics::Metrics;
+    use crate::testutil::{run, travel_time};
 
-    fn report(robot: &str, run_id: &str, planner: &str, travel_time: f64) -> RunReport {
-        RunReport::builder(robot, run_id, planner)
+    fn report(robot: &str, run_id: &str, planner: &str, travel_time_s: f64) -> RunReport {
+        run(robot, run_id, planner)
             .map("office02")
-            .times(100.0, 110.0)
-            .records(2)
-            .metrics(Metrics {
-                travel_time: Some(travel_time),
-                ..Metrics::default()
-            })
+            .metrics(travel_time(travel_time_s))
             .build()
     }
 

@@ -449,17 +449,11 @@ impl Intake {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_proto::metrics::Metrics;
-    use fleet_proto::report::Record;
+    use crate::testutil::{batch, run, travel_time};
 
-    fn report(robot: &str, run_id: &str, travel_time: f64) -> RunReport {
-        RunReport::builder(robot, run_id, "dwa")
-            .times(100.0, 110.0)
-            .records(2)
-            .metrics(Metrics {
-                travel_time: Some(travel_time),
-                ..Metrics::default()
-            })
+    fn report(robot: &str, run_id: &str, travel_time_s: f64) -> RunReport {
+        run(robot, run_id, "dwa")
+            .metrics(travel_time(travel_time_s))
             .build()
     }
 
@@ -732,27 +726,6 @@ mod tests {
             BTreeMap::from([("report".to_owned(), 3), ("samples".to_owned(), 1)])
         );
         assert_eq!(intake.status().runs, 0);
-    }
-
-    fn batch(robot: &str, run_id: &str, seq: u64, n: usize) -> SampleBatch {
-        SampleBatch {
-            robot: robot.into(),
-            run_id: run_id.into(),
-            seq,
-            records: (0..n)
-                .map(|k| Record {
-                    t: k as f64,
-                    x: 0.0,
-                    y: 0.0,
-                    theta: 0.0,
-                    v: 0.5,
-                    omega: 0.0,
-                    d: Some(1.0),
-                    c: None,
-                })
-                .collect(),
-            dropped: 0,
-        }
     }
 
     fn samples_key(b: &SampleBatch) -> String {

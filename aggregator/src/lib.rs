@@ -29,3 +29,5 @@ pub mod collect;
 pub mod intake;
 pub mod stats;
 pub mod table;
+#[cfg(test)]
+pub(crate) mod testutil;

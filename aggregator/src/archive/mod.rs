@@ -214,37 +214,3 @@ fn write_options() -> mcap::WriteOptions {
         .library(concat!("fleet-aggregator ", env!("CARGO_PKG_VERSION")))
         .compression(Some(mcap::Compression::Zstd))
 }
-
-/// Reports and batches for the tests of the archive's modules.
-#[cfg(test)]
-mod testing {
-    use fleet_proto::report::{Record, RunReport, SampleBatch};
-
-    pub fn report(robot: &str, run: &str) -> RunReport {
-        RunReport::builder(robot, run, "dwa")
-            .times(100.0, 110.0)
-            .records(2)
-            .build()
-    }
-
-    pub fn batch(robot: &str, run: &str, n: usize) -> SampleBatch {
-        SampleBatch {
-            robot: robot.into(),
-            run_id: run.into(),
-            seq: 0,
-            records: (0..n)
-                .map(|k| Record {
-                    t: 100.0 + k as f64,
-                    x: k as f64,
-                    y: 0.0,
-                    theta: 0.0,
-                    v: 0.5,
-                    omega: 0.0,
-                    d: Some(1.0),
-                    c: None,
-                })
-                .collect(),
-            dropped: 0,
-        }
-    }
-}

@@ -451,19 +451,19 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
-    use crate::archive::testing::{batch, report};
     use crate::archive::{is_finished, read_archive};
+    use crate::testutil::{batch, report};
 
     #[test]
     fn reports_and_records_read_back_with_their_schemas_and_metadata() {
         let dir = tempfile::tempdir().unwrap();
         let archive = Archive::start(ArchiveConfig::new(dir.path(), "s")).unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
-        archive.samples(batch("bot1", "r1", 5));
+        archive.samples(batch("bot1", "r1", 0, 5));
         archive
             .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
             .unwrap();
-        archive.samples(batch("bot2", "r2", 3));
+        archive.samples(batch("bot2", "r2", 0, 3));
         assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
         let files = archive.finish(None).unwrap();
         assert_eq!(files.len(), 1);
@@ -519,7 +519,7 @@ mod tests {
         config.flush_interval = Duration::from_millis(10);
         let archive = Archive::start(config).unwrap();
         for k in 0..6 {
-            archive.samples(batch("bot1", &format!("r{k}"), 50));
+            archive.samples(batch("bot1", &format!("r{k}"), 0, 50));
             std::thread::sleep(Duration::from_millis(40));
         }
         let files = archive.finish(None).unwrap();
