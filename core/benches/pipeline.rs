@@ -86,6 +86,36 @@ fn bench(c: &mut Criterion) {
         });
         black_box(tracker.active().map(|r| r.engine.records()));
     });
+
+    // A nav2 robot's local costmap, five times a second: the 200 x 200 message decoded, then
+    // its field built (what `--distance-from local-costmap` costs per costmap).
+    let (n, w) = (200_usize, grid.geometry.width as usize);
+    let costmap = ros::encode(&ros::OccupancyGrid {
+        header: ros::Header::at(1000.0, "odom"),
+        info: ros::MapMetaData {
+            resolution: grid.geometry.resolution as f32,
+            width: n as u32,
+            height: n as u32,
+            ..Default::default()
+        },
+        data: (0..n * n)
+            .map(|k| grid.data[(k / n + 100) * w + k % n + 100])
+            .collect(),
+    })
+    .expect("encodes");
+    g.bench_function("costmap_200x200_decode", |b| {
+        b.iter(|| decode(Topic::Costmap, black_box(&costmap), "", CmdVelType::Auto).expect("grid"))
+    });
+    g.bench_function("costmap_200x200_decode_and_field", |b| {
+        b.iter(|| {
+            let Input::Costmap { grid, .. } =
+                decode(Topic::Costmap, black_box(&costmap), "", CmdVelType::Auto).expect("grid")
+            else {
+                unreachable!("a costmap decodes as one")
+            };
+            DistanceField::from_costmap(&grid, 100)
+        })
+    });
     g.finish();
 }
 
