@@ -103,9 +103,32 @@ impl ZenohArgs {
         Ok(config)
     }
 
-    /// Opens a Zenoh session with these settings.
+    /// What a session with these settings lets in, when that is more than the fleet: with
+    /// multicast scouting on and no configuration file (no TLS, no authentication), any host
+    /// of the local network can join as a peer, publish under any robot's name and read
+    /// everything. `None` when scouting is off or a configuration file decides.
+    pub fn open_door(&self, config: &zenoh::Config) -> Option<String> {
+        if self.config.is_some() {
+            return None;
+        }
+        let multicast = config
+            .get_json("scouting/multicast/enabled")
+            .map(|v| v.trim() != "false")
+            .unwrap_or(true);
+        multicast.then(|| {
+            "Zenoh multicast scouting is on and no --config was given: any host on this \
+             network can join as a peer, publish and read (no TLS, no authentication). Use \
+             --no-multicast-scouting with --listen/--connect, or the secured configs in config/"
+                .to_owned()
+        })
+    }
+
+    /// Opens a Zenoh session with these settings, saying in the log what it lets in.
     pub async fn open(&self) -> Result<zenoh::Session, NetError> {
         let config = self.to_config()?;
+        if let Some(warning) = self.open_door(&config) {
+            tracing::warn!("{warning}");
+        }
         zenoh::open(config)
             .await
             .map_err(|e| NetError::Open(e.to_string()))
@@ -183,5 +206,17 @@ mod tests {
             err.to_string().contains("/nonexistent/zenoh.json5"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn the_default_mode_says_it_lets_the_network_in() {
+        let open = ZenohArgs::default();
+        let config = open.to_config().unwrap();
+        let warning = open
+            .open_door(&config)
+            .expect("multicast scouting is on by default");
+        assert!(warning.contains("any host on this network"), "{warning}");
+        let closed = ZenohArgs::loopback(Some(7447), &[]);
+        assert_eq!(closed.open_door(&closed.to_config().unwrap()), None);
     }
 }
