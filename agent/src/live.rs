@@ -3,7 +3,7 @@
 //! ordered queue, the distance field is rebuilt off the record path, reports go to the spool
 //! before they go out, and the spool is served to aggregators until they acknowledge.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -83,7 +83,9 @@ enum Event {
         stamp: f64,
         field: Arc<DistanceField>,
     },
-    Ack(Vec<u8>),
+    /// A put on `<prefix>/robots/<robot>/runs/*/ack`: its key and payload.
+    Ack { key: String, payload: Vec<u8> },
+    /// An aggregator's liveliness token appeared (its key).
     AggregatorUp(String),
 }
 
@@ -113,6 +115,56 @@ fn log_rejection(
     if n.is_power_of_two() {
         tracing::warn!("refused message #{n} on {}: {why}", topic.name());
     }
+}
+
+/// The name of the aggregator whose liveliness token is `key`
+/// (`<prefix>/aggregators/<name>/alive`).
+fn aggregator_name<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let name = key
+        .strip_prefix(prefix)?
+        .strip_prefix("/aggregators/")?
+        .strip_suffix("/alive")?;
+    keys::check_chunk("aggregator name", name).ok()?;
+    Some(name)
+}
+
+/// The acknowledgement put on `key` with `payload`, if the agent takes it: its key names
+/// this robot and a run, its payload names the same robot and run, and its aggregator is one
+/// whose liveliness token the agent has seen. Why not, otherwise.
+fn check_ack(
+    prefix: &str,
+    robot: &str,
+    key: &str,
+    payload: &[u8],
+    aggregators: &BTreeSet<String>,
+) -> Result<Ack, String> {
+    let Some(keys::RobotKey::Ack {
+        robot: key_robot,
+        run_id: key_run,
+    }) = keys::parse_robot_key(prefix, key)
+    else {
+        return Err(format!("on an unexpected key {key:?}"));
+    };
+    let ack: Ack = serde_json::from_slice(payload).map_err(|e| format!("malformed: {e}"))?;
+    if key_robot != robot || ack.robot != robot {
+        return Err(format!(
+            "for another robot (key {key_robot:?}, payload {:?})",
+            ack.robot
+        ));
+    }
+    if ack.run_id != key_run {
+        return Err(format!(
+            "its key names run {key_run:?} and its payload run {:?}",
+            ack.run_id
+        ));
+    }
+    if !aggregators.contains(&ack.aggregator) {
+        return Err(format!(
+            "from {:?}, an aggregator whose liveliness token was never seen",
+            ack.aggregator
+        ));
+    }
+    Ok(ack)
 }
 
 /// Runs the agent on `session` until `shutdown` resolves, then ends the active run as
@@ -212,7 +264,10 @@ pub async fn run(
     let acks = session
         .declare_subscriber(keys::robot_acks(&prefix, &robot))
         .callback(move |sample| {
-            let _ = ack_tx.try_send(Event::Ack(sample.payload().to_bytes().into_owned()));
+            let _ = ack_tx.try_send(Event::Ack {
+                key: sample.key_expr().to_string(),
+                payload: sample.payload().to_bytes().into_owned(),
+            });
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe to acknowledgements: {e}"))?;
@@ -227,6 +282,26 @@ pub async fn run(
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot watch aggregators: {e}"))?;
+    // The aggregators up already (the subscriber above sees those that come later): only
+    // their acknowledgements are taken.
+    let mut known_aggregators = BTreeSet::new();
+    match session
+        .liveliness()
+        .get(keys::all_aggregators_alive(&prefix))
+        .timeout(Duration::from_secs(2))
+        .await
+    {
+        Ok(replies) => {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    if let Some(name) = aggregator_name(&prefix, sample.key_expr().as_str()) {
+                        known_aggregators.insert(name.to_owned());
+                    }
+                }
+            }
+        }
+        Err(e) => tracing::warn!("cannot ask which aggregators are up: {e}"),
+    }
 
     // The spool, served to whoever asks (an aggregator catching up).
     let queryable = session
@@ -237,14 +312,7 @@ pub async fn run(
         let (spool, prefix, robot) = (spool.clone(), prefix.clone(), robot.clone());
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                let reports = match tokio::task::block_in_place(|| spool.reports()) {
-                    Ok(c) => c.reports,
-                    Err(e) => {
-                        tracing::warn!("cannot read the spool for a query: {e}");
-                        continue;
-                    }
-                };
-                for report in reports {
+                for report in spool.reports() {
                     let key = keys::run_report(&prefix, &robot, &report.run_id);
                     let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
                         continue;
@@ -303,8 +371,15 @@ pub async fn run(
         costmap_builds: Builds::default(),
         tx: tx.clone(),
         rejections: BTreeMap::new(),
+        aggregators: known_aggregators,
         options: o.clone(),
     };
+    for (path, why) in spool.set_aside() {
+        tracing::warn!(
+            "spooled report {} is unreadable and was set aside: {why}",
+            path.display()
+        );
+    }
 
     // A run that a crash interrupted is reported as aborted, with its metrics so far.
     match spool.take_active() {
@@ -380,6 +455,8 @@ struct Edge {
     costmap_builds: Builds,
     tx: flume::Sender<Event>,
     rejections: BTreeMap<&'static str, u64>,
+    /// The aggregators whose liveliness token the agent has seen.
+    aggregators: BTreeSet<String>,
     options: AgentOptions,
 }
 
@@ -441,25 +518,34 @@ impl Edge {
                     self.build_field(source, frame, stamp, grid);
                 }
             }
-            Event::Ack(payload) => match serde_json::from_slice::<Ack>(&payload) {
-                Ok(ack) if ack.robot == self.robot => {
-                    match tokio::task::block_in_place(|| self.spool.remove(&ack.run_id)) {
-                        Ok(true) => tracing::info!(
-                            "run {} acknowledged by {}: removed from the spool",
-                            ack.run_id,
-                            ack.aggregator
-                        ),
-                        Ok(false) => {}
-                        Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+            Event::Ack { key, payload } => {
+                match check_ack(&self.prefix, &self.robot, &key, &payload, &self.aggregators) {
+                    // Only a run of the spool's index: nothing else is ever deleted.
+                    Ok(ack) if self.spool.contains(&ack.run_id) => {
+                        match tokio::task::block_in_place(|| self.spool.remove(&ack.run_id)) {
+                            Ok(true) => tracing::info!(
+                                "run {} acknowledged by {}: removed from the spool",
+                                ack.run_id,
+                                ack.aggregator
+                            ),
+                            Ok(false) => {}
+                            Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+                        }
                     }
+                    Ok(ack) => tracing::debug!(
+                        "acknowledgement of run {:?}, not in the spool, ignored",
+                        ack.run_id
+                    ),
+                    Err(why) => tracing::warn!("acknowledgement on {key} ignored: {why}"),
                 }
-                Ok(ack) => {
-                    tracing::warn!("acknowledgement for another robot {:?} ignored", ack.robot)
-                }
-                Err(e) => tracing::warn!("malformed acknowledgement ignored: {e}"),
-            },
+            }
             Event::AggregatorUp(key) => {
-                tracing::info!("aggregator up ({key}): offering the spool");
+                let Some(name) = aggregator_name(&self.prefix, &key) else {
+                    tracing::warn!("liveliness token {key:?} names no aggregator: ignored");
+                    return Ok(());
+                };
+                self.aggregators.insert(name.to_owned());
+                tracing::info!("aggregator {name} up: offering the spool");
                 self.republish_spool().await;
             }
         }
@@ -560,19 +646,8 @@ impl Edge {
     }
 
     async fn republish_spool(&self) {
-        match tokio::task::block_in_place(|| self.spool.reports()) {
-            Ok(contents) => {
-                for (path, why) in &contents.corrupt {
-                    tracing::warn!(
-                        "spooled report {} is unreadable and was set aside: {why}",
-                        path.display()
-                    );
-                }
-                for report in &contents.reports {
-                    self.publish_report(report).await;
-                }
-            }
-            Err(e) => tracing::warn!("cannot read the spool: {e}"),
+        for report in &self.spool.reports() {
+            self.publish_report(report).await;
         }
     }
 
@@ -589,9 +664,7 @@ impl Edge {
     }
 
     async fn status(&self, tracker: &RunTracker, queue_overflows: u64) {
-        let spooled = tokio::task::block_in_place(|| self.spool.reports())
-            .map(|c| c.reports.len() as u64)
-            .unwrap_or(0);
+        let spooled = self.spool.len() as u64;
         let counters = tracker.counters();
         let status = AgentStatus {
             robot: self.robot.clone(),

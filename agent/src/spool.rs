@@ -4,10 +4,18 @@
 //! Each report is one file `<run_id>.json`, written to a temporary name, flushed to disk
 //! (`fsync`), renamed into place, and the directory flushed too: a report is either wholly
 //! there or not at all. The checkpoint `active.json` is written the same way.
+//!
+//! The spool keeps an index of the reports it holds, in memory, keyed by run id: loaded from
+//! the directory when it opens, extended by [`Spool::put`] once a report is durable. Readers
+//! ([`Spool::reports`], [`Spool::contains`]) never touch the disk, and [`Spool::remove`]
+//! deletes only a file of that index: a run id from the network is looked up, never made
+//! into a path.
 
+use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use fleet_proto::report::RunReport;
 
@@ -28,35 +36,94 @@ pub enum SpoolError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    #[error("spool {dir}: run id {run_id:?} cannot name a spool file")]
+    RunId { dir: PathBuf, run_id: String },
 }
 
-/// A spool directory.
+/// A report the spool holds, and its file.
+#[derive(Debug, Clone)]
+struct Entry {
+    report: RunReport,
+    file: PathBuf,
+}
+
+/// A spool directory and the index of its reports. Clones share the index.
 #[derive(Debug, Clone)]
 pub struct Spool {
     dir: PathBuf,
+    index: Arc<Mutex<BTreeMap<String, Entry>>>,
+    set_aside: Arc<Vec<(PathBuf, String)>>,
 }
 
-/// What [`Spool::reports`] found.
-#[derive(Debug, Default)]
-pub struct SpoolContents {
-    pub reports: Vec<RunReport>,
-    /// Files that could not be read back (moved aside as `*.corrupt`), with the reason.
-    pub corrupt: Vec<(PathBuf, String)>,
+/// Whether `run_id` can name a report file of the spool: one key chunk (no `/`, no
+/// whitespace, none of `* $ ? # @`), no `\`, not starting with `.` (no `..`, no temporary
+/// file), and not the checkpoint's name.
+pub fn is_file_name(run_id: &str) -> bool {
+    fleet_proto::keys::check_chunk("run id", run_id).is_ok()
+        && !run_id.starts_with('.')
+        && !run_id.contains(['\\', '\0'])
+        && format!("{run_id}.json") != ACTIVE
 }
 
 impl Spool {
-    /// Opens (creating it if needed) the spool at `dir`.
+    /// Opens (creating it if needed) the spool at `dir` and reads the reports it holds. A
+    /// file that does not read back as a report is moved aside (`<name>.corrupt`) and listed
+    /// in [`set_aside`](Self::set_aside), never fatal.
     pub fn open(dir: impl Into<PathBuf>) -> Result<Spool, SpoolError> {
         let dir = dir.into();
         fs::create_dir_all(&dir).map_err(|source| SpoolError::Io {
             path: dir.clone(),
             source,
         })?;
-        Ok(Spool { dir })
+        let io = |source| SpoolError::Io {
+            path: dir.clone(),
+            source,
+        };
+        let mut index = BTreeMap::new();
+        let mut set_aside = Vec::new();
+        for entry in fs::read_dir(&dir).map_err(io)? {
+            let entry = entry.map_err(io)?;
+            let path = entry.path();
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name == ACTIVE || name.starts_with('.') || !name.ends_with(".json") {
+                continue;
+            }
+            if !entry.file_type().is_ok_and(|t| t.is_file()) {
+                continue;
+            }
+            let parsed = fs::read(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| serde_json::from_slice::<RunReport>(&b).map_err(|e| e.to_string()));
+            match parsed {
+                Ok(report) => {
+                    index.insert(report.run_id.clone(), Entry { report, file: path });
+                }
+                Err(why) => {
+                    let aside = path.with_extension("json.corrupt");
+                    let _ = fs::rename(&path, &aside);
+                    set_aside.push((path, why));
+                }
+            }
+        }
+        Ok(Spool {
+            dir,
+            index: Arc::new(Mutex::new(index)),
+            set_aside: Arc::new(set_aside),
+        })
     }
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The files [`open`](Self::open) found unreadable and moved aside, with the reason.
+    pub fn set_aside(&self) -> &[(PathBuf, String)] {
+        &self.set_aside
+    }
+
+    fn index(&self) -> MutexGuard<'_, BTreeMap<String, Entry>> {
+        // The index holds no invariant a panic elsewhere could break half way.
+        self.index.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     fn io(&self, path: &Path) -> impl FnOnce(std::io::Error) -> SpoolError {
@@ -65,7 +132,7 @@ impl Spool {
     }
 
     /// Writes `bytes` to `name` atomically and durably.
-    fn write_atomic(&self, name: &str, bytes: &[u8]) -> Result<(), SpoolError> {
+    fn write_atomic(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, SpoolError> {
         let path = self.dir.join(name);
         let tmp = self.dir.join(format!(".{name}.tmp"));
         let mut f = File::create(&tmp).map_err(self.io(&tmp))?;
@@ -77,68 +144,77 @@ impl Spool {
         File::open(&self.dir)
             .and_then(|d| d.sync_all())
             .map_err(self.io(&self.dir))?;
+        Ok(path)
+    }
+
+    /// Stores a finished report durably; it stays until [`remove`](Self::remove). Its run id
+    /// must be a file name (see [`is_file_name`]).
+    pub fn put(&self, report: &RunReport) -> Result<(), SpoolError> {
+        let run_id = &report.run_id;
+        if !is_file_name(run_id) {
+            return Err(SpoolError::RunId {
+                dir: self.dir.clone(),
+                run_id: run_id.clone(),
+            });
+        }
+        let name = format!("{run_id}.json");
+        let bytes = serde_json::to_vec(report).map_err(|source| SpoolError::Encode {
+            path: self.dir.join(&name),
+            source,
+        })?;
+        let file = self.write_atomic(&name, &bytes)?;
+        self.index().insert(
+            run_id.clone(),
+            Entry {
+                report: report.clone(),
+                file,
+            },
+        );
         Ok(())
     }
 
-    fn report_path(&self, run_id: &str) -> PathBuf {
-        self.dir.join(format!("{run_id}.json"))
-    }
-
-    /// Stores a finished report; it stays until [`remove`](Self::remove).
-    pub fn put(&self, report: &RunReport) -> Result<(), SpoolError> {
-        let path = self.report_path(&report.run_id);
-        let bytes = serde_json::to_vec(report).map_err(|source| SpoolError::Encode {
-            path: path.clone(),
-            source,
-        })?;
-        self.write_atomic(&format!("{}.json", report.run_id), &bytes)
-    }
-
-    /// Removes an acknowledged report. Returns whether it was there.
+    /// Removes an acknowledged report: the file of the index's entry for `run_id`, if the
+    /// index has one (nothing else is ever deleted). Returns whether it was there.
     pub fn remove(&self, run_id: &str) -> Result<bool, SpoolError> {
-        let path = self.report_path(run_id);
-        match fs::remove_file(&path) {
+        let Some(entry) = self.index().remove(run_id) else {
+            return Ok(false);
+        };
+        match fs::remove_file(&entry.file) {
             Ok(()) => Ok(true),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
-            Err(source) => Err(SpoolError::Io { path, source }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(true),
+            Err(source) => {
+                let path = entry.file.clone();
+                // Still on disk: still spooled.
+                self.index().insert(run_id.to_owned(), entry);
+                Err(SpoolError::Io { path, source })
+            }
         }
     }
 
     /// Whether the report of `run_id` is in the spool.
     pub fn contains(&self, run_id: &str) -> bool {
-        self.report_path(run_id).is_file()
+        self.index().contains_key(run_id)
     }
 
-    /// Every report in the spool, oldest run first. A file that does not read back as a
-    /// report is moved aside (`<name>.corrupt`) and listed, never fatal.
-    pub fn reports(&self) -> Result<SpoolContents, SpoolError> {
-        let mut out = SpoolContents::default();
-        let entries = fs::read_dir(&self.dir).map_err(self.io(&self.dir))?;
-        for entry in entries {
-            let entry = entry.map_err(self.io(&self.dir))?;
-            let path = entry.path();
-            let name = entry.file_name().to_string_lossy().into_owned();
-            if name == ACTIVE || name.starts_with('.') || !name.ends_with(".json") {
-                continue;
-            }
-            let parsed = fs::read(&path)
-                .map_err(|e| e.to_string())
-                .and_then(|b| serde_json::from_slice::<RunReport>(&b).map_err(|e| e.to_string()));
-            match parsed {
-                Ok(r) => out.reports.push(r),
-                Err(why) => {
-                    let aside = path.with_extension("json.corrupt");
-                    let _ = fs::rename(&path, &aside);
-                    out.corrupt.push((path, why));
-                }
-            }
-        }
-        out.reports.sort_by(|a, b| {
+    /// How many reports the spool holds.
+    pub fn len(&self) -> usize {
+        self.index().len()
+    }
+
+    /// Whether the spool holds no report.
+    pub fn is_empty(&self) -> bool {
+        self.index().is_empty()
+    }
+
+    /// Every report in the spool, oldest run first, from the index (no disk access).
+    pub fn reports(&self) -> Vec<RunReport> {
+        let mut reports: Vec<RunReport> = self.index().values().map(|e| e.report.clone()).collect();
+        reports.sort_by(|a, b| {
             a.started_at
                 .total_cmp(&b.started_at)
                 .then(a.run_id.cmp(&b.run_id))
         });
-        Ok(out)
+        reports
     }
 
     /// Checkpoints the run in progress.
@@ -146,7 +222,7 @@ impl Spool {
         let path = self.dir.join(ACTIVE);
         let bytes =
             serde_json::to_vec(run).map_err(|source| SpoolError::Encode { path, source })?;
-        self.write_atomic(ACTIVE, &bytes)
+        self.write_atomic(ACTIVE, &bytes).map(|_| ())
     }
 
     /// Removes the checkpoint (the run ended and its report is stored).
@@ -175,5 +251,136 @@ impl Spool {
                 Err(format!("{}: unreadable checkpoint: {e}", path.display()))
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::collections::BTreeSet;
+
+    /// Every file under `dir`, recursively.
+    fn files(dir: &Path) -> BTreeSet<PathBuf> {
+        let mut out = BTreeSet::new();
+        let mut todo = vec![dir.to_owned()];
+        while let Some(d) = todo.pop() {
+            for e in fs::read_dir(&d).into_iter().flatten().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    todo.push(p);
+                } else {
+                    out.insert(p);
+                }
+            }
+        }
+        out
+    }
+
+    /// A spool inside `root`, with two reports, a checkpoint, a stray file and a folder, and
+    /// files beside the spool.
+    fn world(root: &Path) -> Spool {
+        fs::write(root.join("outside.json"), b"{}").unwrap();
+        fs::write(root.join("secret"), b"x").unwrap();
+        let spool = Spool::open(root.join("spool")).unwrap();
+        for id in ["run-1", "run-2"] {
+            spool
+                .put(&RunReport::builder("bot", id, "dwa").build())
+                .unwrap();
+        }
+        let run = fleet_core::runs::ActiveRun {
+            run_id: "run-3".into(),
+            goal: Default::default(),
+            start: None,
+            started_at: 0.0,
+            last_time: 0.0,
+            engine: fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
+            rejected_messages: BTreeMap::new(),
+            samples_dropped: 0,
+            seq: 0,
+            robot: "bot".into(),
+            planner: "dwa".into(),
+            map: None,
+            sources: None,
+        };
+        spool.save_active(&run).unwrap();
+        fs::write(spool.dir().join("notes.txt"), b"x").unwrap();
+        fs::create_dir_all(spool.dir().join("sub")).unwrap();
+        fs::write(spool.dir().join("sub/inner.json"), b"{}").unwrap();
+        spool
+    }
+
+    /// Stands for the absolute path of the file beside the spool, without `.json`.
+    const ABSOLUTE: &str = "<absolute>";
+
+    /// Run ids an attacker would try, and any string.
+    fn run_id() -> impl Strategy<Value = String> {
+        prop_oneof![
+            any::<String>(),
+            "[a-z./\\\\-]{0,12}",
+            Just("active".to_owned()),
+            Just("../outside".to_owned()),
+            Just("../secret".to_owned()),
+            Just("sub/inner".to_owned()),
+            Just("notes".to_owned()),
+            Just(".active.json".to_owned()),
+            Just(ABSOLUTE.to_owned()),
+            Just("run-1".to_owned()),
+            Just("run-2".to_owned()),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+        #[test]
+        fn remove_deletes_only_a_listed_report(ids in proptest::collection::vec(run_id(), 1..6)) {
+            let root = tempfile::tempdir().unwrap();
+            let spool = world(root.path());
+            let abs = root.path().join("outside").to_string_lossy().into_owned();
+            for id in ids {
+                let id = if id == ABSOLUTE { abs.clone() } else { id };
+                let listed: BTreeSet<String> =
+                    spool.reports().into_iter().map(|r| r.run_id).collect();
+                let before = files(root.path());
+                let removed = spool.remove(&id).unwrap();
+                let after = files(root.path());
+                let gone: Vec<_> = before.difference(&after).cloned().collect();
+                prop_assert_eq!(removed, listed.contains(&id), "{:?}", id);
+                if removed {
+                    prop_assert_eq!(gone, vec![spool.dir().join(format!("{id}.json"))]);
+                    prop_assert!(!spool.reports().iter().any(|r| r.run_id == id));
+                } else {
+                    prop_assert!(gone.is_empty(), "{:?} deleted {:?}", id, gone);
+                }
+                prop_assert!(after.contains(&spool.dir().join(ACTIVE)));
+            }
+        }
+    }
+
+    #[test]
+    fn the_index_is_loaded_at_open_and_corrupt_files_are_set_aside() {
+        let root = tempfile::tempdir().unwrap();
+        let spool = world(root.path());
+        fs::write(spool.dir().join("broken.json"), b"{not json").unwrap();
+        let again = Spool::open(spool.dir()).unwrap();
+        let ids: Vec<String> = again.reports().into_iter().map(|r| r.run_id).collect();
+        assert_eq!(ids, ["run-1", "run-2"]);
+        assert_eq!(again.set_aside().len(), 1);
+        assert!(spool.dir().join("broken.json.corrupt").exists());
+        assert!(again.contains("run-1") && !again.contains("active"));
+    }
+
+    #[test]
+    fn a_run_id_that_is_no_file_name_is_not_stored() {
+        let root = tempfile::tempdir().unwrap();
+        let spool = Spool::open(root.path().join("spool")).unwrap();
+        for id in ["../x", "active", "", ".hidden", "a/b", "a\\b"] {
+            let report = RunReport::builder("bot", id, "dwa").build();
+            assert!(
+                matches!(spool.put(&report), Err(SpoolError::RunId { .. })),
+                "{id:?}"
+            );
+        }
+        assert_eq!(files(root.path()).len(), 0);
     }
 }

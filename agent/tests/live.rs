@@ -420,7 +420,13 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
         robot.expected.len() as u64 - finished.records
     );
 
-    // Acknowledge the first: it leaves the spool, the other stays.
+    // Acknowledge the first: it leaves the spool, the other stays. The agent takes
+    // acknowledgements only from an aggregator whose liveliness token it has seen.
+    let _token = late
+        .liveliness()
+        .declare_token("fleet/aggregators/test/alive")
+        .await
+        .unwrap();
     let ack = Ack {
         robot: "bot4".into(),
         run_id: finished.run_id.clone(),
@@ -586,4 +592,95 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
         .exists());
     let _ = child.kill();
     let _ = child.wait();
+}
+
+/// Puts an acknowledgement: `payload` on `.../robots/<robot>/runs/<run_id>/ack`.
+async fn put_ack(client: &Session, robot: &str, run_id: &str, payload: &Ack) {
+    common::put(
+        client,
+        format!("fleet/robots/{robot}/runs/{run_id}/ack"),
+        serde_json::to_vec(payload).unwrap(),
+    )
+    .await;
+}
+
+async fn wait_gone(path: &std::path::Path) {
+    for _ in 0..250 {
+        if !path.exists() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("{} is still there", path.display());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_known_aggregators_consistent_ack_deletes_a_spooled_report() {
+    let fleet = fleet().await;
+    let root = tempfile::tempdir().unwrap();
+    let outside = root.path().join("outside.json");
+    std::fs::write(&outside, b"{}").unwrap();
+    let dir = root.path().join("spool");
+    let spool = fleet_agent::spool::Spool::open(&dir).unwrap();
+    for id in ["run-a", "run-b"] {
+        spool
+            .put(&RunReport::builder("bot7", id, "dwa").build())
+            .unwrap();
+    }
+    let (a, b) = (dir.join("run-a.json"), dir.join("run-b.json"));
+    // Aggregator `agg` is up before the agent; `late` comes after it.
+    let _agg = fleet
+        .client
+        .liveliness()
+        .declare_token("fleet/aggregators/agg/alive")
+        .await
+        .unwrap();
+    let agent = start_agent(&fleet, options(&dir, "bot7")).await;
+    let ack = |robot: &str, run_id: &str, aggregator: &str| Ack {
+        robot: robot.into(),
+        run_id: run_id.into(),
+        aggregator: aggregator.into(),
+    };
+    let c = &fleet.client;
+    // An aggregator the agent never saw.
+    put_ack(c, "bot7", "run-a", &ack("bot7", "run-a", "mallory")).await;
+    // Key and payload disagree: on the run, on the robot.
+    put_ack(c, "bot7", "run-b", &ack("bot7", "run-a", "agg")).await;
+    put_ack(c, "bot7", "run-a", &ack("bot7", "run-b", "agg")).await;
+    put_ack(c, "bot7", "run-a", &ack("other", "run-a", "agg")).await;
+    // Run ids that would be paths, or the checkpoint.
+    put_ack(c, "bot7", "x", &ack("bot7", "../outside", "agg")).await;
+    put_ack(c, "bot7", "..", &ack("bot7", "..", "agg")).await;
+    put_ack(c, "bot7", "active", &ack("bot7", "active", "agg")).await;
+    common::put(
+        c,
+        "fleet/robots/bot7/runs/run-a/ack".into(),
+        b"{not json".to_vec(),
+    )
+    .await;
+    // A genuine one for run-b: once it is gone, every forged one was seen (in order).
+    put_ack(c, "bot7", "run-b", &ack("bot7", "run-b", "agg")).await;
+    wait_gone(&b).await;
+    assert!(a.exists(), "a forged acknowledgement deleted run-a");
+    assert!(
+        outside.exists(),
+        "an acknowledgement deleted a file outside the spool"
+    );
+    wait_status(&fleet, |s| s.spooled_reports == 1).await;
+
+    // An aggregator that comes up later is known from its token.
+    while fleet.reports.try_recv().is_ok() {}
+    let late = session(None, &[fleet.port]).await;
+    let _late_token = late
+        .liveliness()
+        .declare_token("fleet/aggregators/late/alive")
+        .await
+        .unwrap();
+    // Its token made the agent offer its spool again: then it surely knows the name.
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.run_id, "run-a");
+    put_ack(&late, "bot7", "run-a", &ack("bot7", "run-a", "late")).await;
+    wait_gone(&a).await;
+    assert!(outside.exists());
+    agent.stop().await;
 }
