@@ -383,6 +383,15 @@ pub async fn run(
 
     // A run that a crash interrupted is reported as aborted, with its metrics so far.
     match spool.take_active() {
+        // A crash after the report was written and before the checkpoint was cleared: the
+        // run is over and its report is in the spool.
+        Ok(Some(run)) if spool.contains(&run.run_id) => {
+            tracing::info!(
+                "run {} ended before a restart and its report is spooled: checkpoint dropped",
+                run.run_id
+            );
+            tokio::task::block_in_place(|| spool.clear_active())?;
+        }
         Ok(Some(run)) => {
             tracing::warn!(
                 "run {} was interrupted by a restart: reporting it aborted",

@@ -684,3 +684,77 @@ async fn only_a_known_aggregators_consistent_ack_deletes_a_spooled_report() {
     assert!(outside.exists());
     agent.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_report() {
+    let fleet = fleet().await;
+    let spool_dir = tempfile::tempdir().unwrap();
+    // What a crash between writing the report and clearing the checkpoint leaves: the run's
+    // finished report and its checkpoint.
+    let spool = fleet_agent::spool::Spool::open(spool_dir.path()).unwrap();
+    let mut engine = fleet_core::metrics::MetricsEngine::new(0.5).unwrap();
+    for k in 0..3 {
+        let t = 100.0 + k as f64;
+        let r = Record {
+            t,
+            x: k as f64,
+            y: 5.0,
+            theta: 0.0,
+            v: 1.0,
+            omega: 0.0,
+            d: Some(1.0),
+            c: None,
+        };
+        engine.push(&r).unwrap();
+    }
+    let run = fleet_core::runs::ActiveRun {
+        run_id: "run-done".into(),
+        goal: Default::default(),
+        start: None,
+        started_at: 100.0,
+        last_time: 102.0,
+        engine,
+        rejected_messages: Default::default(),
+        samples_dropped: 0,
+        seq: 1,
+        robot: "bot8".into(),
+        planner: "dwa".into(),
+        map: None,
+        sources: None,
+    };
+    let finished = run
+        .clone()
+        .into_report(Outcome::Reached, "within 0.3 m of the goal");
+    spool.put(&finished).unwrap();
+    spool.save_active(&run).unwrap();
+    drop(spool);
+
+    let agent = start_agent(&fleet, options(spool_dir.path(), "bot8")).await;
+    // The first status comes once the agent is past its start.
+    wait_status(&fleet, |s| s.robot == "bot8").await;
+    let replies = fleet
+        .client
+        .get("fleet/robots/bot8/runs/**")
+        .target(zenoh::query::QueryTarget::All)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let mut got = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            got.push(serde_json::from_slice::<RunReport>(&sample.payload().to_bytes()).unwrap());
+        }
+    }
+    assert_eq!(got, vec![finished.clone()], "exactly the finished report");
+    let on_disk: RunReport =
+        serde_json::from_slice(&std::fs::read(spool_dir.path().join("run-done.json")).unwrap())
+            .unwrap();
+    assert_eq!(on_disk, finished);
+    assert!(!spool_dir.path().join("active.json").exists());
+    // What went out at start is the finished report only.
+    while let Ok(r) = fleet.reports.try_recv() {
+        assert_eq!(r, finished);
+    }
+    agent.stop().await;
+}
