@@ -17,6 +17,12 @@
 //! | `path_smoothness` | Σ_{i=2}^{N-1} ‖x_{i+1} - 2 x_i + x_{i-1}‖² |
 //! | `velocity_smoothness` | (1/(N-1)) Σ_{i=1}^{N-1} \|v_{i+1} - v_i\| / (t_{i+1} - t_i) |
 //!
+//! A metric whose value lies beyond the range of an `f64` (a sum that overflows on huge but
+//! finite input, such as `path_smoothness` on positions of 1e200 m) is `None`, like an
+//! undefined one: it cannot be represented, and JSON cannot carry an infinity. The engine's
+//! own state stays finite too (an overflowed sum is marked and reset), so that a checkpoint
+//! of it always reads back.
+//!
 //! ```
 //! use fleet_core::metrics::{MetricsEngine, Record};
 //!
@@ -129,6 +135,39 @@ pub struct MetricsEngine {
     path_sum: f64,
     v_last: f64,
     velocity_sum: f64,
+    /// The sums that went beyond the range of an `f64`: their metrics are `None`.
+    #[serde(default)]
+    overflowed: Overflowed,
+}
+
+/// Which of the engine's sums overflowed (each is then reset to 0 and its metric is `None`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+struct Overflowed {
+    #[serde(default)]
+    danger_time: bool,
+    #[serde(default)]
+    c_sum: bool,
+    #[serde(default)]
+    path_sum: bool,
+    #[serde(default)]
+    velocity_sum: bool,
+}
+
+/// `sum += x`, unless the result is not finite: then `sum` is reset to 0 and `overflowed`
+/// set.
+fn add(sum: &mut f64, overflowed: &mut bool, x: f64) {
+    let s = *sum + x;
+    if s.is_finite() {
+        *sum = s;
+    } else {
+        *sum = 0.0;
+        *overflowed = true;
+    }
+}
+
+/// `x` if it is a finite number.
+fn finite(x: Option<f64>) -> Option<f64> {
+    x.filter(|x| x.is_finite())
 }
 
 impl MetricsEngine {
@@ -153,6 +192,7 @@ impl MetricsEngine {
             path_sum: 0.0,
             v_last: 0.0,
             velocity_sum: 0.0,
+            overflowed: Overflowed::default(),
         })
     }
 
@@ -201,12 +241,14 @@ impl MetricsEngine {
         if self.n == 0 {
             self.t_first = r.t;
         } else {
-            self.velocity_sum += (r.v - self.v_last).abs() / (r.t - self.t_last);
+            let o = &mut self.overflowed;
+            let dv = (r.v - self.v_last).abs() / (r.t - self.t_last);
+            add(&mut self.velocity_sum, &mut o.velocity_sum, dv);
             if self.n >= 2 {
                 let [p1, p0] = self.pos;
                 let ax = p[0] - 2.0 * p1[0] + p0[0];
                 let ay = p[1] - 2.0 * p1[1] + p0[1];
-                self.path_sum += ax * ax + ay * ay;
+                add(&mut self.path_sum, &mut o.path_sum, ax * ax + ay * ay);
             }
         }
 
@@ -218,14 +260,15 @@ impl MetricsEngine {
             (true, None) => self.danger_start = Some(r.t),
             (false, Some(start)) => {
                 // The run of danger ended at the previous record.
-                self.danger_time += self.t_last - start;
+                let dt = self.t_last - start;
+                add(&mut self.danger_time, &mut self.overflowed.danger_time, dt);
                 self.danger_start = None;
             }
             _ => {}
         }
 
         if let Some(c) = r.c {
-            self.c_sum += c;
+            add(&mut self.c_sum, &mut self.overflowed.c_sum, c);
             self.c_n += 1;
         }
 
@@ -237,20 +280,28 @@ impl MetricsEngine {
     }
 
     /// The metrics of the records so far. The engine is not consumed: a live run can be
-    /// looked at while it goes on. A danger run still open counts up to the last record.
+    /// looked at while it goes on. A danger run still open counts up to the last record. A
+    /// metric beyond the range of an `f64` is `None`: every value is finite.
     pub fn metrics(&self) -> Metrics {
         if self.n == 0 {
             return Metrics::default();
         }
+        let o = self.overflowed;
         let travel_time = self.t_last - self.t_first;
         let danger_time = self.danger_time + self.danger_start.map_or(0.0, |s| self.t_last - s);
+        let time_in_danger =
+            (travel_time > 0.0 && !o.danger_time).then(|| danger_time / travel_time * 100.0);
         Metrics {
-            min_obstacle_distance: self.d_min,
-            time_in_danger: (travel_time > 0.0).then(|| danger_time / travel_time * 100.0),
-            travel_time: Some(travel_time),
-            mean_planning_time: (self.c_n > 0).then(|| self.c_sum / self.c_n as f64),
-            path_smoothness: Some(self.path_sum),
-            velocity_smoothness: (self.n >= 2).then(|| self.velocity_sum / (self.n - 1) as f64),
+            min_obstacle_distance: finite(self.d_min),
+            time_in_danger: finite(time_in_danger),
+            travel_time: finite(Some(travel_time)),
+            mean_planning_time: finite(
+                (self.c_n > 0 && !o.c_sum).then(|| self.c_sum / self.c_n as f64),
+            ),
+            path_smoothness: finite((!o.path_sum).then_some(self.path_sum)),
+            velocity_smoothness: finite(
+                (self.n >= 2 && !o.velocity_sum).then(|| self.velocity_sum / (self.n - 1) as f64),
+            ),
         }
     }
 }
@@ -569,6 +620,42 @@ mod tests {
             })
             .unwrap_err();
         assert_eq!(err.to_string(), "field `y` is not a finite number");
+    }
+
+    #[test]
+    fn a_metric_beyond_the_range_of_f64_is_none_and_the_state_stays_finite() {
+        // Positions of 1e200 m: each squared second difference overflows.
+        let huge = [
+            rec(0.0, 0.0, 0.0, 0.0, 1.0, 1e308),
+            rec(1.0, 1e200, 0.0, 1e308, 1.0, 1e308),
+            rec(2.0, -1e200, 0.0, -1e308, 1.0, 0.1),
+            rec(3.0, 1e200, 0.0, 1e308, 1.0, 0.1),
+        ];
+        let (m, e) = run(0.5, &huge);
+        assert_eq!(e.records(), 4);
+        assert_eq!(m.path_smoothness, None);
+        assert_eq!(m.velocity_smoothness, None);
+        assert_eq!(m.mean_planning_time, None);
+        // The others are as usual.
+        assert_eq!(m.travel_time, Some(3.0));
+        assert_eq!(m.min_obstacle_distance, Some(1.0));
+        assert_eq!(m.time_in_danger, Some(0.0));
+        // Its checkpoint reads back, equal (a NaN or an infinity would come back `null`).
+        let json = serde_json::to_string(&e).unwrap();
+        let back: MetricsEngine = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, e);
+        // Times from -1e308 to 1e308 s: the travel time is beyond f64, so is the danger time.
+        let far = [
+            rec(-1e308, 0.0, 0.0, 0.0, 0.1, 0.1),
+            rec(1e308, 0.0, 0.0, 0.0, 0.1, 0.1),
+            rec(1.5e308, 0.0, 0.0, 0.0, 1.0, 0.1),
+        ];
+        let (m, e) = run(0.5, &far);
+        assert_eq!((m.travel_time, m.time_in_danger), (None, None));
+        assert!(serde_json::to_string(&m).is_ok_and(|j| !j.contains("inf")));
+        let back: MetricsEngine =
+            serde_json::from_str(&serde_json::to_string(&e).unwrap()).unwrap();
+        assert_eq!(back, e);
     }
 
     #[test]

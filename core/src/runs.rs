@@ -529,7 +529,9 @@ impl RunTracker {
                 }
             }
             Input::Goal { stamp, frame, pose } => {
-                if !stamp.is_finite() {
+                // A goal that JSON could not carry (a NaN orientation, an infinite position)
+                // would make a report no aggregator takes.
+                if !(stamp.is_finite() && geometry::is_finite(&pose)) {
                     self.reject_message(Topic::Goal);
                     return out;
                 }
@@ -542,7 +544,10 @@ impl RunTracker {
                 } else {
                     self.odom.as_ref().map_or(0.0, |o| o.stamp)
                 };
-                let Some(goal) = self.to_map_frame(&frame, at, &pose) else {
+                let Some(goal) = self
+                    .to_map_frame(&frame, at, &pose)
+                    .filter(|g| geometry::is_finite(g) && geometry::yaw(g).is_finite())
+                else {
                     self.reject_message(Topic::Goal);
                     return out;
                 };
