@@ -2,6 +2,11 @@
 //! lost. This is the edge around the sans-IO [`RunTracker`]: Zenoh subscriptions feed one
 //! ordered queue, the distance field is rebuilt off the record path, reports go to the spool
 //! before they go out, and the spool is served to aggregators until they acknowledge.
+//!
+//! The record loop never waits for the disk: a spool writer thread writes checkpoints (only
+//! the latest of those waiting), reports and deletions in the order asked, and a report goes
+//! out only once the writer has made it durable. Readers of the spool (status, queries,
+//! republishing) read its in-memory index.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
@@ -17,9 +22,10 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
-use crate::spool::Spool;
+use crate::spool::{Spool, SpoolError};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::UnknownCells;
+use fleet_core::runs::ActiveRun;
 use fleet_core::runs::{Output, RunTracker, TrackerConfig};
 use fleet_core::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
 
@@ -47,6 +53,10 @@ pub struct AgentOptions {
     pub queue_capacity: usize,
     /// Live-record batches that may wait to be sent; more are dropped and counted.
     pub sample_queue: usize,
+    /// A pause before each report the spool writer stores: 0 but in tests, which slow the
+    /// disk down with it to show that the record path does not wait for it.
+    #[doc(hidden)]
+    pub spool_write_delay: Duration,
 }
 
 impl AgentOptions {
@@ -66,6 +76,7 @@ impl AgentOptions {
             status_period: Duration::from_secs(1),
             queue_capacity: 8192,
             sample_queue: 64,
+            spool_write_delay: Duration::ZERO,
         }
     }
 }
@@ -87,6 +98,8 @@ enum Event {
     Ack { key: String, payload: Vec<u8> },
     /// An aggregator's liveliness token appeared (its key).
     AggregatorUp(String),
+    /// The spool writer could not store a report: the agent stops with this error.
+    SpoolFailed(String),
 }
 
 /// The grids whose distance fields the agent builds.
@@ -167,6 +180,99 @@ fn check_ack(
     Ok(ack)
 }
 
+/// What the spool writer is asked to do, in order.
+enum SpoolWrite {
+    /// Checkpoint the run in progress (only the latest of consecutive ones is written).
+    Checkpoint(Box<ActiveRun>),
+    /// Store a finished report durably, clear its run's checkpoint, then hand it on to be
+    /// published.
+    Report(Box<RunReport>),
+    /// Delete an acknowledged report (a run of the spool's index).
+    Remove { run_id: String, aggregator: String },
+}
+
+/// The spool writer thread: every disk write of the live agent, off the record path.
+/// `checkpointed` is the run whose checkpoint is on disk, if any. Durable reports go to
+/// `durable`; a report that cannot be stored is told to `events` and ends the writer.
+fn spool_writer(
+    spool: Spool,
+    mut checkpointed: Option<String>,
+    requests: flume::Receiver<SpoolWrite>,
+    durable: flume::Sender<RunReport>,
+    events: flume::Sender<Event>,
+    delay: Duration,
+) -> Result<(), SpoolError> {
+    let mut next = None;
+    loop {
+        let request = match next.take() {
+            Some(r) => r,
+            None => match requests.recv() {
+                Ok(r) => r,
+                Err(_) => return Ok(()),
+            },
+        };
+        match request {
+            SpoolWrite::Checkpoint(mut run) => {
+                // Only the latest checkpoint matters: skip those a newer one replaces.
+                while let Ok(r) = requests.try_recv() {
+                    match r {
+                        SpoolWrite::Checkpoint(newer) => run = newer,
+                        other => {
+                            next = Some(other);
+                            break;
+                        }
+                    }
+                }
+                match spool.save_active(&run) {
+                    Ok(()) => checkpointed = Some(run.run_id.clone()),
+                    Err(e) => tracing::warn!("cannot checkpoint the active run: {e}"),
+                }
+            }
+            SpoolWrite::Report(report) => {
+                if !delay.is_zero() {
+                    std::thread::sleep(delay);
+                }
+                if let Err(e) = spool.put(&report) {
+                    let why = format!("cannot spool the report of run {}: {e}", report.run_id);
+                    let _ = events.send(Event::SpoolFailed(why));
+                    return Err(e);
+                }
+                if checkpointed.as_deref() == Some(report.run_id.as_str()) {
+                    match spool.clear_active() {
+                        Ok(()) => checkpointed = None,
+                        Err(e) => tracing::warn!("cannot clear the checkpoint: {e}"),
+                    }
+                }
+                let _ = durable.send(*report);
+            }
+            SpoolWrite::Remove { run_id, aggregator } => match spool.remove(&run_id) {
+                Ok(true) => tracing::info!(
+                    "run {run_id} acknowledged by {aggregator}: removed from the spool"
+                ),
+                Ok(false) => {}
+                Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+            },
+        }
+    }
+}
+
+/// Publishes a run report reliably; a failure leaves it in the spool for a query.
+async fn publish_report(session: &Session, prefix: &str, robot: &str, report: &RunReport) {
+    let key = keys::run_report(prefix, robot, &report.run_id);
+    let Ok(json) = serde_json::to_vec(report) else {
+        return;
+    };
+    if let Err(e) = session
+        .put(&key, json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .await
+    {
+        // The report stays in the spool; an aggregator will query it.
+        tracing::warn!("cannot publish the report on {key}: {e}");
+    }
+}
+
 /// Runs the agent on `session` until `shutdown` resolves, then ends the active run as
 /// `aborted`, spools and publishes its report, and returns.
 pub async fn run(
@@ -180,7 +286,16 @@ pub async fn run(
     keys::check_chunk("planner name", &o.tracker.planner)?;
     keys::check_prefix(&o.prefix)?;
     let prefix = o.prefix.clone();
-    let spool = Spool::open(&o.spool_dir)?;
+    // The spool and a checkpoint a previous agent left, read off the runtime's threads.
+    let spool_dir = o.spool_dir.clone();
+    let (spool, left) = tokio::task::spawn_blocking(move || {
+        Spool::open(spool_dir).map(|spool| {
+            let left = spool.take_active();
+            (spool, left)
+        })
+    })
+    .await
+    .context("the spool reader stopped")??;
     let mut tracker = RunTracker::new(o.tracker.clone())?;
     tracing::info!(
         "poses from {} (map frame {}), distances from {}",
@@ -360,11 +475,35 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
 
+    // Every disk write from here on is the spool writer's.
+    let (write_tx, write_rx) = flume::unbounded::<SpoolWrite>();
+    let (durable_tx, durable_rx) = flume::unbounded::<RunReport>();
+    let checkpointed = match &left {
+        Ok(Some(run)) => Some(run.run_id.clone()),
+        _ => None,
+    };
+    let writer = {
+        let (spool, events, delay) = (spool.clone(), tx.clone(), o.spool_write_delay);
+        std::thread::Builder::new()
+            .name("spool-writer".into())
+            .spawn(move || spool_writer(spool, checkpointed, write_rx, durable_tx, events, delay))
+            .context("cannot start the spool writer")?
+    };
+    let send_reports = {
+        let (session, prefix, robot) = (session.clone(), prefix.clone(), robot.clone());
+        tokio::spawn(async move {
+            while let Ok(report) = durable_rx.recv_async().await {
+                publish_report(&session, &prefix, &robot, &report).await;
+            }
+        })
+    };
+
     let mut edge = Edge {
         session: session.clone(),
         prefix: prefix.clone(),
         robot: robot.clone(),
         spool: spool.clone(),
+        writes: write_tx,
         sample_tx,
         samples_dropped: 0,
         map_builds: Builds::default(),
@@ -382,7 +521,7 @@ pub async fn run(
     }
 
     // A run that a crash interrupted is reported as aborted, with its metrics so far.
-    match spool.take_active() {
+    match left {
         // A crash after the report was written and before the checkpoint was cleared: the
         // run is over and its report is in the spool.
         Ok(Some(run)) if spool.contains(&run.run_id) => {
@@ -390,7 +529,10 @@ pub async fn run(
                 "run {} ended before a restart and its report is spooled: checkpoint dropped",
                 run.run_id
             );
-            tokio::task::block_in_place(|| spool.clear_active())?;
+            let spool = spool.clone();
+            tokio::task::spawn_blocking(move || spool.clear_active())
+                .await
+                .context("the spool writer stopped")??;
         }
         Ok(Some(run)) => {
             tracing::warn!(
@@ -426,9 +568,7 @@ pub async fn run(
             _ = status_tick.tick() => {
                 edge.status(&tracker, overflows.load(Ordering::Relaxed)).await;
                 if let Some(run) = tracker.active() {
-                    if let Err(e) = tokio::task::block_in_place(|| spool.save_active(run)) {
-                        tracing::warn!("cannot checkpoint the active run: {e}");
-                    }
+                    edge.checkpoint(run);
                 }
             }
             () = &mut shutdown => break,
@@ -446,9 +586,18 @@ pub async fn run(
     drop(acks);
     drop(aggregators);
     serve_spool.abort();
-    // Let the last live records go out before the session closes.
+    // The writer stores what it was asked, then the last reports and live records go out
+    // before the session closes.
     drop(edge);
+    let written = tokio::task::spawn_blocking(move || writer.join())
+        .await
+        .context("the spool writer stopped")?;
+    let _ = send_reports.await;
     let _ = tokio::time::timeout(Duration::from_secs(2), send_samples).await;
+    match written {
+        Ok(result) => result.context("the spool writer failed")?,
+        Err(_) => anyhow::bail!("the spool writer panicked"),
+    }
     Ok(())
 }
 
@@ -457,7 +606,9 @@ struct Edge {
     session: Session,
     prefix: String,
     robot: String,
+    /// The spool's index, read only (the writer thread writes).
     spool: Spool,
+    writes: flume::Sender<SpoolWrite>,
     sample_tx: flume::Sender<(String, Vec<u8>)>,
     samples_dropped: u64,
     map_builds: Builds,
@@ -531,15 +682,10 @@ impl Edge {
                 match check_ack(&self.prefix, &self.robot, &key, &payload, &self.aggregators) {
                     // Only a run of the spool's index: nothing else is ever deleted.
                     Ok(ack) if self.spool.contains(&ack.run_id) => {
-                        match tokio::task::block_in_place(|| self.spool.remove(&ack.run_id)) {
-                            Ok(true) => tracing::info!(
-                                "run {} acknowledged by {}: removed from the spool",
-                                ack.run_id,
-                                ack.aggregator
-                            ),
-                            Ok(false) => {}
-                            Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
-                        }
+                        let _ = self.writes.send(SpoolWrite::Remove {
+                            run_id: ack.run_id,
+                            aggregator: ack.aggregator,
+                        });
                     }
                     Ok(ack) => tracing::debug!(
                         "acknowledgement of run {:?}, not in the spool, ignored",
@@ -557,6 +703,7 @@ impl Edge {
                 tracing::info!("aggregator {name} up: offering the spool");
                 self.republish_spool().await;
             }
+            Event::SpoolFailed(why) => anyhow::bail!(why),
         }
         Ok(())
     }
@@ -601,9 +748,7 @@ impl Edge {
             Output::RunStarted { run_id, goal } => {
                 tracing::info!("run {run_id} started: goal ({:.2}, {:.2})", goal.x, goal.y);
                 if let Some(run) = tracker.active() {
-                    if let Err(e) = tokio::task::block_in_place(|| self.spool.save_active(run)) {
-                        tracing::warn!("cannot checkpoint the active run: {e}");
-                    }
+                    self.checkpoint(run);
                 }
             }
             Output::Samples(batch) => self.send_batch(tracker, batch),
@@ -624,39 +769,25 @@ impl Edge {
         Ok(())
     }
 
-    /// Stores a finished report durably, then publishes it reliably.
-    async fn finish(&mut self, report: &RunReport) -> anyhow::Result<()> {
-        tokio::task::block_in_place(|| -> anyhow::Result<()> {
-            self.spool
-                .put(report)
-                .with_context(|| format!("cannot spool the report of run {}", report.run_id))?;
-            self.spool.clear_active()?;
-            Ok(())
-        })?;
-        self.publish_report(report).await;
-        Ok(())
+    /// Asks the spool writer to checkpoint `run`.
+    fn checkpoint(&self, run: &ActiveRun) {
+        let _ = self
+            .writes
+            .send(SpoolWrite::Checkpoint(Box::new(run.clone())));
     }
 
-    async fn publish_report(&self, report: &RunReport) {
-        let key = keys::run_report(&self.prefix, &self.robot, &report.run_id);
-        let Ok(json) = serde_json::to_vec(report) else {
-            return;
-        };
-        if let Err(e) = self
-            .session
-            .put(&key, json)
-            .encoding(Encoding::APPLICATION_JSON)
-            .congestion_control(CongestionControl::Block)
-            .await
-        {
-            // The report stays in the spool; an aggregator will query it.
-            tracing::warn!("cannot publish the report on {key}: {e}");
-        }
+    /// Hands a finished report to the spool writer, which stores it durably and only then
+    /// has it published (reliably). The record loop goes on meanwhile.
+    async fn finish(&mut self, report: &RunReport) -> anyhow::Result<()> {
+        self.writes
+            .send(SpoolWrite::Report(Box::new(report.clone())))
+            .map_err(|_| anyhow::anyhow!("the spool writer stopped"))?;
+        Ok(())
     }
 
     async fn republish_spool(&self) {
         for report in &self.spool.reports() {
-            self.publish_report(report).await;
+            publish_report(&self.session, &self.prefix, &self.robot, report).await;
         }
     }
 

@@ -758,3 +758,44 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
     }
     agent.stop().await;
 }
+
+/// The record path does not block on the disk: with a spool writer slowed to 1.5 s per
+/// report, the agent goes on taking messages while a report is written, and the report goes
+/// out once durable. (A current-thread runtime, where blocking in place panics, would show it
+/// too, but Zenoh refuses to run on one: "Zenoh runtime doesn't support Tokio's current
+/// thread scheduler".)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_record_path_does_not_wait_for_the_disk() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot9");
+    o.spool_write_delay = Duration::from_millis(1500);
+    let agent = start_agent(&fleet, o).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(3.0, 5.0).await;
+    robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
+    let reached = tokio::time::Instant::now();
+    // While the report is being written, commands are still taken and counted.
+    robot.drive(&field, 3.0, 3.2, 5.0, 0.5, 20).await;
+    wait_status(&fleet, |s| s.messages.get("cmd_vel") == Some(&35)).await;
+    assert!(
+        reached.elapsed() < Duration::from_millis(1500),
+        "the record loop waited for the disk ({:?})",
+        reached.elapsed()
+    );
+    assert!(
+        fleet.reports.try_recv().is_err(),
+        "published before durable"
+    );
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert!(spool
+        .path()
+        .join(format!("{}.json", report.run_id))
+        .exists());
+    agent.stop().await;
+}
