@@ -2,8 +2,13 @@
 //! lost. This is the edge around the sans-IO [`RunTracker`]: Zenoh subscriptions feed one
 //! ordered queue, the distance field is rebuilt off the record path, reports go to the spool
 //! before they go out, and the spool is served to aggregators until they acknowledge.
+//!
+//! The record loop never waits for the disk: a spool writer thread writes checkpoints (only
+//! the latest of those waiting), reports and deletions in the order asked, and a report goes
+//! out only once the writer has made it durable. Readers of the spool (status, queries,
+//! republishing) read its in-memory index.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -17,9 +22,10 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
-use crate::spool::Spool;
+use crate::spool::{Spool, SpoolError};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::UnknownCells;
+use fleet_core::runs::ActiveRun;
 use fleet_core::runs::{Output, RunTracker, TrackerConfig};
 use fleet_core::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
 
@@ -47,6 +53,10 @@ pub struct AgentOptions {
     pub queue_capacity: usize,
     /// Live-record batches that may wait to be sent; more are dropped and counted.
     pub sample_queue: usize,
+    /// A pause before each report the spool writer stores: 0 but in tests, which slow the
+    /// disk down with it to show that the record path does not wait for it.
+    #[doc(hidden)]
+    pub spool_write_delay: Duration,
 }
 
 impl AgentOptions {
@@ -66,6 +76,7 @@ impl AgentOptions {
             status_period: Duration::from_secs(1),
             queue_capacity: 8192,
             sample_queue: 64,
+            spool_write_delay: Duration::ZERO,
         }
     }
 }
@@ -83,8 +94,12 @@ enum Event {
         stamp: f64,
         field: Arc<DistanceField>,
     },
-    Ack(Vec<u8>),
+    /// A put on `<prefix>/robots/<robot>/runs/*/ack`: its key and payload.
+    Ack { key: String, payload: Vec<u8> },
+    /// An aggregator's liveliness token appeared (its key).
     AggregatorUp(String),
+    /// The spool writer could not store a report: the agent stops with this error.
+    SpoolFailed(String),
 }
 
 /// The grids whose distance fields the agent builds.
@@ -115,6 +130,149 @@ fn log_rejection(
     }
 }
 
+/// The name of the aggregator whose liveliness token is `key`
+/// (`<prefix>/aggregators/<name>/alive`).
+fn aggregator_name<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let name = key
+        .strip_prefix(prefix)?
+        .strip_prefix("/aggregators/")?
+        .strip_suffix("/alive")?;
+    keys::check_chunk("aggregator name", name).ok()?;
+    Some(name)
+}
+
+/// The acknowledgement put on `key` with `payload`, if the agent takes it: its key names
+/// this robot and a run, its payload names the same robot and run, and its aggregator is one
+/// whose liveliness token the agent has seen. Why not, otherwise.
+fn check_ack(
+    prefix: &str,
+    robot: &str,
+    key: &str,
+    payload: &[u8],
+    aggregators: &BTreeSet<String>,
+) -> Result<Ack, String> {
+    let Some(keys::RobotKey::Ack {
+        robot: key_robot,
+        run_id: key_run,
+    }) = keys::parse_robot_key(prefix, key)
+    else {
+        return Err(format!("on an unexpected key {key:?}"));
+    };
+    let ack: Ack = serde_json::from_slice(payload).map_err(|e| format!("malformed: {e}"))?;
+    if key_robot != robot || ack.robot != robot {
+        return Err(format!(
+            "for another robot (key {key_robot:?}, payload {:?})",
+            ack.robot
+        ));
+    }
+    if ack.run_id != key_run {
+        return Err(format!(
+            "its key names run {key_run:?} and its payload run {:?}",
+            ack.run_id
+        ));
+    }
+    if !aggregators.contains(&ack.aggregator) {
+        return Err(format!(
+            "from {:?}, an aggregator whose liveliness token was never seen",
+            ack.aggregator
+        ));
+    }
+    Ok(ack)
+}
+
+/// What the spool writer is asked to do, in order.
+enum SpoolWrite {
+    /// Checkpoint the run in progress (only the latest of consecutive ones is written).
+    Checkpoint(Box<ActiveRun>),
+    /// Store a finished report durably, clear its run's checkpoint, then hand it on to be
+    /// published.
+    Report(Box<RunReport>),
+    /// Delete an acknowledged report (a run of the spool's index).
+    Remove { run_id: String, aggregator: String },
+}
+
+/// The spool writer thread: every disk write of the live agent, off the record path.
+/// `checkpointed` is the run whose checkpoint is on disk, if any. Durable reports go to
+/// `durable`; a report that cannot be stored is told to `events` and ends the writer.
+fn spool_writer(
+    spool: Spool,
+    mut checkpointed: Option<String>,
+    requests: flume::Receiver<SpoolWrite>,
+    durable: flume::Sender<RunReport>,
+    events: flume::Sender<Event>,
+    delay: Duration,
+) -> Result<(), SpoolError> {
+    let mut next = None;
+    loop {
+        let request = match next.take() {
+            Some(r) => r,
+            None => match requests.recv() {
+                Ok(r) => r,
+                Err(_) => return Ok(()),
+            },
+        };
+        match request {
+            SpoolWrite::Checkpoint(mut run) => {
+                // Only the latest checkpoint matters: skip those a newer one replaces.
+                while let Ok(r) = requests.try_recv() {
+                    match r {
+                        SpoolWrite::Checkpoint(newer) => run = newer,
+                        other => {
+                            next = Some(other);
+                            break;
+                        }
+                    }
+                }
+                match spool.save_active(&run) {
+                    Ok(()) => checkpointed = Some(run.run_id.clone()),
+                    Err(e) => tracing::warn!("cannot checkpoint the active run: {e}"),
+                }
+            }
+            SpoolWrite::Report(report) => {
+                if !delay.is_zero() {
+                    std::thread::sleep(delay);
+                }
+                if let Err(e) = spool.put(&report) {
+                    let why = format!("cannot spool the report of run {}: {e}", report.run_id);
+                    let _ = events.send(Event::SpoolFailed(why));
+                    return Err(e);
+                }
+                if checkpointed.as_deref() == Some(report.run_id.as_str()) {
+                    match spool.clear_active() {
+                        Ok(()) => checkpointed = None,
+                        Err(e) => tracing::warn!("cannot clear the checkpoint: {e}"),
+                    }
+                }
+                let _ = durable.send(*report);
+            }
+            SpoolWrite::Remove { run_id, aggregator } => match spool.remove(&run_id) {
+                Ok(true) => tracing::info!(
+                    "run {run_id} acknowledged by {aggregator}: removed from the spool"
+                ),
+                Ok(false) => {}
+                Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+            },
+        }
+    }
+}
+
+/// Publishes a run report reliably; a failure leaves it in the spool for a query.
+async fn publish_report(session: &Session, prefix: &str, robot: &str, report: &RunReport) {
+    let key = keys::run_report(prefix, robot, &report.run_id);
+    let Ok(json) = serde_json::to_vec(report) else {
+        return;
+    };
+    if let Err(e) = session
+        .put(&key, json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .await
+    {
+        // The report stays in the spool; an aggregator will query it.
+        tracing::warn!("cannot publish the report on {key}: {e}");
+    }
+}
+
 /// Runs the agent on `session` until `shutdown` resolves, then ends the active run as
 /// `aborted`, spools and publishes its report, and returns.
 pub async fn run(
@@ -128,7 +286,16 @@ pub async fn run(
     keys::check_chunk("planner name", &o.tracker.planner)?;
     keys::check_prefix(&o.prefix)?;
     let prefix = o.prefix.clone();
-    let spool = Spool::open(&o.spool_dir)?;
+    // The spool and a checkpoint a previous agent left, read off the runtime's threads.
+    let spool_dir = o.spool_dir.clone();
+    let (spool, left) = tokio::task::spawn_blocking(move || {
+        Spool::open(spool_dir).map(|spool| {
+            let left = spool.take_active();
+            (spool, left)
+        })
+    })
+    .await
+    .context("the spool reader stopped")??;
     let mut tracker = RunTracker::new(o.tracker.clone())?;
     tracing::info!(
         "poses from {} (map frame {}), distances from {}",
@@ -212,7 +379,10 @@ pub async fn run(
     let acks = session
         .declare_subscriber(keys::robot_acks(&prefix, &robot))
         .callback(move |sample| {
-            let _ = ack_tx.try_send(Event::Ack(sample.payload().to_bytes().into_owned()));
+            let _ = ack_tx.try_send(Event::Ack {
+                key: sample.key_expr().to_string(),
+                payload: sample.payload().to_bytes().into_owned(),
+            });
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe to acknowledgements: {e}"))?;
@@ -227,6 +397,26 @@ pub async fn run(
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot watch aggregators: {e}"))?;
+    // The aggregators up already (the subscriber above sees those that come later): only
+    // their acknowledgements are taken.
+    let mut known_aggregators = BTreeSet::new();
+    match session
+        .liveliness()
+        .get(keys::all_aggregators_alive(&prefix))
+        .timeout(Duration::from_secs(2))
+        .await
+    {
+        Ok(replies) => {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    if let Some(name) = aggregator_name(&prefix, sample.key_expr().as_str()) {
+                        known_aggregators.insert(name.to_owned());
+                    }
+                }
+            }
+        }
+        Err(e) => tracing::warn!("cannot ask which aggregators are up: {e}"),
+    }
 
     // The spool, served to whoever asks (an aggregator catching up).
     let queryable = session
@@ -237,14 +427,7 @@ pub async fn run(
         let (spool, prefix, robot) = (spool.clone(), prefix.clone(), robot.clone());
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                let reports = match tokio::task::block_in_place(|| spool.reports()) {
-                    Ok(c) => c.reports,
-                    Err(e) => {
-                        tracing::warn!("cannot read the spool for a query: {e}");
-                        continue;
-                    }
-                };
-                for report in reports {
+                for report in spool.reports() {
                     let key = keys::run_report(&prefix, &robot, &report.run_id);
                     let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
                         continue;
@@ -292,22 +475,65 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
 
+    // Every disk write from here on is the spool writer's.
+    let (write_tx, write_rx) = flume::unbounded::<SpoolWrite>();
+    let (durable_tx, durable_rx) = flume::unbounded::<RunReport>();
+    let checkpointed = match &left {
+        Ok(Some(run)) => Some(run.run_id.clone()),
+        _ => None,
+    };
+    let writer = {
+        let (spool, events, delay) = (spool.clone(), tx.clone(), o.spool_write_delay);
+        std::thread::Builder::new()
+            .name("spool-writer".into())
+            .spawn(move || spool_writer(spool, checkpointed, write_rx, durable_tx, events, delay))
+            .context("cannot start the spool writer")?
+    };
+    let send_reports = {
+        let (session, prefix, robot) = (session.clone(), prefix.clone(), robot.clone());
+        tokio::spawn(async move {
+            while let Ok(report) = durable_rx.recv_async().await {
+                publish_report(&session, &prefix, &robot, &report).await;
+            }
+        })
+    };
+
     let mut edge = Edge {
         session: session.clone(),
         prefix: prefix.clone(),
         robot: robot.clone(),
         spool: spool.clone(),
+        writes: write_tx,
         sample_tx,
         samples_dropped: 0,
         map_builds: Builds::default(),
         costmap_builds: Builds::default(),
         tx: tx.clone(),
         rejections: BTreeMap::new(),
+        aggregators: known_aggregators,
         options: o.clone(),
     };
+    for (path, why) in spool.set_aside() {
+        tracing::warn!(
+            "spooled report {} is unreadable and was set aside: {why}",
+            path.display()
+        );
+    }
 
     // A run that a crash interrupted is reported as aborted, with its metrics so far.
-    match spool.take_active() {
+    match left {
+        // A crash after the report was written and before the checkpoint was cleared: the
+        // run is over and its report is in the spool.
+        Ok(Some(run)) if spool.contains(&run.run_id) => {
+            tracing::info!(
+                "run {} ended before a restart and its report is spooled: checkpoint dropped",
+                run.run_id
+            );
+            let spool = spool.clone();
+            tokio::task::spawn_blocking(move || spool.clear_active())
+                .await
+                .context("the spool writer stopped")??;
+        }
         Ok(Some(run)) => {
             tracing::warn!(
                 "run {} was interrupted by a restart: reporting it aborted",
@@ -342,9 +568,7 @@ pub async fn run(
             _ = status_tick.tick() => {
                 edge.status(&tracker, overflows.load(Ordering::Relaxed)).await;
                 if let Some(run) = tracker.active() {
-                    if let Err(e) = tokio::task::block_in_place(|| spool.save_active(run)) {
-                        tracing::warn!("cannot checkpoint the active run: {e}");
-                    }
+                    edge.checkpoint(run);
                 }
             }
             () = &mut shutdown => break,
@@ -362,9 +586,18 @@ pub async fn run(
     drop(acks);
     drop(aggregators);
     serve_spool.abort();
-    // Let the last live records go out before the session closes.
+    // The writer stores what it was asked, then the last reports and live records go out
+    // before the session closes.
     drop(edge);
+    let written = tokio::task::spawn_blocking(move || writer.join())
+        .await
+        .context("the spool writer stopped")?;
+    let _ = send_reports.await;
     let _ = tokio::time::timeout(Duration::from_secs(2), send_samples).await;
+    match written {
+        Ok(result) => result.context("the spool writer failed")?,
+        Err(_) => anyhow::bail!("the spool writer panicked"),
+    }
     Ok(())
 }
 
@@ -373,13 +606,17 @@ struct Edge {
     session: Session,
     prefix: String,
     robot: String,
+    /// The spool's index, read only (the writer thread writes).
     spool: Spool,
+    writes: flume::Sender<SpoolWrite>,
     sample_tx: flume::Sender<(String, Vec<u8>)>,
     samples_dropped: u64,
     map_builds: Builds,
     costmap_builds: Builds,
     tx: flume::Sender<Event>,
     rejections: BTreeMap<&'static str, u64>,
+    /// The aggregators whose liveliness token the agent has seen.
+    aggregators: BTreeSet<String>,
     options: AgentOptions,
 }
 
@@ -441,27 +678,32 @@ impl Edge {
                     self.build_field(source, frame, stamp, grid);
                 }
             }
-            Event::Ack(payload) => match serde_json::from_slice::<Ack>(&payload) {
-                Ok(ack) if ack.robot == self.robot => {
-                    match tokio::task::block_in_place(|| self.spool.remove(&ack.run_id)) {
-                        Ok(true) => tracing::info!(
-                            "run {} acknowledged by {}: removed from the spool",
-                            ack.run_id,
-                            ack.aggregator
-                        ),
-                        Ok(false) => {}
-                        Err(e) => tracing::warn!("cannot remove an acknowledged report: {e}"),
+            Event::Ack { key, payload } => {
+                match check_ack(&self.prefix, &self.robot, &key, &payload, &self.aggregators) {
+                    // Only a run of the spool's index: nothing else is ever deleted.
+                    Ok(ack) if self.spool.contains(&ack.run_id) => {
+                        let _ = self.writes.send(SpoolWrite::Remove {
+                            run_id: ack.run_id,
+                            aggregator: ack.aggregator,
+                        });
                     }
+                    Ok(ack) => tracing::debug!(
+                        "acknowledgement of run {:?}, not in the spool, ignored",
+                        ack.run_id
+                    ),
+                    Err(why) => tracing::warn!("acknowledgement on {key} ignored: {why}"),
                 }
-                Ok(ack) => {
-                    tracing::warn!("acknowledgement for another robot {:?} ignored", ack.robot)
-                }
-                Err(e) => tracing::warn!("malformed acknowledgement ignored: {e}"),
-            },
+            }
             Event::AggregatorUp(key) => {
-                tracing::info!("aggregator up ({key}): offering the spool");
+                let Some(name) = aggregator_name(&self.prefix, &key) else {
+                    tracing::warn!("liveliness token {key:?} names no aggregator: ignored");
+                    return Ok(());
+                };
+                self.aggregators.insert(name.to_owned());
+                tracing::info!("aggregator {name} up: offering the spool");
                 self.republish_spool().await;
             }
+            Event::SpoolFailed(why) => anyhow::bail!(why),
         }
         Ok(())
     }
@@ -506,9 +748,7 @@ impl Edge {
             Output::RunStarted { run_id, goal } => {
                 tracing::info!("run {run_id} started: goal ({:.2}, {:.2})", goal.x, goal.y);
                 if let Some(run) = tracker.active() {
-                    if let Err(e) = tokio::task::block_in_place(|| self.spool.save_active(run)) {
-                        tracing::warn!("cannot checkpoint the active run: {e}");
-                    }
+                    self.checkpoint(run);
                 }
             }
             Output::Samples(batch) => self.send_batch(tracker, batch),
@@ -529,50 +769,25 @@ impl Edge {
         Ok(())
     }
 
-    /// Stores a finished report durably, then publishes it reliably.
+    /// Asks the spool writer to checkpoint `run`.
+    fn checkpoint(&self, run: &ActiveRun) {
+        let _ = self
+            .writes
+            .send(SpoolWrite::Checkpoint(Box::new(run.clone())));
+    }
+
+    /// Hands a finished report to the spool writer, which stores it durably and only then
+    /// has it published (reliably). The record loop goes on meanwhile.
     async fn finish(&mut self, report: &RunReport) -> anyhow::Result<()> {
-        tokio::task::block_in_place(|| -> anyhow::Result<()> {
-            self.spool
-                .put(report)
-                .with_context(|| format!("cannot spool the report of run {}", report.run_id))?;
-            self.spool.clear_active()?;
-            Ok(())
-        })?;
-        self.publish_report(report).await;
+        self.writes
+            .send(SpoolWrite::Report(Box::new(report.clone())))
+            .map_err(|_| anyhow::anyhow!("the spool writer stopped"))?;
         Ok(())
     }
 
-    async fn publish_report(&self, report: &RunReport) {
-        let key = keys::run_report(&self.prefix, &self.robot, &report.run_id);
-        let Ok(json) = serde_json::to_vec(report) else {
-            return;
-        };
-        if let Err(e) = self
-            .session
-            .put(&key, json)
-            .encoding(Encoding::APPLICATION_JSON)
-            .congestion_control(CongestionControl::Block)
-            .await
-        {
-            // The report stays in the spool; an aggregator will query it.
-            tracing::warn!("cannot publish the report on {key}: {e}");
-        }
-    }
-
     async fn republish_spool(&self) {
-        match tokio::task::block_in_place(|| self.spool.reports()) {
-            Ok(contents) => {
-                for (path, why) in &contents.corrupt {
-                    tracing::warn!(
-                        "spooled report {} is unreadable and was set aside: {why}",
-                        path.display()
-                    );
-                }
-                for report in &contents.reports {
-                    self.publish_report(report).await;
-                }
-            }
-            Err(e) => tracing::warn!("cannot read the spool: {e}"),
+        for report in &self.spool.reports() {
+            publish_report(&self.session, &self.prefix, &self.robot, report).await;
         }
     }
 
@@ -589,9 +804,7 @@ impl Edge {
     }
 
     async fn status(&self, tracker: &RunTracker, queue_overflows: u64) {
-        let spooled = tokio::task::block_in_place(|| self.spool.reports())
-            .map(|c| c.reports.len() as u64)
-            .unwrap_or(0);
+        let spooled = self.spool.len() as u64;
         let counters = tracker.counters();
         let status = AgentStatus {
             robot: self.robot.clone(),

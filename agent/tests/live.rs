@@ -420,7 +420,13 @@ async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
         robot.expected.len() as u64 - finished.records
     );
 
-    // Acknowledge the first: it leaves the spool, the other stays.
+    // Acknowledge the first: it leaves the spool, the other stays. The agent takes
+    // acknowledgements only from an aggregator whose liveliness token it has seen.
+    let _token = late
+        .liveliness()
+        .declare_token("fleet/aggregators/test/alive")
+        .await
+        .unwrap();
     let ack = Ack {
         robot: "bot4".into(),
         run_id: finished.run_id.clone(),
@@ -586,4 +592,210 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
         .exists());
     let _ = child.kill();
     let _ = child.wait();
+}
+
+/// Puts an acknowledgement: `payload` on `.../robots/<robot>/runs/<run_id>/ack`.
+async fn put_ack(client: &Session, robot: &str, run_id: &str, payload: &Ack) {
+    common::put(
+        client,
+        format!("fleet/robots/{robot}/runs/{run_id}/ack"),
+        serde_json::to_vec(payload).unwrap(),
+    )
+    .await;
+}
+
+async fn wait_gone(path: &std::path::Path) {
+    for _ in 0..250 {
+        if !path.exists() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("{} is still there", path.display());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_known_aggregators_consistent_ack_deletes_a_spooled_report() {
+    let fleet = fleet().await;
+    let root = tempfile::tempdir().unwrap();
+    let outside = root.path().join("outside.json");
+    std::fs::write(&outside, b"{}").unwrap();
+    let dir = root.path().join("spool");
+    let spool = fleet_agent::spool::Spool::open(&dir).unwrap();
+    for id in ["run-a", "run-b"] {
+        spool
+            .put(&RunReport::builder("bot7", id, "dwa").build())
+            .unwrap();
+    }
+    let (a, b) = (dir.join("run-a.json"), dir.join("run-b.json"));
+    // Aggregator `agg` is up before the agent; `late` comes after it.
+    let _agg = fleet
+        .client
+        .liveliness()
+        .declare_token("fleet/aggregators/agg/alive")
+        .await
+        .unwrap();
+    let agent = start_agent(&fleet, options(&dir, "bot7")).await;
+    let ack = |robot: &str, run_id: &str, aggregator: &str| Ack {
+        robot: robot.into(),
+        run_id: run_id.into(),
+        aggregator: aggregator.into(),
+    };
+    let c = &fleet.client;
+    // An aggregator the agent never saw.
+    put_ack(c, "bot7", "run-a", &ack("bot7", "run-a", "mallory")).await;
+    // Key and payload disagree: on the run, on the robot.
+    put_ack(c, "bot7", "run-b", &ack("bot7", "run-a", "agg")).await;
+    put_ack(c, "bot7", "run-a", &ack("bot7", "run-b", "agg")).await;
+    put_ack(c, "bot7", "run-a", &ack("other", "run-a", "agg")).await;
+    // Run ids that would be paths, or the checkpoint.
+    put_ack(c, "bot7", "x", &ack("bot7", "../outside", "agg")).await;
+    put_ack(c, "bot7", "..", &ack("bot7", "..", "agg")).await;
+    put_ack(c, "bot7", "active", &ack("bot7", "active", "agg")).await;
+    common::put(
+        c,
+        "fleet/robots/bot7/runs/run-a/ack".into(),
+        b"{not json".to_vec(),
+    )
+    .await;
+    // A genuine one for run-b: once it is gone, every forged one was seen (in order).
+    put_ack(c, "bot7", "run-b", &ack("bot7", "run-b", "agg")).await;
+    wait_gone(&b).await;
+    assert!(a.exists(), "a forged acknowledgement deleted run-a");
+    assert!(
+        outside.exists(),
+        "an acknowledgement deleted a file outside the spool"
+    );
+    wait_status(&fleet, |s| s.spooled_reports == 1).await;
+
+    // An aggregator that comes up later is known from its token.
+    while fleet.reports.try_recv().is_ok() {}
+    let late = session(None, &[fleet.port]).await;
+    let _late_token = late
+        .liveliness()
+        .declare_token("fleet/aggregators/late/alive")
+        .await
+        .unwrap();
+    // Its token made the agent offer its spool again: then it surely knows the name.
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.run_id, "run-a");
+    put_ack(&late, "bot7", "run-a", &ack("bot7", "run-a", "late")).await;
+    wait_gone(&a).await;
+    assert!(outside.exists());
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_report() {
+    let fleet = fleet().await;
+    let spool_dir = tempfile::tempdir().unwrap();
+    // What a crash between writing the report and clearing the checkpoint leaves: the run's
+    // finished report and its checkpoint.
+    let spool = fleet_agent::spool::Spool::open(spool_dir.path()).unwrap();
+    let mut engine = fleet_core::metrics::MetricsEngine::new(0.5).unwrap();
+    for k in 0..3 {
+        let t = 100.0 + k as f64;
+        let r = Record {
+            t,
+            x: k as f64,
+            y: 5.0,
+            theta: 0.0,
+            v: 1.0,
+            omega: 0.0,
+            d: Some(1.0),
+            c: None,
+        };
+        engine.push(&r).unwrap();
+    }
+    let run = fleet_core::runs::ActiveRun {
+        run_id: "run-done".into(),
+        goal: Default::default(),
+        start: None,
+        started_at: 100.0,
+        last_time: 102.0,
+        engine,
+        rejected_messages: Default::default(),
+        samples_dropped: 0,
+        seq: 1,
+        robot: "bot8".into(),
+        planner: "dwa".into(),
+        map: None,
+        sources: None,
+    };
+    let finished = run
+        .clone()
+        .into_report(Outcome::Reached, "within 0.3 m of the goal");
+    spool.put(&finished).unwrap();
+    spool.save_active(&run).unwrap();
+    drop(spool);
+
+    let agent = start_agent(&fleet, options(spool_dir.path(), "bot8")).await;
+    // The first status comes once the agent is past its start.
+    wait_status(&fleet, |s| s.robot == "bot8").await;
+    let replies = fleet
+        .client
+        .get("fleet/robots/bot8/runs/**")
+        .target(zenoh::query::QueryTarget::All)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let mut got = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            got.push(serde_json::from_slice::<RunReport>(&sample.payload().to_bytes()).unwrap());
+        }
+    }
+    assert_eq!(got, vec![finished.clone()], "exactly the finished report");
+    let on_disk: RunReport =
+        serde_json::from_slice(&std::fs::read(spool_dir.path().join("run-done.json")).unwrap())
+            .unwrap();
+    assert_eq!(on_disk, finished);
+    assert!(!spool_dir.path().join("active.json").exists());
+    // What went out at start is the finished report only.
+    while let Ok(r) = fleet.reports.try_recv() {
+        assert_eq!(r, finished);
+    }
+    agent.stop().await;
+}
+
+/// The record path does not block on the disk: with a spool writer slowed to 1.5 s per
+/// report, the agent goes on taking messages while a report is written, and the report goes
+/// out once durable. (A current-thread runtime, where blocking in place panics, would show it
+/// too, but Zenoh refuses to run on one: "Zenoh runtime doesn't support Tokio's current
+/// thread scheduler".)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_record_path_does_not_wait_for_the_disk() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot9");
+    o.spool_write_delay = Duration::from_millis(1500);
+    let agent = start_agent(&fleet, o).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(3.0, 5.0).await;
+    robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
+    let reached = tokio::time::Instant::now();
+    // While the report is being written, commands are still taken and counted.
+    robot.drive(&field, 3.0, 3.2, 5.0, 0.5, 20).await;
+    wait_status(&fleet, |s| s.messages.get("cmd_vel") == Some(&35)).await;
+    assert!(
+        reached.elapsed() < Duration::from_millis(1500),
+        "the record loop waited for the disk ({:?})",
+        reached.elapsed()
+    );
+    assert!(
+        fleet.reports.try_recv().is_err(),
+        "published before durable"
+    );
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert!(spool
+        .path()
+        .join(format!("{}.json", report.run_id))
+        .exists());
+    agent.stop().await;
 }
