@@ -32,6 +32,9 @@ pub trait Sink: Send + Sync + 'static {
     /// that kept it off). Returns an error if the report could not even be queued; `durable`
     /// is then not called.
     fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError>;
+    /// Queues a report of a known run with other content (a conflict), kept apart from the
+    /// run's report; as [`Sink::report`] otherwise.
+    fn conflict(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError>;
     /// Queues live records; returns false if they were dropped (counted by the sink).
     fn samples(&self, batch: SampleBatch) -> bool;
     /// Why the sink stopped taking reports for good, if it did (a full disk, say).
@@ -43,6 +46,10 @@ pub trait Sink: Send + Sync + 'static {
 impl Sink for Archive {
     fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
         Archive::report(self, report, durable)
+    }
+
+    fn conflict(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        Archive::conflict(self, report, durable)
     }
 
     fn samples(&self, batch: SampleBatch) -> bool {
@@ -69,6 +76,9 @@ pub struct CollectorOptions {
     /// Runs already archived (read back from earlier sessions' files): counted from the
     /// start, acknowledged again if an agent offers them.
     pub preload: Vec<RunReport>,
+    /// Conflicting reports already archived: acknowledged again, not archived twice, if an
+    /// agent offers them.
+    pub preload_conflicts: Vec<RunReport>,
 }
 
 impl CollectorOptions {
@@ -80,6 +90,7 @@ impl CollectorOptions {
             query_timeout: Duration::from_secs(5),
             queue_capacity: 65536,
             preload: Vec::new(),
+            preload_conflicts: Vec::new(),
         }
     }
 }
@@ -157,6 +168,7 @@ pub async fn run(
     keys::check_prefix(&o.prefix)?;
     let mut intake = Intake::new(&o.name, &o.prefix, sink.is_some());
     intake.preload(std::mem::take(&mut o.preload));
+    intake.preload_conflicts(std::mem::take(&mut o.preload_conflicts));
     let shared = Arc::new(Shared {
         intake: Mutex::new(intake),
         overflows: AtomicU64::new(0),
@@ -324,28 +336,8 @@ impl Collector {
         let mut queue = VecDeque::from(actions);
         while let Some(action) = queue.pop_front() {
             match action {
-                Action::Archive(report) => {
-                    let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
-                    let refused = match &self.sink {
-                        Some(sink) => {
-                            let tx = self.tx.clone();
-                            let (robot, run_id) = (robot.clone(), run_id.clone());
-                            let done: DurableFn = Box::new(move |result| {
-                                let _ = tx.send(Event::Durable {
-                                    robot,
-                                    run_id,
-                                    result,
-                                });
-                            });
-                            sink.report(*report, done).err()
-                        }
-                        None => Some(ArchiveError::Stopped),
-                    };
-                    if let Some(e) = refused {
-                        let why = NotDurable::Refused(Arc::new(e));
-                        queue.extend(self.intake().durable(&robot, &run_id, Err(why)));
-                    }
-                }
+                Action::Archive(report) => queue.extend(self.archive(*report, false)),
+                Action::ArchiveConflict(report) => queue.extend(self.archive(*report, true)),
                 Action::Acknowledge(ack) => self.acknowledge(&ack).await,
                 Action::ArchiveSamples(batch) => {
                     let n = batch.records.len() as u64;
@@ -374,6 +366,38 @@ impl Collector {
                     tracing::info!("run {robot}/{run_id} collected");
                 }
             }
+        }
+    }
+
+    /// Hands a report to the sink (as a conflict if `conflict`); its durability comes back as
+    /// an event. Returns the intake's actions if the sink refused it at once.
+    fn archive(&self, report: RunReport, conflict: bool) -> Vec<Action> {
+        let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
+        let refused = match &self.sink {
+            Some(sink) => {
+                let tx = self.tx.clone();
+                let (robot, run_id) = (robot.clone(), run_id.clone());
+                let done: DurableFn = Box::new(move |result| {
+                    let _ = tx.send(Event::Durable {
+                        robot,
+                        run_id,
+                        result,
+                    });
+                });
+                if conflict {
+                    sink.conflict(report, done).err()
+                } else {
+                    sink.report(report, done).err()
+                }
+            }
+            None => Some(ArchiveError::Stopped),
+        };
+        match refused {
+            Some(e) => {
+                let why = NotDurable::Refused(Arc::new(e));
+                self.intake().durable(&robot, &run_id, Err(why))
+            }
+            None => Vec::new(),
         }
     }
 

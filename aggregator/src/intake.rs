@@ -5,10 +5,14 @@
 //! - A report (published, or a spool's answer to a resync) is decoded and checked against its
 //!   key, then counted once by `(robot, run_id)` through the [`StatsIndex`]. A new run goes to
 //!   the archive ([`Action::Archive`]) and is counted and acknowledged only once the archive
-//!   says it is durable ([`Intake::durable`]). A run seen before is acknowledged again (its
-//!   agent may have missed the first acknowledgement) and counted as a duplicate, or as a
-//!   conflict if its content differs (the first report is kept, and acknowledged again all the
-//!   same).
+//!   says it is durable ([`Intake::durable`]). A run seen before with the same content is
+//!   acknowledged again (its agent may have missed the first acknowledgement) and counted as a
+//!   duplicate.
+//! - A report of a known run with other content is a conflict: the statistics keep the first,
+//!   but the conflicting one goes to the archive too ([`Action::ArchiveConflict`]) and is
+//!   acknowledged only once it is durable, so that a forged report sent first cannot make its
+//!   agent delete the genuine one unarchived. A conflict archived before is acknowledged again
+//!   without being archived twice.
 //! - A report the archive cannot take, or could not make durable, is counted without an
 //!   acknowledgement, so that its agent keeps it for an aggregator whose archive works; once
 //!   the archive failed ([`Intake::archive_failed`]), every new report is.
@@ -16,7 +20,8 @@
 //! - A batch of live records goes to the archive; gaps in its run's `seq` count lost batches.
 //! - Anything else on the fleet's keys is rejected and counted by kind.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
+use std::hash::{BuildHasher, RandomState};
 use std::sync::Arc;
 
 use fleet_proto::keys::{self, RobotKey};
@@ -36,6 +41,8 @@ pub struct CollectorStatus {
     pub duplicate_reports: u64,
     /// Reports for a known run with different content (the first is kept).
     pub conflicting_reports: u64,
+    /// Conflicting reports archived (on their robot's conflicts channel) and acknowledged.
+    pub conflicts_archived: u64,
     /// Messages on the fleet keys that were not valid reports or record batches, by key kind.
     pub rejected: BTreeMap<String, u64>,
     /// Live-record batches received.
@@ -123,6 +130,9 @@ pub enum Action {
     /// Hand this report to the archive, then tell [`Intake::durable`] whether it is on disk,
     /// also when the archive refuses it at once.
     Archive(Box<RunReport>),
+    /// Hand this report to the archive as a conflict (a known run, other content), then tell
+    /// [`Intake::durable`] whether it is on disk, also when the archive refuses it at once.
+    ArchiveConflict(Box<RunReport>),
     /// Put this acknowledgement on the run's `ack` key; once it went out,
     /// [`Intake::acknowledged`].
     Acknowledge(Ack),
@@ -147,6 +157,18 @@ pub enum Action {
 /// A run's key.
 type RunId = (String, String);
 
+/// A report handed to the archive, not yet durable.
+#[derive(Debug)]
+struct Pending {
+    report: RunReport,
+    /// Whether it conflicts with the run's report counted before.
+    conflict: bool,
+}
+
+/// The conflicting reports whose archiving the intake remembers (to acknowledge them again
+/// without archiving them twice); past this, a conflict offered again is archived again.
+const REMEMBERED_CONFLICTS: usize = 1 << 16;
+
 /// The intake's state: the statistics index, the counters, the reports on their way to the
 /// archive, the runs it could not archive, the last batch of each run.
 #[derive(Debug)]
@@ -163,7 +185,11 @@ pub struct Intake {
     /// Last sequence number seen per run, to count lost batches.
     last_seq: BTreeMap<RunId, u64>,
     /// Reports handed to the archive, not yet durable.
-    pending: BTreeMap<RunId, RunReport>,
+    pending: BTreeMap<RunId, Pending>,
+    /// Conflicting reports archived: their run and a hash of their JSON.
+    archived_conflicts: HashSet<(RunId, u64)>,
+    /// The keyed hash of [`Intake::archived_conflicts`] (random keys: no forged collisions).
+    hasher: RandomState,
     /// Runs counted whose report the archive could not take: never acknowledged.
     unarchived: BTreeSet<RunId>,
 }
@@ -185,6 +211,8 @@ impl Intake {
             index: StatsIndex::new(),
             last_seq: BTreeMap::new(),
             pending: BTreeMap::new(),
+            archived_conflicts: HashSet::new(),
+            hasher: RandomState::new(),
             unarchived: BTreeSet::new(),
         }
     }
@@ -196,6 +224,30 @@ impl Intake {
             if self.index.insert(report) == Inserted::New {
                 self.status.runs += 1;
             }
+        }
+    }
+
+    /// Knows conflicting reports already archived (read back from earlier sessions' files):
+    /// offered again, they are acknowledged without being archived twice.
+    pub fn preload_conflicts(&mut self, reports: impl IntoIterator<Item = RunReport>) {
+        for report in reports {
+            self.remember_conflict(&report);
+        }
+    }
+
+    /// The key under which an archived conflict is remembered.
+    fn conflict_key(&self, report: &RunReport) -> (RunId, u64) {
+        let json = serde_json::to_vec(report).unwrap_or_default();
+        (
+            (report.robot.clone(), report.run_id.clone()),
+            self.hasher.hash_one(json),
+        )
+    }
+
+    fn remember_conflict(&mut self, report: &RunReport) {
+        if self.archived_conflicts.len() < REMEMBERED_CONFLICTS {
+            let key = self.conflict_key(report);
+            self.archived_conflicts.insert(key);
         }
     }
 
@@ -273,7 +325,27 @@ impl Intake {
             // Counted once. If it was archived, acknowledge again: the agent may have missed
             // the first acknowledgement. Without an archive nothing is ever acknowledged.
             if self.archiving && !self.unarchived.contains(&id) {
-                return self.accept(report);
+                if !self.index.conflicts_with(&report)
+                    || self
+                        .archived_conflicts
+                        .contains(&self.conflict_key(&report))
+                {
+                    return self.accept(report);
+                }
+                // Another version of a run archived: archived too before it is acknowledged.
+                if let Some(failure) = &self.failure {
+                    let why = NotDurable::Refused(failure.clone());
+                    return self.not_archived(report, why);
+                }
+                let action = Action::ArchiveConflict(Box::new(report.clone()));
+                self.pending.insert(
+                    id,
+                    Pending {
+                        report,
+                        conflict: true,
+                    },
+                );
+                return vec![action];
             }
             let mut actions = Vec::new();
             self.insert(report, &mut actions);
@@ -291,24 +363,37 @@ impl Intake {
             return self.not_archived(report, why);
         }
         let action = Action::Archive(Box::new(report.clone()));
-        self.pending.insert(id, report);
+        self.pending.insert(
+            id,
+            Pending {
+                report,
+                conflict: false,
+            },
+        );
         vec![action]
     }
 
-    /// What the archive said of a report of an [`Action::Archive`]: on disk (then it is
-    /// counted and acknowledged) or not (then it is counted, not acknowledged).
+    /// What the archive said of a report of an [`Action::Archive`] or an
+    /// [`Action::ArchiveConflict`]: on disk (then it is counted and acknowledged) or not (then
+    /// it is counted, not acknowledged).
     pub fn durable(
         &mut self,
         robot: &str,
         run_id: &str,
         result: Result<(), NotDurable>,
     ) -> Vec<Action> {
-        let Some(report) = self.pending.remove(&(robot.to_owned(), run_id.to_owned())) else {
+        let Some(pending) = self.pending.remove(&(robot.to_owned(), run_id.to_owned())) else {
             return Vec::new(); // not a report this intake handed over
         };
         match result {
-            Ok(()) => self.accept(report),
-            Err(why) => self.not_archived(report, why),
+            Ok(()) => {
+                if pending.conflict {
+                    self.remember_conflict(&pending.report);
+                    self.status.conflicts_archived += 1;
+                }
+                self.accept(pending.report)
+            }
+            Err(why) => self.not_archived(pending.report, why),
         }
     }
 
@@ -481,7 +566,7 @@ mod tests {
     /// acknowledgements. Returns every action.
     fn deliver(intake: &mut Intake, r: &RunReport) -> Vec<Action> {
         let mut actions = intake.report(&key(r), &json(r));
-        if let Some(Action::Archive(_)) = actions.first() {
+        if let Some(Action::Archive(_) | Action::ArchiveConflict(_)) = actions.first() {
             actions.extend(intake.durable(&r.robot, &r.run_id, Ok(())));
         }
         for a in &actions {
@@ -550,18 +635,77 @@ mod tests {
     }
 
     #[test]
-    fn a_conflicting_report_keeps_the_first_and_is_acknowledged_again() {
+    fn a_conflicting_report_is_archived_and_acknowledged_only_once_durable() {
         let mut intake = archiving();
-        let first = report("bot1", "r1", 40.0);
-        deliver(&mut intake, &first);
-        let changed = report("bot1", "r1", 99.0);
-        let actions = deliver(&mut intake, &changed);
-        assert_eq!(actions, [ack("bot1", "r1")]);
+        // A forged report arrives first and is archived.
+        let forged = report("bot1", "r1", 40.0);
+        deliver(&mut intake, &forged);
+        // The genuine one: archived as a conflict, not acknowledged yet.
+        let genuine = report("bot1", "r1", 99.0);
+        let actions = intake.report(&key(&genuine), &json(&genuine));
+        assert_eq!(
+            actions,
+            [Action::ArchiveConflict(Box::new(genuine.clone()))]
+        );
+        assert_eq!(intake.pending_reports(), 1);
+        assert_eq!(intake.status().conflicting_reports, 0);
+        // Offered again meanwhile: on its way already.
+        assert_eq!(intake.report(&key(&genuine), &json(&genuine)), []);
+        // Durable: acknowledged, counted as a conflict; the statistics keep the first.
+        assert_eq!(intake.durable("bot1", "r1", Ok(())), [ack("bot1", "r1")]);
+        intake.acknowledged();
         let s = intake.status();
         assert_eq!(
-            (s.runs, s.duplicate_reports, s.conflicting_reports),
-            (1, 0, 1)
+            (
+                s.runs,
+                s.duplicate_reports,
+                s.conflicting_reports,
+                s.conflicts_archived,
+                s.acknowledged
+            ),
+            (1, 0, 1, 1, 2)
         );
+        assert_eq!(intake.index().get("bot1", "r1"), Some(&forged));
+        // The archived conflict offered again (a missed acknowledgement): acknowledged again,
+        // not archived twice.
+        assert_eq!(deliver(&mut intake, &genuine), [ack("bot1", "r1")]);
+        assert_eq!(intake.status().conflicts_archived, 1);
+        // A third version the archive cannot make durable: counted, never acknowledged.
+        let third = report("bot1", "r1", 7.0);
+        assert!(matches!(
+            intake.report(&key(&third), &json(&third))[..],
+            [Action::ArchiveConflict(_)]
+        ));
+        let why = NotDurable::Refused(Arc::new(ArchiveError::Stopped));
+        let actions = intake.durable("bot1", "r1", Err(why.clone()));
+        assert_eq!(
+            actions,
+            [Action::Refused {
+                robot: "bot1".into(),
+                run_id: "r1".into(),
+                reason: Refusal::NotArchived(why)
+            }]
+        );
+        let s = intake.status();
+        assert_eq!((s.conflicting_reports, s.conflicts_archived), (3, 1));
+        assert_eq!(intake.index().get("bot1", "r1"), Some(&forged));
+    }
+
+    #[test]
+    fn conflicts_read_back_from_the_archive_are_not_archived_again() {
+        let mut intake = archiving();
+        let first = report("bot1", "r1", 40.0);
+        let other = report("bot1", "r1", 99.0);
+        intake.preload([first.clone()]);
+        intake.preload_conflicts([other.clone()]);
+        assert_eq!(deliver(&mut intake, &other), [ack("bot1", "r1")]);
+        // After an archive failure, a new conflict is refused, not acknowledged.
+        intake.archive_failed(failure());
+        let third = report("bot1", "r1", 7.0);
+        assert!(matches!(
+            intake.report(&key(&third), &json(&third))[..],
+            [Action::Refused { .. }]
+        ));
         assert_eq!(intake.index().get("bot1", "r1"), Some(&first));
     }
 

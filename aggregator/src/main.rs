@@ -155,7 +155,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let archive = if args.no_archive {
         None
     } else {
-        options.preload = load_archive(&args.archive)?;
+        (options.preload, options.preload_conflicts) = load_archive(&args.archive)?;
         let session = format!(
             "session-{}",
             std::time::SystemTime::now()
@@ -198,9 +198,10 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Reads back the reports of earlier sessions in `dir`, recovering unfinished files first.
-fn load_archive(dir: &Path) -> anyhow::Result<Vec<RunReport>> {
-    let mut reports = Vec::new();
+/// Reads back the reports and conflicting reports of earlier sessions in `dir`, recovering
+/// unfinished files first.
+fn load_archive(dir: &Path) -> anyhow::Result<(Vec<RunReport>, Vec<RunReport>)> {
+    let (mut reports, mut conflicts) = (Vec::new(), Vec::new());
     for file in archive::files_in(dir)? {
         if !archive::is_finished(&file)? {
             let r = archive::recover(&file)?;
@@ -216,8 +217,9 @@ fn load_archive(dir: &Path) -> anyhow::Result<Vec<RunReport>> {
             tracing::warn!("{}: read up to damage: {e}", file.display());
         }
         reports.extend(contents.reports);
+        conflicts.extend(contents.conflicts);
     }
-    Ok(reports)
+    Ok((reports, conflicts))
 }
 
 /// `fleet-aggregator report`: the statistics of archived sessions, offline.

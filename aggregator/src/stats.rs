@@ -358,6 +358,13 @@ impl StatsIndex {
         counts
     }
 
+    /// Whether `report` names a run already collected with other content: a conflict, if it
+    /// were inserted.
+    pub fn conflicts_with(&self, report: &RunReport) -> bool {
+        self.get(&report.robot, &report.run_id)
+            .is_some_and(|known| !same_content(known, report))
+    }
+
     /// The report of a run, if collected.
     pub fn get(&self, robot: &str, run_id: &str) -> Option<&RunReport> {
         let i = *self.by_key.get(robot)?.get(run_id)?;

@@ -2,9 +2,11 @@
 //! channel topics, schema and message encodings, metadata record names, the longest record a
 //! reader accepts, and [`LiveRecord`], the message of a records channel.
 //!
-//! Per robot, two channels: [`report_topic`] (`/<robot>/report`, one [`RunReport`] a message,
-//! log time = the run's end) and [`records_topic`] (`/<robot>/records`, one [`LiveRecord`] a
-//! message, log time = the record's time). Schemas are JSON Schemas ([`SCHEMA_ENCODING`]),
+//! Per robot, up to three channels, each declared when its first message comes:
+//! [`report_topic`] (`/<robot>/report`, one [`RunReport`] a message, log time = the run's end),
+//! [`records_topic`] (`/<robot>/records`, one [`LiveRecord`] a message, log time = the record's
+//! time) and [`conflicts_topic`] (`/<robot>/conflicts`, the reports of runs already archived
+//! that came again with other content, as [`RunReport`]s). Schemas are JSON Schemas ([`SCHEMA_ENCODING`]),
 //! messages JSON ([`MESSAGE_ENCODING`]). Each file holds a [`SESSION`] metadata record (the
 //! session's settings); the last file of a session, a [`FLEET_STATS`] record (the statistics as
 //! JSON under [`FLEET_STATS_JSON`]); a recovered file, a [`RECOVERED`] record.
@@ -28,6 +30,15 @@ pub const REPORT_SUFFIX: &str = "/report";
 
 /// The end of a records channel's topic.
 pub const RECORDS_SUFFIX: &str = "/records";
+
+/// The end of a conflicts channel's topic.
+pub const CONFLICTS_SUFFIX: &str = "/conflicts";
+
+/// The topic of a robot's conflicting reports (known runs, other content):
+/// `/<robot>/conflicts`.
+pub fn conflicts_topic(robot: &str) -> String {
+    format!("/{robot}{CONFLICTS_SUFFIX}")
+}
 
 /// The topic of a robot's reports: `/<robot>/report`.
 pub fn report_topic(robot: &str) -> String {
@@ -95,6 +106,7 @@ mod tests {
         assert_eq!(records_topic("bot1"), "/bot1/records");
         assert!(report_topic("x").ends_with(REPORT_SUFFIX));
         assert!(records_topic("x").ends_with(RECORDS_SUFFIX));
+        assert_eq!(conflicts_topic("bot1"), "/bot1/conflicts");
     }
 
     #[test]

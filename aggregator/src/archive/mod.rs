@@ -3,9 +3,10 @@
 //! A writer on its own thread, fed by a bounded channel: the Zenoh side never waits on the
 //! disk, and when the channel is full the wait is measured (reports) or the live records are
 //! dropped and counted (never silently). The file layout is
-//! [`fleet_proto::archive`]'s: per robot, two channels, `/<robot>/report` (one [`RunReport`] a
-//! message, log time = its end) and `/<robot>/records` (one [`LiveRecord`] a message, log
-//! time = the record's time), schema encoding `jsonschema` (the schemas of `fleet-proto`),
+//! [`fleet_proto::archive`]'s: per robot, up to three channels, `/<robot>/report` (one
+//! [`RunReport`] a message, log time = its end), `/<robot>/records` (one [`LiveRecord`] a
+//! message, log time = the record's time) and `/<robot>/conflicts` (reports of known runs
+//! with other content, kept so that acknowledging them loses nothing), schema encoding `jsonschema` (the schemas of `fleet-proto`),
 //! message encoding `json`, so that any MCAP reader (Foxglove) plots every field. The
 //! session's settings are a metadata record `session`; the fleet statistics at the end, a
 //! metadata record `fleet_stats` (the JSON under the key `json`).
@@ -191,6 +192,8 @@ pub struct ArchiveCounters {
 #[derive(Debug, Default)]
 pub struct ArchiveContents {
     pub reports: Vec<RunReport>,
+    /// Reports of runs already archived that came again with other content.
+    pub conflicts: Vec<RunReport>,
     pub records: Vec<LiveRecord>,
     /// Messages that were not reports or records of this archive.
     pub other_messages: u64,

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use fleet_proto::archive::{RECORDS_SUFFIX, RECORD_LIMIT, REPORT_SUFFIX};
+use fleet_proto::archive::{CONFLICTS_SUFFIX, RECORDS_SUFFIX, RECORD_LIMIT, REPORT_SUFFIX};
 use mcap::sans_io::LinearReaderOptions;
 
 use super::{ArchiveContents, ArchiveError};
@@ -36,6 +36,11 @@ pub fn read_archive(path: &Path) -> Result<ArchiveContents, ArchiveError> {
         if topic.ends_with(REPORT_SUFFIX) {
             match serde_json::from_slice(&message.data) {
                 Ok(r) => out.reports.push(r),
+                Err(_) => out.other_messages += 1,
+            }
+        } else if topic.ends_with(CONFLICTS_SUFFIX) {
+            match serde_json::from_slice(&message.data) {
+                Ok(r) => out.conflicts.push(r),
                 Err(_) => out.other_messages += 1,
             }
         } else if topic.ends_with(RECORDS_SUFFIX) {

@@ -43,8 +43,17 @@ impl Drop for Durable {
 /// The writer thread: it returns the files it wrote.
 type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
 
+/// The channels of a robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Topic {
+    Report,
+    Records,
+    Conflicts,
+}
+
 enum Cmd {
-    Report(Box<RunReport>, Durable),
+    /// A report; on the conflicts channel if the flag says so.
+    Report(Box<RunReport>, Durable, bool),
     Samples(SampleBatch),
     Finish(Option<Box<FleetStats>>),
 }
@@ -88,7 +97,22 @@ impl Archive {
     /// on disk, or with the error that kept it off. If the report cannot even be queued, the
     /// error is returned and `durable` is not called.
     pub fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
-        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)));
+        self.queue_report(report, durable, false)
+    }
+
+    /// Queues a report of a run already archived that came again with other content, for the
+    /// robot's conflicts channel; as [`Archive::report`] otherwise.
+    pub fn conflict(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        self.queue_report(report, durable, true)
+    }
+
+    fn queue_report(
+        &self,
+        report: RunReport,
+        durable: DurableFn,
+        conflict: bool,
+    ) -> Result<(), ArchiveError> {
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict);
         let refused = match self.tx.try_send(cmd) {
             Ok(()) => return Ok(()),
             Err(flume::TrySendError::Full(cmd)) => {
@@ -106,7 +130,7 @@ impl Archive {
             Err(flume::TrySendError::Disconnected(cmd)) => cmd,
         };
         // Not queued: the caller hears it from the error, not from the callback.
-        if let Cmd::Report(_, mut durable) = refused {
+        if let Cmd::Report(_, mut durable, _) = refused {
             durable.0.take();
         }
         Err(match self.failure() {
@@ -147,8 +171,8 @@ struct OpenFile {
     writer: mcap::Writer<File>,
     sync: File,
     opened: Instant,
-    /// Schema ids and channel ids by robot: (report, records).
-    channels: BTreeMap<String, (u16, u16)>,
+    /// Channel ids by robot and topic, each declared with its first message.
+    channels: BTreeMap<(String, Topic), u16>,
     schemas: (u16, u16),
 }
 
@@ -252,31 +276,24 @@ impl SessionWriter {
         Ok(())
     }
 
-    fn channels(file: &mut OpenFile, robot: &str) -> Result<(u16, u16), ArchiveError> {
-        if let Some(&c) = file.channels.get(robot) {
+    /// The id of a robot's channel, declared now if it is its first message.
+    fn channel(file: &mut OpenFile, robot: &str, topic: Topic) -> Result<u16, ArchiveError> {
+        let key = (robot.to_owned(), topic);
+        if let Some(&c) = file.channels.get(&key) {
             return Ok(c);
         }
         let meta = BTreeMap::from([("robot".to_owned(), robot.to_owned())]);
-        let report = file
+        let (schema, name) = match topic {
+            Topic::Report => (file.schemas.0, layout::report_topic(robot)),
+            Topic::Records => (file.schemas.1, layout::records_topic(robot)),
+            Topic::Conflicts => (file.schemas.0, layout::conflicts_topic(robot)),
+        };
+        let id = file
             .writer
-            .add_channel(
-                file.schemas.0,
-                &layout::report_topic(robot),
-                layout::MESSAGE_ENCODING,
-                &meta,
-            )
+            .add_channel(schema, &name, layout::MESSAGE_ENCODING, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
-        let records = file
-            .writer
-            .add_channel(
-                file.schemas.1,
-                &layout::records_topic(robot),
-                layout::MESSAGE_ENCODING,
-                &meta,
-            )
-            .map_err(ArchiveError::mcap(&file.path))?;
-        file.channels.insert(robot.to_owned(), (report, records));
-        Ok((report, records))
+        file.channels.insert(key, id);
+        Ok(id)
     }
 
     fn write(&mut self, channel: u16, time: f64, data: &[u8]) -> Result<(), ArchiveError> {
@@ -304,12 +321,17 @@ impl SessionWriter {
 
     fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
         match cmd {
-            Cmd::Report(report, durable) => {
+            Cmd::Report(report, durable, conflict) => {
                 let Some(file) = self.file.as_mut() else {
                     durable.done(Err(NotDurable::Closed));
                     return Ok(true);
                 };
-                let (channel, _) = Self::channels(file, &report.robot)?;
+                let topic = if conflict {
+                    Topic::Conflicts
+                } else {
+                    Topic::Report
+                };
+                let channel = Self::channel(file, &report.robot, topic)?;
                 let json = serde_json::to_vec(&*report).map_err(|source| ArchiveError::Json {
                     path: file.path.clone(),
                     source,
@@ -324,7 +346,7 @@ impl SessionWriter {
                 let Some(file) = self.file.as_mut() else {
                     return Ok(true);
                 };
-                let (_, channel) = Self::channels(file, &batch.robot)?;
+                let channel = Self::channel(file, &batch.robot, Topic::Records)?;
                 let n = batch.records.len() as u64;
                 for s in batch.records {
                     let record = LiveRecord {
@@ -484,6 +506,37 @@ mod tests {
             assert_eq!(c.message_encoding, "json");
             assert_eq!(c.schema.as_ref().unwrap().encoding, "jsonschema");
         }
+    }
+
+    #[test]
+    fn a_conflicting_report_is_kept_beside_the_first_and_both_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "conflict")).unwrap();
+        let first = report("bot1", "r1");
+        let mut other = report("bot1", "r1");
+        other.reason = "another version".into();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let tx2 = tx.clone();
+        archive
+            .report(first.clone(), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap();
+        archive
+            .conflict(other.clone(), Box::new(move |r| tx2.send(r).unwrap()))
+            .unwrap();
+        for _ in 0..2 {
+            assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        }
+        let files = archive.finish(None).unwrap();
+        let c = read_archive(&files[0]).unwrap();
+        assert_eq!(c.error, None);
+        assert_eq!(c.reports, vec![first]);
+        assert_eq!(c.conflicts, vec![other]);
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let mut topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
+        topics.sort();
+        // Only the channels used are declared.
+        assert_eq!(topics, ["/bot1/conflicts", "/bot1/report"]);
     }
 
     #[test]
