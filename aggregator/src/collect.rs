@@ -6,6 +6,11 @@
 //! Each run counts once, whatever is delivered twice: the intake dedupes on
 //! `(robot, run_id)` through the [`StatsIndex`]; a report seen again is acknowledged again (its
 //! agent may have missed the first acknowledgement) and not counted.
+//!
+//! The archive's durability results come back on a channel of their own, unbounded (one
+//! message per report handed over) and drained before anything else: the archive's thread
+//! never waits on the collector, so the collector waiting on the archive's full queue (its
+//! back-pressure) always ends, whatever floods the collector's own queue.
 
 use std::collections::VecDeque;
 use std::future::Future;
@@ -174,6 +179,8 @@ pub async fn run(
         overflows: AtomicU64::new(0),
     });
     let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
+    // Durability results: never full, so the archive's thread never waits on the collector.
+    let (durable_tx, durable_rx) = flume::unbounded::<Event>();
     let overflow = {
         let shared = shared.clone();
         move || {
@@ -254,10 +261,16 @@ pub async fn run(
         shared: shared.clone(),
         sink,
         tx: tx.clone(),
+        durable: durable_tx,
     };
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
+            biased;
+            event = durable_rx.recv_async() => {
+                let Ok(event) = event else { break };
+                c.event(event).await;
+            }
             event = rx.recv_async() => {
                 let Ok(event) = event else { break };
                 c.event(event).await;
@@ -270,9 +283,8 @@ pub async fn run(
     // their acknowledgements go out.
     let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
     while shared.intake().pending_reports() > 0 {
-        match tokio::time::timeout_at(deadline, rx.recv_async()).await {
-            Ok(Ok(event @ Event::Durable { .. })) => c.event(event).await,
-            Ok(Ok(_)) => {}
+        match tokio::time::timeout_at(deadline, durable_rx.recv_async()).await {
+            Ok(Ok(event)) => c.event(event).await,
             _ => break,
         }
     }
@@ -291,6 +303,8 @@ struct Collector {
     shared: Arc<Shared>,
     sink: Option<Arc<dyn Sink>>,
     tx: flume::Sender<Event>,
+    /// Where the archive's durability results go (unbounded).
+    durable: flume::Sender<Event>,
 }
 
 impl Collector {
@@ -375,7 +389,7 @@ impl Collector {
         let (robot, run_id) = (report.robot.clone(), report.run_id.clone());
         let refused = match &self.sink {
             Some(sink) => {
-                let tx = self.tx.clone();
+                let tx = self.durable.clone();
                 let (robot, run_id) = (robot.clone(), run_id.clone());
                 let done: DurableFn = Box::new(move |result| {
                     let _ = tx.send(Event::Durable {
