@@ -155,6 +155,8 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let archive = if args.no_archive {
         None
     } else {
+        // One aggregator per folder, locked before recovery touches any file in it.
+        let lock = archive::lock_folder(&args.archive)?;
         (options.preload, options.preload_conflicts) = load_archive(&args.archive)?;
         let session = format!(
             "session-{}",
@@ -175,7 +177,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         .into_iter()
         .map(|(k, v)| (k.to_owned(), v))
         .collect();
-        Some(Arc::new(Archive::start(config)?))
+        Some(Arc::new(Archive::start_locked(config, lock)?))
     };
     runtime()?.block_on(async {
         let session = args.zenoh.open().await?;
@@ -323,19 +325,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(*args),
         Command::Stats(args) => stats(*args),
         Command::Report(args) => report(args),
-        Command::Recover { file } => archive::recover(&file)
-            .map(|r| {
-                println!(
-                    "{}: {} messages kept{}",
-                    file.display(),
-                    r.messages,
-                    r.damage
-                        .map(|d| format!(" (damage: {d})"))
-                        .unwrap_or_default()
-                );
-                ExitCode::SUCCESS
-            })
-            .map_err(anyhow::Error::from),
+        Command::Recover { file } => recover(&file),
     };
     match result {
         Ok(code) => code,
@@ -344,4 +334,27 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `fleet-aggregator recover`: the file's folder locked first, so that an aggregator's live file
+/// is never rewritten under it.
+fn recover(file: &Path) -> anyhow::Result<ExitCode> {
+    let dir = file
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let _lock = archive::lock_folder(dir)?;
+    archive::recover(file)
+        .map(|r| {
+            println!(
+                "{}: {} messages kept{}",
+                file.display(),
+                r.messages,
+                r.damage
+                    .map(|d| format!(" (damage: {d})"))
+                    .unwrap_or_default()
+            );
+            ExitCode::SUCCESS
+        })
+        .map_err(anyhow::Error::from)
 }

@@ -22,6 +22,10 @@ use crate::report::Record;
 /// not an allocation of exabytes.
 pub const RECORD_LIMIT: usize = 256 << 20;
 
+/// The file in an archive folder that the aggregator writing there holds an advisory lock on
+/// (and names itself in).
+pub const LOCK_FILE: &str = ".fleet-archive.lock";
+
 /// The MCAP profile of the archives.
 pub const PROFILE: &str = "fleet-eval";
 

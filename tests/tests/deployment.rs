@@ -146,6 +146,95 @@ async fn two_aggregators_one_query_counts_each_run_once() {
     assert_close(&filtered, &FleetStats::from_reports(&filter, &distinct));
 }
 
+/// A second aggregator started on the archive folder of a running one fails at once, with an
+/// error naming the folder and the process holding it, and touches nothing there: the first
+/// one's live file (unfinished, so a startup recovery would rewrite it) keeps its inode and
+/// bytes, and the first aggregator still archives and acknowledges.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_aggregator_on_the_same_archive_folder_fails_and_touches_nothing() {
+    use std::os::unix::fs::MetadataExt;
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let first = Proc::spawn(
+        "first",
+        &mut aggregator_command(dir.path(), "shared", port),
+        &dir.path().join("first.log"),
+    );
+    let client = zenoh::open(loopback(None, &[port])).await.unwrap();
+    wait_alive(&client, "fleet/aggregators/shared/alive").await;
+    let (_sub, acks) = acknowledgements(&client).await;
+    put_report(&client, &run_report("bot1", "r1", "dwa", 10.0)).await;
+    let ack = acks.recv_timeout(Duration::from_secs(10));
+    assert_eq!(
+        ack.as_deref(),
+        Ok("fleet/robots/bot1/runs/r1/ack"),
+        "{}",
+        show_logs(dir.path())
+    );
+    let folder = dir.path().join("shared");
+    let files = fleet_aggregator::archive::files_in(&folder).unwrap();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let live = &files[0];
+    let (inode, bytes) = (
+        std::fs::metadata(live).unwrap().ino(),
+        std::fs::read(live).unwrap(),
+    );
+    assert!(!fleet_aggregator::archive::is_finished(live).unwrap());
+
+    // The same folder, another port.
+    let out = tokio::task::spawn_blocking({
+        let mut cmd = aggregator_command(dir.path(), "shared", free_port());
+        move || {
+            let mut child = cmd
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("the second aggregator starts");
+            let deadline = std::time::Instant::now() + Duration::from_secs(20);
+            while child.try_wait().ok().flatten().is_none() {
+                if std::time::Instant::now() > deadline {
+                    let _ = child.kill();
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            child.wait_with_output().expect("its output")
+        }
+    })
+    .await
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the second one fails: {stderr}");
+    assert!(
+        stderr.contains(&folder.display().to_string())
+            && stderr.contains(&format!("pid {}", first.child.id()))
+            && stderr.contains("in use by another aggregator"),
+        "the error names the folder and the other process: {stderr}"
+    );
+    assert_eq!(
+        fleet_aggregator::archive::files_in(&folder).unwrap(),
+        files,
+        "no file added"
+    );
+    assert_eq!(
+        std::fs::metadata(live).unwrap().ino(),
+        inode,
+        "not replaced"
+    );
+    assert_eq!(std::fs::read(live).unwrap(), bytes, "not rewritten");
+
+    // The first one goes on.
+    put_report(&client, &run_report("bot1", "r2", "dwa", 11.0)).await;
+    let ack = acks.recv_timeout(Duration::from_secs(10));
+    assert_eq!(
+        ack.as_deref(),
+        Ok("fleet/robots/bot1/runs/r2/ack"),
+        "{}",
+        show_logs(dir.path())
+    );
+    drop(first);
+}
+
 /// A report as big as `bytes` of incompressible text, so that writing it fills a small disk.
 fn huge_report(robot: &str, run_id: &str, bytes: usize) -> RunReport {
     let mut r = run_report(robot, run_id, "dwa", 12.0);

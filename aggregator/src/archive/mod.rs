@@ -22,7 +22,9 @@
 //!   `fsync`, durability callbacks, failure.
 //! - `read.rs`: reading files back ([`read_archive`], [`read_metadata`], [`is_finished`],
 //!   [`files_in`]).
-//! - `recover.rs`: rewriting a file a crash left unfinished ([`recover`]).
+//! - `recover.rs`: rewriting a file a crash left unfinished, or damaged ([`recover`]).
+//! - `lock.rs`: one aggregator per archive folder ([`lock_folder`], [`FolderLock`]): a second
+//!   one would write beside the first and, recovering its live file at start, replace it.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -32,11 +34,13 @@ use std::time::Duration;
 
 use fleet_proto::report::RunReport;
 
+mod lock;
 mod read;
 mod recover;
 mod write;
 
 pub use fleet_proto::archive::LiveRecord;
+pub use lock::{lock_folder, FolderLock};
 pub use read::{files_in, is_finished, read_archive, read_metadata};
 pub use recover::recover;
 pub use write::Archive;
@@ -59,6 +63,18 @@ pub enum ArchiveError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    /// Another process holds the archive folder's lock.
+    #[error(
+        "archive folder {dir} is in use by another aggregator{}: one aggregator per archive folder",
+        .holder.as_ref().map(|h| format!(" ({h})")).unwrap_or_default()
+    )]
+    Locked {
+        dir: PathBuf,
+        holder: Option<String>,
+    },
+    /// A file that does not begin as an MCAP file does: not recovered, not read as empty.
+    #[error("archive {path}: not an MCAP file")]
+    NotMcap { path: PathBuf },
     #[error("the archive's writer thread has stopped")]
     Stopped,
     /// A report offered after the writer failed.

@@ -17,7 +17,8 @@ use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
 
 use super::{
-    write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn, LiveRecord, NotDurable,
+    lock_folder, write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn,
+    FolderLock, LiveRecord, NotDurable,
 };
 
 /// A report's durability callback, called exactly once: with `Ok` once the report is on disk,
@@ -66,12 +67,20 @@ pub struct Archive {
 }
 
 impl Archive {
-    /// Starts the writer thread; the first file is created at once.
+    /// Locks the archive folder ([`lock_folder`]) and starts the writer thread; the first
+    /// file is created at once.
     pub fn start(config: ArchiveConfig) -> Result<Archive, ArchiveError> {
+        let lock = lock_folder(&config.dir)?;
+        Archive::start_locked(config, lock)
+    }
+
+    /// Starts the writer thread in a folder already locked (by `lock`, which the writer holds
+    /// until it ends); the first file is created at once.
+    pub fn start_locked(config: ArchiveConfig, lock: FolderLock) -> Result<Archive, ArchiveError> {
         std::fs::create_dir_all(&config.dir).map_err(ArchiveError::io(&config.dir))?;
         let counters = Arc::new(ArchiveCounters::default());
         let (tx, rx) = flume::bounded(config.capacity);
-        let mut writer = SessionWriter::new(config, counters.clone())?;
+        let mut writer = SessionWriter::new(config, counters.clone(), lock)?;
         let thread = std::thread::Builder::new()
             .name("archive".into())
             .spawn(move || writer.run(rx))
@@ -178,6 +187,8 @@ struct OpenFile {
 
 struct SessionWriter {
     config: ArchiveConfig,
+    /// The archive folder's lock, held while the writer lives.
+    _lock: FolderLock,
     counters: Arc<ArchiveCounters>,
     file: Option<OpenFile>,
     index: u32,
@@ -193,9 +204,11 @@ impl SessionWriter {
     fn new(
         config: ArchiveConfig,
         counters: Arc<ArchiveCounters>,
+        lock: FolderLock,
     ) -> Result<SessionWriter, ArchiveError> {
         let mut w = SessionWriter {
             config,
+            _lock: lock,
             counters,
             file: None,
             index: 0,
