@@ -18,9 +18,13 @@
 //!   the archive failed ([`Intake::archive_failed`]), every new report is.
 //! - Without an archive, reports are counted and never acknowledged.
 //! - A batch of live records goes to the archive; gaps in its run's `seq` count lost batches.
+//!   What the intake keeps for that is bounded, whatever names a peer makes up: the last `seq`
+//!   of at most [`SEQ_RUNS_PER_ROBOT`] runs per robot (the oldest forgotten first) and of at
+//!   most [`SEQ_ROBOTS`] robots, forgotten once the run's report arrives; any `seq`, up to
+//!   `u64::MAX`, is counted without overflow.
 //! - Anything else on the fleet's keys is rejected and counted by kind.
 
-use std::collections::{BTreeMap, BTreeSet, HashSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet, VecDeque};
 use std::hash::{BuildHasher, RandomState};
 use std::sync::Arc;
 
@@ -165,6 +169,14 @@ struct Pending {
     conflict: bool,
 }
 
+/// Runs per robot whose last batch number the intake keeps (an agent has one run at a time);
+/// past this, the robot's oldest is forgotten.
+pub const SEQ_RUNS_PER_ROBOT: usize = 16;
+
+/// Robots whose batch numbers the intake follows; past this, a new robot's gaps are not
+/// counted until others' runs end.
+pub const SEQ_ROBOTS: usize = 1 << 14;
+
 /// The conflicting reports whose archiving the intake remembers (to acknowledge them again
 /// without archiving them twice); past this, a conflict offered again is archived again.
 const REMEMBERED_CONFLICTS: usize = 1 << 16;
@@ -182,8 +194,8 @@ pub struct Intake {
     failure: Option<Arc<ArchiveError>>,
     index: StatsIndex,
     status: CollectorStatus,
-    /// Last sequence number seen per run, to count lost batches.
-    last_seq: BTreeMap<RunId, u64>,
+    /// Last sequence number seen per robot and run (bounded), to count lost batches.
+    last_seq: BTreeMap<String, VecDeque<(String, u64)>>,
     /// Reports handed to the archive, not yet durable.
     pending: BTreeMap<RunId, Pending>,
     /// Conflicting reports archived: their run and a hash of their JSON.
@@ -435,22 +447,58 @@ impl Intake {
 
     /// A decoded batch of live records whose key named its robot and run.
     pub fn sample_batch(&mut self, batch: SampleBatch) -> Vec<Action> {
-        let id = (batch.robot.clone(), batch.run_id.clone());
-        let lost = match self.last_seq.insert(id, batch.seq) {
-            Some(last) if batch.seq > last + 1 => batch.seq - last - 1,
-            None if batch.seq > 0 => batch.seq,
-            _ => 0,
-        };
+        let lost = self.follow_seq(&batch.robot, &batch.run_id, batch.seq);
         let s = &mut self.status;
-        s.sample_batches += 1;
-        s.samples += batch.records.len() as u64;
-        s.sample_batches_lost += lost;
+        s.sample_batches = s.sample_batches.saturating_add(1);
+        s.samples = s.samples.saturating_add(batch.records.len() as u64);
+        s.sample_batches_lost = s.sample_batches_lost.saturating_add(lost);
         s.samples_dropped_by_agents = s.samples_dropped_by_agents.max(batch.dropped);
         if self.archiving {
             vec![Action::ArchiveSamples(batch)]
         } else {
             Vec::new()
         }
+    }
+
+    /// Records `seq` as the last batch of a run; returns how many batches it says were lost.
+    fn follow_seq(&mut self, robot: &str, run_id: &str, seq: u64) -> u64 {
+        if !self.last_seq.contains_key(robot) && self.last_seq.len() >= SEQ_ROBOTS {
+            return 0;
+        }
+        let runs = self.last_seq.entry(robot.to_owned()).or_default();
+        match runs.iter_mut().find(|(run, _)| run == run_id) {
+            Some((_, last)) => {
+                let previous = std::mem::replace(last, seq);
+                // seq > previous: no overflow, whatever the values.
+                if seq > previous {
+                    seq - previous - 1
+                } else {
+                    0
+                }
+            }
+            None => {
+                if runs.len() >= SEQ_RUNS_PER_ROBOT {
+                    runs.pop_front();
+                }
+                runs.push_back((run_id.to_owned(), seq));
+                seq // batches 0 to seq - 1 never came
+            }
+        }
+    }
+
+    /// A run's report arrived: its batch numbers are no longer followed.
+    fn forget_seq(&mut self, robot: &str, run_id: &str) {
+        if let Some(runs) = self.last_seq.get_mut(robot) {
+            runs.retain(|(run, _)| run != run_id);
+            if runs.is_empty() {
+                self.last_seq.remove(robot);
+            }
+        }
+    }
+
+    /// Runs whose batch numbers are followed now.
+    pub fn followed_runs(&self) -> usize {
+        self.last_seq.values().map(VecDeque::len).sum()
     }
 
     /// The archive dropped the `records` live records of an [`Action::ArchiveSamples`].
@@ -479,6 +527,7 @@ impl Intake {
     /// Counts a report once (a refusal of the index goes to `actions`).
     fn insert(&mut self, report: RunReport, actions: &mut Vec<Action>) -> Inserted {
         let id = (report.robot.clone(), report.run_id.clone());
+        self.forget_seq(&id.0, &id.1);
         let inserted = self.index.insert(report);
         match inserted {
             Inserted::New => self.status.runs += 1,
@@ -878,6 +927,45 @@ mod tests {
 
     fn batch_json(b: &SampleBatch) -> Vec<u8> {
         serde_json::to_vec(b).unwrap()
+    }
+
+    #[test]
+    fn batch_numbers_are_followed_within_bounds_and_never_overflow() {
+        let mut intake = archiving();
+        let feed = |intake: &mut Intake, robot: &str, run: &str, seq: u64| {
+            let b = batch(robot, run, seq, 1);
+            intake.samples(&samples_key(&b), &batch_json(&b));
+        };
+        // u64::MAX, then anything after it: no overflow, no panic.
+        feed(&mut intake, "bot1", "r1", 0);
+        feed(&mut intake, "bot1", "r1", u64::MAX);
+        feed(&mut intake, "bot1", "r1", u64::MAX);
+        feed(&mut intake, "bot1", "r1", 3);
+        feed(&mut intake, "bot2", "r1", u64::MAX);
+        feed(&mut intake, "bot3", "r1", u64::MAX);
+        let s = intake.status();
+        assert_eq!(s.sample_batches, 6);
+        assert_eq!(s.sample_batches_lost, u64::MAX, "saturated");
+        // A robot making up run ids: at most SEQ_RUNS_PER_ROBOT followed.
+        for k in 0..1000 {
+            feed(&mut intake, "forger", &format!("f{k}"), 0);
+        }
+        assert_eq!(intake.followed_runs(), 3 + SEQ_RUNS_PER_ROBOT);
+        // Made-up robots: at most SEQ_ROBOTS followed.
+        for k in 0..SEQ_ROBOTS + 100 {
+            feed(&mut intake, &format!("x{k}"), "r", 0);
+        }
+        assert_eq!(
+            intake.followed_runs(),
+            SEQ_ROBOTS - 4 + 3 + SEQ_RUNS_PER_ROBOT
+        );
+        // A run's report ends its following.
+        let r = report("bot1", "r1", 1.0);
+        deliver(&mut intake, &r);
+        assert_eq!(
+            intake.followed_runs(),
+            SEQ_ROBOTS - 4 + 2 + SEQ_RUNS_PER_ROBOT
+        );
     }
 
     #[test]

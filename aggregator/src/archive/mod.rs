@@ -171,6 +171,10 @@ pub struct ArchiveConfig {
     pub flush_interval: Duration,
     /// Messages that may wait for the writer.
     pub capacity: usize,
+    /// Robots a file holds channels for (up to three each, of the 65 535 ids an MCAP file
+    /// has); a new robot past this starts a new file, so that no number of robot names stops
+    /// the archive.
+    pub max_robots_per_file: usize,
 }
 
 impl ArchiveConfig {
@@ -184,6 +188,7 @@ impl ArchiveConfig {
             max_duration: Duration::from_secs(3600),
             flush_interval: Duration::from_secs(1),
             capacity: 65536,
+            max_robots_per_file: 8192,
         }
     }
 }

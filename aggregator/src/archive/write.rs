@@ -182,6 +182,8 @@ struct OpenFile {
     opened: Instant,
     /// Channel ids by robot and topic, each declared with its first message.
     channels: BTreeMap<(String, Topic), u16>,
+    /// The robots with a channel in this file.
+    robots: std::collections::BTreeSet<String>,
     schemas: (u16, u16),
 }
 
@@ -284,6 +286,7 @@ impl SessionWriter {
             sync,
             opened: Instant::now(),
             channels: BTreeMap::new(),
+            robots: std::collections::BTreeSet::new(),
             schemas,
         });
         Ok(())
@@ -306,6 +309,7 @@ impl SessionWriter {
             .add_channel(schema, &name, layout::MESSAGE_ENCODING, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
         file.channels.insert(key, id);
+        file.robots.insert(robot.to_owned());
         Ok(id)
     }
 
@@ -332,7 +336,26 @@ impl SessionWriter {
         Ok(())
     }
 
+    /// Starts a new file if `robot` is new to this one and it holds channels for as many robots
+    /// as a file may: channel ids never run out.
+    fn make_room(&mut self, robot: &str) -> Result<(), ArchiveError> {
+        let full = self.file.as_ref().is_some_and(|f| {
+            f.robots.len() >= self.config.max_robots_per_file.clamp(1, 16384)
+                && !f.robots.contains(robot)
+        });
+        if full {
+            self.close()?;
+            self.open()?;
+        }
+        Ok(())
+    }
+
     fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
+        if let Cmd::Report(report, ..) = &cmd {
+            self.make_room(&report.robot)?;
+        } else if let Cmd::Samples(batch) = &cmd {
+            self.make_room(&batch.robot)?;
+        }
         match cmd {
             Cmd::Report(report, durable, conflict) => {
                 let Some(file) = self.file.as_mut() else {
@@ -575,6 +598,39 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("stopped before the report was on disk"));
+    }
+
+    #[test]
+    fn new_robots_past_a_files_share_start_a_new_file_and_the_archive_goes_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = ArchiveConfig::new(dir.path(), "names");
+        config.max_robots_per_file = 100;
+        let archive = Archive::start(config).unwrap();
+        // Made-up robot names, each with live records and a report.
+        let (tx, rx) = std::sync::mpsc::channel();
+        for k in 0..1000 {
+            let robot = format!("forged{k}");
+            assert!(archive.samples(batch(&robot, "r", 0, 1)));
+            let tx = tx.clone();
+            archive
+                .report(report(&robot, "r"), Box::new(move |r| tx.send(r).unwrap()))
+                .unwrap();
+        }
+        for _ in 0..1000 {
+            assert_eq!(rx.recv_timeout(Duration::from_secs(20)).unwrap(), Ok(()));
+        }
+        assert!(archive.failure().is_none());
+        let files = archive.finish(None).unwrap();
+        assert_eq!(files.len(), 10, "{files:?}");
+        let (mut reports, mut records) = (0, 0);
+        for f in &files {
+            let bytes = std::fs::read(f).unwrap();
+            let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+            assert!(summary.channels.len() <= 200);
+            let c = read_archive(f).unwrap();
+            (reports, records) = (reports + c.reports.len(), records + c.records.len());
+        }
+        assert_eq!((reports, records), (1000, 1000));
     }
 
     #[test]
