@@ -3,9 +3,10 @@
 //! A writer on its own thread, fed by a bounded channel: the Zenoh side never waits on the
 //! disk, and when the channel is full the wait is measured (reports) or the live records are
 //! dropped and counted (never silently). The file layout is
-//! [`fleet_proto::archive`]'s: per robot, two channels, `/<robot>/report` (one [`RunReport`] a
-//! message, log time = its end) and `/<robot>/records` (one [`LiveRecord`] a message, log
-//! time = the record's time), schema encoding `jsonschema` (the schemas of `fleet-proto`),
+//! [`fleet_proto::archive`]'s: per robot, up to three channels, `/<robot>/report` (one
+//! [`RunReport`] a message, log time = its end), `/<robot>/records` (one [`LiveRecord`] a
+//! message, log time = the record's time) and `/<robot>/conflicts` (reports of known runs
+//! with other content, kept so that acknowledging them loses nothing), schema encoding `jsonschema` (the schemas of `fleet-proto`),
 //! message encoding `json`, so that any MCAP reader (Foxglove) plots every field. The
 //! session's settings are a metadata record `session`; the fleet statistics at the end, a
 //! metadata record `fleet_stats` (the JSON under the key `json`).
@@ -21,7 +22,9 @@
 //!   `fsync`, durability callbacks, failure.
 //! - `read.rs`: reading files back ([`read_archive`], [`read_metadata`], [`is_finished`],
 //!   [`files_in`]).
-//! - `recover.rs`: rewriting a file a crash left unfinished ([`recover`]).
+//! - `recover.rs`: rewriting a file a crash left unfinished, or damaged ([`recover`]).
+//! - `lock.rs`: one aggregator per archive folder ([`lock_folder`], [`FolderLock`]): a second
+//!   one would write beside the first and, recovering its live file at start, replace it.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -31,11 +34,13 @@ use std::time::Duration;
 
 use fleet_proto::report::RunReport;
 
+mod lock;
 mod read;
 mod recover;
 mod write;
 
 pub use fleet_proto::archive::LiveRecord;
+pub use lock::{lock_folder, FolderLock};
 pub use read::{files_in, is_finished, read_archive, read_metadata};
 pub use recover::recover;
 pub use write::Archive;
@@ -58,6 +63,18 @@ pub enum ArchiveError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    /// Another process holds the archive folder's lock.
+    #[error(
+        "archive folder {dir} is in use by another aggregator{}: one aggregator per archive folder",
+        .holder.as_ref().map(|h| format!(" ({h})")).unwrap_or_default()
+    )]
+    Locked {
+        dir: PathBuf,
+        holder: Option<String>,
+    },
+    /// A file that does not begin as an MCAP file does: not recovered, not read as empty.
+    #[error("archive {path}: not an MCAP file")]
+    NotMcap { path: PathBuf },
     #[error("the archive's writer thread has stopped")]
     Stopped,
     /// A report offered after the writer failed.
@@ -154,6 +171,10 @@ pub struct ArchiveConfig {
     pub flush_interval: Duration,
     /// Messages that may wait for the writer.
     pub capacity: usize,
+    /// Robots a file holds channels for (up to three each, of the 65 535 ids an MCAP file
+    /// has); a new robot past this starts a new file, so that no number of robot names stops
+    /// the archive.
+    pub max_robots_per_file: usize,
 }
 
 impl ArchiveConfig {
@@ -167,6 +188,7 @@ impl ArchiveConfig {
             max_duration: Duration::from_secs(3600),
             flush_interval: Duration::from_secs(1),
             capacity: 65536,
+            max_robots_per_file: 8192,
         }
     }
 }
@@ -191,6 +213,8 @@ pub struct ArchiveCounters {
 #[derive(Debug, Default)]
 pub struct ArchiveContents {
     pub reports: Vec<RunReport>,
+    /// Reports of runs already archived that came again with other content.
+    pub conflicts: Vec<RunReport>,
     pub records: Vec<LiveRecord>,
     /// Messages that were not reports or records of this archive.
     pub other_messages: u64,

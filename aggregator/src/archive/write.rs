@@ -17,7 +17,8 @@ use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
 
 use super::{
-    write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn, LiveRecord, NotDurable,
+    lock_folder, write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn,
+    FolderLock, LiveRecord, NotDurable,
 };
 
 /// A report's durability callback, called exactly once: with `Ok` once the report is on disk,
@@ -43,8 +44,17 @@ impl Drop for Durable {
 /// The writer thread: it returns the files it wrote.
 type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
 
+/// The channels of a robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Topic {
+    Report,
+    Records,
+    Conflicts,
+}
+
 enum Cmd {
-    Report(Box<RunReport>, Durable),
+    /// A report; on the conflicts channel if the flag says so.
+    Report(Box<RunReport>, Durable, bool),
     Samples(SampleBatch),
     Finish(Option<Box<FleetStats>>),
 }
@@ -57,12 +67,20 @@ pub struct Archive {
 }
 
 impl Archive {
-    /// Starts the writer thread; the first file is created at once.
+    /// Locks the archive folder ([`lock_folder`]) and starts the writer thread; the first
+    /// file is created at once.
     pub fn start(config: ArchiveConfig) -> Result<Archive, ArchiveError> {
+        let lock = lock_folder(&config.dir)?;
+        Archive::start_locked(config, lock)
+    }
+
+    /// Starts the writer thread in a folder already locked (by `lock`, which the writer holds
+    /// until it ends); the first file is created at once.
+    pub fn start_locked(config: ArchiveConfig, lock: FolderLock) -> Result<Archive, ArchiveError> {
         std::fs::create_dir_all(&config.dir).map_err(ArchiveError::io(&config.dir))?;
         let counters = Arc::new(ArchiveCounters::default());
         let (tx, rx) = flume::bounded(config.capacity);
-        let mut writer = SessionWriter::new(config, counters.clone())?;
+        let mut writer = SessionWriter::new(config, counters.clone(), lock)?;
         let thread = std::thread::Builder::new()
             .name("archive".into())
             .spawn(move || writer.run(rx))
@@ -88,7 +106,22 @@ impl Archive {
     /// on disk, or with the error that kept it off. If the report cannot even be queued, the
     /// error is returned and `durable` is not called.
     pub fn report(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
-        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)));
+        self.queue_report(report, durable, false)
+    }
+
+    /// Queues a report of a run already archived that came again with other content, for the
+    /// robot's conflicts channel; as [`Archive::report`] otherwise.
+    pub fn conflict(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError> {
+        self.queue_report(report, durable, true)
+    }
+
+    fn queue_report(
+        &self,
+        report: RunReport,
+        durable: DurableFn,
+        conflict: bool,
+    ) -> Result<(), ArchiveError> {
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict);
         let refused = match self.tx.try_send(cmd) {
             Ok(()) => return Ok(()),
             Err(flume::TrySendError::Full(cmd)) => {
@@ -106,7 +139,7 @@ impl Archive {
             Err(flume::TrySendError::Disconnected(cmd)) => cmd,
         };
         // Not queued: the caller hears it from the error, not from the callback.
-        if let Cmd::Report(_, mut durable) = refused {
+        if let Cmd::Report(_, mut durable, _) = refused {
             durable.0.take();
         }
         Err(match self.failure() {
@@ -147,13 +180,17 @@ struct OpenFile {
     writer: mcap::Writer<File>,
     sync: File,
     opened: Instant,
-    /// Schema ids and channel ids by robot: (report, records).
-    channels: BTreeMap<String, (u16, u16)>,
+    /// Channel ids by robot and topic, each declared with its first message.
+    channels: BTreeMap<(String, Topic), u16>,
+    /// The robots with a channel in this file.
+    robots: std::collections::BTreeSet<String>,
     schemas: (u16, u16),
 }
 
 struct SessionWriter {
     config: ArchiveConfig,
+    /// The archive folder's lock, held while the writer lives.
+    _lock: FolderLock,
     counters: Arc<ArchiveCounters>,
     file: Option<OpenFile>,
     index: u32,
@@ -169,9 +206,11 @@ impl SessionWriter {
     fn new(
         config: ArchiveConfig,
         counters: Arc<ArchiveCounters>,
+        lock: FolderLock,
     ) -> Result<SessionWriter, ArchiveError> {
         let mut w = SessionWriter {
             config,
+            _lock: lock,
             counters,
             file: None,
             index: 0,
@@ -247,36 +286,31 @@ impl SessionWriter {
             sync,
             opened: Instant::now(),
             channels: BTreeMap::new(),
+            robots: std::collections::BTreeSet::new(),
             schemas,
         });
         Ok(())
     }
 
-    fn channels(file: &mut OpenFile, robot: &str) -> Result<(u16, u16), ArchiveError> {
-        if let Some(&c) = file.channels.get(robot) {
+    /// The id of a robot's channel, declared now if it is its first message.
+    fn channel(file: &mut OpenFile, robot: &str, topic: Topic) -> Result<u16, ArchiveError> {
+        let key = (robot.to_owned(), topic);
+        if let Some(&c) = file.channels.get(&key) {
             return Ok(c);
         }
         let meta = BTreeMap::from([("robot".to_owned(), robot.to_owned())]);
-        let report = file
+        let (schema, name) = match topic {
+            Topic::Report => (file.schemas.0, layout::report_topic(robot)),
+            Topic::Records => (file.schemas.1, layout::records_topic(robot)),
+            Topic::Conflicts => (file.schemas.0, layout::conflicts_topic(robot)),
+        };
+        let id = file
             .writer
-            .add_channel(
-                file.schemas.0,
-                &layout::report_topic(robot),
-                layout::MESSAGE_ENCODING,
-                &meta,
-            )
+            .add_channel(schema, &name, layout::MESSAGE_ENCODING, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
-        let records = file
-            .writer
-            .add_channel(
-                file.schemas.1,
-                &layout::records_topic(robot),
-                layout::MESSAGE_ENCODING,
-                &meta,
-            )
-            .map_err(ArchiveError::mcap(&file.path))?;
-        file.channels.insert(robot.to_owned(), (report, records));
-        Ok((report, records))
+        file.channels.insert(key, id);
+        file.robots.insert(robot.to_owned());
+        Ok(id)
     }
 
     fn write(&mut self, channel: u16, time: f64, data: &[u8]) -> Result<(), ArchiveError> {
@@ -302,14 +336,38 @@ impl SessionWriter {
         Ok(())
     }
 
+    /// Starts a new file if `robot` is new to this one and it holds channels for as many robots
+    /// as a file may: channel ids never run out.
+    fn make_room(&mut self, robot: &str) -> Result<(), ArchiveError> {
+        let full = self.file.as_ref().is_some_and(|f| {
+            f.robots.len() >= self.config.max_robots_per_file.clamp(1, 16384)
+                && !f.robots.contains(robot)
+        });
+        if full {
+            self.close()?;
+            self.open()?;
+        }
+        Ok(())
+    }
+
     fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
+        if let Cmd::Report(report, ..) = &cmd {
+            self.make_room(&report.robot)?;
+        } else if let Cmd::Samples(batch) = &cmd {
+            self.make_room(&batch.robot)?;
+        }
         match cmd {
-            Cmd::Report(report, durable) => {
+            Cmd::Report(report, durable, conflict) => {
                 let Some(file) = self.file.as_mut() else {
                     durable.done(Err(NotDurable::Closed));
                     return Ok(true);
                 };
-                let (channel, _) = Self::channels(file, &report.robot)?;
+                let topic = if conflict {
+                    Topic::Conflicts
+                } else {
+                    Topic::Report
+                };
+                let channel = Self::channel(file, &report.robot, topic)?;
                 let json = serde_json::to_vec(&*report).map_err(|source| ArchiveError::Json {
                     path: file.path.clone(),
                     source,
@@ -324,7 +382,7 @@ impl SessionWriter {
                 let Some(file) = self.file.as_mut() else {
                     return Ok(true);
                 };
-                let (_, channel) = Self::channels(file, &batch.robot)?;
+                let channel = Self::channel(file, &batch.robot, Topic::Records)?;
                 let n = batch.records.len() as u64;
                 for s in batch.records {
                     let record = LiveRecord {
@@ -487,6 +545,37 @@ mod tests {
     }
 
     #[test]
+    fn a_conflicting_report_is_kept_beside_the_first_and_both_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "conflict")).unwrap();
+        let first = report("bot1", "r1");
+        let mut other = report("bot1", "r1");
+        other.reason = "another version".into();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let tx2 = tx.clone();
+        archive
+            .report(first.clone(), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap();
+        archive
+            .conflict(other.clone(), Box::new(move |r| tx2.send(r).unwrap()))
+            .unwrap();
+        for _ in 0..2 {
+            assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        }
+        let files = archive.finish(None).unwrap();
+        let c = read_archive(&files[0]).unwrap();
+        assert_eq!(c.error, None);
+        assert_eq!(c.reports, vec![first]);
+        assert_eq!(c.conflicts, vec![other]);
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let mut topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
+        topics.sort();
+        // Only the channels used are declared.
+        assert_eq!(topics, ["/bot1/conflicts", "/bot1/report"]);
+    }
+
+    #[test]
     fn a_report_the_archive_cannot_take_is_an_error_and_its_callback_stays_silent() {
         let dir = tempfile::tempdir().unwrap();
         let archive = Archive::start(ArchiveConfig::new(dir.path(), "closed")).unwrap();
@@ -509,6 +598,39 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("stopped before the report was on disk"));
+    }
+
+    #[test]
+    fn new_robots_past_a_files_share_start_a_new_file_and_the_archive_goes_on() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut config = ArchiveConfig::new(dir.path(), "names");
+        config.max_robots_per_file = 100;
+        let archive = Archive::start(config).unwrap();
+        // Made-up robot names, each with live records and a report.
+        let (tx, rx) = std::sync::mpsc::channel();
+        for k in 0..1000 {
+            let robot = format!("forged{k}");
+            assert!(archive.samples(batch(&robot, "r", 0, 1)));
+            let tx = tx.clone();
+            archive
+                .report(report(&robot, "r"), Box::new(move |r| tx.send(r).unwrap()))
+                .unwrap();
+        }
+        for _ in 0..1000 {
+            assert_eq!(rx.recv_timeout(Duration::from_secs(20)).unwrap(), Ok(()));
+        }
+        assert!(archive.failure().is_none());
+        let files = archive.finish(None).unwrap();
+        assert_eq!(files.len(), 10, "{files:?}");
+        let (mut reports, mut records) = (0, 0);
+        for f in &files {
+            let bytes = std::fs::read(f).unwrap();
+            let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+            assert!(summary.channels.len() <= 200);
+            let c = read_archive(f).unwrap();
+            (reports, records) = (reports + c.reports.len(), records + c.records.len());
+        }
+        assert_eq!((reports, records), (1000, 1000));
     }
 
     #[test]
