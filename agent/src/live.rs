@@ -344,33 +344,46 @@ pub async fn run(
         };
         let (session, tx) = (session.clone(), tx.clone());
         tokio::spawn(async move {
-            let replies = session
-                .get(&selector)
-                .accept_replies(zenoh::query::ReplyKeyExpr::Any)
-                .target(zenoh::query::QueryTarget::All)
-                .consolidation(zenoh::query::ConsolidationMode::None)
-                .timeout(Duration::from_secs(5))
-                .await;
-            let replies = match replies {
-                Ok(r) => r,
-                Err(e) => {
-                    tracing::warn!("cannot ask for the history of {}: {e}", topic.name());
-                    return;
+            // A session that has just connected may not know the publisher's cache yet: ask
+            // again, a little later each time, until it answers (at most about 30 s). A map
+            // published later arrives on the subscription anyway.
+            for delay in [0, 500, 1000, 2000, 4000, 8000, 16000] {
+                tokio::time::sleep(Duration::from_millis(delay)).await;
+                let replies = session
+                    .get(&selector)
+                    .accept_replies(zenoh::query::ReplyKeyExpr::Any)
+                    .target(zenoh::query::QueryTarget::All)
+                    .consolidation(zenoh::query::ConsolidationMode::None)
+                    .timeout(Duration::from_secs(5))
+                    .await;
+                let replies = match replies {
+                    Ok(r) => r,
+                    Err(e) => {
+                        tracing::warn!("cannot ask for the history of {}: {e}", topic.name());
+                        return;
+                    }
+                };
+                let mut n = 0;
+                while let Ok(reply) = replies.recv_async().await {
+                    if let Ok(sample) = reply.result() {
+                        n += 1;
+                        let _ = tx.try_send(Event::Message {
+                            topic,
+                            payload: sample.payload().to_bytes().into_owned(),
+                            encoding: sample.encoding().to_string(),
+                        });
+                    }
                 }
-            };
-            let mut n = 0;
-            while let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result() {
-                    n += 1;
-                    let _ = tx.try_send(Event::Message {
-                        topic,
-                        payload: sample.payload().to_bytes().into_owned(),
-                        encoding: sample.encoding().to_string(),
-                    });
+                if n > 0 {
+                    tracing::info!(
+                        "{}: {n} message(s) from its publisher's history ({selector})",
+                        topic.name()
+                    );
+                    return;
                 }
             }
             tracing::info!(
-                "{}: {n} message(s) from its publisher's history ({selector})",
+                "{}: no publisher's history answered ({selector}); waiting for it live",
                 topic.name()
             );
         });

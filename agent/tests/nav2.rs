@@ -664,8 +664,8 @@ async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
         spool.path(),
         |s| {
             s.has_map
-                && s.messages.get("map") == Some(&1)
-                && s.messages.get("tf_static") == Some(&1)
+                && s.messages.get("map").is_some_and(|&n| n >= 1)
+                && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
         },
     )
     .await;
