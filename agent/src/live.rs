@@ -524,6 +524,8 @@ pub async fn run(
         tx: tx.clone(),
         rejections: BTreeMap::new(),
         aggregators: known_aggregators,
+        offered_at: None,
+        offer_pending: false,
         options: o.clone(),
     };
     for (path, why) in spool.set_aside() {
@@ -562,7 +564,7 @@ pub async fn run(
         Err(e) => tracing::warn!("{e}"),
     }
     // Offer what the spool holds to whoever listens now.
-    edge.republish_spool().await;
+    edge.offer_spool().await;
 
     let mut batch_tick = tokio::time::interval(o.batch_period);
     let mut status_tick = tokio::time::interval(o.status_period);
@@ -580,6 +582,7 @@ pub async fn run(
             }
             _ = status_tick.tick() => {
                 edge.status(&tracker, overflows.load(Ordering::Relaxed)).await;
+                edge.offer_if_due().await;
                 if let Some(run) = tracker.active() {
                     edge.checkpoint(run);
                 }
@@ -628,10 +631,24 @@ struct Edge {
     costmap_builds: Builds,
     tx: flume::Sender<Event>,
     rejections: BTreeMap<&'static str, u64>,
-    /// The aggregators whose liveliness token the agent has seen.
+    /// The aggregators whose liveliness token the agent has seen (at most
+    /// [`MAX_AGGREGATORS`]).
     aggregators: BTreeSet<String>,
+    /// When the spool was last offered to every listener, and whether an aggregator came up
+    /// since, within [`REOFFER_PERIOD`] of it.
+    offered_at: Option<tokio::time::Instant>,
+    offer_pending: bool,
     options: AgentOptions,
 }
+
+/// Aggregator names remembered at most: tokens are anyone's to declare, so they must not
+/// grow the agent's memory without bound.
+pub const MAX_AGGREGATORS: usize = 256;
+
+/// The spool is offered again at most this often, however many aggregator tokens appear: a
+/// burst of tokens (forged or a whole site restarting) costs one republication, and the
+/// aggregators' own periodic spool queries catch up with anything in between.
+pub const REOFFER_PERIOD: Duration = Duration::from_secs(5);
 
 impl Edge {
     async fn event(&mut self, tracker: &mut RunTracker, event: Event) -> anyhow::Result<()> {
@@ -712,9 +729,17 @@ impl Edge {
                     tracing::warn!("liveliness token {key:?} names no aggregator: ignored");
                     return Ok(());
                 };
-                self.aggregators.insert(name.to_owned());
+                if !self.aggregators.contains(name) {
+                    if self.aggregators.len() >= MAX_AGGREGATORS {
+                        tracing::warn!(
+                            "aggregator token {key:?} ignored: {MAX_AGGREGATORS} aggregators known already"
+                        );
+                        return Ok(());
+                    }
+                    self.aggregators.insert(name.to_owned());
+                }
                 tracing::info!("aggregator {name} up: offering the spool");
-                self.republish_spool().await;
+                self.offer_spool().await;
             }
             Event::SpoolFailed(why) => anyhow::bail!(why),
         }
@@ -796,6 +821,29 @@ impl Edge {
             .send(SpoolWrite::Report(Box::new(report.clone())))
             .map_err(|_| anyhow::anyhow!("the spool writer stopped"))?;
         Ok(())
+    }
+
+    /// Offers the spool to every listener now, or once [`REOFFER_PERIOD`] has passed since
+    /// the last offer (then from the status tick).
+    async fn offer_spool(&mut self) {
+        let now = tokio::time::Instant::now();
+        if self
+            .offered_at
+            .is_some_and(|at| now.duration_since(at) < REOFFER_PERIOD)
+        {
+            self.offer_pending = true;
+            return;
+        }
+        self.offered_at = Some(now);
+        self.offer_pending = false;
+        self.republish_spool().await;
+    }
+
+    /// A pending offer, once its period has passed.
+    async fn offer_if_due(&mut self) {
+        if self.offer_pending {
+            self.offer_spool().await;
+        }
     }
 
     async fn republish_spool(&self) {

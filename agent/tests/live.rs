@@ -799,3 +799,44 @@ async fn the_record_path_does_not_wait_for_the_disk() {
         .exists());
     agent.stop().await;
 }
+
+/// A burst of aggregator tokens (anyone may declare one) costs one republication of the
+/// spool, not one per token, and does not grow the agent without bound; an aggregator that
+/// comes up in the burst still gets the spool.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_burst_of_aggregator_tokens_republishes_the_spool_once() {
+    let fleet = fleet().await;
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("spool");
+    let spool = fleet_agent::spool::Spool::open(&dir).unwrap();
+    spool
+        .put(&RunReport::builder("bot9", "run-z", "dwa").build())
+        .unwrap();
+    let agent = start_agent(&fleet, options(&dir, "bot9")).await;
+    // The offer at start.
+    assert_eq!(next_report(&fleet, 10).await.run_id, "run-z");
+    let burst = session(None, &[fleet.port]).await;
+    let mut tokens = Vec::new();
+    for k in 0..300 {
+        tokens.push(
+            burst
+                .liveliness()
+                .declare_token(format!("fleet/aggregators/forged{k}/alive"))
+                .await
+                .unwrap(),
+        );
+    }
+    // Within the next 8 s: one more offer (once the period since the first has passed),
+    // where one per token would be 300.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(8);
+    let mut offers = 0;
+    while let Ok(Ok(r)) = tokio::time::timeout_at(deadline, fleet.reports.recv_async()).await {
+        assert_eq!(r.run_id, "run-z");
+        offers += 1;
+    }
+    assert!(
+        (1..=2).contains(&offers),
+        "{offers} republications for 300 tokens"
+    );
+    agent.stop().await;
+}
