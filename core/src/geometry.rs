@@ -56,16 +56,21 @@ pub fn rotation_of(q: &ros::Quaternion) -> UnitQuaternion<f64> {
 /// orientation, [`yaw_of`] (its z and the tilt are dropped). Non-finite input gives a
 /// non-finite pose (see [`is_finite`]), never a panic.
 pub fn planar(p: &ros::Pose) -> Pose2 {
-    let heading = rotation_of(&p.orientation) * Vector3::x();
-    // The heading as a unit complex, without trigonometry; a robot pitched straight up has
-    // none, and takes 0.
-    let heading = nalgebra::Complex::new(heading.x, heading.y);
-    let rotation = if heading.re.is_finite() && heading.im.is_finite() {
-        nalgebra::Unit::try_new(heading, 0.0).unwrap_or_else(UnitComplex::identity)
-    } else {
-        UnitComplex::new_unchecked(heading)
-    };
+    let rotation = heading(&rotation_of(&p.orientation));
     Isometry2::from_parts(Vector2::new(p.position.x, p.position.y).into(), rotation)
+}
+
+/// The heading of a 3-D rotation as a rotation in the plane ([`yaw_of`] without
+/// trigonometry): its x axis rotated, projected on the plane and normalised. A frame pitched
+/// straight up has no heading and takes 0; a non-finite rotation stays non-finite.
+pub fn heading(rotation: &UnitQuaternion<f64>) -> UnitComplex<f64> {
+    let x = rotation * Vector3::x();
+    let h = nalgebra::Complex::new(x.x, x.y);
+    if h.re.is_finite() && h.im.is_finite() {
+        nalgebra::Unit::try_new(h, 0.0).unwrap_or_else(UnitComplex::identity)
+    } else {
+        UnitComplex::new_unchecked(h)
+    }
 }
 
 /// A planar pose as a ROS `geometry_msgs/Pose` (z 0, a rotation about z).

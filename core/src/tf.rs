@@ -156,20 +156,11 @@ pub fn pose_from_ros(p: &ros::Pose) -> Transform3 {
     )
 }
 
-/// The planar pose of a transform: its x and y and its heading (see [`geometry::yaw_of`]),
-/// without trigonometry: the rotated x axis, normalised in the plane (a frame pitched
-/// straight up has no heading and takes 0).
+/// The planar pose of a transform: its x and y and its heading ([`geometry::heading`]).
 pub fn planar(t: &Transform3) -> geometry::Pose2 {
-    let heading = t.rotation * Vector3::x();
-    let heading = nalgebra::Complex::new(heading.x, heading.y);
-    let rotation = if heading.re.is_finite() && heading.im.is_finite() {
-        nalgebra::Unit::try_new(heading, 0.0).unwrap_or_else(geometry::UnitComplex::identity)
-    } else {
-        geometry::UnitComplex::new_unchecked(heading)
-    };
     geometry::Isometry2::from_parts(
         nalgebra::Translation2::new(t.translation.x, t.translation.y),
-        rotation,
+        geometry::heading(&t.rotation),
     )
 }
 
