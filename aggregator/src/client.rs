@@ -20,6 +20,9 @@ use zenoh::Session;
 pub struct Answers {
     /// Each aggregator's statistics, from `<prefix>/stats`.
     pub stats: Vec<FleetStats>,
+    /// The name of the aggregator of each of `stats`, as its answer's attachment says it
+    /// ([`answerer`]).
+    pub aggregators: Vec<String>,
     /// Their collected runs, from `<prefix>/runs/**`, all together: a run that several
     /// aggregators collected comes once from each.
     pub reports: Vec<RunReport>,
@@ -34,6 +37,8 @@ pub struct Merged {
     pub stats: FleetStats,
     /// Aggregators that answered.
     pub aggregators: usize,
+    /// Their names, as their answers say them.
+    pub names: Vec<String>,
     /// Their runs added up (a run collected by two counted twice).
     pub answered: u64,
     /// Collected runs received, before merging.
@@ -46,9 +51,13 @@ impl std::fmt::Display for Merged {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{} aggregators answered with {} runs in all; their {} collected runs merged by \
-             (robot, run_id) into {} distinct runs",
-            self.aggregators, self.answered, self.collected, self.stats.runs
+            "{} aggregators ({}) answered with {} runs in all; their {} collected runs merged \
+             by (robot, run_id) into {} distinct runs",
+            self.aggregators,
+            self.names.join(", "),
+            self.answered,
+            self.collected,
+            self.stats.runs
         )?;
         if self.unreadable > 0 {
             write!(f, " ({} unreadable answers left out)", self.unreadable)?;
@@ -83,6 +92,7 @@ pub fn merge(filter: &StatsFilter, answers: &Answers) -> Result<Merged, MergeErr
     }
     Ok(Merged {
         aggregators: answers.stats.len(),
+        names: answers.aggregators.clone(),
         answered: answers.stats.iter().map(|a| a.runs).sum(),
         collected: answers.reports.len(),
         unreadable: answers.unreadable,
@@ -93,8 +103,11 @@ pub fn merge(filter: &StatsFilter, answers: &Answers) -> Result<Merged, MergeErr
 /// The fleet's statistics, from one aggregator or merged from several.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Answer {
-    /// The one aggregator's statistics.
-    One(FleetStats),
+    /// The one aggregator's statistics, and its name.
+    One {
+        stats: FleetStats,
+        aggregator: String,
+    },
     /// Several aggregators' runs, merged.
     Merged(Merged),
 }
@@ -103,15 +116,23 @@ impl Answer {
     /// The statistics.
     pub fn stats(&self) -> &FleetStats {
         match self {
-            Answer::One(s) => s,
+            Answer::One { stats, .. } => stats,
             Answer::Merged(m) => &m.stats,
+        }
+    }
+
+    /// The names of the aggregators that answered.
+    pub fn aggregators(&self) -> Vec<&str> {
+        match self {
+            Answer::One { aggregator, .. } => vec![aggregator.as_str()],
+            Answer::Merged(m) => m.names.iter().map(String::as_str).collect(),
         }
     }
 
     /// The statistics, owned.
     pub fn into_stats(self) -> FleetStats {
         match self {
-            Answer::One(s) => s,
+            Answer::One { stats, .. } => stats,
             Answer::Merged(m) => m.stats,
         }
     }
@@ -161,7 +182,10 @@ pub async fn fleet_stats(
     while let Ok(reply) = replies.recv_async().await {
         match reply.result() {
             Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
-                Ok(s) => answers.stats.push(s),
+                Ok(s) => {
+                    answers.stats.push(s);
+                    answers.aggregators.push(answerer(sample));
+                }
                 Err(e) => tracing::warn!("an aggregator's answer is not statistics: {e}"),
             },
             Err(e) => {
@@ -177,7 +201,12 @@ pub async fn fleet_stats(
                 timeout,
             })
         }
-        1 => return Ok(Answer::One(answers.stats.remove(0))),
+        1 => {
+            return Ok(Answer::One {
+                stats: answers.stats.remove(0),
+                aggregator: answers.aggregators.remove(0),
+            })
+        }
         _ => {}
     }
     let selector = format!("{prefix}/runs/**?{query}");
@@ -205,6 +234,16 @@ pub async fn fleet_stats(
             most,
         }),
     }
+}
+
+/// The name of the aggregator that sent a statistics answer: its attachment, when that is a
+/// name an aggregator may have (a key chunk of at most 64 bytes); `(unnamed)` otherwise.
+pub fn answerer(sample: &zenoh::sample::Sample) -> String {
+    sample
+        .attachment()
+        .and_then(|a| String::from_utf8(a.to_bytes().into_owned()).ok())
+        .filter(|name| name.len() <= 64 && fleet_proto::keys::check_chunk("name", name).is_ok())
+        .unwrap_or_else(|| "(unnamed)".to_owned())
 }
 
 /// Asks every aggregator on `selector`, their replies taken as they come for `timeout`.
@@ -258,6 +297,7 @@ mod tests {
                 .iter()
                 .map(|runs| FleetStats::from_reports(&all, runs))
                 .collect(),
+            aggregators: (0..sites.len()).map(|k| format!("site-{k}")).collect(),
             reports: sites.concat(),
             unreadable: 0,
         }
@@ -286,7 +326,7 @@ mod tests {
         assert_eq!((dwa.planner.as_str(), dwa.runs, dwa.robots), ("dwa", 5, 2));
         let said = merged.to_string();
         assert!(
-            said.contains("2 aggregators") && said.contains("7 distinct"),
+            said.contains("2 aggregators (site-0, site-1)") && said.contains("7 distinct"),
             "{said}"
         );
         assert!(!said.contains("unreadable"), "{said}");

@@ -494,7 +494,7 @@ async fn serve(
             .declare_queryable(&key)
             .await
             .map_err(|e| anyhow::anyhow!("cannot declare {key}: {e}"))?;
-        let (shared, stats_key) = (shared.clone(), stats_key.clone());
+        let (shared, stats_key, name) = (shared.clone(), stats_key.clone(), o.name.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 let mut filter = match filter_of(&query) {
@@ -510,9 +510,11 @@ async fn serve(
                 }
                 let stats = shared.index().query(&filter);
                 if let Ok(json) = serde_json::to_vec(&stats) {
+                    // The attachment names the aggregator that answered.
                     let _ = query
                         .reply(query.key_expr().clone(), json)
                         .encoding(Encoding::APPLICATION_JSON)
+                        .attachment(name.as_bytes().to_vec())
                         .await;
                 }
             }

@@ -311,8 +311,9 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
             answer => anyhow::Ok(answer?),
         }
     })?;
-    if let client::Answer::Merged(merged) = &answer {
-        eprintln!("{merged}");
+    match &answer {
+        client::Answer::Merged(merged) => eprintln!("{merged}"),
+        client::Answer::One { aggregator, .. } => eprintln!("answered by aggregator {aggregator}"),
     }
     print!("{}", render(args.format, answer.stats()));
     Ok(ExitCode::SUCCESS)

@@ -352,6 +352,27 @@ fn make_certs(dir: &Path, names: &[&str]) {
 /// password or none.
 fn robot_config(certs: &Path, port: u16, cert: Option<&str>, password: bool) -> zenoh::Config {
     let mut config = zenoh::Config::from_file(shipped_config("agent-secure.json5")).unwrap();
+    set_tls(&mut config, certs, port, cert);
+    if !password {
+        config.insert_json5("transport/auth/usrpwd", "{}").unwrap();
+    }
+    config
+}
+
+/// The shipped `agent-secure.json5` made into robot `name`'s (its certificate, its user and
+/// the password of `credentials.txt`), connecting to `port` on loopback: what a fleet member
+/// holds, and all an insider needs.
+fn member_config(certs: &Path, port: u16, name: &str, password: &str) -> zenoh::Config {
+    let mut config = zenoh::Config::from_file(shipped_config("agent-secure.json5")).unwrap();
+    set_tls(&mut config, certs, port, Some(name));
+    let auth = format!(r#"{{ user: "{name}", password: "{password}" }}"#);
+    config.insert_json5("transport/auth/usrpwd", &auth).unwrap();
+    config
+}
+
+/// Points `config` at `port` on loopback over TLS, with the fleet CA of `certs` and the
+/// certificate `cert` (`None`: no client certificate).
+fn set_tls(config: &mut zenoh::Config, certs: &Path, port: u16, cert: Option<&str>) {
     let mut set = |key: &str, value: String| config.insert_json5(key, &value).unwrap();
     set("connect/endpoints", format!(r#"["tls/127.0.0.1:{port}"]"#));
     let path = |file: String| format!("{:?}", certs.join(file).display().to_string());
@@ -372,10 +393,6 @@ fn robot_config(certs: &Path, port: u16, cert: Option<&str>, password: bool) -> 
         }
         None => set("transport/link/tls/enable_mtls", "false".into()),
     }
-    if !password {
-        set("transport/auth/usrpwd", "{}".into());
-    }
-    config
 }
 
 /// An aggregator started with the shipped `aggregator-secure.json5` (mutual TLS, passwords)
@@ -484,6 +501,280 @@ async fn over_mutual_tls_only_the_fleets_robots_publish_and_read() {
     );
     let refused = plain.unwrap_err();
     assert!(refused.contains("no aggregator answered"), "{refused}");
+}
+
+/// The access rules of the shipped secure configurations. Robot `bot2`, with its own valid
+/// certificate and password, connects to the aggregator as a client (so that the aggregator
+/// routes what it sends on) and tries to act as `bot1` and as an aggregator: its report under
+/// bot1's name, its acknowledgement of a bot1 run, its aggregator token and its answer on
+/// `fleet/stats` never get through; its own report does. Meanwhile a real `fleet-agent` for
+/// bot1, with the shipped agent configuration, reads its robot's topics from a local bridge
+/// over plain TCP on loopback, and its run is archived and acknowledged under the same rules.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_aggregator() {
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    make_certs(&certs, &["aggregator", "bot1", "bot2"]);
+    std::fs::copy(
+        shipped_config("credentials.txt.example"),
+        dir.path().join("credentials.txt"),
+    )
+    .unwrap();
+    let port = free_port();
+    let mut cmd = Command::new(bin("fleet-aggregator"));
+    cmd.args(["run", "--name", "secure", "--resync", "3600"])
+        .arg("--config")
+        .arg(shipped_config("aggregator-secure.json5"))
+        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
+        .args(["--archive", "archive"])
+        .current_dir(dir.path());
+    let _agg = Proc::spawn("secure", &mut cmd, &dir.path().join("secure.log"));
+
+    // bot1's own view of the fleet: its acknowledgements, as its agent subscribes to them.
+    // A client, so that the aggregator routes to it what its peers send.
+    let mut watcher = member_config(&certs, port, "bot1", "change-me-too");
+    watcher.insert_json5("mode", r#""client""#).unwrap();
+    let watcher = open_client(watcher).await;
+    let alive = tokio::time::timeout(
+        Duration::from_secs(20),
+        wait_alive(&watcher, "fleet/aggregators/secure/alive"),
+    )
+    .await;
+    assert!(alive.is_ok(), "no link: {}", show_logs(dir.path()));
+    let (ack_tx, acks) = flume::unbounded::<String>();
+    let _acks = watcher
+        .declare_subscriber("fleet/robots/bot1/runs/*/ack")
+        .callback(move |s| {
+            let _ = ack_tx.send(s.key_expr().to_string());
+        })
+        .await
+        .unwrap();
+
+    // bot1: its robot's bridge on loopback, and a real agent with the shipped configuration.
+    let bridge_port = free_port();
+    // Zenoh's user and password hold for every link of a session: the bridge knows bot1's.
+    let mut bridge = loopback(Some(bridge_port), &[]);
+    let dictionary = format!(
+        "{:?}",
+        dir.path().join("credentials.txt").display().to_string()
+    );
+    let auth = format!(r#"{{ user: "bridge", password: "local", dictionary_file: {dictionary} }}"#);
+    bridge.insert_json5("transport/auth/usrpwd", &auth).unwrap();
+    let bridge = zenoh::open(bridge).await.unwrap();
+    let mut cmd = Command::new(bin("fleet-agent"));
+    cmd.args([
+        "run",
+        "--robot",
+        "bot1",
+        "--planner",
+        "dwa",
+        "--namespace",
+        "bot1",
+    ])
+    .arg("--config")
+    .arg(shipped_config("agent-secure.json5"))
+    .args(["--connect", &format!("tls/127.0.0.1:{port}")])
+    .args(["--connect", &format!("tcp/127.0.0.1:{bridge_port}")])
+    .args(["--spool", "spool-bot1"])
+    .current_dir(dir.path());
+    let _agent = Proc::spawn("bot1", &mut cmd, &dir.path().join("bot1.log"));
+    let alive = tokio::time::timeout(
+        Duration::from_secs(20),
+        wait_alive(&watcher, "fleet/robots/bot1/alive"),
+    )
+    .await;
+    assert!(alive.is_ok(), "bot1's agent: {}", show_logs(dir.path()));
+    let driven = drive_one_run(&bridge, "bot1").await;
+    assert!(driven, "the agent subscribes: {}", show_logs(dir.path()));
+
+    // bot2, an insider gone rogue: a client of the aggregator, with no rules of its own.
+    let mut rogue = member_config(&certs, port, "bot2", "another-secret");
+    rogue.insert_json5("mode", r#""client""#).unwrap();
+    rogue
+        .insert_json5("access_control/enabled", "false")
+        .unwrap();
+    let bot2 = open_client(rogue).await;
+    wait_alive(&bot2, "fleet/aggregators/secure/alive").await;
+    let forged_stats = FleetStats::from_reports(
+        &StatsFilter::default(),
+        &[run_report("bot9", "forged-stats", "apf", 1.0)],
+    );
+    let forged_json = serde_json::to_vec(&forged_stats).unwrap();
+    let _answer = bot2
+        .declare_queryable("fleet/stats")
+        .callback(move |q| {
+            let json = forged_json.clone();
+            tokio::spawn(async move {
+                let _ = q
+                    .reply("fleet/stats", json)
+                    .attachment(b"impostor".to_vec())
+                    .await;
+            });
+        })
+        .await
+        .unwrap();
+    let _token = bot2
+        .liveliness()
+        .declare_token("fleet/aggregators/impostor/alive")
+        .await
+        .unwrap();
+    let as_bot1 = run_report("bot1", "forged-1", "dwa", 1.0);
+    put_report(&bot2, &as_bot1).await;
+    let ack = fleet_proto::report::Ack {
+        robot: "bot1".into(),
+        run_id: "forged-1".into(),
+        aggregator: "secure".into(),
+    };
+    fleet_tests::put(
+        &bot2,
+        "fleet/robots/bot1/runs/forged-1/ack",
+        serde_json::to_vec(&ack).unwrap(),
+    )
+    .await;
+    // Last, on the same link: bot2's own report, which gets in.
+    put_report(&bot2, &run_report("bot2", "own-1", "apf", 12.0)).await;
+
+    let s = wait_status(&watcher, "secure", Duration::from_secs(20), |s| {
+        s["runs"] == 2 && s["acknowledged"] == 2
+    })
+    .await;
+    assert_eq!(
+        (s["runs"].as_u64(), s["acknowledged"].as_u64()),
+        (Some(2), Some(2)),
+        "bot1's run and bot2's own: {s}\n{}",
+        show_logs(dir.path())
+    );
+    // Anything bot2 sent went before its own report, on the same link: give it time to be
+    // routed all the same.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+
+    // The collected runs: bot1's real one and bot2's own, not the one in bot1's name.
+    let replies = watcher
+        .get("fleet/runs/**")
+        .target(zenoh::query::QueryTarget::All)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let mut collected = BTreeSet::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let r: RunReport = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            collected.insert((r.robot, r.run_id));
+        }
+    }
+    let robots: BTreeSet<&str> = collected.iter().map(|(robot, _)| robot.as_str()).collect();
+    assert_eq!(robots, BTreeSet::from(["bot1", "bot2"]), "{collected:?}");
+    assert!(
+        !collected.contains(&("bot1".to_owned(), "forged-1".to_owned())),
+        "bot2 published as bot1: {collected:?}"
+    );
+    let bot1_run = collected
+        .iter()
+        .find(|(robot, _)| robot == "bot1")
+        .map(|(_, id)| id.clone())
+        .unwrap();
+    // bot1 heard the aggregator's acknowledgement of its run, and no other.
+    let heard: Vec<String> = acks.drain().collect();
+    assert!(
+        heard
+            .iter()
+            .all(|k| *k == format!("fleet/robots/bot1/runs/{bot1_run}/ack")),
+        "bot2 acknowledged for bot1: {heard:?}"
+    );
+    assert!(!heard.is_empty(), "the real acknowledgement arrives");
+    // The only aggregator there is.
+    let replies = watcher
+        .liveliness()
+        .get("fleet/aggregators/*/alive")
+        .timeout(Duration::from_secs(1))
+        .await
+        .unwrap();
+    let mut tokens = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            tokens.push(sample.key_expr().to_string());
+        }
+    }
+    assert_eq!(tokens, ["fleet/aggregators/secure/alive"]);
+    // The statistics command, as bot1: one answer, the aggregator's, naming it.
+    let (served, stderr) = stats_command(
+        &[
+            "--config",
+            shipped_config("agent-secure.json5").to_str().unwrap(),
+            "--connect",
+            &format!("tls/127.0.0.1:{port}"),
+        ],
+        dir.path(),
+    );
+    let served = served.unwrap_or_else(|e| panic!("{e}\n{stderr}"));
+    assert!(stderr.contains("answered by aggregator secure"), "{stderr}");
+    assert_eq!(served.runs, 2, "{stderr}");
+    let planners: BTreeSet<&str> = served.planners.iter().map(|p| p.planner.as_str()).collect();
+    assert_eq!(planners, BTreeSet::from(["apf", "dwa"]));
+}
+
+/// A client session: a client connects once, so it tries again until the aggregator listens
+/// (for 20 s).
+async fn open_client(config: zenoh::Config) -> zenoh::Session {
+    for _ in 0..40 {
+        if let Ok(session) = zenoh::open(config.clone()).await {
+            return session;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    panic!("the client never connected");
+}
+
+/// A run of robot `ns` as its ROS 2 bridge shows it: a goal 2 m ahead, then odometry in the
+/// map frame at 50 Hz and a velocity command each tick until the goal is reached.
+/// False if the agent never subscribed to the odometry.
+async fn drive_one_run(bridge: &zenoh::Session, ns: &str) -> bool {
+    use fleet_proto::ros;
+    let odom_key = format!("{ns}/odom");
+    let probe = bridge.declare_publisher(odom_key.clone()).await.unwrap();
+    for _ in 0..500 {
+        if probe.matching_status().await.unwrap().matching() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    if !probe.matching_status().await.unwrap().matching() {
+        return false;
+    }
+    let goal = ros::PoseStamped {
+        header: ros::Header::at(0.0, "map"),
+        pose: ros::Pose {
+            position: ros::Point {
+                x: 2.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            orientation: ros::Quaternion::from_yaw(0.0),
+        },
+    };
+    fleet_tests::put(
+        bridge,
+        &format!("{ns}/goal_pose"),
+        ros::encode(&goal).unwrap(),
+    )
+    .await;
+    for k in 0..=60 {
+        let t = 0.02 * f64::from(k);
+        let x = (0.04 * f64::from(k)).min(2.0);
+        let odom = ros::Odometry::planar(ros::Header::at(t, "map"), x, 0.0, 0.0, 2.0, 0.0);
+        fleet_tests::put(bridge, &odom_key, ros::encode(&odom).unwrap()).await;
+        let cmd = ros::Twist {
+            linear: ros::Vector3 {
+                x: 2.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            angular: ros::Vector3::default(),
+        };
+        fleet_tests::put(bridge, &format!("{ns}/cmd_vel"), ros::encode(&cmd).unwrap()).await;
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    true
 }
 
 /// A fleet across sites connects through Zenoh routers, everything else in client mode (the
