@@ -1,0 +1,157 @@
+//! The aggregator's readers of outside bytes, fuzzed: reports and live records into the
+//! sans-IO intake (key and payload both hostile), the statistics' query parameters, and
+//! archive files read back and recovered. Nothing may panic; every acknowledgement the intake
+//! asks for is of a report it handed to the archive first. `FLEET_FUZZ_CASES` sets the budget.
+
+use std::collections::BTreeSet;
+use std::sync::OnceLock;
+
+use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
+use fleet_aggregator::intake::{Action, Intake};
+use fleet_fuzz::{config, mutated, mutated_text};
+use fleet_proto::report::{Record, RunReport, SampleBatch};
+use fleet_proto::stats::StatsFilter;
+use proptest::prelude::*;
+
+fn report(robot: &str, run_id: &str) -> RunReport {
+    RunReport::builder(robot, run_id, "dwa")
+        .map("office02")
+        .times(100.0, 110.0)
+        .records(2)
+        .build()
+}
+
+fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
+    SampleBatch {
+        robot: robot.into(),
+        run_id: run_id.into(),
+        seq,
+        records: (0..3)
+            .map(|k| Record {
+                t: 100.0 + f64::from(k),
+                x: f64::from(k),
+                y: 0.0,
+                theta: 0.0,
+                v: 0.5,
+                omega: 0.0,
+                d: Some(1.0),
+                c: Some(0.002),
+            })
+            .collect(),
+        dropped: 0,
+    }
+}
+
+fn json<T: serde::Serialize>(value: &T) -> Vec<u8> {
+    serde_json::to_vec(value).expect("serialisable")
+}
+
+/// One message into the intake: a report or a batch, on a key.
+#[derive(Debug, Clone)]
+enum Message {
+    Report(String, Vec<u8>),
+    Samples(String, Vec<u8>),
+}
+
+fn message() -> impl Strategy<Value = Message> {
+    let keys = mutated_text(vec![
+        "fleet/robots/bot1/runs/r-1/report".into(),
+        "fleet/robots/bot2/runs/r-2/report".into(),
+        "fleet/robots/bot1/runs/r-1/samples".into(),
+    ]);
+    let payloads = mutated(vec![
+        json(&report("bot1", "r-1")),
+        json(&report("bot2", "r-2")),
+        json(&batch("bot1", "r-1", 0)),
+        json(&batch("bot1", "r-1", u64::MAX)),
+    ]);
+    (any::<bool>(), keys, payloads).prop_map(|(is_report, key, payload)| {
+        if is_report {
+            Message::Report(key, payload)
+        } else {
+            Message::Samples(key, payload)
+        }
+    })
+}
+
+/// A finished archive of two reports and a few batches, and its bytes.
+fn archive_seed() -> &'static Vec<u8> {
+    static SEED: OnceLock<Vec<u8>> = OnceLock::new();
+    SEED.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("temporary folder");
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "fuzz")).expect("archive");
+        for k in 0..4 {
+            assert!(archive.samples(batch("bot1", "r-1", k)));
+        }
+        for (robot, run) in [("bot1", "r-1"), ("bot2", "r-2")] {
+            archive
+                .report(report(robot, run), Box::new(|_| {}))
+                .expect("archived");
+        }
+        let files = archive.finish(None).expect("finished");
+        std::fs::read(&files[0]).expect("the archive file")
+    })
+}
+
+proptest! {
+    #![proptest_config(config(256))]
+
+    #[test]
+    fn intake_messages(messages in proptest::collection::vec(message(), 1..24)) {
+        let mut intake = Intake::new("fuzz", "fleet", true);
+        let mut archived = BTreeSet::new();
+        for m in messages {
+            let actions = match m {
+                Message::Report(key, payload) => intake.report(&key, &payload),
+                Message::Samples(key, payload) => intake.samples(&key, &payload),
+            };
+            let mut queue = actions;
+            while let Some(action) = queue.pop() {
+                match action {
+                    Action::Archive(r) | Action::ArchiveConflict(r) => {
+                        archived.insert((r.robot.clone(), r.run_id.clone()));
+                        queue.extend(intake.durable(&r.robot, &r.run_id, Ok(())));
+                    }
+                    Action::Acknowledge(ack) => {
+                        prop_assert!(
+                            archived.contains(&(ack.robot.clone(), ack.run_id.clone())),
+                            "acknowledged without archiving: {ack:?}"
+                        );
+                        intake.acknowledged();
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let status = serde_json::to_string(intake.status());
+        prop_assert!(status.is_ok());
+    }
+
+    #[test]
+    fn query_parameters(query in mutated_text(vec![
+        "planner=dwa,rpp&map=office02&robot=bot1&outcome=reached&since=2026-12-01T00:00:00Z".into(),
+        "since=1765000000.5&planner=apf&planner=dwa".into(),
+        "outcome=collided,timeout&map=maze".into(),
+    ])) {
+        let pairs: Vec<(&str, &str)> = query
+            .split('&')
+            .map(|p| p.split_once('=').unwrap_or((p, "")))
+            .collect();
+        if let Ok(filter) = StatsFilter::from_query(pairs) {
+            let _ = filter.to_query_string();
+        }
+    }
+
+    #[test]
+    fn archive_files(bytes in mutated(vec![archive_seed().clone()])) {
+        let dir = tempfile::tempdir().expect("temporary folder");
+        let path = dir.path().join("fuzz.mcap");
+        std::fs::write(&path, &bytes).expect("written");
+        let _ = archive::read_archive(&path);
+        let _ = archive::is_finished(&path);
+        if archive::recover(&path).is_ok() {
+            // What recovery writes is a valid archive.
+            prop_assert!(archive::read_archive(&path).is_ok(), "recovered but unreadable");
+        }
+    }
+}
