@@ -11,7 +11,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -27,7 +27,7 @@ use fleet_core::distance::DistanceField;
 use fleet_core::map::UnknownCells;
 use fleet_core::runs::ActiveRun;
 use fleet_core::runs::{Output, RunTracker, TrackerConfig};
-use fleet_core::topics::{self, CmdVelType, Input, KeyFormat, Topic, TopicNames};
+use fleet_core::topics::{self, CmdVelType, Input, InputError, KeyFormat, Topic, TopicNames};
 
 /// Everything the live agent needs to know.
 #[derive(Debug, Clone)]
@@ -53,6 +53,13 @@ pub struct AgentOptions {
     pub queue_capacity: usize,
     /// Live-record batches that may wait to be sent; more are dropped and counted.
     pub sample_queue: usize,
+    /// Bytes of received messages that may wait to be decoded, all topics together; a
+    /// message that would exceed it is dropped and counted (as a queue overflow) before it
+    /// is even copied. Bounds a flood of large grids whatever `queue_capacity` allows.
+    pub max_bytes_in_flight: usize,
+    /// The most cells of a grid (map or costmap) from the robot whose distance field the agent
+    /// builds (about 10 bytes a cell while it builds); a larger one is refused and counted.
+    pub max_grid_cells: usize,
     /// A pause before each report the spool writer stores: 0 but in tests, which slow the
     /// disk down with it to show that the record path does not wait for it.
     #[doc(hidden)]
@@ -76,8 +83,52 @@ impl AgentOptions {
             status_period: Duration::from_secs(1),
             queue_capacity: 8192,
             sample_queue: 64,
+            max_bytes_in_flight: 64 << 20,
+            max_grid_cells: 1 << 25,
             spool_write_delay: Duration::ZERO,
         }
+    }
+}
+
+/// The bytes of received messages not decoded yet, against a limit.
+#[derive(Debug)]
+struct InFlight {
+    bytes: AtomicUsize,
+    limit: usize,
+}
+
+impl InFlight {
+    fn new(limit: usize) -> Arc<InFlight> {
+        Arc::new(InFlight {
+            bytes: AtomicUsize::new(0),
+            limit,
+        })
+    }
+
+    /// Room for `n` more bytes, held until the ticket is dropped; `None` if they do not fit.
+    fn reserve(self: &Arc<InFlight>, n: usize) -> Option<Ticket> {
+        self.bytes
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |held| {
+                held.checked_add(n).filter(|&after| after <= self.limit)
+            })
+            .ok()?;
+        Some(Ticket {
+            in_flight: self.clone(),
+            bytes: n,
+        })
+    }
+}
+
+/// Bytes reserved in an [`InFlight`], given back on drop.
+#[derive(Debug)]
+struct Ticket {
+    in_flight: Arc<InFlight>,
+    bytes: usize,
+}
+
+impl Drop for Ticket {
+    fn drop(&mut self) {
+        self.in_flight.bytes.fetch_sub(self.bytes, Ordering::AcqRel);
     }
 }
 
@@ -86,6 +137,8 @@ enum Event {
         topic: Topic,
         payload: Vec<u8>,
         encoding: String,
+        /// The payload's bytes, counted in flight until the message is handled.
+        ticket: Option<Ticket>,
     },
     /// A distance field built off the record path.
     Field {
@@ -309,20 +362,26 @@ pub async fn run(
 
     let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
     let overflows = Arc::new(AtomicU64::new(0));
+    let in_flight = InFlight::new(o.max_bytes_in_flight);
     let mut subscribers = Vec::new();
     let topics = o.tracker.topics();
     for &topic in &topics {
         let key = o
             .key_format
             .subscription(&o.topics.resolve(&o.namespace, topic));
-        let (tx, overflows) = (tx.clone(), overflows.clone());
+        let (tx, overflows, in_flight) = (tx.clone(), overflows.clone(), in_flight.clone());
         let sub = session
             .declare_subscriber(&key)
             .callback(move |sample| {
+                let Some(ticket) = in_flight.reserve(sample.payload().len()) else {
+                    overflows.fetch_add(1, Ordering::Relaxed);
+                    return;
+                };
                 let event = Event::Message {
                     topic,
                     payload: sample.payload().to_bytes().into_owned(),
                     encoding: sample.encoding().to_string(),
+                    ticket: Some(ticket),
                 };
                 if tx.try_send(event).is_err() {
                     overflows.fetch_add(1, Ordering::Relaxed);
@@ -342,7 +401,7 @@ pub async fn run(
             Topic::Map => format!("{}?_max=1", o.key_format.history(&resolved)),
             _ => o.key_format.history(&resolved),
         };
-        let (session, tx) = (session.clone(), tx.clone());
+        let (session, tx, in_flight) = (session.clone(), tx.clone(), in_flight.clone());
         tokio::spawn(async move {
             // A session that has just connected may not know the publisher's cache yet: ask
             // again, a little later each time, until it answers (at most about 30 s). A map
@@ -367,10 +426,14 @@ pub async fn run(
                 while let Ok(reply) = replies.recv_async().await {
                     if let Ok(sample) = reply.result() {
                         n += 1;
+                        let Some(ticket) = in_flight.reserve(sample.payload().len()) else {
+                            continue;
+                        };
                         let _ = tx.try_send(Event::Message {
                             topic,
                             payload: sample.payload().to_bytes().into_owned(),
                             encoding: sample.encoding().to_string(),
+                            ticket: Some(ticket),
                         });
                     }
                 }
@@ -657,9 +720,13 @@ impl Edge {
                 topic,
                 payload,
                 encoding,
+                ticket,
             } => {
                 tracker.count_message(topic);
-                match topics::decode(topic, &payload, &encoding, self.options.cmd_vel_type) {
+                let decoded = topics::decode(topic, &payload, &encoding, self.options.cmd_vel_type)
+                    .and_then(|input| self.within_limits(topic, input));
+                drop((payload, ticket));
+                match decoded {
                     Ok(Input::Map { frame, grid }) => {
                         self.build_field(FieldSource::Map, frame, 0.0, grid)
                     }
@@ -744,6 +811,24 @@ impl Edge {
             Event::SpoolFailed(why) => anyhow::bail!(why),
         }
         Ok(())
+    }
+
+    /// A grid beyond `max_grid_cells` refused, anything else as it is.
+    fn within_limits(&self, topic: Topic, input: Input) -> Result<Input, InputError> {
+        let cells = match &input {
+            Input::Map { grid, .. } | Input::Costmap { grid, .. } => grid.geometry.cells(),
+            _ => return Ok(input),
+        };
+        if cells > self.options.max_grid_cells {
+            return Err(InputError::Invalid {
+                topic: topic.name(),
+                reason: format!(
+                    "a grid of {cells} cells is beyond this agent's limit of {} (--max-grid-cells)",
+                    self.options.max_grid_cells
+                ),
+            });
+        }
+        Ok(input)
     }
 
     /// Builds the distance field of a new grid on a blocking thread; the record path goes on
@@ -888,5 +973,29 @@ impl Edge {
                 .encoding(Encoding::APPLICATION_JSON)
                 .await;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bytes_in_flight_are_bounded_and_given_back() {
+        let in_flight = InFlight::new(100);
+        let a = in_flight.reserve(60).expect("60 of 100");
+        assert!(in_flight.reserve(41).is_none(), "101 of 100");
+        let b = in_flight.reserve(40).expect("100 of 100");
+        assert!(in_flight.reserve(1).is_none());
+        drop(a);
+        assert_eq!(in_flight.bytes.load(Ordering::Acquire), 40);
+        let c = in_flight.reserve(60).expect("given back");
+        drop((b, c));
+        assert_eq!(in_flight.bytes.load(Ordering::Acquire), 0);
+        assert!(in_flight.reserve(usize::MAX).is_none(), "no overflow");
+        assert!(
+            InFlight::new(10).reserve(11).is_none(),
+            "one message beyond the limit"
+        );
     }
 }

@@ -215,6 +215,14 @@ struct RunArgs {
     /// The ROS domain, with --keys rmw-zenoh.
     #[arg(long, default_value_t = 0)]
     domain: u32,
+    /// The most cells of a map or costmap from the robot whose distance field is built
+    /// (about 10 bytes a cell while it builds); a larger grid is refused and counted.
+    #[arg(long, default_value_t = 1 << 25)]
+    max_grid_cells: usize,
+    /// The most megabytes of received messages waiting to be decoded; beyond, messages are
+    /// dropped and counted as queue overflows.
+    #[arg(long, default_value_t = 64)]
+    max_mb_in_flight: usize,
     #[command(flatten)]
     run: TrackerArgs,
     #[command(flatten)]
@@ -274,6 +282,8 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
         KeyFormat::Bridge
     };
     options.cmd_vel_type = args.run.cmd_vel_type;
+    options.max_grid_cells = args.max_grid_cells;
+    options.max_bytes_in_flight = args.max_mb_in_flight.saturating_mul(1 << 20);
     options.unknown = args.run.unknown();
     options.topics = args.run.topics();
     if let Some(path) = &args.map {

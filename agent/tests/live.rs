@@ -319,7 +319,10 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
 async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
     let fleet = fleet().await;
     let spool = tempfile::tempdir().unwrap();
-    let agent = start_agent(&fleet, options(spool.path(), "bot3")).await;
+    let mut o = options(spool.path(), "bot3");
+    let g = grid_msg();
+    o.max_grid_cells = (g.info.width * g.info.height) as usize;
+    let agent = start_agent(&fleet, o).await;
     let field = field();
     let mut robot = TestRobot::new(robot_session(&fleet, "bot3/odom").await, "bot3");
     robot.map().await;
@@ -341,6 +344,13 @@ async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
     let mut bad_grid = grid_msg();
     bad_grid.data.truncate(100);
     robot.put("map", ros::encode(&bad_grid).unwrap()).await;
+    // A valid grid one row beyond the agent's limit of cells (its field stays the old one).
+    let mut big_grid = grid_msg();
+    big_grid.info.height += 1;
+    big_grid
+        .data
+        .resize((big_grid.info.width * big_grid.info.height) as usize, 100);
+    robot.put("map", ros::encode(&big_grid).unwrap()).await;
     robot.put("fleet/run_event", b"{not json".to_vec()).await;
     robot
         .session
@@ -361,7 +371,7 @@ async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
     assert_eq!(m.get("cmd_vel"), Some(&1), "{m:?}");
     assert_eq!(m.get("goal_pose"), Some(&1), "{m:?}");
     assert_eq!(m.get("compute_time"), Some(&1), "{m:?}");
-    assert_eq!(m.get("map"), Some(&2), "{m:?}");
+    assert_eq!(m.get("map"), Some(&3), "{m:?}");
     assert_eq!(m.get("run_event"), Some(&1), "{m:?}");
     agent.stop().await;
 }

@@ -26,6 +26,11 @@ use crate::geometry::{pose, Point2, Pose2};
 /// message is taken as corrupt rather than allocated.
 pub const MAX_CELLS: u64 = 1 << 28;
 
+/// The most cells a grid may have along either side (3.3 km at 0.05 m). The distance
+/// transform keeps a few buffers as long as a row per thread, so a grid of one very long row
+/// would cost far more than its cells: a longer side is taken as corrupt.
+pub const MAX_SIDE: u32 = 1 << 16;
+
 /// Expands `$callback![...]` with the names of the ten MRPB maps (Wen et al., "MRPB 1.0: A
 /// Unified Benchmark for the Evaluation of Mobile Robot Local Planning Approaches", ICRA
 /// 2021) as string literals, in alphabetical order: the one list of them, for code that
@@ -82,7 +87,10 @@ pub enum MapError {
     },
     #[error("grid of {width} x {height} cells has {len} values")]
     SizeMismatch { width: u32, height: u32, len: usize },
-    #[error("grid of {width} x {height} cells is beyond the limit of {MAX_CELLS} cells")]
+    #[error(
+        "grid of {width} x {height} cells is beyond the limit of {MAX_CELLS} cells, or of \
+         {MAX_SIDE} cells a side"
+    )]
     TooLarge { width: u64, height: u64 },
     #[error("grid of {width} x {height} cells has no cell")]
     Empty { width: u32, height: u32 },
@@ -108,7 +116,7 @@ pub struct GridGeometry {
 
 impl GridGeometry {
     /// Checks the geometry: a positive resolution, a finite origin, a size with at least one
-    /// cell and at most [`MAX_CELLS`].
+    /// cell, at most [`MAX_SIDE`] a side and at most [`MAX_CELLS`] in all.
     pub fn validate(&self) -> Result<(), MapError> {
         if !(self.resolution.is_finite() && self.resolution > 0.0) {
             return Err(MapError::Resolution(self.resolution));
@@ -127,7 +135,10 @@ impl GridGeometry {
                 height: self.height,
             });
         }
-        if self.width as u64 * self.height as u64 > MAX_CELLS {
+        if self.width as u64 * self.height as u64 > MAX_CELLS
+            || self.width > MAX_SIDE
+            || self.height > MAX_SIDE
+        {
             return Err(MapError::TooLarge {
                 width: self.width as u64,
                 height: self.height as u64,
