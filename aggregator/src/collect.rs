@@ -16,7 +16,7 @@ use std::collections::VecDeque;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
@@ -28,6 +28,7 @@ use zenoh::Session;
 
 use crate::archive::{Archive, ArchiveError, DurableFn, NotDurable};
 use crate::intake::{Action, Intake, Refusal};
+use crate::resync::{Decision, ResyncGate};
 use crate::stats::StatsIndex;
 
 /// Where the collector puts what it receives. The archive implements it; the collector only
@@ -157,7 +158,10 @@ enum Event {
     },
     RobotUp(String),
     RobotDown(String),
+    /// A resync is wanted (the period, or a waiting one now due).
     Resync,
+    /// The resync in flight has all its answers.
+    ResyncDone,
 }
 
 /// Runs the collector until `shutdown` resolves. Returns the shared state (index and
@@ -262,6 +266,8 @@ pub async fn run(
         sink,
         tx: tx.clone(),
         durable: durable_tx,
+        resyncs: ResyncGate::new(),
+        resync_wakeup: false,
     };
     tokio::pin!(shutdown);
     loop {
@@ -303,8 +309,12 @@ struct Collector {
     shared: Arc<Shared>,
     sink: Option<Arc<dyn Sink>>,
     tx: flume::Sender<Event>,
-    /// Where the archive's durability results go (unbounded).
+    /// Where the archive's durability results and the ends of resyncs go (unbounded).
     durable: flume::Sender<Event>,
+    /// At most one resync in flight, and one per [`crate::resync::MIN_GAP`].
+    resyncs: ResyncGate,
+    /// A wake-up for a resync that is due later is already set.
+    resync_wakeup: bool,
 }
 
 impl Collector {
@@ -329,7 +339,8 @@ impl Collector {
             Event::RobotUp(robot) => {
                 tracing::info!("robot {robot} is up");
                 self.intake().robot_up(robot);
-                self.resync().await;
+                let decision = self.resyncs.request(Instant::now());
+                self.resync(decision).await;
                 return;
             }
             Event::RobotDown(robot) => {
@@ -338,7 +349,14 @@ impl Collector {
                 return;
             }
             Event::Resync => {
-                self.resync().await;
+                self.resync_wakeup = false;
+                let decision = self.resyncs.request(Instant::now());
+                self.resync(decision).await;
+                return;
+            }
+            Event::ResyncDone => {
+                let decision = self.resyncs.finished(Instant::now());
+                self.resync(decision).await;
                 return;
             }
         };
@@ -433,8 +451,26 @@ impl Collector {
         }
     }
 
-    /// Asks every agent's spool for its reports; the answers take the report path.
-    async fn resync(&mut self) {
+    /// Acts on the resync gate's decision: starts a resync, or sets one wake-up for when one
+    /// is due.
+    async fn resync(&mut self, decision: Decision) {
+        match decision {
+            Decision::Start => self.start_resync().await,
+            Decision::Later(at) if !self.resync_wakeup => {
+                self.resync_wakeup = true;
+                let tx = self.tx.clone();
+                tokio::spawn(async move {
+                    tokio::time::sleep_until(at.into()).await;
+                    let _ = tx.send_async(Event::Resync).await;
+                });
+            }
+            Decision::Later(_) | Decision::Idle => {}
+        }
+    }
+
+    /// Asks every agent's spool for its reports; the answers take the report path, then
+    /// [`Event::ResyncDone`] comes.
+    async fn start_resync(&mut self) {
         let selector = keys::all_runs(&self.options.prefix);
         let replies = match self
             .session
@@ -448,11 +484,13 @@ impl Collector {
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("cannot query the agents' spools: {e}");
+                let _ = self.durable.send(Event::ResyncDone);
                 return;
             }
         };
-        // Collect the answers off the main loop, then feed them back in as reports.
-        let tx = self.tx.clone();
+        // Collect the answers off the main loop, then feed them back in as reports. The end
+        // goes on the unbounded channel: it is never lost to a full queue.
+        let (tx, done) = (self.tx.clone(), self.durable.clone());
         tokio::spawn(async move {
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result() {
@@ -461,10 +499,11 @@ impl Collector {
                         payload: sample.payload().to_bytes().into_owned(),
                     };
                     if tx.send_async(event).await.is_err() {
-                        break;
+                        return;
                     }
                 }
             }
+            let _ = done.send(Event::ResyncDone);
         });
     }
 }

@@ -27,6 +27,7 @@ pub mod archive;
 pub mod client;
 pub mod collect;
 pub mod intake;
+pub mod resync;
 pub mod stats;
 pub mod table;
 #[cfg(test)]

@@ -168,3 +168,94 @@ async fn a_flood_of_live_records_through_small_queues_does_not_stop_acknowledgem
     assert_eq!(shared.index().len(), RUNS as usize);
     tokio::task::block_in_place(|| archive.finish(None)).unwrap();
 }
+
+/// Robots' liveliness tokens churning (500 robots up and down within a second, as a restart
+/// of a fleet or an intruder's churn would make them) cost a few queries of the spools, not
+/// one each: at most one resync in flight and one start every `resync::MIN_GAP`. A spool
+/// that is there still answers, and its report is collected.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn robot_token_churn_costs_a_few_resyncs_not_one_each() {
+    let port = free_port();
+    let session = ZenohArgs::loopback(Some(port), &[]).open().await.unwrap();
+    let mut options = CollectorOptions::new("churn");
+    options.resync_period = Duration::from_secs(3600);
+    options.query_timeout = Duration::from_millis(500);
+    let (stop, stopped) = oneshot::channel::<()>();
+    let task = tokio::spawn(collect::run(session, options, None, async {
+        let _ = stopped.await;
+    }));
+
+    let client = ZenohArgs::loopback(None, &[port]).open().await.unwrap();
+    // A spool that counts the queries it gets, and answers with one report.
+    let queries = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let spooled = serde_json::to_vec(&report("keeper", "k-1")).unwrap();
+    let _spool = {
+        let queries = queries.clone();
+        client
+            .declare_queryable("fleet/robots/keeper/runs/**")
+            .callback(move |q| {
+                queries.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let payload = spooled.clone();
+                tokio::spawn(async move {
+                    let _ = q
+                        .reply("fleet/robots/keeper/runs/k-1/report", payload)
+                        .await;
+                });
+            })
+            .await
+            .unwrap()
+    };
+    for _ in 0..600 {
+        let alive = client
+            .liveliness()
+            .get("fleet/aggregators/churn/alive")
+            .await
+            .unwrap();
+        if alive.recv_async().await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let start = Instant::now();
+    let mut tokens = Vec::new();
+    for k in 0..500 {
+        let token = client
+            .liveliness()
+            .declare_token(format!("fleet/robots/churn{k}/alive"))
+            .await
+            .unwrap();
+        tokens.push(token);
+        if k % 2 == 1 {
+            // Every other robot leaves again at once.
+            if let Some(t) = tokens.pop() {
+                t.undeclare().await.unwrap();
+            }
+        }
+    }
+    // Let the last due resync happen.
+    tokio::time::sleep(fleet_aggregator::resync::MIN_GAP * 2).await;
+    let elapsed = start.elapsed().as_secs_f64();
+    let n = queries.load(std::sync::atomic::Ordering::Relaxed);
+    // The one at start, then one per gap at most while the churn lasted, plus the last due.
+    let most = 2 + (elapsed / fleet_aggregator::resync::MIN_GAP.as_secs_f64()).ceil() as u64;
+    eprintln!("{n} resyncs in {elapsed:.1} s");
+    assert!(n >= 1, "the spool is asked");
+    assert!(n <= most, "{n} resyncs in {elapsed:.1} s (at most {most})");
+    let collected = status_of(&client, "churn").await;
+    assert_eq!(
+        collected["runs"], 1,
+        "the spooled report is collected: {collected}"
+    );
+    let _ = stop.send(());
+    task.await.unwrap().unwrap();
+}
+
+async fn status_of(session: &zenoh::Session, name: &str) -> serde_json::Value {
+    let replies = session
+        .get(format!("fleet/aggregators/{name}/status"))
+        .timeout(Duration::from_secs(2))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("a status");
+    serde_json::from_slice(&reply.result().expect("status").payload().to_bytes()).unwrap()
+}
