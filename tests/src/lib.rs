@@ -294,3 +294,56 @@ pub fn show_logs(dir: &Path) -> String {
     }
     out
 }
+
+/// A run of robot `ns` as its ROS 2 bridge shows it: a goal 2 m ahead, then odometry in the
+/// map frame at 50 Hz and a velocity command each tick until the goal is reached; the robot's
+/// clock starts at `t0` seconds.
+/// False if the agent never subscribed to the odometry.
+pub async fn drive_one_run(bridge: &zenoh::Session, ns: &str, t0: f64) -> bool {
+    use fleet_proto::ros;
+    let odom_key = format!("{ns}/odom");
+    let probe = bridge.declare_publisher(odom_key.clone()).await.unwrap();
+    for _ in 0..500 {
+        if probe.matching_status().await.unwrap().matching() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    if !probe.matching_status().await.unwrap().matching() {
+        return false;
+    }
+    let goal = ros::PoseStamped {
+        header: ros::Header::at(t0, "map"),
+        pose: ros::Pose {
+            position: ros::Point {
+                x: 2.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            orientation: ros::Quaternion::from_yaw(0.0),
+        },
+    };
+    put(
+        bridge,
+        &format!("{ns}/goal_pose"),
+        ros::encode(&goal).unwrap(),
+    )
+    .await;
+    for k in 0..=60 {
+        let t = t0 + 0.02 * f64::from(k);
+        let x = (0.04 * f64::from(k)).min(2.0);
+        let odom = ros::Odometry::planar(ros::Header::at(t, "map"), x, 0.0, 0.0, 2.0, 0.0);
+        put(bridge, &odom_key, ros::encode(&odom).unwrap()).await;
+        let cmd = ros::Twist {
+            linear: ros::Vector3 {
+                x: 2.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            angular: ros::Vector3::default(),
+        };
+        put(bridge, &format!("{ns}/cmd_vel"), ros::encode(&cmd).unwrap()).await;
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    true
+}

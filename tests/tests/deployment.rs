@@ -584,7 +584,7 @@ async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_a
     )
     .await;
     assert!(alive.is_ok(), "bot1's agent: {}", show_logs(dir.path()));
-    let driven = drive_one_run(&bridge, "bot1").await;
+    let driven = fleet_tests::drive_one_run(&bridge, "bot1", 0.0).await;
     assert!(driven, "the agent subscribes: {}", show_logs(dir.path()));
 
     // bot2, an insider gone rogue: a client of the aggregator, with no rules of its own.
@@ -723,58 +723,6 @@ async fn open_client(config: zenoh::Config) -> zenoh::Session {
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
     panic!("the client never connected");
-}
-
-/// A run of robot `ns` as its ROS 2 bridge shows it: a goal 2 m ahead, then odometry in the
-/// map frame at 50 Hz and a velocity command each tick until the goal is reached.
-/// False if the agent never subscribed to the odometry.
-async fn drive_one_run(bridge: &zenoh::Session, ns: &str) -> bool {
-    use fleet_proto::ros;
-    let odom_key = format!("{ns}/odom");
-    let probe = bridge.declare_publisher(odom_key.clone()).await.unwrap();
-    for _ in 0..500 {
-        if probe.matching_status().await.unwrap().matching() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    if !probe.matching_status().await.unwrap().matching() {
-        return false;
-    }
-    let goal = ros::PoseStamped {
-        header: ros::Header::at(0.0, "map"),
-        pose: ros::Pose {
-            position: ros::Point {
-                x: 2.0,
-                y: 0.0,
-                z: 0.0,
-            },
-            orientation: ros::Quaternion::from_yaw(0.0),
-        },
-    };
-    fleet_tests::put(
-        bridge,
-        &format!("{ns}/goal_pose"),
-        ros::encode(&goal).unwrap(),
-    )
-    .await;
-    for k in 0..=60 {
-        let t = 0.02 * f64::from(k);
-        let x = (0.04 * f64::from(k)).min(2.0);
-        let odom = ros::Odometry::planar(ros::Header::at(t, "map"), x, 0.0, 0.0, 2.0, 0.0);
-        fleet_tests::put(bridge, &odom_key, ros::encode(&odom).unwrap()).await;
-        let cmd = ros::Twist {
-            linear: ros::Vector3 {
-                x: 2.0,
-                y: 0.0,
-                z: 0.0,
-            },
-            angular: ros::Vector3::default(),
-        };
-        fleet_tests::put(bridge, &format!("{ns}/cmd_vel"), ros::encode(&cmd).unwrap()).await;
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    true
 }
 
 /// A fleet across sites connects through Zenoh routers, everything else in client mode (the
