@@ -102,6 +102,11 @@ impl Proc {
         }
     }
 
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Sends `signal` and waits for the process to end.
     pub fn signal_and_wait(
         &mut self,
