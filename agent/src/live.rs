@@ -151,6 +151,8 @@ enum Event {
     Ack { key: String, payload: Vec<u8> },
     /// An aggregator's liveliness token appeared (its key).
     AggregatorUp(String),
+    /// An aggregator's token went away (its key): its acknowledgements are no longer taken.
+    AggregatorDown(String),
     /// The spool writer could not store a report: the agent stops with this error.
     SpoolFailed(String),
 }
@@ -467,9 +469,11 @@ pub async fn run(
         .liveliness()
         .declare_subscriber(keys::all_aggregators_alive(&prefix))
         .callback(move |sample| {
-            if sample.kind() == zenoh::sample::SampleKind::Put {
-                let _ = up_tx.try_send(Event::AggregatorUp(sample.key_expr().to_string()));
-            }
+            let key = sample.key_expr().to_string();
+            let _ = up_tx.try_send(match sample.kind() {
+                zenoh::sample::SampleKind::Put => Event::AggregatorUp(key),
+                zenoh::sample::SampleKind::Delete => Event::AggregatorDown(key),
+            });
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot watch aggregators: {e}"))?;
@@ -807,6 +811,16 @@ impl Edge {
                 }
                 tracing::info!("aggregator {name} up: offering the spool");
                 self.offer_spool().await;
+            }
+            Event::AggregatorDown(key) => {
+                // An acknowledgement it sent before leaving came first on its link; one that
+                // comes after is not its own. A report it did not acknowledge is offered again
+                // to the next aggregator: nothing is lost.
+                if let Some(name) = aggregator_name(&self.prefix, &key) {
+                    if self.aggregators.remove(name) {
+                        tracing::info!("aggregator {name} left");
+                    }
+                }
             }
             Event::SpoolFailed(why) => anyhow::bail!(why),
         }

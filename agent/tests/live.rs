@@ -632,12 +632,16 @@ async fn only_a_known_aggregators_consistent_ack_deletes_a_spooled_report() {
     std::fs::write(&outside, b"{}").unwrap();
     let dir = root.path().join("spool");
     let spool = fleet_agent::spool::Spool::open(&dir).unwrap();
-    for id in ["run-a", "run-b"] {
+    for id in ["run-a", "run-b", "run-c"] {
         spool
             .put(&RunReport::builder("bot7", id, "dwa").build())
             .unwrap();
     }
-    let (a, b) = (dir.join("run-a.json"), dir.join("run-b.json"));
+    let (a, b, run_c) = (
+        dir.join("run-a.json"),
+        dir.join("run-b.json"),
+        dir.join("run-c.json"),
+    );
     // Aggregator `agg` is up before the agent; `late` comes after it.
     let _agg = fleet
         .client
@@ -676,6 +680,21 @@ async fn only_a_known_aggregators_consistent_ack_deletes_a_spooled_report() {
         outside.exists(),
         "an acknowledgement deleted a file outside the spool"
     );
+    wait_status(&fleet, |s| s.spooled_reports == 2).await;
+
+    // An aggregator that has gone is no longer one: its name acknowledges nothing.
+    let gone = c
+        .liveliness()
+        .declare_token("fleet/aggregators/gone/alive")
+        .await
+        .unwrap();
+    while fleet.reports.try_recv().is_ok() {}
+    let _ = next_report(&fleet, 10).await; // its token made the agent offer its spool
+    gone.undeclare().await.unwrap();
+    put_ack(c, "bot7", "run-a", &ack("bot7", "run-a", "gone")).await;
+    put_ack(c, "bot7", "run-c", &ack("bot7", "run-c", "agg")).await;
+    wait_gone(&run_c).await;
+    assert!(a.exists(), "an aggregator that left acknowledged run-a");
     wait_status(&fleet, |s| s.spooled_reports == 1).await;
 
     // An aggregator that comes up later is known from its token.
