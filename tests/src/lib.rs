@@ -352,3 +352,23 @@ pub async fn drive_one_run(bridge: &zenoh::Session, ns: &str, t0: f64) -> bool {
     }
     true
 }
+
+/// The `(robot, run_id)` of every run the aggregators answer on `fleet/runs/**`, one
+/// entry per answer (a run two aggregators hold comes twice).
+pub async fn collected_runs(session: &zenoh::Session) -> Vec<(String, String)> {
+    let replies = session
+        .get("fleet/runs/**")
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let mut runs = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let r: RunReport = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            runs.push((r.robot, r.run_id));
+        }
+    }
+    runs
+}

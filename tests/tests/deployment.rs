@@ -347,6 +347,21 @@ fn make_certs(dir: &Path, names: &[&str]) {
     assert!(status.success(), "make-certs.sh {names:?}");
 }
 
+/// `fleet-aggregator stats` over TLS to `port`, with the shipped robot configuration (its
+/// certificate paths are relative to `dir`, where it starts): the statistics and stderr.
+fn secure_stats(dir: &Path, port: u16) -> (FleetStats, String) {
+    let (served, stderr) = stats_command(
+        &[
+            "--config",
+            shipped_config("agent-secure.json5").to_str().unwrap(),
+            "--connect",
+            &format!("tls/127.0.0.1:{port}"),
+        ],
+        dir,
+    );
+    (served.unwrap_or_else(|e| panic!("{e}\n{stderr}")), stderr)
+}
+
 /// A robot's Zenoh configuration: the shipped `agent-secure.json5`, connecting to `port` on
 /// loopback, with the certificate `cert` (`None`: no client certificate) and the shipped
 /// password or none.
@@ -479,16 +494,7 @@ async fn over_mutual_tls_only_the_fleets_robots_publish_and_read() {
     assert_eq!(s["acknowledged"], 1, "archived and acknowledged: {s}");
     // The statistics command over the same TLS link, with the shipped robot configuration
     // (its certificate paths are relative to where it starts).
-    let (served, stderr) = stats_command(
-        &[
-            "--config",
-            shipped_config("agent-secure.json5").to_str().unwrap(),
-            "--connect",
-            &format!("tls/127.0.0.1:{port}"),
-        ],
-        dir.path(),
-    );
-    let served = served.unwrap_or_else(|e| panic!("{e}\n{stderr}"));
+    let (served, _) = secure_stats(dir.path(), port);
     assert_eq!(served.runs, 1);
     assert_eq!(served.planners[0].robots, 1, "only bot1's run counts");
     let (plain, _) = stats_command(
@@ -649,19 +655,10 @@ async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_a
     tokio::time::sleep(Duration::from_secs(1)).await;
 
     // The collected runs: bot1's real one and bot2's own, not the one in bot1's name.
-    let replies = watcher
-        .get("fleet/runs/**")
-        .target(zenoh::query::QueryTarget::All)
-        .timeout(Duration::from_secs(3))
+    let collected: BTreeSet<(String, String)> = fleet_tests::collected_runs(&watcher)
         .await
-        .unwrap();
-    let mut collected = BTreeSet::new();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            let r: RunReport = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-            collected.insert((r.robot, r.run_id));
-        }
-    }
+        .into_iter()
+        .collect();
     let robots: BTreeSet<&str> = collected.iter().map(|(robot, _)| robot.as_str()).collect();
     assert_eq!(robots, BTreeSet::from(["bot1", "bot2"]), "{collected:?}");
     assert!(
@@ -697,16 +694,7 @@ async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_a
     }
     assert_eq!(tokens, ["fleet/aggregators/secure/alive"]);
     // The statistics command, as bot1: one answer, the aggregator's, naming it.
-    let (served, stderr) = stats_command(
-        &[
-            "--config",
-            shipped_config("agent-secure.json5").to_str().unwrap(),
-            "--connect",
-            &format!("tls/127.0.0.1:{port}"),
-        ],
-        dir.path(),
-    );
-    let served = served.unwrap_or_else(|e| panic!("{e}\n{stderr}"));
+    let (served, stderr) = secure_stats(dir.path(), port);
     assert!(stderr.contains("answered by aggregator secure"), "{stderr}");
     assert_eq!(served.runs, 2, "{stderr}");
     let planners: BTreeSet<&str> = served.planners.iter().map(|p| p.planner.as_str()).collect();

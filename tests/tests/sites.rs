@@ -10,7 +10,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use fleet_proto::report::RunReport;
 use fleet_tests::{bin, drive_one_run, free_port, show_logs, wait_alive, wait_status, Proc};
 use tokio::net::{TcpListener, TcpStream};
 
@@ -84,24 +83,6 @@ fn agent(dir: &Path, robot: &str, router_port: u16) -> Proc {
     .arg("--spool")
     .arg(dir.join(format!("spool-{robot}")));
     Proc::spawn(robot, &mut cmd, &dir.join(format!("{robot}.log")))
-}
-
-async fn collected_runs(session: &zenoh::Session) -> Vec<(String, String)> {
-    let replies = session
-        .get("fleet/runs/**")
-        .target(zenoh::query::QueryTarget::All)
-        .consolidation(zenoh::query::ConsolidationMode::None)
-        .timeout(Duration::from_secs(3))
-        .await
-        .unwrap();
-    let mut runs = Vec::new();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            let r: RunReport = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-            runs.push((r.robot, r.run_id));
-        }
-    }
-    runs
 }
 
 /// Two robots do three runs each: one with the link up, one while the link between the
@@ -185,7 +166,7 @@ async fn runs_finished_while_the_sites_link_is_cut_arrive_once_it_is_back() {
     })
     .await;
     assert_eq!(s["runs"], 6, "{s}\n{}", show_logs(dir.path()));
-    let runs = collected_runs(&bridge).await;
+    let runs = fleet_tests::collected_runs(&bridge).await;
     let distinct: BTreeSet<&(String, String)> = runs.iter().collect();
     assert_eq!(runs.len(), 6, "each run once: {runs:?}");
     assert_eq!(distinct.len(), 6, "{runs:?}");
