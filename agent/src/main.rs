@@ -83,6 +83,13 @@ struct TrackerArgs {
     /// The map's name, for the reports.
     #[arg(long)]
     map_name: Option<String>,
+    /// A label of every run of this robot, KEY=VALUE (repeatable; at most 16, keys of ASCII
+    /// letters, digits, `_`, `-`, `.`): the stack's version, the controller's parameters.
+    #[arg(long = "label", value_name = "KEY=VALUE", value_parser = parse_label)]
+    labels: Vec<(String, String)>,
+    /// The speed of the BARN-style score's optimal time (reference length / this), m/s.
+    #[arg(long, default_value_t = fleet_core::runs::DEFAULT_REFERENCE_SPEED, value_name = "M/S")]
+    reference_speed: f64,
     /// The robot's ROS namespace (`bot1` for `/bot1/odom`).
     #[arg(long, default_value = "")]
     namespace: String,
@@ -148,6 +155,10 @@ struct TrackerArgs {
     tf_static_topic: String,
 }
 
+fn parse_label(text: &str) -> Result<(String, String), String> {
+    fleet_proto::task::parse_label(text).map_err(|e| e.to_string())
+}
+
 impl TrackerArgs {
     fn tracker(&self, robot: &str, planner: &str) -> TrackerConfig {
         let mut tracker = TrackerConfig::new(robot, planner);
@@ -162,6 +173,8 @@ impl TrackerArgs {
         tracker.base_frame = self.base_frame.clone();
         tracker.max_pose_age = self.max_pose_age;
         tracker.lethal_cost = self.lethal_cost;
+        tracker.labels = self.labels.iter().cloned().collect();
+        tracker.reference_speed = self.reference_speed;
         tracker
     }
 

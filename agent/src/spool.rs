@@ -302,6 +302,9 @@ mod tests {
             planner: "dwa".into(),
             map: None,
             sources: None,
+            task: Default::default(),
+            reference_length: None,
+            reference_speed: None,
         };
         spool.save_active(&run).unwrap();
         fs::write(spool.dir().join("notes.txt"), b"x").unwrap();

@@ -721,6 +721,9 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
         planner: "dwa".into(),
         map: None,
         sources: None,
+        task: Default::default(),
+        reference_length: None,
+        reference_speed: None,
     };
     let finished = run
         .clone()

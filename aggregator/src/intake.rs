@@ -110,6 +110,8 @@ pub enum Rejection {
         robot: String,
         run_id: String,
     },
+    #[error("{key}: the report's task or labels are out of bounds: {error}")]
+    BadTaskOrLabels { key: String, error: String },
     #[error("{key}: not a batch of live records: {error}")]
     NotABatch { key: String, error: String },
     #[error("{key}: the batch names another run")]
@@ -321,6 +323,18 @@ impl Intake {
                 key: key.to_owned(),
                 robot: report.robot,
                 run_id: report.run_id,
+            };
+            return self.reject(MessageKind::Report, reason);
+        }
+        let checked = report
+            .task
+            .as_deref()
+            .map_or(Ok(()), fleet_proto::task::check_task)
+            .and_then(|()| fleet_proto::task::check_labels(&report.labels));
+        if let Err(e) = checked {
+            let reason = Rejection::BadTaskOrLabels {
+                key: key.to_owned(),
+                error: e.to_string(),
             };
             return self.reject(MessageKind::Report, reason);
         }
@@ -876,6 +890,41 @@ mod tests {
         let b = batch("bot1", "r1", 0, 3);
         assert_eq!(intake.samples(&samples_key(&b), &batch_json(&b)), []);
         assert_eq!(intake.status().samples, 3);
+    }
+
+    #[test]
+    fn reports_with_tasks_or_labels_out_of_bounds_are_rejected_and_counted() {
+        let mut intake = archiving();
+        let mut long_task = report("bot1", "r1", 1.0);
+        long_task.task = Some("t".repeat(fleet_proto::task::MAX_TASK + 1));
+        let mut many = report("bot1", "r2", 1.0);
+        for i in 0..=fleet_proto::task::MAX_LABELS {
+            many.labels.insert(format!("k{i}"), "v".into());
+        }
+        let mut bad_key = report("bot1", "r3", 1.0);
+        bad_key.labels.insert("a=b".into(), "v".into());
+        for r in [&long_task, &many, &bad_key] {
+            let actions = intake.report(&key(r), &json(r));
+            assert!(
+                matches!(
+                    &actions[..],
+                    [Action::Rejected {
+                        reason: Rejection::BadTaskOrLabels { .. },
+                        ..
+                    }]
+                ),
+                "{actions:?}"
+            );
+        }
+        assert_eq!(intake.status().rejected["report"], 3);
+        assert_eq!(intake.status().runs, 0);
+        let mut ok = report("bot1", "r4", 1.0);
+        ok.task = Some("office02/1".into());
+        ok.labels.insert("stack".into(), "humble".into());
+        assert!(matches!(
+            &intake.report(&key(&ok), &json(&ok))[..],
+            [Action::Archive(_)]
+        ));
     }
 
     #[test]

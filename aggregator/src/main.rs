@@ -278,7 +278,10 @@ fn reevaluate(
             .push(r);
     }
     for report in reports.iter_mut() {
-        let mut engine = fleet_core::metrics::MetricsEngine::new(d_safe)?;
+        let radius = report
+            .robot_radius
+            .unwrap_or(fleet_core::runs::TrackerConfig::new("", "").robot_radius);
+        let mut engine = fleet_core::metrics::MetricsEngine::with_robot_radius(d_safe, radius)?;
         let mut run = by_run
             .remove(&(report.robot.as_str(), report.run_id.as_str()))
             .unwrap_or_default();
@@ -288,6 +291,16 @@ fn reevaluate(
             let _ = engine.push(&r.record);
         }
         report.metrics = engine.metrics();
+        report.extra_metrics = engine.extra_metrics();
+        fleet_core::metrics::complete_extra(
+            &mut report.extra_metrics,
+            report.reference_length,
+            report
+                .reference_speed
+                .unwrap_or(fleet_core::runs::DEFAULT_REFERENCE_SPEED),
+            report.outcome == fleet_proto::report::Outcome::Reached,
+            report.metrics.travel_time,
+        );
         report.d_safe = d_safe;
     }
     Ok(())

@@ -9,6 +9,7 @@
 //! - [`geometry`]: planar poses and points on nalgebra, headings from quaternions.
 //! - [`metrics`]: the metrics engine, the six MRPB metrics of a run, one record at a time.
 //! - [`map`]: occupancy grids from ROS `map_server` files or `nav_msgs/OccupancyGrid` data.
+//! - [`reference`]: the reference path of a run (shortest collision-free grid path).
 //! - [`distance`]: the exact Euclidean distance transform and its bicubic sampler.
 //! - [`runlog`]: run logs (MRPB text format and CSV), read one record at a time.
 //! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
@@ -45,6 +46,7 @@ pub mod distance;
 pub mod geometry;
 pub mod map;
 pub mod metrics;
+pub mod reference;
 pub mod runlog;
 pub mod runs;
 pub mod tf;

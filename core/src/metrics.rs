@@ -38,7 +38,7 @@
 //! assert!((m.time_in_danger.unwrap() - 100.0 / 3.0).abs() < 1e-12);
 //! ```
 
-use fleet_proto::metrics::Metrics;
+use fleet_proto::metrics::{ExtraMetrics, Metrics};
 /// One local-planning call: the robot's state when a velocity command was issued, the fields
 /// of an MRPB log line. The wire's type: what the engine takes is what the agent publishes
 /// live and what the archive keeps.
@@ -113,6 +113,8 @@ impl Rejection {
 pub enum SettingsError {
     #[error("d_safe must be a finite distance of at least 0 m, got {0}")]
     DSafe(f64),
+    #[error("the robot radius must be a finite distance above 0 m, got {0}")]
+    RobotRadius(f64),
 }
 
 /// The streaming evaluator of one run. Its whole state is a few numbers; it serialises, so a
@@ -138,6 +140,73 @@ pub struct MetricsEngine {
     /// The sums that went beyond the range of an `f64`: their metrics are `None`.
     #[serde(default)]
     overflowed: Overflowed,
+    /// The state of the extra metrics (absent in checkpoints of earlier agents).
+    #[serde(default)]
+    extra: ExtraState,
+}
+
+/// Speed below which the robot counts as stopped (`stop_time`), m/s.
+pub const STOP_SPEED: f64 = 0.01;
+
+/// The BARN-style score's clip: the actual time is clipped to `[OT, BARN_CLIP × OT]`.
+pub const BARN_CLIP: f64 = 8.0;
+
+/// The extra metrics' running state: sums, the last heading and acceleration, contacts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+struct ExtraState {
+    /// The robot's radius for contacts; `None`: `collisions` is not counted.
+    robot_radius: Option<f64>,
+    path_length: f64,
+    turn: f64,
+    theta_last: f64,
+    /// The last acceleration and the middle of its interval.
+    accel_last: Option<(f64, f64)>,
+    jerk_sum: f64,
+    jerk_n: u64,
+    stop_time: f64,
+    contacts: u64,
+    in_contact: bool,
+    /// Any extra sum that overflowed: the metric it feeds is `None`.
+    overflowed: bool,
+}
+
+/// `theta` wrapped to (-π, π].
+fn wrap_angle(theta: f64) -> f64 {
+    let t = theta.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
+}
+
+/// Fills the extra metrics that need the run's reference path: `path_efficiency` (reference
+/// length / path length, for a run that reached its goal) and `barn_score` (success ×
+/// OT / clip(T, OT, [`BARN_CLIP`] OT), OT = reference length / reference speed). Both stay
+/// `None` without a reference, and where `docs/metrics.md` says they are undefined.
+pub fn complete_extra(
+    extra: &mut ExtraMetrics,
+    reference_length: Option<f64>,
+    reference_speed: f64,
+    reached: bool,
+    travel_time: Option<f64>,
+) {
+    let reference = reference_length.filter(|r| r.is_finite() && *r > 0.0);
+    extra.path_efficiency = match (reference, extra.path_length) {
+        (Some(r), Some(l)) if reached && l > 0.0 => finite(Some(r / l)),
+        _ => None,
+    };
+    extra.barn_score = match reference {
+        Some(r) if reference_speed.is_finite() && reference_speed > 0.0 => {
+            let ot = r / reference_speed;
+            if !reached {
+                Some(0.0)
+            } else {
+                travel_time.and_then(|t| finite(Some(ot / t.clamp(ot, BARN_CLIP * ot))))
+            }
+        }
+        _ => None,
+    };
 }
 
 /// Which of the engine's sums overflowed (each is then reset to 0 and its metric is `None`).
@@ -193,7 +262,22 @@ impl MetricsEngine {
             v_last: 0.0,
             velocity_sum: 0.0,
             overflowed: Overflowed::default(),
+            extra: ExtraState::default(),
         })
+    }
+
+    /// An engine that also counts contacts (`collisions`): records with `d` below
+    /// `robot_radius` (metres, finite and above 0).
+    pub fn with_robot_radius(
+        d_safe: f64,
+        robot_radius: f64,
+    ) -> Result<MetricsEngine, SettingsError> {
+        if !(robot_radius.is_finite() && robot_radius > 0.0) {
+            return Err(SettingsError::RobotRadius(robot_radius));
+        }
+        let mut e = MetricsEngine::new(d_safe)?;
+        e.extra.robot_radius = Some(robot_radius);
+        Ok(e)
     }
 
     /// The safety distance this run is evaluated with.
@@ -238,6 +322,7 @@ impl MetricsEngine {
         }
 
         let p = [r.x, r.y];
+        self.push_extra(r);
         if self.n == 0 {
             self.t_first = r.t;
         } else {
@@ -277,6 +362,67 @@ impl MetricsEngine {
         self.t_last = r.t;
         self.n += 1;
         Ok(())
+    }
+
+    /// The extra metrics' part of [`push`](Self::push), before the record is counted.
+    fn push_extra(&mut self, r: &Record) {
+        let e = &mut self.extra;
+        if self.n > 0 {
+            let [p1, _] = self.pos;
+            let step = ((r.x - p1[0]).powi(2) + (r.y - p1[1]).powi(2)).sqrt();
+            add(&mut e.path_length, &mut e.overflowed, step);
+            add(
+                &mut e.turn,
+                &mut e.overflowed,
+                wrap_angle(r.theta - e.theta_last).abs(),
+            );
+            let dt = r.t - self.t_last;
+            if self.v_last.abs() < STOP_SPEED {
+                add(&mut e.stop_time, &mut e.overflowed, dt);
+            }
+            let accel = (r.v - self.v_last) / dt;
+            let mid = self.t_last + dt / 2.0;
+            if let Some((a0, m0)) = e.accel_last {
+                let j = (accel - a0).abs() / (mid - m0);
+                add(&mut e.jerk_sum, &mut e.overflowed, j);
+                e.jerk_n += 1;
+            }
+            e.accel_last = accel.is_finite().then_some((accel, mid));
+        }
+        let contact = e
+            .robot_radius
+            .is_some_and(|radius| r.d.is_some_and(|d| d < radius));
+        if contact && !e.in_contact {
+            e.contacts += 1;
+        }
+        e.in_contact = contact;
+        e.theta_last = r.theta;
+    }
+
+    /// The extra metrics of the records so far that need nothing but the records:
+    /// `path_length`, `jerk`, `angle_over_length`, `stop_time` and `collisions` (the latter
+    /// only for an engine made [`with_robot_radius`](Self::with_robot_radius)).
+    /// `path_efficiency` and `barn_score` need the reference path: [`complete_extra`].
+    pub fn extra_metrics(&self) -> ExtraMetrics {
+        if self.n == 0 {
+            return ExtraMetrics::default();
+        }
+        let e = &self.extra;
+        let ok = !e.overflowed;
+        ExtraMetrics {
+            path_length: finite(ok.then_some(e.path_length)),
+            path_efficiency: None,
+            barn_score: None,
+            jerk: finite((ok && e.jerk_n > 0).then(|| e.jerk_sum / e.jerk_n as f64)),
+            angle_over_length: finite((ok && e.path_length > 0.0).then(|| e.turn / e.path_length)),
+            stop_time: finite(ok.then_some(e.stop_time)),
+            collisions: e.robot_radius.map(|_| e.contacts),
+        }
+    }
+
+    /// The robot's radius contacts are counted with, if any.
+    pub fn robot_radius(&self) -> Option<f64> {
+        self.extra.robot_radius
     }
 
     /// The metrics of the records so far. The engine is not consumed: a live run can be
@@ -663,5 +809,104 @@ mod tests {
         assert!(MetricsEngine::new(f64::NAN).is_err());
         assert!(MetricsEngine::new(-0.1).is_err());
         assert!(MetricsEngine::new(0.0).is_ok());
+    }
+
+    fn rec_full(t: f64, x: f64, y: f64, theta: f64, v: f64, d: f64) -> Record {
+        Record {
+            t,
+            x,
+            y,
+            theta,
+            v,
+            omega: 0.0,
+            d: Some(d),
+            c: None,
+        }
+    }
+
+    #[test]
+    fn extra_metrics_by_hand() {
+        // t    x  y  theta  v      d    (robot radius 0.25)
+        // 0    0  0  0      0      1
+        // 1    1  0  0      1      0.2  contact 1 begins
+        // 2    1  1  π/2    1      0.2  still in contact
+        // 4    1  1  -3     0.005  1
+        // 5    1  1  3      0      0.1  contact 2
+        let pi = std::f64::consts::PI;
+        let records = [
+            rec_full(0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+            rec_full(1.0, 1.0, 0.0, 0.0, 1.0, 0.2),
+            rec_full(2.0, 1.0, 1.0, pi / 2.0, 1.0, 0.2),
+            rec_full(4.0, 1.0, 1.0, -3.0, 0.005, 1.0),
+            rec_full(5.0, 1.0, 1.0, 3.0, 0.0, 0.1),
+        ];
+        let mut e = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        for r in &records {
+            e.push(r).unwrap();
+        }
+        let x = e.extra_metrics();
+        // Path: 1 + 1 + 0 + 0.
+        assert_eq!(x.path_length, Some(2.0));
+        // Turns: 0, π/2, |wrap(-3 - π/2)| = 2π - 3 - π/2, |wrap(6)| = 2π - 6: 4π - 9 in all.
+        let turn = 4.0 * pi - 9.0;
+        assert!(
+            (x.angle_over_length.unwrap() - turn / 2.0).abs() < 1e-12,
+            "{x:?}"
+        );
+        // Stopped (|v| < 0.01 at an interval's start): [0, 1] and [4, 5].
+        assert_eq!(x.stop_time, Some(2.0));
+        // Accelerations 1 (at 0.5), 0 (1.5), -0.4975 (3), -0.005 (4.5); jerks |Δa| / Δτ:
+        // 1 / 1, 0.4975 / 1.5, 0.4925 / 1.5; mean (1 + 0.99 / 1.5) / 3 = 0.553333...
+        assert!(
+            (x.jerk.unwrap() - (1.0 + 0.99 / 1.5) / 3.0).abs() < 1e-12,
+            "{x:?}"
+        );
+        assert_eq!(x.collisions, Some(2));
+        assert_eq!((x.path_efficiency, x.barn_score), (None, None));
+        // The checkpoint of the state reads back.
+        let back: MetricsEngine =
+            serde_json::from_str(&serde_json::to_string(&e).unwrap()).unwrap();
+        assert_eq!(back.extra_metrics(), x);
+
+        // Reference 1.5 m at 0.5 m/s: OT = 3 s; T = 5 s within [3, 24]: 3 / 5.
+        let mut done = x;
+        complete_extra(&mut done, Some(1.5), 0.5, true, Some(5.0));
+        assert_eq!(done.path_efficiency, Some(0.75));
+        assert!((done.barn_score.unwrap() - 0.6).abs() < 1e-12);
+        // Faster than OT is clipped to OT (score 1); slower than 8 OT to 8 OT (1/8).
+        complete_extra(&mut done, Some(1.5), 0.5, true, Some(2.0));
+        assert_eq!(done.barn_score, Some(1.0));
+        complete_extra(&mut done, Some(1.5), 0.5, true, Some(100.0));
+        assert_eq!(done.barn_score, Some(0.125));
+        // A run that failed scores 0 and has no efficiency; no reference, neither.
+        complete_extra(&mut done, Some(1.5), 0.5, false, Some(5.0));
+        assert_eq!((done.path_efficiency, done.barn_score), (None, Some(0.0)));
+        complete_extra(&mut done, None, 0.5, true, Some(5.0));
+        assert_eq!((done.path_efficiency, done.barn_score), (None, None));
+    }
+
+    #[test]
+    fn extra_metrics_undefined_cases() {
+        let e = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        assert_eq!(e.extra_metrics(), ExtraMetrics::default());
+        // One record: no path, no turn per length, no jerk; stop time 0, no contact.
+        let mut e = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        e.push(&rec_full(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)).unwrap();
+        let x = e.extra_metrics();
+        assert_eq!(x.path_length, Some(0.0));
+        assert_eq!((x.angle_over_length, x.jerk), (None, None));
+        assert_eq!((x.stop_time, x.collisions), (Some(0.0), Some(0)));
+        // Two records: one acceleration, no jerk. Without a radius no contact is counted.
+        let mut e = MetricsEngine::new(0.5).unwrap();
+        e.push(&rec_full(0.0, 0.0, 0.0, 0.0, 0.0, 0.1)).unwrap();
+        e.push(&rec_full(1.0, 3.0, 4.0, 0.0, 1.0, 0.1)).unwrap();
+        let x = e.extra_metrics();
+        assert_eq!(
+            (x.path_length, x.jerk, x.collisions),
+            (Some(5.0), None, None)
+        );
+        assert_eq!(x.angle_over_length, Some(0.0));
+        assert!(MetricsEngine::with_robot_radius(0.5, 0.0).is_err());
+        assert!(MetricsEngine::with_robot_radius(0.5, f64::NAN).is_err());
     }
 }

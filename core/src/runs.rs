@@ -85,6 +85,23 @@ pub struct TrackerConfig {
     pub tf: TfConfig,
     /// Costmap cells of at least this cost are obstacles (nav2's lethal cost, 100).
     pub lethal_cost: i8,
+    /// Labels of every run of this robot (`--label KEY=VALUE`), checked by the caller with
+    /// [`fleet_proto::task::check_labels`]; a run event's labels add to them.
+    pub labels: BTreeMap<String, String>,
+    /// The speed the BARN-style score's optimal time is taken at, m/s.
+    pub reference_speed: f64,
+}
+
+/// The default speed of the BARN-style score's optimal time, m/s: nav2 Regulated Pure
+/// Pursuit's `desired_linear_vel` (and the simulator's robots' top speed).
+pub const DEFAULT_REFERENCE_SPEED: f64 = 0.5;
+
+/// What a start run event said, for the run it belongs to.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunTask {
+    pub task: Option<String>,
+    pub seed: Option<u64>,
+    pub labels: BTreeMap<String, String>,
 }
 
 impl TrackerConfig {
@@ -108,6 +125,8 @@ impl TrackerConfig {
             max_pose_age: 0.5,
             tf: TfConfig::default(),
             lethal_cost: 100,
+            labels: BTreeMap::new(),
+            reference_speed: DEFAULT_REFERENCE_SPEED,
         }
     }
 
@@ -133,6 +152,8 @@ pub enum TrackerError {
     Settings(#[from] SettingsError),
     #[error("{name} must be a finite number above 0, got {value}")]
     Positive { name: &'static str, value: f64 },
+    #[error("bad robot labels: {0}")]
+    Labels(#[from] fleet_proto::task::LabelError),
 }
 
 /// The latest odometry.
@@ -181,12 +202,32 @@ pub struct ActiveRun {
     /// Where the run's records came from, once its first record is in.
     #[serde(default)]
     pub sources: Option<RunSources>,
+    /// The run's task, seed and labels (the agent's and the run event's).
+    #[serde(default)]
+    pub task: RunTask,
+    /// The reference path's length, once computed (at the end of the run).
+    #[serde(default)]
+    pub reference_length: Option<f64>,
+    /// The BARN-style score's speed, m/s (`None` in checkpoints of earlier agents: the
+    /// default).
+    #[serde(default)]
+    pub reference_speed: Option<f64>,
 }
 
 impl ActiveRun {
     /// The report of this run, ended now with `outcome`.
     pub fn into_report(self, outcome: Outcome, reason: impl Into<String>) -> RunReport {
         let rejections = self.engine.rejected();
+        let metrics = self.engine.metrics();
+        let mut extra = self.engine.extra_metrics();
+        let reference_speed = self.reference_speed.unwrap_or(DEFAULT_REFERENCE_SPEED);
+        crate::metrics::complete_extra(
+            &mut extra,
+            self.reference_length,
+            reference_speed,
+            outcome == Outcome::Reached,
+            metrics.travel_time,
+        );
         RunReport {
             robot: self.robot,
             planner: self.planner,
@@ -204,9 +245,16 @@ impl ActiveRun {
             rejected_messages: self.rejected_messages,
             samples_dropped: self.samples_dropped,
             d_safe: self.engine.d_safe(),
-            metrics: self.engine.metrics(),
+            metrics,
             agent: concat!("fleet-agent ", env!("CARGO_PKG_VERSION")).to_owned(),
             sources: self.sources,
+            task: self.task.task,
+            seed: self.task.seed,
+            labels: self.task.labels,
+            extra_metrics: extra,
+            reference_length: self.reference_length,
+            robot_radius: self.engine.robot_radius(),
+            reference_speed: Some(reference_speed),
         }
     }
 }
@@ -250,6 +298,8 @@ pub struct RunTracker {
     run: Option<ActiveRun>,
     pending: Vec<Record>,
     counters: Counters,
+    /// The task of a start run event that came before its goal, for the next run.
+    next_task: Option<RunTask>,
 }
 
 /// A pose of the robot for a record: where in the map, since when, from what.
@@ -263,8 +313,10 @@ struct Located<'a> {
 impl RunTracker {
     /// A tracker with `config`, checked.
     pub fn new(config: TrackerConfig) -> Result<RunTracker, TrackerError> {
-        MetricsEngine::new(config.d_safe)?;
+        MetricsEngine::with_robot_radius(config.d_safe, config.robot_radius)?;
+        fleet_proto::task::check_labels(&config.labels)?;
         for (name, value) in [
+            ("reference speed", config.reference_speed),
             ("goal tolerance", config.goal_tolerance),
             ("robot radius", config.robot_radius),
             ("run timeout", config.run_timeout),
@@ -287,6 +339,7 @@ impl RunTracker {
             run: None,
             pending: Vec::new(),
             counters: Counters::default(),
+            next_task: None,
         })
     }
 
@@ -558,14 +611,19 @@ impl RunTracker {
                 };
                 let run_id = run_id();
                 let goal = geometry::to_wire(&goal);
+                let next_task = self.next_task.take().unwrap_or_default();
+                let task = self.run_task(next_task);
                 self.run = Some(ActiveRun {
                     run_id: run_id.clone(),
                     goal,
                     start: None,
                     started_at: now,
                     last_time: now,
-                    engine: MetricsEngine::new(self.config.d_safe)
-                        .unwrap_or_else(|_| unreachable!("checked in new")),
+                    engine: MetricsEngine::with_robot_radius(
+                        self.config.d_safe,
+                        self.config.robot_radius,
+                    )
+                    .unwrap_or_else(|_| unreachable!("checked in new")),
                     rejected_messages: BTreeMap::new(),
                     samples_dropped: 0,
                     seq: 0,
@@ -573,18 +631,21 @@ impl RunTracker {
                     planner: self.config.planner.clone(),
                     map: self.config.map.clone(),
                     sources: None,
+                    task,
+                    reference_length: None,
+                    reference_speed: Some(self.config.reference_speed),
                 });
                 self.pending.clear();
                 out.push(Output::RunStarted { run_id, goal });
             }
-            Input::RunEvent(RunEvent { event, outcome }) => {
-                if event == "end" {
-                    let outcome = outcome.unwrap_or(Outcome::Aborted);
+            Input::RunEvent(event) => match event.event.as_str() {
+                "end" => {
+                    let outcome = event.outcome.unwrap_or(Outcome::Aborted);
                     self.end(outcome, "the robot's run event", &mut out);
-                } else {
-                    self.reject_message(Topic::RunEvent);
                 }
-            }
+                "start" => self.start_event(event),
+                _ => self.reject_message(Topic::RunEvent),
+            },
             Input::Transforms {
                 is_static,
                 transforms,
@@ -944,13 +1005,71 @@ impl RunTracker {
         }
     }
 
+    /// A start run event: its task, seed and labels (checked; an event out of bounds is
+    /// refused whole and counted) go to the active run if it has no record yet (the event
+    /// came just after its goal), else to the next run.
+    fn start_event(&mut self, event: RunEvent) {
+        let checked = event
+            .task
+            .as_deref()
+            .map_or(Ok(()), fleet_proto::task::check_task)
+            .and_then(|()| fleet_proto::task::check_labels(&event.labels));
+        if checked.is_err() {
+            self.reject_message(Topic::RunEvent);
+            return;
+        }
+        let task = RunTask {
+            task: event.task,
+            seed: event.seed,
+            labels: event.labels,
+        };
+        let merged = self.run_task(task.clone());
+        if merged.labels.len() > fleet_proto::task::MAX_LABELS {
+            self.reject_message(Topic::RunEvent);
+            return;
+        }
+        match &mut self.run {
+            Some(run) if run.engine.records() == 0 => {
+                run.task = merged;
+                self.next_task = None;
+            }
+            _ => self.next_task = Some(task),
+        }
+    }
+
+    /// A run's task with the robot's labels under the event's (the event's win on a key),
+    /// at most [`fleet_proto::task::MAX_LABELS`] in all (the robot's first).
+    fn run_task(&self, mut task: RunTask) -> RunTask {
+        let mut labels = self.config.labels.clone();
+        labels.append(&mut task.labels);
+        task.labels = labels;
+        task
+    }
+
+    /// The reference path of `run` on the static map, if there is one.
+    fn reference_of(&self, run: &ActiveRun) -> Option<f64> {
+        let field = &self.map.as_ref()?.field;
+        let start = run.start?;
+        let length = crate::reference::shortest_path_length(
+            field,
+            Point2::new(start.x, start.y),
+            Point2::new(run.goal.x, run.goal.y),
+            self.config.robot_radius,
+        )?;
+        // The run ends within the goal tolerance: the shortest path to that disk.
+        Some((length - self.config.goal_tolerance).max(0.0))
+    }
+
     fn end(&mut self, outcome: Outcome, reason: impl Into<String>, out: &mut Vec<Output>) {
         while let Some(batch) = self.take_batch() {
             out.push(Output::Samples(batch));
         }
-        let Some(run) = self.run.take() else {
+        let Some(mut run) = self.run.take() else {
             return;
         };
+        if run.reference_length.is_none() {
+            run.reference_length = self.reference_of(&run);
+        }
         out.push(Output::RunEnded(Box::new(run.into_report(outcome, reason))));
     }
 }
@@ -1192,6 +1311,7 @@ mod tests {
         let ev = Input::RunEvent(RunEvent {
             event: "end".into(),
             outcome: Some(Outcome::Reached),
+            ..RunEvent::default()
         });
         let out = feed(
             &mut t,
@@ -1201,9 +1321,72 @@ mod tests {
         let unknown = Input::RunEvent(RunEvent {
             event: "pause".into(),
             outcome: None,
+            ..RunEvent::default()
         });
         feed(&mut t, vec![unknown]);
         assert_eq!(t.counters().rejected_messages["run_event"], 1);
+    }
+
+    #[test]
+    fn a_start_event_names_the_task_of_its_run_and_is_bounded() {
+        let start = |task: &str, seed: u64, labels: &[(&str, &str)]| {
+            Input::RunEvent(RunEvent {
+                event: "start".into(),
+                task: Some(task.into()),
+                seed: Some(seed),
+                labels: labels
+                    .iter()
+                    .map(|(k, v)| (k.to_string(), v.to_string()))
+                    .collect(),
+                ..RunEvent::default()
+            })
+        };
+        let mut config = TrackerConfig::new("bot1", "dwa");
+        config.labels.insert("stack".into(), "humble".into());
+        config.labels.insert("ctrl".into(), "a".into());
+        let mut t = RunTracker::new(config).unwrap();
+        t.set_field(field());
+        // Before the goal: for the next run.
+        feed(&mut t, vec![start("office02/1", 7, &[("ctrl", "b")])]);
+        feed(&mut t, vec![odom(1.0, 1.0, 1.0, 0.0), goal(4.0, 1.0)]);
+        let run = t.active().unwrap();
+        assert_eq!(run.task.task.as_deref(), Some("office02/1"));
+        assert_eq!(run.task.seed, Some(7));
+        // The event's label wins over the robot's on its key.
+        assert_eq!(run.task.labels["ctrl"], "b");
+        assert_eq!(run.task.labels["stack"], "humble");
+        // Just after the goal (no record yet): for this run.
+        feed(&mut t, vec![goal(4.0, 2.0), start("office02/2", 8, &[])]);
+        assert_eq!(t.active().unwrap().task.task.as_deref(), Some("office02/2"));
+        assert_eq!(t.active().unwrap().task.labels["ctrl"], "a");
+        // Out of bounds: refused whole and counted; the run keeps its task.
+        let long = "x".repeat(fleet_proto::task::MAX_TASK + 1);
+        let too_many: Vec<(String, String)> =
+            (0..20).map(|i| (format!("k{i}"), "v".into())).collect();
+        let too_many: Vec<(&str, &str)> = too_many
+            .iter()
+            .map(|(k, v)| (k.as_str(), v.as_str()))
+            .collect();
+        feed(
+            &mut t,
+            vec![
+                start(&long, 1, &[]),
+                start("t", 1, &too_many),
+                start("t", 1, &[("bad key", "v")]),
+            ],
+        );
+        assert_eq!(t.counters().rejected_messages["run_event"], 3);
+        assert_eq!(t.active().unwrap().task.task.as_deref(), Some("office02/2"));
+        // The report carries them, and its reference path and extra metrics.
+        let out = feed(&mut t, vec![cmd(), odom(2.0, 4.0, 2.0, 0.0), cmd()]);
+        let r = reports(&out);
+        assert_eq!(r.len(), 1, "{out:?}");
+        assert_eq!(r[0].task.as_deref(), Some("office02/2"));
+        assert_eq!(r[0].seed, Some(8));
+        assert_eq!(r[0].labels.len(), 2);
+        assert!(r[0].reference_length.is_some(), "{:?}", r[0]);
+        assert_eq!(r[0].robot_radius, Some(0.25));
+        assert!(r[0].extra_metrics.path_length.is_some());
     }
 
     #[test]

@@ -358,6 +358,16 @@ pub fn decode(
                 encoding: encoding.to_owned(),
             });
         }
+        if payload.len() > fleet_proto::task::MAX_RUN_EVENT {
+            return Err(InputError::Invalid {
+                topic: name,
+                reason: format!(
+                    "{} bytes, more than the {} a run event may have",
+                    payload.len(),
+                    fleet_proto::task::MAX_RUN_EVENT
+                ),
+            });
+        }
         let event: RunEvent =
             serde_json::from_slice(payload).map_err(|source| InputError::Json {
                 topic: name,
@@ -591,7 +601,8 @@ mod tests {
             e,
             Input::RunEvent(RunEvent {
                 event: "end".into(),
-                outcome: Some(fleet_proto::report::Outcome::Collided)
+                outcome: Some(fleet_proto::report::Outcome::Collided),
+                ..RunEvent::default()
             })
         );
         let goal = ros::PoseStamped {

@@ -117,6 +117,7 @@ fn input(step: &Step, clock: f64) -> Input {
         Step::End => Input::RunEvent(RunEvent {
             event: "end".into(),
             outcome: None,
+            ..RunEvent::default()
         }),
     }
 }

@@ -12,6 +12,7 @@
 //! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
 //! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
+//! - [`task`]: a run's task, seed and labels, and their bounds.
 //! - [`archive`]: the layout of the MCAP archives (topics, metadata names, record limit) and
 //!   the archived live record.
 //!
@@ -35,3 +36,4 @@ pub mod ros;
 pub mod schema;
 pub mod stats;
 pub mod summary;
+pub mod task;

@@ -1,4 +1,6 @@
-//! The six metrics of one run, named as in `metrics.md` and in every report.
+//! The six metrics of one run, named as in `metrics.md` and in every report, the extra
+//! metrics beside them (`extra_metrics` in reports, never mixed with the six), and
+//! [`AnyMetric`], either kind by name, with its unit and its direction of better.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -94,6 +96,159 @@ impl Metrics {
     }
 }
 
+/// The extra metrics of one run, beside the six of MRPB (see `docs/metrics.md`). Each is
+/// `None` (JSON `null`) where it is undefined; never NaN or infinite.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ExtraMetrics {
+    /// Σ ‖x_{i+1} - x_i‖: the length of the driven path, metres.
+    #[serde(default)]
+    pub path_length: Option<f64>,
+    /// The reference length (shortest collision-free grid path from start to goal for the
+    /// robot's radius) over `path_length`; 1 is a perfect path.
+    #[serde(default)]
+    pub path_efficiency: Option<f64>,
+    /// BARN-style normalised time: success × OT / clip(T, OT, 8 OT), OT = reference length /
+    /// reference speed; in [0, 1], 1 the best.
+    #[serde(default)]
+    pub barn_score: Option<f64>,
+    /// Mean absolute change of acceleration between consecutive accelerations, m/s³.
+    #[serde(default)]
+    pub jerk: Option<f64>,
+    /// Σ |Δθ| (wrapped to (-π, π]) over `path_length`, rad/m.
+    #[serde(default)]
+    pub angle_over_length: Option<f64>,
+    /// Time with speed |v| below 0.01 m/s, seconds.
+    #[serde(default)]
+    pub stop_time: Option<f64>,
+    /// Contacts: maximal runs of consecutive records with `d` below the robot's radius.
+    #[serde(default)]
+    pub collisions: Option<u64>,
+}
+
+/// Which extra metric; [`ExtraMetric::ALL`] lists them in report order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum ExtraMetric {
+    PathLength,
+    PathEfficiency,
+    BarnScore,
+    Jerk,
+    AngleOverLength,
+    StopTime,
+    Collisions,
+}
+
+impl ExtraMetric {
+    pub const ALL: [ExtraMetric; 7] = [
+        ExtraMetric::PathLength,
+        ExtraMetric::PathEfficiency,
+        ExtraMetric::BarnScore,
+        ExtraMetric::Jerk,
+        ExtraMetric::AngleOverLength,
+        ExtraMetric::StopTime,
+        ExtraMetric::Collisions,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ExtraMetric::PathLength => "path_length",
+            ExtraMetric::PathEfficiency => "path_efficiency",
+            ExtraMetric::BarnScore => "barn_score",
+            ExtraMetric::Jerk => "jerk",
+            ExtraMetric::AngleOverLength => "angle_over_length",
+            ExtraMetric::StopTime => "stop_time",
+            ExtraMetric::Collisions => "collisions",
+        }
+    }
+
+    pub fn unit(self) -> &'static str {
+        match self {
+            ExtraMetric::PathLength => "m",
+            ExtraMetric::PathEfficiency => "1",
+            ExtraMetric::BarnScore => "1",
+            ExtraMetric::Jerk => "m/s^3",
+            ExtraMetric::AngleOverLength => "rad/m",
+            ExtraMetric::StopTime => "s",
+            ExtraMetric::Collisions => "count",
+        }
+    }
+}
+
+impl ExtraMetrics {
+    /// The value of one extra metric (`collisions` as a number).
+    pub fn get(&self, metric: ExtraMetric) -> Option<f64> {
+        match metric {
+            ExtraMetric::PathLength => self.path_length,
+            ExtraMetric::PathEfficiency => self.path_efficiency,
+            ExtraMetric::BarnScore => self.barn_score,
+            ExtraMetric::Jerk => self.jerk,
+            ExtraMetric::AngleOverLength => self.angle_over_length,
+            ExtraMetric::StopTime => self.stop_time,
+            ExtraMetric::Collisions => self.collisions.map(|c| c as f64),
+        }
+    }
+}
+
+/// One of the six MRPB metrics or one of the extra metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum AnyMetric {
+    Mrpb(Metric),
+    Extra(ExtraMetric),
+}
+
+impl AnyMetric {
+    /// The six, then the extra ones, in report order.
+    pub fn all() -> impl Iterator<Item = AnyMetric> {
+        Metric::ALL
+            .into_iter()
+            .map(AnyMetric::Mrpb)
+            .chain(ExtraMetric::ALL.into_iter().map(AnyMetric::Extra))
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            AnyMetric::Mrpb(m) => m.name(),
+            AnyMetric::Extra(m) => m.name(),
+        }
+    }
+
+    pub fn unit(self) -> &'static str {
+        match self {
+            AnyMetric::Mrpb(m) => m.unit(),
+            AnyMetric::Extra(m) => m.unit(),
+        }
+    }
+
+    /// The metric named `name`, six or extra.
+    pub fn from_name(name: &str) -> Option<AnyMetric> {
+        AnyMetric::all().find(|m| m.name() == name)
+    }
+
+    /// Whether a lower value is better: true for all but `min_obstacle_distance`,
+    /// `path_efficiency` and `barn_score` (higher is better for those).
+    pub fn lower_is_better(self) -> bool {
+        !matches!(
+            self,
+            AnyMetric::Mrpb(Metric::MinObstacleDistance)
+                | AnyMetric::Extra(ExtraMetric::PathEfficiency)
+                | AnyMetric::Extra(ExtraMetric::BarnScore)
+        )
+    }
+
+    /// The value in a run's metrics.
+    pub fn get(self, metrics: &Metrics, extra: &ExtraMetrics) -> Option<f64> {
+        match self {
+            AnyMetric::Mrpb(m) => metrics.get(m),
+            AnyMetric::Extra(m) => extra.get(m),
+        }
+    }
+}
+
+impl std::fmt::Display for AnyMetric {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,5 +280,28 @@ mod tests {
         let m: Metrics = serde_json::from_str(r#"{"travel_time": 1, "jerk": 2}"#).unwrap();
         assert_eq!(m.travel_time, Some(1.0));
         assert_eq!(m.path_smoothness, None);
+    }
+
+    #[test]
+    fn every_metric_has_one_name_and_a_direction() {
+        let names: std::collections::BTreeSet<&str> = AnyMetric::all().map(|m| m.name()).collect();
+        assert_eq!(names.len(), 13);
+        for m in AnyMetric::all() {
+            assert_eq!(AnyMetric::from_name(m.name()), Some(m));
+        }
+        let higher: Vec<&str> = AnyMetric::all()
+            .filter(|m| !m.lower_is_better())
+            .map(|m| m.name())
+            .collect();
+        assert_eq!(
+            higher,
+            ["min_obstacle_distance", "path_efficiency", "barn_score"]
+        );
+        let json = serde_json::to_value(ExtraMetrics::default()).unwrap();
+        for m in ExtraMetric::ALL {
+            assert!(json[m.name()].is_null(), "{}", m.name());
+        }
+        let e: ExtraMetrics = serde_json::from_str(r#"{"collisions": 2}"#).unwrap();
+        assert_eq!(e.get(ExtraMetric::Collisions), Some(2.0));
     }
 }

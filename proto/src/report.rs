@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::Metrics;
+use crate::metrics::{ExtraMetrics, Metrics};
 
 /// How a run ended.
 #[derive(
@@ -255,9 +255,37 @@ pub struct RunReport {
     /// did not say (they took the odometry and the static map).
     #[serde(default)]
     pub sources: Option<RunSources>,
+    /// The task the run drove (`office02/1`), from the robot's run event; `null` when the
+    /// robot did not say (older reports too): task unknown.
+    #[serde(default)]
+    pub task: Option<String>,
+    /// The seed of the run's scenario, from the robot's run event; `null` if not said.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Labels of the run: the agent's `--label`s and the run event's (which win on a key).
+    #[serde(default)]
+    pub labels: BTreeMap<String, String>,
+    /// The metrics beside the six of MRPB (`docs/metrics.md`); all `null` in older reports.
+    #[serde(default)]
+    pub extra_metrics: ExtraMetrics,
+    /// Length of the shortest collision-free path on the map grid from the run's start to its
+    /// goal for the robot's radius, metres; `null` without a map or without such a path.
+    #[serde(default)]
+    pub reference_length: Option<f64>,
+    /// The robot's radius the run was evaluated with (contacts, the reference path), m.
+    #[serde(default)]
+    pub robot_radius: Option<f64>,
+    /// The speed the BARN-style score's optimal time is taken at, m/s.
+    #[serde(default)]
+    pub reference_speed: Option<f64>,
 }
 
 impl RunReport {
+    /// The run's task, or `"unknown"` when the report does not say.
+    pub fn task_or_unknown(&self) -> &str {
+        self.task.as_deref().unwrap_or(UNKNOWN_TASK)
+    }
+
     /// A builder of a report of `robot`'s run `run_id` with `planner`: what tests, examples
     /// and other producers of reports start from. Unset fields are empty: no map, no start,
     /// the goal at the origin, `reached`, no reason, times 0, no record, no metric, no
@@ -301,6 +329,13 @@ impl RunReport {
             metrics: Metrics::default(),
             agent: String::new(),
             sources: None,
+            task: None,
+            seed: None,
+            labels: BTreeMap::new(),
+            extra_metrics: ExtraMetrics::default(),
+            reference_length: None,
+            robot_radius: None,
+            reference_speed: None,
         })
     }
 }
@@ -386,6 +421,31 @@ impl RunReportBuilder {
         self
     }
 
+    pub fn task(mut self, task: impl Into<String>) -> Self {
+        self.0.task = Some(task.into());
+        self
+    }
+
+    pub fn seed(mut self, seed: u64) -> Self {
+        self.0.seed = Some(seed);
+        self
+    }
+
+    pub fn label(mut self, key: impl Into<String>, value: impl Into<String>) -> Self {
+        self.0.labels.insert(key.into(), value.into());
+        self
+    }
+
+    pub fn extra_metrics(mut self, extra: ExtraMetrics) -> Self {
+        self.0.extra_metrics = extra;
+        self
+    }
+
+    pub fn reference_length(mut self, length: f64) -> Self {
+        self.0.reference_length = Some(length);
+        self
+    }
+
     pub fn build(self) -> RunReport {
         self.0
     }
@@ -438,13 +498,25 @@ pub struct Ack {
     pub aggregator: String,
 }
 
+/// The task of a report that does not say.
+pub const UNKNOWN_TASK: &str = "unknown";
+
 /// A run event from the robot's own stack, on `<ns>/fleet/run_event` (JSON):
-/// `{"event": "end", "outcome": "reached"}` ends the active run with that outcome.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+/// `{"event": "end", "outcome": "reached"}` ends the active run with that outcome;
+/// `{"event": "start", "task": "office02/1", "seed": 7, "labels": {"stack": "humble"}}`
+/// names the task of the run its goal starts (sent before the goal, or just after it, before
+/// the run's first record).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct RunEvent {
     pub event: String,
     #[serde(default)]
     pub outcome: Option<Outcome>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub labels: BTreeMap<String, String>,
 }
 
 /// The agent's periodic status, on `<prefix>/robots/<robot>/status`.

@@ -189,6 +189,23 @@ pub async fn drive(
         p.put("map", map_msg.clone()).await?;
         last_map = Instant::now();
         p.cdr("odom", &at_start).await?;
+        // The run's task and seed, before its goal, so that runs of several planners on the
+        // same task pair up.
+        let start_event = RunEvent {
+            event: "start".into(),
+            task: Some(format!("{}/{}", task.task.map, task.task.test)),
+            seed: Some(robot.episode.noise.seed),
+            ..RunEvent::default()
+        };
+        p.session
+            .put(
+                format!("{}/fleet/run_event", p.ns),
+                serde_json::to_vec(&start_event)?,
+            )
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot publish the run event: {e}"))?;
         p.cdr("goal_pose", &goal).await?;
         let run_start = sim;
         let clock0 = Instant::now();
@@ -230,6 +247,7 @@ pub async fn drive(
         let event = RunEvent {
             event: "end".into(),
             outcome: Some(outcome.into()),
+            ..RunEvent::default()
         };
         p.session
             .put(

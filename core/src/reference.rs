@@ -1,0 +1,163 @@
+//! The reference path of a run: the shortest collision-free path on the map grid from the
+//! run's start to its goal for the robot's radius, whose length `path_efficiency` and the
+//! BARN-style score compare the driven path with (`docs/metrics.md`).
+//!
+//! Cells are free when the distance field at their centre is at least the robot's radius (a
+//! map without obstacles is free everywhere). The search is Dijkstra's over the 8-connected
+//! free cells (steps of `res` and `res·√2`; a diagonal step needs both cells beside it free,
+//! so no corner is cut), from the start's cell to the goal's; the length adds the straight
+//! pieces from the start to its cell's centre and from the goal's cell's centre to the goal.
+//! An 8-connected path is at most 8.2 % longer than the true shortest path, so a driven path
+//! can be slightly shorter than the reference.
+//!
+//! Cost: O(C log C) for C cells, once per run (a 1000 × 1000 map in a few tenths of a
+//! second at most; searches end when the goal's cell is settled).
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use crate::distance::DistanceField;
+use crate::geometry::Point2;
+
+/// The length of the shortest collision-free grid path from `start` to `goal` (map-frame
+/// points) for a robot of `radius` metres, or `None` when either point lies outside the grid
+/// or in a cell that is not free, or no free path joins them.
+pub fn shortest_path_length(
+    field: &DistanceField,
+    start: Point2<f64>,
+    goal: Point2<f64>,
+    radius: f64,
+) -> Option<f64> {
+    let g = field.geometry();
+    let (w, h) = (g.width as usize, g.height as usize);
+    let cell_of = |p: Point2<f64>| -> Option<usize> {
+        let (u, v) = g.to_cell(p);
+        let (i, j) = (u.round(), v.round());
+        if !(i.is_finite() && j.is_finite()) || i < 0.0 || j < 0.0 {
+            return None;
+        }
+        let (i, j) = (i as usize, j as usize);
+        (i < w && j < h).then_some(j * w + i)
+    };
+    let values = field.values();
+    let free = |c: usize| values.is_empty() || f64::from(values[c]) >= radius;
+    let (s, t) = (cell_of(start)?, cell_of(goal)?);
+    if !(free(s) && free(t)) {
+        return None;
+    }
+    let centre = |c: usize| g.cell_centre((c % w) as u32, (c / w) as u32);
+    if s == t {
+        return Some((goal - start).norm());
+    }
+    let ends = (start - centre(s)).norm() + (goal - centre(t)).norm();
+    let res = g.resolution;
+    let diag = res * std::f64::consts::SQRT_2;
+    let mut dist = vec![f64::INFINITY; w * h];
+    let mut heap = BinaryHeap::new();
+    dist[s] = 0.0;
+    // Non-negative f64 order as their bits' order.
+    heap.push(Reverse((0.0f64.to_bits(), s)));
+    while let Some(Reverse((bits, c))) = heap.pop() {
+        let d = f64::from_bits(bits);
+        if d > dist[c] {
+            continue;
+        }
+        if c == t {
+            return Some(d + ends);
+        }
+        let (i, j) = ((c % w) as i64, (c / w) as i64);
+        for (di, dj) in [
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ] {
+            let (ni, nj) = (i + di, j + dj);
+            if ni < 0 || nj < 0 || ni >= w as i64 || nj >= h as i64 {
+                continue;
+            }
+            let n = nj as usize * w + ni as usize;
+            if !free(n) {
+                continue;
+            }
+            let step = if di != 0 && dj != 0 {
+                let side_a = j as usize * w + ni as usize;
+                let side_b = nj as usize * w + i as usize;
+                if !(free(side_a) && free(side_b)) {
+                    continue;
+                }
+                diag
+            } else {
+                res
+            };
+            let nd = d + step;
+            if nd < dist[n] {
+                dist[n] = nd;
+                heap.push(Reverse((nd.to_bits(), n)));
+            }
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::pose;
+    use crate::map::{GridGeometry, OccupancyGrid, UnknownCells};
+
+    /// A 10 x 10 grid of 1 m cells with a wall in column 5 from row 0 to row 7.
+    fn walled() -> DistanceField {
+        let geometry = GridGeometry {
+            resolution: 1.0,
+            width: 10,
+            height: 10,
+            origin: pose(0.0, 0.0, 0.0),
+        };
+        let mut cells = vec![0_i8; 100];
+        for j in 0..8 {
+            cells[j * 10 + 5] = 100;
+        }
+        DistanceField::from_grid(
+            &OccupancyGrid::new(geometry, cells).unwrap(),
+            UnknownCells::Free,
+        )
+    }
+
+    #[test]
+    fn straight_and_around_a_wall_by_hand() {
+        let f = walled();
+        // Row 9, from cell (1, 9) to (8, 9): 7 straight steps, free of the wall (row 7 ends
+        // it; cells of row 9 are 2 m from it, radius 0.5).
+        let l = shortest_path_length(&f, Point2::new(1.5, 9.5), Point2::new(8.5, 9.5), 0.5);
+        assert_eq!(l, Some(7.0));
+        // From (2, 2) to (8, 2), radius 0.9: every cell but the wall's is free (distance at
+        // least 1). The wall ends at (5, 7) and no diagonal cuts its corner, so the path
+        // crosses column 5 at (5, 8), entering from (4, 8) and leaving to (6, 8):
+        // (2,2) -> (4,8) is 2 diagonals + 4 straight, (4,8) -> (6,8) 2 straight,
+        // (6,8) -> (8,2) 2 diagonals + 4 straight: 10 + 4 √2.
+        let l =
+            shortest_path_length(&f, Point2::new(2.5, 2.5), Point2::new(8.5, 2.5), 0.9).unwrap();
+        assert!((l - (10.0 + 4.0 * 2f64.sqrt())).abs() < 1e-9, "{l}");
+        // Radius 2.5: (5, 9) is 2 m from the wall's end, so column 5 is closed: no path.
+        assert_eq!(
+            shortest_path_length(&f, Point2::new(2.5, 2.5), Point2::new(8.5, 2.5), 2.5),
+            None
+        );
+        // In the wall, or outside the grid: none. The same cell: the straight distance.
+        assert_eq!(
+            shortest_path_length(&f, Point2::new(5.5, 2.5), Point2::new(8.5, 2.5), 0.5),
+            None
+        );
+        assert_eq!(
+            shortest_path_length(&f, Point2::new(-3.0, 2.5), Point2::new(8.5, 2.5), 0.5),
+            None
+        );
+        let same = shortest_path_length(&f, Point2::new(1.2, 1.5), Point2::new(1.5, 1.9), 0.5);
+        assert!((same.unwrap() - 0.5).abs() < 1e-12, "{same:?}");
+    }
+}
