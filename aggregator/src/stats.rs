@@ -410,6 +410,10 @@ impl StatsIndex {
     /// The fleet statistics of the runs that `filter` selects; equal to
     /// [`FleetStats::from_reports`] over the collected reports (see the module doc).
     pub fn query(&self, filter: &StatsFilter) -> FleetStats {
+        if filter.selects_task_or_labels() {
+            // Tasks and labels are not bucketed: the direct computation over the reports.
+            return FleetStats::from_reports(filter, self.reports());
+        }
         let bucket_ok = self.select_buckets(filter);
         let since = filter.since;
         let from = since.unwrap_or(f64::NEG_INFINITY);

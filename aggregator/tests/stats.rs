@@ -114,6 +114,7 @@ fn any_filter() -> impl Strategy<Value = StatsFilter> {
             robot,
             outcome,
             since,
+            ..StatsFilter::default()
         })
 }
 

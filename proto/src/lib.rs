@@ -12,6 +12,7 @@
 //! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
 //! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
+//! - [`groups`]: statistics grouped by planner, map, task, robot or label.
 //! - [`task`]: a run's task, seed and labels, and their bounds.
 //! - [`archive`]: the layout of the MCAP archives (topics, metadata names, record limit) and
 //!   the archived live record.
@@ -29,6 +30,7 @@
 //! ```
 
 pub mod archive;
+pub mod groups;
 pub mod keys;
 pub mod metrics;
 pub mod report;

@@ -27,7 +27,7 @@
 //! started at or after a time (RFC 3339 or seconds since the Unix epoch, compared with the
 //! robot clock's `started_at`).
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -36,8 +36,11 @@ use crate::metrics::Metric;
 use crate::report::{Outcome, RunReport};
 use crate::summary::{wilson_ci95, MetricSummary};
 
-/// The query parameters [`StatsFilter::from_query`] knows.
-pub const FILTER_PARAMETERS: [&str; 5] = ["planner", "map", "robot", "outcome", "since"];
+/// The query parameters [`StatsFilter::from_query`] knows, besides `label.<key>`.
+pub const FILTER_PARAMETERS: [&str; 6] = ["planner", "map", "robot", "outcome", "since", "task"];
+
+/// The prefix of a label filter's parameter: `label.stack=humble,jazzy`.
+pub const LABEL_PARAMETER: &str = "label.";
 
 /// Which runs a statistics query covers. An empty list selects every value of its field.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -58,12 +61,22 @@ pub struct StatsFilter {
     /// Only runs with `started_at >= since` (robot clock, seconds since the Unix epoch).
     #[serde(default)]
     pub since: Option<f64>,
+    /// Tasks to include; empty: all. A run without a task is task `unknown`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub task: Vec<String>,
+    /// Per label key, the values to include (a run matches when its label has one of them;
+    /// a run without the label does not match); empty: all.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub labels: BTreeMap<String, Vec<String>>,
 }
 
 /// Why a statistics query was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FilterError {
-    #[error("unknown query parameter `{name}` (known: planner, map, robot, outcome, since)")]
+    #[error(
+        "unknown query parameter `{name}` (known: planner, map, robot, outcome, since, task, \
+         label.<key>)"
+    )]
     UnknownParameter { name: String },
     #[error("query parameter `{name}` has no value")]
     EmptyValue { name: String },
@@ -95,12 +108,20 @@ impl StatsFilter {
                 .filter(|s| !s.is_empty())
                 .collect();
             if items.is_empty() {
-                if FILTER_PARAMETERS.contains(&name) {
+                if FILTER_PARAMETERS.contains(&name) || name.starts_with(LABEL_PARAMETER) {
                     return Err(FilterError::EmptyValue { name: name.into() });
                 }
                 return Err(FilterError::UnknownParameter { name: name.into() });
             }
+            if let Some(key) = name.strip_prefix(LABEL_PARAMETER) {
+                if crate::task::check_label_key(key).is_err() {
+                    return Err(FilterError::UnknownParameter { name: name.into() });
+                }
+                push_unique(filter.labels.entry(key.to_owned()).or_default(), &items);
+                continue;
+            }
             match name {
+                "task" => push_unique(&mut filter.task, &items),
                 "planner" => push_unique(&mut filter.planner, &items),
                 "map" => push_unique(&mut filter.map, &items),
                 "robot" => push_unique(&mut filter.robot, &items),
@@ -151,6 +172,12 @@ impl StatsFilter {
         if let Some(since) = self.since {
             parts.push(format!("since={since}"));
         }
+        if !self.task.is_empty() {
+            parts.push(format!("task={}", self.task.join(",")));
+        }
+        for (key, values) in &self.labels {
+            parts.push(format!("{LABEL_PARAMETER}{key}={}", values.join(",")));
+        }
         parts.join("&")
     }
 
@@ -161,6 +188,14 @@ impl StatsFilter {
             && self.robot.is_empty()
             && self.outcome.is_empty()
             && self.since.is_none()
+            && self.task.is_empty()
+            && self.labels.is_empty()
+    }
+
+    /// Whether the filter selects on a run's task or labels (which the statistics index does
+    /// not keep in buckets).
+    pub fn selects_task_or_labels(&self) -> bool {
+        !(self.task.is_empty() && self.labels.is_empty())
     }
 
     /// Whether `report` is one of the runs the filter selects.
@@ -174,6 +209,13 @@ impl StatsFilter {
             && (self.robot.is_empty() || self.robot.contains(&report.robot))
             && (self.outcome.is_empty() || self.outcome.contains(&report.outcome))
             && self.since.is_none_or(|since| report.started_at >= since)
+            && (self.task.is_empty() || self.task.iter().any(|t| t == report.task_or_unknown()))
+            && self.labels.iter().all(|(key, values)| {
+                report
+                    .labels
+                    .get(key)
+                    .is_some_and(|v| values.iter().any(|w| w == v))
+            })
     }
 }
 
@@ -480,6 +522,37 @@ mod tests {
         no_map.map = None;
         assert!(!q("map=office02").unwrap().matches(&no_map));
         assert!(StatsFilter::default().matches(&no_map));
+    }
+
+    #[test]
+    fn tasks_and_labels_filter_and_old_filters_serialise_as_before() {
+        let r = RunReport::builder("r1", "a", "dwa")
+            .task("office02/1")
+            .label("stack", "humble")
+            .build();
+        let old = RunReport::builder("r1", "b", "dwa").build();
+        let f = q("task=office02/1&label.stack=humble,jazzy").unwrap();
+        assert_eq!(f.task, ["office02/1"]);
+        assert_eq!(f.labels["stack"], ["humble", "jazzy"]);
+        assert!(f.matches(&r) && !f.matches(&old));
+        assert!(!q("label.stack=jazzy").unwrap().matches(&r));
+        assert!(!q("label.other=x").unwrap().matches(&r));
+        // A report without a task is task `unknown`.
+        assert!(q("task=unknown").unwrap().matches(&old));
+        assert_eq!(q(&f.to_query_string()).unwrap(), f);
+        assert!(matches!(
+            q("label.a b=x"),
+            Err(FilterError::UnknownParameter { .. })
+        ));
+        assert!(matches!(
+            q("label.stack="),
+            Err(FilterError::EmptyValue { .. })
+        ));
+        // The default filter's JSON is what it always was.
+        assert_eq!(
+            serde_json::to_string(&StatsFilter::default()).unwrap(),
+            r#"{"planner":[],"map":[],"robot":[],"outcome":[],"since":null}"#
+        );
     }
 
     #[test]

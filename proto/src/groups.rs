@@ -1,0 +1,304 @@
+//! Statistics grouped by any of a run's planner, map, task, robot or labels: what an
+//! aggregator answers on `<prefix>/stats?group_by=planner,map` and what
+//! `fleet-aggregator stats --group-by` prints.
+//!
+//! ```json
+//! {"filters": {...}, "group_by": ["planner", "map"], "runs": 12,
+//!  "groups": [{"key": {"planner": "dwa", "map": "office02"}, "runs": 6, "robots": 2,
+//!    "outcomes": {...}, "success_rate": 0.833, "success_rate_ci95": [0.44, 0.97],
+//!    "metrics": {...the six...}, "extra_metrics": {"path_length": {...}, ...}}]}
+//! ```
+//!
+//! Groups are listed in the order of their keys; a run without a map or a task is in the
+//! group `unknown` of that field, a run without a label in the group `unknown` of that
+//! label. The summaries are those of [`MetricSummary`], as in [`crate::stats`].
+
+use std::collections::{BTreeMap, HashSet};
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::{ExtraMetric, Metric};
+use crate::report::{RunReport, UNKNOWN_TASK};
+use crate::stats::{MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
+use crate::summary::MetricSummary;
+
+/// The query parameter of grouped statistics.
+pub const GROUP_BY_PARAMETER: &str = "group_by";
+
+/// Most fields one query may group by.
+pub const MAX_GROUP_FIELDS: usize = 4;
+
+/// A field runs are grouped by.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum GroupField {
+    Planner,
+    Map,
+    Task,
+    Robot,
+    /// A label, by key (`label.stack`).
+    Label(String),
+}
+
+/// Why a `group_by` was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum GroupError {
+    #[error("cannot group by `{0}` (known: planner, map, task, robot, label.<key>)")]
+    Unknown(String),
+    #[error("`group_by` has no field")]
+    Empty,
+    #[error("`group_by` has more than {MAX_GROUP_FIELDS} fields")]
+    TooMany,
+    #[error("`group_by` names `{0}` twice")]
+    Repeated(String),
+}
+
+impl GroupField {
+    /// The field's name: `planner`, `map`, `task`, `robot`, `label.<key>`.
+    pub fn name(&self) -> String {
+        match self {
+            GroupField::Planner => "planner".into(),
+            GroupField::Map => "map".into(),
+            GroupField::Task => "task".into(),
+            GroupField::Robot => "robot".into(),
+            GroupField::Label(k) => format!("{}{k}", crate::stats::LABEL_PARAMETER),
+        }
+    }
+
+    /// The field named `name`.
+    pub fn from_name(name: &str) -> Result<GroupField, GroupError> {
+        Ok(match name {
+            "planner" => GroupField::Planner,
+            "map" => GroupField::Map,
+            "task" => GroupField::Task,
+            "robot" => GroupField::Robot,
+            _ => match name.strip_prefix(crate::stats::LABEL_PARAMETER) {
+                Some(key) if crate::task::check_label_key(key).is_ok() => {
+                    GroupField::Label(key.to_owned())
+                }
+                _ => return Err(GroupError::Unknown(name.to_owned())),
+            },
+        })
+    }
+
+    /// The run's value of this field (`unknown` where it has none).
+    pub fn value_of<'a>(&self, report: &'a RunReport) -> &'a str {
+        match self {
+            GroupField::Planner => &report.planner,
+            GroupField::Map => report.map.as_deref().unwrap_or(UNKNOWN_TASK),
+            GroupField::Task => report.task_or_unknown(),
+            GroupField::Robot => &report.robot,
+            GroupField::Label(k) => report.labels.get(k).map_or(UNKNOWN_TASK, |v| v.as_str()),
+        }
+    }
+
+    /// Parses a list of fields (`planner,map`, items separated by `,` or `|`).
+    pub fn parse_list(text: &str) -> Result<Vec<GroupField>, GroupError> {
+        let mut fields = Vec::new();
+        for item in text
+            .split([',', '|'])
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+        {
+            let f = GroupField::from_name(item)?;
+            if fields.contains(&f) {
+                return Err(GroupError::Repeated(item.to_owned()));
+            }
+            fields.push(f);
+        }
+        if fields.is_empty() {
+            return Err(GroupError::Empty);
+        }
+        if fields.len() > MAX_GROUP_FIELDS {
+            return Err(GroupError::TooMany);
+        }
+        Ok(fields)
+    }
+}
+
+/// The statistics of one group of runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct GroupStats {
+    /// The group's value of each field grouped by, by field name.
+    pub key: BTreeMap<String, String>,
+    pub runs: u64,
+    pub robots: u64,
+    pub outcomes: OutcomeCounts,
+    pub success_rate: Option<f64>,
+    pub success_rate_ci95: Option<[f64; 2]>,
+    /// The six MRPB metrics.
+    pub metrics: MetricSummaries,
+    /// The extra metrics, by name.
+    pub extra_metrics: BTreeMap<String, MetricSummary>,
+}
+
+/// The answer to a grouped statistics query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct GroupedStats {
+    pub filters: StatsFilter,
+    /// The fields grouped by, in the query's order.
+    pub group_by: Vec<String>,
+    pub runs: u64,
+    pub groups: Vec<GroupStats>,
+}
+
+impl GroupedStats {
+    /// The statistics of `reports` under `filter`, grouped by `fields`; reports deduplicated
+    /// on `(robot, run_id)`, the first kept. O(n log n).
+    pub fn from_reports<'a>(
+        filter: &StatsFilter,
+        fields: &[GroupField],
+        reports: impl IntoIterator<Item = &'a RunReport>,
+    ) -> GroupedStats {
+        let mut seen: HashSet<(&str, &str)> = HashSet::new();
+        let mut groups: BTreeMap<Vec<&str>, Vec<&RunReport>> = BTreeMap::new();
+        let mut runs = 0;
+        for r in reports {
+            if !(seen.insert((r.robot.as_str(), r.run_id.as_str())) && filter.matches(r)) {
+                continue;
+            }
+            runs += 1;
+            let key: Vec<&str> = fields.iter().map(|f| f.value_of(r)).collect();
+            groups.entry(key).or_default().push(r);
+        }
+        let groups = groups
+            .into_iter()
+            .map(|(key, group)| {
+                let mut outcomes = OutcomeCounts::default();
+                let mut robots: HashSet<&str> = HashSet::new();
+                for r in &group {
+                    outcomes.add(r.outcome, 1);
+                    robots.insert(&r.robot);
+                }
+                let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&outcomes);
+                GroupStats {
+                    key: fields
+                        .iter()
+                        .zip(key)
+                        .map(|(f, v)| (f.name(), v.to_owned()))
+                        .collect(),
+                    runs: group.len() as u64,
+                    robots: robots.len() as u64,
+                    outcomes,
+                    success_rate,
+                    success_rate_ci95,
+                    metrics: MetricSummaries::from_fn(|m: Metric| {
+                        MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
+                    }),
+                    extra_metrics: ExtraMetric::ALL
+                        .into_iter()
+                        .map(|m| {
+                            let values = group.iter().filter_map(|r| r.extra_metrics.get(m));
+                            (m.name().to_owned(), MetricSummary::from_values(values))
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        GroupedStats {
+            filters: filter.clone(),
+            group_by: fields.iter().map(GroupField::name).collect(),
+            runs,
+            groups,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::{ExtraMetrics, Metrics};
+
+    fn run(id: &str, planner: &str, map: Option<&str>, task: Option<&str>, tt: f64) -> RunReport {
+        let mut b = RunReport::builder("bot", id, planner)
+            .metrics(Metrics {
+                travel_time: Some(tt),
+                ..Metrics::default()
+            })
+            .extra_metrics(ExtraMetrics {
+                path_length: Some(tt * 2.0),
+                ..ExtraMetrics::default()
+            })
+            .label("stack", if tt > 2.0 { "jazzy" } else { "humble" });
+        if let Some(m) = map {
+            b = b.map(m);
+        }
+        if let Some(t) = task {
+            b = b.task(t);
+        }
+        b.build()
+    }
+
+    #[test]
+    fn groups_by_hand() {
+        let reports = [
+            run("a", "dwa", Some("office02"), Some("office02/1"), 1.0),
+            run("b", "dwa", Some("office02"), Some("office02/2"), 3.0),
+            run("c", "dwa", Some("maze"), None, 5.0),
+            run("d", "rpp", Some("office02"), Some("office02/1"), 2.0),
+            run("a", "dwa", Some("office02"), Some("office02/1"), 1.0),
+        ];
+        let fields = GroupField::parse_list("planner,map").unwrap();
+        let g = GroupedStats::from_reports(&StatsFilter::default(), &fields, &reports);
+        assert_eq!(g.runs, 4);
+        assert_eq!(g.group_by, ["planner", "map"]);
+        let keys: Vec<(&str, &str)> = g
+            .groups
+            .iter()
+            .map(|s| (s.key["planner"].as_str(), s.key["map"].as_str()))
+            .collect();
+        assert_eq!(
+            keys,
+            [("dwa", "maze"), ("dwa", "office02"), ("rpp", "office02")]
+        );
+        let dwa_office = &g.groups[1];
+        assert_eq!(dwa_office.runs, 2);
+        assert_eq!(dwa_office.metrics.travel_time.mean, Some(2.0));
+        assert_eq!(dwa_office.extra_metrics["path_length"].mean, Some(4.0));
+        // Task: a run without one is `unknown`; a label too.
+        let by_task = GroupedStats::from_reports(
+            &StatsFilter::default(),
+            &GroupField::parse_list("task").unwrap(),
+            &reports,
+        );
+        let tasks: Vec<&str> = by_task
+            .groups
+            .iter()
+            .map(|s| s.key["task"].as_str())
+            .collect();
+        assert_eq!(tasks, ["office02/1", "office02/2", "unknown"]);
+        assert_eq!(by_task.groups[0].runs, 2);
+        let by_label = GroupedStats::from_reports(
+            &StatsFilter::default(),
+            &GroupField::parse_list("label.stack").unwrap(),
+            &reports,
+        );
+        let counts: Vec<(&str, u64)> = by_label
+            .groups
+            .iter()
+            .map(|s| (s.key["label.stack"].as_str(), s.runs))
+            .collect();
+        assert_eq!(counts, [("humble", 2), ("jazzy", 2)]);
+        let json = serde_json::to_value(&by_label).unwrap();
+        let back: GroupedStats = serde_json::from_value(json).unwrap();
+        assert_eq!(back, by_label);
+    }
+
+    #[test]
+    fn bad_group_by_is_an_error() {
+        assert_eq!(
+            GroupField::parse_list("planer"),
+            Err(GroupError::Unknown("planer".into()))
+        );
+        assert_eq!(GroupField::parse_list(" , "), Err(GroupError::Empty));
+        assert_eq!(
+            GroupField::parse_list("map,map"),
+            Err(GroupError::Repeated("map".into()))
+        );
+        assert_eq!(
+            GroupField::parse_list("planner,map,task,robot,label.x"),
+            Err(GroupError::TooMany)
+        );
+        assert!(GroupField::parse_list("label.a;b").is_err());
+    }
+}
