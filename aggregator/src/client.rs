@@ -207,6 +207,68 @@ pub async fn fleet_stats(
     }
 }
 
+/// The distinct runs under `filter` of every aggregator (`<prefix>/runs/**`), each
+/// `(robot, run_id)` once (the first report kept), checked against the aggregators' own
+/// counts (`<prefix>/stats`): what grouped statistics and comparisons are computed from.
+pub async fn fleet_runs(
+    session: &Session,
+    prefix: &str,
+    filter: &StatsFilter,
+    timeout: Duration,
+) -> Result<Vec<RunReport>, ClientError> {
+    let query = filter.to_query_string();
+    let selector = format!("{prefix}/stats?{query}");
+    let replies = ask(session, &selector, timeout).await?;
+    let mut most = None;
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => {
+                if let Ok(s) = serde_json::from_slice::<FleetStats>(&sample.payload().to_bytes()) {
+                    most = Some(most.unwrap_or(0).max(s.runs));
+                }
+            }
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::Refused { why });
+            }
+        }
+    }
+    let Some(most) = most else {
+        return Err(ClientError::NoAnswer {
+            prefix: prefix.to_owned(),
+            timeout,
+        });
+    };
+    let selector = format!("{prefix}/runs/**?{query}");
+    let replies = ask(session, &selector, timeout).await?;
+    let mut seen = std::collections::HashSet::new();
+    let mut runs = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match serde_json::from_slice::<RunReport>(&sample.payload().to_bytes()) {
+                Ok(r) => {
+                    if seen.insert((r.robot.clone(), r.run_id.clone())) && filter.matches(&r) {
+                        runs.push(r);
+                    }
+                }
+                Err(e) => tracing::warn!("{} is not a run report: {e}", sample.key_expr()),
+            },
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::RunsRefused { selector, why });
+            }
+        }
+    }
+    if (runs.len() as u64) < most {
+        return Err(ClientError::Incomplete {
+            timeout,
+            distinct: runs.len() as u64,
+            most,
+        });
+    }
+    Ok(runs)
+}
+
 /// Asks every aggregator on `selector`, their replies taken as they come for `timeout`.
 async fn ask(
     session: &Session,

@@ -27,8 +27,10 @@ use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
 use crate::archive::{Archive, ArchiveError, DurableFn, NotDurable};
+use crate::compare::{compare, CompareQuery};
 use crate::intake::{Action, Intake, Refusal};
 use crate::stats::StatsIndex;
+use fleet_proto::groups::{GroupField, GroupedStats, GROUP_BY_PARAMETER};
 
 /// Where the collector puts what it receives. The archive implements it; the collector only
 /// needs to know when a report is durable, to acknowledge it.
@@ -469,15 +471,41 @@ impl Collector {
     }
 }
 
-/// The statistics filter a query's parameters give (`planner`, `map`, `robot`, `outcome`,
-/// `since`).
-fn filter_of(query: &zenoh::query::Query) -> Result<StatsFilter, fleet_proto::stats::FilterError> {
-    let params: Vec<(String, String)> = query
+/// A query's parameters as name/value pairs.
+fn params_of(query: &zenoh::query::Query) -> Vec<(String, String)> {
+    query
         .parameters()
         .iter()
         .map(|(k, v)| (k.to_owned(), v.to_owned()))
-        .collect();
+        .collect()
+}
+
+/// The statistics filter a query's parameters give (`planner`, `map`, `robot`, `outcome`,
+/// `since`, `task`, `label.<key>`).
+fn filter_of(query: &zenoh::query::Query) -> Result<StatsFilter, fleet_proto::stats::FilterError> {
+    let params = params_of(query);
     StatsFilter::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+}
+
+/// A statistics query: its filter, and the fields to group by if `group_by` is given.
+fn stats_query_of(
+    query: &zenoh::query::Query,
+) -> Result<(StatsFilter, Option<Vec<GroupField>>), String> {
+    let params = params_of(query);
+    let mut group_by = None;
+    let mut rest = Vec::new();
+    for (k, v) in &params {
+        if k == GROUP_BY_PARAMETER {
+            if group_by.is_some() {
+                return Err("`group_by` is given twice".into());
+            }
+            group_by = Some(GroupField::parse_list(v).map_err(|e| e.to_string())?);
+        } else {
+            rest.push((k.as_str(), v.as_str()));
+        }
+    }
+    let filter = StatsFilter::from_query(rest).map_err(|e| e.to_string())?;
+    Ok((filter, group_by))
 }
 
 /// Declares the queryables: `<prefix>/stats`, `<prefix>/stats/<planner>`,
@@ -497,10 +525,10 @@ async fn serve(
         let (shared, stats_key) = (shared.clone(), stats_key.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                let mut filter = match filter_of(&query) {
+                let (mut filter, group_by) = match stats_query_of(&query) {
                     Ok(f) => f,
                     Err(e) => {
-                        let _ = query.reply_err(e.to_string()).await;
+                        let _ = query.reply_err(e).await;
                         continue;
                     }
                 };
@@ -508,8 +536,54 @@ async fn serve(
                 if let Some(planner) = key.strip_prefix(&format!("{stats_key}/")) {
                     filter.planner = vec![planner.to_owned()];
                 }
-                let stats = shared.index().query(&filter);
-                if let Ok(json) = serde_json::to_vec(&stats) {
+                let json = match group_by {
+                    None => serde_json::to_vec(&shared.index().query(&filter)),
+                    Some(fields) => {
+                        let index = shared.index();
+                        serde_json::to_vec(&GroupedStats::from_reports(
+                            &filter,
+                            &fields,
+                            index.reports(),
+                        ))
+                    }
+                };
+                if let Ok(json) = json {
+                    let _ = query
+                        .reply(query.key_expr().clone(), json)
+                        .encoding(Encoding::APPLICATION_JSON)
+                        .await;
+                }
+            }
+        }));
+    }
+    let compare_key = keys::compare(&o.prefix);
+    let q = session
+        .declare_queryable(&compare_key)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare {compare_key}: {e}"))?;
+    {
+        let shared = shared.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(query) = q.recv_async().await {
+                let params = params_of(&query);
+                let cq = match CompareQuery::from_query(
+                    params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+                ) {
+                    Ok(q) => q,
+                    Err(e) => {
+                        let _ = query.reply_err(e.to_string()).await;
+                        continue;
+                    }
+                };
+                // The statistics off the lock: the reports are cloned out first.
+                let selected: Vec<RunReport> = shared
+                    .index()
+                    .reports()
+                    .filter(|r| cq.filter.matches(r))
+                    .cloned()
+                    .collect();
+                let answer = tokio::task::spawn_blocking(move || compare(&cq, &selected)).await;
+                if let Ok(Ok(json)) = answer.map(|a| serde_json::to_vec(&a)) {
                     let _ = query
                         .reply(query.key_expr().clone(), json)
                         .encoding(Encoding::APPLICATION_JSON)

@@ -26,6 +26,7 @@
 pub mod archive;
 pub mod client;
 pub mod collect;
+pub mod compare;
 pub mod intake;
 pub mod stats;
 pub mod table;

@@ -11,7 +11,9 @@ use clap::{Parser, Subcommand};
 use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
 use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
-use fleet_aggregator::table::{render, StatsFormat};
+use fleet_aggregator::compare::CompareQuery;
+use fleet_aggregator::table::{self, render, StatsFormat};
+use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
@@ -36,6 +38,10 @@ enum Command {
     /// Computes the same statistics offline from archived sessions; with --d-safe, first
     /// re-evaluates every archived run's live records with the metrics engine.
     Report(ReportArgs),
+    /// Compares every planner with a baseline on paired runs (same task and seed): median
+    /// differences with bootstrap intervals, Wilcoxon signed-rank tests, rank-biserial
+    /// effect sizes, McNemar's test of the success rates, Holm-corrected p-values.
+    Compare(Box<CompareArgs>),
     /// Rewrites an MCAP file that a crash left unfinished into a valid indexed file with every
     /// message of its complete chunks.
     Recover {
@@ -87,6 +93,59 @@ struct RunArgs {
 
 #[derive(clap::Args)]
 struct StatsArgs {
+    #[command(flatten)]
+    filter: FilterArgs,
+    /// Group the statistics by these fields: planner, map, task, robot, label.<key>
+    /// (comma-separated, at most 4).
+    #[arg(long, value_name = "FIELDS")]
+    group_by: Option<String>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
+    format: StatsFormat,
+    #[command(flatten)]
+    live: LiveArgs,
+}
+
+#[derive(clap::Args)]
+struct CompareArgs {
+    #[command(flatten)]
+    filter: FilterArgs,
+    /// The planner the others are compared with (default: the first by name).
+    #[arg(long)]
+    baseline: Option<String>,
+    /// Compare on these metrics (repeatable, or comma-separated; default: every metric with
+    /// pairs).
+    #[arg(long = "metric", value_name = "METRIC")]
+    metrics: Vec<String>,
+    /// The bootstrap's seed.
+    #[arg(long, default_value_t = fleet_aggregator::compare::DEFAULT_SEED)]
+    seed: u64,
+    /// Compare the runs of these archive files or folders instead of asking the aggregators.
+    #[arg(long = "archive", value_name = "ARCHIVE")]
+    archives: Vec<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
+    format: StatsFormat,
+    #[command(flatten)]
+    live: LiveArgs,
+}
+
+/// Where the running aggregators are.
+#[derive(clap::Args)]
+struct LiveArgs {
+    /// The prefix of every fleet key.
+    #[arg(long, default_value = "fleet")]
+    prefix: String,
+    /// How long to wait for the aggregators' answers, seconds.
+    #[arg(long, default_value_t = 5.0, value_name = "S")]
+    timeout: f64,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+/// Which runs.
+#[derive(clap::Args)]
+struct FilterArgs {
     /// Only these planners (repeatable, or comma-separated).
     #[arg(long)]
     planner: Vec<String>,
@@ -102,21 +161,38 @@ struct StatsArgs {
     /// Only runs started since (RFC 3339, or seconds since the Unix epoch).
     #[arg(long)]
     since: Option<String>,
-    /// Output format.
-    #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
-    format: StatsFormat,
-    /// The prefix of every fleet key.
-    #[arg(long, default_value = "fleet")]
-    prefix: String,
-    /// How long to wait for the aggregators' answers, seconds.
-    #[arg(long, default_value_t = 5.0, value_name = "S")]
-    timeout: f64,
-    #[command(flatten)]
-    zenoh: ZenohArgs,
+    /// Only these tasks (`unknown`: runs without a task).
+    #[arg(long)]
+    task: Vec<String>,
+    /// Only runs with this label (KEY=VALUE, repeatable; several values of one key: any).
+    #[arg(long = "label", value_name = "KEY=VALUE")]
+    labels: Vec<String>,
 }
 
-impl StatsArgs {
-    fn parameters(&self) -> Vec<(&'static str, String)> {
+impl FilterArgs {
+    fn filter(&self) -> anyhow::Result<StatsFilter> {
+        let params = self.parameters()?;
+        StatsFilter::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .context("bad filter")
+    }
+
+    fn parameters(&self) -> anyhow::Result<Vec<(String, String)>> {
+        let mut p: Vec<(String, String)> = self
+            .base_parameters()
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect();
+        for t in &self.task {
+            p.push(("task".into(), t.clone()));
+        }
+        for l in &self.labels {
+            let (k, v) = fleet_proto::task::parse_label(l).with_context(|| format!("--label {l}"))?;
+            p.push((format!("{}{k}", fleet_proto::stats::LABEL_PARAMETER), v));
+        }
+        Ok(p)
+    }
+
+    fn base_parameters(&self) -> Vec<(&'static str, String)> {
         let mut p = Vec::new();
         for (name, values) in [
             ("planner", &self.planner),
@@ -309,13 +385,18 @@ fn reevaluate(
 /// Asks `<prefix>/stats` of every aggregator and prints the statistics; several aggregators'
 /// runs are merged ([`client::fleet_stats`]), and the merge says what it did on stderr.
 fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
-    let params = args.parameters();
-    let filter = StatsFilter::from_query(params.iter().map(|(k, v)| (*k, v.as_str())))
-        .context("bad filter")?;
-    let timeout = Duration::from_secs_f64(args.timeout.max(0.1));
+    let filter = args.filter.filter()?;
+    if let Some(group_by) = &args.group_by {
+        let fields = GroupField::parse_list(group_by).context("bad --group-by")?;
+        let runs = live_runs(&args.live, &filter)?;
+        let grouped = GroupedStats::from_reports(&filter, &fields, &runs);
+        print!("{}", table::render_grouped(args.format, &grouped));
+        return Ok(ExitCode::SUCCESS);
+    }
+    let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
     let answer = runtime()?.block_on(async {
-        let session = args.zenoh.open().await?;
-        let answer = client::fleet_stats(&session, &args.prefix, &filter, timeout).await;
+        let session = args.live.zenoh.open().await?;
+        let answer = client::fleet_stats(&session, &args.live.prefix, &filter, timeout).await;
         let _ = session.close().await;
         match answer {
             Err(e @ client::ClientError::Incomplete { .. }) => {
@@ -331,6 +412,75 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The distinct runs of the running aggregators under `filter`.
+fn live_runs(live: &LiveArgs, filter: &StatsFilter) -> anyhow::Result<Vec<RunReport>> {
+    let timeout = Duration::from_secs_f64(live.timeout.max(0.1));
+    runtime()?.block_on(async {
+        let session = live.zenoh.open().await?;
+        let runs = client::fleet_runs(&session, &live.prefix, filter, timeout).await;
+        let _ = session.close().await;
+        match runs {
+            Err(e @ client::ClientError::Incomplete { .. }) => {
+                anyhow::bail!("{e}; try a longer --timeout")
+            }
+            runs => anyhow::Ok(runs?),
+        }
+    })
+}
+
+/// The reports of archive files and folders, and whether one was damaged.
+fn archived(paths: &[PathBuf]) -> anyhow::Result<(archive::ArchiveContents, bool)> {
+    let mut files = Vec::new();
+    for path in paths {
+        if path.is_dir() {
+            files.extend(archive::files_in(path)?);
+        } else {
+            files.push(path.clone());
+        }
+    }
+    let mut all = archive::ArchiveContents::default();
+    let mut damaged = false;
+    for file in &files {
+        let c = archive::read_archive(file)?;
+        if let Some(e) = c.error {
+            eprintln!(
+                "fleet-aggregator: {}: read up to damage: {e}",
+                file.display()
+            );
+            damaged = true;
+        }
+        all.reports.extend(c.reports);
+        all.records.extend(c.records);
+    }
+    Ok((all, damaged))
+}
+
+/// `fleet-aggregator compare`: the paired comparison, live or of archives.
+fn compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
+    let mut params = args.filter.parameters()?;
+    if let Some(b) = &args.baseline {
+        params.push(("baseline".into(), b.clone()));
+    }
+    for m in &args.metrics {
+        params.push(("metric".into(), m.clone()));
+    }
+    params.push(("seed".into(), args.seed.to_string()));
+    let query = CompareQuery::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
+    let (runs, damaged) = if args.archives.is_empty() {
+        (live_runs(&args.live, &query.filter)?, false)
+    } else {
+        let (c, damaged) = archived(&args.archives)?;
+        (c.reports, damaged)
+    };
+    let comparison = fleet_aggregator::compare::compare(&query, &runs);
+    print!("{}", table::render_comparison(args.format, &comparison));
+    Ok(if damaged {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
 fn main() -> ExitCode {
     init_logging();
     let cli = Cli::parse();
@@ -338,6 +488,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(*args),
         Command::Stats(args) => stats(*args),
         Command::Report(args) => report(args),
+        Command::Compare(args) => compare(*args),
         Command::Recover { file } => recover(&file),
     };
     match result {

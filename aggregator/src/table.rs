@@ -4,7 +4,10 @@
 //! into several tables of planners when more would not fit in [`TABLE_WIDTH`] columns.
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
-use fleet_proto::metrics::Metric;
+use fleet_proto::groups::{GroupStats, GroupedStats};
+use fleet_proto::metrics::{ExtraMetric, Metric};
+
+use crate::compare::Comparison;
 use fleet_proto::stats::{FleetStats, PlannerStats};
 use fleet_proto::summary::MetricSummary;
 
@@ -89,38 +92,50 @@ pub const TABLE_WIDTH: usize = 100;
 /// The terminal table: one row per count and metric, one column per planner; planners that
 /// would make it wider than [`TABLE_WIDTH`] go to the next table below.
 fn transposed(stats: &FleetStats) -> String {
-    let mut names: Vec<String> = [
-        "runs",
-        "robots",
-        "reached",
-        "collided",
-        "timeout",
-        "aborted",
-        "success [95% CI]",
-    ]
-    .map(str::to_owned)
-    .to_vec();
+    let mut names: Vec<String> = COUNT_ROWS.map(str::to_owned).to_vec();
     names.extend(Metric::ALL.map(|m| format!("{} [{}]", m.name(), m.unit())));
-    let columns: Vec<Vec<String>> = stats
+    let (headers, columns): (Vec<String>, Vec<Vec<String>>) = stats
         .planners
         .iter()
         .map(|p| {
-            let mut col = counts(p).to_vec();
+            let mut col = counts(p)[1..].to_vec();
             col.push(success(p.success_rate, p.success_rate_ci95));
             col.extend(Metric::ALL.map(|m| mean_std(p.metrics.get(m))));
-            col
+            (p.planner.clone(), col)
         })
-        .collect();
+        .unzip();
+    columns_table("planner", &names, &headers, &columns)
+}
+
+/// The rows of counts of the terminal tables.
+const COUNT_ROWS: [&str; 7] = [
+    "runs",
+    "robots",
+    "reached",
+    "collided",
+    "timeout",
+    "aborted",
+    "success [95% CI]",
+];
+
+/// Tables of named rows and headed columns, as many side by side as fit in [`TABLE_WIDTH`].
+fn columns_table(
+    corner: &str,
+    names: &[String],
+    headers: &[String],
+    columns: &[Vec<String>],
+) -> String {
     let width = |cells: &[String]| cells.iter().map(|c| c.chars().count()).max().unwrap_or(0);
     // A cell is its text plus one blank each side and one border.
-    let name_width = width(&names).max("planner".len()) + 3;
+    let name_width = width(names).max(corner.chars().count()) + 3;
+    let col_width = |k: usize| width(&columns[k]).max(headers[k].chars().count()) + 3;
     let mut out = String::new();
     let mut start = 0;
-    while start < columns.len() || (start == 0 && columns.is_empty()) {
+    loop {
         let mut end = start;
         let mut total = name_width + 1;
         while end < columns.len() {
-            let w = width(&columns[end]) + 3;
+            let w = col_width(end);
             if end > start && total + w > TABLE_WIDTH {
                 break;
             }
@@ -130,10 +145,10 @@ fn transposed(stats: &FleetStats) -> String {
         let mut t = Table::new();
         t.load_preset(UTF8_FULL_CONDENSED);
         t.set_header(
-            std::iter::once(Cell::new("planner")).chain(
-                columns[start..end]
+            std::iter::once(Cell::new(corner)).chain(
+                headers[start..end]
                     .iter()
-                    .map(|c| Cell::new(&c[0]).set_alignment(CellAlignment::Right)),
+                    .map(|h| Cell::new(h).set_alignment(CellAlignment::Right)),
             ),
         );
         for (k, name) in names.iter().enumerate() {
@@ -141,17 +156,328 @@ fn transposed(stats: &FleetStats) -> String {
                 std::iter::once(Cell::new(name)).chain(
                     columns[start..end]
                         .iter()
-                        .map(|c| Cell::new(&c[k + 1]).set_alignment(CellAlignment::Right)),
+                        .map(|c| Cell::new(&c[k]).set_alignment(CellAlignment::Right)),
                 ),
             );
         }
         out.push_str(&format!("{t}\n"));
-        if end == start {
+        if end >= columns.len() {
             break;
         }
         start = end;
     }
     out
+}
+
+/// A group's name in table headers: its key's values, joined by ` / `.
+fn group_name(g: &GroupStats) -> String {
+    g.key.values().cloned().collect::<Vec<_>>().join(" / ")
+}
+
+/// Grouped statistics in `format`: the table has groups as columns; Markdown and CSV one row
+/// per group, its key's fields first; JSON as answered.
+pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
+    let extra_names: Vec<&str> = ExtraMetric::ALL.iter().map(|m| m.name()).collect();
+    let group_counts = |g: &GroupStats| -> Vec<String> {
+        vec![
+            g.runs.to_string(),
+            g.robots.to_string(),
+            g.outcomes.reached.to_string(),
+            g.outcomes.collided.to_string(),
+            g.outcomes.timeout.to_string(),
+            g.outcomes.aborted.to_string(),
+        ]
+    };
+    let metric_cells = |g: &GroupStats| -> Vec<String> {
+        let mut cells: Vec<String> = Metric::ALL.map(|m| mean_std(g.metrics.get(m))).to_vec();
+        for name in &extra_names {
+            cells.push(g.extra_metrics.get(*name).map_or("-".to_owned(), mean_std));
+        }
+        cells
+    };
+    let mut metric_names: Vec<String> = Metric::ALL
+        .map(|m| format!("{} [{}]", m.name(), m.unit()))
+        .to_vec();
+    metric_names.extend(ExtraMetric::ALL.map(|m| format!("{} [{}]", m.name(), m.unit())));
+    match format {
+        StatsFormat::Json => serde_json::to_string_pretty(stats).unwrap_or_default(),
+        StatsFormat::Table => {
+            let mut names: Vec<String> = COUNT_ROWS.map(str::to_owned).to_vec();
+            names.extend(metric_names);
+            let headers: Vec<String> = stats.groups.iter().map(group_name).collect();
+            let columns: Vec<Vec<String>> = stats
+                .groups
+                .iter()
+                .map(|g| {
+                    let mut c = group_counts(g);
+                    c.push(success(g.success_rate, g.success_rate_ci95));
+                    c.extend(metric_cells(g));
+                    c
+                })
+                .collect();
+            format!(
+                "{}{} runs in {} groups by {}; metrics as mean ± std over the runs where they are defined\n",
+                columns_table(&stats.group_by.join(" / "), &names, &headers, &columns),
+                stats.runs,
+                stats.groups.len(),
+                stats.group_by.join(", ")
+            )
+        }
+        StatsFormat::Markdown => {
+            let mut head: Vec<String> = stats.group_by.clone();
+            head.extend(COUNT_ROWS.map(str::to_owned));
+            head.extend(metric_names);
+            let mut out = format!(
+                "| {} |\n|{}|\n",
+                head.join(" | "),
+                vec!["---"; head.len()].join("|")
+            );
+            for g in &stats.groups {
+                let mut row: Vec<String> = g.key.values().cloned().collect();
+                row.extend(group_counts(g));
+                row.push(success(g.success_rate, g.success_rate_ci95));
+                row.extend(metric_cells(g));
+                out.push_str(&format!("| {} |\n", row.join(" | ")));
+            }
+            out
+        }
+        StatsFormat::Csv => {
+            let mut w = csv::Writer::from_writer(Vec::new());
+            let mut head: Vec<String> = stats.group_by.clone();
+            head.extend(
+                [
+                    "runs",
+                    "robots",
+                    "reached",
+                    "collided",
+                    "timeout",
+                    "aborted",
+                    "success_rate",
+                ]
+                .map(str::to_owned),
+            );
+            let all: Vec<&str> = Metric::ALL
+                .iter()
+                .map(|m| m.name())
+                .chain(extra_names.iter().copied())
+                .collect();
+            for m in &all {
+                for part in ["n", "mean", "std", "median"] {
+                    head.push(format!("{m}_{part}"));
+                }
+            }
+            let _ = w.write_record(&head);
+            let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+            for g in &stats.groups {
+                let mut row: Vec<String> = g.key.values().cloned().collect();
+                row.extend(group_counts(g));
+                row.push(opt(g.success_rate));
+                for m in &all {
+                    let s = match fleet_proto::metrics::Metric::from_name(m) {
+                        Some(metric) => Some(*g.metrics.get(metric)),
+                        None => g.extra_metrics.get(*m).copied(),
+                    };
+                    let s = s.unwrap_or_else(|| MetricSummary::from_values([]));
+                    row.extend([s.n.to_string(), opt(s.mean), opt(s.std), opt(s.median)]);
+                }
+                let _ = w.write_record(&row);
+            }
+            String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
+        }
+    }
+}
+
+/// A p-value in a few characters.
+fn p_value(p: Option<f64>) -> String {
+    match p {
+        Some(p) if p < 1e-4 => format!("{p:.0e}"),
+        Some(p) => format!("{p:.4}"),
+        None => "-".into(),
+    }
+}
+
+/// A short number for the comparison table.
+fn short(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) {
+        format!("{v:.1e}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// A paired comparison in `format`: one row per planner and metric (and per planner for the
+/// success rate), corrected p-values below 0.05 marked `*` in the table.
+pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
+    let base = c.baseline.clone().unwrap_or_else(|| "-".into());
+    let head = [
+        "planner",
+        "metric",
+        "pairs",
+        "median Δ [95% CI]",
+        "p",
+        "Holm p",
+        "r",
+        "better",
+    ];
+    let rows: Vec<Vec<String>> = c
+        .metrics
+        .iter()
+        .map(|m| {
+            let diff = match (m.median_difference, m.median_difference_ci95) {
+                (Some(d), Some([lo, hi])) => format!("{} [{}, {}]", short(d), short(lo), short(hi)),
+                _ => "-".into(),
+            };
+            let mark = if m.holm_p.is_some_and(|p| p < crate::compare::ALPHA) {
+                "*"
+            } else {
+                ""
+            };
+            vec![
+                m.planner.clone(),
+                format!("{} [{}]", m.metric, m.unit),
+                m.pairs.to_string(),
+                diff,
+                p_value(m.wilcoxon_p),
+                format!("{}{mark}", p_value(m.holm_p)),
+                m.rank_biserial.map_or("-".into(), |r| format!("{r:.2}")),
+                better_name(m.better.as_deref(), &m.planner, &base),
+            ]
+        })
+        .collect();
+    let success_rows: Vec<Vec<String>> = c
+        .success
+        .iter()
+        .map(|s| {
+            let rate = |r: Option<f64>| r.map_or("-".into(), |r| format!("{:.0}%", r * 100.0));
+            let mark = if s.holm_p < crate::compare::ALPHA {
+                "*"
+            } else {
+                ""
+            };
+            vec![
+                s.planner.clone(),
+                "success rate".into(),
+                s.pairs.to_string(),
+                format!(
+                    "{} vs {}",
+                    rate(s.planner_success_rate),
+                    rate(s.baseline_success_rate)
+                ),
+                p_value(Some(s.mcnemar_p)),
+                format!("{}{mark}", p_value(Some(s.holm_p))),
+                format!("{}/{}", s.planner_only, s.baseline_only),
+                better_name(s.better.as_deref(), &s.planner, &base),
+            ]
+        })
+        .collect();
+    match format {
+        StatsFormat::Json => serde_json::to_string_pretty(c).unwrap_or_default(),
+        StatsFormat::Table | StatsFormat::Markdown => {
+            let all: Vec<&Vec<String>> = rows.iter().chain(&success_rows).collect();
+            let mut out = if format == StatsFormat::Markdown {
+                let mut out = format!(
+                    "| {} |\n|{}|\n",
+                    head.join(" | "),
+                    vec!["---"; head.len()].join("|")
+                );
+                for r in &all {
+                    out.push_str(&format!("| {} |\n", r.join(" | ")));
+                }
+                out
+            } else {
+                let mut t = Table::new();
+                t.load_preset(UTF8_FULL_CONDENSED);
+                t.set_header(head);
+                for r in &all {
+                    t.add_row(r.iter().enumerate().map(|(k, v)| {
+                        let cell = Cell::new(v);
+                        if k >= 2 && k != 7 {
+                            cell.set_alignment(CellAlignment::Right)
+                        } else {
+                            cell
+                        }
+                    }));
+                }
+                format!("{t}\n")
+            };
+            out.push_str(&format!(
+                "baseline {base}; {} runs, {} with a task; Δ = planner − baseline, median with a \
+                 bootstrap 95% CI (seed {}); p: Wilcoxon signed-rank (success: McNemar exact); \
+                 Holm over {} tests, * below 0.05; r: rank-biserial (success: planner-only/baseline-only pairs)\n",
+                c.runs, c.runs_with_task, c.seed, c.tests
+            ));
+            out
+        }
+        StatsFormat::Csv => {
+            let mut w = csv::Writer::from_writer(Vec::new());
+            let _ = w.write_record([
+                "planner",
+                "baseline",
+                "metric",
+                "unit",
+                "lower_is_better",
+                "pairs",
+                "median_difference",
+                "ci95_low",
+                "ci95_high",
+                "p",
+                "method",
+                "holm_p",
+                "rank_biserial",
+                "better",
+            ]);
+            let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+            for m in &c.metrics {
+                let _ = w.write_record([
+                    m.planner.clone(),
+                    base.clone(),
+                    m.metric.clone(),
+                    m.unit.clone(),
+                    m.lower_is_better.to_string(),
+                    m.pairs.to_string(),
+                    opt(m.median_difference),
+                    opt(m.median_difference_ci95.map(|c| c[0])),
+                    opt(m.median_difference_ci95.map(|c| c[1])),
+                    opt(m.wilcoxon_p),
+                    m.wilcoxon_method.clone().unwrap_or_default(),
+                    opt(m.holm_p),
+                    opt(m.rank_biserial),
+                    m.better.clone().unwrap_or_default(),
+                ]);
+            }
+            for s in &c.success {
+                let _ = w.write_record([
+                    s.planner.clone(),
+                    base.clone(),
+                    "success_rate".into(),
+                    "1".into(),
+                    "false".into(),
+                    s.pairs.to_string(),
+                    opt(s
+                        .planner_success_rate
+                        .zip(s.baseline_success_rate)
+                        .map(|(a, b)| a - b)),
+                    String::new(),
+                    String::new(),
+                    s.mcnemar_p.to_string(),
+                    "mcnemar-exact".into(),
+                    s.holm_p.to_string(),
+                    String::new(),
+                    s.better.clone().unwrap_or_default(),
+                ]);
+            }
+            String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
+        }
+    }
+}
+
+/// Who is better, by name.
+fn better_name(better: Option<&str>, planner: &str, baseline: &str) -> String {
+    match better {
+        Some("planner") => planner.to_owned(),
+        Some("baseline") => baseline.to_owned(),
+        _ => "-".to_owned(),
+    }
 }
 
 /// The statistics in `format`.

@@ -118,6 +118,11 @@ pub fn stats(prefix: &str) -> String {
     format!("{prefix}/stats")
 }
 
+/// The aggregators' paired comparison of planners.
+pub fn compare(prefix: &str) -> String {
+    format!("{prefix}/compare")
+}
+
 pub fn collected_run(prefix: &str, robot: &str, run_id: &str) -> String {
     format!("{prefix}/runs/{robot}/{run_id}")
 }
