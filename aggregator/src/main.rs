@@ -13,8 +13,8 @@ use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::compare::CompareQuery;
 use fleet_aggregator::table::{self, render, StatsFormat};
-use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
+use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 
@@ -186,7 +186,8 @@ impl FilterArgs {
             p.push(("task".into(), t.clone()));
         }
         for l in &self.labels {
-            let (k, v) = fleet_proto::task::parse_label(l).with_context(|| format!("--label {l}"))?;
+            let (k, v) =
+                fleet_proto::task::parse_label(l).with_context(|| format!("--label {l}"))?;
             p.push((format!("{}{k}", fleet_proto::stats::LABEL_PARAMETER), v));
         }
         Ok(p)

@@ -169,9 +169,12 @@ fn columns_table(
     out
 }
 
-/// A group's name in table headers: its key's values, joined by ` / `.
-fn group_name(g: &GroupStats) -> String {
-    g.key.values().cloned().collect::<Vec<_>>().join(" / ")
+/// A group's key's values, in the order of the fields grouped by.
+fn key_values(g: &GroupStats, group_by: &[String]) -> Vec<String> {
+    group_by
+        .iter()
+        .map(|f| g.key.get(f).cloned().unwrap_or_default())
+        .collect()
 }
 
 /// Grouped statistics in `format`: the table has groups as columns; Markdown and CSV one row
@@ -204,7 +207,11 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
         StatsFormat::Table => {
             let mut names: Vec<String> = COUNT_ROWS.map(str::to_owned).to_vec();
             names.extend(metric_names);
-            let headers: Vec<String> = stats.groups.iter().map(group_name).collect();
+            let headers: Vec<String> = stats
+                .groups
+                .iter()
+                .map(|g| key_values(g, &stats.group_by).join(" / "))
+                .collect();
             let columns: Vec<Vec<String>> = stats
                 .groups
                 .iter()
@@ -233,7 +240,7 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
                 vec!["---"; head.len()].join("|")
             );
             for g in &stats.groups {
-                let mut row: Vec<String> = g.key.values().cloned().collect();
+                let mut row: Vec<String> = key_values(g, &stats.group_by);
                 row.extend(group_counts(g));
                 row.push(success(g.success_rate, g.success_rate_ci95));
                 row.extend(metric_cells(g));
@@ -269,7 +276,7 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
             let _ = w.write_record(&head);
             let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             for g in &stats.groups {
-                let mut row: Vec<String> = g.key.values().cloned().collect();
+                let mut row: Vec<String> = key_values(g, &stats.group_by);
                 row.extend(group_counts(g));
                 row.push(opt(g.success_rate));
                 for m in &all {

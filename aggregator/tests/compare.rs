@@ -1,0 +1,211 @@
+//! Grouped statistics and the paired comparison over Zenoh on loopback: the collector's
+//! queryables answer what the sans-IO functions compute, bad queries are error replies, and
+//! the `fleet-aggregator` program (a real process) prints the same numbers.
+
+use std::process::Command;
+use std::time::Duration;
+
+use fleet_aggregator::collect::{self, CollectorOptions};
+use fleet_aggregator::compare::{compare, CompareQuery, Comparison};
+use fleet_edge::ZenohArgs;
+use fleet_proto::groups::{GroupField, GroupedStats};
+use fleet_proto::metrics::{ExtraMetrics, Metrics};
+use fleet_proto::report::{Outcome, RunReport};
+use fleet_proto::stats::{FleetStats, StatsFilter};
+use tokio::sync::oneshot;
+
+/// 12 tasks on two maps, each driven by dwa and rpp with the same seed: rpp 1 s and more
+/// faster on each, dwa with a label `stack=humble`, rpp `stack=jazzy`; one older report
+/// without a task.
+fn reports() -> Vec<RunReport> {
+    let mut out = Vec::new();
+    for k in 0..12u64 {
+        let map = if k % 2 == 0 { "office02" } else { "maze" };
+        for (planner, dt, stack) in [
+            ("dwa", 0.0, "humble"),
+            ("rpp", -1.0 - 0.05 * k as f64, "jazzy"),
+        ] {
+            let tt = 20.0 + k as f64 + dt;
+            out.push(
+                RunReport::builder(format!("{planner}-bot"), format!("{planner}-{k}"), planner)
+                    .map(map)
+                    .task(format!("{map}/{k}"))
+                    .seed(k)
+                    .label("stack", stack)
+                    .outcome(if planner == "dwa" && k < 3 {
+                        Outcome::Collided
+                    } else {
+                        Outcome::Reached
+                    })
+                    .times(1000.0 + k as f64 * 100.0, 1000.0 + k as f64 * 100.0 + tt)
+                    .records(10)
+                    .metrics(Metrics {
+                        travel_time: Some(tt),
+                        min_obstacle_distance: Some(0.5 + 0.01 * k as f64),
+                        ..Metrics::default()
+                    })
+                    .extra_metrics(ExtraMetrics {
+                        path_length: Some(tt * 0.4),
+                        ..ExtraMetrics::default()
+                    })
+                    .build(),
+            );
+        }
+    }
+    out.push(
+        RunReport::builder("old-bot", "old-1", "dwa")
+            .map("maze")
+            .build(),
+    );
+    out
+}
+
+async fn get(session: &zenoh::Session, selector: &str) -> Result<Vec<u8>, String> {
+    let replies = session
+        .get(selector)
+        .timeout(Duration::from_secs(5))
+        .await
+        .map_err(|e| e.to_string())?;
+    let reply = replies.recv_async().await.map_err(|e| e.to_string())?;
+    match reply.result() {
+        Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+        Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+    }
+}
+
+fn run_cli(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_fleet-aggregator"))
+        .args(args)
+        .output()
+        .expect("fleet-aggregator runs");
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("UTF-8")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn grouped_stats_and_the_comparison_are_served_and_printed() {
+    let port = 27_311;
+    let session = ZenohArgs::loopback(Some(port), &[]).open().await.unwrap();
+    let mut options = CollectorOptions::new("cmp");
+    options.preload = reports();
+    options.resync_period = Duration::from_secs(3600);
+    let (stop, stopped) = oneshot::channel::<()>();
+    let task = tokio::spawn(collect::run(session, options, None, async {
+        let _ = stopped.await;
+    }));
+    let client = ZenohArgs::loopback(None, &[port]).open().await.unwrap();
+    // Wait for the queryables.
+    let mut answered = false;
+    for _ in 0..200 {
+        if get(&client, "fleet/stats").await.is_ok() {
+            answered = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(answered, "the aggregator answers");
+    let all = reports();
+
+    // The default statistics are as before: no group, no new field.
+    let stats: serde_json::Value =
+        serde_json::from_slice(&get(&client, "fleet/stats").await.unwrap()).unwrap();
+    let direct = FleetStats::from_reports(&StatsFilter::default(), &all);
+    assert_eq!(stats["runs"], 25);
+    assert_eq!(
+        stats["filters"],
+        serde_json::json!({"planner": [], "map": [], "robot": [], "outcome": [], "since": null})
+    );
+    let served: FleetStats = serde_json::from_value(stats).unwrap();
+    assert_eq!(served.planners.len(), direct.planners.len());
+
+    // Grouped by planner and map, filtered on a label.
+    let grouped: GroupedStats = serde_json::from_slice(
+        &get(
+            &client,
+            "fleet/stats?group_by=planner,map;label.stack=jazzy",
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap();
+    let filter = StatsFilter::from_query([("label.stack", "jazzy")]).unwrap();
+    let fields = GroupField::parse_list("planner,map").unwrap();
+    assert_eq!(grouped, GroupedStats::from_reports(&filter, &fields, &all));
+    assert_eq!(grouped.runs, 12);
+    assert_eq!(grouped.groups.len(), 2);
+    assert_eq!(grouped.groups[0].key["map"], "maze");
+    assert_eq!(grouped.groups[0].runs, 6);
+
+    // The comparison: rpp faster on every one of 12 pairs, exact p = 2 / 4096.
+    let answer: Comparison = serde_json::from_slice(
+        &get(
+            &client,
+            "fleet/compare?baseline=dwa;metric=travel_time,path_length",
+        )
+        .await
+        .unwrap(),
+    )
+    .unwrap();
+    let query =
+        CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time,path_length")])
+            .unwrap();
+    assert_eq!(answer, compare(&query, &all));
+    let tt = &answer.metrics[0];
+    assert_eq!((tt.metric.as_str(), tt.pairs), ("travel_time", 12));
+    assert!((tt.wilcoxon_p.unwrap() - 2.0 / 4096.0).abs() < 1e-15);
+    assert_eq!(tt.better.as_deref(), Some("planner"));
+    // Success: dwa collided on 3 tasks that rpp reached: McNemar b = 0, c = 3, p = 0.25.
+    assert_eq!(answer.success[0].planner_only, 3);
+    assert_eq!(answer.success[0].mcnemar_p, 0.25);
+    assert_eq!(answer.tests, 3);
+
+    // Bad queries are error replies that say why.
+    let e = get(&client, "fleet/stats?group_by=colour")
+        .await
+        .unwrap_err();
+    assert!(e.contains("colour"), "{e}");
+    let e = get(&client, "fleet/compare?metric=speed")
+        .await
+        .unwrap_err();
+    assert!(e.contains("speed"), "{e}");
+    let e = get(&client, "fleet/compare?label.a;b=c").await.unwrap_err();
+    assert!(!e.is_empty());
+
+    // The program prints the same: the comparison as JSON, the grouped table within 100
+    // columns.
+    let out = tokio::task::spawn_blocking(move || {
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let live = ["--connect", endpoint.as_str(), "--no-multicast-scouting"];
+        let json = run_cli(
+            &[
+                &["compare", "--baseline", "dwa", "--metric", "travel_time"],
+                &live[..],
+                &["--metric", "path_length", "--format", "json"],
+            ]
+            .concat(),
+        );
+        let table = run_cli(&[&["stats", "--group-by", "planner,map"], &live[..]].concat());
+        let compare_table = run_cli(&[&["compare"], &live[..]].concat());
+        (json, table, compare_table)
+    })
+    .await
+    .unwrap();
+    let printed: Comparison = serde_json::from_str(&out.0).unwrap();
+    assert_eq!(printed, answer);
+    assert!(out.1.contains("dwa / maze"), "{}", out.1);
+    for line in out.1.lines() {
+        assert!(line.chars().count() <= 100, "{line}");
+    }
+    assert!(
+        out.2.contains("travel_time [s]") && out.2.contains("baseline dwa"),
+        "{}",
+        out.2
+    );
+
+    let _ = stop.send(());
+    let _ = tokio::time::timeout(Duration::from_secs(10), task).await;
+}
