@@ -53,7 +53,7 @@ enum Command {
 #[derive(clap::Args)]
 struct ReportArgs {
     /// Archive files, or folders of them.
-    #[arg(required = true, value_name = "ARCHIVE.mcap")]
+    #[arg(required_unless_present = "live", value_name = "ARCHIVE.mcap")]
     archives: Vec<PathBuf>,
     /// Re-evaluate the runs from their archived live records with this safety distance, m.
     #[arg(long, value_name = "M")]
@@ -61,6 +61,22 @@ struct ReportArgs {
     /// Output format.
     #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
     format: StatsFormat,
+    /// Also write the HTML report (one self-contained file) here.
+    #[arg(long, value_name = "FILE.html")]
+    html: Option<PathBuf>,
+    /// Where the maps' images are for the HTML report: `<DIR>/<map>/map.yaml` or
+    /// `<DIR>/<map>.yaml` (map_server files, as `maps/mrpb/`).
+    #[arg(long, value_name = "DIR")]
+    maps: Option<PathBuf>,
+    /// The baseline of the HTML report's paired comparison (default: the first by name).
+    #[arg(long)]
+    baseline: Option<String>,
+    /// Take the runs from the running aggregators (plus the live records of any archives
+    /// given, for the trajectories).
+    #[arg(long)]
+    live: bool,
+    #[command(flatten)]
+    live_args: LiveArgs,
 }
 
 #[derive(clap::Args)]
@@ -326,16 +342,80 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
         reports.extend(c.reports);
         records.extend(c.records);
     }
+    if args.live {
+        reports = live_runs(&args.live_args, &StatsFilter::default())?;
+    }
     if let Some(d_safe) = args.d_safe {
         reevaluate(&mut reports, &records, d_safe)?;
     }
     let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
     print!("{}", render(args.format, &stats));
+    if let Some(path) = &args.html {
+        let mut params = vec![];
+        if let Some(b) = &args.baseline {
+            params.push(("baseline", b.as_str()));
+        }
+        let query = CompareQuery::from_query(params)?;
+        let comparison = fleet_aggregator::compare::compare(&query, &reports);
+        let maps = load_maps(args.maps.as_deref(), &reports);
+        let html = fleet_aggregator::html::render(&fleet_aggregator::html::ReportInput {
+            title: "fleet-eval report",
+            reports: &reports,
+            records: &records,
+            maps: &maps,
+            stats: &stats,
+            comparison: &comparison,
+        });
+        std::fs::write(path, html).with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!(
+            "fleet-aggregator: HTML report written to {}",
+            path.display()
+        );
+    }
     Ok(if damaged {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// The grids of the reports' maps found in `dir` (`<dir>/<map>/map.yaml` or
+/// `<dir>/<map>.yaml`). Map names come from the network: only plain names (ASCII letters,
+/// digits, `_`, `-`, `.`, not starting with `.`) are looked up; a map that does not load is
+/// left out with a warning.
+fn load_maps(
+    dir: Option<&Path>,
+    reports: &[RunReport],
+) -> std::collections::BTreeMap<String, fleet_core::map::OccupancyGrid> {
+    let mut maps = std::collections::BTreeMap::new();
+    let Some(dir) = dir else {
+        return maps;
+    };
+    let names: std::collections::BTreeSet<&str> =
+        reports.iter().filter_map(|r| r.map.as_deref()).collect();
+    for name in names {
+        let plain = !name.is_empty()
+            && !name.starts_with('.')
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+        if !plain {
+            continue;
+        }
+        let candidates = [
+            dir.join(name).join("map.yaml"),
+            dir.join(format!("{name}.yaml")),
+        ];
+        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
+            match fleet_core::map::OccupancyGrid::load_yaml(path) {
+                Ok(grid) => {
+                    maps.insert(name.to_owned(), grid);
+                }
+                Err(e) => eprintln!("fleet-aggregator: map {name}: {e}"),
+            }
+        }
+    }
+    maps
 }
 
 /// Recomputes each run's metrics from its archived live records with `d_safe`, through the
