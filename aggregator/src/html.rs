@@ -584,7 +584,7 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
                 if stretch.len() >= 2 {
                     let _ = writeln!(
                         s,
-                        "<polyline class=\"danger\" points=\"{}\" fill=\"none\" stroke=\"{DANGER}\" stroke-width=\"{:.4}\" stroke-opacity=\"0.7\" stroke-linecap=\"round\"/>",
+                        "<polyline class=\"danger\" points=\"{}\" fill=\"none\" stroke=\"{DANGER}\" stroke-width=\"{:.4}\" stroke-opacity=\"0.9\" stroke-linecap=\"round\"/>",
                         stretch.join(" "),
                         stroke * 3.0
                     );
@@ -617,7 +617,11 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
             }
         }
         s.push_str("</svg>\n");
-        let _ = write!(s, "<p>{}; red: records within d_safe of an obstacle; filled dot: start, ring: end.</p></figure>\n", legend(planners).trim_start_matches(": "));
+        let _ = writeln!(
+            s,
+            "<p>{}; red: records within d_safe of an obstacle; filled dot: start, ring: end.</p></figure>",
+            legend(planners).trim_start_matches(": ")
+        );
     }
     s
 }

@@ -37,7 +37,7 @@ enum Command {
     Stats(Box<StatsArgs>),
     /// Computes the same statistics offline from archived sessions; with --d-safe, first
     /// re-evaluates every archived run's live records with the metrics engine.
-    Report(ReportArgs),
+    Report(Box<ReportArgs>),
     /// Compares every planner with a baseline on paired runs (same task and seed): median
     /// differences with bootstrap intervals, Wilcoxon signed-rank tests, rank-biserial
     /// effect sizes, McNemar's test of the success rates, Holm-corrected p-values.
@@ -568,7 +568,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run(*args),
         Command::Stats(args) => stats(*args),
-        Command::Report(args) => report(args),
+        Command::Report(args) => report(*args),
         Command::Compare(args) => compare(*args),
         Command::Recover { file } => recover(&file),
     };
