@@ -843,3 +843,69 @@ async fn a_burst_of_aggregator_tokens_republishes_the_spool_once() {
     );
     agent.stop().await;
 }
+
+/// A start run event before the goal names the run's task and seed; the agent's own labels
+/// and the event's go into the report with the extra metrics, which are the engine's on the
+/// same records; an event out of bounds is counted and changes nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_start_event_and_the_agents_labels_reach_the_report_with_its_extra_metrics() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot9");
+    o.tracker.labels.insert("stack".into(), "humble".into());
+    o.tracker.labels.insert("controller".into(), "a".into());
+    let agent = start_agent(&fleet, o).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
+    robot.map().await;
+    wait_map(&fleet).await;
+    let too_many: String = (0..20)
+        .map(|i| format!("\"k{i}\": \"v\""))
+        .collect::<Vec<_>>()
+        .join(",");
+    robot
+        .put(
+            "fleet/run_event",
+            format!(r#"{{"event": "start", "task": "x", "labels": {{{too_many}}}}}"#).into_bytes(),
+        )
+        .await;
+    robot
+        .put(
+            "fleet/run_event",
+            br#"{"event": "start", "task": "corridor/1", "seed": 42, "labels": {"controller": "b"}}"#
+                .to_vec(),
+        )
+        .await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(6.0, 5.0).await;
+    robot.drive(&field, 2.0, 6.0, 5.0, 0.5, 80).await;
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert_eq!(report.task.as_deref(), Some("corridor/1"));
+    assert_eq!(report.seed, Some(42));
+    assert_eq!(report.labels.len(), 2);
+    assert_eq!(report.labels["stack"], "humble");
+    assert_eq!(report.labels["controller"], "b");
+    // Refused before the run began: counted in the agent's status, not in the run's report.
+    wait_status(&fleet, |s| s.rejected_messages.get("run_event") == Some(&1)).await;
+
+    let mut engine = fleet_core::metrics::MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+    for r in &robot.expected {
+        engine.push(r).unwrap();
+    }
+    let want = engine.extra_metrics();
+    let got = report.extra_metrics;
+    assert_eq!(got.path_length, want.path_length);
+    assert_eq!(got.jerk, want.jerk);
+    assert_eq!(got.stop_time, want.stop_time);
+    assert_eq!(got.angle_over_length, want.angle_over_length);
+    assert_eq!(got.collisions, Some(0));
+    // A straight corridor run: the reference is about the straight distance less the goal
+    // tolerance, and the efficiency its ratio to the driven length.
+    let reference = report.reference_length.expect("a reference on the map");
+    assert!((reference - (4.0 - 0.3)).abs() < 0.2, "{reference}");
+    let eff = got.path_efficiency.expect("reached: an efficiency");
+    assert!((eff - reference / want.path_length.unwrap()).abs() < 1e-12);
+    assert!(got.barn_score.is_some_and(|s| s > 0.0 && s <= 1.0));
+    agent.stop().await;
+}

@@ -408,9 +408,10 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                 format!("{t}\n")
             };
             out.push_str(&format!(
-                "baseline {base}; {} runs, {} with a task; Δ = planner − baseline, median with a \
-                 bootstrap 95% CI (seed {}); p: Wilcoxon signed-rank (success: McNemar exact); \
-                 Holm over {} tests, * below 0.05; r: rank-biserial (success: planner-only/baseline-only pairs)\n",
+                "baseline {base}; {} runs, {} with a task, paired on task and seed\n\
+                 Δ = planner − baseline: median, bootstrap 95% CI (seed {})\n\
+                 p: Wilcoxon signed-rank (success rate: McNemar exact); Holm over {} tests, * below 0.05\n\
+                 r: rank-biserial (success rate: pairs reached by the planner only / the baseline only)\n",
                 c.runs, c.runs_with_task, c.seed, c.tests
             ));
             out

@@ -190,7 +190,27 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
         );
         let table = run_cli(&[&["stats", "--group-by", "planner,map"], &live[..]].concat());
         let compare_table = run_cli(&[&["compare"], &live[..]].concat());
-        (json, table, compare_table)
+        let dir = tempfile::tempdir().unwrap();
+        let html_path = dir.path().join("live.html");
+        let html_arg = html_path.to_string_lossy().into_owned();
+        let stats = run_cli(
+            &[
+                &[
+                    "report",
+                    "--live",
+                    "--html",
+                    html_arg.as_str(),
+                    "--baseline",
+                    "dwa",
+                    "--format",
+                    "json",
+                ],
+                &live[..],
+            ]
+            .concat(),
+        );
+        let html = std::fs::read_to_string(&html_path).unwrap();
+        (json, table, compare_table, stats, html)
     })
     .await
     .unwrap();

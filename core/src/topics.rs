@@ -605,6 +605,45 @@ mod tests {
                 ..RunEvent::default()
             })
         );
+        // A start event with its task, seed and labels; an oversized one is refused.
+        let start = decode(
+            Topic::RunEvent,
+            br#"{"event": "start", "task": "office02/1", "seed": 7, "labels": {"stack": "humble"}}"#,
+            "application/json",
+            CmdVelType::Auto,
+        )
+        .unwrap();
+        let Input::RunEvent(start) = start else {
+            panic!("{start:?}")
+        };
+        assert_eq!(
+            (
+                start.task.as_deref(),
+                start.seed,
+                start.labels["stack"].as_str()
+            ),
+            (Some("office02/1"), Some(7), "humble")
+        );
+        let huge = format!(
+            r#"{{"event": "start", "task": "{}"}}"#,
+            "x".repeat(fleet_proto::task::MAX_RUN_EVENT)
+        );
+        assert!(matches!(
+            decode(
+                Topic::RunEvent,
+                huge.as_bytes(),
+                "application/json",
+                CmdVelType::Auto
+            ),
+            Err(InputError::Invalid { .. })
+        ));
+        assert!(decode(
+            Topic::RunEvent,
+            br#"{"event": "start", "seed": -1}"#,
+            "application/json",
+            CmdVelType::Auto
+        )
+        .is_err());
         let goal = ros::PoseStamped {
             header: ros::Header {
                 stamp: ros::Time { sec: 3, nanosec: 0 },
