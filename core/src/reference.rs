@@ -37,7 +37,7 @@ pub fn shortest_path_length(
             return None;
         }
         let (i, j) = (i as usize, j as usize);
-        (i < w && j < h).then_some(j * w + i)
+        (i < w && j < h).then(|| j * w + i)
     };
     let values = field.values();
     let free = |c: usize| values.is_empty() || f64::from(values[c]) >= radius;
@@ -157,6 +157,13 @@ mod tests {
             shortest_path_length(&f, Point2::new(-3.0, 2.5), Point2::new(8.5, 2.5), 0.5),
             None
         );
+        // Far outside, as a hostile pose may be: none, no overflow.
+        for far in [1e300, f64::MAX, -1e300] {
+            assert_eq!(
+                shortest_path_length(&f, Point2::new(far, far), Point2::new(8.5, 2.5), 0.5),
+                None
+            );
+        }
         let same = shortest_path_length(&f, Point2::new(1.2, 1.5), Point2::new(1.5, 1.9), 0.5);
         assert!((same.unwrap() - 0.5).abs() < 1e-12, "{same:?}");
     }

@@ -85,7 +85,14 @@ async fn topics_decode_with_the_agents_decoders_at_the_documented_rates() {
     let count = |t: Topic| got.iter().filter(|(topic, _)| *topic == t).count();
     assert!(count(Topic::Map) >= 2, "the map at start and with the run");
     assert_eq!(count(Topic::Goal), 1);
-    assert_eq!(count(Topic::RunEvent), 1);
+    // The run's start event (its task and seed) and its end event.
+    assert_eq!(count(Topic::RunEvent), 2);
+    let start = got.iter().find_map(|(_, i)| match i {
+        Input::RunEvent(e) if e.event == "start" => Some(e.clone()),
+        _ => None,
+    });
+    let start = start.expect("a start event");
+    assert!(start.task.is_some() && start.seed.is_some(), "{start:?}");
     let odom: Vec<f64> = got
         .iter()
         .filter_map(|(_, i)| match i {
