@@ -26,6 +26,8 @@
 pub mod archive;
 pub mod client;
 pub mod collect;
+pub mod compare;
+pub mod html;
 pub mod intake;
 pub mod resync;
 pub mod stats;

@@ -358,6 +358,16 @@ pub fn decode(
                 encoding: encoding.to_owned(),
             });
         }
+        if payload.len() > fleet_proto::task::MAX_RUN_EVENT {
+            return Err(InputError::Invalid {
+                topic: name,
+                reason: format!(
+                    "{} bytes, more than the {} a run event may have",
+                    payload.len(),
+                    fleet_proto::task::MAX_RUN_EVENT
+                ),
+            });
+        }
         let event: RunEvent =
             serde_json::from_slice(payload).map_err(|source| InputError::Json {
                 topic: name,
@@ -591,9 +601,49 @@ mod tests {
             e,
             Input::RunEvent(RunEvent {
                 event: "end".into(),
-                outcome: Some(fleet_proto::report::Outcome::Collided)
+                outcome: Some(fleet_proto::report::Outcome::Collided),
+                ..RunEvent::default()
             })
         );
+        // A start event with its task, seed and labels; an oversized one is refused.
+        let start = decode(
+            Topic::RunEvent,
+            br#"{"event": "start", "task": "office02/1", "seed": 7, "labels": {"stack": "humble"}}"#,
+            "application/json",
+            CmdVelType::Auto,
+        )
+        .unwrap();
+        let Input::RunEvent(start) = start else {
+            panic!("{start:?}")
+        };
+        assert_eq!(
+            (
+                start.task.as_deref(),
+                start.seed,
+                start.labels["stack"].as_str()
+            ),
+            (Some("office02/1"), Some(7), "humble")
+        );
+        let huge = format!(
+            r#"{{"event": "start", "task": "{}"}}"#,
+            "x".repeat(fleet_proto::task::MAX_RUN_EVENT)
+        );
+        assert!(matches!(
+            decode(
+                Topic::RunEvent,
+                huge.as_bytes(),
+                "application/json",
+                CmdVelType::Auto
+            ),
+            Err(InputError::Invalid { .. })
+        ));
+        assert!(decode(
+            Topic::RunEvent,
+            br#"{"event": "start", "seed": -1}"#,
+            "application/json",
+            CmdVelType::Auto
+        )
+        .is_err());
         let goal = ros::PoseStamped {
             header: ros::Header {
                 stamp: ros::Time { sec: 3, nanosec: 0 },
