@@ -19,6 +19,18 @@
 //! is measured only when the caller hands [`Episode::step_timed`] one, e.g.
 //! `let t0 = Instant::now(); episode.step_timed(&mut || t0.elapsed())`.
 //!
+//! **Robots as nav2 shows them** ([`EpisodeConfig::nav2`]): with [`Frames::Odom`] the
+//! odometry is in the robot's own `odom` frame, which starts at the spawn pose and drifts
+//! ([`localization`](crate::localization)), and each tick carries the localization's
+//! `map -> odom` fixes due by then. With `sensors`, a laser scans at 10 Hz and the local
+//! costmap is rebuilt at 5 Hz (both before the planner call of their tick), and the planners
+//! see the world only through them, in the `odom` frame as nav2's controller does: the robot
+//! as its odometry has it, the global path brought into `odom` through the latest fix, and
+//! the obstacles of the costmap's lethal cells (DWA, RPP) or of the scan points (the
+//! potential field). With `people`, a [`Crowd`] walks the map (absent from the map the
+//! planners know), moved after the robot at each tick; touching a person, as touching a
+//! wall, is [`EpisodeEnd::Collided`].
+//!
 //! Noise comes from its own generator seeded from [`NoiseConfig::seed`], so the same seed
 //! gives the same trajectory; without noise (the default) the episode is deterministic
 //! anyway.
@@ -31,9 +43,15 @@ use fleet_core::geometry::{Point2, Pose2, UnitComplex};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+use fleet_core::distance::DistanceField;
+
+use crate::costmap::{scan_field, CostmapConfig, LocalCostmap};
 use crate::global_path::GlobalPath;
+use crate::laser::{Laser, LaserConfig, Scan};
+use crate::localization::{Fix, Localization};
 use crate::maps::SimMap;
-use crate::planners::{LocalPlanner, PlannerError, PlannerKind};
+use crate::people::{Crowd, PeopleConfig};
+use crate::planners::{LocalPlanner, PlannerError, PlannerKind, Senses};
 use crate::robot::{position, Command, Robot, RobotError, RobotLimits, RobotState};
 use crate::scenario::{PreparedTask, Task};
 
@@ -68,6 +86,26 @@ impl NoiseConfig {
     }
 }
 
+/// Which frame the odometry reports poses in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Frames {
+    /// Ground truth in the map frame (the odometry frame is the map frame).
+    #[default]
+    Map,
+    /// The robot's own drifting `odom` frame, localized on TF, as nav2 robots.
+    Odom,
+}
+
+impl Frames {
+    /// The mode's name: `map`, `odom`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Frames::Map => "map",
+            Frames::Odom => "odom",
+        }
+    }
+}
+
 /// Settings of an episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeConfig {
@@ -81,6 +119,22 @@ pub struct EpisodeConfig {
     pub timeout: Option<f64>,
     /// Noise on odometry and commands; off by default.
     pub noise: NoiseConfig,
+    /// The odometry's frame. Default [`Frames::Map`] (ground truth).
+    pub frames: Frames,
+    /// With [`Frames::Odom`], the odometry frame's drift, m/s. Default 0.
+    pub odom_drift: f64,
+    /// With [`Frames::Odom`], the localization's error (standard deviation), m. Default 0.
+    pub loc_noise: f64,
+    /// A laser and a local costmap, through which the planners see. Default off (the
+    /// planners see the static map's distance field).
+    pub sensors: bool,
+    /// People walking on the map; [`PeopleConfig::count`] 0 (the default) for none. People
+    /// need `sensors`: planners see them only through the laser and the costmap.
+    pub people: PeopleConfig,
+    /// The laser's settings.
+    pub laser: LaserConfig,
+    /// The local costmap's settings.
+    pub costmap: CostmapConfig,
 }
 
 impl Default for EpisodeConfig {
@@ -91,6 +145,34 @@ impl Default for EpisodeConfig {
             goal_tolerance: 0.3,
             timeout: None,
             noise: NoiseConfig::default(),
+            frames: Frames::Map,
+            odom_drift: 0.0,
+            loc_noise: 0.0,
+            sensors: false,
+            people: PeopleConfig::default(),
+            laser: LaserConfig::default(),
+            costmap: CostmapConfig::default(),
+        }
+    }
+}
+
+/// The default odometry drift of robots as nav2 shows them, m/s.
+pub const DEFAULT_ODOM_DRIFT: f64 = 0.005;
+
+impl EpisodeConfig {
+    /// A robot as nav2 in a simulator shows it: odometry in its own drifting `odom` frame
+    /// ([`DEFAULT_ODOM_DRIFT`]), a laser and a local costmap the planners see through,
+    /// `people` people walking.
+    pub fn nav2(people: usize) -> EpisodeConfig {
+        EpisodeConfig {
+            frames: Frames::Odom,
+            odom_drift: DEFAULT_ODOM_DRIFT,
+            sensors: true,
+            people: PeopleConfig {
+                count: people,
+                ..PeopleConfig::default()
+            },
+            ..EpisodeConfig::default()
         }
     }
 }
@@ -119,6 +201,34 @@ impl EpisodeConfig {
             });
         }
         let n = self.noise;
+        for (name, value) in [
+            ("odom_drift", self.odom_drift),
+            ("loc_noise", self.loc_noise),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(EpisodeError::Noise { name, value });
+            }
+        }
+        if self.people.count > 0 && !self.sensors {
+            return Err(EpisodeError::PeopleWithoutSensors);
+        }
+        let p = self.people;
+        let laser_ok = self.laser.beams > 0
+            && self.laser.rate > 0.0
+            && self.laser.range_max > self.laser.range_min
+            && self.laser.angle_increment.is_finite();
+        let costmap_ok = self.costmap.rate > 0.0
+            && self.costmap.resolution > 0.0
+            && self.costmap.size >= self.costmap.resolution
+            && self.costmap.inflation_radius.is_finite();
+        let people_ok = p.radius > 0.0
+            && p.speed_min > 0.0
+            && p.speed_min <= p.speed_max
+            && p.pause_min >= 0.0
+            && p.pause_min <= p.pause_max;
+        if !(laser_ok && costmap_ok && people_ok) {
+            return Err(EpisodeError::Sensors);
+        }
         for (name, value) in [
             ("odom_position", n.odom_position),
             ("odom_yaw", n.odom_yaw),
@@ -161,6 +271,12 @@ pub enum EpisodeError {
         /// Its value.
         value: f64,
     },
+    /// People would be invisible to the planners.
+    #[error("people need sensors: the planners see them only through the laser and the costmap")]
+    PeopleWithoutSensors,
+    /// A setting of the laser, the costmap or the people is out of range.
+    #[error("laser, costmap or people settings out of range (positive rates, sizes, radii and speeds; minima below maxima)")]
+    Sensors,
     /// The planner could not be built.
     #[error(transparent)]
     Planner(#[from] PlannerError),
@@ -209,7 +325,7 @@ impl fmt::Display for EpisodeEnd {
 /// (what goes out as `nav_msgs/Odometry`), the true state plus noise if noise is on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OdometryReading {
-    /// Pose in the map frame (the simulator's odometry frame is the map frame).
+    /// Pose in the odometry frame (the map frame with [`Frames::Map`]).
     pub pose: Pose2,
     /// Measured linear velocity, m/s.
     pub v: f64,
@@ -240,6 +356,14 @@ pub struct Tick {
     /// True distance from the robot's centre to the closest obstacle, m (infinite on a map
     /// without obstacle).
     pub clearance: f64,
+    /// The true pose of the odometry frame in the map (identity with [`Frames::Map`]).
+    pub map_to_odom: Pose2,
+    /// The localization's `map -> odom` fixes due by this tick, in order ([`Frames::Odom`]).
+    pub fixes: [Option<Fix>; 2],
+    /// A new scan at this tick ([`Episode::scan`]).
+    pub scan: bool,
+    /// A new local costmap at this tick ([`Episode::costmap`]).
+    pub costmap: bool,
     /// The planner call, on control ticks.
     pub control: Option<ControlTick>,
     /// How the episode ended, on its last tick.
@@ -282,6 +406,37 @@ pub struct Episode {
     held: Command,
     summary: EpisodeSummary,
     last_position: Point2<f64>,
+    localization: Option<Localization>,
+    crowd: Crowd,
+    sensors: Option<Sensors>,
+}
+
+/// What a robot with sensors has: the laser and its latest scan, the costmap, the field of
+/// the latest scan's points, and the path in `odom`.
+struct Sensors {
+    laser: Laser,
+    scan: Scan,
+    scans: u64,
+    /// The latest scan's points in `odom`.
+    points: Vec<Point2<f64>>,
+    costmap: LocalCostmap,
+    costmaps: u64,
+    scan_field: DistanceField,
+    /// The global path in `odom`, and the fix it was brought there with.
+    path: GlobalPath,
+    path_fix: Option<Pose2>,
+}
+
+/// A seed of its own for each part of the world, from the episode's seed, a part's tag and
+/// the task's name.
+fn sub_seed(seed: u64, tag: u64, task: &str) -> u64 {
+    // FNV-1a over the task's name, mixed with the seed and the tag.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ tag;
+    for b in task.bytes().chain(seed.to_le_bytes()) {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
 }
 
 impl fmt::Debug for Episode {
@@ -324,6 +479,36 @@ impl Episode {
         })?;
         planner.reset();
         let start = robot.state().position();
+        let seed = config.noise.seed;
+        let tag = &task.task.test;
+        let localization = (config.frames == Frames::Odom).then(|| {
+            Localization::new(
+                task.task.start,
+                config.odom_drift,
+                config.loc_noise,
+                sub_seed(seed, 1, tag),
+            )
+        });
+        let crowd = Crowd::new(
+            &map,
+            config.people,
+            sub_seed(seed, 2, tag),
+            &[start, position(&task.task.goal)],
+        );
+        let sensors = config.sensors.then(|| {
+            let costmap = LocalCostmap::new(config.costmap);
+            Sensors {
+                laser: Laser::new(config.laser),
+                scan: Scan::default(),
+                scans: 0,
+                points: Vec::new(),
+                scan_field: costmap.lethal_field().clone(),
+                costmap,
+                costmaps: 0,
+                path: task.path.clone(),
+                path_fix: None,
+            }
+        });
         Ok(Episode {
             map,
             task: task.task.clone(),
@@ -346,6 +531,9 @@ impl Episode {
                 compute_time: 0.0,
             },
             last_position: start,
+            localization,
+            crowd,
+            sensors,
         })
     }
 
@@ -387,13 +575,31 @@ impl Episode {
         let index = self.index;
         let time = index as f64 * self.config.physics_dt;
         let truth = self.robot.state();
-        let clearance = self.robot.clearance(self.map.field());
         let here = truth.position();
+        let clearance = self
+            .robot
+            .clearance(self.map.field())
+            .min(self.crowd.clearance(here));
         self.summary.distance += (here - self.last_position).norm();
         self.last_position = here;
         self.summary.time = time;
         self.summary.min_clearance = self.summary.min_clearance.min(clearance);
-        let odometry = self.odometry(truth);
+        let (map_to_odom, fixes) = match self.localization.as_mut() {
+            Some(l) => {
+                let due = l.due(time);
+                let mut fixes = [None; 2];
+                for (slot, f) in fixes.iter_mut().zip(due) {
+                    *slot = Some(f);
+                }
+                (l.map_to_odom(time), fixes)
+            }
+            None => (Pose2::identity(), [None; 2]),
+        };
+        let in_odom = RobotState {
+            pose: map_to_odom.inverse() * truth.pose,
+            ..truth
+        };
+        let odometry = self.odometry(in_odom);
         let goal = position(&self.task.goal);
         let outcome = if clearance < self.robot.limits().radius {
             Some(EpisodeEnd::Collided)
@@ -410,6 +616,10 @@ impl Episode {
             odometry,
             truth,
             clearance,
+            map_to_odom,
+            fixes,
+            scan: false,
+            costmap: false,
             control: None,
             outcome,
         };
@@ -417,22 +627,77 @@ impl Episode {
             self.summary.outcome = outcome;
             return Some(tick);
         }
+        let latest_fix = self
+            .localization
+            .as_ref()
+            .and_then(|l| l.latest())
+            .map(|f| f.map_to_odom);
+        if let Some(s) = self.sensors.as_mut() {
+            let laser = *s.laser.config();
+            if time >= s.scans as f64 / laser.rate - 1e-9 {
+                s.scans += 1;
+                let discs: Vec<(Point2<f64>, f64)> = self.crowd.discs().collect();
+                s.scan = Scan {
+                    time,
+                    ranges: s.laser.cast(&self.map, &discs, &(truth.pose * laser.mount)),
+                };
+                s.points = s.laser.points(&s.scan.ranges, &(odometry.pose * laser.mount));
+                if self.planner.senses() == Senses::Scan {
+                    s.scan_field =
+                        scan_field(s.costmap.config(), position(&odometry.pose), &s.points);
+                }
+                tick.scan = true;
+            }
+            if time >= s.costmaps as f64 / s.costmap.config().rate - 1e-9 {
+                s.costmaps += 1;
+                let fix = latest_fix.unwrap_or_else(Pose2::identity);
+                s.costmap
+                    .update(&self.map, &fix, position(&odometry.pose), &s.points);
+                tick.costmap = true;
+            }
+            if let Some(fix) = latest_fix {
+                if s.path_fix != Some(fix) {
+                    let inverse = fix.inverse();
+                    let points = self.path.points().iter().map(|p| inverse * p).collect();
+                    if let Ok(path) = GlobalPath::new(points) {
+                        s.path = path;
+                        s.path_fix = Some(fix);
+                    }
+                }
+            }
+        }
         if time >= self.controls as f64 * self.period - 1e-9 {
             self.controls += 1;
+            // With sensors the planner works in `odom`; without, in the map frame, the
+            // odometry brought there through the latest fix.
+            let (seen_pose, path, field) = match self.sensors.as_ref() {
+                Some(s) => (
+                    odometry.pose,
+                    &s.path,
+                    match self.planner.senses() {
+                        Senses::Costmap => s.costmap.lethal_field(),
+                        Senses::Scan => &s.scan_field,
+                    },
+                ),
+                None => (
+                    latest_fix.unwrap_or_else(Pose2::identity) * odometry.pose,
+                    &self.path,
+                    self.map.field(),
+                ),
+            };
             let seen = RobotState {
-                pose: odometry.pose,
+                pose: seen_pose,
                 v: odometry.v,
                 omega: odometry.omega,
             };
-            let field = self.map.field();
             let (command, compute_time) = match clock {
                 Some(clock) => {
                     let t0 = clock();
-                    let cmd = self.planner.plan(&seen, &self.path, field);
+                    let cmd = self.planner.plan(&seen, path, field);
                     let t1 = clock();
                     (cmd, Some(t1.saturating_sub(t0).as_secs_f64()))
                 }
-                None => (self.planner.plan(&seen, &self.path, field), None),
+                None => (self.planner.plan(&seen, path, field), None),
             };
             self.summary.planner_calls += 1;
             self.summary.compute_time += compute_time.unwrap_or(0.0);
@@ -449,6 +714,11 @@ impl Episode {
             });
         }
         self.robot.step(self.held, self.config.physics_dt);
+        if !self.crowd.people().is_empty() {
+            let robot = (self.robot.state().position(), self.robot.limits().radius);
+            self.crowd
+                .step(&self.map, self.config.physics_dt, Some(robot));
+        }
         self.index += 1;
         Some(tick)
     }
@@ -471,6 +741,26 @@ impl Episode {
             v: truth.v + gaussian(rng, n.odom_velocity),
             omega: truth.omega + gaussian(rng, n.odom_velocity),
         }
+    }
+
+    /// The latest scan (ranges in the laser's frame), on a robot with sensors.
+    pub fn scan(&self) -> Option<&Scan> {
+        self.sensors.as_ref().map(|s| &s.scan)
+    }
+
+    /// The latest local costmap (in `odom`), on a robot with sensors.
+    pub fn costmap(&self) -> Option<&LocalCostmap> {
+        self.sensors.as_ref().map(|s| &s.costmap)
+    }
+
+    /// The people walking on the map (none without people).
+    pub fn crowd(&self) -> &Crowd {
+        &self.crowd
+    }
+
+    /// The odometry frame's drift and localization, with [`Frames::Odom`].
+    pub fn localization(&self) -> Option<&Localization> {
+        self.localization.as_ref()
     }
 
     /// How the episode ended, once it has.

@@ -50,6 +50,10 @@
 //!   [`Rollout`](robot::Rollout) of its arc that the planners check commands with.
 //! - [`planners`]: the [`LocalPlanner`](planners::LocalPlanner) trait and DWA, Regulated
 //!   Pure Pursuit and a potential field.
+//! - [`people`]: people walking between random waypoints, giving way to each other.
+//! - [`laser`]: the laser ray-cast on the map's obstacles and the people.
+//! - [`costmap`]: nav2's rolling local costmap in the odometry frame, with its inflation.
+//! - [`localization`]: the odometry frame's drift and the `map -> odom` fixes undoing it.
 //! - [`episode`]: one robot on one task, tick by tick, to `reached`, `collided` or
 //!   `timeout` (an [`EpisodeEnd`](episode::EpisodeEnd)).
 //!
@@ -57,16 +61,22 @@
 //!
 //! - [`fleet`]: each robot in its own Zenoh session, publishing its ROS 2 topics as a robot
 //!   behind `zenoh-bridge-ros2dds` does; assembling a fleet from planners, maps and tasks.
+//! - [`table`]: the outcomes of every planner on every map, without and with people.
 //! - [`demo`]: the one-command demonstration: aggregator, one agent per robot, the fleet.
 
+pub mod costmap;
 pub mod demo;
 pub mod episode;
 pub mod fleet;
 pub mod global_path;
+pub mod laser;
+pub mod localization;
 pub mod maps;
+pub mod people;
 pub mod planners;
 pub mod robot;
 pub mod scenario;
+pub mod table;
 
 #[cfg(test)]
 mod testutil;

@@ -80,6 +80,8 @@ pub struct SimMap {
     name: String,
     grid: OccupancyGrid,
     field: DistanceField,
+    /// Which cells are obstacles (row-major from the bottom row), as the field counts them.
+    obstacles: Vec<bool>,
 }
 
 impl SimMap {
@@ -131,11 +133,13 @@ impl SimMap {
         grid: OccupancyGrid,
         unknown: UnknownCells,
     ) -> SimMap {
-        let field = DistanceField::from_grid(&grid, unknown);
+        let obstacles = grid.obstacle_mask(unknown);
+        let field = DistanceField::from_mask(grid.geometry, &obstacles);
         SimMap {
             name: name.into(),
             grid,
             field,
+            obstacles,
         }
     }
 
@@ -147,6 +151,24 @@ impl SimMap {
     /// The occupancy grid.
     pub fn grid(&self) -> &OccupancyGrid {
         &self.grid
+    }
+
+    /// Whether cell `(i, j)` is an obstacle; cells outside the grid are not.
+    #[inline]
+    pub fn is_obstacle(&self, i: i64, j: i64) -> bool {
+        let g = &self.grid.geometry;
+        if i < 0 || j < 0 || i >= i64::from(g.width) || j >= i64::from(g.height) {
+            return false;
+        }
+        self.obstacles[j as usize * g.width as usize + i as usize]
+    }
+
+    /// Whether the map-frame point `p` lies in an obstacle cell.
+    #[inline]
+    pub fn is_obstacle_at(&self, p: Point2<f64>) -> bool {
+        let (u, v) = self.grid.geometry.to_cell(p);
+        // Cell (i, j) spans u in [i - 0.5, i + 0.5).
+        u.is_finite() && v.is_finite() && self.is_obstacle((u + 0.5).floor() as i64, (v + 0.5).floor() as i64)
     }
 
     /// The distance field of the grid's obstacles.

@@ -137,6 +137,10 @@ impl LocalPlanner for Apf {
         "apf"
     }
 
+    fn senses(&self) -> super::Senses {
+        super::Senses::Scan
+    }
+
     fn reset(&mut self) {
         self.base.reset();
     }

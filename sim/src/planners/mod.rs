@@ -48,6 +48,22 @@ pub trait LocalPlanner: Send {
     /// The command for the robot in `state` following `path` among the obstacles of
     /// `field`. The goal is the path's last point.
     fn plan(&mut self, state: &RobotState, path: &GlobalPath, field: &DistanceField) -> Command;
+
+    /// What the planner's `field` is made of on a robot with sensors: the local costmap's
+    /// lethal cells (the default: DWA's scoring and collision check, RPP's collision check)
+    /// or the laser's points alone (the potential field's repulsion).
+    fn senses(&self) -> Senses {
+        Senses::Costmap
+    }
+}
+
+/// Which sensor a planner's obstacles come from on a robot with sensors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Senses {
+    /// The local costmap's lethal cells (static map and laser).
+    Costmap,
+    /// The laser's points.
+    Scan,
 }
 
 /// The local planners fleet-sim has.
