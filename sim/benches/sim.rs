@@ -5,6 +5,11 @@
 //! - `one_robot`: one robot on `office02` task 1, 10 simulated seconds per iteration.
 //! - `fifty_robots`: 50 robots on seeded random `office02` tasks, stepped in turn one tick
 //!   each, 10 simulated seconds per iteration (500 robot-seconds).
+//! - `nav2/fifty_robots_two_threads`: 50 robots as nav2 shows them (drifting odometry, the
+//!   laser at 10 Hz, the local costmap at 5 Hz, 4 people in each robot's world, planners at
+//!   10 Hz: DWA, RPP and the potential field in turn), on two threads of 25 robots (the
+//!   machine has two cores), 10 simulated seconds per iteration. Real time for 50 robots on
+//!   two cores is 50 robot-seconds per second.
 
 use std::sync::Arc;
 
@@ -65,6 +70,50 @@ fn bench(c: &mut Criterion) {
                         e.step();
                     }
                 }
+                robots
+            },
+            BatchSize::LargeInput,
+        )
+    });
+    g.finish();
+
+    let nav2 = |k: usize, t: &PreparedTask| {
+        let mut config = EpisodeConfig::nav2(4);
+        config.noise.seed = k as u64;
+        Episode::with_planner(
+            map.clone(),
+            t,
+            PlannerKind::ALL[k % 3],
+            RobotLimits::default(),
+            config,
+        )
+        .expect("valid episode settings")
+    };
+    let mut g = c.benchmark_group("nav2");
+    g.throughput(Throughput::Elements(SECONDS as u64 * fleet.len() as u64));
+    g.sample_size(10);
+    g.bench_function("fifty_robots_two_threads", |b| {
+        b.iter_batched(
+            || {
+                fleet
+                    .iter()
+                    .enumerate()
+                    .map(|(k, t)| nav2(k, t))
+                    .collect::<Vec<_>>()
+            },
+            |mut robots| {
+                let (a, b) = robots.split_at_mut(fleet.len() / 2);
+                std::thread::scope(|s| {
+                    for half in [a, b] {
+                        s.spawn(move || {
+                            for _ in 0..ticks {
+                                for e in half.iter_mut() {
+                                    e.step();
+                                }
+                            }
+                        });
+                    }
+                });
                 robots
             },
             BatchSize::LargeInput,

@@ -209,7 +209,11 @@ impl LocalCostmap {
 
 /// The distance field of scan points alone, on a window of the costmap's size around
 /// `robot` (in the points' frame): what the potential field is repelled by.
-pub fn scan_field(config: &CostmapConfig, robot: Point2<f64>, scan: &[Point2<f64>]) -> DistanceField {
+pub fn scan_field(
+    config: &CostmapConfig,
+    robot: Point2<f64>,
+    scan: &[Point2<f64>],
+) -> DistanceField {
     let res = config.resolution;
     let n = (config.size / res).round().max(1.0) as u32;
     let half = f64::from(n / 2);
@@ -262,18 +266,17 @@ mod tests {
     #[test]
     fn the_window_rolls_with_the_robot_in_odom() {
         // A wall along x = 2 in the map (cells x in [1.95, 2.0)), odom turned by 90°.
-        let map = crate::testutil::walled(
-            "wall",
-            (200, 200),
-            pose(-5.0, -5.0, 0.0),
-            |i, _| i == 139,
-        );
+        let map =
+            crate::testutil::walled("wall", (200, 200), pose(-5.0, -5.0, 0.0), |i, _| i == 139);
         let map_to_odom = pose(0.0, 0.0, std::f64::consts::FRAC_PI_2);
         let mut cm = LocalCostmap::new(CostmapConfig::default());
         // The robot at the map's origin: in odom the wall is along y = -2.
         cm.update(&map, &map_to_odom, Point2::origin(), &[]);
         let g = cm.grid().geometry;
-        assert_eq!(g.origin.translation.vector, fleet_core::geometry::Vector2::new(-3.0, -3.0));
+        assert_eq!(
+            g.origin.translation.vector,
+            fleet_core::geometry::Vector2::new(-3.0, -3.0)
+        );
         assert_eq!(cm.cost_at(Point2::new(0.5, -1.975)), Some(100));
         assert_eq!(cm.cost_at(Point2::new(0.5, 1.975)), Some(0));
         // Inflated on the robot's side, decaying.

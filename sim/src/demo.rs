@@ -26,6 +26,8 @@ pub struct DemoOptions {
     pub robots: usize,
     pub speedup: f64,
     pub maps: Vec<String>,
+    /// People on each map, in the order of `maps` (one value: on every map).
+    pub people: Vec<usize>,
     pub dir: Option<PathBuf>,
 }
 
@@ -122,8 +124,10 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         runs: None,
         seed: 1,
         limits: RobotLimits::default(),
-        episode: EpisodeConfig::default(),
+        episode: EpisodeConfig::nav2(0),
+        people: options.people.clone(),
         speedup: options.speedup,
+        clock: crate::fleet::EpisodeClock::Reset,
         epoch: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_secs_f64())
@@ -169,6 +173,9 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
             .args(["--connect", &endpoint, "--no-multicast-scouting"])
             // The simulator decides timeouts (per task) and says so with a run event.
             .args(["--run-timeout", "1000000"])
+            // Poses through TF (the agent's default), distances as MRPB measures them: from
+            // what the robot sees, its local costmap.
+            .args(["--distance-from", "local-costmap"])
             .env("RUST_LOG", "info");
         agents.push(Process::spawn(
             &r.name,

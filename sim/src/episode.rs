@@ -641,7 +641,9 @@ impl Episode {
                     time,
                     ranges: s.laser.cast(&self.map, &discs, &(truth.pose * laser.mount)),
                 };
-                s.points = s.laser.points(&s.scan.ranges, &(odometry.pose * laser.mount));
+                s.points = s
+                    .laser
+                    .points(&s.scan.ranges, &(odometry.pose * laser.mount));
                 if self.planner.senses() == Senses::Scan {
                     s.scan_field =
                         scan_field(s.costmap.config(), position(&odometry.pose), &s.points);

@@ -4,11 +4,24 @@
 //!
 //! Per robot: `<ns>/odom` (`nav_msgs/Odometry`, every physics tick, 50 Hz),
 //! `<ns>/local_planner/compute_time` (`std_msgs/Float64`) then `<ns>/cmd_vel`
-//! (`geometry_msgs/Twist`) at each planner call, `<ns>/map` (`nav_msgs/OccupancyGrid`) at start
-//! and every `map_period`, `<ns>/goal_pose` (`geometry_msgs/PoseStamped`) when a run starts,
-//! and `<ns>/fleet/run_event` (JSON) with the simulator's outcome when it ends. Header stamps
-//! are the simulation clock, which starts at the wall clock's Unix time and runs `speedup`
-//! times faster than it.
+//! (`geometry_msgs/Twist`) at each planner call, `<ns>/map` (`nav_msgs/OccupancyGrid`) at start,
+//! with each run and every `map_period`, `<ns>/goal_pose` (`geometry_msgs/PoseStamped`) when a
+//! run starts, and `<ns>/fleet/run_event` (JSON) with the simulator's outcome when it ends
+//! (`collided` when the robot touched a wall or a person).
+//!
+//! A robot as nav2 shows it ([`Frames::Odom`]) also publishes, on `<ns>/tf`
+//! (`tf2_msgs/TFMessage`), the localization's `map -> odom` at 20 Hz (post-dated by 0.1 s)
+//! and `odom -> base_footprint` at each odometry (which is then in `odom`, child
+//! `base_footprint`), and `base_footprint -> base_scan` on `<ns>/tf_static`, latched; with
+//! sensors, `<ns>/scan` (`sensor_msgs/LaserScan`, 10 Hz, frame `base_scan`) and
+//! `<ns>/local_costmap/costmap` (`nav_msgs/OccupancyGrid`, 5 Hz, frame `odom`). The latched
+//! topics (`map`, `tf_static`) are also served to late subscribers from a publication cache,
+//! as `zenoh-bridge-ros2dds` serves them: a queryable on `<key>/@adv/pub/<zid>/_` answers with
+//! the latest message on `<key>`.
+//!
+//! Header stamps are the simulation clock, which runs `speedup` times faster than the wall
+//! clock: with [`EpisodeClock::Reset`] it starts again from zero at each episode, as an
+//! episodic simulator's; with [`EpisodeClock::Continuous`] it starts at `epoch` and runs on.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -20,11 +33,38 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
-use crate::episode::{Episode, EpisodeConfig, EpisodeEnd, Tick};
+use crate::episode::{Episode, EpisodeConfig, EpisodeEnd, Frames, Tick};
 use crate::maps::SimMap;
 use crate::planners::PlannerKind;
 use crate::robot::RobotLimits;
 use crate::scenario::{PreparedTask, ScenarioError, TaskPlanner};
+
+/// The frame names of a robot as nav2 shows it (each robot has its own `<ns>/tf`).
+pub const MAP_FRAME: &str = "map";
+pub const ODOM_FRAME: &str = "odom";
+pub const BASE_FRAME: &str = "base_footprint";
+pub const LASER_FRAME: &str = "base_scan";
+
+/// How the simulation clock runs from one episode to the next.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum EpisodeClock {
+    /// Each episode's clock starts from zero, as an episodic simulator's after a reset.
+    #[default]
+    Reset,
+    /// One clock from `epoch`, running on across episodes.
+    Continuous,
+}
+
+impl EpisodeClock {
+    /// The clock called `name` (`reset`, `continuous`).
+    pub fn from_name(name: &str) -> Option<EpisodeClock> {
+        match name {
+            "reset" => Some(EpisodeClock::Reset),
+            "continuous" => Some(EpisodeClock::Continuous),
+            _ => None,
+        }
+    }
+}
 
 /// One simulated robot of the fleet.
 #[derive(Clone)]
@@ -39,6 +79,8 @@ pub struct SimRobot {
     pub episode: EpisodeConfig,
     /// Simulated seconds per wall second (1 = real time).
     pub speedup: f64,
+    /// How the clock runs across episodes.
+    pub clock: EpisodeClock,
     /// How often the map goes out again, wall time.
     pub map_period: Duration,
     /// Simulated pause between two runs, s.
@@ -79,24 +121,97 @@ pub fn grid_message(map: &SimMap, stamp: f64) -> ros::OccupancyGrid {
     }
 }
 
-/// The odometry message of a tick: ground truth in the map frame (noisy if noise is on).
-pub fn odometry_message(tick: &Tick, stamp: f64) -> ros::Odometry {
+/// The odometry message of a tick: in the map frame (ground truth, noisy if noise is on)
+/// with [`Frames::Map`], in `odom` (child `base_footprint`) with [`Frames::Odom`].
+pub fn odometry_message(tick: &Tick, stamp: f64, frames: Frames) -> ros::Odometry {
     let o = tick.odometry;
     let mut cov = [0.0; 36];
     for k in [0, 7, 14, 21, 28, 35] {
         cov[k] = 1e-6;
     }
-    let mut msg = planar_odometry(stamp, &o.pose, o.v, o.omega);
+    let mut msg = planar_odometry(stamp, &o.pose, o.v, o.omega, frames);
     msg.pose.covariance = cov;
     msg.twist.covariance = cov;
     msg
 }
 
 /// The odometry message of a robot at `pose` driving at `(v, omega)`, stamped `stamp`.
-fn planar_odometry(stamp: f64, pose: &geometry::Pose2, v: f64, omega: f64) -> ros::Odometry {
-    let header = ros::Header::at(stamp, "map");
+fn planar_odometry(
+    stamp: f64,
+    pose: &geometry::Pose2,
+    v: f64,
+    omega: f64,
+    frames: Frames,
+) -> ros::Odometry {
+    let frame = match frames {
+        Frames::Map => MAP_FRAME,
+        Frames::Odom => ODOM_FRAME,
+    };
+    let header = ros::Header::at(stamp, frame);
     let (x, y) = (pose.translation.x, pose.translation.y);
-    ros::Odometry::planar(header, x, y, yaw(pose), v, omega)
+    let mut msg = ros::Odometry::planar(header, x, y, yaw(pose), v, omega);
+    if frames == Frames::Odom {
+        msg.child_frame_id = BASE_FRAME.into();
+    }
+    msg
+}
+
+/// `parent -> child` (the pose of `child` in `parent`) at `stamp`.
+pub fn transform(
+    parent: &str,
+    child: &str,
+    stamp: f64,
+    pose: &geometry::Pose2,
+) -> ros::TransformStamped {
+    ros::TransformStamped {
+        header: ros::Header::at(stamp, parent),
+        child_frame_id: child.into(),
+        transform: ros::Transform {
+            translation: ros::Vector3 {
+                x: pose.translation.x,
+                y: pose.translation.y,
+                z: 0.0,
+            },
+            rotation: ros::Quaternion::from_yaw(yaw(pose)),
+        },
+    }
+}
+
+/// The laser scan message of `ranges` stamped `stamp`, in `base_scan`.
+pub fn scan_message(
+    laser: &crate::laser::LaserConfig,
+    ranges: &[f32],
+    stamp: f64,
+) -> ros::LaserScan {
+    ros::LaserScan {
+        header: ros::Header::at(stamp, LASER_FRAME),
+        angle_min: laser.angle_min as f32,
+        angle_max: (laser.angle_min
+            + (laser.beams.saturating_sub(1)) as f64 * laser.angle_increment)
+            as f32,
+        angle_increment: laser.angle_increment as f32,
+        time_increment: 0.0,
+        scan_time: (1.0 / laser.rate) as f32,
+        range_min: laser.range_min as f32,
+        range_max: laser.range_max as f32,
+        ranges: ranges.to_vec(),
+        intensities: Vec::new(),
+    }
+}
+
+/// The local costmap message, stamped `stamp`, in `odom`.
+pub fn costmap_message(grid: &fleet_core::map::OccupancyGrid, stamp: f64) -> ros::OccupancyGrid {
+    ros::OccupancyGrid {
+        header: ros::Header::at(stamp, ODOM_FRAME),
+        info: ros::MapMetaData {
+            map_load_time: ros::Time::from_seconds(stamp),
+            resolution: grid.geometry.resolution as f32,
+            width: grid.geometry.width,
+            height: grid.geometry.height,
+            origin: geometry::to_ros(&grid.geometry.origin),
+        },
+        data: grid.data.clone(),
+    }
 }
 
 impl From<EpisodeEnd> for Outcome {
@@ -125,6 +240,63 @@ impl Publisher {
 
     async fn cdr<T: serde::Serialize>(&self, topic: &str, msg: &T) -> anyhow::Result<()> {
         self.put(topic, ros::encode(msg)?).await
+    }
+
+    /// Publishes a latched topic's message and keeps it in the topic's publication cache.
+    async fn latched(&self, cache: &Latched, bytes: Vec<u8>) -> anyhow::Result<()> {
+        if let Ok(mut c) = cache.message.lock() {
+            *c = Some(bytes.clone());
+        }
+        self.put(&cache.topic, bytes).await
+    }
+}
+
+/// The publication cache of a latched topic, as a Zenoh advanced publisher keeps it: a
+/// queryable on `<key>/@adv/pub/<zid>/_` that answers with the latest message on `<key>`.
+struct Latched {
+    topic: String,
+    message: Arc<std::sync::Mutex<Option<Vec<u8>>>>,
+    _serve: tokio::task::JoinHandle<()>,
+}
+
+impl Latched {
+    async fn declare(session: &Session, ns: &str, topic: &str) -> anyhow::Result<Latched> {
+        let key = format!("{ns}/{topic}");
+        let cache_key = format!("{key}/@adv/pub/{}/_", session.zid());
+        let queryable = session
+            .declare_queryable(cache_key.clone())
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot declare the cache {cache_key}: {e}"))?;
+        let message: Arc<std::sync::Mutex<Option<Vec<u8>>>> = Arc::default();
+        let cached = message.clone();
+        let serve = tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let m = cached.lock().ok().and_then(|m| m.clone());
+                if let Some(m) = m {
+                    if let Err(e) = query.reply(key.clone(), m).await {
+                        tracing::debug!("cannot answer a query of {key}'s cache: {e}");
+                    }
+                }
+            }
+        });
+        Ok(Latched {
+            topic: topic.to_owned(),
+            message,
+            _serve: serve,
+        })
+    }
+}
+
+impl Drop for Latched {
+    fn drop(&mut self) {
+        self._serve.abort();
+    }
+}
+
+/// `base_footprint -> base_scan`, the laser's mount.
+fn laser_mount_message(config: &EpisodeConfig) -> ros::TFMessage {
+    ros::TFMessage {
+        transforms: vec![transform(BASE_FRAME, LASER_FRAME, 0.0, &config.laser.mount)],
     }
 }
 
@@ -155,16 +327,23 @@ pub async fn drive(
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
+    let frames = robot.episode.frames;
+    let reset = robot.clock == EpisodeClock::Reset;
+    let map_cache = Latched::declare(&p.session, &p.ns, "map").await?;
+    let tf_static_cache = Latched::declare(&p.session, &p.ns, "tf_static").await?;
+    let tf_static = ros::encode(&laser_mount_message(&robot.episode))?;
     // The map goes out first, and the agent gets a moment to build its distance field
     // before the first goal, as a robot's map server comes up before its first mission.
-    p.put("map", ros::encode(&grid_message(&robot.map, robot.epoch))?)
-        .await?;
+    let map_stamp = if reset { 0.0 } else { robot.epoch };
+    let map_msg = ros::encode(&grid_message(&robot.map, map_stamp))?;
+    p.latched(&map_cache, map_msg.clone()).await?;
+    if frames == Frames::Odom {
+        p.latched(&tf_static_cache, tf_static.clone()).await?;
+    }
     tokio::time::sleep(robot.map_lead).await;
     let wall0 = Instant::now();
     // Simulated time since the start of the robot, s.
     let mut sim = 0.0_f64;
-    let stamp = |sim: f64| robot.epoch + sim;
-    let map_msg = ros::encode(&grid_message(&robot.map, stamp(0.0)))?;
     let mut last_map;
     let pace = |sim: f64| {
         let target = wall0 + Duration::from_secs_f64(sim / robot.speedup);
@@ -178,26 +357,64 @@ pub async fn drive(
             robot.limits,
             robot.episode,
         )?;
-        // The robot is placed at the task's start; odometry says so before the goal goes out.
-        let start = task.task.start;
+        let run_start = sim;
+        // The episode's clock: from zero at each episode, or one clock from the epoch.
+        let stamp = |t: f64| {
+            if reset {
+                t
+            } else {
+                robot.epoch + run_start + t
+            }
+        };
+        // The robot is placed at the task's start; odometry says so before the goal goes out
+        // (in `odom`, the start is where the odometry frame begins).
+        let start = match frames {
+            Frames::Map => task.task.start,
+            Frames::Odom => geometry::Pose2::identity(),
+        };
         let goal = ros::PoseStamped {
-            header: ros::Header::at(stamp(sim), "map"),
+            header: ros::Header::at(stamp(0.0), MAP_FRAME),
             pose: geometry::to_ros(&task.task.goal),
         };
-        let at_start = planar_odometry(stamp(sim), &start, 0.0, 0.0);
+        let at_start = planar_odometry(stamp(0.0), &start, 0.0, 0.0, frames);
         // The map again with each run, then the robot at its start, then the goal.
-        p.put("map", map_msg.clone()).await?;
+        p.latched(&map_cache, map_msg.clone()).await?;
         last_map = Instant::now();
         p.cdr("odom", &at_start).await?;
+        if frames == Frames::Odom {
+            p.latched(&tf_static_cache, tf_static.clone()).await?;
+        }
         p.cdr("goal_pose", &goal).await?;
-        let run_start = sim;
         let clock0 = Instant::now();
         let mut clock = move || clock0.elapsed();
         let mut outcome = None;
         while let Some(tick) = episode.step_timed(&mut clock) {
             let now = run_start + tick.time;
             pace(now).await;
-            p.cdr("odom", &odometry_message(&tick, stamp(now))).await?;
+            let t = stamp(tick.time);
+            if frames == Frames::Odom {
+                let mut transforms: Vec<ros::TransformStamped> = tick
+                    .fixes
+                    .iter()
+                    .flatten()
+                    .map(|f| transform(MAP_FRAME, ODOM_FRAME, stamp(f.stamp), &f.map_to_odom))
+                    .collect();
+                transforms.push(transform(ODOM_FRAME, BASE_FRAME, t, &tick.odometry.pose));
+                p.cdr("tf", &ros::TFMessage { transforms }).await?;
+            }
+            p.cdr("odom", &odometry_message(&tick, t, frames)).await?;
+            if tick.scan {
+                if let Some(scan) = episode.scan() {
+                    let msg = scan_message(&robot.episode.laser, &scan.ranges, t);
+                    p.cdr("scan", &msg).await?;
+                }
+            }
+            if tick.costmap {
+                if let Some(costmap) = episode.costmap() {
+                    let msg = costmap_message(costmap.grid(), t);
+                    p.cdr("local_costmap/costmap", &msg).await?;
+                }
+            }
             if let Some(control) = tick.control {
                 if let Some(c) = control.compute_time {
                     p.cdr("local_planner/compute_time", &ros::Float64 { data: c })
@@ -218,7 +435,7 @@ pub async fn drive(
                 p.cdr("cmd_vel", &cmd).await?;
             }
             if last_map.elapsed() >= robot.map_period {
-                p.put("map", map_msg.clone()).await?;
+                p.latched(&map_cache, map_msg.clone()).await?;
                 last_map = Instant::now();
             }
             if tick.outcome.is_some() {
@@ -275,7 +492,11 @@ pub struct FleetPlan {
     pub seed: u64,
     pub limits: RobotLimits,
     pub episode: EpisodeConfig,
+    /// People on each map (in the order of `maps`); empty: `episode.people.count` on every
+    /// map, one value: that many on every map.
+    pub people: Vec<usize>,
     pub speedup: f64,
+    pub clock: EpisodeClock,
     pub epoch: f64,
 }
 
@@ -296,7 +517,8 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
     let mut skipped = Vec::new();
     for i in 0..plan.robots {
         let planner = plan.planners[i % plan.planners.len()];
-        let map = plan.maps[(i / plan.planners.len()) % plan.maps.len()].clone();
+        let map_index = (i / plan.planners.len()) % plan.maps.len();
+        let map = plan.maps[map_index].clone();
         let name = format!("robot{}", i + 1);
         let mut planner_of_tasks = TaskPlanner::new(&map, plan.limits)?;
         let mut tasks = Vec::new();
@@ -333,6 +555,11 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
             }
         }
         let mut episode = plan.episode;
+        match plan.people.as_slice() {
+            [] => {}
+            [n] => episode.people.count = *n,
+            many => episode.people.count = many.get(map_index).copied().unwrap_or(0),
+        }
         episode.noise.seed = plan.seed.wrapping_add(1000 + i as u64);
         robots.push(SimRobot {
             name,
@@ -342,6 +569,7 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
             limits: plan.limits,
             episode,
             speedup: plan.speedup,
+            clock: plan.clock,
             map_period: Duration::from_secs(30),
             pause: 1.0,
             epoch: plan.epoch,

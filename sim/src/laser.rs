@@ -154,14 +154,26 @@ fn grid_hit(map: &SimMap, p: Point2<f64>, dir: Vector2<f64>, max: f64) -> f64 {
         if comp == 0.0 {
             f64::INFINITY
         } else {
-            let boundary = if step > 0 { cell as f64 + 1.0 } else { cell as f64 };
+            let boundary = if step > 0 {
+                cell as f64 + 1.0
+            } else {
+                cell as f64
+            };
             (boundary - pos) / comp
         }
     };
     let mut t_i = next(x, i, step_i, d.x);
     let mut t_j = next(y, j, step_j, d.y);
-    let dt_i = if d.x == 0.0 { f64::INFINITY } else { 1.0 / d.x.abs() };
-    let dt_j = if d.y == 0.0 { f64::INFINITY } else { 1.0 / d.y.abs() };
+    let dt_i = if d.x == 0.0 {
+        f64::INFINITY
+    } else {
+        1.0 / d.x.abs()
+    };
+    let dt_j = if d.y == 0.0 {
+        f64::INFINITY
+    } else {
+        1.0 / d.y.abs()
+    };
     let max_cells = max / res;
     loop {
         let t = t_i.min(t_j);
@@ -176,7 +188,10 @@ fn grid_hit(map: &SimMap, p: Point2<f64>, dir: Vector2<f64>, max: f64) -> f64 {
             t_j += dt_j;
         }
         // Left the grid and heading away from it: nothing more to meet.
-        if (i < 0 && step_i < 0) || (i >= w && step_i > 0) || (j < 0 && step_j < 0) || (j >= h && step_j > 0)
+        if (i < 0 && step_i < 0)
+            || (i >= w && step_i > 0)
+            || (j < 0 && step_j < 0)
+            || (j >= h && step_j > 0)
         {
             return f64::INFINITY;
         }
@@ -230,13 +245,20 @@ mod tests {
         let map = SimMap::builtin("office02").unwrap();
         let laser = Laser::new(LaserConfig::default());
         let discs = [(Point2::new(-10.5, 8.9), 0.25)];
-        for at in [pose(-12.547, 8.542, 0.3), pose(0.0, 0.0, -2.0), pose(13.3, -9.6, 1.57)] {
+        for at in [
+            pose(-12.547, 8.542, 0.3),
+            pose(0.0, 0.0, -2.0),
+            pose(13.3, -9.6, 1.57),
+        ] {
             let ranges = laser.cast(&map, &discs, &at);
             for (k, &r) in ranges.iter().enumerate() {
                 let a = -std::f64::consts::PI + k as f64 * std::f64::consts::TAU / 360.0;
                 let want = marched(&map, &discs, &at, a, 12.0);
                 if want.is_infinite() {
-                    assert!(r.is_infinite() || f64::from(r) > 11.99, "beam {k}: {r} vs none");
+                    assert!(
+                        r.is_infinite() || f64::from(r) > 11.99,
+                        "beam {k}: {r} vs none"
+                    );
                 } else {
                     assert!(
                         (f64::from(r) - want).abs() < 0.0015,

@@ -195,7 +195,8 @@ mod tests {
         assert_eq!(clean.map_to_odom(7.0), noisy.map_to_odom(7.0));
         let (a, b) = (clean.due(1.0), noisy.due(1.0));
         assert_eq!(a.len(), b.len());
-        let off = (a[3].map_to_odom.translation.vector - b[3].map_to_odom.translation.vector).norm();
+        let off =
+            (a[3].map_to_odom.translation.vector - b[3].map_to_odom.translation.vector).norm();
         assert!(off > 1e-4 && off < 0.5, "{off}");
     }
 }

@@ -7,16 +7,19 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use fleet_edge::{init_logging, ZenohArgs};
 use fleet_sim::demo::{self, DemoOptions};
-use fleet_sim::episode::{EpisodeConfig, NoiseConfig};
-use fleet_sim::fleet::{self, FleetPlan, TaskSource};
+use fleet_sim::episode::{EpisodeConfig, Frames, NoiseConfig, DEFAULT_ODOM_DRIFT};
+use fleet_sim::fleet::{self, EpisodeClock, FleetPlan, TaskSource};
 use fleet_sim::maps::SimMap;
 use fleet_sim::planners::PlannerKind;
 use fleet_sim::robot::RobotLimits;
+use fleet_sim::table::{outcome_table, TableOptions};
 
 /// Simulated differential-drive robots driving real local planners (DWA, Regulated Pure
 /// Pursuit, an artificial potential field) on the MRPB maps. Each robot has its own Zenoh
 /// session and namespace and publishes its topics exactly as a ROS 2 robot behind
-/// zenoh-bridge-ros2dds: odom (50 Hz), cmd_vel and local_planner/compute_time (at the planner
+/// zenoh-bridge-ros2dds: odom (50 Hz, in its drifting odom frame), tf (map -> odom at 20 Hz,
+/// odom -> base_footprint), tf_static (base_footprint -> base_scan), scan (10 Hz),
+/// local_costmap/costmap (5 Hz), cmd_vel and local_planner/compute_time (at the planner
 /// rate), map, goal_pose, fleet/run_event.
 #[derive(Parser)]
 #[command(name = "fleet-sim", version, args_conflicts_with_subcommands = true)]
@@ -33,6 +36,32 @@ enum Command {
     /// a simulated fleet running the MRPB tasks with every planner; prints the per-planner
     /// statistics and where the MCAP archive is.
     Demo(DemoArgs),
+    /// The outcome of every planner on every MRPB task of the maps, without people and with
+    /// people, in simulated time (no network); prints a Markdown table. The same seed gives
+    /// the same table.
+    Table(TableArgs),
+}
+
+#[derive(clap::Args)]
+struct TableArgs {
+    /// Seed of the people, the odometry drift and the noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// People on each map in the second half of the table.
+    #[arg(long, default_value_t = 4)]
+    people: usize,
+    /// Maps [default: the ten MRPB maps].
+    #[arg(long, value_delimiter = ',')]
+    maps: Vec<String>,
+    /// Local planners: dwa, rpp, apf.
+    #[arg(long, default_value = "dwa,rpp,apf", value_delimiter = ',')]
+    planners: Vec<String>,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Also print every episode.
+    #[arg(long)]
+    verbose: bool,
 }
 
 #[derive(clap::Args)]
@@ -68,6 +97,25 @@ struct FleetArgs {
     /// Standard deviation of the noise on executed commands, m/s and rad/s (0: off).
     #[arg(long, default_value_t = 0.0)]
     cmd_noise: f64,
+    /// The odometry's frame: `odom` (the robot's own, starting at its spawn pose and
+    /// drifting, localized on tf, with a laser and a local costmap the planners see
+    /// through, as nav2 robots) or `map` (ground truth, planners on the static map).
+    #[arg(long, default_value = "odom", value_parser = ["odom", "map"])]
+    frames: String,
+    /// Drift of the odometry frame, m/s (its heading drifts a fifth of that in rad/s).
+    #[arg(long, default_value_t = DEFAULT_ODOM_DRIFT)]
+    odom_drift: f64,
+    /// Standard deviation of the localization's error on map -> odom, m (0: exact).
+    #[arg(long, default_value_t = 0.0)]
+    loc_noise: f64,
+    /// The clock across tasks: `reset` (the world resets, the robot respawns at the next
+    /// start and its clock starts again from zero) or `continuous` (one clock).
+    #[arg(long, default_value = "reset", value_parser = ["reset", "continuous"])]
+    episode_clock: String,
+    /// People walking on each map (one value for every map, or one per map of --maps);
+    /// they are in the scan and the costmap, not in /map.
+    #[arg(long, default_value = "0", value_delimiter = ',')]
+    people: Vec<usize>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -81,8 +129,15 @@ struct DemoArgs {
     #[arg(long, default_value_t = 6.0)]
     speedup: f64,
     /// Maps, spread over the robots.
-    #[arg(long, default_value = "office02,room02,maze", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "office02,narrow_graph,maze",
+        value_delimiter = ','
+    )]
     maps: Vec<String>,
+    /// People walking on each map, in the order of --maps (one value: on every map).
+    #[arg(long, default_value = "4,0,0", value_delimiter = ',')]
+    people: Vec<usize>,
     /// Where the archive, the agents' spools and the logs go [default: a new folder under
     /// the system's temporary folder].
     #[arg(long)]
@@ -125,7 +180,13 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
     if !(args.speedup.is_finite() && args.speedup > 0.0) {
         anyhow::bail!("--speedup must be a number above 0, got {}", args.speedup);
     }
-    let episode = EpisodeConfig {
+    let frames = if args.frames == "map" {
+        Frames::Map
+    } else {
+        Frames::Odom
+    };
+    let any_people = args.people.iter().any(|&n| n > 0);
+    let mut episode = EpisodeConfig {
         control_rate: args.planner_rate,
         noise: NoiseConfig {
             odom_position: args.odom_noise,
@@ -133,9 +194,22 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
             command_omega: args.cmd_noise,
             ..NoiseConfig::default()
         },
+        frames,
+        odom_drift: args.odom_drift,
+        loc_noise: args.loc_noise,
+        // Robots as nav2 shows them have a laser and a costmap; people need them.
+        sensors: frames == Frames::Odom || any_people,
         ..EpisodeConfig::default()
     };
+    episode.people.count = args.people.iter().copied().max().unwrap_or(0);
     episode.validate()?;
+    if args.people.len() > 1 && args.people.len() != args.maps.len() {
+        anyhow::bail!(
+            "--people has {} values for {} maps: give one, or one per map",
+            args.people.len(),
+            args.maps.len()
+        );
+    }
     let plan = FleetPlan {
         robots: args.robots,
         planners: planners(&args.planners)?,
@@ -149,7 +223,9 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         limits: RobotLimits::default(),
         episode,
+        people: args.people.clone(),
         speedup: args.speedup,
+        clock: EpisodeClock::from_name(&args.episode_clock).unwrap_or_default(),
         epoch: unix_now(),
     };
     let (robots, skipped) = fleet::assemble(&plan)?;
@@ -198,6 +274,36 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_table(args: TableArgs) -> anyhow::Result<ExitCode> {
+    let options = TableOptions {
+        maps: if args.maps.is_empty() {
+            TableOptions::default().maps
+        } else {
+            args.maps
+        },
+        planners: planners(&args.planners)?,
+        people: args.people,
+        seed: args.seed,
+        workers: args.workers,
+    };
+    let table = outcome_table(&options).context("cannot make the outcome table")?;
+    if args.verbose {
+        for r in &table.rows {
+            println!(
+                "{} {} {} people {}: {} after {:.1} s",
+                r.planner, r.map, r.task, r.people, r.outcome, r.time
+            );
+        }
+        println!();
+    }
+    println!(
+        "Outcomes (reached/runs; c collided, t timeout), seed {}, robots as nav2 shows them:\n",
+        options.seed
+    );
+    print!("{}", table.markdown());
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     init_logging();
     let cli = Cli::parse();
@@ -206,8 +312,10 @@ fn main() -> ExitCode {
             robots: d.robots,
             speedup: d.speedup,
             maps: d.maps,
+            people: d.people,
             dir: d.dir,
         }),
+        Some(Command::Table(t)) => run_table(t),
         None => run_fleet(cli.fleet),
     };
     match result {

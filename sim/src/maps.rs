@@ -168,7 +168,9 @@ impl SimMap {
     pub fn is_obstacle_at(&self, p: Point2<f64>) -> bool {
         let (u, v) = self.grid.geometry.to_cell(p);
         // Cell (i, j) spans u in [i - 0.5, i + 0.5).
-        u.is_finite() && v.is_finite() && self.is_obstacle((u + 0.5).floor() as i64, (v + 0.5).floor() as i64)
+        u.is_finite()
+            && v.is_finite()
+            && self.is_obstacle((u + 0.5).floor() as i64, (v + 0.5).floor() as i64)
     }
 
     /// The distance field of the grid's obstacles.

@@ -109,13 +109,18 @@ impl Crowd {
             rng: StdRng::seed_from_u64(seed),
         };
         let g = map.grid().geometry;
-        let (w, h) = (g.width as f64 * g.resolution, g.height as f64 * g.resolution);
+        let (w, h) = (
+            g.width as f64 * g.resolution,
+            g.height as f64 * g.resolution,
+        );
         for _ in 0..config.count {
             for _ in 0..ATTEMPTS * 25 {
                 let local = Point2::new(crowd.rng.gen::<f64>() * w, crowd.rng.gen::<f64>() * h);
                 let p = g.origin * local;
                 let free = map.clearance(p) >= config.radius + MARGIN
-                    && keep_clear.iter().all(|k| (k - p).norm() >= config.keep_clear)
+                    && keep_clear
+                        .iter()
+                        .all(|k| (k - p).norm() >= config.keep_clear)
                     && crowd
                         .people
                         .iter()
@@ -283,9 +288,15 @@ mod tests {
             c.step(&map, 0.02, Some(robot));
             let ps = c.people();
             for (i, a) in ps.iter().enumerate() {
-                assert!((a.position - robot.0).norm() >= 0.5 - 1e-9, "walked into the robot");
+                assert!(
+                    (a.position - robot.0).norm() >= 0.5 - 1e-9,
+                    "walked into the robot"
+                );
                 for b in &ps[i + 1..] {
-                    assert!((a.position - b.position).norm() >= 0.5 - 1e-9, "{a:?} {b:?}");
+                    assert!(
+                        (a.position - b.position).norm() >= 0.5 - 1e-9,
+                        "{a:?} {b:?}"
+                    );
                 }
             }
         }

@@ -8,7 +8,7 @@ use std::time::Duration;
 use fleet_core::topics::{decode, CmdVelType, Input, Topic, TopicNames};
 use fleet_edge::ZenohArgs;
 use fleet_sim::episode::EpisodeConfig;
-use fleet_sim::fleet::{self, FleetPlan, SimRobot, TaskSource};
+use fleet_sim::fleet::{self, EpisodeClock, FleetPlan, SimRobot, TaskSource};
 use fleet_sim::maps::SimMap;
 use fleet_sim::planners::PlannerKind;
 use fleet_sim::robot::RobotLimits;
@@ -29,8 +29,11 @@ fn robot(speedup: f64) -> SimRobot {
         runs: Some(1),
         seed: 3,
         limits: RobotLimits::default(),
+        // Ground truth in the map frame on one clock: what these tests check.
         episode: EpisodeConfig::default(),
+        people: Vec::new(),
         speedup,
+        clock: EpisodeClock::Continuous,
         epoch: 1_000_000.0,
     };
     let (mut robots, skipped) = fleet::assemble(&plan).unwrap();
