@@ -121,7 +121,11 @@ pub fn outcome_table(options: &TableOptions) -> Result<OutcomeTable, TableError>
     for (m, name) in options.maps.iter().enumerate() {
         let map = Arc::new(SimMap::builtin(name)?);
         let mut planner = TaskPlanner::new(&map, limits)?;
-        for (k, task) in mrpb_tasks_for(name)?.iter().enumerate() {
+        // A map without MRPB tasks (`empty_world`) has no row.
+        let Ok(tasks) = mrpb_tasks_for(name) else {
+            continue;
+        };
+        for (k, task) in tasks.iter().enumerate() {
             let Ok(task) = planner.prepare(task) else {
                 continue;
             };
@@ -233,6 +237,9 @@ impl OutcomeTable {
         };
         let mut totals: BTreeMap<(&str, usize), Counts> = BTreeMap::new();
         for m in &self.maps {
+            if !self.rows.iter().any(|r| &r.map == m) {
+                continue;
+            }
             out.push_str(&format!("| {m} |"));
             for &p in &self.planners {
                 for &n in &halves {
