@@ -199,10 +199,19 @@ pub fn scan_message(
     }
 }
 
-/// The local costmap message, stamped `stamp`, in `odom`.
-pub fn costmap_message(grid: &fleet_core::map::OccupancyGrid, stamp: f64) -> ros::OccupancyGrid {
+/// The local costmap message, stamped `stamp`, in `odom` (in `map` with [`Frames::Map`],
+/// whose odometry frame is the map frame).
+pub fn costmap_message(
+    grid: &fleet_core::map::OccupancyGrid,
+    stamp: f64,
+    frames: Frames,
+) -> ros::OccupancyGrid {
+    let frame = match frames {
+        Frames::Map => MAP_FRAME,
+        Frames::Odom => ODOM_FRAME,
+    };
     ros::OccupancyGrid {
-        header: ros::Header::at(stamp, ODOM_FRAME),
+        header: ros::Header::at(stamp, frame),
         info: ros::MapMetaData {
             map_load_time: ros::Time::from_seconds(stamp),
             resolution: grid.geometry.resolution as f32,
@@ -411,7 +420,7 @@ pub async fn drive(
             }
             if tick.costmap {
                 if let Some(costmap) = episode.costmap() {
-                    let msg = costmap_message(costmap.grid(), t);
+                    let msg = costmap_message(costmap.grid(), t, frames);
                     p.cdr("local_costmap/costmap", &msg).await?;
                 }
             }
