@@ -12,7 +12,7 @@ use fleet_sim::fleet::{self, EpisodeClock, FleetPlan, TaskSource};
 use fleet_sim::maps::SimMap;
 use fleet_sim::planners::PlannerKind;
 use fleet_sim::robot::RobotLimits;
-use fleet_sim::table::{outcome_table, TableOptions};
+use fleet_sim::table::{outcome_table_with, TableOptions};
 
 /// Simulated differential-drive robots driving real local planners (DWA, Regulated Pure
 /// Pursuit, an artificial potential field) on the MRPB maps. Each robot has its own Zenoh
@@ -286,14 +286,17 @@ fn run_table(args: TableArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         workers: args.workers,
     };
-    let table = outcome_table(&options).context("cannot make the outcome table")?;
-    if args.verbose {
-        for r in &table.rows {
+    let verbose = args.verbose;
+    let table = outcome_table_with(&options, &|r| {
+        if verbose {
             println!(
                 "{} {} {} people {}: {} after {:.1} s",
                 r.planner, r.map, r.task, r.people, r.outcome, r.time
             );
         }
+    })
+    .context("cannot make the outcome table")?;
+    if verbose {
         println!();
     }
     println!(

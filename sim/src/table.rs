@@ -109,6 +109,14 @@ pub struct OutcomeTable {
 
 /// Runs the table's episodes (see the module docs).
 pub fn outcome_table(options: &TableOptions) -> Result<OutcomeTable, TableError> {
+    outcome_table_with(options, &|_| {})
+}
+
+/// [`outcome_table`], telling `done` of each episode as it ends (from the worker threads).
+pub fn outcome_table_with(
+    options: &TableOptions,
+    done: &(dyn Fn(&Row) + Sync),
+) -> Result<OutcomeTable, TableError> {
     let limits = RobotLimits::default();
     struct Job {
         map: Arc<SimMap>,
@@ -165,24 +173,30 @@ pub fn outcome_table(options: &TableOptions) -> Result<OutcomeTable, TableError>
         })
     };
     let workers = options.workers.max(1);
-    let mut results: Vec<Option<Result<Row, TableError>>> = (0..jobs.len()).map(|_| None).collect();
+    // Each worker takes the next episode not yet taken.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<Row, TableError>>>> = (0..jobs.len())
+        .map(|_| std::sync::Mutex::new(None))
+        .collect();
     std::thread::scope(|s| {
-        let chunks: Vec<_> = results
-            .chunks_mut(jobs.len().div_ceil(workers).max(1))
-            .collect();
-        let mut start = 0;
-        for chunk in chunks {
-            let from = start;
-            start += chunk.len();
-            let jobs = &jobs;
-            let run = &run;
-            s.spawn(move || {
-                for (k, slot) in chunk.iter_mut().enumerate() {
-                    *slot = Some(run(&jobs[from + k]));
+        for _ in 0..workers {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(job) = jobs.get(k) else { break };
+                let row = run(job);
+                if let Ok(r) = &row {
+                    done(r);
+                }
+                if let Ok(mut slot) = results[k].lock() {
+                    *slot = Some(row);
                 }
             });
         }
     });
+    let results: Vec<Option<Result<Row, TableError>>> = results
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+        .collect();
     let mut rows = Vec::with_capacity(jobs.len());
     for r in results.into_iter().flatten() {
         rows.push(r?);
