@@ -131,12 +131,12 @@ struct DemoArgs {
     /// Maps, spread over the robots.
     #[arg(
         long,
-        default_value = "office02,narrow_graph,maze",
+        default_value = "office01add,narrow_graph,office02",
         value_delimiter = ','
     )]
     maps: Vec<String>,
     /// People walking on each map, in the order of --maps (one value: on every map).
-    #[arg(long, default_value = "4,0,0", value_delimiter = ',')]
+    #[arg(long, default_value = "4,0,4", value_delimiter = ',')]
     people: Vec<usize>,
     /// Where the archive, the agents' spools and the logs go [default: a new folder under
     /// the system's temporary folder].
