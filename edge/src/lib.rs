@@ -137,10 +137,16 @@ impl ZenohArgs {
 
 /// Logs to standard error through `tracing`, filtered by `RUST_LOG` (default: warnings).
 pub fn init_logging() {
+    init_logging_or("warn");
+}
+
+/// Logs to standard error through `tracing`, filtered by `RUST_LOG`, or by `default` when it
+/// is not set (`warn,zenoh=error` keeps Zenoh's own start-up warnings out of a demo).
+pub fn init_logging_or(default: &str) {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default)),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -97,6 +97,9 @@ fn free_port() -> anyhow::Result<u16> {
 }
 
 /// Runs the demonstration; prints progress, the statistics table and the archive's place.
+/// The log filter of the demo and of the programs it shows, unless `RUST_LOG` says otherwise.
+pub const QUIET_LOG: &str = "warn,zenoh=error";
+
 pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     let agent_bin = sibling("fleet-agent")?;
     let aggregator_bin = sibling("fleet-aggregator")?;
@@ -302,19 +305,52 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     println!(
         "\nPer-planner statistics, as `fleet-aggregator stats` answers them ({collected} runs):"
     );
+    let quiet = std::env::var("RUST_LOG").unwrap_or_else(|_| QUIET_LOG.to_owned());
     let status = Command::new(&aggregator_bin)
         .args(["stats", "--connect", &endpoint, "--no-multicast-scouting"])
+        .env("RUST_LOG", &quiet)
         .status()
         .context("cannot run fleet-aggregator stats")?;
+    println!("\nPaired comparison of the planners on the same tasks, as `fleet-aggregator compare` answers it:");
+    let compared = Command::new(&aggregator_bin)
+        .args(["compare", "--connect", &endpoint, "--no-multicast-scouting"])
+        .env("RUST_LOG", &quiet)
+        .status()
+        .context("cannot run fleet-aggregator compare")?;
     for a in &mut agents {
         a.stop(nix::sys::signal::Signal::SIGTERM);
     }
     aggregator.stop(nix::sys::signal::Signal::SIGINT);
+    // The HTML report of the archived session, with the maps the robots drove on.
+    let maps_dir = dir.join("maps");
+    for m in &options.maps {
+        crate::maps::write_builtin(m, &maps_dir)
+            .with_context(|| format!("cannot write the map {m} into {}", maps_dir.display()))?;
+    }
+    let html = dir.join("report.html");
+    let reported = Command::new(&aggregator_bin)
+        .arg("report")
+        .arg(&archive)
+        .arg("--html")
+        .arg(&html)
+        .arg("--maps")
+        .arg(&maps_dir)
+        .env("RUST_LOG", &quiet)
+        .stdout(Stdio::null())
+        .status()
+        .context("cannot run fleet-aggregator report")?;
+    if reported.success() {
+        println!("\nHTML report of the session: {}", html.display());
+    } else {
+        println!("\nwarning: the HTML report could not be written");
+    }
     println!("MCAP archive of the session: {}", archive.display());
     println!("logs: {}", logs.display());
-    Ok(if status.success() {
-        std::process::ExitCode::SUCCESS
-    } else {
-        std::process::ExitCode::FAILURE
-    })
+    Ok(
+        if status.success() && compared.success() && reported.success() {
+            std::process::ExitCode::SUCCESS
+        } else {
+            std::process::ExitCode::FAILURE
+        },
+    )
 }

@@ -308,8 +308,12 @@ fn run_table(args: TableArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    init_logging();
     let cli = Cli::parse();
+    match cli.command {
+        // What the demo shows is its own output: Zenoh's start-up notes stay out of it.
+        Some(Command::Demo(_)) => fleet_edge::init_logging_or(demo::QUIET_LOG),
+        _ => init_logging(),
+    }
     let result = match cli.command {
         Some(Command::Demo(d)) => demo::run(DemoOptions {
             robots: d.robots,

@@ -84,6 +84,21 @@ pub struct SimMap {
     obstacles: Vec<bool>,
 }
 
+/// Writes the built-in map called `name` as `map_server` files, `<dir>/<name>/map.yaml` and
+/// its image, as `maps/mrpb/` holds them (for tools that read map files, as the HTML report).
+pub fn write_builtin(name: &str, dir: &Path) -> std::io::Result<()> {
+    let Some(map) = EMBEDDED.iter().find(|m| m.name == name) else {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            format!("no built-in map {name}"),
+        ));
+    };
+    let folder = dir.join(name);
+    std::fs::create_dir_all(&folder)?;
+    std::fs::write(folder.join("map.yaml"), map.yaml)?;
+    std::fs::write(folder.join("map.pgm"), map.image)
+}
+
 impl SimMap {
     /// The built-in map called `name` (one of [`builtin_names`]), unknown cells free.
     pub fn builtin(name: &str) -> Result<SimMap, MapLoadError> {
