@@ -98,7 +98,7 @@ fn free_port() -> anyhow::Result<u16> {
 
 /// Runs the demonstration; prints progress, the statistics table and the archive's place.
 /// The log filter of the demo and of the programs it shows, unless `RUST_LOG` says otherwise.
-pub const QUIET_LOG: &str = "warn,zenoh=error";
+pub const QUIET_LOG: &str = "warn,zenoh=off";
 
 pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     let agent_bin = sibling("fleet-agent")?;
