@@ -27,6 +27,7 @@ pub mod archive;
 pub mod client;
 pub mod collect;
 pub mod compare;
+pub mod export;
 pub mod html;
 pub mod intake;
 pub mod resync;

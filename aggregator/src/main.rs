@@ -48,6 +48,23 @@ enum Command {
         #[arg(value_name = "FILE.mcap")]
         file: PathBuf,
     },
+    /// Writes archived runs and live records for analysis tools: one row per run with every
+    /// metric and label, one row per live record with its run's keys (CSV, or JSON Lines for
+    /// files ending in .jsonl), as pandas reads them without arguments.
+    Export(Box<ExportArgs>),
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// Archive files, or folders of them.
+    #[arg(required = true, value_name = "ARCHIVE.mcap")]
+    archives: Vec<PathBuf>,
+    /// Where the runs go (CSV; JSON Lines if the name ends in .jsonl).
+    #[arg(long, value_name = "FILE")]
+    runs: Option<PathBuf>,
+    /// Where the live records go (CSV; JSON Lines if the name ends in .jsonl).
+    #[arg(long, value_name = "FILE")]
+    records: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -318,6 +335,70 @@ fn load_archive(dir: &Path) -> anyhow::Result<(Vec<RunReport>, Vec<RunReport>)> 
 }
 
 /// `fleet-aggregator report`: the statistics of archived sessions, offline.
+/// `fleet-aggregator export`: the archives' runs and live records into files.
+fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
+    use fleet_aggregator::export;
+    if args.runs.is_none() && args.records.is_none() {
+        anyhow::bail!("nothing to export: give --runs FILE, --records FILE or both");
+    }
+    let mut files = Vec::new();
+    for path in &args.archives {
+        if path.is_dir() {
+            files.extend(archive::files_in(path)?);
+        } else {
+            files.push(path.clone());
+        }
+    }
+    let (mut reports, mut records, mut damaged) = (Vec::new(), Vec::new(), false);
+    for file in &files {
+        let c = archive::read_archive(file)?;
+        if let Some(e) = c.error {
+            eprintln!(
+                "fleet-aggregator: {}: read up to damage: {e}",
+                file.display()
+            );
+            damaged = true;
+        }
+        reports.extend(c.reports);
+        records.extend(c.records);
+    }
+    let create = |path: &PathBuf| {
+        std::fs::File::create(path)
+            .map(std::io::BufWriter::new)
+            .with_context(|| format!("cannot create {}", path.display()))
+    };
+    let jsonl = |path: &PathBuf| path.extension().is_some_and(|e| e == "jsonl");
+    if let Some(path) = &args.runs {
+        let out = create(path)?;
+        if jsonl(path) {
+            export::runs_jsonl(&reports, out)
+        } else {
+            export::runs_csv(&reports, out)
+        }
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("{} runs written to {}", reports.len(), path.display());
+    }
+    if let Some(path) = &args.records {
+        let out = create(path)?;
+        if jsonl(path) {
+            export::records_jsonl(&records, out)
+        } else {
+            export::records_csv(&records, out)
+        }
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!(
+            "{} live records written to {}",
+            records.len(),
+            path.display()
+        );
+    }
+    Ok(if damaged {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
 fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
     let mut files = Vec::new();
     for path in &args.archives {
@@ -571,6 +652,7 @@ fn main() -> ExitCode {
         Command::Stats(args) => stats(*args),
         Command::Report(args) => report(*args),
         Command::Compare(args) => compare(*args),
+        Command::Export(args) => export(*args),
         Command::Recover { file } => recover(&file),
     };
     match result {

@@ -309,3 +309,62 @@ fn a_new_archive_never_overwrites_an_earlier_file() {
     ids.dedup();
     assert_eq!(ids, ["r1", "r2"], "{first_files:?} {second_files:?}");
 }
+
+/// `fleet-aggregator export` on a real archive, as a process: one CSV row per run with its
+/// metrics and labels, one per live record with its run's keys; JSON Lines for `.jsonl`.
+#[test]
+fn export_writes_a_row_per_run_and_per_live_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let archive = Archive::start(ArchiveConfig::new(dir.path(), "export")).unwrap();
+    for (k, robot) in ["alpha", "beta"].into_iter().enumerate() {
+        assert!(archive.samples(batch(robot, "run1", 0, 25)));
+        assert!(archive.samples(batch(robot, "run1", 1, 5)));
+        let mut r = report(robot, "run1", 1_800_000_100.0 + k as f64);
+        r.labels.insert("stack".into(), format!("v{k}"));
+        report_durably(&archive, r);
+    }
+    let files = archive.finish(None).unwrap();
+    let (runs, records, jsonl) = (
+        dir.path().join("runs.csv"),
+        dir.path().join("records.csv"),
+        dir.path().join("runs.jsonl"),
+    );
+    for out in [&runs, &jsonl] {
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_fleet-aggregator"))
+            .arg("export")
+            .arg(&files[0])
+            .arg("--runs")
+            .arg(out)
+            .arg("--records")
+            .arg(&records)
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    let mut reader = csv::Reader::from_path(&runs).unwrap();
+    let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(&rows[0][col("robot")], "alpha");
+    assert_eq!(&rows[0][col("travel_time")], "30");
+    assert_eq!(&rows[0][col("min_obstacle_distance")], "0.4");
+    assert_eq!(&rows[1][col("label.stack")], "v1");
+    assert_eq!(&rows[0][col("goal_y")], "4");
+    let mut reader = csv::Reader::from_path(&records).unwrap();
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 2 * (25 + 5), "every live record");
+    assert_eq!(&rows[0][0], "alpha");
+    assert_eq!(&rows[0][1], "run1");
+    // d every third record undefined: an empty cell.
+    assert_eq!(&rows[0][9], "");
+    assert_eq!(&rows[1][9], "1");
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&jsonl)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[1]["robot"], "beta");
+    assert_eq!(lines[1]["travel_time"], 30.0);
+}

@@ -1,0 +1,311 @@
+//! Archived runs and live records for analysis tools, sans IO: one row per run with every
+//! metric and label, one row per live record with its run's keys, as CSV or JSON Lines,
+//! written to any `io::Write`. The CSV has a header, one value per cell, empty cells where a
+//! value is undefined, and nothing else, so that `pandas.read_csv(path)` reads it as it is.
+//!
+//! ```
+//! use fleet_aggregator::export::{runs_csv, EXPORT_RUN_COLUMNS};
+//! use fleet_proto::report::RunReport;
+//!
+//! let run = RunReport::builder("bot1", "r-1", "dwa").map("office02").build();
+//! let mut out = Vec::new();
+//! runs_csv(&[run], &mut out)?;
+//! let text = String::from_utf8(out)?;
+//! assert!(text.starts_with(&EXPORT_RUN_COLUMNS.join(",")));
+//! assert_eq!(text.lines().count(), 2);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use std::collections::BTreeSet;
+use std::io::Write;
+
+use fleet_proto::archive::LiveRecord;
+use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::report::RunReport;
+
+/// The columns of a run row that every export has, in order; the six metrics, the extra
+/// metrics and one `label.<key>` column per label key present follow.
+pub const EXPORT_RUN_COLUMNS: [&str; 18] = [
+    "robot",
+    "run_id",
+    "planner",
+    "map",
+    "task",
+    "seed",
+    "outcome",
+    "reason",
+    "started_at",
+    "ended_at",
+    "records",
+    "rejected_records",
+    "d_safe",
+    "start_x",
+    "start_y",
+    "start_theta",
+    "goal_x",
+    "goal_y",
+];
+
+/// The columns of a live-record row.
+pub const EXPORT_RECORD_COLUMNS: [&str; 11] = [
+    "robot", "run_id", "seq", "t", "x", "y", "theta", "v", "omega", "d", "c",
+];
+
+/// Why an export could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error("cannot write the export: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("cannot write the CSV: {0}")]
+    Csv(#[from] csv::Error),
+    #[error("cannot write a JSON line: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// The label keys of `runs`, sorted.
+fn label_keys(runs: &[RunReport]) -> Vec<String> {
+    let keys: BTreeSet<&String> = runs.iter().flat_map(|r| r.labels.keys()).collect();
+    keys.into_iter().cloned().collect()
+}
+
+fn number(v: Option<f64>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// The header of a run row, for `runs`.
+pub fn run_header(runs: &[RunReport]) -> Vec<String> {
+    let mut header: Vec<String> = EXPORT_RUN_COLUMNS.iter().map(|c| c.to_string()).collect();
+    header.extend(Metric::ALL.iter().map(|m| m.name().to_owned()));
+    header.extend(ExtraMetric::ALL.iter().map(|m| m.name().to_owned()));
+    header.extend(label_keys(runs).iter().map(|k| format!("label.{k}")));
+    header
+}
+
+/// One run as the cells of [`run_header`] (with the label keys `keys`).
+fn run_row(r: &RunReport, keys: &[String]) -> Vec<String> {
+    let mut row = vec![
+        r.robot.clone(),
+        r.run_id.clone(),
+        r.planner.clone(),
+        r.map.clone().unwrap_or_default(),
+        r.task.clone().unwrap_or_default(),
+        r.seed.map(|s| s.to_string()).unwrap_or_default(),
+        r.outcome.to_string(),
+        r.reason.clone(),
+        r.started_at.to_string(),
+        r.ended_at.to_string(),
+        r.records.to_string(),
+        r.rejected_records.to_string(),
+        r.d_safe.to_string(),
+        number(r.start.map(|s| s.x)),
+        number(r.start.map(|s| s.y)),
+        number(r.start.map(|s| s.theta)),
+        r.goal.x.to_string(),
+        r.goal.y.to_string(),
+    ];
+    row.extend(Metric::ALL.iter().map(|&m| number(r.metrics.get(m))));
+    row.extend(
+        ExtraMetric::ALL
+            .iter()
+            .map(|&m| number(r.extra_metrics.get(m))),
+    );
+    row.extend(
+        keys.iter()
+            .map(|k| r.labels.get(k).cloned().unwrap_or_default()),
+    );
+    row
+}
+
+/// Writes one CSV row per run, with a header.
+pub fn runs_csv(runs: &[RunReport], out: impl Write) -> Result<(), ExportError> {
+    let keys = label_keys(runs);
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(run_header(runs))?;
+    for r in runs {
+        w.write_record(run_row(r, &keys))?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Writes one CSV row per live record, with a header.
+pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), ExportError> {
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(EXPORT_RECORD_COLUMNS)?;
+    for l in records {
+        let r = &l.record;
+        w.write_record([
+            l.robot.clone(),
+            l.run_id.clone(),
+            l.seq.to_string(),
+            r.t.to_string(),
+            r.x.to_string(),
+            r.y.to_string(),
+            r.theta.to_string(),
+            r.v.to_string(),
+            r.omega.to_string(),
+            number(r.d),
+            number(r.c),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Writes one JSON object per line and run: the columns of [`run_header`] as keys, undefined
+/// values `null`, numbers as numbers.
+pub fn runs_jsonl(runs: &[RunReport], mut out: impl Write) -> Result<(), ExportError> {
+    let keys = label_keys(runs);
+    let header = run_header(runs);
+    for r in runs {
+        let row = run_row(r, &keys);
+        let object: serde_json::Map<String, serde_json::Value> = header
+            .iter()
+            .zip(row)
+            .map(|(k, v)| (k.clone(), cell_value(k, v)))
+            .collect();
+        serde_json::to_writer(&mut out, &object)?;
+        out.write_all(b"\n")?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// Writes one JSON object per line and live record.
+pub fn records_jsonl(records: &[LiveRecord], mut out: impl Write) -> Result<(), ExportError> {
+    for l in records {
+        serde_json::to_writer(&mut out, l)?;
+        out.write_all(b"\n")?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// A cell as JSON: empty is `null`, a number where the column holds numbers, text otherwise.
+fn cell_value(column: &str, cell: String) -> serde_json::Value {
+    let text_columns = [
+        "robot", "run_id", "planner", "map", "task", "outcome", "reason",
+    ];
+    if cell.is_empty() {
+        return serde_json::Value::Null;
+    }
+    if text_columns.contains(&column) || column.starts_with("label.") {
+        return serde_json::Value::String(cell);
+    }
+    match cell.parse::<f64>() {
+        Ok(v) => serde_json::Number::from_f64(v)
+            .map(serde_json::Value::Number)
+            .unwrap_or(serde_json::Value::Null),
+        Err(_) => serde_json::Value::String(cell),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fleet_proto::metrics::Metrics;
+    use fleet_proto::report::{Pose2D, Record};
+
+    fn runs() -> Vec<RunReport> {
+        let mut a = RunReport::builder("bot1", "r-1", "dwa")
+            .map("office02")
+            .start(Pose2D {
+                x: 1.0,
+                y: 2.0,
+                theta: 0.5,
+            })
+            .times(10.0, 22.5)
+            .records(3)
+            .metrics(Metrics {
+                travel_time: Some(12.5),
+                ..Metrics::default()
+            })
+            .build();
+        a.task = Some("office02/1".into());
+        a.seed = Some(7);
+        a.labels.insert("stack".into(), "humble, \"jazzy\"".into());
+        let mut b = RunReport::builder("bot2", "r-2", "rpp").build();
+        b.labels.insert("controller".into(), "v2".into());
+        vec![a, b]
+    }
+
+    #[test]
+    fn run_rows_hold_every_column_and_quote_what_needs_it() {
+        let mut out = Vec::new();
+        runs_csv(&runs(), &mut out).unwrap();
+        let mut reader = csv::Reader::from_reader(out.as_slice());
+        let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
+        assert_eq!(
+            header.len(),
+            EXPORT_RUN_COLUMNS.len() + 6 + 7 + 2,
+            "{header:?}"
+        );
+        assert_eq!(
+            &header[header.len() - 2..],
+            ["label.controller", "label.stack"]
+        );
+        let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 2);
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        assert_eq!(&rows[0][col("task")], "office02/1");
+        assert_eq!(&rows[0][col("seed")], "7");
+        assert_eq!(&rows[0][col("start_theta")], "0.5");
+        assert_eq!(&rows[0][col("travel_time")], "12.5");
+        assert_eq!(
+            &rows[0][col("min_obstacle_distance")],
+            "",
+            "undefined is empty"
+        );
+        assert_eq!(&rows[0][col("label.stack")], "humble, \"jazzy\"");
+        assert_eq!(&rows[0][col("label.controller")], "");
+        assert_eq!(&rows[1][col("label.controller")], "v2");
+        assert_eq!(&rows[1][col("task")], "");
+    }
+
+    #[test]
+    fn json_lines_carry_numbers_as_numbers_and_undefined_as_null() {
+        let mut out = Vec::new();
+        runs_jsonl(&runs(), &mut out).unwrap();
+        let lines: Vec<serde_json::Value> = String::from_utf8(out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0]["travel_time"], 12.5);
+        assert_eq!(lines[0]["seed"], 7.0);
+        assert!(lines[0]["min_obstacle_distance"].is_null());
+        assert_eq!(lines[0]["run_id"], "r-1");
+        assert_eq!(lines[1]["label.controller"], "v2");
+    }
+
+    #[test]
+    fn record_rows_have_their_runs_keys() {
+        let records = vec![LiveRecord {
+            robot: "bot1".into(),
+            run_id: "r-1".into(),
+            seq: 3,
+            record: Record {
+                t: 1.5,
+                x: 2.0,
+                y: -1.0,
+                theta: 0.1,
+                v: 0.4,
+                omega: 0.0,
+                d: None,
+                c: Some(0.002),
+            },
+        }];
+        let mut out = Vec::new();
+        records_csv(&records, &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        assert_eq!(
+            text,
+            "robot,run_id,seq,t,x,y,theta,v,omega,d,c\nbot1,r-1,3,1.5,2,-1,0.1,0.4,0,,0.002\n"
+        );
+        let mut out = Vec::new();
+        records_jsonl(&records, &mut out).unwrap();
+        let back: LiveRecord = serde_json::from_slice(out.trim_ascii_end()).unwrap();
+        assert_eq!(back, records[0]);
+    }
+}
