@@ -341,27 +341,8 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
     if args.runs.is_none() && args.records.is_none() {
         anyhow::bail!("nothing to export: give --runs FILE, --records FILE or both");
     }
-    let mut files = Vec::new();
-    for path in &args.archives {
-        if path.is_dir() {
-            files.extend(archive::files_in(path)?);
-        } else {
-            files.push(path.clone());
-        }
-    }
-    let (mut reports, mut records, mut damaged) = (Vec::new(), Vec::new(), false);
-    for file in &files {
-        let c = archive::read_archive(file)?;
-        if let Some(e) = c.error {
-            eprintln!(
-                "fleet-aggregator: {}: read up to damage: {e}",
-                file.display()
-            );
-            damaged = true;
-        }
-        reports.extend(c.reports);
-        records.extend(c.records);
-    }
+    let (contents, damaged) = archived(&args.archives)?;
+    let (reports, records) = (contents.reports, contents.records);
     let create = |path: &PathBuf| {
         std::fs::File::create(path)
             .map(std::io::BufWriter::new)
@@ -400,29 +381,8 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
-    let mut files = Vec::new();
-    for path in &args.archives {
-        if path.is_dir() {
-            files.extend(archive::files_in(path)?);
-        } else {
-            files.push(path.clone());
-        }
-    }
-    let mut reports = Vec::new();
-    let mut records = Vec::new();
-    let mut damaged = false;
-    for file in &files {
-        let c = archive::read_archive(file)?;
-        if let Some(e) = c.error {
-            eprintln!(
-                "fleet-aggregator: {}: read up to damage: {e}",
-                file.display()
-            );
-            damaged = true;
-        }
-        reports.extend(c.reports);
-        records.extend(c.records);
-    }
+    let (contents, damaged) = archived(&args.archives)?;
+    let (mut reports, records) = (contents.reports, contents.records);
     if args.live {
         reports = live_runs(&args.live_args, &StatsFilter::default())?;
     }
