@@ -219,13 +219,7 @@ fn success_chart(stats: &FleetStats, planners: &[&str]) -> String {
             .configure_mesh()
             .disable_x_mesh()
             .y_desc("reached / runs")
-            .x_label_formatter(&|v| match v {
-                SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => planners
-                    .get(*i as usize)
-                    .map(|s| s.to_string())
-                    .unwrap_or_default(),
-                SegmentValue::Last => String::new(),
-            })
+            .x_label_formatter(&|v| segment_label(planners, v))
             .draw()
             .map_err(|e| e.to_string())?;
         for (k, p) in planners.iter().enumerate() {
@@ -313,13 +307,7 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_label_formatter(&|v| match v {
-                SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => maps
-                    .get(*i as usize)
-                    .map(|s| s.to_string())
-                    .unwrap_or_default(),
-                SegmentValue::Last => String::new(),
-            })
+            .x_label_formatter(&|v| segment_label(&maps, v))
             .draw()
             .map_err(|e| e.to_string())?;
         for (mi, map) in maps.iter().enumerate() {
@@ -644,5 +632,17 @@ mod tests {
         ] {
             assert_eq!(base64(i.as_bytes()), o);
         }
+    }
+}
+
+/// The name of a segment of a categorical axis: `names[i]` at segment `i`, nothing past them.
+fn segment_label<S: std::fmt::Display>(names: &[S], v: &SegmentValue<i32>) -> String {
+    match v {
+        SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => usize::try_from(*i)
+            .ok()
+            .and_then(|i| names.get(i))
+            .map(|s| s.to_string())
+            .unwrap_or_default(),
+        SegmentValue::Last => String::new(),
     }
 }

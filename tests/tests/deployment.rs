@@ -347,6 +347,19 @@ fn make_certs(dir: &Path, names: &[&str]) {
     assert!(status.success(), "make-certs.sh {names:?}");
 }
 
+/// `fleet-aggregator run` named `secure` with the shipped `aggregator-secure.json5`, listening
+/// over TLS on `port`, started in `dir` (where its certificates and credentials are).
+fn secure_aggregator(dir: &Path, port: u16) -> Proc {
+    let mut cmd = Command::new(bin("fleet-aggregator"));
+    cmd.args(["run", "--name", "secure", "--resync", "3600"])
+        .arg("--config")
+        .arg(shipped_config("aggregator-secure.json5"))
+        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
+        .args(["--archive", "archive"])
+        .current_dir(dir);
+    Proc::spawn("secure", &mut cmd, &dir.join("secure.log"))
+}
+
 /// `fleet-aggregator stats` over TLS to `port`, with the shipped robot configuration (its
 /// certificate paths are relative to `dir`, where it starts): the statistics and stderr.
 fn secure_stats(dir: &Path, port: u16) -> (FleetStats, String) {
@@ -429,14 +442,7 @@ async fn over_mutual_tls_only_the_fleets_robots_publish_and_read() {
     std::fs::write(dir.path().join("credentials.txt"), "bot1:change-me-too\n").unwrap();
 
     let port = free_port();
-    let mut cmd = Command::new(bin("fleet-aggregator"));
-    cmd.args(["run", "--name", "secure", "--resync", "3600"])
-        .arg("--config")
-        .arg(shipped_config("aggregator-secure.json5"))
-        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
-        .args(["--archive", "archive"])
-        .current_dir(dir.path());
-    let _agg = Proc::spawn("secure", &mut cmd, &dir.path().join("secure.log"));
+    let _agg = secure_aggregator(dir.path(), port);
 
     let robot = zenoh::open(robot_config(&certs, port, Some("bot1"), true))
         .await
@@ -527,14 +533,7 @@ async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_a
     )
     .unwrap();
     let port = free_port();
-    let mut cmd = Command::new(bin("fleet-aggregator"));
-    cmd.args(["run", "--name", "secure", "--resync", "3600"])
-        .arg("--config")
-        .arg(shipped_config("aggregator-secure.json5"))
-        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
-        .args(["--archive", "archive"])
-        .current_dir(dir.path());
-    let _agg = Proc::spawn("secure", &mut cmd, &dir.path().join("secure.log"));
+    let _agg = secure_aggregator(dir.path(), port);
 
     // bot1's own view of the fleet: its acknowledgements, as its agent subscribes to them.
     // A client, so that the aggregator routes to it what its peers send.
