@@ -614,6 +614,18 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
     s
 }
 
+/// The name of a segment of a categorical axis: `names[i]` at segment `i`, nothing past them.
+fn segment_label<S: std::fmt::Display>(names: &[S], v: &SegmentValue<i32>) -> String {
+    match v {
+        SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => usize::try_from(*i)
+            .ok()
+            .and_then(|i| names.get(i))
+            .map(|s| s.to_string())
+            .unwrap_or_default(),
+        SegmentValue::Last => String::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -632,17 +644,5 @@ mod tests {
         ] {
             assert_eq!(base64(i.as_bytes()), o);
         }
-    }
-}
-
-/// The name of a segment of a categorical axis: `names[i]` at segment `i`, nothing past them.
-fn segment_label<S: std::fmt::Display>(names: &[S], v: &SegmentValue<i32>) -> String {
-    match v {
-        SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => usize::try_from(*i)
-            .ok()
-            .and_then(|i| names.get(i))
-            .map(|s| s.to_string())
-            .unwrap_or_default(),
-        SegmentValue::Last => String::new(),
     }
 }
