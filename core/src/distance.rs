@@ -1,14 +1,21 @@
 //! Distance to the closest obstacle: the exact Euclidean distance transform of an occupancy
 //! grid, and bicubic sampling of it at the robot's position.
 //!
-//! The transform is Felzenszwalb & Huttenlocher's ("Distance transforms of sampled functions",
-//! 2012), separable in two passes. Along columns, the 1-D transform of a binary function is the
-//! distance to the nearest obstacle cell of the column, found by one scan up and one scan down
-//! (both run along rows of memory, so they vectorise). Along rows, the lower envelope of the
-//! parabolas `(q - p)² + g(p)²` gives the exact squared distance. Rows are independent and run
-//! in parallel. For every cell the result is the distance from its centre to the centre of
-//! the nearest obstacle cell, times the resolution: what `scipy.ndimage.distance_transform_edt`
-//! and OpenCV's `DIST_L2` with `DIST_MASK_PRECISE` compute.
+//! The transform is separable (Felzenszwalb & Huttenlocher, "Distance transforms of sampled
+//! functions", 2012): first `g`, the distance from each cell to the nearest obstacle cell of
+//! its column, then along each row the exact squared distance `min_p (q - p)² + g(p)²`. For
+//! every cell the result is the distance from its centre to the centre of the nearest obstacle
+//! cell, times the resolution: what `scipy.ndimage.distance_transform_edt` and OpenCV's
+//! `DIST_L2` with `DIST_MASK_PRECISE` compute.
+//!
+//! How it is fast (see `transform` and `RowSolver`; `benches/distance.rs` measures it):
+//! - the column distances come from one sweep up (stored, as u16 when they fit) and one sweep
+//!   down fused into the row step, so the grid is read twice and no mask is built;
+//! - the row step looks near first: most cells of a map are within a few cells of an obstacle,
+//!   and a vectorised pass over the 8 cells on each side settles them exactly; the others go
+//!   on outwards, and rows far from everything take the lower envelope of parabolas, linear
+//!   in the row whatever the distances;
+//! - every step is parallel over the cores, in bands of columns or of rows.
 //!
 //! Sampling is cubic convolution with a = -0.5 (Catmull-Rom, as Ceres' `BiCubicInterpolator`)
 //! over the 4 x 4 cells around the point, indices clamped at the border, the result clamped
@@ -51,12 +58,12 @@ impl DistanceField {
     /// The field of an occupancy grid: obstacles are cells of value 100, and unknown cells too
     /// if `unknown` says so.
     pub fn from_grid(grid: &OccupancyGrid, unknown: UnknownCells) -> DistanceField {
-        DistanceField::from_mask(grid.geometry, &grid.obstacle_mask(unknown))
+        DistanceField::from_cells(grid.geometry, &grid.data, |v| unknown.is_obstacle(v))
     }
 
     /// The field of a costmap: obstacles are cells of cost at least `lethal`.
     pub fn from_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
-        DistanceField::from_mask(grid.geometry, &grid.cost_mask(lethal))
+        DistanceField::from_cells(grid.geometry, &grid.data, |v| v >= lethal)
     }
 
     /// The field of an obstacle mask (row-major from the bottom row, `geometry.cells()` long).
@@ -65,14 +72,21 @@ impl DistanceField {
     /// If the mask's length is not the geometry's number of cells (a programming error: grids
     /// are checked when they are built).
     pub fn from_mask(geometry: GridGeometry, obstacle: &[bool]) -> DistanceField {
+        DistanceField::from_cells(geometry, obstacle, |o| o)
+    }
+
+    /// The field of any cells (row-major from the bottom row, `geometry.cells()` long), the
+    /// obstacles those for which `obstacle` holds; no mask is built on the way.
+    fn from_cells<T: Copy + Sync>(
+        geometry: GridGeometry,
+        cells: &[T],
+        obstacle: impl Fn(T) -> bool + Sync,
+    ) -> DistanceField {
         let (w, h) = (geometry.width as usize, geometry.height as usize);
-        assert_eq!(obstacle.len(), w * h, "mask does not match the geometry");
-        let metres = if obstacle.iter().any(|&o| o) {
-            let res = geometry.resolution;
-            transform(w, h, obstacle, |d2| (d2.sqrt() * res) as f32)
-        } else {
-            Vec::new()
-        };
+        assert_eq!(cells.len(), w * h, "mask does not match the geometry");
+        let res = geometry.resolution;
+        let metres =
+            transform(w, h, cells, obstacle, |d2| (d2.sqrt() * res) as f32).unwrap_or_default();
         DistanceField {
             geometry,
             metres,
@@ -154,58 +168,313 @@ fn catmull_rom(p: [f64; 4], t: f64) -> f64 {
 /// cell the squared distance from its centre to the nearest obstacle cell's centre;
 /// `f32::INFINITY` everywhere if there is no obstacle. `mask` is row-major, `width` a row.
 pub fn squared_edt(width: usize, height: usize, mask: &[bool]) -> Vec<f32> {
-    transform(width, height, mask, |d2| d2 as f32)
+    transform(width, height, mask, |m| m, |d2| d2 as f32)
+        .unwrap_or_else(|| vec![f32::INFINITY; width * height])
 }
 
-/// The distance transform, with each cell's squared distance (cells², possibly infinite)
-/// mapped through `value` on its way out.
-fn transform(
+/// The distance transform of `cells` (row-major, `width` a row), the obstacles those for
+/// which `obstacle` holds, with each cell's squared distance (cells²) mapped through `value`
+/// on its way out; `None` if there is no obstacle.
+///
+/// Three steps, each parallel over the cores:
+/// 1. *Below*: per cell, the distance to the nearest obstacle at or below it in its column,
+///    one row after the other in bands of columns (u16 when the grid is at most 65 535 rows
+///    high, which halves the memory traffic). Beside it, one serial sweep from the top row
+///    down notes, at the top of each band of rows, the distance to the nearest obstacle above.
+/// 2. *Column distance*: each band of rows is swept from its top row down; the distance to
+///    the nearest obstacle above is carried from row to row, and `g`, the distance to the
+///    nearest obstacle of the column, is the smaller of the two.
+/// 3. *Row*: the squared distance is `min_p (q - p)² + g(p)²` along the row, by [`RowSolver`].
+fn transform<T: Copy + Sync>(
     width: usize,
     height: usize,
-    mask: &[bool],
+    cells: &[T],
+    obstacle: impl Fn(T) -> bool + Sync,
     value: impl Fn(f64) -> f32 + Sync,
-) -> Vec<f32> {
-    assert_eq!(mask.len(), width * height, "mask does not match the size");
+) -> Option<Vec<f32>> {
+    assert_eq!(cells.len(), width * height, "mask does not match the size");
     if width == 0 || height == 0 {
-        return Vec::new();
+        return None;
     }
-    let column = column_distances(width, height, mask);
-    let mut out = vec![0.0_f32; width * height];
-    out.par_chunks_mut(width)
-        .zip(column.par_chunks(width))
-        .for_each_init(
-            || RowScratch::new(width),
-            |scratch, (out_row, g_row)| scratch.row(g_row, out_row, &value),
-        );
-    out
+    if height <= usize::from(u16::MAX) {
+        transform_with::<u16, T>(width, height, cells, &obstacle, &value)
+    } else {
+        transform_with::<u32, T>(width, height, cells, &obstacle, &value)
+    }
 }
 
-/// Per cell, the distance in cells to the nearest obstacle cell of its column, or [`NONE`].
-fn column_distances(width: usize, height: usize, mask: &[bool]) -> Vec<u32> {
-    let mut g = vec![NONE; width * height];
-    // Upwards: distance to the nearest obstacle at or below.
-    for (cell, &m) in g[..width].iter_mut().zip(&mask[..width]) {
-        if m {
-            *cell = 0;
+/// A distance to the nearest obstacle below, as the first step stores it.
+trait Below: Copy + Send + Sync + Default + Eq {
+    /// No obstacle at or below (the largest value).
+    const NONE: Self;
+    /// One row further from the obstacle; `NONE` stays `NONE`.
+    fn next(self) -> Self;
+    /// As a `u32`, `NONE` as [`NONE`].
+    fn get(self) -> u32;
+}
+
+impl Below for u16 {
+    const NONE: u16 = u16::MAX;
+    #[inline]
+    fn next(self) -> u16 {
+        // At most 65 535 rows: real distances stay below u16::MAX.
+        self.saturating_add(1)
+    }
+    #[inline]
+    fn get(self) -> u32 {
+        if self == u16::MAX {
+            NONE
+        } else {
+            u32::from(self)
         }
     }
-    for j in 1..height {
-        let (done, rest) = g.split_at_mut(j * width);
-        let below = &done[(j - 1) * width..];
-        let m = &mask[j * width..(j + 1) * width];
-        for ((cell, &b), &m) in rest[..width].iter_mut().zip(below).zip(m) {
-            *cell = if m { 0 } else { b.saturating_add(1) };
+}
+
+impl Below for u32 {
+    const NONE: u32 = NONE;
+    #[inline]
+    fn next(self) -> u32 {
+        self.saturating_add(1)
+    }
+    #[inline]
+    fn get(self) -> u32 {
+        self
+    }
+}
+
+/// Columns of at least this many cells go to a band of their own in the first step.
+const MIN_BAND_COLUMNS: usize = 256;
+/// Bands of rows per thread in the second and third steps, for balance.
+const ROW_BANDS_PER_THREAD: usize = 4;
+
+fn transform_with<B: Below, T: Copy + Sync>(
+    width: usize,
+    height: usize,
+    cells: &[T],
+    obstacle: &(impl Fn(T) -> bool + Sync),
+    value: &(impl Fn(f64) -> f32 + Sync),
+) -> Option<Vec<f32>> {
+    let threads = rayon::current_num_threads().max(1);
+    let column_bands = threads.min(width / MIN_BAND_COLUMNS).max(1);
+    let band_width = width.div_ceil(column_bands);
+    let band_rows = height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1);
+    let (below, tops) = rayon::join(
+        || {
+            (0..width.div_ceil(band_width))
+                .into_par_iter()
+                .map(|b| {
+                    let i0 = b * band_width;
+                    let i1 = (i0 + band_width).min(width);
+                    below_pass::<B, T>(width, height, i0..i1, cells, obstacle)
+                })
+                .collect::<Vec<_>>()
+        },
+        || band_tops(width, height, band_rows, cells, obstacle),
+    );
+    let tops = tops?;
+    let mut out = vec![0.0_f32; width * height];
+    out.par_chunks_mut(band_rows * width)
+        .zip(tops)
+        .enumerate()
+        .for_each(|(band, (out, mut above))| {
+            let mut solver = RowSolver::new(width);
+            let mut g = vec![0_u32; width];
+            let j0 = band * band_rows;
+            for (r, out_row) in out.chunks_mut(width).enumerate().rev() {
+                let j = j0 + r;
+                let row = &cells[j * width..(j + 1) * width];
+                for (a, &c) in above.iter_mut().zip(row) {
+                    *a = if obstacle(c) { 0 } else { a.saturating_add(1) };
+                }
+                let mut i0 = 0;
+                for column in &below {
+                    let n = column.len() / height;
+                    let seg = &column[j * n..(j + 1) * n];
+                    for ((g, &b), &a) in g[i0..].iter_mut().zip(seg).zip(&above[i0..]) {
+                        *g = b.get().min(a);
+                    }
+                    i0 += n;
+                }
+                solver.row(&g, out_row, value);
+            }
+        });
+    Some(out)
+}
+
+/// Step 1 for the columns `columns`: per cell, the distance to the nearest obstacle at or
+/// below it in its column, row-major over the band (`columns.len()` a row).
+fn below_pass<B: Below, T: Copy>(
+    width: usize,
+    height: usize,
+    columns: std::ops::Range<usize>,
+    cells: &[T],
+    obstacle: &impl Fn(T) -> bool,
+) -> Vec<B> {
+    let n = columns.len();
+    // Zeroed memory comes from the system untouched, so only the writes below touch it.
+    let mut below = vec![B::default(); n * height];
+    for j in 0..height {
+        let row = &cells[j * width + columns.start..j * width + columns.end];
+        let (done, rest) = below.split_at_mut(j * n);
+        let here = &mut rest[..n];
+        if j == 0 {
+            for (b, &c) in here.iter_mut().zip(row) {
+                *b = if obstacle(c) { B::default() } else { B::NONE };
+            }
+        } else {
+            let under = &done[(j - 1) * n..];
+            for ((b, &u), &c) in here.iter_mut().zip(under).zip(row) {
+                *b = if obstacle(c) { B::default() } else { u.next() };
+            }
         }
     }
-    // Downwards: the nearest obstacle at or above, if closer.
-    for j in (0..height - 1).rev() {
-        let (head, tail) = g.split_at_mut((j + 1) * width);
-        let above = &tail[..width];
-        for (cell, &a) in head[j * width..].iter_mut().zip(above) {
-            *cell = (*cell).min(a.saturating_add(1));
+    below
+}
+
+/// The distance to the nearest obstacle above each band of `band_rows` rows, per column, as
+/// the band's top row sees it (`NONE` for the top band); `None` if there is no obstacle.
+fn band_tops<T: Copy>(
+    width: usize,
+    height: usize,
+    band_rows: usize,
+    cells: &[T],
+    obstacle: &impl Fn(T) -> bool,
+) -> Option<Vec<Vec<u32>>> {
+    let bands = height.div_ceil(band_rows);
+    let mut tops = vec![Vec::new(); bands];
+    let mut above = vec![NONE; width];
+    let mut any = false;
+    for j in (0..height).rev() {
+        if j + 1 == height || (j + 1) % band_rows == 0 {
+            tops[j / band_rows] = above.clone();
+        }
+        for (a, &c) in above.iter_mut().zip(&cells[j * width..(j + 1) * width]) {
+            let o = obstacle(c);
+            any |= o;
+            *a = if o { 0 } else { a.saturating_add(1) };
         }
     }
-    g
+    any.then_some(tops)
+}
+
+/// Offsets the row solver's first pass looks at on each side.
+const NEAR: usize = 8;
+/// A sum of the first pass at most this is exact: every farther cell is at least this far.
+const NEAR_EXACT: i16 = ((NEAR + 1) * (NEAR + 1)) as i16;
+/// Column distances above this are clamped in the first pass (180² + 8² fits an i16).
+const NEAR_CLAMP: u32 = 180;
+/// Offsets the second pass looks at before it leaves a cell to the envelope.
+const FAR: usize = 64;
+
+/// The row step: for each cell `q` of a row, `min_p (q - p)² + g(p)²`, exactly.
+///
+/// Most cells of a map are near an obstacle, so the solver looks near first:
+/// 1. `min` over the 17 cells within 8 of `q` of `d² + g²`, in i16 lanes that vectorise
+///    (column distances above 180 clamped). A result of at most 81 is exact, since a cell
+///    farther than 8 adds at least 81.
+/// 2. The cells left go on outwards one offset `d` at a time, exactly, until `d²` reaches the
+///    best sum (exact) or `d` passes 64.
+/// 3. The cells still left take the lower envelope of the row's parabolas (Felzenszwalb &
+///    Huttenlocher), which is linear in the row whatever the distances. A row with more than
+///    an eighth of its cells left after step 1 goes to the envelope whole, and so do the next
+///    seven rows (the eighth tries the near passes again): open areas cost the envelope alone.
+struct RowSolver {
+    near: Vec<i16>,
+    best: Vec<i16>,
+    exact: Vec<u64>,
+    pending: Vec<u32>,
+    envelope_row: Vec<f32>,
+    envelope: RowScratch,
+    envelope_rows_left: u32,
+}
+
+impl RowSolver {
+    fn new(width: usize) -> RowSolver {
+        RowSolver {
+            near: vec![0; width + 2 * NEAR],
+            best: vec![0; width],
+            exact: vec![0; width + 2 * FAR + 2],
+            pending: Vec::with_capacity(width / 8 + 1),
+            envelope_row: vec![0.0; width],
+            envelope: RowScratch::new(width),
+            envelope_rows_left: 0,
+        }
+    }
+
+    fn row(&mut self, g: &[u32], out: &mut [f32], value: &impl Fn(f64) -> f32) {
+        let n = g.len();
+        if self.envelope_rows_left > 0 {
+            self.envelope_rows_left -= 1;
+            self.envelope.row(g, out, value);
+            return;
+        }
+        // Step 1. The padding adds at most 64 without overflowing.
+        let near = &mut self.near[..n + 2 * NEAR];
+        near[..NEAR].fill(i16::MAX - 64);
+        near[NEAR + n..].fill(i16::MAX - 64);
+        for (f, &g) in near[NEAR..NEAR + n].iter_mut().zip(g) {
+            let c = g.min(NEAR_CLAMP) as i16;
+            *f = c * c;
+        }
+        let best = &mut self.best[..n];
+        best.copy_from_slice(&near[NEAR..NEAR + n]);
+        for d in 1..=NEAR {
+            let dd = (d * d) as i16;
+            let (left, right) = (&near[NEAR - d..NEAR - d + n], &near[NEAR + d..NEAR + d + n]);
+            for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
+                *b = (*b).min(l.min(r) + dd);
+            }
+        }
+        self.pending.clear();
+        for (q, (o, &b)) in out.iter_mut().zip(best.iter()).enumerate() {
+            if b <= NEAR_EXACT {
+                *o = value(f64::from(b));
+            } else {
+                self.pending.push(q as u32);
+            }
+        }
+        if self.pending.is_empty() {
+            return;
+        }
+        if self.pending.len() > n / 8 {
+            self.envelope.row(g, out, value);
+            self.envelope_rows_left = 7;
+            return;
+        }
+        // Step 2, exact: u64 sums of squares; no obstacle is a value no sum reaches.
+        const PAD: usize = FAR + 1;
+        let exact = &mut self.exact[..n + 2 * PAD];
+        exact[..PAD].fill(u64::MAX / 4);
+        exact[PAD + n..].fill(u64::MAX / 4);
+        for (f, &g) in exact[PAD..PAD + n].iter_mut().zip(g) {
+            *f = if g == NONE {
+                u64::MAX / 4
+            } else {
+                u64::from(g) * u64::from(g)
+            };
+        }
+        let mut envelope_done = false;
+        for &q in &self.pending {
+            let c = q as usize + PAD;
+            let mut best = exact[c];
+            let mut d = 1;
+            while d <= FAR && ((d * d) as u64) < best {
+                best = best.min(exact[c - d].min(exact[c + d]) + (d * d) as u64);
+                d += 1;
+            }
+            // Exact once the next offset alone costs at least the best sum.
+            out[q as usize] = if ((d * d) as u64) >= best {
+                value(best as f64)
+            } else {
+                // Step 3.
+                if !envelope_done {
+                    self.envelope.row(g, &mut self.envelope_row[..n], value);
+                    envelope_done = true;
+                }
+                self.envelope_row[q as usize]
+            };
+        }
+    }
 }
 
 /// Buffers of the row pass, reused across the rows one thread handles.
@@ -332,6 +601,61 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn transform_equals_brute_force_on_every_path_of_the_row_solver() {
+        // Wide enough for two bands of columns, high enough for several bands of rows; from
+        // sparse (rows go to the envelope whole) to dense (the near pass alone).
+        let mut rng = rand::rngs::StdRng::seed_from_u64(17);
+        for &(w, h) in &[(600, 70), (130, 160)] {
+            for density in [0.0003, 0.002, 0.01, 0.05, 0.5] {
+                let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
+                assert_eq!(
+                    squared_edt(w, h, &mask),
+                    brute_force(w, h, &mask),
+                    "{w} x {h} at density {density}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_far_cell_among_near_ones_takes_the_envelope_alone() {
+        // One row of 1 200 cells, an obstacle every other cell but for a gap of 141: fewer than
+        // an eighth of the cells are farther than 8 from an obstacle, so they go on outwards,
+        // and the middle of the gap (72 from the obstacles at 498 and 642) is past 64, left
+        // to the envelope.
+        let w = 1200;
+        let mask: Vec<bool> = (0..w)
+            .map(|i| i % 2 == 0 && !(500..641).contains(&i))
+            .collect();
+        let d = squared_edt(w, 1, &mask);
+        assert_eq!(d, brute_force(w, 1, &mask));
+        assert_eq!(d[570], 72.0 * 72.0);
+        // And with rows around it that are all near, and rows far from everything.
+        let h = 20;
+        let mut grid = vec![false; w * h];
+        grid[5 * w..6 * w].copy_from_slice(&mask);
+        grid[15 * w + 3] = true;
+        assert_eq!(squared_edt(w, h, &grid), brute_force(w, h, &grid));
+    }
+
+    #[test]
+    fn grids_over_65535_rows_keep_exact_column_distances() {
+        // Taller than a u16 counts: the first step stores u32 distances.
+        let (w, h) = (2, 70_000);
+        let mut mask = vec![false; w * h];
+        mask[0] = true; // (0, 0)
+        mask[(h - 1) * w + 1] = true; // (1, h - 1)
+        let d = squared_edt(w, h, &mask);
+        // Cell (0, 69 998): 69 998 above (0, 0), or 1² + 1² from (1, 69 999).
+        assert_eq!(d[(h - 2) * w], 2.0);
+        // Cell (1, 0): 1 from (0, 0).
+        assert_eq!(d[1], 1.0);
+        // Cell (0, 30 000): 30 000 from (0, 0); 1 + 39 999² from (1, 69 999).
+        assert_eq!(d[30_000 * w], 9.0e8);
+        assert_eq!(d, brute_force(w, h, &mask));
     }
 
     #[test]

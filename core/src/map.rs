@@ -179,6 +179,14 @@ pub enum UnknownCells {
     Obstacle,
 }
 
+impl UnknownCells {
+    /// Whether a cell of value `value` is an obstacle: 100, and -1 too when unknown cells are.
+    #[inline]
+    pub fn is_obstacle(self, value: i8) -> bool {
+        value == OCCUPIED || (self == UnknownCells::Obstacle && value == -1)
+    }
+}
+
 /// An occupancy grid as `nav_msgs/OccupancyGrid` holds it: row-major from the bottom row,
 /// values 0 (free) to 100 (occupied), -1 unknown.
 #[derive(Debug, Clone, PartialEq)]
@@ -203,10 +211,7 @@ impl OccupancyGrid {
 
     /// Whether each cell is an obstacle: value 100, and -1 too when `unknown` says so.
     pub fn obstacle_mask(&self, unknown: UnknownCells) -> Vec<bool> {
-        self.data
-            .iter()
-            .map(|&v| v == OCCUPIED || (unknown == UnknownCells::Obstacle && v == -1))
-            .collect()
+        self.data.iter().map(|&v| unknown.is_obstacle(v)).collect()
     }
 
     /// Whether each cell is an obstacle in a costmap: a cost of at least `lethal` (nav2's
