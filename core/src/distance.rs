@@ -177,10 +177,10 @@ pub fn squared_edt(width: usize, height: usize, mask: &[bool]) -> Vec<f32> {
 /// on its way out; `None` if there is no obstacle.
 ///
 /// Three steps, each parallel over the cores:
-/// 1. *Below*: per cell, the distance to the nearest obstacle at or below it in its column,
-///    one row after the other in bands of columns (u16 when the grid is at most 65 535 rows
-///    high, which halves the memory traffic). Beside it, one serial sweep from the top row
-///    down notes, at the top of each band of rows, the distance to the nearest obstacle above.
+/// 1. *Below*, per band of columns: the distance from each cell to the nearest obstacle at or
+///    below it in its column, one row after the other (u16 when the grid is at most 65 535
+///    rows high, which halves the memory traffic); then one sweep from the top row down notes,
+///    at the top of each band of rows, the distance to the nearest obstacle above.
 /// 2. *Column distance*: each band of rows is swept from its top row down; the distance to
 ///    the nearest obstacle above is carried from row to row, and `g`, the distance to the
 ///    nearest obstacle of the column, is the smaller of the two.
@@ -258,20 +258,36 @@ fn transform_with<B: Below, T: Copy + Sync>(
     let column_bands = threads.min(width / MIN_BAND_COLUMNS).max(1);
     let band_width = width.div_ceil(column_bands);
     let band_rows = height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1);
-    let (below, tops) = rayon::join(
-        || {
-            (0..width.div_ceil(band_width))
-                .into_par_iter()
-                .map(|b| {
-                    let i0 = b * band_width;
-                    let i1 = (i0 + band_width).min(width);
-                    below_pass::<B, T>(width, height, i0..i1, cells, obstacle)
-                })
-                .collect::<Vec<_>>()
-        },
-        || band_tops(width, height, band_rows, cells, obstacle),
-    );
-    let tops = tops?;
+    // Step 1, one task per band of columns.
+    let columns: Vec<(Vec<B>, Option<BandTops>)> = (0..width.div_ceil(band_width))
+        .into_par_iter()
+        .map(|b| {
+            let columns = b * band_width..((b + 1) * band_width).min(width);
+            let below = below_pass::<B, T>(width, height, columns.clone(), cells, obstacle);
+            let tops = band_tops(width, height, columns, band_rows, cells, obstacle);
+            (below, tops)
+        })
+        .collect();
+    if columns.iter().all(|(_, tops)| tops.is_none()) {
+        return None;
+    }
+    let mut below = Vec::with_capacity(columns.len());
+    let mut tops = vec![Vec::with_capacity(width); height.div_ceil(band_rows)];
+    for (band_below, band_tops) in columns {
+        let n = band_below.len() / height;
+        match band_tops {
+            Some(band_tops) => {
+                for (top, part) in tops.iter_mut().zip(band_tops) {
+                    top.extend(part);
+                }
+            }
+            // No obstacle in these columns: nothing above either.
+            None => tops
+                .iter_mut()
+                .for_each(|top| top.extend((0..n).map(|_| NONE))),
+        }
+        below.push(band_below);
+    }
     let mut out = vec![0.0_f32; width * height];
     out.par_chunks_mut(band_rows * width)
         .zip(tops)
@@ -331,24 +347,30 @@ fn below_pass<B: Below, T: Copy>(
     below
 }
 
-/// The distance to the nearest obstacle above each band of `band_rows` rows, per column, as
-/// the band's top row sees it (`NONE` for the top band); `None` if there is no obstacle.
+/// Per band of rows, the distances to the nearest obstacle above its top row.
+type BandTops = Vec<Vec<u32>>;
+
+/// Step 1 for the columns `columns`, from the top row down: the distance to the nearest
+/// obstacle above each band of `band_rows` rows, per column, as the band's top row sees it
+/// (`NONE` for the top band); `None` if these columns hold no obstacle.
 fn band_tops<T: Copy>(
     width: usize,
     height: usize,
+    columns: std::ops::Range<usize>,
     band_rows: usize,
     cells: &[T],
     obstacle: &impl Fn(T) -> bool,
-) -> Option<Vec<Vec<u32>>> {
+) -> Option<BandTops> {
     let bands = height.div_ceil(band_rows);
     let mut tops = vec![Vec::new(); bands];
-    let mut above = vec![NONE; width];
+    let mut above = vec![NONE; columns.len()];
     let mut any = false;
     for j in (0..height).rev() {
         if j + 1 == height || (j + 1) % band_rows == 0 {
             tops[j / band_rows] = above.clone();
         }
-        for (a, &c) in above.iter_mut().zip(&cells[j * width..(j + 1) * width]) {
+        let row = &cells[j * width + columns.start..j * width + columns.end];
+        for (a, &c) in above.iter_mut().zip(row) {
             let o = obstacle(c);
             any |= o;
             *a = if o { 0 } else { a.saturating_add(1) };

@@ -255,12 +255,33 @@ impl OccupancyGrid {
     }
 
     /// Decodes a map image (PGM, PNG; the format told by its bytes) and converts it with the
-    /// settings of its YAML; `name` names the image in errors.
+    /// settings of its YAML; `name` names the image in errors. A binary 8-bit PGM, the format
+    /// `map_saver` writes, is converted straight from its bytes, without a decoded copy.
     pub fn from_image_bytes(
         image: &[u8],
         name: &Path,
         meta: &MapYaml,
     ) -> Result<OccupancyGrid, MapError> {
+        let image_error = |source| MapError::Image {
+            path: name.to_owned(),
+            source,
+        };
+        if image.starts_with(b"P5") {
+            let decoder = image::codecs::pnm::PnmDecoder::new(std::io::Cursor::new(image))
+                .map_err(image_error)?;
+            let (cursor, header) = decoder.into_inner();
+            let (w, h) = (header.width() as usize, header.height() as usize);
+            let start = usize::try_from(cursor.position()).unwrap_or(usize::MAX);
+            let pixels = image.get(start..).unwrap_or_default();
+            if header.maximal_sample() == 255 && pixels.len() >= w * h {
+                let geometry =
+                    OccupancyGrid::image_geometry(header.width(), header.height(), meta)?;
+                return OccupancyGrid::new(
+                    geometry,
+                    convert_pixels(&pixels[..w * h], w, h, 1, false, meta),
+                );
+            }
+        }
         let image = image::ImageReader::new(std::io::Cursor::new(image))
             .with_guessed_format()
             .map_err(|source| MapError::Io {
@@ -268,11 +289,20 @@ impl OccupancyGrid {
                 source,
             })?
             .decode()
-            .map_err(|source| MapError::Image {
-                path: name.to_owned(),
-                source,
-            })?;
+            .map_err(image_error)?;
         OccupancyGrid::from_image(&image, meta)
+    }
+
+    /// The geometry of a `width` x `height` map image with the settings of its YAML, checked.
+    fn image_geometry(width: u32, height: u32, meta: &MapYaml) -> Result<GridGeometry, MapError> {
+        let geometry = GridGeometry {
+            resolution: meta.resolution,
+            width,
+            height,
+            origin: pose(meta.origin[0], meta.origin[1], meta.origin[2]),
+        };
+        geometry.validate()?;
+        Ok(geometry)
     }
 
     /// Converts a decoded map image as `map_server` does, with the settings of its YAML.
@@ -281,13 +311,7 @@ impl OccupancyGrid {
         meta: &MapYaml,
     ) -> Result<OccupancyGrid, MapError> {
         use image::DynamicImage as D;
-        let geometry = GridGeometry {
-            resolution: meta.resolution,
-            width: image.width(),
-            height: image.height(),
-            origin: pose(meta.origin[0], meta.origin[1], meta.origin[2]),
-        };
-        geometry.validate()?;
+        let geometry = OccupancyGrid::image_geometry(image.width(), image.height(), meta)?;
         // The pixel bytes, their number of channels and whether the last one is alpha, as
         // SDL hands them to map_server. Deeper images are reduced to 8 bits first.
         let (bytes, channels, alpha): (std::borrow::Cow<[u8]>, usize, bool) = match image {
@@ -302,22 +326,53 @@ impl OccupancyGrid {
             other => (other.to_luma8().into_raw().into(), 1, false),
         };
         let (w, h) = (geometry.width as usize, geometry.height as usize);
-        let avg_channels = if meta.mode == MapMode::Trinary || !alpha {
-            channels
-        } else {
-            channels - 1
-        };
-        let mut data = vec![0_i8; w * h];
-        for (row, pixels) in bytes.chunks_exact(w * channels).enumerate().take(h) {
+        OccupancyGrid::new(
+            geometry,
+            convert_pixels(&bytes, w, h, channels, alpha, meta),
+        )
+    }
+}
+
+/// The cells of a `w` x `h` image's pixel bytes (`channels` a pixel, the last one alpha if
+/// `alpha`), top row first as images are, converted as `map_server` does into a grid's
+/// bottom-row-first cells. One channel goes through a table of the 256 values.
+fn convert_pixels(
+    bytes: &[u8],
+    w: usize,
+    h: usize,
+    channels: usize,
+    alpha: bool,
+    meta: &MapYaml,
+) -> Vec<i8> {
+    let avg_channels = if meta.mode == MapMode::Trinary || !alpha {
+        channels
+    } else {
+        channels - 1
+    };
+    let mut data = vec![0_i8; w * h];
+    let rows = bytes.chunks_exact(w * channels).enumerate().take(h);
+    if channels == 1 {
+        let table: Vec<i8> = (0..=255_u8)
+            .map(|v| meta.convert(f64::from(v), 1))
+            .collect();
+        for (row, pixels) in rows {
             let out_row = &mut data[(h - 1 - row) * w..(h - row) * w];
-            for (cell, p) in out_row.iter_mut().zip(pixels.chunks_exact(channels)) {
-                let sum: u32 = p[..avg_channels].iter().map(|&b| b as u32).sum();
-                let alpha_value = if channels == 1 { 1 } else { p[channels - 1] };
-                *cell = meta.convert(sum as f64 / avg_channels as f64, alpha_value);
+            for (cell, &p) in out_row.iter_mut().zip(pixels) {
+                *cell = table[usize::from(p)];
             }
         }
-        OccupancyGrid::new(geometry, data)
+        return data;
     }
+    for (row, pixels) in rows {
+        let out_row = &mut data[(h - 1 - row) * w..(h - row) * w];
+        for (cell, p) in out_row.iter_mut().zip(pixels.chunks_exact(channels)) {
+            let sum: u32 = p[..avg_channels].iter().map(|&b| b as u32).sum();
+            // As map_server: the last channel is read as alpha whenever there are several.
+            let alpha_value = p[channels - 1];
+            *cell = meta.convert(sum as f64 / avg_channels as f64, alpha_value);
+        }
+    }
+    data
 }
 
 /// How `map_server` turns pixel values into occupancy (`mode` in the YAML).
@@ -566,6 +621,41 @@ mod tests {
         );
         let (u, v) = g.to_cell(c);
         assert!((u - 1.0).abs() < 1e-12 && v.abs() < 1e-12, "{u} {v}");
+    }
+
+    #[test]
+    fn binary_pgm_bytes_convert_as_the_decoded_image_does() {
+        // Every grey level, in an image that is not square, under every mode: the straight
+        // path from the PGM's bytes gives the grid that decoding the image first gives.
+        let (w, h) = (37_u32, 11_u32);
+        let pixels: Vec<u8> = (0..w * h).map(|k| (k * 7 % 256) as u8).collect();
+        let mut pgm = format!("P5\n# a comment\n{w} {h}\n255\n").into_bytes();
+        pgm.extend_from_slice(&pixels);
+        let decoded = image::DynamicImage::ImageLuma8(
+            image::GrayImage::from_raw(w, h, pixels.clone()).unwrap(),
+        );
+        for (extra, negate) in [
+            ("", false),
+            ("", true),
+            ("mode: scale\n", false),
+            ("mode: raw\n", false),
+        ] {
+            let meta = yaml(extra).with_negate(negate);
+            let straight =
+                OccupancyGrid::from_image_bytes(&pgm, Path::new("m.pgm"), &meta).unwrap();
+            let slow = OccupancyGrid::from_image(&decoded, &meta).unwrap();
+            assert_eq!(straight, slow, "mode {extra:?}");
+        }
+        // A PGM of another depth goes through the decoder: 16-bit samples, reduced to 8 bits.
+        let mut deep = format!("P5\n{w} {h}\n65535\n").into_bytes();
+        deep.extend(pixels.iter().flat_map(|&p| [p, p]));
+        let g = OccupancyGrid::from_image_bytes(&deep, Path::new("m.pgm"), &yaml("")).unwrap();
+        assert_eq!(g, OccupancyGrid::from_image(&decoded, &yaml("")).unwrap());
+        // A truncated one is the decoder's clear error, not a short grid.
+        let err =
+            OccupancyGrid::from_image_bytes(&pgm[..pgm.len() - 5], Path::new("m.pgm"), &yaml(""))
+                .unwrap_err();
+        assert!(matches!(err, MapError::Image { .. }), "{err}");
     }
 
     impl MapYaml {
