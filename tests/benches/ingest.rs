@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 use fleet_aggregator::archive::{Archive, ArchiveConfig};
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_edge::ZenohArgs;
-use fleet_proto::report::{Record, SampleBatch};
 
 const ROBOTS: usize = 20;
 const BATCH: usize = 64;
@@ -43,27 +42,7 @@ fn main() {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         drop(probe);
-        let batches: Vec<(String, Vec<u8>)> = (0..RECORDS / BATCH)
-            .map(|k| {
-                let robot = format!("robot{}", k % ROBOTS);
-                let run_id = "run0".to_owned();
-                let seq = (k / ROBOTS) as u64;
-                let records = (0..BATCH)
-                    .map(|i| Record {
-                        t: 1000.0 + (seq as usize * BATCH + i) as f64 * 0.05,
-                        x: i as f64 * 0.01,
-                        y: 2.0,
-                        theta: 0.1,
-                        v: 0.4,
-                        omega: 0.0,
-                        d: Some(0.8),
-                        c: Some(0.002),
-                    })
-                    .collect();
-                let b = SampleBatch { robot: robot.clone(), run_id: run_id.clone(), seq, records, dropped: 0 };
-                (format!("fleet/robots/{robot}/runs/{run_id}/samples"), serde_json::to_vec(&b).expect("json"))
-            })
-            .collect();
+        let batches = fleet_tests::sample_batches(RECORDS, ROBOTS, BATCH);
         let total = (RECORDS / BATCH * BATCH) as u64;
         let start = Instant::now();
         for (key, json) in batches {

@@ -372,3 +372,38 @@ pub async fn collected_runs(session: &zenoh::Session) -> Vec<(String, String)> {
     }
     runs
 }
+
+/// `records` live records as agents publish them, in batches of `batch` (whole batches only),
+/// robots `robot0..robotN` taking turns: each batch's sample key and JSON payload. What the
+/// ingest bench puts through the aggregator and the anchors bench through Zenoh alone.
+pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(String, Vec<u8>)> {
+    use fleet_proto::report::{Record, SampleBatch};
+    (0..records / batch)
+        .map(|k| {
+            let robot = format!("robot{}", k % robots);
+            let run_id = "run0".to_owned();
+            let seq = (k / robots) as u64;
+            let records = (0..batch)
+                .map(|i| Record {
+                    t: 1000.0 + (seq as usize * batch + i) as f64 * 0.05,
+                    x: i as f64 * 0.01,
+                    y: 2.0,
+                    theta: 0.1,
+                    v: 0.4,
+                    omega: 0.0,
+                    d: Some(0.8),
+                    c: Some(0.002),
+                })
+                .collect();
+            let key = format!("fleet/robots/{robot}/runs/{run_id}/samples");
+            let b = SampleBatch {
+                robot,
+                run_id,
+                seq,
+                records,
+                dropped: 0,
+            };
+            (key, serde_json::to_vec(&b).expect("a batch is JSON"))
+        })
+        .collect()
+}

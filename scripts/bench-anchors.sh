@@ -1,0 +1,105 @@
+#!/usr/bin/env bash
+# fleet-eval's performance figures beside their anchors, measured in one go on the machine at
+# hand, in one table of ratios:
+# - the distance field (4000 x 4000 grid, 2% obstacles; a 200 x 200 local costmap) against
+#   OpenCV's exact transform and scipy's, best of several runs each, in a throwaway Python venv
+#   created outside the repository (default ~/.cache/fleet-eval/anchors-venv, or
+#   $FLEET_ANCHORS_VENV);
+# - `fleet-agent evaluate --map` against the same job in Python + OpenCV, as whole processes;
+# - live records through Zenoh into the aggregator's archive (benches/ingest.rs) against Zenoh
+#   alone on loopback, and the archive alone (aggregator/benches/archive.rs, sustained) against
+#   the mcap crate alone writing the same records (tests/benches/anchors.rs);
+# - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates
+#   (scripts/measure-agent.sh --nav2), against their budgets.
+# Usage: scripts/bench-anchors.sh [SUSTAINED_SECONDS]   (the archive's sustained run; default
+# 30, the issue's figure is 600). Run it on a quiet machine: it uses every core.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+sustained=${1:-30}
+venv=${FLEET_ANCHORS_VENV:-${XDG_CACHE_HOME:-$HOME/.cache}/fleet-eval/anchors-venv}
+if [[ ! -x "$venv/bin/python" ]] || ! "$venv/bin/python" -c "import cv2, scipy" 2>/dev/null; then
+  echo "creating the Python venv of the anchors in $venv" >&2
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q numpy opencv-python-headless scipy
+fi
+py="$venv/bin/python"
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+figures="$work/figures"
+touch "$figures"
+"$py" scripts/anchors/make_inputs.py "$work" maps/mrpb/shopping_mall/map.pgm
+
+echo "building (release)" >&2
+cargo build --release -q -p fleet-agent --bin fleet-agent
+cargo bench -q --no-run -p fleet-tests --bench anchors --bench ingest 2>/dev/null
+cargo bench -q --no-run -p fleet-aggregator --bench archive --bench stats 2>/dev/null
+bin="${CARGO_TARGET_DIR:-target}/release"
+
+note() { echo "anchor $1 $2 $3" >> "$figures"; }
+value() { awk -v k="$1" '$1 == "anchor" && $2 == k { print $3; exit }' "$figures"; }
+anchors() { cargo bench -q -p fleet-tests --bench anchors -- "$@" | grep '^anchor' | tee -a "$figures" >&2; }
+# The best wall time of $1 runs of the command after it, in seconds.
+best_of() {
+  local n=$1 best="" t0 t1
+  shift
+  for _ in $(seq "$n"); do
+    t0=$(date +%s.%N)
+    "$@" > /dev/null 2>&1
+    t1=$(date +%s.%N)
+    best=$(awk -v a="$t0" -v b="$t1" -v m="$best" 'BEGIN { t = b - a; print (m == "" || t < m) ? t : m }')
+  done
+  echo "$best"
+}
+
+echo "distance fields" >&2
+anchors distance "$work/random_4000.yaml" 10
+note ours_4000_ms "$(value distance_ms)" ms
+sed -i '/^anchor distance_ms /d' "$figures"
+anchors distance "$work/costmap_200.yaml" 300
+note ours_200_ms "$(value distance_ms)" ms
+"$py" scripts/anchors/distance.py 4000 "$work/random_4000.pgm" 10 | tee -a "$figures" >&2
+"$py" scripts/anchors/distance.py 200 "$work/costmap_200.pgm" 300 | tee -a "$figures" >&2
+
+echo "whole processes: fleet-agent evaluate --map against Python + OpenCV" >&2
+note evaluate_s "$(best_of 5 "$bin/fleet-agent" evaluate --map "$work/random_4000.yaml" "$work/run.txt")" s
+note python_evaluate_s "$(best_of 5 "$py" scripts/anchors/evaluate_opencv.py "$work/random_4000.pgm" "$work/run.txt")" s
+
+echo "live records: Zenoh and mcap alone, then fleet-eval's ingest and archive" >&2
+anchors zenoh
+anchors mcap
+ingest=$(cargo bench -q -p fleet-tests --bench ingest | tee /dev/stderr | sed -n 's/^ingest:.*: \([0-9]*\) records\/s.*/\1/p')
+note ingest_records_per_s "$ingest" records/s
+archive_out=$(ARCHIVE_SUSTAINED_SECS=$sustained cargo bench -q -p fleet-aggregator --bench archive | tee /dev/stderr)
+note archive_records_per_s "$(echo "$archive_out" | sed -n 's/^sustained.* = \([0-9]*\) records\/s.*/\1/p')" records/s
+rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
+
+echo "statistics at 1M runs" >&2
+p99=$(STATS_RUNS=1000000 cargo bench -q -p fleet-aggregator --bench stats -- no-criterion-bench-matches-this \
+  | tee /dev/stderr | awk '$1 == "query" { for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) m = $(i+1) } END { print m }')
+
+echo "the agent at a nav2 robot's rates" >&2
+agent=$(scripts/measure-agent.sh --nav2 30 | tee /dev/stderr | tail -1)
+cpu=$(echo "$agent" | sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p')
+agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p')
+
+ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
+cpus=$(nproc)
+model=$(awk -F': ' '/model name/ { print $2; exit }' /proc/cpuinfo)
+echo
+echo "fleet-eval beside its anchors on $cpus cores ($model), $(date -u +%Y-%m-%d)"
+printf '%-44s %14s %14s %8s  %s\n' "figure" "fleet-eval" "anchor" "ratio" "target"
+row() { printf '%-44s %14s %14s %8s  %s\n' "$@"; }
+row "distance field 4000x4000 2%, vs OpenCV" "$(value ours_4000_ms) ms" "$(value opencv_4000_ms) ms" \
+  "$(ratio "$(value opencv_4000_ms)" "$(value ours_4000_ms)")x" ">= 2x"
+row "distance field 4000x4000 2%, vs scipy" "$(value ours_4000_ms) ms" "$(value scipy_4000_ms) ms" \
+  "$(ratio "$(value scipy_4000_ms)" "$(value ours_4000_ms)")x" ""
+row "local costmap 200x200, vs OpenCV" "$(value ours_200_ms) ms" "$(value opencv_200_ms) ms" \
+  "$(ratio "$(value opencv_200_ms)" "$(value ours_200_ms)")x" "well under 1 ms"
+row "evaluate --map, whole process, vs Python" "$(value evaluate_s) s" "$(value python_evaluate_s) s" \
+  "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 2x"
+row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(value zenoh_records_per_s)/s" \
+  "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" "records/s"
+row "archive ${sustained} s sustained, vs mcap alone" "$(value archive_records_per_s)/s" "$(value mcap_records_per_s)/s" \
+  "$(ratio "$(value archive_records_per_s)" "$(value mcap_records_per_s)")" ">= 400k/s, RSS flat ($rss MB)"
+row "stats query p99 at 1M runs" "$p99 ms" "" "" "< 5 ms"
+row "agent at nav2 rates: CPU, peak RSS" "$cpu% $agent_rss MB" "" "" "< 2% of a core, < 30 MB"
