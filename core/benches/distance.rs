@@ -1,7 +1,7 @@
 //! Distance transform throughput: the 760 x 760 `shopping_mall` map, a 4000 x 4000 grid with
-//! 2% random obstacles, and a local costmap's 200 x 200 window of the mall (what the agent
-//! builds five times a second with `--distance-from local-costmap`). Criterion reports cells
-//! per second (`Melem/s` = Mcells/s).
+//! 2% random obstacles (and one with 0.01%, nearly empty), and a local costmap's 200 x 200
+//! window of the mall (what the agent builds five times a second with `--distance-from
+//! local-costmap`). Criterion reports cells per second (`Melem/s` = Mcells/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fleet_core::distance::DistanceField;
@@ -58,6 +58,15 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("random_4000x4000_2pct", |b| {
         b.iter(|| DistanceField::from_grid(&big, UnknownCells::Free))
+    });
+
+    // The same size nearly empty (0.01%): every row far from its obstacles, the envelope's case.
+    let data: Vec<i8> = (0..w * h)
+        .map(|_| if rng.gen_bool(0.0001) { 100 } else { 0 })
+        .collect();
+    let open = OccupancyGrid::new(geometry, data).expect("valid grid");
+    g.bench_function("random_4000x4000_0.01pct", |b| {
+        b.iter(|| DistanceField::from_grid(&open, UnknownCells::Free))
     });
     g.finish();
 }
