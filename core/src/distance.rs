@@ -179,8 +179,8 @@ pub fn squared_edt(width: usize, height: usize, mask: &[bool]) -> Vec<f32> {
 /// Three steps, each parallel over the cores:
 /// 1. *Below*, per band of columns: the distance from each cell to the nearest obstacle at or
 ///    below it in its column, one row after the other (u16 when the grid is at most 65 535
-///    rows high, which halves the memory traffic); then one sweep from the top row down notes,
-///    at the top of each band of rows, the distance to the nearest obstacle above.
+///    rows high, which halves the memory traffic), noting each band of rows' lowest obstacles,
+///    from which the distance to the nearest obstacle above each band of rows follows.
 /// 2. *Column distance*: each band of rows is swept from its top row down; the distance to
 ///    the nearest obstacle above is carried from row to row, and `g`, the distance to the
 ///    nearest obstacle of the column, is the smaller of the two.
@@ -259,35 +259,37 @@ fn transform_with<B: Below, T: Copy + Sync>(
     let band_width = width.div_ceil(column_bands);
     let band_rows = height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1);
     // Step 1, one task per band of columns.
-    let columns: Vec<(Vec<B>, Option<BandTops>)> = (0..width.div_ceil(band_width))
+    let columns: Vec<(Vec<B>, Vec<Vec<u32>>)> = (0..width.div_ceil(band_width))
         .into_par_iter()
         .map(|b| {
             let columns = b * band_width..((b + 1) * band_width).min(width);
-            let below = below_pass::<B, T>(width, height, columns.clone(), cells, obstacle);
-            let tops = band_tops(width, height, columns, band_rows, cells, obstacle);
-            (below, tops)
+            below_pass::<B, T>(width, height, columns, band_rows, cells, obstacle)
         })
         .collect();
-    if columns.iter().all(|(_, tops)| tops.is_none()) {
+    // The distance from the row above each band of rows to the nearest obstacle at or above
+    // it, band after band from the top: a band with an obstacle in a column starts that
+    // column's distance again from its lowest obstacle.
+    let bands = height.div_ceil(band_rows);
+    let mut tops = vec![Vec::new(); bands];
+    let mut above = vec![NONE; width];
+    let mut any = false;
+    for (band, top) in tops.iter_mut().enumerate().rev() {
+        *top = above.clone();
+        let rows = (((band + 1) * band_rows).min(height) - band * band_rows) as u32;
+        let mut i0 = 0;
+        for (_, lowest) in &columns {
+            let lowest = &lowest[band];
+            for (a, &l) in above[i0..i0 + lowest.len()].iter_mut().zip(lowest) {
+                any |= l != NONE;
+                *a = if l != NONE { l } else { a.saturating_add(rows) };
+            }
+            i0 += lowest.len();
+        }
+    }
+    if !any {
         return None;
     }
-    let mut below = Vec::with_capacity(columns.len());
-    let mut tops = vec![Vec::with_capacity(width); height.div_ceil(band_rows)];
-    for (band_below, band_tops) in columns {
-        let n = band_below.len() / height;
-        match band_tops {
-            Some(band_tops) => {
-                for (top, part) in tops.iter_mut().zip(band_tops) {
-                    top.extend(part);
-                }
-            }
-            // No obstacle in these columns: nothing above either.
-            None => tops
-                .iter_mut()
-                .for_each(|top| top.extend((0..n).map(|_| NONE))),
-        }
-        below.push(band_below);
-    }
+    let below: Vec<Vec<B>> = columns.into_iter().map(|(below, _)| below).collect();
     let mut out = vec![0.0_f32; width * height];
     out.par_chunks_mut(band_rows * width)
         .zip(tops)
@@ -318,65 +320,39 @@ fn transform_with<B: Below, T: Copy + Sync>(
 }
 
 /// Step 1 for the columns `columns`: per cell, the distance to the nearest obstacle at or
-/// below it in its column, row-major over the band (`columns.len()` a row).
+/// below it in its column, row-major over the band (`columns.len()` a row); and per band of
+/// `band_rows` rows, per column, how many rows above the band's bottom row its lowest obstacle
+/// is (`NONE` if it has none there).
 fn below_pass<B: Below, T: Copy>(
-    width: usize,
-    height: usize,
-    columns: std::ops::Range<usize>,
-    cells: &[T],
-    obstacle: &impl Fn(T) -> bool,
-) -> Vec<B> {
-    let n = columns.len();
-    // Zeroed memory comes from the system untouched, so only the writes below touch it.
-    let mut below = vec![B::default(); n * height];
-    for j in 0..height {
-        let row = &cells[j * width + columns.start..j * width + columns.end];
-        let (done, rest) = below.split_at_mut(j * n);
-        let here = &mut rest[..n];
-        if j == 0 {
-            for (b, &c) in here.iter_mut().zip(row) {
-                *b = if obstacle(c) { B::default() } else { B::NONE };
-            }
-        } else {
-            let under = &done[(j - 1) * n..];
-            for ((b, &u), &c) in here.iter_mut().zip(under).zip(row) {
-                *b = if obstacle(c) { B::default() } else { u.next() };
-            }
-        }
-    }
-    below
-}
-
-/// Per band of rows, the distances to the nearest obstacle above its top row.
-type BandTops = Vec<Vec<u32>>;
-
-/// Step 1 for the columns `columns`, from the top row down: the distance to the nearest
-/// obstacle above each band of `band_rows` rows, per column, as the band's top row sees it
-/// (`NONE` for the top band); `None` if these columns hold no obstacle.
-fn band_tops<T: Copy>(
     width: usize,
     height: usize,
     columns: std::ops::Range<usize>,
     band_rows: usize,
     cells: &[T],
     obstacle: &impl Fn(T) -> bool,
-) -> Option<BandTops> {
-    let bands = height.div_ceil(band_rows);
-    let mut tops = vec![Vec::new(); bands];
-    let mut above = vec![NONE; columns.len()];
-    let mut any = false;
-    for j in (0..height).rev() {
-        if j + 1 == height || (j + 1) % band_rows == 0 {
-            tops[j / band_rows] = above.clone();
-        }
+) -> (Vec<B>, Vec<Vec<u32>>) {
+    let n = columns.len();
+    let mut lowest = vec![vec![NONE; n]; height.div_ceil(band_rows)];
+    // Zeroed memory comes from the system untouched, so only the writes below touch it.
+    let mut below = vec![B::default(); n * height];
+    for j in 0..height {
         let row = &cells[j * width + columns.start..j * width + columns.end];
-        for (a, &c) in above.iter_mut().zip(row) {
+        let (done, rest) = below.split_at_mut(j * n);
+        let here = &mut rest[..n];
+        let low = &mut lowest[j / band_rows];
+        let offset = (j % band_rows) as u32;
+        let under = match j {
+            0 => None,
+            _ => Some(&done[(j - 1) * n..]),
+        };
+        for (k, ((b, l), &c)) in here.iter_mut().zip(low.iter_mut()).zip(row).enumerate() {
             let o = obstacle(c);
-            any |= o;
-            *a = if o { 0 } else { a.saturating_add(1) };
+            let u = under.map_or(B::NONE, |u| u[k].next());
+            *b = if o { B::default() } else { u };
+            *l = if o { (*l).min(offset) } else { *l };
         }
     }
-    any.then_some(tops)
+    (below, lowest)
 }
 
 /// Offsets the row solver's first pass looks at on each side.
