@@ -5,13 +5,25 @@
 //! lost), until the finished file holds them all: read back and counted. Then criterion
 //! (`cargo bench -p fleet-aggregator --bench archive`): 100k records a sample, fresh archive
 //! each time, timed from the first push to the finished file.
+//!
+//! With `ARCHIVE_SUSTAINED_SECS=<s>` (600 for ten minutes), the printed run instead pushes
+//! records for that many seconds, files rotating at the default 256 MiB; it prints the rate and
+//! the process's resident memory (`VmRSS`) every minute, then the rate and the memory at the
+//! start, middle and end of the run. A thread streams each rotated file back as soon as it is
+//! finished, counts the messages of its records channels (MCAP decoding and decompression, no
+//! JSON), and deletes it, so the disk holds about two files at a time; the counts must add up
+//! to the records pushed and to the archive's `records_written`. Criterion does not run then.
+//! On the 2-core development machine (see the README's Performance section): about
+//! 600k records/s for ten minutes, memory flat.
 
 use std::hint::black_box;
-use std::sync::atomic::Ordering;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput};
-use fleet_aggregator::archive::{read_archive, Archive, ArchiveConfig};
+use fleet_aggregator::archive::{files_in, is_finished, read_archive, Archive, ArchiveConfig};
 use fleet_proto::report::{Record, SampleBatch};
 
 const ROBOTS: usize = 20;
@@ -84,11 +96,217 @@ fn run(
     (elapsed, refused, files)
 }
 
+/// The process's resident memory, MB (`VmRSS` in `/proc/self/status`); 0 if unknown.
+fn rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// The live records in an archive file, streamed (every message of its records channels
+/// counted; chunks decompressed, messages not decoded), and its size.
+fn count_records(path: &Path) -> (u64, u64) {
+    let file = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) => panic!("cannot open {}: {e}", path.display()),
+    };
+    let bytes = file.metadata().map_or(0, |m| m.len());
+    let mut records = 0;
+    for message in mcap::io::MessageReader::new(std::io::BufReader::new(file)) {
+        match message {
+            Ok(m) if m.channel.topic.ends_with(fleet_proto::archive::RECORDS_SUFFIX) => {
+                records += 1
+            }
+            Ok(_) => {}
+            Err(e) => panic!("cannot read {} back: {e}", path.display()),
+        }
+    }
+    (records, bytes)
+}
+
+/// What the checker counted of the files it read back and deleted.
+#[derive(Default)]
+struct Checked {
+    records: AtomicU64,
+    bytes: AtomicU64,
+    files: AtomicU64,
+    /// Time spent counting, microseconds.
+    busy_micros: AtomicU64,
+}
+
+/// Every two seconds (and once more when `done`), counts and deletes the finished files of
+/// `dir` that a newer file follows, all of them once `done`.
+fn check_files(dir: &Path, done: &AtomicBool, checked: &Checked) {
+    let mut seen: std::collections::BTreeSet<PathBuf> = Default::default();
+    loop {
+        let last_round = done.load(Ordering::Acquire);
+        let files = match files_in(dir) {
+            Ok(f) => f,
+            Err(e) => panic!("cannot list {}: {e}", dir.display()),
+        };
+        let keep = if last_round { 0 } else { 1 };
+        for f in &files[..files.len().saturating_sub(keep)] {
+            if seen.contains(f) || !is_finished(f).unwrap_or(false) {
+                continue;
+            }
+            let t = Instant::now();
+            let (records, bytes) = count_records(f);
+            checked.records.fetch_add(records, Ordering::Relaxed);
+            checked.bytes.fetch_add(bytes, Ordering::Relaxed);
+            checked.files.fetch_add(1, Ordering::Relaxed);
+            checked
+                .busy_micros
+                .fetch_add(t.elapsed().as_micros() as u64, Ordering::Relaxed);
+            if let Err(e) = std::fs::remove_file(f) {
+                panic!("cannot delete {}: {e}", f.display());
+            }
+            seen.insert(f.clone());
+        }
+        if last_round {
+            return;
+        }
+        std::thread::sleep(Duration::from_secs(2));
+    }
+}
+
+/// Pushes live records for `secs` seconds, rotating files at the default size, sampling the
+/// resident memory; every rotated file is counted back and deleted as it is finished.
+fn sustained_for(dir: &Path, secs: u64) {
+    let config = ArchiveConfig::new(dir, "sustained");
+    let max_bytes = config.max_bytes;
+    let archive = match Archive::start(config) {
+        Ok(a) => a,
+        Err(e) => panic!("cannot start the archive in {}: {e}", dir.display()),
+    };
+    let done = Arc::new(AtomicBool::new(false));
+    let checked = Arc::new(Checked::default());
+    let checker = {
+        let (dir, done, checked) = (dir.to_owned(), done.clone(), checked.clone());
+        std::thread::spawn(move || check_files(&dir, &done, &checked))
+    };
+    // One batch a robot, its records shifted in time for each batch pushed.
+    let templates = batches(ROBOTS * BATCH);
+    let span = BATCH as f64 * 0.05;
+    let duration = Duration::from_secs(secs);
+    let mut samples: Vec<(f64, f64)> = vec![(0.0, rss_mb())];
+    let (mut pushed, mut refused, mut seq) = (0u64, 0u64, 0u64);
+    let (mut last_print, mut pushed_at_print) = (Duration::ZERO, 0u64);
+    let t = Instant::now();
+    'push: loop {
+        for template in &templates {
+            let mut b = template.clone();
+            b.seq = seq;
+            for r in &mut b.records {
+                r.t += seq as f64 * span;
+            }
+            while !archive.samples(b.clone()) {
+                refused += 1;
+                std::thread::yield_now();
+            }
+            pushed += BATCH as u64;
+        }
+        seq += 1;
+        if seq % 64 == 0 {
+            let elapsed = t.elapsed();
+            let last = samples.last().map_or(0.0, |s| s.0);
+            if elapsed.as_secs_f64() - last >= 5.0 {
+                samples.push((elapsed.as_secs_f64(), rss_mb()));
+            }
+            if elapsed - last_print >= Duration::from_secs(60) {
+                let rate = (pushed - pushed_at_print) as f64 / (elapsed - last_print).as_secs_f64();
+                println!(
+                    "  {:>5.0} s: {pushed} records, {rate:.0} records/s over the last minute, \
+                     RSS {:.1} MB, {} files counted back and deleted",
+                    elapsed.as_secs_f64(),
+                    rss_mb(),
+                    checked.files.load(Ordering::Relaxed)
+                );
+                (last_print, pushed_at_print) = (elapsed, pushed);
+            }
+            if elapsed >= duration {
+                break 'push;
+            }
+        }
+    }
+    let pushing = t.elapsed();
+    let files = match archive.finish(None) {
+        Ok(f) => f,
+        Err(e) => panic!("cannot finish the archive: {e}"),
+    };
+    let elapsed = t.elapsed();
+    samples.push((elapsed.as_secs_f64(), rss_mb()));
+    done.store(true, Ordering::Release);
+    if checker.join().is_err() {
+        panic!("the checker failed");
+    }
+    let written = archive.counters().records_written.load(Ordering::Relaxed);
+    let counted = checked.records.load(Ordering::Relaxed);
+    let rss: Vec<f64> = samples.iter().map(|s| s.1).collect();
+    let at = |f: f64| {
+        let want = elapsed.as_secs_f64() * f;
+        samples
+            .iter()
+            .min_by(|a, b| (a.0 - want).abs().total_cmp(&(b.0 - want).abs()))
+            .map_or((0.0, 0.0), |s| *s)
+    };
+    let (first, middle, end) = (samples.get(1).copied().unwrap_or_default(), at(0.5), at(1.0));
+    let max = rss.iter().copied().fold(0.0, f64::max);
+    let min_after_start = rss[1..].iter().copied().fold(f64::INFINITY, f64::min);
+    println!(
+        "sustained {secs} s: {pushed} live records pushed in {:.1} s, finished after {:.1} s = \
+         {:.0} records/s; {refused} batches refused by the full queue and offered again",
+        pushing.as_secs_f64(),
+        elapsed.as_secs_f64(),
+        pushed as f64 / elapsed.as_secs_f64()
+    );
+    println!(
+        "  RSS: {:.1} MB before the first push, {:.1} MB at {:.0} s, {:.1} MB at {:.0} s \
+         (middle), {:.1} MB at {:.0} s (end); {:.1} to {:.1} MB over {} samples after the start",
+        rss[0],
+        first.1,
+        first.0,
+        middle.1,
+        middle.0,
+        end.1,
+        end.0,
+        min_after_start,
+        max,
+        rss.len() - 1
+    );
+    println!(
+        "  files: {} rotated at {} MiB, {:.1} GB in all ({:.1} bytes/record), each streamed back \
+         and deleted once finished ({:.1} s spent counting): {counted} records counted in the \
+         files, {written} written by the archive, {pushed} pushed",
+        files.len(),
+        max_bytes >> 20,
+        checked.bytes.load(Ordering::Relaxed) as f64 / 1e9,
+        checked.bytes.load(Ordering::Relaxed) as f64 / pushed.max(1) as f64,
+        checked.busy_micros.load(Ordering::Relaxed) as f64 / 1e6
+    );
+    assert_eq!(
+        checked.files.load(Ordering::Relaxed),
+        files.len() as u64,
+        "files not counted"
+    );
+    assert_eq!(written, pushed, "records not written");
+    assert_eq!(counted, pushed, "records lost on the way to the files");
+}
+
 fn main() {
     let dir = match tempfile::tempdir() {
         Ok(d) => d,
         Err(e) => panic!("no temporary folder: {e}"),
     };
+    if let Ok(secs) = std::env::var("ARCHIVE_SUSTAINED_SECS") {
+        match secs.parse::<u64>() {
+            Ok(secs) => sustained_for(dir.path(), secs),
+            Err(e) => panic!("ARCHIVE_SUSTAINED_SECS={secs}: {e}"),
+        }
+        return;
+    }
     let total = 1_000_000;
     let all = batches(total);
     let (elapsed, refused, files) = run(dir.path(), "sustained", &all);

@@ -1,4 +1,5 @@
-//! Query latency of the statistics index with 100k runs collected.
+//! Query latency of the statistics index with 1M runs collected (`STATS_RUNS=<n>` for
+//! another count).
 //!
 //! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind, then
 //! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
@@ -15,7 +16,8 @@ use fleet_proto::summary::MetricSummary;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-const RUNS: usize = 100_000;
+/// Runs collected unless `STATS_RUNS` says otherwise.
+const RUNS: usize = 1_000_000;
 const PLANNERS: [&str; 4] = ["apf", "dwa", "mpc", "teb"];
 /// 2026-12-01T00:00:00Z; runs start over the following 30 days.
 const T0: f64 = 1_796_083_200.0;
@@ -70,7 +72,7 @@ fn percentiles(index: &StatsIndex, name: &str, f: &StatsFilter) {
     times.sort();
     let runs = index.query(f).runs;
     println!(
-        "query {name:<22} runs {runs:>6}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
+        "query {name:<22} runs {runs:>7}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
         times[500].as_secs_f64() * 1e3,
         times[990].as_secs_f64() * 1e3,
         times[999].as_secs_f64() * 1e3
@@ -89,8 +91,15 @@ fn welford(xs: &[f64]) -> (f64, f64) {
 }
 
 fn main() {
+    let runs = match std::env::var("STATS_RUNS") {
+        Ok(n) => match n.parse::<usize>() {
+            Ok(n) => n,
+            Err(e) => panic!("STATS_RUNS={n}: {e}"),
+        },
+        Err(_) => RUNS,
+    };
     let mut rng = StdRng::seed_from_u64(7);
-    let reports: Vec<RunReport> = (0..RUNS).map(|i| random_report(&mut rng, i)).collect();
+    let reports: Vec<RunReport> = (0..runs).map(|i| random_report(&mut rng, i)).collect();
     let t = Instant::now();
     let mut index = StatsIndex::new();
     for r in reports.iter().cloned() {
@@ -98,9 +107,9 @@ fn main() {
     }
     let insert = t.elapsed();
     println!(
-        "insert {RUNS} random reports: {:.1} ms ({:.2} us/report)",
+        "insert {runs} random reports: {:.1} ms ({:.2} us/report)",
         insert.as_secs_f64() * 1e3,
-        insert.as_secs_f64() * 1e6 / RUNS as f64
+        insert.as_secs_f64() * 1e6 / runs as f64
     );
 
     // Why the summaries (fleet_proto::summary) take the two-pass sums, not Welford's update.
@@ -143,14 +152,14 @@ fn main() {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_secs(1));
     {
-        let mut g = c.benchmark_group("stats_query_100k");
+        let mut g = c.benchmark_group(format!("stats_query_{}k", runs / 1000));
         for (name, f) in &queries {
             g.bench_function(*name, |b| b.iter(|| black_box(index.query(black_box(f)))));
         }
         g.finish();
     }
-    c.bench_function("stats_insert_one_into_100k", |b| {
-        let mut i = RUNS;
+    c.bench_function(&format!("stats_insert_one_into_{}k", runs / 1000), |b| {
+        let mut i = runs;
         b.iter_batched(
             || {
                 i += 1;

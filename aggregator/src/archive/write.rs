@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use fleet_proto::archive as layout;
-use fleet_proto::report::{RunReport, SampleBatch};
+use fleet_proto::report::{Record, RunReport, SampleBatch};
 use fleet_proto::schema::schema_of;
 use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
@@ -200,6 +200,52 @@ struct SessionWriter {
     last_flush: Instant,
     dirty: bool,
     sequence: u32,
+    /// The message being written, its buffer reused.
+    message: Vec<u8>,
+}
+
+/// The fields a batch's records share in their messages, as JSON: `{"robot":…,"run_id":…,
+/// "seq":…` (no closing brace), the start of each [`LiveRecord`] of the batch.
+fn shared_fields(batch: &SampleBatch) -> Result<Vec<u8>, ArchiveError> {
+    #[derive(serde::Serialize)]
+    struct Shared<'a> {
+        robot: &'a str,
+        run_id: &'a str,
+        seq: u64,
+    }
+    let mut json = serde_json::to_vec(&Shared {
+        robot: &batch.robot,
+        run_id: &batch.run_id,
+        seq: batch.seq,
+    })
+    .map_err(encoding_error)?;
+    // The closing brace: the record's fields follow.
+    json.pop();
+    Ok(json)
+}
+
+/// Writes the message of one live record to `out` (cleared first): byte for byte
+/// `serde_json::to_vec` of its [`LiveRecord`] (whose record is flattened into it), from the
+/// batch's [`shared_fields`] and the record's own JSON object, whose opening brace becomes the
+/// comma after `seq`. No copy of the robot's or the run's name, no allocation once `out` is
+/// large enough.
+fn encode_record(shared: &[u8], record: &Record, out: &mut Vec<u8>) -> Result<(), ArchiveError> {
+    out.clear();
+    out.extend_from_slice(shared);
+    serde_json::to_writer(&mut *out, record).map_err(encoding_error)?;
+    // `Record` serialises as a non-empty JSON object: `{"t":…}`.
+    if let Some(brace) = out.get_mut(shared.len()) {
+        *brace = b',';
+    }
+    Ok(())
+}
+
+/// A message that JSON cannot encode (unreachable for the archive's types).
+fn encoding_error(source: serde_json::Error) -> ArchiveError {
+    ArchiveError::Json {
+        path: PathBuf::from("live record"),
+        source,
+    }
 }
 
 impl SessionWriter {
@@ -219,6 +265,7 @@ impl SessionWriter {
             last_flush: Instant::now(),
             dirty: false,
             sequence: 0,
+            message: Vec::new(),
         };
         w.open()?;
         Ok(w)
@@ -384,16 +431,18 @@ impl SessionWriter {
                 };
                 let channel = Self::channel(file, &batch.robot, Topic::Records)?;
                 let n = batch.records.len() as u64;
-                for s in batch.records {
-                    let record = LiveRecord {
-                        robot: batch.robot.clone(),
-                        run_id: batch.run_id.clone(),
-                        seq: batch.seq,
-                        record: s,
-                    };
-                    let json = serde_json::to_vec(&record).unwrap_or_default();
-                    self.write(channel, s.t, &json)?;
-                }
+                // One buffer for every message: taken out while the writer borrows `self`.
+                let mut message = std::mem::take(&mut self.message);
+                let encoded = (|| {
+                    let shared = shared_fields(&batch)?;
+                    for s in &batch.records {
+                        encode_record(&shared, s, &mut message)?;
+                        self.write(channel, s.t, &message)?;
+                    }
+                    Ok(())
+                })();
+                self.message = message;
+                encoded?;
                 self.counters
                     .records_written
                     .fetch_add(n, Ordering::Relaxed);
@@ -631,6 +680,61 @@ mod tests {
             (reports, records) = (reports + c.reports.len(), records + c.records.len());
         }
         assert_eq!((reports, records), (1000, 1000));
+    }
+
+    #[test]
+    fn live_record_messages_are_the_json_of_their_live_records_byte_for_byte() {
+        let records = [
+            Record {
+                t: 1_800_000_000.123456,
+                x: -3.5e-7,
+                y: 12.0,
+                theta: std::f64::consts::PI,
+                v: 0.0,
+                omega: -0.0,
+                d: None,
+                c: Some(1e-300),
+            },
+            Record {
+                t: 0.1,
+                x: f64::NAN,
+                y: f64::INFINITY,
+                theta: f64::NEG_INFINITY,
+                v: f64::MAX,
+                omega: f64::MIN_POSITIVE,
+                d: Some(0.8),
+                c: None,
+            },
+        ];
+        for (robot, run_id, seq) in [
+            ("bot1", "r1", 0),
+            ("a \"quoted\" \\ robot\n", "ü-run-\u{1}", u64::MAX),
+            ("", "", 7),
+        ] {
+            let batch = SampleBatch {
+                robot: robot.into(),
+                run_id: run_id.into(),
+                seq,
+                records: records.to_vec(),
+                dropped: 0,
+            };
+            let shared = shared_fields(&batch).unwrap();
+            let mut out = vec![b'x'; 3];
+            for r in &records {
+                encode_record(&shared, r, &mut out).unwrap();
+                let want = serde_json::to_vec(&LiveRecord {
+                    robot: robot.into(),
+                    run_id: run_id.into(),
+                    seq,
+                    record: *r,
+                })
+                .unwrap();
+                assert_eq!(
+                    String::from_utf8_lossy(&out),
+                    String::from_utf8_lossy(&want)
+                );
+            }
+        }
     }
 
     #[test]
