@@ -117,7 +117,11 @@ fn count_records(path: &Path) -> (u64, u64) {
     let mut records = 0;
     for message in mcap::io::MessageReader::new(std::io::BufReader::new(file)) {
         match message {
-            Ok(m) if m.channel.topic.ends_with(fleet_proto::archive::RECORDS_SUFFIX) => {
+            Ok(m)
+                if m.channel
+                    .topic
+                    .ends_with(fleet_proto::archive::RECORDS_SUFFIX) =>
+            {
                 records += 1
             }
             Ok(_) => {}
@@ -252,7 +256,11 @@ fn sustained_for(dir: &Path, secs: u64) {
             .min_by(|a, b| (a.0 - want).abs().total_cmp(&(b.0 - want).abs()))
             .map_or((0.0, 0.0), |s| *s)
     };
-    let (first, middle, end) = (samples.get(1).copied().unwrap_or_default(), at(0.5), at(1.0));
+    let (first, middle, end) = (
+        samples.get(1).copied().unwrap_or_default(),
+        at(0.5),
+        at(1.0),
+    );
     let max = rss.iter().copied().fold(0.0, f64::max);
     let min_after_start = rss[1..].iter().copied().fold(f64::INFINITY, f64::min);
     println!(

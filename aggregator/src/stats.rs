@@ -59,7 +59,7 @@ use std::hash::Hash;
 use fleet_proto::metrics::Metric;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
-use fleet_proto::summary::MetricSummary;
+use fleet_proto::summary::{quantile_sorted, MetricSummary};
 
 /// What [`StatsIndex::insert`] did with a report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,22 +88,168 @@ pub struct MergeCounts {
 const BLOCK_MAX: usize = 1024;
 
 /// The defined values of one metric over one planner's runs, sorted by value, each with its
-/// run index.
+/// run index and start time.
 #[derive(Debug, Default, Clone)]
 struct ValueColumn {
     blocks: Vec<ValueBlock>,
     len: usize,
 }
 
-/// One sorted block of a [`ValueColumn`]: values and their runs, side by side.
+/// One sorted block of a [`ValueColumn`]: values, their runs and the runs' start times side by
+/// side, in value order; and the same entries in start-time order, as their start times and the
+/// sums over every suffix of them, so that the entries started since a time are counted by one
+/// binary search and summed by one read.
 #[derive(Debug, Default, Clone)]
 struct ValueBlock {
     values: Vec<f64>,
     runs: Vec<u32>,
+    started: Vec<f64>,
+    /// The start times, sorted (`total_cmp`; a NaN as [`NAN_START`], first: never selected by
+    /// a `since`).
+    by_start: Vec<f64>,
+    /// `tail[i]`: the sums of `d` and `d²`, `d = value - shift`, over the entries from
+    /// position `i` of `by_start` on.
+    tail: Vec<[f64; 2]>,
+    /// A value of the block when it was made: the deviations from it are small, so the sums
+    /// of their squares lose no precision to cancellation (see [`moments_of`]).
+    shift: f64,
+}
+
+/// The start time a NaN is kept as in [`ValueBlock::by_start`]: a negative NaN, which
+/// `total_cmp` orders before every number, and which no `since` selects.
+const NAN_START: f64 = f64::from_bits(0xFFF8_0000_0000_0000);
+
+impl ValueBlock {
+    /// A block of entries in value order (`values`, `runs`, `started`), its start-time order
+    /// and sums made, deviations taken from its middle value.
+    fn new(values: Vec<f64>, runs: Vec<u32>, started: Vec<f64>) -> ValueBlock {
+        let shift = values.get(values.len() / 2).copied().unwrap_or(0.0);
+        let mut order: Vec<u32> = (0..values.len() as u32).collect();
+        order.sort_by(|&a, &b| {
+            start_key(started[a as usize]).total_cmp(&start_key(started[b as usize]))
+        });
+        let by_start = order
+            .iter()
+            .map(|&i| start_key(started[i as usize]))
+            .collect();
+        let mut tail = vec![[0.0; 2]; values.len()];
+        let mut sums = [0.0; 2];
+        for (k, &i) in order.iter().enumerate().rev() {
+            let d = values[i as usize] - shift;
+            sums = [sums[0] + d, sums[1] + d * d];
+            tail[k] = sums;
+        }
+        ValueBlock {
+            values,
+            runs,
+            started,
+            by_start,
+            tail,
+            shift,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Inserts an entry at its place in both orders, updating the sums.
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
+        if self.values.is_empty() {
+            self.shift = value;
+        }
+        let at = self.values.partition_point(|x| x.total_cmp(&value).is_le());
+        self.values.insert(at, value);
+        self.runs.insert(at, run);
+        self.started.insert(at, started);
+        let key = start_key(started);
+        let s = self.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        let d = value - self.shift;
+        for t in &mut self.tail[..s] {
+            t[0] += d;
+            t[1] += d * d;
+        }
+        let after = self.tail.get(s).copied().unwrap_or([0.0; 2]);
+        self.by_start.insert(s, key);
+        self.tail.insert(s, [after[0] + d, after[1] + d * d]);
+    }
+
+    /// The position in start-time order of the first entry started at or after `since`
+    /// (every entry's, 0, without `since`). Branch-free: the searches of the blocks of a
+    /// column are independent, so their memory reads overlap.
+    fn first_since(&self, since: Option<f64>) -> usize {
+        let Some(since) = since else { return 0 };
+        let xs = &self.by_start;
+        if xs.is_empty() {
+            return 0;
+        }
+        // `!(x >= since)` holds on a prefix: NaNs (first) and the times before `since`.
+        let (mut base, mut size) = (0usize, xs.len());
+        while size > 1 {
+            let half = size / 2;
+            let mid = base + half;
+            base = if xs[mid] >= since { base } else { mid };
+            size -= half;
+        }
+        base + usize::from(!(xs[base] >= since))
+    }
+
+    /// The `j`-th smallest value among the entries selected from start-time position `first`
+    /// on (see [`ValueBlock::first_since`]); `j` < their number.
+    fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
+        match since {
+            Some(since) if first > 0 => self
+                .values
+                .iter()
+                .zip(&self.started)
+                .filter(|(_, &t)| t >= since)
+                .nth(j)
+                .map(|(&v, _)| v),
+            _ => self.values.get(j).copied(),
+        }
+    }
+
+    /// The number, mean and sum of squared deviations of the values selected from start-time
+    /// position `first` on: from the suffix sums, or, where those would lose precision to
+    /// cancellation (the values far from `shift` relative to their spread), by two passes over
+    /// the selected values.
+    fn moments_since(&self, first: usize, since: Option<f64>) -> (usize, f64, f64) {
+        let c = self.len() - first;
+        let Some(&[s1, s2]) = self.tail.get(first) else {
+            return (0, 0.0, 0.0);
+        };
+        let cf = c as f64;
+        let m2 = s2 - s1 * s1 / cf;
+        if m2 * 1e3 >= s2 {
+            return (c, self.shift + s1 / cf, m2);
+        }
+        let selected = || {
+            self.values
+                .iter()
+                .zip(&self.started)
+                .filter(move |(_, &t)| since.is_none_or(|s| t >= s))
+                .map(|(&v, _)| v)
+        };
+        let mean0 = selected().sum::<f64>() / cf;
+        let (dev, sq) = selected().fold((0.0, 0.0), |(a, b), v| {
+            let d = v - mean0;
+            (a + d, b + d * d)
+        });
+        (c, mean0 + dev / cf, sq - dev * dev / cf)
+    }
+}
+
+/// The key a start time is ordered by in [`ValueBlock::by_start`].
+fn start_key(started: f64) -> f64 {
+    if started.is_nan() {
+        NAN_START
+    } else {
+        started
+    }
 }
 
 impl ValueColumn {
-    fn insert(&mut self, value: f64, run: u32) {
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
         self.len += 1;
         // The first block whose last value is above `value`, or the last block.
         let b = self
@@ -118,24 +264,82 @@ impl ValueColumn {
             self.blocks.push(ValueBlock::default());
         }
         let block = &mut self.blocks[b];
-        let at = block
-            .values
-            .partition_point(|x| x.total_cmp(&value).is_le());
-        block.values.insert(at, value);
-        block.runs.insert(at, run);
-        if block.values.len() > BLOCK_MAX {
-            let half = block.values.len() / 2;
-            let upper = ValueBlock {
-                values: block.values.split_off(half),
-                runs: block.runs.split_off(half),
-            };
+        block.insert(value, run, started);
+        if block.len() > BLOCK_MAX {
+            let half = block.len() / 2;
+            let upper = ValueBlock::new(
+                block.values.split_off(half),
+                block.runs.split_off(half),
+                block.started.split_off(half),
+            );
+            let lower = ValueBlock::new(
+                std::mem::take(&mut block.values),
+                std::mem::take(&mut block.runs),
+                std::mem::take(&mut block.started),
+            );
+            *block = lower;
             self.blocks.insert(b + 1, upper);
         }
     }
 
     /// The values, in order, as consecutive slices.
+    #[cfg(test)]
     fn chunks(&self) -> Vec<&[f64]> {
         self.blocks.iter().map(|b| b.values.as_slice()).collect()
+    }
+
+    /// The summary of the values of the runs started at or after `since` (of every value,
+    /// without `since`): per block, the selected entries counted by a binary search and
+    /// summed by a read of the suffix sums; the order statistics found by walking the
+    /// blocks' counts and reading inside the one block holding each; mean and variance
+    /// combined from the blocks' (Chan et al.'s pairwise update, as stable as two passes).
+    /// `firsts` is scratch.
+    fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
+        firsts.clear();
+        firsts.extend(self.blocks.iter().map(|b| b.first_since(since)));
+        let n: usize = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .map(|(b, &f)| b.len() - f)
+            .sum();
+        if n == 0 {
+            return MetricSummary::from_sorted(&[]);
+        }
+        let nth = |mut r: usize| -> f64 {
+            for (b, &f) in self.blocks.iter().zip(firsts.iter()) {
+                let c = b.len() - f;
+                if r < c {
+                    return b.nth_since(f, since, r).unwrap_or(f64::NAN);
+                }
+                r -= c;
+            }
+            f64::NAN // unreachable: r < n
+        };
+        let quantile = |p: f64| {
+            let (lo, hi, frac) = type7_positions(n, p);
+            let lo_v = nth(lo);
+            let hi_v = if hi == lo { lo_v } else { nth(hi) };
+            quantile_sorted(&[lo_v, hi_v], frac)
+        };
+        let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
+        let parts: Vec<(usize, f64, f64)> = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .filter(|(b, &f)| f < b.len())
+            .map(|(b, &f)| b.moments_since(f, since))
+            .collect();
+        let nf = n as f64;
+        let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+        let m2 = parts
+            .iter()
+            .map(|&(c, m, q)| {
+                let d = m - mean;
+                q + c as f64 * d * d
+            })
+            .sum::<f64>();
+        MetricSummary::from_moments(n as u64, mean, m2, order)
     }
 
     /// Writes, in order, the values of the runs whose bit is set in `mask` (which covers
@@ -156,6 +360,15 @@ impl ValueColumn {
         }
         k
     }
+}
+
+/// The positions `(lo, hi)` of the two order statistics that the type-7 `p`-quantile of `n`
+/// sorted values interpolates between, and the fraction between them, as
+/// [`quantile_sorted`] takes them.
+fn type7_positions(n: usize, p: f64) -> (usize, usize, f64) {
+    let h = (n - 1) as f64 * p.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    (lo, (lo + 1).min(n - 1), h - lo as f64)
 }
 
 /// Whether bit `i` of `mask` is set.
@@ -244,8 +457,10 @@ struct PlannerSelection {
 /// How a query reads one planner's selected values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Plan {
-    /// Every run of the planner is selected: the value-sorted columns as they are.
-    Whole,
+    /// The categorical part of the filter selects every run of the planner (`since` may
+    /// select fewer): the value-sorted columns' blocks, their counts and sums since `since`
+    /// ([`ValueColumn::summary_since`]).
+    Blocks,
     /// The value-sorted columns, through the mask of selected runs.
     Scan,
     /// The selected runs' values gathered from their buckets, order statistics selected.
@@ -326,7 +541,7 @@ impl StatsIndex {
         for (k, metric) in Metric::ALL.into_iter().enumerate() {
             // Non-finite values are no statistic (MetricSummary leaves them out too).
             if let Some(value) = report.metrics.get(metric).filter(|v| v.is_finite()) {
-                data.by_value[k].insert(value, idx);
+                data.by_value[k].insert(value, idx, report.started_at);
                 values[k] = value;
             }
         }
@@ -430,10 +645,13 @@ impl StatsIndex {
             _ => None,
         };
         let mut sel = vec![PlannerSelection::default(); self.planners.names.len()];
+        // Per planner, the runs of the buckets that the categorical part selects.
+        let mut category_runs = vec![0u64; self.planners.names.len()];
         for (i, b) in self.buckets.iter().enumerate() {
             if !bucket_ok[i] {
                 continue;
             }
+            category_runs[b.planner as usize] += b.started.len() as u64;
             let n = match (&run_pass_hits, since) {
                 (Some(hits), _) => hits[i],
                 (None, None) => b.started.len() as u64,
@@ -456,6 +674,7 @@ impl StatsIndex {
         });
 
         let mut scratch: Vec<f64> = Vec::new();
+        let mut firsts: Vec<usize> = Vec::new();
         let mut gathered: [Vec<f64>; 6] = Default::default();
         let mut planners = Vec::with_capacity(order.len());
         let mut total = 0;
@@ -464,10 +683,11 @@ impl StatsIndex {
             s.robots.sort_unstable();
             s.robots.dedup();
             let data = &self.planner_data[p as usize];
-            let plan = self.plan(data, &s, mask.is_some());
+            let every_run = category_runs[p as usize] == data.runs;
+            let plan = self.plan(data, &s, every_run, mask.is_some());
             let metrics = match plan {
-                Plan::Whole => MetricSummaries::from_fn(|m| {
-                    MetricSummary::from_sorted_chunks(&data.by_value[metric_index(m)].chunks())
+                Plan::Blocks => MetricSummaries::from_fn(|m| {
+                    data.by_value[metric_index(m)].summary_since(since, &mut firsts)
                 }),
                 Plan::Scan => {
                     let mask = mask.get_or_insert_with(|| self.select_runs(&bucket_ok, from).0);
@@ -557,16 +777,23 @@ impl StatsIndex {
         cost::count_in_buckets(buckets, runs, self.run_bucket.len() as u64)
     }
 
-    /// Chooses how to read a planner's selected values: whole columns when every run is
-    /// selected; otherwise the cheaper of reading its columns through the mask and gathering
-    /// its selected buckets, by the work each does (see [`cost`]).
-    fn plan(&self, data: &PlannerData, s: &PlannerSelection, have_mask: bool) -> Plan {
-        if s.runs == data.runs {
-            return Plan::Whole;
-        }
+    /// Chooses how to read a planner's selected values: its columns' blocks when the
+    /// categorical part of the filter selects `every_run` of the planner; otherwise the
+    /// cheaper of reading its columns through the mask and gathering its selected buckets, by
+    /// the work each does (see [`cost`]).
+    fn plan(
+        &self,
+        data: &PlannerData,
+        s: &PlannerSelection,
+        every_run: bool,
+        have_mask: bool,
+    ) -> Plan {
         #[cfg(test)]
-        if let Some(plan) = self.force_plan {
+        if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
             return plan;
+        }
+        if every_run {
+            return Plan::Blocks;
         }
         let mask_runs = if have_mask {
             0
@@ -709,7 +936,7 @@ mod tests {
         // A permutation of 0..10_000 in a scrambled order.
         for i in 0..10_000u32 {
             let v = ((i as u64 * 7919) % 10_000) as f64;
-            c.insert(v, i);
+            c.insert(v, i, f64::from(i));
         }
         let all: Vec<f64> = c.chunks().concat();
         assert_eq!(all.len(), 10_000);
@@ -723,6 +950,79 @@ mod tests {
         let k = c.select_into(&mask, &mut some);
         // Runs 0, 1, 3 and 9999 hold 0, 7919, 3757 and 2081.
         assert_eq!(some[..k], [0.0, 2081.0, 3757.0, 7919.0]);
+    }
+
+    /// The blocks' counts, sums and order statistics since a time give the summary of the
+    /// values they select, over random columns of several blocks: uniform values, many ties,
+    /// values far from zero with a small spread (where sums of squares cancel), and values
+    /// that only grow (each a new maximum, deviations growing from the last block's shift);
+    /// start times with repeats and NaNs.
+    #[test]
+    fn block_summaries_since_match_the_direct_computation() {
+        let mut seed = 99u64;
+        let mut next = move |n: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % n
+        };
+        for case in 0..4 {
+            let mut column = ValueColumn::default();
+            let mut entries = Vec::new();
+            for i in 0..5000u32 {
+                let v = match case {
+                    0 => next(1 << 30) as f64 * 1e-6 - 300.0,
+                    1 => next(20) as f64 * 0.5,
+                    2 => 1e9 + next(1000) as f64 * 1e-3,
+                    _ => f64::from(i) * 0.1,
+                };
+                let t = if next(100) == 0 {
+                    f64::NAN
+                } else {
+                    next(1000) as f64
+                };
+                column.insert(v, i, t);
+                entries.push((v, t));
+            }
+            assert!(column.blocks.len() > 4, "case {case}");
+            let mut firsts = Vec::new();
+            for since in [
+                None,
+                Some(f64::NEG_INFINITY),
+                Some(0.0),
+                Some(0.5),
+                Some(500.0),
+                Some(998.0),
+                Some(999.0),
+                Some(1000.0),
+                Some(f64::NAN),
+            ] {
+                let want = MetricSummary::from_values(
+                    entries
+                        .iter()
+                        .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                        .map(|&(v, _)| v),
+                );
+                let got = column.summary_since(since, &mut firsts);
+                assert_eq!(
+                    (got.n, got.min, got.median, got.p95, got.max),
+                    (want.n, want.min, want.median, want.p95, want.max),
+                    "case {case} since {since:?}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>, tol: f64| match (x, y) {
+                    (Some(x), Some(y)) => (x - y).abs() <= tol * y.abs() + 1e-12,
+                    (x, y) => x == y,
+                };
+                assert!(
+                    close(got.mean, want.mean, 1e-12),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+                assert!(
+                    close(got.std, want.std, 1e-7),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+            }
+        }
     }
 
     /// The choices at 100k runs (4 planners, 50 robots, 10 maps, 4 outcomes: 8 000 buckets,
@@ -799,7 +1099,12 @@ mod tests {
             "since=49&robot=r0",
             "planner=teb,apf&map=b&since=10",
         ];
-        for plan in [None, Some(Plan::Scan), Some(Plan::Gather)] {
+        for plan in [
+            None,
+            Some(Plan::Blocks),
+            Some(Plan::Scan),
+            Some(Plan::Gather),
+        ] {
             let mut index = StatsIndex {
                 force_plan: plan,
                 ..StatsIndex::default()

@@ -142,21 +142,45 @@ fn summary(chunks: &[&[f64]], n: usize, [min, median, p95, max]: [f64; 4]) -> Me
         dev += d;
         sq += q;
     }
-    let mean = (mean0 + dev / nf).clamp(min, max);
-    let std = (n >= 2).then(|| ((sq - dev * dev / nf).max(0.0) / (nf - 1.0)).sqrt());
-    let ci95 = std.map(|s| {
-        let half = student_t_975(n as u64 - 1) * s / nf.sqrt();
-        [mean - half, mean + half]
-    });
-    MetricSummary {
-        n: n as u64,
-        mean: Some(mean),
-        std,
-        min: Some(min),
-        median: Some(median),
-        p95: Some(p95),
-        max: Some(max),
-        ci95,
+    MetricSummary::from_moments(
+        n as u64,
+        mean0 + dev / nf,
+        sq - dev * dev / nf,
+        [min, median, p95, max],
+    )
+}
+
+impl MetricSummary {
+    /// The summary of `n > 0` finite values from their order statistics
+    /// `[min, median, p95, max]`, their mean and the sum of their squared deviations from the
+    /// mean (`m2`), however these were computed (a statistics index combines them from parts,
+    /// say): the mean clamped to `[min, max]`, `std` and `ci95` by the conventions above.
+    pub fn from_moments(
+        n: u64,
+        mean: f64,
+        m2: f64,
+        [min, median, p95, max]: [f64; 4],
+    ) -> MetricSummary {
+        if n == 0 {
+            return MetricSummary::EMPTY;
+        }
+        let nf = n as f64;
+        let mean = mean.clamp(min, max);
+        let std = (n >= 2).then(|| (m2.max(0.0) / (nf - 1.0)).sqrt());
+        let ci95 = std.map(|s| {
+            let half = student_t_975(n - 1) * s / nf.sqrt();
+            [mean - half, mean + half]
+        });
+        MetricSummary {
+            n,
+            mean: Some(mean),
+            std,
+            min: Some(min),
+            median: Some(median),
+            p95: Some(p95),
+            max: Some(max),
+            ci95,
+        }
     }
 }
 
