@@ -12,7 +12,8 @@
 //! start, middle and end of the run. A thread streams each rotated file back as soon as it is
 //! finished, counts the messages of its records channels (MCAP decoding and decompression, no
 //! JSON), and deletes it, so the disk holds about two files at a time; the counts must add up
-//! to the records pushed and to the archive's `records_written`. Criterion does not run then.
+//! to the records pushed and to the archive's `records_written`. A batch the full queue
+//! refuses is offered again half a millisecond later. Criterion does not run then.
 //! On the 2-core development machine (see the README's Performance section): about
 //! 600k records/s for ten minutes, memory flat.
 
@@ -206,9 +207,11 @@ fn sustained_for(dir: &Path, secs: u64) {
             for r in &mut b.records {
                 r.t += seq as f64 * span;
             }
+            // The queue holds seconds of records: waiting a little when it is full leaves
+            // the cores to the writer instead of spinning.
             while !archive.samples(b.clone()) {
                 refused += 1;
-                std::thread::yield_now();
+                std::thread::sleep(Duration::from_micros(500));
             }
             pushed += BATCH as u64;
         }
