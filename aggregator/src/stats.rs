@@ -18,40 +18,51 @@
 //!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
 //!   arrival order (NaN where a metric is undefined).
 //! - Per planner and metric, a *column* of the metric's defined values over the planner's
-//!   runs, sorted by value, each entry with its run index. A column is a list of sorted blocks
-//!   of at most 1 024 entries, so an insert costs two binary searches and a short memmove, and
-//!   reading a column goes through memory in order.
+//!   runs, sorted by value, each entry with its run index and start time. A column is a list
+//!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
+//!   short memmoves, and reading a column goes through memory in order. Each block also keeps
+//!   its entries in start-time order: their start times, and the sums of the values'
+//!   deviations from a value of the block and of their squares over every suffix, so that the
+//!   entries of a block started since a time are counted by one binary search and summed by
+//!   one read.
 //!
 //! # Queries
 //!
 //! The categorical part of the filter (planner, map, robot, outcome) selects buckets. Without
 //! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
-//! selected runs of each bucket are counted either in the buckets or by one pass over the runs
-//! that also marks them in a bitmask (N bits: 12.5 KB for 100k runs), whichever costs less.
-//! Then, for each planner with selected runs, the selected values of each metric are read in
-//! one of three ways (see `Plan`):
+//! selected runs of each bucket are counted either in the buckets (in parallel) or by one pass
+//! over the runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever
+//! costs less. Then, for each planner with selected runs (the planners in parallel, and
+//! within one its six metrics), the selected values of each metric are read in one of three
+//! ways (see `Plan`):
 //!
-//! - every run of the planner is selected: the value-sorted column as it is, no copy;
+//! - the categorical part selects every run of the planner (`since` may select fewer): the
+//!   column's blocks, each counted and summed since `since` as above; the order statistics
+//!   found by walking the blocks' counts to the block holding each, then inside it; mean and
+//!   variance combined from the blocks' sums (Chan et al.'s pairwise combination; a block
+//!   whose sums would cancel is summed again in two passes);
 //! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
 //!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
-//!   come out unsorted, and two quickselects give the order statistics).
+//!   come out unsorted; one histogram of their order keys finds the bins holding the order
+//!   statistics, and a selection among those bins' keys gives them).
 //!
-//! The summaries are [`MetricSummary::from_sorted_chunks`] and
-//! [`MetricSummary::from_unsorted`]: `n`, `min`, `median`, `p95` and `max` are exactly those of
-//! `MetricSummary::from_values` over the filtered reports (the same order statistics,
-//! interpolated by the same `quantile_sorted`); mean, std and `ci95` agree with it to
-//! floating-point rounding (the same two-pass sums, in another order).
+//! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values` over
+//! the filtered reports (the same order statistics, interpolated by the same
+//! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (the same
+//! moments, summed in another order; [`MetricSummary::from_moments`] ends every form).
 //!
-//! # Complexity (N runs, B buckets; n_p runs of planner p, k_p of them selected in m_p buckets
-//! holding r_p runs)
+//! # Complexity (N runs, B buckets; n_p runs of planner p in b_p blocks of a column, k_p of them
+//! selected in m_p buckets holding r_p runs)
 //!
 //! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
-//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made; then per
-//!   selected planner and metric O(n_p) when it is selected whole or read through the mask,
-//!   O(m_p + r_p) when gathered (quickselect is linear). At 100k runs that is about a
-//!   millisecond on one core (see `benches/stats.rs`).
-//! - Memory: 68 bytes per run (its bucket, start time and row) and 12 per defined metric
-//!   value (its column entry), plus the reports themselves.
+//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made (or to
+//!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
+//!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
+//!   runs on a 2-core machine every query kind of `benches/stats.rs` has a 99th percentile
+//!   under 5 ms (see the README's Performance section).
+//! - Memory: 68 bytes per run (its bucket, start time and row) and 44 per defined metric
+//!   value (its column entry: value, run, start time, and in start-time order the start time
+//!   and two sums), plus the reports themselves.
 
 use std::collections::HashMap;
 use std::hash::Hash;
@@ -60,6 +71,7 @@ use fleet_proto::metrics::Metric;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
 use fleet_proto::summary::{quantile_sorted, MetricSummary};
+use rayon::prelude::*;
 
 /// What [`StatsIndex::insert`] did with a report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -362,6 +374,94 @@ impl ValueColumn {
     }
 }
 
+/// Below this many values, [`summary_unsorted`] leaves the order statistics to quickselect.
+const HISTOGRAM_MIN: usize = 1024;
+
+/// The histogram of [`summary_unsorted`] has at most 2^11 bins.
+const HISTOGRAM_BITS: u32 = 11;
+
+/// The summary of finite values in any order: the numbers of
+/// [`MetricSummary::from_unsorted`], exactly, in a few linear passes. The values' order keys
+/// (their bits, ordered as `total_cmp` orders them) are counted into at most 2 048 bins of
+/// equal key width between the smallest and the largest; the counts say which bin holds each
+/// order statistic the median and the 95th percentile interpolate between and at which rank;
+/// only the keys of those bins are kept, and selected among. Half to a tenth of the work of
+/// two quickselects over the values. `keys` is scratch; `values` is left as it is.
+fn summary_unsorted(values: &mut [f64], keys: &mut Vec<u64>) -> MetricSummary {
+    let n = values.len();
+    if n < HISTOGRAM_MIN {
+        return MetricSummary::from_unsorted(values);
+    }
+    keys.clear();
+    keys.extend(values.iter().map(|&v| order_key(v)));
+    let (lo, hi) = keys
+        .iter()
+        .fold((u64::MAX, 0), |(a, b), &k| (a.min(k), b.max(k)));
+    let shift = (64 - (hi - lo).leading_zeros()).saturating_sub(HISTOGRAM_BITS);
+    let bin = |k: u64| ((k - lo) >> shift) as usize;
+    let mut counts = vec![0u32; bin(hi) + 1];
+    for &k in keys.iter() {
+        counts[bin(k)] += 1;
+    }
+    let (mlo, mhi, mfrac) = type7_positions(n, 0.5);
+    let (plo, phi, pfrac) = type7_positions(n, 0.95);
+    // Each rank's bin and its rank among the keys of that bin.
+    let locate = |mut r: usize| {
+        for (b, &c) in counts.iter().enumerate() {
+            if r < c as usize {
+                return (b, r);
+            }
+            r -= c as usize;
+        }
+        (counts.len() - 1, 0) // unreachable: r < n
+    };
+    let ranks = [mlo, mhi, plo, phi].map(locate);
+    // The kept keys of each bin holding a rank: slot[bin] = 1 + its index in `kept`.
+    let mut slot = vec![0u8; counts.len()];
+    let mut kept: Vec<Vec<u64>> = Vec::new();
+    for &(b, _) in &ranks {
+        if slot[b] == 0 {
+            kept.push(Vec::with_capacity(counts[b] as usize));
+            slot[b] = kept.len() as u8;
+        }
+    }
+    for &k in keys.iter() {
+        let s = slot[bin(k)];
+        if s != 0 {
+            kept[s as usize - 1].push(k);
+        }
+    }
+    let [m_lo, m_hi, p_lo, p_hi] = ranks.map(|(b, r)| {
+        let keys = &mut kept[slot[b] as usize - 1];
+        from_order_key(*keys.select_nth_unstable(r).1)
+    });
+    let median = quantile_sorted(&[m_lo, m_hi], mfrac);
+    let p95 = quantile_sorted(&[p_lo, p_hi], pfrac);
+    MetricSummary::with_order_statistics(
+        values,
+        [from_order_key(lo), median, p95, from_order_key(hi)],
+    )
+}
+
+/// The bits of `x` as a key whose unsigned order is `total_cmp`'s order of the values.
+fn order_key(x: f64) -> u64 {
+    let bits = x.to_bits();
+    if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
+    }
+}
+
+/// The value of an [`order_key`].
+fn from_order_key(key: u64) -> f64 {
+    f64::from_bits(if key >> 63 == 1 {
+        key & !(1 << 63)
+    } else {
+        !key
+    })
+}
+
 /// The positions `(lo, hi)` of the two order statistics that the type-7 `p`-quantile of `n`
 /// sorted values interpolates between, and the fraction between them, as
 /// [`quantile_sorted`] takes them.
@@ -636,13 +736,28 @@ impl StatsIndex {
         // or, in order, by the pass over all runs that also makes the mask, whichever costs
         // less (see `cost`).
         let mut mask: Option<Vec<u64>> = None;
-        let run_pass_hits = match since {
+        let hits: Option<Vec<u64>> = match since {
+            None => None,
             Some(_) if !self.count_in_buckets(&bucket_ok) => {
                 let (m, hits) = self.select_runs(&bucket_ok, from);
                 mask = Some(m);
                 Some(hits)
             }
-            _ => None,
+            // The buckets in parallel.
+            Some(_) => Some(
+                self.buckets
+                    .par_iter()
+                    .zip(&bucket_ok)
+                    .with_min_len(256)
+                    .map(|(b, &ok)| {
+                        if ok {
+                            b.started.iter().map(|&t| u64::from(t >= from)).sum()
+                        } else {
+                            0
+                        }
+                    })
+                    .collect(),
+            ),
         };
         let mut sel = vec![PlannerSelection::default(); self.planners.names.len()];
         // Per planner, the runs of the buckets that the categorical part selects.
@@ -652,10 +767,9 @@ impl StatsIndex {
                 continue;
             }
             category_runs[b.planner as usize] += b.started.len() as u64;
-            let n = match (&run_pass_hits, since) {
-                (Some(hits), _) => hits[i],
-                (None, None) => b.started.len() as u64,
-                (None, Some(_)) => b.started.iter().map(|&t| u64::from(t >= from)).sum(),
+            let n = match &hits {
+                Some(hits) => hits[i],
+                None => b.started.len() as u64,
             };
             if n > 0 {
                 let s = &mut sel[b.planner as usize];
@@ -673,76 +787,103 @@ impl StatsIndex {
             self.planners.names[a as usize].cmp(&self.planners.names[b as usize])
         });
 
-        let mut scratch: Vec<f64> = Vec::new();
-        let mut firsts: Vec<usize> = Vec::new();
-        let mut gathered: [Vec<f64>; 6] = Default::default();
-        let mut planners = Vec::with_capacity(order.len());
-        let mut total = 0;
-        for p in order {
-            let mut s = std::mem::take(&mut sel[p as usize]);
-            s.robots.sort_unstable();
-            s.robots.dedup();
-            let data = &self.planner_data[p as usize];
-            let every_run = category_runs[p as usize] == data.runs;
-            let plan = self.plan(data, &s, every_run, mask.is_some());
-            let metrics = match plan {
-                Plan::Blocks => MetricSummaries::from_fn(|m| {
-                    data.by_value[metric_index(m)].summary_since(since, &mut firsts)
-                }),
-                Plan::Scan => {
-                    let mask = mask.get_or_insert_with(|| self.select_runs(&bucket_ok, from).0);
-                    MetricSummaries::from_fn(|m| {
-                        // `scratch` is reused without clearing: only its first k count.
-                        let k = data.by_value[metric_index(m)].select_into(mask, &mut scratch);
-                        MetricSummary::from_sorted(&scratch[..k])
-                    })
-                }
-                Plan::Gather => {
-                    // Branch-free: which runs started since `since` and which metrics are
-                    // defined follow no pattern a branch predictor could learn.
-                    let room = s.bucket_runs as usize;
-                    let mut len = [0usize; 6];
-                    for out in gathered.iter_mut() {
-                        out.clear();
-                        out.resize(room, 0.0);
-                    }
-                    for &b in &s.buckets {
-                        let b = &self.buckets[b as usize];
-                        for (&t, vs) in b.started.iter().zip(&b.values) {
-                            let keep = t >= from;
-                            for k in 0..6 {
-                                let v = vs[k];
-                                // len[k] <= runs read so far < room.
-                                gathered[k][len[k]] = v;
-                                len[k] += usize::from(keep & v.is_finite());
-                            }
-                        }
-                    }
-                    for (out, &n) in gathered.iter_mut().zip(&len) {
-                        out.truncate(n);
-                    }
-                    MetricSummaries::from_fn(|m| {
-                        MetricSummary::from_unsorted(&mut gathered[metric_index(m)])
-                    })
-                }
-            };
-            let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&s.outcomes);
-            total += s.runs;
-            planners.push(PlannerStats {
-                planner: self.planners.names[p as usize].clone(),
-                runs: s.runs,
-                robots: s.robots.len() as u64,
-                outcomes: s.outcomes,
-                success_rate,
-                success_rate_ci95,
-                metrics,
-            });
+        // The plans first (the mask made once if a plan reads through it), then the planners
+        // in parallel, and within a planner its six metrics.
+        let plans: Vec<(u32, PlannerSelection, Plan)> = order
+            .into_iter()
+            .map(|p| {
+                let mut s = std::mem::take(&mut sel[p as usize]);
+                s.robots.sort_unstable();
+                s.robots.dedup();
+                let data = &self.planner_data[p as usize];
+                let every_run = category_runs[p as usize] == data.runs;
+                let plan = self.plan(data, &s, every_run, mask.is_some());
+                (p, s, plan)
+            })
+            .collect();
+        if mask.is_none() && plans.iter().any(|(_, _, plan)| *plan == Plan::Scan) {
+            mask = Some(self.select_runs(&bucket_ok, from).0);
         }
+        let mask = mask.as_deref().unwrap_or(&[]);
+        let planners: Vec<PlannerStats> = plans
+            .into_par_iter()
+            .map(|(p, s, plan)| {
+                let metrics = self.planner_metrics(p, &s, plan, since, mask);
+                let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&s.outcomes);
+                PlannerStats {
+                    planner: self.planners.names[p as usize].clone(),
+                    runs: s.runs,
+                    robots: s.robots.len() as u64,
+                    outcomes: s.outcomes,
+                    success_rate,
+                    success_rate_ci95,
+                    metrics,
+                }
+            })
+            .collect();
+        let total = planners.iter().map(|p| p.runs).sum();
         FleetStats {
             filters: filter.clone(),
             runs: total,
             planners,
         }
+    }
+
+    /// The summaries of planner `p`'s selected values (`s`), read as `plan` says; `mask`
+    /// holds the selected runs if the plan reads through it. The six metrics in parallel.
+    fn planner_metrics(
+        &self,
+        p: u32,
+        s: &PlannerSelection,
+        plan: Plan,
+        since: Option<f64>,
+        mask: &[u64],
+    ) -> MetricSummaries {
+        let data = &self.planner_data[p as usize];
+        let from = since.unwrap_or(f64::NEG_INFINITY);
+        let summaries: Vec<MetricSummary> = match plan {
+            Plan::Blocks => data
+                .by_value
+                .par_iter()
+                .map(|column| column.summary_since(since, &mut Vec::new()))
+                .collect(),
+            Plan::Scan => data
+                .by_value
+                .par_iter()
+                .map(|column| {
+                    let mut scratch = Vec::new();
+                    let k = column.select_into(mask, &mut scratch);
+                    MetricSummary::from_sorted(&scratch[..k])
+                })
+                .collect(),
+            Plan::Gather => {
+                // Branch-free: which runs started since `since` and which metrics are
+                // defined follow no pattern a branch predictor could learn.
+                let room = s.bucket_runs as usize;
+                let mut len = [0usize; 6];
+                let mut gathered: [Vec<f64>; 6] = std::array::from_fn(|_| vec![0.0; room]);
+                for &b in &s.buckets {
+                    let b = &self.buckets[b as usize];
+                    for (&t, vs) in b.started.iter().zip(&b.values) {
+                        let keep = t >= from;
+                        for k in 0..6 {
+                            let v = vs[k];
+                            // len[k] <= runs read so far < room.
+                            gathered[k][len[k]] = v;
+                            len[k] += usize::from(keep & v.is_finite());
+                        }
+                    }
+                }
+                for (out, &n) in gathered.iter_mut().zip(&len) {
+                    out.truncate(n);
+                }
+                gathered
+                    .par_iter_mut()
+                    .map(|values| summary_unsorted(values, &mut Vec::new()))
+                    .collect()
+            }
+        };
+        MetricSummaries::from_fn(|m| summaries[metric_index(m)])
     }
 
     /// Per bucket, whether the categorical part of `filter` selects it.
@@ -1023,6 +1164,72 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The histogram selection gives the order statistics of the sorted values, exactly, and
+    /// their moments, over sizes around where it starts and distributions that crowd one bin:
+    /// uniform, ties, every value equal, two values, zeros of both signs with negatives, far
+    /// outliers, and a heavy tail.
+    #[test]
+    fn histogram_selection_matches_the_sorted_values() {
+        let mut seed = 7u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..8 {
+            for n in [HISTOGRAM_MIN - 1, HISTOGRAM_MIN, 1500, 20_000] {
+                let values: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let u = next();
+                        match case {
+                            0 => u * 70.0 + 20.0,
+                            1 => (u * 12.0).floor() * 0.25,
+                            2 => 3.5,
+                            3 => [1.0, 2.0][i % 2],
+                            4 => [-0.0, 0.0, -(u * 5.0), u][i % 4],
+                            5 if i % 97 == 0 => [1e300, -1e3, 1e-300][i % 3],
+                            5 => u,
+                            6 => -u.ln() * 1e-3,
+                            _ => (1.0 / (u + 1e-12)).powf(3.0),
+                        }
+                    })
+                    .collect();
+                let want = MetricSummary::from_values(values.iter().copied());
+                let mut got_values = values.clone();
+                let got = summary_unsorted(&mut got_values, &mut Vec::new());
+                let bits = |x: Option<f64>| x.map(f64::to_bits);
+                assert_eq!(
+                    (
+                        got.n,
+                        bits(got.min),
+                        bits(got.median),
+                        bits(got.p95),
+                        bits(got.max)
+                    ),
+                    (
+                        want.n,
+                        bits(want.min),
+                        bits(want.median),
+                        bits(want.p95),
+                        bits(want.max)
+                    ),
+                    "case {case} n {n}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                    (Some(x), Some(y)) => x == y || (x - y).abs() <= 1e-12 * y.abs(),
+                    (x, y) => x == y,
+                };
+                assert!(close(got.mean, want.mean), "case {case} n {n}");
+                assert!(close(got.std, want.std), "case {case} n {n}");
+            }
+        }
+        for x in [0.0, -0.0, 1.5, -2.25, f64::MAX, f64::MIN, f64::MIN_POSITIVE] {
+            assert_eq!(from_order_key(order_key(x)).to_bits(), x.to_bits());
+        }
+        assert!(order_key(-0.0) < order_key(0.0) && order_key(-1.0) < order_key(-0.5));
     }
 
     /// The choices at 100k runs (4 planners, 50 robots, 10 maps, 4 outcomes: 8 000 buckets,

@@ -114,6 +114,16 @@ impl MetricSummary {
         summary(&[values], n, [min, median, p95, max])
     }
 
+    /// Summarises finite values in any order whose order statistics `[min, median, p95, max]`
+    /// the caller has found (by a selection of its own): the mean and the variance as every
+    /// form computes them.
+    pub fn with_order_statistics(values: &[f64], order: [f64; 4]) -> MetricSummary {
+        if values.is_empty() {
+            return MetricSummary::EMPTY;
+        }
+        summary(&[values], values.len(), order)
+    }
+
     /// The summary of no value.
     const EMPTY: MetricSummary = MetricSummary {
         n: 0,
