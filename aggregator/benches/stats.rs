@@ -3,6 +3,8 @@
 //!
 //! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind, then
 //! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
+//! `STATS_ONLY=<text>` times only the kinds whose name holds the text, 20 rounds of 1 000, and
+//! skips criterion: for a profiler.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -143,6 +145,16 @@ fn main() {
             filter(&format!("planner=teb&since={since}")),
         ),
     ];
+    // `STATS_ONLY=<text>`: only the query kinds whose name holds it, 20 times as many times
+    // each, and no criterion (for a profiler).
+    if let Ok(only) = std::env::var("STATS_ONLY") {
+        for (name, f) in queries.iter().filter(|(name, _)| name.contains(&only)) {
+            for _ in 0..20 {
+                percentiles(&index, name, f);
+            }
+        }
+        return;
+    }
     for (name, f) in &queries {
         percentiles(&index, name, f);
     }

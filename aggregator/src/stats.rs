@@ -186,28 +186,8 @@ impl ValueBlock {
         self.tail.insert(s, [after[0] + d, after[1] + d * d]);
     }
 
-    /// The position in start-time order of the first entry started at or after `since`
-    /// (every entry's, 0, without `since`). Branch-free: the searches of the blocks of a
-    /// column are independent, so their memory reads overlap.
-    fn first_since(&self, since: Option<f64>) -> usize {
-        let Some(since) = since else { return 0 };
-        let xs = &self.by_start;
-        if xs.is_empty() {
-            return 0;
-        }
-        // `!(x >= since)` holds on a prefix: NaNs (first) and the times before `since`.
-        let (mut base, mut size) = (0usize, xs.len());
-        while size > 1 {
-            let half = size / 2;
-            let mid = base + half;
-            base = if xs[mid] >= since { base } else { mid };
-            size -= half;
-        }
-        base + usize::from(!(xs[base] >= since))
-    }
-
     /// The `j`-th smallest value among the entries selected from start-time position `first`
-    /// on (see [`ValueBlock::first_since`]); `j` < their number.
+    /// on (see [`firsts_since`]); `j` < their number.
     fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
         match since {
             Some(since) if first > 0 => self
@@ -248,6 +228,40 @@ impl ValueBlock {
             (a + d, b + d * d)
         });
         (c, mean0 + dev / cf, sq - dev * dev / cf)
+    }
+}
+
+/// Binary searches [`firsts_since`] runs side by side.
+const LANES: usize = 8;
+
+/// Appends to `out`, for each of `arrays` (start keys, [`start_key`], sorted by
+/// `total_cmp`), the position of its first start time at or after `since`: the start times
+/// before it are the prefix where `!(x >= since)` holds (NaNs, first, and the times before
+/// `since`). The binary searches go eight at a time, a step of each in turn, branch-free: the
+/// arrays lie apart in memory, and the eight reads of a step, independent, overlap their
+/// cache misses instead of waiting for each in turn.
+fn firsts_since(arrays: &[&[f64]], since: f64, out: &mut Vec<usize>) {
+    for group in arrays.chunks(LANES) {
+        let mut base = [0usize; LANES];
+        let mut size = [0usize; LANES];
+        for (k, xs) in group.iter().enumerate() {
+            size[k] = xs.len();
+        }
+        while size.iter().any(|&n| n > 1) {
+            for (k, xs) in group.iter().enumerate() {
+                // A lane whose search has ended (size 0 or 1) steps by nothing.
+                let half = size[k] / 2;
+                let mid = base[k] + half;
+                if let Some(&x) = xs.get(mid) {
+                    base[k] = if x >= since { base[k] } else { mid };
+                }
+                size[k] -= half;
+            }
+        }
+        for (k, xs) in group.iter().enumerate() {
+            let before = xs.get(base[k]).is_some_and(|&x| !(x >= since));
+            out.push(base[k] + usize::from(before));
+        }
     }
 }
 
@@ -308,7 +322,13 @@ impl ValueColumn {
     /// `firsts` is scratch.
     fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
         firsts.clear();
-        firsts.extend(self.blocks.iter().map(|b| b.first_since(since)));
+        match since {
+            None => firsts.resize(self.blocks.len(), 0),
+            Some(since) => {
+                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+                firsts_since(&arrays, since, firsts);
+            }
+        }
         let n: usize = self
             .blocks
             .iter()
@@ -533,6 +553,9 @@ struct Bucket {
     started: Vec<f64>,
     /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
     values: Vec<[f64; 6]>,
+    /// The runs' start times, sorted (as [`ValueBlock::by_start`]): the runs started since a
+    /// time counted by one binary search.
+    by_start: Vec<f64>,
 }
 
 /// One planner's runs: per metric, in [`Metric::ALL`] order, its value-sorted column.
@@ -629,6 +652,7 @@ impl StatsIndex {
                 outcome: report.outcome,
                 started: Vec::new(),
                 values: Vec::new(),
+                by_start: Vec::new(),
             });
         }
         if self.planner_data.len() <= planner as usize {
@@ -647,6 +671,9 @@ impl StatsIndex {
         }
         let b = &mut self.buckets[bucket as usize];
         b.started.push(report.started_at);
+        let key = start_key(report.started_at);
+        let at = b.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        b.by_start.insert(at, key);
         b.values.push(values);
         self.run_bucket.push(bucket);
         self.run_started.push(report.started_at);
@@ -743,21 +770,29 @@ impl StatsIndex {
                 mask = Some(m);
                 Some(hits)
             }
-            // The buckets in parallel.
-            Some(_) => Some(
-                self.buckets
-                    .par_iter()
-                    .zip(&bucket_ok)
-                    .with_min_len(256)
-                    .map(|(b, &ok)| {
-                        if ok {
-                            b.started.iter().map(|&t| u64::from(t >= from)).sum()
-                        } else {
-                            0
-                        }
+            // Binary searches in the selected buckets' sorted start times, in parallel.
+            Some(_) => {
+                let parts: Vec<Vec<u64>> = self
+                    .buckets
+                    .par_chunks(512)
+                    .zip(bucket_ok.par_chunks(512))
+                    .map(|(buckets, ok)| {
+                        let arrays: Vec<&[f64]> = buckets
+                            .iter()
+                            .zip(ok)
+                            .map(|(b, &ok)| if ok { &b.by_start[..] } else { &[][..] })
+                            .collect();
+                        let mut firsts = Vec::with_capacity(arrays.len());
+                        firsts_since(&arrays, from, &mut firsts);
+                        arrays
+                            .iter()
+                            .zip(firsts)
+                            .map(|(xs, f)| (xs.len() - f) as u64)
+                            .collect()
                     })
-                    .collect(),
-            ),
+                    .collect();
+                Some(parts.concat())
+            }
         };
         let mut sel = vec![PlannerSelection::default(); self.planners.names.len()];
         // Per planner, the runs of the buckets that the categorical part selects.
@@ -908,14 +943,8 @@ impl StatsIndex {
     /// Whether counting the runs started since `since` bucket by bucket costs less than the
     /// pass over every run (which makes the mask too); see [`cost`].
     fn count_in_buckets(&self, bucket_ok: &[bool]) -> bool {
-        let (mut buckets, mut runs) = (0u64, 0u64);
-        for (b, &ok) in self.buckets.iter().zip(bucket_ok) {
-            if ok {
-                buckets += 1;
-                runs += b.started.len() as u64;
-            }
-        }
-        cost::count_in_buckets(buckets, runs, self.run_bucket.len() as u64)
+        let buckets = bucket_ok.iter().filter(|&&ok| ok).count() as u64;
+        cost::count_in_buckets(buckets, self.run_bucket.len() as u64)
     }
 
     /// Chooses how to read a planner's selected values: its columns' blocks when the
@@ -986,10 +1015,10 @@ mod cost {
     /// cache-resident) read or updated.
     pub const MASK_PER_RUN: u64 = 4;
 
-    /// Counting a bucket's runs started since `since`: its start times are a miss away, then
-    /// one word a run.
+    /// Counting a bucket's runs started since `since`: a binary search in its sorted start
+    /// times, a miss away (its later probes, near the first and independent of the other
+    /// buckets' searches, overlap with them).
     pub const COUNT_PER_BUCKET: u64 = MISS;
-    pub const COUNT_PER_RUN: u64 = 1;
 
     /// Reading a planner's six columns through the mask, per run of the planner: per metric,
     /// the value, its run index (with the mask bit it looks up) and the branch-free write.
@@ -1009,10 +1038,10 @@ mod cost {
     /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
     pub const GATHER_PER_SELECTED: u64 = 6 * 7;
 
-    /// Whether counting since `since` in the `buckets` selected buckets (holding `runs` runs)
-    /// costs less than the pass over all `fleet` runs.
-    pub fn count_in_buckets(buckets: u64, runs: u64, fleet: u64) -> bool {
-        COUNT_PER_BUCKET * buckets + COUNT_PER_RUN * runs <= MASK_PER_RUN * fleet
+    /// Whether counting since `since` in the `buckets` selected buckets costs less than the
+    /// pass over all `fleet` runs.
+    pub fn count_in_buckets(buckets: u64, fleet: u64) -> bool {
+        COUNT_PER_BUCKET * buckets <= MASK_PER_RUN * fleet
     }
 
     /// The cheaper way to read a planner of `planner_runs` runs, `selected` of them selected
@@ -1166,6 +1195,37 @@ mod tests {
         }
     }
 
+    /// The lockstep searches find what one search at a time finds, over arrays of any length
+    /// (empty ones too, and groups of fewer than eight), with NaN start times first.
+    #[test]
+    fn lockstep_searches_match_partition_point() {
+        let arrays: Vec<Vec<f64>> = (0..21)
+            .map(|k| {
+                let mut xs: Vec<f64> = (0..(k * 7) % 40)
+                    .map(|i| {
+                        start_key(if i % 11 == 3 {
+                            f64::NAN
+                        } else {
+                            ((i * 13) % 17) as f64
+                        })
+                    })
+                    .collect();
+                xs.sort_by(f64::total_cmp);
+                xs
+            })
+            .collect();
+        let slices: Vec<&[f64]> = arrays.iter().map(|a| &a[..]).collect();
+        for since in [f64::NEG_INFINITY, -1.0, 0.0, 5.0, 5.5, 16.0, 17.0, f64::NAN] {
+            let mut got = Vec::new();
+            firsts_since(&slices, since, &mut got);
+            let want: Vec<usize> = arrays
+                .iter()
+                .map(|a| a.iter().filter(|&&x| !(x >= since)).count())
+                .collect();
+            assert_eq!(got, want, "since {since}");
+        }
+    }
+
     /// The histogram selection gives the order statistics of the sorted values, exactly, and
     /// their moments, over sizes around where it starts and distributions that crowd one bin:
     /// uniform, ties, every value equal, two values, zeros of both signs with negatives, far
@@ -1256,9 +1316,12 @@ mod tests {
         assert_eq!(cost::cheaper(25_000, 0, 1_000, 1_000, 1_000), Plan::Scan);
         // Counting since `since`: in the buckets of one robot; by the pass over the runs for
         // every bucket, or for one planner's 2 000.
-        assert!(cost::count_in_buckets(160, 2_000, fleet));
-        assert!(!cost::count_in_buckets(8_000, fleet, fleet));
-        assert!(!cost::count_in_buckets(2_000, 25_000, fleet));
+        assert!(cost::count_in_buckets(160, fleet));
+        assert!(!cost::count_in_buckets(8_000, fleet));
+        assert!(!cost::count_in_buckets(2_000, fleet));
+        // At 1M runs (the same 8 000 buckets, of 125 runs each), the searches in every
+        // bucket cost less.
+        assert!(cost::count_in_buckets(8_000, 10 * fleet));
     }
 
     /// Every way of reading a planner gives the statistics of the direct computation.
