@@ -236,10 +236,10 @@ const LANES: usize = 8;
 
 /// Appends to `out`, for each of `arrays` (start keys, [`start_key`], sorted by
 /// `total_cmp`), the position of its first start time at or after `since`: the start times
-/// before it are the prefix where `!(x >= since)` holds (NaNs, first, and the times before
-/// `since`). The binary searches go eight at a time, a step of each in turn, branch-free: the
-/// arrays lie apart in memory, and the eight reads of a step, independent, overlap their
-/// cache misses instead of waiting for each in turn.
+/// before it are the prefix where [`selected_since`] does not hold (NaNs, first, and the
+/// times before `since`). The binary searches go eight at a time, a step of each in turn,
+/// branch-free: the arrays lie apart in memory, and the eight reads of a step, independent,
+/// overlap their cache misses instead of waiting for each in turn.
 fn firsts_since(arrays: &[&[f64]], since: f64, out: &mut Vec<usize>) {
     for group in arrays.chunks(LANES) {
         let mut base = [0usize; LANES];
@@ -259,10 +259,16 @@ fn firsts_since(arrays: &[&[f64]], since: f64, out: &mut Vec<usize>) {
             }
         }
         for (k, xs) in group.iter().enumerate() {
-            let before = xs.get(base[k]).is_some_and(|&x| !(x >= since));
+            let before = xs.get(base[k]).is_some_and(|&x| !selected_since(x, since));
             out.push(base[k] + usize::from(before));
         }
     }
+}
+
+/// Whether a run started at `started` is selected by `since`: `started >= since` (never when
+/// either is NaN).
+fn selected_since(started: f64, since: f64) -> bool {
+    started >= since
 }
 
 /// The key a start time is ordered by in [`ValueBlock::by_start`].
@@ -1220,7 +1226,7 @@ mod tests {
             firsts_since(&slices, since, &mut got);
             let want: Vec<usize> = arrays
                 .iter()
-                .map(|a| a.iter().filter(|&&x| !(x >= since)).count())
+                .map(|a| a.iter().filter(|&&x| !selected_since(x, since)).count())
                 .collect();
             assert_eq!(got, want, "since {since}");
         }
