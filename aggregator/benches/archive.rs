@@ -15,7 +15,7 @@
 //! to the records pushed and to the archive's `records_written`. A batch the full queue
 //! refuses is offered again half a millisecond later. Criterion does not run then.
 //! On the 2-core development machine (see the README's Performance section): about
-//! 600k records/s for ten minutes, memory flat.
+//! 650k records/s for ten minutes, memory flat.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
