@@ -18,40 +18,51 @@
 //!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
 //!   arrival order (NaN where a metric is undefined).
 //! - Per planner and metric, a *column* of the metric's defined values over the planner's
-//!   runs, sorted by value, each entry with its run index. A column is a list of sorted blocks
-//!   of at most 1 024 entries, so an insert costs two binary searches and a short memmove, and
-//!   reading a column goes through memory in order.
+//!   runs, sorted by value, each entry with its run index and start time. A column is a list
+//!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
+//!   short memmoves, and reading a column goes through memory in order. Each block also keeps
+//!   its entries in start-time order: their start times, and the sums of the values'
+//!   deviations from a value of the block and of their squares over every suffix, so that the
+//!   entries of a block started since a time are counted by one binary search and summed by
+//!   one read.
 //!
 //! # Queries
 //!
 //! The categorical part of the filter (planner, map, robot, outcome) selects buckets. Without
 //! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
-//! selected runs of each bucket are counted either in the buckets or by one pass over the runs
-//! that also marks them in a bitmask (N bits: 12.5 KB for 100k runs), whichever costs less.
-//! Then, for each planner with selected runs, the selected values of each metric are read in
-//! one of three ways (see `Plan`):
+//! selected runs of each bucket are counted either in the buckets (in parallel) or by one pass
+//! over the runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever
+//! costs less. Then, for each planner with selected runs (the planners in parallel, and
+//! within one its six metrics), the selected values of each metric are read in one of three
+//! ways (see `Plan`):
 //!
-//! - every run of the planner is selected: the value-sorted column as it is, no copy;
+//! - the categorical part selects every run of the planner (`since` may select fewer): the
+//!   column's blocks, each counted and summed since `since` as above; the order statistics
+//!   found by walking the blocks' counts to the block holding each, then inside it; mean and
+//!   variance combined from the blocks' sums (Chan et al.'s pairwise combination; a block
+//!   whose sums would cancel is summed again in two passes);
 //! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
 //!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
-//!   come out unsorted, and two quickselects give the order statistics).
+//!   come out unsorted; one histogram of their order keys finds the bins holding the order
+//!   statistics, and a selection among those bins' keys gives them).
 //!
-//! The summaries are [`MetricSummary::from_sorted_chunks`] and
-//! [`MetricSummary::from_unsorted`]: `n`, `min`, `median`, `p95` and `max` are exactly those of
-//! `MetricSummary::from_values` over the filtered reports (the same order statistics,
-//! interpolated by the same `quantile_sorted`); mean, std and `ci95` agree with it to
-//! floating-point rounding (the same two-pass sums, in another order).
+//! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values` over
+//! the filtered reports (the same order statistics, interpolated by the same
+//! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (the same
+//! moments, summed in another order; [`MetricSummary::from_moments`] ends every form).
 //!
-//! # Complexity (N runs, B buckets; n_p runs of planner p, k_p of them selected in m_p buckets
-//! holding r_p runs)
+//! # Complexity (N runs, B buckets; n_p runs of planner p in b_p blocks of a column, k_p of them
+//! selected in m_p buckets holding r_p runs)
 //!
 //! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
-//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made; then per
-//!   selected planner and metric O(n_p) when it is selected whole or read through the mask,
-//!   O(m_p + r_p) when gathered (quickselect is linear). At 100k runs that is about a
-//!   millisecond on one core (see `benches/stats.rs`).
-//! - Memory: 68 bytes per run (its bucket, start time and row) and 12 per defined metric
-//!   value (its column entry), plus the reports themselves.
+//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made (or to
+//!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
+//!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
+//!   runs on a 2-core machine the query kinds of `benches/stats.rs` take 0.1 to 3.6 ms at
+//!   the median (see the README's Performance section).
+//! - Memory: 68 bytes per run (its bucket, start time and row) and 44 per defined metric
+//!   value (its column entry: value, run, start time, and in start-time order the start time
+//!   and two sums), plus the reports themselves.
 
 use std::collections::HashMap;
 use std::hash::Hash;
@@ -59,7 +70,8 @@ use std::hash::Hash;
 use fleet_proto::metrics::Metric;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
-use fleet_proto::summary::MetricSummary;
+use fleet_proto::summary::{quantile_sorted, MetricSummary};
+use rayon::prelude::*;
 
 /// What [`StatsIndex::insert`] did with a report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,22 +100,188 @@ pub struct MergeCounts {
 const BLOCK_MAX: usize = 1024;
 
 /// The defined values of one metric over one planner's runs, sorted by value, each with its
-/// run index.
+/// run index and start time.
 #[derive(Debug, Default, Clone)]
 struct ValueColumn {
     blocks: Vec<ValueBlock>,
     len: usize,
 }
 
-/// One sorted block of a [`ValueColumn`]: values and their runs, side by side.
+/// One sorted block of a [`ValueColumn`]: values, their runs and the runs' start times side by
+/// side, in value order; and the same entries in start-time order, as their start times and the
+/// sums over every suffix of them, so that the entries started since a time are counted by one
+/// binary search and summed by one read.
 #[derive(Debug, Default, Clone)]
 struct ValueBlock {
     values: Vec<f64>,
     runs: Vec<u32>,
+    started: Vec<f64>,
+    /// The start times, sorted (`total_cmp`; a NaN as [`NAN_START`], first: never selected by
+    /// a `since`).
+    by_start: Vec<f64>,
+    /// `tail[i]`: the sums of `d` and `d²`, `d = value - shift`, over the entries from
+    /// position `i` of `by_start` on.
+    tail: Vec<[f64; 2]>,
+    /// A value of the block when it was made: the deviations from it are small, so the sums
+    /// of their squares lose no precision to cancellation (see [`moments_of`]).
+    shift: f64,
+}
+
+/// The start time a NaN is kept as in [`ValueBlock::by_start`]: a negative NaN, which
+/// `total_cmp` orders before every number, and which no `since` selects.
+const NAN_START: f64 = f64::from_bits(0xFFF8_0000_0000_0000);
+
+impl ValueBlock {
+    /// A block of entries in value order (`values`, `runs`, `started`), its start-time order
+    /// and sums made, deviations taken from its middle value.
+    fn new(values: Vec<f64>, runs: Vec<u32>, started: Vec<f64>) -> ValueBlock {
+        let shift = values.get(values.len() / 2).copied().unwrap_or(0.0);
+        let mut order: Vec<u32> = (0..values.len() as u32).collect();
+        order.sort_by(|&a, &b| {
+            start_key(started[a as usize]).total_cmp(&start_key(started[b as usize]))
+        });
+        let by_start = order
+            .iter()
+            .map(|&i| start_key(started[i as usize]))
+            .collect();
+        let mut tail = vec![[0.0; 2]; values.len()];
+        let mut sums = [0.0; 2];
+        for (k, &i) in order.iter().enumerate().rev() {
+            let d = values[i as usize] - shift;
+            sums = [sums[0] + d, sums[1] + d * d];
+            tail[k] = sums;
+        }
+        ValueBlock {
+            values,
+            runs,
+            started,
+            by_start,
+            tail,
+            shift,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Inserts an entry at its place in both orders, updating the sums.
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
+        if self.values.is_empty() {
+            self.shift = value;
+        }
+        let at = self.values.partition_point(|x| x.total_cmp(&value).is_le());
+        self.values.insert(at, value);
+        self.runs.insert(at, run);
+        self.started.insert(at, started);
+        let key = start_key(started);
+        let s = self.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        let d = value - self.shift;
+        for t in &mut self.tail[..s] {
+            t[0] += d;
+            t[1] += d * d;
+        }
+        let after = self.tail.get(s).copied().unwrap_or([0.0; 2]);
+        self.by_start.insert(s, key);
+        self.tail.insert(s, [after[0] + d, after[1] + d * d]);
+    }
+
+    /// The `j`-th smallest value among the entries selected from start-time position `first`
+    /// on (see [`firsts_since`]); `j` < their number.
+    fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
+        match since {
+            Some(since) if first > 0 => self
+                .values
+                .iter()
+                .zip(&self.started)
+                .filter(|(_, &t)| t >= since)
+                .nth(j)
+                .map(|(&v, _)| v),
+            _ => self.values.get(j).copied(),
+        }
+    }
+
+    /// The number, mean and sum of squared deviations of the values selected from start-time
+    /// position `first` on: from the suffix sums, or, where those would lose precision to
+    /// cancellation (the values far from `shift` relative to their spread), by two passes over
+    /// the selected values.
+    fn moments_since(&self, first: usize, since: Option<f64>) -> (usize, f64, f64) {
+        let c = self.len() - first;
+        let Some(&[s1, s2]) = self.tail.get(first) else {
+            return (0, 0.0, 0.0);
+        };
+        let cf = c as f64;
+        let m2 = s2 - s1 * s1 / cf;
+        if m2 * 1e3 >= s2 {
+            return (c, self.shift + s1 / cf, m2);
+        }
+        let selected = || {
+            self.values
+                .iter()
+                .zip(&self.started)
+                .filter(move |(_, &t)| since.is_none_or(|s| t >= s))
+                .map(|(&v, _)| v)
+        };
+        let mean0 = selected().sum::<f64>() / cf;
+        let (dev, sq) = selected().fold((0.0, 0.0), |(a, b), v| {
+            let d = v - mean0;
+            (a + d, b + d * d)
+        });
+        (c, mean0 + dev / cf, sq - dev * dev / cf)
+    }
+}
+
+/// Binary searches [`firsts_since`] runs side by side.
+const LANES: usize = 8;
+
+/// Appends to `out`, for each of `arrays` (start keys, [`start_key`], sorted by
+/// `total_cmp`), the position of its first start time at or after `since`: the start times
+/// before it are the prefix where [`selected_since`] does not hold (NaNs, first, and the
+/// times before `since`). The binary searches go eight at a time, a step of each in turn,
+/// branch-free: the arrays lie apart in memory, and the eight reads of a step, independent,
+/// overlap their cache misses instead of waiting for each in turn.
+fn firsts_since(arrays: &[&[f64]], since: f64, out: &mut Vec<usize>) {
+    for group in arrays.chunks(LANES) {
+        let mut base = [0usize; LANES];
+        let mut size = [0usize; LANES];
+        for (k, xs) in group.iter().enumerate() {
+            size[k] = xs.len();
+        }
+        while size.iter().any(|&n| n > 1) {
+            for (k, xs) in group.iter().enumerate() {
+                // A lane whose search has ended (size 0 or 1) steps by nothing.
+                let half = size[k] / 2;
+                let mid = base[k] + half;
+                if let Some(&x) = xs.get(mid) {
+                    base[k] = if x >= since { base[k] } else { mid };
+                }
+                size[k] -= half;
+            }
+        }
+        for (k, xs) in group.iter().enumerate() {
+            let before = xs.get(base[k]).is_some_and(|&x| !selected_since(x, since));
+            out.push(base[k] + usize::from(before));
+        }
+    }
+}
+
+/// Whether a run started at `started` is selected by `since`: `started >= since` (never when
+/// either is NaN).
+fn selected_since(started: f64, since: f64) -> bool {
+    started >= since
+}
+
+/// The key a start time is ordered by in [`ValueBlock::by_start`].
+fn start_key(started: f64) -> f64 {
+    if started.is_nan() {
+        NAN_START
+    } else {
+        started
+    }
 }
 
 impl ValueColumn {
-    fn insert(&mut self, value: f64, run: u32) {
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
         self.len += 1;
         // The first block whose last value is above `value`, or the last block.
         let b = self
@@ -118,24 +296,88 @@ impl ValueColumn {
             self.blocks.push(ValueBlock::default());
         }
         let block = &mut self.blocks[b];
-        let at = block
-            .values
-            .partition_point(|x| x.total_cmp(&value).is_le());
-        block.values.insert(at, value);
-        block.runs.insert(at, run);
-        if block.values.len() > BLOCK_MAX {
-            let half = block.values.len() / 2;
-            let upper = ValueBlock {
-                values: block.values.split_off(half),
-                runs: block.runs.split_off(half),
-            };
+        block.insert(value, run, started);
+        if block.len() > BLOCK_MAX {
+            let half = block.len() / 2;
+            let upper = ValueBlock::new(
+                block.values.split_off(half),
+                block.runs.split_off(half),
+                block.started.split_off(half),
+            );
+            let lower = ValueBlock::new(
+                std::mem::take(&mut block.values),
+                std::mem::take(&mut block.runs),
+                std::mem::take(&mut block.started),
+            );
+            *block = lower;
             self.blocks.insert(b + 1, upper);
         }
     }
 
     /// The values, in order, as consecutive slices.
+    #[cfg(test)]
     fn chunks(&self) -> Vec<&[f64]> {
         self.blocks.iter().map(|b| b.values.as_slice()).collect()
+    }
+
+    /// The summary of the values of the runs started at or after `since` (of every value,
+    /// without `since`): per block, the selected entries counted by a binary search and
+    /// summed by a read of the suffix sums; the order statistics found by walking the
+    /// blocks' counts and reading inside the one block holding each; mean and variance
+    /// combined from the blocks' (Chan et al.'s pairwise update, as stable as two passes).
+    /// `firsts` is scratch.
+    fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
+        firsts.clear();
+        match since {
+            None => firsts.resize(self.blocks.len(), 0),
+            Some(since) => {
+                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+                firsts_since(&arrays, since, firsts);
+            }
+        }
+        let n: usize = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .map(|(b, &f)| b.len() - f)
+            .sum();
+        if n == 0 {
+            return MetricSummary::from_sorted(&[]);
+        }
+        let nth = |mut r: usize| -> f64 {
+            for (b, &f) in self.blocks.iter().zip(firsts.iter()) {
+                let c = b.len() - f;
+                if r < c {
+                    return b.nth_since(f, since, r).unwrap_or(f64::NAN);
+                }
+                r -= c;
+            }
+            f64::NAN // unreachable: r < n
+        };
+        let quantile = |p: f64| {
+            let (lo, hi, frac) = type7_positions(n, p);
+            let lo_v = nth(lo);
+            let hi_v = if hi == lo { lo_v } else { nth(hi) };
+            quantile_sorted(&[lo_v, hi_v], frac)
+        };
+        let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
+        let parts: Vec<(usize, f64, f64)> = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .filter(|(b, &f)| f < b.len())
+            .map(|(b, &f)| b.moments_since(f, since))
+            .collect();
+        let nf = n as f64;
+        let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+        let m2 = parts
+            .iter()
+            .map(|&(c, m, q)| {
+                let d = m - mean;
+                q + c as f64 * d * d
+            })
+            .sum::<f64>();
+        MetricSummary::from_moments(n as u64, mean, m2, order)
     }
 
     /// Writes, in order, the values of the runs whose bit is set in `mask` (which covers
@@ -156,6 +398,103 @@ impl ValueColumn {
         }
         k
     }
+}
+
+/// Below this many values, [`summary_unsorted`] leaves the order statistics to quickselect.
+const HISTOGRAM_MIN: usize = 1024;
+
+/// The histogram of [`summary_unsorted`] has at most 2^11 bins.
+const HISTOGRAM_BITS: u32 = 11;
+
+/// The summary of finite values in any order: the numbers of
+/// [`MetricSummary::from_unsorted`], exactly, in a few linear passes. The values' order keys
+/// (their bits, ordered as `total_cmp` orders them) are counted into at most 2 048 bins of
+/// equal key width between the smallest and the largest; the counts say which bin holds each
+/// order statistic the median and the 95th percentile interpolate between and at which rank;
+/// only the keys of those bins are kept, and selected among. Half to a tenth of the work of
+/// two quickselects over the values. `keys` is scratch; `values` is left as it is.
+fn summary_unsorted(values: &mut [f64], keys: &mut Vec<u64>) -> MetricSummary {
+    let n = values.len();
+    if n < HISTOGRAM_MIN {
+        return MetricSummary::from_unsorted(values);
+    }
+    keys.clear();
+    keys.extend(values.iter().map(|&v| order_key(v)));
+    let (lo, hi) = keys
+        .iter()
+        .fold((u64::MAX, 0), |(a, b), &k| (a.min(k), b.max(k)));
+    let shift = (64 - (hi - lo).leading_zeros()).saturating_sub(HISTOGRAM_BITS);
+    let bin = |k: u64| ((k - lo) >> shift) as usize;
+    let mut counts = vec![0u32; bin(hi) + 1];
+    for &k in keys.iter() {
+        counts[bin(k)] += 1;
+    }
+    let (mlo, mhi, mfrac) = type7_positions(n, 0.5);
+    let (plo, phi, pfrac) = type7_positions(n, 0.95);
+    // Each rank's bin and its rank among the keys of that bin.
+    let locate = |mut r: usize| {
+        for (b, &c) in counts.iter().enumerate() {
+            if r < c as usize {
+                return (b, r);
+            }
+            r -= c as usize;
+        }
+        (counts.len() - 1, 0) // unreachable: r < n
+    };
+    let ranks = [mlo, mhi, plo, phi].map(locate);
+    // The kept keys of each bin holding a rank: slot[bin] = 1 + its index in `kept`.
+    let mut slot = vec![0u8; counts.len()];
+    let mut kept: Vec<Vec<u64>> = Vec::new();
+    for &(b, _) in &ranks {
+        if slot[b] == 0 {
+            kept.push(Vec::with_capacity(counts[b] as usize));
+            slot[b] = kept.len() as u8;
+        }
+    }
+    for &k in keys.iter() {
+        let s = slot[bin(k)];
+        if s != 0 {
+            kept[s as usize - 1].push(k);
+        }
+    }
+    let [m_lo, m_hi, p_lo, p_hi] = ranks.map(|(b, r)| {
+        let keys = &mut kept[slot[b] as usize - 1];
+        from_order_key(*keys.select_nth_unstable(r).1)
+    });
+    let median = quantile_sorted(&[m_lo, m_hi], mfrac);
+    let p95 = quantile_sorted(&[p_lo, p_hi], pfrac);
+    MetricSummary::with_order_statistics(
+        values,
+        [from_order_key(lo), median, p95, from_order_key(hi)],
+    )
+}
+
+/// The bits of `x` as a key whose unsigned order is `total_cmp`'s order of the values.
+fn order_key(x: f64) -> u64 {
+    let bits = x.to_bits();
+    if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
+    }
+}
+
+/// The value of an [`order_key`].
+fn from_order_key(key: u64) -> f64 {
+    f64::from_bits(if key >> 63 == 1 {
+        key & !(1 << 63)
+    } else {
+        !key
+    })
+}
+
+/// The positions `(lo, hi)` of the two order statistics that the type-7 `p`-quantile of `n`
+/// sorted values interpolates between, and the fraction between them, as
+/// [`quantile_sorted`] takes them.
+fn type7_positions(n: usize, p: f64) -> (usize, usize, f64) {
+    let h = (n - 1) as f64 * p.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    (lo, (lo + 1).min(n - 1), h - lo as f64)
 }
 
 /// Whether bit `i` of `mask` is set.
@@ -220,6 +559,9 @@ struct Bucket {
     started: Vec<f64>,
     /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
     values: Vec<[f64; 6]>,
+    /// The runs' start times, sorted (as [`ValueBlock::by_start`]): the runs started since a
+    /// time counted by one binary search.
+    by_start: Vec<f64>,
 }
 
 /// One planner's runs: per metric, in [`Metric::ALL`] order, its value-sorted column.
@@ -244,8 +586,10 @@ struct PlannerSelection {
 /// How a query reads one planner's selected values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Plan {
-    /// Every run of the planner is selected: the value-sorted columns as they are.
-    Whole,
+    /// The categorical part of the filter selects every run of the planner (`since` may
+    /// select fewer): the value-sorted columns' blocks, their counts and sums since `since`
+    /// ([`ValueColumn::summary_since`]).
+    Blocks,
     /// The value-sorted columns, through the mask of selected runs.
     Scan,
     /// The selected runs' values gathered from their buckets, order statistics selected.
@@ -314,6 +658,7 @@ impl StatsIndex {
                 outcome: report.outcome,
                 started: Vec::new(),
                 values: Vec::new(),
+                by_start: Vec::new(),
             });
         }
         if self.planner_data.len() <= planner as usize {
@@ -326,12 +671,15 @@ impl StatsIndex {
         for (k, metric) in Metric::ALL.into_iter().enumerate() {
             // Non-finite values are no statistic (MetricSummary leaves them out too).
             if let Some(value) = report.metrics.get(metric).filter(|v| v.is_finite()) {
-                data.by_value[k].insert(value, idx);
+                data.by_value[k].insert(value, idx, report.started_at);
                 values[k] = value;
             }
         }
         let b = &mut self.buckets[bucket as usize];
         b.started.push(report.started_at);
+        let key = start_key(report.started_at);
+        let at = b.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        b.by_start.insert(at, key);
         b.values.push(values);
         self.run_bucket.push(bucket);
         self.run_started.push(report.started_at);
@@ -421,23 +769,48 @@ impl StatsIndex {
         // or, in order, by the pass over all runs that also makes the mask, whichever costs
         // less (see `cost`).
         let mut mask: Option<Vec<u64>> = None;
-        let run_pass_hits = match since {
+        let hits: Option<Vec<u64>> = match since {
+            None => None,
             Some(_) if !self.count_in_buckets(&bucket_ok) => {
                 let (m, hits) = self.select_runs(&bucket_ok, from);
                 mask = Some(m);
                 Some(hits)
             }
-            _ => None,
+            // Binary searches in the selected buckets' sorted start times, in parallel.
+            Some(_) => {
+                let parts: Vec<Vec<u64>> = self
+                    .buckets
+                    .par_chunks(512)
+                    .zip(bucket_ok.par_chunks(512))
+                    .map(|(buckets, ok)| {
+                        let arrays: Vec<&[f64]> = buckets
+                            .iter()
+                            .zip(ok)
+                            .map(|(b, &ok)| if ok { &b.by_start[..] } else { &[][..] })
+                            .collect();
+                        let mut firsts = Vec::with_capacity(arrays.len());
+                        firsts_since(&arrays, from, &mut firsts);
+                        arrays
+                            .iter()
+                            .zip(firsts)
+                            .map(|(xs, f)| (xs.len() - f) as u64)
+                            .collect()
+                    })
+                    .collect();
+                Some(parts.concat())
+            }
         };
         let mut sel = vec![PlannerSelection::default(); self.planners.names.len()];
+        // Per planner, the runs of the buckets that the categorical part selects.
+        let mut category_runs = vec![0u64; self.planners.names.len()];
         for (i, b) in self.buckets.iter().enumerate() {
             if !bucket_ok[i] {
                 continue;
             }
-            let n = match (&run_pass_hits, since) {
-                (Some(hits), _) => hits[i],
-                (None, None) => b.started.len() as u64,
-                (None, Some(_)) => b.started.iter().map(|&t| u64::from(t >= from)).sum(),
+            category_runs[b.planner as usize] += b.started.len() as u64;
+            let n = match &hits {
+                Some(hits) => hits[i],
+                None => b.started.len() as u64,
             };
             if n > 0 {
                 let s = &mut sel[b.planner as usize];
@@ -455,74 +828,103 @@ impl StatsIndex {
             self.planners.names[a as usize].cmp(&self.planners.names[b as usize])
         });
 
-        let mut scratch: Vec<f64> = Vec::new();
-        let mut gathered: [Vec<f64>; 6] = Default::default();
-        let mut planners = Vec::with_capacity(order.len());
-        let mut total = 0;
-        for p in order {
-            let mut s = std::mem::take(&mut sel[p as usize]);
-            s.robots.sort_unstable();
-            s.robots.dedup();
-            let data = &self.planner_data[p as usize];
-            let plan = self.plan(data, &s, mask.is_some());
-            let metrics = match plan {
-                Plan::Whole => MetricSummaries::from_fn(|m| {
-                    MetricSummary::from_sorted_chunks(&data.by_value[metric_index(m)].chunks())
-                }),
-                Plan::Scan => {
-                    let mask = mask.get_or_insert_with(|| self.select_runs(&bucket_ok, from).0);
-                    MetricSummaries::from_fn(|m| {
-                        // `scratch` is reused without clearing: only its first k count.
-                        let k = data.by_value[metric_index(m)].select_into(mask, &mut scratch);
-                        MetricSummary::from_sorted(&scratch[..k])
-                    })
-                }
-                Plan::Gather => {
-                    // Branch-free: which runs started since `since` and which metrics are
-                    // defined follow no pattern a branch predictor could learn.
-                    let room = s.bucket_runs as usize;
-                    let mut len = [0usize; 6];
-                    for out in gathered.iter_mut() {
-                        out.clear();
-                        out.resize(room, 0.0);
-                    }
-                    for &b in &s.buckets {
-                        let b = &self.buckets[b as usize];
-                        for (&t, vs) in b.started.iter().zip(&b.values) {
-                            let keep = t >= from;
-                            for k in 0..6 {
-                                let v = vs[k];
-                                // len[k] <= runs read so far < room.
-                                gathered[k][len[k]] = v;
-                                len[k] += usize::from(keep & v.is_finite());
-                            }
-                        }
-                    }
-                    for (out, &n) in gathered.iter_mut().zip(&len) {
-                        out.truncate(n);
-                    }
-                    MetricSummaries::from_fn(|m| {
-                        MetricSummary::from_unsorted(&mut gathered[metric_index(m)])
-                    })
-                }
-            };
-            let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&s.outcomes);
-            total += s.runs;
-            planners.push(PlannerStats {
-                planner: self.planners.names[p as usize].clone(),
-                runs: s.runs,
-                robots: s.robots.len() as u64,
-                outcomes: s.outcomes,
-                success_rate,
-                success_rate_ci95,
-                metrics,
-            });
+        // The plans first (the mask made once if a plan reads through it), then the planners
+        // in parallel, and within a planner its six metrics.
+        let plans: Vec<(u32, PlannerSelection, Plan)> = order
+            .into_iter()
+            .map(|p| {
+                let mut s = std::mem::take(&mut sel[p as usize]);
+                s.robots.sort_unstable();
+                s.robots.dedup();
+                let data = &self.planner_data[p as usize];
+                let every_run = category_runs[p as usize] == data.runs;
+                let plan = self.plan(data, &s, every_run, mask.is_some());
+                (p, s, plan)
+            })
+            .collect();
+        if mask.is_none() && plans.iter().any(|(_, _, plan)| *plan == Plan::Scan) {
+            mask = Some(self.select_runs(&bucket_ok, from).0);
         }
+        let mask = mask.as_deref().unwrap_or(&[]);
+        let planners: Vec<PlannerStats> = plans
+            .into_par_iter()
+            .map(|(p, s, plan)| {
+                let metrics = self.planner_metrics(p, &s, plan, since, mask);
+                let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&s.outcomes);
+                PlannerStats {
+                    planner: self.planners.names[p as usize].clone(),
+                    runs: s.runs,
+                    robots: s.robots.len() as u64,
+                    outcomes: s.outcomes,
+                    success_rate,
+                    success_rate_ci95,
+                    metrics,
+                }
+            })
+            .collect();
+        let total = planners.iter().map(|p| p.runs).sum();
         FleetStats {
             filters: filter.clone(),
             runs: total,
             planners,
         }
+    }
+
+    /// The summaries of planner `p`'s selected values (`s`), read as `plan` says; `mask`
+    /// holds the selected runs if the plan reads through it. The six metrics in parallel.
+    fn planner_metrics(
+        &self,
+        p: u32,
+        s: &PlannerSelection,
+        plan: Plan,
+        since: Option<f64>,
+        mask: &[u64],
+    ) -> MetricSummaries {
+        let data = &self.planner_data[p as usize];
+        let from = since.unwrap_or(f64::NEG_INFINITY);
+        let summaries: Vec<MetricSummary> = match plan {
+            Plan::Blocks => data
+                .by_value
+                .par_iter()
+                .map(|column| column.summary_since(since, &mut Vec::new()))
+                .collect(),
+            Plan::Scan => data
+                .by_value
+                .par_iter()
+                .map(|column| {
+                    let mut scratch = Vec::new();
+                    let k = column.select_into(mask, &mut scratch);
+                    MetricSummary::from_sorted(&scratch[..k])
+                })
+                .collect(),
+            Plan::Gather => {
+                // Branch-free: which runs started since `since` and which metrics are
+                // defined follow no pattern a branch predictor could learn.
+                let room = s.bucket_runs as usize;
+                let mut len = [0usize; 6];
+                let mut gathered: [Vec<f64>; 6] = std::array::from_fn(|_| vec![0.0; room]);
+                for &b in &s.buckets {
+                    let b = &self.buckets[b as usize];
+                    for (&t, vs) in b.started.iter().zip(&b.values) {
+                        let keep = t >= from;
+                        for k in 0..6 {
+                            let v = vs[k];
+                            // len[k] <= runs read so far < room.
+                            gathered[k][len[k]] = v;
+                            len[k] += usize::from(keep & v.is_finite());
+                        }
+                    }
+                }
+                for (out, &n) in gathered.iter_mut().zip(&len) {
+                    out.truncate(n);
+                }
+                gathered
+                    .par_iter_mut()
+                    .map(|values| summary_unsorted(values, &mut Vec::new()))
+                    .collect()
+            }
+        };
+        MetricSummaries::from_fn(|m| summaries[metric_index(m)])
     }
 
     /// Per bucket, whether the categorical part of `filter` selects it.
@@ -547,26 +949,27 @@ impl StatsIndex {
     /// Whether counting the runs started since `since` bucket by bucket costs less than the
     /// pass over every run (which makes the mask too); see [`cost`].
     fn count_in_buckets(&self, bucket_ok: &[bool]) -> bool {
-        let (mut buckets, mut runs) = (0u64, 0u64);
-        for (b, &ok) in self.buckets.iter().zip(bucket_ok) {
-            if ok {
-                buckets += 1;
-                runs += b.started.len() as u64;
-            }
-        }
-        cost::count_in_buckets(buckets, runs, self.run_bucket.len() as u64)
+        let buckets = bucket_ok.iter().filter(|&&ok| ok).count() as u64;
+        cost::count_in_buckets(buckets, self.run_bucket.len() as u64)
     }
 
-    /// Chooses how to read a planner's selected values: whole columns when every run is
-    /// selected; otherwise the cheaper of reading its columns through the mask and gathering
-    /// its selected buckets, by the work each does (see [`cost`]).
-    fn plan(&self, data: &PlannerData, s: &PlannerSelection, have_mask: bool) -> Plan {
-        if s.runs == data.runs {
-            return Plan::Whole;
-        }
+    /// Chooses how to read a planner's selected values: its columns' blocks when the
+    /// categorical part of the filter selects `every_run` of the planner; otherwise the
+    /// cheaper of reading its columns through the mask and gathering its selected buckets, by
+    /// the work each does (see [`cost`]).
+    fn plan(
+        &self,
+        data: &PlannerData,
+        s: &PlannerSelection,
+        every_run: bool,
+        have_mask: bool,
+    ) -> Plan {
         #[cfg(test)]
-        if let Some(plan) = self.force_plan {
+        if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
             return plan;
+        }
+        if every_run {
+            return Plan::Blocks;
         }
         let mask_runs = if have_mask {
             0
@@ -618,10 +1021,10 @@ mod cost {
     /// cache-resident) read or updated.
     pub const MASK_PER_RUN: u64 = 4;
 
-    /// Counting a bucket's runs started since `since`: its start times are a miss away, then
-    /// one word a run.
+    /// Counting a bucket's runs started since `since`: a binary search in its sorted start
+    /// times, a miss away (its later probes, near the first and independent of the other
+    /// buckets' searches, overlap with them).
     pub const COUNT_PER_BUCKET: u64 = MISS;
-    pub const COUNT_PER_RUN: u64 = 1;
 
     /// Reading a planner's six columns through the mask, per run of the planner: per metric,
     /// the value, its run index (with the mask bit it looks up) and the branch-free write.
@@ -641,10 +1044,10 @@ mod cost {
     /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
     pub const GATHER_PER_SELECTED: u64 = 6 * 7;
 
-    /// Whether counting since `since` in the `buckets` selected buckets (holding `runs` runs)
-    /// costs less than the pass over all `fleet` runs.
-    pub fn count_in_buckets(buckets: u64, runs: u64, fleet: u64) -> bool {
-        COUNT_PER_BUCKET * buckets + COUNT_PER_RUN * runs <= MASK_PER_RUN * fleet
+    /// Whether counting since `since` in the `buckets` selected buckets costs less than the
+    /// pass over all `fleet` runs.
+    pub fn count_in_buckets(buckets: u64, fleet: u64) -> bool {
+        COUNT_PER_BUCKET * buckets <= MASK_PER_RUN * fleet
     }
 
     /// The cheaper way to read a planner of `planner_runs` runs, `selected` of them selected
@@ -709,7 +1112,7 @@ mod tests {
         // A permutation of 0..10_000 in a scrambled order.
         for i in 0..10_000u32 {
             let v = ((i as u64 * 7919) % 10_000) as f64;
-            c.insert(v, i);
+            c.insert(v, i, f64::from(i));
         }
         let all: Vec<f64> = c.chunks().concat();
         assert_eq!(all.len(), 10_000);
@@ -723,6 +1126,176 @@ mod tests {
         let k = c.select_into(&mask, &mut some);
         // Runs 0, 1, 3 and 9999 hold 0, 7919, 3757 and 2081.
         assert_eq!(some[..k], [0.0, 2081.0, 3757.0, 7919.0]);
+    }
+
+    /// The blocks' counts, sums and order statistics since a time give the summary of the
+    /// values they select, over random columns of several blocks: uniform values, many ties,
+    /// values far from zero with a small spread (where sums of squares cancel), and values
+    /// that only grow (each a new maximum, deviations growing from the last block's shift);
+    /// start times with repeats and NaNs.
+    #[test]
+    fn block_summaries_since_match_the_direct_computation() {
+        let mut seed = 99u64;
+        let mut next = move |n: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % n
+        };
+        for case in 0..4 {
+            let mut column = ValueColumn::default();
+            let mut entries = Vec::new();
+            for i in 0..5000u32 {
+                let v = match case {
+                    0 => next(1 << 30) as f64 * 1e-6 - 300.0,
+                    1 => next(20) as f64 * 0.5,
+                    2 => 1e9 + next(1000) as f64 * 1e-3,
+                    _ => f64::from(i) * 0.1,
+                };
+                let t = if next(100) == 0 {
+                    f64::NAN
+                } else {
+                    next(1000) as f64
+                };
+                column.insert(v, i, t);
+                entries.push((v, t));
+            }
+            assert!(column.blocks.len() > 4, "case {case}");
+            let mut firsts = Vec::new();
+            for since in [
+                None,
+                Some(f64::NEG_INFINITY),
+                Some(0.0),
+                Some(0.5),
+                Some(500.0),
+                Some(998.0),
+                Some(999.0),
+                Some(1000.0),
+                Some(f64::NAN),
+            ] {
+                let want = MetricSummary::from_values(
+                    entries
+                        .iter()
+                        .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                        .map(|&(v, _)| v),
+                );
+                let got = column.summary_since(since, &mut firsts);
+                assert_eq!(
+                    (got.n, got.min, got.median, got.p95, got.max),
+                    (want.n, want.min, want.median, want.p95, want.max),
+                    "case {case} since {since:?}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>, tol: f64| match (x, y) {
+                    (Some(x), Some(y)) => (x - y).abs() <= tol * y.abs() + 1e-12,
+                    (x, y) => x == y,
+                };
+                assert!(
+                    close(got.mean, want.mean, 1e-12),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+                assert!(
+                    close(got.std, want.std, 1e-7),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+            }
+        }
+    }
+
+    /// The lockstep searches find what one search at a time finds, over arrays of any length
+    /// (empty ones too, and groups of fewer than eight), with NaN start times first.
+    #[test]
+    fn lockstep_searches_match_partition_point() {
+        let arrays: Vec<Vec<f64>> = (0..21)
+            .map(|k| {
+                let mut xs: Vec<f64> = (0..(k * 7) % 40)
+                    .map(|i| {
+                        start_key(if i % 11 == 3 {
+                            f64::NAN
+                        } else {
+                            ((i * 13) % 17) as f64
+                        })
+                    })
+                    .collect();
+                xs.sort_by(f64::total_cmp);
+                xs
+            })
+            .collect();
+        let slices: Vec<&[f64]> = arrays.iter().map(|a| &a[..]).collect();
+        for since in [f64::NEG_INFINITY, -1.0, 0.0, 5.0, 5.5, 16.0, 17.0, f64::NAN] {
+            let mut got = Vec::new();
+            firsts_since(&slices, since, &mut got);
+            let want: Vec<usize> = arrays
+                .iter()
+                .map(|a| a.iter().filter(|&&x| !selected_since(x, since)).count())
+                .collect();
+            assert_eq!(got, want, "since {since}");
+        }
+    }
+
+    /// The histogram selection gives the order statistics of the sorted values, exactly, and
+    /// their moments, over sizes around where it starts and distributions that crowd one bin:
+    /// uniform, ties, every value equal, two values, zeros of both signs with negatives, far
+    /// outliers, and a heavy tail.
+    #[test]
+    fn histogram_selection_matches_the_sorted_values() {
+        let mut seed = 7u64;
+        let mut next = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..8 {
+            for n in [HISTOGRAM_MIN - 1, HISTOGRAM_MIN, 1500, 20_000] {
+                let values: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let u = next();
+                        match case {
+                            0 => u * 70.0 + 20.0,
+                            1 => (u * 12.0).floor() * 0.25,
+                            2 => 3.5,
+                            3 => [1.0, 2.0][i % 2],
+                            4 => [-0.0, 0.0, -(u * 5.0), u][i % 4],
+                            5 if i % 97 == 0 => [1e300, -1e3, 1e-300][i % 3],
+                            5 => u,
+                            6 => -u.ln() * 1e-3,
+                            _ => (1.0 / (u + 1e-12)).powf(3.0),
+                        }
+                    })
+                    .collect();
+                let want = MetricSummary::from_values(values.iter().copied());
+                let mut got_values = values.clone();
+                let got = summary_unsorted(&mut got_values, &mut Vec::new());
+                let bits = |x: Option<f64>| x.map(f64::to_bits);
+                assert_eq!(
+                    (
+                        got.n,
+                        bits(got.min),
+                        bits(got.median),
+                        bits(got.p95),
+                        bits(got.max)
+                    ),
+                    (
+                        want.n,
+                        bits(want.min),
+                        bits(want.median),
+                        bits(want.p95),
+                        bits(want.max)
+                    ),
+                    "case {case} n {n}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                    (Some(x), Some(y)) => x == y || (x - y).abs() <= 1e-12 * y.abs(),
+                    (x, y) => x == y,
+                };
+                assert!(close(got.mean, want.mean), "case {case} n {n}");
+                assert!(close(got.std, want.std), "case {case} n {n}");
+            }
+        }
+        for x in [0.0, -0.0, 1.5, -2.25, f64::MAX, f64::MIN, f64::MIN_POSITIVE] {
+            assert_eq!(from_order_key(order_key(x)).to_bits(), x.to_bits());
+        }
+        assert!(order_key(-0.0) < order_key(0.0) && order_key(-1.0) < order_key(-0.5));
     }
 
     /// The choices at 100k runs (4 planners, 50 robots, 10 maps, 4 outcomes: 8 000 buckets,
@@ -749,9 +1322,12 @@ mod tests {
         assert_eq!(cost::cheaper(25_000, 0, 1_000, 1_000, 1_000), Plan::Scan);
         // Counting since `since`: in the buckets of one robot; by the pass over the runs for
         // every bucket, or for one planner's 2 000.
-        assert!(cost::count_in_buckets(160, 2_000, fleet));
-        assert!(!cost::count_in_buckets(8_000, fleet, fleet));
-        assert!(!cost::count_in_buckets(2_000, 25_000, fleet));
+        assert!(cost::count_in_buckets(160, fleet));
+        assert!(!cost::count_in_buckets(8_000, fleet));
+        assert!(!cost::count_in_buckets(2_000, fleet));
+        // At 1M runs (the same 8 000 buckets, of 125 runs each), the searches in every
+        // bucket cost less.
+        assert!(cost::count_in_buckets(8_000, 10 * fleet));
     }
 
     /// Every way of reading a planner gives the statistics of the direct computation.
@@ -799,7 +1375,12 @@ mod tests {
             "since=49&robot=r0",
             "planner=teb,apf&map=b&since=10",
         ];
-        for plan in [None, Some(Plan::Scan), Some(Plan::Gather)] {
+        for plan in [
+            None,
+            Some(Plan::Blocks),
+            Some(Plan::Scan),
+            Some(Plan::Gather),
+        ] {
             let mut index = StatsIndex {
                 force_plan: plan,
                 ..StatsIndex::default()
