@@ -295,7 +295,7 @@ fn transform_with<B: Below, T: Copy + Sync>(
         .zip(tops)
         .enumerate()
         .for_each(|(band, (out, mut above))| {
-            let mut solver = RowSolver::new(width);
+            let mut solver = RowSolver::new(width, value);
             let mut g = vec![0_u32; width];
             let j0 = band * band_rows;
             for (r, out_row) in out.chunks_mut(width).enumerate().rev() {
@@ -341,15 +341,19 @@ fn below_pass<B: Below, T: Copy>(
         let here = &mut rest[..n];
         let low = &mut lowest[j / band_rows];
         let offset = (j % band_rows) as u32;
-        let under = match j {
-            0 => None,
-            _ => Some(&done[(j - 1) * n..]),
-        };
-        for (k, ((b, l), &c)) in here.iter_mut().zip(low.iter_mut()).zip(row).enumerate() {
-            let o = obstacle(c);
-            let u = under.map_or(B::NONE, |u| u[k].next());
-            *b = if o { B::default() } else { u };
-            *l = if o { (*l).min(offset) } else { *l };
+        if j == 0 {
+            for ((b, l), &c) in here.iter_mut().zip(low.iter_mut()).zip(row) {
+                let o = obstacle(c);
+                *b = if o { B::default() } else { B::NONE };
+                *l = if o { (*l).min(offset) } else { *l };
+            }
+        } else {
+            let under = &done[(j - 1) * n..];
+            for (((b, l), &c), &u) in here.iter_mut().zip(low.iter_mut()).zip(row).zip(under) {
+                let o = obstacle(c);
+                *b = if o { B::default() } else { u.next() };
+                *l = if o { (*l).min(offset) } else { *l };
+            }
         }
     }
     (below, lowest)
@@ -357,26 +361,29 @@ fn below_pass<B: Below, T: Copy>(
 
 /// Offsets the row solver's first pass looks at on each side.
 const NEAR: usize = 8;
-/// A sum of the first pass at most this is exact: every farther cell is at least this far.
-const NEAR_EXACT: i16 = ((NEAR + 1) * (NEAR + 1)) as i16;
-/// Column distances above this are clamped in the first pass (180² + 8² fits an i16).
-const NEAR_CLAMP: u32 = 180;
-/// Offsets the second pass looks at before it leaves a cell to the envelope.
+/// Offsets its second pass reaches, when the first leaves too many cells.
+const MID: usize = 32;
+/// Column distances above this are clamped in the vectorised passes (178² + 32² fits an i16).
+const CLAMP: u32 = 178;
+/// Offsets the exact pass looks at before it leaves a cell to the envelope.
 const FAR: usize = 64;
 
 /// The row step: for each cell `q` of a row, `min_p (q - p)² + g(p)²`, exactly.
 ///
 /// Most cells of a map are near an obstacle, so the solver looks near first:
 /// 1. `min` over the 17 cells within 8 of `q` of `d² + g²`, in i16 lanes that vectorise
-///    (column distances above 180 clamped). A result of at most 81 is exact, since a cell
-///    farther than 8 adds at least 81.
+///    (column distances above 178 clamped). A result of at most 81 is exact, since a cell
+///    farther than 8 adds at least 81. If more than an eighth of the row is left, the same
+///    goes on to 32 (a result of at most 33² exact).
 /// 2. The cells left go on outwards one offset `d` at a time, exactly, until `d²` reaches the
 ///    best sum (exact) or `d` passes 64.
 /// 3. The cells still left take the lower envelope of the row's parabolas (Felzenszwalb &
 ///    Huttenlocher), which is linear in the row whatever the distances. A row with more than
-///    an eighth of its cells left after step 1 goes to the envelope whole, and so do the next
-///    seven rows (the eighth tries the near passes again): open areas cost the envelope alone.
+///    an eighth of its cells left after the passes to 32 goes to the envelope whole, and so do
+///    the next seven rows (the eighth tries again): open areas cost about the envelope alone.
 struct RowSolver {
+    /// `value(d²)` for the squared distances the vectorised passes settle, 0 to 33².
+    values: Vec<f32>,
     near: Vec<i16>,
     best: Vec<i16>,
     exact: Vec<u64>,
@@ -387,9 +394,12 @@ struct RowSolver {
 }
 
 impl RowSolver {
-    fn new(width: usize) -> RowSolver {
+    fn new(width: usize, value: &impl Fn(f64) -> f32) -> RowSolver {
         RowSolver {
-            near: vec![0; width + 2 * NEAR],
+            values: (0..=(MID + 1) * (MID + 1))
+                .map(|d2| value(d2 as f64))
+                .collect(),
+            near: vec![0; width + 2 * MID],
             best: vec![0; width],
             exact: vec![0; width + 2 * FAR + 2],
             pending: Vec::with_capacity(width / 8 + 1),
@@ -406,37 +416,53 @@ impl RowSolver {
             self.envelope.row(g, out, value);
             return;
         }
-        // Step 1. The padding adds at most 64 without overflowing.
-        let near = &mut self.near[..n + 2 * NEAR];
-        near[..NEAR].fill(i16::MAX - 64);
-        near[NEAR + n..].fill(i16::MAX - 64);
-        for (f, &g) in near[NEAR..NEAR + n].iter_mut().zip(g) {
-            let c = g.min(NEAR_CLAMP) as i16;
+        // Step 1. The padding adds at most 32² without overflowing.
+        const PADDING: i16 = i16::MAX - (MID * MID) as i16;
+        let near = &mut self.near[..n + 2 * MID];
+        near[..MID].fill(PADDING);
+        near[MID + n..].fill(PADDING);
+        for (f, &g) in near[MID..MID + n].iter_mut().zip(g) {
+            let c = g.min(CLAMP) as i16;
             *f = c * c;
         }
         let best = &mut self.best[..n];
-        best.copy_from_slice(&near[NEAR..NEAR + n]);
-        for d in 1..=NEAR {
-            let dd = (d * d) as i16;
-            let (left, right) = (&near[NEAR - d..NEAR - d + n], &near[NEAR + d..NEAR + d + n]);
-            for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
-                *b = (*b).min(l.min(r) + dd);
+        best.copy_from_slice(&near[MID..MID + n]);
+        let near = &*near;
+        let pass = |best: &mut [i16], offsets: std::ops::RangeInclusive<usize>| {
+            for d in offsets {
+                let dd = (d * d) as i16;
+                let (left, right) = (&near[MID - d..MID - d + n], &near[MID + d..MID + d + n]);
+                for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
+                    *b = (*b).min(l.min(r) + dd);
+                }
             }
+        };
+        let left_over = |best: &[i16], exact: i16| best.iter().filter(|&&b| b > exact).count();
+        pass(best, 1..=NEAR);
+        let mut exact_below = ((NEAR + 1) * (NEAR + 1)) as i16;
+        if left_over(best, exact_below) > n / 8 {
+            pass(best, NEAR + 1..=MID);
+            exact_below = ((MID + 1) * (MID + 1)) as i16;
+            if left_over(best, exact_below) > n / 8 {
+                self.envelope.row(g, out, value);
+                self.envelope_rows_left = 7;
+                return;
+            }
+        }
+        // Every cell from the table (those left over are written again below), then the ones
+        // left over: two loops without a branch to mispredict.
+        let last = self.values.len() - 1;
+        for (o, &b) in out.iter_mut().zip(best.iter()) {
+            *o = self.values[usize::from(b.unsigned_abs()).min(last)];
         }
         self.pending.clear();
-        for (q, (o, &b)) in out.iter_mut().zip(best.iter()).enumerate() {
-            if b <= NEAR_EXACT {
-                *o = value(f64::from(b));
-            } else {
-                self.pending.push(q as u32);
-            }
-        }
+        self.pending.extend(
+            (0..n as u32)
+                .zip(best.iter())
+                .filter(|&(_, &b)| b > exact_below)
+                .map(|(q, _)| q),
+        );
         if self.pending.is_empty() {
-            return;
-        }
-        if self.pending.len() > n / 8 {
-            self.envelope.row(g, out, value);
-            self.envelope_rows_left = 7;
             return;
         }
         // Step 2, exact: u64 sums of squares; no obstacle is a value no sum reaches.
