@@ -242,6 +242,8 @@ impl Below for u32 {
     }
 }
 
+/// Grids of fewer cells are transformed on the calling thread alone.
+const MIN_PARALLEL_CELLS: usize = 1 << 18;
 /// Columns of at least this many cells go to a band of their own in the first step.
 const MIN_BAND_COLUMNS: usize = 256;
 /// Bands of rows per thread in the second and third steps, for balance.
@@ -254,18 +256,28 @@ fn transform_with<B: Below, T: Copy + Sync>(
     obstacle: &(impl Fn(T) -> bool + Sync),
     value: &(impl Fn(f64) -> f32 + Sync),
 ) -> Option<Vec<f32>> {
-    let threads = rayon::current_num_threads().max(1);
+    // Small grids (a local costmap) stay on the calling thread: waking the pool would cost
+    // more than it saves, and a robot's agent does this several times a second.
+    let parallel = width * height >= MIN_PARALLEL_CELLS;
+    let threads = if parallel {
+        rayon::current_num_threads().max(1)
+    } else {
+        1
+    };
     let column_bands = threads.min(width / MIN_BAND_COLUMNS).max(1);
     let band_width = width.div_ceil(column_bands);
     let band_rows = height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1);
     // Step 1, one task per band of columns.
-    let columns: Vec<(Vec<B>, Vec<Vec<u32>>)> = (0..width.div_ceil(band_width))
-        .into_par_iter()
-        .map(|b| {
-            let columns = b * band_width..((b + 1) * band_width).min(width);
-            below_pass::<B, T>(width, height, columns, band_rows, cells, obstacle)
-        })
-        .collect();
+    let column_band = |b: usize| {
+        let columns = b * band_width..((b + 1) * band_width).min(width);
+        below_pass::<B, T>(width, height, columns, band_rows, cells, obstacle)
+    };
+    let column_count = width.div_ceil(band_width);
+    let columns: Vec<(Vec<B>, Vec<Vec<u32>>)> = if parallel {
+        (0..column_count).into_par_iter().map(column_band).collect()
+    } else {
+        (0..column_count).map(column_band).collect()
+    };
     // The distance from the row above each band of rows to the nearest obstacle at or above
     // it, band after band from the top: a band with an obstacle in a column starts that
     // column's distance again from its lowest obstacle.
@@ -291,31 +303,39 @@ fn transform_with<B: Below, T: Copy + Sync>(
     }
     let below: Vec<Vec<B>> = columns.into_iter().map(|(below, _)| below).collect();
     let mut out = vec![0.0_f32; width * height];
-    out.par_chunks_mut(band_rows * width)
-        .zip(tops)
-        .enumerate()
-        .for_each(|(band, (out, mut above))| {
-            let mut solver = RowSolver::new(width, value);
-            let mut g = vec![0_u32; width];
-            let j0 = band * band_rows;
-            for (r, out_row) in out.chunks_mut(width).enumerate().rev() {
-                let j = j0 + r;
-                let row = &cells[j * width..(j + 1) * width];
-                for (a, &c) in above.iter_mut().zip(row) {
-                    *a = if obstacle(c) { 0 } else { a.saturating_add(1) };
-                }
-                let mut i0 = 0;
-                for column in &below {
-                    let n = column.len() / height;
-                    let seg = &column[j * n..(j + 1) * n];
-                    for ((g, &b), &a) in g[i0..].iter_mut().zip(seg).zip(&above[i0..]) {
-                        *g = b.get().min(a);
-                    }
-                    i0 += n;
-                }
-                solver.row(&g, out_row, value);
+    let band = |(band, (out, mut above)): (usize, (&mut [f32], Vec<u32>))| {
+        let mut solver = RowSolver::new(width, value);
+        let mut g = vec![0_u32; width];
+        let j0 = band * band_rows;
+        for (r, out_row) in out.chunks_mut(width).enumerate().rev() {
+            let j = j0 + r;
+            let row = &cells[j * width..(j + 1) * width];
+            for (a, &c) in above.iter_mut().zip(row) {
+                *a = if obstacle(c) { 0 } else { a.saturating_add(1) };
             }
-        });
+            let mut i0 = 0;
+            for column in &below {
+                let n = column.len() / height;
+                let seg = &column[j * n..(j + 1) * n];
+                for ((g, &b), &a) in g[i0..].iter_mut().zip(seg).zip(&above[i0..]) {
+                    *g = b.get().min(a);
+                }
+                i0 += n;
+            }
+            solver.row(&g, out_row, value);
+        }
+    };
+    if parallel {
+        out.par_chunks_mut(band_rows * width)
+            .zip(tops)
+            .enumerate()
+            .for_each(band);
+    } else {
+        out.chunks_mut(band_rows * width)
+            .zip(tops)
+            .enumerate()
+            .for_each(band);
+    }
     Some(out)
 }
 
@@ -640,6 +660,49 @@ mod tests {
                     brute_force(w, h, &mask),
                     "{w} x {h} at density {density}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn grids_split_in_bands_equal_brute_force() {
+        // Large enough to be split in bands of columns and rows over the pool's threads:
+        // every cell of two rows at each band boundary and a random sample of the others
+        // against brute force.
+        let (w, h) = (700, 400);
+        assert!(w * h >= MIN_PARALLEL_CELLS);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(23);
+        for density in [0.0002, 0.003, 0.02, 0.3] {
+            let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
+            let d = squared_edt(w, h, &mask);
+            // By search in growing squares: once the best squared distance found is at most
+            // R², no cell outside the square of half-side R can beat it.
+            let truth = |k: usize| {
+                let (i, j) = ((k % w) as i64, (k / w) as i64);
+                let mut r = 1_i64;
+                loop {
+                    let mut best = f32::INFINITY;
+                    for b in (j - r).max(0)..=(j + r).min(h as i64 - 1) {
+                        for a in (i - r).max(0)..=(i + r).min(w as i64 - 1) {
+                            if mask[b as usize * w + a as usize] {
+                                best = best.min(((a - i).pow(2) + (b - j).pow(2)) as f32);
+                            }
+                        }
+                    }
+                    if best <= (r * r) as f32 || r > (w + h) as i64 {
+                        return best;
+                    }
+                    r *= 2;
+                }
+            };
+            let threads = rayon::current_num_threads();
+            let band_rows = h.div_ceil(threads * ROW_BANDS_PER_THREAD);
+            let mut cells: Vec<usize> = (0..2000).map(|_| rng.gen_range(0..w * h)).collect();
+            for j in (band_rows..h).step_by(band_rows) {
+                cells.extend((j - 1) * w..(j + 1) * w);
+            }
+            for k in cells {
+                assert_eq!(d[k], truth(k), "cell {k} at density {density}");
             }
         }
     }
