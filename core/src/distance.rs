@@ -388,6 +388,36 @@ const CLAMP: u32 = 178;
 /// Offsets the exact pass looks at before it leaves a cell to the envelope.
 const FAR: usize = 64;
 
+/// `best[q] = min(best[q], d² + near[MID + q ± d])` for the offsets `d`: the vectorised
+/// passes of [`RowSolver`], in AVX2's 16 lanes where the processor has them.
+fn near_pass(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
+    #[inline(always)]
+    fn body(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
+        let n = best.len();
+        for d in offsets {
+            let dd = (d * d) as i16;
+            let (left, right) = (&near[MID - d..MID - d + n], &near[MID + d..MID + d + n]);
+            for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
+                *b = (*b).min(l.min(r) + dd);
+            }
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        /// # Safety
+        /// Only on a processor with AVX2.
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
+            body(near, best, offsets)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2, just checked.
+            return unsafe { avx2(near, best, offsets) };
+        }
+    }
+    body(near, best, offsets)
+}
+
 /// The row step: for each cell `q` of a row, `min_p (q - p)² + g(p)²`, exactly.
 ///
 /// Most cells of a map are near an obstacle, so the solver looks near first:
@@ -449,13 +479,7 @@ impl RowSolver {
         best.copy_from_slice(&near[MID..MID + n]);
         let near = &*near;
         let pass = |best: &mut [i16], offsets: std::ops::RangeInclusive<usize>| {
-            for d in offsets {
-                let dd = (d * d) as i16;
-                let (left, right) = (&near[MID - d..MID - d + n], &near[MID + d..MID + d + n]);
-                for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
-                    *b = (*b).min(l.min(r) + dd);
-                }
-            }
+            near_pass(near, best, offsets)
         };
         let left_over = |best: &[i16], exact: i16| best.iter().filter(|&&b| b > exact).count();
         pass(best, 1..=NEAR);
