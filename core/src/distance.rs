@@ -648,7 +648,6 @@ mod tests {
 
     #[test]
     fn transform_equals_brute_force_on_random_grids() {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
         let shapes = [
             (1, 1),
             (1, 9),
@@ -659,8 +658,14 @@ mod tests {
             (32, 32),
             (41, 29),
         ];
-        for &(w, h) in &shapes {
-            for density in [0.0, 0.01, 0.05, 0.3, 0.9, 1.0] {
+        assert_equals_brute_force(7, &shapes, &[0.0, 0.01, 0.05, 0.3, 0.9, 1.0]);
+    }
+
+    /// The transform of random masks of each shape and density equals brute force.
+    fn assert_equals_brute_force(seed: u64, shapes: &[(usize, usize)], densities: &[f64]) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        for &(w, h) in shapes {
+            for &density in densities {
                 let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
                 assert_eq!(
                     squared_edt(w, h, &mask),
@@ -675,17 +680,11 @@ mod tests {
     fn transform_equals_brute_force_on_every_path_of_the_row_solver() {
         // Wide enough for two bands of columns, high enough for several bands of rows; from
         // sparse (rows go to the envelope whole) to dense (the near pass alone).
-        let mut rng = rand::rngs::StdRng::seed_from_u64(17);
-        for &(w, h) in &[(600, 70), (130, 160)] {
-            for density in [0.0003, 0.002, 0.01, 0.05, 0.5] {
-                let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
-                assert_eq!(
-                    squared_edt(w, h, &mask),
-                    brute_force(w, h, &mask),
-                    "{w} x {h} at density {density}"
-                );
-            }
-        }
+        assert_equals_brute_force(
+            17,
+            &[(600, 70), (130, 160)],
+            &[0.0003, 0.002, 0.01, 0.05, 0.5],
+        );
     }
 
     #[test]

@@ -95,26 +95,10 @@ fn zenoh_rate(records: usize) -> anyhow::Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("subscriber: {e}"))?;
         let publisher = ZenohArgs::loopback(None, &[port]).open().await?;
-        let probe = publisher
-            .declare_publisher("fleet/robots/robot0/runs/run0/samples")
-            .await
-            .map_err(|e| anyhow::anyhow!("publisher: {e}"))?;
-        while !probe
-            .matching_status()
-            .await
-            .map(|m| m.matching())
-            .unwrap_or(false)
-        {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        drop(probe);
+        fleet_tests::wait_for_subscriber(&publisher, "fleet/robots/robot0/runs/run0/samples").await;
         let start = Instant::now();
         for (key, json) in batches {
-            publisher
-                .put(key, json)
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .map_err(|e| anyhow::anyhow!("put: {e}"))?;
+            fleet_tests::put(&publisher, &key, json).await;
         }
         let _ = tokio::time::timeout(Duration::from_secs(120), done_rx.recv_async()).await;
         let elapsed = start.elapsed();

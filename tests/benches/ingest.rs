@@ -34,23 +34,12 @@ fn main() {
             let _ = rx.await;
         }));
         let publisher = ZenohArgs::loopback(None, &[port]).open().await.expect("session");
-        let probe = publisher
-            .declare_publisher("fleet/robots/robot0/runs/run0/samples")
-            .await
-            .expect("publisher");
-        while !probe.matching_status().await.map(|m| m.matching()).unwrap_or(false) {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        drop(probe);
+        fleet_tests::wait_for_subscriber(&publisher, "fleet/robots/robot0/runs/run0/samples").await;
         let batches = fleet_tests::sample_batches(RECORDS, ROBOTS, BATCH);
         let total = (RECORDS / BATCH * BATCH) as u64;
         let start = Instant::now();
         for (key, json) in batches {
-            publisher
-                .put(key, json)
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .await
-                .expect("put");
+            fleet_tests::put(&publisher, &key, json).await;
         }
         let put_done = start.elapsed();
         let c = archive.counters();

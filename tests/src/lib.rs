@@ -211,6 +211,22 @@ pub async fn acknowledgements(
     (sub, rx)
 }
 
+/// Waits until `session` sees a subscriber matching `key`, so that what it puts next arrives.
+pub async fn wait_for_subscriber(session: &zenoh::Session, key: &str) {
+    let probe = session
+        .declare_publisher(key.to_owned())
+        .await
+        .expect("probe publisher");
+    while !probe
+        .matching_status()
+        .await
+        .map(|m| m.matching())
+        .unwrap_or(false)
+    {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
 /// Puts `payload` on `key` with blocking congestion control, as agents put reports.
 pub async fn put(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
     session
