@@ -185,6 +185,17 @@ async fn agents_with_their_defaults_evaluate_nav2_robots_across_resets() {
             .open()
             .await
             .expect("robot session");
+        // The agent's subscriptions reach a new session a little after it opens: what the
+        // robot put before would be lost.
+        for topic in ["cmd_vel", "odom", "tf"] {
+            let key = format!("{}/{topic}", r.name);
+            tokio::time::timeout(
+                Duration::from_secs(30),
+                fleet_tests::wait_for_subscriber(&s, &key),
+            )
+            .await
+            .unwrap_or_else(|_| panic!("no agent subscribes to {key}"));
+        }
         drivers.push(tokio::spawn(async move {
             let (tx, rx) = flume::unbounded();
             let result = fleet::drive(s.clone(), r, tx).await;
