@@ -3,26 +3,39 @@
 # while examples/robot_rates publishes odometry at 50 Hz, commands at 20 Hz and a 760 x 760
 # grid; with --nav2, as a nav2 robot does: TF at 50 Hz (odom -> base) and 20 Hz (map -> odom),
 # a 200 x 200 local costmap at 5 Hz and a scan at 10 Hz, the agent measuring d on the costmap.
-# Usage: scripts/measure-agent.sh [--nav2] [SECONDS]   (default 60)
+# With --floor, it measures instead a bare Zenoh session subscribed to the same topics
+# (examples/subscriber_floor): what Zenoh alone costs at those rates.
+# Usage: scripts/measure-agent.sh [--nav2] [--floor] [SECONDS]   (default 60)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=""
+floor=""
 agent_args=()
-if [[ "${1:-}" == "--nav2" ]]; then
-  mode=nav2
-  agent_args=(--distance-from local-costmap)
+while [[ "${1:-}" == --* ]]; do
+  case "$1" in
+    --nav2) mode=nav2; agent_args=(--distance-from local-costmap) ;;
+    --floor) floor=1 ;;
+    *) echo "unknown option $1" >&2; exit 2 ;;
+  esac
   shift
-fi
+done
 secs=${1:-60}
 port=$((20000 + RANDOM % 20000))
-cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates
+cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates \
+  --example subscriber_floor
 bin="${CARGO_TARGET_DIR:-target}/release"
 spool=$(mktemp -d)
 "$bin/examples/robot_rates" "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" $mode &
 robot=$!
 sleep 1
-"$bin/fleet-agent" run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
-  --connect "tcp/127.0.0.1:$port" --no-multicast-scouting "${agent_args[@]}" &
+if [[ -n "$floor" ]]; then
+  name="Zenoh alone (subscriber_floor)"
+  "$bin/examples/subscriber_floor" "tcp/127.0.0.1:$port" bot1 >/dev/null &
+else
+  name=fleet-agent
+  "$bin/fleet-agent" run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
+    --connect "tcp/127.0.0.1:$port" --no-multicast-scouting "${agent_args[@]}" &
+fi
 agent=$!
 sleep 5   # warm-up: connection, first grid, distance field
 ticks=$(getconf CLK_TCK)
@@ -39,6 +52,6 @@ t1=$(date +%s.%N)
 kill -INT $agent; wait $agent || true
 kill $robot 2>/dev/null; wait $robot 2>/dev/null || true
 rm -rf "$spool"
-awk -v u0="$u0" -v s0="$s0" -v u1="$u1" -v s1="$s1" -v t0="$t0" -v t1="$t1" -v hz="$ticks" -v peak="$peak" 'BEGIN {
+awk -v u0="$u0" -v s0="$s0" -v u1="$u1" -v s1="$s1" -v t0="$t0" -v t1="$t1" -v hz="$ticks" -v peak="$peak" -v name="$name" 'BEGIN {
   cpu = ((u1 - u0) + (s1 - s0)) / hz; wall = t1 - t0;
-  printf "fleet-agent over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", wall, 100 * cpu / wall, cpu, peak / 1024 }'
+  printf "%s over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", name, wall, 100 * cpu / wall, cpu, peak / 1024 }'

@@ -1,6 +1,7 @@
 //! The live agent: a robot's topics in over Zenoh, run reports and live records out, nothing
-//! lost. This is the edge around the sans-IO [`RunTracker`]: Zenoh subscriptions feed one
-//! ordered queue, the distance field is rebuilt off the record path, reports go to the spool
+//! lost. This is the edge around the sans-IO [`RunTracker`]: each message goes through the
+//! record path in the subscriber callback that receives it (no queue, no thread woken per
+//! message), a large distance field is rebuilt off the record path, reports go to the spool
 //! before they go out, and the spool is served to aggregators until they acknowledge.
 //!
 //! The record loop never waits for the disk: a spool writer thread writes checkpoints (only
@@ -11,8 +12,8 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, Weak};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -49,14 +50,12 @@ pub struct AgentOptions {
     pub batch_period: Duration,
     /// How often the status goes out and the active run is checkpointed.
     pub status_period: Duration,
-    /// Messages that may wait between Zenoh and the tracker; more are dropped and counted.
+    /// Events that may wait for the agent's loop (acknowledgements, aggregators' tokens); more
+    /// are dropped and counted as queue overflows. Messages on the robot's topics never wait:
+    /// each is handled in the callback that receives it.
     pub queue_capacity: usize,
     /// Live-record batches that may wait to be sent; more are dropped and counted.
     pub sample_queue: usize,
-    /// Bytes of received messages that may wait to be decoded, all topics together; a
-    /// message that would exceed it is dropped and counted (as a queue overflow) before it
-    /// is even copied. Bounds a flood of large grids whatever `queue_capacity` allows.
-    pub max_bytes_in_flight: usize,
     /// The most cells of a grid (map or costmap) from the robot whose distance field the agent
     /// builds (about 10 bytes a cell while it builds); a larger one is refused and counted.
     pub max_grid_cells: usize,
@@ -83,70 +82,14 @@ impl AgentOptions {
             status_period: Duration::from_secs(1),
             queue_capacity: 8192,
             sample_queue: 64,
-            max_bytes_in_flight: 64 << 20,
             max_grid_cells: 1 << 25,
             spool_write_delay: Duration::ZERO,
         }
     }
 }
 
-/// The bytes of received messages not decoded yet, against a limit.
-#[derive(Debug)]
-struct InFlight {
-    bytes: AtomicUsize,
-    limit: usize,
-}
-
-impl InFlight {
-    fn new(limit: usize) -> Arc<InFlight> {
-        Arc::new(InFlight {
-            bytes: AtomicUsize::new(0),
-            limit,
-        })
-    }
-
-    /// Room for `n` more bytes, held until the ticket is dropped; `None` if they do not fit.
-    fn reserve(self: &Arc<InFlight>, n: usize) -> Option<Ticket> {
-        self.bytes
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |held| {
-                held.checked_add(n).filter(|&after| after <= self.limit)
-            })
-            .ok()?;
-        Some(Ticket {
-            in_flight: self.clone(),
-            bytes: n,
-        })
-    }
-}
-
-/// Bytes reserved in an [`InFlight`], given back on drop.
-#[derive(Debug)]
-struct Ticket {
-    in_flight: Arc<InFlight>,
-    bytes: usize,
-}
-
-impl Drop for Ticket {
-    fn drop(&mut self) {
-        self.in_flight.bytes.fetch_sub(self.bytes, Ordering::AcqRel);
-    }
-}
-
+/// What the agent's loop is told, in order: what is not on the record path.
 enum Event {
-    Message {
-        topic: Topic,
-        payload: Vec<u8>,
-        encoding: String,
-        /// The payload's bytes, counted in flight until the message is handled.
-        ticket: Option<Ticket>,
-    },
-    /// A distance field built off the record path.
-    Field {
-        source: FieldSource,
-        frame: String,
-        stamp: f64,
-        field: Arc<DistanceField>,
-    },
     /// A put on `<prefix>/robots/<robot>/runs/*/ack`: its key and payload.
     Ack { key: String, payload: Vec<u8> },
     /// An aggregator's liveliness token appeared (its key).
@@ -361,33 +304,87 @@ pub async fn run(
     if let Some(field) = &o.static_field {
         tracker.set_field(field.clone());
     }
+    for (path, why) in spool.set_aside() {
+        tracing::warn!(
+            "spooled report {} is unreadable and was set aside: {why}",
+            path.display()
+        );
+    }
 
     let (tx, rx) = flume::bounded::<Event>(o.queue_capacity);
     let overflows = Arc::new(AtomicU64::new(0));
-    let in_flight = InFlight::new(o.max_bytes_in_flight);
+    // Every disk write from here on is the spool writer's (started below; what is asked
+    // before waits in its queue).
+    let (write_tx, write_rx) = flume::unbounded::<SpoolWrite>();
+    // Live records go out from their own task: a congested link never stalls the record
+    // path, and batches that cannot wait are dropped and counted.
+    let (sample_tx, sample_rx) = flume::bounded::<(String, Vec<u8>)>(o.sample_queue);
+
+    // A run that a crash interrupted is reported as aborted, with its metrics so far, before
+    // any message of this run is taken.
+    let checkpointed = match left {
+        // A crash after the report was written and before the checkpoint was cleared: the
+        // run is over and its report is in the spool.
+        Ok(Some(run)) if spool.contains(&run.run_id) => {
+            tracing::info!(
+                "run {} ended before a restart and its report is spooled: checkpoint dropped",
+                run.run_id
+            );
+            let spool = spool.clone();
+            tokio::task::spawn_blocking(move || spool.clear_active())
+                .await
+                .context("the spool writer stopped")??;
+            None
+        }
+        Ok(Some(run)) => {
+            tracing::warn!(
+                "run {} was interrupted by a restart: reporting it aborted",
+                run.run_id
+            );
+            let checkpointed = Some(run.run_id.clone());
+            let report = run.into_report(
+                fleet_proto::report::Outcome::Aborted,
+                "the agent stopped during the run and restarted",
+            );
+            let _ = write_tx.send(SpoolWrite::Report(Box::new(report)));
+            checkpointed
+        }
+        Ok(None) => None,
+        Err(e) => {
+            tracing::warn!("{e}");
+            None
+        }
+    };
+
+    let record = RecordPath::new(RecordPath {
+        tracker,
+        options: o.clone(),
+        prefix: prefix.clone(),
+        robot: robot.clone(),
+        writes: write_tx.clone(),
+        sample_tx,
+        samples_dropped: 0,
+        map_builds: Builds::default(),
+        costmap_builds: Builds::default(),
+        rejections: BTreeMap::new(),
+        runtime: tokio::runtime::Handle::current(),
+        this: Weak::new(),
+        closed: false,
+    });
+
     let mut subscribers = Vec::new();
     let topics = o.tracker.topics();
     for &topic in &topics {
         let key = o
             .key_format
             .subscription(&o.topics.resolve(&o.namespace, topic));
-        let (tx, overflows, in_flight) = (tx.clone(), overflows.clone(), in_flight.clone());
+        let record = Arc::downgrade(&record);
         let sub = session
             .declare_subscriber(&key)
             .callback(move |sample| {
-                let Some(ticket) = in_flight.reserve(sample.payload().len()) else {
-                    overflows.fetch_add(1, Ordering::Relaxed);
-                    return;
-                };
-                let event = Event::Message {
-                    topic,
-                    payload: sample.payload().to_bytes().into_owned(),
-                    encoding: sample.encoding().to_string(),
-                    ticket: Some(ticket),
-                };
-                if tx.try_send(event).is_err() {
-                    overflows.fetch_add(1, Ordering::Relaxed);
-                }
+                let payload = sample.payload().to_bytes();
+                let encoding = sample.encoding().to_string();
+                RecordPath::message(&record, topic, &payload, &encoding);
             })
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
@@ -397,14 +394,15 @@ pub async fn run(
     // nav2 publishes the map and the fixed frames once (transient-local): an agent started
     // after the robot asks the publisher's cache for them. The subscription above stays: a
     // bridge replays latched topics to a subscriber when it first matches one.
+    let mut history = Vec::new();
     for &topic in topics.iter().filter(|t| t.is_latched()) {
         let resolved = o.topics.resolve(&o.namespace, topic);
         let selector = match topic {
             Topic::Map => format!("{}?_max=1", o.key_format.history(&resolved)),
             _ => o.key_format.history(&resolved),
         };
-        let (session, tx, in_flight) = (session.clone(), tx.clone(), in_flight.clone());
-        tokio::spawn(async move {
+        let (session, record) = (session.clone(), Arc::downgrade(&record));
+        history.push(tokio::spawn(async move {
             // A session that has just connected may not know the publisher's cache yet: ask
             // again, a little later each time, until it answers (at most about 30 s). A map
             // published later arrives on the subscription anyway.
@@ -428,15 +426,9 @@ pub async fn run(
                 while let Ok(reply) = replies.recv_async().await {
                     if let Ok(sample) = reply.result() {
                         n += 1;
-                        let Some(ticket) = in_flight.reserve(sample.payload().len()) else {
-                            continue;
-                        };
-                        let _ = tx.try_send(Event::Message {
-                            topic,
-                            payload: sample.payload().to_bytes().into_owned(),
-                            encoding: sample.encoding().to_string(),
-                            ticket: Some(ticket),
-                        });
+                        let (payload, encoding) =
+                            (sample.payload().to_bytes(), sample.encoding().to_string());
+                        RecordPath::message(&record, topic, &payload, &encoding);
                     }
                 }
                 if n > 0 {
@@ -451,29 +443,35 @@ pub async fn run(
                 "{}: no publisher's history answered ({selector}); waiting for it live",
                 topic.name()
             );
-        });
+        }));
     }
-    let ack_tx = tx.clone();
+    let (ack_tx, ack_overflows) = (tx.clone(), overflows.clone());
     let acks = session
         .declare_subscriber(keys::robot_acks(&prefix, &robot))
         .callback(move |sample| {
-            let _ = ack_tx.try_send(Event::Ack {
+            let event = Event::Ack {
                 key: sample.key_expr().to_string(),
                 payload: sample.payload().to_bytes().into_owned(),
-            });
+            };
+            if ack_tx.try_send(event).is_err() {
+                ack_overflows.fetch_add(1, Ordering::Relaxed);
+            }
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe to acknowledgements: {e}"))?;
-    let up_tx = tx.clone();
+    let (up_tx, up_overflows) = (tx.clone(), overflows.clone());
     let aggregators = session
         .liveliness()
         .declare_subscriber(keys::all_aggregators_alive(&prefix))
         .callback(move |sample| {
             let key = sample.key_expr().to_string();
-            let _ = up_tx.try_send(match sample.kind() {
+            let event = match sample.kind() {
                 zenoh::sample::SampleKind::Put => Event::AggregatorUp(key),
                 zenoh::sample::SampleKind::Delete => Event::AggregatorDown(key),
-            });
+            };
+            if up_tx.try_send(event).is_err() {
+                up_overflows.fetch_add(1, Ordering::Relaxed);
+            }
         })
         .await
         .map_err(|e| anyhow::anyhow!("cannot watch aggregators: {e}"))?;
@@ -530,9 +528,6 @@ pub async fn run(
         })
     };
 
-    // Live records go out from their own task: a congested link never stalls the record
-    // path, and batches that cannot wait are dropped and counted.
-    let (sample_tx, sample_rx) = flume::bounded::<(String, Vec<u8>)>(o.sample_queue);
     let send_samples = {
         let session = session.clone();
         tokio::spawn(async move {
@@ -555,13 +550,7 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
 
-    // Every disk write from here on is the spool writer's.
-    let (write_tx, write_rx) = flume::unbounded::<SpoolWrite>();
     let (durable_tx, durable_rx) = flume::unbounded::<RunReport>();
-    let checkpointed = match &left {
-        Ok(Some(run)) => Some(run.run_id.clone()),
-        _ => None,
-    };
     let writer = {
         let (spool, events, delay) = (spool.clone(), tx.clone(), o.spool_write_delay);
         std::thread::Builder::new()
@@ -584,52 +573,10 @@ pub async fn run(
         robot: robot.clone(),
         spool: spool.clone(),
         writes: write_tx,
-        sample_tx,
-        samples_dropped: 0,
-        map_builds: Builds::default(),
-        costmap_builds: Builds::default(),
-        tx: tx.clone(),
-        rejections: BTreeMap::new(),
         aggregators: known_aggregators,
         offered_at: None,
         offer_pending: false,
-        options: o.clone(),
     };
-    for (path, why) in spool.set_aside() {
-        tracing::warn!(
-            "spooled report {} is unreadable and was set aside: {why}",
-            path.display()
-        );
-    }
-
-    // A run that a crash interrupted is reported as aborted, with its metrics so far.
-    match left {
-        // A crash after the report was written and before the checkpoint was cleared: the
-        // run is over and its report is in the spool.
-        Ok(Some(run)) if spool.contains(&run.run_id) => {
-            tracing::info!(
-                "run {} ended before a restart and its report is spooled: checkpoint dropped",
-                run.run_id
-            );
-            let spool = spool.clone();
-            tokio::task::spawn_blocking(move || spool.clear_active())
-                .await
-                .context("the spool writer stopped")??;
-        }
-        Ok(Some(run)) => {
-            tracing::warn!(
-                "run {} was interrupted by a restart: reporting it aborted",
-                run.run_id
-            );
-            let report = run.into_report(
-                fleet_proto::report::Outcome::Aborted,
-                "the agent stopped during the run and restarted",
-            );
-            edge.finish(&report).await?;
-        }
-        Ok(None) => {}
-        Err(e) => tracing::warn!("{e}"),
-    }
     // Offer what the spool holds to whoever listens now.
     edge.offer_spool().await;
 
@@ -640,38 +587,41 @@ pub async fn run(
         tokio::select! {
             event = rx.recv_async() => {
                 let Ok(event) = event else { break };
-                edge.event(&mut tracker, event).await?;
+                edge.event(event).await?;
             }
-            _ = batch_tick.tick() => {
-                while let Some(batch) = tracker.take_batch() {
-                    edge.send_batch(&mut tracker, batch);
-                }
-            }
+            _ = batch_tick.tick() => RecordPath::lock(&record)?.send_batches(),
             _ = status_tick.tick() => {
-                edge.status(&tracker, overflows.load(Ordering::Relaxed)).await;
+                let status = {
+                    let record = RecordPath::lock(&record)?;
+                    record.checkpoint();
+                    record.status(&edge.spool, overflows.load(Ordering::Relaxed))
+                };
+                edge.put_status(status).await;
                 edge.offer_if_due().await;
-                if let Some(run) = tracker.active() {
-                    edge.checkpoint(run);
-                }
             }
             () = &mut shutdown => break,
         }
     }
-    // What already arrived is part of the run.
-    while let Ok(event) = rx.try_recv() {
-        edge.event(&mut tracker, event).await?;
-    }
-
-    for output in tracker.shutdown() {
-        edge.output(&mut tracker, output).await?;
-    }
+    // What already arrived is part of the run; nothing after this is.
     drop(subscribers);
+    history.iter().for_each(|task| task.abort());
+    {
+        let mut path = RecordPath::lock(&record)?;
+        path.closed = true;
+        for output in path.tracker.shutdown() {
+            path.output(output);
+        }
+    }
+    while let Ok(event) = rx.try_recv() {
+        edge.event(event).await?;
+    }
     drop(acks);
     drop(aggregators);
     serve_spool.abort();
     // The writer stores what it was asked, then the last reports and live records go out
     // before the session closes.
     drop(edge);
+    drop(record);
     let written = tokio::task::spawn_blocking(move || writer.join())
         .await
         .context("the spool writer stopped")?;
@@ -684,7 +634,267 @@ pub async fn run(
     Ok(())
 }
 
-/// The agent's side effects: Zenoh puts, the spool, field building.
+/// A small grid's distance field is built where its message is handled: it takes well under
+/// a millisecond (a 200 x 200 costmap about 0.3 ms), less than handing it to another thread.
+/// A larger one is built on a blocking thread while records go on with the previous field.
+const INLINE_FIELD_CELLS: usize = 1 << 18;
+
+/// The record path: every message on the robot's topics goes through it in the subscriber
+/// callback that receives it (on Zenoh's receive thread), so that no message waits in a queue
+/// or wakes another thread on its way to the tracker. The agent's loop (live-record batches,
+/// status, checkpoints) and the field builders share it behind one mutex.
+struct RecordPath {
+    tracker: RunTracker,
+    options: AgentOptions,
+    prefix: String,
+    robot: String,
+    writes: flume::Sender<SpoolWrite>,
+    sample_tx: flume::Sender<(String, Vec<u8>)>,
+    samples_dropped: u64,
+    map_builds: Builds,
+    costmap_builds: Builds,
+    rejections: BTreeMap<&'static str, u64>,
+    /// The agent's runtime, whose blocking threads build large fields.
+    runtime: tokio::runtime::Handle,
+    /// This record path, for the field builders to hand their fields back.
+    this: Weak<Mutex<RecordPath>>,
+    /// Set when the agent stops: messages that still arrive are not part of the run.
+    closed: bool,
+}
+
+impl RecordPath {
+    fn new(path: RecordPath) -> Arc<Mutex<RecordPath>> {
+        Arc::new_cyclic(|this| {
+            Mutex::new(RecordPath {
+                this: this.clone(),
+                ..path
+            })
+        })
+    }
+
+    /// The record path, for the loop; an error if a panic poisoned it.
+    fn lock(shared: &Mutex<RecordPath>) -> anyhow::Result<MutexGuard<'_, RecordPath>> {
+        shared
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the record path panicked"))
+    }
+
+    /// A message on `topic`, handled now. The loop holds the record path; the callbacks only
+    /// reach it while it runs.
+    fn message(shared: &Weak<Mutex<RecordPath>>, topic: Topic, payload: &[u8], encoding: &str) {
+        let Some(shared) = shared.upgrade() else {
+            return;
+        };
+        // A poisoned record path takes nothing more; the loop stops the agent at its next tick.
+        let Ok(mut path) = shared.lock() else { return };
+        if !path.closed {
+            path.handle(topic, payload, encoding);
+        }
+    }
+
+    fn handle(&mut self, topic: Topic, payload: &[u8], encoding: &str) {
+        self.tracker.count_message(topic);
+        let decoded = topics::decode(topic, payload, encoding, self.options.cmd_vel_type)
+            .and_then(|input| self.within_limits(topic, input));
+        match decoded {
+            Ok(Input::Map { frame, grid }) => self.build_field(FieldSource::Map, frame, 0.0, grid),
+            Ok(Input::Costmap { stamp, frame, grid }) => {
+                // The tracker sees the stamp now (the clock), the field once it is built.
+                for output in self.tracker.costmap_arrived(stamp) {
+                    self.output(output);
+                }
+                self.build_field(FieldSource::Costmap, frame, stamp, grid)
+            }
+            Ok(input) => {
+                let outputs = self
+                    .tracker
+                    .handle(input, || uuid::Uuid::now_v7().to_string());
+                for output in outputs {
+                    self.output(output);
+                }
+            }
+            Err(why) => {
+                self.tracker.reject_message(topic);
+                log_rejection(&mut self.rejections, topic, &why);
+            }
+        }
+    }
+
+    /// A grid beyond `max_grid_cells` refused, anything else as it is.
+    fn within_limits(&self, topic: Topic, input: Input) -> Result<Input, InputError> {
+        let cells = match &input {
+            Input::Map { grid, .. } | Input::Costmap { grid, .. } => grid.geometry.cells(),
+            _ => return Ok(input),
+        };
+        if cells > self.options.max_grid_cells {
+            return Err(InputError::Invalid {
+                topic: topic.name(),
+                reason: format!(
+                    "a grid of {cells} cells is beyond this agent's limit of {} (--max-grid-cells)",
+                    self.options.max_grid_cells
+                ),
+            });
+        }
+        Ok(input)
+    }
+
+    /// Builds the distance field of a new grid: a small one on the spot, a larger one on a
+    /// blocking thread while the record path goes on with the previous field. One build per
+    /// source at a time: a grid that arrives meanwhile waits, replaced by any newer one.
+    fn build_field(
+        &mut self,
+        source: FieldSource,
+        frame: String,
+        stamp: f64,
+        grid: fleet_core::map::OccupancyGrid,
+    ) {
+        let builds = match source {
+            FieldSource::Map => &mut self.map_builds,
+            FieldSource::Costmap => &mut self.costmap_builds,
+        };
+        if builds.busy {
+            builds.next = Some((frame, stamp, grid));
+            return;
+        }
+        let (unknown, lethal) = (self.options.unknown, self.options.tracker.lethal_cost);
+        let inline = grid.geometry.cells() < INLINE_FIELD_CELLS;
+        let build = move || {
+            Arc::new(match source {
+                FieldSource::Map => DistanceField::from_grid(&grid, unknown),
+                FieldSource::Costmap => DistanceField::from_costmap(&grid, lethal),
+            })
+        };
+        if inline {
+            let field = build();
+            self.set_field(source, &frame, stamp, field);
+            return;
+        }
+        builds.busy = true;
+        let this = self.this.clone();
+        self.runtime.spawn_blocking(move || {
+            let field = build();
+            if let Some(shared) = this.upgrade() {
+                if let Ok(mut path) = shared.lock() {
+                    path.field_built(source, frame, stamp, field);
+                }
+            }
+        });
+    }
+
+    /// A field built on a blocking thread: in use from now on, and the grid that waited, if
+    /// any, goes next.
+    fn field_built(
+        &mut self,
+        source: FieldSource,
+        frame: String,
+        stamp: f64,
+        field: Arc<DistanceField>,
+    ) {
+        self.set_field(source, &frame, stamp, field);
+        let builds = match source {
+            FieldSource::Map => &mut self.map_builds,
+            FieldSource::Costmap => &mut self.costmap_builds,
+        };
+        builds.busy = false;
+        if let Some((frame, stamp, grid)) = builds.next.take() {
+            self.build_field(source, frame, stamp, grid);
+        }
+    }
+
+    fn set_field(
+        &mut self,
+        source: FieldSource,
+        frame: &str,
+        stamp: f64,
+        field: Arc<DistanceField>,
+    ) {
+        match source {
+            FieldSource::Map => {
+                tracing::info!(
+                    "distance field ready: {} x {} cells in frame {frame:?}",
+                    field.geometry().width,
+                    field.geometry().height
+                );
+                self.tracker.set_map_field(frame, field);
+            }
+            FieldSource::Costmap => self.tracker.set_costmap_field(frame, stamp, field),
+        }
+    }
+
+    fn output(&mut self, output: Output) {
+        match output {
+            Output::RunStarted { run_id, goal } => {
+                tracing::info!("run {run_id} started: goal ({:.2}, {:.2})", goal.x, goal.y);
+                self.checkpoint();
+            }
+            Output::Samples(batch) => self.send_batch(batch),
+            Output::ClockReset { from, to } => tracing::info!(
+                "the robot's clock went back from {from:.3} s to {to:.3} s: a new clock (a simulator reset?)"
+            ),
+            Output::RunEnded(report) => {
+                tracing::info!(
+                    "run {} ended {}: {} ({} records)",
+                    report.run_id,
+                    report.outcome,
+                    report.reason,
+                    report.records
+                );
+                // The spool writer stores it durably and only then has it published
+                // (reliably); the record path goes on meanwhile. A writer that stopped has
+                // told the loop why, which stops the agent.
+                let _ = self.writes.send(SpoolWrite::Report(report));
+            }
+        }
+    }
+
+    /// Asks the spool writer to checkpoint the run in progress, if any.
+    fn checkpoint(&self) {
+        if let Some(run) = self.tracker.active() {
+            let _ = self
+                .writes
+                .send(SpoolWrite::Checkpoint(Box::new(run.clone())));
+        }
+    }
+
+    /// The live records collected since the last batch, handed to the sending task.
+    fn send_batches(&mut self) {
+        while let Some(batch) = self.tracker.take_batch() {
+            self.send_batch(batch);
+        }
+    }
+
+    fn send_batch(&mut self, batch: SampleBatch) {
+        let key = keys::run_samples(&self.prefix, &self.robot, &batch.run_id);
+        let n = batch.records.len() as u64;
+        let Ok(json) = serde_json::to_vec(&batch) else {
+            return;
+        };
+        if self.sample_tx.try_send((key, json)).is_err() {
+            self.samples_dropped += n;
+            self.tracker.count_dropped_samples(n);
+        }
+    }
+
+    fn status(&self, spool: &Spool, queue_overflows: u64) -> AgentStatus {
+        let counters = self.tracker.counters();
+        AgentStatus {
+            robot: self.robot.clone(),
+            planner: self.tracker.config().planner.clone(),
+            active_run: self.tracker.active().map(|r| r.run_id.clone()),
+            spooled_reports: spool.len() as u64,
+            has_map: self.tracker.has_field(),
+            messages: counters.messages.clone(),
+            rejected_messages: counters.rejected_messages.clone(),
+            samples_dropped: self.samples_dropped,
+            queue_overflows,
+            sources: Some(self.tracker.sources()),
+            clock_resets: counters.clock_resets,
+        }
+    }
+}
+
+/// The agent's side effects outside the record path: the spool's acknowledgements, the
+/// aggregators' tokens, offers of the spool, the status.
 struct Edge {
     session: Session,
     prefix: String,
@@ -692,12 +902,6 @@ struct Edge {
     /// The spool's index, read only (the writer thread writes).
     spool: Spool,
     writes: flume::Sender<SpoolWrite>,
-    sample_tx: flume::Sender<(String, Vec<u8>)>,
-    samples_dropped: u64,
-    map_builds: Builds,
-    costmap_builds: Builds,
-    tx: flume::Sender<Event>,
-    rejections: BTreeMap<&'static str, u64>,
     /// The aggregators whose liveliness token the agent has seen (at most
     /// [`MAX_AGGREGATORS`]).
     aggregators: BTreeSet<String>,
@@ -705,7 +909,6 @@ struct Edge {
     /// since, within [`REOFFER_PERIOD`] of it.
     offered_at: Option<tokio::time::Instant>,
     offer_pending: bool,
-    options: AgentOptions,
 }
 
 /// Aggregator names remembered at most: tokens are anyone's to declare, so they must not
@@ -718,67 +921,8 @@ pub const MAX_AGGREGATORS: usize = 256;
 pub const REOFFER_PERIOD: Duration = Duration::from_secs(5);
 
 impl Edge {
-    async fn event(&mut self, tracker: &mut RunTracker, event: Event) -> anyhow::Result<()> {
+    async fn event(&mut self, event: Event) -> anyhow::Result<()> {
         match event {
-            Event::Message {
-                topic,
-                payload,
-                encoding,
-                ticket,
-            } => {
-                tracker.count_message(topic);
-                let decoded = topics::decode(topic, &payload, &encoding, self.options.cmd_vel_type)
-                    .and_then(|input| self.within_limits(topic, input));
-                drop((payload, ticket));
-                match decoded {
-                    Ok(Input::Map { frame, grid }) => {
-                        self.build_field(FieldSource::Map, frame, 0.0, grid)
-                    }
-                    Ok(Input::Costmap { stamp, frame, grid }) => {
-                        // The tracker sees the stamp now (the clock); the field comes later.
-                        for output in tracker.costmap_arrived(stamp) {
-                            self.output(tracker, output).await?;
-                        }
-                        self.build_field(FieldSource::Costmap, frame, stamp, grid)
-                    }
-                    Ok(input) => {
-                        let outputs = tracker.handle(input, || uuid::Uuid::now_v7().to_string());
-                        for output in outputs {
-                            self.output(tracker, output).await?;
-                        }
-                    }
-                    Err(why) => {
-                        tracker.reject_message(topic);
-                        log_rejection(&mut self.rejections, topic, &why);
-                    }
-                }
-            }
-            Event::Field {
-                source,
-                frame,
-                stamp,
-                field,
-            } => {
-                let builds = match source {
-                    FieldSource::Map => {
-                        tracing::info!(
-                            "distance field ready: {} x {} cells in frame {frame:?}",
-                            field.geometry().width,
-                            field.geometry().height
-                        );
-                        tracker.set_map_field(&frame, field);
-                        &mut self.map_builds
-                    }
-                    FieldSource::Costmap => {
-                        tracker.set_costmap_field(&frame, stamp, field);
-                        &mut self.costmap_builds
-                    }
-                };
-                builds.busy = false;
-                if let Some((frame, stamp, grid)) = builds.next.take() {
-                    self.build_field(source, frame, stamp, grid);
-                }
-            }
             Event::Ack { key, payload } => {
                 match check_ack(&self.prefix, &self.robot, &key, &payload, &self.aggregators) {
                     // Only a run of the spool's index: nothing else is ever deleted.
@@ -827,101 +971,6 @@ impl Edge {
         Ok(())
     }
 
-    /// A grid beyond `max_grid_cells` refused, anything else as it is.
-    fn within_limits(&self, topic: Topic, input: Input) -> Result<Input, InputError> {
-        let cells = match &input {
-            Input::Map { grid, .. } | Input::Costmap { grid, .. } => grid.geometry.cells(),
-            _ => return Ok(input),
-        };
-        if cells > self.options.max_grid_cells {
-            return Err(InputError::Invalid {
-                topic: topic.name(),
-                reason: format!(
-                    "a grid of {cells} cells is beyond this agent's limit of {} (--max-grid-cells)",
-                    self.options.max_grid_cells
-                ),
-            });
-        }
-        Ok(input)
-    }
-
-    /// Builds the distance field of a new grid on a blocking thread; the record path goes on
-    /// with the previous field until this one is ready. One build per source at a time: a
-    /// grid that arrives meanwhile waits, replaced by any newer one.
-    fn build_field(
-        &mut self,
-        source: FieldSource,
-        frame: String,
-        stamp: f64,
-        grid: fleet_core::map::OccupancyGrid,
-    ) {
-        let builds = match source {
-            FieldSource::Map => &mut self.map_builds,
-            FieldSource::Costmap => &mut self.costmap_builds,
-        };
-        if builds.busy {
-            builds.next = Some((frame, stamp, grid));
-            return;
-        }
-        builds.busy = true;
-        let (tx, unknown) = (self.tx.clone(), self.options.unknown);
-        let lethal = self.options.tracker.lethal_cost;
-        tokio::task::spawn_blocking(move || {
-            let field = Arc::new(match source {
-                FieldSource::Map => DistanceField::from_grid(&grid, unknown),
-                FieldSource::Costmap => DistanceField::from_costmap(&grid, lethal),
-            });
-            let _ = tx.send(Event::Field {
-                source,
-                frame,
-                stamp,
-                field,
-            });
-        });
-    }
-
-    async fn output(&mut self, tracker: &mut RunTracker, output: Output) -> anyhow::Result<()> {
-        match output {
-            Output::RunStarted { run_id, goal } => {
-                tracing::info!("run {run_id} started: goal ({:.2}, {:.2})", goal.x, goal.y);
-                if let Some(run) = tracker.active() {
-                    self.checkpoint(run);
-                }
-            }
-            Output::Samples(batch) => self.send_batch(tracker, batch),
-            Output::ClockReset { from, to } => tracing::info!(
-                "the robot's clock went back from {from:.3} s to {to:.3} s: a new clock (a simulator reset?)"
-            ),
-            Output::RunEnded(report) => {
-                tracing::info!(
-                    "run {} ended {}: {} ({} records)",
-                    report.run_id,
-                    report.outcome,
-                    report.reason,
-                    report.records
-                );
-                self.finish(&report).await?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Asks the spool writer to checkpoint `run`.
-    fn checkpoint(&self, run: &ActiveRun) {
-        let _ = self
-            .writes
-            .send(SpoolWrite::Checkpoint(Box::new(run.clone())));
-    }
-
-    /// Hands a finished report to the spool writer, which stores it durably and only then
-    /// has it published (reliably). The record loop goes on meanwhile.
-    async fn finish(&mut self, report: &RunReport) -> anyhow::Result<()> {
-        self.writes
-            .send(SpoolWrite::Report(Box::new(report.clone())))
-            .map_err(|_| anyhow::anyhow!("the spool writer stopped"))?;
-        Ok(())
-    }
-
     /// Offers the spool to every listener now, or once [`REOFFER_PERIOD`] has passed since
     /// the last offer (then from the status tick).
     async fn offer_spool(&mut self) {
@@ -951,34 +1000,7 @@ impl Edge {
         }
     }
 
-    fn send_batch(&mut self, tracker: &mut RunTracker, batch: SampleBatch) {
-        let key = keys::run_samples(&self.prefix, &self.robot, &batch.run_id);
-        let n = batch.records.len() as u64;
-        let Ok(json) = serde_json::to_vec(&batch) else {
-            return;
-        };
-        if self.sample_tx.try_send((key, json)).is_err() {
-            self.samples_dropped += n;
-            tracker.count_dropped_samples(n);
-        }
-    }
-
-    async fn status(&self, tracker: &RunTracker, queue_overflows: u64) {
-        let spooled = self.spool.len() as u64;
-        let counters = tracker.counters();
-        let status = AgentStatus {
-            robot: self.robot.clone(),
-            planner: tracker.config().planner.clone(),
-            active_run: tracker.active().map(|r| r.run_id.clone()),
-            spooled_reports: spooled,
-            has_map: tracker.has_field(),
-            messages: counters.messages.clone(),
-            rejected_messages: counters.rejected_messages.clone(),
-            samples_dropped: self.samples_dropped,
-            queue_overflows,
-            sources: Some(tracker.sources()),
-            clock_resets: counters.clock_resets,
-        };
+    async fn put_status(&self, status: AgentStatus) {
         let key = keys::robot_status(&self.prefix, &self.robot);
         if let Ok(json) = serde_json::to_vec(&status) {
             let _ = self
@@ -987,29 +1009,5 @@ impl Edge {
                 .encoding(Encoding::APPLICATION_JSON)
                 .await;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn bytes_in_flight_are_bounded_and_given_back() {
-        let in_flight = InFlight::new(100);
-        let a = in_flight.reserve(60).expect("60 of 100");
-        assert!(in_flight.reserve(41).is_none(), "101 of 100");
-        let b = in_flight.reserve(40).expect("100 of 100");
-        assert!(in_flight.reserve(1).is_none());
-        drop(a);
-        assert_eq!(in_flight.bytes.load(Ordering::Acquire), 40);
-        let c = in_flight.reserve(60).expect("given back");
-        drop((b, c));
-        assert_eq!(in_flight.bytes.load(Ordering::Acquire), 0);
-        assert!(in_flight.reserve(usize::MAX).is_none(), "no overflow");
-        assert!(
-            InFlight::new(10).reserve(11).is_none(),
-            "one message beyond the limit"
-        );
     }
 }

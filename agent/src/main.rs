@@ -232,10 +232,11 @@ struct RunArgs {
     /// (about 10 bytes a cell while it builds); a larger grid is refused and counted.
     #[arg(long, default_value_t = 1 << 25)]
     max_grid_cells: usize,
-    /// The most megabytes of received messages waiting to be decoded; beyond, messages are
-    /// dropped and counted as queue overflows.
-    #[arg(long, default_value_t = 64)]
-    max_mb_in_flight: usize,
+    /// Obsolete, accepted so that existing command lines still run: messages no longer wait
+    /// to be decoded (each is handled in the callback that receives it).
+    #[arg(long, hide = true)]
+    #[allow(dead_code)]
+    max_mb_in_flight: Option<usize>,
     #[command(flatten)]
     run: TrackerArgs,
     #[command(flatten)]
@@ -279,7 +280,17 @@ fn load_field(path: &std::path::Path, unknown_is_obstacle: bool) -> anyhow::Resu
     Ok(DistanceField::from_grid(&grid, unknown))
 }
 
+/// Zenoh's receive tasks, unless `ZENOH_RUNTIME` says otherwise, run on the thread that polls
+/// its sockets (`rx` handed over to `net`): a robot's messages come at a few hundred a second,
+/// and each would otherwise wake a second thread (it saves about a fifth of Zenoh's CPU
+/// there). A fleet's aggregator, which takes far more, keeps Zenoh's default.
+const AGENT_ZENOH_RUNTIME: &str = "(rx: (handover: net))";
+
 fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
+    // Before any thread starts: Zenoh reads it when its first runtime starts.
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
+    }
     let spool = args
         .spool
         .clone()
@@ -296,7 +307,7 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     options.cmd_vel_type = args.run.cmd_vel_type;
     options.max_grid_cells = args.max_grid_cells;
-    options.max_bytes_in_flight = args.max_mb_in_flight.saturating_mul(1 << 20);
+
     options.unknown = args.run.unknown();
     options.topics = args.run.topics();
     if let Some(path) = &args.map {

@@ -253,6 +253,43 @@ async fn scripted_run_report_equals_the_offline_engine() {
     agent.stop().await;
 }
 
+/// A map too large to build its field on the spot (300 000 cells): its field is built on a
+/// blocking thread and handed back to the record path. A wall across it at x = 30.05 m, 1 to 3
+/// m ahead of the robot, makes the distances this map's alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_large_maps_field_is_built_off_the_record_path_and_used() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let agent = start_agent(&fleet, options(spool.path(), "bot9")).await;
+    let grid = common::map_msg(600, 500, |col, row| row == 0 || (col == 300 && row >= 20));
+    assert!(
+        grid.data.len() > 1 << 18,
+        "beyond the cells built on the spot"
+    );
+    let field = common::map_field(&grid);
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
+    robot.field = common::map_field(&grid);
+    robot.put("map", ros::encode(&grid).unwrap()).await;
+    wait_map(&fleet).await;
+
+    robot.odom(27.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(29.5, 5.0).await;
+    robot.drive(&field, 27.0, 29.3, 5.0, 0.5, 100).await;
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert_eq!(report.records, robot.expected.len() as u64);
+    // The nearest obstacle is the wall ahead (its cells' centres at x = 30.05), not the one
+    // 4.95 m below: within a cell of 30.05 m less the last record's x.
+    let x_last = robot.expected.last().unwrap().x;
+    let d_min = report.metrics.min_obstacle_distance.unwrap();
+    assert!(
+        (d_min - (30.05 - x_last)).abs() <= 0.1,
+        "{d_min} at x = {x_last}"
+    );
+    assert_eq!(report.metrics, offline(&robot.expected));
+    agent.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
     let fleet = fleet().await;
@@ -542,6 +579,9 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
                 "rpp",
                 "--namespace",
                 "bot6",
+                // Obsolete, and still accepted.
+                "--max-mb-in-flight",
+                "64",
             ])
             .arg("--spool")
             .arg(spool.path())
