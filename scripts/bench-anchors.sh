@@ -10,7 +10,8 @@
 #   alone on loopback, and the archive alone (aggregator/benches/archive.rs, sustained) against
 #   the mcap crate alone writing the same records (tests/benches/anchors.rs);
 # - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates
-#   (scripts/measure-agent.sh --nav2), against their budgets.
+#   (scripts/measure-agent.sh --nav2), against their budgets; the agent also beside a bare Zenoh
+#   session subscribed to the same topics (--floor).
 # Usage: scripts/bench-anchors.sh [SUSTAINED_SECONDS]   (the archive's sustained run; default
 # 30, the issue's figure is 600). Run it on a quiet machine: it uses every core.
 set -euo pipefail
@@ -77,10 +78,20 @@ echo "statistics at 1M runs" >&2
 p99=$(STATS_RUNS=1000000 cargo bench -q -p fleet-aggregator --bench stats -- no-criterion-bench-matches-this \
   | tee /dev/stderr | awk '$1 == "query" { for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) m = $(i+1) } END { print m }')
 
-echo "the agent at a nav2 robot's rates" >&2
-agent=$(scripts/measure-agent.sh --nav2 30 | tee /dev/stderr | tail -1)
-cpu=$(echo "$agent" | sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p')
-agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p')
+# This machine's noise moves both alike: three of each, taken in turn, and their medians.
+echo "the agent at a nav2 robot's rates, and Zenoh alone subscribed to the same topics" >&2
+share() { sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p'; }
+median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
+agent_cpus=(); floor_cpus=(); agent_rss=0
+for _ in 1 2 3; do
+  agent=$(scripts/measure-agent.sh --nav2 30 | tee /dev/stderr | tail -1)
+  agent_cpus+=("$(echo "$agent" | share)")
+  agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
+    | awk -v m="$agent_rss" '{ print ($1 > m ? $1 : m) }')
+  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --floor 30 | tee /dev/stderr | tail -1 | share)")
+done
+cpu=$(median "${agent_cpus[@]}")
+floor_cpu=$(median "${floor_cpus[@]}")
 
 ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
 cpus=$(nproc)
@@ -102,4 +113,6 @@ row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(
 row "archive ${sustained} s sustained, vs mcap alone" "$(value archive_records_per_s)/s" "$(value mcap_records_per_s)/s" \
   "$(ratio "$(value archive_records_per_s)" "$(value mcap_records_per_s)")" ">= 400k/s, RSS flat ($rss MB)"
 row "stats query p99 at 1M runs" "$p99 ms" "" "" "< 5 ms"
-row "agent at nav2 rates: CPU, peak RSS" "$cpu% $agent_rss MB" "" "" "< 2% of a core, < 30 MB"
+row "agent at nav2 rates, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
+  "< 2% of a core (${agent_cpus[*]})"
+row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"
