@@ -1,5 +1,5 @@
-//! The floor under the agent's CPU figure: a Zenoh session that subscribes to a robot's topics
-//! as the agent does and does nothing with what arrives. `scripts/measure-agent.sh --floor`
+//! The floor under the agent's CPU figure: a Zenoh session, with the agent's Zenoh runtimes,
+//! that subscribes to a robot's topics as the agent does and does nothing with what arrives. `scripts/measure-agent.sh --floor`
 //! measures it beside `robot_rates`, so the agent's share can be read against Zenoh's own.
 //!
 //! ```sh
@@ -12,8 +12,15 @@ use std::sync::Arc;
 
 use fleet_edge::ZenohArgs;
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<()> {
+    fleet_agent::live::use_agent_zenoh_runtime();
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?
+        .block_on(subscribe())
+}
+
+async fn subscribe() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let endpoint = args
         .get(1)

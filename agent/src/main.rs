@@ -280,17 +280,9 @@ fn load_field(path: &std::path::Path, unknown_is_obstacle: bool) -> anyhow::Resu
     Ok(DistanceField::from_grid(&grid, unknown))
 }
 
-/// Zenoh's receive tasks, unless `ZENOH_RUNTIME` says otherwise, run on the thread that polls
-/// its sockets (`rx` handed over to `net`): a robot's messages come at a few hundred a second,
-/// and each would otherwise wake a second thread (it saves about a fifth of Zenoh's CPU
-/// there). A fleet's aggregator, which takes far more, keeps Zenoh's default.
-const AGENT_ZENOH_RUNTIME: &str = "(rx: (handover: net))";
-
 fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
-    // Before any thread starts: Zenoh reads it when its first runtime starts.
-    if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        std::env::set_var("ZENOH_RUNTIME", AGENT_ZENOH_RUNTIME);
-    }
+    // Before any thread starts.
+    live::use_agent_zenoh_runtime();
     let spool = args
         .spool
         .clone()
