@@ -10,6 +10,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+use fleet_core::topics::{KeyFormat, Topic, TopicNames};
 use fleet_edge::ZenohArgs;
 
 fn main() -> anyhow::Result<()> {
@@ -35,20 +36,14 @@ async fn subscribe() -> anyhow::Result<()> {
     let session = zenoh.open().await?;
     let bytes = Arc::new(AtomicU64::new(0));
     let mut subscribers = Vec::new();
-    for topic in [
-        "odom",
-        "cmd_vel",
-        "tf",
-        "tf_static",
-        "scan",
-        "map",
-        "goal_pose",
-        "local_costmap/costmap",
-    ] {
+    // Every topic the agent can read, on the keys the agent derives (the bridge's).
+    let names = TopicNames::default();
+    for topic in Topic::ALL {
+        let key = KeyFormat::Bridge.subscription(&names.resolve(&ns, topic));
         let bytes = bytes.clone();
         subscribers.push(
             session
-                .declare_subscriber(format!("{ns}/{topic}"))
+                .declare_subscriber(key)
                 .callback(move |sample| {
                     bytes.fetch_add(sample.payload().len() as u64, Ordering::Relaxed);
                 })

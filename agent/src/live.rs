@@ -21,6 +21,7 @@ use fleet_proto::keys;
 use fleet_proto::report::{Ack, AgentStatus, RunReport, SampleBatch};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
 use zenoh::Session;
 
 use crate::spool::{Spool, SpoolError};
@@ -373,8 +374,6 @@ pub async fn run(
     let record = RecordPath::new(RecordPath {
         tracker,
         options: o.clone(),
-        prefix: prefix.clone(),
-        robot: robot.clone(),
         writes: write_tx.clone(),
         sample_tx,
         samples_dropped: 0,
@@ -395,11 +394,7 @@ pub async fn run(
         let record = Arc::downgrade(&record);
         let sub = session
             .declare_subscriber(&key)
-            .callback(move |sample| {
-                let payload = sample.payload().to_bytes();
-                let encoding = sample.encoding().to_string();
-                RecordPath::message(&record, topic, &payload, &encoding);
-            })
+            .callback(move |sample| RecordPath::message(&record, topic, &sample))
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
         tracing::info!("{}: listening on {key}", topic.name());
@@ -440,9 +435,7 @@ pub async fn run(
                 while let Ok(reply) = replies.recv_async().await {
                     if let Ok(sample) = reply.result() {
                         n += 1;
-                        let (payload, encoding) =
-                            (sample.payload().to_bytes(), sample.encoding().to_string());
-                        RecordPath::message(&record, topic, &payload, &encoding);
+                        RecordPath::message(&record, topic, sample);
                     }
                 }
                 if n > 0 {
@@ -660,8 +653,6 @@ const INLINE_FIELD_CELLS: usize = 1 << 18;
 struct RecordPath {
     tracker: RunTracker,
     options: AgentOptions,
-    prefix: String,
-    robot: String,
     writes: flume::Sender<SpoolWrite>,
     sample_tx: flume::Sender<(String, Vec<u8>)>,
     samples_dropped: u64,
@@ -695,14 +686,15 @@ impl RecordPath {
 
     /// A message on `topic`, handled now. The loop holds the record path; the callbacks only
     /// reach it while it runs.
-    fn message(shared: &Weak<Mutex<RecordPath>>, topic: Topic, payload: &[u8], encoding: &str) {
+    fn message(shared: &Weak<Mutex<RecordPath>>, topic: Topic, sample: &Sample) {
         let Some(shared) = shared.upgrade() else {
             return;
         };
         // A poisoned record path takes nothing more; the loop stops the agent at its next tick.
         let Ok(mut path) = shared.lock() else { return };
         if !path.closed {
-            path.handle(topic, payload, encoding);
+            let encoding = sample.encoding().to_string();
+            path.handle(topic, &sample.payload().to_bytes(), &encoding);
         }
     }
 
@@ -762,10 +754,7 @@ impl RecordPath {
         stamp: f64,
         grid: fleet_core::map::OccupancyGrid,
     ) {
-        let builds = match source {
-            FieldSource::Map => &mut self.map_builds,
-            FieldSource::Costmap => &mut self.costmap_builds,
-        };
+        let builds = self.builds(source);
         if builds.busy {
             builds.next = Some((frame, stamp, grid));
             return;
@@ -783,7 +772,7 @@ impl RecordPath {
             self.set_field(source, &frame, stamp, field);
             return;
         }
-        builds.busy = true;
+        self.builds(source).busy = true;
         let this = self.this.clone();
         self.runtime.spawn_blocking(move || {
             let field = build();
@@ -805,13 +794,18 @@ impl RecordPath {
         field: Arc<DistanceField>,
     ) {
         self.set_field(source, &frame, stamp, field);
-        let builds = match source {
-            FieldSource::Map => &mut self.map_builds,
-            FieldSource::Costmap => &mut self.costmap_builds,
-        };
+        let builds = self.builds(source);
         builds.busy = false;
         if let Some((frame, stamp, grid)) = builds.next.take() {
             self.build_field(source, frame, stamp, grid);
+        }
+    }
+
+    /// The builds of `source`'s fields.
+    fn builds(&mut self, source: FieldSource) -> &mut Builds {
+        match source {
+            FieldSource::Map => &mut self.map_builds,
+            FieldSource::Costmap => &mut self.costmap_builds,
         }
     }
 
@@ -878,7 +872,8 @@ impl RecordPath {
     }
 
     fn send_batch(&mut self, batch: SampleBatch) {
-        let key = keys::run_samples(&self.prefix, &self.robot, &batch.run_id);
+        let robot = &self.tracker.config().robot;
+        let key = keys::run_samples(&self.options.prefix, robot, &batch.run_id);
         let n = batch.records.len() as u64;
         let Ok(json) = serde_json::to_vec(&batch) else {
             return;
@@ -892,7 +887,7 @@ impl RecordPath {
     fn status(&self, spool: &Spool, queue_overflows: u64) -> AgentStatus {
         let counters = self.tracker.counters();
         AgentStatus {
-            robot: self.robot.clone(),
+            robot: self.tracker.config().robot.clone(),
             planner: self.tracker.config().planner.clone(),
             active_run: self.tracker.active().map(|r| r.run_id.clone()),
             spooled_reports: spool.len() as u64,

@@ -1106,6 +1106,17 @@ fn metric_index(metric: Metric) -> usize {
 mod tests {
     use super::*;
 
+    /// A small deterministic generator for the tests' data (Knuth's MMIX LCG): its successive
+    /// 64-bit states.
+    fn lcg(mut seed: u64) -> impl FnMut() -> u64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            seed
+        }
+    }
+
     #[test]
     fn columns_stay_sorted_across_block_splits() {
         let mut c = ValueColumn::default();
@@ -1135,13 +1146,8 @@ mod tests {
     /// start times with repeats and NaNs.
     #[test]
     fn block_summaries_since_match_the_direct_computation() {
-        let mut seed = 99u64;
-        let mut next = move |n: u64| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 33) % n
-        };
+        let mut state = lcg(99);
+        let mut next = move |n: u64| (state() >> 33) % n;
         for case in 0..4 {
             let mut column = ValueColumn::default();
             let mut entries = Vec::new();
@@ -1238,13 +1244,8 @@ mod tests {
     /// outliers, and a heavy tail.
     #[test]
     fn histogram_selection_matches_the_sorted_values() {
-        let mut seed = 7u64;
-        let mut next = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut state = lcg(7);
+        let mut next = move || (state() >> 11) as f64 / (1u64 << 53) as f64;
         for case in 0..8 {
             for n in [HISTOGRAM_MIN - 1, HISTOGRAM_MIN, 1500, 20_000] {
                 let values: Vec<f64> = (0..n)
@@ -1334,13 +1335,8 @@ mod tests {
     #[test]
     fn every_plan_matches_the_direct_computation() {
         use fleet_proto::metrics::Metrics;
-        let mut seed = 12345u64;
-        let mut next = move |n: u64| {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 33) % n
-        };
+        let mut state = lcg(12345);
+        let mut next = move |n: u64| (state() >> 33) % n;
         let mut reports = Vec::new();
         for i in 0..600 {
             let v = |x: u64| (x != 0).then_some(x as f64 * 0.25);
