@@ -413,6 +413,42 @@ async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
     agent.stop().await;
 }
 
+/// A forged peer floods the robot's `tf` with 20 000 malformed messages while the robot
+/// drives: each message is handled where it arrives, so every one of them is counted as
+/// refused, none is dropped unseen, and none of the robot's own messages is lost.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooding_peer_is_counted_message_by_message_and_costs_the_robot_nothing() {
+    const FLOOD: u64 = 20_000;
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let agent = start_agent(&fleet, options(spool.path(), "bot10")).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot10/odom").await, "bot10");
+    let intruder = robot_session(&fleet, "bot10/tf").await;
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    robot.goal(6.0, 5.0).await;
+
+    let flood = tokio::spawn(async move {
+        for _ in 0..FLOOD {
+            common::put(&intruder, "bot10/tf".into(), vec![0, 1, 0, 0, 0xde, 0xad]).await;
+        }
+    });
+    robot.drive(&field, 2.0, 4.0, 5.0, 0.5, 100).await;
+    flood.await.unwrap();
+    robot.drive(&field, 4.0, 6.0, 5.0, 0.5, 100).await;
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Reached);
+    assert_eq!(report.records, robot.expected.len() as u64);
+    assert_eq!(report.metrics, offline(&robot.expected));
+    wait_status(&fleet, |s| {
+        s.rejected_messages.get("tf") == Some(&FLOOD) && s.queue_overflows == 0
+    })
+    .await;
+    agent.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
     let fleet = fleet().await;
