@@ -35,6 +35,9 @@ enum Command {
     /// with the latest odometry, grid and compute time. A run ends reached, collided,
     /// timeout or aborted. Reports are written to the spool before they are published and
     /// stay there until an aggregator acknowledges them.
+    ///
+    /// Environment: ZENOH_RUNTIME, Zenoh's runtimes; by default the agent runs Zenoh's
+    /// receive tasks on its socket thread, `(rx: (handover: net))`.
     Run(Box<RunArgs>),
     /// Evaluates a recorded robot: a ROS 2 bag in MCAP (profile ros2, CDR messages) through
     /// the same pipeline as the live agent; prints one report per run.
