@@ -3,7 +3,8 @@
 //! What runs on each robot of a fleet-eval fleet, around the sans-IO core of `fleet-core`
 //! (metrics engine, maps, distance field, run tracker, topic decoding):
 //!
-//! - [`live`]: the live agent, the Zenoh edge around the run tracker.
+//! - [`node`]: the agent's core, sans-IO: one state machine deciding what the live agent does.
+//! - [`live`]: the live agent, the Zenoh edge that feeds the node and performs its actions.
 //! - [`spool`]: finished reports on disk until an aggregator acknowledges them.
 //! - [`replay`]: a recorded robot (a ROS 2 bag in MCAP) through the same tracker, offline.
 //! - [`evaluate`]: offline evaluation of logs, the engine of `fleet-agent evaluate`.
@@ -20,6 +21,7 @@
 
 pub mod evaluate;
 pub mod live;
+pub mod node;
 pub mod output;
 pub mod replay;
 pub mod spool;

@@ -23,6 +23,9 @@ use fleet_core::runs::ActiveRun;
 
 const ACTIVE: &str = "active.json";
 
+/// The folder, inside the spool, of the reports waiting for their reference path.
+const HELD: &str = "held";
+
 /// Why the spool could not do its job.
 #[derive(Debug, thiserror::Error)]
 pub enum SpoolError {
@@ -133,18 +136,95 @@ impl Spool {
 
     /// Writes `bytes` to `name` atomically and durably.
     fn write_atomic(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, SpoolError> {
-        let path = self.dir.join(name);
-        let tmp = self.dir.join(format!(".{name}.tmp"));
+        self.write_atomic_in(&self.dir, name, bytes)
+    }
+
+    /// Writes `bytes` to `name` in `dir` atomically and durably.
+    fn write_atomic_in(&self, dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf, SpoolError> {
+        let path = dir.join(name);
+        let tmp = dir.join(format!(".{name}.tmp"));
         let mut f = File::create(&tmp).map_err(self.io(&tmp))?;
         f.write_all(bytes).map_err(self.io(&tmp))?;
         f.sync_all().map_err(self.io(&tmp))?;
         drop(f);
         fs::rename(&tmp, &path).map_err(self.io(&path))?;
         // Make the rename itself durable.
-        File::open(&self.dir)
+        File::open(dir)
             .and_then(|d| d.sync_all())
-            .map_err(self.io(&self.dir))?;
+            .map_err(self.io(dir))?;
         Ok(path)
+    }
+
+    /// Keeps a report that waits for its reference path in `held/`, beside the spool (not
+    /// in its index: nobody is offered it), until [`put`](Self::put) stores its final form
+    /// or [`release`](Self::release) drops it.
+    pub fn hold(&self, report: &RunReport) -> Result<(), SpoolError> {
+        let run_id = &report.run_id;
+        if !is_file_name(run_id) {
+            return Err(SpoolError::RunId {
+                dir: self.dir.clone(),
+                run_id: run_id.clone(),
+            });
+        }
+        let dir = self.dir.join(HELD);
+        fs::create_dir_all(&dir).map_err(self.io(&dir))?;
+        let name = format!("{run_id}.json");
+        let bytes = serde_json::to_vec(report).map_err(|source| SpoolError::Encode {
+            path: dir.join(&name),
+            source,
+        })?;
+        self.write_atomic_in(&dir, &name, &bytes).map(|_| ())
+    }
+
+    /// Drops the held copy of `run_id`'s report, if there is one.
+    pub fn release(&self, run_id: &str) -> Result<(), SpoolError> {
+        if !is_file_name(run_id) {
+            return Ok(());
+        }
+        let path = self.dir.join(HELD).join(format!("{run_id}.json"));
+        match fs::remove_file(&path) {
+            Ok(()) => Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(source) => Err(SpoolError::Io { path, source }),
+        }
+    }
+
+    /// The reports a previous agent held (see [`hold`](Self::hold)); an unreadable one is
+    /// moved aside (`<name>.corrupt`) and its error returned beside them.
+    pub fn held(&self) -> (Vec<RunReport>, Vec<String>) {
+        let dir = self.dir.join(HELD);
+        let (mut reports, mut errors) = (Vec::new(), Vec::new());
+        let Ok(entries) = fs::read_dir(&dir) else {
+            return (reports, errors);
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') || !name.ends_with(".json") {
+                continue;
+            }
+            let parsed = fs::read(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|b| serde_json::from_slice::<RunReport>(&b).map_err(|e| e.to_string()));
+            match parsed {
+                Ok(report) if is_file_name(&report.run_id) => reports.push(report),
+                Ok(report) => errors.push(format!(
+                    "{}: run id {:?} cannot name a spool file",
+                    path.display(),
+                    report.run_id
+                )),
+                Err(why) => {
+                    let _ = fs::rename(&path, path.with_extension("json.corrupt"));
+                    errors.push(format!("{}: unreadable held report: {why}", path.display()));
+                }
+            }
+        }
+        reports.sort_by(|a, b| {
+            a.ended_at
+                .total_cmp(&b.ended_at)
+                .then(a.run_id.cmp(&b.run_id))
+        });
+        (reports, errors)
     }
 
     /// Stores a finished report durably; it stays until [`remove`](Self::remove). Its run id
@@ -163,6 +243,10 @@ impl Spool {
             source,
         })?;
         let file = self.write_atomic(&name, &bytes)?;
+        // Its final form is stored: a copy held while it waited is only left over.
+        if let Err(e) = self.release(run_id) {
+            tracing::warn!("{e}");
+        }
         self.index().insert(
             run_id.clone(),
             Entry {

@@ -28,6 +28,29 @@ pub fn shortest_path_length(
     goal: Point2<f64>,
     radius: f64,
 ) -> Option<f64> {
+    match shortest_path_length_until(field, start, goal, radius, || false) {
+        Ok(length) => length,
+        Err(Stopped) => None,
+    }
+}
+
+/// The search was stopped before it ended (see [`shortest_path_length_until`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the reference path search was stopped before it ended")]
+pub struct Stopped;
+
+/// How many cells the search settles between two calls of its `stop` function.
+pub const STOP_CHECK_CELLS: usize = 4096;
+
+/// [`shortest_path_length`], asking `stop` every [`STOP_CHECK_CELLS`] settled cells whether
+/// to give up (a caller's time bound: the core reads no clock): `Err(Stopped)` when it did.
+pub fn shortest_path_length_until(
+    field: &DistanceField,
+    start: Point2<f64>,
+    goal: Point2<f64>,
+    radius: f64,
+    mut stop: impl FnMut() -> bool,
+) -> Result<Option<f64>, Stopped> {
     let g = field.geometry();
     let (w, h) = (g.width as usize, g.height as usize);
     let cell_of = |p: Point2<f64>| -> Option<usize> {
@@ -41,13 +64,15 @@ pub fn shortest_path_length(
     };
     let values = field.values();
     let free = |c: usize| values.is_empty() || f64::from(values[c]) >= radius;
-    let (s, t) = (cell_of(start)?, cell_of(goal)?);
+    let (Some(s), Some(t)) = (cell_of(start), cell_of(goal)) else {
+        return Ok(None);
+    };
     if !(free(s) && free(t)) {
-        return None;
+        return Ok(None);
     }
     let centre = |c: usize| g.cell_centre((c % w) as u32, (c / w) as u32);
     if s == t {
-        return Some((goal - start).norm());
+        return Ok(Some((goal - start).norm()));
     }
     let ends = (start - centre(s)).norm() + (goal - centre(t)).norm();
     let res = g.resolution;
@@ -57,13 +82,18 @@ pub fn shortest_path_length(
     dist[s] = 0.0;
     // Non-negative f64 order as their bits' order.
     heap.push(Reverse((0.0f64.to_bits(), s)));
+    let mut settled = 0usize;
     while let Some(Reverse((bits, c))) = heap.pop() {
         let d = f64::from_bits(bits);
         if d > dist[c] {
             continue;
         }
         if c == t {
-            return Some(d + ends);
+            return Ok(Some(d + ends));
+        }
+        settled += 1;
+        if settled % STOP_CHECK_CELLS == 0 && stop() {
+            return Err(Stopped);
         }
         let (i, j) = ((c % w) as i64, (c / w) as i64);
         for (di, dj) in [
@@ -101,7 +131,7 @@ pub fn shortest_path_length(
             }
         }
     }
-    None
+    Ok(None)
 }
 
 #[cfg(test)]

@@ -219,16 +219,10 @@ impl ActiveRun {
     pub fn into_report(self, outcome: Outcome, reason: impl Into<String>) -> RunReport {
         let rejections = self.engine.rejected();
         let metrics = self.engine.metrics();
-        let mut extra = self.engine.extra_metrics();
+        let extra = self.engine.extra_metrics();
         let reference_speed = self.reference_speed.unwrap_or(DEFAULT_REFERENCE_SPEED);
-        crate::metrics::complete_extra(
-            &mut extra,
-            self.reference_length,
-            reference_speed,
-            outcome == Outcome::Reached,
-            metrics.travel_time,
-        );
-        RunReport {
+        let reference_length = self.reference_length;
+        let report = RunReport {
             robot: self.robot,
             planner: self.planner,
             run_id: self.run_id,
@@ -255,8 +249,91 @@ impl ActiveRun {
             reference_length: self.reference_length,
             robot_radius: self.engine.robot_radius(),
             reference_speed: Some(reference_speed),
-        }
+            reference_unavailable: None,
+        };
+        with_reference(report, reference_length)
     }
+}
+
+/// What a run's reference path needs, for a caller that computes it off the record path
+/// (see [`RunTracker::defer_references`]): the static map's field, the run's start and goal
+/// in the map frame, the robot's radius and the goal tolerance.
+#[derive(Debug, Clone)]
+pub struct ReferenceJob {
+    pub field: Arc<DistanceField>,
+    pub start: Point2<f64>,
+    pub goal: Point2<f64>,
+    pub radius: f64,
+    pub goal_tolerance: f64,
+}
+
+impl PartialEq for ReferenceJob {
+    fn eq(&self, other: &ReferenceJob) -> bool {
+        Arc::ptr_eq(&self.field, &other.field)
+            && (self.start, self.goal, self.radius, self.goal_tolerance)
+                == (other.start, other.goal, other.radius, other.goal_tolerance)
+    }
+}
+
+impl ReferenceJob {
+    /// The reference length: the shortest grid path's, less the goal tolerance (the run ends
+    /// on that disk); `None` when no free path joins start and goal.
+    pub fn compute(&self) -> Option<f64> {
+        self.compute_until(|| false).unwrap_or(None)
+    }
+
+    /// [`compute`](Self::compute), giving up when `stop` says so (asked every
+    /// [`crate::reference::STOP_CHECK_CELLS`] settled cells).
+    pub fn compute_until(
+        &self,
+        stop: impl FnMut() -> bool,
+    ) -> Result<Option<f64>, crate::reference::Stopped> {
+        let length = crate::reference::shortest_path_length_until(
+            &self.field,
+            self.start,
+            self.goal,
+            self.radius,
+            stop,
+        )?;
+        Ok(length.map(|l| (l - self.goal_tolerance).max(0.0)))
+    }
+}
+
+/// A run that ended and whose report waits for its reference path (a tracker that defers
+/// them, [`RunTracker::defer_references`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AwaitingReference {
+    /// The report, complete but for `reference_length`, `path_efficiency` and `barn_score`.
+    pub report: RunReport,
+    pub job: ReferenceJob,
+}
+
+impl AwaitingReference {
+    /// The report with its reference length (`None`: no free path) and the metrics that
+    /// need it, exactly as if the tracker had computed it when the run ended.
+    pub fn complete(self, length: Option<f64>) -> RunReport {
+        with_reference(self.report, length)
+    }
+
+    /// The report without a reference, saying why it has none.
+    pub fn unavailable(self, why: impl Into<String>) -> RunReport {
+        let mut report = self.report;
+        report.reference_unavailable = Some(why.into());
+        report
+    }
+}
+
+/// `report` with `length` as its reference length and the extra metrics that need it.
+fn with_reference(mut report: RunReport, length: Option<f64>) -> RunReport {
+    report.reference_length = length;
+    crate::metrics::complete_extra(
+        &mut report.extra_metrics,
+        length,
+        report.reference_speed.unwrap_or(DEFAULT_REFERENCE_SPEED),
+        report.outcome == Outcome::Reached,
+        report.metrics.travel_time,
+    );
+    report
 }
 
 /// What the tracker asks its caller to do.
@@ -269,6 +346,10 @@ pub enum Output {
     /// A run ended: store the report, then publish it. Its last live records come just
     /// before, as [`Output::Samples`].
     RunEnded(Box<RunReport>),
+    /// A run ended and its report waits for its reference path, which the caller computes
+    /// off the record path (only from a tracker that defers them); its last live records
+    /// come just before, as [`Output::Samples`].
+    RunAwaitsReference(Box<AwaitingReference>),
     /// The robot's clock went back from `from` to `to` (seconds): a new clock.
     ClockReset { from: f64, to: f64 },
 }
@@ -300,6 +381,8 @@ pub struct RunTracker {
     counters: Counters,
     /// The task of a start run event that came before its goal, for the next run.
     next_task: Option<RunTask>,
+    /// Whether a run's end leaves its reference path to the caller.
+    defer_references: bool,
 }
 
 /// A pose of the robot for a record: where in the map, since when, from what.
@@ -340,7 +423,15 @@ impl RunTracker {
             pending: Vec::new(),
             counters: Counters::default(),
             next_task: None,
+            defer_references: false,
         })
+    }
+
+    /// From now on a run that needs a reference path ends with
+    /// [`Output::RunAwaitsReference`] and the caller computes it (a search over the whole
+    /// map, seconds on a large one), instead of the tracker computing it where the run ends.
+    pub fn defer_references(&mut self) {
+        self.defer_references = true;
     }
 
     pub fn config(&self) -> &TrackerConfig {
@@ -1046,18 +1137,17 @@ impl RunTracker {
         task
     }
 
-    /// The reference path of `run` on the static map, if there is one.
-    fn reference_of(&self, run: &ActiveRun) -> Option<f64> {
-        let field = &self.map.as_ref()?.field;
+    /// What the reference path of `run` needs: the static map's field and the run's start.
+    fn reference_job(&self, run: &ActiveRun) -> Option<ReferenceJob> {
+        let field = self.map.as_ref()?.field.clone();
         let start = run.start?;
-        let length = crate::reference::shortest_path_length(
+        Some(ReferenceJob {
             field,
-            Point2::new(start.x, start.y),
-            Point2::new(run.goal.x, run.goal.y),
-            self.config.robot_radius,
-        )?;
-        // The run ends within the goal tolerance: the shortest path to that disk.
-        Some((length - self.config.goal_tolerance).max(0.0))
+            start: Point2::new(start.x, start.y),
+            goal: Point2::new(run.goal.x, run.goal.y),
+            radius: self.config.robot_radius,
+            goal_tolerance: self.config.goal_tolerance,
+        })
     }
 
     fn end(&mut self, outcome: Outcome, reason: impl Into<String>, out: &mut Vec<Output>) {
@@ -1068,7 +1158,17 @@ impl RunTracker {
             return;
         };
         if run.reference_length.is_none() {
-            run.reference_length = self.reference_of(&run);
+            if let Some(job) = self.reference_job(&run) {
+                if self.defer_references {
+                    let report = run.into_report(outcome, reason);
+                    out.push(Output::RunAwaitsReference(Box::new(AwaitingReference {
+                        report,
+                        job,
+                    })));
+                    return;
+                }
+                run.reference_length = job.compute();
+            }
         }
         out.push(Output::RunEnded(Box::new(run.into_report(outcome, reason))));
     }

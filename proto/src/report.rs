@@ -278,6 +278,11 @@ pub struct RunReport {
     /// The speed the BARN-style score's optimal time is taken at, m/s.
     #[serde(default)]
     pub reference_speed: Option<f64>,
+    /// Why `reference_length` (and so `path_efficiency` and `barn_score`) is `null` although
+    /// the run had a map and a start: the search did not end in the agent's time bound, or
+    /// the agent stopped before it ended. Absent otherwise (and in older reports).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_unavailable: Option<String>,
 }
 
 impl RunReport {
@@ -336,6 +341,7 @@ impl RunReport {
             reference_length: None,
             robot_radius: None,
             reference_speed: None,
+            reference_unavailable: None,
         })
     }
 }
