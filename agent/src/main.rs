@@ -224,6 +224,10 @@ struct RunArgs {
     /// [default: $XDG_STATE_HOME/fleet-agent/<robot>, else ~/.local/state/fleet-agent/<robot>].
     #[arg(long, value_name = "DIR")]
     spool: Option<PathBuf>,
+    /// How long a run's report waits for its reference path at most, seconds (the search
+    /// runs off the record path); then it goes without one, saying why.
+    #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
+    reference_timeout: f64,
     /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
     /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
     #[arg(long, value_parser = ["bridge", "rmw-zenoh"], default_value = "bridge")]
@@ -264,6 +268,16 @@ struct ReplayArgs {
     run: TrackerArgs,
 }
 
+/// A number of seconds above 0 and at most a day.
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    let seconds: f64 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if seconds.is_finite() && seconds > 0.0 && seconds <= 86_400.0 {
+        Ok(seconds)
+    } else {
+        Err(format!("{text}: seconds above 0 and at most 86400"))
+    }
+}
+
 fn default_spool(robot: &str) -> PathBuf {
     let base = std::env::var_os("XDG_STATE_HOME")
         .map(PathBuf::from)
@@ -302,6 +316,7 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     options.cmd_vel_type = args.run.cmd_vel_type;
     options.max_grid_cells = args.max_grid_cells;
+    options.reference_timeout = std::time::Duration::from_secs_f64(args.reference_timeout);
 
     options.unknown = args.run.unknown();
     options.topics = args.run.topics();

@@ -470,4 +470,32 @@ mod tests {
         }
         assert_eq!(files(root.path()).len(), 0);
     }
+
+    #[test]
+    fn a_held_report_survives_a_restart_outside_the_index_until_stored() {
+        let root = tempfile::tempdir().unwrap();
+        let spool = Spool::open(root.path().join("spool")).unwrap();
+        let waiting = RunReport::builder("bot", "run-w", "dwa").build();
+        let other = RunReport::builder("bot", "run-o", "dwa").build();
+        spool.hold(&waiting).unwrap();
+        spool.hold(&other).unwrap();
+        fs::write(spool.dir().join(HELD).join("bad.json"), b"{").unwrap();
+        // Not offered to anyone: not in the index, before or after a restart.
+        let again = Spool::open(spool.dir()).unwrap();
+        assert!(again.is_empty());
+        let (held, errors) = again.held();
+        let ids: Vec<&str> = held.iter().map(|r| r.run_id.as_str()).collect();
+        assert_eq!(ids, ["run-o", "run-w"]);
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(spool.dir().join(HELD).join("bad.json.corrupt").exists());
+        // Its final form stored: the held copy goes; a release drops the other.
+        again.put(&waiting).unwrap();
+        again.release("run-o").unwrap();
+        again.release("../escape").unwrap();
+        assert!(again.held().0.is_empty());
+        assert_eq!(again.len(), 1);
+        // A run id that is no file name is not held either.
+        let bad = RunReport::builder("bot", "../x", "dwa").build();
+        assert!(matches!(again.hold(&bad), Err(SpoolError::RunId { .. })));
+    }
 }

@@ -290,6 +290,45 @@ async fn a_large_maps_field_is_built_off_the_record_path_and_used() {
     agent.stop().await;
 }
 
+/// A run's reference path is searched off the record path, within a time bound: with a
+/// bound of 1 ms, a run whose search spans the whole 300 000-cell map ends, and its report
+/// comes without a reference, saying why.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reference_search_beyond_its_bound_leaves_the_report_without_one_saying_why() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let mut o = options(spool.path(), "bot9");
+    o.reference_timeout = Duration::from_millis(1);
+    o.tracker.run_timeout = 0.5;
+    let agent = start_agent(&fleet, o).await;
+    let grid = common::map_msg(600, 500, |col, row| row == 0 || (col == 300 && row >= 20));
+    let field = common::map_field(&grid);
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
+    robot.field = common::map_field(&grid);
+    robot.put("map", ros::encode(&grid).unwrap()).await;
+    wait_map(&fleet).await;
+
+    robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
+    // Beyond the wall, across the map: the search settles most of its cells.
+    robot.goal(55.0, 45.0).await;
+    robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 60).await;
+    let report = next_report(&fleet, 10).await;
+    assert_eq!(report.outcome, Outcome::Timeout);
+    assert!(report.records > 0 && report.start.is_some());
+    assert_eq!(report.reference_length, None);
+    assert_eq!(report.extra_metrics.path_efficiency, None);
+    assert_eq!(report.extra_metrics.barn_score, None);
+    let why = report.reference_unavailable.as_deref().expect("a reason");
+    assert!(why.contains("did not end within 0.001 s"), "{why}");
+    // The spool holds its final form and nothing is left held.
+    let spooled = std::fs::read(spool.path().join(format!("{}.json", report.run_id))).unwrap();
+    let spooled: fleet_proto::report::RunReport = serde_json::from_slice(&spooled).unwrap();
+    assert_eq!(spooled, report);
+    let held = spool.path().join("held");
+    assert!(std::fs::read_dir(&held).map_or(true, |mut d| d.next().is_none()));
+    agent.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
     let fleet = fleet().await;
