@@ -40,15 +40,15 @@ fn field() -> Arc<DistanceField> {
     Arc::new(DistanceField::from_grid(&grid, UnknownCells::Free))
 }
 
-/// A run from (1, 1) to (399, 399): its goal and first record, then the odometry at the goal
-/// that ends it.
+/// A run from (2, 2) to (398, 398), each 1.34 m from the nearest pillars: its goal and first
+/// record, then the odometry at the goal that ends it (reached).
 fn run(t: f64) -> (Vec<(Topic, Vec<u8>)>, Vec<u8>) {
     let goal = ros::PoseStamped {
         header: ros::Header::at(t, "map"),
         pose: ros::Pose {
             position: ros::Point {
-                x: 399.0,
-                y: 399.0,
+                x: 398.0,
+                y: 398.0,
                 z: 0.0,
             },
             orientation: ros::Quaternion::from_yaw(0.0),
@@ -61,10 +61,10 @@ fn run(t: f64) -> (Vec<(Topic, Vec<u8>)>, Vec<u8>) {
     let cmd = ros::encode(&ros::Twist::default()).expect("cdr");
     let before = vec![
         (Topic::Goal, ros::encode(&goal).expect("cdr")),
-        (Topic::Odometry, odom(t, 1.0)),
+        (Topic::Odometry, odom(t, 2.0)),
         (Topic::CmdVel, cmd),
     ];
-    (before, odom(t + 1.0, 399.0))
+    (before, odom(t + 1.0, 398.0))
 }
 
 fn message(topic: Topic, payload: &[u8]) -> Event<'_> {
@@ -88,6 +88,26 @@ fn bench(c: &mut Criterion) {
         let mut tracker = RunTracker::new(config()).expect("valid settings");
         tracker.set_field(field.clone());
         let mut node = Node::new(NodeConfig::new("fleet"), tracker);
+        // The message ends the run and leaves its search to the edge.
+        let (before, end) = run(900.0);
+        let now = Instant::now();
+        for (topic, payload) in &before {
+            node.handle(now, message(*topic, payload));
+        }
+        let actions = node.handle(now, message(Topic::Odometry, &end));
+        let Some(Action::ComputeReference { run_id, .. }) = actions
+            .into_iter()
+            .find(|a| matches!(a, Action::ComputeReference { .. }))
+        else {
+            panic!("the run's end asks for its reference path");
+        };
+        node.handle(
+            now,
+            Event::ReferenceComputed {
+                run_id,
+                length: Err(fleet_core::reference::Stopped),
+            },
+        );
         let mut t = 1000.0;
         b.iter_custom(|iters| {
             let mut held = Duration::ZERO;
@@ -122,6 +142,21 @@ fn bench(c: &mut Criterion) {
     g.bench_function("tracker_message_ending_a_run_with_the_search", |b| {
         let mut tracker = RunTracker::new(config()).expect("valid settings");
         tracker.set_field(field.clone());
+        // The message ends the run with its search: a reference across the map.
+        let (before, end) = run(900.0);
+        for (topic, payload) in &before {
+            let input = decode(*topic, payload, "", CmdVelType::Auto).expect("decodes");
+            tracker.handle(input, || "run".to_owned());
+        }
+        let input = decode(Topic::Odometry, &end, "", CmdVelType::Auto).expect("decodes");
+        let reference = tracker
+            .handle(input, || "run".to_owned())
+            .into_iter()
+            .find_map(|o| match o {
+                fleet_core::runs::Output::RunEnded(r) => r.reference_length,
+                _ => None,
+            });
+        assert!(reference.is_some_and(|r| r > 500.0), "{reference:?}");
         let mut t = 1000.0;
         b.iter_custom(|iters| {
             let mut held = Duration::ZERO;
