@@ -9,11 +9,16 @@
 //!   values: decoding and checking, each run counted once, acknowledgements only after
 //!   durability, runs the archive could not take, lost batches, the collector's counters.
 //! - [`stats`]: the statistics index. Every run counted once by `(robot, run_id)`, the
-//!   [`fleet_proto::stats::FleetStats`] of any filter in milliseconds at 100k runs.
+//!   [`fleet_proto::stats::FleetStats`] of any filter in milliseconds at 1M runs
+//!   (`benches/stats.rs`).
+//! - [`compare`]: the paired comparison of planners on the same tasks.
 //! - [`archive`]: the MCAP archive of evaluation sessions: a writer on its own thread behind
 //!   a bounded queue (measured back-pressure, reports acknowledged once on disk), rotation,
 //!   recovery of files a crash left unfinished, and reading archives back.
 //! - [`table`]: statistics printed as a table, Markdown, CSV or JSON.
+//! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
+//! - [`html`]: the HTML report, one self-contained file.
+//! - [`resync`]: when to ask the agents' spools again.
 //!
 //! At the Zenoh edge:
 //!

@@ -3,8 +3,11 @@
 //! The sans-IO core that every part of fleet-eval shares: the agent runs it live, the offline
 //! tools run it on logs and bags, the aggregator re-evaluates archived records with it, and
 //! the simulator drives its robots on its maps and distance fields. Plain types fed with
-//! values: no network, no clock, no thread of its own (zenoh, tokio and clap are not even
-//! dependencies), so everything here is tested and benchmarked as it is.
+//! values: no network, no clock, no thread spawned (zenoh, tokio and clap are not even
+//! dependencies), so everything here is tested and benchmarked as it is. Threads are used
+//! in one place, within a call: the distance transform of a grid of 2^18 cells or more
+//! shares its work out on rayon's global pool (which rayon starts at its first use) and
+//! returns when all of it is done; a smaller grid stays on the calling thread.
 //!
 //! - [`geometry`]: planar poses and points on nalgebra, headings from quaternions.
 //! - [`metrics`]: the metrics engine, the six MRPB metrics of a run, one record at a time.
