@@ -235,11 +235,6 @@ struct RunArgs {
     /// (about 10 bytes a cell while it builds); a larger grid is refused and counted.
     #[arg(long, default_value_t = 1 << 25)]
     max_grid_cells: usize,
-    /// Obsolete, accepted so that existing command lines still run: messages no longer wait
-    /// to be decoded (each is handled in the callback that receives it).
-    #[arg(long, hide = true)]
-    #[allow(dead_code)]
-    max_mb_in_flight: Option<usize>,
     #[command(flatten)]
     run: TrackerArgs,
     #[command(flatten)]
