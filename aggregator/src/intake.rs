@@ -17,11 +17,14 @@
 //!   acknowledgement, so that its agent keeps it for an aggregator whose archive works; once
 //!   the archive failed ([`Intake::archive_failed`]), every new report is.
 //! - Without an archive, reports are counted and never acknowledged.
-//! - A batch of live records goes to the archive; gaps in its run's `seq` count lost batches.
+//! - A batch of live records goes to the archive; gaps in its run's `seq` count lost batches,
+//!   and its `dropped` (the records of the run its agent could not send so far, a count that
+//!   only grows) adds to the total of the agents' drops what it grew by since the run's
+//!   previous batch, so that the total is the sum over runs of each run's latest `dropped`.
 //!   What the intake keeps for that is bounded, whatever names a peer makes up: the last `seq`
-//!   of at most [`SEQ_RUNS_PER_ROBOT`] runs per robot (the oldest forgotten first) and of at
-//!   most [`SEQ_ROBOTS`] robots, forgotten once the run's report arrives; any `seq`, up to
-//!   `u64::MAX`, is counted without overflow.
+//!   and `dropped` of at most [`SEQ_RUNS_PER_ROBOT`] runs per robot (the oldest forgotten
+//!   first) and of at most [`SEQ_ROBOTS`] robots, forgotten once the run's report arrives;
+//!   any `seq` or `dropped`, up to `u64::MAX`, is counted without overflow.
 //! - Anything else on the fleet's keys is rejected and counted by kind.
 
 use std::collections::{BTreeMap, BTreeSet, HashSet, VecDeque};
@@ -55,7 +58,8 @@ pub struct CollectorStatus {
     pub samples: u64,
     /// Batches missing by their sequence numbers (lost on the way).
     pub sample_batches_lost: u64,
-    /// Live records the agents said they could not send.
+    /// Live records the agents said they could not send: the sum over runs of each run's
+    /// latest `dropped` (saturating).
     pub samples_dropped_by_agents: u64,
     /// Live records the archive could not take.
     pub samples_dropped_by_archive: u64,
@@ -171,13 +175,30 @@ struct Pending {
     conflict: bool,
 }
 
-/// Runs per robot whose last batch number the intake keeps (an agent has one run at a time);
-/// past this, the robot's oldest is forgotten.
+/// Runs per robot whose last batch number and drop count the intake keeps (an agent has one
+/// run at a time); past this, the robot's oldest is forgotten.
 pub const SEQ_RUNS_PER_ROBOT: usize = 16;
 
-/// Robots whose batch numbers the intake follows; past this, a new robot's gaps are not
-/// counted until others' runs end.
+/// Robots whose batch numbers the intake follows; past this, a new robot's gaps and drops are
+/// not counted until others' runs end.
 pub const SEQ_ROBOTS: usize = 1 << 14;
+
+/// A run whose batches the intake follows.
+#[derive(Debug)]
+struct Followed {
+    run_id: String,
+    /// The last batch number seen.
+    seq: u64,
+    /// The largest `dropped` seen (already in the total).
+    dropped: u64,
+}
+
+/// What a batch adds to the counters of lost batches and of the agents' drops.
+#[derive(Debug, Default, PartialEq)]
+struct Followup {
+    lost: u64,
+    dropped: u64,
+}
 
 /// The conflicting reports whose archiving the intake remembers (to acknowledge them again
 /// without archiving them twice); past this, a conflict offered again is archived again.
@@ -196,8 +217,8 @@ pub struct Intake {
     failure: Option<Arc<ArchiveError>>,
     index: StatsIndex,
     status: CollectorStatus,
-    /// Last sequence number seen per robot and run (bounded), to count lost batches.
-    last_seq: BTreeMap<String, VecDeque<(String, u64)>>,
+    /// The runs followed per robot (bounded), to count lost batches and the agents' drops.
+    last_seq: BTreeMap<String, VecDeque<Followed>>,
     /// Reports handed to the archive, not yet durable.
     pending: BTreeMap<RunId, Pending>,
     /// Conflicting reports archived: their run and a hash of their JSON.
@@ -461,12 +482,12 @@ impl Intake {
 
     /// A decoded batch of live records whose key named its robot and run.
     pub fn sample_batch(&mut self, batch: SampleBatch) -> Vec<Action> {
-        let lost = self.follow_seq(&batch.robot, &batch.run_id, batch.seq);
+        let up = self.follow(&batch.robot, &batch.run_id, batch.seq, batch.dropped);
         let s = &mut self.status;
         s.sample_batches = s.sample_batches.saturating_add(1);
         s.samples = s.samples.saturating_add(batch.records.len() as u64);
-        s.sample_batches_lost = s.sample_batches_lost.saturating_add(lost);
-        s.samples_dropped_by_agents = s.samples_dropped_by_agents.max(batch.dropped);
+        s.sample_batches_lost = s.sample_batches_lost.saturating_add(up.lost);
+        s.samples_dropped_by_agents = s.samples_dropped_by_agents.saturating_add(up.dropped);
         if self.archiving {
             vec![Action::ArchiveSamples(batch)]
         } else {
@@ -474,28 +495,39 @@ impl Intake {
         }
     }
 
-    /// Records `seq` as the last batch of a run; returns how many batches it says were lost.
-    fn follow_seq(&mut self, robot: &str, run_id: &str, seq: u64) -> u64 {
+    /// Records `seq` as the last batch of a run and `dropped` as its agent's drops so far;
+    /// returns how many batches it says were lost and how many drops it adds to the total.
+    fn follow(&mut self, robot: &str, run_id: &str, seq: u64, dropped: u64) -> Followup {
         if !self.last_seq.contains_key(robot) && self.last_seq.len() >= SEQ_ROBOTS {
-            return 0;
+            return Followup::default();
         }
         let runs = self.last_seq.entry(robot.to_owned()).or_default();
-        match runs.iter_mut().find(|(run, _)| run == run_id) {
-            Some((_, last)) => {
-                let previous = std::mem::replace(last, seq);
+        match runs.iter_mut().find(|f| f.run_id == run_id) {
+            Some(f) => {
+                let previous = std::mem::replace(&mut f.seq, seq);
                 // seq > previous: no overflow, whatever the values.
-                if seq > previous {
-                    seq - previous - 1
-                } else {
-                    0
+                let lost = if seq > previous { seq - previous - 1 } else { 0 };
+                // A batch overtaken by a later one says less: it adds nothing.
+                let added = dropped.saturating_sub(f.dropped);
+                f.dropped = f.dropped.max(dropped);
+                Followup {
+                    lost,
+                    dropped: added,
                 }
             }
             None => {
                 if runs.len() >= SEQ_RUNS_PER_ROBOT {
                     runs.pop_front();
                 }
-                runs.push_back((run_id.to_owned(), seq));
-                seq // batches 0 to seq - 1 never came
+                runs.push_back(Followed {
+                    run_id: run_id.to_owned(),
+                    seq,
+                    dropped,
+                });
+                Followup {
+                    lost: seq, // batches 0 to seq - 1 never came
+                    dropped,
+                }
             }
         }
     }
@@ -503,7 +535,7 @@ impl Intake {
     /// A run's report arrived: its batch numbers are no longer followed.
     fn forget_seq(&mut self, robot: &str, run_id: &str) {
         if let Some(runs) = self.last_seq.get_mut(robot) {
-            runs.retain(|(run, _)| run != run_id);
+            runs.retain(|f| f.run_id != run_id);
             if runs.is_empty() {
                 self.last_seq.remove(robot);
             }
@@ -1031,7 +1063,7 @@ mod tests {
             (s.sample_batches, s.samples, s.sample_batches_lost),
             (5, 50, 4)
         );
-        // Agents' own drops: the largest count a batch gave.
+        // Agents' own drops: r1's count went from 0 to 7, r2's is 0.
         let mut b = batch("bot1", "r1", 6, 2);
         b.dropped = 7;
         intake.samples(&samples_key(&b), &batch_json(&b));
@@ -1047,5 +1079,36 @@ mod tests {
         let s = intake.status();
         assert_eq!(s.samples_dropped_by_archive, 5);
         assert_eq!(s.archive_error, Some(f.to_string()));
+    }
+
+    #[test]
+    fn the_agents_drops_are_the_sum_of_each_runs_latest_count() {
+        let mut intake = archiving();
+        let feed = |intake: &mut Intake, robot: &str, run: &str, seq: u64, dropped: u64| {
+            let mut b = batch(robot, run, seq, 1);
+            b.dropped = dropped;
+            intake.samples(&samples_key(&b), &batch_json(&b));
+            intake.status().samples_dropped_by_agents
+        };
+        // bot1/r1's count grows 0, 3, 3, 5: the total follows it.
+        assert_eq!(feed(&mut intake, "bot1", "r1", 0, 0), 0);
+        assert_eq!(feed(&mut intake, "bot1", "r1", 1, 3), 3);
+        assert_eq!(feed(&mut intake, "bot1", "r1", 2, 3), 3);
+        assert_eq!(feed(&mut intake, "bot1", "r1", 3, 5), 5);
+        // bot1/r2 starts at 2, then 4: 5 + 4.
+        assert_eq!(feed(&mut intake, "bot1", "r2", 0, 2), 5 + 2);
+        assert_eq!(feed(&mut intake, "bot1", "r2", 1, 4), 5 + 4);
+        // The same run id on another robot is another run: 5 + 4 + 10.
+        assert_eq!(feed(&mut intake, "bot2", "r1", 0, 10), 19);
+        // A batch overtaken by later ones says less: nothing added.
+        assert_eq!(feed(&mut intake, "bot1", "r1", 1, 3), 19);
+        // A run's report ends its following; its drops stay in the total.
+        deliver(&mut intake, &report("bot1", "r2", 1.0));
+        assert_eq!(intake.status().samples_dropped_by_agents, 19);
+        assert_eq!(intake.followed_runs(), 2);
+        // Any count, without overflow: 19 + (u64::MAX - 20) = u64::MAX - 1, then saturated.
+        assert_eq!(feed(&mut intake, "bot3", "r1", 0, u64::MAX - 20), u64::MAX - 1);
+        assert_eq!(feed(&mut intake, "bot3", "r2", 0, 2), u64::MAX);
+        assert_eq!(feed(&mut intake, "bot3", "r1", 1, u64::MAX), u64::MAX);
     }
 }
