@@ -3,6 +3,7 @@
 use std::fmt::Write as _;
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
+use fleet_edge::format::{cell, machine};
 use fleet_proto::metrics::Metric;
 use fleet_proto::report::RunReport;
 use fleet_proto::summary::MetricSummary;
@@ -18,14 +19,6 @@ pub enum Format {
     Csv,
 }
 
-/// A metric's value as the table shows it; `-` where it is absent.
-fn show(value: Option<f64>) -> String {
-    match value {
-        Some(v) if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) => format!("{v:.3e}"),
-        Some(v) => format!("{v:.3}"),
-        None => "-".to_owned(),
-    }
-}
 
 fn header(metric: Metric) -> String {
     format!("{}\n[{}]", metric.name(), metric.unit())
@@ -51,7 +44,7 @@ pub fn table(evaluations: &[Evaluation]) -> String {
         ];
         row.extend(
             Metric::ALL
-                .map(|m| Cell::new(show(e.metrics.get(m))).set_alignment(CellAlignment::Right)),
+                .map(|m| Cell::new(cell(e.metrics.get(m))).set_alignment(CellAlignment::Right)),
         );
         t.add_row(row);
     }
@@ -76,7 +69,7 @@ pub fn table(evaluations: &[Evaluation]) -> String {
             ];
             row.extend(
                 [sum.mean, sum.std, sum.min, sum.median, sum.p95, sum.max]
-                    .map(|v| Cell::new(show(v)).set_alignment(CellAlignment::Right)),
+                    .map(|v| Cell::new(cell(v)).set_alignment(CellAlignment::Right)),
             );
             s.add_row(row);
         }
@@ -134,7 +127,7 @@ pub fn csv(evaluations: &[Evaluation]) -> String {
             e.rejected_records.to_string(),
         ];
         row.extend(
-            Metric::ALL.map(|m| e.metrics.get(m).map(|v| v.to_string()).unwrap_or_default()),
+            Metric::ALL.map(|m| machine(e.metrics.get(m))),
         );
         let _ = w.write_record(&row);
     }
@@ -170,7 +163,7 @@ pub fn reports_table(reports: &[RunReport]) -> String {
         ];
         row.extend(
             Metric::ALL
-                .map(|m| Cell::new(show(r.metrics.get(m))).set_alignment(CellAlignment::Right)),
+                .map(|m| Cell::new(cell(r.metrics.get(m))).set_alignment(CellAlignment::Right)),
         );
         t.add_row(row);
     }
@@ -212,7 +205,7 @@ pub fn reports_csv(reports: &[RunReport]) -> String {
             r.d_safe.to_string(),
         ];
         row.extend(
-            Metric::ALL.map(|m| r.metrics.get(m).map(|v| v.to_string()).unwrap_or_default()),
+            Metric::ALL.map(|m| machine(r.metrics.get(m))),
         );
         let _ = w.write_record(&row);
     }

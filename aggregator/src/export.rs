@@ -19,6 +19,7 @@
 use std::collections::BTreeSet;
 use std::io::Write;
 
+use fleet_edge::format::machine;
 use fleet_proto::archive::LiveRecord;
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::RunReport;
@@ -68,9 +69,6 @@ fn label_keys(runs: &[RunReport]) -> Vec<String> {
     keys.into_iter().cloned().collect()
 }
 
-fn number(v: Option<f64>) -> String {
-    v.map(|v| v.to_string()).unwrap_or_default()
-}
 
 /// The header of a run row, for `runs`.
 pub fn run_header(runs: &[RunReport]) -> Vec<String> {
@@ -97,17 +95,17 @@ fn run_row(r: &RunReport, keys: &[String]) -> Vec<String> {
         r.records.to_string(),
         r.rejected_records.to_string(),
         r.d_safe.to_string(),
-        number(r.start.map(|s| s.x)),
-        number(r.start.map(|s| s.y)),
-        number(r.start.map(|s| s.theta)),
+        machine(r.start.map(|s| s.x)),
+        machine(r.start.map(|s| s.y)),
+        machine(r.start.map(|s| s.theta)),
         r.goal.x.to_string(),
         r.goal.y.to_string(),
     ];
-    row.extend(Metric::ALL.iter().map(|&m| number(r.metrics.get(m))));
+    row.extend(Metric::ALL.iter().map(|&m| machine(r.metrics.get(m))));
     row.extend(
         ExtraMetric::ALL
             .iter()
-            .map(|&m| number(r.extra_metrics.get(m))),
+            .map(|&m| machine(r.extra_metrics.get(m))),
     );
     row.extend(
         keys.iter()
@@ -144,8 +142,8 @@ pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), Export
             r.theta.to_string(),
             r.v.to_string(),
             r.omega.to_string(),
-            number(r.d),
-            number(r.c),
+            machine(r.d),
+            machine(r.c),
         ])?;
     }
     w.flush()?;

@@ -13,6 +13,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
 use fleet_core::map::OccupancyGrid;
+use fleet_edge::format;
 use fleet_proto::archive::LiveRecord;
 use fleet_proto::metrics::{AnyMetric, Metric};
 use fleet_proto::report::RunReport;
@@ -69,12 +70,9 @@ fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// A value as the tables show it (`fleet_edge::format`); `–` where it is absent.
 fn num(v: Option<f64>) -> String {
-    match v {
-        Some(v) if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) => format!("{v:.2e}"),
-        Some(v) => format!("{v:.3}"),
-        None => "–".into(),
-    }
+    v.map_or_else(|| "–".into(), format::number)
 }
 
 /// The report as one HTML document.
@@ -347,15 +345,7 @@ fn comparison_table(c: &Comparison) -> String {
         c.tests
     );
     s.push_str("<table class=\"comparison\"><tr><th>planner</th><th>metric</th><th>pairs</th><th>median Δ</th><th>95% CI</th><th>p</th><th>Holm p</th><th>rank-biserial</th><th>better</th></tr>\n");
-    let pv = |p: Option<f64>| {
-        p.map_or("–".into(), |p| {
-            if p < 1e-4 {
-                format!("{p:.1e}")
-            } else {
-                format!("{p:.4}")
-            }
-        })
-    };
+    let pv = |p: Option<f64>| p.map_or_else(|| "–".into(), format::p_value);
     for m in &c.metrics {
         let sig = m.holm_p.is_some_and(|p| p < ALPHA);
         let better = match m.better.as_deref() {

@@ -2,8 +2,9 @@
 //!
 //! What every fleet-eval program (`fleet-agent`, `fleet-aggregator`, `fleet-sim`) shares at
 //! its edge: Zenoh session settings (`--connect`, `--listen`, `--mode`, `--config
-//! ZENOH.json5`, `--no-multicast-scouting`), logging through `tracing` (`RUST_LOG`), and
-//! waiting for SIGINT or SIGTERM. The sans-IO core (`fleet-core`) never depends on it.
+//! ZENOH.json5`, `--no-multicast-scouting`), logging through `tracing` (`RUST_LOG`),
+//! waiting for SIGINT or SIGTERM, and how numbers are written for people and for programs
+//! ([`format`]). The sans-IO core (`fleet-core`) never depends on it.
 //!
 //! ```no_run
 //! # async fn run() -> Result<(), fleet_edge::NetError> {
@@ -15,6 +16,8 @@
 //! ```
 
 use std::path::PathBuf;
+
+pub mod format;
 
 /// Zenoh settings from the command line.
 #[derive(Debug, Clone, Default, clap::Args)]

@@ -257,9 +257,9 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
                     let Ok(r) = report else { break };
                     if seen.insert((r.robot.clone(), r.run_id.clone())) {
                         let m = &r.metrics;
-                        let f = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
+                        let f = fleet_edge::format::cell;
                         println!(
-                            "[{:>2}/{total}] {:<8} {:<4} {:<8} {:<9} T {:>6} s  d_o {:>5} m  in danger {:>5} %",
+                            "[{:>2}/{total}] {:<8} {:<4} {:<8} {:<9} T {:>7} s  d_o {:>6} m  in danger {:>6} %",
                             seen.len(),
                             r.robot,
                             r.planner,

@@ -1,0 +1,93 @@
+//! How the programs write numbers: one rule for people (terminal tables, Markdown, HTML), one
+//! for programs (CSV, JSON Lines).
+//!
+//! - [`number`] / [`cell`]: for people, three decimals (`0.250`, `12.000`), or three
+//!   significant digits in scientific notation (`1.23e-4`, `2.50e5`) where three decimals
+//!   would show nothing or too much (magnitudes under 0.001 or from 100 000 up; 0 stays
+//!   `0.000`). [`cell`] writes `-` for a value that is absent.
+//! - [`p_value`]: a p-value for people, four decimals, or two significant digits below
+//!   0.0001 (`3.2e-5`), in the same width.
+//!
+//! Each output writes an absent value its own way around these (`-` in terminal tables, `–`
+//! in HTML), as the people reading it expect.
+//! - [`machine`]: for programs, the shortest text that reads back as the same `f64`
+//!   (`0.1`, `12`, `1e-7`), and an empty cell for a value that is absent.
+//!
+//! ```
+//! use fleet_edge::format::{cell, machine, number, p_value};
+//!
+//! assert_eq!(number(0.25), "0.250");
+//! assert_eq!(number(0.000123), "1.23e-4");
+//! assert_eq!(cell(None), "-");
+//! assert_eq!(p_value(0.0000321), "3.2e-5");
+//! assert_eq!(machine(Some(0.1)), "0.1");
+//! assert_eq!(machine(None), "");
+//! ```
+
+/// A number for people: three decimals, or three significant digits in scientific notation
+/// for magnitudes under 0.001 or from 100 000 up.
+pub fn number(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// A value for people, as [`number`]; `-` when it is absent.
+pub fn cell(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_owned(), number)
+}
+
+/// A p-value for people: four decimals, or two significant digits below 0.0001.
+pub fn p_value(p: f64) -> String {
+    if p < 1e-4 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.4}")
+    }
+}
+
+/// A value for programs: the shortest text that reads back as the same `f64`; empty when it
+/// is absent.
+pub fn machine(v: Option<f64>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_for_people_switch_to_scientific_outside_a_thousandth_to_a_hundred_thousand() {
+        assert_eq!(number(0.0), "0.000");
+        assert_eq!(number(0.001), "0.001");
+        assert_eq!(number(0.000_999), "9.99e-4");
+        assert_eq!(number(-0.000_123_4), "-1.23e-4");
+        assert_eq!(number(1.0), "1.000");
+        assert_eq!(number(99_999.5), "99999.500");
+        assert_eq!(number(100_000.0), "1.00e5");
+        assert_eq!(number(-250_000.0), "-2.50e5");
+        assert_eq!(cell(Some(2.5)), "2.500");
+        assert_eq!(cell(None), "-");
+    }
+
+    #[test]
+    fn p_values_keep_four_decimals_or_two_significant_digits() {
+        assert_eq!(p_value(0.5), "0.5000");
+        assert_eq!(p_value(0.0001), "0.0001");
+        assert_eq!(p_value(0.000_099), "9.9e-5");
+        assert_eq!(p_value(2.0 / 4096.0 / 10.0), "4.9e-5");
+    }
+
+    #[test]
+    fn values_for_programs_read_back_as_the_same_number() {
+        for v in [0.1, 1.0 / 3.0, 12.0, 1e-7, -2.5e300, f64::MIN_POSITIVE] {
+            let text = machine(Some(v));
+            assert_eq!(text.parse::<f64>().ok(), Some(v), "{text}");
+        }
+        assert_eq!(machine(Some(12.0)), "12");
+        assert_eq!(machine(Some(0.1)), "0.1");
+        assert_eq!(machine(None), "");
+    }
+}
