@@ -19,7 +19,6 @@ pub enum Format {
     Csv,
 }
 
-
 fn header(metric: Metric) -> String {
     format!("{}\n[{}]", metric.name(), metric.unit())
 }
@@ -126,9 +125,7 @@ pub fn csv(evaluations: &[Evaluation]) -> String {
             e.records.to_string(),
             e.rejected_records.to_string(),
         ];
-        row.extend(
-            Metric::ALL.map(|m| machine(e.metrics.get(m))),
-        );
+        row.extend(Metric::ALL.map(|m| machine(e.metrics.get(m))));
         let _ = w.write_record(&row);
     }
     String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
@@ -204,9 +201,7 @@ pub fn reports_csv(reports: &[RunReport]) -> String {
             r.rejected_records.to_string(),
             r.d_safe.to_string(),
         ];
-        row.extend(
-            Metric::ALL.map(|m| machine(r.metrics.get(m))),
-        );
+        row.extend(Metric::ALL.map(|m| machine(r.metrics.get(m))));
         let _ = w.write_record(&row);
     }
     String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()

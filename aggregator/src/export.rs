@@ -69,7 +69,6 @@ fn label_keys(runs: &[RunReport]) -> Vec<String> {
     keys.into_iter().cloned().collect()
 }
 
-
 /// The header of a run row, for `runs`.
 pub fn run_header(runs: &[RunReport]) -> Vec<String> {
     let mut header: Vec<String> = EXPORT_RUN_COLUMNS.iter().map(|c| c.to_string()).collect();

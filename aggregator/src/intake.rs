@@ -506,7 +506,11 @@ impl Intake {
             Some(f) => {
                 let previous = std::mem::replace(&mut f.seq, seq);
                 // seq > previous: no overflow, whatever the values.
-                let lost = if seq > previous { seq - previous - 1 } else { 0 };
+                let lost = if seq > previous {
+                    seq - previous - 1
+                } else {
+                    0
+                };
                 // A batch overtaken by a later one says less: it adds nothing.
                 let added = dropped.saturating_sub(f.dropped);
                 f.dropped = f.dropped.max(dropped);
@@ -1107,7 +1111,10 @@ mod tests {
         assert_eq!(intake.status().samples_dropped_by_agents, 19);
         assert_eq!(intake.followed_runs(), 2);
         // Any count, without overflow: 19 + (u64::MAX - 20) = u64::MAX - 1, then saturated.
-        assert_eq!(feed(&mut intake, "bot3", "r1", 0, u64::MAX - 20), u64::MAX - 1);
+        assert_eq!(
+            feed(&mut intake, "bot3", "r1", 0, u64::MAX - 20),
+            u64::MAX - 1
+        );
         assert_eq!(feed(&mut intake, "bot3", "r2", 0, 2), u64::MAX);
         assert_eq!(feed(&mut intake, "bot3", "r1", 1, u64::MAX), u64::MAX);
     }
