@@ -14,7 +14,7 @@
 //! JSON), and deletes it, so the disk holds about two files at a time; the counts must add up
 //! to the records pushed and to the archive's `records_written`. A batch the full queue
 //! refuses is offered again half a millisecond later. Criterion does not run then.
-//! On the 2-core development machine (see the README's Performance section): about
+//! On the 2-core development machine (see docs/benchmarks.md): about
 //! 650k records/s for ten minutes, memory flat.
 
 use std::hint::black_box;
