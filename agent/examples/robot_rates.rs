@@ -127,10 +127,10 @@ async fn main() -> anyhow::Result<()> {
     while start.elapsed().as_secs_f64() < seconds {
         tick.tick().await;
         let t = t0 + k as f64 * 0.02;
-        if k % 3000 == 0 {
+        if k.is_multiple_of(3000) {
             put("map", map.clone()).await;
         }
-        if k % 1500 == 0 {
+        if k.is_multiple_of(1500) {
             let goal = ros::PoseStamped {
                 header: header(t),
                 pose: ros::Pose {
@@ -159,7 +159,7 @@ async fn main() -> anyhow::Result<()> {
                 )
                 .await;
             }
-            if k % 5 == 0 || k % 5 == 2 {
+            if k.is_multiple_of(5) || k % 5 == 2 {
                 let loc = stamped("map", "odom", t + 0.1, 1.0, 0.0, 0.0);
                 put(
                     "tf",
@@ -181,10 +181,10 @@ async fn main() -> anyhow::Result<()> {
                 ros::Odometry::planar(ros::Header::at(t, "odom"), x - 1.0, y, s + 1.57, 0.3, 0.1);
             odom.child_frame_id = "base_footprint".into();
             put("odom", ros::encode(&odom)?).await;
-            if k % 10 == 0 {
+            if k.is_multiple_of(10) {
                 put("local_costmap/costmap", costmap(&grid, t, x, y)?).await;
             }
-            if k % 5 == 0 {
+            if k.is_multiple_of(5) {
                 let scan = ros::LaserScan {
                     header: ros::Header::at(t, "base_scan"),
                     angle_min: -std::f32::consts::PI,
@@ -201,7 +201,7 @@ async fn main() -> anyhow::Result<()> {
             let odom = ros::Odometry::planar(header(t), x, y, s + 1.57, 0.3, 0.1);
             put("odom", ros::encode(&odom)?).await;
         }
-        if k % 5 == 0 || k % 5 == 2 {
+        if k.is_multiple_of(5) || k % 5 == 2 {
             // 20 Hz: two commands every 5 odometry ticks of 20 ms.
             put(
                 "local_planner/compute_time",

@@ -224,10 +224,10 @@ impl Nav2Robot {
         odom.child_frame_id = BASE.into();
         odom.pose.pose = geometry::to_ros(&o);
         self.put("odom", ros::encode(&odom).expect("cdr")).await;
-        if self.measure == Measure::Costmap && self.steps % 10 == 0 {
+        if self.measure == Measure::Costmap && self.steps.is_multiple_of(10) {
             self.publish_costmap().await;
         }
-        if self.measure == Measure::Scan && self.steps % 5 == 0 {
+        if self.measure == Measure::Scan && self.steps.is_multiple_of(5) {
             self.publish_scan().await;
         }
         // The agent ends the run at the first pose within 0.3 m of the goal.

@@ -80,7 +80,7 @@ fn bench(c: &mut Criterion) {
             black_box(tracker.handle(o, String::new));
             let c = decode(Topic::CmdVel, black_box(&cmd), "", CmdVelType::Auto).expect("cmd");
             black_box(tracker.handle(c, String::new));
-            if k % 256 == 0 {
+            if k.is_multiple_of(256) {
                 black_box(tracker.take_batch());
             }
         });

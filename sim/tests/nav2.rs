@@ -281,7 +281,7 @@ async fn a_nav2_robot_seen_from_outside() {
                     // A scan goes out at the tick of its stamp, after that tick's odometry.
                     let k = (stamp / 0.02).round() as usize;
                     assert_eq!(k + 1, tick);
-                    if scans_checked < 3 || k % 400 == 0 {
+                    if scans_checked < 3 || k.is_multiple_of(400) {
                         scans_checked += 1;
                         let mount = mount.expect("the laser's mount on tf_static");
                         let laser = truth[k].pose * mount;

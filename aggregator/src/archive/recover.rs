@@ -341,7 +341,7 @@ mod tests {
             std::fs::write(&path, &bytes[..cut]).unwrap();
             let r = recover(&path).unwrap();
             assert!(
-                r.messages <= 100 && r.messages % 20 == 0,
+                r.messages <= 100 && r.messages.is_multiple_of(20),
                 "whole chunks only: {r:?}"
             );
             let c = read_archive(&path).unwrap();
