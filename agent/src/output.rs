@@ -3,6 +3,7 @@
 use std::fmt::Write as _;
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
+use fleet_edge::format::{cell, machine};
 use fleet_proto::metrics::Metric;
 use fleet_proto::report::RunReport;
 use fleet_proto::summary::MetricSummary;
@@ -16,15 +17,6 @@ pub enum Format {
     Table,
     Json,
     Csv,
-}
-
-/// A metric's value as the table shows it; `-` where it is absent.
-fn show(value: Option<f64>) -> String {
-    match value {
-        Some(v) if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) => format!("{v:.3e}"),
-        Some(v) => format!("{v:.3}"),
-        None => "-".to_owned(),
-    }
 }
 
 fn header(metric: Metric) -> String {
@@ -51,7 +43,7 @@ pub fn table(evaluations: &[Evaluation]) -> String {
         ];
         row.extend(
             Metric::ALL
-                .map(|m| Cell::new(show(e.metrics.get(m))).set_alignment(CellAlignment::Right)),
+                .map(|m| Cell::new(cell(e.metrics.get(m))).set_alignment(CellAlignment::Right)),
         );
         t.add_row(row);
     }
@@ -76,7 +68,7 @@ pub fn table(evaluations: &[Evaluation]) -> String {
             ];
             row.extend(
                 [sum.mean, sum.std, sum.min, sum.median, sum.p95, sum.max]
-                    .map(|v| Cell::new(show(v)).set_alignment(CellAlignment::Right)),
+                    .map(|v| Cell::new(cell(v)).set_alignment(CellAlignment::Right)),
             );
             s.add_row(row);
         }
@@ -133,9 +125,7 @@ pub fn csv(evaluations: &[Evaluation]) -> String {
             e.records.to_string(),
             e.rejected_records.to_string(),
         ];
-        row.extend(
-            Metric::ALL.map(|m| e.metrics.get(m).map(|v| v.to_string()).unwrap_or_default()),
-        );
+        row.extend(Metric::ALL.map(|m| machine(e.metrics.get(m))));
         let _ = w.write_record(&row);
     }
     String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
@@ -170,7 +160,7 @@ pub fn reports_table(reports: &[RunReport]) -> String {
         ];
         row.extend(
             Metric::ALL
-                .map(|m| Cell::new(show(r.metrics.get(m))).set_alignment(CellAlignment::Right)),
+                .map(|m| Cell::new(cell(r.metrics.get(m))).set_alignment(CellAlignment::Right)),
         );
         t.add_row(row);
     }
@@ -211,9 +201,7 @@ pub fn reports_csv(reports: &[RunReport]) -> String {
             r.rejected_records.to_string(),
             r.d_safe.to_string(),
         ];
-        row.extend(
-            Metric::ALL.map(|m| r.metrics.get(m).map(|v| v.to_string()).unwrap_or_default()),
-        );
+        row.extend(Metric::ALL.map(|m| machine(r.metrics.get(m))));
         let _ = w.write_record(&row);
     }
     String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
