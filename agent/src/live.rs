@@ -26,7 +26,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
-use crate::node::{self, Action, Event, Node, NodeConfig};
+use crate::node::{self, Action, Event, Node, NodeConfig, Startup};
 pub use crate::node::{MAX_AGGREGATORS, REOFFER_PERIOD};
 use crate::spool::{Spool, SpoolError};
 use fleet_core::distance::DistanceField;
@@ -483,12 +483,12 @@ pub async fn run(
     // A run that a crash interrupted is reported as aborted, with its metrics so far, before
     // any message of this run is taken (the robot's topics are subscribed to below); what
     // the spool holds is offered to whoever listens.
-    Shared::lock(&shared)?.drive(Event::Start {
+    Shared::lock(&shared)?.drive(Event::Start(Box::new(Startup {
         spooled: spool.reports().into_iter().map(|r| r.run_id).collect(),
         checkpoint: left,
         held,
         aggregators: known_aggregators,
-    });
+    })));
 
     let mut subscribers = Vec::new();
     let topics = o.tracker.topics();

@@ -133,18 +133,24 @@ pub struct BuiltField {
     pub field: Arc<DistanceField>,
 }
 
+/// What the agent finds when it starts.
+#[derive(Debug)]
+pub struct Startup {
+    /// The run ids the spool holds.
+    pub spooled: Vec<String>,
+    /// The checkpoint a previous agent left, or why it could not be read.
+    pub checkpoint: Result<Option<ActiveRun>, String>,
+    /// The reports a previous agent held waiting for their reference path.
+    pub held: Vec<RunReport>,
+    /// The liveliness keys of the aggregators up already.
+    pub aggregators: Vec<String>,
+}
+
 /// What the node is told.
 #[derive(Debug)]
 pub enum Event<'a> {
-    /// The agent starts: the run ids the spool holds, the checkpoint a previous agent left
-    /// (or why it could not be read), the reports a previous agent held waiting for their
-    /// reference, and the aggregators up already.
-    Start {
-        spooled: Vec<String>,
-        checkpoint: Result<Option<ActiveRun>, String>,
-        held: Vec<RunReport>,
-        aggregators: Vec<String>,
-    },
+    /// The agent starts.
+    Start(Box<Startup>),
     /// A message on one of the robot's topics, as it came.
     Message {
         topic: Topic,
@@ -338,12 +344,7 @@ impl Node {
     pub fn handle(&mut self, now: Instant, event: Event<'_>) -> Vec<Action> {
         let mut out = Vec::new();
         match event {
-            Event::Start {
-                spooled,
-                checkpoint,
-                held,
-                aggregators,
-            } => self.start(now, spooled, checkpoint, held, aggregators, &mut out),
+            Event::Start(startup) => self.start(now, *startup, &mut out),
             Event::Message {
                 topic,
                 payload,
@@ -411,15 +412,13 @@ impl Node {
         out
     }
 
-    fn start(
-        &mut self,
-        now: Instant,
-        spooled: Vec<String>,
-        checkpoint: Result<Option<ActiveRun>, String>,
-        held: Vec<RunReport>,
-        aggregators: Vec<String>,
-        out: &mut Vec<Action>,
-    ) {
+    fn start(&mut self, now: Instant, startup: Startup, out: &mut Vec<Action>) {
+        let Startup {
+            spooled,
+            checkpoint,
+            held,
+            aggregators,
+        } = startup;
         self.spooled.extend(spooled);
         for key in aggregators {
             self.remember_aggregator(&key);

@@ -654,9 +654,6 @@ async fn a_run_cut_by_kill_9_is_reported_aborted_with_its_checkpointed_metrics()
                 "rpp",
                 "--namespace",
                 "bot6",
-                // Obsolete, and still accepted.
-                "--max-mb-in-flight",
-                "64",
             ])
             .arg("--spool")
             .arg(spool.path())

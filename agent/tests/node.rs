@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use fleet_agent::node::{Action, Event, FieldSource, Node, NodeConfig};
+use fleet_agent::node::{Action, Event, FieldSource, Node, NodeConfig, Startup};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::{GridGeometry, OccupancyGrid, UnknownCells};
 use fleet_core::metrics::MetricsEngine;
@@ -34,12 +34,12 @@ fn start(
 ) -> Vec<Action> {
     node.handle(
         now,
-        Event::Start {
+        Event::Start(Box::new(Startup {
             spooled: spooled.iter().map(|s| s.to_string()).collect(),
             checkpoint: Ok(checkpoint),
             held: Vec::new(),
             aggregators: vec![AGG.to_owned()],
-        },
+        })),
     )
 }
 
@@ -628,12 +628,12 @@ fn reports_held_by_a_previous_agent_are_stored_saying_why_they_have_no_reference
     let already = RunReport::builder(ROBOT, "run-spooled", "dwa").build();
     let actions = node.handle(
         now,
-        Event::Start {
+        Event::Start(Box::new(Startup {
             spooled: vec!["run-spooled".into()],
             checkpoint: Ok(Some(interrupted_run("run-held"))),
             held: vec![held, already],
             aggregators: Vec::new(),
-        },
+        })),
     );
     let reports = stored(&actions);
     // The held report once (its checkpoint is not a second run), the spooled one released.

@@ -28,10 +28,8 @@ pub fn shortest_path_length(
     goal: Point2<f64>,
     radius: f64,
 ) -> Option<f64> {
-    match shortest_path_length_until(field, start, goal, radius, || false) {
-        Ok(length) => length,
-        Err(Stopped) => None,
-    }
+    // Never stopped: `|| false`.
+    shortest_path_length_until(field, start, goal, radius, || false).unwrap_or_default()
 }
 
 /// The search was stopped before it ended (see [`shortest_path_length_until`]).
@@ -92,7 +90,7 @@ pub fn shortest_path_length_until(
             return Ok(Some(d + ends));
         }
         settled += 1;
-        if settled % STOP_CHECK_CELLS == 0 && stop() {
+        if settled.is_multiple_of(STOP_CHECK_CELLS) && stop() {
             return Err(Stopped);
         }
         let (i, j) = ((c % w) as i64, (c / w) as i64);
