@@ -109,6 +109,7 @@ fn bench(c: &mut Criterion) {
             },
         );
         let mut t = 1000.0;
+        let mut longest = Duration::ZERO;
         b.iter_custom(|iters| {
             let mut held = Duration::ZERO;
             for _ in 0..iters {
@@ -120,7 +121,9 @@ fn bench(c: &mut Criterion) {
                 }
                 let start = Instant::now();
                 let actions = black_box(node.handle(now, message(Topic::Odometry, &end)));
-                held += start.elapsed();
+                let took = start.elapsed();
+                held += took;
+                longest = longest.max(took);
                 // The search, as the edge would answer it (untimed): stopped at once here.
                 for action in actions {
                     if let Action::ComputeReference { run_id, .. } = action {
@@ -136,6 +139,8 @@ fn bench(c: &mut Criterion) {
             }
             held
         });
+        // The figure is the longest, not the mean: said beside criterion's.
+        eprintln!("node_message_ending_a_run: longest {longest:?} over every iteration");
     });
     g.sample_size(10);
     g.measurement_time(Duration::from_secs(20));

@@ -155,10 +155,9 @@ impl Spool {
         Ok(path)
     }
 
-    /// Keeps a report that waits for its reference path in `held/`, beside the spool (not
-    /// in its index: nobody is offered it), until [`put`](Self::put) stores its final form
-    /// or [`release`](Self::release) drops it.
-    pub fn hold(&self, report: &RunReport) -> Result<(), SpoolError> {
+    /// The file name of `report` (its run id must be one, see [`is_file_name`]) and its bytes,
+    /// for a file in `dir`.
+    fn encode(&self, dir: &Path, report: &RunReport) -> Result<(String, Vec<u8>), SpoolError> {
         let run_id = &report.run_id;
         if !is_file_name(run_id) {
             return Err(SpoolError::RunId {
@@ -166,13 +165,21 @@ impl Spool {
                 run_id: run_id.clone(),
             });
         }
-        let dir = self.dir.join(HELD);
-        fs::create_dir_all(&dir).map_err(self.io(&dir))?;
         let name = format!("{run_id}.json");
         let bytes = serde_json::to_vec(report).map_err(|source| SpoolError::Encode {
             path: dir.join(&name),
             source,
         })?;
+        Ok((name, bytes))
+    }
+
+    /// Keeps a report that waits for its reference path in `held/`, beside the spool (not
+    /// in its index: nobody is offered it), until [`put`](Self::put) stores its final form
+    /// or [`release`](Self::release) drops it.
+    pub fn hold(&self, report: &RunReport) -> Result<(), SpoolError> {
+        let dir = self.dir.join(HELD);
+        let (name, bytes) = self.encode(&dir, report)?;
+        fs::create_dir_all(&dir).map_err(self.io(&dir))?;
         self.write_atomic_in(&dir, &name, &bytes).map(|_| ())
     }
 
@@ -231,17 +238,7 @@ impl Spool {
     /// must be a file name (see [`is_file_name`]).
     pub fn put(&self, report: &RunReport) -> Result<(), SpoolError> {
         let run_id = &report.run_id;
-        if !is_file_name(run_id) {
-            return Err(SpoolError::RunId {
-                dir: self.dir.clone(),
-                run_id: run_id.clone(),
-            });
-        }
-        let name = format!("{run_id}.json");
-        let bytes = serde_json::to_vec(report).map_err(|source| SpoolError::Encode {
-            path: self.dir.join(&name),
-            source,
-        })?;
+        let (name, bytes) = self.encode(&self.dir, report)?;
         let file = self.write_atomic(&name, &bytes)?;
         // Its final form is stored: a copy held while it waited is only left over.
         if let Err(e) = self.release(run_id) {

@@ -15,6 +15,8 @@ use fleet_core::topics::Topic;
 use fleet_proto::report::{Ack, Outcome, RunReport};
 use fleet_proto::ros;
 
+mod common;
+
 const ROBOT: &str = "bot1";
 const AGG: &str = "fleet/aggregators/agg1/alive";
 
@@ -270,19 +272,8 @@ fn a_checkpoint_whose_report_is_spooled_is_dropped() {
 }
 
 fn grid_cdr(w: u32, h: u32, marker: u32) -> Vec<u8> {
-    let msg = ros::OccupancyGrid {
-        header: ros::Header::at(0.0, "map"),
-        info: ros::MapMetaData {
-            resolution: 0.1,
-            width: w,
-            height: h,
-            ..Default::default()
-        },
-        // An obstacle at column `marker` of the bottom row tells the grids apart.
-        data: (0..w * h)
-            .map(|k| if k == marker { 100 } else { 0 })
-            .collect(),
-    };
+    // An obstacle at column `marker` of the bottom row tells the grids apart.
+    let msg = common::map_msg(w, h, |col, row| row == 0 && col == marker);
     ros::encode(&msg).expect("cdr")
 }
 
