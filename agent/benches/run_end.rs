@@ -87,7 +87,11 @@ fn bench(c: &mut Criterion) {
     g.bench_function("node_message_ending_a_run", |b| {
         let mut tracker = RunTracker::new(config()).expect("valid settings");
         tracker.set_field(field.clone());
-        let mut node = Node::new(NodeConfig::new("fleet"), tracker);
+        let mut n = 0u64;
+        let mut node = Node::new(NodeConfig::new("fleet"), tracker, move || {
+            n += 1;
+            format!("run-{n}")
+        });
         // The message ends the run and leaves its search to the edge.
         let (before, end) = run(900.0);
         let now = Instant::now();

@@ -329,7 +329,9 @@ pub async fn run(
         .map(|r| r.run_id.clone());
 
     let shared = Shared::new(Shared {
-        node: Node::new(o.node_config(), tracker),
+        node: Node::new(o.node_config(), tracker, || {
+            uuid::Uuid::now_v7().to_string()
+        }),
         writes: Some(write_tx),
         publish: publish_tx,
         samples: sample_tx,

@@ -286,14 +286,21 @@ pub struct Node {
     samples_dropped: u64,
     refusals: Refusals,
     closed: bool,
+    /// Names the run a goal starts (the edge's: a UUIDv7 reads the clock).
+    run_ids: Box<dyn FnMut() -> String + Send>,
 }
 
 impl Node {
     /// A node around `tracker` (its settings checked by [`RunTracker::new`], a static map's
-    /// field installed if there is one).
-    pub fn new(config: NodeConfig, mut tracker: RunTracker) -> Node {
+    /// field installed if there is one); `run_ids` names each run a goal starts.
+    pub fn new(
+        config: NodeConfig,
+        mut tracker: RunTracker,
+        run_ids: impl FnMut() -> String + Send + 'static,
+    ) -> Node {
         tracker.defer_references();
         Node {
+            run_ids: Box::new(run_ids),
             config,
             tracker,
             spooled: BTreeSet::new(),
@@ -491,9 +498,7 @@ impl Node {
                 }
             }
             Ok(input) => {
-                let outputs = self
-                    .tracker
-                    .handle(input, || uuid::Uuid::now_v7().to_string());
+                let outputs = self.tracker.handle(input, &mut self.run_ids);
                 self.outputs(now, outputs, out);
             }
             Err(why) => {

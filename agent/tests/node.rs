@@ -24,8 +24,13 @@ fn tracker() -> RunTracker {
     RunTracker::new(TrackerConfig::new(ROBOT, "dwa")).expect("valid settings")
 }
 
+/// A node whose runs are named `run-1`, `run-2`, ...
 fn node_with(config: NodeConfig, tracker: RunTracker) -> Node {
-    Node::new(config, tracker)
+    let mut n = 0;
+    Node::new(config, tracker, move || {
+        n += 1;
+        format!("run-{n}")
+    })
 }
 
 fn start(
