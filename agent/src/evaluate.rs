@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use fleet_core::stats::Summarize;
 use fleet_proto::metrics::{Metric, Metrics};
 use fleet_proto::summary::MetricSummary;
 use serde::Serialize;

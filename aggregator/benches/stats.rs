@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use criterion::Criterion;
 use fleet_aggregator::stats::StatsIndex;
+use fleet_core::stats::Summarize;
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::StatsFilter;

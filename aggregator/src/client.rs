@@ -9,6 +9,7 @@
 
 use std::time::Duration;
 
+use fleet_core::stats::FleetStatsOf;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 use zenoh::handlers::FifoChannelHandler;

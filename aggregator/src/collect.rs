@@ -31,6 +31,7 @@ use crate::compare::{compare, CompareQuery};
 use crate::intake::{Action, Intake, Refusal};
 use crate::resync::{Decision, ResyncGate};
 use crate::stats::StatsIndex;
+use fleet_core::stats::GroupedStatsOf;
 use fleet_proto::groups::{GroupField, GroupedStats, GROUP_BY_PARAMETER};
 
 /// Where the collector puts what it receives. The archive implements it; the collector only

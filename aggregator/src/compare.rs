@@ -33,172 +33,19 @@
 
 use std::collections::BTreeMap;
 
+use fleet_core::stats::quantile_sorted;
+pub use fleet_proto::compare::{
+    Better, CompareError, CompareQuery, Comparison, MetricComparison, SuccessComparison,
+    WilcoxonMethod, ALPHA, COMPARE_PARAMETERS, DEFAULT_SEED, MAX_METRICS,
+};
 use fleet_proto::metrics::AnyMetric;
 use fleet_proto::report::{Outcome, RunReport};
-use fleet_proto::stats::StatsFilter;
-use fleet_proto::summary::quantile_sorted;
-use schemars::JsonSchema;
-use serde::{Deserialize, Serialize};
 use statrs::distribution::{Binomial, ContinuousCDF, DiscreteCDF, Normal};
 
 /// Bootstrap resamples of the median difference.
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
-/// The bootstrap's seed when the query gives none.
-pub const DEFAULT_SEED: u64 = 0x5eed;
 /// Most non-zero differences for which Wilcoxon's test is exact (without ties).
 pub const EXACT_MAX: usize = 50;
-/// The corrected p-value below which a difference counts.
-pub const ALPHA: f64 = 0.05;
-/// Most metrics one query may name.
-pub const MAX_METRICS: usize = 16;
-
-/// The query parameters of a comparison besides the statistics' filters.
-pub const COMPARE_PARAMETERS: [&str; 3] = ["baseline", "metric", "seed"];
-
-/// What a comparison compares.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct CompareQuery {
-    pub filter: StatsFilter,
-    /// The baseline planner; `None`: the first planner by name.
-    pub baseline: Option<String>,
-    /// The metrics; empty: every metric with pairs.
-    pub metrics: Vec<AnyMetric>,
-    /// The bootstrap's seed.
-    pub seed: u64,
-}
-
-/// Why a comparison query was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum CompareError {
-    #[error(transparent)]
-    Filter(#[from] fleet_proto::stats::FilterError),
-    #[error("unknown metric `{0}`")]
-    UnknownMetric(String),
-    #[error("more than {MAX_METRICS} metrics")]
-    TooManyMetrics,
-    #[error("`{name}` is given twice")]
-    Repeated { name: &'static str },
-    #[error("`seed={0}` is not a whole number from 0 to 2^64 - 1")]
-    BadSeed(String),
-    #[error("`{name}` has no value")]
-    Empty { name: &'static str },
-}
-
-impl CompareQuery {
-    /// Parses a comparison's parameters: `baseline`, `metric` (repeatable, or a list), `seed`,
-    /// and the statistics' filters.
-    pub fn from_query<'a>(
-        params: impl IntoIterator<Item = (&'a str, &'a str)>,
-    ) -> Result<CompareQuery, CompareError> {
-        let mut q = CompareQuery {
-            seed: DEFAULT_SEED,
-            ..CompareQuery::default()
-        };
-        let mut rest = Vec::new();
-        let mut seed_given = false;
-        for (name, value) in params {
-            let value = value.trim();
-            match name {
-                "baseline" => {
-                    if value.is_empty() {
-                        return Err(CompareError::Empty { name: "baseline" });
-                    }
-                    if q.baseline.is_some() {
-                        return Err(CompareError::Repeated { name: "baseline" });
-                    }
-                    q.baseline = Some(value.to_owned());
-                }
-                "metric" => {
-                    for item in value.split([',', '|']).map(str::trim) {
-                        if item.is_empty() {
-                            continue;
-                        }
-                        let m = AnyMetric::from_name(item)
-                            .ok_or_else(|| CompareError::UnknownMetric(item.to_owned()))?;
-                        if !q.metrics.contains(&m) {
-                            q.metrics.push(m);
-                        }
-                        if q.metrics.len() > MAX_METRICS {
-                            return Err(CompareError::TooManyMetrics);
-                        }
-                    }
-                }
-                "seed" => {
-                    if seed_given {
-                        return Err(CompareError::Repeated { name: "seed" });
-                    }
-                    q.seed = value
-                        .parse()
-                        .map_err(|_| CompareError::BadSeed(value.to_owned()))?;
-                    seed_given = true;
-                }
-                _ => rest.push((name, value)),
-            }
-        }
-        q.filter = StatsFilter::from_query(rest)?;
-        Ok(q)
-    }
-}
-
-/// One planner against the baseline on one metric.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct MetricComparison {
-    pub planner: String,
-    pub metric: String,
-    pub unit: String,
-    pub lower_is_better: bool,
-    /// Pairs where both runs define the metric.
-    pub pairs: u64,
-    /// Median of planner − baseline over the pairs.
-    pub median_difference: Option<f64>,
-    /// Bootstrap 95% interval of the median difference.
-    pub median_difference_ci95: Option<[f64; 2]>,
-    /// Wilcoxon's signed-rank test, two-sided; `null` without a non-zero difference.
-    pub wilcoxon_p: Option<f64>,
-    /// `exact` or `normal`.
-    pub wilcoxon_method: Option<String>,
-    /// Matched-pairs rank-biserial correlation, in [-1, 1].
-    pub rank_biserial: Option<f64>,
-    /// Holm-corrected p-value over the answer's family of tests.
-    pub holm_p: Option<f64>,
-    /// `planner`, `baseline`, or `null` when the corrected p-value is not below 0.05.
-    pub better: Option<String>,
-}
-
-/// One planner's success rate against the baseline's, on the same pairs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct SuccessComparison {
-    pub planner: String,
-    pub pairs: u64,
-    /// Pairs where both reached the goal, only the baseline, only the planner, neither.
-    pub both: u64,
-    pub baseline_only: u64,
-    pub planner_only: u64,
-    pub neither: u64,
-    pub planner_success_rate: Option<f64>,
-    pub baseline_success_rate: Option<f64>,
-    /// McNemar's exact test, two-sided.
-    pub mcnemar_p: f64,
-    pub holm_p: f64,
-    pub better: Option<String>,
-}
-
-/// The answer of a comparison.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct Comparison {
-    pub filters: StatsFilter,
-    /// The baseline planner; `null` when there is no run.
-    pub baseline: Option<String>,
-    /// The bootstrap's seed.
-    pub seed: u64,
-    /// Runs selected, and those of them with a known task.
-    pub runs: u64,
-    pub runs_with_task: u64,
-    /// Tests in the family Holm's correction covers.
-    pub tests: u64,
-    pub metrics: Vec<MetricComparison>,
-    pub success: Vec<SuccessComparison>,
-}
 
 /// A pair of runs: the planner's and the baseline's.
 type Pair<'a> = (&'a RunReport, &'a RunReport);
@@ -492,7 +339,13 @@ pub fn compare<'a>(
                     median_difference: median(&d),
                     median_difference_ci95: bootstrap_median_ci95(&d, query.seed),
                     wilcoxon_p: w.map(|w| w.p),
-                    wilcoxon_method: w.map(|w| if w.exact { "exact" } else { "normal" }.into()),
+                    wilcoxon_method: w.map(|w| {
+                        if w.exact {
+                            WilcoxonMethod::Exact
+                        } else {
+                            WilcoxonMethod::Normal
+                        }
+                    }),
                     rank_biserial: w.map(|w| w.rank_biserial()),
                     holm_p: None,
                     better: None,
@@ -539,28 +392,22 @@ pub fn compare<'a>(
             || (m.median_difference == Some(0.0) && m.rank_biserial.is_some_and(|r| r < 0.0));
         if m.holm_p.is_some_and(|p| p < ALPHA) && (planner_larger || planner_smaller) {
             let planner_better = planner_larger != m.lower_is_better;
-            m.better = Some(
-                if planner_better {
-                    "planner"
-                } else {
-                    "baseline"
-                }
-                .into(),
-            );
+            m.better = Some(if planner_better {
+                Better::Planner
+            } else {
+                Better::Baseline
+            });
         }
     }
     for s in out_success.iter_mut() {
         s.holm_p = it.next().unwrap_or(1.0);
         if s.holm_p < ALPHA && s.planner_only != s.baseline_only {
             let planner_better = s.planner_only > s.baseline_only;
-            s.better = Some(
-                if planner_better {
-                    "planner"
-                } else {
-                    "baseline"
-                }
-                .into(),
-            );
+            s.better = Some(if planner_better {
+                Better::Planner
+            } else {
+                Better::Baseline
+            });
         }
     }
     Comparison {
@@ -775,7 +622,7 @@ mod tests {
         for m in &c.metrics {
             assert_eq!(m.pairs, 12);
             assert!(close(m.wilcoxon_p.unwrap(), 2.0 / 4096.0, 1e-12), "{m:?}");
-            assert_eq!(m.better.as_deref(), Some("planner"), "{m:?}");
+            assert_eq!(m.better, Some(Better::Planner), "{m:?}");
         }
         // Holm with 3 tests (two Wilcoxon, one McNemar at p 1).
         assert!(close(
@@ -786,8 +633,8 @@ mod tests {
         // The opposite baseline: the baseline is better.
         let q = CompareQuery::from_query([("baseline", "rpp"), ("metric", "travel_time")]).unwrap();
         assert_eq!(
-            compare(&q, &reports).metrics[0].better.as_deref(),
-            Some("baseline")
+            compare(&q, &reports).metrics[0].better,
+            Some(Better::Baseline)
         );
     }
 

@@ -20,7 +20,7 @@ use fleet_proto::stats::FleetStats;
 use plotters::coord::ranged1d::SegmentValue;
 use plotters::prelude::*;
 
-use crate::compare::{Comparison, ALPHA};
+use crate::compare::{Better, Comparison, ALPHA};
 
 /// The planners' colours, in name order (then again).
 const PALETTE: [(u8, u8, u8); 8] = [
@@ -358,10 +358,10 @@ fn comparison_table(c: &Comparison) -> String {
     };
     for m in &c.metrics {
         let sig = m.holm_p.is_some_and(|p| p < ALPHA);
-        let better = match m.better.as_deref() {
-            Some("planner") => m.planner.clone(),
-            Some("baseline") => c.baseline.clone().unwrap_or_default(),
-            _ => "–".into(),
+        let better = match m.better {
+            Some(Better::Planner) => m.planner.clone(),
+            Some(Better::Baseline) => c.baseline.clone().unwrap_or_default(),
+            None => "–".into(),
         };
         let _ = writeln!(
             s,
@@ -382,10 +382,10 @@ fn comparison_table(c: &Comparison) -> String {
     }
     for x in &c.success {
         let sig = x.holm_p < ALPHA;
-        let better = match x.better.as_deref() {
-            Some("planner") => x.planner.clone(),
-            Some("baseline") => c.baseline.clone().unwrap_or_default(),
-            _ => "–".into(),
+        let better = match x.better {
+            Some(Better::Planner) => x.planner.clone(),
+            Some(Better::Baseline) => c.baseline.clone().unwrap_or_default(),
+            None => "–".into(),
         };
         let rate = |r: Option<f64>| r.map_or("–".into(), |r| format!("{:.0}%", r * 100.0));
         let _ = writeln!(

@@ -13,6 +13,7 @@ use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::compare::CompareQuery;
 use fleet_aggregator::table::{self, render, StatsFormat};
+use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_proto::report::RunReport;

@@ -7,7 +7,7 @@ use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
 use fleet_proto::groups::{GroupStats, GroupedStats};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 
-use crate::compare::Comparison;
+use crate::compare::{Better, Comparison};
 use fleet_proto::stats::{FleetStats, PlannerStats};
 use fleet_proto::summary::MetricSummary;
 
@@ -284,7 +284,7 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
                         Some(metric) => Some(*g.metrics.get(metric)),
                         None => g.extra_metrics.get(*m).copied(),
                     };
-                    let s = s.unwrap_or_else(|| MetricSummary::from_values([]));
+                    let s = s.unwrap_or(MetricSummary::EMPTY);
                     row.extend([s.n.to_string(), opt(s.mean), opt(s.std), opt(s.median)]);
                 }
                 let _ = w.write_record(&row);
@@ -347,7 +347,7 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                 p_value(m.wilcoxon_p),
                 format!("{}{mark}", p_value(m.holm_p)),
                 m.rank_biserial.map_or("-".into(), |r| format!("{r:.2}")),
-                better_name(m.better.as_deref(), &m.planner, &base),
+                better_name(m.better, &m.planner, &base),
             ]
         })
         .collect();
@@ -373,7 +373,7 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                 p_value(Some(s.mcnemar_p)),
                 format!("{}{mark}", p_value(Some(s.holm_p))),
                 format!("{}/{}", s.planner_only, s.baseline_only),
-                better_name(s.better.as_deref(), &s.planner, &base),
+                better_name(s.better, &s.planner, &base),
             ]
         })
         .collect();
@@ -447,10 +447,12 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                     opt(m.median_difference_ci95.map(|c| c[0])),
                     opt(m.median_difference_ci95.map(|c| c[1])),
                     opt(m.wilcoxon_p),
-                    m.wilcoxon_method.clone().unwrap_or_default(),
+                    m.wilcoxon_method
+                        .map(|w| w.name().to_owned())
+                        .unwrap_or_default(),
                     opt(m.holm_p),
                     opt(m.rank_biserial),
-                    m.better.clone().unwrap_or_default(),
+                    m.better.map(|b| b.name().to_owned()).unwrap_or_default(),
                 ]);
             }
             for s in &c.success {
@@ -471,7 +473,7 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                     "mcnemar-exact".into(),
                     s.holm_p.to_string(),
                     String::new(),
-                    s.better.clone().unwrap_or_default(),
+                    s.better.map(|b| b.name().to_owned()).unwrap_or_default(),
                 ]);
             }
             String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
@@ -480,11 +482,11 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
 }
 
 /// Who is better, by name.
-fn better_name(better: Option<&str>, planner: &str, baseline: &str) -> String {
+fn better_name(better: Option<Better>, planner: &str, baseline: &str) -> String {
     match better {
-        Some("planner") => planner.to_owned(),
-        Some("baseline") => baseline.to_owned(),
-        _ => "-".to_owned(),
+        Some(Better::Planner) => planner.to_owned(),
+        Some(Better::Baseline) => baseline.to_owned(),
+        None => "-".to_owned(),
     }
 }
 
@@ -554,6 +556,7 @@ pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fleet_core::stats::FleetStatsOf;
     use fleet_proto::metrics::Metrics;
     use fleet_proto::report::{Outcome, RunReport};
     use fleet_proto::stats::StatsFilter;

@@ -10,6 +10,7 @@ use std::time::Duration;
 use fleet_aggregator::archive::{
     is_finished, read_archive, read_metadata, recover, Archive, ArchiveConfig,
 };
+use fleet_core::stats::FleetStatsOf;
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Pose2D, Record, RejectionCounts, RunReport, SampleBatch};
 use fleet_proto::stats::{FleetStats, StatsFilter};

@@ -6,7 +6,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use fleet_aggregator::collect::{self, CollectorOptions};
-use fleet_aggregator::compare::{compare, CompareQuery, Comparison};
+use fleet_aggregator::compare::{compare, Better, CompareQuery, Comparison};
+use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
 use fleet_edge::ZenohArgs;
 use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_proto::metrics::{ExtraMetrics, Metrics};
@@ -157,7 +158,7 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     let tt = &answer.metrics[0];
     assert_eq!((tt.metric.as_str(), tt.pairs), ("travel_time", 12));
     assert!((tt.wilcoxon_p.unwrap() - 2.0 / 4096.0).abs() < 1e-15);
-    assert_eq!(tt.better.as_deref(), Some("planner"));
+    assert_eq!(tt.better, Some(Better::Planner));
     // Success: dwa collided on 3 tasks that rpp reached: McNemar b = 0, c = 3, p = 0.25.
     assert_eq!(answer.success[0].planner_only, 3);
     assert_eq!(answer.success[0].mcnemar_p, 0.25);

@@ -4,10 +4,11 @@
 use std::collections::{BTreeMap, HashSet};
 
 use fleet_aggregator::stats::{Inserted, StatsIndex};
+use fleet_core::stats::{wilson_ci95, Summarize};
 use fleet_proto::metrics::{Metric, Metrics};
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::{FleetStats, StatsFilter};
-use fleet_proto::summary::{wilson_ci95, MetricSummary};
+use fleet_proto::summary::MetricSummary;
 use proptest::prelude::*;
 
 const PLANNERS: [&str; 3] = ["dwa", "teb", "apf"];

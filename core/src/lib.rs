@@ -15,6 +15,8 @@
 //! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
 //! - [`tf`]: the TF buffer, transforms between a robot's frames at a given time.
 //! - [`runs`]: pairing messages into records and cutting them into runs (the run tracker).
+//! - [`stats`]: the one statistics engine: summaries, the statistics index, grouped and
+//!   filtered statistics, the direct computation from reports.
 //!
 //! ```
 //! use fleet_core::distance::DistanceField;
@@ -49,5 +51,6 @@ pub mod metrics;
 pub mod reference;
 pub mod runlog;
 pub mod runs;
+pub mod stats;
 pub mod tf;
 pub mod topics;

@@ -13,14 +13,13 @@
 //! group `unknown` of that field, a run without a label in the group `unknown` of that
 //! label. The summaries are those of [`MetricSummary`], as in [`crate::stats`].
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::{ExtraMetric, Metric};
 use crate::report::{RunReport, UNKNOWN_TASK};
-use crate::stats::{MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
+use crate::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
 use crate::summary::MetricSummary;
 
 /// The query parameter of grouped statistics.
@@ -142,147 +141,9 @@ pub struct GroupedStats {
     pub groups: Vec<GroupStats>,
 }
 
-impl GroupedStats {
-    /// The statistics of `reports` under `filter`, grouped by `fields`; reports deduplicated
-    /// on `(robot, run_id)`, the first kept. O(n log n).
-    pub fn from_reports<'a>(
-        filter: &StatsFilter,
-        fields: &[GroupField],
-        reports: impl IntoIterator<Item = &'a RunReport>,
-    ) -> GroupedStats {
-        let mut seen: HashSet<(&str, &str)> = HashSet::new();
-        let mut groups: BTreeMap<Vec<&str>, Vec<&RunReport>> = BTreeMap::new();
-        let mut runs = 0;
-        for r in reports {
-            if !(seen.insert((r.robot.as_str(), r.run_id.as_str())) && filter.matches(r)) {
-                continue;
-            }
-            runs += 1;
-            let key: Vec<&str> = fields.iter().map(|f| f.value_of(r)).collect();
-            groups.entry(key).or_default().push(r);
-        }
-        let groups = groups
-            .into_iter()
-            .map(|(key, group)| {
-                let mut outcomes = OutcomeCounts::default();
-                let mut robots: HashSet<&str> = HashSet::new();
-                for r in &group {
-                    outcomes.add(r.outcome, 1);
-                    robots.insert(&r.robot);
-                }
-                let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&outcomes);
-                GroupStats {
-                    key: fields
-                        .iter()
-                        .zip(key)
-                        .map(|(f, v)| (f.name(), v.to_owned()))
-                        .collect(),
-                    runs: group.len() as u64,
-                    robots: robots.len() as u64,
-                    outcomes,
-                    success_rate,
-                    success_rate_ci95,
-                    metrics: MetricSummaries::from_fn(|m: Metric| {
-                        MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
-                    }),
-                    extra_metrics: ExtraMetric::ALL
-                        .into_iter()
-                        .map(|m| {
-                            let values = group.iter().filter_map(|r| r.extra_metrics.get(m));
-                            (m.name().to_owned(), MetricSummary::from_values(values))
-                        })
-                        .collect(),
-                }
-            })
-            .collect();
-        GroupedStats {
-            filters: filter.clone(),
-            group_by: fields.iter().map(GroupField::name).collect(),
-            runs,
-            groups,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{ExtraMetrics, Metrics};
-
-    fn run(id: &str, planner: &str, map: Option<&str>, task: Option<&str>, tt: f64) -> RunReport {
-        let mut b = RunReport::builder("bot", id, planner)
-            .metrics(Metrics {
-                travel_time: Some(tt),
-                ..Metrics::default()
-            })
-            .extra_metrics(ExtraMetrics {
-                path_length: Some(tt * 2.0),
-                ..ExtraMetrics::default()
-            })
-            .label("stack", if tt > 2.0 { "jazzy" } else { "humble" });
-        if let Some(m) = map {
-            b = b.map(m);
-        }
-        if let Some(t) = task {
-            b = b.task(t);
-        }
-        b.build()
-    }
-
-    #[test]
-    fn groups_by_hand() {
-        let reports = [
-            run("a", "dwa", Some("office02"), Some("office02/1"), 1.0),
-            run("b", "dwa", Some("office02"), Some("office02/2"), 3.0),
-            run("c", "dwa", Some("maze"), None, 5.0),
-            run("d", "rpp", Some("office02"), Some("office02/1"), 2.0),
-            run("a", "dwa", Some("office02"), Some("office02/1"), 1.0),
-        ];
-        let fields = GroupField::parse_list("planner,map").unwrap();
-        let g = GroupedStats::from_reports(&StatsFilter::default(), &fields, &reports);
-        assert_eq!(g.runs, 4);
-        assert_eq!(g.group_by, ["planner", "map"]);
-        let keys: Vec<(&str, &str)> = g
-            .groups
-            .iter()
-            .map(|s| (s.key["planner"].as_str(), s.key["map"].as_str()))
-            .collect();
-        assert_eq!(
-            keys,
-            [("dwa", "maze"), ("dwa", "office02"), ("rpp", "office02")]
-        );
-        let dwa_office = &g.groups[1];
-        assert_eq!(dwa_office.runs, 2);
-        assert_eq!(dwa_office.metrics.travel_time.mean, Some(2.0));
-        assert_eq!(dwa_office.extra_metrics["path_length"].mean, Some(4.0));
-        // Task: a run without one is `unknown`; a label too.
-        let by_task = GroupedStats::from_reports(
-            &StatsFilter::default(),
-            &GroupField::parse_list("task").unwrap(),
-            &reports,
-        );
-        let tasks: Vec<&str> = by_task
-            .groups
-            .iter()
-            .map(|s| s.key["task"].as_str())
-            .collect();
-        assert_eq!(tasks, ["office02/1", "office02/2", "unknown"]);
-        assert_eq!(by_task.groups[0].runs, 2);
-        let by_label = GroupedStats::from_reports(
-            &StatsFilter::default(),
-            &GroupField::parse_list("label.stack").unwrap(),
-            &reports,
-        );
-        let counts: Vec<(&str, u64)> = by_label
-            .groups
-            .iter()
-            .map(|s| (s.key["label.stack"].as_str(), s.runs))
-            .collect();
-        assert_eq!(counts, [("humble", 2), ("jazzy", 2)]);
-        let json = serde_json::to_value(&by_label).unwrap();
-        let back: GroupedStats = serde_json::from_value(json).unwrap();
-        assert_eq!(back, by_label);
-    }
 
     #[test]
     fn bad_group_by_is_an_error() {

@@ -11,7 +11,9 @@
 //! | `<prefix>/robots/<robot>/runs/**` | agent, queryable (spooled reports) |
 //! | `<prefix>/aggregators/<name>/alive` | aggregator, liveliness token |
 //! | `<prefix>/stats`, `<prefix>/stats/<planner>` | aggregator, queryable |
+//! | `<prefix>/compare` | aggregator, queryable |
 //! | `<prefix>/runs/<robot>/<run_id>` | aggregator, queryable |
+//! | `<prefix>/aggregators/<name>/status` | aggregator, queryable |
 
 /// The default prefix of every fleet key.
 pub const DEFAULT_PREFIX: &str = "fleet";
@@ -118,6 +120,40 @@ pub fn stats(prefix: &str) -> String {
     format!("{prefix}/stats")
 }
 
+/// Every planner's statistics key, `<prefix>/stats/<planner>`.
+pub fn stats_of_planners(prefix: &str) -> String {
+    format!("{prefix}/stats/*")
+}
+
+/// The planner a key `<prefix>/stats/<planner>` names; `None` for any other key.
+pub fn planner_of_stats_key<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let planner = key.strip_prefix(prefix)?.strip_prefix("/stats/")?;
+    (!planner.is_empty() && !planner.contains('/')).then_some(planner)
+}
+
+/// Every collected run of an aggregator (its queryable).
+pub fn collected_runs(prefix: &str) -> String {
+    format!("{prefix}/runs/**")
+}
+
+/// An aggregator's counters (its queryable).
+pub fn aggregator_status(prefix: &str, name: &str) -> String {
+    format!("{prefix}/aggregators/{name}/status")
+}
+
+/// A selector: `key`, then the parameters, `?name=value;name=value` (Zenoh separates them
+/// with `;`; a value is not escaped, so it holds no `;`). Just `key` without parameters.
+pub fn selector<K: AsRef<str>, V: AsRef<str>>(key: &str, parameters: &[(K, V)]) -> String {
+    let mut s = key.to_owned();
+    for (i, (k, v)) in parameters.iter().enumerate() {
+        s.push(if i == 0 { '?' } else { ';' });
+        s.push_str(k.as_ref());
+        s.push('=');
+        s.push_str(v.as_ref());
+    }
+    s
+}
+
 /// The aggregators' paired comparison of planners.
 pub fn compare(prefix: &str) -> String {
     format!("{prefix}/compare")
@@ -179,6 +215,31 @@ mod tests {
             None
         );
         assert_eq!(parse_robot_key("fleet", "other/robots/bot1/alive"), None);
+    }
+
+    #[test]
+    fn query_keys_and_selectors() {
+        assert_eq!(stats_of_planners("fleet"), "fleet/stats/*");
+        assert_eq!(
+            planner_of_stats_key("fleet", "fleet/stats/dwa"),
+            Some("dwa")
+        );
+        assert_eq!(planner_of_stats_key("fleet", "fleet/stats"), None);
+        assert_eq!(planner_of_stats_key("fleet", "fleet/stats/a/b"), None);
+        assert_eq!(collected_runs("site/a"), "site/a/runs/**");
+        assert_eq!(
+            aggregator_status("fleet", "main"),
+            "fleet/aggregators/main/status"
+        );
+        let none: [(&str, &str); 0] = [];
+        assert_eq!(selector("fleet/stats", &none), "fleet/stats");
+        assert_eq!(
+            selector(
+                "fleet/stats",
+                &[("group_by", "planner,map"), ("task", "a/1")]
+            ),
+            "fleet/stats?group_by=planner,map;task=a/1"
+        );
     }
 
     #[test]

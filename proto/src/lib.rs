@@ -13,6 +13,7 @@
 //! - [`schema`]: the JSON Schemas of the messages.
 //! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
 //! - [`groups`]: statistics grouped by planner, map, task, robot or label.
+//! - [`compare`]: the paired comparison's query and answer.
 //! - [`task`]: a run's task, seed and labels, and their bounds.
 //! - [`archive`]: the layout of the MCAP archives (topics, metadata names, record limit) and
 //!   the archived live record.
@@ -30,6 +31,7 @@
 //! ```
 
 pub mod archive;
+pub mod compare;
 pub mod groups;
 pub mod keys;
 pub mod metrics;

@@ -508,7 +508,7 @@ pub const UNKNOWN_TASK: &str = "unknown";
 /// the run's first record).
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct RunEvent {
-    pub event: String,
+    pub event: RunEventKind,
     #[serde(default)]
     pub outcome: Option<Outcome>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -517,6 +517,44 @@ pub struct RunEvent {
     pub seed: Option<u64>,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub labels: BTreeMap<String, String>,
+}
+
+/// What a [`RunEvent`] says: `start` or `end` on the wire. Any other name is refused when
+/// the event is decoded (a malformed message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum RunEventKind {
+    /// Names the task, seed and labels of a run.
+    Start,
+    /// Ends the active run with its outcome.
+    End,
+    /// No kind (an event built in code, never one read from the wire: it neither
+    /// serialises nor deserialises); what an unknown name becomes in [`RunEventKind::from`].
+    #[default]
+    #[serde(skip)]
+    Unknown,
+}
+
+impl RunEventKind {
+    /// The name on the wire (`unknown` for [`RunEventKind::Unknown`], which is never sent).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            RunEventKind::Start => "start",
+            RunEventKind::End => "end",
+            RunEventKind::Unknown => "unknown",
+        }
+    }
+}
+
+impl From<&str> for RunEventKind {
+    /// The kind named `name`; [`RunEventKind::Unknown`] for any other name.
+    fn from(name: &str) -> RunEventKind {
+        match name {
+            "start" => RunEventKind::Start,
+            "end" => RunEventKind::End,
+            _ => RunEventKind::Unknown,
+        }
+    }
 }
 
 /// The agent's periodic status, on `<prefix>/robots/<robot>/status`.
@@ -546,4 +584,35 @@ pub struct AgentStatus {
     /// Robot clock resets seen (a simulator starting a new episode), since it started.
     #[serde(default)]
     pub clock_resets: u64,
+}
+
+#[cfg(test)]
+mod run_event_tests {
+    use super::*;
+
+    #[test]
+    fn run_events_keep_their_json_and_unknown_kinds_are_refused() {
+        let end: RunEvent = serde_json::from_str(r#"{"event": "end", "outcome": "reached"}"#)
+            .expect("an end event");
+        assert_eq!(end.event, RunEventKind::End);
+        assert_eq!(end.outcome, Some(Outcome::Reached));
+        assert_eq!(
+            serde_json::to_string(&end).unwrap(),
+            r#"{"event":"end","outcome":"reached"}"#
+        );
+        let start: RunEvent =
+            serde_json::from_str(r#"{"event": "start", "task": "office02/1"}"#).unwrap();
+        assert_eq!(start.event, RunEventKind::Start);
+        assert!(serde_json::from_str::<RunEvent>(r#"{"event": "pause"}"#).is_err());
+        assert!(serde_json::from_str::<RunEvent>(r#"{"event": "unknown"}"#).is_err());
+        assert!(serde_json::from_str::<RunEvent>(r#"{"outcome": "reached"}"#).is_err());
+        assert_eq!(RunEventKind::from("pause"), RunEventKind::Unknown);
+        assert_eq!(RunEventKind::from("start").as_str(), "start");
+        let schema = serde_json::to_string(&crate::schema::schema_of::<RunEvent>()).unwrap();
+        assert!(
+            schema.contains("\"start\"") && schema.contains("\"end\""),
+            "{schema}"
+        );
+        assert!(!schema.contains("\"unknown\""), "{schema}");
+    }
 }

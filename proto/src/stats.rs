@@ -18,8 +18,8 @@
 //! - Planners are listed by name; a planner with no selected run is not listed.
 //!
 //! Stats from several aggregators are merged by their runs, not by their summaries: collect
-//! the reports of each (`<prefix>/runs/**`), keep one per `(robot, run_id)`, and compute
-//! [`FleetStats::from_reports`] over the union.
+//! the reports of each (`<prefix>/runs/**`), keep one per `(robot, run_id)`, and compute the
+//! statistics over the union (`fleet_core::stats`, the one statistics engine).
 //!
 //! A query selects runs with [`StatsFilter::from_query`]: `planner`, `map`, `robot` and
 //! `outcome` may each repeat or hold a list (`planner=dwa,teb`), and a run matches when it
@@ -27,14 +27,14 @@
 //! started at or after a time (RFC 3339 or seconds since the Unix epoch, compared with the
 //! robot clock's `started_at`).
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::Metric;
 use crate::report::{Outcome, RunReport};
-use crate::summary::{wilson_ci95, MetricSummary};
+use crate::summary::MetricSummary;
 
 /// The query parameters [`StatsFilter::from_query`] knows, besides `label.<key>`.
 pub const FILTER_PARAMETERS: [&str; 6] = ["planner", "map", "robot", "outcome", "since", "task"];
@@ -89,7 +89,22 @@ pub enum FilterError {
     BadSince { value: String, reason: String },
     #[error("`since` is given twice (`{first}` and `{second}`)")]
     RepeatedSince { first: String, second: String },
+    #[error("more than {MAX_QUERY_PARAMETERS} query parameters")]
+    TooManyParameters,
+    #[error("`{name}` has more than {MAX_QUERY_VALUES} values")]
+    TooManyValues { name: String },
+    #[error("a value of `{name}` is longer than {MAX_QUERY_VALUE_BYTES} bytes")]
+    ValueTooLong { name: String },
 }
+
+/// Most parameters one query may have (each of its filters, `group_by`, a comparison's).
+pub const MAX_QUERY_PARAMETERS: usize = 64;
+
+/// Most values one filter may list (`planner=a,b,...`, over its repetitions).
+pub const MAX_QUERY_VALUES: usize = 256;
+
+/// Longest value of one query parameter, in bytes.
+pub const MAX_QUERY_VALUE_BYTES: usize = 16 * 1024;
 
 impl StatsFilter {
     /// Parses the parameters of a query (`planner=dwa,teb&outcome=reached&since=...`, already
@@ -101,7 +116,13 @@ impl StatsFilter {
     ) -> Result<StatsFilter, FilterError> {
         let mut filter = StatsFilter::default();
         let mut since_text: Option<String> = None;
-        for (name, value) in params {
+        for (count, (name, value)) in params.into_iter().enumerate() {
+            if count >= MAX_QUERY_PARAMETERS {
+                return Err(FilterError::TooManyParameters);
+            }
+            if value.len() > MAX_QUERY_VALUE_BYTES {
+                return Err(FilterError::ValueTooLong { name: name.into() });
+            }
             let items: Vec<&str> = value
                 .split([',', '|'])
                 .map(str::trim)
@@ -117,7 +138,11 @@ impl StatsFilter {
                 if crate::task::check_label_key(key).is_err() {
                     return Err(FilterError::UnknownParameter { name: name.into() });
                 }
-                push_unique(filter.labels.entry(key.to_owned()).or_default(), &items);
+                let values = filter.labels.entry(key.to_owned()).or_default();
+                push_unique(values, &items);
+                if values.len() > MAX_QUERY_VALUES {
+                    return Err(FilterError::TooManyValues { name: name.into() });
+                }
                 continue;
             }
             match name {
@@ -147,6 +172,16 @@ impl StatsFilter {
                 }
                 _ => return Err(FilterError::UnknownParameter { name: name.into() }),
             }
+            let values = match name {
+                "task" => filter.task.len(),
+                "planner" => filter.planner.len(),
+                "map" => filter.map.len(),
+                "robot" => filter.robot.len(),
+                _ => 0,
+            };
+            if values > MAX_QUERY_VALUES {
+                return Err(FilterError::TooManyValues { name: name.into() });
+            }
         }
         Ok(filter)
     }
@@ -155,6 +190,17 @@ impl StatsFilter {
     /// (`planner=dwa,teb&since=1797134400`); empty for the filter that selects everything.
     /// Values are not escaped.
     pub fn to_query_string(&self) -> String {
+        let parts: Vec<String> = self
+            .to_parameters()
+            .into_iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        parts.join("&")
+    }
+
+    /// The filter as name/value pairs, the inverse of [`StatsFilter::from_query`]: what a
+    /// client puts in a selector ([`crate::keys::selector`]).
+    pub fn to_parameters(&self) -> Vec<(String, String)> {
         let mut parts = Vec::new();
         for (name, values) in [
             ("planner", &self.planner),
@@ -162,23 +208,23 @@ impl StatsFilter {
             ("robot", &self.robot),
         ] {
             if !values.is_empty() {
-                parts.push(format!("{name}={}", values.join(",")));
+                parts.push((name.to_owned(), values.join(",")));
             }
         }
         if !self.outcome.is_empty() {
             let names: Vec<&str> = self.outcome.iter().map(|o| o.name()).collect();
-            parts.push(format!("outcome={}", names.join(",")));
+            parts.push(("outcome".to_owned(), names.join(",")));
         }
         if let Some(since) = self.since {
-            parts.push(format!("since={since}"));
+            parts.push(("since".to_owned(), since.to_string()));
         }
         if !self.task.is_empty() {
-            parts.push(format!("task={}", self.task.join(",")));
+            parts.push(("task".to_owned(), self.task.join(",")));
         }
         for (key, values) in &self.labels {
-            parts.push(format!("{LABEL_PARAMETER}{key}={}", values.join(",")));
+            parts.push((format!("{LABEL_PARAMETER}{key}"), values.join(",")));
         }
-        parts.join("&")
+        parts
     }
 
     /// Whether the filter selects every run.
@@ -216,6 +262,74 @@ impl StatsFilter {
                     .get(key)
                     .is_some_and(|v| values.iter().any(|w| w == v))
             })
+    }
+}
+
+/// A query on `<prefix>/stats`: which runs, and the fields to group them by if `group_by` is
+/// given (then the answer is [`crate::groups::GroupedStats`], else [`FleetStats`]). The one
+/// parser of these parameters: the aggregator's queryable and the command line both take it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StatsQuery {
+    pub filter: StatsFilter,
+    /// The fields to group by (at most [`crate::groups::MAX_GROUP_FIELDS`]); `None`: the
+    /// per-planner statistics.
+    pub group_by: Option<Vec<crate::groups::GroupField>>,
+}
+
+/// Why a statistics query was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StatsQueryError {
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+    #[error(transparent)]
+    Group(#[from] crate::groups::GroupError),
+    #[error("`group_by` is given twice")]
+    RepeatedGroupBy,
+}
+
+impl StatsQuery {
+    /// Parses a query's parameters: `group_by` (see
+    /// [`crate::groups::GroupField::parse_list`]) and the filter's
+    /// ([`StatsFilter::from_query`]).
+    pub fn from_query<'a>(
+        params: impl IntoIterator<Item = (&'a str, &'a str)>,
+    ) -> Result<StatsQuery, StatsQueryError> {
+        let mut group_by = None;
+        let mut rest = Vec::new();
+        for (count, (name, value)) in params.into_iter().enumerate() {
+            if count >= MAX_QUERY_PARAMETERS {
+                return Err(FilterError::TooManyParameters.into());
+            }
+            if name == crate::groups::GROUP_BY_PARAMETER {
+                if group_by.is_some() {
+                    return Err(StatsQueryError::RepeatedGroupBy);
+                }
+                if value.len() > MAX_QUERY_VALUE_BYTES {
+                    return Err(FilterError::ValueTooLong { name: name.into() }.into());
+                }
+                group_by = Some(crate::groups::GroupField::parse_list(value)?);
+            } else {
+                rest.push((name, value));
+            }
+        }
+        Ok(StatsQuery {
+            filter: StatsFilter::from_query(rest)?,
+            group_by,
+        })
+    }
+
+    /// The query as parameters, the inverse of [`StatsQuery::from_query`].
+    pub fn to_query_pairs(&self) -> Vec<(String, String)> {
+        let mut p = Vec::new();
+        if let Some(fields) = &self.group_by {
+            let names: Vec<String> = fields.iter().map(|f| f.name()).collect();
+            p.push((
+                crate::groups::GROUP_BY_PARAMETER.to_owned(),
+                names.join(","),
+            ));
+        }
+        p.extend(self.filter.to_parameters());
+        p
     }
 }
 
@@ -342,15 +456,6 @@ pub struct PlannerStats {
     pub metrics: MetricSummaries,
 }
 
-impl PlannerStats {
-    /// Fills `success_rate` and its interval from the outcome counts.
-    pub fn success_rate_of(outcomes: &OutcomeCounts) -> (Option<f64>, Option<[f64; 2]>) {
-        let runs = outcomes.total();
-        let rate = (runs > 0).then(|| outcomes.reached as f64 / runs as f64);
-        (rate, wilson_ci95(outcomes.reached, runs))
-    }
-}
-
 /// The answer to a statistics query.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FleetStats {
@@ -363,48 +468,6 @@ pub struct FleetStats {
 }
 
 impl FleetStats {
-    /// The statistics of `reports` under `filter`, computed directly from the reports: the
-    /// reference that an aggregator's index agrees with, and the way to merge the run sets of
-    /// several aggregators. Reports are deduplicated on `(robot, run_id)`, the first kept.
-    /// Cost: O(n log n) in the number of reports.
-    pub fn from_reports<'a>(
-        filter: &StatsFilter,
-        reports: impl IntoIterator<Item = &'a RunReport>,
-    ) -> FleetStats {
-        let mut seen: HashSet<(&str, &str)> = HashSet::new();
-        let mut selected: Vec<&RunReport> = reports
-            .into_iter()
-            .filter(|r| seen.insert((r.robot.as_str(), r.run_id.as_str())) && filter.matches(r))
-            .collect();
-        selected.sort_by(|a, b| a.planner.cmp(&b.planner));
-        let mut planners = Vec::new();
-        for group in selected.chunk_by(|a, b| a.planner == b.planner) {
-            let mut outcomes = OutcomeCounts::default();
-            let mut robots: HashSet<&str> = HashSet::new();
-            for r in group {
-                outcomes.add(r.outcome, 1);
-                robots.insert(&r.robot);
-            }
-            let (success_rate, success_rate_ci95) = PlannerStats::success_rate_of(&outcomes);
-            planners.push(PlannerStats {
-                planner: group[0].planner.clone(),
-                runs: group.len() as u64,
-                robots: robots.len() as u64,
-                outcomes,
-                success_rate,
-                success_rate_ci95,
-                metrics: MetricSummaries::from_fn(|m| {
-                    MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
-                }),
-            });
-        }
-        FleetStats {
-            filters: filter.clone(),
-            runs: selected.len() as u64,
-            planners,
-        }
-    }
-
     /// The statistics of one planner, if it has selected runs.
     pub fn planner(&self, name: &str) -> Option<&PlannerStats> {
         self.planners.iter().find(|p| p.planner == name)
@@ -509,6 +572,65 @@ mod tests {
     }
 
     #[test]
+    fn stats_queries_parse_once_and_are_bounded() {
+        let pairs = [
+            ("group_by", "planner,map"),
+            ("task", "a/1"),
+            ("planner", "dwa"),
+        ];
+        let q = StatsQuery::from_query(pairs).unwrap();
+        assert_eq!(q.filter.task, ["a/1"]);
+        assert_eq!(q.group_by.as_ref().map(Vec::len), Some(2));
+        let back = StatsQuery::from_query(
+            q.to_query_pairs()
+                .iter()
+                .map(|(k, v)| (k.as_str(), v.as_str())),
+        )
+        .unwrap();
+        assert_eq!(back, q);
+        assert_eq!(
+            StatsQuery::from_query([("group_by", "map"), ("group_by", "task")]),
+            Err(StatsQueryError::RepeatedGroupBy)
+        );
+        assert!(matches!(
+            StatsQuery::from_query([("group_by", "speed")]),
+            Err(StatsQueryError::Group(_))
+        ));
+        assert!(matches!(
+            StatsQuery::from_query([("planer", "dwa")]),
+            Err(StatsQueryError::Filter(
+                FilterError::UnknownParameter { .. }
+            ))
+        ));
+        assert_eq!(StatsQuery::from_query([]).unwrap(), StatsQuery::default());
+        // Hostile sizes: too many parameters, values, bytes.
+        let many: Vec<(&str, &str)> = (0..=MAX_QUERY_PARAMETERS).map(|_| ("map", "a")).collect();
+        assert_eq!(
+            StatsFilter::from_query(many.iter().copied()),
+            Err(FilterError::TooManyParameters)
+        );
+        let list = vec!["x"; MAX_QUERY_VALUES + 1]
+            .iter()
+            .enumerate()
+            .map(|(i, _)| format!("r{i}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        assert!(matches!(
+            StatsFilter::from_query([("robot", list.as_str())]),
+            Err(FilterError::TooManyValues { .. })
+        ));
+        assert!(matches!(
+            StatsFilter::from_query([("label.stack", list.as_str())]),
+            Err(FilterError::TooManyValues { .. })
+        ));
+        let long = "a".repeat(MAX_QUERY_VALUE_BYTES + 1);
+        assert!(matches!(
+            StatsFilter::from_query([("map", long.as_str())]),
+            Err(FilterError::ValueTooLong { .. })
+        ));
+    }
+
+    #[test]
     fn matches_every_given_parameter() {
         let r = report("r1", "a", "dwa", Outcome::Reached, 100.0);
         assert!(StatsFilter::default().matches(&r));
@@ -553,40 +675,5 @@ mod tests {
             serde_json::to_string(&StatsFilter::default()).unwrap(),
             r#"{"planner":[],"map":[],"robot":[],"outcome":[],"since":null}"#
         );
-    }
-
-    #[test]
-    fn from_reports_by_hand() {
-        // dwa: r1/a reached (tt 1), r2/b collided (tt 3), r1/a again (a duplicate, ignored);
-        // teb: r1/c reached (tt 5).
-        let reports = [
-            report("r1", "a", "dwa", Outcome::Reached, 1.0),
-            report("r2", "b", "dwa", Outcome::Collided, 3.0),
-            report("r1", "a", "dwa", Outcome::Reached, 1.0),
-            report("r1", "c", "teb", Outcome::Reached, 5.0),
-        ];
-        let s = FleetStats::from_reports(&StatsFilter::default(), &reports);
-        assert_eq!(s.runs, 3);
-        let dwa = s.planner("dwa").unwrap();
-        assert_eq!((dwa.runs, dwa.robots), (2, 2));
-        assert_eq!((dwa.outcomes.reached, dwa.outcomes.collided), (1, 1));
-        assert_eq!(dwa.success_rate, Some(0.5));
-        assert_eq!(dwa.metrics.travel_time.mean, Some(2.0));
-        assert_eq!(dwa.metrics.travel_time.median, Some(2.0));
-        assert_eq!(dwa.metrics.path_smoothness.n, 0);
-        assert_eq!(s.planners[1].planner, "teb");
-        let json = serde_json::to_value(&s).unwrap();
-        let keys: Vec<&String> = json["planners"][0]["metrics"]
-            .as_object()
-            .unwrap()
-            .keys()
-            .collect();
-        assert_eq!(keys.len(), 6);
-        assert_eq!(json["planners"][0]["outcomes"]["collided"], 1);
-        let back: FleetStats = serde_json::from_value(json).unwrap();
-        assert_eq!(back, s);
-        let only_teb = FleetStats::from_reports(&q("since=4").unwrap(), &reports);
-        assert_eq!(only_teb.runs, 1);
-        assert_eq!(only_teb.planners.len(), 1);
     }
 }

@@ -91,7 +91,9 @@ async fn topics_decode_with_the_agents_decoders_at_the_documented_rates() {
     // The run's start event (its task and seed) and its end event.
     assert_eq!(count(Topic::RunEvent), 2);
     let start = got.iter().find_map(|(_, i)| match i {
-        Input::RunEvent(e) if e.event == "start" => Some(e.clone()),
+        Input::RunEvent(e) if e.event == fleet_proto::report::RunEventKind::Start => {
+            Some(e.clone())
+        }
         _ => None,
     });
     let start = start.expect("a start event");

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
+use fleet_core::stats::FleetStatsOf;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 use fleet_tests::{

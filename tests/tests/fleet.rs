@@ -5,6 +5,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use fleet_core::stats::FleetStatsOf;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter};
 use fleet_tests::{assert_close, bin, free_port, show_logs, stats, wait_alive, Proc};

@@ -1,0 +1,1549 @@
+//! The statistics index: every run report the aggregator has collected, counted once, and
+//! the fleet statistics of any [`StatsFilter`] computed from in-memory columns, kept up to
+//! date as runs arrive, without rescanning an archive. Sans-IO: plain values in and out.
+//!
+//! # Counting each run once
+//!
+//! A run is identified by `(robot, run_id)`. A report delivered again with the same content
+//! (equal, or equal as JSON) is a [`Inserted::Duplicate`]; one with different content is a
+//! [`Inserted::Conflict`]: the first is kept and the conflict counted. Several aggregators merge
+//! by their run sets, never by their summaries: feed the other aggregators' reports to
+//! [`StatsIndex::merge_from`] (or compute [`FleetStatsOf::from_reports`] over the union), and
+//! each run still counts once.
+//!
+//! # Data structure
+//!
+//! - Runs get dense indices in arrival order. Each run belongs to a *bucket*, a dense id of
+//!   its `(planner, map, robot, outcome, task, labels)` (its task `unknown` when it has none,
+//!   its labels as the whole set); the index keeps, per run, its bucket and its
+//!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
+//!   arrival order (NaN where a metric is undefined).
+//! - Every run again as a row (bucket, start time, the six metrics and the extra ones), and
+//!   the reports, the buckets' keys and the dictionaries of names, in append-only logs
+//!   ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped statistics,
+//!   comparisons and run listings read after the lock on the index is released
+//!   ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
+//! - Per planner and metric, a *column* of the metric's defined values over the planner's
+//!   runs, sorted by value, each entry with its run index and start time. A column is a list
+//!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
+//!   short memmoves, and reading a column goes through memory in order. Each block also keeps
+//!   its entries in start-time order: their start times, and the sums of the values'
+//!   deviations from a value of the block and of their squares over every suffix, so that the
+//!   entries of a block started since a time are counted by one binary search and summed by
+//!   one read.
+//!
+//! # Queries
+//!
+//! The categorical part of the filter (planner, map, robot, outcome, task, labels) selects
+//! buckets; every filter of a statistics query is served from the index. Without
+//! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
+//! selected runs of each bucket are counted either in the buckets (in parallel) or by one pass
+//! over the runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever
+//! costs less. Then, for each planner with selected runs (the planners in parallel, and
+//! within one its six metrics), the selected values of each metric are read in one of three
+//! ways (see `Plan`):
+//!
+//! - the categorical part selects every run of the planner (`since` may select fewer): the
+//!   column's blocks, each counted and summed since `since` as above; the order statistics
+//!   found by walking the blocks' counts to the block holding each, then inside it; mean and
+//!   variance combined from the blocks' sums (Chan et al.'s pairwise combination; a block
+//!   whose sums would cancel is summed again in two passes);
+//! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
+//!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
+//!   come out unsorted; one histogram of their order keys finds the bins holding the order
+//!   statistics, and a selection among those bins' keys gives them).
+//!
+//! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values` over
+//! the filtered reports (the same order statistics, interpolated by the same
+//! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (the same
+//! moments, summed in another order; [`Summarize::from_moments`] ends every form).
+//!
+//! Grouped statistics are the snapshot's ([`IndexSnapshot::grouped`]): its plan is there.
+//!
+//! # Complexity (N runs, B buckets; n_p runs of planner p in b_p blocks of a column, k_p of them
+//! selected in m_p buckets holding r_p runs)
+//!
+//! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
+//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made (or to
+//!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
+//!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
+//!   runs on a 2-core machine the query kinds of `benches/stats.rs` take 0.1 to 3.6 ms at
+//!   the median (see the README's Performance section).
+//! - Memory: 68 bytes per run (its bucket, start time and row), 120 for its row of every
+//!   metric, and 44 per defined metric value (its column entry: value, run, start time, and
+//!   in start-time order the start time and two sums), plus the reports themselves.
+
+use std::collections::{BTreeMap, HashMap};
+use std::hash::Hash;
+
+use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::report::{Outcome, RunReport};
+use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
+use fleet_proto::summary::MetricSummary;
+
+use super::log::AppendLog;
+pub use super::snapshot::IndexSnapshot;
+use super::summary::{quantile_sorted, success_rate, type7_positions, Summarize};
+use rayon::prelude::*;
+
+/// What [`StatsIndex::insert`] did with a report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inserted {
+    /// A run not seen before: now counted.
+    New,
+    /// The run was already there with the same content: nothing changed.
+    Duplicate,
+    /// The run was already there with different content: the first report is kept, the
+    /// conflict counted.
+    Conflict,
+    /// The index already holds `u32::MAX` runs, the most it can: the report was refused.
+    Full,
+}
+
+/// How a batch of reports merged into an index ([`StatsIndex::merge_from`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MergeCounts {
+    pub new: u64,
+    pub duplicates: u64,
+    pub conflicts: u64,
+    pub refused: u64,
+}
+
+/// Largest number of entries in one block of a column before it is split in two.
+const BLOCK_MAX: usize = 1024;
+
+/// The defined values of one metric over one planner's runs, sorted by value, each with its
+/// run index and start time.
+#[derive(Debug, Default, Clone)]
+struct ValueColumn {
+    blocks: Vec<ValueBlock>,
+    len: usize,
+}
+
+/// One sorted block of a [`ValueColumn`]: values, their runs and the runs' start times side by
+/// side, in value order; and the same entries in start-time order, as their start times and the
+/// sums over every suffix of them, so that the entries started since a time are counted by one
+/// binary search and summed by one read.
+#[derive(Debug, Default, Clone)]
+struct ValueBlock {
+    values: Vec<f64>,
+    runs: Vec<u32>,
+    started: Vec<f64>,
+    /// The start times, sorted (`total_cmp`; a NaN as [`NAN_START`], first: never selected by
+    /// a `since`).
+    by_start: Vec<f64>,
+    /// `tail[i]`: the sums of `d` and `d²`, `d = value - shift`, over the entries from
+    /// position `i` of `by_start` on.
+    tail: Vec<[f64; 2]>,
+    /// A value of the block when it was made: the deviations from it are small, so the sums
+    /// of their squares lose no precision to cancellation (see [`moments_of`]).
+    shift: f64,
+}
+
+/// The start time a NaN is kept as in [`ValueBlock::by_start`]: a negative NaN, which
+/// `total_cmp` orders before every number, and which no `since` selects.
+const NAN_START: f64 = f64::from_bits(0xFFF8_0000_0000_0000);
+
+impl ValueBlock {
+    /// A block of entries in value order (`values`, `runs`, `started`), its start-time order
+    /// and sums made, deviations taken from its middle value.
+    fn new(values: Vec<f64>, runs: Vec<u32>, started: Vec<f64>) -> ValueBlock {
+        let shift = values.get(values.len() / 2).copied().unwrap_or(0.0);
+        let mut order: Vec<u32> = (0..values.len() as u32).collect();
+        order.sort_by(|&a, &b| {
+            start_key(started[a as usize]).total_cmp(&start_key(started[b as usize]))
+        });
+        let by_start = order
+            .iter()
+            .map(|&i| start_key(started[i as usize]))
+            .collect();
+        let mut tail = vec![[0.0; 2]; values.len()];
+        let mut sums = [0.0; 2];
+        for (k, &i) in order.iter().enumerate().rev() {
+            let d = values[i as usize] - shift;
+            sums = [sums[0] + d, sums[1] + d * d];
+            tail[k] = sums;
+        }
+        ValueBlock {
+            values,
+            runs,
+            started,
+            by_start,
+            tail,
+            shift,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Inserts an entry at its place in both orders, updating the sums.
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
+        if self.values.is_empty() {
+            self.shift = value;
+        }
+        let at = self.values.partition_point(|x| x.total_cmp(&value).is_le());
+        self.values.insert(at, value);
+        self.runs.insert(at, run);
+        self.started.insert(at, started);
+        let key = start_key(started);
+        let s = self.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        let d = value - self.shift;
+        for t in &mut self.tail[..s] {
+            t[0] += d;
+            t[1] += d * d;
+        }
+        let after = self.tail.get(s).copied().unwrap_or([0.0; 2]);
+        self.by_start.insert(s, key);
+        self.tail.insert(s, [after[0] + d, after[1] + d * d]);
+    }
+
+    /// The `j`-th smallest value among the entries selected from start-time position `first`
+    /// on (see [`firsts_since`]); `j` < their number.
+    fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
+        match since {
+            Some(since) if first > 0 => self
+                .values
+                .iter()
+                .zip(&self.started)
+                .filter(|(_, &t)| t >= since)
+                .nth(j)
+                .map(|(&v, _)| v),
+            _ => self.values.get(j).copied(),
+        }
+    }
+
+    /// The number, mean and sum of squared deviations of the values selected from start-time
+    /// position `first` on: from the suffix sums, or, where those would lose precision to
+    /// cancellation (the values far from `shift` relative to their spread), by two passes over
+    /// the selected values.
+    fn moments_since(&self, first: usize, since: Option<f64>) -> (usize, f64, f64) {
+        let c = self.len() - first;
+        let Some(&[s1, s2]) = self.tail.get(first) else {
+            return (0, 0.0, 0.0);
+        };
+        let cf = c as f64;
+        let m2 = s2 - s1 * s1 / cf;
+        if m2 * 1e3 >= s2 {
+            return (c, self.shift + s1 / cf, m2);
+        }
+        let selected = || {
+            self.values
+                .iter()
+                .zip(&self.started)
+                .filter(move |(_, &t)| since.is_none_or(|s| t >= s))
+                .map(|(&v, _)| v)
+        };
+        let mean0 = selected().sum::<f64>() / cf;
+        let (dev, sq) = selected().fold((0.0, 0.0), |(a, b), v| {
+            let d = v - mean0;
+            (a + d, b + d * d)
+        });
+        (c, mean0 + dev / cf, sq - dev * dev / cf)
+    }
+}
+
+/// Binary searches [`firsts_since`] runs side by side.
+const LANES: usize = 8;
+
+/// Appends to `out`, for each of `arrays` (start keys, [`start_key`], sorted by
+/// `total_cmp`), the position of its first start time at or after `since`: the start times
+/// before it are the prefix where [`selected_since`] does not hold (NaNs, first, and the
+/// times before `since`). The binary searches go eight at a time, a step of each in turn,
+/// branch-free: the arrays lie apart in memory, and the eight reads of a step, independent,
+/// overlap their cache misses instead of waiting for each in turn.
+fn firsts_since(arrays: &[&[f64]], since: f64, out: &mut Vec<usize>) {
+    for group in arrays.chunks(LANES) {
+        let mut base = [0usize; LANES];
+        let mut size = [0usize; LANES];
+        for (k, xs) in group.iter().enumerate() {
+            size[k] = xs.len();
+        }
+        while size.iter().any(|&n| n > 1) {
+            for (k, xs) in group.iter().enumerate() {
+                // A lane whose search has ended (size 0 or 1) steps by nothing.
+                let half = size[k] / 2;
+                let mid = base[k] + half;
+                if let Some(&x) = xs.get(mid) {
+                    base[k] = if x >= since { base[k] } else { mid };
+                }
+                size[k] -= half;
+            }
+        }
+        for (k, xs) in group.iter().enumerate() {
+            let before = xs.get(base[k]).is_some_and(|&x| !selected_since(x, since));
+            out.push(base[k] + usize::from(before));
+        }
+    }
+}
+
+/// Whether a run started at `started` is selected by `since`: `started >= since` (never when
+/// either is NaN).
+fn selected_since(started: f64, since: f64) -> bool {
+    started >= since
+}
+
+/// The key a start time is ordered by in [`ValueBlock::by_start`].
+fn start_key(started: f64) -> f64 {
+    if started.is_nan() {
+        NAN_START
+    } else {
+        started
+    }
+}
+
+impl ValueColumn {
+    fn insert(&mut self, value: f64, run: u32, started: f64) {
+        self.len += 1;
+        // The first block whose last value is above `value`, or the last block.
+        let b = self
+            .blocks
+            .partition_point(|b| {
+                b.values
+                    .last()
+                    .is_some_and(|&l| l.total_cmp(&value).is_le())
+            })
+            .min(self.blocks.len().saturating_sub(1));
+        if self.blocks.is_empty() {
+            self.blocks.push(ValueBlock::default());
+        }
+        let block = &mut self.blocks[b];
+        block.insert(value, run, started);
+        if block.len() > BLOCK_MAX {
+            let half = block.len() / 2;
+            let upper = ValueBlock::new(
+                block.values.split_off(half),
+                block.runs.split_off(half),
+                block.started.split_off(half),
+            );
+            let lower = ValueBlock::new(
+                std::mem::take(&mut block.values),
+                std::mem::take(&mut block.runs),
+                std::mem::take(&mut block.started),
+            );
+            *block = lower;
+            self.blocks.insert(b + 1, upper);
+        }
+    }
+
+    /// The values, in order, as consecutive slices.
+    #[cfg(test)]
+    fn chunks(&self) -> Vec<&[f64]> {
+        self.blocks.iter().map(|b| b.values.as_slice()).collect()
+    }
+
+    /// The summary of the values of the runs started at or after `since` (of every value,
+    /// without `since`): per block, the selected entries counted by a binary search and
+    /// summed by a read of the suffix sums; the order statistics found by walking the
+    /// blocks' counts and reading inside the one block holding each; mean and variance
+    /// combined from the blocks' (Chan et al.'s pairwise update, as stable as two passes).
+    /// `firsts` is scratch.
+    fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
+        firsts.clear();
+        match since {
+            None => firsts.resize(self.blocks.len(), 0),
+            Some(since) => {
+                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+                firsts_since(&arrays, since, firsts);
+            }
+        }
+        let n: usize = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .map(|(b, &f)| b.len() - f)
+            .sum();
+        if n == 0 {
+            return MetricSummary::from_sorted(&[]);
+        }
+        let nth = |mut r: usize| -> f64 {
+            for (b, &f) in self.blocks.iter().zip(firsts.iter()) {
+                let c = b.len() - f;
+                if r < c {
+                    return b.nth_since(f, since, r).unwrap_or(f64::NAN);
+                }
+                r -= c;
+            }
+            f64::NAN // unreachable: r < n
+        };
+        let quantile = |p: f64| {
+            let (lo, hi, frac) = type7_positions(n, p);
+            let lo_v = nth(lo);
+            let hi_v = if hi == lo { lo_v } else { nth(hi) };
+            quantile_sorted(&[lo_v, hi_v], frac)
+        };
+        let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
+        let parts: Vec<(usize, f64, f64)> = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .filter(|(b, &f)| f < b.len())
+            .map(|(b, &f)| b.moments_since(f, since))
+            .collect();
+        let nf = n as f64;
+        let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+        let m2 = parts
+            .iter()
+            .map(|&(c, m, q)| {
+                let d = m - mean;
+                q + c as f64 * d * d
+            })
+            .sum::<f64>();
+        MetricSummary::from_moments(n as u64, mean, m2, order)
+    }
+
+    /// Writes, in order, the values of the runs whose bit is set in `mask` (which covers
+    /// every run) to the start of `out`, and returns how many; `out` is grown to the
+    /// column's length if shorter. Branch-free: about half the runs may be selected, which a
+    /// branch would mispredict.
+    fn select_into(&self, mask: &[u64], out: &mut Vec<f64>) -> usize {
+        if out.len() < self.len {
+            out.resize(self.len, 0.0);
+        }
+        let mut k = 0;
+        for block in &self.blocks {
+            for (&v, &r) in block.values.iter().zip(&block.runs) {
+                // k <= entries seen so far < self.len <= out.len().
+                out[k] = v;
+                k += usize::from(bit(mask, r as usize));
+            }
+        }
+        k
+    }
+}
+
+/// Below this many values, [`summary_unsorted`] leaves the order statistics to quickselect.
+pub(crate) const HISTOGRAM_MIN: usize = 1024;
+
+/// The histogram of [`summary_unsorted`] has at most 2^11 bins.
+const HISTOGRAM_BITS: u32 = 11;
+
+/// The summary of finite values in any order: the numbers of
+/// [`MetricSummary::from_unsorted`], exactly, in a few linear passes. The values' order keys
+/// (their bits, ordered as `total_cmp` orders them) are counted into at most 2 048 bins of
+/// equal key width between the smallest and the largest; the counts say which bin holds each
+/// order statistic the median and the 95th percentile interpolate between and at which rank;
+/// only the keys of those bins are kept, and selected among. Half to a tenth of the work of
+/// two quickselects over the values. `keys` is scratch; `values` is left as it is.
+pub(crate) fn summary_unsorted(values: &mut [f64], keys: &mut Vec<u64>) -> MetricSummary {
+    let n = values.len();
+    if n < HISTOGRAM_MIN {
+        return MetricSummary::from_unsorted(values);
+    }
+    keys.clear();
+    keys.extend(values.iter().map(|&v| order_key(v)));
+    let (lo, hi) = keys
+        .iter()
+        .fold((u64::MAX, 0), |(a, b), &k| (a.min(k), b.max(k)));
+    let shift = (64 - (hi - lo).leading_zeros()).saturating_sub(HISTOGRAM_BITS);
+    let bin = |k: u64| ((k - lo) >> shift) as usize;
+    let mut counts = vec![0u32; bin(hi) + 1];
+    for &k in keys.iter() {
+        counts[bin(k)] += 1;
+    }
+    let (mlo, mhi, mfrac) = type7_positions(n, 0.5);
+    let (plo, phi, pfrac) = type7_positions(n, 0.95);
+    // Each rank's bin and its rank among the keys of that bin.
+    let locate = |mut r: usize| {
+        for (b, &c) in counts.iter().enumerate() {
+            if r < c as usize {
+                return (b, r);
+            }
+            r -= c as usize;
+        }
+        (counts.len() - 1, 0) // unreachable: r < n
+    };
+    let ranks = [mlo, mhi, plo, phi].map(locate);
+    // The kept keys of each bin holding a rank: slot[bin] = 1 + its index in `kept`.
+    let mut slot = vec![0u8; counts.len()];
+    let mut kept: Vec<Vec<u64>> = Vec::new();
+    for &(b, _) in &ranks {
+        if slot[b] == 0 {
+            kept.push(Vec::with_capacity(counts[b] as usize));
+            slot[b] = kept.len() as u8;
+        }
+    }
+    for &k in keys.iter() {
+        let s = slot[bin(k)];
+        if s != 0 {
+            kept[s as usize - 1].push(k);
+        }
+    }
+    let [m_lo, m_hi, p_lo, p_hi] = ranks.map(|(b, r)| {
+        let keys = &mut kept[slot[b] as usize - 1];
+        from_order_key(*keys.select_nth_unstable(r).1)
+    });
+    let median = quantile_sorted(&[m_lo, m_hi], mfrac);
+    let p95 = quantile_sorted(&[p_lo, p_hi], pfrac);
+    MetricSummary::with_order_statistics(
+        values,
+        [from_order_key(lo), median, p95, from_order_key(hi)],
+    )
+}
+
+/// The bits of `x` as a key whose unsigned order is `total_cmp`'s order of the values.
+fn order_key(x: f64) -> u64 {
+    let bits = x.to_bits();
+    if bits >> 63 == 1 {
+        !bits
+    } else {
+        bits | 1 << 63
+    }
+}
+
+/// The value of an [`order_key`].
+fn from_order_key(key: u64) -> f64 {
+    f64::from_bits(if key >> 63 == 1 {
+        key & !(1 << 63)
+    } else {
+        !key
+    })
+}
+
+/// Whether bit `i` of `mask` is set.
+#[inline]
+fn bit(mask: &[u64], i: usize) -> bool {
+    (mask[i >> 6] >> (i & 63)) & 1 == 1
+}
+
+/// Dense ids for the distinct values of a field; the values by id in an [`AppendLog`], so
+/// that a snapshot shares them.
+#[derive(Debug, Clone)]
+struct Dict<K> {
+    ids: HashMap<K, u32>,
+    names: AppendLog<K>,
+}
+
+impl<K> Default for Dict<K> {
+    fn default() -> Self {
+        Dict {
+            ids: HashMap::new(),
+            names: AppendLog::default(),
+        }
+    }
+}
+
+impl<K: Hash + Eq + Clone> Dict<K> {
+    fn id(&mut self, key: &K) -> u32 {
+        if let Some(&id) = self.ids.get(key) {
+            return id;
+        }
+        let id = self.names.len() as u32;
+        self.ids.insert(key.clone(), id);
+        self.names.push(key.clone());
+        id
+    }
+
+    /// The id of `key`, as [`Dict::id`], looked up by a borrowed form of it.
+    fn id_of<Q>(&mut self, key: &Q) -> u32
+    where
+        K: std::borrow::Borrow<Q>,
+        Q: Hash + Eq + ?Sized + ToOwned<Owned = K>,
+    {
+        match self.ids.get(key) {
+            Some(&id) => id,
+            None => self.id(&key.to_owned()),
+        }
+    }
+
+    /// The value of an id.
+    fn name(&self, id: u32) -> &K {
+        match self.names.get(id as usize) {
+            Some(k) => k,
+            None => unreachable!("dictionary ids are dense"),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Per id, whether the key is among `wanted` (everything when `wanted` is empty).
+    fn selected<'a>(&self, wanted: impl ExactSizeIterator<Item = &'a K>) -> Vec<bool>
+    where
+        K: 'a,
+    {
+        if wanted.len() == 0 {
+            return vec![true; self.names.len()];
+        }
+        let mut sel = vec![false; self.names.len()];
+        for key in wanted {
+            if let Some(&id) = self.ids.get(key) {
+                sel[id as usize] = true;
+            }
+        }
+        sel
+    }
+}
+
+/// What the runs of a bucket share: planner, map, robot, outcome, task and labels (ids in
+/// the index's dictionaries).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub(crate) struct BucketKey {
+    pub(crate) planner: u32,
+    pub(crate) map: u32,
+    pub(crate) robot: u32,
+    pub(crate) outcome: Outcome,
+    pub(crate) task: u32,
+    pub(crate) labels: u32,
+}
+
+/// One run as grouped statistics read it: its bucket, start time and the values of the six
+/// metrics and of the extra metrics (NaN where undefined), in arrival order.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RunRow {
+    pub(crate) bucket: u32,
+    pub(crate) started: f64,
+    /// The six metrics in [`Metric::ALL`] order, then the extra ones in [`ExtraMetric::ALL`]
+    /// order.
+    pub(crate) values: [f64; ALL_METRICS],
+}
+
+/// The six metrics and the extra ones.
+pub(crate) const ALL_METRICS: usize = 6 + ExtraMetric::ALL.len();
+
+/// The runs that share planner, map, robot, outcome, task and labels, in arrival order.
+#[derive(Debug, Clone)]
+struct Bucket {
+    planner: u32,
+    map: u32,
+    robot: u32,
+    outcome: Outcome,
+    task: u32,
+    labels: u32,
+    /// Each run's `started_at`.
+    started: Vec<f64>,
+    /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
+    values: Vec<[f64; 6]>,
+    /// The runs' start times, sorted (as [`ValueBlock::by_start`]): the runs started since a
+    /// time counted by one binary search.
+    by_start: Vec<f64>,
+}
+
+/// One planner's runs: per metric, in [`Metric::ALL`] order, its value-sorted column.
+#[derive(Debug, Clone, Default)]
+struct PlannerData {
+    runs: u64,
+    by_value: [ValueColumn; 6],
+}
+
+/// What a query selects of one planner.
+#[derive(Debug, Default, Clone)]
+struct PlannerSelection {
+    runs: u64,
+    outcomes: OutcomeCounts,
+    robots: Vec<u32>,
+    /// Selected buckets with at least one selected run, in increasing order.
+    buckets: Vec<u32>,
+    /// Runs in those buckets, selected or not.
+    bucket_runs: u64,
+}
+
+/// How a query reads one planner's selected values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Plan {
+    /// The categorical part of the filter selects every run of the planner (`since` may
+    /// select fewer): the value-sorted columns' blocks, their counts and sums since `since`
+    /// ([`ValueColumn::summary_since`]).
+    Blocks,
+    /// The value-sorted columns, through the mask of selected runs.
+    Scan,
+    /// The selected runs' values gathered from their buckets, order statistics selected.
+    Gather,
+}
+
+/// Every collected run report, counted once, with the fleet statistics of any filter.
+#[derive(Debug, Clone, Default)]
+pub struct StatsIndex {
+    reports: AppendLog<RunReport>,
+    /// robot → run id → run index.
+    by_key: HashMap<String, HashMap<String, u32>>,
+    run_bucket: Vec<u32>,
+    run_started: Vec<f64>,
+    planners: Dict<String>,
+    maps: Dict<Option<String>>,
+    robots: Dict<String>,
+    /// Tasks (`unknown` for a run without one).
+    tasks: Dict<String>,
+    /// The distinct label sets of runs.
+    labelsets: Dict<BTreeMap<String, String>>,
+    buckets: Vec<Bucket>,
+    bucket_ids: HashMap<BucketKey, u32>,
+    /// The buckets' keys, by bucket id, for snapshots.
+    bucket_keys: AppendLog<BucketKey>,
+    /// Every run, in arrival order, for grouped statistics ([`StatsIndex::snapshot`]).
+    rows: AppendLog<RunRow>,
+    planner_data: Vec<PlannerData>,
+    duplicates: u64,
+    conflicts: u64,
+    /// Tests read partly selected planners this way, whatever the costs.
+    #[cfg(test)]
+    force_plan: Option<Plan>,
+}
+
+impl StatsIndex {
+    /// An empty index.
+    pub fn new() -> StatsIndex {
+        StatsIndex::default()
+    }
+
+    /// Counts a report, once per `(robot, run_id)` (see [`Inserted`]).
+    pub fn insert(&mut self, report: RunReport) -> Inserted {
+        if let Some(&i) = self
+            .by_key
+            .get(&report.robot)
+            .and_then(|runs| runs.get(&report.run_id))
+        {
+            let same = self
+                .reports
+                .get(i as usize)
+                .is_some_and(|known| same_content(known, &report));
+            return if same {
+                self.duplicates += 1;
+                Inserted::Duplicate
+            } else {
+                self.conflicts += 1;
+                Inserted::Conflict
+            };
+        }
+        let idx = match u32::try_from(self.reports.len()) {
+            Ok(idx) if idx < u32::MAX => idx,
+            _ => return Inserted::Full,
+        };
+        let key = BucketKey {
+            planner: self.planners.id_of(report.planner.as_str()),
+            map: self.maps.id(&report.map),
+            robot: self.robots.id_of(report.robot.as_str()),
+            outcome: report.outcome,
+            task: self.tasks.id_of(report.task_or_unknown()),
+            labels: self.labelsets.id(&report.labels),
+        };
+        let planner = key.planner;
+        let next_bucket = self.buckets.len() as u32;
+        let bucket = *self.bucket_ids.entry(key).or_insert(next_bucket);
+        if bucket == next_bucket {
+            self.buckets.push(Bucket {
+                planner,
+                map: key.map,
+                robot: key.robot,
+                outcome: key.outcome,
+                task: key.task,
+                labels: key.labels,
+                started: Vec::new(),
+                values: Vec::new(),
+                by_start: Vec::new(),
+            });
+            self.bucket_keys.push(key);
+        }
+        if self.planner_data.len() <= planner as usize {
+            self.planner_data
+                .resize_with(planner as usize + 1, PlannerData::default);
+        }
+        let data = &mut self.planner_data[planner as usize];
+        data.runs += 1;
+        let mut values = [f64::NAN; 6];
+        for (k, metric) in Metric::ALL.into_iter().enumerate() {
+            // Non-finite values are no statistic (MetricSummary leaves them out too).
+            if let Some(value) = report.metrics.get(metric).filter(|v| v.is_finite()) {
+                data.by_value[k].insert(value, idx, report.started_at);
+                values[k] = value;
+            }
+        }
+        let b = &mut self.buckets[bucket as usize];
+        b.started.push(report.started_at);
+        let key = start_key(report.started_at);
+        let at = b.by_start.partition_point(|x| x.total_cmp(&key).is_le());
+        b.by_start.insert(at, key);
+        b.values.push(values);
+        let mut row = [f64::NAN; ALL_METRICS];
+        row[..6].copy_from_slice(&values);
+        for (k, metric) in ExtraMetric::ALL.into_iter().enumerate() {
+            if let Some(value) = report.extra_metrics.get(metric).filter(|v| v.is_finite()) {
+                row[6 + k] = value;
+            }
+        }
+        self.rows.push(RunRow {
+            bucket,
+            started: report.started_at,
+            values: row,
+        });
+        self.run_bucket.push(bucket);
+        self.run_started.push(report.started_at);
+        self.by_key
+            .entry(report.robot.clone())
+            .or_default()
+            .insert(report.run_id.clone(), idx);
+        self.reports.push(report);
+        Inserted::New
+    }
+
+    /// Inserts every report of `reports` (another aggregator's run set, an archive read back),
+    /// each run counting once.
+    pub fn merge_from(&mut self, reports: impl IntoIterator<Item = RunReport>) -> MergeCounts {
+        let mut counts = MergeCounts::default();
+        for report in reports {
+            match self.insert(report) {
+                Inserted::New => counts.new += 1,
+                Inserted::Duplicate => counts.duplicates += 1,
+                Inserted::Conflict => counts.conflicts += 1,
+                Inserted::Full => counts.refused += 1,
+            }
+        }
+        counts
+    }
+
+    /// Whether `report` names a run already collected with other content: a conflict, if it
+    /// were inserted.
+    pub fn conflicts_with(&self, report: &RunReport) -> bool {
+        self.get(&report.robot, &report.run_id)
+            .is_some_and(|known| !same_content(known, report))
+    }
+
+    /// The report of a run, if collected.
+    pub fn get(&self, robot: &str, run_id: &str) -> Option<&RunReport> {
+        let i = *self.by_key.get(robot)?.get(run_id)?;
+        self.reports.get(i as usize)
+    }
+
+    /// Number of distinct runs collected.
+    pub fn len(&self) -> usize {
+        self.reports.len()
+    }
+
+    /// Whether no run was collected.
+    pub fn is_empty(&self) -> bool {
+        self.reports.is_empty()
+    }
+
+    /// Every collected report, in arrival order.
+    pub fn reports(&self) -> impl ExactSizeIterator<Item = &RunReport> + '_ {
+        self.reports.iter()
+    }
+
+    /// What grouped statistics, comparisons and run listings read, shared with the index as
+    /// it is now: O(N / 256 + 256) (see [`AppendLog`]), so that they are computed after the
+    /// lock on the index is released. See [`IndexSnapshot`].
+    pub fn snapshot(&self) -> IndexSnapshot {
+        IndexSnapshot {
+            reports: self.reports.snapshot(),
+            rows: self.rows.snapshot(),
+            buckets: self.bucket_keys.snapshot(),
+            planners: self.planners.names.snapshot(),
+            maps: self.maps.names.snapshot(),
+            robots: self.robots.names.snapshot(),
+            tasks: self.tasks.names.snapshot(),
+            labelsets: self.labelsets.names.snapshot(),
+        }
+    }
+
+    /// The collected reports of one robot, in arrival order.
+    pub fn reports_of<'a>(&'a self, robot: &str) -> impl Iterator<Item = &'a RunReport> + 'a {
+        let mut idx: Vec<u32> = self
+            .by_key
+            .get(robot)
+            .map(|runs| runs.values().copied().collect())
+            .unwrap_or_default();
+        idx.sort_unstable();
+        idx.into_iter().filter_map(|i| self.reports.get(i as usize))
+    }
+
+    /// Reports received again with the same content, since the index was made.
+    pub fn duplicates(&self) -> u64 {
+        self.duplicates
+    }
+
+    /// Reports received again with different content (the first was kept).
+    pub fn conflicts(&self) -> u64 {
+        self.conflicts
+    }
+
+    /// The fleet statistics of the runs that `filter` selects; equal to
+    /// [`FleetStatsOf::from_reports`] over the collected reports (see the module doc).
+    pub fn query(&self, filter: &StatsFilter) -> FleetStats {
+        let bucket_ok = self.select_buckets(filter);
+        let since = filter.since;
+        let from = since.unwrap_or(f64::NEG_INFINITY);
+        // With `since`, the selected runs of each bucket are counted either in the buckets
+        // or, in order, by the pass over all runs that also makes the mask, whichever costs
+        // less (see `cost`).
+        let mut mask: Option<Vec<u64>> = None;
+        let hits: Option<Vec<u64>> = match since {
+            None => None,
+            Some(_) if !self.count_in_buckets(&bucket_ok) => {
+                let (m, hits) = self.select_runs(&bucket_ok, from);
+                mask = Some(m);
+                Some(hits)
+            }
+            // Binary searches in the selected buckets' sorted start times, in parallel.
+            Some(_) => {
+                let parts: Vec<Vec<u64>> = self
+                    .buckets
+                    .par_chunks(512)
+                    .zip(bucket_ok.par_chunks(512))
+                    .map(|(buckets, ok)| {
+                        let arrays: Vec<&[f64]> = buckets
+                            .iter()
+                            .zip(ok)
+                            .map(|(b, &ok)| if ok { &b.by_start[..] } else { &[][..] })
+                            .collect();
+                        let mut firsts = Vec::with_capacity(arrays.len());
+                        firsts_since(&arrays, from, &mut firsts);
+                        arrays
+                            .iter()
+                            .zip(firsts)
+                            .map(|(xs, f)| (xs.len() - f) as u64)
+                            .collect()
+                    })
+                    .collect();
+                Some(parts.concat())
+            }
+        };
+        let mut sel = vec![PlannerSelection::default(); self.planners.len()];
+        // Per planner, the runs of the buckets that the categorical part selects.
+        let mut category_runs = vec![0u64; self.planners.len()];
+        for (i, b) in self.buckets.iter().enumerate() {
+            if !bucket_ok[i] {
+                continue;
+            }
+            category_runs[b.planner as usize] += b.started.len() as u64;
+            let n = match &hits {
+                Some(hits) => hits[i],
+                None => b.started.len() as u64,
+            };
+            if n > 0 {
+                let s = &mut sel[b.planner as usize];
+                s.runs += n;
+                s.outcomes.add(b.outcome, n);
+                s.robots.push(b.robot);
+                s.buckets.push(i as u32);
+                s.bucket_runs += b.started.len() as u64;
+            }
+        }
+        let mut order: Vec<u32> = (0..self.planners.len() as u32)
+            .filter(|&p| sel[p as usize].runs > 0)
+            .collect();
+        order.sort_by(|&a, &b| self.planners.name(a).cmp(self.planners.name(b)));
+
+        // The plans first (the mask made once if a plan reads through it), then the planners
+        // in parallel, and within a planner its six metrics.
+        let plans: Vec<(u32, PlannerSelection, Plan)> = order
+            .into_iter()
+            .map(|p| {
+                let mut s = std::mem::take(&mut sel[p as usize]);
+                s.robots.sort_unstable();
+                s.robots.dedup();
+                let data = &self.planner_data[p as usize];
+                let every_run = category_runs[p as usize] == data.runs;
+                let plan = self.plan(data, &s, every_run, mask.is_some());
+                (p, s, plan)
+            })
+            .collect();
+        if mask.is_none() && plans.iter().any(|(_, _, plan)| *plan == Plan::Scan) {
+            mask = Some(self.select_runs(&bucket_ok, from).0);
+        }
+        let mask = mask.as_deref().unwrap_or(&[]);
+        let planners: Vec<PlannerStats> = plans
+            .into_par_iter()
+            .map(|(p, s, plan)| {
+                let metrics = self.planner_metrics(p, &s, plan, since, mask);
+                let (success_rate, success_rate_ci95) = success_rate(&s.outcomes);
+                PlannerStats {
+                    planner: self.planners.name(p).clone(),
+                    runs: s.runs,
+                    robots: s.robots.len() as u64,
+                    outcomes: s.outcomes,
+                    success_rate,
+                    success_rate_ci95,
+                    metrics,
+                }
+            })
+            .collect();
+        let total = planners.iter().map(|p| p.runs).sum();
+        FleetStats {
+            filters: filter.clone(),
+            runs: total,
+            planners,
+        }
+    }
+
+    /// The summaries of planner `p`'s selected values (`s`), read as `plan` says; `mask`
+    /// holds the selected runs if the plan reads through it. The six metrics in parallel.
+    fn planner_metrics(
+        &self,
+        p: u32,
+        s: &PlannerSelection,
+        plan: Plan,
+        since: Option<f64>,
+        mask: &[u64],
+    ) -> MetricSummaries {
+        let data = &self.planner_data[p as usize];
+        let from = since.unwrap_or(f64::NEG_INFINITY);
+        let summaries: Vec<MetricSummary> = match plan {
+            Plan::Blocks => data
+                .by_value
+                .par_iter()
+                .map(|column| column.summary_since(since, &mut Vec::new()))
+                .collect(),
+            Plan::Scan => data
+                .by_value
+                .par_iter()
+                .map(|column| {
+                    let mut scratch = Vec::new();
+                    let k = column.select_into(mask, &mut scratch);
+                    MetricSummary::from_sorted(&scratch[..k])
+                })
+                .collect(),
+            Plan::Gather => {
+                // Branch-free: which runs started since `since` and which metrics are
+                // defined follow no pattern a branch predictor could learn.
+                let room = s.bucket_runs as usize;
+                let mut len = [0usize; 6];
+                let mut gathered: [Vec<f64>; 6] = std::array::from_fn(|_| vec![0.0; room]);
+                for &b in &s.buckets {
+                    let b = &self.buckets[b as usize];
+                    for (&t, vs) in b.started.iter().zip(&b.values) {
+                        let keep = t >= from;
+                        for k in 0..6 {
+                            let v = vs[k];
+                            // len[k] <= runs read so far < room.
+                            gathered[k][len[k]] = v;
+                            len[k] += usize::from(keep & v.is_finite());
+                        }
+                    }
+                }
+                for (out, &n) in gathered.iter_mut().zip(&len) {
+                    out.truncate(n);
+                }
+                gathered
+                    .par_iter_mut()
+                    .map(|values| summary_unsorted(values, &mut Vec::new()))
+                    .collect()
+            }
+        };
+        MetricSummaries::from_fn(|m| summaries[metric_index(m)])
+    }
+
+    /// Per bucket, whether the categorical part of `filter` selects it.
+    fn select_buckets(&self, filter: &StatsFilter) -> Vec<bool> {
+        let planner_sel = self.planners.selected(filter.planner.iter());
+        let robot_sel = self.robots.selected(filter.robot.iter());
+        let wanted_maps: Vec<Option<String>> = filter.map.iter().cloned().map(Some).collect();
+        let map_sel = self.maps.selected(wanted_maps.iter());
+        let outcome_sel: [bool; 4] =
+            Outcome::ALL.map(|o| filter.outcome.is_empty() || filter.outcome.contains(&o));
+        let task_sel = self.tasks.selected(filter.task.iter());
+        let labels_sel = labels_selected(self.labelsets.names.iter(), filter);
+        self.buckets
+            .iter()
+            .map(|b| {
+                planner_sel[b.planner as usize]
+                    && map_sel[b.map as usize]
+                    && robot_sel[b.robot as usize]
+                    && outcome_sel[outcome_index(b.outcome)]
+                    && task_sel[b.task as usize]
+                    && labels_sel[b.labels as usize]
+            })
+            .collect()
+    }
+
+    /// Whether counting the runs started since `since` bucket by bucket costs less than the
+    /// pass over every run (which makes the mask too); see [`cost`].
+    fn count_in_buckets(&self, bucket_ok: &[bool]) -> bool {
+        let buckets = bucket_ok.iter().filter(|&&ok| ok).count() as u64;
+        cost::count_in_buckets(buckets, self.run_bucket.len() as u64)
+    }
+
+    /// Chooses how to read a planner's selected values: its columns' blocks when the
+    /// categorical part of the filter selects `every_run` of the planner; otherwise the
+    /// cheaper of reading its columns through the mask and gathering its selected buckets, by
+    /// the work each does (see [`cost`]).
+    fn plan(
+        &self,
+        data: &PlannerData,
+        s: &PlannerSelection,
+        every_run: bool,
+        have_mask: bool,
+    ) -> Plan {
+        #[cfg(test)]
+        if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
+            return plan;
+        }
+        if every_run {
+            return Plan::Blocks;
+        }
+        let mask_runs = if have_mask {
+            0
+        } else {
+            self.run_bucket.len() as u64
+        };
+        cost::cheaper(
+            data.runs,
+            mask_runs,
+            s.buckets.len() as u64,
+            s.bucket_runs,
+            s.runs,
+        )
+    }
+
+    /// The mask of runs in a selected bucket that started at or after `since`, and the count
+    /// of such runs per bucket: one pass over the runs, in order.
+    fn select_runs(&self, bucket_ok: &[bool], since: f64) -> (Vec<u64>, Vec<u64>) {
+        let n = self.run_bucket.len();
+        let mut mask = vec![0u64; n.div_ceil(64)];
+        let mut hits = vec![0u64; self.buckets.len()];
+        for (i, (&b, &t)) in self.run_bucket.iter().zip(&self.run_started).enumerate() {
+            // Branch-free, as in `ValueColumn::select_into`.
+            let bit = u64::from(bucket_ok[b as usize]) & u64::from(t >= since);
+            mask[i >> 6] |= bit << (i & 63);
+            hits[b as usize] += bit;
+        }
+        (mask, hits)
+    }
+}
+
+/// The work of each way of reading a query's selected runs, counted in *words*: one 8-byte
+/// value read or written in order, which the processor streams in ahead of use. The weights
+/// count what each loop touches, so they hold on any machine; the one hardware property is
+/// [`MISS`](cost::MISS), the price of a read no prefetcher sees coming, which matters only
+/// when buckets hold few runs each. Work both ways share (the two summary passes over each
+/// selected value) is left out.
+mod cost {
+    use super::Plan;
+
+    /// A read no prefetcher sees coming (the start of a bucket's arrays, somewhere in the
+    /// heap), in words: the memory latency (about 100 ns) over the time one word streams in
+    /// (0.3 to 1 ns) is 100 to 300 on current hardware; the upper end, since at 100k runs a
+    /// bucket's arrays are rarely in cache.
+    pub const MISS: u64 = 256;
+
+    /// The pass over every run of the fleet that makes the mask, per run: its bucket and start
+    /// time read; the bucket's flag, the bucket's count and the mask's word (small arrays,
+    /// cache-resident) read or updated.
+    pub const MASK_PER_RUN: u64 = 4;
+
+    /// Counting a bucket's runs started since `since`: a binary search in its sorted start
+    /// times, a miss away (its later probes, near the first and independent of the other
+    /// buckets' searches, overlap with them).
+    pub const COUNT_PER_BUCKET: u64 = MISS;
+
+    /// Reading a planner's six columns through the mask, per run of the planner: per metric,
+    /// the value, its run index (with the mask bit it looks up) and the branch-free write.
+    pub const SCAN_PER_RUN: u64 = 6 * 3;
+
+    /// Gathering, per selected bucket: its start times and its rows, each a miss away.
+    pub const GATHER_PER_BUCKET: u64 = 2 * MISS;
+
+    /// Gathering, per run of the selected buckets: its start time and its row of six values
+    /// read, six values written (branch-free, selected or not).
+    pub const GATHER_PER_RUN: u64 = 1 + 6 + 6;
+
+    /// Gathering, per selected run: per metric, what the sorted column gives for free. Two
+    /// quickselects, linear: about 2.4 k comparisons for the p95's order statistic near the
+    /// top of k values, then 3.2 k for the median's among the 95% below it (Knuth's expected
+    /// 2n + 2j ln(n/j) + 2(n - j) ln(n/(n - j)) for rank j of n), and about k for the passes
+    /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
+    pub const GATHER_PER_SELECTED: u64 = 6 * 7;
+
+    /// Whether counting since `since` in the `buckets` selected buckets costs less than the
+    /// pass over all `fleet` runs.
+    pub fn count_in_buckets(buckets: u64, fleet: u64) -> bool {
+        COUNT_PER_BUCKET * buckets <= MASK_PER_RUN * fleet
+    }
+
+    /// The cheaper way to read a planner of `planner_runs` runs, `selected` of them selected
+    /// in `buckets` buckets holding `bucket_runs` runs, when the mask is still to be made over
+    /// `mask_runs` runs (0 if it is made): through the mask, or gathering the buckets.
+    pub fn cheaper(
+        planner_runs: u64,
+        mask_runs: u64,
+        buckets: u64,
+        bucket_runs: u64,
+        selected: u64,
+    ) -> Plan {
+        let scan = SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs;
+        let gather = GATHER_PER_BUCKET * buckets
+            + GATHER_PER_RUN * bucket_runs
+            + GATHER_PER_SELECTED * selected;
+        if gather <= scan {
+            Plan::Gather
+        } else {
+            Plan::Scan
+        }
+    }
+}
+
+/// Whether two reports say the same: equal, or equal as JSON (the form they travel in, where
+/// a NaN, which is never equal to itself, is `null`).
+fn same_content(a: &RunReport, b: &RunReport) -> bool {
+    a == b
+        || matches!(
+            (serde_json::to_value(a), serde_json::to_value(b)),
+            (Ok(x), Ok(y)) if x == y
+        )
+}
+
+/// Per label set, whether the label filters of `filter` select it: for each key filtered on,
+/// the set has the key with one of the values.
+pub(crate) fn labels_selected<'a>(
+    sets: impl Iterator<Item = &'a BTreeMap<String, String>>,
+    filter: &StatsFilter,
+) -> Vec<bool> {
+    sets.map(|set| {
+        filter
+            .labels
+            .iter()
+            .all(|(key, values)| set.get(key).is_some_and(|v| values.iter().any(|w| w == v)))
+    })
+    .collect()
+}
+
+pub(crate) fn outcome_index(outcome: Outcome) -> usize {
+    match outcome {
+        Outcome::Reached => 0,
+        Outcome::Collided => 1,
+        Outcome::Timeout => 2,
+        Outcome::Aborted => 3,
+    }
+}
+
+fn metric_index(metric: Metric) -> usize {
+    match metric {
+        Metric::MinObstacleDistance => 0,
+        Metric::TimeInDanger => 1,
+        Metric::TravelTime => 2,
+        Metric::MeanPlanningTime => 3,
+        Metric::PathSmoothness => 4,
+        Metric::VelocitySmoothness => 5,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::direct::FleetStatsOf;
+
+    /// A small deterministic generator for the tests' data (Knuth's MMIX LCG): its successive
+    /// 64-bit states.
+    fn lcg(mut seed: u64) -> impl FnMut() -> u64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            seed
+        }
+    }
+
+    #[test]
+    fn columns_stay_sorted_across_block_splits() {
+        let mut c = ValueColumn::default();
+        // A permutation of 0..10_000 in a scrambled order.
+        for i in 0..10_000u32 {
+            let v = ((i as u64 * 7919) % 10_000) as f64;
+            c.insert(v, i, f64::from(i));
+        }
+        let all: Vec<f64> = c.chunks().concat();
+        assert_eq!(all.len(), 10_000);
+        assert!(all.windows(2).all(|w| w[0] <= w[1]));
+        assert!(c.blocks.len() > 4);
+        assert!(c.blocks.iter().all(|b| b.values.len() <= BLOCK_MAX));
+        let mut mask = vec![0u64; 10_000usize.div_ceil(64)];
+        mask[0] = 0b1011;
+        mask[156] = 1 << 15; // run 9999
+        let mut some = vec![-1.0];
+        let k = c.select_into(&mask, &mut some);
+        // Runs 0, 1, 3 and 9999 hold 0, 7919, 3757 and 2081.
+        assert_eq!(some[..k], [0.0, 2081.0, 3757.0, 7919.0]);
+    }
+
+    /// The blocks' counts, sums and order statistics since a time give the summary of the
+    /// values they select, over random columns of several blocks: uniform values, many ties,
+    /// values far from zero with a small spread (where sums of squares cancel), and values
+    /// that only grow (each a new maximum, deviations growing from the last block's shift);
+    /// start times with repeats and NaNs.
+    #[test]
+    fn block_summaries_since_match_the_direct_computation() {
+        let mut state = lcg(99);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        for case in 0..4 {
+            let mut column = ValueColumn::default();
+            let mut entries = Vec::new();
+            for i in 0..5000u32 {
+                let v = match case {
+                    0 => next(1 << 30) as f64 * 1e-6 - 300.0,
+                    1 => next(20) as f64 * 0.5,
+                    2 => 1e9 + next(1000) as f64 * 1e-3,
+                    _ => f64::from(i) * 0.1,
+                };
+                let t = if next(100) == 0 {
+                    f64::NAN
+                } else {
+                    next(1000) as f64
+                };
+                column.insert(v, i, t);
+                entries.push((v, t));
+            }
+            assert!(column.blocks.len() > 4, "case {case}");
+            let mut firsts = Vec::new();
+            for since in [
+                None,
+                Some(f64::NEG_INFINITY),
+                Some(0.0),
+                Some(0.5),
+                Some(500.0),
+                Some(998.0),
+                Some(999.0),
+                Some(1000.0),
+                Some(f64::NAN),
+            ] {
+                let want = MetricSummary::from_values(
+                    entries
+                        .iter()
+                        .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                        .map(|&(v, _)| v),
+                );
+                let got = column.summary_since(since, &mut firsts);
+                assert_eq!(
+                    (got.n, got.min, got.median, got.p95, got.max),
+                    (want.n, want.min, want.median, want.p95, want.max),
+                    "case {case} since {since:?}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>, tol: f64| match (x, y) {
+                    (Some(x), Some(y)) => (x - y).abs() <= tol * y.abs() + 1e-12,
+                    (x, y) => x == y,
+                };
+                assert!(
+                    close(got.mean, want.mean, 1e-12),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+                assert!(
+                    close(got.std, want.std, 1e-7),
+                    "case {case} since {since:?}: {got:?} {want:?}"
+                );
+            }
+        }
+    }
+
+    /// The lockstep searches find what one search at a time finds, over arrays of any length
+    /// (empty ones too, and groups of fewer than eight), with NaN start times first.
+    #[test]
+    fn lockstep_searches_match_partition_point() {
+        let arrays: Vec<Vec<f64>> = (0..21)
+            .map(|k| {
+                let mut xs: Vec<f64> = (0..(k * 7) % 40)
+                    .map(|i| {
+                        start_key(if i % 11 == 3 {
+                            f64::NAN
+                        } else {
+                            ((i * 13) % 17) as f64
+                        })
+                    })
+                    .collect();
+                xs.sort_by(f64::total_cmp);
+                xs
+            })
+            .collect();
+        let slices: Vec<&[f64]> = arrays.iter().map(|a| &a[..]).collect();
+        for since in [f64::NEG_INFINITY, -1.0, 0.0, 5.0, 5.5, 16.0, 17.0, f64::NAN] {
+            let mut got = Vec::new();
+            firsts_since(&slices, since, &mut got);
+            let want: Vec<usize> = arrays
+                .iter()
+                .map(|a| a.iter().filter(|&&x| !selected_since(x, since)).count())
+                .collect();
+            assert_eq!(got, want, "since {since}");
+        }
+    }
+
+    /// The histogram selection gives the order statistics of the sorted values, exactly, and
+    /// their moments, over sizes around where it starts and distributions that crowd one bin:
+    /// uniform, ties, every value equal, two values, zeros of both signs with negatives, far
+    /// outliers, and a heavy tail.
+    #[test]
+    fn histogram_selection_matches_the_sorted_values() {
+        let mut state = lcg(7);
+        let mut next = move || (state() >> 11) as f64 / (1u64 << 53) as f64;
+        for case in 0..8 {
+            for n in [HISTOGRAM_MIN - 1, HISTOGRAM_MIN, 1500, 20_000] {
+                let values: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let u = next();
+                        match case {
+                            0 => u * 70.0 + 20.0,
+                            1 => (u * 12.0).floor() * 0.25,
+                            2 => 3.5,
+                            3 => [1.0, 2.0][i % 2],
+                            4 => [-0.0, 0.0, -(u * 5.0), u][i % 4],
+                            5 if i % 97 == 0 => [1e300, -1e3, 1e-300][i % 3],
+                            5 => u,
+                            6 => -u.ln() * 1e-3,
+                            _ => (1.0 / (u + 1e-12)).powf(3.0),
+                        }
+                    })
+                    .collect();
+                let want = MetricSummary::from_values(values.iter().copied());
+                let mut got_values = values.clone();
+                let got = summary_unsorted(&mut got_values, &mut Vec::new());
+                let bits = |x: Option<f64>| x.map(f64::to_bits);
+                assert_eq!(
+                    (
+                        got.n,
+                        bits(got.min),
+                        bits(got.median),
+                        bits(got.p95),
+                        bits(got.max)
+                    ),
+                    (
+                        want.n,
+                        bits(want.min),
+                        bits(want.median),
+                        bits(want.p95),
+                        bits(want.max)
+                    ),
+                    "case {case} n {n}"
+                );
+                let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                    (Some(x), Some(y)) => x == y || (x - y).abs() <= 1e-12 * y.abs(),
+                    (x, y) => x == y,
+                };
+                assert!(close(got.mean, want.mean), "case {case} n {n}");
+                assert!(close(got.std, want.std), "case {case} n {n}");
+            }
+        }
+        for x in [0.0, -0.0, 1.5, -2.25, f64::MAX, f64::MIN, f64::MIN_POSITIVE] {
+            assert_eq!(from_order_key(order_key(x)).to_bits(), x.to_bits());
+        }
+        assert!(order_key(-0.0) < order_key(0.0) && order_key(-1.0) < order_key(-0.5));
+    }
+
+    /// The choices at 100k runs (4 planners, 50 robots, 10 maps, 4 outcomes: 8 000 buckets,
+    /// as in `benches/stats.rs`).
+    #[test]
+    fn the_cost_rule_picks_the_plan_that_does_less() {
+        let fleet = 100_000;
+        // robot=robot07: a planner's 500 runs in 40 buckets, against its whole 25k columns.
+        assert_eq!(cost::cheaper(25_000, fleet, 40, 500, 500), Plan::Gather);
+        // map=map3&outcome=reached: 2 000 runs in 50 buckets.
+        assert_eq!(cost::cheaper(25_000, fleet, 50, 2_000, 2_000), Plan::Gather);
+        // since (half): every bucket visited for half the runs, mask made or not.
+        assert_eq!(cost::cheaper(25_000, 0, 2_000, 25_000, 12_500), Plan::Scan);
+        assert_eq!(
+            cost::cheaper(25_000, fleet, 2_000, 25_000, 12_500),
+            Plan::Scan
+        );
+        // A thousand runs alone in their buckets: gathering costs a miss each, cheaper than
+        // making the mask, dearer than reading through a mask already made.
+        assert_eq!(
+            cost::cheaper(25_000, fleet, 1_000, 1_000, 1_000),
+            Plan::Gather
+        );
+        assert_eq!(cost::cheaper(25_000, 0, 1_000, 1_000, 1_000), Plan::Scan);
+        // Counting since `since`: in the buckets of one robot; by the pass over the runs for
+        // every bucket, or for one planner's 2 000.
+        assert!(cost::count_in_buckets(160, fleet));
+        assert!(!cost::count_in_buckets(8_000, fleet));
+        assert!(!cost::count_in_buckets(2_000, fleet));
+        // At 1M runs (the same 8 000 buckets, of 125 runs each), the searches in every
+        // bucket cost less.
+        assert!(cost::count_in_buckets(8_000, 10 * fleet));
+    }
+
+    /// Every way of reading a planner gives the statistics of the direct computation.
+    #[test]
+    fn every_plan_matches_the_direct_computation() {
+        use fleet_proto::metrics::Metrics;
+        let mut state = lcg(12345);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        let mut reports = Vec::new();
+        for i in 0..600 {
+            let v = |x: u64| (x != 0).then_some(x as f64 * 0.25);
+            // In the order the generator has always drawn them.
+            let robot = format!("r{}", next(5));
+            let planner = ["dwa", "teb", "apf"][next(3) as usize];
+            let map = [None, Some("a"), Some("b")][next(3) as usize];
+            let outcome = Outcome::ALL[next(4) as usize];
+            let started_at = next(50) as f64;
+            let metrics = Metrics {
+                min_obstacle_distance: v(next(40)),
+                time_in_danger: v(next(40)),
+                travel_time: v(next(400)),
+                mean_planning_time: v(next(4)),
+                path_smoothness: Some(next(1000) as f64 * 1e-3),
+                velocity_smoothness: Some(-(next(9) as f64)),
+            };
+            let mut report = RunReport::builder(robot, format!("run{i}"), planner)
+                .outcome(outcome)
+                .times(started_at, 0.0)
+                .metrics(metrics)
+                .build();
+            report.map = map.map(str::to_owned);
+            // Tasks and labels from the run's number (the generator's draws stay as they were).
+            if i % 5 != 0 {
+                report.task = Some(format!("t{}", i % 4));
+            }
+            if i % 3 != 0 {
+                let stack = ["humble", "jazzy"][i % 2];
+                report.labels.insert("stack".into(), stack.into());
+            }
+            reports.push(report);
+        }
+        let filters = [
+            "",
+            "planner=dwa",
+            "robot=r1,r3",
+            "map=a&outcome=reached,timeout",
+            "since=25",
+            "since=49&robot=r0",
+            "planner=teb,apf&map=b&since=10",
+            "task=t1",
+            "task=t0,unknown&planner=dwa",
+            "label.stack=jazzy",
+            "label.stack=humble&since=20&robot=r2",
+            "task=t2&label.stack=humble,jazzy&outcome=reached",
+            "task=nothing",
+        ];
+        for plan in [
+            None,
+            Some(Plan::Blocks),
+            Some(Plan::Scan),
+            Some(Plan::Gather),
+        ] {
+            let mut index = StatsIndex {
+                force_plan: plan,
+                ..StatsIndex::default()
+            };
+            for r in &reports {
+                assert_eq!(index.insert(r.clone()), Inserted::New);
+            }
+            for q in filters {
+                let pairs = q.split('&').filter_map(|p| p.split_once('='));
+                let f = StatsFilter::from_query(pairs).unwrap();
+                let got = index.query(&f);
+                let want = FleetStats::from_reports(&f, &reports);
+                assert_eq!(got.runs, want.runs, "{plan:?} {q}");
+                assert_eq!(got.planners.len(), want.planners.len(), "{plan:?} {q}");
+                for (g, w) in got.planners.iter().zip(&want.planners) {
+                    assert_eq!(
+                        (&g.planner, g.runs, g.robots, g.outcomes, g.success_rate),
+                        (&w.planner, w.runs, w.robots, w.outcomes, w.success_rate),
+                        "{plan:?} {q}"
+                    );
+                    for m in Metric::ALL {
+                        let (a, b) = (g.metrics.get(m), w.metrics.get(m));
+                        assert_eq!(
+                            (a.n, a.min, a.median, a.p95, a.max),
+                            (b.n, b.min, b.median, b.p95, b.max),
+                            "{plan:?} {q} {m}"
+                        );
+                        let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                            (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * (1.0 + y.abs()),
+                            (x, y) => x == y,
+                        };
+                        assert!(close(a.mean, b.mean), "{plan:?} {q} {m}");
+                        assert!(close(a.std, b.std), "{plan:?} {q} {m}");
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,468 @@
+//! A snapshot of the statistics index ([`IndexSnapshot`]), taken in microseconds under the
+//! lock that guards the index, and the statistics computed from it after the lock is
+//! released: grouped statistics ([`IndexSnapshot::grouped`]), and the reports that
+//! comparisons and run listings read ([`IndexSnapshot::reports`]).
+//!
+//! # The plan of grouped statistics
+//!
+//! 1. Per bucket (the runs sharing planner, map, robot, outcome, task and labels): whether
+//!    the filter's fields select it, by a look-up of each of its ids in the selection of each
+//!    dictionary (O(B + names)); and its group, the values of the fields grouped by, every
+//!    field being a bucket's (O(B · fields)).
+//! 2. One pass over the runs' rows, in arrival order, split in parallel over consecutive
+//!    segments: a run of a selected bucket that started since `since` is counted in its
+//!    group (outcome, robot) and each of its defined values is appended to its group's list
+//!    for that metric (O(N · 13), streaming).
+//! 3. Per group and metric, in parallel, the summary: up to [`SORT_MAX`] values sorted, and
+//!    `MetricSummary::from_sorted` (the very numbers of the direct computation from
+//!    reports); more by the index's histogram selection (order statistics exactly, moments to
+//!    rounding, in a few linear passes).
+//!
+//! Groups are listed in the order of their keys, as `GroupedStats::from_reports` lists them.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+use fleet_proto::groups::{GroupField, GroupStats, GroupedStats};
+use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::report::{Outcome, RunReport, UNKNOWN_TASK};
+use fleet_proto::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
+use fleet_proto::summary::MetricSummary;
+use rayon::prelude::*;
+
+use super::index::ALL_METRICS;
+use super::index::{labels_selected, outcome_index, summary_unsorted, BucketKey, RunRow};
+use super::log::Snapshot;
+use super::summary::{success_rate, Summarize};
+
+/// Groups of at most this many values of a metric are summarised by sorting them: the
+/// numbers of the direct computation, to the last bit.
+pub const SORT_MAX: usize = 4096;
+
+/// No group: the bucket is not selected.
+const NO_GROUP: u32 = u32::MAX;
+
+/// What the statistics index held when the snapshot was taken, shared with it (see
+/// [`super::log`]): each run counted once, in arrival order.
+#[derive(Debug, Clone, Default)]
+pub struct IndexSnapshot {
+    pub(crate) reports: Snapshot<RunReport>,
+    pub(crate) rows: Snapshot<RunRow>,
+    pub(crate) buckets: Snapshot<BucketKey>,
+    pub(crate) planners: Snapshot<String>,
+    pub(crate) maps: Snapshot<Option<String>>,
+    pub(crate) robots: Snapshot<String>,
+    pub(crate) tasks: Snapshot<String>,
+    pub(crate) labelsets: Snapshot<BTreeMap<String, String>>,
+}
+
+/// One part of the pass over the rows: per group, its counts and its values by metric.
+#[derive(Debug, Default)]
+struct Part {
+    outcomes: Vec<OutcomeCounts>,
+    values: Vec<Vec<Vec<f64>>>,
+    /// Buckets with a selected run, as bits.
+    hit: Vec<u64>,
+}
+
+impl IndexSnapshot {
+    /// Number of runs.
+    pub fn len(&self) -> usize {
+        self.reports.len()
+    }
+
+    /// Whether there is no run.
+    pub fn is_empty(&self) -> bool {
+        self.reports.is_empty()
+    }
+
+    /// Every run's report, in arrival order (each run once).
+    pub fn reports(&self) -> impl ExactSizeIterator<Item = &RunReport> + '_ {
+        self.reports.iter()
+    }
+
+    /// The statistics of the runs `filter` selects, grouped by `fields`: equal to
+    /// `GroupedStats::from_reports` over the reports (see the module doc for the plan and
+    /// how exactly).
+    pub fn grouped(&self, filter: &StatsFilter, fields: &[GroupField]) -> GroupedStats {
+        let (group_of, keys) = self.groups_of_buckets(filter, fields);
+        let groups = keys.len();
+        let since = filter.since;
+        let nb = self.buckets.len();
+        let outcome_of: Vec<u8> = self
+            .buckets
+            .iter()
+            .map(|b| outcome_index(b.outcome) as u8)
+            .collect();
+
+        // Consecutive segments per part: a few parts per thread.
+        let segments: Vec<&[RunRow]> = self.rows.segments().collect();
+        let per_part = segments
+            .len()
+            .div_ceil(4 * rayon::current_num_threads())
+            .max(1);
+        let parts: Vec<Part> = segments
+            .par_chunks(per_part)
+            .map(|chunk| {
+                let mut part = Part {
+                    outcomes: vec![OutcomeCounts::default(); groups],
+                    values: vec![vec![Vec::new(); ALL_METRICS]; groups],
+                    hit: vec![0; nb.div_ceil(64)],
+                };
+                for row in chunk.iter().flat_map(|s| s.iter()) {
+                    let b = row.bucket as usize;
+                    let Some(&g) = group_of.get(b) else { continue };
+                    if g == NO_GROUP || !since.is_none_or(|t| row.started >= t) {
+                        continue;
+                    }
+                    let g = g as usize;
+                    part.outcomes[g].add(Outcome::ALL[outcome_of[b] as usize], 1);
+                    part.hit[b >> 6] |= 1 << (b & 63);
+                    for (list, &v) in part.values[g].iter_mut().zip(&row.values) {
+                        if v.is_finite() {
+                            list.push(v);
+                        }
+                    }
+                }
+                part
+            })
+            .collect();
+
+        // Per group: counts and robots, then the summaries (groups and metrics in parallel).
+        let mut outcomes = vec![OutcomeCounts::default(); groups];
+        let mut hit = vec![0u64; nb.div_ceil(64)];
+        for part in &parts {
+            for (total, o) in outcomes.iter_mut().zip(&part.outcomes) {
+                for outcome in Outcome::ALL {
+                    total.add(outcome, o.get(outcome));
+                }
+            }
+            for (h, p) in hit.iter_mut().zip(&part.hit) {
+                *h |= p;
+            }
+        }
+        let mut robots: Vec<HashSet<u32>> = vec![HashSet::new(); groups];
+        for (b, key) in self.buckets.iter().enumerate() {
+            if (hit[b >> 6] >> (b & 63)) & 1 == 1 {
+                if let Some(&g) = group_of.get(b).filter(|&&g| g != NO_GROUP) {
+                    robots[g as usize].insert(key.robot);
+                }
+            }
+        }
+        let mut order: Vec<usize> = (0..groups).filter(|&g| outcomes[g].total() > 0).collect();
+        order.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+        let summaries: Vec<Vec<MetricSummary>> = order
+            .par_iter()
+            .map(|&g| {
+                (0..ALL_METRICS)
+                    .into_par_iter()
+                    .map(|m| {
+                        let mut values: Vec<f64> =
+                            Vec::with_capacity(parts.iter().map(|p| p.values[g][m].len()).sum());
+                        for p in &parts {
+                            values.extend_from_slice(&p.values[g][m]);
+                        }
+                        summarise(&mut values)
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut runs = 0;
+        let groups: Vec<GroupStats> = order
+            .iter()
+            .zip(summaries)
+            .map(|(&g, s)| {
+                let o = outcomes[g];
+                runs += o.total();
+                let (success_rate, success_rate_ci95) = success_rate(&o);
+                GroupStats {
+                    key: fields
+                        .iter()
+                        .zip(&keys[g])
+                        .map(|(f, v)| (f.name(), (*v).to_owned()))
+                        .collect(),
+                    runs: o.total(),
+                    robots: robots[g].len() as u64,
+                    outcomes: o,
+                    success_rate,
+                    success_rate_ci95,
+                    metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
+                    extra_metrics: ExtraMetric::ALL
+                        .into_iter()
+                        .enumerate()
+                        .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
+                        .collect(),
+                }
+            })
+            .collect();
+        GroupedStats {
+            filters: filter.clone(),
+            group_by: fields.iter().map(GroupField::name).collect(),
+            runs,
+            groups,
+        }
+    }
+
+    /// Per bucket, its group ([`NO_GROUP`] when the filter does not select it), and the
+    /// groups' keys (the values of `fields`, in order).
+    fn groups_of_buckets(
+        &self,
+        filter: &StatsFilter,
+        fields: &[GroupField],
+    ) -> (Vec<u32>, Vec<Vec<&str>>) {
+        let planner_sel = selected(&self.planners, &filter.planner);
+        let robot_sel = selected(&self.robots, &filter.robot);
+        let task_sel = selected(&self.tasks, &filter.task);
+        let wanted_maps: HashSet<&str> = filter.map.iter().map(String::as_str).collect();
+        let map_sel: Vec<bool> = self
+            .maps
+            .iter()
+            .map(|m| {
+                wanted_maps.is_empty() || m.as_deref().is_some_and(|m| wanted_maps.contains(m))
+            })
+            .collect();
+        let outcome_sel: [bool; 4] =
+            Outcome::ALL.map(|o| filter.outcome.is_empty() || filter.outcome.contains(&o));
+        let labels_sel = labels_selected(self.labelsets.iter(), filter);
+        let ok = |sel: &[bool], id: u32| sel.get(id as usize).copied().unwrap_or(false);
+        let mut ids: HashMap<Vec<&str>, u32> = HashMap::new();
+        let mut keys: Vec<Vec<&str>> = Vec::new();
+        let group_of = self
+            .buckets
+            .iter()
+            .map(|b| {
+                let chosen = ok(&planner_sel, b.planner)
+                    && ok(&map_sel, b.map)
+                    && ok(&robot_sel, b.robot)
+                    && outcome_sel[outcome_index(b.outcome)]
+                    && ok(&task_sel, b.task)
+                    && ok(&labels_sel, b.labels);
+                if !chosen {
+                    return NO_GROUP;
+                }
+                let key: Vec<&str> = fields.iter().map(|f| self.value_of(f, b)).collect();
+                let next = keys.len() as u32;
+                *ids.entry(key).or_insert_with_key(|key| {
+                    keys.push(key.clone());
+                    next
+                })
+            })
+            .collect();
+        (group_of, keys)
+    }
+
+    /// A bucket's value of a field, as `GroupField::value_of` gives a report's.
+    fn value_of(&self, field: &GroupField, b: &BucketKey) -> &str {
+        let value = match field {
+            GroupField::Planner => name(&self.planners, b.planner),
+            GroupField::Map => self
+                .maps
+                .get(b.map as usize)
+                .map(|m| m.as_deref().unwrap_or(UNKNOWN_TASK)),
+            GroupField::Task => name(&self.tasks, b.task),
+            GroupField::Robot => name(&self.robots, b.robot),
+            GroupField::Label(k) => self
+                .labelsets
+                .get(b.labels as usize)
+                .map(|set| set.get(k).map_or(UNKNOWN_TASK, String::as_str)),
+        };
+        value.unwrap_or(UNKNOWN_TASK)
+    }
+}
+
+/// The name of an id.
+fn name(names: &Snapshot<String>, id: u32) -> Option<&str> {
+    names.get(id as usize).map(String::as_str)
+}
+
+/// Per name, whether `wanted` lists it (every name when `wanted` is empty).
+fn selected(names: &Snapshot<String>, wanted: &[String]) -> Vec<bool> {
+    if wanted.is_empty() {
+        return vec![true; names.len()];
+    }
+    let wanted: HashSet<&str> = wanted.iter().map(String::as_str).collect();
+    names.iter().map(|n| wanted.contains(n.as_str())).collect()
+}
+
+/// The summary of one group's finite values of one metric (see the module doc).
+fn summarise(values: &mut [f64]) -> MetricSummary {
+    if values.len() <= SORT_MAX {
+        values.sort_by(f64::total_cmp);
+        MetricSummary::from_sorted(values)
+    } else {
+        summary_unsorted(values, &mut Vec::new())
+    }
+}
+
+/// The position of a metric in a [`RunRow`].
+fn metric_position(metric: Metric) -> usize {
+    Metric::ALL
+        .iter()
+        .position(|&m| m == metric)
+        .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::direct::GroupedStatsOf;
+    use crate::stats::index::StatsIndex;
+    use fleet_proto::metrics::{ExtraMetrics, Metrics};
+
+    /// Knuth's MMIX LCG: a small deterministic generator for the data.
+    fn lcg(mut seed: u64) -> impl FnMut(u64) -> u64 {
+        move |n| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % n
+        }
+    }
+
+    /// Runs over planners, maps (some unknown), tasks (some unknown), robots and labels (some
+    /// absent), with undefined and repeated values, start times with repeats; some delivered
+    /// twice.
+    fn reports(n: usize, seed: u64) -> Vec<RunReport> {
+        let mut next = lcg(seed);
+        let mut out = Vec::new();
+        for i in 0..n {
+            let v = |x: u64| (x != 0).then_some(x as f64 * 0.25);
+            let mut b = RunReport::builder(
+                format!("r{}", next(6)),
+                format!("run{i}"),
+                ["dwa", "teb", "rpp"][next(3) as usize],
+            )
+            .outcome(Outcome::ALL[next(4) as usize])
+            .times(next(40) as f64, 100.0)
+            .metrics(Metrics {
+                min_obstacle_distance: v(next(30)),
+                time_in_danger: v(next(3)),
+                travel_time: Some(next(500) as f64 * 0.1),
+                mean_planning_time: v(next(5)),
+                path_smoothness: Some(next(1000) as f64 * 1e-3),
+                velocity_smoothness: v(next(9)),
+            })
+            .extra_metrics(ExtraMetrics {
+                path_length: v(next(50)),
+                jerk: Some(next(7) as f64),
+                ..ExtraMetrics::default()
+            });
+            match next(4) {
+                0 => {}
+                k => b = b.map(["office02", "maze", "room"][k as usize - 1]),
+            }
+            match next(5) {
+                0 => {}
+                k => b = b.task(format!("task{k}")),
+            }
+            match next(3) {
+                0 => {}
+                k => b = b.label("stack", ["humble", "jazzy"][k as usize - 1]),
+            }
+            if next(4) == 0 {
+                b = b.label("site", "lab");
+            }
+            let r = b.build();
+            if next(10) == 0 {
+                out.push(r.clone());
+            }
+            out.push(r);
+        }
+        out
+    }
+
+    fn filter(q: &str) -> StatsFilter {
+        let pairs = q.split('&').filter_map(|p| p.split_once('='));
+        match StatsFilter::from_query(pairs) {
+            Ok(f) => f,
+            Err(e) => panic!("{q}: {e}"),
+        }
+    }
+
+    /// The snapshot's grouped statistics are the direct computation's, to the last bit (every
+    /// group has fewer than `SORT_MAX` values), for every grouping and filter; runs arriving
+    /// after the snapshot do not change it.
+    #[test]
+    fn grouped_statistics_equal_the_direct_computation() {
+        let all = reports(3000, 5);
+        let mut index = StatsIndex::new();
+        for r in &all {
+            index.insert(r.clone());
+        }
+        let snap = index.snapshot();
+        for r in reports(200, 6) {
+            let mut r = r;
+            r.run_id = format!("late-{}", r.run_id);
+            index.insert(r);
+        }
+        assert_eq!(snap.len(), 3000);
+        assert_eq!(index.len(), 3200);
+        let groupings = [
+            "planner",
+            "planner,map",
+            "robot,task",
+            "label.stack",
+            "task,label.site,planner",
+            "map,outcome_free_label",
+        ];
+        let filters = [
+            "",
+            "planner=dwa,rpp",
+            "task=task1,unknown",
+            "label.stack=jazzy",
+            "since=20&map=maze",
+            "robot=r1&outcome=reached,collided&label.site=lab",
+            "task=none",
+        ];
+        for g in groupings {
+            let g = g.replace("outcome_free_label", "label.absent");
+            let fields = match GroupField::parse_list(&g) {
+                Ok(f) => f,
+                Err(e) => panic!("{g}: {e}"),
+            };
+            for q in filters {
+                let f = filter(q);
+                let got = snap.grouped(&f, &fields);
+                let want = GroupedStats::from_reports(&f, &fields, &all);
+                assert_eq!(got, want, "group_by={g} {q}");
+            }
+        }
+    }
+
+    /// Above `SORT_MAX` values a group's summary comes from the histogram selection: the
+    /// order statistics exactly, the moments to rounding.
+    #[test]
+    fn large_groups_agree_to_rounding() {
+        let all = reports(12_000, 11);
+        let mut index = StatsIndex::new();
+        index.merge_from(all.iter().cloned());
+        let fields = [GroupField::Planner];
+        let got = index.snapshot().grouped(&StatsFilter::default(), &fields);
+        let want = GroupedStats::from_reports(&StatsFilter::default(), &fields, &all);
+        assert_eq!(got.runs, want.runs);
+        assert_eq!(got.groups.len(), want.groups.len());
+        let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+            (a, b) => a == b,
+        };
+        for (g, w) in got.groups.iter().zip(&want.groups) {
+            assert_eq!(
+                (&g.key, g.runs, g.robots, g.outcomes),
+                (&w.key, w.runs, w.robots, w.outcomes)
+            );
+            let pairs = Metric::ALL
+                .into_iter()
+                .map(|m| (*g.metrics.get(m), *w.metrics.get(m)))
+                .chain(
+                    g.extra_metrics
+                        .values()
+                        .copied()
+                        .zip(w.extra_metrics.values().copied()),
+                );
+            for (a, b) in pairs {
+                assert!(a.n > SORT_MAX as u64 || a.n == 0 || a == b, "{a:?} {b:?}");
+                assert_eq!((a.n, a.min, a.median, a.p95, a.max), (b.n, b.min, b.median, b.p95, b.max));
+                assert!(close(a.mean, b.mean) && close(a.std, b.std), "{a:?} {b:?}");
+            }
+        }
+    }
+}
