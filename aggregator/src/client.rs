@@ -1,17 +1,26 @@
-//! Fleet statistics from the running aggregators, for any Rust client: the query that
-//! `fleet-aggregator stats` makes ([`fleet_stats`]), and the merge of several aggregators'
-//! answers ([`merge`]), which needs no network.
+//! Fleet statistics from the running aggregators, for any Rust client: the queries that
+//! `fleet-aggregator stats` and `compare` make ([`fleet_stats`], [`fleet_grouped`],
+//! [`fleet_compare`]: the same queryables any client asks), and the merge of several
+//! aggregators' answers ([`merge`], [`distinct_runs`]), which needs no network.
 //!
-//! One aggregator's answer on `<prefix>/stats` is the fleet's statistics. Several aggregators
-//! (one per site, say) may have collected the same runs: their statistics cannot be added, so
-//! their runs (`<prefix>/runs/**`, the same filter) are merged by `(robot, run_id)`, each
-//! counted once, and the statistics recomputed with [`FleetStats::from_reports`].
+//! One aggregator's answer (on `<prefix>/stats`, with or without `group_by`, or on
+//! `<prefix>/compare`) is the fleet's. Several aggregators (one per site, say) may have
+//! collected the same runs: their answers cannot be added, so, by the one merge rule, their
+//! runs (`<prefix>/runs/**`, the same filter) are merged by `(robot, run_id)`, each counted
+//! once (the first report kept), the merge refused when fewer distinct runs arrived than one
+//! aggregator alone counts, and the answer computed over the distinct runs by the statistics
+//! engine (`fleet_core::stats`: `FleetStats::from_reports`, `GroupedStats::from_reports`) or
+//! the comparison ([`crate::compare::compare`]).
 
 use std::time::Duration;
 
-use fleet_core::stats::FleetStatsOf;
+use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
+use fleet_proto::compare::{CompareQuery, Comparison};
+use fleet_proto::groups::GroupedStats;
+use fleet_proto::keys;
 use fleet_proto::report::RunReport;
-use fleet_proto::stats::{FleetStats, StatsFilter};
+use fleet_proto::stats::{FleetStats, StatsFilter, StatsQuery};
+use serde::de::DeserializeOwned;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::{ConsolidationMode, QueryTarget, Reply};
 use zenoh::Session;
@@ -176,8 +185,7 @@ pub async fn fleet_stats(
     filter: &StatsFilter,
     timeout: Duration,
 ) -> Result<Answer, ClientError> {
-    let query = filter.to_query_string();
-    let selector = format!("{prefix}/stats?{query}");
+    let selector = keys::selector(&keys::stats(prefix), &filter.to_parameters());
     let replies = ask(session, &selector, timeout).await?;
     let mut answers = Answers::default();
     while let Ok(reply) = replies.recv_async().await {
@@ -210,23 +218,7 @@ pub async fn fleet_stats(
         }
         _ => {}
     }
-    let selector = format!("{prefix}/runs/**?{query}");
-    let replies = ask(session, &selector, timeout).await?;
-    while let Ok(reply) = replies.recv_async().await {
-        match reply.result() {
-            Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
-                Ok(r) => answers.reports.push(r),
-                Err(e) => {
-                    answers.unreadable += 1;
-                    tracing::warn!("{} is not a run report: {e}", sample.key_expr());
-                }
-            },
-            Err(e) => {
-                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                return Err(ClientError::RunsRefused { selector, why });
-            }
-        }
-    }
+    (answers.reports, answers.unreadable) = collected(session, prefix, filter, timeout).await?;
     match merge(filter, &answers) {
         Ok(merged) => Ok(Answer::Merged(merged)),
         Err(MergeError::Undercount { distinct, most }) => Err(ClientError::Incomplete {
@@ -256,49 +248,166 @@ pub async fn fleet_runs(
     filter: &StatsFilter,
     timeout: Duration,
 ) -> Result<Vec<RunReport>, ClientError> {
-    let query = filter.to_query_string();
-    let selector = format!("{prefix}/stats?{query}");
-    let replies = ask(session, &selector, timeout).await?;
-    let mut most = None;
-    while let Ok(reply) = replies.recv_async().await {
-        match reply.result() {
-            Ok(sample) => {
-                if let Ok(s) = serde_json::from_slice::<FleetStats>(&sample.payload().to_bytes()) {
-                    most = Some(most.unwrap_or(0).max(s.runs));
-                }
-            }
-            Err(e) => {
-                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                return Err(ClientError::Refused { why });
-            }
-        }
-    }
-    let Some(most) = most else {
+    let selector = keys::selector(&keys::stats(prefix), &filter.to_parameters());
+    let answers: Vec<(FleetStats, String)> = answers_of(session, &selector, timeout).await?;
+    let Some(most) = answers.iter().map(|(s, _)| s.runs).max() else {
         return Err(ClientError::NoAnswer {
             prefix: prefix.to_owned(),
             timeout,
         });
     };
-    let selector = format!("{prefix}/runs/**?{query}");
-    let replies = ask(session, &selector, timeout).await?;
-    let mut seen = std::collections::HashSet::new();
-    let mut runs = Vec::new();
-    while let Ok(reply) = replies.recv_async().await {
-        match reply.result() {
-            Ok(sample) => match serde_json::from_slice::<RunReport>(&sample.payload().to_bytes()) {
-                Ok(r) => {
-                    if seen.insert((r.robot.clone(), r.run_id.clone())) && filter.matches(&r) {
-                        runs.push(r);
-                    }
-                }
-                Err(e) => tracing::warn!("{} is not a run report: {e}", sample.key_expr()),
-            },
-            Err(e) => {
-                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                return Err(ClientError::RunsRefused { selector, why });
-            }
+    let (reports, _) = collected(session, prefix, filter, timeout).await?;
+    distinct_checked(reports, filter, most, timeout)
+}
+
+/// An answer of the aggregators: one aggregator's, or computed from several aggregators'
+/// runs merged by the one rule (see the module doc).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Served<T> {
+    /// The one aggregator's answer, and its name.
+    One { answer: T, aggregator: String },
+    /// Several aggregators answered: their runs merged.
+    Merged {
+        answer: T,
+        /// Their names, as their answers say them.
+        aggregators: Vec<String>,
+        /// Collected runs received, before merging.
+        collected: usize,
+        /// Distinct runs under the filter.
+        distinct: usize,
+    },
+}
+
+impl<T> Served<T> {
+    /// The answer.
+    pub fn answer(&self) -> &T {
+        match self {
+            Served::One { answer, .. } | Served::Merged { answer, .. } => answer,
         }
     }
+
+    /// The answer, owned.
+    pub fn into_answer(self) -> T {
+        match self {
+            Served::One { answer, .. } | Served::Merged { answer, .. } => answer,
+        }
+    }
+
+    /// What answered, in words: `answered by aggregator main`, or how the runs were merged.
+    pub fn how(&self) -> String {
+        match self {
+            Served::One { aggregator, .. } => format!("answered by aggregator {aggregator}"),
+            Served::Merged {
+                aggregators,
+                collected,
+                distinct,
+                ..
+            } => format!(
+                "{} aggregators ({}) answered; their {collected} collected runs merged by \
+                 (robot, run_id) into {distinct} distinct runs",
+                aggregators.len(),
+                aggregators.join(", ")
+            ),
+        }
+    }
+}
+
+/// Grouped statistics (`query.group_by` given) from `<prefix>/stats?group_by=...`: one
+/// aggregator's answer, or several aggregators' runs merged and grouped.
+pub async fn fleet_grouped(
+    session: &Session,
+    prefix: &str,
+    query: &StatsQuery,
+    timeout: Duration,
+) -> Result<Served<GroupedStats>, ClientError> {
+    let selector = keys::selector(&keys::stats(prefix), &query.to_query_pairs());
+    let fields = query.group_by.clone().unwrap_or_default();
+    served(
+        session,
+        prefix,
+        &selector,
+        &query.filter,
+        timeout,
+        |a: &GroupedStats| a.runs,
+        |runs| GroupedStats::from_reports(&query.filter, &fields, runs),
+    )
+    .await
+}
+
+/// The paired comparison from `<prefix>/compare`: one aggregator's answer, or several
+/// aggregators' runs merged and compared.
+pub async fn fleet_compare(
+    session: &Session,
+    prefix: &str,
+    query: &CompareQuery,
+    timeout: Duration,
+) -> Result<Served<Comparison>, ClientError> {
+    let selector = keys::selector(&keys::compare(prefix), &query.to_query_pairs());
+    served(
+        session,
+        prefix,
+        &selector,
+        &query.filter,
+        timeout,
+        |a: &Comparison| a.runs,
+        |runs| crate::compare::compare(query, runs),
+    )
+    .await
+}
+
+/// Asks `selector` of every aggregator; with several answers, their runs under `filter`
+/// merged and `compute`d. `runs_of` says how many runs an answer covers (the merge must have
+/// as many).
+async fn served<T: DeserializeOwned>(
+    session: &Session,
+    prefix: &str,
+    selector: &str,
+    filter: &StatsFilter,
+    timeout: Duration,
+    runs_of: impl Fn(&T) -> u64,
+    compute: impl FnOnce(&[RunReport]) -> T,
+) -> Result<Served<T>, ClientError> {
+    let mut answers: Vec<(T, String)> = answers_of(session, selector, timeout).await?;
+    if answers.len() == 1 {
+        if let Some((answer, aggregator)) = answers.pop() {
+            return Ok(Served::One { answer, aggregator });
+        }
+    }
+    let Some(most) = answers.iter().map(|(a, _)| runs_of(a)).max() else {
+        return Err(ClientError::NoAnswer {
+            prefix: prefix.to_owned(),
+            timeout,
+        });
+    };
+    let (reports, _) = collected(session, prefix, filter, timeout).await?;
+    let collected = reports.len();
+    let runs = distinct_checked(reports, filter, most, timeout)?;
+    Ok(Served::Merged {
+        answer: compute(&runs),
+        aggregators: answers.into_iter().map(|(_, name)| name).collect(),
+        collected,
+        distinct: runs.len(),
+    })
+}
+
+/// The merge rule: each `(robot, run_id)` once (the first report kept), then the runs
+/// `filter` selects.
+pub fn distinct_runs(reports: Vec<RunReport>, filter: &StatsFilter) -> Vec<RunReport> {
+    let mut seen = std::collections::HashSet::new();
+    reports
+        .into_iter()
+        .filter(|r| seen.insert((r.robot.clone(), r.run_id.clone())) && filter.matches(r))
+        .collect()
+}
+
+/// [`distinct_runs`], refused when fewer than `most` (what one aggregator alone counts).
+fn distinct_checked(
+    reports: Vec<RunReport>,
+    filter: &StatsFilter,
+    most: u64,
+    timeout: Duration,
+) -> Result<Vec<RunReport>, ClientError> {
+    let runs = distinct_runs(reports, filter);
     if (runs.len() as u64) < most {
         return Err(ClientError::Incomplete {
             timeout,
@@ -307,6 +416,58 @@ pub async fn fleet_runs(
         });
     }
     Ok(runs)
+}
+
+/// Every aggregator's answer on `selector`, with its name; an error reply refuses the query.
+async fn answers_of<T: DeserializeOwned>(
+    session: &Session,
+    selector: &str,
+    timeout: Duration,
+) -> Result<Vec<(T, String)>, ClientError> {
+    let replies = ask(session, selector, timeout).await?;
+    let mut answers = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
+                Ok(a) => answers.push((a, answerer(sample))),
+                Err(e) => tracing::warn!("an aggregator's answer on {selector} is unreadable: {e}"),
+            },
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::Refused { why });
+            }
+        }
+    }
+    Ok(answers)
+}
+
+/// The runs every aggregator collected under `filter` (`<prefix>/runs/**`), as they came (a
+/// run collected by two comes twice), and how many answers were not run reports.
+async fn collected(
+    session: &Session,
+    prefix: &str,
+    filter: &StatsFilter,
+    timeout: Duration,
+) -> Result<(Vec<RunReport>, u64), ClientError> {
+    let selector = keys::selector(&keys::collected_runs(prefix), &filter.to_parameters());
+    let replies = ask(session, &selector, timeout).await?;
+    let (mut reports, mut unreadable) = (Vec::new(), 0);
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => match serde_json::from_slice(&sample.payload().to_bytes()) {
+                Ok(r) => reports.push(r),
+                Err(e) => {
+                    unreadable += 1;
+                    tracing::warn!("{} is not a run report: {e}", sample.key_expr());
+                }
+            },
+            Err(e) => {
+                let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                return Err(ClientError::RunsRefused { selector, why });
+            }
+        }
+    }
+    Ok((reports, unreadable))
 }
 
 /// Asks every aggregator on `selector`, their replies taken as they come for `timeout`.

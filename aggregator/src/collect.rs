@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
-use fleet_proto::stats::StatsFilter;
+use fleet_proto::stats::{StatsFilter, StatsQuery};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, QueryTarget};
@@ -31,8 +31,6 @@ use crate::compare::{compare, CompareQuery};
 use crate::intake::{Action, Intake, Refusal};
 use crate::resync::{Decision, ResyncGate};
 use crate::stats::StatsIndex;
-use fleet_core::stats::GroupedStatsOf;
-use fleet_proto::groups::{GroupField, GroupedStats, GROUP_BY_PARAMETER};
 
 /// Where the collector puts what it receives. The archive implements it; the collector only
 /// needs to know when a report is durable, to acknowledge it.
@@ -520,32 +518,13 @@ fn params_of(query: &zenoh::query::Query) -> Vec<(String, String)> {
         .collect()
 }
 
-/// The statistics filter a query's parameters give (`planner`, `map`, `robot`, `outcome`,
-/// `since`, `task`, `label.<key>`).
-fn filter_of(query: &zenoh::query::Query) -> Result<StatsFilter, fleet_proto::stats::FilterError> {
-    let params = params_of(query);
-    StatsFilter::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))
-}
-
-/// A statistics query: its filter, and the fields to group by if `group_by` is given.
-fn stats_query_of(
-    query: &zenoh::query::Query,
-) -> Result<(StatsFilter, Option<Vec<GroupField>>), String> {
-    let params = params_of(query);
-    let mut group_by = None;
-    let mut rest = Vec::new();
-    for (k, v) in &params {
-        if k == GROUP_BY_PARAMETER {
-            if group_by.is_some() {
-                return Err("`group_by` is given twice".into());
-            }
-            group_by = Some(GroupField::parse_list(v).map_err(|e| e.to_string())?);
-        } else {
-            rest.push((k.as_str(), v.as_str()));
-        }
-    }
-    let filter = StatsFilter::from_query(rest).map_err(|e| e.to_string())?;
-    Ok((filter, group_by))
+/// Replies to `query` with `json`, the answering aggregator's name as the attachment.
+async fn reply_json(query: &zenoh::query::Query, json: Vec<u8>, name: &str) {
+    let _ = query
+        .reply(query.key_expr().clone(), json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .attachment(name.as_bytes().to_vec())
+        .await;
 }
 
 /// Declares the queryables: `<prefix>/stats`, `<prefix>/stats/<planner>`,
@@ -556,44 +535,48 @@ async fn serve(
     shared: Arc<Shared>,
 ) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
     let mut tasks = Vec::new();
-    let stats_key = keys::stats(&o.prefix);
-    for key in [stats_key.clone(), format!("{stats_key}/*")] {
+    for key in [keys::stats(&o.prefix), keys::stats_of_planners(&o.prefix)] {
         let q = session
             .declare_queryable(&key)
             .await
             .map_err(|e| anyhow::anyhow!("cannot declare {key}: {e}"))?;
-        let (shared, stats_key, name) = (shared.clone(), stats_key.clone(), o.name.clone());
+        let (shared, prefix, name) = (shared.clone(), o.prefix.clone(), o.name.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                let (mut filter, group_by) = match stats_query_of(&query) {
-                    Ok(f) => f,
+                let params = params_of(&query);
+                let parsed =
+                    StatsQuery::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+                let StatsQuery {
+                    mut filter,
+                    group_by,
+                } = match parsed {
+                    Ok(q) => q,
                     Err(e) => {
-                        let _ = query.reply_err(e).await;
+                        let _ = query.reply_err(e.to_string()).await;
                         continue;
                     }
                 };
                 let key = query.key_expr().to_string();
-                if let Some(planner) = key.strip_prefix(&format!("{stats_key}/")) {
+                if let Some(planner) = keys::planner_of_stats_key(&prefix, &key) {
                     filter.planner = vec![planner.to_owned()];
                 }
                 let json = match group_by {
-                    None => serde_json::to_vec(&shared.index().query(&filter)),
+                    // The index answers in milliseconds, under the lock.
+                    None => serde_json::to_vec(&shared.index().query(&filter)).ok(),
+                    // A snapshot under the lock (microseconds); the groups computed after it
+                    // is released, off the async workers.
                     Some(fields) => {
-                        let index = shared.index();
-                        serde_json::to_vec(&GroupedStats::from_reports(
-                            &filter,
-                            &fields,
-                            index.reports(),
-                        ))
+                        let snapshot = shared.index().snapshot();
+                        tokio::task::spawn_blocking(move || {
+                            serde_json::to_vec(&snapshot.grouped(&filter, &fields)).ok()
+                        })
+                        .await
+                        .ok()
+                        .flatten()
                     }
                 };
-                if let Ok(json) = json {
-                    // The attachment names the aggregator that answered.
-                    let _ = query
-                        .reply(query.key_expr().clone(), json)
-                        .encoding(Encoding::APPLICATION_JSON)
-                        .attachment(name.as_bytes().to_vec())
-                        .await;
+                if let Some(json) = json {
+                    reply_json(&query, json, &name).await;
                 }
             }
         }));
@@ -617,25 +600,19 @@ async fn serve(
                         continue;
                     }
                 };
-                // The statistics off the lock: the reports are cloned out first.
-                let selected: Vec<RunReport> = shared
-                    .index()
-                    .reports()
-                    .filter(|r| cq.filter.matches(r))
-                    .cloned()
-                    .collect();
-                let answer = tokio::task::spawn_blocking(move || compare(&cq, &selected)).await;
-                if let Ok(Ok(json)) = answer.map(|a| serde_json::to_vec(&a)) {
-                    let _ = query
-                        .reply(query.key_expr().clone(), json)
-                        .encoding(Encoding::APPLICATION_JSON)
-                        .attachment(name.as_bytes().to_vec())
-                        .await;
+                // A snapshot under the lock; the comparison after it is released.
+                let snapshot = shared.index().snapshot();
+                let answer = tokio::task::spawn_blocking(move || {
+                    serde_json::to_vec(&compare(&cq, snapshot.reports())).ok()
+                })
+                .await;
+                if let Ok(Some(json)) = answer {
+                    reply_json(&query, json, &name).await;
                 }
             }
         }));
     }
-    let runs_key = format!("{}/runs/**", o.prefix);
+    let runs_key = keys::collected_runs(&o.prefix);
     let q = session
         .declare_queryable(&runs_key)
         .await
@@ -645,26 +622,35 @@ async fn serve(
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 // The statistics' filter parameters select runs here too.
-                let filter = match filter_of(&query) {
+                let params = params_of(&query);
+                let filter = match StatsFilter::from_query(
+                    params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+                ) {
                     Ok(f) => f,
                     Err(e) => {
                         let _ = query.reply_err(e.to_string()).await;
                         continue;
                     }
                 };
-                let matching: Vec<(String, Vec<u8>)> = shared
-                    .index()
-                    .reports()
-                    .filter(|r| filter.matches(r))
-                    .filter_map(|r| {
-                        let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
-                        let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
-                        if !query.key_expr().intersects(&ke) {
-                            return None;
-                        }
-                        Some((key, serde_json::to_vec(r).ok()?))
-                    })
-                    .collect();
+                // A snapshot under the lock; the matching runs found after it is released.
+                let snapshot = shared.index().snapshot();
+                let (prefix, asked) = (prefix.clone(), query.key_expr().clone().into_owned());
+                let matching: Vec<(String, Vec<u8>)> = tokio::task::spawn_blocking(move || {
+                    snapshot
+                        .reports()
+                        .filter(|r| filter.matches(r))
+                        .filter_map(|r| {
+                            let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
+                            let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
+                            if !asked.intersects(&ke) {
+                                return None;
+                            }
+                            Some((key, serde_json::to_vec(r).ok()?))
+                        })
+                        .collect()
+                })
+                .await
+                .unwrap_or_default();
                 for (key, json) in matching {
                     let _ = query
                         .reply(key, json)
@@ -674,7 +660,7 @@ async fn serve(
             }
         }));
     }
-    let status_key = format!("{}/aggregators/{}/status", o.prefix, o.name);
+    let status_key = keys::aggregator_status(&o.prefix, &o.name);
     let q = session
         .declare_queryable(&status_key)
         .await

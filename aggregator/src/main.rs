@@ -13,11 +13,11 @@ use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::compare::CompareQuery;
 use fleet_aggregator::table::{self, render, StatsFormat};
-use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
+use fleet_core::stats::FleetStatsOf;
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
-use fleet_proto::groups::{GroupField, GroupedStats};
+use fleet_proto::groups::GroupField;
 use fleet_proto::report::RunReport;
-use fleet_proto::stats::{FleetStats, StatsFilter};
+use fleet_proto::stats::{FleetStats, StatsFilter, StatsQuery};
 
 /// Collects the run reports of every robot of a fleet over Zenoh, records each evaluation
 /// session to MCAP, and answers per-planner statistics to any Zenoh client.
@@ -204,45 +204,50 @@ struct FilterArgs {
 }
 
 impl FilterArgs {
+    /// The typed filter, built from the arguments as `StatsFilter::from_query` would build it
+    /// from the same values (lists split on `,` or `|`, each item once).
     fn filter(&self) -> anyhow::Result<StatsFilter> {
-        let params = self.parameters()?;
-        StatsFilter::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))
-            .context("bad filter")
-    }
-
-    fn parameters(&self) -> anyhow::Result<Vec<(String, String)>> {
-        let mut p: Vec<(String, String)> = self
-            .base_parameters()
-            .into_iter()
-            .map(|(k, v)| (k.to_owned(), v))
-            .collect();
-        for t in &self.task {
-            p.push(("task".into(), t.clone()));
+        use fleet_proto::stats::{list_items, parse_time, FilterError};
+        let items = |name: &str, values: &[String]| -> anyhow::Result<Vec<String>> {
+            for v in values {
+                if list_items([v.as_str()]).is_empty() {
+                    let e = FilterError::EmptyValue { name: name.into() };
+                    return Err(anyhow::Error::from(e).context("bad filter"));
+                }
+            }
+            Ok(list_items(values.iter().map(String::as_str)))
+        };
+        let mut filter = StatsFilter {
+            planner: items("planner", &self.planner)?,
+            map: items("map", &self.map)?,
+            robot: items("robot", &self.robot)?,
+            task: items("task", &self.task)?,
+            ..StatsFilter::default()
+        };
+        for name in items("outcome", &self.outcome)? {
+            let outcome = fleet_proto::report::Outcome::from_name(&name)
+                .ok_or(FilterError::UnknownOutcome { value: name })
+                .context("bad filter")?;
+            if !filter.outcome.contains(&outcome) {
+                filter.outcome.push(outcome);
+            }
+        }
+        if let Some(since) = &self.since {
+            filter.since = Some(parse_time(since.trim()).context("bad filter")?);
         }
         for l in &self.labels {
             let (k, v) =
                 fleet_proto::task::parse_label(l).with_context(|| format!("--label {l}"))?;
-            p.push((format!("{}{k}", fleet_proto::stats::LABEL_PARAMETER), v));
-        }
-        Ok(p)
-    }
-
-    fn base_parameters(&self) -> Vec<(&'static str, String)> {
-        let mut p = Vec::new();
-        for (name, values) in [
-            ("planner", &self.planner),
-            ("map", &self.map),
-            ("robot", &self.robot),
-            ("outcome", &self.outcome),
-        ] {
+            let name = format!("{}{k}", fleet_proto::stats::LABEL_PARAMETER);
+            let values = items(&name, &[v])?;
+            let known = filter.labels.entry(k).or_default();
             for v in values {
-                p.push((name, v.clone()));
+                if !known.contains(&v) {
+                    known.push(v);
+                }
             }
         }
-        if let Some(since) = &self.since {
-            p.push(("since", since.clone()));
-        }
-        p
+        Ok(filter)
     }
 }
 
@@ -393,11 +398,11 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
     let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
     print!("{}", render(args.format, &stats));
     if let Some(path) = &args.html {
-        let mut params = vec![];
-        if let Some(b) = &args.baseline {
-            params.push(("baseline", b.as_str()));
-        }
-        let query = CompareQuery::from_query(params)?;
+        let query = CompareQuery {
+            baseline: args.baseline.clone(),
+            seed: fleet_aggregator::compare::DEFAULT_SEED,
+            ..CompareQuery::default()
+        };
         let comparison = fleet_aggregator::compare::compare(&query, &reports);
         let maps = load_maps(args.maps.as_deref(), &reports);
         let html = fleet_aggregator::html::render(&fleet_aggregator::html::ReportInput {
@@ -509,24 +514,21 @@ fn reevaluate(
 /// runs are merged ([`client::fleet_stats`]), and the merge says what it did on stderr.
 fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     let filter = args.filter.filter()?;
+    let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
     if let Some(group_by) = &args.group_by {
-        let fields = GroupField::parse_list(group_by).context("bad --group-by")?;
-        let runs = live_runs(&args.live, &filter)?;
-        let grouped = GroupedStats::from_reports(&filter, &fields, &runs);
-        print!("{}", table::render_grouped(args.format, &grouped));
+        let query = StatsQuery {
+            filter,
+            group_by: Some(GroupField::parse_list(group_by).context("bad --group-by")?),
+        };
+        let served = ask_live(&args.live, |session, prefix| async move {
+            client::fleet_grouped(&session, &prefix, &query, timeout).await
+        })?;
+        eprintln!("{}", served.how());
+        print!("{}", table::render_grouped(args.format, served.answer()));
         return Ok(ExitCode::SUCCESS);
     }
-    let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
-    let answer = runtime()?.block_on(async {
-        let session = args.live.zenoh.open().await?;
-        let answer = client::fleet_stats(&session, &args.live.prefix, &filter, timeout).await;
-        let _ = session.close().await;
-        match answer {
-            Err(e @ client::ClientError::Incomplete { .. }) => {
-                anyhow::bail!("{e}; try a longer --timeout")
-            }
-            answer => anyhow::Ok(answer?),
-        }
+    let answer = ask_live(&args.live, |session, prefix| async move {
+        client::fleet_stats(&session, &prefix, &filter, timeout).await
     })?;
     match &answer {
         client::Answer::Merged(merged) => eprintln!("{merged}"),
@@ -536,19 +538,33 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The distinct runs of the running aggregators under `filter`.
-fn live_runs(live: &LiveArgs, filter: &StatsFilter) -> anyhow::Result<Vec<RunReport>> {
-    let timeout = Duration::from_secs_f64(live.timeout.max(0.1));
+/// Opens a session to the running aggregators and asks them (`ask` takes the session and the
+/// prefix); an incomplete merge says to wait longer.
+fn ask_live<T, F>(
+    live: &LiveArgs,
+    ask: impl FnOnce(zenoh::Session, String) -> F,
+) -> anyhow::Result<T>
+where
+    F: std::future::Future<Output = Result<T, client::ClientError>>,
+{
     runtime()?.block_on(async {
         let session = live.zenoh.open().await?;
-        let runs = client::fleet_runs(&session, &live.prefix, filter, timeout).await;
+        let answer = ask(session.clone(), live.prefix.clone()).await;
         let _ = session.close().await;
-        match runs {
+        match answer {
             Err(e @ client::ClientError::Incomplete { .. }) => {
                 anyhow::bail!("{e}; try a longer --timeout")
             }
-            runs => anyhow::Ok(runs?),
+            answer => anyhow::Ok(answer?),
         }
+    })
+}
+
+/// The distinct runs of the running aggregators under `filter`.
+fn live_runs(live: &LiveArgs, filter: &StatsFilter) -> anyhow::Result<Vec<RunReport>> {
+    let timeout = Duration::from_secs_f64(live.timeout.max(0.1));
+    ask_live(live, |session, prefix| async move {
+        client::fleet_runs(&session, &prefix, filter, timeout).await
     })
 }
 
@@ -581,22 +597,38 @@ fn archived(paths: &[PathBuf]) -> anyhow::Result<(archive::ArchiveContents, bool
 
 /// `fleet-aggregator compare`: the paired comparison, live or of archives.
 fn compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
-    let mut params = args.filter.parameters()?;
-    if let Some(b) = &args.baseline {
-        params.push(("baseline".into(), b.clone()));
+    use fleet_aggregator::compare::{CompareError, MAX_METRICS};
+    let mut metrics = Vec::new();
+    for name in fleet_proto::stats::list_items(args.metrics.iter().map(String::as_str)) {
+        let m = fleet_proto::metrics::AnyMetric::from_name(&name)
+            .ok_or(CompareError::UnknownMetric(name))?;
+        if !metrics.contains(&m) {
+            metrics.push(m);
+        }
     }
-    for m in &args.metrics {
-        params.push(("metric".into(), m.clone()));
+    if metrics.len() > MAX_METRICS {
+        return Err(CompareError::TooManyMetrics.into());
     }
-    params.push(("seed".into(), args.seed.to_string()));
-    let query = CompareQuery::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())))?;
-    let (runs, damaged) = if args.archives.is_empty() {
-        (live_runs(&args.live, &query.filter)?, false)
+    let query = CompareQuery {
+        filter: args.filter.filter()?,
+        baseline: args.baseline.clone(),
+        metrics,
+        seed: args.seed,
+    };
+    let (comparison, damaged) = if args.archives.is_empty() {
+        let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
+        let served = ask_live(&args.live, |session, prefix| async move {
+            client::fleet_compare(&session, &prefix, &query, timeout).await
+        })?;
+        eprintln!("{}", served.how());
+        (served.into_answer(), false)
     } else {
         let (c, damaged) = archived(&args.archives)?;
-        (c.reports, damaged)
+        (
+            fleet_aggregator::compare::compare(&query, &c.reports),
+            damaged,
+        )
     };
-    let comparison = fleet_aggregator::compare::compare(&query, &runs);
     print!("{}", table::render_comparison(args.format, &comparison));
     Ok(if damaged {
         ExitCode::FAILURE

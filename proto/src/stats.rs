@@ -333,6 +333,21 @@ impl StatsQuery {
     }
 }
 
+/// The items of list values as a query takes them: split on `,` or `|`, blanks around items
+/// trimmed, empty items left out, each item once, in order.
+pub fn list_items<'a>(values: impl IntoIterator<Item = &'a str>) -> Vec<String> {
+    let mut out = Vec::new();
+    for value in values {
+        let items: Vec<&str> = value
+            .split([',', '|'])
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .collect();
+        push_unique(&mut out, &items);
+    }
+    out
+}
+
 fn push_unique(list: &mut Vec<String>, items: &[&str]) {
     for item in items {
         if !list.iter().any(|x| x == item) {
@@ -341,8 +356,9 @@ fn push_unique(list: &mut Vec<String>, items: &[&str]) {
     }
 }
 
-/// Parses a time: seconds since the Unix epoch, or RFC 3339 with `Z` or an offset.
-fn parse_time(text: &str) -> Result<f64, FilterError> {
+/// Parses a time: seconds since the Unix epoch, or RFC 3339 with `Z` or an offset (what
+/// `since` takes).
+pub fn parse_time(text: &str) -> Result<f64, FilterError> {
     let bad = |reason: String| FilterError::BadSince {
         value: text.into(),
         reason,

@@ -460,7 +460,10 @@ mod tests {
                 );
             for (a, b) in pairs {
                 assert!(a.n > SORT_MAX as u64 || a.n == 0 || a == b, "{a:?} {b:?}");
-                assert_eq!((a.n, a.min, a.median, a.p95, a.max), (b.n, b.min, b.median, b.p95, b.max));
+                assert_eq!(
+                    (a.n, a.min, a.median, a.p95, a.max),
+                    (b.n, b.min, b.median, b.p95, b.max)
+                );
                 assert!(close(a.mean, b.mean) && close(a.std, b.std), "{a:?} {b:?}");
             }
         }
