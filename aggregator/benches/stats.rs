@@ -1,7 +1,11 @@
 //! Query latency of the statistics index with 1M runs collected (`STATS_RUNS=<n>` for
-//! another count).
+//! another count): per-planner queries (filters on planner, map, outcome, robot, since, task
+//! and labels, served by the index under the intake's lock), the snapshot a grouped query or
+//! a comparison takes under that lock, and grouped statistics (`group_by=planner,map`,
+//! `robot,task`) computed from the snapshot after the lock is released.
 //!
-//! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind, then
+//! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind (100
+//! of each grouped kind), then
 //! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
 //! `STATS_ONLY=<text>` times only the kinds whose name holds the text, 20 rounds of 1 000, and
 //! skips criterion: for a profiler.
@@ -12,7 +16,8 @@ use std::time::{Duration, Instant};
 use criterion::Criterion;
 use fleet_aggregator::stats::StatsIndex;
 use fleet_core::stats::Summarize;
-use fleet_proto::metrics::Metrics;
+use fleet_proto::groups::GroupField;
+use fleet_proto::metrics::{ExtraMetrics, Metrics};
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::StatsFilter;
 use fleet_proto::summary::MetricSummary;
@@ -38,7 +43,8 @@ fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
     let d_o = rng.gen_range(0.1..2.0);
     let c = rng.gen_range(0.001..0.05);
     let robot = format!("robot{:02}", rng.gen_range(0..50));
-    let map = format!("map{}", rng.gen_range(0..10));
+    let map_k = rng.gen_range(0..10);
+    let map = format!("map{map_k}");
     let metrics = Metrics {
         min_obstacle_distance: rng.gen_bool(0.95).then_some(d_o),
         time_in_danger: Some(rng.gen_range(0.0..40.0)),
@@ -47,12 +53,22 @@ fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
         path_smoothness: Some(rng.gen_range(0.0..3.0)),
         velocity_smoothness: Some(rng.gen_range(0.0..1.5)),
     };
+    // Ten tasks per map, two software stacks; drawn after the rest.
+    let task = format!("map{map_k}/{}", rng.gen_range(0..10));
+    let stack = ["humble", "jazzy"][rng.gen_range(0..2)];
     RunReport::builder(robot, format!("run-{i:06}"), planner)
         .map(map)
+        .task(task)
+        .label("stack", stack)
         .outcome(outcome)
         .times(started_at, started_at + travel)
         .records(500)
         .metrics(metrics)
+        .extra_metrics(ExtraMetrics {
+            path_length: Some(travel * 0.4),
+            jerk: Some(c * 10.0),
+            ..ExtraMetrics::default()
+        })
         .build()
 }
 
@@ -65,21 +81,42 @@ fn filter(query: &str) -> StatsFilter {
 }
 
 fn percentiles(index: &StatsIndex, name: &str, f: &StatsFilter) {
-    let mut times: Vec<Duration> = (0..1000)
+    let runs = index.query(f).runs;
+    timed(&format!("query {name}"), runs, 1000, || {
+        black_box(index.query(black_box(f)));
+    });
+}
+
+/// Times `count` calls of `f` and prints their 50th and 99th percentiles and maximum.
+fn timed(name: &str, runs: u64, count: usize, mut f: impl FnMut()) {
+    let mut times: Vec<Duration> = (0..count)
         .map(|_| {
             let t = Instant::now();
-            black_box(index.query(black_box(f)));
+            f();
             t.elapsed()
         })
         .collect();
     times.sort();
-    let runs = index.query(f).runs;
+    let at = |q: f64| times[((count as f64 * q) as usize).min(count - 1)];
     println!(
-        "query {name:<22} runs {runs:>7}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
-        times[500].as_secs_f64() * 1e3,
-        times[990].as_secs_f64() * 1e3,
-        times[999].as_secs_f64() * 1e3
+        "{name:<28} runs {runs:>7}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
+        at(0.5).as_secs_f64() * 1e3,
+        at(0.99).as_secs_f64() * 1e3,
+        times[count - 1].as_secs_f64() * 1e3
     );
+}
+
+/// The grouped kinds: a snapshot (what the lock is held for) and the groups from it.
+fn grouped_percentiles(index: &StatsIndex, groupings: &[(&str, Vec<GroupField>, StatsFilter)]) {
+    timed("snapshot (under the lock)", index.len() as u64, 1000, || {
+        black_box(index.snapshot());
+    });
+    for (name, fields, f) in groupings {
+        let runs = index.snapshot().grouped(f, fields).runs;
+        timed(&format!("group_by={name}"), runs, 100, || {
+            black_box(index.snapshot().grouped(black_box(f), fields));
+        });
+    }
 }
 
 /// Mean and sample variance by Welford's update, for comparison.
@@ -145,6 +182,22 @@ fn main() {
             "planner+since",
             filter(&format!("planner=teb&since={since}")),
         ),
+        ("task=map3/7", filter("task=map3/7")),
+        ("task+planner", filter("task=map3/7,map5/2&planner=dwa")),
+        ("label.stack=jazzy", filter("label.stack=jazzy")),
+    ];
+    let fields = |s: &str| match GroupField::parse_list(s) {
+        Ok(f) => f,
+        Err(e) => panic!("bad bench group_by {s}: {e}"),
+    };
+    let groupings = [
+        ("planner,map", fields("planner,map"), StatsFilter::default()),
+        ("robot,task", fields("robot,task"), StatsFilter::default()),
+        (
+            "planner,map&task=map3/7",
+            fields("planner,map"),
+            filter("task=map3/7"),
+        ),
     ];
     // `STATS_ONLY=<text>`: only the query kinds whose name holds it, 20 times as many times
     // each, and no criterion (for a profiler).
@@ -154,11 +207,20 @@ fn main() {
                 percentiles(&index, name, f);
             }
         }
+        let chosen: Vec<_> = groupings
+            .iter()
+            .filter(|(name, _, _)| format!("group_by={name}").contains(&only))
+            .cloned()
+            .collect();
+        if !chosen.is_empty() {
+            grouped_percentiles(&index, &chosen);
+        }
         return;
     }
     for (name, f) in &queries {
         percentiles(&index, name, f);
     }
+    grouped_percentiles(&index, &groupings);
 
     let mut c = Criterion::default()
         .configure_from_args()
@@ -168,6 +230,11 @@ fn main() {
         let mut g = c.benchmark_group(format!("stats_query_{}k", runs / 1000));
         for (name, f) in &queries {
             g.bench_function(*name, |b| b.iter(|| black_box(index.query(black_box(f)))));
+        }
+        for (name, fields, f) in &groupings {
+            g.bench_function(format!("group_by={name}"), |b| {
+                b.iter(|| black_box(index.snapshot().grouped(black_box(f), fields)))
+            });
         }
         g.finish();
     }
