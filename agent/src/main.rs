@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use clap::builder::TypedValueParser;
 use clap::{Parser, Subcommand};
 use fleet_agent::evaluate::evaluate_log;
 use fleet_agent::live::{self, AgentOptions};
@@ -13,7 +14,7 @@ use fleet_core::distance::DistanceField;
 use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_core::runs::TrackerConfig;
 use fleet_core::runs::{DistanceSource, PoseSource};
-use fleet_core::topics::{CmdVelType, KeyFormat, TopicNames};
+use fleet_core::topics::{CmdVelType, KeyFormatKind, TopicNames};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 
 /// Measures how a robot's local planner drives, with the metrics of the MRPB benchmark:
@@ -226,8 +227,13 @@ struct RunArgs {
     spool: Option<PathBuf>,
     /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
     /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
-    #[arg(long, value_parser = ["bridge", "rmw-zenoh"], default_value = "bridge")]
-    keys: String,
+    #[arg(
+        long,
+        default_value = "bridge",
+        value_parser = clap::builder::PossibleValuesParser::new(KeyFormatKind::NAMES)
+            .try_map(|name| name.parse::<KeyFormatKind>())
+    )]
+    keys: KeyFormatKind,
     /// The ROS domain, with --keys rmw-zenoh.
     #[arg(long, default_value_t = 0)]
     domain: u32,
@@ -293,13 +299,7 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     let mut options = AgentOptions::new(args.run.tracker(&args.robot, &args.planner), spool);
     options.namespace = args.run.namespace.clone();
     options.prefix = args.prefix.clone();
-    options.key_format = if args.keys == "rmw-zenoh" {
-        KeyFormat::RmwZenoh {
-            domain: args.domain,
-        }
-    } else {
-        KeyFormat::Bridge
-    };
+    options.key_format = args.keys.format(args.domain);
     options.cmd_vel_type = args.run.cmd_vel_type;
     options.max_grid_cells = args.max_grid_cells;
 

@@ -108,9 +108,14 @@ fn timed(name: &str, runs: u64, count: usize, mut f: impl FnMut()) {
 
 /// The grouped kinds: a snapshot (what the lock is held for) and the groups from it.
 fn grouped_percentiles(index: &StatsIndex, groupings: &[(&str, Vec<GroupField>, StatsFilter)]) {
-    timed("snapshot (under the lock)", index.len() as u64, 1000, || {
-        black_box(index.snapshot());
-    });
+    timed(
+        "snapshot (under the lock)",
+        index.len() as u64,
+        1000,
+        || {
+            black_box(index.snapshot());
+        },
+    );
     for (name, fields, f) in groupings {
         let runs = index.snapshot().grouped(f, fields).runs;
         timed(&format!("group_by={name}"), runs, 100, || {

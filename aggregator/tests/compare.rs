@@ -230,3 +230,102 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     let _ = stop.send(());
     let _ = tokio::time::timeout(Duration::from_secs(10), task).await;
 }
+
+/// Two aggregators (two sites) that collected overlapping runs: the client's grouped
+/// statistics, comparison and per-planner statistics with several filters are computed over
+/// the distinct runs (each `(robot, run_id)` once), as the direct computation gives them (one
+/// aggregator's own answer is served as it is: the test above).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn several_aggregators_merge_their_runs_by_the_one_rule() {
+    use fleet_aggregator::client::{self, Served};
+    use fleet_proto::stats::StatsQuery;
+    let all = reports();
+    // Site a: the first 17 runs; site b: runs 8 to the end (9 shared).
+    let (a_runs, b_runs) = (all[..17].to_vec(), all[8..].to_vec());
+    let ports = [27_331, 27_332];
+    let mut stops = Vec::new();
+    let mut tasks = Vec::new();
+    for (port, (name, runs)) in ports.iter().zip([("site-a", a_runs), ("site-b", b_runs)]) {
+        let session = ZenohArgs::loopback(Some(*port), &[]).open().await.unwrap();
+        let mut options = CollectorOptions::new(name);
+        options.preload = runs;
+        options.resync_period = Duration::from_secs(3600);
+        let (stop, stopped) = oneshot::channel::<()>();
+        stops.push(stop);
+        tasks.push(tokio::spawn(collect::run(session, options, None, async {
+            let _ = stopped.await;
+        })));
+    }
+    let both = ZenohArgs::loopback(None, &ports).open().await.unwrap();
+    let timeout = Duration::from_secs(3);
+    let filter =
+        StatsFilter::from_query([("label.stack", "jazzy,humble"), ("map", "maze")]).unwrap();
+    // Wait until both answer.
+    let mut ready = false;
+    for _ in 0..200 {
+        if let Ok(client::Answer::Merged(_)) =
+            client::fleet_stats(&both, "fleet", &filter, timeout).await
+        {
+            ready = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(ready, "both aggregators answer");
+
+    let mut seen = std::collections::HashSet::new();
+    let distinct: Vec<RunReport> = all
+        .iter()
+        .filter(|r| seen.insert((r.robot.clone(), r.run_id.clone())))
+        .cloned()
+        .collect();
+    // Per planner, two filters at once (the selector separates them as Zenoh does).
+    let stats = client::fleet_stats(&both, "fleet", &filter, timeout)
+        .await
+        .unwrap();
+    assert_eq!(stats.stats(), &FleetStats::from_reports(&filter, &distinct));
+    assert_eq!(stats.stats().runs, 12);
+
+    // Grouped: merged from both, equal to the direct computation over the distinct runs.
+    let query = StatsQuery {
+        filter: filter.clone(),
+        group_by: Some(GroupField::parse_list("planner,task").unwrap()),
+    };
+    let grouped = client::fleet_grouped(&both, "fleet", &query, timeout)
+        .await
+        .unwrap();
+    let fields = query.group_by.clone().unwrap();
+    let want = GroupedStats::from_reports(&filter, &fields, &distinct);
+    match &grouped {
+        Served::Merged {
+            answer,
+            aggregators,
+            distinct,
+            ..
+        } => {
+            assert_eq!(answer, &want);
+            assert_eq!(aggregators.len(), 2);
+            assert_eq!(*distinct as u64, want.runs);
+        }
+        Served::One { .. } => panic!("two aggregators answered: {}", grouped.how()),
+    }
+    // The comparison: merged, the same as over the distinct runs.
+    let cq = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+    let compared = client::fleet_compare(&both, "fleet", &cq, timeout)
+        .await
+        .unwrap();
+    assert!(
+        matches!(compared, Served::Merged { .. }),
+        "{}",
+        compared.how()
+    );
+    assert_eq!(compared.answer(), &compare(&cq, &distinct));
+    assert_eq!(compared.answer().metrics[0].pairs, 12);
+
+    for stop in stops {
+        let _ = stop.send(());
+    }
+    for task in tasks {
+        let _ = tokio::time::timeout(Duration::from_secs(10), task).await;
+    }
+}

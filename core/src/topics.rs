@@ -151,6 +151,55 @@ pub enum KeyFormat {
     RmwZenoh { domain: u32 },
 }
 
+/// The kinds of [`KeyFormat`] by name, as `fleet-agent run --keys` takes them: `bridge`,
+/// `rmw-zenoh`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum KeyFormatKind {
+    /// `zenoh-bridge-ros2dds` ([`KeyFormat::Bridge`]).
+    #[default]
+    Bridge,
+    /// ROS 2's `rmw_zenoh` ([`KeyFormat::RmwZenoh`]).
+    RmwZenoh,
+}
+
+impl KeyFormatKind {
+    /// The names, in order.
+    pub const NAMES: [&'static str; 2] = ["bridge", "rmw-zenoh"];
+
+    /// The kind's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            KeyFormatKind::Bridge => "bridge",
+            KeyFormatKind::RmwZenoh => "rmw-zenoh",
+        }
+    }
+
+    /// The key format of this kind; `domain` is the ROS domain of `rmw-zenoh`.
+    pub fn format(self, domain: u32) -> KeyFormat {
+        match self {
+            KeyFormatKind::Bridge => KeyFormat::Bridge,
+            KeyFormatKind::RmwZenoh => KeyFormat::RmwZenoh { domain },
+        }
+    }
+}
+
+/// A key format's name that is none of [`KeyFormatKind::NAMES`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown key format `{0}` (known: bridge, rmw-zenoh)")]
+pub struct UnknownKeyFormat(pub String);
+
+impl std::str::FromStr for KeyFormatKind {
+    type Err = UnknownKeyFormat;
+
+    fn from_str(name: &str) -> Result<KeyFormatKind, UnknownKeyFormat> {
+        match name {
+            "bridge" => Ok(KeyFormatKind::Bridge),
+            "rmw-zenoh" => Ok(KeyFormatKind::RmwZenoh),
+            _ => Err(UnknownKeyFormat(name.to_owned())),
+        }
+    }
+}
+
 impl KeyFormat {
     /// The key expression to subscribe to for a resolved topic name.
     pub fn subscription(&self, resolved: &str) -> String {
@@ -815,5 +864,19 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn key_format_kinds_by_name() {
+        for name in KeyFormatKind::NAMES {
+            let kind: KeyFormatKind = name.parse().unwrap();
+            assert_eq!(kind.name(), name);
+        }
+        assert_eq!(KeyFormatKind::Bridge.format(3), KeyFormat::Bridge);
+        assert_eq!(
+            KeyFormatKind::RmwZenoh.format(3),
+            KeyFormat::RmwZenoh { domain: 3 }
+        );
+        assert!("zenoh".parse::<KeyFormatKind>().is_err());
     }
 }
