@@ -10,6 +10,8 @@
 //! - [`snapshot`]: a snapshot of the index, taken in microseconds, and what is computed from
 //!   it once the index's lock is released: grouped statistics, the runs of comparisons and
 //!   listings.
+//! - [`compare`]: the paired comparison of planners (pairing on task and seed, bootstrap
+//!   interval of the median difference, Wilcoxon, McNemar, Holm).
 //! - [`log`]: the append-only logs whose snapshots share their sealed segments.
 //! - [`direct`]: the same statistics computed directly from reports (the reference, and what
 //!   small run sets use).
@@ -17,6 +19,7 @@
 //! The wire types (`FleetStats`, `GroupedStats`, `MetricSummary`, the filters and their
 //! parsers) are `fleet_proto`'s; this module computes them.
 
+pub mod compare;
 pub mod direct;
 pub mod index;
 pub mod log;

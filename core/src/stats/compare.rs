@@ -1,0 +1,662 @@
+//! The paired comparison of planners, sans-IO: which planner is better than a baseline, on
+//! which metric, by how much, and whether the difference is more than noise. What
+//! `fleet-aggregator compare` prints and `<prefix>/compare` answers.
+//!
+//! # Pairing
+//!
+//! Runs are paired on their task and seed: for a task, the seeds that both planners ran are
+//! the keys `(task, seed)`; a task on which the two planners share no seed is paired on the
+//! task alone. Within a key, each planner's runs are taken in the order they started
+//! (`started_at`, then `run_id`), and the k-th run of the planner pairs with the k-th run of
+//! the baseline. Runs whose task is unknown are never paired.
+//!
+//! # Per planner and metric (pairs where both runs define the metric)
+//!
+//! - `difference` = planner − baseline, per pair; its median (type 7), and a percentile
+//!   bootstrap 95% interval of the median: [`BOOTSTRAP_RESAMPLES`] resamples of the pairs
+//!   with replacement from a SplitMix64 generator seeded with the query's seed (default
+//!   [`DEFAULT_SEED`]), the 2.5 % and 97.5 % quantiles (type 7) of their medians.
+//! - Wilcoxon's signed-rank test, two-sided: zero differences are dropped (Wilcoxon's
+//!   treatment), the absolute differences ranked with average ranks for ties. Exact (the
+//!   distribution of W+ counted) when at most [`EXACT_MAX`] differences remain and none tie;
+//!   otherwise the normal approximation of W+ with the tie correction of its variance
+//!   (n(n+1)(2n+1)/24 − Σ(t³ − t)/48), no continuity correction. The p-values are scipy's
+//!   `wilcoxon(d, zero_method="wilcox", correction=False)` with `method="exact"` and
+//!   `method="approx"` (see `scripts/compare-reference.py`).
+//! - The matched-pairs rank-biserial correlation (W+ − W−) / (W+ + W−): +1 when every
+//!   non-zero difference is positive (the planner's values are larger), −1 when negative.
+//! - Success rates: McNemar's exact test on the pairs (the binomial test at 1/2 of the pairs
+//!   where exactly one of the two reached its goal).
+//! - Holm's step-down correction over the whole family: every Wilcoxon test and every
+//!   McNemar test of the answer. `better` names the planner or the baseline when the
+//!   corrected p-value is below 0.05, by the metric's direction ([`AnyMetric::lower_is_better`]).
+
+use std::collections::BTreeMap;
+
+use super::summary::quantile_sorted;
+pub use fleet_proto::compare::{
+    Better, CompareError, CompareQuery, Comparison, MetricComparison, SuccessComparison,
+    WilcoxonMethod, ALPHA, COMPARE_PARAMETERS, DEFAULT_SEED, MAX_METRICS,
+};
+use fleet_proto::metrics::AnyMetric;
+use fleet_proto::report::{Outcome, RunReport};
+use statrs::distribution::{Binomial, ContinuousCDF, DiscreteCDF, Normal};
+
+/// Bootstrap resamples of the median difference.
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+/// Most non-zero differences for which Wilcoxon's test is exact (without ties).
+pub const EXACT_MAX: usize = 50;
+
+/// A pair of runs: the planner's and the baseline's.
+type Pair<'a> = (&'a RunReport, &'a RunReport);
+
+/// The pairs of `planner`'s runs with `baseline`'s (see the module doc).
+pub fn pairs<'a>(runs: &[&'a RunReport], planner: &str, baseline: &str) -> Vec<Pair<'a>> {
+    // task -> seed -> (planner's runs, baseline's runs)
+    type Sides<'a> = (Vec<&'a RunReport>, Vec<&'a RunReport>);
+    let mut by_task: BTreeMap<&str, BTreeMap<Option<u64>, Sides<'a>>> = BTreeMap::new();
+    for r in runs {
+        let Some(task) = r.task.as_deref() else {
+            continue;
+        };
+        let side = if r.planner == planner {
+            0
+        } else if r.planner == baseline {
+            1
+        } else {
+            continue;
+        };
+        let entry = by_task.entry(task).or_default().entry(r.seed).or_default();
+        if side == 0 {
+            entry.0.push(r);
+        } else {
+            entry.1.push(r);
+        }
+    }
+    let order = |a: &&RunReport, b: &&RunReport| {
+        a.started_at
+            .total_cmp(&b.started_at)
+            .then_with(|| a.run_id.cmp(&b.run_id))
+            .then_with(|| a.robot.cmp(&b.robot))
+    };
+    let mut out = Vec::new();
+    for seeds in by_task.into_values() {
+        let shared = seeds
+            .iter()
+            .any(|(s, (p, b))| s.is_some() && !p.is_empty() && !b.is_empty());
+        let keys: Vec<Sides<'a>> = if shared {
+            seeds.into_values().collect()
+        } else {
+            let (mut p, mut b) = (Vec::new(), Vec::new());
+            for (ps, bs) in seeds.into_values() {
+                p.extend(ps);
+                b.extend(bs);
+            }
+            vec![(p, b)]
+        };
+        for (mut p, mut b) in keys {
+            p.sort_by(order);
+            b.sort_by(order);
+            out.extend(p.into_iter().zip(b));
+        }
+    }
+    out
+}
+
+/// Reproducible uniform numbers: SplitMix64.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> SplitMix64 {
+        SplitMix64(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (`n > 0`), by the high half of a 128-bit product.
+    pub fn below(&mut self, n: usize) -> usize {
+        ((u128::from(self.next_u64()) * n as u128) >> 64) as usize
+    }
+}
+
+/// The median (type 7) of finite values; `None` for none.
+pub fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    Some(quantile_sorted(&v, 0.5))
+}
+
+/// The percentile bootstrap 95% interval of the median of `values`, from `seed`.
+pub fn bootstrap_median_ci95(values: &[f64], seed: u64) -> Option<[f64; 2]> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    let mut rng = SplitMix64::new(seed);
+    let mut sample = vec![0.0; n];
+    let mut medians = Vec::with_capacity(BOOTSTRAP_RESAMPLES);
+    for _ in 0..BOOTSTRAP_RESAMPLES {
+        for s in sample.iter_mut() {
+            *s = values[rng.below(n)];
+        }
+        sample.sort_by(f64::total_cmp);
+        medians.push(quantile_sorted(&sample, 0.5));
+    }
+    medians.sort_by(f64::total_cmp);
+    Some([
+        quantile_sorted(&medians, 0.025),
+        quantile_sorted(&medians, 0.975),
+    ])
+}
+
+/// Wilcoxon's signed-rank test of differences `d` (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wilcoxon {
+    /// Non-zero differences.
+    pub n: usize,
+    /// Sum of the ranks of the positive and of the negative differences.
+    pub w_plus: f64,
+    pub w_minus: f64,
+    /// Two-sided p-value.
+    pub p: f64,
+    pub exact: bool,
+}
+
+impl Wilcoxon {
+    /// The matched-pairs rank-biserial correlation.
+    pub fn rank_biserial(&self) -> f64 {
+        (self.w_plus - self.w_minus) / (self.w_plus + self.w_minus)
+    }
+}
+
+/// Wilcoxon's signed-rank test, two-sided; `None` without a non-zero finite difference.
+pub fn wilcoxon(d: &[f64]) -> Option<Wilcoxon> {
+    let mut nz: Vec<f64> = d
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite() && *x != 0.0)
+        .collect();
+    let n = nz.len();
+    if n == 0 {
+        return None;
+    }
+    nz.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    // Average ranks of ties in |d|, and the tie correction Σ(t³ − t).
+    let (mut w_plus, mut w_minus, mut ties) = (0.0, 0.0, 0.0);
+    let mut i = 0;
+    while i < n {
+        let mut j = i + 1;
+        while j < n && nz[j].abs() == nz[i].abs() {
+            j += 1;
+        }
+        let rank = (i + 1 + j) as f64 / 2.0;
+        for x in &nz[i..j] {
+            if *x > 0.0 {
+                w_plus += rank;
+            } else {
+                w_minus += rank;
+            }
+        }
+        let t = (j - i) as f64;
+        ties += t * t * t - t;
+        i = j;
+    }
+    let nf = n as f64;
+    let exact = n <= EXACT_MAX && ties == 0.0;
+    let p = if exact {
+        exact_p(n, w_plus.round() as usize)
+    } else {
+        let mean = nf * (nf + 1.0) / 4.0;
+        let var = nf * (nf + 1.0) * (2.0 * nf + 1.0) / 24.0 - ties / 48.0;
+        if var <= 0.0 {
+            1.0
+        } else {
+            let z = (w_plus.min(w_minus) - mean) / var.sqrt();
+            match Normal::new(0.0, 1.0) {
+                Ok(normal) => (2.0 * normal.cdf(-z.abs())).min(1.0),
+                Err(_) => f64::NAN,
+            }
+        }
+    };
+    Some(Wilcoxon {
+        n,
+        w_plus,
+        w_minus,
+        p,
+        exact,
+    })
+}
+
+/// The exact two-sided p-value of W+ = `w` among `n` untied ranks: the number of the 2^n
+/// sign assignments with W+ at most min(w, max − w), doubled, over 2^n.
+fn exact_p(n: usize, w: usize) -> f64 {
+    let max = n * (n + 1) / 2;
+    // counts[s]: subsets of {1..k} with sum s (f64 is exact to 2^53, n <= 50).
+    let mut counts = vec![0.0f64; max + 1];
+    counts[0] = 1.0;
+    for k in 1..=n {
+        for s in (k..=max).rev() {
+            counts[s] += counts[s - k];
+        }
+    }
+    let low = w.min(max - w);
+    let tail: f64 = counts[..=low].iter().sum();
+    (2.0 * tail / 2f64.powi(n as i32)).min(1.0)
+}
+
+/// McNemar's exact test of `b` and `c` discordant pairs: two-sided binomial test at 1/2.
+pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    if n <= 1000 {
+        // Σ_{k <= min} C(n, k) / 2^n by the terms' recurrence (2^-1000 is a normal f64).
+        let mut term = 0.5f64.powi(n as i32);
+        let mut tail = term;
+        for k in 0..b.min(c) {
+            term *= (n - k) as f64 / (k + 1) as f64;
+            tail += term;
+        }
+        return (2.0 * tail).min(1.0);
+    }
+    match Binomial::new(0.5, n) {
+        Ok(binom) => (2.0 * binom.cdf(b.min(c))).min(1.0),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// Holm's step-down adjustment of `p`, in the same order.
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]));
+    let mut out = vec![0.0; m];
+    let mut running: f64 = 0.0;
+    for (i, &j) in order.iter().enumerate() {
+        running = running.max(((m - i) as f64 * p[j]).min(1.0));
+        out[j] = running;
+    }
+    out
+}
+
+/// The comparison of `reports` under `query`; reports deduplicated on `(robot, run_id)`,
+/// the first kept.
+pub fn compare<'a>(
+    query: &CompareQuery,
+    reports: impl IntoIterator<Item = &'a RunReport>,
+) -> Comparison {
+    let mut seen = std::collections::HashSet::new();
+    let runs: Vec<&RunReport> = reports
+        .into_iter()
+        .filter(|r| seen.insert((r.robot.as_str(), r.run_id.as_str())) && query.filter.matches(r))
+        .collect();
+    let planners: std::collections::BTreeSet<&str> =
+        runs.iter().map(|r| r.planner.as_str()).collect();
+    let baseline = query
+        .baseline
+        .clone()
+        .or_else(|| planners.iter().next().map(|p| p.to_string()));
+    let metrics: Vec<AnyMetric> = if query.metrics.is_empty() {
+        AnyMetric::all().collect()
+    } else {
+        query.metrics.clone()
+    };
+    let mut out_metrics = Vec::new();
+    let mut out_success = Vec::new();
+    if let Some(base) = &baseline {
+        for planner in planners.iter().filter(|p| *p != base) {
+            let pairs = pairs(&runs, planner, base);
+            for &m in &metrics {
+                let d: Vec<f64> = pairs
+                    .iter()
+                    .filter_map(|(p, b)| {
+                        let x = m.get(&p.metrics, &p.extra_metrics)?;
+                        let y = m.get(&b.metrics, &b.extra_metrics)?;
+                        Some(x - y).filter(|v| v.is_finite())
+                    })
+                    .collect();
+                if d.is_empty() && query.metrics.is_empty() {
+                    continue;
+                }
+                let w = wilcoxon(&d);
+                out_metrics.push(MetricComparison {
+                    planner: planner.to_string(),
+                    metric: m.name().to_owned(),
+                    unit: m.unit().to_owned(),
+                    lower_is_better: m.lower_is_better(),
+                    pairs: d.len() as u64,
+                    median_difference: median(&d),
+                    median_difference_ci95: bootstrap_median_ci95(&d, query.seed),
+                    wilcoxon_p: w.map(|w| w.p),
+                    wilcoxon_method: w.map(|w| {
+                        if w.exact {
+                            WilcoxonMethod::Exact
+                        } else {
+                            WilcoxonMethod::Normal
+                        }
+                    }),
+                    rank_biserial: w.map(|w| w.rank_biserial()),
+                    holm_p: None,
+                    better: None,
+                });
+            }
+            if !pairs.is_empty() {
+                let reached = |r: &RunReport| r.outcome == Outcome::Reached;
+                let (mut both, mut b_only, mut p_only, mut neither) = (0, 0, 0, 0);
+                for (p, b) in &pairs {
+                    match (reached(p), reached(b)) {
+                        (true, true) => both += 1,
+                        (false, true) => b_only += 1,
+                        (true, false) => p_only += 1,
+                        (false, false) => neither += 1,
+                    }
+                }
+                let n = pairs.len() as f64;
+                out_success.push(SuccessComparison {
+                    planner: planner.to_string(),
+                    pairs: pairs.len() as u64,
+                    both,
+                    baseline_only: b_only,
+                    planner_only: p_only,
+                    neither,
+                    planner_success_rate: Some((both + p_only) as f64 / n),
+                    baseline_success_rate: Some((both + b_only) as f64 / n),
+                    mcnemar_p: mcnemar_exact(b_only, p_only),
+                    holm_p: 1.0,
+                    better: None,
+                });
+            }
+        }
+    }
+    // Holm over the family: the Wilcoxon tests that have a p-value, and the McNemar tests.
+    let mut family: Vec<f64> = out_metrics.iter().filter_map(|m| m.wilcoxon_p).collect();
+    family.extend(out_success.iter().map(|s| s.mcnemar_p));
+    let adjusted = holm(&family);
+    let mut it = adjusted.into_iter();
+    for m in out_metrics.iter_mut().filter(|m| m.wilcoxon_p.is_some()) {
+        m.holm_p = it.next();
+        let planner_larger = m.median_difference.is_some_and(|d| d > 0.0)
+            || (m.median_difference == Some(0.0) && m.rank_biserial.is_some_and(|r| r > 0.0));
+        let planner_smaller = m.median_difference.is_some_and(|d| d < 0.0)
+            || (m.median_difference == Some(0.0) && m.rank_biserial.is_some_and(|r| r < 0.0));
+        if m.holm_p.is_some_and(|p| p < ALPHA) && (planner_larger || planner_smaller) {
+            let planner_better = planner_larger != m.lower_is_better;
+            m.better = Some(if planner_better {
+                Better::Planner
+            } else {
+                Better::Baseline
+            });
+        }
+    }
+    for s in out_success.iter_mut() {
+        s.holm_p = it.next().unwrap_or(1.0);
+        if s.holm_p < ALPHA && s.planner_only != s.baseline_only {
+            let planner_better = s.planner_only > s.baseline_only;
+            s.better = Some(if planner_better {
+                Better::Planner
+            } else {
+                Better::Baseline
+            });
+        }
+    }
+    Comparison {
+        filters: query.filter.clone(),
+        baseline,
+        seed: query.seed,
+        runs: runs.len() as u64,
+        runs_with_task: runs.iter().filter(|r| r.task.is_some()).count() as u64,
+        tests: family.len() as u64,
+        metrics: out_metrics,
+        success: out_success,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fleet_proto::metrics::Metrics;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol * b.abs().max(1e-300)
+    }
+
+    // Data and numbers from scripts/compare-reference.py (scipy 1.17.1, numpy 2.4.6).
+    const SMALL: [f64; 10] = [0.8, -1.3, 2.1, 0.45, 1.7, -0.2, 3.3, 0.95, 1.15, -0.6];
+
+    fn tied() -> Vec<f64> {
+        // round(((k * 37) % 23 - 9) * 0.25, 2), k = 0..60: ties and two zeros.
+        (0..60)
+            .map(|k: i64| ((k * 37) % 23 - 9) as f64 * 0.25)
+            .collect()
+    }
+
+    fn mid() -> Vec<f64> {
+        (0..30)
+            .map(|k: i64| ((k * 7919) % 101 - 40) as f64 / 10.0 + 0.013 * k as f64)
+            .collect()
+    }
+
+    #[test]
+    fn wilcoxon_matches_scipy() {
+        // scipy.stats.wilcoxon(SMALL, method="exact"): statistic 11, p 0.10546875;
+        // W+ 44, W- 11, rank-biserial 0.6; numpy median 0.875.
+        let w = wilcoxon(&SMALL).unwrap();
+        assert!(w.exact);
+        assert_eq!((w.w_plus, w.w_minus), (44.0, 11.0));
+        assert!(close(w.p, 0.10546875, 1e-12), "{w:?}");
+        assert!(close(w.rank_biserial(), 0.6, 1e-12));
+        assert_eq!(median(&SMALL), Some(0.875));
+
+        // Ties and zeros (zero_method="wilcox", correction=False, method="approx"):
+        // statistic 595, p 0.043_532_055_762_795_01; W+ 1116, W- 595, r 0.304500292226768;
+        // median 0.5.
+        let d = tied();
+        assert_eq!(d.iter().filter(|x| **x == 0.0).count(), 2);
+        let w = wilcoxon(&d).unwrap();
+        assert!(!w.exact);
+        assert_eq!((w.n, w.w_plus, w.w_minus), (58, 1116.0, 595.0));
+        assert!(close(w.p, 0.043_532_055_762_795_01, 1e-9), "{w:?}");
+        assert!(close(w.rank_biserial(), 0.304500292226768, 1e-12));
+        assert_eq!(median(&d), Some(0.5));
+
+        // n = 30 without ties, exact: statistic 143, p 0.066_664_708_778_262_14, r 0.384_946_236_559_139_8.
+        let w = wilcoxon(&mid()).unwrap();
+        assert!(w.exact);
+        assert_eq!(w.w_plus.min(w.w_minus), 143.0);
+        assert!(close(w.p, 0.066_664_708_778_262_14, 1e-12), "{w:?}");
+        assert!(close(w.rank_biserial(), 0.384_946_236_559_139_8, 1e-12));
+
+        assert_eq!(wilcoxon(&[0.0, 0.0]), None);
+        // One difference: p = 1 (2 of 2 sign assignments are at least as extreme).
+        assert_eq!(wilcoxon(&[1.0]).unwrap().p, 1.0);
+    }
+
+    #[test]
+    fn mcnemar_and_holm_match_scipy() {
+        // scipy.stats.binomtest(b, b + c, 0.5).pvalue
+        for (b, c, p) in [
+            (3, 11, 0.057373046875),
+            (0, 5, 0.0625),
+            (6, 6, 1.0),
+            (1, 0, 1.0),
+            (10, 25, 0.016673847800120715),
+        ] {
+            let got = mcnemar_exact(b, c);
+            assert!(close(got, p, 1e-10), "{b} {c}: {got} vs {p}");
+        }
+        assert_eq!(mcnemar_exact(0, 0), 1.0);
+        // Beyond the direct sum, statrs' binomial: symmetric, and tiny for a lopsided split.
+        assert!(close(mcnemar_exact(600, 601), 1.0, 1e-9));
+        assert!(mcnemar_exact(400, 800) < 1e-20);
+        // The script's step-down Holm adjustment (numpy).
+        let adj = holm(&[0.01, 0.04, 0.03, 0.005, 0.5, 0.04]);
+        let want = [0.05, 0.12, 0.12, 0.03, 0.5, 0.12];
+        for (a, w) in adj.iter().zip(want) {
+            assert!(close(*a, w, 1e-12), "{adj:?}");
+        }
+    }
+
+    #[test]
+    fn the_bootstrap_is_reproducible_and_brackets_the_median() {
+        let d = tied();
+        let a = bootstrap_median_ci95(&d, 7).unwrap();
+        assert_eq!(bootstrap_median_ci95(&d, 7), Some(a));
+        let m = median(&d).unwrap();
+        assert!(a[0] <= m && m <= a[1], "{a:?} {m}");
+        // Medians of resamples lie among the data's values' range.
+        assert!(a[0] >= -2.25 && a[1] <= 3.25);
+        // One value, or all equal: the interval is that value.
+        assert_eq!(bootstrap_median_ci95(&[2.5; 7], 1), Some([2.5, 2.5]));
+        assert_eq!(bootstrap_median_ci95(&[], 1), None);
+        // SplitMix64's first output for seed 0 (the reference implementation's).
+        assert_eq!(SplitMix64::new(0).next_u64(), 0xe220_a839_7b1d_cdaf);
+    }
+
+    fn run(planner: &str, id: &str, task: &str, seed: Option<u64>, tt: f64, ok: bool) -> RunReport {
+        let mut b = RunReport::builder("bot", id, planner)
+            .task(task)
+            .outcome(if ok {
+                Outcome::Reached
+            } else {
+                Outcome::Collided
+            })
+            .times(id.len() as f64, 100.0)
+            .metrics(Metrics {
+                travel_time: Some(tt),
+                min_obstacle_distance: Some(1.0 / tt),
+                ..Metrics::default()
+            });
+        if let Some(s) = seed {
+            b = b.seed(s);
+        }
+        b.build()
+    }
+
+    #[test]
+    fn runs_pair_on_task_and_seed_or_on_task_alone() {
+        let reports = [
+            // t1: seeds 1 and 2 on both sides: pairs on (t1, 1) and (t1, 2).
+            run("dwa", "a1", "t1", Some(1), 10.0, true),
+            run("dwa", "a2", "t1", Some(2), 12.0, true),
+            run("rpp", "b1", "t1", Some(2), 11.0, true),
+            run("rpp", "b2", "t1", Some(1), 8.0, false),
+            // t2: seeds differ: paired on the task alone, in start order.
+            run("dwa", "a3", "t2", Some(5), 20.0, true),
+            run("rpp", "b3", "t2", Some(6), 15.0, true),
+            // No task on the other side: unpaired.
+            run("dwa", "a4", "t3", None, 1.0, true),
+            RunReport::builder("bot", "b4", "rpp").build(),
+        ];
+        let refs: Vec<&RunReport> = reports.iter().collect();
+        let p = pairs(&refs, "rpp", "dwa");
+        let ids: Vec<(&str, &str)> = p
+            .iter()
+            .map(|(a, b)| (a.run_id.as_str(), b.run_id.as_str()))
+            .collect();
+        assert_eq!(ids, [("b2", "a1"), ("b1", "a2"), ("b3", "a3")]);
+
+        let q = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+        let c = compare(&q, &reports);
+        assert_eq!(c.baseline.as_deref(), Some("dwa"));
+        assert_eq!((c.runs, c.runs_with_task), (8, 7));
+        let tt = &c.metrics[0];
+        // Differences rpp - dwa: -2, -1, -5: median -2; all negative: r = -1; exact p of
+        // n = 3 with W+ = 0: 2 / 8.
+        assert_eq!((tt.pairs, tt.median_difference), (3, Some(-2.0)));
+        assert_eq!(tt.rank_biserial, Some(-1.0));
+        assert_eq!(tt.wilcoxon_p, Some(0.25));
+        // Success: (false, true) once, both reached twice: McNemar b=1, c=0: p 1.
+        let s = &c.success[0];
+        assert_eq!(
+            (s.both, s.baseline_only, s.planner_only, s.neither),
+            (2, 1, 0, 0)
+        );
+        assert_eq!(s.mcnemar_p, 1.0);
+        // Family: one Wilcoxon and one McNemar test.
+        assert_eq!(c.tests, 2);
+        assert_eq!(tt.holm_p, Some(0.5));
+        assert_eq!(tt.better, None);
+    }
+
+    #[test]
+    fn better_follows_the_direction_of_each_metric() {
+        // rpp always 1 s faster (travel time lower is better) and so farther from obstacles
+        // (1 / tt higher: better too): 12 pairs, exact p = 2 / 4096 each.
+        let mut reports = Vec::new();
+        for k in 0..12 {
+            let tt = 10.0 + k as f64;
+            reports.push(run(
+                "dwa",
+                &format!("a{k}"),
+                &format!("t{k}"),
+                Some(1),
+                tt,
+                true,
+            ));
+            reports.push(run(
+                "rpp",
+                &format!("b{k}"),
+                &format!("t{k}"),
+                Some(1),
+                tt - 1.0 - 0.01 * k as f64,
+                true,
+            ));
+        }
+        let q = CompareQuery::from_query([
+            ("baseline", "dwa"),
+            ("metric", "travel_time,min_obstacle_distance"),
+        ])
+        .unwrap();
+        let c = compare(&q, &reports);
+        for m in &c.metrics {
+            assert_eq!(m.pairs, 12);
+            assert!(close(m.wilcoxon_p.unwrap(), 2.0 / 4096.0, 1e-12), "{m:?}");
+            assert_eq!(m.better, Some(Better::Planner), "{m:?}");
+        }
+        // Holm with 3 tests (two Wilcoxon, one McNemar at p 1).
+        assert!(close(
+            c.metrics[0].holm_p.unwrap(),
+            3.0 * 2.0 / 4096.0,
+            1e-12
+        ));
+        // The opposite baseline: the baseline is better.
+        let q = CompareQuery::from_query([("baseline", "rpp"), ("metric", "travel_time")]).unwrap();
+        assert_eq!(
+            compare(&q, &reports).metrics[0].better,
+            Some(Better::Baseline)
+        );
+    }
+
+    #[test]
+    fn bad_compare_queries_say_why() {
+        assert_eq!(
+            CompareQuery::from_query([("metric", "speed")]),
+            Err(CompareError::UnknownMetric("speed".into()))
+        );
+        assert!(matches!(
+            CompareQuery::from_query([("seed", "-1")]),
+            Err(CompareError::BadSeed(_))
+        ));
+        assert!(matches!(
+            CompareQuery::from_query([("baseline", "a"), ("baseline", "b")]),
+            Err(CompareError::Repeated { .. })
+        ));
+        assert!(matches!(
+            CompareQuery::from_query([("planer", "a")]),
+            Err(CompareError::Filter(_))
+        ));
+        let q = CompareQuery::from_query([("planner", "dwa,rpp"), ("seed", "9")]).unwrap();
+        assert_eq!((q.seed, q.filter.planner.len()), (9, 2));
+    }
+}
