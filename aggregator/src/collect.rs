@@ -3,6 +3,12 @@
 //! agents' spools, follows robots through their liveliness tokens, and answers statistics,
 //! run and status queries.
 //!
+//! Queries: `<prefix>/stats` without `group_by` is answered by the statistics index under the
+//! intake's lock (milliseconds at 1M runs); grouped statistics, comparisons and run listings
+//! take a snapshot of the index under the lock (microseconds, see
+//! `fleet_core::stats::log`) and are computed after it is released, on the blocking pool, so
+//! that reports and acknowledgements never wait for them.
+//!
 //! Each run counts once, whatever is delivered twice: the intake dedupes on
 //! `(robot, run_id)` through the [`StatsIndex`]; a report seen again is acknowledged again (its
 //! agent may have missed the first acknowledgement) and not counted.

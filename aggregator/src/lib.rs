@@ -8,8 +8,8 @@
 //! - [`intake`]: what to do with each report and batch of live records, decided on plain
 //!   values: decoding and checking, each run counted once, acknowledgements only after
 //!   durability, runs the archive could not take, lost batches, the collector's counters.
-//! - [`stats`]: the statistics index. Every run counted once by `(robot, run_id)`, the
-//!   [`fleet_proto::stats::FleetStats`] of any filter in milliseconds at 100k runs.
+//! - [`stats`], [`compare`]: the statistics engine's index and paired comparison
+//!   (`fleet_core::stats`), under the names the aggregator's clients know them by.
 //! - [`archive`]: the MCAP archive of evaluation sessions: a writer on its own thread behind
 //!   a bounded queue (measured back-pressure, reports acknowledged once on disk), rotation,
 //!   recovery of files a crash left unfinished, and reading archives back.
