@@ -4,6 +4,8 @@
 //! a comparison takes under that lock, and grouped statistics (`group_by=planner,map`,
 //! `robot,task`) computed from the snapshot after the lock is released.
 //!
+//! `STATS_TASKS=<n>` tasks per map (default 10, and two label values; 0: neither).
+//!
 //! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind (100
 //! of each grouped kind), then
 //! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
@@ -30,7 +32,9 @@ const PLANNERS: [&str; 4] = ["apf", "dwa", "mpc", "teb"];
 /// 2026-12-01T00:00:00Z; runs start over the following 30 days.
 const T0: f64 = 1_796_083_200.0;
 
-fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
+/// A random run; with `tasks` tasks per map (0: no task, no label, as runs of agents that
+/// say neither).
+fn random_report(rng: &mut StdRng, i: usize, tasks: u32) -> RunReport {
     let planner = PLANNERS[rng.gen_range(0..PLANNERS.len())];
     let outcome = match rng.gen_range(0..100) {
         0..=79 => Outcome::Reached,
@@ -53,14 +57,14 @@ fn random_report(rng: &mut StdRng, i: usize) -> RunReport {
         path_smoothness: Some(rng.gen_range(0.0..3.0)),
         velocity_smoothness: Some(rng.gen_range(0.0..1.5)),
     };
-    // Ten tasks per map, two software stacks; drawn after the rest.
-    let task = format!("map{map_k}/{}", rng.gen_range(0..10));
-    let stack = ["humble", "jazzy"][rng.gen_range(0..2)];
-    RunReport::builder(robot, format!("run-{i:06}"), planner)
-        .map(map)
-        .task(task)
-        .label("stack", stack)
-        .outcome(outcome)
+    let mut b = RunReport::builder(robot, format!("run-{i:06}"), planner).map(map);
+    if tasks > 0 {
+        // Tasks per map, two software stacks; drawn after the rest.
+        b = b
+            .task(format!("map{map_k}/{}", rng.gen_range(0..tasks)))
+            .label("stack", ["humble", "jazzy"][rng.gen_range(0..2)]);
+    }
+    b.outcome(outcome)
         .times(started_at, started_at + travel)
         .records(500)
         .metrics(metrics)
@@ -143,8 +147,20 @@ fn main() {
         },
         Err(_) => RUNS,
     };
+    // `STATS_TASKS=<n>`: tasks per map (default 10; 0: runs without task or label, where the
+    // index has a bucket per planner, map, robot and outcome).
+    let tasks = match std::env::var("STATS_TASKS") {
+        Ok(n) => match n.parse::<u32>() {
+            Ok(n) => n,
+            Err(e) => panic!("STATS_TASKS={n}: {e}"),
+        },
+        Err(_) => 10,
+    };
+    println!("{runs} runs, {tasks} tasks per map");
     let mut rng = StdRng::seed_from_u64(7);
-    let reports: Vec<RunReport> = (0..runs).map(|i| random_report(&mut rng, i)).collect();
+    let reports: Vec<RunReport> = (0..runs)
+        .map(|i| random_report(&mut rng, i, tasks))
+        .collect();
     let t = Instant::now();
     let mut index = StatsIndex::new();
     for r in reports.iter().cloned() {
@@ -248,7 +264,7 @@ fn main() {
         b.iter_batched(
             || {
                 i += 1;
-                random_report(&mut rng, i)
+                random_report(&mut rng, i, tasks)
             },
             |r| black_box(index.insert(r)),
             criterion::BatchSize::SmallInput,

@@ -567,8 +567,18 @@ async fn serve(
                     filter.planner = vec![planner.to_owned()];
                 }
                 let json = match group_by {
-                    // The index answers in milliseconds, under the lock.
-                    None => serde_json::to_vec(&shared.index().query(&filter)).ok(),
+                    // The index answers in milliseconds, under the lock, off the async
+                    // workers.
+                    None => {
+                        let shared = shared.clone();
+                        tokio::task::spawn_blocking(move || {
+                            let stats = shared.index().query(&filter);
+                            serde_json::to_vec(&stats).ok()
+                        })
+                        .await
+                        .ok()
+                        .flatten()
+                    }
                     // A snapshot under the lock (microseconds); the groups computed after it
                     // is released, off the async workers.
                     Some(fields) => {
