@@ -121,9 +121,12 @@ fn grouped_percentiles(index: &StatsIndex, groupings: &[(&str, Vec<GroupField>, 
         },
     );
     for (name, fields, f) in groupings {
-        let runs = index.snapshot().grouped(f, fields).runs;
+        let runs = match index.snapshot().grouped(f, fields) {
+            Ok(g) => g.runs,
+            Err(e) => panic!("group_by={name}: {e}"),
+        };
         timed(&format!("group_by={name}"), runs, 100, || {
-            black_box(index.snapshot().grouped(black_box(f), fields));
+            let _ = black_box(index.snapshot().grouped(black_box(f), fields));
         });
     }
 }
@@ -254,7 +257,9 @@ fn main() {
         }
         for (name, fields, f) in &groupings {
             g.bench_function(format!("group_by={name}"), |b| {
-                b.iter(|| black_box(index.snapshot().grouped(black_box(f), fields)))
+                b.iter(|| {
+                    let _ = black_box(index.snapshot().grouped(black_box(f), fields));
+                })
             });
         }
         g.finish();

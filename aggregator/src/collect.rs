@@ -583,12 +583,20 @@ async fn serve(
                     // is released, off the async workers.
                     Some(fields) => {
                         let snapshot = shared.index().snapshot();
-                        tokio::task::spawn_blocking(move || {
-                            serde_json::to_vec(&snapshot.grouped(&filter, &fields)).ok()
+                        let grouped = tokio::task::spawn_blocking(move || {
+                            snapshot
+                                .grouped(&filter, &fields)
+                                .map(|g| serde_json::to_vec(&g).ok())
                         })
-                        .await
-                        .ok()
-                        .flatten()
+                        .await;
+                        match grouped {
+                            Ok(Ok(json)) => json,
+                            Ok(Err(e)) => {
+                                let _ = query.reply_err(e.to_string()).await;
+                                continue;
+                            }
+                            Err(_) => None,
+                        }
                     }
                 };
                 if let Some(json) = json {

@@ -28,6 +28,10 @@ pub const GROUP_BY_PARAMETER: &str = "group_by";
 /// Most fields one query may group by.
 pub const MAX_GROUP_FIELDS: usize = 4;
 
+/// Most groups one answer may hold (a query whose runs fall into more is refused: filter
+/// first, or group by fewer fields).
+pub const MAX_GROUPS: usize = 10_000;
+
 /// A field runs are grouped by.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum GroupField {
@@ -50,6 +54,11 @@ pub enum GroupError {
     TooMany,
     #[error("`group_by` names `{0}` twice")]
     Repeated(String),
+    #[error(
+        "`group_by` gives more than {MAX_GROUPS} groups of the selected runs: filter them \
+         first, or group by fewer fields"
+    )]
+    TooManyGroups,
 }
 
 impl GroupField {

@@ -22,7 +22,7 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
-use fleet_proto::groups::{GroupField, GroupStats, GroupedStats};
+use fleet_proto::groups::{GroupError, GroupField, GroupStats, GroupedStats, MAX_GROUPS};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport, UNKNOWN_TASK};
 use fleet_proto::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
@@ -82,9 +82,16 @@ impl IndexSnapshot {
 
     /// The statistics of the runs `filter` selects, grouped by `fields`: equal to
     /// `GroupedStats::from_reports` over the reports (see the module doc for the plan and
-    /// how exactly).
-    pub fn grouped(&self, filter: &StatsFilter, fields: &[GroupField]) -> GroupedStats {
-        let (group_of, keys) = self.groups_of_buckets(filter, fields);
+    /// how exactly). Refused when the selected buckets fall into more than [`MAX_GROUPS`]
+    /// groups (an answer, and the memory it takes, bounded whatever names the runs carry).
+    pub fn grouped(
+        &self,
+        filter: &StatsFilter,
+        fields: &[GroupField],
+    ) -> Result<GroupedStats, GroupError> {
+        let Some((group_of, keys)) = self.groups_of_buckets(filter, fields) else {
+            return Err(GroupError::TooManyGroups);
+        };
         let groups = keys.len();
         let since = filter.since;
         let nb = self.buckets.len();
@@ -194,21 +201,21 @@ impl IndexSnapshot {
                 }
             })
             .collect();
-        GroupedStats {
+        Ok(GroupedStats {
             filters: filter.clone(),
             group_by: fields.iter().map(GroupField::name).collect(),
             runs,
             groups,
-        }
+        })
     }
 
     /// Per bucket, its group ([`NO_GROUP`] when the filter does not select it), and the
-    /// groups' keys (the values of `fields`, in order).
+    /// groups' keys (the values of `fields`, in order); `None` past [`MAX_GROUPS`] groups.
     fn groups_of_buckets(
         &self,
         filter: &StatsFilter,
         fields: &[GroupField],
-    ) -> (Vec<u32>, Vec<Vec<&str>>) {
+    ) -> Option<(Vec<u32>, Vec<Vec<&str>>)> {
         let planner_sel = selected(&self.planners, &filter.planner);
         let robot_sel = selected(&self.robots, &filter.robot);
         let task_sel = selected(&self.tasks, &filter.task);
@@ -226,28 +233,30 @@ impl IndexSnapshot {
         let ok = |sel: &[bool], id: u32| sel.get(id as usize).copied().unwrap_or(false);
         let mut ids: HashMap<Vec<&str>, u32> = HashMap::new();
         let mut keys: Vec<Vec<&str>> = Vec::new();
-        let group_of = self
-            .buckets
-            .iter()
-            .map(|b| {
-                let chosen = ok(&planner_sel, b.planner)
-                    && ok(&map_sel, b.map)
-                    && ok(&robot_sel, b.robot)
-                    && outcome_sel[outcome_index(b.outcome)]
-                    && ok(&task_sel, b.task)
-                    && ok(&labels_sel, b.labels);
-                if !chosen {
-                    return NO_GROUP;
-                }
-                let key: Vec<&str> = fields.iter().map(|f| self.value_of(f, b)).collect();
-                let next = keys.len() as u32;
-                *ids.entry(key).or_insert_with_key(|key| {
-                    keys.push(key.clone());
-                    next
-                })
-            })
-            .collect();
-        (group_of, keys)
+        let mut group_of = Vec::with_capacity(self.buckets.len());
+        for b in self.buckets.iter() {
+            let chosen = ok(&planner_sel, b.planner)
+                && ok(&map_sel, b.map)
+                && ok(&robot_sel, b.robot)
+                && outcome_sel[outcome_index(b.outcome)]
+                && ok(&task_sel, b.task)
+                && ok(&labels_sel, b.labels);
+            if !chosen {
+                group_of.push(NO_GROUP);
+                continue;
+            }
+            let key: Vec<&str> = fields.iter().map(|f| self.value_of(f, b)).collect();
+            let next = keys.len() as u32;
+            let g = *ids.entry(key).or_insert_with_key(|key| {
+                keys.push(key.clone());
+                next
+            });
+            if keys.len() > MAX_GROUPS {
+                return None;
+            }
+            group_of.push(g);
+        }
+        Some((group_of, keys))
     }
 
     /// A bucket's value of a field, as `GroupField::value_of` gives a report's.
@@ -421,11 +430,37 @@ mod tests {
             };
             for q in filters {
                 let f = filter(q);
-                let got = snap.grouped(&f, &fields);
+                let got = snap.grouped(&f, &fields).unwrap();
                 let want = GroupedStats::from_reports(&f, &fields, &all);
                 assert_eq!(got, want, "group_by={g} {q}");
             }
         }
+    }
+
+    /// More groups than an answer may hold: refused, whatever the run count.
+    #[test]
+    fn too_many_groups_are_refused() {
+        let mut index = StatsIndex::new();
+        for i in 0..=MAX_GROUPS {
+            let r = RunReport::builder("bot", format!("run{i}"), "dwa")
+                .task(format!("task{i}"))
+                .build();
+            index.insert(r);
+        }
+        let snap = index.snapshot();
+        let by_task = [GroupField::Task];
+        assert_eq!(
+            snap.grouped(&StatsFilter::default(), &by_task),
+            Err(GroupError::TooManyGroups)
+        );
+        let some = filter("task=task1,task2");
+        assert_eq!(snap.grouped(&some, &by_task).unwrap().groups.len(), 2);
+        assert_eq!(
+            snap.grouped(&StatsFilter::default(), &[GroupField::Planner])
+                .unwrap()
+                .runs,
+            MAX_GROUPS as u64 + 1
+        );
     }
 
     /// Above `SORT_MAX` values a group's summary comes from the histogram selection: the
@@ -436,7 +471,10 @@ mod tests {
         let mut index = StatsIndex::new();
         index.merge_from(all.iter().cloned());
         let fields = [GroupField::Planner];
-        let got = index.snapshot().grouped(&StatsFilter::default(), &fields);
+        let got = index
+            .snapshot()
+            .grouped(&StatsFilter::default(), &fields)
+            .unwrap();
         let want = GroupedStats::from_reports(&StatsFilter::default(), &fields, &all);
         assert_eq!(got.runs, want.runs);
         assert_eq!(got.groups.len(), want.groups.len());
