@@ -4,6 +4,7 @@
 //! into several tables of planners when more would not fit in [`TABLE_WIDTH`] columns.
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
+use fleet_edge::format::{machine, number};
 use fleet_proto::groups::{GroupStats, GroupedStats};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 
@@ -18,14 +19,6 @@ pub enum StatsFormat {
     Json,
     Csv,
     Markdown,
-}
-
-fn number(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) {
-        format!("{v:.2e}")
-    } else {
-        format!("{v:.3}")
-    }
 }
 
 fn mean_std(s: &MetricSummary) -> String {
@@ -274,18 +267,22 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
                 }
             }
             let _ = w.write_record(&head);
-            let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             for g in &stats.groups {
                 let mut row: Vec<String> = key_values(g, &stats.group_by);
                 row.extend(group_counts(g));
-                row.push(opt(g.success_rate));
+                row.push(machine(g.success_rate));
                 for m in &all {
                     let s = match fleet_proto::metrics::Metric::from_name(m) {
                         Some(metric) => Some(*g.metrics.get(metric)),
                         None => g.extra_metrics.get(*m).copied(),
                     };
                     let s = s.unwrap_or(MetricSummary::EMPTY);
-                    row.extend([s.n.to_string(), opt(s.mean), opt(s.std), opt(s.median)]);
+                    row.extend([
+                        s.n.to_string(),
+                        machine(s.mean),
+                        machine(s.std),
+                        machine(s.median),
+                    ]);
                 }
                 let _ = w.write_record(&row);
             }
@@ -296,20 +293,7 @@ pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
 
 /// A p-value in a few characters.
 fn p_value(p: Option<f64>) -> String {
-    match p {
-        Some(p) if p < 1e-4 => format!("{p:.0e}"),
-        Some(p) => format!("{p:.4}"),
-        None => "-".into(),
-    }
-}
-
-/// A short number for the comparison table.
-fn short(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) {
-        format!("{v:.1e}")
-    } else {
-        format!("{v:.3}")
-    }
+    p.map_or_else(|| "-".into(), fleet_edge::format::p_value)
 }
 
 /// A paired comparison in `format`: one row per planner and metric (and per planner for the
@@ -331,7 +315,9 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
         .iter()
         .map(|m| {
             let diff = match (m.median_difference, m.median_difference_ci95) {
-                (Some(d), Some([lo, hi])) => format!("{} [{}, {}]", short(d), short(lo), short(hi)),
+                (Some(d), Some([lo, hi])) => {
+                    format!("{} [{}, {}]", number(d), number(lo), number(hi))
+                }
                 _ => "-".into(),
             };
             let mark = if m.holm_p.is_some_and(|p| p < crate::compare::ALPHA) {
@@ -434,7 +420,6 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                 "rank_biserial",
                 "better",
             ]);
-            let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             for m in &c.metrics {
                 let _ = w.write_record([
                     m.planner.clone(),
@@ -443,15 +428,15 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                     m.unit.clone(),
                     m.lower_is_better.to_string(),
                     m.pairs.to_string(),
-                    opt(m.median_difference),
-                    opt(m.median_difference_ci95.map(|c| c[0])),
-                    opt(m.median_difference_ci95.map(|c| c[1])),
-                    opt(m.wilcoxon_p),
+                    machine(m.median_difference),
+                    machine(m.median_difference_ci95.map(|c| c[0])),
+                    machine(m.median_difference_ci95.map(|c| c[1])),
+                    machine(m.wilcoxon_p),
                     m.wilcoxon_method
                         .map(|w| w.name().to_owned())
                         .unwrap_or_default(),
-                    opt(m.holm_p),
-                    opt(m.rank_biserial),
+                    machine(m.holm_p),
+                    machine(m.rank_biserial),
                     m.better.map(|b| b.name().to_owned()).unwrap_or_default(),
                 ]);
             }
@@ -463,10 +448,11 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
                     "1".into(),
                     "false".into(),
                     s.pairs.to_string(),
-                    opt(s
-                        .planner_success_rate
-                        .zip(s.baseline_success_rate)
-                        .map(|(a, b)| a - b)),
+                    machine(
+                        s.planner_success_rate
+                            .zip(s.baseline_success_rate)
+                            .map(|(a, b)| a - b),
+                    ),
                     String::new(),
                     String::new(),
                     s.mcnemar_p.to_string(),
@@ -531,19 +517,18 @@ pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
                 }
             }
             let _ = w.write_record(&head);
-            let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
             for p in &stats.planners {
                 let mut row = counts(p).to_vec();
                 row.extend([
-                    opt(p.success_rate),
-                    opt(p.success_rate_ci95.map(|c| c[0])),
-                    opt(p.success_rate_ci95.map(|c| c[1])),
+                    machine(p.success_rate),
+                    machine(p.success_rate_ci95.map(|c| c[0])),
+                    machine(p.success_rate_ci95.map(|c| c[1])),
                 ]);
                 for m in Metric::ALL {
                     let s = p.metrics.get(m);
                     row.push(s.n.to_string());
                     for v in [s.mean, s.std, s.min, s.median, s.p95, s.max] {
-                        row.push(opt(v));
+                        row.push(machine(v));
                     }
                 }
                 let _ = w.write_record(&row);

@@ -36,7 +36,9 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 pub use fleet_proto::report::{DistanceSource, PoseSource};
-use fleet_proto::report::{Outcome, Pose2D, RunEvent, RunReport, RunSources, SampleBatch};
+use fleet_proto::report::{
+    Outcome, Pose2D, RunEvent, RunEventKind, RunReport, RunSources, SampleBatch,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::distance::DistanceField;
@@ -729,13 +731,14 @@ impl RunTracker {
                 self.pending.clear();
                 out.push(Output::RunStarted { run_id, goal });
             }
-            Input::RunEvent(event) => match event.event.as_str() {
-                "end" => {
+            Input::RunEvent(event) => match event.event {
+                RunEventKind::End => {
                     let outcome = event.outcome.unwrap_or(Outcome::Aborted);
                     self.end(outcome, "the robot's run event", &mut out);
                 }
-                "start" => self.start_event(event),
-                _ => self.reject_message(Topic::RunEvent),
+                RunEventKind::Start => self.start_event(event),
+                // An event built in code without a kind (the wire refuses unknown kinds).
+                RunEventKind::Unknown => self.reject_message(Topic::RunEvent),
             },
             Input::Transforms {
                 is_static,

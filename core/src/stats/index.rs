@@ -68,7 +68,7 @@
 //!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
 //!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
 //!   runs on a 2-core machine the query kinds of `benches/stats.rs` take 0.1 to 3.6 ms at
-//!   the median (see the README's Performance section).
+//!   the median (see docs/benchmarks.md).
 //! - Memory: 68 bytes per run (its bucket, start time and row), 120 for its row of every
 //!   metric, and 44 per defined metric value (its column entry: value, run, start time, and
 //!   in start-time order the start time and two sums), plus the reports themselves.
