@@ -54,6 +54,10 @@ pub const REFERENCE_TIMEOUT: Duration = Duration::from_secs(30);
 /// without one (its report says so).
 pub const MAX_AWAITING: usize = 16;
 
+/// Reports that may wait to be stored at once, most behind one waiting for its reference (a
+/// robot sending goal after goal); beyond, the reports in front go without their reference.
+pub const MAX_QUEUED: usize = 1024;
+
 /// What the node needs besides the tracker's settings.
 #[derive(Debug, Clone)]
 pub struct NodeConfig {
@@ -70,6 +74,7 @@ pub struct NodeConfig {
     pub reoffer_period: Duration,
     pub reference_timeout: Duration,
     pub max_awaiting: usize,
+    pub max_queued: usize,
 }
 
 impl NodeConfig {
@@ -85,6 +90,7 @@ impl NodeConfig {
             reoffer_period: REOFFER_PERIOD,
             reference_timeout: REFERENCE_TIMEOUT,
             max_awaiting: MAX_AWAITING,
+            max_queued: MAX_QUEUED,
         }
     }
 }
@@ -627,12 +633,26 @@ impl Node {
         out.push(Action::PublishSamples { key, batch });
     }
 
-    /// A finished report, stored once every report before it is.
+    /// A finished report, stored once every report before it is. Beyond `max_queued`
+    /// waiting, those in front waiting for their reference go without it: memory stays
+    /// bounded whatever the robot sends.
     fn enqueue_ready(&mut self, report: RunReport, out: &mut Vec<Action>) {
         self.waiting.push_back(Waiting {
             run_id: report.run_id.clone(),
             state: WaitState::Ready(Box::new(report)),
         });
+        if self.waiting.len() > self.config.max_queued {
+            let why = format!(
+                "more than {} reports were waiting behind its reference path",
+                self.config.max_queued
+            );
+            for w in &mut self.waiting {
+                if matches!(w.state, WaitState::Reference { .. }) {
+                    tracing::warn!("run {}: {why}", w.run_id);
+                    Node::settle(w, |awaiting| awaiting.unavailable(why.clone()));
+                }
+            }
+        }
         self.flush(out);
     }
 

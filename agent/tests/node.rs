@@ -712,3 +712,54 @@ fn live_records_that_cannot_go_are_counted_in_the_status_and_the_report() {
     assert_eq!(node.tracker().active().map(|r| r.samples_dropped), Some(20));
     let _ = FieldSource::Map;
 }
+
+#[test]
+fn reports_queued_behind_a_reference_are_bounded() {
+    let now = Instant::now();
+    let mut t = tracker();
+    t.set_field(walled_field());
+    let config = NodeConfig {
+        max_queued: 3,
+        ..NodeConfig::new("fleet")
+    };
+    let mut node = node_with(config, t);
+    let a = feed(&mut node, now, &run_messages(1000.0));
+    let (run_a, ..) = reference_asks(&a).into_iter().next().expect("an ask");
+    // Goal after goal: each run without a record ends when the next goal comes, ready at
+    // once yet queued behind the first.
+    let goal = |k: u32| {
+        let g = ros::PoseStamped {
+            header: ros::Header::at(3000.0 + f64::from(k), "map"),
+            pose: ros::Pose {
+                position: ros::Point {
+                    x: 3.0,
+                    y: 5.0,
+                    z: 0.0,
+                },
+                orientation: ros::Quaternion::from_yaw(0.0),
+            },
+        };
+        ros::encode(&g).expect("cdr")
+    };
+    let mut out = Vec::new();
+    for k in 0..3 {
+        out.extend(node.handle(now, cdr_message(Topic::Goal, &goal(k))));
+    }
+    assert_eq!(node.waiting(), 3, "the first and two runs behind it");
+    assert!(stored(&out).is_empty());
+    // The third run behind it passes the bound: the first goes without its reference, and
+    // every report leaves in order.
+    out = node.handle(now, cdr_message(Topic::Goal, &goal(3)));
+    let reports = stored(&out);
+    assert_eq!(reports.len(), 4);
+    assert_eq!(reports[0].run_id, run_a);
+    let why = reports[0]
+        .reference_unavailable
+        .as_deref()
+        .expect("a reason");
+    assert!(why.contains("more than 3 reports"), "{why}");
+    assert!(reports[1..]
+        .iter()
+        .all(|r| r.reference_unavailable.is_none()));
+    assert_eq!(node.waiting(), 0);
+}
