@@ -586,14 +586,17 @@ pub async fn run(
     drop(subscribers);
     history.iter().for_each(|task| task.abort());
     Shared::lock(&shared)?.drive(Event::Shutdown);
-    // Reports waiting for their reference path wait for it, within its time bound.
+    // Reports waiting for their reference path wait for it: each search ends by its deadline
+    // and hands its result back itself; the status tick goes on meanwhile (and would expire a
+    // search that never came back).
     while failed.is_none() && !Shared::lock(&shared)?.node.is_done() {
         tokio::select! {
             why = stop_rx.recv_async() => failed = why.ok(),
-            _ = tokio::time::sleep(Duration::from_millis(50)) => {
+            _ = status_tick.tick() => {
                 let queue_overflows = overflows.load(Ordering::Relaxed);
                 Shared::lock(&shared)?.drive(Event::StatusTick { queue_overflows });
             }
+            _ = tokio::time::sleep(Duration::from_millis(20)) => {}
         }
     }
     {
@@ -692,30 +695,32 @@ impl Shared {
         let now = Instant::now();
         let mut todo: VecDeque<Action> = self.node.handle(now, event).into();
         while let Some(action) = todo.pop_front() {
-            match action {
-                Action::BuildField { job, inline: true } => {
-                    todo.extend(self.node.handle(now, Event::FieldBuilt(job.build())))
-                }
-                Action::PublishSamples { key, batch } => {
-                    let n = batch.records.len() as u64;
-                    let sent = serde_json::to_vec(&batch)
-                        .is_ok_and(|json| self.samples.try_send((key, json)).is_ok());
-                    if !sent {
-                        todo.extend(self.node.handle(now, Event::SamplesDropped(n)));
-                    }
-                }
-                other => self.perform(other),
+            // What the edge tells the node back at once (an inline build, samples dropped).
+            if let Some(feedback) = self.perform(action) {
+                todo.extend(self.node.handle(now, feedback));
             }
         }
     }
 
-    fn perform(&mut self, action: Action) {
+    /// Performs `action`; what to tell the node right away, if anything.
+    fn perform(&mut self, action: Action) -> Option<Event<'static>> {
         let write = |w: SpoolWrite| {
             if let Some(writes) = &self.writes {
                 let _ = writes.send(w);
             }
         };
         match action {
+            Action::BuildField { job, inline: true } => {
+                return Some(Event::FieldBuilt(job.build()));
+            }
+            Action::PublishSamples { key, batch } => {
+                let n = batch.records.len() as u64;
+                let sent = serde_json::to_vec(&batch)
+                    .is_ok_and(|json| self.samples.try_send((key, json)).is_ok());
+                if !sent {
+                    return Some(Event::SamplesDropped(n));
+                }
+            }
             Action::BuildField { job, .. } => {
                 let this = self.this.clone();
                 self.runtime.spawn_blocking(move || {
@@ -763,10 +768,10 @@ impl Shared {
                     status: Box::new(status),
                 });
             }
-            Action::PublishSamples { .. } => unreachable!("sent by drive"),
             Action::Stop(why) => {
                 let _ = self.stop.try_send(why);
             }
         }
+        None
     }
 }

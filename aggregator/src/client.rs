@@ -250,14 +250,40 @@ pub async fn fleet_runs(
 ) -> Result<Vec<RunReport>, ClientError> {
     let selector = keys::selector(&keys::stats(prefix), &filter.to_parameters());
     let answers: Vec<(FleetStats, String)> = answers_of(session, &selector, timeout).await?;
-    let Some(most) = answers.iter().map(|(s, _)| s.runs).max() else {
-        return Err(ClientError::NoAnswer {
+    let most = most_runs(&answers, |s| s.runs, prefix, timeout)?;
+    let (runs, _) = merged_runs(session, prefix, filter, most, timeout).await?;
+    Ok(runs)
+}
+
+/// The most runs any one answer covers; no answer is an error.
+fn most_runs<T>(
+    answers: &[(T, String)],
+    runs_of: impl Fn(&T) -> u64,
+    prefix: &str,
+    timeout: Duration,
+) -> Result<u64, ClientError> {
+    answers
+        .iter()
+        .map(|(a, _)| runs_of(a))
+        .max()
+        .ok_or_else(|| ClientError::NoAnswer {
             prefix: prefix.to_owned(),
             timeout,
-        });
-    };
+        })
+}
+
+/// Every aggregator's runs under `filter` merged by the one rule, refused when fewer than
+/// `most`; and how many runs were collected before merging.
+async fn merged_runs(
+    session: &Session,
+    prefix: &str,
+    filter: &StatsFilter,
+    most: u64,
+    timeout: Duration,
+) -> Result<(Vec<RunReport>, usize), ClientError> {
     let (reports, _) = collected(session, prefix, filter, timeout).await?;
-    distinct_checked(reports, filter, most, timeout)
+    let n = reports.len();
+    Ok((distinct_checked(reports, filter, most, timeout)?, n))
 }
 
 /// An answer of the aggregators: one aggregator's, or computed from several aggregators'
@@ -373,15 +399,8 @@ async fn served<T: DeserializeOwned>(
             return Ok(Served::One { answer, aggregator });
         }
     }
-    let Some(most) = answers.iter().map(|(a, _)| runs_of(a)).max() else {
-        return Err(ClientError::NoAnswer {
-            prefix: prefix.to_owned(),
-            timeout,
-        });
-    };
-    let (reports, _) = collected(session, prefix, filter, timeout).await?;
-    let collected = reports.len();
-    let runs = distinct_checked(reports, filter, most, timeout)?;
+    let most = most_runs(&answers, runs_of, prefix, timeout)?;
+    let (runs, collected) = merged_runs(session, prefix, filter, most, timeout).await?;
     Ok(Served::Merged {
         answer: compute(&runs),
         aggregators: answers.into_iter().map(|(_, name)| name).collect(),
