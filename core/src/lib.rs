@@ -17,6 +17,7 @@
 //! - [`runlog`]: run logs (MRPB text format and CSV), read one record at a time.
 //! - [`topics`]: a robot's ROS 2 topics, their Zenoh keys, and decoding their payloads.
 //! - [`tf`]: the TF buffer, transforms between a robot's frames at a given time.
+//! - [`nav2`]: following nav2's navigation actions (which goal executes, how it ends).
 //! - [`runs`]: pairing messages into records and cutting them into runs (the run tracker).
 //! - [`stats`]: the one statistics engine: summaries, the statistics index, grouped and
 //!   filtered statistics, the direct computation from reports.
@@ -51,6 +52,7 @@ pub mod distance;
 pub mod geometry;
 pub mod map;
 pub mod metrics;
+pub mod nav2;
 pub mod reference;
 pub mod runlog;
 pub mod runs;

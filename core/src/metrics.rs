@@ -166,6 +166,15 @@ struct ExtraState {
     stop_time: f64,
     contacts: u64,
     in_contact: bool,
+    /// How far below the radius `d` must be for a contact: the distance source's own
+    /// uncertainty (0: any `d` below the radius).
+    #[serde(default)]
+    contact_tolerance: f64,
+    /// Contacts from a contact sensor, when the run has one: then `collisions` counts these.
+    #[serde(default)]
+    sensed_contacts: Option<u64>,
+    #[serde(default)]
+    sensor_touching: bool,
     /// Any extra sum that overflowed: the metric it feeds is `None`.
     overflowed: bool,
 }
@@ -391,7 +400,7 @@ impl MetricsEngine {
         }
         let contact = e
             .robot_radius
-            .is_some_and(|radius| r.d.is_some_and(|d| d < radius));
+            .is_some_and(|radius| r.d.is_some_and(|d| d < radius - e.contact_tolerance));
         if contact && !e.in_contact {
             e.contacts += 1;
         }
@@ -416,8 +425,60 @@ impl MetricsEngine {
             jerk: finite((ok && e.jerk_n > 0).then(|| e.jerk_sum / e.jerk_n as f64)),
             angle_over_length: finite((ok && e.path_length > 0.0).then(|| e.turn / e.path_length)),
             stop_time: finite(ok.then_some(e.stop_time)),
-            collisions: e.robot_radius.map(|_| e.contacts),
+            collisions: e
+                .sensed_contacts
+                .or(e.robot_radius.map(|_| e.contacts)),
+            recoveries: None,
         }
+    }
+
+    /// From now on a record is a contact only when its `d` is below the robot's radius by
+    /// more than `tolerance` metres (a grid's half cell diagonal: the distance source's own
+    /// uncertainty). A tolerance that is not a finite number at least 0 is taken as 0.
+    pub fn set_contact_tolerance(&mut self, tolerance: f64) {
+        self.extra.contact_tolerance = if tolerance.is_finite() && tolerance > 0.0 {
+            tolerance
+        } else {
+            0.0
+        };
+    }
+
+    /// Whether `collisions` counts a contact sensor's contacts.
+    pub fn uses_contact_sensor(&self) -> bool {
+        self.extra.sensed_contacts.is_some()
+    }
+
+    /// The tolerance of distance contacts, metres.
+    pub fn contact_tolerance(&self) -> f64 {
+        self.extra.contact_tolerance
+    }
+
+    /// The run has a contact sensor: from now on `collisions` counts its contacts (maximal
+    /// spans of `touching` readings, see [`contact_sensed`](Self::contact_sensed)), not the
+    /// records' distances.
+    pub fn use_contact_sensor(&mut self) {
+        self.extra.sensed_contacts.get_or_insert(0);
+    }
+
+    /// A reading of the contact sensor; returns whether it begins a contact. Ignored unless
+    /// [`use_contact_sensor`](Self::use_contact_sensor) was called.
+    pub fn contact_sensed(&mut self, touching: bool) -> bool {
+        let e = &mut self.extra;
+        let Some(count) = &mut e.sensed_contacts else {
+            return false;
+        };
+        let begins = touching && !e.sensor_touching;
+        if begins {
+            *count += 1;
+        }
+        e.sensor_touching = touching;
+        begins
+    }
+
+    /// Whether the last record was a distance contact (below the radius beyond the
+    /// tolerance).
+    pub fn in_distance_contact(&self) -> bool {
+        self.extra.in_contact
     }
 
     /// The robot's radius contacts are counted with, if any.
@@ -822,6 +883,50 @@ mod tests {
             d: Some(d),
             c: None,
         }
+    }
+
+    #[test]
+    fn contacts_beyond_the_tolerance_and_from_a_sensor() {
+        // d: 0.24 (below 0.25 by 0.01), 0.2 (by 0.05), 0.3, 0.1 (by 0.15), 0.24.
+        let ds = [0.24, 0.2, 0.3, 0.1, 0.24];
+        let records: Vec<Record> = ds
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| rec_full(i as f64, i as f64, 0.0, 0.0, 1.0, d))
+            .collect();
+        let count = |tolerance: f64| {
+            let mut e = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+            e.set_contact_tolerance(tolerance);
+            for r in &records {
+                e.push(r).unwrap();
+            }
+            e.extra_metrics().collisions
+        };
+        // No tolerance: every record but the third is a contact: spans [0, 1] and [3, 4].
+        assert_eq!(count(0.0), Some(2));
+        // 0.0354 (a 0.05 m cell's half diagonal): 0.2 and 0.1 only, two spans still.
+        assert_eq!(count(0.05 * std::f64::consts::FRAC_1_SQRT_2), Some(2));
+        // 0.1: only 0.1 is below 0.15.
+        assert_eq!(count(0.1), Some(1));
+        // A tolerance that is no distance counts as none.
+        assert_eq!(count(f64::NAN), Some(2));
+
+        // With a sensor, its spans are the contacts, whatever the distances.
+        let mut e = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        assert!(!e.contact_sensed(true), "no sensor yet: ignored");
+        e.use_contact_sensor();
+        for r in &records {
+            e.push(r).unwrap();
+        }
+        let begins: Vec<bool> = [false, true, true, false, true, false]
+            .into_iter()
+            .map(|t| e.contact_sensed(t))
+            .collect();
+        assert_eq!(begins, [false, true, false, false, true, false]);
+        assert_eq!(e.extra_metrics().collisions, Some(2));
+        let back: MetricsEngine =
+            serde_json::from_str(&serde_json::to_string(&e).unwrap()).unwrap();
+        assert_eq!(back, e);
     }
 
     #[test]

@@ -37,13 +37,15 @@ use std::sync::Arc;
 
 pub use fleet_proto::report::{DistanceSource, PoseSource};
 use fleet_proto::report::{
-    Outcome, Pose2D, RunEvent, RunEventKind, RunReport, RunSources, SampleBatch,
+    ContactCounting, GoalSource, Nav2Run, Outcome, Pose2D, RunEvent, RunEventKind, RunReport,
+    RunSources, RunsFrom, SampleBatch,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::distance::DistanceField;
 use crate::geometry::{self, Point2, Pose2};
 use crate::metrics::{MetricsEngine, Record, Rejection, SettingsError};
+use crate::nav2::{FollowedGoal, GoalChange, GoalEnd, GoalFollower};
 use crate::tf::{self, TfBuffer, TfConfig, TfInsertError};
 use crate::topics::{Input, StampedTransform, Topic};
 
@@ -92,7 +94,55 @@ pub struct TrackerConfig {
     pub labels: BTreeMap<String, String>,
     /// The speed the BARN-style score's optimal time is taken at, m/s.
     pub reference_speed: f64,
+    /// What begins and ends runs.
+    pub runs_from: RunsFromSetting,
+    /// Whether the robot has a contact sensor (the contact topic): then `collisions` counts
+    /// its contacts.
+    pub contact_sensor: bool,
 }
+
+/// What begins and ends runs (`fleet-agent run --runs-from`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RunsFromSetting {
+    /// nav2's actions once their status is seen; until then, the goal topic.
+    #[default]
+    Auto,
+    /// nav2's actions only: a goal on the goal topic gives a run's goal pose, never a run.
+    Action,
+    /// The goal topic only; the actions are not followed.
+    GoalTopic,
+}
+
+impl RunsFromSetting {
+    pub const NAMES: [&'static str; 3] = ["auto", "action", "goal-topic"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RunsFromSetting::Auto => "auto",
+            RunsFromSetting::Action => "action",
+            RunsFromSetting::GoalTopic => "goal-topic",
+        }
+    }
+}
+
+impl std::str::FromStr for RunsFromSetting {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<RunsFromSetting, String> {
+        [
+            RunsFromSetting::Auto,
+            RunsFromSetting::Action,
+            RunsFromSetting::GoalTopic,
+        ]
+        .into_iter()
+        .find(|r| r.name() == s)
+        .ok_or_else(|| format!("unknown run source {s:?}: expected auto, action or goal-topic"))
+    }
+}
+
+/// A goal on the goal topic and an action goal this close on the robot's clock (seconds) are
+/// one goal: bt_navigator turns a `goal_pose` into a `navigate_to_pose` goal.
+pub const GOAL_MATCH: f64 = 2.0;
 
 /// The default speed of the BARN-style score's optimal time, m/s: nav2 Regulated Pure
 /// Pursuit's `desired_linear_vel` (and the simulator's robots' top speed).
@@ -129,6 +179,8 @@ impl TrackerConfig {
             lethal_cost: 100,
             labels: BTreeMap::new(),
             reference_speed: DEFAULT_REFERENCE_SPEED,
+            runs_from: RunsFromSetting::Auto,
+            contact_sensor: false,
         }
     }
 
@@ -141,6 +193,12 @@ impl TrackerConfig {
                 Topic::PoseEstimate => self.pose_source == PoseSource::Topic,
                 Topic::Costmap => self.distance_source == DistanceSource::LocalCostmap,
                 Topic::Scan => self.distance_source == DistanceSource::Scan,
+                Topic::NavigateToPoseStatus
+                | Topic::NavigateToPoseFeedback
+                | Topic::NavigateThroughPosesStatus
+                | Topic::NavigateThroughPosesFeedback
+                | Topic::Plan => self.runs_from != RunsFromSetting::GoalTopic,
+                Topic::Contact => self.contact_sensor,
                 _ => true,
             })
             .collect()
@@ -214,6 +272,36 @@ pub struct ActiveRun {
     /// default).
     #[serde(default)]
     pub reference_speed: Option<f64>,
+    /// What began the run (`None` in checkpoints of earlier agents: the goal topic).
+    #[serde(default)]
+    pub runs_from: Option<RunsFrom>,
+    /// Where `goal` came from (`None` in checkpoints of earlier agents: the goal topic).
+    #[serde(default)]
+    pub goal_source: Option<GoalSource>,
+    /// nav2's side, for a run its action drives.
+    #[serde(default)]
+    pub nav2: Option<ActionRun>,
+    /// The robot's pose at the last record.
+    #[serde(default)]
+    pub last_pose: Option<Pose2D>,
+    /// The caller's wall clock (UTC, Unix seconds) when the run began and at its last
+    /// message.
+    #[serde(default)]
+    pub started_wall: Option<f64>,
+    #[serde(default)]
+    pub last_wall: Option<f64>,
+}
+
+/// What nav2's action said of a run it drives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionRun {
+    pub goal: FollowedGoal,
+    /// The terminal status, once known.
+    pub end: Option<GoalEnd>,
+    /// The last feedback's values.
+    pub recoveries: Option<u64>,
+    pub distance_remaining: Option<f64>,
+    pub navigation_time: Option<f64>,
 }
 
 impl ActiveRun {
@@ -224,13 +312,32 @@ impl ActiveRun {
         let extra = self.engine.extra_metrics();
         let reference_speed = self.reference_speed.unwrap_or(DEFAULT_REFERENCE_SPEED);
         let reference_length = self.reference_length;
+        let mut extra = extra;
+        extra.recoveries = self.nav2.as_ref().and_then(|n| n.recoveries);
+        let (goal, goal_source) = (self.goal, self.goal_source);
+        let contacts = self.engine.robot_radius().map(|_| ContactCounting {
+            source: if self.engine.uses_contact_sensor() {
+                "contact_topic".into()
+            } else {
+                "distance".into()
+            },
+            tolerance: self.engine.contact_tolerance(),
+        });
+        let nav2 = self.nav2.map(|n| Nav2Run {
+            action: n.goal.action.name().to_owned(),
+            goal_id: n.goal.id.to_string(),
+            status: n.end.map(|e| e.name().to_owned()),
+            recoveries: n.recoveries,
+            distance_remaining: n.distance_remaining,
+            navigation_time: n.navigation_time,
+        });
         let report = RunReport {
             robot: self.robot,
             planner: self.planner,
             run_id: self.run_id,
             map: self.map,
             start: self.start,
-            goal: self.goal,
+            goal,
             outcome,
             reason: reason.into(),
             started_at: self.started_at,
@@ -252,6 +359,12 @@ impl ActiveRun {
             robot_radius: self.engine.robot_radius(),
             reference_speed: Some(reference_speed),
             reference_unavailable: None,
+            runs_from: self.runs_from,
+            goal_source,
+            nav2,
+            contacts,
+            started_wall: self.started_wall,
+            ended_wall: self.last_wall,
         };
         with_reference(report, reference_length)
     }
@@ -385,6 +498,15 @@ pub struct RunTracker {
     next_task: Option<RunTask>,
     /// Whether a run's end leaves its reference path to the caller.
     defer_references: bool,
+    /// nav2's action goals, followed one at a time.
+    follower: GoalFollower,
+    /// Whether an action's status was seen (in `auto`, from then on runs come from it).
+    action_seen: bool,
+    /// The latest goal on the goal topic, in the map frame, with the clock when it came, for
+    /// the action goal it becomes.
+    pending_goal: Option<(f64, Pose2D)>,
+    /// The caller's wall clock at the message being handled (UTC, Unix seconds).
+    wall: Option<f64>,
 }
 
 /// A pose of the robot for a record: where in the map, since when, from what.
@@ -426,6 +548,10 @@ impl RunTracker {
             counters: Counters::default(),
             next_task: None,
             defer_references: false,
+            follower: GoalFollower::new(),
+            action_seen: false,
+            pending_goal: None,
+            wall: None,
         })
     }
 
@@ -438,6 +564,31 @@ impl RunTracker {
 
     pub fn config(&self) -> &TrackerConfig {
         &self.config
+    }
+
+    /// The caller's wall-clock time (UTC, Unix seconds) at the message about to be handled:
+    /// reports carry it for their runs' start and end. The tracker reads no clock.
+    pub fn set_wall_time(&mut self, unix_seconds: f64) {
+        if unix_seconds.is_finite() {
+            self.wall = Some(unix_seconds);
+            if let Some(run) = &mut self.run {
+                run.last_wall = Some(unix_seconds);
+            }
+        }
+    }
+
+    /// Whether runs come from nav2's action now (rather than from the goal topic).
+    pub fn runs_from_action(&self) -> bool {
+        match self.config.runs_from {
+            RunsFromSetting::Action => true,
+            RunsFromSetting::GoalTopic => false,
+            RunsFromSetting::Auto => self.action_seen,
+        }
+    }
+
+    /// Status entries of nav2's actions not read (arrays beyond their bound).
+    pub fn ignored_statuses(&self) -> u64 {
+        self.follower.ignored()
     }
 
     /// The run in progress, if any.
@@ -697,39 +848,106 @@ impl RunTracker {
                     self.reject_message(Topic::Goal);
                     return out;
                 };
+                let goal = geometry::to_wire(&goal);
+                if self.runs_from_action() {
+                    self.goal_of_action(goal);
+                    return out;
+                }
                 self.end(Outcome::Aborted, "a new goal arrived", &mut out);
                 let now = match &self.odom {
                     Some(o) => o.stamp,
                     None => at,
                 };
-                let run_id = run_id();
-                let goal = geometry::to_wire(&goal);
-                let next_task = self.next_task.take().unwrap_or_default();
-                let task = self.run_task(next_task);
-                self.run = Some(ActiveRun {
-                    run_id: run_id.clone(),
+                self.begin(
+                    run_id(),
                     goal,
-                    start: None,
-                    started_at: now,
-                    last_time: now,
-                    engine: MetricsEngine::with_robot_radius(
-                        self.config.d_safe,
-                        self.config.robot_radius,
-                    )
-                    .unwrap_or_else(|_| unreachable!("checked in new")),
-                    rejected_messages: BTreeMap::new(),
-                    samples_dropped: 0,
-                    seq: 0,
-                    robot: self.config.robot.clone(),
-                    planner: self.config.planner.clone(),
-                    map: self.config.map.clone(),
-                    sources: None,
-                    task,
-                    reference_length: None,
-                    reference_speed: Some(self.config.reference_speed),
-                });
-                self.pending.clear();
-                out.push(Output::RunStarted { run_id, goal });
+                    GoalSource::GoalTopic,
+                    RunsFrom::GoalTopic,
+                    now,
+                    None,
+                    &mut out,
+                );
+            }
+            Input::GoalStatuses { action, statuses } => {
+                if self.config.runs_from == RunsFromSetting::GoalTopic {
+                    return out;
+                }
+                self.action_seen = true;
+                let changes = self.follower.status(action, &statuses);
+                let mut run_id = Some(run_id);
+                for change in changes {
+                    match change {
+                        GoalChange::Ended(goal, end) => self.action_ended(goal, end, &mut out),
+                        GoalChange::Began(goal) => {
+                            if let Some(id) = run_id.take() {
+                                self.action_began(goal, id(), &mut out);
+                            }
+                        }
+                    }
+                }
+            }
+            Input::Feedback {
+                action,
+                goal,
+                recoveries,
+                distance_remaining,
+                navigation_time,
+            } => {
+                let Some(n) = self.run.as_mut().and_then(|r| r.nav2.as_mut()) else {
+                    return out;
+                };
+                if n.goal.action == action && n.goal.id == goal {
+                    n.recoveries = Some(recoveries.max(0) as u64);
+                    n.distance_remaining = (distance_remaining.is_finite()
+                        && distance_remaining >= 0.0)
+                        .then_some(distance_remaining as f64);
+                    n.navigation_time = navigation_time.is_finite().then_some(navigation_time);
+                }
+            }
+            Input::Plan { stamp, frame, goal } => {
+                if !stamp.is_finite() || goal.is_some_and(|g| !geometry::is_finite(&g)) {
+                    self.reject_message(Topic::Plan);
+                    return out;
+                }
+                if stamp != 0.0 {
+                    self.clock(stamp, &mut out);
+                }
+                let Some(goal) = goal else { return out };
+                let at = if stamp != 0.0 {
+                    stamp
+                } else {
+                    self.clock.unwrap_or(0.0)
+                };
+                let Some(goal) = self
+                    .to_map_frame(&frame, at, &goal)
+                    .filter(|g| geometry::is_finite(g) && geometry::yaw(g).is_finite())
+                else {
+                    return out;
+                };
+                if let Some(run) = &mut self.run {
+                    if run.nav2.is_some() && run.goal_source != Some(GoalSource::GoalTopic) {
+                        run.goal = geometry::to_wire(&goal);
+                        run.goal_source = Some(GoalSource::Plan);
+                    }
+                }
+            }
+            Input::Contact { stamp, touching } => {
+                if let Some(stamp) = stamp {
+                    if !stamp.is_finite() {
+                        self.reject_message(Topic::Contact);
+                        return out;
+                    }
+                    self.clock(stamp, &mut out);
+                }
+                let Some(run) = &mut self.run else { return out };
+                let begins = run.engine.contact_sensed(touching);
+                if begins && run.nav2.is_none() {
+                    self.end(
+                        Outcome::Collided,
+                        "the robot's contact sensor reports a contact",
+                        &mut out,
+                    );
+                }
             }
             Input::RunEvent(event) => match event.event {
                 RunEventKind::End => {
@@ -1033,9 +1251,11 @@ impl RunTracker {
             _ => None,
         };
         let found = found.map(|(l, d)| ((l.stamp, l.map_pose), d));
+        let tolerance = self.contact_tolerance();
         let Some(run) = &mut self.run else {
             return;
         };
+        run.engine.set_contact_tolerance(tolerance);
         let ((stamp_of_pose, map_pose), d) = match found {
             Ok(found) => found,
             Err(rejection) => {
@@ -1062,11 +1282,13 @@ impl RunTracker {
         if run.engine.push(&record).is_err() {
             return;
         }
-        run.start.get_or_insert(Pose2D {
+        let here = Pose2D {
             x: record.x,
             y: record.y,
             theta: record.theta,
-        });
+        };
+        run.start.get_or_insert(here);
+        run.last_pose = Some(here);
         if run.sources.is_none() {
             run.sources = sources;
         }
@@ -1075,19 +1297,168 @@ impl RunTracker {
         self.check_end(t, p, d, out);
     }
 
+    /// Begins a run (the one in progress, if any, ended before by the caller).
+    #[allow(clippy::too_many_arguments)]
+    fn begin(
+        &mut self,
+        run_id: String,
+        goal: Pose2D,
+        goal_source: GoalSource,
+        runs_from: RunsFrom,
+        started_at: f64,
+        nav2: Option<ActionRun>,
+        out: &mut Vec<Output>,
+    ) {
+        let next_task = self.next_task.take().unwrap_or_default();
+        let task = self.run_task(next_task);
+        let mut engine =
+            MetricsEngine::with_robot_radius(self.config.d_safe, self.config.robot_radius)
+                .unwrap_or_else(|_| unreachable!("checked in new"));
+        if self.config.contact_sensor {
+            engine.use_contact_sensor();
+        }
+        engine.set_contact_tolerance(self.contact_tolerance());
+        self.run = Some(ActiveRun {
+            run_id: run_id.clone(),
+            goal,
+            start: None,
+            started_at,
+            last_time: started_at,
+            engine,
+            rejected_messages: BTreeMap::new(),
+            samples_dropped: 0,
+            seq: 0,
+            robot: self.config.robot.clone(),
+            planner: self.config.planner.clone(),
+            map: self.config.map.clone(),
+            sources: None,
+            task,
+            reference_length: None,
+            reference_speed: Some(self.config.reference_speed),
+            runs_from: Some(runs_from),
+            goal_source: Some(goal_source),
+            nav2,
+            last_pose: None,
+            started_wall: self.wall,
+            last_wall: self.wall,
+        });
+        self.pending.clear();
+        out.push(Output::RunStarted { run_id, goal });
+    }
+
+    /// The distance source's own uncertainty, metres: half a cell's diagonal of the grid
+    /// that gives `d` (the map's or the costmap's), 0 for a laser.
+    fn contact_tolerance(&self) -> f64 {
+        let grid = match self.config.distance_source {
+            DistanceSource::Map => self.map.as_ref(),
+            DistanceSource::LocalCostmap => self.costmap.as_ref(),
+            DistanceSource::Scan => None,
+        };
+        grid.map_or(0.0, |g| {
+            g.field.geometry().resolution * std::f64::consts::FRAC_1_SQRT_2
+        })
+    }
+
+    /// A goal on the goal topic while runs come from the action: the goal pose of the action
+    /// goal it becomes (the one begun just before, or the next).
+    fn goal_of_action(&mut self, goal: Pose2D) {
+        let now = self.clock.unwrap_or(0.0);
+        if let Some(run) = &mut self.run {
+            if run.nav2.is_some()
+                && run.goal_source != Some(GoalSource::GoalTopic)
+                && (now - run.started_at).abs() <= GOAL_MATCH
+            {
+                run.goal = goal;
+                run.goal_source = Some(GoalSource::GoalTopic);
+                return;
+            }
+        }
+        self.pending_goal = Some((now, goal));
+    }
+
+    /// nav2 began following `goal`: a run begins (or the goal-topic run that became this
+    /// goal is adopted).
+    fn action_began(&mut self, goal: FollowedGoal, run_id: String, out: &mut Vec<Output>) {
+        let accepted = (goal.accepted_at != 0.0).then_some(goal.accepted_at);
+        let now = self.clock.or(accepted).unwrap_or(0.0);
+        let action = ActionRun {
+            goal,
+            end: None,
+            recoveries: None,
+            distance_remaining: None,
+            navigation_time: None,
+        };
+        // A goal-topic run begun just before is this goal, sent through bt_navigator.
+        if let Some(run) = &mut self.run {
+            if run.nav2.is_none() && (now - run.started_at).abs() <= GOAL_MATCH {
+                run.nav2 = Some(action);
+                run.runs_from = Some(RunsFrom::Action);
+                return;
+            }
+        }
+        self.end(Outcome::Aborted, "nav2 began a new goal", out);
+        let (goal_pose, source) = match self.pending_goal.take() {
+            Some((at, pose)) if (now - at).abs() <= GOAL_MATCH => (pose, GoalSource::GoalTopic),
+            _ => {
+                let here = self
+                    .locate()
+                    .ok()
+                    .map(|l| geometry::to_wire(&l.map_pose))
+                    .unwrap_or(Pose2D {
+                        x: 0.0,
+                        y: 0.0,
+                        theta: 0.0,
+                    });
+                (here, GoalSource::Unknown)
+            }
+        };
+        let started_at = match accepted {
+            Some(a) if self.clock.is_none_or(|c| (c - a).abs() <= GOAL_MATCH) => a,
+            _ => now,
+        };
+        self.begin(
+            run_id,
+            goal_pose,
+            source,
+            RunsFrom::Action,
+            started_at,
+            Some(action),
+            out,
+        );
+    }
+
+    /// nav2 ended `goal` with `end`: so ends its run.
+    fn action_ended(&mut self, goal: FollowedGoal, end: GoalEnd, out: &mut Vec<Output>) {
+        let Some(run) = &mut self.run else { return };
+        let Some(n) = &mut run.nav2 else { return };
+        if n.goal.id != goal.id || n.goal.action != goal.action {
+            return;
+        }
+        n.end = Some(end);
+        let outcome = match end {
+            GoalEnd::Succeeded => Outcome::Reached,
+            GoalEnd::Aborted | GoalEnd::Canceled | GoalEnd::Preempted => Outcome::Aborted,
+        };
+        self.end(outcome, end.reason(goal.action), out);
+    }
+
     fn check_end(&mut self, t: f64, p: Point2<f64>, d: Option<f64>, out: &mut Vec<Output>) {
         let Some(run) = &self.run else {
             return;
         };
         let to_goal = (p - geometry::position(&run.goal)).norm();
-        if d.is_some_and(|d| d < self.config.robot_radius) {
+        let tolerance = run.engine.contact_tolerance();
+        // While nav2 drives the run, only its status (or the run timeout) ends it.
+        let owned = run.nav2.is_some();
+        if !owned && d.is_some_and(|d| d < self.config.robot_radius - tolerance) {
             let reason = format!(
-                "{:.3} m from an obstacle, below the robot radius {} m",
+                "{:.3} m from an obstacle, below the robot radius {} m by more than the distance source's tolerance {:.3} m",
                 d.unwrap_or_default(),
-                self.config.robot_radius
+                self.config.robot_radius,
+                tolerance
             );
             self.end(Outcome::Collided, reason, out);
-        } else if to_goal <= self.config.goal_tolerance {
+        } else if !owned && to_goal <= self.config.goal_tolerance {
             let reason = format!("within {} m of the goal", self.config.goal_tolerance);
             self.end(Outcome::Reached, reason, out);
         } else if t - run.started_at > self.config.run_timeout {
@@ -1160,7 +1531,22 @@ impl RunTracker {
         let Some(mut run) = self.run.take() else {
             return;
         };
-        if run.reference_length.is_none() {
+        if run.nav2.as_ref().is_some_and(|n| n.end.is_none()) {
+            self.follower.forget_current();
+        }
+        if self.wall.is_some() {
+            run.last_wall = self.wall;
+        }
+        // nav2 succeeded without the agent seeing the goal: the robot is at it.
+        let succeeded = run.nav2.as_ref().is_some_and(|n| n.end == Some(GoalEnd::Succeeded));
+        if let (Some(GoalSource::Unknown), true, Some(last)) =
+            (run.goal_source, succeeded, run.last_pose)
+        {
+            run.goal = last;
+            run.goal_source = Some(GoalSource::EndPose);
+        }
+        let goal_known = run.goal_source != Some(GoalSource::Unknown);
+        if run.reference_length.is_none() && goal_known {
             if let Some(job) = self.reference_job(&run) {
                 if self.defer_references {
                     let report = run.into_report(outcome, reason);
@@ -1406,6 +1792,294 @@ mod tests {
         let r = reports(&out);
         assert_eq!(r[0].outcome, Outcome::Timeout);
         assert_eq!(r[0].ended_at, 105.5);
+    }
+
+    fn status(entries: &[(u8, f64, i8)]) -> Input {
+        Input::GoalStatuses {
+            action: Nav2Action::NavigateToPose,
+            statuses: entries
+                .iter()
+                .map(|&(id, at, status)| fleet_proto::ros::GoalStatus {
+                    goal_info: fleet_proto::ros::GoalInfo {
+                        goal_id: [id; 16],
+                        stamp: fleet_proto::ros::Time::from_seconds(at),
+                    },
+                    status,
+                })
+                .collect(),
+        }
+    }
+
+    fn plan_to(stamp: f64, x: f64, y: f64) -> Input {
+        Input::Plan {
+            stamp,
+            frame: "map".into(),
+            goal: Some(pose(x, y, 0.0)),
+        }
+    }
+
+    fn feedback(id: u8, recoveries: i16) -> Input {
+        Input::Feedback {
+            action: Nav2Action::NavigateToPose,
+            goal: GoalId([id; 16]),
+            recoveries,
+            distance_remaining: 1.5,
+            navigation_time: 3.0,
+        }
+    }
+
+    use crate::nav2::{GoalId, Nav2Action};
+    use fleet_proto::ros::goal_status::{ABORTED, ACCEPTED, EXECUTING, SUCCEEDED};
+
+    #[test]
+    fn an_action_goal_is_a_run_that_only_nav2_ends() {
+        let mut t = tracker();
+        t.set_wall_time(1_700_000_000.0);
+        let mut out = feed(
+            &mut t,
+            vec![odom(9.5, 5.0, 5.0, 0.0), status(&[(1, 10.0, ACCEPTED)])],
+        );
+        assert!(matches!(out[0], Output::RunStarted { .. }));
+        assert!(t.runs_from_action());
+        out.extend(feed(
+            &mut t,
+            vec![
+                plan_to(10.2, 0.3, 5.0),
+                status(&[(1, 10.0, EXECUTING)]),
+                odom(11.0, 5.0, 5.0, 0.3),
+                cmd(),
+                // 0.05 m from the wall's cell centres: a contact, yet the run goes on.
+                odom(12.0, 0.1, 5.0, 0.3),
+                cmd(),
+                // Within the goal tolerance of the plan's end: nav2 has not said so yet.
+                odom(13.0, 0.3, 5.0, 0.0),
+                cmd(),
+                feedback(1, 2),
+                feedback(9, 7),
+            ],
+        ));
+        assert!(reports(&out).is_empty(), "{out:?}");
+        t.set_wall_time(1_700_000_004.5);
+        let end = feed(&mut t, vec![status(&[(1, 10.0, SUCCEEDED)])]);
+        let r = reports(&end);
+        assert_eq!(r.len(), 1);
+        let r = r[0];
+        assert_eq!(r.outcome, Outcome::Reached);
+        assert_eq!(r.reason, "nav2's navigate_to_pose goal SUCCEEDED");
+        assert_eq!(r.runs_from, Some(RunsFrom::Action));
+        assert_eq!(r.goal_source, Some(GoalSource::Plan));
+        assert_eq!((r.goal.x, r.goal.y), (0.3, 5.0));
+        assert_eq!(r.started_at, 10.0);
+        assert_eq!(r.records, 3);
+        let n = r.nav2.as_ref().unwrap();
+        assert_eq!(n.goal_id, "01010101-0101-0101-0101-010101010101");
+        assert_eq!(n.status.as_deref(), Some("succeeded"));
+        assert_eq!((n.recoveries, n.navigation_time), (Some(2), Some(3.0)));
+        assert_eq!(r.extra_metrics.recoveries, Some(2));
+        // The contact was counted (d 0.05 m, below 0.25 - 0.0707).
+        assert_eq!(r.extra_metrics.collisions, Some(1));
+        let c = r.contacts.as_ref().unwrap();
+        assert_eq!(c.source, "distance");
+        assert!((c.tolerance - 0.1 * std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-12);
+        assert_eq!(
+            (r.started_wall, r.ended_wall),
+            (Some(1_700_000_000.0), Some(1_700_000_004.5))
+        );
+        // The goal is repeated, terminal, in later arrays: no run.
+        let later = feed(
+            &mut t,
+            vec![
+                status(&[(1, 10.0, SUCCEEDED)]),
+                odom(14.0, 0.3, 5.0, 0.0),
+                status(&[(1, 10.0, SUCCEEDED), (2, 5.0, ABORTED)]),
+            ],
+        );
+        assert!(later.is_empty(), "{later:?}");
+        assert!(t.active().is_none());
+        // A goal on the goal topic no longer begins a run.
+        assert!(feed(&mut t, vec![goal(8.0, 8.0)]).is_empty());
+        assert!(t.active().is_none());
+    }
+
+    #[test]
+    fn a_preempted_goal_ends_and_the_new_one_runs_until_nav2_aborts_it() {
+        let mut t = tracker();
+        feed(
+            &mut t,
+            vec![
+                odom(1.0, 5.0, 5.0, 0.0),
+                status(&[(1, 1.0, EXECUTING)]),
+                cmd(),
+                odom(2.0, 5.5, 5.0, 0.5),
+                cmd(),
+            ],
+        );
+        let out = feed(
+            &mut t,
+            vec![status(&[(1, 1.0, EXECUTING), (2, 2.5, ACCEPTED)])],
+        );
+        let r = reports(&out);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].outcome, Outcome::Aborted);
+        assert_eq!(
+            r[0].nav2.as_ref().unwrap().status.as_deref(),
+            Some("preempted")
+        );
+        // Nothing told the goal: unknown, so no reference path.
+        assert_eq!(r[0].goal_source, Some(GoalSource::Unknown));
+        assert_eq!(r[0].reference_length, None);
+        assert!(matches!(out.last(), Some(Output::RunStarted { .. })));
+        let out = feed(
+            &mut t,
+            vec![
+                cmd(),
+                odom(3.0, 6.0, 5.0, 0.5),
+                cmd(),
+                status(&[(1, 1.0, ABORTED), (2, 2.5, ABORTED)]),
+            ],
+        );
+        let r = reports(&out);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].outcome, Outcome::Aborted);
+        assert_eq!(r[0].reason, "nav2's navigate_to_pose goal was ABORTED");
+        assert_eq!(r[0].nav2.as_ref().unwrap().status.as_deref(), Some("aborted"));
+        assert_eq!(r[0].started_at, 2.5);
+    }
+
+    #[test]
+    fn a_goal_pose_that_bt_navigator_turns_into_an_action_goal_is_one_run() {
+        // Before any status: the goal topic begins the run; the action goal is that goal.
+        let mut t = tracker();
+        let out = feed(
+            &mut t,
+            vec![
+                odom(1.0, 5.0, 5.0, 0.0),
+                goal_at(1.0, "map", 9.0, 5.0),
+                status(&[(3, 1.2, ACCEPTED)]),
+                cmd(),
+                odom(2.0, 9.0, 5.0, 0.0),
+                cmd(),
+            ],
+        );
+        let started = out
+            .iter()
+            .filter(|o| matches!(o, Output::RunStarted { .. }))
+            .count();
+        assert_eq!(started, 1);
+        assert!(reports(&out).is_empty(), "within the tolerance, nav2 decides");
+        let r = feed(&mut t, vec![status(&[(3, 1.2, SUCCEEDED)])]);
+        let r = reports(&r);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].runs_from, Some(RunsFrom::Action));
+        assert_eq!(r[0].goal_source, Some(GoalSource::GoalTopic));
+        assert_eq!((r[0].goal.x, r[0].goal.y), (9.0, 5.0));
+        assert!(r[0].reference_length.is_some());
+
+        // Once the action is known, a goal_pose gives the next action goal its pose,
+        // whichever comes first.
+        let out = feed(
+            &mut t,
+            vec![
+                odom(5.0, 9.0, 5.0, 0.0),
+                goal_at(5.0, "map", 12.0, 5.0),
+                status(&[(4, 5.1, ACCEPTED)]),
+                plan_to(5.3, 12.0, 5.2),
+                status(&[(4, 5.1, SUCCEEDED)]),
+                odom(7.9, 12.0, 5.2, 0.0),
+                status(&[(5, 8.0, ACCEPTED)]),
+                goal_at(8.1, "map", 3.0, 5.0),
+                status(&[(5, 8.0, SUCCEEDED)]),
+            ],
+        );
+        let r = reports(&out);
+        assert_eq!(r.len(), 2);
+        assert_eq!((r[0].goal.x, r[0].goal.y), (12.0, 5.0));
+        assert_eq!(r[0].goal_source, Some(GoalSource::GoalTopic));
+        assert_eq!((r[1].goal.x, r[1].goal.y), (3.0, 5.0));
+        // Succeeded with no record: the goal is what the topic said.
+        assert_eq!(r[1].goal_source, Some(GoalSource::GoalTopic));
+    }
+
+    #[test]
+    fn a_clock_reset_ends_an_action_run_and_its_goal_never_runs_again() {
+        let mut t = tracker();
+        feed(
+            &mut t,
+            vec![
+                odom(50.0, 5.0, 5.0, 0.0),
+                status(&[(1, 50.0, EXECUTING)]),
+                cmd(),
+            ],
+        );
+        let out = feed(&mut t, vec![odom(0.5, 5.0, 5.0, 0.0)]);
+        let r = reports(&out);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].outcome, Outcome::Aborted);
+        assert_eq!(r[0].nav2.as_ref().unwrap().status, None);
+        // The old goal, still in the array after the reset: no new run. A new goal: one.
+        assert!(feed(&mut t, vec![status(&[(1, 50.0, EXECUTING)])]).is_empty());
+        let out = feed(&mut t, vec![status(&[(1, 50.0, ABORTED), (2, 1.0, ACCEPTED)])]);
+        assert!(matches!(out[..], [Output::RunStarted { .. }]), "{out:?}");
+        assert_eq!(t.active().unwrap().started_at, 1.0);
+    }
+
+    #[test]
+    fn without_the_action_a_contact_ends_a_run_only_beyond_the_tolerance_or_from_a_sensor() {
+        let config = TrackerConfig {
+            runs_from: RunsFromSetting::GoalTopic,
+            ..TrackerConfig::new("bot", "dwa")
+        };
+        let mut t = RunTracker::new(config.clone()).unwrap();
+        t.set_field(field());
+        // x = 0.25: 0.2 m from the cell centres, below 0.25 by 0.05 < 0.0707: no contact.
+        let out = feed(
+            &mut t,
+            vec![
+                odom(0.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                cmd(),
+                odom(1.0, 0.25, 5.0, 0.0),
+                cmd(),
+                status(&[(1, 1.0, ACCEPTED)]),
+            ],
+        );
+        assert!(reports(&out).is_empty());
+        assert!(!t.runs_from_action(), "goal-topic: the action is not followed");
+        let out = feed(&mut t, vec![odom(2.0, 0.2, 5.0, 0.0), cmd()]);
+        let r = reports(&out);
+        assert_eq!(r[0].outcome, Outcome::Collided);
+        assert_eq!(r[0].runs_from, Some(RunsFrom::GoalTopic));
+        // It ended at the odometry's pose, before a command made it a record.
+        assert_eq!(r[0].records, 2);
+
+        // With a contact sensor, the sensor's contact ends it, and counts.
+        let mut t = RunTracker::new(TrackerConfig {
+            contact_sensor: true,
+            ..config
+        })
+        .unwrap();
+        t.set_field(field());
+        let out = feed(
+            &mut t,
+            vec![
+                odom(0.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                cmd(),
+                Input::Contact {
+                    stamp: Some(0.5),
+                    touching: false,
+                },
+                cmd(),
+                Input::Contact {
+                    stamp: None,
+                    touching: true,
+                },
+            ],
+        );
+        let r = reports(&out);
+        assert_eq!(r[0].outcome, Outcome::Collided);
+        assert_eq!(r[0].extra_metrics.collisions, Some(1));
+        assert_eq!(r[0].contacts.as_ref().unwrap().source, "contact_topic");
     }
 
     #[test]

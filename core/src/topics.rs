@@ -11,6 +11,7 @@ use fleet_proto::ros;
 
 use crate::geometry::{self, Point2, Pose2};
 use crate::map::{GridGeometry, MapError, OccupancyGrid};
+use crate::nav2::{GoalId, Nav2Action};
 use crate::tf::{self, Transform3};
 
 /// The topics the agent reads.
@@ -32,10 +33,23 @@ pub enum Topic {
     Costmap,
     /// `sensor_msgs/LaserScan`.
     Scan,
+    /// `action_msgs/GoalStatusArray`: `navigate_to_pose/_action/status`.
+    NavigateToPoseStatus,
+    /// `nav2_msgs/action/NavigateToPose_FeedbackMessage`: `navigate_to_pose/_action/feedback`.
+    NavigateToPoseFeedback,
+    /// `action_msgs/GoalStatusArray`: `navigate_through_poses/_action/status`.
+    NavigateThroughPosesStatus,
+    /// `nav2_msgs/action/NavigateThroughPoses_FeedbackMessage`.
+    NavigateThroughPosesFeedback,
+    /// `nav_msgs/Path`: the global plan; its last pose is the goal of an action's run.
+    Plan,
+    /// A contact sensor: `std_msgs/Bool`, `ros_gz_interfaces/Contacts` or
+    /// `gazebo_msgs/ContactsState` (told apart by their bytes).
+    Contact,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 11] = [
+    pub const ALL: [Topic; 17] = [
         Topic::Odometry,
         Topic::CmdVel,
         Topic::Map,
@@ -47,6 +61,12 @@ impl Topic {
         Topic::PoseEstimate,
         Topic::Costmap,
         Topic::Scan,
+        Topic::NavigateToPoseStatus,
+        Topic::NavigateToPoseFeedback,
+        Topic::NavigateThroughPosesStatus,
+        Topic::NavigateThroughPosesFeedback,
+        Topic::Plan,
+        Topic::Contact,
     ];
 
     /// The short name used in counters and reports.
@@ -63,6 +83,25 @@ impl Topic {
             Topic::PoseEstimate => "pose",
             Topic::Costmap => "local_costmap",
             Topic::Scan => "scan",
+            Topic::NavigateToPoseStatus => "navigate_to_pose/status",
+            Topic::NavigateToPoseFeedback => "navigate_to_pose/feedback",
+            Topic::NavigateThroughPosesStatus => "navigate_through_poses/status",
+            Topic::NavigateThroughPosesFeedback => "navigate_through_poses/feedback",
+            Topic::Plan => "plan",
+            Topic::Contact => "contact",
+        }
+    }
+
+    /// The nav2 action whose status or feedback this topic carries, if any.
+    pub fn action(self) -> Option<Nav2Action> {
+        match self {
+            Topic::NavigateToPoseStatus | Topic::NavigateToPoseFeedback => {
+                Some(Nav2Action::NavigateToPose)
+            }
+            Topic::NavigateThroughPosesStatus | Topic::NavigateThroughPosesFeedback => {
+                Some(Nav2Action::NavigateThroughPoses)
+            }
+            _ => None,
         }
     }
 
@@ -87,6 +126,13 @@ pub struct TopicNames {
     pub pose: String,
     pub costmap: String,
     pub scan: String,
+    /// nav2's `NavigateToPose` action; its topics are `<name>/_action/status` and
+    /// `<name>/_action/feedback`.
+    pub navigate_to_pose: String,
+    /// nav2's `NavigateThroughPoses` action.
+    pub navigate_through_poses: String,
+    pub plan: String,
+    pub contact: String,
 }
 
 impl Default for TopicNames {
@@ -103,12 +149,16 @@ impl Default for TopicNames {
             pose: "amcl_pose".into(),
             costmap: "local_costmap/costmap".into(),
             scan: "scan".into(),
+            navigate_to_pose: "navigate_to_pose".into(),
+            navigate_through_poses: "navigate_through_poses".into(),
+            plan: "plan".into(),
+            contact: "bumper".into(),
         }
     }
 }
 
 impl TopicNames {
-    /// The name of `topic`.
+    /// The name of `topic` (for an action's topics, the action's name).
     pub fn get(&self, topic: Topic) -> &str {
         match topic {
             Topic::Odometry => &self.odom,
@@ -122,12 +172,28 @@ impl TopicNames {
             Topic::PoseEstimate => &self.pose,
             Topic::Costmap => &self.costmap,
             Topic::Scan => &self.scan,
+            Topic::NavigateToPoseStatus | Topic::NavigateToPoseFeedback => {
+                &self.navigate_to_pose
+            }
+            Topic::NavigateThroughPosesStatus | Topic::NavigateThroughPosesFeedback => {
+                &self.navigate_through_poses
+            }
+            Topic::Plan => &self.plan,
+            Topic::Contact => &self.contact,
         }
     }
 
     /// The topic's full ROS name without the leading `/`, in namespace `ns`.
     pub fn resolve(&self, ns: &str, topic: Topic) -> String {
-        let name = self.get(topic);
+        let suffix = match topic {
+            Topic::NavigateToPoseStatus | Topic::NavigateThroughPosesStatus => "/_action/status",
+            Topic::NavigateToPoseFeedback | Topic::NavigateThroughPosesFeedback => {
+                "/_action/feedback"
+            }
+            _ => "",
+        };
+        let name = format!("{}{suffix}", self.get(topic));
+        let name = name.as_str();
         match name.strip_prefix('/') {
             Some(absolute) => absolute.to_owned(),
             None => {
@@ -324,6 +390,30 @@ pub enum Input {
         frame: String,
         points: Vec<Point2<f64>>,
     },
+    /// A status array of one of nav2's actions (at most [`crate::nav2::MAX_STATUSES`] entries read
+    /// by the tracker).
+    GoalStatuses {
+        action: Nav2Action,
+        statuses: Vec<ros::GoalStatus>,
+    },
+    /// A feedback of one of nav2's actions, for goal `goal`.
+    Feedback {
+        action: Nav2Action,
+        goal: GoalId,
+        recoveries: i16,
+        distance_remaining: f32,
+        /// Seconds.
+        navigation_time: f64,
+    },
+    /// A global plan: its frame, and its last pose (`None` for an empty plan). A pose's own
+    /// frame, when it names one, wins over the path's.
+    Plan {
+        stamp: f64,
+        frame: String,
+        goal: Option<Pose2>,
+    },
+    /// A contact sensor's reading: whether anything touches the robot.
+    Contact { stamp: Option<f64>, touching: bool },
 }
 
 /// Why a message was refused.
@@ -398,6 +488,30 @@ pub fn decode(
     let name = topic.name();
     if topic == Topic::RunEvent {
         let base = encoding.split(';').next().unwrap_or("");
+        // A ROS node's `std_msgs/msg/String` whose data is the JSON event (CDR: it begins
+        // with an encapsulation header, which JSON never does).
+        if payload.len() >= 4 && payload[0] == 0 && cdr_encoding_ok(encoding) {
+            if payload.len() > fleet_proto::task::MAX_RUN_EVENT + 16 {
+                return Err(InputError::Invalid {
+                    topic: name,
+                    reason: format!(
+                        "{} bytes, more than the {} a run event may have",
+                        payload.len(),
+                        fleet_proto::task::MAX_RUN_EVENT
+                    ),
+                });
+            }
+            let s: ros::RosString = ros::decode(payload).map_err(|source| InputError::Cdr {
+                topic: name,
+                source,
+            })?;
+            let event: RunEvent =
+                serde_json::from_str(&s.data).map_err(|source| InputError::Json {
+                    topic: name,
+                    source,
+                })?;
+            return Ok(Input::RunEvent(event));
+        }
         if !matches!(
             base,
             "" | "application/json" | "text/json" | "text/plain" | "zenoh/bytes" | "zenoh/string"
@@ -542,6 +656,56 @@ pub fn decode(
                 frame: scan.header.frame_id,
             })
         }
+        Topic::NavigateToPoseStatus | Topic::NavigateThroughPosesStatus => {
+            let a: ros::GoalStatusArray = ros::decode(payload).map_err(cdr)?;
+            let action = topic.action().unwrap_or(Nav2Action::NavigateToPose);
+            Ok(Input::GoalStatuses {
+                action,
+                statuses: a.status_list,
+            })
+        }
+        Topic::NavigateToPoseFeedback | Topic::NavigateThroughPosesFeedback => {
+            let m: ros::NavigationFeedbackMessage = ros::decode(payload).map_err(cdr)?;
+            let action = topic.action().unwrap_or(Nav2Action::NavigateToPose);
+            Ok(Input::Feedback {
+                action,
+                goal: GoalId(m.goal_id),
+                recoveries: m.feedback.number_of_recoveries,
+                distance_remaining: m.feedback.distance_remaining,
+                navigation_time: m.feedback.navigation_time.seconds(),
+            })
+        }
+        Topic::Plan => {
+            let p: ros::Path = ros::decode(payload).map_err(cdr)?;
+            let last = p.poses.last();
+            let frame = match last {
+                Some(l) if !l.header.frame_id.is_empty() => l.header.frame_id.clone(),
+                _ => p.header.frame_id,
+            };
+            Ok(Input::Plan {
+                stamp: p.header.stamp.seconds(),
+                frame,
+                goal: last.map(|l| geometry::planar(&l.pose)),
+            })
+        }
+        Topic::Contact => {
+            // A Bool is one byte (padded to at most 8); a contacts message's header alone
+            // is longer (17 bytes at least).
+            if payload.len() <= 8 {
+                let b: ros::Bool = ros::decode(payload).map_err(cdr)?;
+                Ok(Input::Contact {
+                    stamp: None,
+                    touching: b.data,
+                })
+            } else {
+                let c: ros::ContactsHead = ros::decode(payload).map_err(cdr)?;
+                let s = c.header.stamp;
+                Ok(Input::Contact {
+                    stamp: (s != ros::Time::default()).then(|| s.seconds()),
+                    touching: c.count > 0,
+                })
+            }
+        }
         Topic::RunEvent => unreachable!("handled above"),
     }
 }
@@ -549,6 +713,110 @@ pub fn decode(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nav2_topics_resolve_and_decode() {
+        let names = TopicNames::default();
+        assert_eq!(
+            names.resolve("bot1", Topic::NavigateToPoseStatus),
+            "bot1/navigate_to_pose/_action/status"
+        );
+        assert_eq!(
+            names.resolve("", Topic::NavigateThroughPosesFeedback),
+            "navigate_through_poses/_action/feedback"
+        );
+        let rmw = KeyFormat::RmwZenoh { domain: 0 };
+        assert_eq!(
+            rmw.subscription(&names.resolve("bot1", Topic::NavigateToPoseFeedback)),
+            "0/bot1/navigate_to_pose/_action/feedback/*/*"
+        );
+
+        let status = ros::GoalStatusArray {
+            status_list: vec![ros::GoalStatus {
+                goal_info: ros::GoalInfo {
+                    goal_id: [9; 16],
+                    stamp: ros::Time { sec: 4, nanosec: 0 },
+                },
+                status: ros::goal_status::EXECUTING,
+            }],
+        };
+        let bytes = ros::encode(&status).unwrap();
+        match decode(Topic::NavigateThroughPosesStatus, &bytes, "", CmdVelType::Auto) {
+            Ok(Input::GoalStatuses { action, statuses }) => {
+                assert_eq!(action, Nav2Action::NavigateThroughPoses);
+                assert_eq!(statuses, status.status_list);
+            }
+            other => panic!("{other:?}"),
+        }
+
+        // A plan's goal is its last pose, in the pose's frame when it names one.
+        let pose_at = |x: f64, frame: &str| ros::PoseStamped {
+            header: ros::Header {
+                stamp: ros::Time::default(),
+                frame_id: frame.into(),
+            },
+            pose: ros::Pose {
+                position: ros::Point { x, y: 1.0, z: 0.0 },
+                orientation: ros::Quaternion::from_yaw(0.0),
+            },
+        };
+        let path = ros::Path {
+            header: ros::Header::at(3.0, "map"),
+            poses: vec![pose_at(1.0, ""), pose_at(2.0, "odom")],
+        };
+        match decode(Topic::Plan, &ros::encode(&path).unwrap(), "", CmdVelType::Auto) {
+            Ok(Input::Plan { stamp, frame, goal }) => {
+                assert_eq!((stamp, frame.as_str()), (3.0, "odom"));
+                assert_eq!(goal.map(|g| g.translation.x), Some(2.0));
+            }
+            other => panic!("{other:?}"),
+        }
+
+        // Contacts: a Bool, or the head of a contacts message.
+        let b = ros::encode(&ros::Bool { data: true }).unwrap();
+        assert!(matches!(
+            decode(Topic::Contact, &b, "", CmdVelType::Auto),
+            Ok(Input::Contact { touching: true, stamp: None })
+        ));
+        let none = ros::encode(&ros::ContactsHead {
+            header: ros::Header::at(2.0, "base_link"),
+            count: 0,
+        })
+        .unwrap();
+        assert!(matches!(
+            decode(Topic::Contact, &none, "", CmdVelType::Auto),
+            Ok(Input::Contact { touching: false, stamp: Some(2.0) })
+        ));
+    }
+
+    #[test]
+    fn a_run_event_comes_as_json_or_as_a_ros_string() {
+        let json = r#"{"event":"start","task":"map3/7"}"#;
+        let as_json = decode(Topic::RunEvent, json.as_bytes(), "", CmdVelType::Auto).unwrap();
+        let cdr = ros::encode(&ros::RosString { data: json.into() }).unwrap();
+        let as_string = decode(Topic::RunEvent, &cdr, "", CmdVelType::Auto).unwrap();
+        assert_eq!(as_json, as_string);
+        assert!(matches!(as_string, Input::RunEvent(ref e) if e.task.as_deref() == Some("map3/7")));
+        // A String that is not an event, and one beyond the bound, are refused.
+        let bad = ros::encode(&ros::RosString { data: "hello".into() }).unwrap();
+        assert!(matches!(
+            decode(Topic::RunEvent, &bad, "", CmdVelType::Auto),
+            Err(InputError::Json { .. })
+        ));
+        let big = ros::encode(&ros::RosString {
+            data: "x".repeat(fleet_proto::task::MAX_RUN_EVENT + 100),
+        })
+        .unwrap();
+        assert!(matches!(
+            decode(Topic::RunEvent, &big, "", CmdVelType::Auto),
+            Err(InputError::Invalid { .. })
+        ));
+        // Truncated CDR is a CDR error, not a panic.
+        assert!(matches!(
+            decode(Topic::RunEvent, &cdr[..10], "", CmdVelType::Auto),
+            Err(InputError::Cdr { .. })
+        ));
+    }
 
     #[test]
     fn topic_names_resolve_in_the_namespace_or_absolutely() {

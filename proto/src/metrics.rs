@@ -123,6 +123,9 @@ pub struct ExtraMetrics {
     /// Contacts: maximal runs of consecutive records with `d` below the robot's radius.
     #[serde(default)]
     pub collisions: Option<u64>,
+    /// nav2's recoveries during the run (the action feedback's `number_of_recoveries`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recoveries: Option<u64>,
 }
 
 /// Which extra metric; [`ExtraMetric::ALL`] lists them in report order.
@@ -135,10 +138,11 @@ pub enum ExtraMetric {
     AngleOverLength,
     StopTime,
     Collisions,
+    Recoveries,
 }
 
 impl ExtraMetric {
-    pub const ALL: [ExtraMetric; 7] = [
+    pub const ALL: [ExtraMetric; 8] = [
         ExtraMetric::PathLength,
         ExtraMetric::PathEfficiency,
         ExtraMetric::BarnScore,
@@ -146,6 +150,7 @@ impl ExtraMetric {
         ExtraMetric::AngleOverLength,
         ExtraMetric::StopTime,
         ExtraMetric::Collisions,
+        ExtraMetric::Recoveries,
     ];
 
     pub fn name(self) -> &'static str {
@@ -157,6 +162,7 @@ impl ExtraMetric {
             ExtraMetric::AngleOverLength => "angle_over_length",
             ExtraMetric::StopTime => "stop_time",
             ExtraMetric::Collisions => "collisions",
+            ExtraMetric::Recoveries => "recoveries",
         }
     }
 
@@ -169,6 +175,7 @@ impl ExtraMetric {
             ExtraMetric::AngleOverLength => "rad/m",
             ExtraMetric::StopTime => "s",
             ExtraMetric::Collisions => "count",
+            ExtraMetric::Recoveries => "count",
         }
     }
 }
@@ -184,6 +191,7 @@ impl ExtraMetrics {
             ExtraMetric::AngleOverLength => self.angle_over_length,
             ExtraMetric::StopTime => self.stop_time,
             ExtraMetric::Collisions => self.collisions.map(|c| c as f64),
+            ExtraMetric::Recoveries => self.recoveries.map(|c| c as f64),
         }
     }
 }
@@ -285,7 +293,7 @@ mod tests {
     #[test]
     fn every_metric_has_one_name_and_a_direction() {
         let names: std::collections::BTreeSet<&str> = AnyMetric::all().map(|m| m.name()).collect();
-        assert_eq!(names.len(), 13);
+        assert_eq!(names.len(), 14);
         for m in AnyMetric::all() {
             assert_eq!(AnyMetric::from_name(m.name()), Some(m));
         }

@@ -213,6 +213,75 @@ pub struct RunSources {
     pub distance_frame: String,
 }
 
+/// What began and ended a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RunsFrom {
+    /// A goal of nav2's `navigate_to_pose` or `navigate_through_poses` action: the run began
+    /// when the goal was accepted and ended on its terminal status (see [`Nav2Run`]).
+    Action,
+    /// A `geometry_msgs/PoseStamped` on the goal topic (`goal_pose`): the agent's own rules
+    /// ended the run (goal tolerance, contact, run timeout).
+    GoalTopic,
+}
+
+impl RunsFrom {
+    pub fn name(self) -> &'static str {
+        match self {
+            RunsFrom::Action => "action",
+            RunsFrom::GoalTopic => "goal_topic",
+        }
+    }
+}
+
+/// Where a run's goal pose came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalSource {
+    /// The goal topic (`goal_pose`), brought into the map frame.
+    GoalTopic,
+    /// The last pose of the newest global plan (`plan`) of the run, in the map frame.
+    Plan,
+    /// None was seen; nav2 said the goal succeeded, so the robot's last pose is taken.
+    EndPose,
+    /// None was seen: `goal` is the robot's first pose and means nothing; the reference path
+    /// and the metrics that need it are undefined.
+    Unknown,
+}
+
+/// nav2's side of a run that its action drove.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Nav2Run {
+    /// `navigate_to_pose` or `navigate_through_poses`.
+    pub action: String,
+    /// The goal's id (`unique_identifier_msgs/UUID`), as `8-4-4-4-12` hexadecimal digits.
+    pub goal_id: String,
+    /// The goal's terminal status as nav2 published it (`succeeded`, `aborted`, `canceled`),
+    /// or `preempted` when a new goal replaced it; absent when the run ended otherwise (a
+    /// clock reset, the silence or run timeout, the agent stopping).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<String>,
+    /// The last feedback's `number_of_recoveries`, `distance_remaining` (metres) and
+    /// `navigation_time` (seconds); absent when no feedback came.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recoveries: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance_remaining: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub navigation_time: Option<f64>,
+}
+
+/// How a run's contacts (`collisions`) were counted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ContactCounting {
+    /// `distance`: records whose `d` is below the robot's radius by more than `tolerance`;
+    /// `contact_topic`: the robot's contact sensor (`--contact-topic`).
+    pub source: String,
+    /// The distance source's own uncertainty, metres: half a cell's diagonal for a grid (the
+    /// map's or the costmap's), 0 for a laser. A distance contact is one beyond it.
+    pub tolerance: f64,
+}
+
 /// The report of one finished run, published once on
 /// `<prefix>/robots/<robot>/runs/<run_id>/report`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -283,6 +352,24 @@ pub struct RunReport {
     /// the agent stopped before it ended. Absent otherwise (and in older reports).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference_unavailable: Option<String>,
+    /// What began and ended the run (absent in reports of earlier agents: `goal_topic`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub runs_from: Option<RunsFrom>,
+    /// Where `goal` came from (absent in reports of earlier agents: `goal_topic`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_source: Option<GoalSource>,
+    /// nav2's side of the run, for a run its action drove.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nav2: Option<Nav2Run>,
+    /// How `collisions` was counted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contacts: Option<ContactCounting>,
+    /// The agent's wall-clock time (UTC, seconds since the Unix epoch) when the run began and
+    /// ended; `started_at` and `ended_at` are the robot's clock, which a simulator resets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started_wall: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended_wall: Option<f64>,
 }
 
 impl RunReport {
@@ -342,6 +429,12 @@ impl RunReport {
             robot_radius: None,
             reference_speed: None,
             reference_unavailable: None,
+            runs_from: None,
+            goal_source: None,
+            nav2: None,
+            contacts: None,
+            started_wall: None,
+            ended_wall: None,
         })
     }
 }

@@ -341,6 +341,102 @@ pub struct LaserScan {
     pub intensities: Vec<f32>,
 }
 
+/// `builtin_interfaces/msg/Duration`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Duration {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Duration {
+    /// Seconds as a float.
+    pub fn seconds(&self) -> f64 {
+        self.sec as f64 + self.nanosec as f64 * 1e-9
+    }
+}
+
+/// `std_msgs/msg/String`: how a ROS node sends the agent a run event (its `data` the JSON).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RosString {
+    pub data: String,
+}
+
+/// `std_msgs/msg/Bool`: the simplest contact sensor (`true` while touching).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Bool {
+    pub data: bool,
+}
+
+/// `nav_msgs/msg/Path`: a global plan, nav2's `plan` topic; its last pose is the goal.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Path {
+    pub header: Header,
+    pub poses: Vec<PoseStamped>,
+}
+
+/// `action_msgs/msg/GoalInfo`: a goal's id (`unique_identifier_msgs/UUID`) and when the
+/// action server accepted it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GoalInfo {
+    pub goal_id: [u8; 16],
+    pub stamp: Time,
+}
+
+/// `action_msgs/msg/GoalStatus`: one goal and its state (see [`goal_status`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GoalStatus {
+    pub goal_info: GoalInfo,
+    pub status: i8,
+}
+
+/// The states of `action_msgs/msg/GoalStatus`.
+pub mod goal_status {
+    pub const UNKNOWN: i8 = 0;
+    pub const ACCEPTED: i8 = 1;
+    pub const EXECUTING: i8 = 2;
+    pub const CANCELING: i8 = 3;
+    pub const SUCCEEDED: i8 = 4;
+    pub const CANCELED: i8 = 5;
+    pub const ABORTED: i8 = 6;
+}
+
+/// `action_msgs/msg/GoalStatusArray`: an action server's `_action/status` topic, every goal
+/// it still remembers with its state, published on each change.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct GoalStatusArray {
+    pub status_list: Vec<GoalStatus>,
+}
+
+/// The feedback of `nav2_msgs/action/NavigateToPose`, and the first five fields of
+/// `NavigateThroughPoses`'s (which adds `number_of_poses_remaining`, and in later
+/// distributions more, after them).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NavigationFeedback {
+    pub current_pose: PoseStamped,
+    pub navigation_time: Duration,
+    pub estimated_time_remaining: Duration,
+    pub number_of_recoveries: i16,
+    pub distance_remaining: f32,
+}
+
+/// `nav2_msgs/action/NavigateToPose_FeedbackMessage` (and `NavigateThroughPoses_`'s, read up
+/// to `distance_remaining`): the `_action/feedback` topic, the goal's id then its feedback.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NavigationFeedbackMessage {
+    pub goal_id: [u8; 16],
+    pub feedback: NavigationFeedback,
+}
+
+/// The head of a contact sensor's message that says whether anything touches: the header
+/// and the length of the sequence of contacts that follows it. Both
+/// `ros_gz_interfaces/msg/Contacts` (`contacts`) and `gazebo_msgs/msg/ContactsState`
+/// (`states`) begin so; the contacts themselves are not read.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ContactsHead {
+    pub header: Header,
+    pub count: u32,
+}
+
 /// The ROS 2 type names, as `rmw_zenoh` writes them in its key expressions.
 pub mod type_names {
     pub const ODOMETRY: &str = "nav_msgs::msg::dds_::Odometry_";
@@ -353,6 +449,16 @@ pub mod type_names {
     pub const POSE_WITH_COVARIANCE_STAMPED: &str =
         "geometry_msgs::msg::dds_::PoseWithCovarianceStamped_";
     pub const LASER_SCAN: &str = "sensor_msgs::msg::dds_::LaserScan_";
+    pub const STRING: &str = "std_msgs::msg::dds_::String_";
+    pub const BOOL: &str = "std_msgs::msg::dds_::Bool_";
+    pub const PATH: &str = "nav_msgs::msg::dds_::Path_";
+    pub const GOAL_STATUS_ARRAY: &str = "action_msgs::msg::dds_::GoalStatusArray_";
+    pub const NAVIGATE_TO_POSE_FEEDBACK: &str =
+        "nav2_msgs::action::dds_::NavigateToPose_FeedbackMessage_";
+    pub const NAVIGATE_THROUGH_POSES_FEEDBACK: &str =
+        "nav2_msgs::action::dds_::NavigateThroughPoses_FeedbackMessage_";
+    pub const GZ_CONTACTS: &str = "ros_gz_interfaces::msg::dds_::Contacts_";
+    pub const GAZEBO_CONTACTS_STATE: &str = "gazebo_msgs::msg::dds_::ContactsState_";
 }
 
 #[cfg(test)]
@@ -655,6 +761,106 @@ mod tests {
             let _ = decode::<Odometry>(&bytes);
             let _ = decode::<OccupancyGrid>(&bytes);
         }
+    }
+
+    #[test]
+    fn goal_status_arrays_decode_from_hand_written_bytes() {
+        let mut b = LE.to_vec();
+        b.extend_from_slice(&2u32.to_le_bytes());
+        // First goal: id 0x10..0x1f, accepted at 5.5 s, EXECUTING.
+        b.extend((0x10u8..0x20).collect::<Vec<_>>());
+        b.extend_from_slice(&5i32.to_le_bytes());
+        b.extend_from_slice(&500_000_000u32.to_le_bytes());
+        b.push(2);
+        // Second goal: id 0xa0..0xaf, at 1 s, SUCCEEDED; its stamp aligned to 4.
+        b.extend((0xa0u8..0xb0).collect::<Vec<_>>());
+        align(&mut b, 4);
+        b.extend_from_slice(&1i32.to_le_bytes());
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.push(4);
+        assert_eq!(b.len() - 4, 57);
+        let a: GoalStatusArray = decode(&b).unwrap();
+        assert_eq!(a.status_list.len(), 2);
+        let first = a.status_list[0];
+        assert_eq!(first.goal_info.goal_id[0], 0x10);
+        assert_eq!(first.goal_info.goal_id[15], 0x1f);
+        assert_eq!(first.goal_info.stamp.seconds(), 5.5);
+        assert_eq!(first.status, goal_status::EXECUTING);
+        let second = a.status_list[1];
+        assert_eq!(second.goal_info.goal_id[3], 0xa3);
+        assert_eq!(second.status, goal_status::SUCCEEDED);
+        assert_eq!(encode(&a).unwrap(), b);
+        // A count that promises more goals than the bytes hold is refused.
+        let mut short = b.clone();
+        short.truncate(40);
+        assert!(decode::<GoalStatusArray>(&short).is_err());
+    }
+
+    #[test]
+    fn navigation_feedback_decodes_from_hand_written_bytes() {
+        let mut b = LE.to_vec();
+        b.extend([7u8; 16]);
+        header(&mut b, 12, 250_000_000, "map");
+        f64s(&mut b, &[1.5, -2.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        // navigation_time 30.5 s, estimated_time_remaining 4 s.
+        b.extend_from_slice(&30i32.to_le_bytes());
+        b.extend_from_slice(&500_000_000u32.to_le_bytes());
+        b.extend_from_slice(&4i32.to_le_bytes());
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&3i16.to_le_bytes());
+        align(&mut b, 4);
+        b.extend_from_slice(&2.25f32.to_le_bytes());
+        let m: NavigationFeedbackMessage = decode(&b).unwrap();
+        assert_eq!(m.goal_id, [7; 16]);
+        let f = &m.feedback;
+        assert_eq!(f.current_pose.header.frame_id, "map");
+        assert_eq!(f.current_pose.header.stamp.seconds(), 12.25);
+        assert_eq!(f.current_pose.pose.position.x, 1.5);
+        assert_eq!(f.navigation_time.seconds(), 30.5);
+        assert_eq!(f.number_of_recoveries, 3);
+        assert_eq!(f.distance_remaining, 2.25);
+        assert_eq!(encode(&m).unwrap(), b);
+        // NavigateThroughPoses's feedback goes on with `number_of_poses_remaining` (and later
+        // fields): the head reads the same.
+        let mut through = b.clone();
+        through.extend_from_slice(&5i16.to_le_bytes());
+        assert_eq!(decode::<NavigationFeedbackMessage>(&through).unwrap(), m);
+    }
+
+    #[test]
+    fn paths_strings_bools_and_contacts_decode_from_hand_written_bytes() {
+        // nav_msgs/Path in `map` with two poses.
+        let mut b = LE.to_vec();
+        header(&mut b, 3, 0, "map");
+        align(&mut b, 4);
+        b.extend_from_slice(&2u32.to_le_bytes());
+        for x in [1.0, 4.0] {
+            header(&mut b, 3, 0, "map");
+            f64s(&mut b, &[x, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        }
+        let p: Path = decode(&b).unwrap();
+        assert_eq!(p.poses.len(), 2);
+        assert_eq!(p.poses[1].pose.position.x, 4.0);
+        assert_eq!(encode(&p).unwrap(), b);
+
+        let mut b = LE.to_vec();
+        string(&mut b, "{\"event\":\"start\"}");
+        let s: RosString = decode(&b).unwrap();
+        assert_eq!(s.data, "{\"event\":\"start\"}");
+
+        let b = [0, 1, 0, 0, 1];
+        assert!(decode::<Bool>(&b).unwrap().data);
+
+        // ros_gz_interfaces/Contacts: header, then 1 contact whose entities follow (unread).
+        let mut b = LE.to_vec();
+        header(&mut b, 9, 0, "base_link");
+        align(&mut b, 4);
+        b.extend_from_slice(&1u32.to_le_bytes());
+        align(&mut b, 8);
+        b.extend_from_slice(&42u64.to_le_bytes());
+        string(&mut b, "robot::base::collision");
+        let c: ContactsHead = decode(&b).unwrap();
+        assert_eq!((c.header.frame_id.as_str(), c.count), ("base_link", 1));
     }
 
     #[test]
