@@ -72,6 +72,7 @@ fn message(topic: Topic, payload: &[u8]) -> Event<'_> {
         topic,
         payload,
         encoding: "application/cdr",
+        received: 1.7e9,
     }
 }
 

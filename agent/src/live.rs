@@ -66,6 +66,8 @@ pub struct AgentOptions {
     /// How long a run's report waits for its reference path at most; then it goes without
     /// one, saying why.
     pub reference_timeout: Duration,
+    /// A run with no message from the robot for this long ends `aborted`.
+    pub silence_timeout: Duration,
     /// A pause before each report the spool writer stores: 0 but in tests, which slow the
     /// disk down with it to show that the record path does not wait for it.
     #[doc(hidden)]
@@ -91,6 +93,7 @@ impl AgentOptions {
             sample_queue: 64,
             max_grid_cells: 1 << 25,
             reference_timeout: node::REFERENCE_TIMEOUT,
+            silence_timeout: node::SILENCE_TIMEOUT,
             spool_write_delay: Duration::ZERO,
         }
     }
@@ -104,9 +107,18 @@ impl AgentOptions {
             unknown: self.unknown,
             max_grid_cells: self.max_grid_cells,
             reference_timeout: self.reference_timeout,
+            silence_timeout: self.silence_timeout,
             ..NodeConfig::new(self.prefix.clone())
         }
     }
+}
+
+/// The wall clock now, UTC seconds since the Unix epoch (0 before it, which no machine of a
+/// fleet is set to).
+fn wall_clock() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// What the agent's loop is told, in order: what Zenoh's callbacks hand over without taking
@@ -675,6 +687,7 @@ impl Shared {
             topic,
             payload: &payload,
             encoding: &encoding,
+            received: wall_clock(),
         });
     }
 

@@ -12,8 +12,8 @@ use fleet_agent::output::{render, render_reports, Format};
 use fleet_agent::replay::{replay, ReplayOptions};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::{OccupancyGrid, UnknownCells};
-use fleet_core::runs::TrackerConfig;
 use fleet_core::runs::{DistanceSource, PoseSource};
+use fleet_core::runs::{RunsFromSetting, TrackerConfig};
 use fleet_core::topics::{CmdVelType, KeyFormatKind, TopicNames};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 
@@ -157,6 +157,25 @@ struct TrackerArgs {
     /// The robot's static TF topic.
     #[arg(long, default_value = "tf_static")]
     tf_static_topic: String,
+    /// What begins and ends runs: auto (nav2's NavigateToPose and NavigateThroughPoses
+    /// actions once their status is seen, the goal topic until then), action, or goal-topic.
+    #[arg(long, default_value = "auto", value_parser = clap::builder::PossibleValuesParser::new(RunsFromSetting::NAMES).try_map(|name| name.parse::<RunsFromSetting>()))]
+    runs_from: RunsFromSetting,
+    /// nav2's NavigateToPose action (its status and feedback topics are under
+    /// <name>/_action/).
+    #[arg(long, default_value = "navigate_to_pose")]
+    navigate_to_pose_action: String,
+    /// nav2's NavigateThroughPoses action.
+    #[arg(long, default_value = "navigate_through_poses")]
+    navigate_through_poses_action: String,
+    /// The global plan topic (nav_msgs/Path): its last pose is an action run's goal.
+    #[arg(long, default_value = "plan")]
+    plan_topic: String,
+    /// A contact sensor (std_msgs/Bool, ros_gz_interfaces/Contacts or
+    /// gazebo_msgs/ContactsState): then `collisions` counts its contacts [default: none:
+    /// contacts by distance].
+    #[arg(long)]
+    contact_topic: Option<String>,
 }
 
 fn parse_label(text: &str) -> Result<(String, String), String> {
@@ -179,6 +198,8 @@ impl TrackerArgs {
         tracker.lethal_cost = self.lethal_cost;
         tracker.labels = self.labels.iter().cloned().collect();
         tracker.reference_speed = self.reference_speed;
+        tracker.runs_from = self.runs_from;
+        tracker.contact_sensor = self.contact_topic.is_some();
         tracker
     }
 
@@ -195,6 +216,10 @@ impl TrackerArgs {
             pose: self.pose_topic.clone(),
             costmap: self.costmap_topic.clone(),
             scan: self.scan_topic.clone(),
+            navigate_to_pose: self.navigate_to_pose_action.clone(),
+            navigate_through_poses: self.navigate_through_poses_action.clone(),
+            plan: self.plan_topic.clone(),
+            contact: self.contact_topic.clone().unwrap_or_default(),
         }
     }
 
@@ -229,6 +254,10 @@ struct RunArgs {
     /// runs off the record path); then it goes without one, saying why.
     #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
     reference_timeout: f64,
+    /// A run with no message from the robot for this long, seconds on the agent's clock,
+    /// ends `aborted` (a robot process that died, a cable pulled).
+    #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
+    silence_timeout: f64,
     /// How the robot's topics appear on Zenoh: `bridge` (zenoh-bridge-ros2dds: the topic name)
     /// or `rmw-zenoh` (ROS 2's Zenoh middleware: <domain>/<topic>/<type>/<hash>).
     #[arg(
@@ -312,6 +341,7 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
     options.cmd_vel_type = args.run.cmd_vel_type;
     options.max_grid_cells = args.max_grid_cells;
     options.reference_timeout = std::time::Duration::from_secs_f64(args.reference_timeout);
+    options.silence_timeout = std::time::Duration::from_secs_f64(args.silence_timeout);
 
     options.unknown = args.run.unknown();
     options.topics = args.run.topics();

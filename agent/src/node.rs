@@ -31,7 +31,7 @@ use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_core::runs::{ActiveRun, Output, ReferenceJob, RunTracker};
 use fleet_core::topics::{self, CmdVelType, Input, InputError, Topic};
 use fleet_proto::keys;
-use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, SampleBatch};
+use fleet_proto::report::{Ack, AgentStatus, Outcome, RunReport, RunsFrom, SampleBatch};
 
 /// Aggregator names remembered at most: tokens are anyone's to declare, so they must not
 /// grow the agent's memory without bound.
@@ -58,6 +58,9 @@ pub const MAX_AWAITING: usize = 16;
 /// robot sending goal after goal); beyond, the reports in front go without their reference.
 pub const MAX_QUEUED: usize = 1024;
 
+/// A run with no message from its robot for this long ends `aborted` (`--silence-timeout`).
+pub const SILENCE_TIMEOUT: Duration = Duration::from_secs(30);
+
 /// What the node needs besides the tracker's settings.
 #[derive(Debug, Clone)]
 pub struct NodeConfig {
@@ -75,6 +78,8 @@ pub struct NodeConfig {
     pub reference_timeout: Duration,
     pub max_awaiting: usize,
     pub max_queued: usize,
+    /// A run with no message from the robot for this long ends `aborted`.
+    pub silence_timeout: Duration,
 }
 
 impl NodeConfig {
@@ -91,6 +96,7 @@ impl NodeConfig {
             reference_timeout: REFERENCE_TIMEOUT,
             max_awaiting: MAX_AWAITING,
             max_queued: MAX_QUEUED,
+            silence_timeout: SILENCE_TIMEOUT,
         }
     }
 }
@@ -157,11 +163,14 @@ pub struct Startup {
 pub enum Event<'a> {
     /// The agent starts.
     Start(Box<Startup>),
-    /// A message on one of the robot's topics, as it came.
+    /// A message on one of the robot's topics, as it came, and the edge's wall clock when it
+    /// came (UTC, seconds since the Unix epoch: reports carry it for their runs' start and
+    /// end).
     Message {
         topic: Topic,
         payload: &'a [u8],
         encoding: &'a str,
+        received: f64,
     },
     /// A field asked for with [`Action::BuildField`] is built.
     FieldBuilt(BuiltField),
@@ -292,6 +301,8 @@ pub struct Node {
     samples_dropped: u64,
     refusals: Refusals,
     closed: bool,
+    /// When the robot's last message came.
+    last_message: Option<Instant>,
     /// Names the run a goal starts (the edge's: a UUIDv7 reads the clock).
     run_ids: Box<dyn FnMut() -> String + Send>,
 }
@@ -320,6 +331,7 @@ impl Node {
             samples_dropped: 0,
             refusals: Refusals::default(),
             closed: false,
+            last_message: None,
         }
     }
 
@@ -362,8 +374,11 @@ impl Node {
                 topic,
                 payload,
                 encoding,
+                received,
             } => {
                 if !self.closed {
+                    self.last_message = Some(now);
+                    self.tracker.set_wall_time(received);
                     self.message(now, topic, payload, encoding, &mut out);
                 }
             }
@@ -377,12 +392,13 @@ impl Node {
                 }
             }
             Event::StatusTick { queue_overflows } => {
+                self.silence(now, &mut out);
                 if let Some(run) = self.tracker.active() {
                     out.push(Action::Checkpoint(Box::new(run.clone())));
                 }
                 out.push(Action::PublishStatus {
                     key: keys::robot_status(&self.config.prefix, &self.tracker.config().robot),
-                    status: self.status(queue_overflows),
+                    status: self.status(now, queue_overflows),
                 });
                 if self.offer_pending {
                     self.offer(now, &mut out);
@@ -853,7 +869,25 @@ impl Node {
         out.push(Action::OfferSpool);
     }
 
-    fn status(&self, queue_overflows: u64) -> AgentStatus {
+    /// A run whose robot sent nothing for the silence timeout ends `aborted` (a robot whose
+    /// process died, a cable pulled: its clock no longer moves, so only ours can tell).
+    fn silence(&mut self, now: Instant, out: &mut Vec<Action>) {
+        let Some(last) = self.last_message else {
+            return;
+        };
+        let silent = now.saturating_duration_since(last);
+        if self.tracker.active().is_none() || silent < self.config.silence_timeout {
+            return;
+        }
+        let reason = format!(
+            "no message from the robot for {:.0} s (the silence timeout)",
+            silent.as_secs_f64()
+        );
+        let outputs = self.tracker.abort(&reason);
+        self.outputs(now, outputs, out);
+    }
+
+    fn status(&self, now: Instant, queue_overflows: u64) -> AgentStatus {
         let counters = self.tracker.counters();
         let config = self.tracker.config();
         AgentStatus {
@@ -868,6 +902,14 @@ impl Node {
             queue_overflows,
             sources: Some(self.tracker.sources()),
             clock_resets: counters.clock_resets,
+            runs_from: Some(if self.tracker.runs_from_action() {
+                RunsFrom::Action
+            } else {
+                RunsFrom::GoalTopic
+            }),
+            silent_for: self
+                .last_message
+                .map(|t| now.saturating_duration_since(t).as_secs_f64()),
         }
     }
 }

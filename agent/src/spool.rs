@@ -386,6 +386,12 @@ mod tests {
             task: Default::default(),
             reference_length: None,
             reference_speed: None,
+            runs_from: None,
+            goal_source: None,
+            nav2: None,
+            last_pose: None,
+            started_wall: None,
+            last_wall: None,
         };
         spool.save_active(&run).unwrap();
         fs::write(spool.dir().join("notes.txt"), b"x").unwrap();

@@ -88,7 +88,9 @@ impl TestRobot {
         self.v = v;
         if let Some((gx, gy)) = self.goal {
             let d = self.field.sample(Point2::new(x, y)).unwrap();
-            if (x - gx).hypot(y - gy) <= 0.3 || d < 0.25 {
+            // A contact beyond the map's tolerance: half a 0.1 m cell's diagonal.
+            let contact = d < 0.25 - 0.1 * std::f64::consts::FRAC_1_SQRT_2;
+            if (x - gx).hypot(y - gy) <= 0.3 || contact {
                 self.goal = None;
             }
         }
@@ -865,6 +867,12 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
         task: Default::default(),
         reference_length: None,
         reference_speed: None,
+        runs_from: None,
+        goal_source: None,
+        nav2: None,
+        last_pose: None,
+        started_wall: None,
+        last_wall: None,
     };
     let finished = run
         .clone()

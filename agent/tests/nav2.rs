@@ -147,11 +147,171 @@ struct Nav2Robot {
     /// The latest costmap's field, in the odometry frame; the latest scan's `d`.
     costmap: Option<DistanceField>,
     scan_d: Option<f64>,
+    /// `rmw_zenoh`'s keys in this domain, else the bridge's.
+    rmw: Option<u32>,
+    /// nav2's `navigate_to_pose` action server, when goals go through it.
+    nav: Option<ActionServer>,
+}
+
+/// bt_navigator's side of `navigate_to_pose`: every goal it remembers, in its status array.
+#[derive(Default)]
+struct ActionServer {
+    goals: Vec<ros::GoalStatus>,
+    /// The goal executing, by index.
+    current: Option<usize>,
+    recoveries: i16,
+    next_feedback: f64,
+}
+
+/// The ROS type of each of the robot's topics, as `rmw_zenoh` puts it in its keys.
+fn type_of(topic: &str) -> &'static str {
+    use ros::type_names as t;
+    match topic {
+        "odom" => t::ODOMETRY,
+        "tf" | "tf_static" => t::TF_MESSAGE,
+        "cmd_vel" => t::TWIST,
+        "local_planner/compute_time" => t::FLOAT64,
+        "goal_pose" => t::POSE_STAMPED,
+        "map" | "local_costmap/costmap" => t::OCCUPANCY_GRID,
+        "scan" => t::LASER_SCAN,
+        "plan" => t::PATH,
+        "navigate_to_pose/_action/status" => t::GOAL_STATUS_ARRAY,
+        "navigate_to_pose/_action/feedback" => t::NAVIGATE_TO_POSE_FEEDBACK,
+        other => panic!("no type for {other}"),
+    }
+}
+
+/// The key of the robot's `topic`: the bridge's, or `rmw_zenoh`'s in `domain`.
+fn key_of(rmw: Option<u32>, topic: &str) -> String {
+    match rmw {
+        None => format!("bot/{topic}"),
+        Some(domain) => format!(
+            "{domain}/bot/{topic}/{}/RIHS01_{:064x}",
+            type_of(topic),
+            topic.len()
+        ),
+    }
 }
 
 impl Nav2Robot {
     async fn put(&self, topic: &str, bytes: Vec<u8>) {
-        common::put(&self.session, format!("bot/{topic}"), bytes).await;
+        common::put(&self.session, key_of(self.rmw, topic), bytes).await;
+    }
+
+    /// bt_navigator's status array: every goal it remembers, finished ones included.
+    async fn publish_status(&self) {
+        let nav = self.nav.as_ref().expect("an action server");
+        let m = ros::GoalStatusArray {
+            status_list: nav.goals.clone(),
+        };
+        self.put(
+            "navigate_to_pose/_action/status",
+            ros::encode(&m).expect("cdr"),
+        )
+        .await;
+    }
+
+    /// A goal sent through the action (as nav2_simple_commander's goToPose does): accepted
+    /// now, executing, its plan published; the goal pose itself goes on no topic. A goal
+    /// executing is preempted, as bt_navigator does, and then aborted.
+    async fn send_goal(&mut self, target: Point2<f64>) {
+        let id = {
+            let nav = self.nav.as_mut().expect("an action server");
+            let n = nav.goals.len() as u8 + 1;
+            let mut id = [n; 16];
+            id[0] = 0xa0;
+            nav.goals.push(ros::GoalStatus {
+                goal_info: ros::GoalInfo {
+                    goal_id: id,
+                    stamp: ros::Time::from_seconds(self.t),
+                },
+                status: ros::goal_status::ACCEPTED,
+            });
+            nav.recoveries = 0;
+            nav.next_feedback = self.t;
+            id
+        };
+        let _ = id;
+        if self.goal.is_some() {
+            self.runs.push(std::mem::take(&mut self.expected));
+        }
+        self.goal = Some(target);
+        // Accepted beside the one executing; then that one aborted, this one executing.
+        self.publish_status().await;
+        if let Some(nav) = self.nav.as_mut() {
+            let last = nav.goals.len() - 1;
+            if let Some(before) = nav.current.replace(last) {
+                nav.goals[before].status = ros::goal_status::ABORTED;
+            }
+            nav.goals[last].status = ros::goal_status::EXECUTING;
+        }
+        self.publish_status().await;
+        self.publish_plan(target).await;
+    }
+
+    /// The global plan from here to `target`, in the map frame, 0.05 m apart.
+    async fn publish_plan(&self, target: Point2<f64>) {
+        let here = Point2::from(self.truth.translation.vector);
+        let n = ((target - here).norm() / 0.05).ceil().max(1.0) as usize;
+        let poses = (0..=n)
+            .map(|k| {
+                let p = here + (target - here) * (k as f64 / n as f64);
+                ros::PoseStamped {
+                    header: ros::Header::at(self.t, MAP),
+                    pose: geometry::to_ros(&pose(p.x, p.y, 0.0)),
+                }
+            })
+            .collect();
+        let m = ros::Path {
+            header: ros::Header::at(self.t, MAP),
+            poses,
+        };
+        self.put("plan", ros::encode(&m).expect("cdr")).await;
+    }
+
+    /// nav2 ends the goal executing with `status` (SUCCEEDED, ABORTED, CANCELED).
+    async fn finish(&mut self, status: i8) {
+        let nav = self.nav.as_mut().expect("an action server");
+        let i = nav.current.take().expect("a goal executing");
+        nav.goals[i].status = status;
+        self.goal = None;
+        self.runs.push(std::mem::take(&mut self.expected));
+        self.publish_status().await;
+    }
+
+    /// The action's feedback, at 10 Hz while a goal executes.
+    async fn feedback(&mut self) {
+        let Some(nav) = self.nav.as_mut() else { return };
+        let Some(i) = nav.current else { return };
+        if self.t + 1e-9 < nav.next_feedback {
+            return;
+        }
+        nav.next_feedback += 0.1;
+        let goal_id = nav.goals[i].goal_info.goal_id;
+        let started = nav.goals[i].goal_info.stamp.seconds();
+        let here = Point2::from(self.truth.translation.vector);
+        let remaining = self.goal.map_or(0.0, |g| (g - here).norm());
+        let m = ros::NavigationFeedbackMessage {
+            goal_id,
+            feedback: ros::NavigationFeedback {
+                current_pose: ros::PoseStamped {
+                    header: ros::Header::at(self.t, MAP),
+                    pose: geometry::to_ros(&self.truth),
+                },
+                navigation_time: ros::Duration {
+                    sec: (self.t - started).floor() as i32,
+                    nanosec: (((self.t - started).fract()) * 1e9) as u32,
+                },
+                estimated_time_remaining: ros::Duration::default(),
+                number_of_recoveries: nav.recoveries,
+                distance_remaining: remaining as f32,
+            },
+        };
+        self.put(
+            "navigate_to_pose/_action/feedback",
+            ros::encode(&m).expect("cdr"),
+        )
+        .await;
     }
 
     /// `map -> odom` at `t`: the spawn pose, then the drift accumulated since.
@@ -230,9 +390,11 @@ impl Nav2Robot {
         if self.measure == Measure::Scan && self.steps.is_multiple_of(5) {
             self.publish_scan().await;
         }
-        // The agent ends the run at the first pose within 0.3 m of the goal.
+        // Without the action, the agent ends the run at the first pose within 0.3 m of the
+        // goal; with it, only nav2's status ends it.
         let here = Point2::from(self.truth.translation.vector);
-        if self.goal.is_some_and(|g| (here - g).norm() <= 0.3) {
+        self.feedback().await;
+        if self.nav.is_none() && self.goal.is_some_and(|g| (here - g).norm() <= 0.3) {
             self.goal = None;
             self.runs.push(std::mem::take(&mut self.expected));
         }
@@ -393,13 +555,34 @@ impl Nav2Robot {
 
 /// The robot's session, with the map and the laser's mount latched before any agent runs.
 async fn robot(fleet: &Fleet, measure: Measure) -> (Nav2Robot, Vec<Latched>) {
+    robot_with(fleet, measure, None, false).await
+}
+
+/// A robot whose keys are `rmw_zenoh`'s in `rmw` (else the bridge's), and whose goals go
+/// through nav2's action when `action`.
+async fn robot_with(
+    fleet: &Fleet,
+    measure: Measure,
+    rmw: Option<u32>,
+    action: bool,
+) -> (Nav2Robot, Vec<Latched>) {
     let s = session(None, &[fleet.port]).await;
     let statics = ros::TFMessage {
         transforms: vec![transform(BASE, LASER, 0.0, &laser_mount(), 0.2)],
     };
     let latched = vec![
-        latch(&s, "bot/map", ros::encode(&map_msg()).expect("cdr")).await,
-        latch(&s, "bot/tf_static", ros::encode(&statics).expect("cdr")).await,
+        latch(
+            &s,
+            &key_of(rmw, "map"),
+            ros::encode(&map_msg()).expect("cdr"),
+        )
+        .await,
+        latch(
+            &s,
+            &key_of(rmw, "tf_static"),
+            ros::encode(&statics).expect("cdr"),
+        )
+        .await,
     ];
     let robot = Nav2Robot {
         session: s,
@@ -417,6 +600,8 @@ async fn robot(fleet: &Fleet, measure: Measure) -> (Nav2Robot, Vec<Latched>) {
         runs: Vec::new(),
         costmap: None,
         scan_d: None,
+        rmw,
+        nav: action.then(ActionServer::default),
     };
     (robot, latched)
 }
@@ -430,7 +615,11 @@ async fn start_agent(
     spool: &std::path::Path,
     ready: impl Fn(&AgentStatus) -> bool,
 ) -> Agent {
-    let agent = Agent::spawn(fleet, common::options(tracker, spool, "bot")).await;
+    let mut options = common::options(tracker, spool, "bot");
+    if let Some(domain) = robot.rmw {
+        options.key_format = fleet_core::topics::KeyFormat::RmwZenoh { domain };
+    }
+    let agent = Agent::spawn(fleet, options).await;
     let mut topics = vec![
         "odom",
         "tf",
@@ -438,13 +627,20 @@ async fn start_agent(
         "goal_pose",
         "local_planner/compute_time",
     ];
+    if robot.nav.is_some() {
+        topics.extend([
+            "plan",
+            "navigate_to_pose/_action/status",
+            "navigate_to_pose/_action/feedback",
+        ]);
+    }
     match robot.measure {
         Measure::Costmap => topics.push("local_costmap/costmap"),
         Measure::Scan => topics.push("scan"),
         Measure::Map => {}
     }
     for topic in topics {
-        let key = format!("bot/{topic}");
+        let key = key_of(robot.rmw, topic);
         assert!(
             matched(&robot.session, &key, 500).await,
             "the agent subscribes to {key}"
@@ -466,6 +662,16 @@ fn close(a: Option<f64>, b: Option<f64>) -> bool {
 
 /// The reports and live records of `n` runs equal the engine on the robot's expected ones.
 async fn check_runs(fleet: &Fleet, robot: &Nav2Robot, n: usize) -> Vec<RunReport> {
+    check_runs_ending(fleet, robot, &vec![Outcome::Reached; n]).await
+}
+
+/// As [`check_runs`], the runs ending with `outcomes`.
+async fn check_runs_ending(
+    fleet: &Fleet,
+    robot: &Nav2Robot,
+    outcomes: &[Outcome],
+) -> Vec<RunReport> {
+    let n = outcomes.len();
     let mut reports = Vec::new();
     for _ in 0..n {
         reports.push(next_report(fleet, 15).await);
@@ -484,8 +690,8 @@ async fn check_runs(fleet: &Fleet, robot: &Nav2Robot, n: usize) -> Vec<RunReport
         live.entry(b.run_id).or_default().extend(b.records);
     }
     assert_eq!(robot.runs.len(), n);
-    for (report, want) in reports.iter().zip(&robot.runs) {
-        assert_eq!(report.outcome, Outcome::Reached, "{report:?}");
+    for ((report, want), &outcome) in reports.iter().zip(&robot.runs).zip(outcomes) {
+        assert_eq!(report.outcome, outcome, "{report:?}");
         assert_eq!(report.rejected_records, 0, "{:?}", report.rejections);
         assert_eq!(report.records, want.len() as u64, "{}", report.run_id);
         let m = offline(want);
@@ -669,5 +875,120 @@ async fn an_agent_started_late_gets_the_latched_topics_from_the_cache() {
         },
     )
     .await;
+    agent.stop().await;
+}
+
+/// Goals only through nav2's action, as nav2_simple_commander sends them: no `goal_pose`.
+/// One passes closer to the wall than the robot's radius and nav2 calls it SUCCEEDED; one is
+/// ABORTED half way; one is preempted by a new goal; the clock restarts between episodes;
+/// every status array repeats the goals finished before. Each report equals the offline
+/// engine on the true map-frame poses of every record up to nav2's terminal status.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_from_the_navigate_to_pose_action() {
+    action_episodes(None).await;
+}
+
+/// The same robot in `rmw_zenoh`'s keys (`<domain>/<topic>/<type>/<hash>`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_from_the_action_in_rmw_zenoh_keys() {
+    action_episodes(Some(3)).await;
+}
+
+async fn action_episodes(rmw: Option<u32>) {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot_with(&fleet, Measure::Map, rmw, true).await;
+    robot.drift = (0.0, 0.0, 0.0);
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.run_timeout = 60.0;
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
+    })
+    .await;
+
+    // 1. Along the wall at y = 0.2: 0.15 m from its cells' centres, below the 0.25 m radius
+    //    beyond the map's 0.071 m tolerance. nav2 drives on, and says SUCCEEDED.
+    robot.respawn(0.5, pose(3.0, 0.2, 0.0));
+    robot.step(0.5).await;
+    robot.send_goal(Point2::new(6.0, 0.2)).await;
+    for k in 0..300 {
+        if k == 100 {
+            robot.nav.as_mut().expect("nav").recoveries = 1;
+        }
+        robot.step(0.5).await;
+    }
+    robot.finish(ros::goal_status::SUCCEEDED).await;
+    // Still there, the goal repeated as SUCCEEDED: no run.
+    for _ in 0..20 {
+        robot.step(0.0).await;
+    }
+    robot.publish_status().await;
+
+    // 2. A new episode (the clock restarts), a goal ABORTED half way.
+    robot.respawn(0.5, pose(10.0, 4.0, 0.5));
+    robot.step(0.5).await;
+    robot.send_goal(robot.truth * Point2::new(4.0, 0.0)).await;
+    for _ in 0..200 {
+        robot.step(0.5).await;
+    }
+    robot.finish(ros::goal_status::ABORTED).await;
+
+    // 3. A goal preempted by a new one, which succeeds.
+    robot.step(0.5).await;
+    robot.send_goal(robot.truth * Point2::new(3.0, 0.0)).await;
+    for _ in 0..100 {
+        robot.step(0.5).await;
+    }
+    robot.send_goal(robot.truth * Point2::new(2.0, 0.0)).await;
+    for _ in 0..200 {
+        robot.step(0.5).await;
+    }
+    robot.finish(ros::goal_status::SUCCEEDED).await;
+
+    let reports = check_runs_ending(
+        &fleet,
+        &robot,
+        &[
+            Outcome::Reached,
+            Outcome::Aborted,
+            Outcome::Aborted,
+            Outcome::Reached,
+        ],
+    )
+    .await;
+    let statuses: Vec<Option<&str>> = reports
+        .iter()
+        .map(|r| r.nav2.as_ref().and_then(|n| n.status.as_deref()))
+        .collect();
+    assert_eq!(
+        statuses,
+        [
+            Some("succeeded"),
+            Some("aborted"),
+            Some("preempted"),
+            Some("succeeded")
+        ]
+    );
+    for r in &reports {
+        assert_eq!(r.runs_from, Some(fleet_proto::report::RunsFrom::Action));
+        assert_eq!(
+            r.goal_source,
+            Some(fleet_proto::report::GoalSource::Plan),
+            "{}",
+            r.run_id
+        );
+        assert!(r.started_wall.is_some() && r.ended_wall >= r.started_wall);
+    }
+    // The first: nav2's word, though it came within the radius; its contact counted.
+    let first = &reports[0];
+    assert_eq!((first.goal.x, first.goal.y), (6.0, 0.2));
+    assert_eq!(first.extra_metrics.collisions, Some(1));
+    assert_eq!(first.extra_metrics.recoveries, Some(1));
+    assert_eq!(first.started_at, 0.5 + DT);
+    assert!(first.metrics.min_obstacle_distance.is_some_and(|d| d < 0.2));
+    let tolerance = first.contacts.as_ref().map(|c| c.tolerance);
+    // Half the diagonal of the map's cells, 0.1 m as an f32 on the wire.
+    assert!(tolerance.is_some_and(|t| (t - 0.1 * std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-6));
+    assert_eq!(reports[1].extra_metrics.recoveries, Some(0));
     agent.stop().await;
 }

@@ -235,6 +235,12 @@ fn interrupted_run(run_id: &str) -> ActiveRun {
         task: Default::default(),
         reference_length: None,
         reference_speed: None,
+        runs_from: None,
+        goal_source: None,
+        nav2: None,
+        last_pose: None,
+        started_wall: None,
+        last_wall: None,
     }
 }
 
@@ -289,6 +295,7 @@ fn map_message(node: &mut Node, now: Instant, payload: &[u8]) -> Vec<Action> {
             topic: Topic::Map,
             payload,
             encoding: "application/cdr",
+            received: 1.7e9,
         },
     )
 }
@@ -380,6 +387,7 @@ fn cdr_message<'a>(topic: Topic, payload: &'a [u8]) -> Event<'a> {
         topic,
         payload,
         encoding: "application/cdr",
+        received: 1.7e9,
     }
 }
 
@@ -424,6 +432,8 @@ fn feed(node: &mut Node, now: Instant, messages: &[(Topic, Vec<u8>)]) -> Vec<Act
 fn offline_report(field: &Arc<DistanceField>, messages: &[(Topic, Vec<u8>)]) -> RunReport {
     let mut t = tracker();
     t.set_field(field.clone());
+    // The wall clock the node's edge gave each message.
+    t.set_wall_time(1.7e9);
     let mut reports = Vec::new();
     for (topic, payload) in messages {
         let input = fleet_core::topics::decode(

@@ -425,9 +425,7 @@ impl MetricsEngine {
             jerk: finite((ok && e.jerk_n > 0).then(|| e.jerk_sum / e.jerk_n as f64)),
             angle_over_length: finite((ok && e.path_length > 0.0).then(|| e.turn / e.path_length)),
             stop_time: finite(ok.then_some(e.stop_time)),
-            collisions: e
-                .sensed_contacts
-                .or(e.robot_radius.map(|_| e.contacts)),
+            collisions: e.sensed_contacts.or(e.robot_radius.map(|_| e.contacts)),
             recoveries: None,
         }
     }

@@ -237,7 +237,10 @@ mod tests {
         GoalStatus {
             goal_info: GoalInfo {
                 goal_id: [id; 16],
-                stamp: Time { sec: at, nanosec: 0 },
+                stamp: Time {
+                    sec: at,
+                    nanosec: 0,
+                },
             },
             status,
         }

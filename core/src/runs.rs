@@ -35,11 +35,11 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-pub use fleet_proto::report::{DistanceSource, PoseSource};
 use fleet_proto::report::{
     ContactCounting, GoalSource, Nav2Run, Outcome, Pose2D, RunEvent, RunEventKind, RunReport,
     RunSources, RunsFrom, SampleBatch,
 };
+pub use fleet_proto::report::{DistanceSource, PoseSource};
 use serde::{Deserialize, Serialize};
 
 use crate::distance::DistanceField;
@@ -1538,7 +1538,10 @@ impl RunTracker {
             run.last_wall = self.wall;
         }
         // nav2 succeeded without the agent seeing the goal: the robot is at it.
-        let succeeded = run.nav2.as_ref().is_some_and(|n| n.end == Some(GoalEnd::Succeeded));
+        let succeeded = run
+            .nav2
+            .as_ref()
+            .is_some_and(|n| n.end == Some(GoalEnd::Succeeded));
         if let (Some(GoalSource::Unknown), true, Some(last)) =
             (run.goal_source, succeeded, run.last_pose)
         {
@@ -1942,7 +1945,10 @@ mod tests {
         assert_eq!(r.len(), 1);
         assert_eq!(r[0].outcome, Outcome::Aborted);
         assert_eq!(r[0].reason, "nav2's navigate_to_pose goal was ABORTED");
-        assert_eq!(r[0].nav2.as_ref().unwrap().status.as_deref(), Some("aborted"));
+        assert_eq!(
+            r[0].nav2.as_ref().unwrap().status.as_deref(),
+            Some("aborted")
+        );
         assert_eq!(r[0].started_at, 2.5);
     }
 
@@ -1966,7 +1972,10 @@ mod tests {
             .filter(|o| matches!(o, Output::RunStarted { .. }))
             .count();
         assert_eq!(started, 1);
-        assert!(reports(&out).is_empty(), "within the tolerance, nav2 decides");
+        assert!(
+            reports(&out).is_empty(),
+            "within the tolerance, nav2 decides"
+        );
         let r = feed(&mut t, vec![status(&[(3, 1.2, SUCCEEDED)])]);
         let r = reports(&r);
         assert_eq!(r.len(), 1);
@@ -2018,7 +2027,10 @@ mod tests {
         assert_eq!(r[0].nav2.as_ref().unwrap().status, None);
         // The old goal, still in the array after the reset: no new run. A new goal: one.
         assert!(feed(&mut t, vec![status(&[(1, 50.0, EXECUTING)])]).is_empty());
-        let out = feed(&mut t, vec![status(&[(1, 50.0, ABORTED), (2, 1.0, ACCEPTED)])]);
+        let out = feed(
+            &mut t,
+            vec![status(&[(1, 50.0, ABORTED), (2, 1.0, ACCEPTED)])],
+        );
         assert!(matches!(out[..], [Output::RunStarted { .. }]), "{out:?}");
         assert_eq!(t.active().unwrap().started_at, 1.0);
     }
@@ -2044,7 +2056,10 @@ mod tests {
             ],
         );
         assert!(reports(&out).is_empty());
-        assert!(!t.runs_from_action(), "goal-topic: the action is not followed");
+        assert!(
+            !t.runs_from_action(),
+            "goal-topic: the action is not followed"
+        );
         let out = feed(&mut t, vec![odom(2.0, 0.2, 5.0, 0.0), cmd()]);
         let r = reports(&out);
         assert_eq!(r[0].outcome, Outcome::Collided);

@@ -172,9 +172,7 @@ impl TopicNames {
             Topic::PoseEstimate => &self.pose,
             Topic::Costmap => &self.costmap,
             Topic::Scan => &self.scan,
-            Topic::NavigateToPoseStatus | Topic::NavigateToPoseFeedback => {
-                &self.navigate_to_pose
-            }
+            Topic::NavigateToPoseStatus | Topic::NavigateToPoseFeedback => &self.navigate_to_pose,
             Topic::NavigateThroughPosesStatus | Topic::NavigateThroughPosesFeedback => {
                 &self.navigate_through_poses
             }
@@ -413,7 +411,10 @@ pub enum Input {
         goal: Option<Pose2>,
     },
     /// A contact sensor's reading: whether anything touches the robot.
-    Contact { stamp: Option<f64>, touching: bool },
+    Contact {
+        stamp: Option<f64>,
+        touching: bool,
+    },
 }
 
 /// Why a message was refused.
@@ -741,7 +742,12 @@ mod tests {
             }],
         };
         let bytes = ros::encode(&status).unwrap();
-        match decode(Topic::NavigateThroughPosesStatus, &bytes, "", CmdVelType::Auto) {
+        match decode(
+            Topic::NavigateThroughPosesStatus,
+            &bytes,
+            "",
+            CmdVelType::Auto,
+        ) {
             Ok(Input::GoalStatuses { action, statuses }) => {
                 assert_eq!(action, Nav2Action::NavigateThroughPoses);
                 assert_eq!(statuses, status.status_list);
@@ -764,7 +770,12 @@ mod tests {
             header: ros::Header::at(3.0, "map"),
             poses: vec![pose_at(1.0, ""), pose_at(2.0, "odom")],
         };
-        match decode(Topic::Plan, &ros::encode(&path).unwrap(), "", CmdVelType::Auto) {
+        match decode(
+            Topic::Plan,
+            &ros::encode(&path).unwrap(),
+            "",
+            CmdVelType::Auto,
+        ) {
             Ok(Input::Plan { stamp, frame, goal }) => {
                 assert_eq!((stamp, frame.as_str()), (3.0, "odom"));
                 assert_eq!(goal.map(|g| g.translation.x), Some(2.0));
@@ -776,7 +787,10 @@ mod tests {
         let b = ros::encode(&ros::Bool { data: true }).unwrap();
         assert!(matches!(
             decode(Topic::Contact, &b, "", CmdVelType::Auto),
-            Ok(Input::Contact { touching: true, stamp: None })
+            Ok(Input::Contact {
+                touching: true,
+                stamp: None
+            })
         ));
         let none = ros::encode(&ros::ContactsHead {
             header: ros::Header::at(2.0, "base_link"),
@@ -785,7 +799,10 @@ mod tests {
         .unwrap();
         assert!(matches!(
             decode(Topic::Contact, &none, "", CmdVelType::Auto),
-            Ok(Input::Contact { touching: false, stamp: Some(2.0) })
+            Ok(Input::Contact {
+                touching: false,
+                stamp: Some(2.0)
+            })
         ));
     }
 
@@ -798,7 +815,10 @@ mod tests {
         assert_eq!(as_json, as_string);
         assert!(matches!(as_string, Input::RunEvent(ref e) if e.task.as_deref() == Some("map3/7")));
         // A String that is not an event, and one beyond the bound, are refused.
-        let bad = ros::encode(&ros::RosString { data: "hello".into() }).unwrap();
+        let bad = ros::encode(&ros::RosString {
+            data: "hello".into(),
+        })
+        .unwrap();
         assert!(matches!(
             decode(Topic::RunEvent, &bad, "", CmdVelType::Auto),
             Err(InputError::Json { .. })

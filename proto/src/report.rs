@@ -683,6 +683,12 @@ pub struct AgentStatus {
     /// Robot clock resets seen (a simulator starting a new episode), since it started.
     #[serde(default)]
     pub clock_resets: u64,
+    /// What begins runs now: `action` (nav2's) or `goal_topic` (absent from earlier agents).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub runs_from: Option<RunsFrom>,
+    /// Seconds since the robot's last message, on the agent's clock (absent before any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub silent_for: Option<f64>,
 }
 
 #[cfg(test)]
