@@ -109,6 +109,11 @@ struct TrackerArgs {
     /// Velocity command topic.
     #[arg(long, default_value = "cmd_vel")]
     cmd_vel_topic: String,
+    /// nav2's controller's own command topic (Jazzy and later, before the velocity
+    /// smoother): once the robot publishes on it, its commands are the records instead of
+    /// --cmd-vel-topic's.
+    #[arg(long, default_value = "cmd_vel_nav")]
+    cmd_vel_nav_topic: String,
     /// Occupancy grid topic.
     #[arg(long, default_value = "map")]
     map_topic: String,
@@ -219,6 +224,7 @@ impl TrackerArgs {
             navigate_to_pose: self.navigate_to_pose_action.clone(),
             navigate_through_poses: self.navigate_through_poses_action.clone(),
             plan: self.plan_topic.clone(),
+            cmd_vel_nav: self.cmd_vel_nav_topic.clone(),
             contact: self.contact_topic.clone().unwrap_or_default(),
         }
     }

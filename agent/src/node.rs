@@ -127,11 +127,13 @@ impl FieldJob {
             FieldSource::Map => DistanceField::from_grid(&self.grid, self.unknown),
             FieldSource::Costmap => DistanceField::from_costmap(&self.grid, self.lethal),
         };
+        let identity = (self.source == FieldSource::Map).then(|| self.grid.identity());
         BuiltField {
             source: self.source,
             frame: self.frame,
             stamp: self.stamp,
             field: Arc::new(field),
+            identity,
         }
     }
 }
@@ -143,6 +145,8 @@ pub struct BuiltField {
     pub frame: String,
     pub stamp: f64,
     pub field: Arc<DistanceField>,
+    /// A map's identity from its content, the runs' map when no name is set.
+    pub identity: Option<String>,
 }
 
 /// What the agent finds when it starts.
@@ -250,6 +254,9 @@ pub struct Refusals {
     pub acks: u64,
     /// Aggregator tokens ignored (no aggregator's name, or too many aggregators).
     pub tokens: u64,
+    /// Latched messages (map, static TF) that came again unchanged, not counted again (the
+    /// bridge replays them to a new subscriber and serves them from its cache too).
+    pub repeated_latched: u64,
 }
 
 /// One source's field builds: at most one off the record path, and of the grids that arrive
@@ -303,6 +310,8 @@ pub struct Node {
     closed: bool,
     /// When the robot's last message came.
     last_message: Option<Instant>,
+    /// The digest of the last message of each latched topic.
+    latched: std::collections::HashMap<Topic, (usize, u64)>,
     /// Names the run a goal starts (the edge's: a UUIDv7 reads the clock).
     run_ids: Box<dyn FnMut() -> String + Send>,
 }
@@ -332,6 +341,7 @@ impl Node {
             refusals: Refusals::default(),
             closed: false,
             last_message: None,
+            latched: Default::default(),
         }
     }
 
@@ -504,6 +514,15 @@ impl Node {
         encoding: &str,
         out: &mut Vec<Action>,
     ) {
+        // A latched message that comes twice (the bridge's replay, then its cache) is one.
+        if topic.is_latched() {
+            let digest = content_digest(payload);
+            if self.latched.get(&topic) == Some(&digest) {
+                self.refusals.repeated_latched += 1;
+                return;
+            }
+            self.latched.insert(topic, digest);
+        }
         self.tracker.count_message(topic);
         let decoded = topics::decode(topic, payload, encoding, self.config.cmd_vel_type)
             .and_then(|input| self.within_limits(topic, input));
@@ -589,7 +608,11 @@ impl Node {
             frame,
             stamp,
             field,
+            identity,
         } = built;
+        if let Some(identity) = identity {
+            self.tracker.set_map_identity(identity);
+        }
         match source {
             FieldSource::Map => {
                 tracing::info!(
@@ -912,6 +935,14 @@ impl Node {
                 .map(|t| now.saturating_duration_since(t).as_secs_f64()),
         }
     }
+}
+
+/// A message's length and hash, to tell a latched message that comes again.
+fn content_digest(payload: &[u8]) -> (usize, u64) {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = foldhash::quality::FixedState::with_seed(0x5eed).build_hasher();
+    h.write(payload);
+    (payload.len(), h.finish())
 }
 
 fn log_end(report: &RunReport) {

@@ -338,11 +338,16 @@ fn large_grids_build_one_at_a_time_and_only_the_newest_waits() {
     assert!(builds(node.handle(now, Event::FieldBuilt(job.build()))).is_empty());
 
     // A small grid is built inline, every time.
-    for _ in 0..2 {
-        let small = builds(map_message(&mut node, now, &grid_cdr(20, 20, 5)));
+    for marker in [5, 6] {
+        let small = builds(map_message(&mut node, now, &grid_cdr(20, 20, marker)));
         assert_eq!(small.len(), 1);
         assert!(small[0].1, "inline");
     }
+    // The same map again (a bridge's replay, then its cache): one message, no build.
+    let maps = node.tracker().counters().messages.get("map").copied();
+    assert!(builds(map_message(&mut node, now, &grid_cdr(20, 20, 6))).is_empty());
+    assert_eq!(node.tracker().counters().messages.get("map").copied(), maps);
+    assert_eq!(node.refusals().repeated_latched, 1);
     // A grid beyond the limit is refused and counted.
     let mut node = node_with(
         NodeConfig {
@@ -772,4 +777,66 @@ fn reports_queued_behind_a_reference_are_bounded() {
         .iter()
         .all(|r| r.reference_unavailable.is_none()));
     assert_eq!(node.waiting(), 0);
+}
+
+#[test]
+fn a_robot_that_goes_silent_ends_its_run_and_its_map_names_the_runs() {
+    let now = Instant::now();
+    let mut node = node_with(NodeConfig::new("fleet"), tracker());
+    // The map, built inline: the runs' map is its identity (no --map-name).
+    let map = grid_cdr(20, 20, 3);
+    let mut built = None;
+    for a in map_message(&mut node, now, &map) {
+        if let Action::BuildField { job, .. } = a {
+            built = Some(job.build());
+        }
+    }
+    let built = built.expect("a build");
+    let identity = built.identity.clone().expect("a map's identity");
+    let decoded =
+        fleet_core::topics::decode(Topic::Map, &map, "", fleet_core::topics::CmdVelType::Auto);
+    match decoded {
+        Ok(fleet_core::topics::Input::Map { grid, .. }) => assert_eq!(grid.identity(), identity),
+        other => panic!("{other:?}"),
+    }
+    node.handle(now, Event::FieldBuilt(built));
+    let messages = run_messages(1000.0);
+    feed(&mut node, now, &messages[..40]);
+    assert!(node.tracker().active().is_some());
+    // Status ticks while the robot is silent: at 29 s nothing, at 30 s the run ends.
+    let tick = |node: &mut Node, secs: u64| {
+        node.handle(
+            now + Duration::from_secs(secs),
+            Event::StatusTick { queue_overflows: 0 },
+        )
+    };
+    let quiet = tick(&mut node, 29);
+    assert!(node.tracker().active().is_some());
+    let status = quiet.iter().find_map(|a| match a {
+        Action::PublishStatus { status, .. } => Some(status.clone()),
+        _ => None,
+    });
+    assert_eq!(status.and_then(|s| s.silent_for), Some(29.0));
+    let actions = tick(&mut node, 31);
+    assert!(node.tracker().active().is_none());
+    // The report waits for its reference path (it has a map and a start), then goes.
+    let (run_id, job, _) = reference_asks(&actions).into_iter().next().expect("an ask");
+    let done = node.handle(
+        now + Duration::from_secs(31),
+        Event::ReferenceComputed {
+            run_id,
+            length: Ok(job.compute()),
+        },
+    );
+    let reports = stored(&done);
+    assert_eq!(reports.len(), 1);
+    let r = &reports[0];
+    assert_eq!(r.outcome, Outcome::Aborted);
+    assert!(
+        r.reason.contains("no message from the robot for 31 s"),
+        "{}",
+        r.reason
+    );
+    assert_eq!(r.map.as_deref(), Some(identity.as_str()));
+    assert_eq!(r.started_wall, Some(1.7e9));
 }

@@ -196,6 +196,32 @@ pub struct OccupancyGrid {
 }
 
 impl OccupancyGrid {
+    /// The grid's identity from its content: `grid-` and the first 12 hexadecimal digits of
+    /// the SHA3-256 of its resolution, width, height, origin (x, y, yaw as little-endian
+    /// `f64`s and `u32`s) and cells. Two robots that load the same map get the same identity,
+    /// so their runs group and pair without a map name; map_server publishes none.
+    pub fn identity(&self) -> String {
+        use sha3::{Digest, Sha3_256};
+        let g = &self.geometry;
+        let mut h = Sha3_256::new();
+        h.update(g.resolution.to_le_bytes());
+        h.update(g.width.to_le_bytes());
+        h.update(g.height.to_le_bytes());
+        h.update(g.origin.translation.x.to_le_bytes());
+        h.update(g.origin.translation.y.to_le_bytes());
+        h.update(g.origin.rotation.angle().to_le_bytes());
+        let mut buf = [0u8; 4096];
+        for chunk in self.data.chunks(buf.len()) {
+            for (b, &c) in buf.iter_mut().zip(chunk) {
+                *b = c as u8;
+            }
+            h.update(&buf[..chunk.len()]);
+        }
+        let digest = h.finalize();
+        let hex: String = digest[..6].iter().map(|b| format!("{b:02x}")).collect();
+        format!("grid-{hex}")
+    }
+
     /// A grid from its geometry and cell values; the number of values must match the size.
     pub fn new(geometry: GridGeometry, data: Vec<i8>) -> Result<OccupancyGrid, MapError> {
         geometry.validate()?;
@@ -663,5 +689,31 @@ mod tests {
             self.negate = negate;
             self
         }
+    }
+
+    #[test]
+    fn a_grid_is_known_by_its_content() {
+        let geometry = GridGeometry {
+            resolution: 0.05,
+            width: 3,
+            height: 2,
+            origin: crate::geometry::pose(-1.0, 2.0, 0.0),
+        };
+        let grid = |cells: Vec<i8>| OccupancyGrid::new(geometry, cells).unwrap();
+        let a = grid(vec![0, 100, -1, 0, 0, 0]);
+        assert_eq!(a.identity(), grid(vec![0, 100, -1, 0, 0, 0]).identity());
+        assert_eq!(a.identity().len(), "grid-".len() + 12);
+        assert!(a.identity().starts_with("grid-"));
+        // One cell, or the origin, makes another map.
+        assert_ne!(a.identity(), grid(vec![0, 100, -1, 0, 0, 100]).identity());
+        let moved = OccupancyGrid::new(
+            GridGeometry {
+                origin: crate::geometry::pose(-1.0, 2.05, 0.0),
+                ..geometry
+            },
+            vec![0, 100, -1, 0, 0, 0],
+        )
+        .unwrap();
+        assert_ne!(a.identity(), moved.identity());
     }
 }

@@ -507,6 +507,18 @@ pub struct RunTracker {
     pending_goal: Option<(f64, Pose2D)>,
     /// The caller's wall clock at the message being handled (UTC, Unix seconds).
     wall: Option<f64>,
+    /// Whether the controller's own commands (`cmd_vel_nav`) were seen: then they are the
+    /// records.
+    controller_commands: bool,
+    /// The received map's identity ([`crate::map::OccupancyGrid::identity`]), the runs' map
+    /// when the settings name none.
+    map_identity: Option<String>,
+}
+
+/// Which kind of input [`RunTracker::handle`] is given, where its fields alone do not say.
+enum InputKind {
+    ControllerCommand,
+    Other,
 }
 
 /// A pose of the robot for a record: where in the map, since when, from what.
@@ -552,6 +564,8 @@ impl RunTracker {
             action_seen: false,
             pending_goal: None,
             wall: None,
+            controller_commands: false,
+            map_identity: None,
         })
     }
 
@@ -635,6 +649,13 @@ impl RunTracker {
         });
     }
 
+    /// The identity of the map received (its content's, see
+    /// [`crate::map::OccupancyGrid::identity`]): the map of the runs that begin from now on,
+    /// unless the settings name one.
+    pub fn set_map_identity(&mut self, identity: String) {
+        self.map_identity = Some(identity);
+    }
+
     /// Whether the distance source has what it needs (a field, or a scan).
     pub fn has_field(&self) -> bool {
         match self.config.distance_source {
@@ -670,6 +691,15 @@ impl RunTracker {
             map_frame: self.map_frame().to_owned(),
             base_frame,
             distance_frame: self.distance_frame(),
+            commands: Some(
+                if self.controller_commands {
+                    Topic::ControllerCmdVel
+                } else {
+                    Topic::CmdVel
+                }
+                .name()
+                .to_owned(),
+            ),
         }
     }
 
@@ -767,6 +797,11 @@ impl RunTracker {
     /// `run_id` names the run that a goal would start. Returns what to publish, in order.
     pub fn handle(&mut self, input: Input, run_id: impl FnOnce() -> String) -> Vec<Output> {
         let mut out = Vec::new();
+        let input_kind = if matches!(input, Input::ControllerCommand { .. }) {
+            InputKind::ControllerCommand
+        } else {
+            InputKind::Other
+        };
         match input {
             Input::Odometry {
                 stamp,
@@ -808,13 +843,25 @@ impl RunTracker {
                     self.check_end(stamp, p, d, &mut out);
                 }
             }
-            Input::Command { stamp } => {
+            Input::Command { stamp } | Input::ControllerCommand { stamp } => {
+                let controller = matches!(input_kind, InputKind::ControllerCommand);
+                let topic = if controller {
+                    Topic::ControllerCmdVel
+                } else {
+                    Topic::CmdVel
+                };
                 if let Some(stamp) = stamp {
                     if !stamp.is_finite() {
-                        self.reject_message(Topic::CmdVel);
+                        self.reject_message(topic);
                         return out;
                     }
                     self.clock(stamp, &mut out);
+                }
+                if controller {
+                    self.controller_commands = true;
+                } else if self.controller_commands {
+                    // The velocity smoother's output, once the controller's own is seen.
+                    return out;
                 }
                 self.command(stamp, &mut out)
             }
@@ -1330,7 +1377,11 @@ impl RunTracker {
             seq: 0,
             robot: self.config.robot.clone(),
             planner: self.config.planner.clone(),
-            map: self.config.map.clone(),
+            map: self
+                .config
+                .map
+                .clone()
+                .or_else(|| self.map_identity.clone()),
             sources: None,
             task,
             reference_length: None,
@@ -2095,6 +2146,35 @@ mod tests {
         assert_eq!(r[0].outcome, Outcome::Collided);
         assert_eq!(r[0].extra_metrics.collisions, Some(1));
         assert_eq!(r[0].contacts.as_ref().unwrap().source, "contact_topic");
+    }
+
+    #[test]
+    fn the_controllers_own_commands_are_the_records_once_seen() {
+        let mut t = tracker();
+        let out = feed(
+            &mut t,
+            vec![
+                odom(0.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                cmd(),
+                odom(0.1, 5.1, 5.0, 1.0),
+                Input::ControllerCommand { stamp: None },
+                cmd(),
+                odom(0.2, 5.2, 5.0, 1.0),
+                cmd(),
+                Input::ControllerCommand { stamp: None },
+            ],
+        );
+        assert!(reports(&out).is_empty());
+        // One from cmd_vel before cmd_vel_nav was seen, then the two of cmd_vel_nav.
+        assert_eq!(t.active().unwrap().engine.records(), 3);
+        let r = t.shutdown();
+        let r = reports(&r);
+        assert_eq!(
+            r[0].sources.as_ref().unwrap().commands.as_deref(),
+            Some("cmd_vel")
+        );
+        assert_eq!(t.sources().commands.as_deref(), Some("cmd_vel_nav"));
     }
 
     #[test]

@@ -43,13 +43,16 @@ pub enum Topic {
     NavigateThroughPosesFeedback,
     /// `nav_msgs/Path`: the global plan; its last pose is the goal of an action's run.
     Plan,
+    /// nav2's controller's own commands (`cmd_vel_nav` on Jazzy and later, before the
+    /// velocity smoother): one local-planner call each, preferred to `cmd_vel` once seen.
+    ControllerCmdVel,
     /// A contact sensor: `std_msgs/Bool`, `ros_gz_interfaces/Contacts` or
     /// `gazebo_msgs/ContactsState` (told apart by their bytes).
     Contact,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 17] = [
+    pub const ALL: [Topic; 18] = [
         Topic::Odometry,
         Topic::CmdVel,
         Topic::Map,
@@ -66,6 +69,7 @@ impl Topic {
         Topic::NavigateThroughPosesStatus,
         Topic::NavigateThroughPosesFeedback,
         Topic::Plan,
+        Topic::ControllerCmdVel,
         Topic::Contact,
     ];
 
@@ -88,6 +92,7 @@ impl Topic {
             Topic::NavigateThroughPosesStatus => "navigate_through_poses/status",
             Topic::NavigateThroughPosesFeedback => "navigate_through_poses/feedback",
             Topic::Plan => "plan",
+            Topic::ControllerCmdVel => "cmd_vel_nav",
             Topic::Contact => "contact",
         }
     }
@@ -132,6 +137,8 @@ pub struct TopicNames {
     /// nav2's `NavigateThroughPoses` action.
     pub navigate_through_poses: String,
     pub plan: String,
+    /// nav2's controller's own commands (Jazzy and later).
+    pub cmd_vel_nav: String,
     pub contact: String,
 }
 
@@ -152,6 +159,7 @@ impl Default for TopicNames {
             navigate_to_pose: "navigate_to_pose".into(),
             navigate_through_poses: "navigate_through_poses".into(),
             plan: "plan".into(),
+            cmd_vel_nav: "cmd_vel_nav".into(),
             contact: "bumper".into(),
         }
     }
@@ -177,6 +185,7 @@ impl TopicNames {
                 &self.navigate_through_poses
             }
             Topic::Plan => &self.plan,
+            Topic::ControllerCmdVel => &self.cmd_vel_nav,
             Topic::Contact => &self.contact,
         }
     }
@@ -348,6 +357,11 @@ pub enum Input {
     /// A velocity command: one local-planning call. `stamp` is the TwistStamped header stamp
     /// when there is one (and it is not zero).
     Command {
+        stamp: Option<f64>,
+    },
+    /// A command on the controller's own topic (`cmd_vel_nav`): from the first one on, these
+    /// are the records and `cmd_vel` (the velocity smoother's output) is not.
+    ControllerCommand {
         stamp: Option<f64>,
     },
     /// A map, in its `frame` (the map frame of the robot).
@@ -561,22 +575,25 @@ pub fn decode(
                 omega: o.twist.twist.angular.z,
             })
         }
-        Topic::CmdVel => {
+        Topic::CmdVel | Topic::ControllerCmdVel => {
             let stamped = match cmd_vel_type {
                 CmdVelType::Twist => false,
                 CmdVelType::TwistStamped => true,
                 CmdVelType::Auto => payload.len() != 52,
             };
-            if stamped {
+            let stamp = if stamped {
                 let t: ros::TwistStamped = ros::decode(payload).map_err(cdr)?;
                 let s = t.header.stamp;
-                Ok(Input::Command {
-                    stamp: (s != ros::Time::default()).then(|| s.seconds()),
-                })
+                (s != ros::Time::default()).then(|| s.seconds())
             } else {
                 let _: ros::Twist = ros::decode(payload).map_err(cdr)?;
-                Ok(Input::Command { stamp: None })
-            }
+                None
+            };
+            Ok(if topic == Topic::ControllerCmdVel {
+                Input::ControllerCommand { stamp }
+            } else {
+                Input::Command { stamp }
+            })
         }
         Topic::Map | Topic::Costmap => {
             let g: ros::OccupancyGrid = ros::decode(payload).map_err(cdr)?;

@@ -211,6 +211,11 @@ pub struct RunSources {
     pub base_frame: String,
     /// The frame `d` was measured in: the map frame, the costmap's, or the laser's.
     pub distance_frame: String,
+    /// The topic whose commands are the records: `cmd_vel`, or `cmd_vel_nav` (nav2's
+    /// controller before its velocity smoother, preferred once seen). Absent from earlier
+    /// agents.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commands: Option<String>,
 }
 
 /// What began and ended a run.
