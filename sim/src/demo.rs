@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use fleet_edge::ZenohArgs;
-use fleet_proto::report::RunReport;
+use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::FleetStats;
 
 use crate::episode::EpisodeConfig;
@@ -177,8 +177,9 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
             // The simulator decides timeouts (per task) and says so with a run event.
             .args(["--run-timeout", "1000000"])
             // Poses through TF (the agent's default), distances as MRPB measures them: from
-            // what the robot sees, its local costmap.
+            // what the robot sees, its local costmap; contacts from the robot's bumper.
             .args(["--distance-from", "local-costmap"])
+            .args(["--contact-topic", "bumper"])
             .env("RUST_LOG", "info");
         agents.push(Process::spawn(
             &r.name,
@@ -246,16 +247,26 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         drop(dtx);
         let mut seen = std::collections::BTreeSet::new();
         let mut finished_driving = false;
+        // The simulator's judge and the agents' reports, by robot and task.
+        let mut judged = std::collections::BTreeMap::new();
+        let mut reported = std::collections::BTreeMap::new();
         while seen.len() < total {
             tokio::select! {
                 done = drx.recv_async(), if !finished_driving => {
-                    if done.is_err() {
-                        finished_driving = true;
+                    match done {
+                        Ok(d) => {
+                            judged.insert(
+                                (d.robot.clone(), format!("{}/{}", d.map, d.task)),
+                                Outcome::from(d.outcome),
+                            );
+                        }
+                        Err(_) => finished_driving = true,
                     }
                 }
                 report = rrx.recv_async() => {
                     let Ok(r) = report else { break };
                     if seen.insert((r.robot.clone(), r.run_id.clone())) {
+                        reported.insert((r.robot.clone(), r.task_or_unknown().to_owned()), r.outcome);
                         let m = &r.metrics;
                         let f = fleet_edge::format::cell;
                         println!(
@@ -279,6 +290,18 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         }
         for d in drivers {
             d.await.context("a robot failed")??;
+        }
+        while let Ok(d) = drx.try_recv() {
+            judged.insert((d.robot.clone(), format!("{}/{}", d.map, d.task)), Outcome::from(d.outcome));
+        }
+        // The agents report what the robots' own stacks said: any difference is shown.
+        for ((robot, task), agent) in &reported {
+            match judged.get(&(robot.clone(), task.clone())) {
+                Some(sim) if sim != agent => println!(
+                    "outcome differs: {robot} {task}: the agent reported {agent}, the simulator judged {sim}"
+                ),
+                _ => {}
+            }
         }
         // Wait until the aggregator has collected every run.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(30);

@@ -5,9 +5,15 @@
 //! Per robot: `<ns>/odom` (`nav_msgs/Odometry`, every physics tick, 50 Hz),
 //! `<ns>/local_planner/compute_time` (`std_msgs/Float64`) then `<ns>/cmd_vel`
 //! (`geometry_msgs/Twist`) at each planner call, `<ns>/map` (`nav_msgs/OccupancyGrid`) at start,
-//! with each run and every `map_period`, `<ns>/goal_pose` (`geometry_msgs/PoseStamped`) when a
-//! run starts, and `<ns>/fleet/run_event` (JSON) with the simulator's outcome when it ends
-//! (`collided` when the robot touched a wall or a person).
+//! with each run and every `map_period`, and `<ns>/fleet/run_event` (JSON) with the
+//! simulator's outcome when a run ends (`collided` when the robot touched a wall or a person).
+//! Each run's goal goes, by default ([`Goals::Action`]), through nav2's `navigate_to_pose`
+//! action as bt_navigator shows it: `<ns>/navigate_to_pose/_action/status`
+//! (`action_msgs/GoalStatusArray`: the goal ACCEPTED, then EXECUTING, then SUCCEEDED on
+//! reaching or ABORTED on a collision or a timeout, the last goals repeated),
+//! `<ns>/navigate_to_pose/_action/feedback` at 10 Hz, `<ns>/plan` (`nav_msgs/Path`, the global
+//! path, at the start and every second) and `<ns>/bumper` (`std_msgs/Bool`, the physics'
+//! contact); or ([`Goals::Topic`]) as a `geometry_msgs/PoseStamped` on `<ns>/goal_pose`.
 //!
 //! A robot as nav2 shows it ([`Frames::Odom`]) also publishes, on `<ns>/tf`
 //! (`tf2_msgs/TFMessage`), the localization's `map -> odom` at 20 Hz (post-dated by 0.1 s)
@@ -91,7 +97,50 @@ pub struct SimRobot {
     pub match_wait: Duration,
     /// Wall time between the first map and the first goal.
     pub map_lead: Duration,
+    /// How goals reach the robot.
+    pub goals: Goals,
 }
+
+/// How the simulator sends each episode's goal.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Goals {
+    /// As nav2's bt_navigator shows a `navigate_to_pose` goal on Zenoh: its status array
+    /// (ACCEPTED, EXECUTING, then SUCCEEDED on reaching, ABORTED on a collision or a
+    /// timeout), its feedback at 10 Hz, the global plan (at the start and again every
+    /// second), and a contact sensor (`bumper`, `std_msgs/Bool`) from the physics. No
+    /// `goal_pose`.
+    #[default]
+    Action,
+    /// A `geometry_msgs/PoseStamped` on `goal_pose`.
+    Topic,
+}
+
+impl Goals {
+    pub const NAMES: [&'static str; 2] = ["action", "topic"];
+
+    /// The setting called `name`.
+    pub fn from_name(name: &str) -> Option<Goals> {
+        match name {
+            "action" => Some(Goals::Action),
+            "topic" => Some(Goals::Topic),
+            _ => None,
+        }
+    }
+}
+
+/// The id of a robot's `k`-th goal: what an action client would draw, here from the robot's
+/// name and `k` so that runs are reproducible.
+fn goal_id(robot: &str, k: usize) -> [u8; 16] {
+    let mut id = [0u8; 16];
+    for (i, b) in robot.bytes().enumerate() {
+        id[i % 12] ^= b.rotate_left(i as u32 % 8);
+    }
+    id[12..].copy_from_slice(&(k as u32).to_le_bytes());
+    id
+}
+
+/// The goals bt_navigator remembers in its status array, at most.
+const STATUS_MEMORY: usize = 16;
 
 /// One finished run, as the simulator saw it.
 #[derive(Debug, Clone, PartialEq)]
@@ -223,6 +272,34 @@ pub fn costmap_message(
     }
 }
 
+/// The global plan (`nav_msgs/Path`) along `path`, in the map frame, stamped `stamp`: its
+/// last pose is the goal.
+pub fn plan_message(path: &crate::global_path::GlobalPath, stamp: f64) -> ros::Path {
+    let points = path.points();
+    let poses = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let next = points
+                .get(i + 1)
+                .or(i.checked_sub(1).and_then(|j| points.get(j)));
+            let heading = match next {
+                Some(n) if i + 1 < points.len() => (n.y - p.y).atan2(n.x - p.x),
+                Some(prev) => (p.y - prev.y).atan2(p.x - prev.x),
+                None => 0.0,
+            };
+            ros::PoseStamped {
+                header: ros::Header::at(stamp, MAP_FRAME),
+                pose: geometry::to_ros(&geometry::pose(p.x, p.y, heading)),
+            }
+        })
+        .collect();
+    ros::Path {
+        header: ros::Header::at(stamp, MAP_FRAME),
+        poses,
+    }
+}
+
 impl From<EpisodeEnd> for Outcome {
     fn from(end: EpisodeEnd) -> Outcome {
         match end {
@@ -245,6 +322,14 @@ impl Publisher {
             .congestion_control(CongestionControl::Block)
             .await
             .map_err(|e| anyhow::anyhow!("cannot publish {}/{topic}: {e}", self.ns))
+    }
+
+    /// bt_navigator's status array of `navigate_to_pose`.
+    async fn status(&self, statuses: &[ros::GoalStatus]) -> anyhow::Result<()> {
+        let msg = ros::GoalStatusArray {
+            status_list: statuses.to_vec(),
+        };
+        self.cdr("navigate_to_pose/_action/status", &msg).await
     }
 
     async fn cdr<T: serde::Serialize>(&self, topic: &str, msg: &T) -> anyhow::Result<()> {
@@ -358,7 +443,8 @@ pub async fn drive(
         let target = wall0 + Duration::from_secs_f64(sim / robot.speedup);
         tokio::time::sleep_until(target.into())
     };
-    for task in &robot.tasks {
+    let mut statuses: Vec<ros::GoalStatus> = Vec::new();
+    for (k, task) in robot.tasks.iter().enumerate() {
         let mut episode = Episode::with_planner(
             robot.map.clone(),
             task,
@@ -410,7 +496,31 @@ pub async fn drive(
             .congestion_control(CongestionControl::Block)
             .await
             .map_err(|e| anyhow::anyhow!("cannot publish the run event: {e}"))?;
-        p.cdr("goal_pose", &goal).await?;
+        let action = robot.goals == Goals::Action;
+        if action {
+            // nav_msgs/Path of the global plan, in the map frame.
+            statuses.push(ros::GoalStatus {
+                goal_info: ros::GoalInfo {
+                    goal_id: goal_id(&robot.name, k),
+                    stamp: ros::Time::from_seconds(stamp(0.0)),
+                },
+                status: ros::goal_status::ACCEPTED,
+            });
+            if statuses.len() > STATUS_MEMORY {
+                statuses.remove(0);
+            }
+            p.status(&statuses).await?;
+            if let Some(last) = statuses.last_mut() {
+                last.status = ros::goal_status::EXECUTING;
+            }
+            p.status(&statuses).await?;
+            p.cdr("plan", &plan_message(episode.path(), stamp(0.0)))
+                .await?;
+        } else {
+            p.cdr("goal_pose", &goal).await?;
+        }
+        let mut next_plan = 1.0;
+        let mut next_feedback = 0.0;
         let clock0 = Instant::now();
         let mut clock = move || clock0.elapsed();
         let mut outcome = None;
@@ -464,6 +574,40 @@ pub async fn drive(
                 p.latched(&map_cache, map_msg.clone()).await?;
                 last_map = Instant::now();
             }
+            if action {
+                if tick.time + 1e-9 >= next_plan {
+                    next_plan += 1.0;
+                    p.cdr("plan", &plan_message(episode.path(), t)).await?;
+                }
+                if tick.time + 1e-9 >= next_feedback {
+                    next_feedback += 0.1;
+                    let goal_at = task.task.goal.translation.vector;
+                    let here = tick.truth.pose.translation.vector;
+                    let feedback = ros::NavigationFeedbackMessage {
+                        goal_id: goal_id(&robot.name, k),
+                        feedback: ros::NavigationFeedback {
+                            current_pose: ros::PoseStamped {
+                                header: ros::Header::at(t, MAP_FRAME),
+                                pose: geometry::to_ros(&tick.truth.pose),
+                            },
+                            navigation_time: ros::Duration {
+                                sec: tick.time.floor() as i32,
+                                nanosec: (tick.time.fract() * 1e9) as u32,
+                            },
+                            estimated_time_remaining: ros::Duration::default(),
+                            number_of_recoveries: 0,
+                            distance_remaining: (goal_at - here).norm() as f32,
+                        },
+                    };
+                    p.cdr("navigate_to_pose/_action/feedback", &feedback)
+                        .await?;
+                    // The bumper, from the physics: touching once the judge says so.
+                    let touching = tick.outcome == Some(EpisodeEnd::Collided);
+                    p.cdr("bumper", &ros::Bool { data: touching }).await?;
+                } else if tick.outcome == Some(EpisodeEnd::Collided) {
+                    p.cdr("bumper", &ros::Bool { data: true }).await?;
+                }
+            }
             if tick.outcome.is_some() {
                 outcome = tick.outcome;
                 sim = now;
@@ -484,6 +628,17 @@ pub async fn drive(
             .congestion_control(CongestionControl::Block)
             .await
             .map_err(|e| anyhow::anyhow!("cannot publish the run event: {e}"))?;
+        if action {
+            if let Some(last) = statuses.last_mut() {
+                last.status = if outcome == EpisodeEnd::Reached {
+                    ros::goal_status::SUCCEEDED
+                } else {
+                    ros::goal_status::ABORTED
+                };
+            }
+            p.status(&statuses).await?;
+            p.cdr("bumper", &ros::Bool { data: false }).await?;
+        }
         let _ = done.send(RunDone {
             robot: robot.name.clone(),
             planner: robot.planner.name(),
@@ -602,6 +757,7 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
             epoch: plan.epoch,
             match_wait: Duration::from_secs(10),
             map_lead: Duration::from_secs(2),
+            goals: Goals::Action,
         });
     }
     Ok((robots, skipped))

@@ -112,6 +112,10 @@ struct FleetArgs {
     /// start and its clock starts again from zero) or `continuous` (one clock).
     #[arg(long, default_value = "reset", value_parser = ["reset", "continuous"])]
     episode_clock: String,
+    /// How each episode's goal reaches the robot: `action` (nav2's navigate_to_pose action as
+    /// bt_navigator shows it: status, feedback, plan, and a bumper) or `topic` (goal_pose).
+    #[arg(long, default_value = "action", value_parser = fleet::Goals::NAMES)]
+    goals: String,
     /// People walking on each map (one value for every map, or one per map of --maps);
     /// they are in the scan and the costmap, not in /map.
     #[arg(long, default_value = "0", value_delimiter = ',')]
@@ -228,7 +232,11 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
         clock: EpisodeClock::from_name(&args.episode_clock).unwrap_or_default(),
         epoch: unix_now(),
     };
-    let (robots, skipped) = fleet::assemble(&plan)?;
+    let (mut robots, skipped) = fleet::assemble(&plan)?;
+    let goals = fleet::Goals::from_name(&args.goals).unwrap_or_default();
+    for r in &mut robots {
+        r.goals = goals;
+    }
     for s in &skipped {
         eprintln!(
             "fleet-sim: warning: {} skips task {}: {}",

@@ -87,7 +87,34 @@ async fn topics_decode_with_the_agents_decoders_at_the_documented_rates() {
     let got = record(20.0).await;
     let count = |t: Topic| got.iter().filter(|(topic, _)| *topic == t).count();
     assert!(count(Topic::Map) >= 2, "the map at start and with the run");
-    assert_eq!(count(Topic::Goal), 1);
+    // The goal goes through nav2's action, not on goal_pose: accepted, executing, succeeded.
+    assert_eq!(count(Topic::Goal), 0);
+    let statuses: Vec<Vec<i8>> = got
+        .iter()
+        .filter_map(|(_, i)| match i {
+            Input::GoalStatuses { statuses, .. } => {
+                Some(statuses.iter().map(|s| s.status).collect())
+            }
+            _ => None,
+        })
+        .collect();
+    use fleet_proto::ros::goal_status::{ACCEPTED, EXECUTING, SUCCEEDED};
+    assert_eq!(statuses, [[ACCEPTED], [EXECUTING], [SUCCEEDED]]);
+    // The plan at the start and every simulated second; its last pose is the task's goal.
+    assert!(count(Topic::Plan) >= 2);
+    let plan_goal = got.iter().find_map(|(_, i)| match i {
+        Input::Plan { goal, frame, .. } => Some((frame.clone(), *goal)),
+        _ => None,
+    });
+    let (frame, plan_goal) = plan_goal.expect("a plan");
+    assert_eq!(frame, "map");
+    assert!(plan_goal.is_some());
+    // Feedback at 10 Hz, and the bumper with it, never touching on a reached run.
+    let feedback = count(Topic::NavigateToPoseFeedback) as f64;
+    assert!(count(Topic::Contact) as f64 >= feedback);
+    assert!(got
+        .iter()
+        .all(|(_, i)| !matches!(i, Input::Contact { touching: true, .. })));
     // The run's start event (its task and seed) and its end event.
     assert_eq!(count(Topic::RunEvent), 2);
     let start = got.iter().find_map(|(_, i)| match i {
@@ -117,6 +144,10 @@ async fn topics_decode_with_the_agents_decoders_at_the_documented_rates() {
     let cmds = count(Topic::CmdVel) as f64;
     // 10 planner calls per simulated second, each with its compute time just before.
     assert!((cmds / t - 10.0).abs() < 0.2, "{cmds} commands in {t} s");
+    assert!(
+        (feedback / t - 10.0).abs() < 0.3,
+        "{feedback} feedbacks in {t} s"
+    );
     assert_eq!(count(Topic::ComputeTime), count(Topic::CmdVel));
     // The stamps are the simulated clock, from the configured epoch.
     assert!(odom[0] >= 1_000_000.0 && odom[0] < 1_000_001.0);
