@@ -378,6 +378,14 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// When the run began, for `since` filters and for ordering runs: the agent's wall clock
+    /// (`started_wall`) when the report has it, else the robot's clock (`started_at`; reports
+    /// of earlier agents). A simulator restarts the robot's clock at each episode; the wall
+    /// clock goes on.
+    pub fn began(&self) -> f64 {
+        self.started_wall.unwrap_or(self.started_at)
+    }
+
     /// The run's task, or `"unknown"` when the report does not say.
     pub fn task_or_unknown(&self) -> &str {
         self.task.as_deref().unwrap_or(UNKNOWN_TASK)

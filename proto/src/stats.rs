@@ -24,8 +24,8 @@
 //! A query selects runs with [`StatsFilter::from_query`]: `planner`, `map`, `robot` and
 //! `outcome` may each repeat or hold a list (`planner=dwa,teb`), and a run matches when it
 //! matches every parameter given and, for each, one of its values. `since` keeps the runs that
-//! started at or after a time (RFC 3339 or seconds since the Unix epoch, compared with the
-//! robot clock's `started_at`).
+//! started at or after a time (RFC 3339 or seconds since the Unix epoch, compared with
+//! [`RunReport::began`]: the agent's wall-clock start, else the robot clock's `started_at`).
 
 use std::collections::BTreeMap;
 
@@ -58,7 +58,7 @@ pub struct StatsFilter {
     /// Outcomes to include; empty: all.
     #[serde(default)]
     pub outcome: Vec<Outcome>,
-    /// Only runs with `started_at >= since` (robot clock, seconds since the Unix epoch).
+    /// Only runs with [`RunReport::began`] `>= since` (seconds since the Unix epoch).
     #[serde(default)]
     pub since: Option<f64>,
     /// Tasks to include; empty: all. A run without a task is task `unknown`.
@@ -254,7 +254,7 @@ impl StatsFilter {
                     .is_some_and(|m| self.map.iter().any(|f| f == m)))
             && (self.robot.is_empty() || self.robot.contains(&report.robot))
             && (self.outcome.is_empty() || self.outcome.contains(&report.outcome))
-            && self.since.is_none_or(|since| report.started_at >= since)
+            && self.since.is_none_or(|since| report.began() >= since)
             && (self.task.is_empty() || self.task.iter().any(|t| t == report.task_or_unknown()))
             && self.labels.iter().all(|(key, values)| {
                 report
@@ -644,6 +644,22 @@ mod tests {
             StatsFilter::from_query([("map", long.as_str())]),
             Err(FilterError::ValueTooLong { .. })
         ));
+    }
+
+    #[test]
+    fn since_takes_the_wall_clock_start_when_the_report_has_one() {
+        let since = StatsFilter {
+            since: Some(1_700_000_000.0),
+            ..StatsFilter::default()
+        };
+        // A simulator's run: its clock restarted at 0; the agent's wall clock says today.
+        let mut r = RunReport::builder("bot", "run1", "dwa").times(3.0, 40.0).build();
+        assert!(!since.matches(&r));
+        r.started_wall = Some(1_700_000_100.0);
+        assert!(since.matches(&r));
+        assert_eq!(r.began(), 1_700_000_100.0);
+        r.started_wall = Some(1_600_000_000.0);
+        assert!(!since.matches(&r));
     }
 
     #[test]

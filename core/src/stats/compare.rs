@@ -74,8 +74,8 @@ pub fn pairs<'a>(runs: &[&'a RunReport], planner: &str, baseline: &str) -> Vec<P
         }
     }
     let order = |a: &&RunReport, b: &&RunReport| {
-        a.started_at
-            .total_cmp(&b.started_at)
+        a.began()
+            .total_cmp(&b.began())
             .then_with(|| a.run_id.cmp(&b.run_id))
             .then_with(|| a.robot.cmp(&b.robot))
     };
