@@ -1,14 +1,13 @@
 //! Query latency of the statistics index with 1M runs collected (`STATS_RUNS=<n>` for
 //! another count): per-planner queries (filters on planner, map, outcome, robot, since, task
 //! and labels, served by the index under the intake's lock), the snapshot a grouped query or
-//! a comparison takes under that lock, and grouped statistics (`group_by=planner,map`,
-//! `robot,task`) computed from the snapshot after the lock is released.
+//! a comparison takes under that lock, and grouped statistics (`group_by=planner,map`, `map`,
+//! `planner,map&since=`, `robot,task`) computed from the snapshot after the lock is released.
 //!
 //! `STATS_TASKS=<n>` tasks per map (default 10, and two label values; 0: neither).
 //!
 //! Prints the 50th/99th percentiles and the maximum of 1 000 timed queries of each kind (100
-//! of each grouped kind), then
-//! runs the criterion benchmarks (`cargo bench -p fleet-aggregator --bench stats`).
+//! of each grouped kind), then runs the criterion benchmarks (`cargo bench -p fleet-core --bench stats`).
 //! `STATS_ONLY=<text>` times only the kinds whose name holds the text, 20 rounds of 1 000, and
 //! skips criterion: for a profiler.
 
@@ -16,8 +15,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use fleet_aggregator::stats::StatsIndex;
-use fleet_core::stats::Summarize;
+use fleet_core::stats::{StatsIndex, Summarize};
 use fleet_proto::groups::GroupField;
 use fleet_proto::metrics::{ExtraMetrics, Metrics};
 use fleet_proto::report::{Outcome, RunReport};
@@ -216,6 +214,12 @@ fn main() {
     };
     let groupings = [
         ("planner,map", fields("planner,map"), StatsFilter::default()),
+        ("map", fields("map"), StatsFilter::default()),
+        (
+            "planner,map&since",
+            fields("planner,map"),
+            filter(&format!("since={since}")),
+        ),
         ("robot,task", fields("robot,task"), StatsFilter::default()),
         (
             "planner,map&task=map3/7",
