@@ -75,6 +75,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
+use std::sync::Arc;
 
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport};
@@ -112,11 +113,13 @@ pub struct MergeCounts {
 /// Largest number of entries in one block of a column before it is split in two.
 const BLOCK_MAX: usize = 1024;
 
-/// The defined values of one metric over one planner's runs, sorted by value, each with its
-/// run index and start time.
+/// The defined values of one metric over a set of runs (one planner's, one planner and map's),
+/// sorted by value, each with its run index and start time. The blocks are shared behind
+/// `Arc`s: a snapshot clones the list of them, O(blocks), and an insert into a block a
+/// snapshot still holds copies that block first (`Arc::make_mut`, at most 1 024 entries).
 #[derive(Debug, Default, Clone)]
-struct ValueColumn {
-    blocks: Vec<ValueBlock>,
+pub(crate) struct ValueColumn {
+    blocks: Vec<Arc<ValueBlock>>,
     len: usize,
 }
 
@@ -125,7 +128,7 @@ struct ValueColumn {
 /// sums over every suffix of them, so that the entries started since a time are counted by one
 /// binary search and summed by one read.
 #[derive(Debug, Default, Clone)]
-struct ValueBlock {
+pub(crate) struct ValueBlock {
     values: Vec<f64>,
     runs: Vec<u32>,
     started: Vec<f64>,
@@ -306,9 +309,9 @@ impl ValueColumn {
             })
             .min(self.blocks.len().saturating_sub(1));
         if self.blocks.is_empty() {
-            self.blocks.push(ValueBlock::default());
+            self.blocks.push(Arc::default());
         }
-        let block = &mut self.blocks[b];
+        let block = Arc::make_mut(&mut self.blocks[b]);
         block.insert(value, run, started);
         if block.len() > BLOCK_MAX {
             let half = block.len() / 2;
@@ -323,8 +326,84 @@ impl ValueColumn {
                 std::mem::take(&mut block.started),
             );
             *block = lower;
-            self.blocks.insert(b + 1, upper);
+            self.blocks.insert(b + 1, Arc::new(upper));
         }
+    }
+
+    /// Per block, the position in its start-time order of the first entry `since` selects
+    /// (0 for every block without `since`), into `firsts`.
+    fn firsts(&self, since: Option<f64>, firsts: &mut Vec<usize>) {
+        firsts.clear();
+        match since {
+            None => firsts.resize(self.blocks.len(), 0),
+            Some(since) => {
+                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+                firsts_since(&arrays, since, firsts);
+            }
+        }
+    }
+
+    /// Appends the number, mean and sum of squared deviations of the selected entries of
+    /// each block holding some to `parts` (`firsts` from [`ValueColumn::firsts`]).
+    fn moments_into(
+        &self,
+        firsts: &[usize],
+        since: Option<f64>,
+        parts: &mut Vec<(usize, f64, f64)>,
+    ) {
+        parts.extend(
+            self.blocks
+                .iter()
+                .zip(firsts)
+                .filter(|(b, &f)| f < b.len())
+                .map(|(b, &f)| b.moments_since(f, since)),
+        );
+    }
+
+    /// Appends the selected values, in value order, to `out`.
+    fn selected_into(&self, firsts: &[usize], since: Option<f64>, out: &mut Vec<f64>) {
+        for (b, &f) in self.blocks.iter().zip(firsts) {
+            match since {
+                Some(since) if f > 0 => out.extend(
+                    b.values
+                        .iter()
+                        .zip(&b.started)
+                        .filter(|(_, &t)| t >= since)
+                        .map(|(&v, _)| v),
+                ),
+                _ => out.extend_from_slice(&b.values),
+            }
+        }
+    }
+
+    /// The number of values at or below `v` (`total_cmp`), without `since`.
+    fn count_le(&self, v: f64) -> usize {
+        let b = self
+            .blocks
+            .partition_point(|b| b.values.last().is_some_and(|&l| l.total_cmp(&v).is_le()));
+        let before: usize = self.blocks[..b].iter().map(|b| b.len()).sum();
+        before
+            + self.blocks.get(b).map_or(0, |blk| {
+                blk.values.partition_point(|x| x.total_cmp(&v).is_le())
+            })
+    }
+
+    /// The smallest value above `v` (`total_cmp`), if any.
+    fn next_above(&self, v: f64) -> Option<f64> {
+        let b = self
+            .blocks
+            .partition_point(|b| b.values.last().is_some_and(|&l| l.total_cmp(&v).is_le()));
+        let blk = self.blocks.get(b)?;
+        let at = blk.values.partition_point(|x| x.total_cmp(&v).is_le());
+        blk.values.get(at).copied()
+    }
+
+    fn first(&self) -> Option<f64> {
+        self.blocks.first().and_then(|b| b.values.first().copied())
+    }
+
+    fn last(&self) -> Option<f64> {
+        self.blocks.last().and_then(|b| b.values.last().copied())
     }
 
     /// The values, in order, as consecutive slices.
@@ -339,15 +418,12 @@ impl ValueColumn {
     /// blocks' counts and reading inside the one block holding each; mean and variance
     /// combined from the blocks' (Chan et al.'s pairwise update, as stable as two passes).
     /// `firsts` is scratch.
-    fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
-        firsts.clear();
-        match since {
-            None => firsts.resize(self.blocks.len(), 0),
-            Some(since) => {
-                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
-                firsts_since(&arrays, since, firsts);
-            }
-        }
+    pub(crate) fn summary_since(
+        &self,
+        since: Option<f64>,
+        firsts: &mut Vec<usize>,
+    ) -> MetricSummary {
+        self.firsts(since, firsts);
         let n: usize = self
             .blocks
             .iter()
@@ -374,23 +450,9 @@ impl ValueColumn {
             quantile_sorted(&[lo_v, hi_v], frac)
         };
         let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
-        let parts: Vec<(usize, f64, f64)> = self
-            .blocks
-            .iter()
-            .zip(firsts.iter())
-            .filter(|(b, &f)| f < b.len())
-            .map(|(b, &f)| b.moments_since(f, since))
-            .collect();
-        let nf = n as f64;
-        let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
-        let m2 = parts
-            .iter()
-            .map(|&(c, m, q)| {
-                let d = m - mean;
-                q + c as f64 * d * d
-            })
-            .sum::<f64>();
-        MetricSummary::from_moments(n as u64, mean, m2, order)
+        let mut parts = Vec::new();
+        self.moments_into(firsts, since, &mut parts);
+        combined(n, &parts, order)
     }
 
     /// Writes, in order, the values of the runs whose bit is set in `mask` (which covers
@@ -410,6 +472,191 @@ impl ValueColumn {
             }
         }
         k
+    }
+}
+
+/// The summary of `n > 0` values from their order statistics and the moments of parts of
+/// them (Chan et al.'s pairwise combination).
+fn combined(n: usize, parts: &[(usize, f64, f64)], order: [f64; 4]) -> MetricSummary {
+    let nf = n as f64;
+    let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+    let m2 = parts
+        .iter()
+        .map(|&(c, m, q)| {
+            let d = m - mean;
+            q + c as f64 * d * d
+        })
+        .sum::<f64>();
+    MetricSummary::from_moments(n as u64, mean, m2, order)
+}
+
+/// Up to this many selected values, [`summary_of_columns`] copies them out in order and
+/// summarises them with `MetricSummary::from_sorted`: the direct computation's numbers, to the
+/// last bit.
+pub(crate) const COPY_MAX: usize = 4096;
+
+/// The summary of the values of several columns (the cells of one group) that `since`
+/// selects, as [`MetricSummary::from_values`] over them gives it:
+///
+/// - up to [`COPY_MAX`] selected values: copied out in order (sorted again when several
+///   columns give them) and summarised from the sorted values, to the last bit;
+/// - one column: its blocks' counts and sums ([`ValueColumn::summary_since`]);
+/// - several, without `since`: each order statistic by a bisection of the values' order keys
+///   (at most 64 steps, each counting the values at or below a key in every column by two
+///   binary searches), the one after it as the smallest value above it; the moments
+///   combined from every block's sums;
+/// - several, with `since`: the selected values copied out and summarised in any order
+///   ([`summary_unsorted`]), O(selected).
+///
+/// `firsts` is scratch.
+pub(crate) fn summary_of_columns(
+    columns: &[&ValueColumn],
+    since: Option<f64>,
+    firsts: &mut Vec<usize>,
+) -> MetricSummary {
+    let mut all_firsts: Vec<Vec<usize>> = Vec::with_capacity(columns.len());
+    let mut n = 0;
+    for c in columns {
+        c.firsts(since, firsts);
+        n += c
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .map(|(b, &f)| b.len() - f)
+            .sum::<usize>();
+        all_firsts.push(firsts.clone());
+    }
+    if n == 0 {
+        return MetricSummary::from_sorted(&[]);
+    }
+    if n <= COPY_MAX || (columns.len() > 1 && since.is_some()) {
+        let mut values = Vec::with_capacity(n);
+        for (c, f) in columns.iter().zip(&all_firsts) {
+            c.selected_into(f, since, &mut values);
+        }
+        if n > COPY_MAX {
+            return summary_unsorted(&mut values, &mut Vec::new());
+        }
+        if columns.len() > 1 {
+            values.sort_by(f64::total_cmp);
+        }
+        return MetricSummary::from_sorted(&values);
+    }
+    if let [one] = columns {
+        return one.summary_since(since, firsts);
+    }
+    // Several columns, every value selected.
+    let count_le = |v: f64| columns.iter().map(|c| c.count_le(v)).sum::<usize>();
+    let lo_key = columns
+        .iter()
+        .filter_map(|c| c.first())
+        .map(order_key)
+        .min()
+        .unwrap_or(0);
+    let hi_key = columns
+        .iter()
+        .filter_map(|c| c.last())
+        .map(order_key)
+        .max()
+        .unwrap_or(0);
+    // The value of rank r: the smallest key with more than r values at or below it.
+    let nth = |r: usize| {
+        let (mut lo, mut hi) = (lo_key, hi_key);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if count_le(from_order_key(mid)) > r {
+                hi = mid;
+            } else {
+                lo = mid + 1;
+            }
+        }
+        from_order_key(lo)
+    };
+    // The values of ranks r and r + 1 (r + 1 < n).
+    let pair = |r: usize| {
+        let v = nth(r);
+        if count_le(v) > r + 1 {
+            (v, v)
+        } else {
+            let next = columns
+                .iter()
+                .filter_map(|c| c.next_above(v))
+                .min_by(f64::total_cmp)
+                .unwrap_or(v);
+            (v, next)
+        }
+    };
+    let quantile = |p: f64| {
+        let (lo, hi, frac) = type7_positions(n, p);
+        let (lo_v, hi_v) = if hi == lo {
+            let v = nth(lo);
+            (v, v)
+        } else {
+            pair(lo)
+        };
+        quantile_sorted(&[lo_v, hi_v], frac)
+    };
+    let order = [
+        from_order_key(lo_key),
+        quantile(0.5),
+        quantile(0.95),
+        from_order_key(hi_key),
+    ];
+    let mut parts = Vec::new();
+    for (c, f) in columns.iter().zip(&all_firsts) {
+        c.moments_into(f, since, &mut parts);
+    }
+    combined(n, &parts, order)
+}
+
+/// Start times, sorted (as [`ValueBlock::by_start`] keeps them), in blocks of at most
+/// [`BLOCK_MAX`] shared behind `Arc`s as [`ValueColumn`]'s are: the runs of a bucket started
+/// since a time counted by two binary searches, by the index and by its snapshots.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct TimeColumn {
+    blocks: Vec<Arc<Vec<f64>>>,
+    len: usize,
+}
+
+impl TimeColumn {
+    fn insert(&mut self, started: f64) {
+        let key = start_key(started);
+        self.len += 1;
+        if self.blocks.is_empty() {
+            self.blocks.push(Arc::default());
+        }
+        let b = self
+            .blocks
+            .partition_point(|b| b.last().is_some_and(|l| l.total_cmp(&key).is_le()))
+            .min(self.blocks.len() - 1);
+        let block = Arc::make_mut(&mut self.blocks[b]);
+        let at = block.partition_point(|x| x.total_cmp(&key).is_le());
+        block.insert(at, key);
+        if block.len() > BLOCK_MAX {
+            let upper = block.split_off(block.len() / 2);
+            self.blocks.insert(b + 1, Arc::new(upper));
+        }
+    }
+
+    /// The one block, when there is at most one (an empty slice for none).
+    fn single(&self) -> Option<&[f64]> {
+        match &self.blocks[..] {
+            [] => Some(&[]),
+            [one] => Some(&one[..]),
+            _ => None,
+        }
+    }
+
+    /// How many start times `since` selects.
+    pub(crate) fn count_since(&self, since: f64) -> usize {
+        let b = self
+            .blocks
+            .partition_point(|blk| blk.last().is_some_and(|&l| !selected_since(l, since)));
+        let Some(first) = self.blocks.get(b) else {
+            return 0;
+        };
+        let within = first.partition_point(|&x| !selected_since(x, since));
+        first.len() - within + self.blocks[b + 1..].iter().map(|b| b.len()).sum::<usize>()
     }
 }
 
@@ -577,8 +824,9 @@ impl<K: Hash + Eq + Clone> Dict<K> {
     }
 }
 
-/// What the runs of a bucket share: planner, map, robot, outcome, task and labels (ids in
-/// the index's dictionaries).
+/// What the runs of a *class* share: planner, map, robot, outcome, task and labels (ids in
+/// the index's dictionaries). A class is a bucket's runs of one tag (task and label set):
+/// what grouped statistics by any field read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) struct BucketKey {
     pub(crate) planner: u32,
@@ -589,10 +837,20 @@ pub(crate) struct BucketKey {
     pub(crate) labels: u32,
 }
 
-/// One run as grouped statistics read it: its bucket, start time and the values of the six
+/// What the runs of a bucket share: planner, map, robot and outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub(crate) struct CoarseKey {
+    pub(crate) planner: u32,
+    pub(crate) map: u32,
+    pub(crate) robot: u32,
+    pub(crate) outcome: Outcome,
+}
+
+/// One run as grouped statistics read it: its class ([`BucketKey`]), start time and the values of the six
 /// metrics and of the extra metrics (NaN where undefined), in arrival order.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RunRow {
+    /// Its class (an id of [`BucketKey`]s).
     pub(crate) bucket: u32,
     pub(crate) started: f64,
     /// The six metrics in [`Metric::ALL`] order, then the extra ones in [`ExtraMetric::ALL`]
@@ -603,22 +861,32 @@ pub(crate) struct RunRow {
 /// The six metrics and the extra ones.
 pub(crate) const ALL_METRICS: usize = 6 + ExtraMetric::ALL.len();
 
-/// The runs that share planner, map, robot, outcome, task and labels, in arrival order.
+/// The runs that share planner, map, robot and outcome, in arrival order.
 #[derive(Debug, Clone)]
 struct Bucket {
     planner: u32,
-    map: u32,
     robot: u32,
     outcome: Outcome,
-    task: u32,
-    labels: u32,
+    /// Its cell: the (planner, map) of its runs.
+    cell: u32,
     /// Each run's `started_at`.
     started: Vec<f64>,
+    /// Each run's tag (task and label set).
+    tags: Vec<u32>,
     /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
     values: Vec<[f64; 6]>,
-    /// The runs' start times, sorted (as [`ValueBlock::by_start`]): the runs started since a
-    /// time counted by one binary search.
-    by_start: Vec<f64>,
+    /// The runs' start times, sorted: the runs started since a time counted by binary
+    /// searches; shared with snapshots.
+    by_start: TimeColumn,
+}
+
+/// The runs of one planner on one map: per metric (the six and the extra ones, in
+/// [`RunRow::values`] order), its value-sorted column; shared with snapshots.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Cell {
+    pub(crate) planner: u32,
+    pub(crate) map: u32,
+    pub(crate) columns: Vec<ValueColumn>,
 }
 
 /// One planner's runs: per metric, in [`Metric::ALL`] order, its value-sorted column.
@@ -651,6 +919,9 @@ enum Plan {
     Scan,
     /// The selected runs' values gathered from their buckets, order statistics selected.
     Gather,
+    /// The selected runs' values read from their rows, the runs found by a walk of the
+    /// mask's set bits, order statistics selected: few runs selected among many (a task).
+    Runs,
 }
 
 /// Every collected run report, counted once, with the fleet statistics of any filter.
@@ -668,10 +939,23 @@ pub struct StatsIndex {
     tasks: Dict<String>,
     /// The distinct label sets of runs.
     labelsets: Dict<BTreeMap<String, String>>,
+    /// Tags: the distinct (task, label set) pairs of runs.
+    tags: Dict<(u32, u32)>,
+    /// Per tag, its runs, in increasing order.
+    tag_runs: Vec<Vec<u32>>,
+    /// Each run's tag.
+    run_tag: Vec<u32>,
     buckets: Vec<Bucket>,
-    bucket_ids: HashMap<BucketKey, u32>,
+    bucket_ids: HashMap<CoarseKey, u32>,
     /// The buckets' keys, by bucket id, for snapshots.
+    coarse_keys: AppendLog<CoarseKey>,
+    /// Classes: a bucket's runs of one tag.
+    class_ids: HashMap<BucketKey, u32>,
+    /// The classes' keys, by class id, for snapshots.
     bucket_keys: AppendLog<BucketKey>,
+    /// (planner, map) → cell.
+    cell_ids: HashMap<(u32, u32), u32>,
+    cells: Vec<Cell>,
     /// Every run, in arrival order, for grouped statistics ([`StatsIndex::snapshot`]).
     rows: AppendLog<RunRow>,
     planner_data: Vec<PlannerData>,
@@ -720,21 +1004,46 @@ impl StatsIndex {
             labels: self.labelsets.id(&report.labels),
         };
         let planner = key.planner;
+        let tag = self.tags.id(&(key.task, key.labels));
+        if tag as usize == self.tag_runs.len() {
+            self.tag_runs.push(Vec::new());
+        }
+        self.tag_runs[tag as usize].push(idx);
+        self.run_tag.push(tag);
+        let next_class = self.bucket_keys.len() as u32;
+        let class = *self.class_ids.entry(key).or_insert(next_class);
+        if class == next_class {
+            self.bucket_keys.push(key);
+        }
+        let next_cell = self.cells.len() as u32;
+        let cell = *self.cell_ids.entry((planner, key.map)).or_insert(next_cell);
+        if cell == next_cell {
+            self.cells.push(Cell {
+                planner,
+                map: key.map,
+                columns: vec![ValueColumn::default(); ALL_METRICS],
+            });
+        }
+        let coarse = CoarseKey {
+            planner,
+            map: key.map,
+            robot: key.robot,
+            outcome: key.outcome,
+        };
         let next_bucket = self.buckets.len() as u32;
-        let bucket = *self.bucket_ids.entry(key).or_insert(next_bucket);
+        let bucket = *self.bucket_ids.entry(coarse).or_insert(next_bucket);
         if bucket == next_bucket {
             self.buckets.push(Bucket {
                 planner,
-                map: key.map,
                 robot: key.robot,
                 outcome: key.outcome,
-                task: key.task,
-                labels: key.labels,
+                cell,
                 started: Vec::new(),
+                tags: Vec::new(),
                 values: Vec::new(),
-                by_start: Vec::new(),
+                by_start: TimeColumn::default(),
             });
-            self.bucket_keys.push(key);
+            self.coarse_keys.push(coarse);
         }
         if self.planner_data.len() <= planner as usize {
             self.planner_data
@@ -752,9 +1061,8 @@ impl StatsIndex {
         }
         let b = &mut self.buckets[bucket as usize];
         b.started.push(report.started_at);
-        let key = start_key(report.started_at);
-        let at = b.by_start.partition_point(|x| x.total_cmp(&key).is_le());
-        b.by_start.insert(at, key);
+        b.tags.push(tag);
+        b.by_start.insert(report.started_at);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -763,8 +1071,14 @@ impl StatsIndex {
                 row[6 + k] = value;
             }
         }
+        let columns = &mut self.cells[cell as usize].columns;
+        for (k, &v) in row.iter().enumerate() {
+            if v.is_finite() {
+                columns[k].insert(v, idx, report.started_at);
+            }
+        }
         self.rows.push(RunRow {
-            bucket,
+            bucket: class,
             started: report.started_at,
             values: row,
         });
@@ -834,6 +1148,15 @@ impl StatsIndex {
             robots: self.robots.names.snapshot(),
             tasks: self.tasks.names.snapshot(),
             labelsets: self.labelsets.names.snapshot(),
+            coarse: self.coarse_keys.snapshot(),
+            coarse_runs: self
+                .buckets
+                .iter()
+                .map(|b| b.started.len() as u64)
+                .collect(),
+            coarse_cell: self.buckets.iter().map(|b| b.cell).collect(),
+            coarse_times: self.buckets.iter().map(|b| b.by_start.clone()).collect(),
+            cells: self.cells.clone(),
         }
     }
 
@@ -862,37 +1185,57 @@ impl StatsIndex {
     /// [`FleetStatsOf::from_reports`] over the collected reports (see the module doc).
     pub fn query(&self, filter: &StatsFilter) -> FleetStats {
         let bucket_ok = self.select_buckets(filter);
+        let tag_ok = self.select_tags(filter);
         let since = filter.since;
         let from = since.unwrap_or(f64::NEG_INFINITY);
         // With `since`, the selected runs of each bucket are counted either in the buckets
         // or, in order, by the pass over all runs that also makes the mask, whichever costs
-        // less (see `cost`).
+        // less (see `cost`). With a task or label filter, by the selected tags' run lists or
+        // that pass, whichever costs less.
         let mut mask: Option<Vec<u64>> = None;
-        let hits: Option<Vec<u64>> = match since {
-            None => None,
-            Some(_) if !self.count_in_buckets(&bucket_ok) => {
-                let (m, hits) = self.select_runs(&bucket_ok, from);
+        let hits: Option<Vec<u64>> = match (&tag_ok, since) {
+            (Some(tag_ok), _) => {
+                let (m, hits) = if self.count_in_lists(tag_ok) {
+                    self.select_listed(&bucket_ok, tag_ok, from)
+                } else {
+                    self.select_runs(&bucket_ok, Some(tag_ok), from)
+                };
+                mask = Some(m);
+                Some(hits)
+            }
+            (None, None) => None,
+            (None, Some(_)) if !self.count_in_buckets(&bucket_ok) => {
+                let (m, hits) = self.select_runs(&bucket_ok, None, from);
                 mask = Some(m);
                 Some(hits)
             }
             // Binary searches in the selected buckets' sorted start times, in parallel.
-            Some(_) => {
+            (None, Some(_)) => {
                 let parts: Vec<Vec<u64>> = self
                     .buckets
                     .par_chunks(512)
                     .zip(bucket_ok.par_chunks(512))
                     .map(|(buckets, ok)| {
+                        // Buckets of one block searched eight at a time; others alone.
                         let arrays: Vec<&[f64]> = buckets
                             .iter()
                             .zip(ok)
-                            .map(|(b, &ok)| if ok { &b.by_start[..] } else { &[][..] })
+                            .map(|(b, &ok)| match b.by_start.single() {
+                                Some(xs) if ok => xs,
+                                _ => &[][..],
+                            })
                             .collect();
                         let mut firsts = Vec::with_capacity(arrays.len());
                         firsts_since(&arrays, from, &mut firsts);
-                        arrays
+                        buckets
                             .iter()
-                            .zip(firsts)
-                            .map(|(xs, f)| (xs.len() - f) as u64)
+                            .zip(ok)
+                            .zip(arrays.iter().zip(firsts))
+                            .map(|((b, &ok), (xs, f))| match b.by_start.single() {
+                                _ if !ok => 0,
+                                Some(_) => (xs.len() - f) as u64,
+                                None => b.by_start.count_since(from) as u64,
+                            })
                             .collect()
                     })
                     .collect();
@@ -923,6 +1266,7 @@ impl StatsIndex {
         let mut order: Vec<u32> = (0..self.planners.len() as u32)
             .filter(|&p| sel[p as usize].runs > 0)
             .collect();
+        let total_selected: u64 = sel.iter().map(|s| s.runs).sum();
         order.sort_by(|&a, &b| self.planners.name(a).cmp(self.planners.name(b)));
 
         // The plans first (the mask made once if a plan reads through it), then the planners
@@ -934,19 +1278,32 @@ impl StatsIndex {
                 s.robots.sort_unstable();
                 s.robots.dedup();
                 let data = &self.planner_data[p as usize];
-                let every_run = category_runs[p as usize] == data.runs;
-                let plan = self.plan(data, &s, every_run, mask.is_some());
+                let every_run = tag_ok.is_none() && category_runs[p as usize] == data.runs;
+                let plan = self.plan(data, &s, every_run, mask.is_some(), total_selected);
                 (p, s, plan)
             })
             .collect();
-        if mask.is_none() && plans.iter().any(|(_, _, plan)| *plan == Plan::Scan) {
-            mask = Some(self.select_runs(&bucket_ok, from).0);
+        let needs_mask = |plan: &Plan| matches!(plan, Plan::Scan | Plan::Runs);
+        if mask.is_none() && plans.iter().any(|(_, _, plan)| needs_mask(plan)) {
+            mask = Some(self.select_runs(&bucket_ok, None, from).0);
         }
         let mask = mask.as_deref().unwrap_or(&[]);
+        // The runs read from their rows: one walk of the mask for every such planner.
+        let mut run_values = self.gather_runs(mask, &plans);
         let planners: Vec<PlannerStats> = plans
             .into_par_iter()
-            .map(|(p, s, plan)| {
-                let metrics = self.planner_metrics(p, &s, plan, since, mask);
+            .zip(run_values.par_iter_mut())
+            .map(|((p, s, plan), values)| {
+                let metrics = match values {
+                    Some(values) => {
+                        let summaries: Vec<MetricSummary> = values
+                            .par_iter_mut()
+                            .map(|v| summary_unsorted(v, &mut Vec::new()))
+                            .collect();
+                        MetricSummaries::from_fn(|m| summaries[metric_index(m)])
+                    }
+                    None => self.planner_metrics(p, &s, plan, tag_ok.as_deref(), since, mask),
+                };
                 let (success_rate, success_rate_ci95) = success_rate(&s.outcomes);
                 PlannerStats {
                     planner: self.planners.name(p).clone(),
@@ -974,6 +1331,7 @@ impl StatsIndex {
         p: u32,
         s: &PlannerSelection,
         plan: Plan,
+        tag_ok: Option<&[bool]>,
         since: Option<f64>,
         mask: &[u64],
     ) -> MetricSummaries {
@@ -1002,8 +1360,8 @@ impl StatsIndex {
                 let mut gathered: [Vec<f64>; 6] = std::array::from_fn(|_| vec![0.0; room]);
                 for &b in &s.buckets {
                     let b = &self.buckets[b as usize];
-                    for (&t, vs) in b.started.iter().zip(&b.values) {
-                        let keep = t >= from;
+                    for ((&t, vs), &tag) in b.started.iter().zip(&b.values).zip(&b.tags) {
+                        let keep = t >= from && tag_ok.is_none_or(|ok| ok[tag as usize]);
                         for k in 0..6 {
                             let v = vs[k];
                             // len[k] <= runs read so far < room.
@@ -1020,11 +1378,57 @@ impl StatsIndex {
                     .map(|values| summary_unsorted(values, &mut Vec::new()))
                     .collect()
             }
+            // Read by `gather_runs`.
+            Plan::Runs => vec![MetricSummary::from_sorted(&[]); 6],
         };
         MetricSummaries::from_fn(|m| summaries[metric_index(m)])
     }
 
-    /// Per bucket, whether the categorical part of `filter` selects it.
+    /// For each planner read from its runs' rows ([`Plan::Runs`]), its selected values of the
+    /// six metrics, from one walk of the set bits of `mask`, in run order.
+    fn gather_runs(
+        &self,
+        mask: &[u64],
+        plans: &[(u32, PlannerSelection, Plan)],
+    ) -> Vec<Option<[Vec<f64>; 6]>> {
+        let mut out: Vec<Option<[Vec<f64>; 6]>> = plans
+            .iter()
+            .map(|(_, s, plan)| {
+                (*plan == Plan::Runs)
+                    .then(|| std::array::from_fn(|_| Vec::with_capacity(s.runs as usize)))
+            })
+            .collect();
+        if out.iter().all(Option::is_none) {
+            return out;
+        }
+        // Planner id → its position in `plans`, if read this way.
+        let mut slot = vec![usize::MAX; self.planners.len()];
+        for (k, (p, _, plan)) in plans.iter().enumerate() {
+            if *plan == Plan::Runs {
+                slot[*p as usize] = k;
+            }
+        }
+        for (w, &word) in mask.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let r = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let b = self.run_bucket[r] as usize;
+                let k = slot[self.buckets[b].planner as usize];
+                let (Some(Some(values)), Some(row)) = (out.get_mut(k), self.rows.get(r)) else {
+                    continue;
+                };
+                for (list, &v) in values.iter_mut().zip(&row.values[..6]) {
+                    if v.is_finite() {
+                        list.push(v);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Per bucket, whether the planner, map, robot and outcome filters of `filter` select it.
     fn select_buckets(&self, filter: &StatsFilter) -> Vec<bool> {
         let planner_sel = self.planners.selected(filter.planner.iter());
         let robot_sel = self.robots.selected(filter.robot.iter());
@@ -1032,19 +1436,68 @@ impl StatsIndex {
         let map_sel = self.maps.selected(wanted_maps.iter());
         let outcome_sel: [bool; 4] =
             Outcome::ALL.map(|o| filter.outcome.is_empty() || filter.outcome.contains(&o));
-        let task_sel = self.tasks.selected(filter.task.iter());
-        let labels_sel = labels_selected(self.labelsets.names.iter(), filter);
         self.buckets
             .iter()
             .map(|b| {
+                let cell = &self.cells[b.cell as usize];
                 planner_sel[b.planner as usize]
-                    && map_sel[b.map as usize]
+                    && map_sel[cell.map as usize]
                     && robot_sel[b.robot as usize]
                     && outcome_sel[outcome_index(b.outcome)]
-                    && task_sel[b.task as usize]
-                    && labels_sel[b.labels as usize]
             })
             .collect()
+    }
+
+    /// Per tag, whether the task and label filters of `filter` select it; `None` when they
+    /// select every tag.
+    fn select_tags(&self, filter: &StatsFilter) -> Option<Vec<bool>> {
+        if filter.task.is_empty() && filter.labels.is_empty() {
+            return None;
+        }
+        let task_sel = self.tasks.selected(filter.task.iter());
+        let labels_sel = labels_selected(self.labelsets.names.iter(), filter);
+        let ok: Vec<bool> = self
+            .tags
+            .names
+            .iter()
+            .map(|&(task, labels)| task_sel[task as usize] && labels_sel[labels as usize])
+            .collect();
+        (!ok.iter().all(|&ok| ok)).then_some(ok)
+    }
+
+    /// Whether reading the selected tags' run lists costs less than the pass over every run.
+    fn count_in_lists(&self, tag_ok: &[bool]) -> bool {
+        let (lists, listed) = tag_ok
+            .iter()
+            .zip(&self.tag_runs)
+            .filter(|(&ok, _)| ok)
+            .fold((0u64, 0u64), |(l, n), (_, runs)| {
+                (l + 1, n + runs.len() as u64)
+            });
+        cost::count_in_lists(lists, listed, self.run_bucket.len() as u64)
+    }
+
+    /// The mask of the runs of the selected tags (`tag_ok`) in a selected bucket that started
+    /// at or after `since`, and the count of such runs per bucket: the tags' run lists read.
+    fn select_listed(
+        &self,
+        bucket_ok: &[bool],
+        tag_ok: &[bool],
+        since: f64,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let n = self.run_bucket.len();
+        let mut mask = vec![0u64; n.div_ceil(64)];
+        let mut hits = vec![0u64; self.buckets.len()];
+        for (runs, _) in self.tag_runs.iter().zip(tag_ok).filter(|(_, &ok)| ok) {
+            for &r in runs {
+                let i = r as usize;
+                let b = self.run_bucket[i] as usize;
+                let bit = u64::from(bucket_ok[b]) & u64::from(self.run_started[i] >= since);
+                mask[i >> 6] |= bit << (i & 63);
+                hits[b] += bit;
+            }
+        }
+        (mask, hits)
     }
 
     /// Whether counting the runs started since `since` bucket by bucket costs less than the
@@ -1064,6 +1517,7 @@ impl StatsIndex {
         s: &PlannerSelection,
         every_run: bool,
         have_mask: bool,
+        total_selected: u64,
     ) -> Plan {
         #[cfg(test)]
         if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
@@ -1072,31 +1526,56 @@ impl StatsIndex {
         if every_run {
             return Plan::Blocks;
         }
-        let mask_runs = if have_mask {
-            0
-        } else {
-            self.run_bucket.len() as u64
-        };
-        cost::cheaper(
+        let fleet = self.run_bucket.len() as u64;
+        let mask_runs = if have_mask { 0 } else { fleet };
+        let plan = cost::cheaper(
             data.runs,
             mask_runs,
             s.buckets.len() as u64,
             s.bucket_runs,
             s.runs,
-        )
+        );
+        let chosen = match plan {
+            Plan::Gather => cost::gather(s.buckets.len() as u64, s.bucket_runs, s.runs),
+            _ => cost::scan(data.runs, mask_runs),
+        };
+        if cost::runs(mask_runs, fleet, s.runs, total_selected) < chosen {
+            Plan::Runs
+        } else {
+            plan
+        }
     }
 
     /// The mask of runs in a selected bucket that started at or after `since`, and the count
     /// of such runs per bucket: one pass over the runs, in order.
-    fn select_runs(&self, bucket_ok: &[bool], since: f64) -> (Vec<u64>, Vec<u64>) {
+    fn select_runs(
+        &self,
+        bucket_ok: &[bool],
+        tag_ok: Option<&[bool]>,
+        since: f64,
+    ) -> (Vec<u64>, Vec<u64>) {
         let n = self.run_bucket.len();
         let mut mask = vec![0u64; n.div_ceil(64)];
         let mut hits = vec![0u64; self.buckets.len()];
-        for (i, (&b, &t)) in self.run_bucket.iter().zip(&self.run_started).enumerate() {
-            // Branch-free, as in `ValueColumn::select_into`.
-            let bit = u64::from(bucket_ok[b as usize]) & u64::from(t >= since);
-            mask[i >> 6] |= bit << (i & 63);
-            hits[b as usize] += bit;
+        let runs = self.run_bucket.iter().zip(&self.run_started).enumerate();
+        match tag_ok {
+            None => {
+                for (i, (&b, &t)) in runs {
+                    // Branch-free, as in `ValueColumn::select_into`.
+                    let bit = u64::from(bucket_ok[b as usize]) & u64::from(t >= since);
+                    mask[i >> 6] |= bit << (i & 63);
+                    hits[b as usize] += bit;
+                }
+            }
+            Some(tag_ok) => {
+                for ((i, (&b, &t)), &tag) in runs.zip(&self.run_tag) {
+                    let bit = u64::from(bucket_ok[b as usize])
+                        & u64::from(tag_ok[tag as usize])
+                        & u64::from(t >= since);
+                    mask[i >> 6] |= bit << (i & 63);
+                    hits[b as usize] += bit;
+                }
+            }
         }
         (mask, hits)
     }
@@ -1145,6 +1624,39 @@ mod cost {
     /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
     pub const GATHER_PER_SELECTED: u64 = 6 * 7;
 
+    /// Reading a run's row ([`super::RunRow`], 15 words) when the selected runs lie
+    /// `fleet / selected` rows apart: the rows in between are skipped, a miss at most.
+    pub const ROW: u64 = 15;
+
+    /// Reading a selected tag's run list, per run listed: its index read, and its bucket and
+    /// start time, which lie apart (the runs of one tag are spread over the fleet's).
+    pub const LIST_PER_RUN: u64 = 8;
+
+    /// Whether reading `lists` run lists of `listed` runs in all costs less than the pass
+    /// over all `fleet` runs (with their tags).
+    pub fn count_in_lists(lists: u64, listed: u64, fleet: u64) -> bool {
+        MISS * lists + LIST_PER_RUN * listed <= (MASK_PER_RUN + 1) * fleet
+    }
+
+    /// Reading a planner's columns through the mask (made over `mask_runs` runs first).
+    pub fn scan(planner_runs: u64, mask_runs: u64) -> u64 {
+        SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs
+    }
+
+    /// Gathering the selected buckets.
+    pub fn gather(buckets: u64, bucket_runs: u64, selected: u64) -> u64 {
+        GATHER_PER_BUCKET * buckets + GATHER_PER_RUN * bucket_runs + GATHER_PER_SELECTED * selected
+    }
+
+    /// Reading the rows of a planner's `selected` runs, `total` runs selected of `fleet`: the
+    /// mask (made over `mask_runs` runs first) walked, a row read per selected run.
+    pub fn runs(mask_runs: u64, fleet: u64, selected: u64, total: u64) -> u64 {
+        let apart = fleet / total.max(1);
+        MASK_PER_RUN * mask_runs
+            + fleet / 64
+            + selected * ((ROW * apart).min(MISS) + GATHER_PER_SELECTED)
+    }
+
     /// Whether counting since `since` in the `buckets` selected buckets costs less than the
     /// pass over all `fleet` runs.
     pub fn count_in_buckets(buckets: u64, fleet: u64) -> bool {
@@ -1161,11 +1673,7 @@ mod cost {
         bucket_runs: u64,
         selected: u64,
     ) -> Plan {
-        let scan = SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs;
-        let gather = GATHER_PER_BUCKET * buckets
-            + GATHER_PER_RUN * bucket_runs
-            + GATHER_PER_SELECTED * selected;
-        if gather <= scan {
+        if gather(buckets, bucket_runs, selected) <= scan(planner_runs, mask_runs) {
             Plan::Gather
         } else {
             Plan::Scan

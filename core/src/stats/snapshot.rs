@@ -29,8 +29,10 @@ use fleet_proto::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 use rayon::prelude::*;
 
-use super::index::ALL_METRICS;
-use super::index::{labels_selected, outcome_index, summary_unsorted, BucketKey, RunRow};
+use super::index::{
+    labels_selected, outcome_index, summary_of_columns, summary_unsorted, BucketKey, Cell,
+    CoarseKey, RunRow, TimeColumn, ALL_METRICS,
+};
 use super::log::Snapshot;
 use super::summary::{success_rate, Summarize};
 
@@ -53,6 +55,15 @@ pub struct IndexSnapshot {
     pub(crate) robots: Snapshot<String>,
     pub(crate) tasks: Snapshot<String>,
     pub(crate) labelsets: Snapshot<BTreeMap<String, String>>,
+    /// The index's buckets (planner, map, robot, outcome), by id: keys, run counts, cells
+    /// and sorted start times (shared blocks).
+    pub(crate) coarse: Snapshot<CoarseKey>,
+    pub(crate) coarse_runs: Vec<u64>,
+    pub(crate) coarse_cell: Vec<u32>,
+    pub(crate) coarse_times: Vec<TimeColumn>,
+    /// The (planner, map) cells and their value-sorted columns of every metric (shared
+    /// blocks).
+    pub(crate) cells: Vec<Cell>,
 }
 
 /// One part of the pass over the rows: per group, its counts and its values by metric.
@@ -89,6 +100,9 @@ impl IndexSnapshot {
         filter: &StatsFilter,
         fields: &[GroupField],
     ) -> Result<GroupedStats, GroupError> {
+        if let Some(answer) = self.grouped_from_cells(filter, fields) {
+            return answer;
+        }
         let Some((group_of, keys)) = self.groups_of_buckets(filter, fields) else {
             return Err(GroupError::TooManyGroups);
         };
@@ -155,8 +169,7 @@ impl IndexSnapshot {
                 }
             }
         }
-        let mut order: Vec<usize> = (0..groups).filter(|&g| outcomes[g].total() > 0).collect();
-        order.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+        let order = ordered(&keys, &outcomes);
         let summaries: Vec<Vec<MetricSummary>> = order
             .par_iter()
             .map(|&g| {
@@ -173,40 +186,121 @@ impl IndexSnapshot {
                     .collect()
             })
             .collect();
-        let mut runs = 0;
-        let groups: Vec<GroupStats> = order
-            .iter()
-            .zip(summaries)
-            .map(|(&g, s)| {
-                let o = outcomes[g];
-                runs += o.total();
-                let (success_rate, success_rate_ci95) = success_rate(&o);
-                GroupStats {
-                    key: fields
-                        .iter()
-                        .zip(&keys[g])
-                        .map(|(f, v)| (f.name(), (*v).to_owned()))
-                        .collect(),
-                    runs: o.total(),
-                    robots: robots[g].len() as u64,
-                    outcomes: o,
-                    success_rate,
-                    success_rate_ci95,
-                    metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
-                    extra_metrics: ExtraMetric::ALL
-                        .into_iter()
-                        .enumerate()
-                        .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
-                        .collect(),
-                }
+        Ok(assemble(
+            filter, fields, &keys, &order, &outcomes, &robots, summaries,
+        ))
+    }
+
+    /// Grouped statistics from the cells' value-sorted columns, when the groups are unions of
+    /// (planner, map) cells: grouped by planner and/or map, filtered at most on planner, map
+    /// and `since`; `None` otherwise. Counts and robots from the buckets (their run counts, or
+    /// their sorted start times with `since`); each group's summary of each metric from its
+    /// cells' columns ([`summary_of_columns`]), instead of a pass over every run.
+    fn grouped_from_cells(
+        &self,
+        filter: &StatsFilter,
+        fields: &[GroupField],
+    ) -> Option<Result<GroupedStats, GroupError>> {
+        let categorical_only = filter.robot.is_empty()
+            && filter.outcome.is_empty()
+            && filter.task.is_empty()
+            && filter.labels.is_empty();
+        if !categorical_only
+            || !fields
+                .iter()
+                .all(|f| matches!(f, GroupField::Planner | GroupField::Map))
+        {
+            return None;
+        }
+        let planner_sel = selected(&self.planners, &filter.planner);
+        let map_sel = self.map_selection(filter);
+        let ok = |sel: &[bool], id: u32| sel.get(id as usize).copied().unwrap_or(false);
+        let mut ids: HashMap<Vec<&str>, u32> = HashMap::new();
+        let mut keys: Vec<Vec<&str>> = Vec::new();
+        let mut cell_group = vec![NO_GROUP; self.cells.len()];
+        let mut members: Vec<Vec<usize>> = Vec::new();
+        for (c, cell) in self.cells.iter().enumerate() {
+            if !(ok(&planner_sel, cell.planner) && ok(&map_sel, cell.map)) {
+                continue;
+            }
+            let key: Vec<&str> = fields
+                .iter()
+                .map(|f| match f {
+                    GroupField::Planner => name(&self.planners, cell.planner),
+                    _ => self
+                        .maps
+                        .get(cell.map as usize)
+                        .map(|m| m.as_deref().unwrap_or(UNKNOWN_TASK)),
+                })
+                .map(|v| v.unwrap_or(UNKNOWN_TASK))
+                .collect();
+            let next = keys.len() as u32;
+            let g = *ids.entry(key).or_insert_with_key(|key| {
+                keys.push(key.clone());
+                members.push(Vec::new());
+                next
+            });
+            if keys.len() > MAX_GROUPS {
+                return Some(Err(GroupError::TooManyGroups));
+            }
+            cell_group[c] = g;
+            members[g as usize].push(c);
+        }
+        let groups = keys.len();
+        let mut outcomes = vec![OutcomeCounts::default(); groups];
+        let mut robots: Vec<HashSet<u32>> = vec![HashSet::new(); groups];
+        for (b, key) in self.coarse.iter().enumerate() {
+            let Some(&g) = self
+                .coarse_cell
+                .get(b)
+                .and_then(|&c| cell_group.get(c as usize))
+                .filter(|&&g| g != NO_GROUP)
+            else {
+                continue;
+            };
+            let n = match filter.since {
+                None => self.coarse_runs.get(b).copied().unwrap_or(0),
+                Some(t) => self
+                    .coarse_times
+                    .get(b)
+                    .map_or(0, |c| c.count_since(t) as u64),
+            };
+            if n > 0 {
+                outcomes[g as usize].add(key.outcome, n);
+                robots[g as usize].insert(key.robot);
+            }
+        }
+        let order = ordered(&keys, &outcomes);
+        let summaries: Vec<Vec<MetricSummary>> = order
+            .par_iter()
+            .map(|&g| {
+                (0..ALL_METRICS)
+                    .into_par_iter()
+                    .map(|m| {
+                        let columns: Vec<_> = members[g]
+                            .iter()
+                            .filter_map(|&c| self.cells[c].columns.get(m))
+                            .collect();
+                        summary_of_columns(&columns, filter.since, &mut Vec::new())
+                    })
+                    .collect()
             })
             .collect();
-        Ok(GroupedStats {
-            filters: filter.clone(),
-            group_by: fields.iter().map(GroupField::name).collect(),
-            runs,
-            groups,
-        })
+        Some(Ok(assemble(
+            filter, fields, &keys, &order, &outcomes, &robots, summaries,
+        )))
+    }
+
+    /// Per map id, whether the filter's maps select it (a run of unknown map only when the
+    /// filter names none).
+    fn map_selection(&self, filter: &StatsFilter) -> Vec<bool> {
+        let wanted_maps: HashSet<&str> = filter.map.iter().map(String::as_str).collect();
+        self.maps
+            .iter()
+            .map(|m| {
+                wanted_maps.is_empty() || m.as_deref().is_some_and(|m| wanted_maps.contains(m))
+            })
+            .collect()
     }
 
     /// Per bucket, its group ([`NO_GROUP`] when the filter does not select it), and the
@@ -275,6 +369,62 @@ impl IndexSnapshot {
                 .map(|set| set.get(k).map_or(UNKNOWN_TASK, String::as_str)),
         };
         value.unwrap_or(UNKNOWN_TASK)
+    }
+}
+
+/// The groups with a run, in the order of their keys (as `GroupedStats::from_reports` lists
+/// them).
+fn ordered(keys: &[Vec<&str>], outcomes: &[OutcomeCounts]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..keys.len())
+        .filter(|&g| outcomes[g].total() > 0)
+        .collect();
+    order.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+    order
+}
+
+/// The answer from each group's counts, robots and summaries (`summaries` in `order`).
+fn assemble(
+    filter: &StatsFilter,
+    fields: &[GroupField],
+    keys: &[Vec<&str>],
+    order: &[usize],
+    outcomes: &[OutcomeCounts],
+    robots: &[HashSet<u32>],
+    summaries: Vec<Vec<MetricSummary>>,
+) -> GroupedStats {
+    let mut runs = 0;
+    let groups: Vec<GroupStats> = order
+        .iter()
+        .zip(summaries)
+        .map(|(&g, s)| {
+            let o = outcomes[g];
+            runs += o.total();
+            let (success_rate, success_rate_ci95) = success_rate(&o);
+            GroupStats {
+                key: fields
+                    .iter()
+                    .zip(&keys[g])
+                    .map(|(f, v)| (f.name(), (*v).to_owned()))
+                    .collect(),
+                runs: o.total(),
+                robots: robots[g].len() as u64,
+                outcomes: o,
+                success_rate,
+                success_rate_ci95,
+                metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
+                extra_metrics: ExtraMetric::ALL
+                    .into_iter()
+                    .enumerate()
+                    .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
+                    .collect(),
+            }
+        })
+        .collect();
+    GroupedStats {
+        filters: filter.clone(),
+        group_by: fields.iter().map(GroupField::name).collect(),
+        runs,
+        groups,
     }
 }
 
