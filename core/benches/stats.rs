@@ -2,7 +2,9 @@
 //! another count): per-planner queries (filters on planner, map, outcome, robot, since, task
 //! and labels, served by the index under the intake's lock), the snapshot a grouped query or
 //! a comparison takes under that lock, and grouped statistics (`group_by=planner,map`, `map`,
-//! `planner,map&since=`, `robot,task`) computed from the snapshot after the lock is released.
+//! `planner,map&since=`, `robot,task`) computed from the snapshot after the lock is released;
+//! the index's resident memory, and an insert right after a snapshot (whose blocks it then
+//! copies on write).
 //!
 //! `STATS_TASKS=<n>` tasks per map (default 10, and two label values; 0: neither).
 //!
@@ -129,6 +131,39 @@ fn grouped_percentiles(index: &StatsIndex, groupings: &[(&str, Vec<GroupField>, 
     }
 }
 
+/// The process's resident memory, from `/proc/self/statm` (Linux; 4 KiB pages).
+fn resident_bytes() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096)
+}
+
+/// Times inserting one run right after a snapshot (which then shares every block the insert
+/// writes to): `count` times, the snapshot dropped after the insert.
+fn insert_after_snapshot(index: &mut StatsIndex, rng: &mut StdRng, tasks: u32, count: usize) {
+    let mut times: Vec<Duration> = (0..count)
+        .map(|k| {
+            let r = random_report(rng, 10_000_000 + k, tasks);
+            let snap = index.snapshot();
+            let t = Instant::now();
+            black_box(index.insert(r));
+            let elapsed = t.elapsed();
+            drop(snap);
+            elapsed
+        })
+        .collect();
+    times.sort();
+    let at = |q: f64| times[((count as f64 * q) as usize).min(count - 1)];
+    println!(
+        "{:<28} runs {:>7}  p50 {:>8.3} ms  p99 {:>8.3} ms  max {:>8.3} ms",
+        "insert after a snapshot",
+        index.len(),
+        at(0.5).as_secs_f64() * 1e3,
+        at(0.99).as_secs_f64() * 1e3,
+        times[count - 1].as_secs_f64() * 1e3
+    );
+}
+
 /// Mean and sample variance by Welford's update, for comparison.
 fn welford(xs: &[f64]) -> (f64, f64) {
     let (mut mean, mut m2) = (0.0_f64, 0.0_f64);
@@ -162,6 +197,7 @@ fn main() {
     let reports: Vec<RunReport> = (0..runs)
         .map(|i| random_report(&mut rng, i, tasks))
         .collect();
+    let rss_before = resident_bytes();
     let t = Instant::now();
     let mut index = StatsIndex::new();
     for r in reports.iter().cloned() {
@@ -173,6 +209,13 @@ fn main() {
         insert.as_secs_f64() * 1e3,
         insert.as_secs_f64() * 1e6 / runs as f64
     );
+    if let (Some(a), Some(b)) = (rss_before, resident_bytes()) {
+        println!(
+            "resident memory of the index, reports included: {:.0} MB ({:.0} bytes/run)",
+            b.saturating_sub(a) as f64 / 1e6,
+            b.saturating_sub(a) as f64 / runs.max(1) as f64
+        );
+    }
 
     // Why the summaries (fleet_proto::summary) take the two-pass sums, not Welford's update.
     {
@@ -249,6 +292,7 @@ fn main() {
         percentiles(&index, name, f);
     }
     grouped_percentiles(&index, &groupings);
+    insert_after_snapshot(&mut index, &mut rng, tasks, 1000);
 
     let mut c = Criterion::default()
         .configure_from_args()

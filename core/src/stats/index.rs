@@ -493,7 +493,7 @@ fn combined(n: usize, parts: &[(usize, f64, f64)], order: [f64; 4]) -> MetricSum
 /// Up to this many selected values, [`summary_of_columns`] copies them out in order and
 /// summarises them with `MetricSummary::from_sorted`: the direct computation's numbers, to the
 /// last bit.
-pub(crate) const COPY_MAX: usize = 4096;
+pub(crate) const COPY_MAX: usize = super::snapshot::SORT_MAX;
 
 /// The summary of the values of several columns (the cells of one group) that `since`
 /// selects, as [`MetricSummary::from_values`] over them gives it:
@@ -2015,6 +2015,7 @@ mod tests {
             Some(Plan::Blocks),
             Some(Plan::Scan),
             Some(Plan::Gather),
+            Some(Plan::Runs),
         ] {
             let mut index = StatsIndex {
                 force_plan: plan,
@@ -2052,6 +2053,155 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Sorted start times in shared blocks count what `since` selects across block splits
+    /// (NaNs never selected), and a clone taken before more inserts (a snapshot's) keeps what
+    /// it held while the original's shared blocks are copied on write.
+    #[test]
+    fn time_columns_count_since_across_blocks_and_clones() {
+        let mut state = lcg(3);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        let mut column = TimeColumn::default();
+        let mut times = Vec::new();
+        for _ in 0..5000 {
+            let t = if next(50) == 0 {
+                f64::NAN
+            } else {
+                next(2000) as f64 * 0.5
+            };
+            column.insert(t);
+            times.push(t);
+        }
+        assert!(column.blocks.len() > 4 && column.single().is_none());
+        let before = column.clone();
+        let kept = times.clone();
+        for _ in 0..3000 {
+            let t = next(2000) as f64 * 0.5;
+            column.insert(t);
+            times.push(t);
+        }
+        assert!(Arc::ptr_eq(&before.blocks[0], &before.clone().blocks[0]));
+        for since in [f64::NEG_INFINITY, 0.0, 0.25, 500.0, 999.5, 1000.0, f64::NAN] {
+            let count = |ts: &[f64]| ts.iter().filter(|&&t| selected_since(t, since)).count();
+            assert_eq!(column.count_since(since), count(&times), "since {since}");
+            assert_eq!(before.count_since(since), count(&kept), "since {since}");
+        }
+        assert_eq!((before.len, column.len), (5000, 8000));
+    }
+
+    /// The summary of several columns (a group of cells) is the direct computation's: up to
+    /// `COPY_MAX` values to the last bit; beyond, by the bisection of order keys (without
+    /// `since`) or the histogram selection (with it), order statistics exactly and moments to
+    /// rounding; one column by its blocks. Values with ties, negative values and zeros of both
+    /// signs, start times with NaNs; columns cloned before more inserts keep their values.
+    #[test]
+    fn column_groups_match_the_direct_computation() {
+        let mut state = lcg(41);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        for case in 0..3 {
+            let mut columns: Vec<ValueColumn> = vec![ValueColumn::default(); 4];
+            let mut entries: Vec<Vec<(f64, f64)>> = vec![Vec::new(); 4];
+            let mut snapshot = None;
+            for i in 0..24_000u32 {
+                let c = next(4) as usize;
+                let v = match case {
+                    0 => next(1 << 20) as f64 * 1e-3 - 100.0,
+                    1 => [-0.0, 0.0, 1.0, 2.5][next(4) as usize] * (c as f64 + 1.0),
+                    _ => 1e6 + next(5000) as f64 * 1e-3,
+                };
+                let t = if next(97) == 0 {
+                    f64::NAN
+                } else {
+                    next(100) as f64
+                };
+                columns[c].insert(v, i, t);
+                entries[c].push((v, t));
+                if i == 14_000 {
+                    snapshot = Some((columns.clone(), entries.clone()));
+                }
+            }
+            let Some(snapshot) = snapshot else {
+                unreachable!("taken at 14 000")
+            };
+            for (columns, entries) in [(columns, entries), snapshot] {
+                for chosen in [&[0usize][..], &[1, 3], &[0, 1, 2, 3], &[2]] {
+                    for since in [None, Some(0.0), Some(50.0), Some(99.0), Some(100.0)] {
+                        let values = chosen.iter().flat_map(|&c| {
+                            entries[c]
+                                .iter()
+                                .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                                .map(|&(v, _)| v)
+                        });
+                        let want = MetricSummary::from_values(values);
+                        let cols: Vec<&ValueColumn> = chosen.iter().map(|&c| &columns[c]).collect();
+                        let got = summary_of_columns(&cols, since, &mut Vec::new());
+                        let bits = |x: Option<f64>| x.map(f64::to_bits);
+                        let what = format!("case {case} columns {chosen:?} since {since:?}");
+                        assert_eq!(
+                            (got.n, bits(got.min), bits(got.median), bits(got.p95)),
+                            (want.n, bits(want.min), bits(want.median), bits(want.p95)),
+                            "{what}"
+                        );
+                        assert_eq!(bits(got.max), bits(want.max), "{what}");
+                        if want.n as usize <= COPY_MAX {
+                            assert_eq!(got, want, "{what}");
+                        }
+                        let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                            (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * (1.0 + y.abs()),
+                            (x, y) => x == y,
+                        };
+                        assert!(close(got.mean, want.mean), "{what}: {got:?} {want:?}");
+                        assert!(close(got.std, want.std), "{what}: {got:?} {want:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Task and label filters select the same runs whether the tags' run lists are read or
+    /// every run is passed over.
+    #[test]
+    fn tag_lists_and_the_pass_select_the_same_runs() {
+        let mut state = lcg(77);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        let mut index = StatsIndex::new();
+        for i in 0..3000 {
+            let mut b = RunReport::builder(format!("r{}", next(7)), format!("run{i}"), "dwa")
+                .outcome(Outcome::ALL[next(4) as usize])
+                .times(next(30) as f64, 0.0);
+            if next(5) != 0 {
+                b = b.task(format!("t{}", next(9)));
+            }
+            if next(3) != 0 {
+                b = b.label("stack", ["humble", "jazzy"][next(2) as usize]);
+            }
+            if next(4) == 0 {
+                b = b.label("site", "lab");
+            }
+            index.insert(b.build());
+        }
+        for q in [
+            "task=t1",
+            "task=t2,t5,unknown&since=10",
+            "label.stack=jazzy",
+            "label.stack=humble&label.site=lab&robot=r3",
+            "task=t4&label.stack=jazzy,humble&outcome=reached&since=29",
+            "task=none",
+        ] {
+            let pairs = q.split('&').filter_map(|p| p.split_once('='));
+            let f = StatsFilter::from_query(pairs).unwrap();
+            let bucket_ok = index.select_buckets(&f);
+            let Some(tag_ok) = index.select_tags(&f) else {
+                panic!("{q} filters on tags")
+            };
+            let from = f.since.unwrap_or(f64::NEG_INFINITY);
+            let listed = index.select_listed(&bucket_ok, &tag_ok, from);
+            let passed = index.select_runs(&bucket_ok, Some(&tag_ok), from);
+            assert!(listed == passed, "{q}");
+            let want = index.reports().filter(|r| f.matches(r)).count() as u64;
+            assert_eq!(listed.1.iter().sum::<u64>(), want, "{q}");
         }
     }
 }

@@ -656,4 +656,74 @@ mod tests {
             }
         }
     }
+
+    /// Grouped by planner and/or map, from the cells' columns: the direct computation's
+    /// statistics (exactly up to `COPY_MAX` values a group, order statistics exactly and
+    /// moments to rounding beyond) for groups of one cell and of several, with and without
+    /// `since`, over columns of many blocks; a snapshot taken before more runs arrive (into
+    /// the blocks it shares) keeps answering for the runs it had.
+    #[test]
+    fn cell_groupings_equal_the_direct_computation() {
+        let first = reports(14_000, 21);
+        let mut index = StatsIndex::new();
+        index.merge_from(first.iter().cloned());
+        let snap = index.snapshot();
+        let mut all = first.clone();
+        for mut r in reports(6_000, 22) {
+            r.run_id = format!("late-{}", r.run_id);
+            all.push(r.clone());
+            index.insert(r);
+        }
+        let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+            (a, b) => a == b,
+        };
+        for (snap, runs) in [(snap, &first), (index.snapshot(), &all)] {
+            for g in ["planner", "map", "planner,map", "map,planner"] {
+                let fields = GroupField::parse_list(g).unwrap();
+                for q in [
+                    "",
+                    "since=20",
+                    "since=39&planner=dwa,teb",
+                    "map=maze,room",
+                    "since=0",
+                ] {
+                    let f = filter(q);
+                    let got = snap.grouped(&f, &fields).unwrap();
+                    let want = GroupedStats::from_reports(&f, &fields, runs);
+                    let what = format!("group_by={g} {q}");
+                    assert_eq!(
+                        (got.runs, got.groups.len(), &got.group_by),
+                        (want.runs, want.groups.len(), &want.group_by),
+                        "{what}"
+                    );
+                    for (a, b) in got.groups.iter().zip(&want.groups) {
+                        assert_eq!(
+                            (&a.key, a.runs, a.robots, a.outcomes, a.success_rate),
+                            (&b.key, b.runs, b.robots, b.outcomes, b.success_rate),
+                            "{what}"
+                        );
+                        let pairs = Metric::ALL
+                            .into_iter()
+                            .map(|m| (*a.metrics.get(m), *b.metrics.get(m)))
+                            .chain(
+                                a.extra_metrics
+                                    .values()
+                                    .copied()
+                                    .zip(b.extra_metrics.values().copied()),
+                            );
+                        for (x, y) in pairs {
+                            assert_eq!(
+                                (x.n, x.min, x.median, x.p95, x.max),
+                                (y.n, y.min, y.median, y.p95, y.max),
+                                "{what}"
+                            );
+                            assert!(x.n > SORT_MAX as u64 || x == y, "{what}: {x:?} {y:?}");
+                            assert!(close(x.mean, y.mean) && close(x.std, y.std), "{what}");
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
