@@ -120,6 +120,11 @@ const BLOCK_MAX: usize = 1024;
 #[derive(Debug, Default, Clone)]
 pub(crate) struct ValueColumn {
     blocks: Vec<Arc<ValueBlock>>,
+    /// Each block's last (largest) value and its number of entries, side by side in one
+    /// array each: a block is found by a binary search here, not through every block's
+    /// memory.
+    lasts: Vec<f64>,
+    sizes: Vec<u32>,
     len: usize,
 }
 
@@ -181,14 +186,18 @@ impl ValueBlock {
         self.values.len()
     }
 
-    /// Inserts an entry at its place in both orders, updating the sums.
-    fn insert(&mut self, value: f64, run: u32, started: f64) {
+    /// Inserts an entry at its place in both orders, updating the sums; its run index kept
+    /// if given (a column read through a mask of runs keeps them, one read only by value and
+    /// start time does not).
+    fn insert(&mut self, value: f64, run: Option<u32>, started: f64) {
         if self.values.is_empty() {
             self.shift = value;
         }
         let at = self.values.partition_point(|x| x.total_cmp(&value).is_le());
         self.values.insert(at, value);
-        self.runs.insert(at, run);
+        if let Some(run) = run {
+            self.runs.insert(at, run);
+        }
         self.started.insert(at, started);
         let key = start_key(started);
         let s = self.by_start.partition_point(|x| x.total_cmp(&key).is_le());
@@ -206,13 +215,18 @@ impl ValueBlock {
     /// on (see [`firsts_since`]); `j` < their number.
     fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
         match since {
-            Some(since) if first > 0 => self
-                .values
-                .iter()
-                .zip(&self.started)
-                .filter(|(_, &t)| t >= since)
-                .nth(j)
-                .map(|(&v, _)| v),
+            Some(since) if first > 0 => {
+                // Branch-free counting; the one branch, whether the count has passed `j`,
+                // is taken once.
+                let mut k = 0;
+                for (&v, &t) in self.values.iter().zip(&self.started) {
+                    k += usize::from(t >= since);
+                    if k > j {
+                        return Some(v);
+                    }
+                }
+                None
+            }
             _ => self.values.get(j).copied(),
         }
     }
@@ -297,27 +311,45 @@ fn start_key(started: f64) -> f64 {
 }
 
 impl ValueColumn {
+    /// Inserts a value of run `run`, started at `started`.
     fn insert(&mut self, value: f64, run: u32, started: f64) {
+        self.insert_entry(value, Some(run), started);
+    }
+
+    /// Inserts a value started at `started`, without its run index: for a column read only
+    /// by value and start time (a cell's), never through a mask of runs.
+    fn insert_value(&mut self, value: f64, started: f64) {
+        self.insert_entry(value, None, started);
+    }
+
+    fn insert_entry(&mut self, value: f64, run: Option<u32>, started: f64) {
         self.len += 1;
         // The first block whose last value is above `value`, or the last block.
         let b = self
-            .blocks
-            .partition_point(|b| {
-                b.values
-                    .last()
-                    .is_some_and(|&l| l.total_cmp(&value).is_le())
-            })
+            .lasts
+            .partition_point(|l| l.total_cmp(&value).is_le())
             .min(self.blocks.len().saturating_sub(1));
         if self.blocks.is_empty() {
             self.blocks.push(Arc::default());
+            self.lasts.push(value);
+            self.sizes.push(0);
         }
         let block = Arc::make_mut(&mut self.blocks[b]);
         block.insert(value, run, started);
+        self.sizes[b] += 1;
+        if value.total_cmp(&self.lasts[b]).is_gt() {
+            self.lasts[b] = value;
+        }
         if block.len() > BLOCK_MAX {
             let half = block.len() / 2;
+            let upper_runs = if block.runs.is_empty() {
+                Vec::new()
+            } else {
+                block.runs.split_off(half)
+            };
             let upper = ValueBlock::new(
                 block.values.split_off(half),
-                block.runs.split_off(half),
+                upper_runs,
                 block.started.split_off(half),
             );
             let lower = ValueBlock::new(
@@ -325,7 +357,12 @@ impl ValueColumn {
                 std::mem::take(&mut block.runs),
                 std::mem::take(&mut block.started),
             );
+            let (lower_last, lower_len) = (lower.values.last().copied(), lower.len());
             *block = lower;
+            self.lasts.insert(b + 1, self.lasts[b]);
+            self.sizes.insert(b + 1, upper.len() as u32);
+            self.lasts[b] = lower_last.unwrap_or(f64::NAN);
+            self.sizes[b] = lower_len as u32;
             self.blocks.insert(b + 1, Arc::new(upper));
         }
     }
@@ -364,13 +401,18 @@ impl ValueColumn {
     fn selected_into(&self, firsts: &[usize], since: Option<f64>, out: &mut Vec<f64>) {
         for (b, &f) in self.blocks.iter().zip(firsts) {
             match since {
-                Some(since) if f > 0 => out.extend(
-                    b.values
-                        .iter()
-                        .zip(&b.started)
-                        .filter(|(_, &t)| t >= since)
-                        .map(|(&v, _)| v),
-                ),
+                Some(since) if f > 0 => {
+                    // Branch-free, as in `select_into`: which runs started since `since`
+                    // follows no pattern.
+                    let at = out.len();
+                    out.resize(at + b.len(), 0.0);
+                    let mut k = at;
+                    for (&v, &t) in b.values.iter().zip(&b.started) {
+                        out[k] = v;
+                        k += usize::from(t >= since);
+                    }
+                    out.truncate(k);
+                }
                 _ => out.extend_from_slice(&b.values),
             }
         }
@@ -378,10 +420,8 @@ impl ValueColumn {
 
     /// The number of values at or below `v` (`total_cmp`), without `since`.
     fn count_le(&self, v: f64) -> usize {
-        let b = self
-            .blocks
-            .partition_point(|b| b.values.last().is_some_and(|&l| l.total_cmp(&v).is_le()));
-        let before: usize = self.blocks[..b].iter().map(|b| b.len()).sum();
+        let b = self.lasts.partition_point(|l| l.total_cmp(&v).is_le());
+        let before: usize = self.sizes[..b].iter().map(|&n| n as usize).sum();
         before
             + self.blocks.get(b).map_or(0, |blk| {
                 blk.values.partition_point(|x| x.total_cmp(&v).is_le())
@@ -390,9 +430,7 @@ impl ValueColumn {
 
     /// The smallest value above `v` (`total_cmp`), if any.
     fn next_above(&self, v: f64) -> Option<f64> {
-        let b = self
-            .blocks
-            .partition_point(|b| b.values.last().is_some_and(|&l| l.total_cmp(&v).is_le()));
+        let b = self.lasts.partition_point(|l| l.total_cmp(&v).is_le());
         let blk = self.blocks.get(b)?;
         let at = blk.values.partition_point(|x| x.total_cmp(&v).is_le());
         blk.values.get(at).copied()
@@ -403,7 +441,7 @@ impl ValueColumn {
     }
 
     fn last(&self) -> Option<f64> {
-        self.blocks.last().and_then(|b| b.values.last().copied())
+        self.lasts.last().copied()
     }
 
     /// The values, in order, as consecutive slices.
@@ -498,15 +536,17 @@ pub(crate) const COPY_MAX: usize = super::snapshot::SORT_MAX;
 /// The summary of the values of several columns (the cells of one group) that `since`
 /// selects, as [`MetricSummary::from_values`] over them gives it:
 ///
-/// - up to [`COPY_MAX`] selected values: copied out in order (sorted again when several
-///   columns give them) and summarised from the sorted values, to the last bit;
-/// - one column: its blocks' counts and sums ([`ValueColumn::summary_since`]);
+/// - columns of at most [`COPY_MAX`] values in all: the selected ones copied out in order
+///   (sorted again when several columns give them) and summarised from the sorted values,
+///   to the last bit;
+/// - one larger column: its blocks' counts and sums ([`ValueColumn::summary_since`]);
 /// - several, without `since`: each order statistic by a bisection of the values' order keys
 ///   (at most 64 steps, each counting the values at or below a key in every column by two
 ///   binary searches), the one after it as the smallest value above it; the moments
 ///   combined from every block's sums;
-/// - several, with `since`: the selected values copied out and summarised in any order
-///   ([`summary_unsorted`]), O(selected).
+/// - several, with `since`: the selected values copied out (branch-free, O(values)) and
+///   summarised sorted (up to [`COPY_MAX`] of them, to the last bit) or in any order
+///   ([`summary_unsorted`]).
 ///
 /// `firsts` is scratch.
 pub(crate) fn summary_of_columns(
@@ -515,6 +555,7 @@ pub(crate) fn summary_of_columns(
     firsts: &mut Vec<usize>,
 ) -> MetricSummary {
     let mut all_firsts: Vec<Vec<usize>> = Vec::with_capacity(columns.len());
+    let stored: usize = columns.iter().map(|c| c.len).sum();
     let mut n = 0;
     for c in columns {
         c.firsts(since, firsts);
@@ -529,7 +570,7 @@ pub(crate) fn summary_of_columns(
     if n == 0 {
         return MetricSummary::from_sorted(&[]);
     }
-    if n <= COPY_MAX || (columns.len() > 1 && since.is_some()) {
+    if stored <= COPY_MAX || (columns.len() > 1 && since.is_some()) {
         let mut values = Vec::with_capacity(n);
         for (c, f) in columns.iter().zip(&all_firsts) {
             c.selected_into(f, since, &mut values);
@@ -649,14 +690,47 @@ impl TimeColumn {
 
     /// How many start times `since` selects.
     pub(crate) fn count_since(&self, since: f64) -> usize {
-        let b = self
-            .blocks
-            .partition_point(|blk| blk.last().is_some_and(|&l| !selected_since(l, since)));
-        let Some(first) = self.blocks.get(b) else {
-            return 0;
-        };
-        let within = first.partition_point(|&x| !selected_since(x, since));
-        first.len() - within + self.blocks[b + 1..].iter().map(|b| b.len()).sum::<usize>()
+        count_since(&self.blocks, since)
+    }
+}
+
+/// How many start times of sorted `blocks` `since` selects: two binary searches.
+fn count_since(blocks: &[Arc<Vec<f64>>], since: f64) -> usize {
+    let b = blocks.partition_point(|blk| blk.last().is_some_and(|&l| !selected_since(l, since)));
+    let Some(first) = blocks.get(b) else {
+        return 0;
+    };
+    let within = first.partition_point(|&x| !selected_since(x, since));
+    first.len() - within + blocks[b + 1..].iter().map(|b| b.len()).sum::<usize>()
+}
+
+/// The [`TimeColumn`]s of every bucket as a snapshot holds them: their blocks end to end
+/// (shared), and where each bucket's start: two allocations, however many buckets.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SharedTimes {
+    blocks: Vec<Arc<Vec<f64>>>,
+    /// Bucket `b`'s blocks are `blocks[first[b]..first[b + 1]]`.
+    first: Vec<u32>,
+}
+
+impl SharedTimes {
+    fn of(columns: &[TimeColumn]) -> SharedTimes {
+        let mut blocks = Vec::with_capacity(columns.len() + columns.len() / 8);
+        let mut first = Vec::with_capacity(columns.len() + 1);
+        for c in columns {
+            first.push(blocks.len() as u32);
+            blocks.extend(c.blocks.iter().cloned());
+        }
+        first.push(blocks.len() as u32);
+        SharedTimes { blocks, first }
+    }
+
+    /// How many runs of bucket `b` `since` selects (none for a bucket it does not hold).
+    pub(crate) fn count_since(&self, b: usize, since: f64) -> usize {
+        match (self.first.get(b), self.first.get(b + 1)) {
+            (Some(&lo), Some(&hi)) => count_since(&self.blocks[lo as usize..hi as usize], since),
+            _ => 0,
+        }
     }
 }
 
@@ -875,9 +949,6 @@ struct Bucket {
     tags: Vec<u32>,
     /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
     values: Vec<[f64; 6]>,
-    /// The runs' start times, sorted: the runs started since a time counted by binary
-    /// searches; shared with snapshots.
-    by_start: TimeColumn,
 }
 
 /// The runs of one planner on one map: per metric (the six and the extra ones, in
@@ -947,6 +1018,11 @@ pub struct StatsIndex {
     run_tag: Vec<u32>,
     buckets: Vec<Bucket>,
     bucket_ids: HashMap<CoarseKey, u32>,
+    /// Per bucket: its cell, its number of runs and their sorted start times (shared with
+    /// snapshots).
+    bucket_cells: AppendLog<u32>,
+    bucket_runs: Vec<u32>,
+    bucket_times: Vec<TimeColumn>,
     /// The buckets' keys, by bucket id, for snapshots.
     coarse_keys: AppendLog<CoarseKey>,
     /// Classes: a bucket's runs of one tag.
@@ -1041,9 +1117,11 @@ impl StatsIndex {
                 started: Vec::new(),
                 tags: Vec::new(),
                 values: Vec::new(),
-                by_start: TimeColumn::default(),
             });
             self.coarse_keys.push(coarse);
+            self.bucket_cells.push(cell);
+            self.bucket_runs.push(0);
+            self.bucket_times.push(TimeColumn::default());
         }
         if self.planner_data.len() <= planner as usize {
             self.planner_data
@@ -1062,7 +1140,8 @@ impl StatsIndex {
         let b = &mut self.buckets[bucket as usize];
         b.started.push(report.started_at);
         b.tags.push(tag);
-        b.by_start.insert(report.started_at);
+        self.bucket_runs[bucket as usize] += 1;
+        self.bucket_times[bucket as usize].insert(report.started_at);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -1074,7 +1153,7 @@ impl StatsIndex {
         let columns = &mut self.cells[cell as usize].columns;
         for (k, &v) in row.iter().enumerate() {
             if v.is_finite() {
-                columns[k].insert(v, idx, report.started_at);
+                columns[k].insert_value(v, report.started_at);
             }
         }
         self.rows.push(RunRow {
@@ -1149,13 +1228,9 @@ impl StatsIndex {
             tasks: self.tasks.names.snapshot(),
             labelsets: self.labelsets.names.snapshot(),
             coarse: self.coarse_keys.snapshot(),
-            coarse_runs: self
-                .buckets
-                .iter()
-                .map(|b| b.started.len() as u64)
-                .collect(),
-            coarse_cell: self.buckets.iter().map(|b| b.cell).collect(),
-            coarse_times: self.buckets.iter().map(|b| b.by_start.clone()).collect(),
+            coarse_runs: self.bucket_runs.clone(),
+            coarse_cell: self.bucket_cells.snapshot(),
+            coarse_times: SharedTimes::of(&self.bucket_times),
             cells: self.cells.clone(),
         }
     }
@@ -1212,7 +1287,7 @@ impl StatsIndex {
             // Binary searches in the selected buckets' sorted start times, in parallel.
             (None, Some(_)) => {
                 let parts: Vec<Vec<u64>> = self
-                    .buckets
+                    .bucket_times
                     .par_chunks(512)
                     .zip(bucket_ok.par_chunks(512))
                     .map(|(buckets, ok)| {
@@ -1220,7 +1295,7 @@ impl StatsIndex {
                         let arrays: Vec<&[f64]> = buckets
                             .iter()
                             .zip(ok)
-                            .map(|(b, &ok)| match b.by_start.single() {
+                            .map(|(b, &ok)| match b.single() {
                                 Some(xs) if ok => xs,
                                 _ => &[][..],
                             })
@@ -1231,10 +1306,10 @@ impl StatsIndex {
                             .iter()
                             .zip(ok)
                             .zip(arrays.iter().zip(firsts))
-                            .map(|((b, &ok), (xs, f))| match b.by_start.single() {
+                            .map(|((b, &ok), (xs, f))| match b.single() {
                                 _ if !ok => 0,
                                 Some(_) => (xs.len() - f) as u64,
-                                None => b.by_start.count_since(from) as u64,
+                                None => b.count_since(from) as u64,
                             })
                             .collect()
                     })
@@ -1467,14 +1542,12 @@ impl StatsIndex {
 
     /// Whether reading the selected tags' run lists costs less than the pass over every run.
     fn count_in_lists(&self, tag_ok: &[bool]) -> bool {
-        let (lists, listed) = tag_ok
+        let lens = tag_ok
             .iter()
             .zip(&self.tag_runs)
             .filter(|(&ok, _)| ok)
-            .fold((0u64, 0u64), |(l, n), (_, runs)| {
-                (l + 1, n + runs.len() as u64)
-            });
-        cost::count_in_lists(lists, listed, self.run_bucket.len() as u64)
+            .map(|(_, runs)| runs.len() as u64);
+        cost::count_in_lists(lens, self.run_bucket.len() as u64)
     }
 
     /// The mask of the runs of the selected tags (`tag_ok`) in a selected bucket that started
@@ -1628,14 +1701,22 @@ mod cost {
     /// `fleet / selected` rows apart: the rows in between are skipped, a miss at most.
     pub const ROW: u64 = 15;
 
-    /// Reading a selected tag's run list, per run listed: its index read, and its bucket and
-    /// start time, which lie apart (the runs of one tag are spread over the fleet's).
-    pub const LIST_PER_RUN: u64 = 8;
+    /// Reading a run's bucket or start time out of order, at most: a miss, but one whose
+    /// address is known ahead (a run list is read in order), so that several overlap.
+    pub const FAR_READ: u64 = MISS / 4;
 
-    /// Whether reading `lists` run lists of `listed` runs in all costs less than the pass
-    /// over all `fleet` runs (with their tags).
-    pub fn count_in_lists(lists: u64, listed: u64, fleet: u64) -> bool {
-        MISS * lists + LIST_PER_RUN * listed <= (MASK_PER_RUN + 1) * fleet
+    /// Whether reading the run lists of `lens` runs (the selected tags') costs less than the
+    /// pass over all `fleet` runs (with their tags). Per run listed: its index read in order,
+    /// and its bucket and start time, `fleet / len` runs (as many words of start times) after
+    /// the last one read, `FAR_READ` at most.
+    pub fn count_in_lists(lens: impl Iterator<Item = u64>, fleet: u64) -> bool {
+        let lists: u64 = lens
+            .map(|len| {
+                let apart = fleet / len.max(1);
+                MISS + len * (1 + 2 * apart.clamp(1, FAR_READ))
+            })
+            .sum();
+        lists <= (MASK_PER_RUN + 1) * fleet
     }
 
     /// Reading a planner's columns through the mask (made over `mask_runs` runs first).
@@ -2092,7 +2173,7 @@ mod tests {
     }
 
     /// The summary of several columns (a group of cells) is the direct computation's: up to
-    /// `COPY_MAX` values to the last bit; beyond, by the bisection of order keys (without
+    /// `COPY_MAX` values copied out, to the last bit; beyond, by the bisection of order keys (without
     /// `since`) or the histogram selection (with it), order statistics exactly and moments to
     /// rounding; one column by its blocks. Values with ties, negative values and zeros of both
     /// signs, start times with NaNs; columns cloned before more inserts keep their values.
@@ -2145,7 +2226,9 @@ mod tests {
                             "{what}"
                         );
                         assert_eq!(bits(got.max), bits(want.max), "{what}");
-                        if want.n as usize <= COPY_MAX {
+                        let stored: usize = chosen.iter().map(|&c| entries[c].len()).sum();
+                        let copied = stored <= COPY_MAX || (chosen.len() > 1 && since.is_some());
+                        if copied && want.n as usize <= COPY_MAX {
                             assert_eq!(got, want, "{what}");
                         }
                         let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
