@@ -14,15 +14,20 @@
 //! # Data structure
 //!
 //! - Runs get dense indices in arrival order. Each run belongs to a *bucket*, a dense id of
-//!   its `(planner, map, robot, outcome, task, labels)` (its task `unknown` when it has none,
-//!   its labels as the whole set); the index keeps, per run, its bucket and its
-//!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
-//!   arrival order (NaN where a metric is undefined).
-//! - Every run again as a row (bucket, start time, the six metrics and the extra ones), and
-//!   the reports, the buckets' keys and the dictionaries of names, in append-only logs
-//!   ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped statistics,
-//!   comparisons and run listings read after the lock on the index is released
-//!   ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
+//!   its `(planner, map, robot, outcome)`, and has a *tag*, a dense id of its `(task, label
+//!   set)` (its task `unknown` when it has none, its labels as the whole set). Per run the
+//!   index keeps its bucket, tag and `started_at`; per bucket the `started_at`, tag and six
+//!   metric values of its runs, in arrival order (NaN where a metric is undefined), and their
+//!   start times sorted (`TimeColumn`); per tag its runs, in increasing order (a *run
+//!   list*). Tasks and labels are off the buckets: 8 000 buckets at 1M runs of 4 planners,
+//!   10 maps, 50 robots and 4 outcomes, whatever the tasks and labels (160 000 when the
+//!   buckets carried the 100 tasks and 2 label values too).
+//! - A *class* is a bucket's runs of one tag (planner, map, robot, outcome, task, labels:
+//!   `BucketKey`); every run again as a row (class, start time, the six metrics and the
+//!   extra ones), and the reports, the classes' keys and the dictionaries of names, in
+//!   append-only logs ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped
+//!   statistics by any field, comparisons and run listings read after the lock on the index
+//!   is released ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
 //! - Per planner and metric, a *column* of the metric's defined values over the planner's
 //!   runs, sorted by value, each entry with its run index and start time. A column is a list
 //!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
@@ -30,48 +35,71 @@
 //!   its entries in start-time order: their start times, and the sums of the values'
 //!   deviations from a value of the block and of their squares over every suffix, so that the
 //!   entries of a block started since a time are counted by one binary search and summed by
-//!   one read.
+//!   one read. The blocks' last values and sizes sit side by side in two arrays, so that
+//!   finding a block reads no block.
+//! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
+//!   a grouped answer carries (the six and the extra ones), without run indices: what grouped
+//!   statistics by planner and map read instead of the rows. Blocks of columns and of
+//!   bucket start times are shared behind `Arc`s: a snapshot clones the lists of them
+//!   (O(N / 1 024 · metrics + B) reference counts), and an insert into a block a snapshot still
+//!   holds copies that block first (`Arc::make_mut`: at most 1 024 entries, once per block and
+//!   snapshot).
 //!
 //! # Queries
 //!
-//! The categorical part of the filter (planner, map, robot, outcome, task, labels) selects
-//! buckets; every filter of a statistics query is served from the index. Without
-//! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
-//! selected runs of each bucket are counted either in the buckets (in parallel) or by one pass
-//! over the runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever
-//! costs less. Then, for each planner with selected runs (the planners in parallel, and
-//! within one its six metrics), the selected values of each metric are read in one of three
-//! ways (see `Plan`):
+//! The planner, map, robot and outcome filters select buckets; the task and label filters
+//! select tags. Without `since` or tags, run counts, outcomes and robots come from the
+//! buckets alone; with `since` alone, the selected runs of each bucket are counted either in
+//! the buckets' sorted start times (in parallel) or by one pass over the runs that also marks
+//! them in a bitmask (N bits: 125 KB for 1M runs), whichever costs less. With a task or label
+//! filter, the runs are marked and counted per bucket either from the selected tags' run
+//! lists (a task's 10 000 runs of 1M) or by that pass, checking each run's tag too (a label
+//! value half the fleet holds), whichever costs less (`cost::count_in_lists`). Then, for each
+//! planner with selected runs (the planners in parallel, and within one its six metrics), the
+//! selected values of each metric are read in one of four ways (see `Plan`):
 //!
-//! - the categorical part selects every run of the planner (`since` may select fewer): the
-//!   column's blocks, each counted and summed since `since` as above; the order statistics
-//!   found by walking the blocks' counts to the block holding each, then inside it; mean and
-//!   variance combined from the blocks' sums (Chan et al.'s pairwise combination; a block
-//!   whose sums would cancel is summed again in two passes);
-//! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
-//!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
-//!   come out unsorted; one histogram of their order keys finds the bins holding the order
-//!   statistics, and a selection among those bins' keys gives them).
+//! - the bucket filters select every run of the planner and no tag filter is given (`since`
+//!   may select fewer): the column's blocks, each counted and summed since `since` as above;
+//!   the order statistics found by walking the blocks' counts to the block holding each, then
+//!   inside it; mean and variance combined from the blocks' sums (Chan et al.'s pairwise
+//!   combination; a block whose sums would cancel is summed again in two passes);
+//! - otherwise, the cheapest of: the value-sorted column read through the bitmask of selected
+//!   runs (the values come out sorted); the selected buckets' rows gathered, each run's tag
+//!   checked (the values come out unsorted; one histogram of their order keys finds the bins
+//!   holding the order statistics, and a selection among those bins' keys gives them); or the
+//!   rows of the selected runs read by one walk of the mask's set bits (few runs selected
+//!   among many: a task), the values selected as when gathered.
 //!
 //! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values` over
 //! the filtered reports (the same order statistics, interpolated by the same
 //! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (the same
 //! moments, summed in another order; [`Summarize::from_moments`] ends every form).
 //!
-//! Grouped statistics are the snapshot's ([`IndexSnapshot::grouped`]): its plan is there.
+//! Grouped statistics are the snapshot's ([`IndexSnapshot::grouped`]): grouped by planner
+//! and/or map and filtered at most on planner, map and `since`, from the cells' columns
+//! (`summary_of_columns`: a group of one cell by its blocks, a group of several cells by a
+//! bisection of order keys across their columns); otherwise by a pass over the rows. The plan
+//! is in `snapshot.rs`.
 //!
-//! # Complexity (N runs, B buckets; n_p runs of planner p in b_p blocks of a column, k_p of them
-//! selected in m_p buckets holding r_p runs)
+//! # Complexity (N runs, B buckets, T tags; n_p runs of planner p in b_p blocks of a column,
+//! k_p of them selected in m_p buckets holding r_p runs)
 //!
-//! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
-//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made (or to
-//!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
-//!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
-//!   runs on a 2-core machine the query kinds of `benches/stats.rs` take 0.1 to 3.6 ms at
-//!   the median (see docs/benchmarks.md).
-//! - Memory: 68 bytes per run (its bucket, start time and row), 120 for its row of every
-//!   metric, and 44 per defined metric value (its column entry: value, run, start time, and
-//!   in start-time order the start time and two sums), plus the reports themselves.
+//! - [`StatsIndex::insert`]: O(1) expected for the keys, O(log N + 1 024) per defined metric
+//!   value, twice for the six (the planner's column and the cell's), once for the extra ones.
+//! - [`StatsIndex::query`]: O(B + T) to select buckets and tags, O(N) for the mask if it is
+//!   made (or O(listed) from the run lists, or O(B log) to count `since` in the buckets); then
+//!   per selected planner and metric O(b_p log 1 024 + 1 024) from the blocks, O(n_p) read
+//!   through the mask, O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
+//! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(B + cells · metrics + N ·
+//!   metrics / 1 024) reference counts for the shared blocks.
+//! - Memory, per run (beyond the report itself and its key): 16 bytes (bucket, tag, start
+//!   time), 4 in its tag's run list, 60 in its bucket (start time, tag, six values) and 8 in
+//!   its bucket's sorted start times, 120 for its row of every metric; 44 per defined value of
+//!   the six metrics in its planner's column (value, run, start time, and in start-time order
+//!   the start time and two sums) and 40 per defined value of any of the thirteen in its
+//!   cell's (no run index). With the bench's runs (eight of the thirteen metrics defined):
+//!   about 800 bytes a run before the blocks' spare capacity, against about 470 before the
+//!   cells' columns and tags (see docs/benchmarks.md for the resident memory measured).
 
 use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
@@ -732,6 +760,11 @@ impl SharedTimes {
             _ => 0,
         }
     }
+}
+
+thread_local! {
+    /// Per thread, the values a column read through a mask writes ([`ValueColumn::select_into`]).
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// Below this many values, [`summary_unsorted`] leaves the order statistics to quickselect.
@@ -1422,9 +1455,13 @@ impl StatsIndex {
                 .by_value
                 .par_iter()
                 .map(|column| {
-                    let mut scratch = Vec::new();
-                    let k = column.select_into(mask, &mut scratch);
-                    MetricSummary::from_sorted(&scratch[..k])
+                    // The thread's scratch, kept between queries: a column's worth of values
+                    // zeroed afresh each time would cost as much as reading it.
+                    SCRATCH.with(|scratch| {
+                        let mut scratch = scratch.borrow_mut();
+                        let k = column.select_into(mask, &mut scratch);
+                        MetricSummary::from_sorted(&scratch[..k])
+                    })
                 })
                 .collect(),
             Plan::Gather => {

@@ -5,12 +5,31 @@
 //!
 //! # The plan of grouped statistics
 //!
-//! 1. Per bucket (the runs sharing planner, map, robot, outcome, task and labels): whether
+//! Grouped by planner and/or map, filtered at most on planner, map and `since`, every group is
+//! a union of (planner, map) cells, and the answer comes from the cells' value-sorted columns
+//! of every metric, shared with the index (`IndexSnapshot::grouped_from_cells`):
+//!
+//! - per bucket (planner, map, robot, outcome) of a selected cell, its runs (its count, or
+//!   with `since` two binary searches in its sorted start times) into its group's outcomes
+//!   and robots: O(B log);
+//! - per group and metric, in parallel, the summary of its cells' columns
+//!   (`summary_of_columns`): cells holding at most [`SORT_MAX`] values copied out in order,
+//!   to the last bit; a larger single cell (`group_by=planner,map`) from its blocks' counts
+//!   and suffix sums since `since`, O(blocks + 1 024) per order statistic; several cells
+//!   (`group_by=map`, `group_by=planner`) by a bisection of the order keys across their
+//!   columns, O(64 · cells · log 1 024) per order statistic, or with `since` their selected
+//!   values copied out (branch-free) and summarised in any order. Order statistics exactly,
+//!   moments to rounding (exactly, when copied out and at most [`SORT_MAX`]).
+//!
+//! Any other grouping (robot, task, labels) or filter (robot, outcome, task, labels) takes
+//! the pass over the rows:
+//!
+//! 1. Per class (the runs sharing planner, map, robot, outcome, task and labels): whether
 //!    the filter's fields select it, by a look-up of each of its ids in the selection of each
 //!    dictionary (O(B + names)); and its group, the values of the fields grouped by, every
-//!    field being a bucket's (O(B · fields)).
+//!    field being a class's (O(B · fields)).
 //! 2. One pass over the runs' rows, in arrival order, split in parallel over consecutive
-//!    segments: a run of a selected bucket that started since `since` is counted in its
+//!    segments: a run of a selected class that started since `since` is counted in its
 //!    group (outcome, robot) and each of its defined values is appended to its group's list
 //!    for that metric (O(N · 13), streaming).
 //! 3. Per group and metric, in parallel, the summary: up to [`SORT_MAX`] values sorted, and
