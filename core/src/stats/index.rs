@@ -39,11 +39,14 @@
 //!   finding a block reads no block.
 //! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
 //!   a grouped answer carries (the six and the extra ones), without run indices: what grouped
-//!   statistics by planner and map read instead of the rows. Blocks of columns and of
-//!   bucket start times are shared behind `Arc`s: a snapshot clones the lists of them
-//!   (O(N / 1 024 · metrics + B) reference counts), and an insert into a block a snapshot still
-//!   holds copies that block first (`Arc::make_mut`: at most 1 024 entries, once per block and
-//!   snapshot).
+//!   statistics by planner and map read instead of the rows. These are shared with
+//!   snapshots at two levels of `Arc`s (copy on write, `Arc::make_mut`): each cell, and the
+//!   buckets' start-time columns in chunks of 64 buckets, behind one; each block behind one.
+//!   A snapshot clones the list of cells and of chunks: O(cells + B / 64) reference counts.
+//!   The first insert into a cell or chunk a snapshot still holds copies its lists of blocks
+//!   (reference counts again, no entry), and the first insert into a block it holds copies
+//!   that block (at most 1 024 entries): once per cell, chunk and block written, per
+//!   snapshot.
 //!
 //! # Queries
 //!
@@ -90,8 +93,8 @@
 //!   made (or O(listed) from the run lists, or O(B log) to count `since` in the buckets); then
 //!   per selected planner and metric O(b_p log 1 024 + 1 024) from the blocks, O(n_p) read
 //!   through the mask, O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
-//! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(B + cells · metrics + N ·
-//!   metrics / 1 024) reference counts for the shared blocks.
+//! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(cells + B / 64) reference
+//!   counts for the shared columns, O(B) to copy the buckets' run counts.
 //! - Memory, per run (beyond the report itself and its key): 16 bytes (bucket, tag, start
 //!   time), 4 in its tag's run list, 60 in its bucket (start time, tag, six values) and 8 in
 //!   its bucket's sorted start times, 120 for its row of every metric; 44 per defined value of
@@ -256,6 +259,43 @@ impl ValueBlock {
                 None
             }
             _ => self.values.get(j).copied(),
+        }
+    }
+
+    /// The `j`-th and `j + 1`-th smallest values among the selected entries (as
+    /// [`ValueBlock::nth_since`]), in one scan; `j + 1` < their number.
+    fn pair_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<(f64, f64)> {
+        match since {
+            Some(since) if first > 0 => {
+                let mut k = 0;
+                let mut lo = None;
+                for (&v, &t) in self.values.iter().zip(&self.started) {
+                    k += usize::from(t >= since);
+                    if k > j {
+                        match lo {
+                            None => lo = Some(v),
+                            Some(lo) if k > j + 1 => return Some((lo, v)),
+                            Some(_) => {}
+                        }
+                    }
+                }
+                None
+            }
+            _ => Some((*self.values.get(j)?, *self.values.get(j + 1)?)),
+        }
+    }
+
+    /// The largest selected value (scanned from the top), if any.
+    fn last_since(&self, first: usize, since: Option<f64>) -> Option<f64> {
+        match since {
+            Some(since) if first > 0 => self
+                .values
+                .iter()
+                .zip(&self.started)
+                .rev()
+                .find(|(_, &t)| t >= since)
+                .map(|(&v, _)| v),
+            _ => self.values.last().copied(),
         }
     }
 
@@ -499,23 +539,50 @@ impl ValueColumn {
         if n == 0 {
             return MetricSummary::from_sorted(&[]);
         }
-        let nth = |mut r: usize| -> f64 {
-            for (b, &f) in self.blocks.iter().zip(firsts.iter()) {
+        // The block holding rank r, and r's rank among that block's selected entries.
+        let locate = |mut r: usize| -> Option<(usize, usize)> {
+            for (k, (b, &f)) in self.blocks.iter().zip(firsts.iter()).enumerate() {
                 let c = b.len() - f;
                 if r < c {
-                    return b.nth_since(f, since, r).unwrap_or(f64::NAN);
+                    return Some((k, r));
                 }
                 r -= c;
             }
-            f64::NAN // unreachable: r < n
+            None // unreachable: r < n
+        };
+        let nth = |r: usize| -> f64 {
+            locate(r)
+                .and_then(|(k, r)| self.blocks[k].nth_since(firsts[k], since, r))
+                .unwrap_or(f64::NAN)
+        };
+        // The values of ranks lo and lo + 1 (< n): one scan of a block when both are in it.
+        let pair = |lo: usize| -> (f64, f64) {
+            match locate(lo) {
+                Some((k, r)) if r + 1 < self.blocks[k].len() - firsts[k] => self.blocks[k]
+                    .pair_since(firsts[k], since, r)
+                    .unwrap_or((f64::NAN, f64::NAN)),
+                _ => (nth(lo), nth(lo + 1)),
+            }
         };
         let quantile = |p: f64| {
             let (lo, hi, frac) = type7_positions(n, p);
-            let lo_v = nth(lo);
-            let hi_v = if hi == lo { lo_v } else { nth(hi) };
+            let (lo_v, hi_v) = if hi == lo {
+                let v = nth(lo);
+                (v, v)
+            } else {
+                pair(lo)
+            };
             quantile_sorted(&[lo_v, hi_v], frac)
         };
-        let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
+        let max = self
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .rev()
+            .find(|(b, &f)| f < b.len())
+            .and_then(|(b, &f)| b.last_since(f, since))
+            .unwrap_or(f64::NAN);
+        let order = [nth(0), quantile(0.5), quantile(0.95), max];
         let mut parts = Vec::new();
         self.moments_into(firsts, since, &mut parts);
         combined(n, &parts, order)
@@ -732,33 +799,47 @@ fn count_since(blocks: &[Arc<Vec<f64>>], since: f64) -> usize {
     first.len() - within + blocks[b + 1..].iter().map(|b| b.len()).sum::<usize>()
 }
 
-/// The [`TimeColumn`]s of every bucket as a snapshot holds them: their blocks end to end
-/// (shared), and where each bucket's start: two allocations, however many buckets.
+/// Buckets per chunk of [`SharedTimes`].
+const TIME_CHUNK: usize = 64;
+
+/// The [`TimeColumn`]s of every bucket, in chunks of [`TIME_CHUNK`] behind `Arc`s: a snapshot
+/// clones the list of chunks (B / 64 reference counts), and an insert into a chunk a snapshot
+/// still holds copies that chunk first (64 lists of shared blocks).
 #[derive(Debug, Clone, Default)]
 pub(crate) struct SharedTimes {
-    blocks: Vec<Arc<Vec<f64>>>,
-    /// Bucket `b`'s blocks are `blocks[first[b]..first[b + 1]]`.
-    first: Vec<u32>,
+    chunks: Vec<Arc<Vec<TimeColumn>>>,
 }
 
 impl SharedTimes {
-    fn of(columns: &[TimeColumn]) -> SharedTimes {
-        let mut blocks = Vec::with_capacity(columns.len() + columns.len() / 8);
-        let mut first = Vec::with_capacity(columns.len() + 1);
-        for c in columns {
-            first.push(blocks.len() as u32);
-            blocks.extend(c.blocks.iter().cloned());
+    /// Adds an empty column for a new bucket.
+    fn push(&mut self) {
+        match self.chunks.last_mut() {
+            Some(last) if last.len() < TIME_CHUNK => {
+                Arc::make_mut(last).push(TimeColumn::default())
+            }
+            _ => {
+                let mut chunk = Vec::with_capacity(TIME_CHUNK);
+                chunk.push(TimeColumn::default());
+                self.chunks.push(Arc::new(chunk));
+            }
         }
-        first.push(blocks.len() as u32);
-        SharedTimes { blocks, first }
+    }
+
+    /// Inserts a start time into bucket `b`'s column.
+    fn insert(&mut self, b: usize, started: f64) {
+        if let Some(chunk) = self.chunks.get_mut(b / TIME_CHUNK) {
+            if let Some(column) = Arc::make_mut(chunk).get_mut(b % TIME_CHUNK) {
+                column.insert(started);
+            }
+        }
     }
 
     /// How many runs of bucket `b` `since` selects (none for a bucket it does not hold).
     pub(crate) fn count_since(&self, b: usize, since: f64) -> usize {
-        match (self.first.get(b), self.first.get(b + 1)) {
-            (Some(&lo), Some(&hi)) => count_since(&self.blocks[lo as usize..hi as usize], since),
-            _ => 0,
-        }
+        self.chunks
+            .get(b / TIME_CHUNK)
+            .and_then(|chunk| chunk.get(b % TIME_CHUNK))
+            .map_or(0, |column| column.count_since(since))
     }
 }
 
@@ -1055,7 +1136,7 @@ pub struct StatsIndex {
     /// snapshots).
     bucket_cells: AppendLog<u32>,
     bucket_runs: Vec<u32>,
-    bucket_times: Vec<TimeColumn>,
+    bucket_times: SharedTimes,
     /// The buckets' keys, by bucket id, for snapshots.
     coarse_keys: AppendLog<CoarseKey>,
     /// Classes: a bucket's runs of one tag.
@@ -1064,7 +1145,9 @@ pub struct StatsIndex {
     bucket_keys: AppendLog<BucketKey>,
     /// (planner, map) → cell.
     cell_ids: HashMap<(u32, u32), u32>,
-    cells: Vec<Cell>,
+    /// Each behind an `Arc`, shared with snapshots: the first insert into a cell after a
+    /// snapshot copies its lists of blocks (13 lists of shared blocks), not the blocks.
+    cells: Vec<Arc<Cell>>,
     /// Every run, in arrival order, for grouped statistics ([`StatsIndex::snapshot`]).
     rows: AppendLog<RunRow>,
     planner_data: Vec<PlannerData>,
@@ -1127,11 +1210,11 @@ impl StatsIndex {
         let next_cell = self.cells.len() as u32;
         let cell = *self.cell_ids.entry((planner, key.map)).or_insert(next_cell);
         if cell == next_cell {
-            self.cells.push(Cell {
+            self.cells.push(Arc::new(Cell {
                 planner,
                 map: key.map,
                 columns: vec![ValueColumn::default(); ALL_METRICS],
-            });
+            }));
         }
         let coarse = CoarseKey {
             planner,
@@ -1154,7 +1237,7 @@ impl StatsIndex {
             self.coarse_keys.push(coarse);
             self.bucket_cells.push(cell);
             self.bucket_runs.push(0);
-            self.bucket_times.push(TimeColumn::default());
+            self.bucket_times.push();
         }
         if self.planner_data.len() <= planner as usize {
             self.planner_data
@@ -1174,7 +1257,7 @@ impl StatsIndex {
         b.started.push(report.started_at);
         b.tags.push(tag);
         self.bucket_runs[bucket as usize] += 1;
-        self.bucket_times[bucket as usize].insert(report.started_at);
+        self.bucket_times.insert(bucket as usize, report.started_at);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -1183,7 +1266,7 @@ impl StatsIndex {
                 row[6 + k] = value;
             }
         }
-        let columns = &mut self.cells[cell as usize].columns;
+        let columns = &mut Arc::make_mut(&mut self.cells[cell as usize]).columns;
         for (k, &v) in row.iter().enumerate() {
             if v.is_finite() {
                 columns[k].insert_value(v, report.started_at);
@@ -1263,7 +1346,7 @@ impl StatsIndex {
             coarse: self.coarse_keys.snapshot(),
             coarse_runs: self.bucket_runs.clone(),
             coarse_cell: self.bucket_cells.snapshot(),
-            coarse_times: SharedTimes::of(&self.bucket_times),
+            coarse_times: self.bucket_times.clone(),
             cells: self.cells.clone(),
         }
     }
@@ -1321,8 +1404,9 @@ impl StatsIndex {
             (None, Some(_)) => {
                 let parts: Vec<Vec<u64>> = self
                     .bucket_times
-                    .par_chunks(512)
-                    .zip(bucket_ok.par_chunks(512))
+                    .chunks
+                    .par_iter()
+                    .zip(bucket_ok.par_chunks(TIME_CHUNK))
                     .map(|(buckets, ok)| {
                         // Buckets of one block searched eight at a time; others alone.
                         let arrays: Vec<&[f64]> = buckets

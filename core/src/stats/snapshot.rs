@@ -40,6 +40,7 @@
 //! Groups are listed in the order of their keys, as `GroupedStats::from_reports` lists them.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::Arc;
 
 use fleet_proto::groups::{GroupError, GroupField, GroupStats, GroupedStats, MAX_GROUPS};
 use fleet_proto::metrics::{ExtraMetric, Metric};
@@ -82,7 +83,7 @@ pub struct IndexSnapshot {
     pub(crate) coarse_times: SharedTimes,
     /// The (planner, map) cells and their value-sorted columns of every metric (shared
     /// blocks).
-    pub(crate) cells: Vec<Cell>,
+    pub(crate) cells: Vec<Arc<Cell>>,
 }
 
 /// One part of the pass over the rows: per group, its counts and its values by metric.
