@@ -102,7 +102,8 @@
 //!   the start time and two sums) and 40 per defined value of any of the thirteen in its
 //!   cell's (no run index). With the bench's runs (eight of the thirteen metrics defined):
 //!   about 800 bytes a run before the blocks' spare capacity, against about 470 before the
-//!   cells' columns and tags (see docs/benchmarks.md for the resident memory measured).
+//!   cells' columns and tags; measured at 1M runs, about 570 more resident bytes a run than
+//!   before (2 630 a run with the reports; see docs/benchmarks.md).
 
 use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
