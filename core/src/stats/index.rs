@@ -14,15 +14,20 @@
 //! # Data structure
 //!
 //! - Runs get dense indices in arrival order. Each run belongs to a *bucket*, a dense id of
-//!   its `(planner, map, robot, outcome, task, labels)` (its task `unknown` when it has none,
-//!   its labels as the whole set); the index keeps, per run, its bucket and its
-//!   `started_at`, and per bucket the `started_at` and the six metric values of its runs, in
-//!   arrival order (NaN where a metric is undefined).
-//! - Every run again as a row (bucket, start time, the six metrics and the extra ones), and
-//!   the reports, the buckets' keys and the dictionaries of names, in append-only logs
-//!   ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped statistics,
-//!   comparisons and run listings read after the lock on the index is released
-//!   ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
+//!   its `(planner, map, robot, outcome)`, and has a *tag*, a dense id of its `(task, label
+//!   set)` (its task `unknown` when it has none, its labels as the whole set). Per run the
+//!   index keeps its bucket, tag and `started_at`; per bucket the `started_at`, tag and six
+//!   metric values of its runs, in arrival order (NaN where a metric is undefined), and their
+//!   start times sorted (`TimeColumn`); per tag its runs, in increasing order (a *run
+//!   list*). Tasks and labels are off the buckets: 8 000 buckets at 1M runs of 4 planners,
+//!   10 maps, 50 robots and 4 outcomes, whatever the tasks and labels (160 000 when the
+//!   buckets carried the 100 tasks and 2 label values too).
+//! - A *class* is a bucket's runs of one tag (planner, map, robot, outcome, task, labels:
+//!   `BucketKey`); every run again as a row (class, start time, the six metrics and the
+//!   extra ones), and the reports, the classes' keys and the dictionaries of names, in
+//!   append-only logs ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped
+//!   statistics by any field, comparisons and run listings read after the lock on the index
+//!   is released ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
 //! - Per planner and metric, a *column* of the metric's defined values over the planner's
 //!   runs, sorted by value, each entry with its run index and start time. A column is a list
 //!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
@@ -30,51 +35,79 @@
 //!   its entries in start-time order: their start times, and the sums of the values'
 //!   deviations from a value of the block and of their squares over every suffix, so that the
 //!   entries of a block started since a time are counted by one binary search and summed by
-//!   one read.
+//!   one read. The blocks' last values and sizes sit side by side in two arrays, so that
+//!   finding a block reads no block.
+//! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
+//!   a grouped answer carries (the six and the extra ones), without run indices: what grouped
+//!   statistics by planner and map read instead of the rows. These are shared with
+//!   snapshots at two levels of `Arc`s (copy on write, `Arc::make_mut`): each cell, and the
+//!   buckets' start-time columns in chunks of 64 buckets, behind one; each block behind one.
+//!   A snapshot clones the list of cells and of chunks: O(cells + B / 64) reference counts.
+//!   The first insert into a cell or chunk a snapshot still holds copies its lists of blocks
+//!   (reference counts again, no entry), and the first insert into a block it holds copies
+//!   that block (at most 1 024 entries): once per cell, chunk and block written, per
+//!   snapshot.
 //!
 //! # Queries
 //!
-//! The categorical part of the filter (planner, map, robot, outcome, task, labels) selects
-//! buckets; every filter of a statistics query is served from the index. Without
-//! `since`, run counts, outcomes and robots come from the buckets alone; with `since`, the
-//! selected runs of each bucket are counted either in the buckets (in parallel) or by one pass
-//! over the runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever
-//! costs less. Then, for each planner with selected runs (the planners in parallel, and
-//! within one its six metrics), the selected values of each metric are read in one of three
-//! ways (see `Plan`):
+//! The planner, map, robot and outcome filters select buckets; the task and label filters
+//! select tags. Without `since` or tags, run counts, outcomes and robots come from the
+//! buckets alone; with `since` alone, the selected runs of each bucket are counted either in
+//! the buckets' sorted start times (in parallel) or by one pass over the runs that also marks
+//! them in a bitmask (N bits: 125 KB for 1M runs), whichever costs less. With a task or label
+//! filter, the runs are marked and counted per bucket either from the selected tags' run
+//! lists (a task's 10 000 runs of 1M) or by that pass, checking each run's tag too (a label
+//! value half the fleet holds), whichever costs less (`cost::count_in_lists`). Then, for each
+//! planner with selected runs (the planners in parallel, and within one its six metrics), the
+//! selected values of each metric are read in one of four ways (see `Plan`):
 //!
-//! - the categorical part selects every run of the planner (`since` may select fewer): the
-//!   column's blocks, each counted and summed since `since` as above; the order statistics
-//!   found by walking the blocks' counts to the block holding each, then inside it; mean and
-//!   variance combined from the blocks' sums (Chan et al.'s pairwise combination; a block
-//!   whose sums would cancel is summed again in two passes);
-//! - otherwise, the cheaper of: the value-sorted column read through the bitmask of selected
-//!   runs (the values come out sorted), or the selected buckets' rows gathered (the values
-//!   come out unsorted; one histogram of their order keys finds the bins holding the order
-//!   statistics, and a selection among those bins' keys gives them).
+//! - the bucket filters select every run of the planner and no tag filter is given (`since`
+//!   may select fewer): the column's blocks, each counted and summed since `since` as above;
+//!   the order statistics found by walking the blocks' counts to the block holding each, then
+//!   inside it; mean and variance combined from the blocks' sums (Chan et al.'s pairwise
+//!   combination; a block whose sums would cancel is summed again in two passes);
+//! - otherwise, the cheapest of: the value-sorted column read through the bitmask of selected
+//!   runs (the values come out sorted); the selected buckets' rows gathered, each run's tag
+//!   checked (the values come out unsorted; one histogram of their order keys finds the bins
+//!   holding the order statistics, and a selection among those bins' keys gives them); or the
+//!   rows of the selected runs read by one walk of the mask's set bits (few runs selected
+//!   among many: a task), the values selected as when gathered.
 //!
 //! `n`, `min`, `median`, `p95` and `max` are exactly those of `MetricSummary::from_values` over
 //! the filtered reports (the same order statistics, interpolated by the same
 //! `quantile_sorted`); mean, std and `ci95` agree with it to floating-point rounding (the same
 //! moments, summed in another order; [`Summarize::from_moments`] ends every form).
 //!
-//! Grouped statistics are the snapshot's ([`IndexSnapshot::grouped`]): its plan is there.
+//! Grouped statistics are the snapshot's ([`IndexSnapshot::grouped`]): grouped by planner
+//! and/or map and filtered at most on planner, map and `since`, from the cells' columns
+//! (`summary_of_columns`: a group of one cell by its blocks, a group of several cells by a
+//! bisection of order keys across their columns); otherwise by a pass over the rows. The plan
+//! is in `snapshot.rs`.
 //!
-//! # Complexity (N runs, B buckets; n_p runs of planner p in b_p blocks of a column, k_p of them
-//! selected in m_p buckets holding r_p runs)
+//! # Complexity (N runs, B buckets, T tags; n_p runs of planner p in b_p blocks of a column,
+//! k_p of them selected in m_p buckets holding r_p runs)
 //!
-//! - [`StatsIndex::insert`]: O(1) expected for the key, O(log N + 1 024) per defined metric.
-//! - [`StatsIndex::query`]: O(B) to select buckets, O(N) for the mask if it is made (or to
-//!   count `since` in the buckets); then per selected planner and metric O(b_p log 1 024 +
-//!   1 024) from the blocks, O(n_p) read through the mask, O(m_p + r_p) when gathered. At 1M
-//!   runs on a 2-core machine the query kinds of `benches/stats.rs` take 0.1 to 3.6 ms at
-//!   the median (see docs/benchmarks.md).
-//! - Memory: 68 bytes per run (its bucket, start time and row), 120 for its row of every
-//!   metric, and 44 per defined metric value (its column entry: value, run, start time, and
-//!   in start-time order the start time and two sums), plus the reports themselves.
+//! - [`StatsIndex::insert`]: O(1) expected for the keys, O(log N + 1 024) per defined metric
+//!   value, twice for the six (the planner's column and the cell's), once for the extra ones.
+//! - [`StatsIndex::query`]: O(B + T) to select buckets and tags, O(N) for the mask if it is
+//!   made (or O(listed) from the run lists, or O(B log) to count `since` in the buckets); then
+//!   per selected planner and metric O(b_p log 1 024 + 1 024) from the blocks, O(n_p) read
+//!   through the mask, O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
+//! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(cells + B / 64) reference
+//!   counts for the shared columns, O(B) to copy the buckets' run counts.
+//! - Memory, per run (beyond the report itself and its key): 16 bytes (bucket, tag, start
+//!   time), 4 in its tag's run list, 60 in its bucket (start time, tag, six values) and 8 in
+//!   its bucket's sorted start times, 120 for its row of every metric; 44 per defined value of
+//!   the six metrics in its planner's column (value, run, start time, and in start-time order
+//!   the start time and two sums) and 40 per defined value of any of the thirteen in its
+//!   cell's (no run index). With the bench's runs (eight of the thirteen metrics defined):
+//!   about 800 bytes a run before the blocks' spare capacity, against about 470 before the
+//!   cells' columns and tags; measured at 1M runs, about 570 more resident bytes a run than
+//!   before (2 630 a run with the reports; see docs/benchmarks.md).
 
 use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
+use std::sync::Arc;
 
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport};
@@ -112,11 +145,18 @@ pub struct MergeCounts {
 /// Largest number of entries in one block of a column before it is split in two.
 const BLOCK_MAX: usize = 1024;
 
-/// The defined values of one metric over one planner's runs, sorted by value, each with its
-/// run index and start time.
+/// The defined values of one metric over a set of runs (one planner's, one planner and map's),
+/// sorted by value, each with its run index and start time. The blocks are shared behind
+/// `Arc`s: a snapshot clones the list of them, O(blocks), and an insert into a block a
+/// snapshot still holds copies that block first (`Arc::make_mut`, at most 1 024 entries).
 #[derive(Debug, Default, Clone)]
-struct ValueColumn {
-    blocks: Vec<ValueBlock>,
+pub(crate) struct ValueColumn {
+    blocks: Vec<Arc<ValueBlock>>,
+    /// Each block's last (largest) value and its number of entries, side by side in one
+    /// array each: a block is found by a binary search here, not through every block's
+    /// memory.
+    lasts: Vec<f64>,
+    sizes: Vec<u32>,
     len: usize,
 }
 
@@ -125,7 +165,7 @@ struct ValueColumn {
 /// sums over every suffix of them, so that the entries started since a time are counted by one
 /// binary search and summed by one read.
 #[derive(Debug, Default, Clone)]
-struct ValueBlock {
+pub(crate) struct ValueBlock {
     values: Vec<f64>,
     runs: Vec<u32>,
     started: Vec<f64>,
@@ -178,14 +218,18 @@ impl ValueBlock {
         self.values.len()
     }
 
-    /// Inserts an entry at its place in both orders, updating the sums.
-    fn insert(&mut self, value: f64, run: u32, started: f64) {
+    /// Inserts an entry at its place in both orders, updating the sums; its run index kept
+    /// if given (a column read through a mask of runs keeps them, one read only by value and
+    /// start time does not).
+    fn insert(&mut self, value: f64, run: Option<u32>, started: f64) {
         if self.values.is_empty() {
             self.shift = value;
         }
         let at = self.values.partition_point(|x| x.total_cmp(&value).is_le());
         self.values.insert(at, value);
-        self.runs.insert(at, run);
+        if let Some(run) = run {
+            self.runs.insert(at, run);
+        }
         self.started.insert(at, started);
         let key = start_key(started);
         let s = self.by_start.partition_point(|x| x.total_cmp(&key).is_le());
@@ -203,14 +247,56 @@ impl ValueBlock {
     /// on (see [`firsts_since`]); `j` < their number.
     fn nth_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<f64> {
         match since {
+            Some(since) if first > 0 => {
+                // Branch-free counting; the one branch, whether the count has passed `j`,
+                // is taken once.
+                let mut k = 0;
+                for (&v, &t) in self.values.iter().zip(&self.started) {
+                    k += usize::from(t >= since);
+                    if k > j {
+                        return Some(v);
+                    }
+                }
+                None
+            }
+            _ => self.values.get(j).copied(),
+        }
+    }
+
+    /// The `j`-th and `j + 1`-th smallest values among the selected entries (as
+    /// [`ValueBlock::nth_since`]), in one scan; `j + 1` < their number.
+    fn pair_since(&self, first: usize, since: Option<f64>, j: usize) -> Option<(f64, f64)> {
+        match since {
+            Some(since) if first > 0 => {
+                let mut k = 0;
+                let mut lo = None;
+                for (&v, &t) in self.values.iter().zip(&self.started) {
+                    k += usize::from(t >= since);
+                    if k > j {
+                        match lo {
+                            None => lo = Some(v),
+                            Some(lo) if k > j + 1 => return Some((lo, v)),
+                            Some(_) => {}
+                        }
+                    }
+                }
+                None
+            }
+            _ => Some((*self.values.get(j)?, *self.values.get(j + 1)?)),
+        }
+    }
+
+    /// The largest selected value (scanned from the top), if any.
+    fn last_since(&self, first: usize, since: Option<f64>) -> Option<f64> {
+        match since {
             Some(since) if first > 0 => self
                 .values
                 .iter()
                 .zip(&self.started)
-                .filter(|(_, &t)| t >= since)
-                .nth(j)
+                .rev()
+                .find(|(_, &t)| t >= since)
                 .map(|(&v, _)| v),
-            _ => self.values.get(j).copied(),
+            _ => self.values.last().copied(),
         }
     }
 
@@ -294,27 +380,45 @@ fn start_key(started: f64) -> f64 {
 }
 
 impl ValueColumn {
+    /// Inserts a value of run `run`, started at `started`.
     fn insert(&mut self, value: f64, run: u32, started: f64) {
+        self.insert_entry(value, Some(run), started);
+    }
+
+    /// Inserts a value started at `started`, without its run index: for a column read only
+    /// by value and start time (a cell's), never through a mask of runs.
+    fn insert_value(&mut self, value: f64, started: f64) {
+        self.insert_entry(value, None, started);
+    }
+
+    fn insert_entry(&mut self, value: f64, run: Option<u32>, started: f64) {
         self.len += 1;
         // The first block whose last value is above `value`, or the last block.
         let b = self
-            .blocks
-            .partition_point(|b| {
-                b.values
-                    .last()
-                    .is_some_and(|&l| l.total_cmp(&value).is_le())
-            })
+            .lasts
+            .partition_point(|l| l.total_cmp(&value).is_le())
             .min(self.blocks.len().saturating_sub(1));
         if self.blocks.is_empty() {
-            self.blocks.push(ValueBlock::default());
+            self.blocks.push(Arc::default());
+            self.lasts.push(value);
+            self.sizes.push(0);
         }
-        let block = &mut self.blocks[b];
+        let block = Arc::make_mut(&mut self.blocks[b]);
         block.insert(value, run, started);
+        self.sizes[b] += 1;
+        if value.total_cmp(&self.lasts[b]).is_gt() {
+            self.lasts[b] = value;
+        }
         if block.len() > BLOCK_MAX {
             let half = block.len() / 2;
+            let upper_runs = if block.runs.is_empty() {
+                Vec::new()
+            } else {
+                block.runs.split_off(half)
+            };
             let upper = ValueBlock::new(
                 block.values.split_off(half),
-                block.runs.split_off(half),
+                upper_runs,
                 block.started.split_off(half),
             );
             let lower = ValueBlock::new(
@@ -322,9 +426,91 @@ impl ValueColumn {
                 std::mem::take(&mut block.runs),
                 std::mem::take(&mut block.started),
             );
+            let (lower_last, lower_len) = (lower.values.last().copied(), lower.len());
             *block = lower;
-            self.blocks.insert(b + 1, upper);
+            self.lasts.insert(b + 1, self.lasts[b]);
+            self.sizes.insert(b + 1, upper.len() as u32);
+            self.lasts[b] = lower_last.unwrap_or(f64::NAN);
+            self.sizes[b] = lower_len as u32;
+            self.blocks.insert(b + 1, Arc::new(upper));
         }
+    }
+
+    /// Per block, the position in its start-time order of the first entry `since` selects
+    /// (0 for every block without `since`), into `firsts`.
+    fn firsts(&self, since: Option<f64>, firsts: &mut Vec<usize>) {
+        firsts.clear();
+        match since {
+            None => firsts.resize(self.blocks.len(), 0),
+            Some(since) => {
+                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+                firsts_since(&arrays, since, firsts);
+            }
+        }
+    }
+
+    /// Appends the number, mean and sum of squared deviations of the selected entries of
+    /// each block holding some to `parts` (`firsts` from [`ValueColumn::firsts`]).
+    fn moments_into(
+        &self,
+        firsts: &[usize],
+        since: Option<f64>,
+        parts: &mut Vec<(usize, f64, f64)>,
+    ) {
+        parts.extend(
+            self.blocks
+                .iter()
+                .zip(firsts)
+                .filter(|(b, &f)| f < b.len())
+                .map(|(b, &f)| b.moments_since(f, since)),
+        );
+    }
+
+    /// Appends the selected values, in value order, to `out`.
+    fn selected_into(&self, firsts: &[usize], since: Option<f64>, out: &mut Vec<f64>) {
+        for (b, &f) in self.blocks.iter().zip(firsts) {
+            match since {
+                Some(since) if f > 0 => {
+                    // Branch-free, as in `select_into`: which runs started since `since`
+                    // follows no pattern.
+                    let at = out.len();
+                    out.resize(at + b.len(), 0.0);
+                    let mut k = at;
+                    for (&v, &t) in b.values.iter().zip(&b.started) {
+                        out[k] = v;
+                        k += usize::from(t >= since);
+                    }
+                    out.truncate(k);
+                }
+                _ => out.extend_from_slice(&b.values),
+            }
+        }
+    }
+
+    /// The number of values at or below `v` (`total_cmp`), without `since`.
+    fn count_le(&self, v: f64) -> usize {
+        let b = self.lasts.partition_point(|l| l.total_cmp(&v).is_le());
+        let before: usize = self.sizes[..b].iter().map(|&n| n as usize).sum();
+        before
+            + self.blocks.get(b).map_or(0, |blk| {
+                blk.values.partition_point(|x| x.total_cmp(&v).is_le())
+            })
+    }
+
+    /// The smallest value above `v` (`total_cmp`), if any.
+    fn next_above(&self, v: f64) -> Option<f64> {
+        let b = self.lasts.partition_point(|l| l.total_cmp(&v).is_le());
+        let blk = self.blocks.get(b)?;
+        let at = blk.values.partition_point(|x| x.total_cmp(&v).is_le());
+        blk.values.get(at).copied()
+    }
+
+    fn first(&self) -> Option<f64> {
+        self.blocks.first().and_then(|b| b.values.first().copied())
+    }
+
+    fn last(&self) -> Option<f64> {
+        self.lasts.last().copied()
     }
 
     /// The values, in order, as consecutive slices.
@@ -339,15 +525,12 @@ impl ValueColumn {
     /// blocks' counts and reading inside the one block holding each; mean and variance
     /// combined from the blocks' (Chan et al.'s pairwise update, as stable as two passes).
     /// `firsts` is scratch.
-    fn summary_since(&self, since: Option<f64>, firsts: &mut Vec<usize>) -> MetricSummary {
-        firsts.clear();
-        match since {
-            None => firsts.resize(self.blocks.len(), 0),
-            Some(since) => {
-                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
-                firsts_since(&arrays, since, firsts);
-            }
-        }
+    pub(crate) fn summary_since(
+        &self,
+        since: Option<f64>,
+        firsts: &mut Vec<usize>,
+    ) -> MetricSummary {
+        self.firsts(since, firsts);
         let n: usize = self
             .blocks
             .iter()
@@ -357,40 +540,53 @@ impl ValueColumn {
         if n == 0 {
             return MetricSummary::from_sorted(&[]);
         }
-        let nth = |mut r: usize| -> f64 {
-            for (b, &f) in self.blocks.iter().zip(firsts.iter()) {
+        // The block holding rank r, and r's rank among that block's selected entries.
+        let locate = |mut r: usize| -> Option<(usize, usize)> {
+            for (k, (b, &f)) in self.blocks.iter().zip(firsts.iter()).enumerate() {
                 let c = b.len() - f;
                 if r < c {
-                    return b.nth_since(f, since, r).unwrap_or(f64::NAN);
+                    return Some((k, r));
                 }
                 r -= c;
             }
-            f64::NAN // unreachable: r < n
+            None // unreachable: r < n
+        };
+        let nth = |r: usize| -> f64 {
+            locate(r)
+                .and_then(|(k, r)| self.blocks[k].nth_since(firsts[k], since, r))
+                .unwrap_or(f64::NAN)
+        };
+        // The values of ranks lo and lo + 1 (< n): one scan of a block when both are in it.
+        let pair = |lo: usize| -> (f64, f64) {
+            match locate(lo) {
+                Some((k, r)) if r + 1 < self.blocks[k].len() - firsts[k] => self.blocks[k]
+                    .pair_since(firsts[k], since, r)
+                    .unwrap_or((f64::NAN, f64::NAN)),
+                _ => (nth(lo), nth(lo + 1)),
+            }
         };
         let quantile = |p: f64| {
             let (lo, hi, frac) = type7_positions(n, p);
-            let lo_v = nth(lo);
-            let hi_v = if hi == lo { lo_v } else { nth(hi) };
+            let (lo_v, hi_v) = if hi == lo {
+                let v = nth(lo);
+                (v, v)
+            } else {
+                pair(lo)
+            };
             quantile_sorted(&[lo_v, hi_v], frac)
         };
-        let order = [nth(0), quantile(0.5), quantile(0.95), nth(n - 1)];
-        let parts: Vec<(usize, f64, f64)> = self
+        let max = self
             .blocks
             .iter()
             .zip(firsts.iter())
-            .filter(|(b, &f)| f < b.len())
-            .map(|(b, &f)| b.moments_since(f, since))
-            .collect();
-        let nf = n as f64;
-        let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
-        let m2 = parts
-            .iter()
-            .map(|&(c, m, q)| {
-                let d = m - mean;
-                q + c as f64 * d * d
-            })
-            .sum::<f64>();
-        MetricSummary::from_moments(n as u64, mean, m2, order)
+            .rev()
+            .find(|(b, &f)| f < b.len())
+            .and_then(|(b, &f)| b.last_since(f, since))
+            .unwrap_or(f64::NAN);
+        let order = [nth(0), quantile(0.5), quantile(0.95), max];
+        let mut parts = Vec::new();
+        self.moments_into(firsts, since, &mut parts);
+        combined(n, &parts, order)
     }
 
     /// Writes, in order, the values of the runs whose bit is set in `mask` (which covers
@@ -411,6 +607,246 @@ impl ValueColumn {
         }
         k
     }
+}
+
+/// The summary of `n > 0` values from their order statistics and the moments of parts of
+/// them (Chan et al.'s pairwise combination).
+fn combined(n: usize, parts: &[(usize, f64, f64)], order: [f64; 4]) -> MetricSummary {
+    let nf = n as f64;
+    let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+    let m2 = parts
+        .iter()
+        .map(|&(c, m, q)| {
+            let d = m - mean;
+            q + c as f64 * d * d
+        })
+        .sum::<f64>();
+    MetricSummary::from_moments(n as u64, mean, m2, order)
+}
+
+/// Up to this many selected values, [`summary_of_columns`] copies them out in order and
+/// summarises them with `MetricSummary::from_sorted`: the direct computation's numbers, to the
+/// last bit.
+pub(crate) const COPY_MAX: usize = super::snapshot::SORT_MAX;
+
+/// The summary of the values of several columns (the cells of one group) that `since`
+/// selects, as [`MetricSummary::from_values`] over them gives it:
+///
+/// - columns of at most [`COPY_MAX`] values in all: the selected ones copied out in order
+///   (sorted again when several columns give them) and summarised from the sorted values,
+///   to the last bit;
+/// - one larger column: its blocks' counts and sums ([`ValueColumn::summary_since`]);
+/// - several, without `since`: each order statistic by a bisection of the values' order keys
+///   (at most 64 steps, each counting the values at or below a key in every column by two
+///   binary searches), the one after it as the smallest value above it; the moments
+///   combined from every block's sums;
+/// - several, with `since`: the selected values copied out (branch-free, O(values)) and
+///   summarised sorted (up to [`COPY_MAX`] of them, to the last bit) or in any order
+///   ([`summary_unsorted`]).
+///
+/// `firsts` is scratch.
+pub(crate) fn summary_of_columns(
+    columns: &[&ValueColumn],
+    since: Option<f64>,
+    firsts: &mut Vec<usize>,
+) -> MetricSummary {
+    let mut all_firsts: Vec<Vec<usize>> = Vec::with_capacity(columns.len());
+    let stored: usize = columns.iter().map(|c| c.len).sum();
+    let mut n = 0;
+    for c in columns {
+        c.firsts(since, firsts);
+        n += c
+            .blocks
+            .iter()
+            .zip(firsts.iter())
+            .map(|(b, &f)| b.len() - f)
+            .sum::<usize>();
+        all_firsts.push(firsts.clone());
+    }
+    if n == 0 {
+        return MetricSummary::from_sorted(&[]);
+    }
+    if stored <= COPY_MAX || (columns.len() > 1 && since.is_some()) {
+        let mut values = Vec::with_capacity(n);
+        for (c, f) in columns.iter().zip(&all_firsts) {
+            c.selected_into(f, since, &mut values);
+        }
+        if n > COPY_MAX {
+            return summary_unsorted(&mut values, &mut Vec::new());
+        }
+        if columns.len() > 1 {
+            values.sort_by(f64::total_cmp);
+        }
+        return MetricSummary::from_sorted(&values);
+    }
+    if let [one] = columns {
+        return one.summary_since(since, firsts);
+    }
+    // Several columns, every value selected.
+    let count_le = |v: f64| columns.iter().map(|c| c.count_le(v)).sum::<usize>();
+    let lo_key = columns
+        .iter()
+        .filter_map(|c| c.first())
+        .map(order_key)
+        .min()
+        .unwrap_or(0);
+    let hi_key = columns
+        .iter()
+        .filter_map(|c| c.last())
+        .map(order_key)
+        .max()
+        .unwrap_or(0);
+    // The value of rank r: the smallest key with more than r values at or below it.
+    let nth = |r: usize| {
+        let (mut lo, mut hi) = (lo_key, hi_key);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if count_le(from_order_key(mid)) > r {
+                hi = mid;
+            } else {
+                lo = mid + 1;
+            }
+        }
+        from_order_key(lo)
+    };
+    // The values of ranks r and r + 1 (r + 1 < n).
+    let pair = |r: usize| {
+        let v = nth(r);
+        if count_le(v) > r + 1 {
+            (v, v)
+        } else {
+            let next = columns
+                .iter()
+                .filter_map(|c| c.next_above(v))
+                .min_by(f64::total_cmp)
+                .unwrap_or(v);
+            (v, next)
+        }
+    };
+    let quantile = |p: f64| {
+        let (lo, hi, frac) = type7_positions(n, p);
+        let (lo_v, hi_v) = if hi == lo {
+            let v = nth(lo);
+            (v, v)
+        } else {
+            pair(lo)
+        };
+        quantile_sorted(&[lo_v, hi_v], frac)
+    };
+    let order = [
+        from_order_key(lo_key),
+        quantile(0.5),
+        quantile(0.95),
+        from_order_key(hi_key),
+    ];
+    let mut parts = Vec::new();
+    for (c, f) in columns.iter().zip(&all_firsts) {
+        c.moments_into(f, since, &mut parts);
+    }
+    combined(n, &parts, order)
+}
+
+/// Start times, sorted (as [`ValueBlock::by_start`] keeps them), in blocks of at most
+/// [`BLOCK_MAX`] shared behind `Arc`s as [`ValueColumn`]'s are: the runs of a bucket started
+/// since a time counted by two binary searches, by the index and by its snapshots.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct TimeColumn {
+    blocks: Vec<Arc<Vec<f64>>>,
+    len: usize,
+}
+
+impl TimeColumn {
+    fn insert(&mut self, started: f64) {
+        let key = start_key(started);
+        self.len += 1;
+        if self.blocks.is_empty() {
+            self.blocks.push(Arc::default());
+        }
+        let b = self
+            .blocks
+            .partition_point(|b| b.last().is_some_and(|l| l.total_cmp(&key).is_le()))
+            .min(self.blocks.len() - 1);
+        let block = Arc::make_mut(&mut self.blocks[b]);
+        let at = block.partition_point(|x| x.total_cmp(&key).is_le());
+        block.insert(at, key);
+        if block.len() > BLOCK_MAX {
+            let upper = block.split_off(block.len() / 2);
+            self.blocks.insert(b + 1, Arc::new(upper));
+        }
+    }
+
+    /// The one block, when there is at most one (an empty slice for none).
+    fn single(&self) -> Option<&[f64]> {
+        match &self.blocks[..] {
+            [] => Some(&[]),
+            [one] => Some(&one[..]),
+            _ => None,
+        }
+    }
+
+    /// How many start times `since` selects.
+    pub(crate) fn count_since(&self, since: f64) -> usize {
+        count_since(&self.blocks, since)
+    }
+}
+
+/// How many start times of sorted `blocks` `since` selects: two binary searches.
+fn count_since(blocks: &[Arc<Vec<f64>>], since: f64) -> usize {
+    let b = blocks.partition_point(|blk| blk.last().is_some_and(|&l| !selected_since(l, since)));
+    let Some(first) = blocks.get(b) else {
+        return 0;
+    };
+    let within = first.partition_point(|&x| !selected_since(x, since));
+    first.len() - within + blocks[b + 1..].iter().map(|b| b.len()).sum::<usize>()
+}
+
+/// Buckets per chunk of [`SharedTimes`].
+const TIME_CHUNK: usize = 64;
+
+/// The [`TimeColumn`]s of every bucket, in chunks of [`TIME_CHUNK`] behind `Arc`s: a snapshot
+/// clones the list of chunks (B / 64 reference counts), and an insert into a chunk a snapshot
+/// still holds copies that chunk first (64 lists of shared blocks).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SharedTimes {
+    chunks: Vec<Arc<Vec<TimeColumn>>>,
+}
+
+impl SharedTimes {
+    /// Adds an empty column for a new bucket.
+    fn push(&mut self) {
+        match self.chunks.last_mut() {
+            Some(last) if last.len() < TIME_CHUNK => {
+                Arc::make_mut(last).push(TimeColumn::default())
+            }
+            _ => {
+                let mut chunk = Vec::with_capacity(TIME_CHUNK);
+                chunk.push(TimeColumn::default());
+                self.chunks.push(Arc::new(chunk));
+            }
+        }
+    }
+
+    /// Inserts a start time into bucket `b`'s column.
+    fn insert(&mut self, b: usize, started: f64) {
+        if let Some(chunk) = self.chunks.get_mut(b / TIME_CHUNK) {
+            if let Some(column) = Arc::make_mut(chunk).get_mut(b % TIME_CHUNK) {
+                column.insert(started);
+            }
+        }
+    }
+
+    /// How many runs of bucket `b` `since` selects (none for a bucket it does not hold).
+    pub(crate) fn count_since(&self, b: usize, since: f64) -> usize {
+        self.chunks
+            .get(b / TIME_CHUNK)
+            .and_then(|chunk| chunk.get(b % TIME_CHUNK))
+            .map_or(0, |column| column.count_since(since))
+    }
+}
+
+thread_local! {
+    /// Per thread, the values a column read through a mask writes ([`ValueColumn::select_into`]).
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 /// Below this many values, [`summary_unsorted`] leaves the order statistics to quickselect.
@@ -577,8 +1013,9 @@ impl<K: Hash + Eq + Clone> Dict<K> {
     }
 }
 
-/// What the runs of a bucket share: planner, map, robot, outcome, task and labels (ids in
-/// the index's dictionaries).
+/// What the runs of a *class* share: planner, map, robot, outcome, task and labels (ids in
+/// the index's dictionaries). A class is a bucket's runs of one tag (task and label set):
+/// what grouped statistics by any field read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub(crate) struct BucketKey {
     pub(crate) planner: u32,
@@ -589,10 +1026,20 @@ pub(crate) struct BucketKey {
     pub(crate) labels: u32,
 }
 
-/// One run as grouped statistics read it: its bucket, start time and the values of the six
+/// What the runs of a bucket share: planner, map, robot and outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub(crate) struct CoarseKey {
+    pub(crate) planner: u32,
+    pub(crate) map: u32,
+    pub(crate) robot: u32,
+    pub(crate) outcome: Outcome,
+}
+
+/// One run as grouped statistics read it: its class ([`BucketKey`]), start time and the values of the six
 /// metrics and of the extra metrics (NaN where undefined), in arrival order.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RunRow {
+    /// Its class (an id of [`BucketKey`]s).
     pub(crate) bucket: u32,
     pub(crate) started: f64,
     /// The six metrics in [`Metric::ALL`] order, then the extra ones in [`ExtraMetric::ALL`]
@@ -603,22 +1050,29 @@ pub(crate) struct RunRow {
 /// The six metrics and the extra ones.
 pub(crate) const ALL_METRICS: usize = 6 + ExtraMetric::ALL.len();
 
-/// The runs that share planner, map, robot, outcome, task and labels, in arrival order.
+/// The runs that share planner, map, robot and outcome, in arrival order.
 #[derive(Debug, Clone)]
 struct Bucket {
     planner: u32,
-    map: u32,
     robot: u32,
     outcome: Outcome,
-    task: u32,
-    labels: u32,
+    /// Its cell: the (planner, map) of its runs.
+    cell: u32,
     /// Each run's `started_at`.
     started: Vec<f64>,
+    /// Each run's tag (task and label set).
+    tags: Vec<u32>,
     /// Each run's six metrics, in [`Metric::ALL`] order; NaN where undefined.
     values: Vec<[f64; 6]>,
-    /// The runs' start times, sorted (as [`ValueBlock::by_start`]): the runs started since a
-    /// time counted by one binary search.
-    by_start: Vec<f64>,
+}
+
+/// The runs of one planner on one map: per metric (the six and the extra ones, in
+/// [`RunRow::values`] order), its value-sorted column; shared with snapshots.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Cell {
+    pub(crate) planner: u32,
+    pub(crate) map: u32,
+    pub(crate) columns: Vec<ValueColumn>,
 }
 
 /// One planner's runs: per metric, in [`Metric::ALL`] order, its value-sorted column.
@@ -651,6 +1105,9 @@ enum Plan {
     Scan,
     /// The selected runs' values gathered from their buckets, order statistics selected.
     Gather,
+    /// The selected runs' values read from their rows, the runs found by a walk of the
+    /// mask's set bits, order statistics selected: few runs selected among many (a task).
+    Runs,
 }
 
 /// Every collected run report, counted once, with the fleet statistics of any filter.
@@ -668,10 +1125,30 @@ pub struct StatsIndex {
     tasks: Dict<String>,
     /// The distinct label sets of runs.
     labelsets: Dict<BTreeMap<String, String>>,
+    /// Tags: the distinct (task, label set) pairs of runs.
+    tags: Dict<(u32, u32)>,
+    /// Per tag, its runs, in increasing order.
+    tag_runs: Vec<Vec<u32>>,
+    /// Each run's tag.
+    run_tag: Vec<u32>,
     buckets: Vec<Bucket>,
-    bucket_ids: HashMap<BucketKey, u32>,
+    bucket_ids: HashMap<CoarseKey, u32>,
+    /// Per bucket: its cell, its number of runs and their sorted start times (shared with
+    /// snapshots).
+    bucket_cells: AppendLog<u32>,
+    bucket_runs: Vec<u32>,
+    bucket_times: SharedTimes,
     /// The buckets' keys, by bucket id, for snapshots.
+    coarse_keys: AppendLog<CoarseKey>,
+    /// Classes: a bucket's runs of one tag.
+    class_ids: HashMap<BucketKey, u32>,
+    /// The classes' keys, by class id, for snapshots.
     bucket_keys: AppendLog<BucketKey>,
+    /// (planner, map) → cell.
+    cell_ids: HashMap<(u32, u32), u32>,
+    /// Each behind an `Arc`, shared with snapshots: the first insert into a cell after a
+    /// snapshot copies its lists of blocks (13 lists of shared blocks), not the blocks.
+    cells: Vec<Arc<Cell>>,
     /// Every run, in arrival order, for grouped statistics ([`StatsIndex::snapshot`]).
     rows: AppendLog<RunRow>,
     planner_data: Vec<PlannerData>,
@@ -720,21 +1197,48 @@ impl StatsIndex {
             labels: self.labelsets.id(&report.labels),
         };
         let planner = key.planner;
+        let tag = self.tags.id(&(key.task, key.labels));
+        if tag as usize == self.tag_runs.len() {
+            self.tag_runs.push(Vec::new());
+        }
+        self.tag_runs[tag as usize].push(idx);
+        self.run_tag.push(tag);
+        let next_class = self.bucket_keys.len() as u32;
+        let class = *self.class_ids.entry(key).or_insert(next_class);
+        if class == next_class {
+            self.bucket_keys.push(key);
+        }
+        let next_cell = self.cells.len() as u32;
+        let cell = *self.cell_ids.entry((planner, key.map)).or_insert(next_cell);
+        if cell == next_cell {
+            self.cells.push(Arc::new(Cell {
+                planner,
+                map: key.map,
+                columns: vec![ValueColumn::default(); ALL_METRICS],
+            }));
+        }
+        let coarse = CoarseKey {
+            planner,
+            map: key.map,
+            robot: key.robot,
+            outcome: key.outcome,
+        };
         let next_bucket = self.buckets.len() as u32;
-        let bucket = *self.bucket_ids.entry(key).or_insert(next_bucket);
+        let bucket = *self.bucket_ids.entry(coarse).or_insert(next_bucket);
         if bucket == next_bucket {
             self.buckets.push(Bucket {
                 planner,
-                map: key.map,
                 robot: key.robot,
                 outcome: key.outcome,
-                task: key.task,
-                labels: key.labels,
+                cell,
                 started: Vec::new(),
+                tags: Vec::new(),
                 values: Vec::new(),
-                by_start: Vec::new(),
             });
-            self.bucket_keys.push(key);
+            self.coarse_keys.push(coarse);
+            self.bucket_cells.push(cell);
+            self.bucket_runs.push(0);
+            self.bucket_times.push();
         }
         if self.planner_data.len() <= planner as usize {
             self.planner_data
@@ -752,9 +1256,9 @@ impl StatsIndex {
         }
         let b = &mut self.buckets[bucket as usize];
         b.started.push(report.started_at);
-        let key = start_key(report.started_at);
-        let at = b.by_start.partition_point(|x| x.total_cmp(&key).is_le());
-        b.by_start.insert(at, key);
+        b.tags.push(tag);
+        self.bucket_runs[bucket as usize] += 1;
+        self.bucket_times.insert(bucket as usize, report.started_at);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -763,8 +1267,14 @@ impl StatsIndex {
                 row[6 + k] = value;
             }
         }
+        let columns = &mut Arc::make_mut(&mut self.cells[cell as usize]).columns;
+        for (k, &v) in row.iter().enumerate() {
+            if v.is_finite() {
+                columns[k].insert_value(v, report.started_at);
+            }
+        }
         self.rows.push(RunRow {
-            bucket,
+            bucket: class,
             started: report.started_at,
             values: row,
         });
@@ -834,6 +1344,11 @@ impl StatsIndex {
             robots: self.robots.names.snapshot(),
             tasks: self.tasks.names.snapshot(),
             labelsets: self.labelsets.names.snapshot(),
+            coarse: self.coarse_keys.snapshot(),
+            coarse_runs: self.bucket_runs.clone(),
+            coarse_cell: self.bucket_cells.snapshot(),
+            coarse_times: self.bucket_times.clone(),
+            cells: self.cells.clone(),
         }
     }
 
@@ -862,37 +1377,58 @@ impl StatsIndex {
     /// [`FleetStatsOf::from_reports`] over the collected reports (see the module doc).
     pub fn query(&self, filter: &StatsFilter) -> FleetStats {
         let bucket_ok = self.select_buckets(filter);
+        let tag_ok = self.select_tags(filter);
         let since = filter.since;
         let from = since.unwrap_or(f64::NEG_INFINITY);
         // With `since`, the selected runs of each bucket are counted either in the buckets
         // or, in order, by the pass over all runs that also makes the mask, whichever costs
-        // less (see `cost`).
+        // less (see `cost`). With a task or label filter, by the selected tags' run lists or
+        // that pass, whichever costs less.
         let mut mask: Option<Vec<u64>> = None;
-        let hits: Option<Vec<u64>> = match since {
-            None => None,
-            Some(_) if !self.count_in_buckets(&bucket_ok) => {
-                let (m, hits) = self.select_runs(&bucket_ok, from);
+        let hits: Option<Vec<u64>> = match (&tag_ok, since) {
+            (Some(tag_ok), _) => {
+                let (m, hits) = if self.count_in_lists(tag_ok) {
+                    self.select_listed(&bucket_ok, tag_ok, from)
+                } else {
+                    self.select_runs(&bucket_ok, Some(tag_ok), from)
+                };
+                mask = Some(m);
+                Some(hits)
+            }
+            (None, None) => None,
+            (None, Some(_)) if !self.count_in_buckets(&bucket_ok) => {
+                let (m, hits) = self.select_runs(&bucket_ok, None, from);
                 mask = Some(m);
                 Some(hits)
             }
             // Binary searches in the selected buckets' sorted start times, in parallel.
-            Some(_) => {
+            (None, Some(_)) => {
                 let parts: Vec<Vec<u64>> = self
-                    .buckets
-                    .par_chunks(512)
-                    .zip(bucket_ok.par_chunks(512))
+                    .bucket_times
+                    .chunks
+                    .par_iter()
+                    .zip(bucket_ok.par_chunks(TIME_CHUNK))
                     .map(|(buckets, ok)| {
+                        // Buckets of one block searched eight at a time; others alone.
                         let arrays: Vec<&[f64]> = buckets
                             .iter()
                             .zip(ok)
-                            .map(|(b, &ok)| if ok { &b.by_start[..] } else { &[][..] })
+                            .map(|(b, &ok)| match b.single() {
+                                Some(xs) if ok => xs,
+                                _ => &[][..],
+                            })
                             .collect();
                         let mut firsts = Vec::with_capacity(arrays.len());
                         firsts_since(&arrays, from, &mut firsts);
-                        arrays
+                        buckets
                             .iter()
-                            .zip(firsts)
-                            .map(|(xs, f)| (xs.len() - f) as u64)
+                            .zip(ok)
+                            .zip(arrays.iter().zip(firsts))
+                            .map(|((b, &ok), (xs, f))| match b.single() {
+                                _ if !ok => 0,
+                                Some(_) => (xs.len() - f) as u64,
+                                None => b.count_since(from) as u64,
+                            })
                             .collect()
                     })
                     .collect();
@@ -923,6 +1459,7 @@ impl StatsIndex {
         let mut order: Vec<u32> = (0..self.planners.len() as u32)
             .filter(|&p| sel[p as usize].runs > 0)
             .collect();
+        let total_selected: u64 = sel.iter().map(|s| s.runs).sum();
         order.sort_by(|&a, &b| self.planners.name(a).cmp(self.planners.name(b)));
 
         // The plans first (the mask made once if a plan reads through it), then the planners
@@ -934,19 +1471,32 @@ impl StatsIndex {
                 s.robots.sort_unstable();
                 s.robots.dedup();
                 let data = &self.planner_data[p as usize];
-                let every_run = category_runs[p as usize] == data.runs;
-                let plan = self.plan(data, &s, every_run, mask.is_some());
+                let every_run = tag_ok.is_none() && category_runs[p as usize] == data.runs;
+                let plan = self.plan(data, &s, every_run, mask.is_some(), total_selected);
                 (p, s, plan)
             })
             .collect();
-        if mask.is_none() && plans.iter().any(|(_, _, plan)| *plan == Plan::Scan) {
-            mask = Some(self.select_runs(&bucket_ok, from).0);
+        let needs_mask = |plan: &Plan| matches!(plan, Plan::Scan | Plan::Runs);
+        if mask.is_none() && plans.iter().any(|(_, _, plan)| needs_mask(plan)) {
+            mask = Some(self.select_runs(&bucket_ok, None, from).0);
         }
         let mask = mask.as_deref().unwrap_or(&[]);
+        // The runs read from their rows: one walk of the mask for every such planner.
+        let mut run_values = self.gather_runs(mask, &plans);
         let planners: Vec<PlannerStats> = plans
             .into_par_iter()
-            .map(|(p, s, plan)| {
-                let metrics = self.planner_metrics(p, &s, plan, since, mask);
+            .zip(run_values.par_iter_mut())
+            .map(|((p, s, plan), values)| {
+                let metrics = match values {
+                    Some(values) => {
+                        let summaries: Vec<MetricSummary> = values
+                            .par_iter_mut()
+                            .map(|v| summary_unsorted(v, &mut Vec::new()))
+                            .collect();
+                        MetricSummaries::from_fn(|m| summaries[metric_index(m)])
+                    }
+                    None => self.planner_metrics(p, &s, plan, tag_ok.as_deref(), since, mask),
+                };
                 let (success_rate, success_rate_ci95) = success_rate(&s.outcomes);
                 PlannerStats {
                     planner: self.planners.name(p).clone(),
@@ -974,6 +1524,7 @@ impl StatsIndex {
         p: u32,
         s: &PlannerSelection,
         plan: Plan,
+        tag_ok: Option<&[bool]>,
         since: Option<f64>,
         mask: &[u64],
     ) -> MetricSummaries {
@@ -989,9 +1540,13 @@ impl StatsIndex {
                 .by_value
                 .par_iter()
                 .map(|column| {
-                    let mut scratch = Vec::new();
-                    let k = column.select_into(mask, &mut scratch);
-                    MetricSummary::from_sorted(&scratch[..k])
+                    // The thread's scratch, kept between queries: a column's worth of values
+                    // zeroed afresh each time would cost as much as reading it.
+                    SCRATCH.with(|scratch| {
+                        let mut scratch = scratch.borrow_mut();
+                        let k = column.select_into(mask, &mut scratch);
+                        MetricSummary::from_sorted(&scratch[..k])
+                    })
                 })
                 .collect(),
             Plan::Gather => {
@@ -1002,8 +1557,8 @@ impl StatsIndex {
                 let mut gathered: [Vec<f64>; 6] = std::array::from_fn(|_| vec![0.0; room]);
                 for &b in &s.buckets {
                     let b = &self.buckets[b as usize];
-                    for (&t, vs) in b.started.iter().zip(&b.values) {
-                        let keep = t >= from;
+                    for ((&t, vs), &tag) in b.started.iter().zip(&b.values).zip(&b.tags) {
+                        let keep = t >= from && tag_ok.is_none_or(|ok| ok[tag as usize]);
                         for k in 0..6 {
                             let v = vs[k];
                             // len[k] <= runs read so far < room.
@@ -1020,11 +1575,57 @@ impl StatsIndex {
                     .map(|values| summary_unsorted(values, &mut Vec::new()))
                     .collect()
             }
+            // Read by `gather_runs`.
+            Plan::Runs => vec![MetricSummary::from_sorted(&[]); 6],
         };
         MetricSummaries::from_fn(|m| summaries[metric_index(m)])
     }
 
-    /// Per bucket, whether the categorical part of `filter` selects it.
+    /// For each planner read from its runs' rows ([`Plan::Runs`]), its selected values of the
+    /// six metrics, from one walk of the set bits of `mask`, in run order.
+    fn gather_runs(
+        &self,
+        mask: &[u64],
+        plans: &[(u32, PlannerSelection, Plan)],
+    ) -> Vec<Option<[Vec<f64>; 6]>> {
+        let mut out: Vec<Option<[Vec<f64>; 6]>> = plans
+            .iter()
+            .map(|(_, s, plan)| {
+                (*plan == Plan::Runs)
+                    .then(|| std::array::from_fn(|_| Vec::with_capacity(s.runs as usize)))
+            })
+            .collect();
+        if out.iter().all(Option::is_none) {
+            return out;
+        }
+        // Planner id → its position in `plans`, if read this way.
+        let mut slot = vec![usize::MAX; self.planners.len()];
+        for (k, (p, _, plan)) in plans.iter().enumerate() {
+            if *plan == Plan::Runs {
+                slot[*p as usize] = k;
+            }
+        }
+        for (w, &word) in mask.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let r = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let b = self.run_bucket[r] as usize;
+                let k = slot[self.buckets[b].planner as usize];
+                let (Some(Some(values)), Some(row)) = (out.get_mut(k), self.rows.get(r)) else {
+                    continue;
+                };
+                for (list, &v) in values.iter_mut().zip(&row.values[..6]) {
+                    if v.is_finite() {
+                        list.push(v);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Per bucket, whether the planner, map, robot and outcome filters of `filter` select it.
     fn select_buckets(&self, filter: &StatsFilter) -> Vec<bool> {
         let planner_sel = self.planners.selected(filter.planner.iter());
         let robot_sel = self.robots.selected(filter.robot.iter());
@@ -1032,19 +1633,66 @@ impl StatsIndex {
         let map_sel = self.maps.selected(wanted_maps.iter());
         let outcome_sel: [bool; 4] =
             Outcome::ALL.map(|o| filter.outcome.is_empty() || filter.outcome.contains(&o));
-        let task_sel = self.tasks.selected(filter.task.iter());
-        let labels_sel = labels_selected(self.labelsets.names.iter(), filter);
         self.buckets
             .iter()
             .map(|b| {
+                let cell = &self.cells[b.cell as usize];
                 planner_sel[b.planner as usize]
-                    && map_sel[b.map as usize]
+                    && map_sel[cell.map as usize]
                     && robot_sel[b.robot as usize]
                     && outcome_sel[outcome_index(b.outcome)]
-                    && task_sel[b.task as usize]
-                    && labels_sel[b.labels as usize]
             })
             .collect()
+    }
+
+    /// Per tag, whether the task and label filters of `filter` select it; `None` when they
+    /// select every tag.
+    fn select_tags(&self, filter: &StatsFilter) -> Option<Vec<bool>> {
+        if filter.task.is_empty() && filter.labels.is_empty() {
+            return None;
+        }
+        let task_sel = self.tasks.selected(filter.task.iter());
+        let labels_sel = labels_selected(self.labelsets.names.iter(), filter);
+        let ok: Vec<bool> = self
+            .tags
+            .names
+            .iter()
+            .map(|&(task, labels)| task_sel[task as usize] && labels_sel[labels as usize])
+            .collect();
+        (!ok.iter().all(|&ok| ok)).then_some(ok)
+    }
+
+    /// Whether reading the selected tags' run lists costs less than the pass over every run.
+    fn count_in_lists(&self, tag_ok: &[bool]) -> bool {
+        let lens = tag_ok
+            .iter()
+            .zip(&self.tag_runs)
+            .filter(|(&ok, _)| ok)
+            .map(|(_, runs)| runs.len() as u64);
+        cost::count_in_lists(lens, self.run_bucket.len() as u64)
+    }
+
+    /// The mask of the runs of the selected tags (`tag_ok`) in a selected bucket that started
+    /// at or after `since`, and the count of such runs per bucket: the tags' run lists read.
+    fn select_listed(
+        &self,
+        bucket_ok: &[bool],
+        tag_ok: &[bool],
+        since: f64,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let n = self.run_bucket.len();
+        let mut mask = vec![0u64; n.div_ceil(64)];
+        let mut hits = vec![0u64; self.buckets.len()];
+        for (runs, _) in self.tag_runs.iter().zip(tag_ok).filter(|(_, &ok)| ok) {
+            for &r in runs {
+                let i = r as usize;
+                let b = self.run_bucket[i] as usize;
+                let bit = u64::from(bucket_ok[b]) & u64::from(self.run_started[i] >= since);
+                mask[i >> 6] |= bit << (i & 63);
+                hits[b] += bit;
+            }
+        }
+        (mask, hits)
     }
 
     /// Whether counting the runs started since `since` bucket by bucket costs less than the
@@ -1064,6 +1712,7 @@ impl StatsIndex {
         s: &PlannerSelection,
         every_run: bool,
         have_mask: bool,
+        total_selected: u64,
     ) -> Plan {
         #[cfg(test)]
         if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
@@ -1072,31 +1721,56 @@ impl StatsIndex {
         if every_run {
             return Plan::Blocks;
         }
-        let mask_runs = if have_mask {
-            0
-        } else {
-            self.run_bucket.len() as u64
-        };
-        cost::cheaper(
+        let fleet = self.run_bucket.len() as u64;
+        let mask_runs = if have_mask { 0 } else { fleet };
+        let plan = cost::cheaper(
             data.runs,
             mask_runs,
             s.buckets.len() as u64,
             s.bucket_runs,
             s.runs,
-        )
+        );
+        let chosen = match plan {
+            Plan::Gather => cost::gather(s.buckets.len() as u64, s.bucket_runs, s.runs),
+            _ => cost::scan(data.runs, mask_runs),
+        };
+        if cost::runs(mask_runs, fleet, s.runs, total_selected) < chosen {
+            Plan::Runs
+        } else {
+            plan
+        }
     }
 
     /// The mask of runs in a selected bucket that started at or after `since`, and the count
     /// of such runs per bucket: one pass over the runs, in order.
-    fn select_runs(&self, bucket_ok: &[bool], since: f64) -> (Vec<u64>, Vec<u64>) {
+    fn select_runs(
+        &self,
+        bucket_ok: &[bool],
+        tag_ok: Option<&[bool]>,
+        since: f64,
+    ) -> (Vec<u64>, Vec<u64>) {
         let n = self.run_bucket.len();
         let mut mask = vec![0u64; n.div_ceil(64)];
         let mut hits = vec![0u64; self.buckets.len()];
-        for (i, (&b, &t)) in self.run_bucket.iter().zip(&self.run_started).enumerate() {
-            // Branch-free, as in `ValueColumn::select_into`.
-            let bit = u64::from(bucket_ok[b as usize]) & u64::from(t >= since);
-            mask[i >> 6] |= bit << (i & 63);
-            hits[b as usize] += bit;
+        let runs = self.run_bucket.iter().zip(&self.run_started).enumerate();
+        match tag_ok {
+            None => {
+                for (i, (&b, &t)) in runs {
+                    // Branch-free, as in `ValueColumn::select_into`.
+                    let bit = u64::from(bucket_ok[b as usize]) & u64::from(t >= since);
+                    mask[i >> 6] |= bit << (i & 63);
+                    hits[b as usize] += bit;
+                }
+            }
+            Some(tag_ok) => {
+                for ((i, (&b, &t)), &tag) in runs.zip(&self.run_tag) {
+                    let bit = u64::from(bucket_ok[b as usize])
+                        & u64::from(tag_ok[tag as usize])
+                        & u64::from(t >= since);
+                    mask[i >> 6] |= bit << (i & 63);
+                    hits[b as usize] += bit;
+                }
+            }
         }
         (mask, hits)
     }
@@ -1145,6 +1819,47 @@ mod cost {
     /// over what they leave (minimum, maximum, the order statistics next to them): 7 words.
     pub const GATHER_PER_SELECTED: u64 = 6 * 7;
 
+    /// Reading a run's row ([`super::RunRow`], 15 words) when the selected runs lie
+    /// `fleet / selected` rows apart: the rows in between are skipped, a miss at most.
+    pub const ROW: u64 = 15;
+
+    /// Reading a run's bucket or start time out of order, at most: a miss, but one whose
+    /// address is known ahead (a run list is read in order), so that several overlap.
+    pub const FAR_READ: u64 = MISS / 4;
+
+    /// Whether reading the run lists of `lens` runs (the selected tags') costs less than the
+    /// pass over all `fleet` runs (with their tags). Per run listed: its index read in order,
+    /// and its bucket and start time, `fleet / len` runs (as many words of start times) after
+    /// the last one read, `FAR_READ` at most.
+    pub fn count_in_lists(lens: impl Iterator<Item = u64>, fleet: u64) -> bool {
+        let lists: u64 = lens
+            .map(|len| {
+                let apart = fleet / len.max(1);
+                MISS + len * (1 + 2 * apart.clamp(1, FAR_READ))
+            })
+            .sum();
+        lists <= (MASK_PER_RUN + 1) * fleet
+    }
+
+    /// Reading a planner's columns through the mask (made over `mask_runs` runs first).
+    pub fn scan(planner_runs: u64, mask_runs: u64) -> u64 {
+        SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs
+    }
+
+    /// Gathering the selected buckets.
+    pub fn gather(buckets: u64, bucket_runs: u64, selected: u64) -> u64 {
+        GATHER_PER_BUCKET * buckets + GATHER_PER_RUN * bucket_runs + GATHER_PER_SELECTED * selected
+    }
+
+    /// Reading the rows of a planner's `selected` runs, `total` runs selected of `fleet`: the
+    /// mask (made over `mask_runs` runs first) walked, a row read per selected run.
+    pub fn runs(mask_runs: u64, fleet: u64, selected: u64, total: u64) -> u64 {
+        let apart = fleet / total.max(1);
+        MASK_PER_RUN * mask_runs
+            + fleet / 64
+            + selected * ((ROW * apart).min(MISS) + GATHER_PER_SELECTED)
+    }
+
     /// Whether counting since `since` in the `buckets` selected buckets costs less than the
     /// pass over all `fleet` runs.
     pub fn count_in_buckets(buckets: u64, fleet: u64) -> bool {
@@ -1161,11 +1876,7 @@ mod cost {
         bucket_runs: u64,
         selected: u64,
     ) -> Plan {
-        let scan = SCAN_PER_RUN * planner_runs + MASK_PER_RUN * mask_runs;
-        let gather = GATHER_PER_BUCKET * buckets
-            + GATHER_PER_RUN * bucket_runs
-            + GATHER_PER_SELECTED * selected;
-        if gather <= scan {
+        if gather(buckets, bucket_runs, selected) <= scan(planner_runs, mask_runs) {
             Plan::Gather
         } else {
             Plan::Scan
@@ -1507,6 +2218,7 @@ mod tests {
             Some(Plan::Blocks),
             Some(Plan::Scan),
             Some(Plan::Gather),
+            Some(Plan::Runs),
         ] {
             let mut index = StatsIndex {
                 force_plan: plan,
@@ -1544,6 +2256,157 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Sorted start times in shared blocks count what `since` selects across block splits
+    /// (NaNs never selected), and a clone taken before more inserts (a snapshot's) keeps what
+    /// it held while the original's shared blocks are copied on write.
+    #[test]
+    fn time_columns_count_since_across_blocks_and_clones() {
+        let mut state = lcg(3);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        let mut column = TimeColumn::default();
+        let mut times = Vec::new();
+        for _ in 0..5000 {
+            let t = if next(50) == 0 {
+                f64::NAN
+            } else {
+                next(2000) as f64 * 0.5
+            };
+            column.insert(t);
+            times.push(t);
+        }
+        assert!(column.blocks.len() > 4 && column.single().is_none());
+        let before = column.clone();
+        let kept = times.clone();
+        for _ in 0..3000 {
+            let t = next(2000) as f64 * 0.5;
+            column.insert(t);
+            times.push(t);
+        }
+        assert!(Arc::ptr_eq(&before.blocks[0], &before.clone().blocks[0]));
+        for since in [f64::NEG_INFINITY, 0.0, 0.25, 500.0, 999.5, 1000.0, f64::NAN] {
+            let count = |ts: &[f64]| ts.iter().filter(|&&t| selected_since(t, since)).count();
+            assert_eq!(column.count_since(since), count(&times), "since {since}");
+            assert_eq!(before.count_since(since), count(&kept), "since {since}");
+        }
+        assert_eq!((before.len, column.len), (5000, 8000));
+    }
+
+    /// The summary of several columns (a group of cells) is the direct computation's: up to
+    /// `COPY_MAX` values copied out, to the last bit; beyond, by the bisection of order keys (without
+    /// `since`) or the histogram selection (with it), order statistics exactly and moments to
+    /// rounding; one column by its blocks. Values with ties, negative values and zeros of both
+    /// signs, start times with NaNs; columns cloned before more inserts keep their values.
+    #[test]
+    fn column_groups_match_the_direct_computation() {
+        let mut state = lcg(41);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        for case in 0..3 {
+            let mut columns: Vec<ValueColumn> = vec![ValueColumn::default(); 4];
+            let mut entries: Vec<Vec<(f64, f64)>> = vec![Vec::new(); 4];
+            let mut snapshot = None;
+            for i in 0..24_000u32 {
+                let c = next(4) as usize;
+                let v = match case {
+                    0 => next(1 << 20) as f64 * 1e-3 - 100.0,
+                    1 => [-0.0, 0.0, 1.0, 2.5][next(4) as usize] * (c as f64 + 1.0),
+                    _ => 1e6 + next(5000) as f64 * 1e-3,
+                };
+                let t = if next(97) == 0 {
+                    f64::NAN
+                } else {
+                    next(100) as f64
+                };
+                columns[c].insert(v, i, t);
+                entries[c].push((v, t));
+                if i == 14_000 {
+                    snapshot = Some((columns.clone(), entries.clone()));
+                }
+            }
+            let Some(snapshot) = snapshot else {
+                unreachable!("taken at 14 000")
+            };
+            for (columns, entries) in [(columns, entries), snapshot] {
+                for chosen in [&[0usize][..], &[1, 3], &[0, 1, 2, 3], &[2]] {
+                    for since in [None, Some(0.0), Some(50.0), Some(99.0), Some(100.0)] {
+                        let values = chosen.iter().flat_map(|&c| {
+                            entries[c]
+                                .iter()
+                                .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                                .map(|&(v, _)| v)
+                        });
+                        let want = MetricSummary::from_values(values);
+                        let cols: Vec<&ValueColumn> = chosen.iter().map(|&c| &columns[c]).collect();
+                        let got = summary_of_columns(&cols, since, &mut Vec::new());
+                        let bits = |x: Option<f64>| x.map(f64::to_bits);
+                        let what = format!("case {case} columns {chosen:?} since {since:?}");
+                        assert_eq!(
+                            (got.n, bits(got.min), bits(got.median), bits(got.p95)),
+                            (want.n, bits(want.min), bits(want.median), bits(want.p95)),
+                            "{what}"
+                        );
+                        assert_eq!(bits(got.max), bits(want.max), "{what}");
+                        let stored: usize = chosen.iter().map(|&c| entries[c].len()).sum();
+                        let copied = stored <= COPY_MAX || (chosen.len() > 1 && since.is_some());
+                        if copied && want.n as usize <= COPY_MAX {
+                            assert_eq!(got, want, "{what}");
+                        }
+                        let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                            (Some(x), Some(y)) => (x - y).abs() <= 1e-9 * (1.0 + y.abs()),
+                            (x, y) => x == y,
+                        };
+                        assert!(close(got.mean, want.mean), "{what}: {got:?} {want:?}");
+                        assert!(close(got.std, want.std), "{what}: {got:?} {want:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Task and label filters select the same runs whether the tags' run lists are read or
+    /// every run is passed over.
+    #[test]
+    fn tag_lists_and_the_pass_select_the_same_runs() {
+        let mut state = lcg(77);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        let mut index = StatsIndex::new();
+        for i in 0..3000 {
+            let mut b = RunReport::builder(format!("r{}", next(7)), format!("run{i}"), "dwa")
+                .outcome(Outcome::ALL[next(4) as usize])
+                .times(next(30) as f64, 0.0);
+            if next(5) != 0 {
+                b = b.task(format!("t{}", next(9)));
+            }
+            if next(3) != 0 {
+                b = b.label("stack", ["humble", "jazzy"][next(2) as usize]);
+            }
+            if next(4) == 0 {
+                b = b.label("site", "lab");
+            }
+            index.insert(b.build());
+        }
+        for q in [
+            "task=t1",
+            "task=t2,t5,unknown&since=10",
+            "label.stack=jazzy",
+            "label.stack=humble&label.site=lab&robot=r3",
+            "task=t4&label.stack=jazzy,humble&outcome=reached&since=29",
+            "task=none",
+        ] {
+            let pairs = q.split('&').filter_map(|p| p.split_once('='));
+            let f = StatsFilter::from_query(pairs).unwrap();
+            let bucket_ok = index.select_buckets(&f);
+            let Some(tag_ok) = index.select_tags(&f) else {
+                panic!("{q} filters on tags")
+            };
+            let from = f.since.unwrap_or(f64::NEG_INFINITY);
+            let listed = index.select_listed(&bucket_ok, &tag_ok, from);
+            let passed = index.select_runs(&bucket_ok, Some(&tag_ok), from);
+            assert!(listed == passed, "{q}");
+            let want = index.reports().filter(|r| f.matches(r)).count() as u64;
+            assert_eq!(listed.1.iter().sum::<u64>(), want, "{q}");
         }
     }
 }

@@ -5,12 +5,31 @@
 //!
 //! # The plan of grouped statistics
 //!
-//! 1. Per bucket (the runs sharing planner, map, robot, outcome, task and labels): whether
+//! Grouped by planner and/or map, filtered at most on planner, map and `since`, every group is
+//! a union of (planner, map) cells, and the answer comes from the cells' value-sorted columns
+//! of every metric, shared with the index (`IndexSnapshot::grouped_from_cells`):
+//!
+//! - per bucket (planner, map, robot, outcome) of a selected cell, its runs (its count, or
+//!   with `since` two binary searches in its sorted start times) into its group's outcomes
+//!   and robots: O(B log);
+//! - per group and metric, in parallel, the summary of its cells' columns
+//!   (`summary_of_columns`): cells holding at most [`SORT_MAX`] values copied out in order,
+//!   to the last bit; a larger single cell (`group_by=planner,map`) from its blocks' counts
+//!   and suffix sums since `since`, O(blocks + 1 024) per order statistic; several cells
+//!   (`group_by=map`, `group_by=planner`) by a bisection of the order keys across their
+//!   columns, O(64 · cells · log 1 024) per order statistic, or with `since` their selected
+//!   values copied out (branch-free) and summarised in any order. Order statistics exactly,
+//!   moments to rounding (exactly, when copied out and at most [`SORT_MAX`]).
+//!
+//! Any other grouping (robot, task, labels) or filter (robot, outcome, task, labels) takes
+//! the pass over the rows:
+//!
+//! 1. Per class (the runs sharing planner, map, robot, outcome, task and labels): whether
 //!    the filter's fields select it, by a look-up of each of its ids in the selection of each
 //!    dictionary (O(B + names)); and its group, the values of the fields grouped by, every
-//!    field being a bucket's (O(B · fields)).
+//!    field being a class's (O(B · fields)).
 //! 2. One pass over the runs' rows, in arrival order, split in parallel over consecutive
-//!    segments: a run of a selected bucket that started since `since` is counted in its
+//!    segments: a run of a selected class that started since `since` is counted in its
 //!    group (outcome, robot) and each of its defined values is appended to its group's list
 //!    for that metric (O(N · 13), streaming).
 //! 3. Per group and metric, in parallel, the summary: up to [`SORT_MAX`] values sorted, and
@@ -21,6 +40,7 @@
 //! Groups are listed in the order of their keys, as `GroupedStats::from_reports` lists them.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::Arc;
 
 use fleet_proto::groups::{GroupError, GroupField, GroupStats, GroupedStats, MAX_GROUPS};
 use fleet_proto::metrics::{ExtraMetric, Metric};
@@ -29,8 +49,10 @@ use fleet_proto::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 use rayon::prelude::*;
 
-use super::index::ALL_METRICS;
-use super::index::{labels_selected, outcome_index, summary_unsorted, BucketKey, RunRow};
+use super::index::{
+    labels_selected, outcome_index, summary_of_columns, summary_unsorted, BucketKey, Cell,
+    CoarseKey, RunRow, SharedTimes, ALL_METRICS,
+};
 use super::log::Snapshot;
 use super::summary::{success_rate, Summarize};
 
@@ -53,6 +75,15 @@ pub struct IndexSnapshot {
     pub(crate) robots: Snapshot<String>,
     pub(crate) tasks: Snapshot<String>,
     pub(crate) labelsets: Snapshot<BTreeMap<String, String>>,
+    /// The index's buckets (planner, map, robot, outcome), by id: keys, run counts, cells
+    /// and sorted start times (shared blocks).
+    pub(crate) coarse: Snapshot<CoarseKey>,
+    pub(crate) coarse_runs: Vec<u32>,
+    pub(crate) coarse_cell: Snapshot<u32>,
+    pub(crate) coarse_times: SharedTimes,
+    /// The (planner, map) cells and their value-sorted columns of every metric (shared
+    /// blocks).
+    pub(crate) cells: Vec<Arc<Cell>>,
 }
 
 /// One part of the pass over the rows: per group, its counts and its values by metric.
@@ -89,6 +120,9 @@ impl IndexSnapshot {
         filter: &StatsFilter,
         fields: &[GroupField],
     ) -> Result<GroupedStats, GroupError> {
+        if let Some(answer) = self.grouped_from_cells(filter, fields) {
+            return answer;
+        }
         let Some((group_of, keys)) = self.groups_of_buckets(filter, fields) else {
             return Err(GroupError::TooManyGroups);
         };
@@ -155,8 +189,7 @@ impl IndexSnapshot {
                 }
             }
         }
-        let mut order: Vec<usize> = (0..groups).filter(|&g| outcomes[g].total() > 0).collect();
-        order.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+        let order = ordered(&keys, &outcomes);
         let summaries: Vec<Vec<MetricSummary>> = order
             .par_iter()
             .map(|&g| {
@@ -173,40 +206,118 @@ impl IndexSnapshot {
                     .collect()
             })
             .collect();
-        let mut runs = 0;
-        let groups: Vec<GroupStats> = order
-            .iter()
-            .zip(summaries)
-            .map(|(&g, s)| {
-                let o = outcomes[g];
-                runs += o.total();
-                let (success_rate, success_rate_ci95) = success_rate(&o);
-                GroupStats {
-                    key: fields
-                        .iter()
-                        .zip(&keys[g])
-                        .map(|(f, v)| (f.name(), (*v).to_owned()))
-                        .collect(),
-                    runs: o.total(),
-                    robots: robots[g].len() as u64,
-                    outcomes: o,
-                    success_rate,
-                    success_rate_ci95,
-                    metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
-                    extra_metrics: ExtraMetric::ALL
-                        .into_iter()
-                        .enumerate()
-                        .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
-                        .collect(),
-                }
+        Ok(assemble(
+            filter, fields, &keys, &order, &outcomes, &robots, summaries,
+        ))
+    }
+
+    /// Grouped statistics from the cells' value-sorted columns, when the groups are unions of
+    /// (planner, map) cells: grouped by planner and/or map, filtered at most on planner, map
+    /// and `since`; `None` otherwise. Counts and robots from the buckets (their run counts, or
+    /// their sorted start times with `since`); each group's summary of each metric from its
+    /// cells' columns ([`summary_of_columns`]), instead of a pass over every run.
+    fn grouped_from_cells(
+        &self,
+        filter: &StatsFilter,
+        fields: &[GroupField],
+    ) -> Option<Result<GroupedStats, GroupError>> {
+        let categorical_only = filter.robot.is_empty()
+            && filter.outcome.is_empty()
+            && filter.task.is_empty()
+            && filter.labels.is_empty();
+        if !categorical_only
+            || !fields
+                .iter()
+                .all(|f| matches!(f, GroupField::Planner | GroupField::Map))
+        {
+            return None;
+        }
+        let planner_sel = selected(&self.planners, &filter.planner);
+        let map_sel = self.map_selection(filter);
+        let ok = |sel: &[bool], id: u32| sel.get(id as usize).copied().unwrap_or(false);
+        let mut ids: HashMap<Vec<&str>, u32> = HashMap::new();
+        let mut keys: Vec<Vec<&str>> = Vec::new();
+        let mut cell_group = vec![NO_GROUP; self.cells.len()];
+        let mut members: Vec<Vec<usize>> = Vec::new();
+        for (c, cell) in self.cells.iter().enumerate() {
+            if !(ok(&planner_sel, cell.planner) && ok(&map_sel, cell.map)) {
+                continue;
+            }
+            let key: Vec<&str> = fields
+                .iter()
+                .map(|f| match f {
+                    GroupField::Planner => name(&self.planners, cell.planner),
+                    _ => self
+                        .maps
+                        .get(cell.map as usize)
+                        .map(|m| m.as_deref().unwrap_or(UNKNOWN_TASK)),
+                })
+                .map(|v| v.unwrap_or(UNKNOWN_TASK))
+                .collect();
+            let next = keys.len() as u32;
+            let g = *ids.entry(key).or_insert_with_key(|key| {
+                keys.push(key.clone());
+                members.push(Vec::new());
+                next
+            });
+            if keys.len() > MAX_GROUPS {
+                return Some(Err(GroupError::TooManyGroups));
+            }
+            cell_group[c] = g;
+            members[g as usize].push(c);
+        }
+        let groups = keys.len();
+        let mut outcomes = vec![OutcomeCounts::default(); groups];
+        let mut robots: Vec<HashSet<u32>> = vec![HashSet::new(); groups];
+        for (b, key) in self.coarse.iter().enumerate() {
+            let Some(&g) = self
+                .coarse_cell
+                .get(b)
+                .and_then(|&c| cell_group.get(c as usize))
+                .filter(|&&g| g != NO_GROUP)
+            else {
+                continue;
+            };
+            let n = match filter.since {
+                None => self.coarse_runs.get(b).map_or(0, |&n| u64::from(n)),
+                Some(t) => self.coarse_times.count_since(b, t) as u64,
+            };
+            if n > 0 {
+                outcomes[g as usize].add(key.outcome, n);
+                robots[g as usize].insert(key.robot);
+            }
+        }
+        let order = ordered(&keys, &outcomes);
+        let summaries: Vec<Vec<MetricSummary>> = order
+            .par_iter()
+            .map(|&g| {
+                (0..ALL_METRICS)
+                    .into_par_iter()
+                    .map(|m| {
+                        let columns: Vec<_> = members[g]
+                            .iter()
+                            .filter_map(|&c| self.cells[c].columns.get(m))
+                            .collect();
+                        summary_of_columns(&columns, filter.since, &mut Vec::new())
+                    })
+                    .collect()
             })
             .collect();
-        Ok(GroupedStats {
-            filters: filter.clone(),
-            group_by: fields.iter().map(GroupField::name).collect(),
-            runs,
-            groups,
-        })
+        Some(Ok(assemble(
+            filter, fields, &keys, &order, &outcomes, &robots, summaries,
+        )))
+    }
+
+    /// Per map id, whether the filter's maps select it (a run of unknown map only when the
+    /// filter names none).
+    fn map_selection(&self, filter: &StatsFilter) -> Vec<bool> {
+        let wanted_maps: HashSet<&str> = filter.map.iter().map(String::as_str).collect();
+        self.maps
+            .iter()
+            .map(|m| {
+                wanted_maps.is_empty() || m.as_deref().is_some_and(|m| wanted_maps.contains(m))
+            })
+            .collect()
     }
 
     /// Per bucket, its group ([`NO_GROUP`] when the filter does not select it), and the
@@ -275,6 +386,62 @@ impl IndexSnapshot {
                 .map(|set| set.get(k).map_or(UNKNOWN_TASK, String::as_str)),
         };
         value.unwrap_or(UNKNOWN_TASK)
+    }
+}
+
+/// The groups with a run, in the order of their keys (as `GroupedStats::from_reports` lists
+/// them).
+fn ordered(keys: &[Vec<&str>], outcomes: &[OutcomeCounts]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..keys.len())
+        .filter(|&g| outcomes[g].total() > 0)
+        .collect();
+    order.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+    order
+}
+
+/// The answer from each group's counts, robots and summaries (`summaries` in `order`).
+fn assemble(
+    filter: &StatsFilter,
+    fields: &[GroupField],
+    keys: &[Vec<&str>],
+    order: &[usize],
+    outcomes: &[OutcomeCounts],
+    robots: &[HashSet<u32>],
+    summaries: Vec<Vec<MetricSummary>>,
+) -> GroupedStats {
+    let mut runs = 0;
+    let groups: Vec<GroupStats> = order
+        .iter()
+        .zip(summaries)
+        .map(|(&g, s)| {
+            let o = outcomes[g];
+            runs += o.total();
+            let (success_rate, success_rate_ci95) = success_rate(&o);
+            GroupStats {
+                key: fields
+                    .iter()
+                    .zip(&keys[g])
+                    .map(|(f, v)| (f.name(), (*v).to_owned()))
+                    .collect(),
+                runs: o.total(),
+                robots: robots[g].len() as u64,
+                outcomes: o,
+                success_rate,
+                success_rate_ci95,
+                metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
+                extra_metrics: ExtraMetric::ALL
+                    .into_iter()
+                    .enumerate()
+                    .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
+                    .collect(),
+            }
+        })
+        .collect();
+    GroupedStats {
+        filters: filter.clone(),
+        group_by: fields.iter().map(GroupField::name).collect(),
+        runs,
+        groups,
     }
 }
 
@@ -503,6 +670,79 @@ mod tests {
                     (b.n, b.min, b.median, b.p95, b.max)
                 );
                 assert!(close(a.mean, b.mean) && close(a.std, b.std), "{a:?} {b:?}");
+            }
+        }
+    }
+
+    /// Grouped by planner and/or map, from the cells' columns: the direct computation's
+    /// statistics (exactly up to `COPY_MAX` values a group, order statistics exactly and
+    /// moments to rounding beyond) for groups of one cell and of several, with and without
+    /// `since`, over columns of many blocks; a snapshot taken before more runs arrive (into
+    /// the blocks it shares) keeps answering for the runs it had.
+    #[test]
+    fn cell_groupings_equal_the_direct_computation() {
+        let first = reports(14_000, 21);
+        let mut index = StatsIndex::new();
+        index.merge_from(first.iter().cloned());
+        let snap = index.snapshot();
+        let mut all = first.clone();
+        for mut r in reports(6_000, 22) {
+            r.run_id = format!("late-{}", r.run_id);
+            all.push(r.clone());
+            index.insert(r);
+        }
+        let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+            (a, b) => a == b,
+        };
+        for (snap, runs) in [(snap, &first), (index.snapshot(), &all)] {
+            for g in ["planner", "map", "planner,map", "map,planner"] {
+                let fields = GroupField::parse_list(g).unwrap();
+                for q in [
+                    "",
+                    "since=20",
+                    "since=39&planner=dwa,teb",
+                    "map=maze,room",
+                    "since=0",
+                ] {
+                    let f = filter(q);
+                    let got = snap.grouped(&f, &fields).unwrap();
+                    let want = GroupedStats::from_reports(&f, &fields, runs);
+                    let what = format!("group_by={g} {q}");
+                    assert_eq!(
+                        (got.runs, got.groups.len(), &got.group_by),
+                        (want.runs, want.groups.len(), &want.group_by),
+                        "{what}"
+                    );
+                    for (a, b) in got.groups.iter().zip(&want.groups) {
+                        assert_eq!(
+                            (&a.key, a.runs, a.robots, a.outcomes, a.success_rate),
+                            (&b.key, b.runs, b.robots, b.outcomes, b.success_rate),
+                            "{what}"
+                        );
+                        let pairs = Metric::ALL
+                            .into_iter()
+                            .map(|m| (*a.metrics.get(m), *b.metrics.get(m)))
+                            .chain(
+                                a.extra_metrics
+                                    .values()
+                                    .copied()
+                                    .zip(b.extra_metrics.values().copied()),
+                            );
+                        for (x, y) in pairs {
+                            assert_eq!(
+                                (x.n, x.min, x.median, x.p95, x.max),
+                                (y.n, y.min, y.median, y.p95, y.max),
+                                "{what}"
+                            );
+                            if q.is_empty() || q.starts_with("map") {
+                                // Every value of the cells: exact up to `SORT_MAX` of them.
+                                assert!(x.n > SORT_MAX as u64 || x == y, "{what}: {x:?} {y:?}");
+                            }
+                            assert!(close(x.mean, y.mean) && close(x.std, y.std), "{what}");
+                        }
+                    }
+                }
             }
         }
     }
