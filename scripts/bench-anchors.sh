@@ -33,7 +33,8 @@ touch "$figures"
 echo "building (release)" >&2
 cargo build --release -q -p fleet-agent --bin fleet-agent
 cargo bench -q --no-run -p fleet-tests --bench anchors --bench ingest 2>/dev/null
-cargo bench -q --no-run -p fleet-aggregator --bench archive --bench stats 2>/dev/null
+cargo bench -q --no-run -p fleet-aggregator --bench archive 2>/dev/null
+cargo bench -q --no-run -p fleet-core --bench stats 2>/dev/null
 bin="${CARGO_TARGET_DIR:-target}/release"
 
 note() { echo "anchor $1 $2 $3" >> "$figures"; }
@@ -75,7 +76,7 @@ note archive_records_per_s "$(echo "$archive_out" | sed -n 's/^sustained.* = \([
 rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
 
 echo "statistics at 1M runs" >&2
-p99=$(STATS_RUNS=1000000 cargo bench -q -p fleet-aggregator --bench stats -- no-criterion-bench-matches-this \
+p99=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
   | tee /dev/stderr | awk '$1 == "query" { for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) m = $(i+1) } END { print m }')
 
 # This machine's noise moves both alike: three of each, taken in turn, and their medians.

@@ -10,7 +10,7 @@
 //!   durability, runs the archive could not take, lost batches, the collector's counters.
 //! - [`stats`], [`compare`]: the statistics engine's index and paired comparison
 //!   (`fleet_core::stats`), under the names the aggregator's clients know them by; queries
-//!   at 1M runs in `benches/stats.rs`.
+//!   at 1M runs in fleet-core's `benches/stats.rs`.
 //! - [`archive`]: the MCAP archive of evaluation sessions: a writer on its own thread behind
 //!   a bounded queue (measured back-pressure, reports acknowledged once on disk), rotation,
 //!   recovery of files a crash left unfinished, and reading archives back.

@@ -653,7 +653,9 @@ mod tests {
             ..StatsFilter::default()
         };
         // A simulator's run: its clock restarted at 0; the agent's wall clock says today.
-        let mut r = RunReport::builder("bot", "run1", "dwa").times(3.0, 40.0).build();
+        let mut r = RunReport::builder("bot", "run1", "dwa")
+            .times(3.0, 40.0)
+            .build();
         assert!(!since.matches(&r));
         r.started_wall = Some(1_700_000_100.0);
         assert!(since.matches(&r));

@@ -1188,6 +1188,8 @@ impl StatsIndex {
             Ok(idx) if idx < u32::MAX => idx,
             _ => return Inserted::Full,
         };
+        // `since` and the order of runs: the wall-clock start when the report has it.
+        let began = report.began();
         let key = BucketKey {
             planner: self.planners.id_of(report.planner.as_str()),
             map: self.maps.id(&report.map),
@@ -1250,15 +1252,15 @@ impl StatsIndex {
         for (k, metric) in Metric::ALL.into_iter().enumerate() {
             // Non-finite values are no statistic (MetricSummary leaves them out too).
             if let Some(value) = report.metrics.get(metric).filter(|v| v.is_finite()) {
-                data.by_value[k].insert(value, idx, report.started_at);
+                data.by_value[k].insert(value, idx, began);
                 values[k] = value;
             }
         }
         let b = &mut self.buckets[bucket as usize];
-        b.started.push(report.started_at);
+        b.started.push(began);
         b.tags.push(tag);
         self.bucket_runs[bucket as usize] += 1;
-        self.bucket_times.insert(bucket as usize, report.started_at);
+        self.bucket_times.insert(bucket as usize, began);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -1270,16 +1272,16 @@ impl StatsIndex {
         let columns = &mut Arc::make_mut(&mut self.cells[cell as usize]).columns;
         for (k, &v) in row.iter().enumerate() {
             if v.is_finite() {
-                columns[k].insert_value(v, report.started_at);
+                columns[k].insert_value(v, began);
             }
         }
         self.rows.push(RunRow {
             bucket: class,
-            started: report.started_at,
+            started: began,
             values: row,
         });
         self.run_bucket.push(bucket);
-        self.run_started.push(report.started_at);
+        self.run_started.push(began);
         self.by_key
             .entry(report.robot.clone())
             .or_default()
