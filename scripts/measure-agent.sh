@@ -2,7 +2,8 @@
 # Measures fleet-agent at a robot's rates: CPU share and resident memory of the agent process
 # while examples/robot_rates publishes odometry at 50 Hz, commands at 20 Hz and a 760 x 760
 # grid; with --nav2, as a nav2 robot does: TF at 50 Hz (odom -> base) and 20 Hz (map -> odom),
-# a 200 x 200 local costmap at 5 Hz and a scan at 10 Hz, the agent measuring d on the costmap.
+# a 200 x 200 local costmap at 5 Hz and a scan at 10 Hz, the agent measuring d on the costmap,
+# goals through the navigate_to_pose action (status, feedback at 10 Hz, the plan at 1 Hz).
 # With --floor, it measures instead a bare Zenoh session (with the agent's Zenoh runtimes)
 # subscribed to the same topics
 # (examples/subscriber_floor): what Zenoh alone costs at those rates.

@@ -1,7 +1,8 @@
 //! A stand-in robot for measuring the agent: publishes a robot's local topics over Zenoh at a
 //! robot's rates, as `zenoh-bridge-ros2dds` would (odometry 50 Hz, commands 20 Hz with their
 //! compute time, the 760 x 760 `shopping_mall` grid once a minute, a new goal every 30 s).
-//! With `nav2`, as a nav2 robot shows itself: odometry in `odom`, `odom -> base_footprint` on
+//! With `nav2`, as a nav2 robot shows itself (goals through the `navigate_to_pose` action: its
+//! status, its feedback at 10 Hz, the plan at 1 Hz): odometry in `odom`, `odom -> base_footprint` on
 //! `tf` at 50 Hz, `map -> odom` at 20 Hz, the laser's mount on `tf_static`, a 200 x 200 local
 //! costmap of the mall around the robot at 5 Hz and a 360-beam scan at 10 Hz.
 //!
@@ -142,7 +143,64 @@ async fn main() -> anyhow::Result<()> {
                     ..Default::default()
                 },
             };
-            put("goal_pose", ros::encode(&goal)?).await;
+            if nav2 {
+                // As nav2_simple_commander's goToPose: the goal through the action, the one
+                // before it succeeded; every goal repeated in the status array.
+                let n = (k / 1500) as u8;
+                let status = ros::GoalStatusArray {
+                    status_list: (0..=n)
+                        .map(|i| ros::GoalStatus {
+                            goal_info: ros::GoalInfo {
+                                goal_id: [i; 16],
+                                stamp: ros::Time::from_seconds(t0 + i as f64 * 30.0),
+                            },
+                            status: if i == n {
+                                ros::goal_status::EXECUTING
+                            } else {
+                                ros::goal_status::SUCCEEDED
+                            },
+                        })
+                        .collect(),
+                };
+                put("navigate_to_pose/_action/status", ros::encode(&status)?).await;
+            } else {
+                put("goal_pose", ros::encode(&goal)?).await;
+            }
+        }
+        if nav2 && k.is_multiple_of(50) {
+            // The global plan again every second: 200 poses.
+            let plan = ros::Path {
+                header: header(t),
+                poses: (0..200)
+                    .map(|i| ros::PoseStamped {
+                        header: header(t),
+                        pose: ros::Pose {
+                            position: ros::Point {
+                                x: i as f64 * 0.05,
+                                y: 0.0,
+                                z: 0.0,
+                            },
+                            ..Default::default()
+                        },
+                    })
+                    .collect(),
+            };
+            put("plan", ros::encode(&plan)?).await;
+        }
+        if nav2 && k.is_multiple_of(5) {
+            // The action's feedback at 10 Hz.
+            let feedback = ros::NavigationFeedbackMessage {
+                goal_id: [(k / 1500) as u8; 16],
+                feedback: ros::NavigationFeedback {
+                    current_pose: ros::PoseStamped {
+                        header: header(t),
+                        ..Default::default()
+                    },
+                    distance_remaining: 5.0,
+                    ..Default::default()
+                },
+            };
+            put("navigate_to_pose/_action/feedback", ros::encode(&feedback)?).await;
         }
         // A loop around the mall's centre.
         let s = k as f64 * 0.002;

@@ -369,30 +369,13 @@ mod tests {
                 .put(&RunReport::builder("bot", id, "dwa").build())
                 .unwrap();
         }
-        let run = fleet_core::runs::ActiveRun {
-            run_id: "run-3".into(),
-            goal: Default::default(),
-            start: None,
-            started_at: 0.0,
-            last_time: 0.0,
-            engine: fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
-            rejected_messages: BTreeMap::new(),
-            samples_dropped: 0,
-            seq: 0,
-            robot: "bot".into(),
-            planner: "dwa".into(),
-            map: None,
-            sources: None,
-            task: Default::default(),
-            reference_length: None,
-            reference_speed: None,
-            runs_from: None,
-            goal_source: None,
-            nav2: None,
-            last_pose: None,
-            started_wall: None,
-            last_wall: None,
-        };
+        let run = fleet_core::runs::ActiveRun::new(
+            "run-3",
+            "bot",
+            "dwa",
+            fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
+            0.0,
+        );
         spool.save_active(&run).unwrap();
         fs::write(spool.dir().join("notes.txt"), b"x").unwrap();
         fs::create_dir_all(spool.dir().join("sub")).unwrap();

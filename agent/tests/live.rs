@@ -851,28 +851,9 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
         engine.push(&r).unwrap();
     }
     let run = fleet_core::runs::ActiveRun {
-        run_id: "run-done".into(),
-        goal: Default::default(),
-        start: None,
-        started_at: 100.0,
         last_time: 102.0,
-        engine,
-        rejected_messages: Default::default(),
-        samples_dropped: 0,
         seq: 1,
-        robot: "bot8".into(),
-        planner: "dwa".into(),
-        map: None,
-        sources: None,
-        task: Default::default(),
-        reference_length: None,
-        reference_speed: None,
-        runs_from: None,
-        goal_source: None,
-        nav2: None,
-        last_pose: None,
-        started_wall: None,
-        last_wall: None,
+        ..fleet_core::runs::ActiveRun::new("run-done", "bot8", "dwa", engine, 100.0)
     };
     let finished = run
         .clone()

@@ -2,7 +2,6 @@
 //! of aggregators and the re-offer gate, a crash's checkpoint, field-build coalescing, and
 //! reports that wait for their reference path (in order, within a time bound, held on disk).
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -219,28 +218,9 @@ fn interrupted_run(run_id: &str) -> ActiveRun {
         engine.push(&record).expect("a valid record");
     }
     ActiveRun {
-        run_id: run_id.into(),
-        goal: Default::default(),
-        start: None,
-        started_at: 100.0,
         last_time: 102.0,
-        engine,
-        rejected_messages: BTreeMap::new(),
-        samples_dropped: 0,
         seq: 1,
-        robot: ROBOT.into(),
-        planner: "dwa".into(),
-        map: None,
-        sources: None,
-        task: Default::default(),
-        reference_length: None,
-        reference_speed: None,
-        runs_from: None,
-        goal_source: None,
-        nav2: None,
-        last_pose: None,
-        started_wall: None,
-        last_wall: None,
+        ..ActiveRun::new(run_id, ROBOT, "dwa", engine, 100.0)
     }
 }
 

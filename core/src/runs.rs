@@ -305,6 +305,42 @@ pub struct ActionRun {
 }
 
 impl ActiveRun {
+    /// A run `run_id` of `robot` driving with `planner`, begun at `started_at` on the robot's
+    /// clock, its metrics in `engine`; nothing else known yet (goal at the origin, no
+    /// record, no task).
+    pub fn new(
+        run_id: impl Into<String>,
+        robot: impl Into<String>,
+        planner: impl Into<String>,
+        engine: MetricsEngine,
+        started_at: f64,
+    ) -> ActiveRun {
+        ActiveRun {
+            run_id: run_id.into(),
+            goal: Pose2D::default(),
+            start: None,
+            started_at,
+            last_time: started_at,
+            engine,
+            rejected_messages: BTreeMap::new(),
+            samples_dropped: 0,
+            seq: 0,
+            robot: robot.into(),
+            planner: planner.into(),
+            map: None,
+            sources: None,
+            task: RunTask::default(),
+            reference_length: None,
+            reference_speed: None,
+            runs_from: None,
+            goal_source: None,
+            nav2: None,
+            last_pose: None,
+            started_wall: None,
+            last_wall: None,
+        }
+    }
+
     /// The report of this run, ended now with `outcome`.
     pub fn into_report(self, outcome: Outcome, reason: impl Into<String>) -> RunReport {
         let rejections = self.engine.rejected();
@@ -1366,32 +1402,26 @@ impl RunTracker {
         }
         engine.set_contact_tolerance(self.contact_tolerance());
         self.run = Some(ActiveRun {
-            run_id: run_id.clone(),
             goal,
-            start: None,
-            started_at,
-            last_time: started_at,
-            engine,
-            rejected_messages: BTreeMap::new(),
-            samples_dropped: 0,
-            seq: 0,
-            robot: self.config.robot.clone(),
-            planner: self.config.planner.clone(),
             map: self
                 .config
                 .map
                 .clone()
                 .or_else(|| self.map_identity.clone()),
-            sources: None,
             task,
-            reference_length: None,
             reference_speed: Some(self.config.reference_speed),
             runs_from: Some(runs_from),
             goal_source: Some(goal_source),
             nav2,
-            last_pose: None,
             started_wall: self.wall,
             last_wall: self.wall,
+            ..ActiveRun::new(
+                run_id.clone(),
+                self.config.robot.clone(),
+                self.config.planner.clone(),
+                engine,
+                started_at,
+            )
         });
         self.pending.clear();
         out.push(Output::RunStarted { run_id, goal });

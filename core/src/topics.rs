@@ -493,6 +493,44 @@ pub fn scan_points(scan: &ros::LaserScan) -> Result<Vec<Point2<f64>>, String> {
         .collect())
 }
 
+/// A run event: JSON, or a ROS node's `std_msgs/msg/String` whose data is the JSON (CDR: it
+/// begins with an encapsulation header, which JSON never does). At most
+/// [`fleet_proto::task::MAX_RUN_EVENT`] bytes of JSON (and the String's 16 bytes of framing).
+fn decode_run_event(payload: &[u8], encoding: &str) -> Result<RunEvent, InputError> {
+    let topic = Topic::RunEvent.name();
+    let ros_string = payload.len() >= 4 && payload[0] == 0 && cdr_encoding_ok(encoding);
+    let base = encoding.split(';').next().unwrap_or("");
+    let json_encoding = matches!(
+        base,
+        "" | "application/json" | "text/json" | "text/plain" | "zenoh/bytes" | "zenoh/string"
+    );
+    if !ros_string && !json_encoding {
+        return Err(InputError::Encoding {
+            topic,
+            encoding: encoding.to_owned(),
+        });
+    }
+    let framing = if ros_string { 16 } else { 0 };
+    if payload.len() > fleet_proto::task::MAX_RUN_EVENT + framing {
+        return Err(InputError::Invalid {
+            topic,
+            reason: format!(
+                "{} bytes, more than the {} a run event may have",
+                payload.len(),
+                fleet_proto::task::MAX_RUN_EVENT
+            ),
+        });
+    }
+    let json = |source| InputError::Json { topic, source };
+    if ros_string {
+        let s: ros::RosString =
+            ros::decode(payload).map_err(|source| InputError::Cdr { topic, source })?;
+        serde_json::from_str(&s.data).map_err(json)
+    } else {
+        serde_json::from_slice(payload).map_err(json)
+    }
+}
+
 /// Decodes one message of `topic`. `encoding` is the Zenoh encoding of the sample as text.
 pub fn decode(
     topic: Topic,
@@ -502,56 +540,7 @@ pub fn decode(
 ) -> Result<Input, InputError> {
     let name = topic.name();
     if topic == Topic::RunEvent {
-        let base = encoding.split(';').next().unwrap_or("");
-        // A ROS node's `std_msgs/msg/String` whose data is the JSON event (CDR: it begins
-        // with an encapsulation header, which JSON never does).
-        if payload.len() >= 4 && payload[0] == 0 && cdr_encoding_ok(encoding) {
-            if payload.len() > fleet_proto::task::MAX_RUN_EVENT + 16 {
-                return Err(InputError::Invalid {
-                    topic: name,
-                    reason: format!(
-                        "{} bytes, more than the {} a run event may have",
-                        payload.len(),
-                        fleet_proto::task::MAX_RUN_EVENT
-                    ),
-                });
-            }
-            let s: ros::RosString = ros::decode(payload).map_err(|source| InputError::Cdr {
-                topic: name,
-                source,
-            })?;
-            let event: RunEvent =
-                serde_json::from_str(&s.data).map_err(|source| InputError::Json {
-                    topic: name,
-                    source,
-                })?;
-            return Ok(Input::RunEvent(event));
-        }
-        if !matches!(
-            base,
-            "" | "application/json" | "text/json" | "text/plain" | "zenoh/bytes" | "zenoh/string"
-        ) {
-            return Err(InputError::Encoding {
-                topic: name,
-                encoding: encoding.to_owned(),
-            });
-        }
-        if payload.len() > fleet_proto::task::MAX_RUN_EVENT {
-            return Err(InputError::Invalid {
-                topic: name,
-                reason: format!(
-                    "{} bytes, more than the {} a run event may have",
-                    payload.len(),
-                    fleet_proto::task::MAX_RUN_EVENT
-                ),
-            });
-        }
-        let event: RunEvent =
-            serde_json::from_slice(payload).map_err(|source| InputError::Json {
-                topic: name,
-                source,
-            })?;
-        return Ok(Input::RunEvent(event));
+        return decode_run_event(payload, encoding).map(Input::RunEvent);
     }
     if !cdr_encoding_ok(encoding) {
         return Err(InputError::Encoding {
