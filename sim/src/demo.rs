@@ -246,6 +246,7 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         }
         drop(dtx);
         let mut seen = std::collections::BTreeSet::new();
+        let map_width = options.maps.iter().map(|m| m.len()).max().unwrap_or(8);
         let mut finished_driving = false;
         // The simulator's judge and the agents' reports, by robot and task.
         let mut judged = std::collections::BTreeMap::new();
@@ -270,7 +271,7 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
                         let m = &r.metrics;
                         let f = fleet_edge::format::cell;
                         println!(
-                            "[{:>2}/{total}] {:<8} {:<4} {:<8} {:<9} T {:>7} s  d_o {:>6} m  in danger {:>6} %",
+                            "[{:>2}/{total}] {:<8} {:<4} {:<map_width$} {:<9} T {:>7} s  d_o {:>6} m  in danger {:>6} %",
                             seen.len(),
                             r.robot,
                             r.planner,
