@@ -234,7 +234,7 @@ mod tests {
         let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
         assert_eq!(
             header.len(),
-            EXPORT_RUN_COLUMNS.len() + 6 + 7 + 2,
+            EXPORT_RUN_COLUMNS.len() + 6 + 8 + 2,
             "{header:?}"
         );
         assert_eq!(
