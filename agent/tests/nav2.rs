@@ -215,7 +215,7 @@ impl Nav2Robot {
     /// now, executing, its plan published; the goal pose itself goes on no topic. A goal
     /// executing is preempted, as bt_navigator does, and then aborted.
     async fn send_goal(&mut self, target: Point2<f64>) {
-        let id = {
+        {
             let nav = self.nav.as_mut().expect("an action server");
             let n = nav.goals.len() as u8 + 1;
             let mut id = [n; 16];
@@ -229,9 +229,7 @@ impl Nav2Robot {
             });
             nav.recoveries = 0;
             nav.next_feedback = self.t;
-            id
-        };
-        let _ = id;
+        }
         if self.goal.is_some() {
             self.runs.push(std::mem::take(&mut self.expected));
         }
