@@ -56,6 +56,7 @@ fn batches(records: usize) -> Vec<SampleBatch> {
                     })
                     .collect(),
                 dropped: 0,
+                wall_offset: None,
             }
         })
         .collect()

@@ -42,5 +42,6 @@ pub fn batch(robot: &str, run_id: &str, seq: u64, n: usize) -> SampleBatch {
             })
             .collect(),
         dropped: 0,
+        wall_offset: None,
     }
 }

@@ -59,6 +59,7 @@ fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {
             })
             .collect(),
         dropped: 0,
+        wall_offset: None,
     }
 }
 
@@ -165,6 +166,60 @@ fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
         report("alpha", "run1", 1_800_000_100.0)
     );
     assert_eq!(contents.records.len(), 75);
+}
+
+/// Under a simulator that restarts its clock, two runs of one robot both start near 0 s of
+/// robot time. The archive's message times are the agent's wall clock (the reports'
+/// `ended_wall`, the batches' `wall_offset`): the second run's messages all come after the
+/// first's, never interleaved, while the records keep their robot times.
+#[test]
+fn message_times_follow_the_agents_wall_clock_across_clock_resets() {
+    let dir = tempfile::tempdir().unwrap();
+    let archive = Archive::start(ArchiveConfig::new(dir.path(), "walls")).unwrap();
+    // Run 1: robot times 40.0 .. 41.9 at wall 1 800 000 000 + (t - 40); run 2: robot times
+    // 0.0 .. 1.9, ten seconds of wall clock later.
+    let walls = [1_800_000_000.0 - 40.0, 1_800_000_012.0];
+    for (i, (run, t0)) in [("run1", 40.0), ("run2", 0.0)].into_iter().enumerate() {
+        let mut b = batch("alpha", run, 0, 20);
+        for (k, r) in b.records.iter_mut().enumerate() {
+            r.t = t0 + k as f64 * 0.1;
+        }
+        b.wall_offset = Some(walls[i]);
+        assert!(archive.samples(b));
+        let mut r = report("alpha", run, t0 + 1.9);
+        r.started_wall = Some(walls[i] + t0);
+        r.ended_wall = Some(walls[i] + t0 + 2.0);
+        report_durably(&archive, r);
+    }
+    let files = archive.finish(None).unwrap();
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let mut seen: Vec<(String, u64, f64)> = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let run = json["run_id"].as_str().unwrap().to_owned();
+        let t = json["t"].as_f64().unwrap_or(f64::NAN);
+        seen.push((run, m.log_time, t));
+    }
+    assert_eq!(seen.len(), 2 * 21);
+    // Records: wall = robot time + offset, to the nanosecond's rounding.
+    for (run, log_time, t) in seen.iter().filter(|s| !s.2.is_nan()) {
+        let offset = if run == "run1" { walls[0] } else { walls[1] };
+        let want = ((t + offset) * 1e9) as u64;
+        assert!(log_time.abs_diff(want) < 1_000, "{run} at t {t}: {log_time} vs {want}");
+    }
+    // Reports at their runs' wall-clock ends.
+    let ends: Vec<u64> = seen.iter().filter(|s| s.2.is_nan()).map(|s| s.1).collect();
+    assert_eq!(ends, vec![1_800_000_002_000_000_000, 1_800_000_014_000_000_000]);
+    // In time order, every message of run 1 comes before every message of run 2.
+    let mut by_time = seen.clone();
+    by_time.sort_by_key(|s| s.1);
+    let runs: Vec<&str> = by_time.iter().map(|s| s.0.as_str()).collect();
+    let switches = runs.windows(2).filter(|w| w[0] != w[1]).count();
+    assert_eq!(switches, 1, "{runs:?}");
+    // The records keep the robot's own times.
+    let ts: Vec<f64> = seen.iter().filter(|s| s.0 == "run2" && !s.2.is_nan()).map(|s| s.2).collect();
+    assert!((ts[0] - 0.0).abs() < 1e-12 && (ts[19] - 1.9).abs() < 1e-9, "{ts:?}");
 }
 
 /// The messages of each complete chunk of a finished file, by the chunk's end offset.

@@ -99,6 +99,7 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
             seq: 0,
             records: recs.clone(),
             dropped: 0,
+            wall_offset: None,
         }));
         let report = RunReport::builder(*robot, *run, *planner)
             .map("room")

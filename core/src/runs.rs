@@ -1197,12 +1197,18 @@ impl RunTracker {
         }
         let n = self.pending.len().min(self.config.max_batch);
         let records: Vec<Record> = self.pending.drain(..n).collect();
+        // The wall clock of the last message handled, against the newest record's time.
+        let wall_offset = match (run.last_wall, records.last()) {
+            (Some(wall), Some(newest)) => Some(wall - newest.t).filter(|o| o.is_finite()),
+            _ => None,
+        };
         let batch = SampleBatch {
             robot: run.robot.clone(),
             run_id: run.run_id.clone(),
             seq: run.seq,
             records,
             dropped: run.samples_dropped,
+            wall_offset,
         };
         run.seq += 1;
         Some(batch)
@@ -1943,6 +1949,11 @@ mod tests {
             ],
         ));
         assert!(reports(&out).is_empty(), "{out:?}");
+        // The live records carry the wall clock against the robot's: t + offset is when.
+        t.set_wall_time(1_700_000_003.0);
+        let b = t.take_batch().expect("the run's records");
+        assert_eq!(b.records.last().map(|r| r.t), Some(13.0));
+        assert_eq!(b.wall_offset, Some(1_700_000_003.0 - 13.0));
         t.set_wall_time(1_700_000_004.5);
         let end = feed(&mut t, vec![status(&[(1, 10.0, SUCCEEDED)])]);
         let r = reports(&end);

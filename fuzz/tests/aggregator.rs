@@ -39,6 +39,7 @@ fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
             })
             .collect(),
         dropped: 0,
+        wall_offset: None,
     }
 }
 

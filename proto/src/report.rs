@@ -597,6 +597,12 @@ pub struct SampleBatch {
     pub records: Vec<Record>,
     /// Records of this run not published so far because of congestion.
     pub dropped: u64,
+    /// The agent's wall clock (UTC, Unix seconds) minus the robot's clock at the batch's
+    /// newest record: a record's wall-clock time is `t + wall_offset`. The archive orders
+    /// records by it, so that runs of a simulator that restarts its clock do not overlap.
+    /// Absent from older agents.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_offset: Option<f64>,
 }
 
 /// An aggregator's acknowledgement of a report, put on

@@ -418,6 +418,7 @@ pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(Strin
                 seq,
                 records,
                 dropped: 0,
+                wall_offset: None,
             };
             (key, serde_json::to_vec(&b).expect("a batch is JSON"))
         })

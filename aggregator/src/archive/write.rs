@@ -419,7 +419,9 @@ impl SessionWriter {
                     path: file.path.clone(),
                     source,
                 })?;
-                self.write(channel, report.ended_at, &json)?;
+                // On the agent's wall clock when it has one: runs in the order they happened,
+                // whatever the robot's clock did between them.
+                self.write(channel, report.ended_wall.unwrap_or(report.ended_at), &json)?;
                 self.counters
                     .reports_written
                     .fetch_add(1, Ordering::Relaxed);
@@ -437,7 +439,7 @@ impl SessionWriter {
                     let shared = shared_fields(&batch)?;
                     for s in &batch.records {
                         encode_record(&shared, s, &mut message)?;
-                        self.write(channel, s.t, &message)?;
+                        self.write(channel, s.t + batch.wall_offset.unwrap_or(0.0), &message)?;
                     }
                     Ok(())
                 })();
@@ -717,6 +719,7 @@ mod tests {
                 seq,
                 records: records.to_vec(),
                 dropped: 0,
+                wall_offset: None,
             };
             let shared = shared_fields(&batch).unwrap();
             let mut out = vec![b'x'; 3];
