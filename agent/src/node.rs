@@ -933,6 +933,7 @@ impl Node {
             silent_for: self
                 .last_message
                 .map(|t| now.saturating_duration_since(t).as_secs_f64()),
+            ignored_goal_statuses: self.tracker.ignored_statuses(),
         }
     }
 }

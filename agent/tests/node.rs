@@ -820,3 +820,37 @@ fn a_robot_that_goes_silent_ends_its_run_and_its_map_names_the_runs() {
     assert_eq!(r.map.as_deref(), Some(identity.as_str()));
     assert_eq!(r.started_wall, Some(1.7e9));
 }
+
+#[test]
+fn the_status_says_how_many_goal_statuses_were_not_read() {
+    let now = Instant::now();
+    let mut node = node_with(NodeConfig::new("fleet"), tracker());
+    // A status array of 300 goals, all finished: the agent reads the first 256 of it.
+    let statuses = ros::GoalStatusArray {
+        status_list: (0..300_u32)
+            .map(|i| {
+                let mut goal_id = [0_u8; 16];
+                goal_id[..4].copy_from_slice(&i.to_le_bytes());
+                ros::GoalStatus {
+                    goal_info: ros::GoalInfo {
+                        goal_id,
+                        stamp: ros::Time::from_seconds(10.0),
+                    },
+                    status: ros::goal_status::SUCCEEDED,
+                }
+            })
+            .collect(),
+    };
+    let bytes = ros::encode(&statuses).expect("cdr");
+    node.handle(now, cdr_message(Topic::NavigateToPoseStatus, &bytes));
+    let status = node
+        .handle(now, Event::StatusTick { queue_overflows: 0 })
+        .into_iter()
+        .find_map(|a| match a {
+            Action::PublishStatus { status, .. } => Some(status),
+            _ => None,
+        })
+        .expect("a status");
+    assert_eq!(status.ignored_goal_statuses, 300 - 256);
+    assert!(node.tracker().active().is_none(), "finished goals begin no run");
+}

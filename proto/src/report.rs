@@ -708,6 +708,10 @@ pub struct AgentStatus {
     /// Seconds since the robot's last message, on the agent's clock (absent before any).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub silent_for: Option<f64>,
+    /// Entries of nav2's goal status arrays not read because an array held more than the
+    /// agent reads of one (256), since it started.
+    #[serde(default)]
+    pub ignored_goal_statuses: u64,
 }
 
 #[cfg(test)]

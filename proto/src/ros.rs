@@ -861,6 +861,44 @@ mod tests {
         string(&mut b, "robot::base::collision");
         let c: ContactsHead = decode(&b).unwrap();
         assert_eq!((c.header.frame_id.as_str(), c.count), ("base_link", 1));
+
+        // gazebo_msgs/ContactsState (ROS 2 gazebo_ros bumper): header, then 2 states, each
+        // `string info, collision1_name, collision2_name; Wrench[] wrenches; Wrench
+        // total_wrench; Vector3[] contact_positions, contact_normals; float64[] depths`.
+        let mut b = LE.to_vec();
+        header(&mut b, 31, 500, "bumper_link");
+        align(&mut b, 4);
+        b.extend_from_slice(&2u32.to_le_bytes());
+        for _ in 0..2 {
+            string(&mut b, "Debug:  i:(0/1)");
+            string(&mut b, "robot::base_link::collision");
+            string(&mut b, "wall::link::collision");
+            align(&mut b, 4);
+            b.extend_from_slice(&0u32.to_le_bytes()); // wrenches
+            align(&mut b, 8);
+            for f in [1.0_f64, 0.0, 0.0, 0.0, 0.0, 0.5] {
+                b.extend_from_slice(&f.to_le_bytes()); // total_wrench
+            }
+            b.extend_from_slice(&1u32.to_le_bytes()); // contact_positions
+            align(&mut b, 8);
+            for f in [2.0_f64, 3.0, 0.1] {
+                b.extend_from_slice(&f.to_le_bytes());
+            }
+            b.extend_from_slice(&0u32.to_le_bytes()); // contact_normals
+            b.extend_from_slice(&1u32.to_le_bytes()); // depths
+            b.extend_from_slice(&0.002f64.to_le_bytes());
+        }
+        let c: ContactsHead = decode(&b).unwrap();
+        assert_eq!(
+            (c.header.frame_id.as_str(), c.header.stamp.sec, c.count),
+            ("bumper_link", 31, 2)
+        );
+        // No contact: the header and an empty sequence.
+        let mut b = LE.to_vec();
+        header(&mut b, 31, 600, "bumper_link");
+        align(&mut b, 4);
+        b.extend_from_slice(&0u32.to_le_bytes());
+        assert_eq!(decode::<ContactsHead>(&b).unwrap().count, 0);
     }
 
     #[test]
