@@ -852,5 +852,8 @@ fn the_status_says_how_many_goal_statuses_were_not_read() {
         })
         .expect("a status");
     assert_eq!(status.ignored_goal_statuses, 300 - 256);
-    assert!(node.tracker().active().is_none(), "finished goals begin no run");
+    assert!(
+        node.tracker().active().is_none(),
+        "finished goals begin no run"
+    );
 }

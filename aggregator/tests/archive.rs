@@ -206,11 +206,17 @@ fn message_times_follow_the_agents_wall_clock_across_clock_resets() {
     for (run, log_time, t) in seen.iter().filter(|s| !s.2.is_nan()) {
         let offset = if run == "run1" { walls[0] } else { walls[1] };
         let want = ((t + offset) * 1e9) as u64;
-        assert!(log_time.abs_diff(want) < 1_000, "{run} at t {t}: {log_time} vs {want}");
+        assert!(
+            log_time.abs_diff(want) < 1_000,
+            "{run} at t {t}: {log_time} vs {want}"
+        );
     }
     // Reports at their runs' wall-clock ends.
     let ends: Vec<u64> = seen.iter().filter(|s| s.2.is_nan()).map(|s| s.1).collect();
-    assert_eq!(ends, vec![1_800_000_002_000_000_000, 1_800_000_014_000_000_000]);
+    assert_eq!(
+        ends,
+        vec![1_800_000_002_000_000_000, 1_800_000_014_000_000_000]
+    );
     // In time order, every message of run 1 comes before every message of run 2.
     let mut by_time = seen.clone();
     by_time.sort_by_key(|s| s.1);
@@ -218,8 +224,15 @@ fn message_times_follow_the_agents_wall_clock_across_clock_resets() {
     let switches = runs.windows(2).filter(|w| w[0] != w[1]).count();
     assert_eq!(switches, 1, "{runs:?}");
     // The records keep the robot's own times.
-    let ts: Vec<f64> = seen.iter().filter(|s| s.0 == "run2" && !s.2.is_nan()).map(|s| s.2).collect();
-    assert!((ts[0] - 0.0).abs() < 1e-12 && (ts[19] - 1.9).abs() < 1e-9, "{ts:?}");
+    let ts: Vec<f64> = seen
+        .iter()
+        .filter(|s| s.0 == "run2" && !s.2.is_nan())
+        .map(|s| s.2)
+        .collect();
+    assert!(
+        (ts[0] - 0.0).abs() < 1e-12 && (ts[19] - 1.9).abs() < 1e-9,
+        "{ts:?}"
+    );
 }
 
 /// The messages of each complete chunk of a finished file, by the chunk's end offset.

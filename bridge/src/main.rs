@@ -14,7 +14,10 @@ use zenoh::internal::runtime::RuntimeBuilder;
 use zenoh::Config;
 
 #[derive(Parser, Debug)]
-#[command(version, about = "zenoh-bridge-ros2dds (the ros2dds plugin in a Zenoh router), for tests")]
+#[command(
+    version,
+    about = "zenoh-bridge-ros2dds (the ros2dds plugin in a Zenoh router), for tests"
+)]
 struct Args {
     /// Zenoh endpoint to listen on, e.g. `tcp/127.0.0.1:7447`.
     #[arg(long)]
@@ -42,8 +45,16 @@ fn insert(config: &mut Config, key: &str, value: serde_json::Value) -> Result<()
 fn config_of(args: &Args) -> Result<Config> {
     let mut config = Config::default();
     insert(&mut config, "mode", "router".into())?;
-    insert(&mut config, "listen/endpoints", vec![args.listen.clone()].into())?;
-    insert(&mut config, "connect/endpoints", args.connect.clone().into())?;
+    insert(
+        &mut config,
+        "listen/endpoints",
+        vec![args.listen.clone()].into(),
+    )?;
+    insert(
+        &mut config,
+        "connect/endpoints",
+        args.connect.clone().into(),
+    )?;
     insert(&mut config, "scouting/multicast/enabled", false.into())?;
     insert(&mut config, "timestamping/enabled", true.into())?;
     insert(&mut config, "adminspace/enabled", true.into())?;
@@ -55,7 +66,11 @@ fn config_of(args: &Args) -> Result<Config> {
         args.ros_automatic_discovery_range.clone().into(),
     )?;
     if let Some(namespace) = &args.namespace {
-        insert(&mut config, "plugins/ros2dds/namespace", namespace.clone().into())?;
+        insert(
+            &mut config,
+            "plugins/ros2dds/namespace",
+            namespace.clone().into(),
+        )?;
     }
     Ok(config)
 }
@@ -77,8 +92,14 @@ async fn main() -> Result<()> {
         .start()
         .await
         .map_err(|e| anyhow!("starting the Zenoh runtime on {}: {e}", args.listen))?;
-    tracing::info!("bridge listening on {}, DDS domain {}", args.listen, args.domain);
+    tracing::info!(
+        "bridge listening on {}, DDS domain {}",
+        args.listen,
+        args.domain
+    );
 
-    tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
     Ok(())
 }

@@ -42,6 +42,7 @@ from cyclonedds.idl.types import array, float32, float64, int8, int16, int32, se
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
+from cyclonedds.util import duration
 
 # ---- The ROS 2 messages, laid out as their .msg files (type names as rmw_cyclonedds_cpp) ----
 
@@ -248,7 +249,7 @@ ACCEPTED, EXECUTING, SUCCEEDED, ABORTED = 1, 2, 4, 6
 
 # ---- QoS as rclcpp sets it ----
 
-RELIABLE = Policy.Reliability.Reliable(max_blocking_time=0.1)
+RELIABLE = Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
 LATCHED = Qos(RELIABLE, Policy.Durability.TransientLocal, Policy.History.KeepLast(1))
 SENSOR = Qos(RELIABLE, Policy.Durability.Volatile, Policy.History.KeepLast(10))
 TF_STATIC = Qos(RELIABLE, Policy.Durability.TransientLocal, Policy.History.KeepLast(100))

@@ -186,7 +186,15 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
     let _agent = Proc::spawn(
         "agent",
         Command::new(bin("fleet-agent"))
-            .args(["run", "--robot", "bot", "--planner", "dwb", "--namespace", "bot"])
+            .args([
+                "run",
+                "--robot",
+                "bot",
+                "--planner",
+                "dwb",
+                "--namespace",
+                "bot",
+            ])
             .arg("--spool")
             .arg(dir.path().join("spool"))
             .args(["--connect", &endpoint, "--no-multicast-scouting"])
@@ -239,7 +247,11 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
-    assert!(exit.success(), "the robot: {exit}\n{}", show_logs(dir.path()));
+    assert!(
+        exit.success(),
+        "the robot: {exit}\n{}",
+        show_logs(dir.path())
+    );
     let truth: Truth =
         serde_json::from_slice(&std::fs::read(&truth_path).expect("the truth")).expect("JSON");
     assert_eq!(truth.runs.len(), 2);
@@ -283,7 +295,10 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
             report.started_at,
             run.started_at
         );
-        assert_eq!(report.map.as_deref().map(|m| m.starts_with("grid-")), Some(true));
+        assert_eq!(
+            report.map.as_deref().map(|m| m.starts_with("grid-")),
+            Some(true)
+        );
         // One record per controller command (`cmd_vel_nav`), not per smoothed one.
         assert_eq!(
             report.sources.as_ref().and_then(|s| s.commands.as_deref()),
@@ -297,8 +312,15 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
             show_logs(dir.path())
         );
         let mut engine = MetricsEngine::new(0.5).expect("d_safe");
+        // Contacts: entries into d < r - δ, with r the agent's default radius (0.25 m) and δ
+        // half a 0.05 m cell's diagonal (the map's tolerance).
+        let contact_below = 0.25 - 0.05 * std::f64::consts::FRAC_1_SQRT_2;
+        let (mut contacts, mut touching) = (0_u64, false);
         for &[t, x, y, theta, v, omega] in &run.records {
             let d = field.sample(fleet_core::geometry::Point2::new(x, y));
+            let now = d.is_some_and(|d| d < contact_below);
+            contacts += u64::from(now && !touching);
+            touching = now;
             engine
                 .push(&Record {
                     t,
@@ -314,6 +336,12 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
         }
         close(&report.metrics, &engine.metrics());
         assert_eq!(
+            report.extra_metrics.collisions,
+            Some(contacts),
+            "{}",
+            report.run_id
+        );
+        assert_eq!(
             report.extra_metrics.recoveries,
             Some(run.recoveries),
             "recoveries of {}",
@@ -322,6 +350,22 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
     }
     let (reached, aborted) = (&truth.runs[0], &truth.runs[1]);
     assert_eq!((reached.status, aborted.status), (4, 6));
+    // The first run passed the wall closer than the robot's radius, and nav2 said SUCCEEDED.
+    let first = reports
+        .iter()
+        .find(|r| r.outcome == Outcome::Reached)
+        .expect("reached");
+    assert!(
+        first
+            .metrics
+            .min_obstacle_distance
+            .is_some_and(|d| d < 0.25),
+        "{first:?}"
+    );
+    assert!(
+        first.extra_metrics.collisions.is_some_and(|c| c >= 1),
+        "{first:?}"
+    );
 
     // The latched map and tf_static, replayed by the bridge and served from its cache, are
     // counted once; the clock's restart between the episodes was seen.
@@ -339,6 +383,16 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
     let status = last.expect("the agent's status");
     assert!(status.clock_resets >= 1, "{status:?}");
     assert!(status.has_map);
-    assert_eq!(status.messages.get("map"), Some(&1), "{:?}", status.messages);
-    assert_eq!(status.messages.get("tf_static"), Some(&1), "{:?}", status.messages);
+    assert_eq!(
+        status.messages.get("map"),
+        Some(&1),
+        "{:?}",
+        status.messages
+    );
+    assert_eq!(
+        status.messages.get("tf_static"),
+        Some(&1),
+        "{:?}",
+        status.messages
+    );
 }
