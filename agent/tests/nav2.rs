@@ -153,9 +153,12 @@ struct Nav2Robot {
     nav: Option<ActionServer>,
 }
 
-/// bt_navigator's side of `navigate_to_pose`: every goal it remembers, in its status array.
+/// bt_navigator's side of `navigate_to_pose` (or `navigate_through_poses`): every goal it
+/// remembers, in its status array.
 #[derive(Default)]
 struct ActionServer {
+    /// `navigate_through_poses` rather than `navigate_to_pose`.
+    through_poses: bool,
     goals: Vec<ros::GoalStatus>,
     /// The goal executing, by index.
     current: Option<usize>,
@@ -177,6 +180,8 @@ fn type_of(topic: &str) -> &'static str {
         "plan" => t::PATH,
         "navigate_to_pose/_action/status" => t::GOAL_STATUS_ARRAY,
         "navigate_to_pose/_action/feedback" => t::NAVIGATE_TO_POSE_FEEDBACK,
+        "navigate_through_poses/_action/status" => t::GOAL_STATUS_ARRAY,
+        "navigate_through_poses/_action/feedback" => t::NAVIGATE_THROUGH_POSES_FEEDBACK,
         other => panic!("no type for {other}"),
     }
 }
@@ -193,6 +198,18 @@ fn key_of(rmw: Option<u32>, topic: &str) -> String {
     }
 }
 
+impl ActionServer {
+    /// The action's topic `what` (`status`, `feedback`).
+    fn topic(&self, what: &str) -> String {
+        let action = if self.through_poses {
+            "navigate_through_poses"
+        } else {
+            "navigate_to_pose"
+        };
+        format!("{action}/_action/{what}")
+    }
+}
+
 impl Nav2Robot {
     async fn put(&self, topic: &str, bytes: Vec<u8>) {
         common::put(&self.session, key_of(self.rmw, topic), bytes).await;
@@ -204,11 +221,8 @@ impl Nav2Robot {
         let m = ros::GoalStatusArray {
             status_list: nav.goals.clone(),
         };
-        self.put(
-            "navigate_to_pose/_action/status",
-            ros::encode(&m).expect("cdr"),
-        )
-        .await;
+        self.put(&nav.topic("status"), ros::encode(&m).expect("cdr"))
+            .await;
     }
 
     /// A goal sent through the action (as nav2_simple_commander's goToPose does): accepted
@@ -305,11 +319,13 @@ impl Nav2Robot {
                 distance_remaining: remaining as f32,
             },
         };
-        self.put(
-            "navigate_to_pose/_action/feedback",
-            ros::encode(&m).expect("cdr"),
-        )
-        .await;
+        let mut bytes = ros::encode(&m).expect("cdr");
+        let topic = nav.topic("feedback");
+        if nav.through_poses {
+            // NavigateThroughPoses' feedback ends with `int16 number_of_poses_remaining`.
+            bytes.extend_from_slice(&1_i16.to_le_bytes());
+        }
+        self.put(&topic, bytes).await;
     }
 
     /// `map -> odom` at `t`: the spawn pose, then the drift accumulated since.
@@ -625,19 +641,20 @@ async fn start_agent(
         "goal_pose",
         "local_planner/compute_time",
     ];
-    if robot.nav.is_some() {
-        topics.extend([
-            "plan",
-            "navigate_to_pose/_action/status",
-            "navigate_to_pose/_action/feedback",
-        ]);
-    }
+    let action_topics = robot.nav.as_ref().map(|nav| {
+        [
+            "plan".to_owned(),
+            nav.topic("status"),
+            nav.topic("feedback"),
+        ]
+    });
     match robot.measure {
         Measure::Costmap => topics.push("local_costmap/costmap"),
         Measure::Scan => topics.push("scan"),
         Measure::Map => {}
     }
-    for topic in topics {
+    let action_topics = action_topics.iter().flatten().map(String::as_str);
+    for topic in topics.into_iter().chain(action_topics) {
         let key = key_of(robot.rmw, topic);
         assert!(
             matched(&robot.session, &key, 500).await,
@@ -988,5 +1005,66 @@ async fn action_episodes(rmw: Option<u32>) {
     // Half the diagonal of the map's cells, 0.1 m as an f32 on the wire.
     assert!(tolerance.is_some_and(|t| (t - 0.1 * std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-6));
     assert_eq!(reports[1].extra_metrics.recoveries, Some(0));
+    agent.stop().await;
+}
+
+/// nav2_simple_commander's `goThroughPoses`: the goals go through `navigate_through_poses`,
+/// whose feedback carries one field more. One goal through two poses SUCCEEDED, one CANCELED.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_from_the_navigate_through_poses_action() {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot_with(&fleet, Measure::Map, None, true).await;
+    robot.drift = (0.0, 0.0, 0.0);
+    if let Some(nav) = robot.nav.as_mut() {
+        nav.through_poses = true;
+    }
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.run_timeout = 60.0;
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
+    })
+    .await;
+
+    robot.respawn(0.5, pose(3.0, 2.0, 0.0));
+    robot.step(0.5).await;
+    // The plan runs through the poses to the last one: the run's goal.
+    robot.send_goal(Point2::new(7.0, 2.0)).await;
+    for k in 0..200 {
+        if k == 50 {
+            robot.nav.as_mut().expect("nav").recoveries = 2;
+        }
+        robot.step(0.5).await;
+    }
+    robot.finish(ros::goal_status::SUCCEEDED).await;
+    robot.step(0.5).await;
+    robot.send_goal(robot.truth * Point2::new(3.0, 0.0)).await;
+    for _ in 0..80 {
+        robot.step(0.5).await;
+    }
+    robot.finish(ros::goal_status::CANCELED).await;
+
+    let reports = check_runs_ending(&fleet, &robot, &[Outcome::Reached, Outcome::Aborted]).await;
+    let nav2: Vec<(&str, Option<&str>)> = reports
+        .iter()
+        .map(|r| {
+            let n = r.nav2.as_ref().expect("nav2's part");
+            (n.action.as_str(), n.status.as_deref())
+        })
+        .collect();
+    assert_eq!(
+        nav2,
+        [
+            ("navigate_through_poses", Some("succeeded")),
+            ("navigate_through_poses", Some("canceled"))
+        ]
+    );
+    assert_eq!((reports[0].goal.x, reports[0].goal.y), (7.0, 2.0));
+    assert_eq!(reports[0].extra_metrics.recoveries, Some(2));
+    assert!(
+        reports[1].reason.contains("CANCELED"),
+        "{}",
+        reports[1].reason
+    );
     agent.stop().await;
 }
