@@ -183,7 +183,13 @@ pub async fn run(
     keys::check_chunk("aggregator name", &o.name)?;
     keys::check_prefix(&o.prefix)?;
     let mut intake = Intake::new(&o.name, &o.prefix, sink.is_some());
-    intake.preload(std::mem::take(&mut o.preload));
+    for (report, why) in intake.preload(std::mem::take(&mut o.preload)) {
+        tracing::warn!(
+            "archived report of robot {:?} run {:?} skipped, not counted: out of bounds: {why}",
+            report.robot.escape_debug().to_string(),
+            report.run_id.escape_debug().to_string()
+        );
+    }
     intake.preload_conflicts(std::mem::take(&mut o.preload_conflicts));
     let shared = Arc::new(Shared {
         intake: Mutex::new(intake),

@@ -24,13 +24,15 @@
 //!   What the intake keeps for that is bounded, whatever names a peer makes up: the last `seq`
 //!   and `dropped` of at most [`SEQ_RUNS_PER_ROBOT`] runs per robot (the oldest forgotten
 //!   first) and of at most [`SEQ_ROBOTS`] robots, forgotten once the run's report arrives;
-//!   any `seq` or `dropped`, up to `u64::MAX`, is counted without overflow.
+//!   any `seq`, up to `u64::MAX`, is counted without overflow (`dropped` is bounded by
+//!   `fleet_proto::bounds::MAX_RECORDS`, and the totals saturate).
 //! - Anything else on the fleet's keys is rejected and counted by kind.
 
 use std::collections::{BTreeMap, BTreeSet, HashSet, VecDeque};
 use std::hash::{BuildHasher, RandomState};
 use std::sync::Arc;
 
+use fleet_proto::bounds;
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
 use serde::Serialize;
@@ -50,8 +52,12 @@ pub struct CollectorStatus {
     pub conflicting_reports: u64,
     /// Conflicting reports archived (on their robot's conflicts channel) and acknowledged.
     pub conflicts_archived: u64,
-    /// Messages on the fleet keys that were not valid reports or record batches, by key kind.
+    /// Messages on the fleet keys that were not valid reports or record batches (not JSON of
+    /// the type, another run's, beyond the size or value bounds of `fleet_proto::bounds`), by
+    /// key kind.
     pub rejected: BTreeMap<String, u64>,
+    /// Reports read back from the archive at start that are out of bounds: not counted.
+    pub skipped_at_start: u64,
     /// Live-record batches received.
     pub sample_batches: u64,
     /// Live records received.
@@ -114,8 +120,12 @@ pub enum Rejection {
         robot: String,
         run_id: String,
     },
-    #[error("{key}: the report's task or labels are out of bounds: {error}")]
-    BadTaskOrLabels { key: String, error: String },
+    #[error("{key}: the {kind} is out of bounds: {error}")]
+    OutOfBounds {
+        key: String,
+        kind: MessageKind,
+        error: fleet_proto::bounds::OutOfBounds,
+    },
     #[error("{key}: not a batch of live records: {error}")]
     NotABatch { key: String, error: String },
     #[error("{key}: the batch names another run")]
@@ -254,12 +264,26 @@ impl Intake {
 
     /// Counts runs already archived (read back from earlier sessions' files): from now on
     /// they are known, and acknowledged again if an agent offers them.
-    pub fn preload(&mut self, reports: impl IntoIterator<Item = RunReport>) {
+    ///
+    /// A report out of [`bounds`] (archived by an earlier version that did not check them) is
+    /// not counted: it is skipped, counted in `skipped_at_start`, and returned with the reason,
+    /// for the caller to say.
+    pub fn preload(
+        &mut self,
+        reports: impl IntoIterator<Item = RunReport>,
+    ) -> Vec<(RunReport, bounds::OutOfBounds)> {
+        let mut skipped = Vec::new();
         for report in reports {
+            if let Err(e) = bounds::check_report(&report) {
+                self.status.skipped_at_start += 1;
+                skipped.push((report, e));
+                continue;
+            }
             if self.index.insert(report) == Inserted::New {
                 self.status.runs += 1;
             }
         }
+        skipped
     }
 
     /// Knows conflicting reports already archived (read back from earlier sessions' files):
@@ -329,6 +353,11 @@ impl Intake {
                 },
             );
         };
+        if let Err(error) = bounds::check_size("report", payload.len(), bounds::MAX_REPORT_BYTES) {
+            let kind = MessageKind::Report;
+            let key = key.to_owned();
+            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
+        }
         let report: RunReport = match serde_json::from_slice(payload) {
             Ok(r) => r,
             Err(e) => {
@@ -347,17 +376,10 @@ impl Intake {
             };
             return self.reject(MessageKind::Report, reason);
         }
-        let checked = report
-            .task
-            .as_deref()
-            .map_or(Ok(()), fleet_proto::task::check_task)
-            .and_then(|()| fleet_proto::task::check_labels(&report.labels));
-        if let Err(e) = checked {
-            let reason = Rejection::BadTaskOrLabels {
-                key: key.to_owned(),
-                error: e.to_string(),
-            };
-            return self.reject(MessageKind::Report, reason);
+        if let Err(error) = bounds::check_report(&report) {
+            let kind = MessageKind::Report;
+            let key = key.to_owned();
+            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
         }
         self.run_report(report)
     }
@@ -461,6 +483,11 @@ impl Intake {
                 },
             );
         };
+        if let Err(error) = bounds::check_size("batch", payload.len(), bounds::MAX_BATCH_BYTES) {
+            let kind = MessageKind::Samples;
+            let key = key.to_owned();
+            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
+        }
         let batch: SampleBatch = match serde_json::from_slice(payload) {
             Ok(b) => b,
             Err(e) => {
@@ -476,6 +503,11 @@ impl Intake {
                 key: key.to_owned(),
             };
             return self.reject(MessageKind::Samples, reason);
+        }
+        if let Err(error) = bounds::check_batch(&batch) {
+            let kind = MessageKind::Samples;
+            let key = key.to_owned();
+            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
         }
         self.sample_batch(batch)
     }
@@ -945,7 +977,7 @@ mod tests {
                 matches!(
                     &actions[..],
                     [Action::Rejected {
-                        reason: Rejection::BadTaskOrLabels { .. },
+                        reason: Rejection::OutOfBounds { .. },
                         ..
                     }]
                 ),
@@ -961,6 +993,71 @@ mod tests {
             &intake.report(&key(&ok), &json(&ok))[..],
             [Action::Archive(_)]
         ));
+    }
+
+    #[test]
+    fn reports_and_batches_beyond_their_bounds_are_rejected_and_counted() {
+        let mut intake = archiving();
+        // Beyond the size bound: refused before it is parsed, though it is valid JSON.
+        let mut huge = report("bot1", "r1", 1.0);
+        huge.reason = "x".repeat(fleet_proto::bounds::MAX_REPORT_BYTES);
+        // Finite but absurd values.
+        let mut overflowing = report("bot1", "r2", 1.0);
+        overflowing.metrics.travel_time = Some(1e200);
+        let mut danger = report("bot1", "r3", 1.0);
+        danger.metrics.time_in_danger = Some(5000.0);
+        let mut escape = report("bot1", "r4", 1.0);
+        escape.planner = "dwa\u{1b}[2J".into();
+        for (r, field) in [
+            (&huge, "report"),
+            (&overflowing, "metrics.travel_time"),
+            (&danger, "metrics.time_in_danger"),
+            (&escape, "planner"),
+        ] {
+            let actions = intake.report(&key(r), &json(r));
+            match &actions[..] {
+                [Action::Rejected {
+                    reason: Rejection::OutOfBounds { error, .. },
+                    ..
+                }] => assert_eq!(error.field, field),
+                other => panic!("{other:?}"),
+            }
+        }
+        assert_eq!(intake.status().rejected["report"], 4);
+        assert_eq!(intake.status().runs, 0);
+        // A batch of too many records, and one with a negative distance.
+        let big = batch("bot1", "r5", 0, fleet_proto::bounds::MAX_BATCH_RECORDS + 1);
+        let mut negative = batch("bot1", "r5", 1, 3);
+        negative.records[1].d = Some(-0.5);
+        for b in [&big, &negative] {
+            let actions = intake.samples(&samples_key(b), &batch_json(b));
+            assert!(
+                matches!(
+                    &actions[..],
+                    [Action::Rejected {
+                        reason: Rejection::OutOfBounds { .. },
+                        ..
+                    }]
+                ),
+                "{actions:?}"
+            );
+        }
+        assert_eq!(intake.status().rejected["samples"], 2);
+        assert_eq!(intake.status().samples, 0);
+    }
+
+    #[test]
+    fn archived_reports_out_of_bounds_are_skipped_at_start_and_said() {
+        let mut intake = archiving();
+        let good = report("bot1", "r1", 10.0);
+        let mut bad = report("bot1", "r2", 10.0);
+        bad.metrics.travel_time = Some(1e200);
+        let skipped = intake.preload([good, bad.clone()]);
+        assert_eq!(skipped.len(), 1);
+        assert_eq!(skipped[0].0, bad);
+        assert_eq!(skipped[0].1.field, "metrics.travel_time");
+        assert_eq!(intake.status().runs, 1);
+        assert_eq!(intake.status().skipped_at_start, 1);
     }
 
     #[test]
@@ -1110,12 +1207,10 @@ mod tests {
         deliver(&mut intake, &report("bot1", "r2", 1.0));
         assert_eq!(intake.status().samples_dropped_by_agents, 19);
         assert_eq!(intake.followed_runs(), 2);
-        // Any count, without overflow: 19 + (u64::MAX - 20) = u64::MAX - 1, then saturated.
-        assert_eq!(
-            feed(&mut intake, "bot3", "r1", 0, u64::MAX - 20),
-            u64::MAX - 1
-        );
-        assert_eq!(feed(&mut intake, "bot3", "r2", 0, 2), u64::MAX);
-        assert_eq!(feed(&mut intake, "bot3", "r1", 1, u64::MAX), u64::MAX);
+        // The largest count a run can hold is added; one beyond it refuses the batch.
+        let most = fleet_proto::bounds::MAX_RECORDS;
+        assert_eq!(feed(&mut intake, "bot3", "r1", 0, most), 19 + most);
+        assert_eq!(feed(&mut intake, "bot3", "r2", 0, u64::MAX), 19 + most);
+        assert_eq!(intake.status().rejected["samples"], 1);
     }
 }

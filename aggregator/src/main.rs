@@ -258,7 +258,10 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .context("cannot start the async runtime")
 }
 
-fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+/// The largest Zenoh message the aggregator takes in, bytes: four times a batch's bound.
+const MAX_MESSAGE_BYTES: usize = 4 * fleet_proto::bounds::MAX_BATCH_BYTES;
+
+fn run(mut args: RunArgs) -> anyhow::Result<ExitCode> {
     if !(args.resync.is_finite() && args.resync > 0.0) {
         anyhow::bail!(
             "--resync must be a number of seconds above 0, got {}",
@@ -295,6 +298,9 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         .collect();
         Some(Arc::new(Archive::start_locked(config, lock)?))
     };
+    // No message the aggregator takes in is large (a report is at most 256 KiB, a batch of
+    // live records 1 MiB): no peer makes it hold one of the 1 GiB Zenoh allows.
+    args.zenoh.max_message_size = Some(MAX_MESSAGE_BYTES);
     runtime()?.block_on(async {
         let session = args.zenoh.open().await?;
         let sink = archive.clone().map(|a| a as Arc<dyn Sink>);

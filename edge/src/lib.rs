@@ -38,6 +38,11 @@ pub struct ZenohArgs {
     /// Turn off multicast scouting (peers are then found only through --connect/--listen).
     #[arg(long)]
     pub no_multicast_scouting: bool,
+    /// The largest message the session takes in, bytes (Zenoh's
+    /// `transport/link/rx/max_message_size`, 1 GiB by default): set by a program whose
+    /// messages are small, so that no peer makes it hold a huge one. Not a flag.
+    #[arg(skip)]
+    pub max_message_size: Option<usize>,
 }
 
 /// Why the Zenoh settings were refused.
@@ -102,6 +107,9 @@ impl ZenohArgs {
         }
         if self.no_multicast_scouting {
             set("scouting/multicast/enabled", "false".into())?;
+        }
+        if let Some(bytes) = self.max_message_size {
+            set("transport/link/rx/max_message_size", bytes.to_string())?;
         }
         Ok(config)
     }
@@ -197,6 +205,18 @@ mod tests {
         assert!(json.contains("tcp/127.0.0.1:7000"), "{json}");
         assert!(json.contains("tcp/127.0.0.1:7001"), "{json}");
         assert!(json.contains("\"client\""), "{json}");
+        let args = ZenohArgs {
+            max_message_size: Some(1 << 22),
+            ..ZenohArgs::default()
+        };
+        let config = args.to_config().unwrap();
+        assert_eq!(
+            config
+                .get_json("transport/link/rx/max_message_size")
+                .ok()
+                .as_deref(),
+            Some("4194304")
+        );
     }
 
     #[test]

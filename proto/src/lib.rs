@@ -31,6 +31,7 @@
 //! ```
 
 pub mod archive;
+pub mod bounds;
 pub mod compare;
 pub mod groups;
 pub mod keys;

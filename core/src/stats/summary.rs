@@ -171,15 +171,22 @@ fn moments_summary(n: u64, mean: f64, m2: f64, [min, median, p95, max]: [f64; 4]
         return MetricSummary::EMPTY;
     }
     let nf = n as f64;
-    let mean = mean.clamp(min, max);
-    let std = (n >= 2).then(|| (m2.max(0.0) / (nf - 1.0)).sqrt());
-    let ci95 = std.map(|s| {
+    // Finite inputs give finite outputs or undefined ones, never NaN or infinity: a sum that
+    // overflowed leaves the mean (and what follows from it) undefined, a sum of squares that
+    // overflowed (finite values beyond 1e154) the std and the interval.
+    let mean = mean.is_finite().then(|| mean.clamp(min, max));
+    let std = mean
+        .filter(|_| n >= 2 && m2.is_finite())
+        .map(|_| (m2.max(0.0) / (nf - 1.0)).sqrt())
+        .filter(|s| s.is_finite());
+    let ci95 = mean.zip(std).and_then(|(mean, s)| {
         let half = student_t_975(n - 1) * s / nf.sqrt();
-        [mean - half, mean + half]
+        let ci = [mean - half, mean + half];
+        ci.iter().all(|b| b.is_finite()).then_some(ci)
     });
     MetricSummary {
         n,
-        mean: Some(mean),
+        mean,
         std,
         min: Some(min),
         median: Some(median),
@@ -340,6 +347,23 @@ mod tests {
         let [lo, hi] = s.ci95.unwrap();
         assert!(close(lo, 4.0 - 4.389_945_2, 1e-6), "{lo}");
         assert!(close(hi, 4.0 + 4.389_945_2, 1e-6), "{hi}");
+    }
+
+    #[test]
+    fn finite_values_never_give_a_non_finite_summary() {
+        // Squares of 1e200 overflow: the mean is right, the spread undefined.
+        let s = MetricSummary::from_values([1e200, 1e200, 3e200]);
+        assert!(close(s.mean.unwrap(), 5e200 / 3.0, 1e-12));
+        assert_eq!((s.std, s.ci95), (None, None));
+        assert_eq!((s.min, s.max), (Some(1e200), Some(3e200)));
+        // Their sum overflows: the mean is undefined too, never infinity or NaN.
+        let s = MetricSummary::from_values([f64::MAX, f64::MAX, 1.0]);
+        assert_eq!((s.mean, s.std, s.ci95), (None, None, None));
+        assert_eq!(s.max, Some(f64::MAX));
+        // As JSON every number is a number or null where the type allows it.
+        let json = serde_json::to_string(&s).unwrap();
+        let back: MetricSummary = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
     }
 
     #[test]
