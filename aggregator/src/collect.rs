@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
-use fleet_proto::stats::{StatsFilter, StatsQuery};
+use fleet_proto::stats::{FilterError, StatsFilter, StatsQuery};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, QueryTarget};
@@ -521,13 +521,22 @@ impl Collector {
     }
 }
 
-/// A query's parameters as name/value pairs.
-fn params_of(query: &zenoh::query::Query) -> Vec<(String, String)> {
-    query
-        .parameters()
+/// Queries of statistics, comparisons and runs answered at the same time, at most; the
+/// work of each is bounded (the index, the comparison's cost), and runs off the async
+/// workers.
+const MAX_CONCURRENT_QUERIES: usize = 8;
+
+/// A query's parameters as name/value pairs; an error beyond
+/// [`fleet_proto::stats::MAX_QUERY_BYTES`] bytes, before
+/// they are split.
+fn params_of(query: &zenoh::query::Query) -> Result<Vec<(String, String)>, FilterError> {
+    let parameters = query.parameters();
+    fleet_proto::stats::check_query_size(parameters.as_str().len())?;
+    Ok(parameters
         .iter()
+        .take(fleet_proto::stats::MAX_QUERY_PARAMETERS + 1)
         .map(|(k, v)| (k.to_owned(), v.to_owned()))
-        .collect()
+        .collect())
 }
 
 /// Replies to `query` with `json`, the answering aggregator's name as the attachment.
@@ -547,67 +556,85 @@ async fn serve(
     shared: Arc<Shared>,
 ) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
     let mut tasks = Vec::new();
+    let queries = Arc::new(tokio::sync::Semaphore::new(MAX_CONCURRENT_QUERIES));
     for key in [keys::stats(&o.prefix), keys::stats_of_planners(&o.prefix)] {
         let q = session
             .declare_queryable(&key)
             .await
             .map_err(|e| anyhow::anyhow!("cannot declare {key}: {e}"))?;
         let (shared, prefix, name) = (shared.clone(), o.prefix.clone(), o.name.clone());
+        let queries = queries.clone();
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                let params = params_of(&query);
-                let parsed =
-                    StatsQuery::from_query(params.iter().map(|(k, v)| (k.as_str(), v.as_str())));
-                let StatsQuery {
-                    mut filter,
-                    group_by,
-                } = match parsed {
-                    Ok(q) => q,
-                    Err(e) => {
-                        let _ = query.reply_err(e.to_string()).await;
-                        continue;
-                    }
+                // Each query on its own task: a heavy one never holds the light ones
+                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
+                let Ok(permit) = queries.clone().acquire_owned().await else {
+                    break;
                 };
-                let key = query.key_expr().to_string();
-                if let Some(planner) = keys::planner_of_stats_key(&prefix, &key) {
-                    filter.planner = vec![planner.to_owned()];
-                }
-                let json = match group_by {
-                    // The index answers in milliseconds, under the lock, off the async
-                    // workers.
-                    None => {
-                        let shared = shared.clone();
-                        tokio::task::spawn_blocking(move || {
-                            let stats = shared.index().query(&filter);
-                            serde_json::to_vec(&stats).ok()
-                        })
-                        .await
-                        .ok()
-                        .flatten()
-                    }
-                    // A snapshot under the lock (microseconds); the groups computed after it
-                    // is released, off the async workers.
-                    Some(fields) => {
-                        let snapshot = shared.index().snapshot();
-                        let grouped = tokio::task::spawn_blocking(move || {
-                            snapshot
-                                .grouped(&filter, &fields)
-                                .map(|g| serde_json::to_vec(&g).ok())
-                        })
-                        .await;
-                        match grouped {
-                            Ok(Ok(json)) => json,
-                            Ok(Err(e)) => {
-                                let _ = query.reply_err(e.to_string()).await;
-                                continue;
-                            }
-                            Err(_) => None,
+                let (shared, prefix, name) = (shared.clone(), prefix.clone(), name.clone());
+                tokio::spawn(async move {
+                    let _permit = permit;
+                    let params = match params_of(&query) {
+                        Ok(p) => p,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
                         }
+                    };
+                    let parsed = StatsQuery::from_query(
+                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+                    );
+                    let StatsQuery {
+                        mut filter,
+                        group_by,
+                    } = match parsed {
+                        Ok(q) => q,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
+                        }
+                    };
+                    let key = query.key_expr().to_string();
+                    if let Some(planner) = keys::planner_of_stats_key(&prefix, &key) {
+                        filter.planner = vec![planner.to_owned()];
                     }
-                };
-                if let Some(json) = json {
-                    reply_json(&query, json, &name).await;
-                }
+                    let json = match group_by {
+                        // The index answers in milliseconds, under the lock, off the async
+                        // workers.
+                        None => {
+                            let shared = shared.clone();
+                            tokio::task::spawn_blocking(move || {
+                                let stats = shared.index().query(&filter);
+                                serde_json::to_vec(&stats).ok()
+                            })
+                            .await
+                            .ok()
+                            .flatten()
+                        }
+                        // A snapshot under the lock (microseconds); the groups computed after it
+                        // is released, off the async workers.
+                        Some(fields) => {
+                            let snapshot = shared.index().snapshot();
+                            let grouped = tokio::task::spawn_blocking(move || {
+                                snapshot
+                                    .grouped(&filter, &fields)
+                                    .map(|g| serde_json::to_vec(&g).ok())
+                            })
+                            .await;
+                            match grouped {
+                                Ok(Ok(json)) => json,
+                                Ok(Err(e)) => {
+                                    let _ = query.reply_err(e.to_string()).await;
+                                    return;
+                                }
+                                Err(_) => None,
+                            }
+                        }
+                    };
+                    if let Some(json) = json {
+                        reply_json(&query, json, &name).await;
+                    }
+                });
             }
         }));
     }
@@ -618,27 +645,43 @@ async fn serve(
         .map_err(|e| anyhow::anyhow!("cannot declare {compare_key}: {e}"))?;
     {
         let (shared, name) = (shared.clone(), o.name.clone());
+        let queries = queries.clone();
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                let params = params_of(&query);
-                let cq = match CompareQuery::from_query(
-                    params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                ) {
-                    Ok(q) => q,
-                    Err(e) => {
-                        let _ = query.reply_err(e.to_string()).await;
-                        continue;
-                    }
+                // Each query on its own task: a heavy one never holds the light ones
+                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
+                let Ok(permit) = queries.clone().acquire_owned().await else {
+                    break;
                 };
-                // A snapshot under the lock; the comparison after it is released.
-                let snapshot = shared.index().snapshot();
-                let answer = tokio::task::spawn_blocking(move || {
-                    serde_json::to_vec(&compare(&cq, snapshot.reports())).ok()
-                })
-                .await;
-                if let Ok(Some(json)) = answer {
-                    reply_json(&query, json, &name).await;
-                }
+                let (shared, name) = (shared.clone(), name.clone());
+                tokio::spawn(async move {
+                    let _permit = permit;
+                    let params = match params_of(&query) {
+                        Ok(p) => p,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
+                        }
+                    };
+                    let cq = match CompareQuery::from_query(
+                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+                    ) {
+                        Ok(q) => q,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
+                        }
+                    };
+                    // A snapshot under the lock; the comparison after it is released.
+                    let snapshot = shared.index().snapshot();
+                    let answer = tokio::task::spawn_blocking(move || {
+                        serde_json::to_vec(&compare(&cq, snapshot.reports())).ok()
+                    })
+                    .await;
+                    if let Ok(Some(json)) = answer {
+                        reply_json(&query, json, &name).await;
+                    }
+                });
             }
         }));
     }
@@ -649,44 +692,60 @@ async fn serve(
         .map_err(|e| anyhow::anyhow!("cannot declare {runs_key}: {e}"))?;
     {
         let (shared, prefix) = (shared.clone(), o.prefix.clone());
+        let queries = queries.clone();
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
-                // The statistics' filter parameters select runs here too.
-                let params = params_of(&query);
-                let filter = match StatsFilter::from_query(
-                    params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                ) {
-                    Ok(f) => f,
-                    Err(e) => {
-                        let _ = query.reply_err(e.to_string()).await;
-                        continue;
-                    }
+                // Each query on its own task: a heavy one never holds the light ones
+                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
+                let Ok(permit) = queries.clone().acquire_owned().await else {
+                    break;
                 };
-                // A snapshot under the lock; the matching runs found after it is released.
-                let snapshot = shared.index().snapshot();
-                let (prefix, asked) = (prefix.clone(), query.key_expr().clone().into_owned());
-                let matching: Vec<(String, Vec<u8>)> = tokio::task::spawn_blocking(move || {
-                    snapshot
-                        .reports()
-                        .filter(|r| filter.matches(r))
-                        .filter_map(|r| {
-                            let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
-                            let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
-                            if !asked.intersects(&ke) {
-                                return None;
-                            }
-                            Some((key, serde_json::to_vec(r).ok()?))
-                        })
-                        .collect()
-                })
-                .await
-                .unwrap_or_default();
-                for (key, json) in matching {
-                    let _ = query
-                        .reply(key, json)
-                        .encoding(Encoding::APPLICATION_JSON)
-                        .await;
-                }
+                let (shared, prefix) = (shared.clone(), prefix.clone());
+                tokio::spawn(async move {
+                    let _permit = permit;
+                    // The statistics' filter parameters select runs here too.
+                    let params = match params_of(&query) {
+                        Ok(p) => p,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
+                        }
+                    };
+                    let filter = match StatsFilter::from_query(
+                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+                    ) {
+                        Ok(f) => f,
+                        Err(e) => {
+                            let _ = query.reply_err(e.to_string()).await;
+                            return;
+                        }
+                    };
+                    // A snapshot under the lock; the matching runs found after it is released.
+                    let snapshot = shared.index().snapshot();
+                    let (prefix, asked) = (prefix.clone(), query.key_expr().clone().into_owned());
+                    let matching: Vec<(String, Vec<u8>)> = tokio::task::spawn_blocking(move || {
+                        snapshot
+                            .reports()
+                            .filter(|r| filter.matches(r))
+                            .filter_map(|r| {
+                                let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
+                                let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
+                                if !asked.intersects(&ke) {
+                                    return None;
+                                }
+                                Some((key, serde_json::to_vec(r).ok()?))
+                            })
+                            .collect()
+                    })
+                    .await
+                    .unwrap_or_default();
+                    for (key, json) in matching {
+                        let _ = query
+                            .reply(key, json)
+                            .encoding(Encoding::APPLICATION_JSON)
+                            .await;
+                    }
+                });
             }
         }));
     }

@@ -301,7 +301,8 @@ fn run(mut args: RunArgs) -> anyhow::Result<ExitCode> {
     // No message the aggregator takes in is large (a report is at most 256 KiB, a batch of
     // live records 1 MiB): no peer makes it hold one of the 1 GiB Zenoh allows.
     args.zenoh.max_message_size = Some(MAX_MESSAGE_BYTES);
-    runtime()?.block_on(async {
+    let rt = runtime()?;
+    let result = rt.block_on(async {
         let session = args.zenoh.open().await?;
         let sink = archive.clone().map(|a| a as Arc<dyn Sink>);
         let shared = collect::run(session.clone(), options, sink, shutdown_signal()).await?;
@@ -318,7 +319,11 @@ fn run(mut args: RunArgs) -> anyhow::Result<ExitCode> {
         );
         let _ = session.close().await;
         anyhow::Ok(())
-    })?;
+    });
+    // A query still computing on a blocking thread is not waited for: the archive is
+    // finished, and a stop is obeyed within a second whatever a client asked.
+    rt.shutdown_timeout(std::time::Duration::from_secs(1));
+    result?;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -148,7 +148,8 @@ pub struct MetricComparison {
     pub pairs: u64,
     /// Median of planner − baseline over the pairs.
     pub median_difference: Option<f64>,
-    /// Bootstrap 95% interval of the median difference.
+    /// 95% interval of the median difference: the bootstrap's up to 100 pairs, order
+    /// statistics' beyond.
     pub median_difference_ci95: Option<[f64; 2]>,
     /// Wilcoxon's signed-rank test, two-sided; `null` without a non-zero difference.
     pub wilcoxon_p: Option<f64>,
@@ -196,6 +197,14 @@ pub struct Comparison {
     pub tests: u64,
     pub metrics: Vec<MetricComparison>,
     pub success: Vec<SuccessComparison>,
+    /// Planners not compared because one answer compares at most 64 (by name, after the
+    /// baseline); narrow the query with `planner=` to see them. Absent when none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub planners_left_out: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// Which side of a comparison is better, when the difference counts.

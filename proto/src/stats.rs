@@ -95,6 +95,19 @@ pub enum FilterError {
     TooManyValues { name: String },
     #[error("a value of `{name}` is longer than {MAX_QUERY_VALUE_BYTES} bytes")]
     ValueTooLong { name: String },
+    #[error("the query's parameters are {0} bytes (at most {MAX_QUERY_BYTES})")]
+    QueryTooLong(usize),
+}
+
+/// Longest query, all its parameters, in bytes: checked before they are split.
+pub const MAX_QUERY_BYTES: usize = 64 * 1024;
+
+/// A query's parameters, `bytes` long, against [`MAX_QUERY_BYTES`].
+pub fn check_query_size(bytes: usize) -> Result<(), FilterError> {
+    if bytes > MAX_QUERY_BYTES {
+        return Err(FilterError::QueryTooLong(bytes));
+    }
+    Ok(())
 }
 
 /// Most parameters one query may have (each of its filters, `group_by`, a comparison's).
@@ -123,11 +136,17 @@ impl StatsFilter {
             if value.len() > MAX_QUERY_VALUE_BYTES {
                 return Err(FilterError::ValueTooLong { name: name.into() });
             }
+            // At most one more item than a list may hold is split off: a value of a
+            // thousand items costs no more than one of MAX_QUERY_VALUES + 1.
             let items: Vec<&str> = value
                 .split([',', '|'])
                 .map(str::trim)
                 .filter(|s| !s.is_empty())
+                .take(MAX_QUERY_VALUES + 1)
                 .collect();
+            if items.len() > MAX_QUERY_VALUES {
+                return Err(FilterError::TooManyValues { name: name.into() });
+            }
             if items.is_empty() {
                 if FILTER_PARAMETERS.contains(&name) || name.starts_with(LABEL_PARAMETER) {
                     return Err(FilterError::EmptyValue { name: name.into() });

@@ -236,19 +236,32 @@ async fn a_second_aggregator_on_the_same_archive_folder_fails_and_touches_nothin
     drop(first);
 }
 
-/// A report as big as `bytes` of incompressible text, so that writing it fills a small disk.
-fn huge_report(robot: &str, run_id: &str, bytes: usize) -> RunReport {
+/// A report as big as the bounds let one be (`fleet_proto::bounds`), of incompressible text:
+/// the longest reason, 16 labels and 64 rejected topics of random characters, about 21 KiB.
+fn big_report(robot: &str, run_id: &str) -> RunReport {
+    use fleet_proto::bounds::{MAX_NAME, MAX_REASON, MAX_REJECTED_TOPICS};
+    use fleet_proto::task::{MAX_LABELS, MAX_LABEL_VALUE};
     let mut r = run_report(robot, run_id, "dwa", 12.0);
-    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-    r.reason = (0..bytes)
-        .map(|_| {
-            // xorshift64: text zstd cannot shrink much.
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            char::from(b'!' + (x % 90) as u8)
-        })
-        .collect();
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15 ^ run_id.len() as u64;
+    let mut text = |n: usize| -> String {
+        (0..n)
+            .map(|_| {
+                // xorshift64: text zstd cannot shrink much.
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                char::from(b'!' + (x % 90) as u8)
+            })
+            .collect()
+    };
+    r.reason = text(MAX_REASON);
+    for k in 0..MAX_LABELS {
+        r.labels.insert(format!("k{k}"), text(MAX_LABEL_VALUE));
+    }
+    for _ in 0..MAX_REJECTED_TOPICS {
+        r.rejected_messages.insert(text(MAX_NAME), 1);
+    }
+    assert_eq!(fleet_proto::bounds::check_report(&r), Ok(()));
     r
 }
 
@@ -283,36 +296,49 @@ async fn when_the_archive_disk_fills_reports_are_counted_but_not_acknowledged() 
         show_logs(dir.path())
     );
 
-    // A report bigger than the space left, then a small one.
-    let huge = huge_report("bot1", "huge", 1 << 20);
-    put_report(&client, &huge).await;
-    let s = wait_status(&client, "full", Duration::from_secs(20), |s| {
-        s["runs"] == 2 && !s["archive_error"].is_null()
-    })
-    .await;
-    assert_eq!(s["runs"], 2, "{s}\n{}", show_logs(dir.path()));
+    // Reports as big as they may be, until one does not fit: it, and every later one, is
+    // counted but not acknowledged.
+    let mut big = Vec::new();
+    let s = loop {
+        let r = big_report("bot1", &format!("big{}", big.len()));
+        put_report(&client, &r).await;
+        big.push(r);
+        let n = big.len() + 1;
+        let s = wait_status(&client, "full", Duration::from_secs(20), |s| s["runs"] == n).await;
+        assert_eq!(s["runs"], n, "{s}\n{}", show_logs(dir.path()));
+        if !s["archive_error"].is_null() || big.len() > 100 {
+            break s;
+        }
+    };
+    let n = big.len() as u64;
     assert_eq!(s["not_archived"], 1, "{s}");
+    assert_eq!(
+        s["acknowledged"], n,
+        "before and the big ones that fit: {s}"
+    );
     let why = s["archive_error"].as_str().unwrap_or_default().to_owned();
     assert!(why.contains("too large"), "the status says why: {why}");
+    let acked_before = acks.try_iter().count() as u64;
     put_report(&client, &run_report("bot2", "after", "rpp", 14.0)).await;
     // Offered again (an agent's spool resync): counted once, still not acknowledged.
-    put_report(&client, &huge).await;
+    let failed = big.last().cloned().expect("a report that did not fit");
+    put_report(&client, &failed).await;
     let s = wait_status(&client, "full", Duration::from_secs(20), |s| {
-        s["runs"] == 3 && s["duplicate_reports"] == 1
+        s["runs"] == n + 2 && s["duplicate_reports"] == 1
     })
     .await;
     assert_eq!(
         (&s["runs"], &s["not_archived"], &s["duplicate_reports"]),
-        (&3.into(), &2.into(), &1.into()),
+        (&(n + 2).into(), &2.into(), &1.into()),
         "{s}"
     );
-    assert_eq!(s["acknowledged"], 1, "{s}");
-    assert_eq!(stats(&client).await[0].runs, 3);
+    assert_eq!(s["acknowledged"], n, "{s}");
+    assert_eq!(stats(&client).await[0].runs, n + 2);
     tokio::time::sleep(Duration::from_millis(500)).await;
     let later: Vec<String> = acks.try_iter().collect();
     assert!(
         later.is_empty(),
-        "no acknowledgement after the failure: {later:?}"
+        "no acknowledgement after the failure ({acked_before} before it): {later:?}"
     );
 
     // The program ends with the error; the report archived before the failure reads back.
@@ -327,7 +353,12 @@ async fn when_the_archive_disk_fills_reports_are_counted_but_not_acknowledged() 
     fleet_aggregator::archive::recover(&copy).unwrap();
     let contents = fleet_aggregator::archive::read_archive(&copy).unwrap();
     let runs: BTreeSet<String> = contents.reports.into_iter().map(|r| r.run_id).collect();
-    assert_eq!(runs, BTreeSet::from(["before".to_owned()]));
+    let mut want: BTreeSet<String> = big[..big.len() - 1]
+        .iter()
+        .map(|r| r.run_id.clone())
+        .collect();
+    want.insert("before".to_owned());
+    assert_eq!(runs, want);
 }
 
 /// The example configurations shipped in `config/`.

@@ -12,10 +12,20 @@
 //!
 //! # Per planner and metric (pairs where both runs define the metric)
 //!
-//! - `difference` = planner − baseline, per pair; its median (type 7), and a percentile
-//!   bootstrap 95% interval of the median: [`BOOTSTRAP_RESAMPLES`] resamples of the pairs
-//!   with replacement from a SplitMix64 generator seeded with the query's seed (default
-//!   [`DEFAULT_SEED`]), the 2.5 % and 97.5 % quantiles (type 7) of their medians.
+//! - `difference` = planner − baseline, per pair; its median (type 7), and a 95% interval of
+//!   the median. Up to [`BOOTSTRAP_MAX_PAIRS`] differences, the percentile bootstrap:
+//!   [`BOOTSTRAP_RESAMPLES`] resamples of the pairs with replacement from a SplitMix64
+//!   generator seeded with the query's seed (default [`DEFAULT_SEED`]), the 2.5 % and 97.5 %
+//!   quantiles (type 7) of their medians. Beyond, the distribution-free interval of the
+//!   median from order statistics, which the bootstrap approximates there: `[x_(q), x_(n+1-q)]`
+//!   with `q` the 2.5 % quantile of Binomial(n, 1/2) (coverage at least 95 %); its cost is
+//!   one sort, where the bootstrap's would grow with the pairs.
+//!
+//! # Cost
+//!
+//! At most [`MAX_COMPARED_PLANNERS`] planners (besides the baseline, by name) are compared in
+//! one answer; the others are left out and counted in `planners_left_out`. With the bound on
+//! the bootstrap, an answer costs at most a few hundred milliseconds whatever the runs.
 //! - Wilcoxon's signed-rank test, two-sided: zero differences are dropped (Wilcoxon's
 //!   treatment), the absolute differences ranked with average ranks for ties. Exact (the
 //!   distribution of W+ counted) when at most [`EXACT_MAX`] differences remain and none tie;
@@ -44,6 +54,10 @@ use statrs::distribution::{Binomial, ContinuousCDF, DiscreteCDF, Normal};
 
 /// Bootstrap resamples of the median difference.
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+/// Most differences whose median's interval is bootstrapped; beyond, order statistics.
+pub const BOOTSTRAP_MAX_PAIRS: usize = 100;
+/// Most planners compared with the baseline in one answer.
+pub const MAX_COMPARED_PLANNERS: usize = 64;
 /// Most non-zero differences for which Wilcoxon's test is exact (without ties).
 pub const EXACT_MAX: usize = 50;
 
@@ -134,6 +148,32 @@ pub fn median(values: &[f64]) -> Option<f64> {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     Some(quantile_sorted(&v, 0.5))
+}
+
+/// The 95% interval of the median of `values`: the percentile bootstrap from `seed` up to
+/// [`BOOTSTRAP_MAX_PAIRS`] values, the order-statistic interval beyond (see the module doc).
+pub fn median_ci95(values: &[f64], seed: u64) -> Option<[f64; 2]> {
+    if values.len() <= BOOTSTRAP_MAX_PAIRS {
+        bootstrap_median_ci95(values, seed)
+    } else {
+        order_statistic_median_ci95(values)
+    }
+}
+
+/// The distribution-free 95% interval of the median: `[x_(q), x_(n+1-q)]` (1-based order
+/// statistics), `q` the smallest count with P(Binomial(n, 1/2) <= q) >= 0.025.
+pub fn order_statistic_median_ci95(values: &[f64]) -> Option<[f64; 2]> {
+    let n = values.len();
+    if n == 0 {
+        return None;
+    }
+    let q = Binomial::new(0.5, n as u64)
+        .map(|b| b.inverse_cdf(0.025))
+        .unwrap_or(0)
+        .clamp(1, n as u64) as usize;
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    Some([v[q - 1], v[n - q]])
 }
 
 /// The percentile bootstrap 95% interval of the median of `values`, from `seed`.
@@ -314,8 +354,11 @@ pub fn compare<'a>(
     };
     let mut out_metrics = Vec::new();
     let mut out_success = Vec::new();
+    let mut planners_left_out = 0;
     if let Some(base) = &baseline {
-        for planner in planners.iter().filter(|p| *p != base) {
+        let others: Vec<&str> = planners.iter().copied().filter(|p| p != base).collect();
+        planners_left_out = others.len().saturating_sub(MAX_COMPARED_PLANNERS) as u64;
+        for planner in others.into_iter().take(MAX_COMPARED_PLANNERS) {
             let pairs = pairs(&runs, planner, base);
             for &m in &metrics {
                 let d: Vec<f64> = pairs
@@ -337,7 +380,7 @@ pub fn compare<'a>(
                     lower_is_better: m.lower_is_better(),
                     pairs: d.len() as u64,
                     median_difference: median(&d),
-                    median_difference_ci95: bootstrap_median_ci95(&d, query.seed),
+                    median_difference_ci95: median_ci95(&d, query.seed),
                     wilcoxon_p: w.map(|w| w.p),
                     wilcoxon_method: w.map(|w| {
                         if w.exact {
@@ -419,6 +462,7 @@ pub fn compare<'a>(
         tests: family.len() as u64,
         metrics: out_metrics,
         success: out_success,
+        planners_left_out,
     }
 }
 
@@ -521,6 +565,64 @@ mod tests {
         assert_eq!(bootstrap_median_ci95(&[], 1), None);
         // SplitMix64's first output for seed 0 (the reference implementation's).
         assert_eq!(SplitMix64::new(0).next_u64(), 0xe220_a839_7b1d_cdaf);
+    }
+
+    #[test]
+    fn many_pairs_take_the_order_statistic_interval_of_the_median() {
+        // 0, 1, ..., 1000 shuffled: n = 1001. The 2.5 % quantile of Binomial(1001, 1/2),
+        // summed here from its probabilities (logs of binomial coefficients): the smallest q
+        // with P(B <= q) >= 0.025.
+        let n = 1001_usize;
+        let ln_fact: Vec<f64> = std::iter::once(0.0)
+            .chain((1..=n).scan(0.0, |acc, k| {
+                *acc += (k as f64).ln();
+                Some(*acc)
+            }))
+            .collect();
+        let mut cdf = 0.0;
+        let mut q = 0;
+        for k in 0..=n {
+            cdf += (ln_fact[n] - ln_fact[k] - ln_fact[n - k] - n as f64 * 2f64.ln()).exp();
+            if cdf >= 0.025 {
+                q = k;
+                break;
+            }
+        }
+        assert!((469..=471).contains(&q), "{q}");
+        let mut values: Vec<f64> = (0..n).map(|k| ((k * 389) % n) as f64).collect();
+        values.rotate_left(17);
+        // x_(q) = q - 1 and x_(n + 1 - q) = n - q for the values 0..n-1.
+        let want = [(q - 1) as f64, (n - q) as f64];
+        assert_eq!(median_ci95(&values, 7), Some(want));
+        assert_eq!(order_statistic_median_ci95(&values), Some(want));
+        // Up to the bound, the bootstrap (its interval depends on the seed).
+        let few = &values[..BOOTSTRAP_MAX_PAIRS];
+        assert_eq!(median_ci95(few, 7), bootstrap_median_ci95(few, 7));
+    }
+
+    #[test]
+    fn one_answer_compares_at_most_so_many_planners_and_says_how_many_were_left_out() {
+        let mut reports = vec![run("base", "b", "t1", None, 10.0, true)];
+        for k in 0..MAX_COMPARED_PLANNERS + 6 {
+            reports.push(run(
+                &format!("p{k:03}"),
+                &format!("r{k}"),
+                "t1",
+                None,
+                9.0,
+                true,
+            ));
+        }
+        let q = CompareQuery {
+            baseline: Some("base".into()),
+            ..CompareQuery::default()
+        };
+        let c = compare(&q, &reports);
+        assert_eq!(c.planners_left_out, 6);
+        let compared: std::collections::BTreeSet<&str> =
+            c.success.iter().map(|s| s.planner.as_str()).collect();
+        assert_eq!(compared.len(), MAX_COMPARED_PLANNERS);
+        assert!(compared.contains("p000") && !compared.contains("p069"));
     }
 
     fn run(planner: &str, id: &str, task: &str, seed: Option<u64>, tt: f64, ok: bool) -> RunReport {
