@@ -2,6 +2,9 @@
 //! metric and label, one row per live record with its run's keys, as CSV or JSON Lines,
 //! written to any `io::Write`. The CSV has a header, one value per cell, empty cells where a
 //! value is undefined, and nothing else, so that `pandas.read_csv(path)` reads it as it is.
+//! Text cells of the CSV have their control characters escaped and a leading `'` where a
+//! spreadsheet would take them for a formula ([`fleet_edge::format::csv_text`]); JSON Lines
+//! carry text as it is, and counts and seeds as exact integers.
 //!
 //! ```
 //! use fleet_aggregator::export::{runs_csv, EXPORT_RUN_COLUMNS};
@@ -19,7 +22,7 @@
 use std::collections::BTreeSet;
 use std::io::Write;
 
-use fleet_edge::format::machine;
+use fleet_edge::format::{csv_text, machine, visible};
 use fleet_proto::archive::LiveRecord;
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::RunReport;
@@ -78,62 +81,99 @@ pub fn run_header(runs: &[RunReport]) -> Vec<String> {
     header
 }
 
+/// One cell of a run row, typed: text, an integer, or a measured value.
+enum Cell {
+    /// Text from the report (names, the task, the reason, label values); empty when absent.
+    Text(String),
+    /// A count or a seed: an integer, exact in every export.
+    Int(Option<u64>),
+    /// A measured value: a floating-point number.
+    Num(Option<f64>),
+}
+
+impl Cell {
+    /// The cell as CSV text: text cells [`csv_text`] (control characters escaped, a leading
+    /// `'` before what a spreadsheet would run as a formula), numbers as they read back.
+    fn csv(&self) -> String {
+        match self {
+            Cell::Text(t) => csv_text(t),
+            Cell::Int(v) => v.map(|v| v.to_string()).unwrap_or_default(),
+            Cell::Num(v) => machine(*v),
+        }
+    }
+
+    /// The cell as JSON: empty or absent is `null`, integers JSON integers, measured values
+    /// JSON numbers, text as it is (JSON escapes control characters itself).
+    fn json(self) -> serde_json::Value {
+        use serde_json::Value;
+        match self {
+            Cell::Text(t) if t.is_empty() => Value::Null,
+            Cell::Text(t) => Value::String(t),
+            Cell::Int(v) => v.map_or(Value::Null, Value::from),
+            Cell::Num(v) => v
+                .and_then(serde_json::Number::from_f64)
+                .map_or(Value::Null, Value::Number),
+        }
+    }
+}
+
 /// One run as the cells of [`run_header`] (with the label keys `keys`).
-fn run_row(r: &RunReport, keys: &[String]) -> Vec<String> {
+fn run_row(r: &RunReport, keys: &[String]) -> Vec<Cell> {
+    let text = |t: &str| Cell::Text(t.to_owned());
     let mut row = vec![
-        r.robot.clone(),
-        r.run_id.clone(),
-        r.planner.clone(),
-        r.map.clone().unwrap_or_default(),
-        r.task.clone().unwrap_or_default(),
-        r.seed.map(|s| s.to_string()).unwrap_or_default(),
-        r.outcome.to_string(),
-        r.reason.clone(),
-        r.started_at.to_string(),
-        r.ended_at.to_string(),
-        r.records.to_string(),
-        r.rejected_records.to_string(),
-        r.d_safe.to_string(),
-        machine(r.start.map(|s| s.x)),
-        machine(r.start.map(|s| s.y)),
-        machine(r.start.map(|s| s.theta)),
-        r.goal.x.to_string(),
-        r.goal.y.to_string(),
+        text(&r.robot),
+        text(&r.run_id),
+        text(&r.planner),
+        text(r.map.as_deref().unwrap_or_default()),
+        text(r.task.as_deref().unwrap_or_default()),
+        Cell::Int(r.seed),
+        Cell::Text(r.outcome.to_string()),
+        text(&r.reason),
+        Cell::Num(Some(r.started_at)),
+        Cell::Num(Some(r.ended_at)),
+        Cell::Int(Some(r.records)),
+        Cell::Int(Some(r.rejected_records)),
+        Cell::Num(Some(r.d_safe)),
+        Cell::Num(r.start.map(|s| s.x)),
+        Cell::Num(r.start.map(|s| s.y)),
+        Cell::Num(r.start.map(|s| s.theta)),
+        Cell::Num(Some(r.goal.x)),
+        Cell::Num(Some(r.goal.y)),
     ];
-    row.extend(Metric::ALL.iter().map(|&m| machine(r.metrics.get(m))));
+    row.extend(Metric::ALL.iter().map(|&m| Cell::Num(r.metrics.get(m))));
     row.extend(
         ExtraMetric::ALL
             .iter()
-            .map(|&m| machine(r.extra_metrics.get(m))),
+            .map(|&m| Cell::Num(r.extra_metrics.get(m))),
     );
     row.extend(
         keys.iter()
-            .map(|k| r.labels.get(k).cloned().unwrap_or_default()),
+            .map(|k| text(r.labels.get(k).map(String::as_str).unwrap_or_default())),
     );
     row
 }
 
-/// Writes one CSV row per run, with a header.
+/// Writes one CSV row per run, with a header. Text cells are [`csv_text`]s.
 pub fn runs_csv(runs: &[RunReport], out: impl Write) -> Result<(), ExportError> {
     let keys = label_keys(runs);
     let mut w = csv::Writer::from_writer(out);
-    w.write_record(run_header(runs))?;
+    w.write_record(run_header(runs).iter().map(|h| visible(h).into_owned()))?;
     for r in runs {
-        w.write_record(run_row(r, &keys))?;
+        w.write_record(run_row(r, &keys).iter().map(Cell::csv))?;
     }
     w.flush()?;
     Ok(())
 }
 
-/// Writes one CSV row per live record, with a header.
+/// Writes one CSV row per live record, with a header. Text cells are [`csv_text`]s.
 pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), ExportError> {
     let mut w = csv::Writer::from_writer(out);
     w.write_record(EXPORT_RECORD_COLUMNS)?;
     for l in records {
         let r = &l.record;
         w.write_record([
-            l.robot.clone(),
-            l.run_id.clone(),
+            csv_text(&l.robot),
+            csv_text(&l.run_id),
             l.seq.to_string(),
             r.t.to_string(),
             r.x.to_string(),
@@ -150,7 +190,8 @@ pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), Export
 }
 
 /// Writes one JSON object per line and run: the columns of [`run_header`] as keys, undefined
-/// values `null`, numbers as numbers.
+/// values `null`, counts and seeds as JSON integers (exact up to 2^64 - 1), measured values
+/// as numbers, text as it is.
 pub fn runs_jsonl(runs: &[RunReport], mut out: impl Write) -> Result<(), ExportError> {
     let keys = label_keys(runs);
     let header = run_header(runs);
@@ -159,7 +200,7 @@ pub fn runs_jsonl(runs: &[RunReport], mut out: impl Write) -> Result<(), ExportE
         let object: serde_json::Map<String, serde_json::Value> = header
             .iter()
             .zip(row)
-            .map(|(k, v)| (k.clone(), cell_value(k, v)))
+            .map(|(k, v)| (k.clone(), v.json()))
             .collect();
         serde_json::to_writer(&mut out, &object)?;
         out.write_all(b"\n")?;
@@ -176,25 +217,6 @@ pub fn records_jsonl(records: &[LiveRecord], mut out: impl Write) -> Result<(), 
     }
     out.flush()?;
     Ok(())
-}
-
-/// A cell as JSON: empty is `null`, a number where the column holds numbers, text otherwise.
-fn cell_value(column: &str, cell: String) -> serde_json::Value {
-    let text_columns = [
-        "robot", "run_id", "planner", "map", "task", "outcome", "reason",
-    ];
-    if cell.is_empty() {
-        return serde_json::Value::Null;
-    }
-    if text_columns.contains(&column) || column.starts_with("label.") {
-        return serde_json::Value::String(cell);
-    }
-    match cell.parse::<f64>() {
-        Ok(v) => serde_json::Number::from_f64(v)
-            .map(serde_json::Value::Number)
-            .unwrap_or(serde_json::Value::Null),
-        Err(_) => serde_json::Value::String(cell),
-    }
 }
 
 #[cfg(test)]
@@ -270,7 +292,7 @@ mod tests {
             .collect();
         assert_eq!(lines.len(), 2);
         assert_eq!(lines[0]["travel_time"], 12.5);
-        assert_eq!(lines[0]["seed"], 7.0);
+        assert_eq!(lines[0]["seed"].as_u64(), Some(7));
         assert!(lines[0]["min_obstacle_distance"].is_null());
         assert_eq!(lines[0]["run_id"], "r-1");
         assert_eq!(lines[1]["label.controller"], "v2");

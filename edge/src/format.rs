@@ -13,8 +13,19 @@
 //! - [`machine`]: for programs, the shortest text that reads back as the same `f64`
 //!   (`0.1`, `12`, `1e-7`), and an empty cell for a value that is absent.
 //!
+//! And one rule for text from outside (names of planners, maps, robots, labels, tasks,
+//! reasons) in every output a terminal or a spreadsheet shows:
+//!
+//! - [`visible`]: every control character (C0, DEL, C1: `char::is_control`) written as Rust
+//!   writes it escaped, `\u{1b}` for ESC, `\u{d}` for a carriage return, so that no escape
+//!   sequence reaches a terminal raw; the rest as it is.
+//! - [`csv_text`]: a CSV text cell: [`visible`], and a leading `'` when the text starts with
+//!   `=`, `+`, `-`, `@`, a tab or a carriage return (OWASP's rule against formula injection),
+//!   so that a spreadsheet shows it as text. Numeric cells are not text cells: `-1.5` stays a
+//!   number.
+//!
 //! ```
-//! use fleet_edge::format::{cell, machine, number, p_value};
+//! use fleet_edge::format::{cell, csv_text, machine, number, p_value, visible};
 //!
 //! assert_eq!(number(0.25), "0.250");
 //! assert_eq!(number(0.000123), "1.23e-4");
@@ -22,6 +33,9 @@
 //! assert_eq!(p_value(0.0000321), "3.2e-5");
 //! assert_eq!(machine(Some(0.1)), "0.1");
 //! assert_eq!(machine(None), "");
+//! assert_eq!(visible("dwa\u{1b}[2J"), "dwa\\u{1b}[2J");
+//! assert_eq!(csv_text("=1+2"), "'=1+2");
+//! assert_eq!(csv_text("\tx"), "'\\u{9}x");
 //! ```
 
 /// A number for people: three decimals, or three significant digits in scientific notation
@@ -52,6 +66,35 @@ pub fn p_value(p: f64) -> String {
 /// is absent.
 pub fn machine(v: Option<f64>) -> String {
     v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// Text for a terminal, Markdown or CSV: each control character as `\u{<hex>}`; borrowed when
+/// there is none.
+pub fn visible(text: &str) -> std::borrow::Cow<'_, str> {
+    if !text.chars().any(char::is_control) {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len() + 8);
+    for c in text.chars() {
+        if c.is_control() {
+            out.push_str(&format!("\\u{{{:x}}}", u32::from(c)));
+        } else {
+            out.push(c);
+        }
+    }
+    std::borrow::Cow::Owned(out)
+}
+
+/// A CSV text cell: [`visible`], with a leading `'` when the text starts with `=`, `+`, `-`,
+/// `@`, a tab or a carriage return.
+pub fn csv_text(text: &str) -> String {
+    let formula = text.starts_with(['=', '+', '-', '@', '\t', '\r']);
+    let shown = visible(text);
+    if formula {
+        format!("'{shown}")
+    } else {
+        shown.into_owned()
+    }
 }
 
 #[cfg(test)]
