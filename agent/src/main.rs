@@ -414,7 +414,35 @@ fn main() -> ExitCode {
     }
 }
 
+/// Refuses a name from a flag that holds a control character: it would reach the reports,
+/// the fleet keys and every terminal that shows them. The error shows the name escaped.
+fn check_name(flag: &str, name: &str) -> anyhow::Result<()> {
+    if let Some(c) = name.chars().find(|c| c.is_control()) {
+        anyhow::bail!(
+            "{flag} {name:?} holds the control character {c:?}: names may not hold control \
+             characters"
+        );
+    }
+    Ok(())
+}
+
+/// The names the flags of `command` give, checked by [`check_name`].
+fn check_names(command: &Command) -> anyhow::Result<()> {
+    let (robot, planner, run) = match command {
+        Command::Run(a) => (&a.robot, &a.planner, &a.run),
+        Command::Replay(a) => (&a.robot, &a.planner, &a.run),
+        Command::Evaluate { .. } => return Ok(()),
+    };
+    check_name("--robot", robot)?;
+    check_name("--planner", planner)?;
+    if let Some(map) = &run.map_name {
+        check_name("--map-name", map)?;
+    }
+    Ok(())
+}
+
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    check_names(&cli.command)?;
     match cli.command {
         Command::Run(args) => run_agent(*args),
         Command::Replay(args) => replay_bag(*args),

@@ -15,6 +15,7 @@
 use std::time::Duration;
 
 use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
+use fleet_edge::format::visible;
 use fleet_proto::compare::{CompareQuery, Comparison};
 use fleet_proto::groups::GroupedStats;
 use fleet_proto::keys;
@@ -57,6 +58,15 @@ pub struct Merged {
     pub unreadable: u64,
 }
 
+/// Aggregators' names for a terminal, comma-separated, control characters escaped.
+fn shown_names(names: &[String]) -> String {
+    names
+        .iter()
+        .map(|n| visible(n).into_owned())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 impl std::fmt::Display for Merged {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
@@ -64,7 +74,7 @@ impl std::fmt::Display for Merged {
             "{} aggregators ({}) answered with {} runs in all; their {} collected runs merged \
              by (robot, run_id) into {} distinct runs",
             self.aggregators,
-            self.names.join(", "),
+            shown_names(&self.names),
             self.answered,
             self.collected,
             self.stats.runs
@@ -322,7 +332,9 @@ impl<T> Served<T> {
     /// What answered, in words: `answered by aggregator main`, or how the runs were merged.
     pub fn how(&self) -> String {
         match self {
-            Served::One { aggregator, .. } => format!("answered by aggregator {aggregator}"),
+            Served::One { aggregator, .. } => {
+                format!("answered by aggregator {}", visible(aggregator))
+            }
             Served::Merged {
                 aggregators,
                 collected,
@@ -332,7 +344,7 @@ impl<T> Served<T> {
                 "{} aggregators ({}) answered; their {collected} collected runs merged by \
                  (robot, run_id) into {distinct} distinct runs",
                 aggregators.len(),
-                aggregators.join(", ")
+                shown_names(aggregators)
             ),
         }
     }

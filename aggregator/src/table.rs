@@ -4,13 +4,77 @@
 //! into several tables of planners when more would not fit in [`TABLE_WIDTH`] columns.
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
-use fleet_edge::format::{machine, number};
+use fleet_edge::format::{csv_text, machine, number, visible};
 use fleet_proto::groups::{GroupStats, GroupedStats};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 
 use crate::compare::{Better, Comparison};
 use fleet_proto::stats::{FleetStats, PlannerStats};
 use fleet_proto::summary::MetricSummary;
+
+/// How names from outside (planners, group keys, the baseline) are written in `format`:
+/// control characters escaped ([`visible`]) in the table and Markdown (where `|` is escaped
+/// too, so that a name stays in its cell), [`csv_text`] in CSV; JSON escapes them itself.
+fn shown(format: StatsFormat) -> fn(&str) -> String {
+    match format {
+        StatsFormat::Csv => csv_text,
+        StatsFormat::Markdown => |t| visible(t).replace('|', "\\|"),
+        StatsFormat::Table | StatsFormat::Json => |t| visible(t).into_owned(),
+    }
+}
+
+/// The statistics in `format`; names from outside as [`shown`] writes them.
+pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
+    if format == StatsFormat::Json {
+        return stats_as(format, stats);
+    }
+    let show = shown(format);
+    let mut stats = stats.clone();
+    for p in &mut stats.planners {
+        p.planner = show(&p.planner);
+    }
+    stats_as(format, &stats)
+}
+
+/// Grouped statistics in `format`: the table has groups as columns; Markdown and CSV one row
+/// per group, its key's fields first; JSON as answered. Names from outside as [`shown`]
+/// writes them.
+pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
+    if format == StatsFormat::Json {
+        return grouped_as(format, stats);
+    }
+    let show = shown(format);
+    let mut stats = stats.clone();
+    for field in &mut stats.group_by {
+        *field = show(field);
+    }
+    for g in &mut stats.groups {
+        g.key = std::mem::take(&mut g.key)
+            .into_iter()
+            .map(|(k, v)| (show(&k), show(&v)))
+            .collect();
+    }
+    grouped_as(format, &stats)
+}
+
+/// A paired comparison in `format`: one row per planner and metric (and per planner for the
+/// success rate), corrected p-values below 0.05 marked `*` in the table. Names from outside as
+/// [`shown`] writes them.
+pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
+    if format == StatsFormat::Json {
+        return comparison_as(format, c);
+    }
+    let show = shown(format);
+    let mut c = c.clone();
+    c.baseline = c.baseline.as_deref().map(show);
+    for m in &mut c.metrics {
+        m.planner = show(&m.planner);
+    }
+    for s in &mut c.success {
+        s.planner = show(&s.planner);
+    }
+    comparison_as(format, &c)
+}
 
 /// Output formats of `fleet-aggregator stats` and `report`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -170,9 +234,8 @@ fn key_values(g: &GroupStats, group_by: &[String]) -> Vec<String> {
         .collect()
 }
 
-/// Grouped statistics in `format`: the table has groups as columns; Markdown and CSV one row
-/// per group, its key's fields first; JSON as answered.
-pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
+/// [`render_grouped`] with the names as given.
+fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
     let extra_names: Vec<&str> = ExtraMetric::ALL.iter().map(|m| m.name()).collect();
     let group_counts = |g: &GroupStats| -> Vec<String> {
         vec![
@@ -296,9 +359,8 @@ fn p_value(p: Option<f64>) -> String {
     p.map_or_else(|| "-".into(), fleet_edge::format::p_value)
 }
 
-/// A paired comparison in `format`: one row per planner and metric (and per planner for the
-/// success rate), corrected p-values below 0.05 marked `*` in the table.
-pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
+/// [`render_comparison`] with the names as given.
+fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
     let base = c.baseline.clone().unwrap_or_else(|| "-".into());
     let head = [
         "planner",
@@ -476,8 +538,8 @@ fn better_name(better: Option<Better>, planner: &str, baseline: &str) -> String 
     }
 }
 
-/// The statistics in `format`.
-pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
+/// [`render`] with the names as given.
+fn stats_as(format: StatsFormat, stats: &FleetStats) -> String {
     match format {
         StatsFormat::Json => serde_json::to_string_pretty(stats).unwrap_or_default(),
         StatsFormat::Table => format!(

@@ -29,13 +29,27 @@ pub enum KeyError {
         name: String,
         ch: char,
     },
+    /// A control character: it would reach every terminal and file that shows the name.
+    #[error("{what} {name:?} may not contain the control character {ch:?}")]
+    Control {
+        what: &'static str,
+        name: String,
+        ch: char,
+    },
 }
 
 /// Checks that `name` (a robot, planner, run id or aggregator name) is one chunk of a key
-/// expression: not empty, none of `/ * $ ? # @`, no whitespace.
+/// expression: not empty, none of `/ * $ ? # @`, no whitespace, no control character.
 pub fn check_chunk(what: &'static str, name: &str) -> Result<(), KeyError> {
     if name.is_empty() {
         return Err(KeyError::Empty { what });
+    }
+    if let Some(ch) = name.chars().find(|c| c.is_control()) {
+        return Err(KeyError::Control {
+            what,
+            name: name.to_owned(),
+            ch,
+        });
     }
     if let Some(ch) = name
         .chars()
@@ -245,7 +259,18 @@ mod tests {
     #[test]
     fn names_that_would_break_keys_are_refused() {
         assert!(check_chunk("robot", "bot-1_a.b").is_ok());
-        for bad in ["", "a/b", "a*", "a b", "$x", "a?b", "a#", "@x"] {
+        for bad in [
+            "",
+            "a/b",
+            "a*",
+            "a b",
+            "$x",
+            "a?b",
+            "a#",
+            "@x",
+            "a\u{1b}]0;x",
+            "a\u{9b}",
+        ] {
             assert!(check_chunk("robot", bad).is_err(), "{bad:?}");
         }
         assert!(check_prefix("fleet/site1").is_ok());
