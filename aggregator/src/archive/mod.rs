@@ -218,8 +218,12 @@ pub struct ArchiveContents {
     pub records: Vec<LiveRecord>,
     /// Messages that were not reports or records of this archive.
     pub other_messages: u64,
-    /// Why reading stopped before the end, if it did (a truncated file).
+    /// What was damaged or missing, each with its byte offset in the file (a chunk whose CRC
+    /// does not match, a truncated file, a summary that does not match); the rest was read.
+    /// `None`: the file is intact.
     pub error: Option<String>,
+    /// How many damaged or missing parts `error` names.
+    pub damaged: u64,
 }
 
 /// What [`recover`] did.

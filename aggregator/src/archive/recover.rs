@@ -144,10 +144,11 @@ fn rewrite(bytes: &[u8], tmp: &Path) -> Result<Recovered, ArchiveError> {
     Ok(Recovered { messages, damage })
 }
 
-/// The records of the data section of an MCAP file's `bytes` (after its magic), chunks opened,
-/// each to `f`, until the data section's end. Damage is skipped to the next intact chunk.
-/// Returns what was damaged or missing.
-fn scan(
+/// The records of the data section of an MCAP file's `bytes` (after its magic), chunks opened
+/// (each checked against its size and CRC), each to `f`, until the data section's end, whose
+/// CRC of the data section is checked too. Damage is skipped to the next intact chunk.
+/// Returns what was damaged or missing, each with its byte offset.
+pub(super) fn scan(
     bytes: &[u8],
     mut f: impl FnMut(Record<'_>) -> Result<(), ArchiveError>,
 ) -> Result<Vec<String>, ArchiveError> {
@@ -159,7 +160,19 @@ fn scan(
             return Ok(damage);
         }
         let why = match frame(bytes, pos) {
-            Ok((op::DATA_END, _, _)) => return Ok(damage),
+            Ok((op::DATA_END, body, _)) => {
+                // The CRC of every byte before the data end record (0: not computed).
+                let saved = body
+                    .get(..4)
+                    .and_then(|b| <[u8; 4]>::try_from(b).ok())
+                    .map_or(0, u32::from_le_bytes);
+                if saved != 0 && crc32fast::hash(&bytes[..pos]) != saved {
+                    damage.push(format!(
+                        "the data section's CRC does not match (its end at byte {pos})"
+                    ));
+                }
+                return Ok(damage);
+            }
             Ok((op::CHUNK, body, next)) => match open_chunk(body) {
                 Ok(inner) => match chunk_records(&inner) {
                     Ok(records) => {
@@ -202,7 +215,7 @@ fn scan(
 
 /// The record at `pos`: its opcode, body and where the next one starts. Only the opcodes of
 /// the MCAP specification, and lengths within the file and [`RECORD_LIMIT`], are records.
-fn frame(bytes: &[u8], pos: usize) -> Result<(u8, &[u8], usize), String> {
+pub(super) fn frame(bytes: &[u8], pos: usize) -> Result<(u8, &[u8], usize), String> {
     let head = bytes
         .get(pos..pos + 9)
         .ok_or_else(|| "a record cut short".to_owned())?;
