@@ -50,6 +50,9 @@ pub struct ReportInput<'a> {
     pub maps: &'a BTreeMap<String, OccupancyGrid>,
     pub stats: &'a FleetStats,
     pub comparison: &'a Comparison,
+    /// What the page must say before anything else: runs left out (and why), damaged
+    /// archives. Text, escaped here.
+    pub notes: &'a [String],
 }
 
 fn colour(k: usize) -> RGBColor {
@@ -62,9 +65,11 @@ fn hex(k: usize) -> String {
     format!("#{r:02x}{g:02x}{b:02x}")
 }
 
-/// Text for HTML.
+/// Text for HTML: control characters escaped as the terminal outputs escape them
+/// (`fleet_edge::format::visible`), then HTML's special characters.
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
+    format::visible(s)
+        .replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
         .replace('"', "&quot;")
@@ -96,15 +101,30 @@ pub fn render(input: &ReportInput) -> String {
         planners.len(),
         legend(&planners),
     );
+    for note in input.notes {
+        let _ = writeln!(html, "<p class=\"note\">{}</p>", esc(note));
+    }
     html.push_str(&planner_table(input.stats, &planners));
     html.push_str("<h2>Success rates</h2>\n");
     html.push_str(&success_chart(input.stats, &planners));
     html.push_str(&comparison_table(input.comparison));
     html.push_str("<h2>Metrics per planner and map</h2>\n<div class=\"grid\">\n");
     for metric in AnyMetric::all() {
-        if let Some(svg) = box_plot(metric, input.reports, &planners) {
-            html.push_str(&format!("<figure>{svg}</figure>\n"));
-        }
+        let Some(plot) = box_plot(metric, input.reports, &planners) else {
+            continue;
+        };
+        let note = match plot.left_out {
+            0 => String::new(),
+            n => format!(
+                "<figcaption>{}: {n} value{} left out of this plot (beyond ±{PLOT_LIMIT:e} or not finite)</figcaption>",
+                metric.name(),
+                if n == 1 { "" } else { "s" }
+            ),
+        };
+        html.push_str(&format!(
+            "<figure>{}{note}</figure>\n",
+            plot.svg.unwrap_or_default()
+        ));
     }
     html.push_str("</div>\n<h2>Trajectories</h2>\n");
     html.push_str(&trajectories(input, &planners, &index));
@@ -120,6 +140,7 @@ table.comparison td:nth-child(2){text-align:left}\
 tr.significant td{background:#fff3c4;font-weight:bold}\
 .grid{display:flex;flex-wrap:wrap;gap:12px}\
 figure{margin:0}figcaption{font-size:13px;color:#555}\
+p.note{background:#fff3c4;padding:4px 8px}\
 .swatch{display:inline-block;width:12px;height:12px;margin:0 4px 0 10px;vertical-align:middle}";
 
 fn legend(planners: &[&str]) -> String {
@@ -252,22 +273,42 @@ fn success_chart(stats: &FleetStats, planners: &[&str]) -> String {
     .unwrap_or_default()
 }
 
+/// The largest magnitude a box plot draws. The plots draw in `f32` (plotters' boxes), whose
+/// range ends near 3.4e38, and their axes' ticks need a range that `f32` resolves: a value
+/// beyond this is left out of the plot and counted, never drawn (1e39 as an `f32` is
+/// infinite, and the axis code would not end).
+pub const PLOT_LIMIT: f64 = 1e12;
+
+/// A box plot, and how many defined values it left out.
+struct BoxPlot {
+    /// The SVG; `None` when nothing was left to draw, or the chart failed.
+    svg: Option<String>,
+    /// Values beyond ±[`PLOT_LIMIT`] or not finite.
+    left_out: usize,
+}
+
 /// Box plots of one metric: per map, one box per planner; `None` when no run defines it.
-fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Option<String> {
+fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Option<BoxPlot> {
     let mut values: BTreeMap<(&str, &str), Vec<f64>> = BTreeMap::new();
+    let mut left_out = 0;
     for r in reports {
-        if let Some(v) = metric
-            .get(&r.metrics, &r.extra_metrics)
-            .filter(|v| v.is_finite())
-        {
-            values
-                .entry((r.map.as_deref().unwrap_or("unknown"), r.planner.as_str()))
-                .or_default()
-                .push(v);
+        let Some(v) = metric.get(&r.metrics, &r.extra_metrics) else {
+            continue;
+        };
+        if !(v.is_finite() && v.abs() <= PLOT_LIMIT) {
+            left_out += 1;
+            continue;
         }
+        values
+            .entry((r.map.as_deref().unwrap_or("unknown"), r.planner.as_str()))
+            .or_default()
+            .push(v);
     }
     if values.is_empty() {
-        return None;
+        return (left_out > 0).then_some(BoxPlot {
+            svg: None,
+            left_out,
+        });
     }
     let maps: Vec<&str> = values
         .keys()
@@ -282,16 +323,18 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
             (a.min(v), b.max(v))
         });
     // A metric equal on every run (no contact at all, say) gets a visible range around it.
+    // And never a range narrower than f32 resolves at these magnitudes.
     let pad = if hi - lo < 1e-12 {
         hi.abs().max(1.0) * 0.5
     } else {
         ((hi - lo) * 0.08).max(1e-9)
-    };
+    }
+    .max(lo.abs().max(hi.abs()) * 1e-4);
     let (y0, y1) = ((lo - pad) as f32, (hi + pad) as f32);
     let n = maps.len() as i32;
     let width = (120 + maps.len() as u32 * (30 + 26 * planners.len() as u32)).clamp(360, 1100);
     let box_w = 18u32;
-    svg_of((width, 300), |root| {
+    let svg = svg_of((width, 300), |root| {
         let mut chart = ChartBuilder::on(&root)
             .margin(12)
             .caption(
@@ -330,7 +373,8 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
             }
         }
         Ok(())
-    })
+    });
+    Some(BoxPlot { svg, left_out })
 }
 
 fn comparison_table(c: &Comparison) -> String {

@@ -332,7 +332,12 @@ fn load_archive(dir: &Path) -> anyhow::Result<(Vec<RunReport>, Vec<RunReport>)> 
         }
         let contents = archive::read_archive(&file)?;
         if let Some(e) = contents.error {
-            tracing::warn!("{}: read up to damage: {e}", file.display());
+            tracing::warn!(
+                "{}: {} damaged parts: {e}; the runs in them are not read back (their agents \
+                 offer those still in their spools again)",
+                file.display(),
+                contents.damaged
+            );
         }
         reports.extend(contents.reports);
         conflicts.extend(contents.conflicts);
@@ -392,11 +397,31 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
     if args.live {
         reports = live_runs(&args.live_args, &StatsFilter::default())?;
     }
+    let mut notes = Vec::new();
+    let mut skipped_any = false;
     if let Some(d_safe) = args.d_safe {
-        reevaluate(&mut reports, &records, d_safe)?;
+        let skipped = reevaluate(&mut reports, &records, d_safe)?;
+        if !skipped.is_empty() {
+            skipped_any = true;
+            let note = skipped_note(&skipped);
+            eprintln!("fleet-aggregator: {note}");
+            notes.push(note);
+        }
+    }
+    if damaged {
+        notes.push(
+            "some archive files are damaged: the runs in their damaged parts are missing \
+             (fleet-aggregator says where on stderr)"
+                .to_owned(),
+        );
     }
     let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
     print!("{}", render(args.format, &stats));
+    if matches!(args.format, StatsFormat::Table | StatsFormat::Markdown) {
+        for note in &notes {
+            println!("{}", fleet_edge::format::visible(note));
+        }
+    }
     if let Some(path) = &args.html {
         let query = CompareQuery {
             baseline: args.baseline.clone(),
@@ -412,6 +437,7 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
             maps: &maps,
             stats: &stats,
             comparison: &comparison,
+            notes: &notes,
         });
         std::fs::write(path, html).with_context(|| format!("cannot write {}", path.display()))?;
         eprintln!(
@@ -419,11 +445,33 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
             path.display()
         );
     }
-    Ok(if damaged {
+    Ok(if damaged || skipped_any {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// A run left out of a report, and why.
+struct Skipped {
+    robot: String,
+    run_id: String,
+    why: String,
+}
+
+/// The runs left out, in one line: how many, and each with its reason (names escaped).
+fn skipped_note(skipped: &[Skipped]) -> String {
+    use fleet_edge::format::visible;
+    let each: Vec<String> = skipped
+        .iter()
+        .map(|s| format!("{}/{}: {}", visible(&s.robot), visible(&s.run_id), s.why))
+        .collect();
+    format!(
+        "{} run{} skipped, not in the statistics: {}",
+        skipped.len(),
+        if skipped.len() == 1 { "" } else { "s" },
+        each.join("; ")
+    )
 }
 
 /// The grids of the reports' maps found in `dir` (`<dir>/<map>/map.yaml` or
@@ -467,13 +515,16 @@ fn load_maps(
 
 /// Recomputes each run's metrics from its archived live records with `d_safe`, through the
 /// metrics engine the agents run. A run without archived records keeps nothing it cannot
-/// back: its metrics are dropped to absent.
+/// back: its metrics are dropped to absent. A run whose own settings the engine refuses (a
+/// robot radius of 0, say) is taken out of `reports` and returned with the reason: one bad
+/// run never stops the others' re-evaluation. A bad `d_safe` is an error.
 fn reevaluate(
-    reports: &mut [RunReport],
+    reports: &mut Vec<RunReport>,
     records: &[archive::LiveRecord],
     d_safe: f64,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<Skipped>> {
     use std::collections::BTreeMap;
+    fleet_core::metrics::MetricsEngine::new(d_safe).context("--d-safe")?;
     let mut by_run: BTreeMap<(&str, &str), Vec<&archive::LiveRecord>> = BTreeMap::new();
     for r in records {
         by_run
@@ -481,11 +532,25 @@ fn reevaluate(
             .or_default()
             .push(r);
     }
-    for report in reports.iter_mut() {
+    let mut skipped = Vec::new();
+    let mut keep = vec![true; reports.len()];
+    for (report, keep) in reports.iter_mut().zip(&mut keep) {
         let radius = report
             .robot_radius
             .unwrap_or(fleet_core::runs::TrackerConfig::new("", "").robot_radius);
-        let mut engine = fleet_core::metrics::MetricsEngine::with_robot_radius(d_safe, radius)?;
+        let mut engine = match fleet_core::metrics::MetricsEngine::with_robot_radius(d_safe, radius)
+        {
+            Ok(engine) => engine,
+            Err(e) => {
+                skipped.push(Skipped {
+                    robot: report.robot.clone(),
+                    run_id: report.run_id.clone(),
+                    why: format!("cannot be re-evaluated: {e}"),
+                });
+                *keep = false;
+                continue;
+            }
+        };
         let mut run = by_run
             .remove(&(report.robot.as_str(), report.run_id.as_str()))
             .unwrap_or_default();
@@ -507,7 +572,9 @@ fn reevaluate(
         );
         report.d_safe = d_safe;
     }
-    Ok(())
+    let mut keep = keep.into_iter();
+    reports.retain(|_| keep.next().unwrap_or(true));
+    Ok(skipped)
 }
 
 /// Asks `<prefix>/stats` of every aggregator and prints the statistics; several aggregators'
@@ -532,7 +599,10 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     })?;
     match &answer {
         client::Answer::Merged(merged) => eprintln!("{merged}"),
-        client::Answer::One { aggregator, .. } => eprintln!("answered by aggregator {aggregator}"),
+        client::Answer::One { aggregator, .. } => eprintln!(
+            "answered by aggregator {}",
+            fleet_edge::format::visible(aggregator)
+        ),
     }
     print!("{}", render(args.format, answer.stats()));
     Ok(ExitCode::SUCCESS)
@@ -568,7 +638,9 @@ fn live_runs(live: &LiveArgs, filter: &StatsFilter) -> anyhow::Result<Vec<RunRep
     })
 }
 
-/// The reports of archive files and folders, and whether one was damaged.
+/// The reports of archive files and folders, and whether one was damaged. Every file is read
+/// whole but for its damaged parts ([`archive::read_archive`]); each damage is said on stderr
+/// with its file and byte offset, then one warning line counts them.
 fn archived(paths: &[PathBuf]) -> anyhow::Result<(archive::ArchiveContents, bool)> {
     let mut files = Vec::new();
     for path in paths {
@@ -579,20 +651,25 @@ fn archived(paths: &[PathBuf]) -> anyhow::Result<(archive::ArchiveContents, bool
         }
     }
     let mut all = archive::ArchiveContents::default();
-    let mut damaged = false;
+    let (mut damaged_files, mut damages) = (0, 0);
     for file in &files {
         let c = archive::read_archive(file)?;
         if let Some(e) = c.error {
-            eprintln!(
-                "fleet-aggregator: {}: read up to damage: {e}",
-                file.display()
-            );
-            damaged = true;
+            eprintln!("fleet-aggregator: {}: damaged: {e}", file.display());
+            damaged_files += 1;
+            damages += c.damaged;
         }
         all.reports.extend(c.reports);
         all.records.extend(c.records);
     }
-    Ok((all, damaged))
+    if damaged_files > 0 {
+        eprintln!(
+            "fleet-aggregator: warning: {damages} damaged parts in {damaged_files} of {} archive \
+             files; the runs and live records in them are missing from this output",
+            files.len()
+        );
+    }
+    Ok((all, damaged_files > 0))
 }
 
 /// `fleet-aggregator compare`: the paired comparison, live or of archives.
