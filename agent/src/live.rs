@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use fleet_proto::keys;
-use fleet_proto::report::{AgentStatus, RunReport};
+use fleet_proto::report::{AgentStatus, RunReport, SampleBatch};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
@@ -143,8 +143,11 @@ enum SpoolWrite {
     Hold(Box<RunReport>),
     /// Drop a held copy.
     Release(String),
-    /// Store a finished report durably, clear its run's checkpoint, then tell the node.
+    /// Store a finished report durably (its live records flushed first), clear its run's
+    /// checkpoint, then tell the node.
     Report(Box<RunReport>),
+    /// Append live records to their run's records file.
+    Records(SampleBatch),
     /// Delete an acknowledged report (a run of the spool's index).
     Remove { run_id: String, aggregator: String },
 }
@@ -224,6 +227,12 @@ fn spool_writer(
                 if !delay.is_zero() {
                     std::thread::sleep(delay);
                 }
+                if let Err(e) = spool.sync_records(&report.run_id) {
+                    tracing::warn!(
+                        "cannot flush the live records of run {}: {e}",
+                        report.run_id
+                    );
+                }
                 if let Err(e) = spool.put(&report) {
                     let why = format!("cannot spool the report of run {}: {e}", report.run_id);
                     tell(Event::SpoolFailed(why));
@@ -237,6 +246,11 @@ fn spool_writer(
                 }
                 tell(Event::ReportSpooled(report));
             }
+            SpoolWrite::Records(batch) => {
+                if let Err(e) = spool.append_records(&batch) {
+                    tracing::warn!("cannot keep live records of run {}: {e}", batch.run_id);
+                }
+            }
             SpoolWrite::Remove { run_id, aggregator } => match spool.remove(&run_id) {
                 Ok(true) => tracing::info!(
                     "run {run_id} acknowledged by {aggregator}: removed from the spool"
@@ -249,6 +263,47 @@ fn spool_writer(
 }
 
 /// Publishes a run report reliably; a failure leaves it in the spool for a query.
+/// Publishes the live records the spool keeps with `run_id`'s report, in order.
+async fn publish_records(
+    session: &Session,
+    spool: &Spool,
+    prefix: &str,
+    robot: &str,
+    run_id: &str,
+) {
+    let read = {
+        let (spool, run_id) = (spool.clone(), run_id.to_owned());
+        tokio::task::spawn_blocking(move || spool.records(&run_id)).await
+    };
+    let batches = match read {
+        Ok(Ok((batches, 0))) => batches,
+        Ok(Ok((batches, bad))) => {
+            tracing::warn!("run {run_id}: {bad} unreadable lines of its live records skipped");
+            batches
+        }
+        Ok(Err(e)) => {
+            tracing::warn!("cannot read the live records of run {run_id}: {e}");
+            return;
+        }
+        Err(_) => return,
+    };
+    let key = keys::run_samples(prefix, robot, run_id);
+    for batch in batches {
+        let Ok(json) = serde_json::to_vec(&batch) else {
+            continue;
+        };
+        if let Err(e) = session
+            .put(&key, json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            tracing::warn!("cannot publish the live records of run {run_id}: {e}");
+            return;
+        }
+    }
+}
+
 async fn publish_report(session: &Session, key: &str, report: &RunReport) {
     let Ok(json) = serde_json::to_vec(report) else {
         return;
@@ -373,6 +428,10 @@ pub async fn run(
                     }
                     Publication::Offer => {
                         for report in &spool.reports() {
+                            // The run's live records first, then its report: the aggregator
+                            // archives them in that order, and acknowledges the report.
+                            publish_records(&session, &spool, &prefix, &robot, &report.run_id)
+                                .await;
                             let key = keys::run_report(&prefix, &robot, &report.run_id);
                             publish_report(&session, &key, report).await;
                         }
@@ -447,6 +506,7 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("cannot declare the spool queryable: {e}"))?;
     let serve_spool = {
         let (spool, prefix, robot) = (spool.clone(), prefix.clone(), robot.clone());
+        let session = session.clone();
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
                 for report in spool.reports() {
@@ -457,6 +517,8 @@ pub async fn run(
                     if !query.key_expr().intersects(&ke) {
                         continue;
                     }
+                    // Its live records go before the reply, on the same link.
+                    publish_records(&session, &spool, &prefix, &robot, &report.run_id).await;
                     let Ok(json) = serde_json::to_vec(&report) else {
                         continue;
                     };
@@ -502,6 +564,14 @@ pub async fn run(
         checkpoint: left,
         held,
         aggregators: known_aggregators,
+        spooled_records: spool
+            .reports()
+            .into_iter()
+            .map(|r| {
+                let kept = r.records.saturating_sub(r.records_not_spooled);
+                (r.run_id, kept)
+            })
+            .collect(),
     })));
 
     let mut subscribers = Vec::new();
@@ -760,6 +830,7 @@ impl Shared {
                     }
                 });
             }
+            Action::SpoolSamples(batch) => write(SpoolWrite::Records(batch)),
             Action::Checkpoint(run) => write(SpoolWrite::Checkpoint(run)),
             Action::ClearCheckpoint => write(SpoolWrite::ClearCheckpoint),
             Action::Hold(report) => write(SpoolWrite::Hold(report)),

@@ -58,6 +58,14 @@ pub const MAX_AWAITING: usize = 16;
 /// robot sending goal after goal); beyond, the reports in front go without their reference.
 pub const MAX_QUEUED: usize = 1024;
 
+/// Live records of one run kept in the spool with its report (16 minutes at 100 Hz); beyond,
+/// they are published but not kept, and the report says how many (`records_not_spooled`).
+pub const MAX_SPOOLED_RECORDS_PER_RUN: u64 = 100_000;
+
+/// Live records kept in the spool in all, over the runs not yet acknowledged (about 100 MB of
+/// disk); beyond, a run's records are not kept, and its report says so.
+pub const MAX_SPOOLED_RECORDS: u64 = 1_000_000;
+
 /// A run with no message from its robot for this long ends `aborted` (`--silence-timeout`).
 pub const SILENCE_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -160,6 +168,8 @@ pub struct Startup {
     pub held: Vec<RunReport>,
     /// The liveliness keys of the aggregators up already.
     pub aggregators: Vec<String>,
+    /// The live records the spool keeps, by run (see [`MAX_SPOOLED_RECORDS`]).
+    pub spooled_records: BTreeMap<String, u64>,
 }
 
 /// What the node is told.
@@ -237,6 +247,9 @@ pub enum Action {
     OfferSpool,
     /// Publish live records on `key`; tell [`Event::SamplesDropped`] if they cannot go.
     PublishSamples { key: String, batch: SampleBatch },
+    /// Keep live records in the spool beside their run's coming report (before they are
+    /// published: the spool keeps what the network may lose).
+    SpoolSamples(SampleBatch),
     /// Publish the agent's status on `key`.
     PublishStatus { key: String, status: AgentStatus },
     /// Delete an acknowledged report from the spool.
@@ -294,6 +307,11 @@ pub struct Node {
     tracker: RunTracker,
     /// Run ids of the reports the spool holds durably.
     spooled: BTreeSet<String>,
+    /// Live records kept in the spool, by run (the active one, those ended, those spooled),
+    /// and in all; records of the runs not yet reported that were not kept.
+    kept: BTreeMap<String, u64>,
+    kept_total: u64,
+    not_kept: BTreeMap<String, u64>,
     /// The aggregators whose liveliness token was seen (at most `max_aggregators`).
     aggregators: BTreeSet<String>,
     /// When the spool was last offered, and whether an offer waits for its period.
@@ -330,6 +348,9 @@ impl Node {
             config,
             tracker,
             spooled: BTreeSet::new(),
+            kept: BTreeMap::new(),
+            kept_total: 0,
+            not_kept: BTreeMap::new(),
             aggregators: BTreeSet::new(),
             offered_at: None,
             offer_pending: false,
@@ -457,8 +478,13 @@ impl Node {
             checkpoint,
             held,
             aggregators,
+            spooled_records,
         } = startup;
         self.spooled.extend(spooled);
+        self.kept_total = spooled_records
+            .values()
+            .fold(0, |a, &n| a.saturating_add(n));
+        self.kept = spooled_records;
         for key in aggregators {
             self.remember_aggregator(&key);
         }
@@ -654,11 +680,15 @@ impl Node {
                 Output::ClockReset { from, to } => tracing::info!(
                     "the robot's clock went back from {from:.3} s to {to:.3} s: a new clock (a simulator reset?)"
                 ),
-                Output::RunEnded(report) => {
+                Output::RunEnded(mut report) => {
+                    report.records_not_spooled = self.not_kept.remove(&report.run_id).unwrap_or(0);
                     log_end(&report);
                     self.enqueue_ready(*report, out);
                 }
-                Output::RunAwaitsReference(awaiting) => {
+                Output::RunAwaitsReference(mut awaiting) => {
+                    let run_id = &awaiting.report.run_id;
+                    awaiting.report.records_not_spooled =
+                        self.not_kept.remove(run_id).unwrap_or(0);
                     log_end(&awaiting.report);
                     self.await_reference(now, awaiting, out);
                 }
@@ -667,6 +697,18 @@ impl Node {
     }
 
     fn samples(&mut self, batch: SampleBatch, out: &mut Vec<Action>) {
+        // Kept in the spool within the run's and the spool's bounds, else counted.
+        let n = batch.records.len() as u64;
+        let kept = self.kept.get(&batch.run_id).copied().unwrap_or(0);
+        if kept.saturating_add(n) <= MAX_SPOOLED_RECORDS_PER_RUN
+            && self.kept_total.saturating_add(n) <= MAX_SPOOLED_RECORDS
+        {
+            self.kept.insert(batch.run_id.clone(), kept + n);
+            self.kept_total += n;
+            out.push(Action::SpoolSamples(batch.clone()));
+        } else {
+            *self.not_kept.entry(batch.run_id.clone()).or_default() += n;
+        }
         let robot = &self.tracker.config().robot;
         let key = keys::run_samples(&self.config.prefix, robot, &batch.run_id);
         out.push(Action::PublishSamples { key, batch });
@@ -834,10 +876,15 @@ impl Node {
         let robot = self.tracker.config().robot.clone();
         match check_ack(&self.config.prefix, &robot, key, payload, &self.aggregators) {
             // Only a run of the spool's index: nothing else is ever deleted.
-            Ok(ack) if self.spooled.remove(&ack.run_id) => out.push(Action::Remove {
-                run_id: ack.run_id,
-                aggregator: ack.aggregator,
-            }),
+            Ok(ack) if self.spooled.remove(&ack.run_id) => {
+                if let Some(n) = self.kept.remove(&ack.run_id) {
+                    self.kept_total = self.kept_total.saturating_sub(n);
+                }
+                out.push(Action::Remove {
+                    run_id: ack.run_id,
+                    aggregator: ack.aggregator,
+                })
+            }
             Ok(ack) => tracing::debug!(
                 "acknowledgement of run {:?}, not in the spool, ignored",
                 ack.run_id

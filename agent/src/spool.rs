@@ -10,6 +10,13 @@
 //! ([`Spool::reports`], [`Spool::contains`]) never touch the disk, and [`Spool::remove`]
 //! deletes only a file of that index: a run id from the network is looked up, never made
 //! into a path.
+//!
+//! Beside a report, its run's live records: `<run_id>.records`, the run's batches as JSON
+//! Lines, appended as they are published and flushed to disk before the report is stored, so
+//! that an aggregator that was not listening during the run gets the trajectory with the
+//! report. They go with the report's acknowledgement. What the agent keeps of them is bounded
+//! by the node ([`crate::node::MAX_SPOOLED_RECORDS_PER_RUN`]); a file is read back up to
+//! [`MAX_RECORDS_FILE_BYTES`].
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
@@ -17,7 +24,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use fleet_proto::report::RunReport;
+use fleet_proto::report::{RunReport, SampleBatch};
 
 use fleet_core::runs::ActiveRun;
 
@@ -25,6 +32,10 @@ const ACTIVE: &str = "active.json";
 
 /// The folder, inside the spool, of the reports waiting for their reference path.
 const HELD: &str = "held";
+
+/// The largest live records file read back, bytes (the node keeps 100 000 records a run, about
+/// 10 MB).
+pub const MAX_RECORDS_FILE_BYTES: u64 = 64 << 20;
 
 /// Why the spool could not do its job.
 #[derive(Debug, thiserror::Error)]
@@ -254,12 +265,86 @@ impl Spool {
         Ok(())
     }
 
+    /// The live records file of `run_id`, if it can name one.
+    fn records_path(&self, run_id: &str) -> Option<PathBuf> {
+        is_file_name(run_id).then(|| self.dir.join(format!("{run_id}.records")))
+    }
+
+    /// Appends a batch of live records to its run's records file (flushed to disk by
+    /// [`sync_records`](Self::sync_records), before the report is stored).
+    pub fn append_records(&self, batch: &SampleBatch) -> Result<(), SpoolError> {
+        let Some(path) = self.records_path(&batch.run_id) else {
+            return Err(SpoolError::RunId {
+                dir: self.dir.clone(),
+                run_id: batch.run_id.clone(),
+            });
+        };
+        let mut line = serde_json::to_vec(batch).map_err(|source| SpoolError::Encode {
+            path: path.clone(),
+            source,
+        })?;
+        line.push(b'\n');
+        let mut f = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(self.io(&path))?;
+        f.write_all(&line).map_err(self.io(&path))
+    }
+
+    /// Flushes `run_id`'s live records to disk, if it has any.
+    pub fn sync_records(&self, run_id: &str) -> Result<(), SpoolError> {
+        let Some(path) = self.records_path(run_id) else {
+            return Ok(());
+        };
+        match File::open(&path) {
+            Ok(f) => f.sync_all().map_err(self.io(&path)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(source) => Err(SpoolError::Io { path, source }),
+        }
+    }
+
+    /// The live records kept with `run_id`'s report, in the order they were published, and
+    /// how many lines did not read back as a batch of that run (a line cut short by a crash):
+    /// skipped. Nothing beyond [`MAX_RECORDS_FILE_BYTES`] is read.
+    pub fn records(&self, run_id: &str) -> Result<(Vec<SampleBatch>, usize), SpoolError> {
+        let Some(path) = self.records_path(run_id) else {
+            return Ok((Vec::new(), 0));
+        };
+        let file = match File::open(&path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), 0)),
+            Err(source) => return Err(SpoolError::Io { path, source }),
+        };
+        let mut bytes = Vec::new();
+        use std::io::Read;
+        file.take(MAX_RECORDS_FILE_BYTES)
+            .read_to_end(&mut bytes)
+            .map_err(self.io(&path))?;
+        let (mut batches, mut bad) = (Vec::new(), 0);
+        for line in bytes.split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
+            match serde_json::from_slice::<SampleBatch>(line) {
+                Ok(b) if b.run_id == run_id => batches.push(b),
+                _ => bad += 1,
+            }
+        }
+        Ok((batches, bad))
+    }
+
     /// Removes an acknowledged report: the file of the index's entry for `run_id`, if the
-    /// index has one (nothing else is ever deleted). Returns whether it was there.
+    /// index has one (nothing else is ever deleted), and its live records. Returns whether it
+    /// was there.
     pub fn remove(&self, run_id: &str) -> Result<bool, SpoolError> {
         let Some(entry) = self.index().remove(run_id) else {
             return Ok(false);
         };
+        if let Some(path) = self.records_path(&entry.report.run_id) {
+            match fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => tracing::warn!("{}: {e}", path.display()),
+            }
+        }
         match fs::remove_file(&entry.file) {
             Ok(()) => Ok(true),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(true),

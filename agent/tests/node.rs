@@ -45,6 +45,7 @@ fn start(
             checkpoint: Ok(checkpoint),
             held: Vec::new(),
             aggregators: vec![AGG.to_owned()],
+            spooled_records: Default::default(),
         })),
     )
 }
@@ -624,6 +625,7 @@ fn reports_held_by_a_previous_agent_are_stored_saying_why_they_have_no_reference
             checkpoint: Ok(Some(interrupted_run("run-held"))),
             held: vec![held, already],
             aggregators: Vec::new(),
+            spooled_records: Default::default(),
         })),
     );
     let reports = stored(&actions);
@@ -680,7 +682,9 @@ fn live_records_that_cannot_go_are_counted_in_the_status_and_the_report() {
     let messages = run_messages(1000.0);
     feed(&mut node, now, &messages[..41]);
     let batch = node.handle(now, Event::BatchTick);
-    let n = match &batch[..] {
+    // Kept in the spool first, then published.
+    assert!(matches!(&batch[0], Action::SpoolSamples(b) if b.records.len() == 20));
+    let n = match &batch[1..] {
         [Action::PublishSamples { key, batch }] => {
             assert_eq!(
                 key,
@@ -856,4 +860,80 @@ fn the_status_says_how_many_goal_statuses_were_not_read() {
         node.tracker().active().is_none(),
         "finished goals begin no run"
     );
+}
+
+/// The live records that the spool keeps with a run's report are bounded in all: with the
+/// spool nearly full, a run's records are published but not kept, and its report says how
+/// many; once the spooled run is acknowledged, the next run's are kept again.
+#[test]
+fn the_spool_keeps_live_records_within_its_bound_and_the_report_says_what_it_did_not() {
+    let now = Instant::now();
+    let mut t = tracker();
+    t.set_field(walled_field());
+    let mut node = node_with(NodeConfig::new("fleet"), t);
+    let room = 30;
+    node.handle(
+        now,
+        Event::Start(Box::new(Startup {
+            spooled: vec!["old".into()],
+            checkpoint: Ok(None),
+            held: Vec::new(),
+            aggregators: vec![AGG.to_owned()],
+            spooled_records: [(
+                "old".to_owned(),
+                fleet_agent::node::MAX_SPOOLED_RECORDS - room,
+            )]
+            .into(),
+        })),
+    );
+    let spooled_and_published = |actions: &[Action]| -> (u64, u64) {
+        let count = |b: &fleet_proto::report::SampleBatch| b.records.len() as u64;
+        actions.iter().fold((0, 0), |(k, p), a| match a {
+            Action::SpoolSamples(b) => (k + count(b), p),
+            Action::PublishSamples { batch, .. } => (k, p + count(batch)),
+            _ => (k, p),
+        })
+    };
+    // Run 1: 20 records fit in the room left, the next 20 do not, nor what follows.
+    let messages = run_messages(1000.0);
+    let mut out = feed(&mut node, now, &messages[..41]);
+    out.extend(node.handle(now, Event::BatchTick));
+    out.extend(feed(&mut node, now, &messages[41..81]));
+    out.extend(node.handle(now, Event::BatchTick));
+    out.extend(feed(&mut node, now, &messages[81..]));
+    out.extend(node.handle(now, Event::BatchTick));
+    let finish = |node: &mut Node, out: &mut Vec<Action>| {
+        for (run_id, job, _) in reference_asks(out) {
+            let length = Ok(job.compute());
+            out.extend(node.handle(now, Event::ReferenceComputed { run_id, length }));
+        }
+    };
+    finish(&mut node, &mut out);
+    let reports = stored(&out);
+    let (kept, published) = spooled_and_published(&out);
+    assert_eq!(reports.len(), 1);
+    let r = &reports[0];
+    assert_eq!(published, r.records, "every record is published");
+    assert_eq!(kept, 20);
+    assert_eq!(r.records_not_spooled, r.records - 20);
+    // The old run acknowledged: its records leave the spool, and the next run's are kept.
+    let key = format!("fleet/robots/{ROBOT}/runs/old/ack");
+    let acked = node.handle(
+        now,
+        Event::Ack {
+            key: &key,
+            payload: &ack_payload(ROBOT, "old", "agg1"),
+        },
+    );
+    assert!(acked
+        .iter()
+        .any(|a| matches!(a, Action::Remove { run_id, .. } if run_id == "old")));
+    let mut out = feed(&mut node, now, &run_messages(2000.0));
+    out.extend(node.handle(now, Event::BatchTick));
+    finish(&mut node, &mut out);
+    let reports = stored(&out);
+    let (kept, published) = spooled_and_published(&out);
+    assert_eq!(reports.len(), 1);
+    assert_eq!((kept, published), (reports[0].records, reports[0].records));
+    assert_eq!(reports[0].records_not_spooled, 0);
 }

@@ -62,6 +62,8 @@ pub struct CollectorStatus {
     pub sample_batches: u64,
     /// Live records received.
     pub samples: u64,
+    /// Batches of runs already reported (an agent's spool offered again): not archived again.
+    pub sample_batches_repeated: u64,
     /// Batches missing by their sequence numbers (lost on the way).
     pub sample_batches_lost: u64,
     /// Live records the agents said they could not send: the sum over runs of each run's
@@ -514,6 +516,14 @@ impl Intake {
 
     /// A decoded batch of live records whose key named its robot and run.
     pub fn sample_batch(&mut self, batch: SampleBatch) -> Vec<Action> {
+        // The run is reported already: its live records came before its report (they always
+        // go first), and these are them again, offered from an agent's spool with a report
+        // whose acknowledgement it missed. Not archived twice.
+        if self.index.get(&batch.robot, &batch.run_id).is_some() {
+            self.status.sample_batches_repeated =
+                self.status.sample_batches_repeated.saturating_add(1);
+            return Vec::new();
+        }
         let up = self.follow(&batch.robot, &batch.run_id, batch.seq, batch.dropped);
         let s = &mut self.status;
         s.sample_batches = s.sample_batches.saturating_add(1);
@@ -955,9 +965,25 @@ mod tests {
         assert_eq!(intake.report(&key(&r), &json(&r)), []);
         let s = intake.status();
         assert_eq!((s.runs, s.duplicate_reports, s.acknowledged), (1, 1, 0));
-        let b = batch("bot1", "r1", 0, 3);
+        let b = batch("bot1", "r2", 0, 3);
         assert_eq!(intake.samples(&samples_key(&b), &batch_json(&b)), []);
         assert_eq!(intake.status().samples, 3);
+    }
+
+    #[test]
+    fn live_records_of_a_run_already_reported_are_not_archived_again() {
+        let mut intake = archiving();
+        let b = batch("bot1", "r1", 0, 3);
+        assert!(matches!(
+            &intake.samples(&samples_key(&b), &batch_json(&b))[..],
+            [Action::ArchiveSamples(_)]
+        ));
+        let r = report("bot1", "r1", 40.0);
+        deliver(&mut intake, &r);
+        // The spool offers the run again, records first: they are not archived twice.
+        assert_eq!(intake.samples(&samples_key(&b), &batch_json(&b)), []);
+        let s = intake.status();
+        assert_eq!((s.samples, s.sample_batches_repeated), (3, 1));
     }
 
     #[test]

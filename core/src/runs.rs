@@ -401,6 +401,7 @@ impl ActiveRun {
             contacts,
             started_wall: self.started_wall,
             ended_wall: self.last_wall,
+            records_not_spooled: 0,
         };
         with_reference(report, reference_length)
     }

@@ -375,6 +375,15 @@ pub struct RunReport {
     pub started_wall: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ended_wall: Option<f64>,
+    /// Live records of the run that the agent did not keep in its spool, beyond its bounds
+    /// (100 000 a run, 1 000 000 in all): an aggregator that was not listening during the run
+    /// gets the report without them. Absent when it kept them all (and from earlier agents).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub records_not_spooled: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl RunReport {
@@ -448,6 +457,7 @@ impl RunReport {
             contacts: None,
             started_wall: None,
             ended_wall: None,
+            records_not_spooled: 0,
         })
     }
 }
