@@ -1,7 +1,9 @@
 //! The aggregator's readers of outside bytes, fuzzed: reports and live records into the
 //! sans-IO intake (key and payload both hostile), the statistics' query parameters, and
 //! archive files read back and recovered. Nothing may panic; every acknowledgement the intake
-//! asks for is of a report it handed to the archive first. `FLEET_FUZZ_CASES` sets the budget.
+//! asks for is of a report it handed to the archive first; reports of any size up to the bound
+//! and metric values across the whole f64 range never make a statistic NaN or infinite;
+//! queries of any size are parsed or refused. `FLEET_FUZZ_CASES` sets the budget.
 
 use std::collections::BTreeSet;
 use std::sync::OnceLock;
@@ -153,6 +155,78 @@ proptest! {
         if archive::recover(&path).is_ok() {
             // What recovery writes is a valid archive.
             prop_assert!(archive::read_archive(&path).is_ok(), "recovered but unreadable");
+        }
+    }
+
+    #[test]
+    fn metric_values_across_the_f64_range(
+        values in proptest::collection::vec(
+            prop_oneof![
+                any::<f64>(),
+                (-1e300..1e300f64),
+                (0.0..100.0f64),
+                Just(f64::MAX),
+                Just(1e200),
+                Just(1e39),
+            ],
+            6 * 4,
+        ),
+        reason in 0..fleet_proto::bounds::MAX_REPORT_BYTES + 1024,
+    ) {
+        let mut intake = Intake::new("fuzz", "fleet", false);
+        for (k, m) in values.chunks(6).enumerate() {
+            let mut r = report("bot1", &format!("r-{k}"));
+            r.metrics.min_obstacle_distance = Some(m[0]);
+            r.metrics.time_in_danger = Some(m[1]);
+            r.metrics.travel_time = Some(m[2]);
+            r.metrics.mean_planning_time = Some(m[3]);
+            r.metrics.path_smoothness = Some(m[4]);
+            r.metrics.velocity_smoothness = Some(m[5]);
+            if k == 0 {
+                r.reason = "x".repeat(reason);
+            }
+            // JSON carries no NaN or infinity: such a report is not JSON of the type.
+            let payload = serde_json::to_vec(&r).unwrap_or_else(|_| b"null".to_vec());
+            let key = format!("fleet/robots/bot1/runs/r-{k}/report");
+            let _ = intake.report(&key, &payload);
+            let run_id = format!("r-{k}");
+            let counted = intake.index().get("bot1", &run_id).is_some();
+            prop_assert!(payload.len() <= fleet_proto::bounds::MAX_REPORT_BYTES || !counted);
+        }
+        // Whatever was let in, every statistic is a finite number or undefined.
+        let stats = intake.index().query(&StatsFilter::default());
+        let json = serde_json::to_value(&stats).expect("statistics as JSON");
+        fn finite(v: &serde_json::Value) -> bool {
+            match v {
+                serde_json::Value::Number(n) => n.as_f64().is_some_and(f64::is_finite),
+                serde_json::Value::Array(a) => a.iter().all(|x| !x.is_null() && finite(x)),
+                serde_json::Value::Object(o) => o.values().all(finite),
+                _ => true,
+            }
+        }
+        prop_assert!(finite(&json), "{json}");
+    }
+
+    #[test]
+    fn queries_of_any_size(
+        items in 0..20_000usize,
+        width in 1..24usize,
+        name in prop_oneof![Just("task"), Just("planner"), Just("label.stack"), Just("bogus")],
+    ) {
+        let value: String = (0..items)
+            .map(|k| format!("{k:0width$}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        let query = format!("{name}={value}");
+        let size = fleet_proto::stats::check_query_size(query.len());
+        let parsed = StatsFilter::from_query([(name, value.as_str())]);
+        if size.is_ok() && items > 0 && items <= fleet_proto::stats::MAX_QUERY_VALUES
+            && value.len() <= fleet_proto::stats::MAX_QUERY_VALUE_BYTES && name != "bogus"
+        {
+            prop_assert!(parsed.is_ok(), "{parsed:?}");
+        }
+        if items > fleet_proto::stats::MAX_QUERY_VALUES {
+            prop_assert!(parsed.is_err());
         }
     }
 }
