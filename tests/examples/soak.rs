@@ -1,8 +1,11 @@
 //! A soak of the aggregator: a `fleet-aggregator run` process fed for a while (10 minutes by
 //! default) with what 50 robots' agents send at robot rates (a batch of 5 live records every
 //! 250 ms per robot, a run report every 30 s, each report offered again every 5 s until it is
-//! acknowledged, as the agents' spools do). Every 30 s it prints the aggregator's resident
-//! memory and its queue figures; at the end it says whether memory stayed flat and whether
+//! acknowledged, as the agents' spools do), while one hostile peer sends the heaviest queries
+//! the bounds allow in a loop (grouped statistics by robot and task filtered on 256 task names,
+//! the comparison, a query beyond the size bound). Every 30 s it prints the aggregator's
+//! resident memory and its queue figures; at the end the acknowledgements' latency (from a
+//! report's first publication to its acknowledgement), whether memory stayed flat and whether
 //! anything was lost.
 //!
 //! ```sh
@@ -64,6 +67,7 @@ async fn robot(
     name: String,
     until: Instant,
     unacked: Arc<Mutex<BTreeMap<String, RunReport>>>,
+    sent_at: Arc<Mutex<BTreeMap<String, Instant>>>,
     sent: Arc<(AtomicU64, AtomicU64, AtomicU64)>,
 ) {
     let mut run = 0_u64;
@@ -87,7 +91,11 @@ async fn robot(
         unacked
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .insert(run_id, report.clone());
+            .insert(run_id.clone(), report.clone());
+        sent_at
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(run_id, Instant::now());
         fleet_tests::put_report(&session, &report).await;
         sent.0.fetch_add(1, Ordering::Relaxed);
         run += 1;
@@ -122,8 +130,10 @@ async fn main() -> anyhow::Result<()> {
 
     // Acknowledgements take reports off the robots' spools.
     let unacked: Arc<Mutex<BTreeMap<String, RunReport>>> = Arc::default();
+    let sent_at: Arc<Mutex<BTreeMap<String, Instant>>> = Arc::default();
+    let latencies: Arc<Mutex<Vec<f64>>> = Arc::default();
     let _acks = {
-        let unacked = unacked.clone();
+        let (unacked, sent_at, latencies) = (unacked.clone(), sent_at.clone(), latencies.clone());
         session
             .declare_subscriber("fleet/robots/*/runs/*/ack")
             .callback(move |s| {
@@ -133,6 +143,16 @@ async fn main() -> anyhow::Result<()> {
                         .lock()
                         .unwrap_or_else(|e| e.into_inner())
                         .remove(run_id);
+                    let first = sent_at
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .remove(run_id);
+                    if let Some(at) = first {
+                        latencies
+                            .lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push(at.elapsed().as_secs_f64());
+                    }
                 }
             })
             .await
@@ -147,9 +167,42 @@ async fn main() -> anyhow::Result<()> {
             format!("soak{k:03}"),
             until,
             unacked.clone(),
+            sent_at.clone(),
             sent.clone(),
         )));
     }
+    // The hostile peer, on a session of its own: the worst queries allowed, in a loop.
+    let hostile_queries = Arc::new(AtomicU64::new(0));
+    let hostile = {
+        let peer = fleet_edge::ZenohArgs::loopback(None, &[port])
+            .open()
+            .await?;
+        let count = hostile_queries.clone();
+        let tasks: Vec<String> = (0..fleet_proto::stats::MAX_QUERY_VALUES)
+            .map(|k| format!("{k:064}"))
+            .collect();
+        let selectors = [
+            format!("fleet/stats?group_by=robot,task;task={}", tasks.join(",")),
+            "fleet/stats?group_by=robot,task".to_owned(),
+            "fleet/compare?baseline=dwa".to_owned(),
+            format!("fleet/stats?task={}", "x,".repeat(40_000)),
+        ];
+        tokio::spawn(async move {
+            while Instant::now() < until {
+                for selector in &selectors {
+                    if let Ok(replies) = peer
+                        .get(selector.as_str())
+                        .timeout(Duration::from_secs(10))
+                        .await
+                    {
+                        while replies.recv_async().await.is_ok() {}
+                    }
+                    count.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            let _ = peer.close().await;
+        })
+    };
     // The spools' offers again, every 5 s.
     let reoffer = {
         let (session, unacked) = (session.clone(), unacked.clone());
@@ -200,6 +253,7 @@ async fn main() -> anyhow::Result<()> {
     for t in tasks {
         t.await?;
     }
+    hostile.await?;
     // The last reports' acknowledgements.
     let deadline = Instant::now() + Duration::from_secs(20);
     while !unacked.lock().unwrap_or_else(|e| e.into_inner()).is_empty() && Instant::now() < deadline
@@ -215,6 +269,20 @@ async fn main() -> anyhow::Result<()> {
     );
     let waiting = unacked.lock().unwrap_or_else(|e| e.into_inner()).len();
     println!("sent: {reports} reports, {batches} batches, {records} live records");
+    let mut lat = latencies.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    lat.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        lat.get(((lat.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+    };
+    println!(
+        "acknowledgement latency over {} reports: p50 {:.3} s, p99 {:.3} s, max {:.3} s; {} hostile queries",
+        lat.len(),
+        at(0.5).unwrap_or(f64::NAN),
+        at(0.99).unwrap_or(f64::NAN),
+        lat.last().copied().unwrap_or(f64::NAN),
+        hostile_queries.load(Ordering::Relaxed)
+    );
     println!("aggregator: {s}");
     // Flat: the last sample within 20% of the one a minute in (after warm-up).
     let (early, last) = (
