@@ -526,6 +526,64 @@ impl Collector {
 /// workers.
 const MAX_CONCURRENT_QUERIES: usize = 8;
 
+type Queries = zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>;
+
+/// Declares the queryable `key`.
+async fn declare(session: &Session, key: &str) -> anyhow::Result<Queries> {
+    session
+        .declare_queryable(key)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare {key}: {e}"))
+}
+
+/// Answers each query of `q` with `answer`, on a task of its own: a heavy query never holds
+/// the light ones behind it; at most [`MAX_CONCURRENT_QUERIES`] at a time (`queries`).
+fn answer_each<F, Fut>(
+    q: Queries,
+    queries: Arc<tokio::sync::Semaphore>,
+    answer: F,
+) -> tokio::task::JoinHandle<()>
+where
+    F: Fn(zenoh::query::Query) -> Fut + Send + 'static,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    tokio::spawn(async move {
+        while let Ok(query) = q.recv_async().await {
+            let Ok(permit) = queries.clone().acquire_owned().await else {
+                break;
+            };
+            let answering = answer(query);
+            tokio::spawn(async move {
+                let _permit = permit;
+                answering.await;
+            });
+        }
+    })
+}
+
+/// The query's parameters parsed with `from_query`; `None` after an error reply that says why.
+async fn parse<T, E: std::fmt::Display>(
+    query: &zenoh::query::Query,
+    from_query: impl FnOnce(&[(String, String)]) -> Result<T, E>,
+) -> Option<T> {
+    let parsed = match params_of(query) {
+        Ok(params) => from_query(&params).map_err(|e| e.to_string()),
+        Err(e) => Err(e.to_string()),
+    };
+    match parsed {
+        Ok(t) => Some(t),
+        Err(why) => {
+            let _ = query.reply_err(why).await;
+            None
+        }
+    }
+}
+
+/// Name/value pairs as the query parsers take them.
+fn pairs(params: &[(String, String)]) -> impl Iterator<Item = (&str, &str)> {
+    params.iter().map(|(k, v)| (k.as_str(), v.as_str()))
+}
+
 /// A query's parameters as name/value pairs; an error beyond
 /// [`fleet_proto::stats::MAX_QUERY_BYTES`] bytes, before
 /// they are split.
@@ -558,197 +616,112 @@ async fn serve(
     let mut tasks = Vec::new();
     let queries = Arc::new(tokio::sync::Semaphore::new(MAX_CONCURRENT_QUERIES));
     for key in [keys::stats(&o.prefix), keys::stats_of_planners(&o.prefix)] {
-        let q = session
-            .declare_queryable(&key)
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot declare {key}: {e}"))?;
+        let q = declare(session, &key).await?;
         let (shared, prefix, name) = (shared.clone(), o.prefix.clone(), o.name.clone());
-        let queries = queries.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                // Each query on its own task: a heavy one never holds the light ones
-                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
-                let Ok(permit) = queries.clone().acquire_owned().await else {
-                    break;
+        tasks.push(answer_each(q, queries.clone(), move |query| {
+            let (shared, prefix, name) = (shared.clone(), prefix.clone(), name.clone());
+            async move {
+                let Some(StatsQuery {
+                    mut filter,
+                    group_by,
+                }) = parse(&query, |p| StatsQuery::from_query(pairs(p))).await
+                else {
+                    return;
                 };
-                let (shared, prefix, name) = (shared.clone(), prefix.clone(), name.clone());
-                tokio::spawn(async move {
-                    let _permit = permit;
-                    let params = match params_of(&query) {
-                        Ok(p) => p,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    let parsed = StatsQuery::from_query(
-                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                    );
-                    let StatsQuery {
-                        mut filter,
-                        group_by,
-                    } = match parsed {
-                        Ok(q) => q,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    let key = query.key_expr().to_string();
-                    if let Some(planner) = keys::planner_of_stats_key(&prefix, &key) {
-                        filter.planner = vec![planner.to_owned()];
-                    }
-                    let json = match group_by {
-                        // The index answers in milliseconds, under the lock, off the async
-                        // workers.
-                        None => {
-                            let shared = shared.clone();
-                            tokio::task::spawn_blocking(move || {
-                                let stats = shared.index().query(&filter);
-                                serde_json::to_vec(&stats).ok()
-                            })
-                            .await
-                            .ok()
-                            .flatten()
-                        }
-                        // A snapshot under the lock (microseconds); the groups computed after it
-                        // is released, off the async workers.
-                        Some(fields) => {
-                            let snapshot = shared.index().snapshot();
-                            let grouped = tokio::task::spawn_blocking(move || {
-                                snapshot
-                                    .grouped(&filter, &fields)
-                                    .map(|g| serde_json::to_vec(&g).ok())
-                            })
-                            .await;
-                            match grouped {
-                                Ok(Ok(json)) => json,
-                                Ok(Err(e)) => {
-                                    let _ = query.reply_err(e.to_string()).await;
-                                    return;
-                                }
-                                Err(_) => None,
-                            }
-                        }
-                    };
-                    if let Some(json) = json {
-                        reply_json(&query, json, &name).await;
-                    }
-                });
-            }
-        }));
-    }
-    let compare_key = keys::compare(&o.prefix);
-    let q = session
-        .declare_queryable(&compare_key)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot declare {compare_key}: {e}"))?;
-    {
-        let (shared, name) = (shared.clone(), o.name.clone());
-        let queries = queries.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                // Each query on its own task: a heavy one never holds the light ones
-                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
-                let Ok(permit) = queries.clone().acquire_owned().await else {
-                    break;
-                };
-                let (shared, name) = (shared.clone(), name.clone());
-                tokio::spawn(async move {
-                    let _permit = permit;
-                    let params = match params_of(&query) {
-                        Ok(p) => p,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    let cq = match CompareQuery::from_query(
-                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                    ) {
-                        Ok(q) => q,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    // A snapshot under the lock; the comparison after it is released.
-                    let snapshot = shared.index().snapshot();
-                    let answer = tokio::task::spawn_blocking(move || {
-                        serde_json::to_vec(&compare(&cq, snapshot.reports())).ok()
-                    })
-                    .await;
-                    if let Ok(Some(json)) = answer {
-                        reply_json(&query, json, &name).await;
-                    }
-                });
-            }
-        }));
-    }
-    let runs_key = keys::collected_runs(&o.prefix);
-    let q = session
-        .declare_queryable(&runs_key)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot declare {runs_key}: {e}"))?;
-    {
-        let (shared, prefix) = (shared.clone(), o.prefix.clone());
-        let queries = queries.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                // Each query on its own task: a heavy one never holds the light ones
-                // behind it; at most MAX_CONCURRENT_QUERIES at a time.
-                let Ok(permit) = queries.clone().acquire_owned().await else {
-                    break;
-                };
-                let (shared, prefix) = (shared.clone(), prefix.clone());
-                tokio::spawn(async move {
-                    let _permit = permit;
-                    // The statistics' filter parameters select runs here too.
-                    let params = match params_of(&query) {
-                        Ok(p) => p,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    let filter = match StatsFilter::from_query(
-                        params.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-                    ) {
-                        Ok(f) => f,
-                        Err(e) => {
-                            let _ = query.reply_err(e.to_string()).await;
-                            return;
-                        }
-                    };
-                    // A snapshot under the lock; the matching runs found after it is released.
-                    let snapshot = shared.index().snapshot();
-                    let (prefix, asked) = (prefix.clone(), query.key_expr().clone().into_owned());
-                    let matching: Vec<(String, Vec<u8>)> = tokio::task::spawn_blocking(move || {
-                        snapshot
-                            .reports()
-                            .filter(|r| filter.matches(r))
-                            .filter_map(|r| {
-                                let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
-                                let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
-                                if !asked.intersects(&ke) {
-                                    return None;
-                                }
-                                Some((key, serde_json::to_vec(r).ok()?))
-                            })
-                            .collect()
+                let key = query.key_expr().to_string();
+                if let Some(planner) = keys::planner_of_stats_key(&prefix, &key) {
+                    filter.planner = vec![planner.to_owned()];
+                }
+                let json = match group_by {
+                    // The index answers in milliseconds, under the lock, off the async
+                    // workers.
+                    None => tokio::task::spawn_blocking(move || {
+                        serde_json::to_vec(&shared.index().query(&filter)).ok()
                     })
                     .await
-                    .unwrap_or_default();
-                    for (key, json) in matching {
-                        let _ = query
-                            .reply(key, json)
-                            .encoding(Encoding::APPLICATION_JSON)
-                            .await;
+                    .ok()
+                    .flatten(),
+                    // A snapshot under the lock (microseconds); the groups computed after it
+                    // is released, off the async workers.
+                    Some(fields) => {
+                        let snapshot = shared.index().snapshot();
+                        let grouped = tokio::task::spawn_blocking(move || {
+                            snapshot
+                                .grouped(&filter, &fields)
+                                .map(|g| serde_json::to_vec(&g).ok())
+                        })
+                        .await;
+                        match grouped {
+                            Ok(Ok(json)) => json,
+                            Ok(Err(e)) => {
+                                let _ = query.reply_err(e.to_string()).await;
+                                return;
+                            }
+                            Err(_) => None,
+                        }
                     }
-                });
+                };
+                if let Some(json) = json {
+                    reply_json(&query, json, &name).await;
+                }
             }
         }));
     }
+    let q = declare(session, &keys::compare(&o.prefix)).await?;
+    let (shared_compare, name) = (shared.clone(), o.name.clone());
+    tasks.push(answer_each(q, queries.clone(), move |query| {
+        let (shared, name) = (shared_compare.clone(), name.clone());
+        async move {
+            let Some(cq) = parse(&query, |p| CompareQuery::from_query(pairs(p))).await else {
+                return;
+            };
+            // A snapshot under the lock; the comparison after it is released.
+            let snapshot = shared.index().snapshot();
+            let answer = tokio::task::spawn_blocking(move || {
+                serde_json::to_vec(&compare(&cq, snapshot.reports())).ok()
+            })
+            .await;
+            if let Ok(Some(json)) = answer {
+                reply_json(&query, json, &name).await;
+            }
+        }
+    }));
+    let q = declare(session, &keys::collected_runs(&o.prefix)).await?;
+    let (shared_runs, prefix) = (shared.clone(), o.prefix.clone());
+    tasks.push(answer_each(q, queries, move |query| {
+        let (shared, prefix) = (shared_runs.clone(), prefix.clone());
+        async move {
+            // The statistics' filter parameters select runs here too.
+            let Some(filter) = parse(&query, |p| StatsFilter::from_query(pairs(p))).await else {
+                return;
+            };
+            // A snapshot under the lock; the matching runs found after it is released.
+            let snapshot = shared.index().snapshot();
+            let asked = query.key_expr().clone().into_owned();
+            let matching: Vec<(String, Vec<u8>)> = tokio::task::spawn_blocking(move || {
+                snapshot
+                    .reports()
+                    .filter(|r| filter.matches(r))
+                    .filter_map(|r| {
+                        let key = keys::collected_run(&prefix, &r.robot, &r.run_id);
+                        let ke = zenoh::key_expr::KeyExpr::try_from(key.as_str()).ok()?;
+                        if !asked.intersects(&ke) {
+                            return None;
+                        }
+                        Some((key, serde_json::to_vec(r).ok()?))
+                    })
+                    .collect()
+            })
+            .await
+            .unwrap_or_default();
+            for (key, json) in matching {
+                let _ = query
+                    .reply(key, json)
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .await;
+            }
+        }
+    }));
     let status_key = keys::aggregator_status(&o.prefix, &o.name);
     let q = session
         .declare_queryable(&status_key)

@@ -424,3 +424,30 @@ pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(Strin
         })
         .collect()
 }
+
+/// Asserts that an agent's metrics equal the offline engine's within float error: its poses
+/// come through TF (a quaternion and a composition of transforms away from the truth), 1e-12 m
+/// off, so numbers agree to 1e-6 relative (1e-9 absolute near 0).
+pub fn assert_metrics_close(
+    got: &fleet_proto::metrics::Metrics,
+    want: &fleet_proto::metrics::Metrics,
+) {
+    let (a, b) = (
+        serde_json::to_value(got).expect("JSON"),
+        serde_json::to_value(want).expect("JSON"),
+    );
+    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
+        panic!("metrics are JSON objects");
+    };
+    assert_eq!(a.len(), b.len());
+    for (k, x) in a {
+        let y = &b[k];
+        match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => assert!(
+                (x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1e-3),
+                "{k}: {x} vs {y}"
+            ),
+            _ => assert_eq!(x, y, "{k}"),
+        }
+    }
+}

@@ -90,29 +90,6 @@ fn expected(robot: &SimRobot, field: &DistanceField, compute: &[f64]) -> Vec<Vec
         .collect()
 }
 
-/// The agent's metrics and the offline ones agree within float error: its poses come through
-/// TF (a quaternion and a composition of two transforms away from the truth), 1e-12 m off.
-fn close(got: &fleet_proto::metrics::Metrics, want: &fleet_proto::metrics::Metrics) {
-    let (a, b) = (
-        serde_json::to_value(got).expect("JSON"),
-        serde_json::to_value(want).expect("JSON"),
-    );
-    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
-        panic!("metrics are JSON objects");
-    };
-    assert_eq!(a.len(), b.len());
-    for (k, x) in a {
-        let y = &b[k];
-        match (x.as_f64(), y.as_f64()) {
-            (Some(x), Some(y)) => assert!(
-                (x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1e-3),
-                "{k}: {x} vs {y}"
-            ),
-            _ => assert_eq!(x, y, "{k}"),
-        }
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn agents_with_their_defaults_evaluate_nav2_robots_across_resets() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -260,7 +237,7 @@ async fn agents_with_their_defaults_evaluate_nav2_robots_across_resets() {
                 engine.push(rec).expect("a valid record");
             }
             assert_eq!(report.records as usize, records.len(), "{}", report.run_id);
-            close(&report.metrics, &engine.metrics());
+            fleet_tests::assert_metrics_close(&report.metrics, &engine.metrics());
         }
     }
     drop(agents);

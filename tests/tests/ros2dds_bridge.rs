@@ -120,29 +120,6 @@ fn field_of(map: &TruthMap) -> DistanceField {
     }
 }
 
-/// The agent's metrics and the offline ones agree within float error (poses through TF are a
-/// quaternion and two compositions away from the truth).
-fn close(got: &fleet_proto::metrics::Metrics, want: &fleet_proto::metrics::Metrics) {
-    let (a, b) = (
-        serde_json::to_value(got).expect("JSON"),
-        serde_json::to_value(want).expect("JSON"),
-    );
-    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
-        panic!("metrics are JSON objects");
-    };
-    assert_eq!(a.len(), b.len());
-    for (k, x) in a {
-        let y = &b[k];
-        match (x.as_f64(), y.as_f64()) {
-            (Some(x), Some(y)) => assert!(
-                (x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1e-3),
-                "{k}: {x} vs {y}"
-            ),
-            _ => assert_eq!(x, y, "{k}"),
-        }
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
     let bridge = match prerequisites() {
@@ -334,7 +311,7 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
                 })
                 .expect("a valid record");
         }
-        close(&report.metrics, &engine.metrics());
+        fleet_tests::assert_metrics_close(&report.metrics, &engine.metrics());
         assert_eq!(
             report.extra_metrics.collisions,
             Some(contacts),
