@@ -345,45 +345,76 @@ impl Intake {
     /// A report received on `key`: published by its agent, or its agent's spool answering a
     /// resync (the same thing to the intake).
     pub fn report(&mut self, key: &str, payload: &[u8]) -> Vec<Action> {
-        let Some(RobotKey::Report { robot, run_id }) = keys::parse_robot_key(&self.prefix, key)
-        else {
-            return self.reject(
-                MessageKind::Report,
-                Rejection::NotItsKey {
-                    kind: MessageKind::Report,
-                    key: key.to_owned(),
-                },
-            );
-        };
-        if let Err(error) = bounds::check_size("report", payload.len(), bounds::MAX_REPORT_BYTES) {
-            let kind = MessageKind::Report;
-            let key = key.to_owned();
-            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
+        let kind = MessageKind::Report;
+        let decoded = self.decode(
+            kind,
+            key,
+            payload,
+            bounds::MAX_REPORT_BYTES,
+            |r: &RunReport| (r.robot.as_str(), r.run_id.as_str()),
+            bounds::check_report,
+        );
+        match decoded {
+            Ok(report) => self.run_report(report),
+            Err(reason) => self.reject(kind, reason),
         }
-        let report: RunReport = match serde_json::from_slice(payload) {
-            Ok(r) => r,
-            Err(e) => {
-                let reason = Rejection::NotAReport {
-                    key: key.to_owned(),
-                    error: e.to_string(),
-                };
-                return self.reject(MessageKind::Report, reason);
+    }
+
+    /// Decodes a message of `kind` received on `key`: the key names a run under the prefix,
+    /// the payload is within `max` bytes (checked before it is parsed) and is JSON of the
+    /// type, the message names the key's robot and run (`names`), its values are within
+    /// their bounds (`check`).
+    fn decode<T: serde::de::DeserializeOwned>(
+        &self,
+        kind: MessageKind,
+        key: &str,
+        payload: &[u8],
+        max: usize,
+        names: impl Fn(&T) -> (&str, &str),
+        check: impl Fn(&T) -> Result<(), bounds::OutOfBounds>,
+    ) -> Result<T, Rejection> {
+        let (robot, run_id) = match (kind, keys::parse_robot_key(&self.prefix, key)) {
+            (MessageKind::Report, Some(RobotKey::Report { robot, run_id }))
+            | (MessageKind::Samples, Some(RobotKey::Samples { robot, run_id })) => (robot, run_id),
+            _ => {
+                let key = key.to_owned();
+                return Err(Rejection::NotItsKey { kind, key });
             }
         };
-        if report.robot != robot || report.run_id != run_id {
-            let reason = Rejection::ReportOfAnotherRun {
-                key: key.to_owned(),
-                robot: report.robot,
-                run_id: report.run_id,
-            };
-            return self.reject(MessageKind::Report, reason);
+        let key = || key.to_owned();
+        let what = match kind {
+            MessageKind::Report => "report",
+            MessageKind::Samples => "batch",
+        };
+        bounds::check_size(what, payload.len(), max).map_err(|error| Rejection::OutOfBounds {
+            key: key(),
+            kind,
+            error,
+        })?;
+        let message: T = serde_json::from_slice(payload).map_err(|e| {
+            let error = e.to_string();
+            match kind {
+                MessageKind::Report => Rejection::NotAReport { key: key(), error },
+                MessageKind::Samples => Rejection::NotABatch { key: key(), error },
+            }
+        })?;
+        let (r, id) = names(&message);
+        if r != robot || id != run_id {
+            return Err(match kind {
+                MessageKind::Report => Rejection::ReportOfAnotherRun {
+                    key: key(),
+                    robot: r.to_owned(),
+                    run_id: id.to_owned(),
+                },
+                MessageKind::Samples => Rejection::BatchOfAnotherRun { key: key() },
+            });
         }
-        if let Err(error) = bounds::check_report(&report) {
-            let kind = MessageKind::Report;
-            let key = key.to_owned();
-            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
-        }
-        self.run_report(report)
+        check(&message).map_err(|error| Rejection::OutOfBounds {
+            key: key(),
+            kind,
+            error,
+        })?;
+        Ok(message)
     }
 
     /// A decoded report whose key named its robot and run.
@@ -475,43 +506,19 @@ impl Intake {
 
     /// A batch of live records received on `key`.
     pub fn samples(&mut self, key: &str, payload: &[u8]) -> Vec<Action> {
-        let Some(RobotKey::Samples { robot, run_id }) = keys::parse_robot_key(&self.prefix, key)
-        else {
-            return self.reject(
-                MessageKind::Samples,
-                Rejection::NotItsKey {
-                    kind: MessageKind::Samples,
-                    key: key.to_owned(),
-                },
-            );
-        };
-        if let Err(error) = bounds::check_size("batch", payload.len(), bounds::MAX_BATCH_BYTES) {
-            let kind = MessageKind::Samples;
-            let key = key.to_owned();
-            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
+        let kind = MessageKind::Samples;
+        let decoded = self.decode(
+            kind,
+            key,
+            payload,
+            bounds::MAX_BATCH_BYTES,
+            |b: &SampleBatch| (b.robot.as_str(), b.run_id.as_str()),
+            bounds::check_batch,
+        );
+        match decoded {
+            Ok(batch) => self.sample_batch(batch),
+            Err(reason) => self.reject(kind, reason),
         }
-        let batch: SampleBatch = match serde_json::from_slice(payload) {
-            Ok(b) => b,
-            Err(e) => {
-                let reason = Rejection::NotABatch {
-                    key: key.to_owned(),
-                    error: e.to_string(),
-                };
-                return self.reject(MessageKind::Samples, reason);
-            }
-        };
-        if batch.robot != robot || batch.run_id != run_id {
-            let reason = Rejection::BatchOfAnotherRun {
-                key: key.to_owned(),
-            };
-            return self.reject(MessageKind::Samples, reason);
-        }
-        if let Err(error) = bounds::check_batch(&batch) {
-            let kind = MessageKind::Samples;
-            let key = key.to_owned();
-            return self.reject(kind, Rejection::OutOfBounds { key, kind, error });
-        }
-        self.sample_batch(batch)
     }
 
     /// A decoded batch of live records whose key named its robot and run.
