@@ -145,15 +145,8 @@ impl LocalCostmap {
     ) {
         let res = self.config.resolution;
         let n = self.cells;
-        let half = f64::from(n / 2);
-        let ox = ((robot.x / res).floor() - half) * res;
-        let oy = ((robot.y / res).floor() - half) * res;
-        let geometry = GridGeometry {
-            resolution: res,
-            width: n,
-            height: n,
-            origin: Pose2::translation(ox, oy),
-        };
+        let geometry = window(res, n, robot);
+        let (ox, oy) = (geometry.origin.translation.x, geometry.origin.translation.y);
         let mut mask = vec![false; geometry.cells()];
         for j in 0..n {
             for i in 0..n {
@@ -207,6 +200,21 @@ impl LocalCostmap {
     }
 }
 
+/// nav2's rolling window of `n` x `n` cells of `res` metres around `robot`, aligned to the
+/// grid of `res`: its origin `floor(robot / res) - n / 2` cells.
+fn window(res: f64, n: u32, robot: Point2<f64>) -> GridGeometry {
+    let half = f64::from(n / 2);
+    GridGeometry {
+        resolution: res,
+        width: n,
+        height: n,
+        origin: Pose2::translation(
+            ((robot.x / res).floor() - half) * res,
+            ((robot.y / res).floor() - half) * res,
+        ),
+    }
+}
+
 /// The distance field of scan points alone, on a window of the costmap's size around
 /// `robot` (in the points' frame): what the potential field is repelled by.
 pub fn scan_field(
@@ -216,15 +224,8 @@ pub fn scan_field(
 ) -> DistanceField {
     let res = config.resolution;
     let n = (config.size / res).round().max(1.0) as u32;
-    let half = f64::from(n / 2);
-    let ox = ((robot.x / res).floor() - half) * res;
-    let oy = ((robot.y / res).floor() - half) * res;
-    let geometry = GridGeometry {
-        resolution: res,
-        width: n,
-        height: n,
-        origin: Pose2::translation(ox, oy),
-    };
+    let geometry = window(res, n, robot);
+    let (ox, oy) = (geometry.origin.translation.x, geometry.origin.translation.y);
     let mut mask = vec![false; geometry.cells()];
     for p in scan {
         let (u, v) = ((p.x - ox) / res, (p.y - oy) / res);
