@@ -201,6 +201,10 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(status.success(), "Chromium failed: {status}");
+    // For a person to look at: FLEET_EVAL_SCREENSHOT=<file.png> keeps the screenshot.
+    if let Some(keep) = std::env::var_os("FLEET_EVAL_SCREENSHOT") {
+        std::fs::copy(&shot, keep).expect("the screenshot copied");
+    }
 
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
     let mut reader = decoder.read_info().unwrap();
