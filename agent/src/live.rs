@@ -559,18 +559,16 @@ pub async fn run(
     // A run that a crash interrupted is reported as aborted, with its metrics so far, before
     // any message of this run is taken (the robot's topics are subscribed to below); what
     // the spool holds is offered to whoever listens.
+    let spooled = spool.reports();
     Shared::lock(&shared)?.drive(Event::Start(Box::new(Startup {
-        spooled: spool.reports().into_iter().map(|r| r.run_id).collect(),
+        spooled: spooled.iter().map(|r| r.run_id.clone()).collect(),
         checkpoint: left,
         held,
         aggregators: known_aggregators,
-        spooled_records: spool
-            .reports()
+        // What the spool keeps of each run's live records, at most.
+        spooled_records: spooled
             .into_iter()
-            .map(|r| {
-                let kept = r.records.saturating_sub(r.records_not_spooled);
-                (r.run_id, kept)
-            })
+            .map(|r| (r.run_id, r.records.saturating_sub(r.records_not_spooled)))
             .collect(),
     })));
 

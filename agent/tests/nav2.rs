@@ -909,17 +909,32 @@ async fn runs_from_the_action_in_rmw_zenoh_keys() {
     action_episodes(Some(3)).await;
 }
 
-async fn action_episodes(rmw: Option<u32>) {
-    let fleet = fleet().await;
-    let (mut robot, _latched) = robot_with(&fleet, Measure::Map, rmw, true).await;
+/// A robot whose goals go through nav2's action (`navigate_through_poses` when
+/// `through_poses`), its odometry not drifting, and an agent on it that has the map and the
+/// static transforms; the latched topics and the spool live as long as the result.
+async fn action_robot(
+    fleet: &Fleet,
+    rmw: Option<u32>,
+    through_poses: bool,
+) -> (Nav2Robot, Vec<Latched>, tempfile::TempDir, Agent) {
+    let (mut robot, latched) = robot_with(fleet, Measure::Map, rmw, true).await;
     robot.drift = (0.0, 0.0, 0.0);
+    if let Some(nav) = robot.nav.as_mut() {
+        nav.through_poses = through_poses;
+    }
     let spool = tempfile::tempdir().expect("tempdir");
     let mut tracker = TrackerConfig::new("bot", "dwa");
     tracker.run_timeout = 60.0;
-    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+    let agent = start_agent(fleet, &robot, tracker, spool.path(), |s| {
         s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
     })
     .await;
+    (robot, latched, spool, agent)
+}
+
+async fn action_episodes(rmw: Option<u32>) {
+    let fleet = fleet().await;
+    let (mut robot, _latched, _spool, agent) = action_robot(&fleet, rmw, false).await;
 
     // 1. Along the wall at y = 0.2: 0.15 m from its cells' centres, below the 0.25 m radius
     //    beyond the map's 0.071 m tolerance. nav2 drives on, and says SUCCEEDED.
@@ -1013,18 +1028,7 @@ async fn action_episodes(rmw: Option<u32>) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runs_from_the_navigate_through_poses_action() {
     let fleet = fleet().await;
-    let (mut robot, _latched) = robot_with(&fleet, Measure::Map, None, true).await;
-    robot.drift = (0.0, 0.0, 0.0);
-    if let Some(nav) = robot.nav.as_mut() {
-        nav.through_poses = true;
-    }
-    let spool = tempfile::tempdir().expect("tempdir");
-    let mut tracker = TrackerConfig::new("bot", "dwa");
-    tracker.run_timeout = 60.0;
-    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
-        s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
-    })
-    .await;
+    let (mut robot, _latched, _spool, agent) = action_robot(&fleet, None, true).await;
 
     robot.respawn(0.5, pose(3.0, 2.0, 0.0));
     robot.step(0.5).await;

@@ -451,3 +451,23 @@ pub fn assert_metrics_close(
         }
     }
 }
+
+/// The first `n` distinct reports (by run id) that `reports` delivers within `within`: an
+/// agent's report can come twice (published, then offered from its spool).
+pub async fn distinct_reports(
+    reports: &flume::Receiver<RunReport>,
+    n: usize,
+    within: Duration,
+) -> Vec<RunReport> {
+    let mut out: Vec<RunReport> = Vec::new();
+    let deadline = tokio::time::Instant::now() + within;
+    while out.len() < n && tokio::time::Instant::now() < deadline {
+        if let Ok(Ok(r)) = tokio::time::timeout(Duration::from_secs(1), reports.recv_async()).await
+        {
+            if !out.iter().any(|k| k.run_id == r.run_id) {
+                out.push(r);
+            }
+        }
+    }
+    out
+}

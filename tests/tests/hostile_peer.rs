@@ -168,7 +168,7 @@ async fn heavy_queries_never_hold_the_others_or_the_stop() {
     let honest = client(port).await;
     wait_alive(&honest, "fleet/aggregators/agg/alive").await;
     let (_sub, acks) = acknowledgements(&honest).await;
-    // 70 planners on 300 tasks: a comparison of every planner with the baseline.
+    // 70 planners on 30 tasks: a comparison of every planner with the baseline.
     let mut names = Vec::new();
     for p in 0..70 {
         for t in 0..30 {

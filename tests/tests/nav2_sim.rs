@@ -184,15 +184,7 @@ async fn agents_with_their_defaults_evaluate_nav2_robots_across_resets() {
     for d in drivers {
         done.extend(d.await.expect("driver").expect("the robot drives"));
     }
-    let mut reports: Vec<RunReport> = Vec::new();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
-    while reports.len() < 4 && tokio::time::Instant::now() < deadline {
-        if let Ok(Ok(r)) = tokio::time::timeout(Duration::from_secs(1), rrx.recv_async()).await {
-            if !reports.iter().any(|k| k.run_id == r.run_id) {
-                reports.push(r);
-            }
-        }
-    }
+    let reports = fleet_tests::distinct_reports(&rrx, 4, Duration::from_secs(30)).await;
     assert_eq!(
         reports.len(),
         4,

@@ -233,15 +233,7 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
         serde_json::from_slice(&std::fs::read(&truth_path).expect("the truth")).expect("JSON");
     assert_eq!(truth.runs.len(), 2);
 
-    let mut reports: Vec<RunReport> = Vec::new();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
-    while reports.len() < 2 && tokio::time::Instant::now() < deadline {
-        if let Ok(Ok(r)) = tokio::time::timeout(Duration::from_secs(1), rrx.recv_async()).await {
-            if !reports.iter().any(|k| k.run_id == r.run_id) {
-                reports.push(r);
-            }
-        }
-    }
+    let reports = fleet_tests::distinct_reports(&rrx, 2, Duration::from_secs(30)).await;
     assert_eq!(
         reports.len(),
         2,
