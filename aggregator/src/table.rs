@@ -25,55 +25,59 @@ fn shown(format: StatsFormat) -> fn(&str) -> String {
 
 /// The statistics in `format`; names from outside as [`shown`] writes them.
 pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
-    if format == StatsFormat::Json {
-        return stats_as(format, stats);
-    }
-    let show = shown(format);
-    let mut stats = stats.clone();
-    for p in &mut stats.planners {
-        p.planner = show(&p.planner);
-    }
-    stats_as(format, &stats)
+    rendered(format, stats, stats_as, |stats, show| {
+        for p in &mut stats.planners {
+            p.planner = show(&p.planner);
+        }
+    })
 }
 
 /// Grouped statistics in `format`: the table has groups as columns; Markdown and CSV one row
 /// per group, its key's fields first; JSON as answered. Names from outside as [`shown`]
 /// writes them.
 pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
-    if format == StatsFormat::Json {
-        return grouped_as(format, stats);
-    }
-    let show = shown(format);
-    let mut stats = stats.clone();
-    for field in &mut stats.group_by {
-        *field = show(field);
-    }
-    for g in &mut stats.groups {
-        g.key = std::mem::take(&mut g.key)
-            .into_iter()
-            .map(|(k, v)| (show(&k), show(&v)))
-            .collect();
-    }
-    grouped_as(format, &stats)
+    rendered(format, stats, grouped_as, |stats, show| {
+        for field in &mut stats.group_by {
+            *field = show(field);
+        }
+        for g in &mut stats.groups {
+            g.key = std::mem::take(&mut g.key)
+                .into_iter()
+                .map(|(k, v)| (show(&k), show(&v)))
+                .collect();
+        }
+    })
 }
 
 /// A paired comparison in `format`: one row per planner and metric (and per planner for the
 /// success rate), corrected p-values below 0.05 marked `*` in the table. Names from outside as
 /// [`shown`] writes them.
 pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
+    rendered(format, c, comparison_as, |c, show| {
+        c.baseline = c.baseline.as_deref().map(show);
+        for m in &mut c.metrics {
+            m.planner = show(&m.planner);
+        }
+        for s in &mut c.success {
+            s.planner = show(&s.planner);
+        }
+    })
+}
+
+/// `answer` in `format` by `write`: JSON as answered, otherwise a copy whose names from
+/// outside `rename` has rewritten as [`shown`] writes them.
+fn rendered<T: Clone>(
+    format: StatsFormat,
+    answer: &T,
+    write: fn(StatsFormat, &T) -> String,
+    rename: impl FnOnce(&mut T, fn(&str) -> String),
+) -> String {
     if format == StatsFormat::Json {
-        return comparison_as(format, c);
+        return write(format, answer);
     }
-    let show = shown(format);
-    let mut c = c.clone();
-    c.baseline = c.baseline.as_deref().map(show);
-    for m in &mut c.metrics {
-        m.planner = show(&m.planner);
-    }
-    for s in &mut c.success {
-        s.planner = show(&s.planner);
-    }
-    comparison_as(format, &c)
+    let mut answer = answer.clone();
+    rename(&mut answer, shown(format));
+    write(format, &answer)
 }
 
 /// Output formats of `fleet-aggregator stats` and `report`.

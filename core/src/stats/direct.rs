@@ -84,12 +84,10 @@ impl GroupedStatsOf for GroupedStats {
     ) -> GroupedStats {
         let mut seen: HashSet<(&str, &str)> = HashSet::new();
         let mut groups: BTreeMap<Vec<&str>, Vec<&RunReport>> = BTreeMap::new();
-        let mut runs = 0;
         for r in reports {
             if !(seen.insert((r.robot.as_str(), r.run_id.as_str())) && filter.matches(r)) {
                 continue;
             }
-            runs += 1;
             let key: Vec<&str> = fields.iter().map(|f| f.value_of(r)).collect();
             groups.entry(key).or_default().push(r);
         }
@@ -102,37 +100,62 @@ impl GroupedStatsOf for GroupedStats {
                     outcomes.add(r.outcome, 1);
                     robots.insert(&r.robot);
                 }
-                let (success_rate, success_rate_ci95) = success_rate(&outcomes);
-                GroupStats {
-                    key: fields
+                group_stats(
+                    fields
                         .iter()
                         .zip(key)
-                        .map(|(f, v)| (f.name(), v.to_owned()))
-                        .collect(),
-                    runs: group.len() as u64,
-                    robots: robots.len() as u64,
+                        .map(|(f, v)| (f.name(), v.to_owned())),
                     outcomes,
-                    success_rate,
-                    success_rate_ci95,
-                    metrics: MetricSummaries::from_fn(|m: Metric| {
-                        MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
-                    }),
-                    extra_metrics: ExtraMetric::ALL
-                        .into_iter()
-                        .map(|m| {
-                            let values = group.iter().filter_map(|r| r.extra_metrics.get(m));
-                            (m.name().to_owned(), MetricSummary::from_values(values))
-                        })
-                        .collect(),
-                }
+                    robots.len(),
+                    |m| MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m))),
+                    |m| {
+                        MetricSummary::from_values(
+                            group.iter().filter_map(|r| r.extra_metrics.get(m)),
+                        )
+                    },
+                )
             })
             .collect();
-        GroupedStats {
-            filters: filter.clone(),
-            group_by: fields.iter().map(GroupField::name).collect(),
-            runs,
-            groups,
-        }
+        grouped_stats(filter, fields, groups)
+    }
+}
+
+/// One group's statistics from its key, outcomes, number of robots and the summary of each
+/// metric: the one assembly of a [`GroupStats`], whichever way its numbers were computed.
+pub(super) fn group_stats(
+    key: impl IntoIterator<Item = (String, impl Into<String>)>,
+    outcomes: OutcomeCounts,
+    robots: usize,
+    metric: impl Fn(Metric) -> MetricSummary,
+    extra: impl Fn(ExtraMetric) -> MetricSummary,
+) -> GroupStats {
+    let (success_rate, success_rate_ci95) = success_rate(&outcomes);
+    GroupStats {
+        key: key.into_iter().map(|(f, v)| (f, v.into())).collect(),
+        runs: outcomes.total(),
+        robots: robots as u64,
+        outcomes,
+        success_rate,
+        success_rate_ci95,
+        metrics: MetricSummaries::from_fn(metric),
+        extra_metrics: ExtraMetric::ALL
+            .into_iter()
+            .map(|m| (m.name().to_owned(), extra(m)))
+            .collect(),
+    }
+}
+
+/// The grouped answer of `groups` (in the order given) under `filter`, grouped by `fields`.
+pub(super) fn grouped_stats(
+    filter: &StatsFilter,
+    fields: &[GroupField],
+    groups: Vec<GroupStats>,
+) -> GroupedStats {
+    GroupedStats {
+        filters: filter.clone(),
+        group_by: fields.iter().map(GroupField::name).collect(),
+        runs: groups.iter().map(|g| g.runs).sum(),
+        groups,
     }
 }
 

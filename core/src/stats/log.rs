@@ -58,11 +58,7 @@ impl<T> AppendLog<T> {
 
     /// The items in the order they were appended.
     pub fn iter(&self) -> impl ExactSizeIterator<Item = &T> + Clone + '_ {
-        Items {
-            segments: self.segments(),
-            len: self.len(),
-        }
-        .flatten_exact()
+        items(self.segments(), self.len())
     }
 
     /// The items as consecutive slices, in order.
@@ -121,11 +117,7 @@ impl<T> Snapshot<T> {
 
     /// The items, in order.
     pub fn iter(&self) -> impl ExactSizeIterator<Item = &T> + Clone + '_ {
-        Items {
-            segments: self.segments(),
-            len: self.len(),
-        }
-        .flatten_exact()
+        items(self.segments(), self.len())
     }
 
     /// The items as consecutive slices, in order.
@@ -134,19 +126,14 @@ impl<T> Snapshot<T> {
     }
 }
 
-/// Slices flattened, with their total length known.
-#[derive(Clone)]
-struct Items<S> {
-    segments: S,
+/// The items of `segments` (consecutive slices holding `len` items in all), one by one.
+fn items<'a, T: 'a>(
+    segments: impl Iterator<Item = &'a [T]> + Clone,
     len: usize,
-}
-
-impl<'a, T: 'a, S: Iterator<Item = &'a [T]> + Clone> Items<S> {
-    fn flatten_exact(self) -> ExactLen<std::iter::Flatten<S>> {
-        ExactLen {
-            inner: self.segments.flatten(),
-            left: self.len,
-        }
+) -> impl ExactSizeIterator<Item = &'a T> + Clone {
+    ExactLen {
+        inner: segments.flatten(),
+        left: len,
     }
 }
 

@@ -45,16 +45,17 @@ use std::sync::Arc;
 use fleet_proto::groups::{GroupError, GroupField, GroupStats, GroupedStats, MAX_GROUPS};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport, UNKNOWN_TASK};
-use fleet_proto::stats::{MetricSummaries, OutcomeCounts, StatsFilter};
+use fleet_proto::stats::{OutcomeCounts, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 use rayon::prelude::*;
 
+use super::direct::{group_stats, grouped_stats};
 use super::index::{
     labels_selected, outcome_index, summary_of_columns, summary_unsorted, BucketKey, Cell,
     CoarseKey, RunRow, SharedTimes, ALL_METRICS,
 };
 use super::log::Snapshot;
-use super::summary::{success_rate, Summarize};
+use super::summary::Summarize;
 
 /// Groups of at most this many values of a metric are summarised by sorting them: the
 /// numbers of the direct computation, to the last bit.
@@ -190,22 +191,14 @@ impl IndexSnapshot {
             }
         }
         let order = ordered(&keys, &outcomes);
-        let summaries: Vec<Vec<MetricSummary>> = order
-            .par_iter()
-            .map(|&g| {
-                (0..ALL_METRICS)
-                    .into_par_iter()
-                    .map(|m| {
-                        let mut values: Vec<f64> =
-                            Vec::with_capacity(parts.iter().map(|p| p.values[g][m].len()).sum());
-                        for p in &parts {
-                            values.extend_from_slice(&p.values[g][m]);
-                        }
-                        summarise(&mut values)
-                    })
-                    .collect()
-            })
-            .collect();
+        let summaries = summaries_of(&order, |g, m| {
+            let mut values: Vec<f64> =
+                Vec::with_capacity(parts.iter().map(|p| p.values[g][m].len()).sum());
+            for p in &parts {
+                values.extend_from_slice(&p.values[g][m]);
+            }
+            summarise(&mut values)
+        });
         Ok(assemble(
             filter, fields, &keys, &order, &outcomes, &robots, summaries,
         ))
@@ -288,21 +281,13 @@ impl IndexSnapshot {
             }
         }
         let order = ordered(&keys, &outcomes);
-        let summaries: Vec<Vec<MetricSummary>> = order
-            .par_iter()
-            .map(|&g| {
-                (0..ALL_METRICS)
-                    .into_par_iter()
-                    .map(|m| {
-                        let columns: Vec<_> = members[g]
-                            .iter()
-                            .filter_map(|&c| self.cells[c].columns.get(m))
-                            .collect();
-                        summary_of_columns(&columns, filter.since, &mut Vec::new())
-                    })
-                    .collect()
-            })
-            .collect();
+        let summaries = summaries_of(&order, |g, m| {
+            let columns: Vec<_> = members[g]
+                .iter()
+                .filter_map(|&c| self.cells[c].columns.get(m))
+                .collect();
+            summary_of_columns(&columns, filter.since, &mut Vec::new())
+        });
         Some(Ok(assemble(
             filter, fields, &keys, &order, &outcomes, &robots, summaries,
         )))
@@ -409,40 +394,23 @@ fn assemble(
     robots: &[HashSet<u32>],
     summaries: Vec<Vec<MetricSummary>>,
 ) -> GroupedStats {
-    let mut runs = 0;
     let groups: Vec<GroupStats> = order
         .iter()
         .zip(summaries)
         .map(|(&g, s)| {
-            let o = outcomes[g];
-            runs += o.total();
-            let (success_rate, success_rate_ci95) = success_rate(&o);
-            GroupStats {
-                key: fields
+            group_stats(
+                fields
                     .iter()
-                    .zip(&keys[g])
-                    .map(|(f, v)| (f.name(), (*v).to_owned()))
-                    .collect(),
-                runs: o.total(),
-                robots: robots[g].len() as u64,
-                outcomes: o,
-                success_rate,
-                success_rate_ci95,
-                metrics: MetricSummaries::from_fn(|m| s[metric_position(m)]),
-                extra_metrics: ExtraMetric::ALL
-                    .into_iter()
-                    .enumerate()
-                    .map(|(k, m)| (m.name().to_owned(), s[6 + k]))
-                    .collect(),
-            }
+                    .map(GroupField::name)
+                    .zip(keys[g].iter().copied()),
+                outcomes[g],
+                robots[g].len(),
+                |m| s[metric_position(m)],
+                |m| s[6 + extra_position(m)],
+            )
         })
         .collect();
-    GroupedStats {
-        filters: filter.clone(),
-        group_by: fields.iter().map(GroupField::name).collect(),
-        runs,
-        groups,
-    }
+    grouped_stats(filter, fields, groups)
 }
 
 /// The name of an id.
@@ -475,6 +443,31 @@ fn metric_position(metric: Metric) -> usize {
         .iter()
         .position(|&m| m == metric)
         .unwrap_or_default()
+}
+
+/// The position of an extra metric among the extra ones of a [`RunRow`].
+fn extra_position(metric: ExtraMetric) -> usize {
+    ExtraMetric::ALL
+        .iter()
+        .position(|&m| m == metric)
+        .unwrap_or_default()
+}
+
+/// `summary(g, m)` of each group `g` of `order` and each metric `m` of a [`RunRow`]: the
+/// groups and the metrics in parallel.
+fn summaries_of(
+    order: &[usize],
+    summary: impl Fn(usize, usize) -> MetricSummary + Sync,
+) -> Vec<Vec<MetricSummary>> {
+    order
+        .par_iter()
+        .map(|&g| {
+            (0..ALL_METRICS)
+                .into_par_iter()
+                .map(|m| summary(g, m))
+                .collect()
+        })
+        .collect()
 }
 
 #[cfg(test)]
