@@ -251,6 +251,42 @@ impl AnyMetric {
     }
 }
 
+/// Which runs a metric is read on under the default rule (`docs/metrics.md`, "Which runs
+/// each metric is read on"): a run that failed early has a short travel time and a smooth
+/// path because it stopped, so efficiency and smoothness are read on reached runs only;
+/// safety, the planning time, the BARN score and the counts on every run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadOn {
+    /// Every run, whatever its outcome.
+    EveryRun,
+    /// Runs that reached their goal (for a pair of runs: both reached).
+    Reached,
+}
+
+impl AnyMetric {
+    /// The runs this metric is read on under the default rule ([`ReadOn`]).
+    pub fn read_on(self) -> ReadOn {
+        match self {
+            AnyMetric::Mrpb(
+                Metric::MinObstacleDistance | Metric::TimeInDanger | Metric::MeanPlanningTime,
+            )
+            | AnyMetric::Extra(
+                ExtraMetric::BarnScore | ExtraMetric::Collisions | ExtraMetric::Recoveries,
+            ) => ReadOn::EveryRun,
+            AnyMetric::Mrpb(
+                Metric::TravelTime | Metric::PathSmoothness | Metric::VelocitySmoothness,
+            )
+            | AnyMetric::Extra(
+                ExtraMetric::PathLength
+                | ExtraMetric::PathEfficiency
+                | ExtraMetric::Jerk
+                | ExtraMetric::AngleOverLength
+                | ExtraMetric::StopTime,
+            ) => ReadOn::Reached,
+        }
+    }
+}
+
 impl std::fmt::Display for AnyMetric {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
@@ -311,5 +347,26 @@ mod tests {
         }
         let e: ExtraMetrics = serde_json::from_str(r#"{"collisions": 2}"#).unwrap();
         assert_eq!(e.get(ExtraMetric::Collisions), Some(2.0));
+    }
+
+    #[test]
+    fn efficiency_and_smoothness_are_read_on_reached_runs() {
+        let reached: Vec<&str> = AnyMetric::all()
+            .filter(|m| m.read_on() == ReadOn::Reached)
+            .map(|m| m.name())
+            .collect();
+        assert_eq!(
+            reached,
+            [
+                "travel_time",
+                "path_smoothness",
+                "velocity_smoothness",
+                "path_length",
+                "path_efficiency",
+                "jerk",
+                "angle_over_length",
+                "stop_time"
+            ]
+        );
     }
 }

@@ -32,12 +32,53 @@ use std::collections::BTreeMap;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::Metric;
+use crate::metrics::{AnyMetric, Metric, ReadOn};
 use crate::report::{Outcome, RunReport};
 use crate::summary::MetricSummary;
 
 /// The query parameters [`StatsFilter::from_query`] knows, besides `label.<key>`.
-pub const FILTER_PARAMETERS: [&str; 6] = ["planner", "map", "robot", "outcome", "since", "task"];
+pub const FILTER_PARAMETERS: [&str; 7] = [
+    "planner", "map", "robot", "outcome", "since", "task", "runs",
+];
+
+/// Which runs the metrics of an answer are read on (`runs=`); every answer says which in its
+/// `filters`. Which runs are *selected* is the other filters' business: this only says which
+/// of the selected runs each metric's values come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RunsRead {
+    /// Each metric on the runs [`AnyMetric::read_on`] gives: safety, planning time, the BARN
+    /// score and the counts over every run; efficiency and smoothness over reached runs.
+    #[default]
+    ByMetric,
+    /// Every metric on every selected run (`runs=all`).
+    All,
+}
+
+impl RunsRead {
+    /// The name in queries and answers: `by_metric` or `all`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RunsRead::ByMetric => "by_metric",
+            RunsRead::All => "all",
+        }
+    }
+
+    /// Whether `metric` is read on a run that ended `outcome`.
+    pub fn reads(self, metric: AnyMetric, outcome: Outcome) -> bool {
+        self == RunsRead::All || metric.read_on() == ReadOn::EveryRun || outcome == Outcome::Reached
+    }
+
+    /// The value of `metric` of `report` as this rule reads it: `None` where the metric is
+    /// undefined or not read on the run.
+    pub fn value(self, metric: AnyMetric, report: &RunReport) -> Option<f64> {
+        if self.reads(metric, report.outcome) {
+            metric.get(&report.metrics, &report.extra_metrics)
+        } else {
+            None
+        }
+    }
+}
 
 /// The prefix of a label filter's parameter: `label.stack=humble,jazzy`.
 pub const LABEL_PARAMETER: &str = "label.";
@@ -68,6 +109,9 @@ pub struct StatsFilter {
     /// a run without the label does not match); empty: all.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub labels: BTreeMap<String, Vec<String>>,
+    /// Which runs each metric is read on ([`RunsRead`]); `by_metric` when absent.
+    #[serde(default)]
+    pub runs: RunsRead,
 }
 
 /// Why a statistics query was refused.
@@ -75,13 +119,15 @@ pub struct StatsFilter {
 pub enum FilterError {
     #[error(
         "unknown query parameter `{name}` (known: planner, map, robot, outcome, since, task, \
-         label.<key>)"
+         label.<key>, runs)"
     )]
     UnknownParameter { name: String },
     #[error("query parameter `{name}` has no value")]
     EmptyValue { name: String },
     #[error("unknown outcome `{value}` (known: reached, collided, timeout, aborted)")]
     UnknownOutcome { value: String },
+    #[error("unknown `runs={value}` (known: by_metric, the default rule, and all)")]
+    UnknownRuns { value: String },
     #[error(
         "`since={value}` is not a time: {reason} (give RFC 3339, e.g. 2026-12-13T04:00:00Z \
          or 2026-12-13T06:00:00+02:00, or seconds since the Unix epoch, e.g. 1797134400.5)"
@@ -189,6 +235,17 @@ impl StatsFilter {
                     filter.since = Some(parse_time(text)?);
                     since_text = Some(text.into());
                 }
+                "runs" => {
+                    filter.runs = match value.trim() {
+                        "all" => RunsRead::All,
+                        "by_metric" => RunsRead::ByMetric,
+                        other => {
+                            return Err(FilterError::UnknownRuns {
+                                value: other.into(),
+                            })
+                        }
+                    }
+                }
                 _ => return Err(FilterError::UnknownParameter { name: name.into() }),
             }
             let values = match name {
@@ -242,6 +299,9 @@ impl StatsFilter {
         }
         for (key, values) in &self.labels {
             parts.push((format!("{LABEL_PARAMETER}{key}"), values.join(",")));
+        }
+        if self.runs != RunsRead::default() {
+            parts.push(("runs".to_owned(), self.runs.name().to_owned()));
         }
         parts
     }
@@ -723,10 +783,40 @@ mod tests {
             q("label.stack="),
             Err(FilterError::EmptyValue { .. })
         ));
-        // The default filter's JSON is what it always was.
+        // The default filter's JSON is what it always was, and says which runs the metrics
+        // are read on; a filter of an older client (without `runs`) reads as the default.
+        let old_json = r#"{"planner":[],"map":[],"robot":[],"outcome":[],"since":null}"#;
         assert_eq!(
             serde_json::to_string(&StatsFilter::default()).unwrap(),
-            r#"{"planner":[],"map":[],"robot":[],"outcome":[],"since":null}"#
+            old_json.replace('}', r#","runs":"by_metric"}"#)
         );
+        let old: StatsFilter = serde_json::from_str(old_json).unwrap();
+        assert_eq!(old, StatsFilter::default());
+    }
+
+    #[test]
+    fn runs_all_reads_every_metric_on_every_run_and_round_trips() {
+        let f = q("runs=all&planner=dwa").unwrap();
+        assert_eq!(f.runs, RunsRead::All);
+        assert_eq!(q(&f.to_query_string()).unwrap(), f);
+        assert_eq!(q("runs=by_metric").unwrap(), StatsFilter::default());
+        assert!(q("").unwrap().to_parameters().is_empty());
+        assert!(matches!(
+            q("runs=reached"),
+            Err(FilterError::UnknownRuns { .. })
+        ));
+        let failed = RunReport::builder("bot", "r1", "dwa")
+            .outcome(Outcome::Aborted)
+            .metrics(Metrics {
+                travel_time: Some(4.0),
+                min_obstacle_distance: Some(0.3),
+                ..Metrics::default()
+            })
+            .build();
+        let travel = AnyMetric::Mrpb(Metric::TravelTime);
+        let distance = AnyMetric::Mrpb(Metric::MinObstacleDistance);
+        assert_eq!(RunsRead::ByMetric.value(travel, &failed), None);
+        assert_eq!(RunsRead::ByMetric.value(distance, &failed), Some(0.3));
+        assert_eq!(RunsRead::All.value(travel, &failed), Some(4.0));
     }
 }
