@@ -7,7 +7,7 @@
 use std::collections::{BTreeMap, HashSet};
 
 use fleet_proto::groups::{GroupField, GroupStats, GroupedStats};
-use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
 use fleet_proto::summary::MetricSummary;
@@ -64,7 +64,11 @@ impl FleetStatsOf for FleetStats {
                 success_rate,
                 success_rate_ci95,
                 metrics: MetricSummaries::from_fn(|m| {
-                    MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m)))
+                    MetricSummary::from_values(
+                        group
+                            .iter()
+                            .filter_map(|r| filter.runs.value(AnyMetric::Mrpb(m), r)),
+                    )
                 }),
             });
         }
@@ -107,10 +111,18 @@ impl GroupedStatsOf for GroupedStats {
                         .map(|(f, v)| (f.name(), v.to_owned())),
                     outcomes,
                     robots.len(),
-                    |m| MetricSummary::from_values(group.iter().filter_map(|r| r.metrics.get(m))),
                     |m| {
                         MetricSummary::from_values(
-                            group.iter().filter_map(|r| r.extra_metrics.get(m)),
+                            group
+                                .iter()
+                                .filter_map(|r| filter.runs.value(AnyMetric::Mrpb(m), r)),
+                        )
+                    },
+                    |m| {
+                        MetricSummary::from_values(
+                            group
+                                .iter()
+                                .filter_map(|r| filter.runs.value(AnyMetric::Extra(m), r)),
                         )
                     },
                 )
@@ -274,8 +286,17 @@ mod tests {
         assert_eq!((dwa.runs, dwa.robots), (2, 2));
         assert_eq!((dwa.outcomes.reached, dwa.outcomes.collided), (1, 1));
         assert_eq!(dwa.success_rate, Some(0.5));
-        assert_eq!(dwa.metrics.travel_time.mean, Some(2.0));
-        assert_eq!(dwa.metrics.travel_time.median, Some(2.0));
+        // Travel time is read on reached runs: r1/a's alone; with runs=all, both.
+        assert_eq!(dwa.metrics.travel_time.n, 1);
+        assert_eq!(dwa.metrics.travel_time.mean, Some(1.0));
+        let all = StatsFilter {
+            runs: fleet_proto::stats::RunsRead::All,
+            ..StatsFilter::default()
+        };
+        let every = FleetStats::from_reports(&all, &reports);
+        let dwa_all = every.planner("dwa").unwrap();
+        assert_eq!(dwa_all.metrics.travel_time.mean, Some(2.0));
+        assert_eq!(dwa_all.metrics.travel_time.median, Some(2.0));
         assert_eq!(dwa.metrics.path_smoothness.n, 0);
         assert_eq!(s.planners[1].planner, "teb");
         let json = serde_json::to_value(&s).unwrap();

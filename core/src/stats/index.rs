@@ -109,11 +109,14 @@ use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
 use std::sync::Arc;
 
-use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport};
-use fleet_proto::stats::{FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, StatsFilter};
+use fleet_proto::stats::{
+    FleetStats, MetricSummaries, OutcomeCounts, PlannerStats, RunsRead, StatsFilter,
+};
 use fleet_proto::summary::MetricSummary;
 
+use super::direct::FleetStatsOf;
 use super::log::AppendLog;
 pub use super::snapshot::IndexSnapshot;
 use super::summary::{quantile_sorted, success_rate, type7_positions, Summarize};
@@ -1249,9 +1252,12 @@ impl StatsIndex {
         let data = &mut self.planner_data[planner as usize];
         data.runs += 1;
         let mut values = [f64::NAN; 6];
+        // The values as the default rule reads them (an efficiency metric of a run that did
+        // not reach its goal is no value here); `runs=all` is answered from the reports.
+        let read = |m: AnyMetric| RunsRead::ByMetric.value(m, &report);
         for (k, metric) in Metric::ALL.into_iter().enumerate() {
             // Non-finite values are no statistic (MetricSummary leaves them out too).
-            if let Some(value) = report.metrics.get(metric).filter(|v| v.is_finite()) {
+            if let Some(value) = read(AnyMetric::Mrpb(metric)).filter(|v| v.is_finite()) {
                 data.by_value[k].insert(value, idx, began);
                 values[k] = value;
             }
@@ -1265,7 +1271,7 @@ impl StatsIndex {
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
         for (k, metric) in ExtraMetric::ALL.into_iter().enumerate() {
-            if let Some(value) = report.extra_metrics.get(metric).filter(|v| v.is_finite()) {
+            if let Some(value) = read(AnyMetric::Extra(metric)).filter(|v| v.is_finite()) {
                 row[6 + k] = value;
             }
         }
@@ -1378,6 +1384,11 @@ impl StatsIndex {
     /// The fleet statistics of the runs that `filter` selects; equal to
     /// [`FleetStatsOf::from_reports`] over the collected reports (see the module doc).
     pub fn query(&self, filter: &StatsFilter) -> FleetStats {
+        if filter.runs == RunsRead::All {
+            // The columns hold the values the default rule reads: `runs=all` from the
+            // reports (O(N log N); the aggregator answers it from a snapshot, off the lock).
+            return FleetStats::from_reports(filter, self.reports.iter());
+        }
         let bucket_ok = self.select_buckets(filter);
         let tag_ok = self.select_tags(filter);
         let since = filter.since;
@@ -1944,6 +1955,99 @@ mod tests {
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             seed
+        }
+    }
+
+    /// Efficiency is read on reached runs, safety on every run, by every path of the index
+    /// (the per-planner columns, the cells of grouped answers, the rows) as by the direct
+    /// computation; `runs=all` reads every run. Numbers by hand.
+    #[test]
+    fn efficiency_is_read_on_reached_runs_and_runs_all_reads_every_run() {
+        use crate::stats::direct::GroupedStatsOf;
+        use fleet_proto::groups::{GroupField, GroupedStats};
+        use fleet_proto::metrics::{ExtraMetrics, Metrics};
+        let run = |id: &str, outcome: Outcome, travel: f64, distance: f64, length: f64| {
+            RunReport::builder("bot", id, "dwa")
+                .map("office02")
+                .task("office02/1")
+                .outcome(outcome)
+                .metrics(Metrics {
+                    travel_time: Some(travel),
+                    min_obstacle_distance: Some(distance),
+                    ..Metrics::default()
+                })
+                .extra_metrics(ExtraMetrics {
+                    path_length: Some(length),
+                    barn_score: Some(0.5),
+                    ..ExtraMetrics::default()
+                })
+                .build()
+        };
+        let reports = [
+            run("r1", Outcome::Reached, 10.0, 0.5, 4.0),
+            run("r2", Outcome::Reached, 20.0, 0.7, 6.0),
+            run("r3", Outcome::Aborted, 3.0, 0.1, 1.0),
+        ];
+        let mut index = StatsIndex::new();
+        for r in &reports {
+            index.insert(r.clone());
+        }
+        let by_metric = StatsFilter::default();
+        let all = StatsFilter {
+            runs: RunsRead::All,
+            ..StatsFilter::default()
+        };
+        let task = StatsFilter {
+            task: vec!["office02/1".into()],
+            ..StatsFilter::default()
+        };
+        for filter in [&by_metric, &task] {
+            let s = index.query(filter);
+            let dwa = s.planner("dwa").unwrap();
+            assert_eq!(dwa.runs, 3);
+            assert_eq!(
+                (dwa.metrics.travel_time.n, dwa.metrics.travel_time.mean),
+                (2, Some(15.0))
+            );
+            assert_eq!(dwa.metrics.min_obstacle_distance.n, 3);
+            assert_eq!(dwa.metrics.min_obstacle_distance.min, Some(0.1));
+            let direct = FleetStats::from_reports(filter, &reports);
+            let d = direct.planner("dwa").unwrap();
+            assert_eq!(dwa.outcomes, d.outcomes);
+            for m in Metric::ALL {
+                let (a, b) = (dwa.metrics.get(m), d.metrics.get(m));
+                assert_eq!((a.n, a.min, a.median, a.max), (b.n, b.min, b.median, b.max));
+                let close = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                    (Some(x), Some(y)) => (x - y).abs() <= 1e-12 * (1.0 + y.abs()),
+                    (x, y) => x == y,
+                };
+                assert!(close(a.mean, b.mean) && close(a.std, b.std), "{m}");
+            }
+        }
+        let s = index.query(&all);
+        let dwa = s.planner("dwa").unwrap();
+        assert_eq!(
+            (dwa.metrics.travel_time.n, dwa.metrics.travel_time.mean),
+            (3, Some(11.0))
+        );
+        assert_eq!(s.filters.runs, RunsRead::All);
+        assert_eq!(index.snapshot().stats(&all), s);
+        // Grouped: from the cells (by planner and map), from the rows (by task), directly.
+        let snapshot = index.snapshot();
+        for fields in [
+            [GroupField::Planner, GroupField::Map],
+            [GroupField::Task, GroupField::Planner],
+        ] {
+            for (filter, travel_n, length_mean) in [(&by_metric, 2, 5.0), (&all, 3, 11.0 / 3.0)] {
+                let g = snapshot.grouped(filter, &fields).unwrap();
+                assert_eq!(g, GroupedStats::from_reports(filter, &fields, &reports));
+                let group = &g.groups[0];
+                assert_eq!(group.metrics.travel_time.n, travel_n);
+                let length = group.extra_metrics["path_length"];
+                assert!((length.mean.unwrap() - length_mean).abs() < 1e-12);
+                // The BARN score is read on every run.
+                assert_eq!(group.extra_metrics["barn_score"].n, 3);
+            }
         }
     }
 

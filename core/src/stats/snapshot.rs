@@ -45,11 +45,11 @@ use std::sync::Arc;
 use fleet_proto::groups::{GroupError, GroupField, GroupStats, GroupedStats, MAX_GROUPS};
 use fleet_proto::metrics::{ExtraMetric, Metric};
 use fleet_proto::report::{Outcome, RunReport, UNKNOWN_TASK};
-use fleet_proto::stats::{OutcomeCounts, StatsFilter};
+use fleet_proto::stats::{FleetStats, OutcomeCounts, RunsRead, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 use rayon::prelude::*;
 
-use super::direct::{group_stats, grouped_stats};
+use super::direct::{group_stats, grouped_stats, FleetStatsOf, GroupedStatsOf};
 use super::index::{
     labels_selected, outcome_index, summary_of_columns, summary_unsorted, BucketKey, Cell,
     CoarseKey, RunRow, SharedTimes, ALL_METRICS,
@@ -112,6 +112,14 @@ impl IndexSnapshot {
         self.reports.iter()
     }
 
+    /// The per-planner statistics of `filter` with `runs=all`, which the index's columns do
+    /// not hold (they hold the values the default rule reads): computed from the reports,
+    /// O(N log N), once the index's lock is released. The same numbers as
+    /// [`StatsIndex::query`](super::StatsIndex::query).
+    pub fn stats(&self, filter: &StatsFilter) -> FleetStats {
+        FleetStats::from_reports(filter, self.reports())
+    }
+
     /// The statistics of the runs `filter` selects, grouped by `fields`: equal to
     /// `GroupedStats::from_reports` over the reports (see the module doc for the plan and
     /// how exactly). Refused when the selected buckets fall into more than [`MAX_GROUPS`]
@@ -121,6 +129,15 @@ impl IndexSnapshot {
         filter: &StatsFilter,
         fields: &[GroupField],
     ) -> Result<GroupedStats, GroupError> {
+        if filter.runs == RunsRead::All {
+            // The rows and cells hold the values the default rule reads: `runs=all` from the
+            // reports, by the direct computation (O(N log N)).
+            let answer = GroupedStats::from_reports(filter, fields, self.reports());
+            if answer.groups.len() > MAX_GROUPS {
+                return Err(GroupError::TooManyGroups);
+            }
+            return Ok(answer);
+        }
         if let Some(answer) = self.grouped_from_cells(filter, fields) {
             return answer;
         }
