@@ -17,7 +17,7 @@ use std::time::Duration;
 use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
 use fleet_edge::format::visible;
 use fleet_proto::compare::{CompareQuery, Comparison};
-use fleet_proto::groups::GroupedStats;
+use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_proto::keys;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, StatsFilter, StatsQuery};
@@ -370,6 +370,30 @@ pub async fn fleet_grouped(
         |runs| GroupedStats::from_reports(&query.filter, &fields, runs),
     )
     .await
+}
+
+/// The values the fleet's runs have for `fields`: each aggregator's
+/// `<prefix>/stats?group_by=<field>`, their groups' keys united (no merge of runs needed).
+/// What a filter's typo is told it could have been ([`crate::matching`]).
+pub async fn fleet_known(
+    session: &Session,
+    prefix: &str,
+    fields: &[GroupField],
+    timeout: Duration,
+) -> Result<crate::matching::Known, ClientError> {
+    let mut known = crate::matching::Known::default();
+    for field in fields {
+        let query = StatsQuery {
+            filter: StatsFilter::default(),
+            group_by: Some(vec![field.clone()]),
+        };
+        let selector = keys::selector(&keys::stats(prefix), &query.to_query_pairs());
+        let answers: Vec<(GroupedStats, String)> = answers_of(session, &selector, timeout).await?;
+        for (grouped, _) in &answers {
+            known.add_groups(field, grouped);
+        }
+    }
+    Ok(known)
 }
 
 /// The paired comparison from `<prefix>/compare`: one aggregator's answer, or several

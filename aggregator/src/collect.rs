@@ -4,7 +4,8 @@
 //! run and status queries.
 //!
 //! Queries: `<prefix>/stats` without `group_by` is answered by the statistics index under the
-//! intake's lock (milliseconds at 1M runs); grouped statistics, comparisons and run listings
+//! intake's lock (milliseconds at 1M runs); `runs=all` (every metric on every run, which the
+//! index's columns do not hold), grouped statistics, comparisons and run listings
 //! take a snapshot of the index under the lock (microseconds, see
 //! `fleet_core::stats::log`) and are computed after it is released, on the blocking pool, so
 //! that reports and acknowledgements never wait for them.
@@ -26,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use fleet_proto::keys::{self, RobotKey};
 use fleet_proto::report::{Ack, RunReport, SampleBatch};
-use fleet_proto::stats::{FilterError, StatsFilter, StatsQuery};
+use fleet_proto::stats::{FilterError, RunsRead, StatsFilter, StatsQuery};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, QueryTarget};
@@ -584,17 +585,10 @@ fn pairs(params: &[(String, String)]) -> impl Iterator<Item = (&str, &str)> {
     params.iter().map(|(k, v)| (k.as_str(), v.as_str()))
 }
 
-/// A query's parameters as name/value pairs; an error beyond
-/// [`fleet_proto::stats::MAX_QUERY_BYTES`] bytes, before
-/// they are split.
+/// A query's parameters as name/value pairs ([`fleet_proto::stats::query_pairs`]: `;` or `&`
+/// between them, bounded before they are split).
 fn params_of(query: &zenoh::query::Query) -> Result<Vec<(String, String)>, FilterError> {
-    let parameters = query.parameters();
-    fleet_proto::stats::check_query_size(parameters.as_str().len())?;
-    Ok(parameters
-        .iter()
-        .take(fleet_proto::stats::MAX_QUERY_PARAMETERS + 1)
-        .map(|(k, v)| (k.to_owned(), v.to_owned()))
-        .collect())
+    fleet_proto::stats::query_pairs(query.parameters().as_str())
 }
 
 /// Replies to `query` with `json`, the answering aggregator's name as the attachment.
@@ -633,6 +627,17 @@ async fn serve(
                     filter.planner = vec![planner.to_owned()];
                 }
                 let json = match group_by {
+                    // `runs=all` is computed from the reports: from a snapshot taken under
+                    // the lock (microseconds), after it is released.
+                    None if filter.runs == RunsRead::All => {
+                        let snapshot = shared.index().snapshot();
+                        tokio::task::spawn_blocking(move || {
+                            serde_json::to_vec(&snapshot.stats(&filter)).ok()
+                        })
+                        .await
+                        .ok()
+                        .flatten()
+                    }
                     // The index answers in milliseconds, under the lock, off the async
                     // workers.
                     None => tokio::task::spawn_blocking(move || {

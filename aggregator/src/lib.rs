@@ -18,6 +18,8 @@
 //! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
 //! - [`html`]: the HTML report, one self-contained file.
 //! - [`resync`]: when to ask the agents' spools again.
+//! - [`matching`]: the values of a filter or a baseline that match no run, with the values
+//!   there are (a typo is a warning, not a silent empty answer).
 //!
 //! At the Zenoh edge:
 //!
@@ -34,6 +36,7 @@ pub mod compare;
 pub mod export;
 pub mod html;
 pub mod intake;
+pub mod matching;
 pub mod resync;
 pub mod stats;
 pub mod table;

@@ -12,12 +12,13 @@ use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
 use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::compare::CompareQuery;
+use fleet_aggregator::matching::{self, Known};
 use fleet_aggregator::table::{self, render, StatsFormat};
 use fleet_core::stats::FleetStatsOf;
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_proto::groups::GroupField;
 use fleet_proto::report::RunReport;
-use fleet_proto::stats::{FleetStats, StatsFilter, StatsQuery};
+use fleet_proto::stats::{FleetStats, RunsRead, StatsFilter, StatsQuery};
 
 /// Collects the run reports of every robot of a fleet over Zenoh, records each evaluation
 /// session to MCAP, and answers per-planner statistics to any Zenoh client.
@@ -89,6 +90,10 @@ struct ReportArgs {
     /// The baseline of the HTML report's paired comparison (default: the first by name).
     #[arg(long)]
     baseline: Option<String>,
+    /// Which runs each metric is read on: by_metric (safety over every run, efficiency and
+    /// smoothness over reached runs) or all.
+    #[arg(long, value_enum, default_value_t = RunsArg::ByMetric)]
+    runs: RunsArg,
     /// Take the runs from the running aggregators (plus the live records of any archives
     /// given, for the trajectories).
     #[arg(long)]
@@ -201,6 +206,27 @@ struct FilterArgs {
     /// Only runs with this label (KEY=VALUE, repeatable; several values of one key: any).
     #[arg(long = "label", value_name = "KEY=VALUE")]
     labels: Vec<String>,
+    /// Which runs each metric is read on: by_metric (safety over every run, efficiency and
+    /// smoothness over reached runs) or all (every metric over every run).
+    #[arg(long, value_enum, default_value_t = RunsArg::ByMetric)]
+    runs: RunsArg,
+}
+
+/// `--runs`: which runs each metric is read on ([`RunsRead`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum RunsArg {
+    #[value(name = "by_metric")]
+    ByMetric,
+    All,
+}
+
+impl RunsArg {
+    fn read(self) -> RunsRead {
+        match self {
+            RunsArg::ByMetric => RunsRead::ByMetric,
+            RunsArg::All => RunsRead::All,
+        }
+    }
 }
 
 impl FilterArgs {
@@ -222,6 +248,7 @@ impl FilterArgs {
             map: items("map", &self.map)?,
             robot: items("robot", &self.robot)?,
             task: items("task", &self.task)?,
+            runs: self.runs.read(),
             ..StatsFilter::default()
         };
         for name in items("outcome", &self.outcome)? {
@@ -426,7 +453,24 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
                 .to_owned(),
         );
     }
-    let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
+    let filter = StatsFilter {
+        runs: args.runs.read(),
+        ..StatsFilter::default()
+    };
+    let known = Known::of_reports(&reports);
+    let mut unmatched: Vec<String> = args
+        .baseline
+        .as_deref()
+        .and_then(|b| matching::unknown_baseline(b, &known))
+        .into_iter()
+        .collect();
+    let maps = load_maps(args.maps.as_deref(), &reports);
+    if let Some(dir) = &args.maps {
+        unmatched.extend(maps_missing(dir, &known, &maps));
+    }
+    let warned = warn_all(&unmatched);
+    notes.extend(unmatched);
+    let stats = FleetStats::from_reports(&filter, &reports);
     print!("{}", render(args.format, &stats));
     if matches!(args.format, StatsFormat::Table | StatsFormat::Markdown) {
         for note in &notes {
@@ -435,12 +479,12 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(path) = &args.html {
         let query = CompareQuery {
+            filter: filter.clone(),
             baseline: args.baseline.clone(),
             seed: fleet_aggregator::compare::DEFAULT_SEED,
             ..CompareQuery::default()
         };
         let comparison = fleet_aggregator::compare::compare(&query, &reports);
-        let maps = load_maps(args.maps.as_deref(), &reports);
         let html = fleet_aggregator::html::render(&fleet_aggregator::html::ReportInput {
             title: "fleet-eval report",
             reports: &reports,
@@ -456,7 +500,7 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
             path.display()
         );
     }
-    Ok(if damaged || skipped_any {
+    Ok(if damaged || skipped_any || warned {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
@@ -483,6 +527,37 @@ fn skipped_note(skipped: &[Skipped]) -> String {
         if skipped.len() == 1 { "" } else { "s" },
         each.join("; ")
     )
+}
+
+/// Warnings for `--maps DIR`: a folder that is not there, and the runs' maps it does not hold
+/// (with the maps it was looked for as).
+fn maps_missing(
+    dir: &Path,
+    known: &Known,
+    maps: &std::collections::BTreeMap<String, fleet_core::map::OccupancyGrid>,
+) -> Vec<String> {
+    if !dir.is_dir() {
+        return vec![format!(
+            "--maps {}: no such folder; the runs' maps are drawn without their images",
+            dir.display()
+        )];
+    }
+    let missing: Vec<String> = known
+        .maps
+        .iter()
+        .filter(|m| m.as_str() != fleet_proto::report::UNKNOWN_TASK && !maps.contains_key(*m))
+        .map(|m| fleet_edge::format::visible(m).into_owned())
+        .collect();
+    if missing.is_empty() {
+        return Vec::new();
+    }
+    vec![format!(
+        "--maps {}: no <map>/map.yaml or <map>.yaml for {} of the runs' maps ({}); they are \
+         drawn without their images",
+        dir.display(),
+        missing.len(),
+        missing.join(", ")
+    )]
 }
 
 /// The grids of the reports' maps found in `dir` (`<dir>/<map>/map.yaml` or
@@ -598,15 +673,18 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
             filter,
             group_by: Some(GroupField::parse_list(group_by).context("bad --group-by")?),
         };
+        let query = &query;
         let served = ask_live(&args.live, |session, prefix| async move {
-            client::fleet_grouped(&session, &prefix, &query, timeout).await
+            client::fleet_grouped(&session, &prefix, query, timeout).await
         })?;
         eprintln!("{}", served.how());
+        check_filter_live(&args.live, &query.filter);
         print!("{}", table::render_grouped(args.format, served.answer()));
-        return Ok(ExitCode::SUCCESS);
+        return Ok(matched(&query.filter, served.answer().runs));
     }
+    let filter = &filter;
     let answer = ask_live(&args.live, |session, prefix| async move {
-        client::fleet_stats(&session, &prefix, &filter, timeout).await
+        client::fleet_stats(&session, &prefix, filter, timeout).await
     })?;
     match &answer {
         client::Answer::Merged(merged) => eprintln!("{merged}"),
@@ -615,8 +693,55 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
             fleet_edge::format::visible(aggregator)
         ),
     }
+    check_filter_live(&args.live, filter);
     print!("{}", render(args.format, answer.stats()));
-    Ok(ExitCode::SUCCESS)
+    Ok(matched(filter, answer.stats().runs))
+}
+
+/// Failure, said on stderr, when `filter` selects something and `runs` is 0: nothing matched.
+/// An empty fleet asked without a filter is an answer, not a failure.
+fn matched(filter: &StatsFilter, runs: u64) -> ExitCode {
+    if runs == 0 && !filter.is_everything() {
+        eprintln!("fleet-aggregator: no run matches the filter");
+        return ExitCode::FAILURE;
+    }
+    ExitCode::SUCCESS
+}
+
+/// Says on stderr each warning, prefixed; whether there was one.
+fn warn_all(warnings: &[String]) -> bool {
+    for w in warnings {
+        eprintln!("fleet-aggregator: warning: {w}");
+    }
+    !warnings.is_empty()
+}
+
+/// The values of `filter` that no run of the running aggregators has, said on stderr with the
+/// values there are ([`matching::unmatched`]); the known values asked only for the fields the
+/// filter names.
+fn check_filter_live(live: &LiveArgs, filter: &StatsFilter) {
+    let fields = matching::named_fields(filter);
+    if fields.is_empty() {
+        return;
+    }
+    if let Some(known) = known_live(live, &fields) {
+        warn_all(&matching::unmatched(filter, &known));
+    }
+}
+
+/// The values the running aggregators' runs have for `fields`; `None`, said on stderr, when
+/// they cannot be asked.
+fn known_live(live: &LiveArgs, fields: &[GroupField]) -> Option<Known> {
+    let timeout = Duration::from_secs_f64(live.timeout.max(0.1));
+    match ask_live(live, |session, prefix| async move {
+        client::fleet_known(&session, &prefix, fields, timeout).await
+    }) {
+        Ok(known) => Some(known),
+        Err(e) => {
+            eprintln!("fleet-aggregator: cannot list the runs' known values: {e:#}");
+            None
+        }
+    }
 }
 
 /// Opens a session to the running aggregators and asks them (`ask` takes the session and the
@@ -703,22 +828,47 @@ fn compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
         metrics,
         seed: args.seed,
     };
-    let (comparison, damaged) = if args.archives.is_empty() {
+    let mut fields = matching::named_fields(&query.filter);
+    if query.baseline.is_some() && !fields.contains(&GroupField::Planner) {
+        fields.push(GroupField::Planner);
+    }
+    let (comparison, damaged, known) = if args.archives.is_empty() {
         let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
+        let query = &query;
         let served = ask_live(&args.live, |session, prefix| async move {
-            client::fleet_compare(&session, &prefix, &query, timeout).await
+            client::fleet_compare(&session, &prefix, query, timeout).await
         })?;
         eprintln!("{}", served.how());
-        (served.into_answer(), false)
+        let known = (!fields.is_empty())
+            .then(|| known_live(&args.live, &fields))
+            .flatten();
+        (served.into_answer(), false, known)
     } else {
         let (c, damaged) = archived(&args.archives)?;
         (
             fleet_aggregator::compare::compare(&query, &c.reports),
             damaged,
+            Some(Known::of_reports(&c.reports)),
         )
     };
+    let mut unmatched = Vec::new();
+    if let Some(known) = &known {
+        unmatched = matching::unmatched(&query.filter, known);
+        if let Some(b) = &query.baseline {
+            unmatched.extend(matching::unknown_baseline(b, known));
+        }
+    }
+    let warned = warn_all(&unmatched);
     print!("{}", table::render_comparison(args.format, &comparison));
-    Ok(if damaged {
+    let nothing = comparison.metrics.is_empty() && comparison.success.is_empty();
+    if nothing && !warned {
+        eprintln!(
+            "fleet-aggregator: nothing compared: {} runs selected, no planner paired with the \
+             baseline",
+            comparison.runs
+        );
+    }
+    Ok(if damaged || nothing || (warned && comparison.runs == 0) {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS

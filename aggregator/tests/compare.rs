@@ -111,17 +111,43 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     assert!(answered, "the aggregator answers");
     let all = reports();
 
-    // The default statistics are as before: no group, no new field.
+    // The default statistics are as before: no group; the filters say which runs the
+    // metrics are read on.
     let stats: serde_json::Value =
         serde_json::from_slice(&get(&client, "fleet/stats").await.unwrap()).unwrap();
     let direct = FleetStats::from_reports(&StatsFilter::default(), &all);
     assert_eq!(stats["runs"], 25);
     assert_eq!(
         stats["filters"],
-        serde_json::json!({"planner": [], "map": [], "robot": [], "outcome": [], "since": null})
+        serde_json::json!({"planner": [], "map": [], "robot": [], "outcome": [], "since": null,
+            "runs": "by_metric"})
     );
     let served: FleetStats = serde_json::from_value(stats).unwrap();
     assert_eq!(served.planners.len(), direct.planners.len());
+    // dwa's travel time on its 9 reached runs (k = 3..11: 23 + 24 + ... + 31 = 243), and
+    // with runs=all on its 12 runs with a travel time (20 + ... + 31 = 306).
+    let dwa = served.planner("dwa").unwrap();
+    assert_eq!(dwa.metrics.travel_time.n, 9);
+    assert!((dwa.metrics.travel_time.mean.unwrap() - 27.0).abs() < 1e-12);
+    let every: FleetStats =
+        serde_json::from_slice(&get(&client, "fleet/stats?runs=all").await.unwrap()).unwrap();
+    let dwa_all = every.planner("dwa").unwrap();
+    assert_eq!(dwa_all.metrics.travel_time.n, 12);
+    assert!((dwa_all.metrics.travel_time.mean.unwrap() - 25.5).abs() < 1e-12);
+    assert_eq!(
+        dwa_all.metrics.min_obstacle_distance,
+        dwa.metrics.min_obstacle_distance
+    );
+    // `&` separates parameters as `;` does: rpp's 6 runs on office02.
+    let amp: FleetStats = serde_json::from_slice(
+        &get(&client, "fleet/stats?planner=rpp&map=office02")
+            .await
+            .unwrap(),
+    )
+    .unwrap();
+    let f = StatsFilter::from_query([("planner", "rpp"), ("map", "office02")]).unwrap();
+    assert_eq!(amp.runs, 6);
+    assert_eq!(amp, FleetStats::from_reports(&f, &all));
 
     // Grouped by planner and map, filtered on a label.
     let grouped: GroupedStats = serde_json::from_slice(
@@ -141,7 +167,8 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     assert_eq!(grouped.groups[0].key["map"], "maze");
     assert_eq!(grouped.groups[0].runs, 6);
 
-    // The comparison: rpp faster on every one of 12 pairs, exact p = 2 / 4096.
+    // The comparison: travel time is read on pairs where both reached (dwa collided on
+    // k = 0..2): rpp faster on every one of 9 pairs, exact p = 2 / 512.
     let answer: Comparison = serde_json::from_slice(
         &get(
             &client,
@@ -156,8 +183,8 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
             .unwrap();
     assert_eq!(answer, compare(&query, &all));
     let tt = &answer.metrics[0];
-    assert_eq!((tt.metric.as_str(), tt.pairs), ("travel_time", 12));
-    assert!((tt.wilcoxon_p.unwrap() - 2.0 / 4096.0).abs() < 1e-15);
+    assert_eq!((tt.metric.as_str(), tt.pairs), ("travel_time", 9));
+    assert!((tt.wilcoxon_p.unwrap() - 2.0 / 512.0).abs() < 1e-15);
     assert_eq!(tt.better, Some(Better::Planner));
     // Success: dwa collided on 3 tasks that rpp reached: McNemar b = 0, c = 3, p = 0.25.
     assert_eq!(answer.success[0].planner_only, 3);
@@ -211,10 +238,39 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
             .concat(),
         );
         let html = std::fs::read_to_string(&html_path).unwrap();
-        (json, table, compare_table, stats, html)
+        // Typos answer loudly: a warning naming the known values, and a failure.
+        let typo = |args: &[&str]| {
+            let out = Command::new(env!("CARGO_BIN_EXE_fleet-aggregator"))
+                .args(args)
+                .args(live)
+                .output()
+                .expect("fleet-aggregator runs");
+            assert!(!out.status.success(), "{args:?} succeeded");
+            String::from_utf8_lossy(&out.stderr).into_owned()
+        };
+        let warnings = [
+            typo(&["stats", "--planner", "DWA"]),
+            typo(&["stats", "--map", "office2", "--group-by", "planner"]),
+            typo(&["compare", "--baseline", "teb"]),
+        ];
+        (json, table, compare_table, stats, html, warnings)
     })
     .await
     .unwrap();
+    let [planner, map, baseline] = &out.5;
+    assert!(
+        planner.contains("warning: planner DWA matches no run; known planners: dwa, rpp")
+            && planner.contains("no run matches the filter"),
+        "{planner}"
+    );
+    assert!(
+        map.contains("warning: map office2 matches no run; known maps: maze, office02"),
+        "{map}"
+    );
+    assert!(
+        baseline.contains("warning: baseline teb matches no run; known planners: dwa, rpp"),
+        "{baseline}"
+    );
     let printed: Comparison = serde_json::from_str(&out.0).unwrap();
     assert_eq!(printed, answer);
     assert!(out.1.contains("dwa / maze"), "{}", out.1);

@@ -156,6 +156,24 @@ pub fn check_query_size(bytes: usize) -> Result<(), FilterError> {
     Ok(())
 }
 
+/// A query's parameters (`name=value`) as the query parsers take them: separated by `;`,
+/// Zenoh's separator, or by `&`, a URL's, which people type (`planner=rpp&map=office02` is
+/// two parameters, not the planner `rpp&map=office02`); a name without `=` has an empty value.
+/// Refused beyond [`MAX_QUERY_BYTES`] bytes before anything is split; at most one more pair
+/// than [`MAX_QUERY_PARAMETERS`] is split off (the parsers refuse it).
+pub fn query_pairs(parameters: &str) -> Result<Vec<(String, String)>, FilterError> {
+    check_query_size(parameters.len())?;
+    Ok(parameters
+        .split([';', '&'])
+        .filter(|p| !p.is_empty())
+        .take(MAX_QUERY_PARAMETERS + 1)
+        .map(|p| {
+            let (name, value) = p.split_once('=').unwrap_or((p, ""));
+            (name.to_owned(), value.to_owned())
+        })
+        .collect())
+}
+
 /// Most parameters one query may have (each of its filters, `group_by`, a comparison's).
 pub const MAX_QUERY_PARAMETERS: usize = 64;
 
@@ -792,6 +810,32 @@ mod tests {
         );
         let old: StatsFilter = serde_json::from_str(old_json).unwrap();
         assert_eq!(old, StatsFilter::default());
+    }
+
+    #[test]
+    fn parameters_are_separated_by_semicolons_or_ampersands() {
+        let pairs = query_pairs("planner=rpp&map=office02;outcome=reached;;flag").unwrap();
+        let pairs: Vec<(&str, &str)> = pairs
+            .iter()
+            .map(|(k, v)| (k.as_str(), v.as_str()))
+            .collect();
+        assert_eq!(
+            pairs,
+            [
+                ("planner", "rpp"),
+                ("map", "office02"),
+                ("outcome", "reached"),
+                ("flag", "")
+            ]
+        );
+        let f = StatsFilter::from_query(pairs[..3].iter().copied()).unwrap();
+        assert_eq!(
+            (f.planner.as_slice(), f.map.as_slice()),
+            (&["rpp".to_owned()][..], &["office02".to_owned()][..])
+        );
+        let many = "a=1&".repeat(1000);
+        assert_eq!(query_pairs(&many).unwrap().len(), MAX_QUERY_PARAMETERS + 1);
+        assert!(query_pairs(&"x".repeat(MAX_QUERY_BYTES + 1)).is_err());
     }
 
     #[test]
