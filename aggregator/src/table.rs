@@ -4,12 +4,12 @@
 //! into several tables of planners when more would not fit in [`TABLE_WIDTH`] columns.
 
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
-use fleet_edge::format::{csv_text, machine, number, visible};
+use fleet_edge::format::{csv_text, fitting, machine, number, visible};
 use fleet_proto::groups::{GroupStats, GroupedStats};
-use fleet_proto::metrics::{ExtraMetric, Metric};
+use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
 
 use crate::compare::{Better, Comparison};
-use fleet_proto::stats::{FleetStats, PlannerStats};
+use fleet_proto::stats::{FleetStats, PlannerStats, RunsRead, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 
 /// How names from outside (planners, group keys, the baseline) are written in `format`:
@@ -154,18 +154,72 @@ pub const TABLE_WIDTH: usize = 100;
 /// would make it wider than [`TABLE_WIDTH`] go to the next table below.
 fn transposed(stats: &FleetStats) -> String {
     let mut names: Vec<String> = COUNT_ROWS.map(str::to_owned).to_vec();
-    names.extend(Metric::ALL.map(|m| format!("{} [{}]", m.name(), m.unit())));
-    let (headers, columns): (Vec<String>, Vec<Vec<String>>) = stats
+    let mut columns: Vec<Vec<String>> = stats
         .planners
         .iter()
         .map(|p| {
             let mut col = counts(p)[1..].to_vec();
             col.push(success(p.success_rate, p.success_rate_ci95));
-            col.extend(Metric::ALL.map(|m| mean_std(p.metrics.get(m))));
-            (p.planner.clone(), col)
+            col
         })
-        .unzip();
+        .collect();
+    for m in Metric::ALL {
+        let summaries: Vec<&MetricSummary> =
+            stats.planners.iter().map(|p| p.metrics.get(m)).collect();
+        let (name, cells) = metric_row(AnyMetric::Mrpb(m), &summaries);
+        names.push(name);
+        for (col, cell) in columns.iter_mut().zip(cells) {
+            col.push(cell);
+        }
+    }
+    let headers: Vec<String> = stats.planners.iter().map(|p| p.planner.clone()).collect();
     columns_table("planner", &names, &headers, &columns)
+}
+
+/// A metric's row of a terminal table: its name, the unit that fits the values shown
+/// ([`fitting`]) and its direction (`mean_planning_time [µs] ↓`), and each summary as
+/// `mean ± std` in that unit.
+fn metric_row(metric: AnyMetric, summaries: &[&MetricSummary]) -> (String, Vec<String>) {
+    let magnitude = summaries
+        .iter()
+        .filter_map(|s| s.mean)
+        .map(f64::abs)
+        .fold(0.0, f64::max);
+    let unit = fitting(metric.unit(), magnitude);
+    let cells = summaries
+        .iter()
+        .map(|s| match (s.mean, s.std) {
+            (Some(m), Some(sd)) => format!("{} ± {}", unit.number(m), unit.number(sd)),
+            (Some(m), None) => unit.number(m),
+            _ => "-".to_owned(),
+        })
+        .collect();
+    (
+        format!("{}{} {}", metric.name(), unit.bracketed(), arrow(metric)),
+        cells,
+    )
+}
+
+/// `↓` for a metric where lower is better, `↑` where higher is.
+fn arrow(metric: AnyMetric) -> &'static str {
+    if metric.lower_is_better() {
+        "↓"
+    } else {
+        "↑"
+    }
+}
+
+/// What the terminal tables of statistics say under them: how the metrics are summarised,
+/// their direction, and which runs they are read on.
+fn legend(runs: u64, filter: &StatsFilter) -> String {
+    let read = match filter.runs {
+        RunsRead::ByMetric => "efficiency, smoothness over reached runs, the rest over every run",
+        RunsRead::All => "every metric over every run (--runs all)",
+    };
+    format!(
+        "{runs} runs; each metric as mean ± std over the runs where it is defined; ↓ lower is \
+         better,\n↑ higher is better; {read}\n"
+    )
 }
 
 /// The rows of counts of the terminal tables.
@@ -266,28 +320,44 @@ fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
         StatsFormat::Json => serde_json::to_string_pretty(stats).unwrap_or_default(),
         StatsFormat::Table => {
             let mut names: Vec<String> = COUNT_ROWS.map(str::to_owned).to_vec();
-            names.extend(metric_names);
             let headers: Vec<String> = stats
                 .groups
                 .iter()
                 .map(|g| key_values(g, &stats.group_by).join(" / "))
                 .collect();
-            let columns: Vec<Vec<String>> = stats
+            let mut columns: Vec<Vec<String>> = stats
                 .groups
                 .iter()
                 .map(|g| {
                     let mut c = group_counts(g);
                     c.push(success(g.success_rate, g.success_rate_ci95));
-                    c.extend(metric_cells(g));
                     c
                 })
                 .collect();
+            for m in AnyMetric::all() {
+                let summaries: Vec<&MetricSummary> = stats
+                    .groups
+                    .iter()
+                    .map(|g| match m {
+                        AnyMetric::Mrpb(m) => g.metrics.get(m),
+                        AnyMetric::Extra(e) => g
+                            .extra_metrics
+                            .get(e.name())
+                            .unwrap_or(&MetricSummary::EMPTY),
+                    })
+                    .collect();
+                let (name, cells) = metric_row(m, &summaries);
+                names.push(name);
+                for (col, cell) in columns.iter_mut().zip(cells) {
+                    col.push(cell);
+                }
+            }
             format!(
-                "{}{} runs in {} groups by {}; metrics as mean ± std over the runs where they are defined\n",
+                "{}{} groups by {}\n{}",
                 columns_table(&stats.group_by.join(" / "), &names, &headers, &columns),
-                stats.runs,
                 stats.groups.len(),
-                stats.group_by.join(", ")
+                stats.group_by.join(", "),
+                legend(stats.runs, &stats.filters)
             )
         }
         StatsFormat::Markdown => {
@@ -547,9 +617,9 @@ fn stats_as(format: StatsFormat, stats: &FleetStats) -> String {
     match format {
         StatsFormat::Json => serde_json::to_string_pretty(stats).unwrap_or_default(),
         StatsFormat::Table => format!(
-            "{}{} runs; metrics as mean ± std over the runs where they are defined\n",
+            "{}{}",
             transposed(stats),
-            stats.runs
+            legend(stats.runs, &stats.filters)
         ),
         StatsFormat::Markdown => {
             let (head, rows) = rows(stats);
@@ -662,7 +732,10 @@ mod tests {
                     "{table}"
                 );
             }
-            assert!(table.contains("velocity_smoothness [m/s^2]"), "{table}");
+            if planners > 0 {
+                assert!(table.contains("velocity_smoothness [m/s²] ↓"), "{table}");
+                assert!(table.contains("min_obstacle_distance [m] ↑"), "{table}");
+            }
             assert!(table.contains("success [95% CI]"), "{table}");
         }
         let table = render(StatsFormat::Table, &stats(7));
@@ -670,6 +743,8 @@ mod tests {
         assert!(table.matches("travel_time [s]").count() >= 2, "{table}");
         // The values are the planner's: travel time mean 2469.136 ± 1234.568.
         assert!(table.contains("2469.136 ± 1234.568"), "{table}");
+        // Planning times of 1e-4 v s, at most 0.88 s: in milliseconds.
+        assert!(table.contains("mean_planning_time [ms] ↓"), "{table}");
     }
 
     #[test]

@@ -7,6 +7,9 @@
 //!   `0.000`). [`cell`] writes `-` for a value that is absent.
 //! - [`p_value`]: a p-value for people, four decimals, or two significant digits below
 //!   0.0001 (`3.2e-5`), in the same width.
+//! - [`fitting`]: the unit a person reads values in: seconds as s, ms or µs and metres as m
+//!   or mm, by the largest magnitude shown together (a planning time of 4.52e-6 s reads
+//!   `4.520` in µs); powers written ² and ³.
 //!
 //! Each output writes an absent value its own way around these (`-` in terminal tables, `–`
 //! in HTML), as the people reading it expect.
@@ -34,6 +37,9 @@
 //! assert_eq!(machine(Some(0.1)), "0.1");
 //! assert_eq!(machine(None), "");
 //! assert_eq!(visible("dwa\u{1b}[2J"), "dwa\\u{1b}[2J");
+//! let planning = fleet_edge::format::fitting("s", 4.52e-6);
+//! assert_eq!((planning.unit.as_str(), planning.number(4.52e-6)), ("µs", "4.520".to_owned()));
+//! assert_eq!(fleet_edge::format::fitting("m/s^2", 0.5).unit, "m/s²");
 //! assert_eq!(csv_text("=1+2"), "'=1+2");
 //! assert_eq!(csv_text("\tx"), "'\\u{9}x");
 //! ```
@@ -59,6 +65,54 @@ pub fn p_value(p: f64) -> String {
         format!("{p:.1e}")
     } else {
         format!("{p:.4}")
+    }
+}
+
+/// A unit for people, and the factor that turns values of the original unit into it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scaled {
+    /// The unit as people write it (`µs`, `mm`, `m²`, `m/s²`); empty for a ratio.
+    pub unit: String,
+    /// What a value in the original unit is multiplied by.
+    pub factor: f64,
+}
+
+impl Scaled {
+    /// `value` in this unit, as [`number`] writes it.
+    pub fn number(&self, value: f64) -> String {
+        number(value * self.factor)
+    }
+
+    /// `[unit]` for a header, or nothing for a ratio.
+    pub fn bracketed(&self) -> String {
+        if self.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" [{}]", self.unit)
+        }
+    }
+}
+
+/// The unit values given in `unit` (as the metrics name theirs: `s`, `m`, `m^2`, `m/s^2`,
+/// `1`, `%`, `count`) are best read in, when the largest magnitude shown together is
+/// `magnitude`: seconds from 1 s up as s, from 1 ms as ms, below as µs; metres from 0.1 m up
+/// as m, below as mm; other units as they are, powers written ² and ³, `1` as no unit.
+pub fn fitting(unit: &str, magnitude: f64) -> Scaled {
+    let magnitude = if magnitude.is_finite() {
+        magnitude.abs()
+    } else {
+        0.0
+    };
+    let (unit, factor) = match unit {
+        "s" if magnitude > 0.0 && magnitude < 1e-3 => ("µs", 1e6),
+        "s" if magnitude > 0.0 && magnitude < 1.0 => ("ms", 1e3),
+        "m" if magnitude > 0.0 && magnitude < 0.1 => ("mm", 1e3),
+        "1" => ("", 1.0),
+        other => (other, 1.0),
+    };
+    Scaled {
+        unit: unit.replace("^2", "²").replace("^3", "³"),
+        factor,
     }
 }
 
@@ -100,6 +154,29 @@ pub fn csv_text(text: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn units_fit_the_values_shown() {
+        let u = |unit: &str, m: f64| {
+            let s = fitting(unit, m);
+            (s.unit, s.factor)
+        };
+        assert_eq!(u("s", 43.2), ("s".into(), 1.0));
+        assert_eq!(u("s", 1.0), ("s".into(), 1.0));
+        assert_eq!(u("s", 0.999), ("ms".into(), 1e3));
+        assert_eq!(u("s", 1e-3), ("ms".into(), 1e3));
+        assert_eq!(u("s", 9.99e-4), ("µs".into(), 1e6));
+        assert_eq!(u("s", 0.0), ("s".into(), 1.0));
+        assert_eq!(u("s", f64::NAN), ("s".into(), 1.0));
+        assert_eq!(u("m", 0.25), ("m".into(), 1.0));
+        assert_eq!(u("m", -0.05), ("mm".into(), 1e3));
+        assert_eq!(u("m^2", 0.01), ("m²".into(), 1.0));
+        assert_eq!(u("m/s^3", 2.0), ("m/s³".into(), 1.0));
+        assert_eq!(u("1", 0.5), (String::new(), 1.0));
+        assert_eq!(fitting("1", 0.5).bracketed(), "");
+        assert_eq!(fitting("s", 0.02).bracketed(), " [ms]");
+        assert_eq!(fitting("s", 0.02).number(0.0123), "12.300");
+    }
 
     #[test]
     fn numbers_for_people_switch_to_scientific_outside_a_thousandth_to_a_hundred_thousand() {
