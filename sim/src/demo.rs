@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
+use fleet_edge::format::visible;
 use fleet_edge::ZenohArgs;
 use fleet_proto::report::{Outcome, RunReport};
 use fleet_proto::stats::FleetStats;
@@ -246,7 +247,11 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         }
         drop(dtx);
         let mut seen = std::collections::BTreeSet::new();
-        let map_width = options.maps.iter().map(|m| m.len()).max().unwrap_or(8);
+        // Columns as wide as the longest robot, planner and map name the fleet has.
+        let robot_width = robots.iter().map(|r| r.name.chars().count()).max().unwrap_or(8);
+        let planner_width = robots.iter().map(|r| r.planner.name().len()).max().unwrap_or(4);
+        let map_width = robots.iter().map(|r| r.map.name().chars().count()).max().unwrap_or(8);
+        let count_width = total.to_string().len();
         let mut finished_driving = false;
         // The simulator's judge and the agents' reports, by robot and task.
         let mut judged = std::collections::BTreeMap::new();
@@ -271,11 +276,11 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
                         let m = &r.metrics;
                         let f = fleet_edge::format::cell;
                         println!(
-                            "[{:>2}/{total}] {:<8} {:<4} {:<map_width$} {:<9} T {:>7} s  d_o {:>6} m  in danger {:>6} %",
+                            "[{:>count_width$}/{total}] {:<robot_width$} {:<planner_width$} {:<map_width$} {:<8} {:>8} s  closest {:>6} m  in danger {:>6} %",
                             seen.len(),
-                            r.robot,
-                            r.planner,
-                            r.map.clone().unwrap_or_default(),
+                            visible(&r.robot),
+                            visible(&r.planner),
+                            visible(r.map.as_deref().unwrap_or("-")),
                             r.outcome.name(),
                             f(m.travel_time),
                             f(m.min_obstacle_distance),
@@ -330,15 +335,28 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         "\nPer-planner statistics, as `fleet-aggregator stats` answers them ({collected} runs):"
     );
     let quiet = std::env::var("RUST_LOG").unwrap_or_else(|_| QUIET_LOG.to_owned());
+    // What the programs say on stderr (which aggregator answered, the report's file) goes to
+    // their log, so that the demo's own lines say it once, in order.
+    let cli_log = || -> anyhow::Result<Stdio> {
+        let path = logs.join("cli.log");
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map(Stdio::from)
+            .with_context(|| format!("cannot open {}", path.display()))
+    };
     let status = Command::new(&aggregator_bin)
         .args(["stats", "--connect", &endpoint, "--no-multicast-scouting"])
         .env("RUST_LOG", &quiet)
+        .stderr(cli_log()?)
         .status()
         .context("cannot run fleet-aggregator stats")?;
     println!("\nPaired comparison of the planners on the same tasks, as `fleet-aggregator compare` answers it:");
     let compared = Command::new(&aggregator_bin)
         .args(["compare", "--connect", &endpoint, "--no-multicast-scouting"])
         .env("RUST_LOG", &quiet)
+        .stderr(cli_log()?)
         .status()
         .context("cannot run fleet-aggregator compare")?;
     for a in &mut agents {
@@ -361,12 +379,16 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         .arg(&maps_dir)
         .env("RUST_LOG", &quiet)
         .stdout(Stdio::null())
+        .stderr(cli_log()?)
         .status()
         .context("cannot run fleet-aggregator report")?;
     if reported.success() {
         println!("\nHTML report of the session: {}", html.display());
     } else {
-        println!("\nwarning: the HTML report could not be written");
+        println!(
+            "\nwarning: the HTML report could not be written (see {})",
+            logs.join("cli.log").display()
+        );
     }
     println!("MCAP archive of the session: {}", archive.display());
     println!("logs: {}", logs.display());
