@@ -25,6 +25,9 @@ use crate::robot::RobotLimits;
 #[derive(Debug, Clone)]
 pub struct DemoOptions {
     pub robots: usize,
+    /// Passes over each map's tasks, each with its own seed (people, noise): the planners
+    /// meet the same people on the same task and seed, so their runs pair up.
+    pub seeds: usize,
     pub speedup: f64,
     pub maps: Vec<String>,
     /// People on each map, in the order of `maps` (one value: on every map).
@@ -126,6 +129,7 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         maps,
         tasks: TaskSource::Mrpb,
         runs: None,
+        passes: options.seeds.max(1),
         seed: 1,
         limits: RobotLimits::default(),
         episode: EpisodeConfig::nav2(0),

@@ -81,6 +81,10 @@ pub struct SimRobot {
     pub map: Arc<SimMap>,
     /// The tasks it drives, in order.
     pub tasks: Vec<PreparedTask>,
+    /// The seed of each task's run (its people, noise and drift), by the index in `tasks`:
+    /// runs of several planners with the same task and seed meet the same people and noise,
+    /// and pair up in a comparison. A task without one takes `episode.noise.seed`.
+    pub seeds: Vec<u64>,
     pub limits: RobotLimits,
     pub episode: EpisodeConfig,
     /// Simulated seconds per wall second (1 = real time).
@@ -445,13 +449,12 @@ pub async fn drive(
     };
     let mut statuses: Vec<ros::GoalStatus> = Vec::new();
     for (k, task) in robot.tasks.iter().enumerate() {
-        let mut episode = Episode::with_planner(
-            robot.map.clone(),
-            task,
-            robot.planner,
-            robot.limits,
-            robot.episode,
-        )?;
+        let mut config = robot.episode;
+        if let Some(&seed) = robot.seeds.get(k) {
+            config.noise.seed = seed;
+        }
+        let mut episode =
+            Episode::with_planner(robot.map.clone(), task, robot.planner, robot.limits, config)?;
         let run_start = sim;
         // The episode's clock: from zero at each episode, or one clock from the epoch.
         let stamp = |t: f64| {
@@ -484,7 +487,7 @@ pub async fn drive(
         let start_event = RunEvent {
             event: "start".into(),
             task: Some(format!("{}/{}", task.task.map, task.task.test)),
-            seed: Some(robot.episode.noise.seed),
+            seed: Some(config.noise.seed),
             ..RunEvent::default()
         };
         p.session
@@ -669,8 +672,12 @@ pub struct FleetPlan {
     pub planners: Vec<PlannerKind>,
     pub maps: Vec<Arc<SimMap>>,
     pub tasks: TaskSource,
-    /// Runs per robot; `None`: as many as its map has MRPB tasks (3 for most maps).
+    /// Runs per robot; `None`: `passes` times as many as its map has MRPB tasks (3 for most
+    /// maps).
     pub runs: Option<usize>,
+    /// Passes over the map's MRPB tasks when `runs` is `None`, each pass with its own seed
+    /// (see [`SimRobot::seeds`]); 0 counts as 1.
+    pub passes: usize,
     pub seed: u64,
     pub limits: RobotLimits,
     pub episode: EpisodeConfig,
@@ -704,14 +711,28 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
         let name = format!("robot{}", i + 1);
         let mut planner_of_tasks = TaskPlanner::new(&map, plan.limits)?;
         let mut tasks = Vec::new();
+        let mut seeds = Vec::new();
         match plan.tasks {
             TaskSource::Mrpb => {
                 let all = crate::scenario::mrpb_tasks_for(map.name())?;
-                let runs = plan.runs.unwrap_or(all.len());
+                let runs = plan.runs.unwrap_or(all.len() * plan.passes.max(1));
+                // The robots driving one map with different planners (the same `replica`)
+                // share their seeds: the k-th pass over the map's tasks has seed
+                // `seed + 1000 + replica * passes + k`, whatever the planner.
+                let passes = runs.div_ceil(all.len().max(1)) as u64;
+                let replica = (i / (plan.planners.len() * plan.maps.len()).max(1)) as u64;
                 for k in 0..runs {
                     let task = &all[k % all.len()];
+                    let pass = (k / all.len().max(1)) as u64;
                     match planner_of_tasks.prepare(task) {
-                        Ok(t) => tasks.push(t),
+                        Ok(t) => {
+                            tasks.push(t);
+                            seeds.push(
+                                plan.seed
+                                    .wrapping_add(1000)
+                                    .wrapping_add(replica * passes + pass),
+                            );
+                        }
                         Err(e) => skipped.push(Skipped {
                             robot: name.clone(),
                             task: format!("{}/{}", task.map, task.test),
@@ -726,7 +747,10 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
                 let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(seed);
                 for k in 0..runs {
                     match planner_of_tasks.random(&mut rng, 5.0, k + 1) {
-                        Ok(t) => tasks.push(t),
+                        Ok(t) => {
+                            tasks.push(t);
+                            seeds.push(plan.seed.wrapping_add(1000 + i as u64));
+                        }
                         Err(e) => skipped.push(Skipped {
                             robot: name.clone(),
                             task: format!("{}/random-{}", map.name(), k + 1),
@@ -748,6 +772,7 @@ pub fn assemble(plan: &FleetPlan) -> Result<(Vec<SimRobot>, Vec<Skipped>), Scena
             planner,
             map,
             tasks,
+            seeds,
             limits: plan.limits,
             episode,
             speedup: plan.speedup,

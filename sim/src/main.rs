@@ -129,6 +129,10 @@ struct DemoArgs {
     /// Robots (each with its own fleet-agent process).
     #[arg(long, default_value_t = 9)]
     robots: usize,
+    /// Passes over each map's tasks, each with its own seed (people, noise), the same for
+    /// every planner: runs pair up on task and seed.
+    #[arg(long, default_value_t = 3)]
+    seeds: usize,
     /// Simulated seconds per wall second.
     #[arg(long, default_value_t = 6.0)]
     speedup: f64,
@@ -224,6 +228,7 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
             TaskSource::Mrpb
         },
         runs: args.runs,
+        passes: 1,
         seed: args.seed,
         limits: RobotLimits::default(),
         episode,
@@ -325,6 +330,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Demo(d)) => demo::run(DemoOptions {
             robots: d.robots,
+            seeds: d.seeds,
             speedup: d.speedup,
             maps: d.maps,
             people: d.people,

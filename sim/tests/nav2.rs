@@ -42,6 +42,7 @@ fn robot(speedup: f64) -> SimRobot {
         maps: vec![Arc::new(SimMap::builtin("room02").expect("built-in map"))],
         tasks: TaskSource::Mrpb,
         runs: Some(2),
+        passes: 1,
         seed: 5,
         limits: RobotLimits::default(),
         episode: EpisodeConfig::nav2(PEOPLE),

@@ -27,6 +27,7 @@ fn robot(speedup: f64) -> SimRobot {
         maps: vec![Arc::new(SimMap::builtin("room02").unwrap())],
         tasks: TaskSource::Mrpb,
         runs: Some(1),
+        passes: 1,
         seed: 3,
         limits: RobotLimits::default(),
         // Ground truth in the map frame on one clock: what these tests check.

@@ -33,6 +33,7 @@ fn robots() -> Vec<SimRobot> {
         maps: vec![Arc::new(SimMap::builtin("room02").expect("built-in map"))],
         tasks: TaskSource::Mrpb,
         runs: Some(2),
+        passes: 1,
         seed: 11,
         limits: RobotLimits::default(),
         episode: EpisodeConfig::nav2(3),
