@@ -8,9 +8,20 @@
 //! the keys `(task, seed)`; a task on which the two planners share no seed is paired on the
 //! task alone. Within a key, each planner's runs are taken in the order they started
 //! (`started_at`, then `run_id`), and the k-th run of the planner pairs with the k-th run of
-//! the baseline. Runs whose task is unknown are never paired.
+//! the baseline. A run without a named task is paired on the task derived from its map and
+//! goal ([`derived_task`]: `derived:<map>@<x>,<y>,<heading>`, the goal rounded to 0.5 m and
+//! 45 degrees) in the same way; named and derived tasks never mix (a named task is never the
+//! same key as a derived one, whatever its name). A run with neither (no task, no map) is never
+//! paired. The answer counts the runs with a derived task (`runs_with_derived_task`) and, per
+//! row, the pairs on derived tasks (`pairs_on_derived_tasks`).
 //!
-//! # Per planner and metric (pairs where both runs define the metric)
+//! # Per planner and metric
+//!
+//! A pair counts for a metric when both runs define it as the query's rule reads it
+//! ([`RunsRead::value`], `runs=` in the filters): under the default `by_metric`, a metric
+//! read on reached runs only ([`ReadOn::Reached`]: efficiency and smoothness) is compared on
+//! the pairs where both runs reached their goal, the others on every pair; under `runs=all`,
+//! every metric on every pair. The success rates are compared on every pair.
 //!
 //! - `difference` = planner − baseline, per pair; its median (type 7), and a 95% interval of
 //!   the median. Up to [`BOOTSTRAP_MAX_PAIRS`] differences, the percentile bootstrap:
@@ -20,12 +31,10 @@
 //!   median from order statistics, which the bootstrap approximates there: `[x_(q), x_(n+1-q)]`
 //!   with `q` the 2.5 % quantile of Binomial(n, 1/2) (coverage at least 95 %); its cost is
 //!   one sort, where the bootstrap's would grow with the pairs.
-//!
-//! # Cost
-//!
-//! At most [`MAX_COMPARED_PLANNERS`] planners (besides the baseline, by name) are compared in
-//! one answer; the others are left out and counted in `planners_left_out`. With the bound on
-//! the bootstrap, an answer costs at most a few hundred milliseconds whatever the runs.
+//! - The medians of each side's values over the same pairs (`planner_median`,
+//!   `baseline_median`), and the relative change `median_difference / |baseline_median|`
+//!   with its interval, the median difference's divided by the same (none when the
+//!   baseline's median is 0).
 //! - Wilcoxon's signed-rank test, two-sided: zero differences are dropped (Wilcoxon's
 //!   treatment), the absolute differences ranked with average ranks for ties. Exact (the
 //!   distribution of W+ counted) when at most [`EXACT_MAX`] differences remain and none tie;
@@ -37,19 +46,58 @@
 //!   non-zero difference is positive (the planner's values are larger), −1 when negative.
 //! - Success rates: McNemar's exact test on the pairs (the binomial test at 1/2 of the pairs
 //!   where exactly one of the two reached its goal).
-//! - Holm's step-down correction over the whole family: every Wilcoxon test and every
-//!   McNemar test of the answer. `better` names the planner or the baseline when the
-//!   corrected p-value is below 0.05, by the metric's direction ([`AnyMetric::lower_is_better`]).
+//!
+//! # Families
+//!
+//! The query's `family` ([`Family`]) says which tests one correction covers:
+//!
+//! - `metric` (the default): Holm's step-down correction ([`holm`]) within each metric, over
+//!   the planners compared with the baseline; the success rates (the McNemar tests of every
+//!   planner) are a family of their own. A question about one metric is not diluted by the
+//!   others asked alongside it.
+//! - `all`: Holm's correction over every test of the answer, every Wilcoxon and every
+//!   McNemar test (the strictest; what answers computed before `family` existed).
+//! - `bh`: Benjamini-Hochberg's step-up adjustment ([`benjamini_hochberg`], scipy's
+//!   `false_discovery_control(method="bh")`, R's `p.adjust(method="BH")`) within the
+//!   families of `metric`: it bounds the expected share of false discoveries rather than the
+//!   chance of any.
+//!
+//! The corrected p-value is in `holm_p` whatever the family; `family_tests` gives the size of
+//! the row's family, `tests` the tests of the answer. `better` names the planner or the
+//! baseline when the corrected p-value is below [`ALPHA`], by the metric's direction
+//! ([`AnyMetric::lower_is_better`]).
+//!
+//! # Too few pairs
+//!
+//! With n non-zero differences (Wilcoxon) or n discordant pairs (McNemar), the smallest
+//! two-sided p-value a test can give is `2 / 2^n`; corrected in a family of m tests (Holm's
+//! first step, and the bound of Benjamini-Hochberg's smallest adjusted p-value), at least
+//! `m · 2 / 2^n`. [`pairs_needed`] is the smallest n for which that falls below [`ALPHA`],
+//! given in a row (`pairs_needed`) only when the row has fewer: then the row counts only if
+//! other tests of its family count first, and when every row of the family is short, none
+//! can. For a row without a test (every difference zero), m counts the test it would add.
+//!
+//! # Cost
+//!
+//! At most [`MAX_COMPARED_PLANNERS`] planners (besides the baseline, by name) are compared in
+//! one answer; the others are left out and counted in `planners_left_out`. With the bound on
+//! the bootstrap, an answer costs at most a few hundred milliseconds whatever the runs.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 use super::summary::quantile_sorted;
 pub use fleet_proto::compare::{
-    Better, CompareError, CompareQuery, Comparison, MetricComparison, SuccessComparison,
-    WilcoxonMethod, ALPHA, COMPARE_PARAMETERS, DEFAULT_SEED, MAX_METRICS,
+    derived_task, Better, CompareError, CompareQuery, Comparison, Family, MetricComparison,
+    SuccessComparison, WilcoxonMethod, ALPHA, COMPARE_PARAMETERS, DEFAULT_SEED,
+    DERIVED_TASK_GRID_M, DERIVED_TASK_HEADING_DEG, DERIVED_TASK_PREFIX, MAX_METRICS,
 };
 use fleet_proto::metrics::AnyMetric;
+#[cfg(doc)]
+use fleet_proto::metrics::ReadOn;
 use fleet_proto::report::{Outcome, RunReport};
+#[cfg(doc)]
+use fleet_proto::stats::RunsRead;
 use statrs::distribution::{Binomial, ContinuousCDF, DiscreteCDF, Normal};
 
 /// Bootstrap resamples of the median difference.
@@ -68,10 +116,17 @@ type Pair<'a> = (&'a RunReport, &'a RunReport);
 pub fn pairs<'a>(runs: &[&'a RunReport], planner: &str, baseline: &str) -> Vec<Pair<'a>> {
     // task -> seed -> (planner's runs, baseline's runs)
     type Sides<'a> = (Vec<&'a RunReport>, Vec<&'a RunReport>);
-    let mut by_task: BTreeMap<&str, BTreeMap<Option<u64>, Sides<'a>>> = BTreeMap::new();
+    // (derived, task): a named task and a derived one are never the same key.
+    type Task<'a> = (bool, Cow<'a, str>);
+    let mut by_task: BTreeMap<Task<'a>, BTreeMap<Option<u64>, Sides<'a>>> = BTreeMap::new();
     for r in runs {
-        let Some(task) = r.task.as_deref() else {
+        if r.planner != planner && r.planner != baseline {
             continue;
+        }
+        let task = match (r.task.as_deref(), derived_task(r)) {
+            (Some(named), _) => (false, Cow::Borrowed(named)),
+            (None, Some(derived)) => (true, Cow::Owned(derived)),
+            (None, None) => continue,
         };
         let side = if r.planner == planner {
             0
@@ -316,6 +371,38 @@ pub fn mcnemar_exact(b: u64, c: u64) -> f64 {
     }
 }
 
+/// Benjamini-Hochberg's step-up adjustment of `p`, in the same order: the k-th smallest's
+/// `min_{j >= k} min(1, m · p_(j) / j)` (scipy's `false_discovery_control(p, method="bh")`).
+pub fn benjamini_hochberg(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]));
+    let mut out = vec![0.0; m];
+    let mut running: f64 = 1.0;
+    for (i, &j) in order.iter().enumerate().rev() {
+        running = running.min(p[j] * m as f64 / (i + 1) as f64);
+        out[j] = running;
+    }
+    out
+}
+
+/// The smallest two-sided p-value of Wilcoxon's exact test with `n` non-zero differences, or
+/// of McNemar's with `n` discordant pairs: `2 / 2^n` (every sign the same), at most 1.
+pub fn smallest_p(n: u64) -> f64 {
+    (2.0 * 0.5f64.powi(n.min(2000) as i32)).min(1.0)
+}
+
+/// Too few pairs (see the module doc): the smallest `n` with `tests · 2 / 2^n < ALPHA`, when
+/// `have` is less than it; `None` when `have` is enough. `tests` is taken as at least 1.
+pub fn pairs_needed(have: u64, tests: u64) -> Option<u64> {
+    let m = tests.max(1) as f64;
+    // 2^n > 2m / ALPHA: n <= 70 for any count of tests a u64 holds.
+    let need = (1..=2000u64)
+        .find(|&n| m * smallest_p(n) < ALPHA)
+        .unwrap_or(2000);
+    (have < need).then_some(need)
+}
+
 /// Holm's step-down adjustment of `p`, in the same order.
 pub fn holm(p: &[f64]) -> Vec<f64> {
     let m = p.len();
@@ -328,6 +415,21 @@ pub fn holm(p: &[f64]) -> Vec<f64> {
         out[j] = running;
     }
     out
+}
+
+/// Which family a row's test is in: every test (`all`), a metric's, or the success rates'.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum FamilyKey {
+    All,
+    Metric(usize),
+    Success,
+}
+
+/// A row of the answer: a metric's (by index) or a success rate's.
+#[derive(Debug, Clone, Copy)]
+enum Row {
+    Metric(usize),
+    Success(usize),
 }
 
 /// The comparison of `reports` under `query`; reports deduplicated on `(robot, run_id)`,
@@ -352,7 +454,10 @@ pub fn compare<'a>(
     } else {
         query.metrics.clone()
     };
+    let rule = query.filter.runs;
     let mut out_metrics = Vec::new();
+    // Per metric row: its metric's index in `metrics`, and Wilcoxon's non-zero differences.
+    let mut metric_rows: Vec<(usize, u64)> = Vec::new();
     let mut out_success = Vec::new();
     let mut planners_left_out = 0;
     if let Some(base) = &baseline {
@@ -360,27 +465,49 @@ pub fn compare<'a>(
         planners_left_out = others.len().saturating_sub(MAX_COMPARED_PLANNERS) as u64;
         for planner in others.into_iter().take(MAX_COMPARED_PLANNERS) {
             let pairs = pairs(&runs, planner, base);
-            for &m in &metrics {
-                let d: Vec<f64> = pairs
+            for (mi, &m) in metrics.iter().enumerate() {
+                // (planner's value, baseline's value, on a derived task) where the difference
+                // is finite.
+                let values: Vec<(f64, f64, bool)> = pairs
                     .iter()
                     .filter_map(|(p, b)| {
-                        let x = m.get(&p.metrics, &p.extra_metrics)?;
-                        let y = m.get(&b.metrics, &b.extra_metrics)?;
-                        Some(x - y).filter(|v| v.is_finite())
+                        let x = rule.value(m, p)?;
+                        let y = rule.value(m, b)?;
+                        (x - y).is_finite().then_some((x, y, p.task.is_none()))
                     })
                     .collect();
-                if d.is_empty() && query.metrics.is_empty() {
+                if values.is_empty() && query.metrics.is_empty() {
                     continue;
                 }
+                let d: Vec<f64> = values.iter().map(|(x, y, _)| x - y).collect();
+                let xs: Vec<f64> = values.iter().map(|v| v.0).collect();
+                let ys: Vec<f64> = values.iter().map(|v| v.1).collect();
                 let w = wilcoxon(&d);
+                let median_difference = median(&d);
+                let ci = median_ci95(&d, query.seed);
+                let baseline_median = median(&ys);
+                let scale = baseline_median
+                    .map(f64::abs)
+                    .filter(|s| *s > 0.0 && s.is_finite());
+                let relative = |v: f64| scale.map(|s| v / s).filter(|r| r.is_finite());
+                let relative_change_ci95 = match ci {
+                    Some([lo, hi]) => relative(lo).zip(relative(hi)).map(|(lo, hi)| [lo, hi]),
+                    None => None,
+                };
+                metric_rows.push((mi, w.map_or(0, |w| w.n as u64)));
                 out_metrics.push(MetricComparison {
                     planner: planner.to_string(),
                     metric: m.name().to_owned(),
                     unit: m.unit().to_owned(),
                     lower_is_better: m.lower_is_better(),
                     pairs: d.len() as u64,
-                    median_difference: median(&d),
-                    median_difference_ci95: median_ci95(&d, query.seed),
+                    pairs_on_derived_tasks: values.iter().filter(|v| v.2).count() as u64,
+                    median_difference,
+                    median_difference_ci95: ci,
+                    planner_median: median(&xs),
+                    baseline_median,
+                    relative_change: median_difference.and_then(relative),
+                    relative_change_ci95,
                     wilcoxon_p: w.map(|w| w.p),
                     wilcoxon_method: w.map(|w| {
                         if w.exact {
@@ -390,8 +517,10 @@ pub fn compare<'a>(
                         }
                     }),
                     rank_biserial: w.map(|w| w.rank_biserial()),
+                    family_tests: 0,
                     holm_p: None,
                     better: None,
+                    pairs_needed: None,
                 });
             }
             if !pairs.is_empty() {
@@ -409,6 +538,8 @@ pub fn compare<'a>(
                 out_success.push(SuccessComparison {
                     planner: planner.to_string(),
                     pairs: pairs.len() as u64,
+                    pairs_on_derived_tasks: pairs.iter().filter(|(p, _)| p.task.is_none()).count()
+                        as u64,
                     both,
                     baseline_only: b_only,
                     planner_only: p_only,
@@ -416,19 +547,52 @@ pub fn compare<'a>(
                     planner_success_rate: Some((both + p_only) as f64 / n),
                     baseline_success_rate: Some((both + b_only) as f64 / n),
                     mcnemar_p: mcnemar_exact(b_only, p_only),
+                    family_tests: 0,
                     holm_p: 1.0,
                     better: None,
+                    pairs_needed: None,
                 });
             }
         }
     }
-    // Holm over the family: the Wilcoxon tests that have a p-value, and the McNemar tests.
-    let mut family: Vec<f64> = out_metrics.iter().filter_map(|m| m.wilcoxon_p).collect();
-    family.extend(out_success.iter().map(|s| s.mcnemar_p));
-    let adjusted = holm(&family);
-    let mut it = adjusted.into_iter();
-    for m in out_metrics.iter_mut().filter(|m| m.wilcoxon_p.is_some()) {
-        m.holm_p = it.next();
+    // The families: each test (a Wilcoxon test with a p-value, a McNemar test) in its own.
+    let key = |row: Row| match (query.family, row) {
+        (Family::All, _) => FamilyKey::All,
+        (Family::Metric | Family::Bh, Row::Metric(i)) => FamilyKey::Metric(metric_rows[i].0),
+        (Family::Metric | Family::Bh, Row::Success(_)) => FamilyKey::Success,
+    };
+    let mut families: BTreeMap<FamilyKey, (Vec<Row>, Vec<f64>)> = BTreeMap::new();
+    for (i, m) in out_metrics.iter().enumerate() {
+        if let Some(p) = m.wilcoxon_p {
+            let f = families.entry(key(Row::Metric(i))).or_default();
+            f.0.push(Row::Metric(i));
+            f.1.push(p);
+        }
+    }
+    for (i, s) in out_success.iter().enumerate() {
+        let f = families.entry(key(Row::Success(i))).or_default();
+        f.0.push(Row::Success(i));
+        f.1.push(s.mcnemar_p);
+    }
+    let tests: usize = families.values().map(|(rows, _)| rows.len()).sum();
+    for (rows, p) in families.values() {
+        let adjusted = match query.family {
+            Family::Metric | Family::All => holm(p),
+            Family::Bh => benjamini_hochberg(p),
+        };
+        for (row, q) in rows.iter().zip(adjusted) {
+            match *row {
+                Row::Metric(i) => out_metrics[i].holm_p = Some(q),
+                Row::Success(i) => out_success[i].holm_p = q,
+            }
+        }
+    }
+    let family_size = |row: Row| families.get(&key(row)).map_or(0, |f| f.0.len()) as u64;
+    for (i, m) in out_metrics.iter_mut().enumerate() {
+        m.family_tests = family_size(Row::Metric(i));
+        // A row without a test would add one to its family.
+        let own = u64::from(m.wilcoxon_p.is_none());
+        m.pairs_needed = pairs_needed(metric_rows[i].1, m.family_tests + own);
         let planner_larger = m.median_difference.is_some_and(|d| d > 0.0)
             || (m.median_difference == Some(0.0) && m.rank_biserial.is_some_and(|r| r > 0.0));
         let planner_smaller = m.median_difference.is_some_and(|d| d < 0.0)
@@ -442,8 +606,9 @@ pub fn compare<'a>(
             });
         }
     }
-    for s in out_success.iter_mut() {
-        s.holm_p = it.next().unwrap_or(1.0);
+    for (i, s) in out_success.iter_mut().enumerate() {
+        s.family_tests = family_size(Row::Success(i));
+        s.pairs_needed = pairs_needed(s.baseline_only + s.planner_only, s.family_tests);
         if s.holm_p < ALPHA && s.planner_only != s.baseline_only {
             let planner_better = s.planner_only > s.baseline_only;
             s.better = Some(if planner_better {
@@ -459,7 +624,9 @@ pub fn compare<'a>(
         seed: query.seed,
         runs: runs.len() as u64,
         runs_with_task: runs.iter().filter(|r| r.task.is_some()).count() as u64,
-        tests: family.len() as u64,
+        runs_with_derived_task: runs.iter().filter(|r| derived_task(r).is_some()).count() as u64,
+        family: query.family,
+        tests: tests as u64,
         metrics: out_metrics,
         success: out_success,
         planners_left_out,
@@ -549,6 +716,14 @@ mod tests {
         for (a, w) in adj.iter().zip(want) {
             assert!(close(*a, w, 1e-12), "{adj:?}");
         }
+        // scipy.stats.false_discovery_control(p, method="bh") of the same p-values.
+        let adj = benjamini_hochberg(&[0.01, 0.04, 0.03, 0.005, 0.5, 0.04]);
+        let want = [0.03, 0.048, 0.048, 0.03, 0.5, 0.048];
+        for (a, w) in adj.iter().zip(want) {
+            assert!(close(*a, w, 1e-12), "{adj:?}");
+        }
+        assert_eq!(benjamini_hochberg(&[]), Vec::<f64>::new());
+        assert_eq!(benjamini_hochberg(&[0.7]), [0.7]);
     }
 
     #[test]
@@ -668,10 +843,20 @@ mod tests {
             .collect();
         assert_eq!(ids, [("b2", "a1"), ("b1", "a2"), ("b3", "a3")]);
 
-        let q = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+        // Every run read (the failed b2 too), Holm over every test.
+        let q = CompareQuery::from_query([
+            ("baseline", "dwa"),
+            ("metric", "travel_time"),
+            ("runs", "all"),
+            ("family", "all"),
+        ])
+        .unwrap();
         let c = compare(&q, &reports);
         assert_eq!(c.baseline.as_deref(), Some("dwa"));
-        assert_eq!((c.runs, c.runs_with_task), (8, 7));
+        assert_eq!(
+            (c.runs, c.runs_with_task, c.runs_with_derived_task),
+            (8, 7, 0)
+        );
         let tt = &c.metrics[0];
         // Differences rpp - dwa: -2, -1, -5: median -2; all negative: r = -1; exact p of
         // n = 3 with W+ = 0: 2 / 8.
@@ -686,9 +871,23 @@ mod tests {
         );
         assert_eq!(s.mcnemar_p, 1.0);
         // Family: one Wilcoxon and one McNemar test.
-        assert_eq!(c.tests, 2);
+        assert_eq!((c.tests, c.family, tt.family_tests), (2, Family::All, 2));
         assert_eq!(tt.holm_p, Some(0.5));
         assert_eq!(tt.better, None);
+        // 3 differences can't reach 0.05 over 2 tests: 2 · 2 / 2^n < 0.05 from n = 7.
+        assert_eq!(tt.pairs_needed, Some(7));
+
+        // The defaults: the failed b2's travel time is not read (its pair with a1 is left
+        // out), and each metric is its own family.
+        let q = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+        let c = compare(&q, &reports);
+        let tt = &c.metrics[0];
+        // Differences -1, -5: exact p of n = 2 with W+ = 0: 2 / 4.
+        assert_eq!((tt.pairs, tt.median_difference), (2, Some(-3.0)));
+        assert_eq!((tt.wilcoxon_p, tt.holm_p), (Some(0.5), Some(0.5)));
+        assert_eq!((c.tests, c.family, tt.family_tests), (2, Family::Metric, 1));
+        assert_eq!(c.success[0].pairs, 3);
+        assert_eq!(tt.pairs_needed, Some(6));
     }
 
     #[test]
@@ -726,9 +925,18 @@ mod tests {
             assert!(close(m.wilcoxon_p.unwrap(), 2.0 / 4096.0, 1e-12), "{m:?}");
             assert_eq!(m.better, Some(Better::Planner), "{m:?}");
         }
-        // Holm with 3 tests (two Wilcoxon, one McNemar at p 1).
+        // Each metric its own family (one test each): Holm leaves the p-values alone.
+        assert!(close(c.metrics[0].holm_p.unwrap(), 2.0 / 4096.0, 1e-12));
+        // Holm with 3 tests (two Wilcoxon, one McNemar at p 1) under `family=all`.
+        let q = CompareQuery::from_query([
+            ("baseline", "dwa"),
+            ("metric", "travel_time,min_obstacle_distance"),
+            ("family", "all"),
+        ])
+        .unwrap();
+        let all = compare(&q, &reports);
         assert!(close(
-            c.metrics[0].holm_p.unwrap(),
+            all.metrics[0].holm_p.unwrap(),
             3.0 * 2.0 / 4096.0,
             1e-12
         ));
@@ -760,5 +968,187 @@ mod tests {
         ));
         let q = CompareQuery::from_query([("planner", "dwa,rpp"), ("seed", "9")]).unwrap();
         assert_eq!((q.seed, q.filter.planner.len()), (9, 2));
+    }
+
+    #[test]
+    fn a_failed_runs_travel_time_is_compared_only_under_runs_all() {
+        let reports = [
+            run("dwa", "a1", "t1", Some(1), 10.0, true),
+            run("rpp", "b1", "t1", Some(1), 9.0, true),
+            // rpp failed early: a short travel time that says nothing.
+            run("dwa", "a2", "t2", Some(1), 10.0, true),
+            run("rpp", "b2", "t2", Some(1), 3.0, false),
+        ];
+        let by = |runs: &str| {
+            let q = CompareQuery::from_query([
+                ("baseline", "dwa"),
+                ("metric", "travel_time,min_obstacle_distance"),
+                ("runs", runs),
+            ])
+            .unwrap();
+            let c = compare(&q, &reports);
+            let pairs: Vec<(String, u64, Option<f64>)> = c
+                .metrics
+                .iter()
+                .map(|m| (m.metric.clone(), m.pairs, m.median_difference))
+                .collect();
+            (pairs, c.success[0].pairs)
+        };
+        let (rows, success) = by("by_metric");
+        assert_eq!(rows[0], ("travel_time".into(), 1, Some(-1.0)));
+        // min_obstacle_distance is read on every run (1/tt here).
+        assert_eq!(rows[1].1, 2);
+        assert_eq!(success, 2);
+        let (rows, success) = by("all");
+        assert_eq!(rows[0], ("travel_time".into(), 2, Some(-4.0)));
+        assert_eq!(success, 2);
+    }
+
+    #[test]
+    fn relative_change_is_the_median_difference_over_the_baselines_median() {
+        let mut reports = Vec::new();
+        for (k, (b, p)) in [(10.0, 9.0), (20.0, 18.0), (30.0, 27.0)].iter().enumerate() {
+            reports.push(run(
+                "dwa",
+                &format!("a{k}"),
+                &format!("t{k}"),
+                None,
+                *b,
+                true,
+            ));
+            reports.push(run(
+                "rpp",
+                &format!("b{k}"),
+                &format!("t{k}"),
+                None,
+                *p,
+                true,
+            ));
+        }
+        let q = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+        let c = compare(&q, &reports);
+        let m = &c.metrics[0];
+        // Differences -1, -2, -3: median -2; the baseline's median 20, the planner's 18.
+        assert_eq!(
+            (m.median_difference, m.baseline_median),
+            (Some(-2.0), Some(20.0))
+        );
+        assert_eq!(m.planner_median, Some(18.0));
+        assert_eq!(m.relative_change, Some(-0.1));
+        let [lo, hi] = m.median_difference_ci95.unwrap();
+        assert_eq!(m.relative_change_ci95, Some([lo / 20.0, hi / 20.0]));
+        // 3 differences over 1 test: 2 / 2^n < 0.05 from n = 6.
+        assert_eq!((m.family_tests, m.pairs_needed), (1, Some(6)));
+
+        // A baseline median of 0: no relative change.
+        let zero = [
+            run("dwa", "a0", "t0", None, 0.0, true),
+            run("rpp", "b0", "t0", None, 1.0, true),
+        ];
+        let m = &compare(&q, &zero).metrics[0];
+        assert_eq!(
+            (m.baseline_median, m.median_difference),
+            (Some(0.0), Some(1.0))
+        );
+        assert_eq!((m.relative_change, m.relative_change_ci95), (None, None));
+    }
+
+    #[test]
+    fn too_few_pairs_say_how_many_would_be_needed() {
+        // 9 pairs, Holm over 3 tests: 3 · 2 / 2^9 = 0.0117 < 0.05: enough.
+        assert_eq!(pairs_needed(9, 3), None);
+        // Over 27 tests: 27 · 2 / 512 = 0.105; 27 · 2 / 2^n < 0.05 needs 2^n > 1080: n = 11.
+        assert_eq!(pairs_needed(9, 27), Some(11));
+        assert_eq!(pairs_needed(10, 27), Some(11));
+        assert_eq!(pairs_needed(11, 27), None);
+        // One test: 2^n > 40, n = 6; no test is taken as one.
+        assert_eq!(pairs_needed(5, 1), Some(6));
+        assert_eq!(pairs_needed(0, 0), Some(6));
+        assert_eq!(pairs_needed(6, 1), None);
+        assert!(pairs_needed(0, u64::MAX).is_some_and(|n| n <= 70));
+        assert_eq!(smallest_p(0), 1.0);
+        assert_eq!(smallest_p(1), 1.0);
+        assert_eq!(smallest_p(9), 2.0 / 512.0);
+        assert_eq!(smallest_p(u64::MAX), 0.0);
+        // The bound is the exact tests' own smallest p-value.
+        assert_eq!(wilcoxon(&[-1.0; 1][..]).map(|w| w.p), Some(smallest_p(1)));
+        let d: Vec<f64> = (1..=9).map(|k| -(k as f64)).collect();
+        assert_eq!(wilcoxon(&d).map(|w| w.p), Some(smallest_p(9)));
+        assert_eq!(mcnemar_exact(0, 9), smallest_p(9));
+    }
+
+    fn going(
+        planner: &str,
+        id: &str,
+        map: Option<&str>,
+        goal: (f64, f64, f64),
+        tt: f64,
+    ) -> RunReport {
+        let mut b = RunReport::builder("bot", id, planner)
+            .goal(fleet_proto::report::Pose2D {
+                x: goal.0,
+                y: goal.1,
+                theta: goal.2.to_radians(),
+            })
+            .outcome(Outcome::Reached)
+            .times(id.len() as f64, 100.0)
+            .metrics(Metrics {
+                travel_time: Some(tt),
+                ..Metrics::default()
+            });
+        if let Some(m) = map {
+            b = b.map(m);
+        }
+        b.build()
+    }
+
+    #[test]
+    fn runs_without_a_task_pair_on_the_task_derived_from_map_and_goal() {
+        let mut named = going("rpp", "b9", Some("office02"), (3.5, -1.0, 90.0), 1.0);
+        named.task = Some("derived:office02@3.5,-1.0,90".into());
+        let reports = [
+            // The same derived task (goals within the grid): paired.
+            going("dwa", "a1", Some("office02"), (3.4, -1.1, 88.0), 10.0),
+            going("rpp", "b1", Some("office02"), (3.6, -0.9, 92.0), 8.0),
+            // Another goal on the same map: a task of its own.
+            going("dwa", "a2", Some("office02"), (0.0, 0.0, -90.0), 10.0),
+            going("rpp", "b2", Some("office02"), (0.1, 0.2, 270.0), 9.0),
+            // A named task with a derived task's name never meets a derived one.
+            named,
+            // No map: no task, never paired.
+            going("dwa", "a3", None, (1.0, 1.0, 0.0), 10.0),
+            going("rpp", "b3", None, (1.0, 1.0, 0.0), 1.0),
+            // A named task pairs as before.
+            run("dwa", "a4", "t1", None, 10.0, true),
+            run("rpp", "b4", "t1", None, 7.0, true),
+        ];
+        assert_eq!(
+            derived_task(&reports[0]).as_deref(),
+            Some("derived:office02@3.5,-1.0,90")
+        );
+        assert_eq!(
+            derived_task(&reports[3]).as_deref(),
+            Some("derived:office02@0.0,0.0,270")
+        );
+        let refs: Vec<&RunReport> = reports.iter().collect();
+        let mut ids: Vec<(&str, &str)> = pairs(&refs, "rpp", "dwa")
+            .iter()
+            .map(|(a, b)| (a.run_id.as_str(), b.run_id.as_str()))
+            .collect();
+        ids.sort();
+        assert_eq!(ids, [("b1", "a1"), ("b2", "a2"), ("b4", "a4")]);
+
+        let q = CompareQuery::from_query([("baseline", "dwa"), ("metric", "travel_time")]).unwrap();
+        let c = compare(&q, &reports);
+        assert_eq!(
+            (c.runs, c.runs_with_task, c.runs_with_derived_task),
+            (9, 3, 4)
+        );
+        let m = &c.metrics[0];
+        assert_eq!((m.pairs, m.pairs_on_derived_tasks), (3, 2));
+        assert_eq!(
+            (c.success[0].pairs, c.success[0].pairs_on_derived_tasks),
+            (3, 2)
+        );
     }
 }
