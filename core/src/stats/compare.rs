@@ -970,6 +970,234 @@ mod tests {
         assert_eq!((q.seed, q.filter.planner.len()), (9, 2));
     }
 
+    // The fleet of scripts/compare-reference.py: a baseline and three planners on 24 tasks
+    // (seed 1), values on grids of 1/4 s and 1/32 m (ties and zero differences), some runs
+    // failed (collided) with their travel time still in the report.
+    const FLEET: [&str; 4] = ["base", "p1", "p2", "p3"];
+    const TT_OFFSET: [i64; 4] = [0, -4, -1, 0];
+    const D_OFFSET: [i64; 4] = [0, 1, 0, -1];
+    const FAIL_EVERY: [i64; 4] = [4, 12, 6, 4];
+    const FAIL_AT: [i64; 4] = [0, 5, 1, 1];
+
+    fn fleet() -> Vec<RunReport> {
+        let mut out = Vec::new();
+        for (j, &planner) in FLEET.iter().enumerate() {
+            let on = i64::from(j > 0);
+            let ji = j as i64;
+            for k in 0..24_i64 {
+                let tt = 20.0
+                    + (k % 5) as f64 * 0.5
+                    + (TT_OFFSET[j] + ((k * 37 + ji * 11) % 9 - 4) * on) as f64 * 0.25;
+                let d = 0.5
+                    + (k % 4) as f64 * 0.0625
+                    + (D_OFFSET[j] + ((k * 17 + ji * 5) % 7 - 3) * on) as f64 / 32.0;
+                let reached = k % FAIL_EVERY[j] != FAIL_AT[j];
+                out.push(
+                    RunReport::builder("bot", format!("{planner}-{k}"), planner)
+                        .task(format!("t{k}"))
+                        .seed(1)
+                        .outcome(if reached {
+                            Outcome::Reached
+                        } else {
+                            Outcome::Collided
+                        })
+                        .times(k as f64, k as f64 + 30.0)
+                        .metrics(Metrics {
+                            travel_time: Some(tt),
+                            min_obstacle_distance: Some(d),
+                            ..Metrics::default()
+                        })
+                        .build(),
+                );
+            }
+        }
+        out
+    }
+
+    fn fleet_compare(extra: &[(&str, &str)]) -> Comparison {
+        let mut params = vec![
+            ("baseline", "base"),
+            ("metric", "travel_time,min_obstacle_distance"),
+        ];
+        params.extend_from_slice(extra);
+        compare(&CompareQuery::from_query(params).unwrap(), &fleet())
+    }
+
+    #[test]
+    fn the_fleets_tests_and_families_match_scipy() {
+        // scripts/compare-reference.py, "fleet" lines (scipy 1.17.1, numpy 2.4.6).
+        let c = fleet_compare(&[]);
+        assert_eq!((c.runs, c.tests, c.family), (96, 9, Family::Metric));
+        // (planner, metric, pairs, non-zero differences' p, median difference, baseline median)
+        let want = [
+            (
+                "p1",
+                "travel_time",
+                16,
+                0.000_956_237_906_749_308_5,
+                -0.875,
+                21.0,
+            ),
+            (
+                "p1",
+                "min_obstacle_distance",
+                24,
+                0.019_611_829_034_078_46,
+                f64::NAN,
+                f64::NAN,
+            ),
+            (
+                "p2",
+                "travel_time",
+                14,
+                0.149_573_950_492_507_13,
+                -0.25,
+                21.0,
+            ),
+            (
+                "p2",
+                "min_obstacle_distance",
+                24,
+                0.805_813_368_701_575_2,
+                f64::NAN,
+                f64::NAN,
+            ),
+            (
+                "p3",
+                "travel_time",
+                12,
+                0.654_559_298_700_963_4,
+                -0.125,
+                21.0,
+            ),
+            (
+                "p3",
+                "min_obstacle_distance",
+                24,
+                0.013_009_720_478_987_947,
+                f64::NAN,
+                f64::NAN,
+            ),
+        ];
+        assert_eq!(c.metrics.len(), want.len());
+        for (m, (planner, metric, pairs, p, median_d, base_median)) in c.metrics.iter().zip(want) {
+            assert_eq!((m.planner.as_str(), m.metric.as_str()), (planner, metric));
+            assert_eq!(m.pairs, pairs, "{m:?}");
+            assert_eq!(m.wilcoxon_method, Some(WilcoxonMethod::Normal), "{m:?}");
+            assert!(close(m.wilcoxon_p.unwrap(), p, 1e-9), "{m:?}");
+            if !median_d.is_nan() {
+                assert_eq!(m.median_difference, Some(median_d));
+                assert_eq!(m.baseline_median, Some(base_median));
+                assert_eq!(m.relative_change, Some(median_d / base_median));
+            }
+            assert_eq!((m.family_tests, m.pairs_needed), (3, None), "{m:?}");
+        }
+        // (baseline only, planner only, McNemar's p)
+        let want = [(2, 6, 0.2890625), (4, 6, 0.75390625), (6, 6, 1.0)];
+        for (s, (b, p, mp)) in c.success.iter().zip(want) {
+            assert_eq!((s.pairs, s.baseline_only, s.planner_only), (24, b, p));
+            assert!(close(s.mcnemar_p, mp, 1e-12), "{s:?}");
+            assert_eq!((s.family_tests, s.pairs_needed), (3, None), "{s:?}");
+        }
+
+        let corrected = |c: &Comparison| -> Vec<f64> {
+            let mut v: Vec<f64> = c.metrics.iter().filter_map(|m| m.holm_p).collect();
+            v.extend(c.success.iter().map(|s| s.holm_p));
+            v
+        };
+        let check = |got: Vec<f64>, want: [f64; 9]| {
+            for (g, w) in got.iter().zip(want) {
+                assert!(close(*g, w, 1e-9), "{got:?} vs {want:?}");
+            }
+        };
+        // family=metric: Holm within travel_time, within min_obstacle_distance, within success.
+        check(
+            corrected(&c),
+            [
+                0.002_868_713_720_247_925_7,
+                0.039_223_658_068_156_92,
+                0.299_147_900_985_014_26,
+                0.805_813_368_701_575_2,
+                0.654_559_298_700_963_4,
+                0.039_029_161_436_963_84,
+                0.867_187_5,
+                1.0,
+                1.0,
+            ],
+        );
+        let better: Vec<Option<Better>> = c.metrics.iter().map(|m| m.better).collect();
+        use Better::{Baseline, Planner};
+        assert_eq!(
+            better,
+            [
+                Some(Planner),
+                Some(Planner),
+                None,
+                None,
+                None,
+                Some(Baseline)
+            ]
+        );
+
+        // family=all: Holm over the nine tests; only p1's travel time stays.
+        let all = fleet_compare(&[("family", "all")]);
+        assert_eq!((all.tests, all.family), (9, Family::All));
+        check(
+            corrected(&all),
+            [
+                0.008_606_141_160_743_777,
+                0.137_282_803_238_549_22,
+                0.897_443_702_955_042_8,
+                1.0,
+                1.0,
+                0.104_077_763_831_903_58,
+                1.0,
+                1.0,
+                1.0,
+            ],
+        );
+        let better: Vec<Option<Better>> = all.metrics.iter().map(|m| m.better).collect();
+        assert_eq!(better, [Some(Planner), None, None, None, None, None]);
+        assert!(all.metrics.iter().all(|m| m.family_tests == 9));
+        // p1's 8 discordant pairs cannot reach 0.05 over 9 tests: 9 · 2 / 2^n < 0.05 from 9.
+        let short: Vec<Option<u64>> = all.success.iter().map(|s| s.pairs_needed).collect();
+        assert_eq!(short, [Some(9), None, None]);
+
+        // family=bh: Benjamini-Hochberg within the families of `metric`.
+        let bh = fleet_compare(&[("family", "bh")]);
+        assert_eq!((bh.tests, bh.family), (9, Family::Bh));
+        check(
+            corrected(&bh),
+            [
+                0.002_868_713_720_247_925_7,
+                0.029_417_743_551_117_69,
+                0.224_360_925_738_760_7,
+                0.805_813_368_701_575_2,
+                0.654_559_298_700_963_4,
+                0.029_417_743_551_117_69,
+                0.867_187_5,
+                1.0,
+                1.0,
+            ],
+        );
+
+        // runs=all: the failed runs' travel times are compared too, on every pair.
+        let every = fleet_compare(&[("runs", "all")]);
+        let tt: Vec<(u64, f64)> = every
+            .metrics
+            .iter()
+            .filter(|m| m.metric == "travel_time")
+            .map(|m| (m.pairs, m.wilcoxon_p.unwrap()))
+            .collect();
+        for ((pairs, p), want) in
+            tt.iter()
+                .zip([3.889_337_415_486_073_5e-5, 0.208_065_416_309_455_74, 1.0])
+        {
+            assert_eq!(*pairs, 24);
+            assert!(close(*p, want, 1e-9), "{tt:?}");
+        }
+    }
+
     #[test]
     fn a_failed_runs_travel_time_is_compared_only_under_runs_all() {
         let reports = [
