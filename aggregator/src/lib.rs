@@ -15,6 +15,8 @@
 //!   a bounded queue (measured back-pressure, reports acknowledged once on disk), rotation,
 //!   recovery of files a crash left unfinished, and reading archives back.
 //! - [`table`]: statistics printed as a table, Markdown, CSV or JSON.
+//! - [`verdict`]: a comparison's verdict in words (better, worse, no difference shown, too
+//!   few pairs), for the terminal and the HTML report.
 //! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
 //! - [`html`]: the HTML report, one self-contained file.
 //! - [`resync`]: when to ask the agents' spools again.
@@ -42,3 +44,4 @@ pub mod stats;
 pub mod table;
 #[cfg(test)]
 pub(crate) mod testutil;
+pub mod verdict;

@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
 use fleet_aggregator::archive::{self, Archive, ArchiveConfig};
 use fleet_aggregator::client;
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
-use fleet_aggregator::compare::CompareQuery;
+use fleet_aggregator::compare::{CompareQuery, Family};
 use fleet_aggregator::matching::{self, Known};
 use fleet_aggregator::table::{self, render, StatsFormat};
 use fleet_core::stats::FleetStatsOf;
@@ -90,6 +90,10 @@ struct ReportArgs {
     /// The baseline of the HTML report's paired comparison (default: the first by name).
     #[arg(long)]
     baseline: Option<String>,
+    /// Which tests one correction of the HTML report's comparison covers: metric, all or bh
+    /// (as `compare --family`).
+    #[arg(long, value_enum, default_value_t = FamilyArg::Metric)]
+    family: FamilyArg,
     /// Which runs each metric is read on: by_metric (safety over every run, efficiency and
     /// smoothness over reached runs) or all.
     #[arg(long, value_enum, default_value_t = RunsArg::ByMetric)]
@@ -159,6 +163,11 @@ struct CompareArgs {
     /// The bootstrap's seed.
     #[arg(long, default_value_t = fleet_aggregator::compare::DEFAULT_SEED)]
     seed: u64,
+    /// Which tests one correction covers: metric (Holm within each metric, across the
+    /// planners), all (Holm over every test of the answer) or bh (Benjamini-Hochberg within
+    /// each metric).
+    #[arg(long, value_enum, default_value_t = FamilyArg::Metric)]
+    family: FamilyArg,
     /// Compare the runs of these archive files or folders instead of asking the aggregators.
     #[arg(long = "archive", value_name = "ARCHIVE")]
     archives: Vec<PathBuf>,
@@ -210,6 +219,24 @@ struct FilterArgs {
     /// smoothness over reached runs) or all (every metric over every run).
     #[arg(long, value_enum, default_value_t = RunsArg::ByMetric)]
     runs: RunsArg,
+}
+
+/// `--family`: which tests one correction covers ([`Family`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FamilyArg {
+    Metric,
+    All,
+    Bh,
+}
+
+impl FamilyArg {
+    fn family(self) -> Family {
+        match self {
+            FamilyArg::Metric => Family::Metric,
+            FamilyArg::All => Family::All,
+            FamilyArg::Bh => Family::Bh,
+        }
+    }
 }
 
 /// `--runs`: which runs each metric is read on ([`RunsRead`]).
@@ -482,6 +509,7 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
             filter: filter.clone(),
             baseline: args.baseline.clone(),
             seed: fleet_aggregator::compare::DEFAULT_SEED,
+            family: args.family.family(),
             ..CompareQuery::default()
         };
         let comparison = fleet_aggregator::compare::compare(&query, &reports);
@@ -827,6 +855,7 @@ fn compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
         baseline: args.baseline.clone(),
         metrics,
         seed: args.seed,
+        family: args.family.family(),
     };
     let mut fields = matching::named_fields(&query.filter);
     if query.baseline.is_some() && !fields.contains(&GroupField::Planner) {

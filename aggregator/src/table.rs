@@ -8,7 +8,7 @@ use fleet_edge::format::{csv_text, fitting, machine, number, visible};
 use fleet_proto::groups::{GroupStats, GroupedStats};
 use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
 
-use crate::compare::{Better, Comparison};
+use crate::compare::{Better, Comparison, Family};
 use fleet_proto::stats::{FleetStats, PlannerStats, RunsRead, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 
@@ -442,7 +442,7 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
         "pairs",
         "median Δ [95% CI]",
         "p",
-        "Holm p",
+        "corrected p",
         "r",
         "better",
     ];
@@ -501,40 +501,27 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
         .collect();
     match format {
         StatsFormat::Json => serde_json::to_string_pretty(c).unwrap_or_default(),
-        StatsFormat::Table | StatsFormat::Markdown => {
+        StatsFormat::Table => comparison_table(c, &base),
+        StatsFormat::Markdown => {
             let all: Vec<&Vec<String>> = rows.iter().chain(&success_rows).collect();
-            let mut out = if format == StatsFormat::Markdown {
-                let mut out = format!(
-                    "| {} |\n|{}|\n",
-                    head.join(" | "),
-                    vec!["---"; head.len()].join("|")
-                );
-                for r in &all {
-                    out.push_str(&format!("| {} |\n", r.join(" | ")));
-                }
-                out
-            } else {
-                let mut t = Table::new();
-                t.load_preset(UTF8_FULL_CONDENSED);
-                t.set_header(head);
-                for r in &all {
-                    t.add_row(r.iter().enumerate().map(|(k, v)| {
-                        let cell = Cell::new(v);
-                        if k >= 2 && k != 7 {
-                            cell.set_alignment(CellAlignment::Right)
-                        } else {
-                            cell
-                        }
-                    }));
-                }
-                format!("{t}\n")
-            };
+            let mut out = format!(
+                "| {} |\n|{}|\n",
+                head.join(" | "),
+                vec!["---"; head.len()].join("|")
+            );
+            for r in &all {
+                out.push_str(&format!("| {} |\n", r.join(" | ")));
+            }
             out.push_str(&format!(
-                "baseline {base}; {} runs, {} with a task, paired on task and seed\n\
-                 Δ = planner − baseline: median, bootstrap 95% CI (seed {})\n\
-                 p: Wilcoxon signed-rank (success rate: McNemar exact); Holm over {} tests, * below 0.05\n\
+                "\nbaseline {base}; {} runs, {} with a task, {} with a task derived from map and goal\n\
+                 Δ = planner − baseline: median, 95% CI (bootstrap seed {})\n\
+                 p: Wilcoxon signed-rank (success rate: McNemar exact); corrected: {}, * below 0.05\n\
                  r: rank-biserial (success rate: pairs reached by the planner only / the baseline only)\n",
-                c.runs, c.runs_with_task, c.seed, c.tests
+                c.runs,
+                c.runs_with_task,
+                c.runs_with_derived_task,
+                c.seed,
+                family_name(c)
             ));
             out
         }
@@ -555,6 +542,11 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
                 "holm_p",
                 "rank_biserial",
                 "better",
+                "family",
+                "family_tests",
+                "baseline_median",
+                "relative_change",
+                "pairs_needed",
             ]);
             for m in &c.metrics {
                 let _ = w.write_record([
@@ -574,6 +566,11 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
                     machine(m.holm_p),
                     machine(m.rank_biserial),
                     m.better.map(|b| b.name().to_owned()).unwrap_or_default(),
+                    c.family.name().to_owned(),
+                    m.family_tests.to_string(),
+                    machine(m.baseline_median),
+                    machine(m.relative_change),
+                    m.pairs_needed.map(|n| n.to_string()).unwrap_or_default(),
                 ]);
             }
             for s in &c.success {
@@ -596,11 +593,121 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
                     s.holm_p.to_string(),
                     String::new(),
                     s.better.map(|b| b.name().to_owned()).unwrap_or_default(),
+                    c.family.name().to_owned(),
+                    s.family_tests.to_string(),
+                    machine(s.baseline_success_rate),
+                    String::new(),
+                    s.pairs_needed.map(|n| n.to_string()).unwrap_or_default(),
                 ]);
             }
             String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
         }
     }
+}
+
+/// The correction's family as the outputs name it.
+fn family_name(c: &Comparison) -> String {
+    match c.family {
+        Family::Metric => "Holm within each metric".to_owned(),
+        Family::All => format!("Holm over all {} tests", c.tests),
+        Family::Bh => "Benjamini-Hochberg within each metric".to_owned(),
+    }
+}
+
+/// The terminal's comparison: the verdict in words, then one row per planner and metric
+/// within [`TABLE_WIDTH`] columns, each metric in the unit that fits its differences and with
+/// its direction; the raw p-values and rank-biserial correlations are in the other formats.
+fn comparison_table(c: &Comparison, base: &str) -> String {
+    let mut out = String::new();
+    for line in crate::verdict::Verdict::of(c).lines(TABLE_WIDTH) {
+        out.push_str(&line);
+        out.push('\n');
+    }
+    out.push('\n');
+    let mut t = Table::new();
+    t.load_preset(UTF8_FULL_CONDENSED);
+    t.set_header([
+        "planner",
+        "metric",
+        "pairs",
+        "median Δ [95% CI]",
+        "Δ %",
+        "p corr.",
+        "better",
+    ]);
+    let right = |v: String| Cell::new(v).set_alignment(CellAlignment::Right);
+    for m in &c.metrics {
+        let magnitude = [m.median_difference]
+            .into_iter()
+            .chain(m.median_difference_ci95.iter().flatten().map(|v| Some(*v)))
+            .flatten()
+            .map(f64::abs)
+            .fold(0.0, f64::max);
+        let unit = fitting(&m.unit, magnitude);
+        let arrow = if m.lower_is_better { "↓" } else { "↑" };
+        let diff = match (m.median_difference, m.median_difference_ci95) {
+            (Some(d), Some([lo, hi])) => {
+                format!(
+                    "{} [{}, {}]",
+                    unit.number(d),
+                    unit.number(lo),
+                    unit.number(hi)
+                )
+            }
+            (Some(d), None) => unit.number(d),
+            _ => "-".into(),
+        };
+        let mark = if m.holm_p.is_some_and(|p| p < crate::compare::ALPHA) {
+            "*"
+        } else {
+            ""
+        };
+        t.add_row([
+            Cell::new(&m.planner),
+            Cell::new(format!("{}{} {arrow}", m.metric, unit.bracketed())),
+            right(m.pairs.to_string()),
+            right(diff),
+            right(
+                m.relative_change
+                    .map_or("-".into(), |r| format!("{:+.0}%", r * 100.0)),
+            ),
+            right(format!("{}{mark}", p_value(m.holm_p))),
+            Cell::new(better_name(m.better, &m.planner, base)),
+        ]);
+    }
+    for sc in &c.success {
+        let rate = |r: Option<f64>| r.map_or("-".into(), |r| format!("{:.0}%", r * 100.0));
+        let mark = if sc.holm_p < crate::compare::ALPHA {
+            "*"
+        } else {
+            ""
+        };
+        t.add_row([
+            Cell::new(&sc.planner),
+            Cell::new("success rate ↑"),
+            right(sc.pairs.to_string()),
+            right(format!(
+                "{} vs {}",
+                rate(sc.planner_success_rate),
+                rate(sc.baseline_success_rate)
+            )),
+            right("-".to_owned()),
+            right(format!("{}{mark}", p_value(Some(sc.holm_p)))),
+            Cell::new(better_name(sc.better, &sc.planner, base)),
+        ]);
+    }
+    out.push_str(&format!("{t}\n"));
+    out.push_str(&format!(
+        "baseline {base}; {} runs: {} with a task, {} with one derived from map and goal\n\
+         Δ = planner − baseline, median and 95% CI; Δ % against the baseline's median\n\
+         p corr.: Wilcoxon (success rate: McNemar), {}, * below 0.05\n\
+         ↓ lower is better, ↑ higher is better\n",
+        c.runs,
+        c.runs_with_task,
+        c.runs_with_derived_task,
+        family_name(c)
+    ));
+    out
 }
 
 /// Who is better, by name.
