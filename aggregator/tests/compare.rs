@@ -134,10 +134,14 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     let dwa_all = every.planner("dwa").unwrap();
     assert_eq!(dwa_all.metrics.travel_time.n, 12);
     assert!((dwa_all.metrics.travel_time.mean.unwrap() - 25.5).abs() < 1e-12);
-    assert_eq!(
+    // The distance is read on every run either way (the index and the reports sum it in
+    // another order: the same to rounding).
+    let (a, b) = (
         dwa_all.metrics.min_obstacle_distance,
-        dwa.metrics.min_obstacle_distance
+        dwa.metrics.min_obstacle_distance,
     );
+    assert_eq!((a.n, a.median, a.min), (b.n, b.median, b.min));
+    assert_eq!(a.n, 12);
     // `&` separates parameters as `;` does: rpp's 6 runs on office02.
     let amp: FleetStats = serde_json::from_slice(
         &get(&client, "fleet/stats?planner=rpp&map=office02")
@@ -376,7 +380,8 @@ async fn several_aggregators_merge_their_runs_by_the_one_rule() {
         compared.how()
     );
     assert_eq!(compared.answer(), &compare(&cq, &distinct));
-    assert_eq!(compared.answer().metrics[0].pairs, 12);
+    // Travel time on the 9 tasks where both reached (dwa collided on 3).
+    assert_eq!(compared.answer().metrics[0].pairs, 9);
 
     for stop in stops {
         let _ = stop.send(());

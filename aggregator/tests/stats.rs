@@ -7,7 +7,7 @@ use fleet_aggregator::stats::{Inserted, StatsIndex};
 use fleet_core::stats::{wilson_ci95, Summarize};
 use fleet_proto::metrics::{Metric, Metrics};
 use fleet_proto::report::{Outcome, RunReport};
-use fleet_proto::stats::{FleetStats, StatsFilter};
+use fleet_proto::stats::{FleetStats, RunsRead, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 use proptest::prelude::*;
 
@@ -108,20 +108,35 @@ fn any_filter() -> impl Strategy<Value = StatsFilter> {
             Just(None),
             (0u32..22).prop_map(|t| Some(1_800_000_000.0 + f64::from(t) * 60.0 - 1.0)),
         ],
+        prop_oneof![3 => Just(RunsRead::ByMetric), 1 => Just(RunsRead::All)],
     )
-        .prop_map(|(planner, map, robot, outcome, since)| StatsFilter {
+        .prop_map(|(planner, map, robot, outcome, since, runs)| StatsFilter {
             planner,
             map,
             robot,
             outcome,
             since,
+            runs,
             ..StatsFilter::default()
         })
 }
 
 /// The statistics computed directly: first report of each run, the filter applied by hand,
-/// runs grouped by planner, `MetricSummary::from_values` and `wilson_ci95`.
+/// runs grouped by planner, `MetricSummary::from_values` and `wilson_ci95`; travel time and
+/// the two smoothness metrics read on reached runs only unless the filter says `runs=all`
+/// (`docs/metrics.md`), the others on every run.
 fn direct(reports: &[RunReport], f: &StatsFilter) -> FleetStats {
+    let read = |r: &RunReport, m: Metric| {
+        let reached_only = matches!(
+            m,
+            Metric::TravelTime | Metric::PathSmoothness | Metric::VelocitySmoothness
+        );
+        if f.runs == RunsRead::All || !reached_only || r.outcome == Outcome::Reached {
+            r.metrics.get(m)
+        } else {
+            None
+        }
+    };
     let mut seen = HashSet::new();
     let mut by_planner: BTreeMap<&str, Vec<&RunReport>> = BTreeMap::new();
     for r in reports {
@@ -157,7 +172,7 @@ fn direct(reports: &[RunReport], f: &StatsFilter) -> FleetStats {
                 success_rate: Some(reached as f64 / n as f64),
                 success_rate_ci95: wilson_ci95(reached, n),
                 metrics: fleet_proto::stats::MetricSummaries::from_fn(|m| {
-                    MetricSummary::from_values(runs.iter().filter_map(|r| r.metrics.get(m)))
+                    MetricSummary::from_values(runs.iter().filter_map(|r| read(r, m)))
                 }),
             }
         })
@@ -308,9 +323,17 @@ fn duplicates_count_once_and_conflicts_keep_the_first() {
     assert_eq!(index.get("r1", "run-a"), Some(&a));
     assert_eq!(index.get("r1", "run-b"), None);
     assert_eq!(index.reports_of("r2").collect::<Vec<_>>(), [&b]);
-    let s = index.query(&StatsFilter::default());
+    // The first run-a (40 s) and b (60 s, collided): 50 s over both with runs=all; the
+    // default reads travel time on the reached run alone.
+    let all = StatsFilter {
+        runs: RunsRead::All,
+        ..StatsFilter::default()
+    };
+    let s = index.query(&all);
     assert_eq!(s.runs, 2);
     assert_eq!(s.planners[0].metrics.travel_time.mean, Some(50.0));
+    let by_metric = index.query(&StatsFilter::default());
+    assert_eq!(by_metric.planners[0].metrics.travel_time.mean, Some(40.0));
     let counts = index.merge_from([a, b]);
     assert_eq!((counts.new, counts.duplicates, counts.conflicts), (0, 2, 0));
     assert_eq!(index.len(), 2);
@@ -356,8 +379,26 @@ fn a_small_case_by_hand() {
         Metrics::default(),
     ));
 
+    // The default rule reads travel time and smoothness on the 10 reached runs: without
+    // runs 4 (37 s, smoothness 0.4) and 9 (42 s): 33..=44 but 37 and 42, sum 383, mean 38.3,
+    // median (38 + 39) / 2; smoothness 0, 0.2, 0.6, 0.8, 1.0, median 0.6.
+    let by_metric = index.query(&StatsFilter {
+        planner: vec!["dwa".into()],
+        ..StatsFilter::default()
+    });
+    let tt = by_metric.planners[0].metrics.travel_time;
+    assert_eq!(tt.n, 10);
+    assert!((tt.mean.unwrap() - 38.3).abs() < 1e-12);
+    assert_eq!(
+        (tt.min, tt.median, tt.max),
+        (Some(33.0), Some(38.5), Some(44.0))
+    );
+    let ps = by_metric.planners[0].metrics.path_smoothness;
+    assert_eq!((ps.n, ps.median), (5, Some(0.6)));
+    // Every run with runs=all.
     let s = index.query(&StatsFilter {
         planner: vec!["dwa".into()],
+        runs: RunsRead::All,
         ..StatsFilter::default()
     });
     assert_eq!(s.runs, 12);
@@ -414,7 +455,10 @@ fn a_small_case_by_hand() {
     assert_eq!(collided.planners[0].success_rate, Some(0.0));
     let r1 = q("robot=r1&planner=dwa");
     assert_eq!(r1.runs, 3); // runs 1, 5, 9
-    assert_eq!(r1.planners[0].metrics.travel_time.median, Some(38.0));
+                            // Run 9 timed out: its 42 s is read with runs=all only.
+    assert_eq!(r1.planners[0].metrics.travel_time.median, Some(36.0));
+    let r1_all = q("robot=r1&planner=dwa&runs=all");
+    assert_eq!(r1_all.planners[0].metrics.travel_time.median, Some(38.0));
     let late = q("since=10");
     assert_eq!(late.runs, 2); // runs 10 and 11
     assert_eq!(late.planners[0].metrics.travel_time.mean, Some(43.5));
