@@ -501,3 +501,172 @@ fn flipped_bits_in_chunks_are_never_a_clean_read_with_runs_missing() {
     }
     assert!(damaged > 0, "some flips must damage what is read");
 }
+
+/// dwa and rpp on four tasks of one seed; dwa's first run aborted early (3 s): travel
+/// times dwa 3 (aborted), 11, 12, 13 and rpp 9, 10.1, 11.2, 12.3; closest obstacle dwa 0.2 on
+/// the aborted run and 0.5 elsewhere, rpp 0.4.
+fn runs_with_a_failure() -> Vec<RunReport> {
+    let mut out = Vec::new();
+    for k in 0..4u32 {
+        let k_f = f64::from(k);
+        for (planner, travel, distance, outcome) in [
+            (
+                "dwa",
+                if k == 0 { 3.0 } else { 10.0 + k_f },
+                if k == 0 { 0.2 } else { 0.5 },
+                if k == 0 {
+                    Outcome::Aborted
+                } else {
+                    Outcome::Reached
+                },
+            ),
+            ("rpp", 9.0 + 1.1 * k_f, 0.4, Outcome::Reached),
+        ] {
+            out.push(
+                RunReport::builder(format!("{planner}-bot"), format!("{planner}-{k}"), planner)
+                    .map("office02")
+                    .task(format!("office02/{k}"))
+                    .seed(1)
+                    .outcome(outcome)
+                    .times(100.0 * k_f, 100.0 * k_f + travel)
+                    .records(10)
+                    .metrics(Metrics {
+                        travel_time: Some(travel),
+                        min_obstacle_distance: Some(distance),
+                        ..Metrics::default()
+                    })
+                    .build(),
+            );
+        }
+    }
+    out
+}
+
+/// One rule for `stats` (live, from an aggregator that read the archive back), `report` and
+/// `compare` (offline and live) on one archive with a failed run: the same numbers, as
+/// computed by hand.
+#[test]
+fn stats_report_and_compare_read_a_failed_run_by_the_same_rule() {
+    use fleet_proto::compare::Comparison;
+    use fleet_proto::stats::FleetStats;
+    let dir = tempfile::tempdir().unwrap();
+    let archive = dir.path().join("archive");
+    archive_of(&archive, runs_with_a_failure(), false);
+    let json = |out: &Output| -> String {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout.clone()).unwrap()
+    };
+    let check_stats = |s: &FleetStats, all: bool| {
+        let dwa = s.planner("dwa").unwrap();
+        let tt = dwa.metrics.travel_time;
+        if all {
+            // 3 + 11 + 12 + 13 = 39 over 4.
+            assert_eq!((tt.n, tt.mean), (4, Some(9.75)));
+        } else {
+            // The aborted run's 3 s is not read: 11, 12, 13.
+            assert_eq!((tt.n, tt.mean, tt.median), (3, Some(12.0), Some(12.0)));
+        }
+        // The distance on every run either way: 0.2, 0.5, 0.5, 0.5.
+        let d = dwa.metrics.min_obstacle_distance;
+        assert_eq!((d.n, d.min), (4, Some(0.2)));
+        assert!((d.mean.unwrap() - 0.425).abs() < 1e-12);
+        assert_eq!(dwa.outcomes.aborted, 1);
+    };
+    let check_compare = |c: &Comparison, all: bool| {
+        let tt = c
+            .metrics
+            .iter()
+            .find(|m| m.planner == "rpp" && m.metric == "travel_time")
+            .unwrap();
+        if all {
+            // Differences 6, -0.9, -0.8, -0.7: median (-0.8 - 0.7) / 2.
+            assert_eq!(tt.pairs, 4);
+            assert!((tt.median_difference.unwrap() + 0.75).abs() < 1e-9);
+        } else {
+            // Pairs where both reached: -0.9, -0.8, -0.7; median -0.8 against dwa's median of
+            // 12 s: -6.7%; exact Wilcoxon p = 2 / 2^3.
+            assert_eq!(tt.pairs, 3);
+            assert!((tt.median_difference.unwrap() + 0.8).abs() < 1e-9);
+            assert!((tt.relative_change.unwrap() + 0.8 / 12.0).abs() < 1e-9);
+            assert_eq!(tt.wilcoxon_p, Some(0.25));
+        }
+        // The success rates on all four pairs: 3 of 4 against 4 of 4.
+        assert_eq!(c.success[0].pairs, 4);
+        assert_eq!(c.success[0].planner_only, 1);
+    };
+    for all in [false, true] {
+        let runs: &[&str] = if all { &["--runs", "all"] } else { &[] };
+        let run = |head: &[&str], archive_flag: &[&str]| -> String {
+            let mut args: Vec<&std::ffi::OsStr> = head.iter().chain(runs).map(|a| os(a)).collect();
+            args.extend(archive_flag.iter().map(|a| os(a)));
+            args.push(archive.as_os_str());
+            json(&aggregator(&args, DEADLINE))
+        };
+        let s: FleetStats =
+            serde_json::from_str(&run(&["report", "--format", "json"], &[])).unwrap();
+        check_stats(&s, all);
+        let c: Comparison = serde_json::from_str(&run(
+            &["compare", "--baseline", "dwa", "--format", "json"],
+            &["--archive"],
+        ))
+        .unwrap();
+        check_compare(&c, all);
+    }
+
+    // The same archive read back by a running aggregator, asked over Zenoh.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut running = Command::new(env!("CARGO_BIN_EXE_fleet-aggregator"))
+        .args([
+            "run",
+            "--name",
+            "rule",
+            "--listen",
+            &endpoint,
+            "--no-multicast-scouting",
+        ])
+        .arg("--archive")
+        .arg(&archive)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let live = ["--connect", endpoint.as_str(), "--no-multicast-scouting"];
+    let ask = |head: &[&str]| -> Option<String> {
+        let args: Vec<&std::ffi::OsStr> = head.iter().chain(&live).map(|a| os(a)).collect();
+        let out = aggregator(&args, DEADLINE);
+        out.status
+            .success()
+            .then(|| String::from_utf8(out.stdout).unwrap())
+    };
+    let start = Instant::now();
+    let stats = loop {
+        if let Some(text) = ask(&["stats", "--format", "json"]) {
+            let s: FleetStats = serde_json::from_str(&text).unwrap();
+            if s.runs == 8 {
+                break s;
+            }
+        }
+        assert!(start.elapsed() < DEADLINE, "the aggregator never answered");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    check_stats(&stats, false);
+    let every: FleetStats =
+        serde_json::from_str(&ask(&["stats", "--runs", "all", "--format", "json"]).unwrap())
+            .unwrap();
+    check_stats(&every, true);
+    let c: Comparison =
+        serde_json::from_str(&ask(&["compare", "--baseline", "dwa", "--format", "json"]).unwrap())
+            .unwrap();
+    check_compare(&c, false);
+    let _ = running.kill();
+    let _ = running.wait();
+}
