@@ -614,89 +614,101 @@ fn family_name(c: &Comparison) -> String {
     }
 }
 
-/// The terminal's comparison: the verdict in words, then one row per planner and metric
-/// within [`TABLE_WIDTH`] columns, each metric in the unit that fits its differences and with
-/// its direction; the raw p-values and rank-biserial correlations are in the other formats.
+/// The terminal's comparison: the verdict in words, then per planner a table of one row per
+/// metric within [`TABLE_WIDTH`] columns, each difference in the unit that fits it, each
+/// metric with its direction; the raw p-values and rank-biserial correlations are in the
+/// other formats.
 fn comparison_table(c: &Comparison, base: &str) -> String {
     let mut out = String::new();
     for line in crate::verdict::Verdict::of(c).lines(TABLE_WIDTH) {
         out.push_str(&line);
         out.push('\n');
     }
-    out.push('\n');
-    let mut t = Table::new();
-    t.load_preset(UTF8_FULL_CONDENSED);
-    t.set_header([
-        "planner",
-        "metric",
-        "pairs",
-        "median Δ [95% CI]",
-        "Δ %",
-        "p corr.",
-        "better",
-    ]);
+    let mut planners: Vec<&str> = Vec::new();
+    for name in c
+        .metrics
+        .iter()
+        .map(|m| m.planner.as_str())
+        .chain(c.success.iter().map(|s| s.planner.as_str()))
+    {
+        if !planners.contains(&name) {
+            planners.push(name);
+        }
+    }
     let right = |v: String| Cell::new(v).set_alignment(CellAlignment::Right);
-    for m in &c.metrics {
-        let magnitude = [m.median_difference]
-            .into_iter()
-            .chain(m.median_difference_ci95.iter().flatten().map(|v| Some(*v)))
-            .flatten()
-            .map(f64::abs)
-            .fold(0.0, f64::max);
-        let unit = fitting(&m.unit, magnitude);
-        let arrow = if m.lower_is_better { "↓" } else { "↑" };
-        let diff = match (m.median_difference, m.median_difference_ci95) {
-            (Some(d), Some([lo, hi])) => {
-                format!(
-                    "{} [{}, {}]",
-                    unit.number(d),
-                    unit.number(lo),
-                    unit.number(hi)
-                )
-            }
-            (Some(d), None) => unit.number(d),
-            _ => "-".into(),
-        };
-        let mark = if m.holm_p.is_some_and(|p| p < crate::compare::ALPHA) {
-            "*"
-        } else {
-            ""
-        };
-        t.add_row([
-            Cell::new(&m.planner),
-            Cell::new(format!("{}{} {arrow}", m.metric, unit.bracketed())),
-            right(m.pairs.to_string()),
-            right(diff),
-            right(
-                m.relative_change
-                    .map_or("-".into(), |r| format!("{:+.0}%", r * 100.0)),
-            ),
-            right(format!("{}{mark}", p_value(m.holm_p))),
-            Cell::new(better_name(m.better, &m.planner, base)),
+    for planner in planners {
+        let mut t = Table::new();
+        t.load_preset(UTF8_FULL_CONDENSED);
+        // A long name wraps in its cell rather than widen the table.
+        t.set_content_arrangement(comfy_table::ContentArrangement::Dynamic)
+            .set_width(TABLE_WIDTH as u16);
+        t.set_header([
+            "metric",
+            "pairs",
+            "median Δ [95% CI]",
+            "Δ %",
+            "p corr.",
+            "better",
         ]);
+        for m in c.metrics.iter().filter(|m| m.planner == planner) {
+            let magnitude = [m.median_difference]
+                .into_iter()
+                .chain(m.median_difference_ci95.iter().flatten().map(|v| Some(*v)))
+                .flatten()
+                .map(f64::abs)
+                .fold(0.0, f64::max);
+            let unit = fitting(&m.unit, magnitude);
+            let arrow = if m.lower_is_better { "↓" } else { "↑" };
+            let diff = match (m.median_difference, m.median_difference_ci95) {
+                (Some(d), Some([lo, hi])) => format!(
+                    "{} [{}, {}]{}",
+                    unit.short(d),
+                    unit.short(lo),
+                    unit.short(hi),
+                    unit.suffix()
+                ),
+                (Some(d), None) => format!("{}{}", unit.short(d), unit.suffix()),
+                _ => "-".into(),
+            };
+            let mark = if m.holm_p.is_some_and(|p| p < crate::compare::ALPHA) {
+                "*"
+            } else {
+                ""
+            };
+            t.add_row([
+                Cell::new(format!("{} {arrow}", m.metric)),
+                right(m.pairs.to_string()),
+                right(diff),
+                right(
+                    m.relative_change
+                        .map_or("-".into(), fleet_edge::format::relative),
+                ),
+                right(format!("{}{mark}", p_value(m.holm_p))),
+                Cell::new(better_name(m.better, &m.planner, base)),
+            ]);
+        }
+        for sc in c.success.iter().filter(|s| s.planner == planner) {
+            let rate = |r: Option<f64>| r.map_or("-".into(), |r| format!("{:.0}%", r * 100.0));
+            let mark = if sc.holm_p < crate::compare::ALPHA {
+                "*"
+            } else {
+                ""
+            };
+            t.add_row([
+                Cell::new("success rate ↑"),
+                right(sc.pairs.to_string()),
+                right(format!(
+                    "{} vs {}",
+                    rate(sc.planner_success_rate),
+                    rate(sc.baseline_success_rate)
+                )),
+                right("-".to_owned()),
+                right(format!("{}{mark}", p_value(Some(sc.holm_p)))),
+                Cell::new(better_name(sc.better, &sc.planner, base)),
+            ]);
+        }
+        out.push_str(&format!("\n{planner} against {base}:\n{t}\n"));
     }
-    for sc in &c.success {
-        let rate = |r: Option<f64>| r.map_or("-".into(), |r| format!("{:.0}%", r * 100.0));
-        let mark = if sc.holm_p < crate::compare::ALPHA {
-            "*"
-        } else {
-            ""
-        };
-        t.add_row([
-            Cell::new(&sc.planner),
-            Cell::new("success rate ↑"),
-            right(sc.pairs.to_string()),
-            right(format!(
-                "{} vs {}",
-                rate(sc.planner_success_rate),
-                rate(sc.baseline_success_rate)
-            )),
-            right("-".to_owned()),
-            right(format!("{}{mark}", p_value(Some(sc.holm_p)))),
-            Cell::new(better_name(sc.better, &sc.planner, base)),
-        ]);
-    }
-    out.push_str(&format!("{t}\n"));
     out.push_str(&format!(
         "baseline {base}; {} runs: {} with a task, {} with one derived from map and goal\n\
          Δ = planner − baseline, median and 95% CI; Δ % against the baseline's median\n\

@@ -25,8 +25,8 @@ pub struct PlannerVerdict {
     /// Metrics (and the success rate) where it is better, then where it is worse.
     pub better: Vec<Finding>,
     pub worse: Vec<Finding>,
-    /// Metrics compared with no difference shown.
-    pub no_difference: usize,
+    /// Metrics (and the success rate) compared with no difference shown.
+    pub no_difference: Vec<String>,
     /// The most pairs any of its metrics had.
     pub pairs: u64,
 }
@@ -56,7 +56,7 @@ impl Verdict {
                 planner: name.to_owned(),
                 better: Vec::new(),
                 worse: Vec::new(),
-                no_difference: 0,
+                no_difference: Vec::new(),
                 pairs: 0,
             });
             planners.len() - 1
@@ -77,7 +77,7 @@ impl Verdict {
                         p.worse.push(finding);
                     }
                 }
-                None if m.pairs > 0 => p.no_difference += 1,
+                None if m.pairs > 0 => p.no_difference.push(m.metric.clone()),
                 None => {}
             }
         }
@@ -98,7 +98,7 @@ impl Verdict {
             match s.better {
                 Some(Better::Planner) => p.better.push(finding()),
                 Some(Better::Baseline) => p.worse.push(finding()),
-                None if s.pairs > 0 => p.no_difference += 1,
+                None if s.pairs > 0 => p.no_difference.push("success rate".to_owned()),
                 None => {}
             }
         }
@@ -146,34 +146,39 @@ impl Verdict {
             out.push("  no planner paired with the baseline.".to_owned());
         }
         for p in &self.planners {
-            let mut parts = Vec::new();
+            out.push(format!("  {} ({} pairs):", visible(&p.planner), p.pairs));
             let list = |f: &[Finding]| {
                 f.iter()
-                    .map(|f| format!("{} ({})", f.metric, f.effect))
+                    .map(|f| format!("{} {}", f.metric, f.effect))
                     .collect::<Vec<_>>()
-                    .join(", ")
+                    .join("; ")
             };
             if !p.better.is_empty() {
-                parts.push(format!("better on {}", list(&p.better)));
+                wrap(
+                    &mut out,
+                    &format!("    better: {}", list(&p.better)),
+                    "      ",
+                    width,
+                );
             }
             if !p.worse.is_empty() {
-                parts.push(format!("worse on {}", list(&p.worse)));
+                wrap(
+                    &mut out,
+                    &format!("    worse: {}", list(&p.worse)),
+                    "      ",
+                    width,
+                );
             }
             if p.better.is_empty() && p.worse.is_empty() {
-                parts.push(format!("no difference shown ({} pairs)", p.pairs));
-            } else if p.no_difference > 0 {
-                parts.push(format!(
-                    "no difference shown on {} other{}",
-                    p.no_difference,
-                    if p.no_difference == 1 { "" } else { "s" }
-                ));
+                out.push(format!("    no difference shown ({} pairs)", p.pairs));
+            } else if !p.no_difference.is_empty() {
+                wrap(
+                    &mut out,
+                    &format!("    no difference shown: {}", p.no_difference.join(", ")),
+                    "      ",
+                    width,
+                );
             }
-            wrap(
-                &mut out,
-                &format!("  {}: {}", visible(&p.planner), parts.join("; ")),
-                "      ",
-                width,
-            );
         }
         for line in &self.too_few {
             wrap(&mut out, &format!("  {line}"), "      ", width);
@@ -182,26 +187,24 @@ impl Verdict {
     }
 }
 
-/// `median Δ -1.200 s (-8%), p 0.0039`, in the unit that fits the difference.
+/// `-1.20 s (-8%, p 0.0039)`: the median difference in the unit that fits it, its change
+/// against the baseline's median and the corrected p-value.
 fn effect(m: &MetricComparison) -> String {
+    use fleet_edge::format::{p_value, relative};
     let unit = fitting(&m.unit, m.median_difference.unwrap_or(0.0));
     let mut s = match m.median_difference {
-        Some(d) => format!(
-            "median Δ {}{}",
-            unit.number(d),
-            if unit.unit.is_empty() {
-                String::new()
-            } else {
-                format!(" {}", unit.unit)
-            }
-        ),
-        None => "median Δ -".to_owned(),
+        Some(d) => format!("{}{}", unit.short(d), unit.suffix()),
+        None => "-".to_owned(),
     };
+    let mut inside = Vec::new();
     if let Some(r) = m.relative_change {
-        s.push_str(&format!(" ({:+.0}%)", r * 100.0));
+        inside.push(relative(r));
     }
     if let Some(p) = m.holm_p {
-        s.push_str(&format!(", p {}", fleet_edge::format::p_value(p)));
+        inside.push(format!("p {}", p_value(p)));
+    }
+    if !inside.is_empty() {
+        s.push_str(&format!(" ({})", inside.join(", ")));
     }
     s
 }
@@ -219,21 +222,40 @@ fn family_words(c: &Comparison) -> String {
 /// test of their family needs to reach the level: how many pairs would be needed.
 fn too_few(c: &Comparison) -> Vec<String> {
     let mut out = Vec::new();
-    let mut metrics: Vec<&str> = c.metrics.iter().map(|m| m.metric.as_str()).collect();
-    metrics.dedup();
+    let mut metrics: Vec<&str> = Vec::new();
+    for m in &c.metrics {
+        if !metrics.contains(&m.metric.as_str()) {
+            metrics.push(&m.metric);
+        }
+    }
     for name in metrics {
-        let rows: Vec<&MetricComparison> = c.metrics.iter().filter(|m| m.metric == name).collect();
+        // Rows without a test (every difference zero) show no difference, whatever the pairs.
+        let rows: Vec<&MetricComparison> = c
+            .metrics
+            .iter()
+            .filter(|m| m.metric == name && m.wilcoxon_p.is_some())
+            .collect();
+        if rows.is_empty() {
+            continue;
+        }
         let needed = rows.iter().filter_map(|m| m.pairs_needed).max();
         if let Some(needed) = needed.filter(|_| rows.iter().all(|m| m.pairs_needed.is_some())) {
             let have = rows.iter().map(|m| m.pairs).max().unwrap_or(0);
             let tests = rows.iter().map(|m| m.family_tests).max().unwrap_or(0);
             out.push(format!(
-                "{name}: {have} pairs cannot reach p < {ALPHA} over {tests} tests; about \
-                 {needed} would be needed"
+                "too few pairs: {name}: {have} pairs cannot reach p < {ALPHA} over {tests} \
+                 tests; about {needed} would be needed"
             ));
         }
     }
-    if !c.success.is_empty() && c.success.iter().all(|s| s.pairs_needed.is_some()) {
+    let discordant =
+        |s: &&fleet_proto::compare::SuccessComparison| s.planner_only + s.baseline_only > 0;
+    if c.success.iter().any(|s| discordant(&s))
+        && c.success
+            .iter()
+            .filter(discordant)
+            .all(|s| s.pairs_needed.is_some())
+    {
         let needed = c
             .success
             .iter()
@@ -247,8 +269,8 @@ fn too_few(c: &Comparison) -> Vec<String> {
             .max()
             .unwrap_or(0);
         out.push(format!(
-            "success rate: {have} pairs where only one side reached its goal cannot reach \
-             p < {ALPHA}; about {needed} such pairs would be needed"
+            "too few pairs: success rate: {have} pairs where only one side reached its goal \
+             cannot reach p < {ALPHA}; about {needed} such pairs would be needed"
         ));
     }
     out
@@ -342,16 +364,17 @@ mod tests {
         // within the metric over one test leaves it. Relative to dwa's median of 27 s:
         // -2 / 27 = -7.4%.
         assert_eq!(rpp.better[0].metric, "travel_time");
-        assert_eq!(rpp.better[0].effect, "median Δ -2.000 s (-7%), p 0.0027");
+        assert_eq!(rpp.better[0].effect, "-2.00 s (-7%, p 0.0027)");
         // Path smoothness is the same on every pair: no difference.
         assert!(rpp.better.iter().all(|f| f.metric != "path_smoothness"));
-        assert!(rpp.no_difference >= 1);
+        assert!(rpp.no_difference.contains(&"path_smoothness".to_owned()));
         let lines = v.lines(100);
         assert!(lines[0].starts_with("Verdict against the baseline dwa (Holm within each metric"));
         assert!(lines.iter().all(|l| l.chars().count() <= 100), "{lines:#?}");
         assert!(lines
             .iter()
-            .any(|l| l.contains("rpp: better on travel_time (median Δ -2.000 s (-7%), p 0.0027)")));
+            .any(|l| l.contains("better: travel_time -2.00 s (-7%, p 0.0027)")));
+        assert!(lines.iter().any(|l| l == "  rpp (12 pairs):"), "{lines:#?}");
     }
 
     #[test]
@@ -369,7 +392,9 @@ mod tests {
             "{lines:#?}"
         );
         assert!(
-            lines.iter().any(|l| l.contains("rpp: no difference shown")),
+            lines
+                .iter()
+                .any(|l| l.contains("no difference shown (3 pairs)")),
             "{lines:#?}"
         );
     }

@@ -7,6 +7,9 @@
 //!   `0.000`). [`cell`] writes `-` for a value that is absent.
 //! - [`p_value`]: a p-value for people, four decimals, or two significant digits below
 //!   0.0001 (`3.2e-5`), in the same width.
+//! - [`short`] / [`relative`]: where room is short (a comparison's cells, a verdict's
+//!   sentence), three significant digits (`76.3`, `0.00200`), and a relative change as
+//!   `+16%` or, from ten times up, `×120`.
 //! - [`fitting`]: the unit a person reads values in: seconds as s, ms or µs and metres as m
 //!   or mm, by the largest magnitude shown together (a planning time of 4.52e-6 s reads
 //!   `4.520` in µs); powers written ² and ³.
@@ -68,6 +71,33 @@ pub fn p_value(p: f64) -> String {
     }
 }
 
+/// A number for people in a few characters, where a table or a sentence is short of room:
+/// three significant digits (`76.3`, `-12.1`, `0.00200`, `354`), scientific notation as
+/// [`number`] writes it outside a thousandth to a hundred thousand; `0` for zero.
+pub fn short(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        return "0".to_owned();
+    }
+    if !a.is_finite() || a >= 1e5 || a < 1e-3 {
+        return format!("{v:.2e}");
+    }
+    let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
+/// A relative change for people: `+16%`, `-4%`; from ten times up as a factor (`×120`), where
+/// percent would be a long number.
+pub fn relative(r: f64) -> String {
+    if r.is_finite() && r.abs() < 10.0 {
+        format!("{:+.0}%", r * 100.0)
+    } else if r.is_finite() {
+        format!("×{:.0}", 1.0 + r)
+    } else {
+        "-".to_owned()
+    }
+}
+
 /// A unit for people, and the factor that turns values of the original unit into it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scaled {
@@ -83,6 +113,20 @@ impl Scaled {
         number(value * self.factor)
     }
 
+    /// `value` in this unit, as [`short`] writes it.
+    pub fn short(&self, value: f64) -> String {
+        short(value * self.factor)
+    }
+
+    /// ` unit` after a number, or nothing for a ratio.
+    pub fn suffix(&self) -> String {
+        if self.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {}", self.unit)
+        }
+    }
+
     /// `[unit]` for a header, or nothing for a ratio.
     pub fn bracketed(&self) -> String {
         if self.unit.is_empty() {
@@ -96,7 +140,8 @@ impl Scaled {
 /// The unit values given in `unit` (as the metrics name theirs: `s`, `m`, `m^2`, `m/s^2`,
 /// `1`, `%`, `count`) are best read in, when the largest magnitude shown together is
 /// `magnitude`: seconds from 1 s up as s, from 1 ms as ms, below as µs; metres from 0.1 m up
-/// as m, below as mm; other units as they are, powers written ² and ³, `1` as no unit.
+/// as m, below as mm; square metres below 0.01 as cm²; accelerations and jerks below 0.1 in
+/// mm/s² and mm/s³; other units as they are, powers written ² and ³, `1` and `count` as no unit.
 pub fn fitting(unit: &str, magnitude: f64) -> Scaled {
     let magnitude = if magnitude.is_finite() {
         magnitude.abs()
@@ -107,7 +152,10 @@ pub fn fitting(unit: &str, magnitude: f64) -> Scaled {
         "s" if magnitude > 0.0 && magnitude < 1e-3 => ("µs", 1e6),
         "s" if magnitude > 0.0 && magnitude < 1.0 => ("ms", 1e3),
         "m" if magnitude > 0.0 && magnitude < 0.1 => ("mm", 1e3),
-        "1" => ("", 1.0),
+        "m^2" if magnitude > 0.0 && magnitude < 0.01 => ("cm^2", 1e4),
+        "m/s^2" if magnitude > 0.0 && magnitude < 0.1 => ("mm/s^2", 1e3),
+        "m/s^3" if magnitude > 0.0 && magnitude < 0.1 => ("mm/s^3", 1e3),
+        "1" | "count" => ("", 1.0),
         other => (other, 1.0),
     };
     Scaled {
@@ -156,6 +204,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn short_numbers_keep_three_significant_digits() {
+        assert_eq!(short(76.282), "76.3");
+        assert_eq!(short(-12.1), "-12.1");
+        assert_eq!(short(0.002), "0.00200");
+        assert_eq!(short(353.597), "354");
+        assert_eq!(short(0.0), "0");
+        assert_eq!(short(1.5e-4), "1.50e-4");
+        assert_eq!(short(2.5e6), "2.50e6");
+        assert_eq!(relative(-0.0667), "-7%");
+        assert_eq!(relative(0.16), "+16%");
+        assert_eq!(relative(119.45), "×120");
+        assert_eq!(relative(f64::NAN), "-");
+    }
+
+    #[test]
     fn units_fit_the_values_shown() {
         let u = |unit: &str, m: f64| {
             let s = fitting(unit, m);
@@ -171,6 +234,8 @@ mod tests {
         assert_eq!(u("m", 0.25), ("m".into(), 1.0));
         assert_eq!(u("m", -0.05), ("mm".into(), 1e3));
         assert_eq!(u("m^2", 0.01), ("m²".into(), 1.0));
+        assert_eq!(u("m^2", 0.00191), ("cm²".into(), 1e4));
+        assert_eq!(u("m/s^2", 0.0635), ("mm/s²".into(), 1e3));
         assert_eq!(u("m/s^3", 2.0), ("m/s³".into(), 1.0));
         assert_eq!(u("1", 0.5), (String::new(), 1.0));
         assert_eq!(fitting("1", 0.5).bracketed(), "");
