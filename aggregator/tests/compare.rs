@@ -284,9 +284,14 @@ async fn grouped_stats_and_the_comparison_are_served_and_printed() {
     // The terminal's comparison: the verdict first, then rpp's table, within 100 columns.
     // Travel time on the 9 pairs where both reached: Δ = -1 - 0.05 k for k = 3..11, median
     // -1.35 s (k = 7) against dwa's median of 27 s: -5%; exact p = 2 / 2^9 = 0.0039.
-    assert!(out.2.starts_with("Verdict against the baseline dwa"), "{}", out.2);
     assert!(
-        out.2.contains("    better: travel_time -1.35 s (-5%, p 0.0039)"),
+        out.2.starts_with("Verdict against the baseline dwa"),
+        "{}",
+        out.2
+    );
+    assert!(
+        out.2
+            .contains("    better: travel_time -1.35 s (-5%, p 0.0039)"),
         "{}",
         out.2
     );
