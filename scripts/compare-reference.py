@@ -44,23 +44,9 @@ print("mid: statistic %.17g exact p %.17g r %.17g" % (res.statistic, res.pvalue,
 for b, c in [(3, 11), (0, 5), (6, 6), (1, 0), (10, 25)]:
     print("mcnemar b=%d c=%d p %.17g" % (b, c, stats.binomtest(b, b + c, 0.5).pvalue))
 
-# Holm's step-down adjustment.
-p = np.array([0.01, 0.04, 0.03, 0.005, 0.5, 0.04])
-order = np.argsort(p, kind="stable")
-m = len(p)
-adj = np.empty(m)
-running = 0.0
-for i, j in enumerate(order):
-    running = max(running, min(1.0, (m - i) * p[j]))
-    adj[j] = running
-print("holm p", list(p), "adjusted", [float("%.17g" % a) for a in adj])
-
-# Benjamini-Hochberg's step-up adjustment of the same p-values.
-print("bh p", list(p), "adjusted",
-      [float("%.17g" % a) for a in stats.false_discovery_control(p, method="bh")])
-
 
 def holm(p):
+    """Holm's step-down adjustment."""
     p = np.asarray(p, dtype=float)
     order = np.argsort(p, kind="stable")
     m = len(p)
@@ -70,6 +56,14 @@ def holm(p):
         running = max(running, min(1.0, (m - i) * p[j]))
         adj[j] = running
     return adj
+
+
+p = np.array([0.01, 0.04, 0.03, 0.005, 0.5, 0.04])
+print("holm p", list(p), "adjusted", [float("%.17g" % a) for a in holm(p)])
+
+# Benjamini-Hochberg's step-up adjustment of the same p-values.
+print("bh p", list(p), "adjusted",
+      [float("%.17g" % a) for a in stats.false_discovery_control(p, method="bh")])
 
 
 # A fleet: a baseline and three planners on 24 tasks (seed 1), values on grids of 1/4 s and
