@@ -79,7 +79,7 @@ pub fn short(v: f64) -> String {
     if v == 0.0 {
         return "0".to_owned();
     }
-    if !a.is_finite() || a >= 1e5 || a < 1e-3 {
+    if !(1e-3..1e5).contains(&a) {
         return format!("{v:.2e}");
     }
     let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
