@@ -1,27 +1,51 @@
-//! The HTML report of a set of runs: one self-contained file (inline SVG and a PNG data URI
-//! per map, no script, no network), sans-IO: reports, archived live records and map grids in,
-//! a `String` out.
+//! The HTML report of a set of runs, one a team can send around: one self-contained file
+//! (inline SVG and a PNG data URI per map, no script, no network), laid out to fit a 1280 px
+//! wide window (and narrower ones: the charts are SVGs with a `viewBox` and 100% wide). Sans-IO:
+//! reports, archived live records, map grids and the session's settings in, a `String` out.
 //!
-//! Sections: the per-planner table (planners as columns, the fleet table's numbers); success
-//! rates with their Wilson 95% intervals; per metric, box plots per planner split by map
-//! (plotters' SVG backend; whiskers at 1.5 IQR); the paired comparison with Holm-corrected
-//! p-values below 0.05 highlighted; per map, the map with every archived run's trajectory
-//! (one `<polyline class="trajectory">` per run, coloured by planner) and the stretches of
-//! records within the run's `d_safe` of an obstacle drawn over it (`class="danger"`).
+//! Sections, in order:
+//! - the verdict (`<section id="verdict">`, [`Verdict`]): per planner against the baseline,
+//!   the metrics where it is better or worse with the effect and the corrected p, "no
+//!   difference shown (n pairs)", and for families whose pairs are too few, how many would be
+//!   needed;
+//! - the session's settings (`<section id="settings">`): d_safe, robot radius, pose and
+//!   distance sources (the distinct values across the runs), the date (UTC, from the runs'
+//!   wall-clock times), the fleet-eval version, the settings given from outside (the archives'
+//!   aggregators), which runs the metrics are read on, the comparison's correction;
+//! - the paired comparison, corrected p-values below 0.05 highlighted (the verdict's
+//!   numbers);
+//! - the per-planner table (planners as columns, the fleet table's numbers in fitted units);
+//! - success rates with their Wilson 95% intervals;
+//! - per metric, its distribution per planner and map as the runs rule reads it
+//!   ([`RunsRead::value`] with the statistics' filter): every run a point (jittered sideways,
+//!   deterministically) where a planner has at most [`STRIP_MAX`] runs in a map, box plots
+//!   (whiskers at 1.5 IQR) beyond;
+//! - per map, one panel per planner (`<figure class="panel">`): the map, each run's trajectory
+//!   (one `<polyline class="trajectory">`), a scale bar, start (circle) and goal (flag) marks,
+//!   a light red halo under the stretches within the run's `d_safe` of an obstacle
+//!   (`class="danger"`), and a red cross where a run collided (`class="collision"`: at each
+//!   contact found in its records, else at its last pose).
+//!
+//! Every chart (a `<figure>` in a `<div class="chart">`, its caption's `data-chart` naming
+//! it) has a title that says its metric's direction, axis
+//! titles with units (`fleet_edge::format::fitting`: planning times in µs or ms) and a legend
+//! of the planners' colours.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
 use fleet_core::map::OccupancyGrid;
-use fleet_edge::format;
+use fleet_edge::format::{self, fitting, Scaled};
 use fleet_proto::archive::LiveRecord;
-use fleet_proto::metrics::{AnyMetric, Metric};
-use fleet_proto::report::RunReport;
-use fleet_proto::stats::FleetStats;
+use fleet_proto::metrics::{AnyMetric, Metric, ReadOn};
+use fleet_proto::report::{Outcome, RunReport};
+use fleet_proto::stats::{FleetStats, RunsRead};
 use plotters::coord::ranged1d::SegmentValue;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::compare::{Better, Comparison, ALPHA};
+use crate::verdict::Verdict;
 
 /// The planners' colours, in name order (then again).
 const PALETTE: [(u8, u8, u8); 8] = [
@@ -35,11 +59,23 @@ const PALETTE: [(u8, u8, u8); 8] = [
     (188, 189, 34),
 ];
 
-/// The colour of danger stretches.
+/// The colour of collisions (and of the verdict's "worse").
 const DANGER: &str = "#d62728";
 
+/// The colour of the halo under stretches within d_safe: light, opaque (the halos of all runs
+/// are drawn before any path, so none hides a path).
+const HALO: &str = "#f5a3a3";
+
 /// Widest map image, pixels (larger grids are sampled down).
-const MAP_PIXELS: u32 = 720;
+const MAP_PIXELS: u32 = 800;
+
+/// Most runs of a planner in a map drawn one point each; more are drawn as a box plot.
+pub const STRIP_MAX: usize = 20;
+
+/// The width of a chart in a column of the page, and of one across the page, pixels (the
+/// SVGs scale to their column; text is drawn at about its size in these).
+const CHART_W: u32 = 580;
+const CHART_WIDE: u32 = 1180;
 
 /// What the report shows.
 pub struct ReportInput<'a> {
@@ -53,6 +89,9 @@ pub struct ReportInput<'a> {
     /// What the page must say before anything else: runs left out (and why), damaged
     /// archives. Text, escaped here.
     pub notes: &'a [String],
+    /// Settings known beside the reports, shown in the settings table as they are (name,
+    /// value; text, escaped here): the archives' aggregators, say. May be empty.
+    pub settings: &'a [(String, String)],
 }
 
 fn colour(k: usize) -> RGBColor {
@@ -75,9 +114,53 @@ fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// A value as the tables show it (`fleet_edge::format`); `–` where it is absent.
-fn num(v: Option<f64>) -> String {
-    v.map_or_else(|| "–".into(), format::number)
+/// `value unit` in a fitted unit (no space before an empty unit).
+fn with_unit(unit: &Scaled, v: f64) -> String {
+    if unit.unit.is_empty() {
+        unit.number(v)
+    } else {
+        format!("{} {}", unit.number(v), unit.unit)
+    }
+}
+
+/// `s` cut to at most `max` characters, an ellipsis ending a cut one.
+fn clip(s: &str, max: usize) -> String {
+    let max = max.max(2);
+    if s.chars().count() <= max {
+        s.to_owned()
+    } else {
+        let mut out: String = s.chars().take(max - 1).collect();
+        out.push('…');
+        out
+    }
+}
+
+/// The direction of a metric, in words.
+fn direction(metric: AnyMetric) -> &'static str {
+    if metric.lower_is_better() {
+        "lower is better"
+    } else {
+        "higher is better"
+    }
+}
+
+/// A square of planner `k`'s colour.
+fn swatch(k: usize) -> String {
+    format!(
+        "<span class=\"swatch\" style=\"background:{}\"></span>",
+        hex(k)
+    )
+}
+
+/// The planners' colours with their names.
+fn legend(planners: &[&str], shown: impl Iterator<Item = usize>) -> String {
+    let mut s = String::from("<div class=\"legend\">");
+    for k in shown {
+        let Some(p) = planners.get(k) else { continue };
+        let _ = write!(s, "<span class=\"key\">{}{}</span>", swatch(k), esc(p));
+    }
+    s.push_str("</div>");
+    s
 }
 
 /// The report as one HTML document.
@@ -90,76 +173,314 @@ pub fn render(input: &ReportInput) -> String {
         .into_iter()
         .collect();
     let index = |p: &str| planners.iter().position(|q| *q == p).unwrap_or(0);
+    let verdict = Verdict::of(input.comparison);
+    let maps: BTreeSet<&str> = input
+        .reports
+        .iter()
+        .map(|r| r.map.as_deref().unwrap_or("unknown"))
+        .collect();
     let mut html = String::new();
     let _ = write!(
         html,
-        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{}</title>\n<style>\n{}\n</style></head><body>\n<h1>{}</h1>\n<p>{} runs of {} planners{}.</p>\n",
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
+         <title>{}</title>\n<style>\n{}\n</style></head><body><main>\n<header><h1>{}</h1>\n\
+         <p class=\"lead\">{} runs of {} planner{} on {} map{}.</p>{}</header>\n",
         esc(input.title),
         STYLE,
         esc(input.title),
         input.stats.runs,
         planners.len(),
-        legend(&planners),
+        if planners.len() == 1 { "" } else { "s" },
+        maps.len(),
+        if maps.len() == 1 { "" } else { "s" },
+        legend(&planners, 0..planners.len()),
     );
     for note in input.notes {
         let _ = writeln!(html, "<p class=\"note\">{}</p>", esc(note));
     }
+    html.push_str(&verdict_section(&verdict, &index));
+    html.push_str(&settings_section(input, &verdict));
+    html.push_str(&comparison_table(input.comparison, &verdict));
     html.push_str(&planner_table(input.stats, &planners));
-    html.push_str("<h2>Success rates</h2>\n");
+    html.push_str("<h2>Success rates</h2>\n<div class=\"charts\">\n");
     html.push_str(&success_chart(input.stats, &planners));
-    html.push_str(&comparison_table(input.comparison));
-    html.push_str("<h2>Metrics per planner and map</h2>\n<div class=\"grid\">\n");
+    html.push_str("</div>\n");
+    let rule = input.stats.filters.runs;
+    let _ = writeln!(
+        html,
+        "<h2>Distributions per planner and map</h2>\n<p>Each metric as the statistics read \
+         it ({}). Where a planner has at most {STRIP_MAX} runs in a map, every run is a point \
+         (spread sideways so that equal values stay apart) and the bar is their median; \
+         beyond, a box plot (quartiles, whiskers at 1.5 IQR).</p>\n<div class=\"charts\">",
+        match rule {
+            RunsRead::ByMetric => {
+                "efficiency and smoothness on runs that reached their goal, the rest on every run"
+            }
+            RunsRead::All => "every metric on every run",
+        }
+    );
     for metric in AnyMetric::all() {
-        let Some(plot) = box_plot(metric, input.reports, &planners) else {
-            continue;
-        };
-        let note = match plot.left_out {
-            0 => String::new(),
-            n => format!(
-                "<figcaption>{}: {n} value{} left out of this plot (beyond ±{PLOT_LIMIT:e} or not finite)</figcaption>",
-                metric.name(),
-                if n == 1 { "" } else { "s" }
-            ),
-        };
-        html.push_str(&format!(
-            "<figure>{}{note}</figure>\n",
-            plot.svg.unwrap_or_default()
-        ));
+        if let Some(figure) = distribution(metric, input.reports, &planners, rule) {
+            html.push_str(&figure);
+        }
     }
     html.push_str("</div>\n<h2>Trajectories</h2>\n");
-    html.push_str(&trajectories(input, &planners, &index));
-    html.push_str("</body></html>\n");
+    html.push_str(&trajectories(input, &planners));
+    let _ = writeln!(
+        html,
+        "<footer>fleet-eval {}</footer>\n</main></body></html>",
+        env!("CARGO_PKG_VERSION")
+    );
     html
 }
 
-const STYLE: &str = "body{font-family:sans-serif;margin:24px;color:#222;background:#fff}\
-table{border-collapse:collapse;margin:8px 0 24px}\
-td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}\
+const STYLE: &str = "*{box-sizing:border-box}\
+body{font-family:sans-serif;margin:0;color:#222;background:#fff;line-height:1.4}\
+main{max-width:1240px;margin:0 auto;padding:12px 24px 32px}\
+h1{margin:8px 0 4px;font-size:26px}h2{margin:28px 0 10px;font-size:20px;border-bottom:1px solid #ddd;padding-bottom:4px}\
+h3{margin:18px 0 8px;font-size:16px}\
+p.lead{margin:0 0 4px}\
+.scroll{max-width:100%;overflow-x:auto}\
+table{border-collapse:collapse;margin:8px 0 16px;font-size:14px}\
+td,th{border:1px solid #ccc;padding:3px 8px;text-align:right;vertical-align:top}\
 th:first-child,td:first-child{text-align:left}\
+th{background:#f4f4f4}\
 table.comparison td:nth-child(2){text-align:left}\
+table.settings td{text-align:left}table.settings td:first-child{color:#555;white-space:nowrap}\
 tr.significant td{background:#fff3c4;font-weight:bold}\
-.grid{display:flex;flex-wrap:wrap;gap:12px}\
-figure{margin:0}figcaption{font-size:13px;color:#555}\
+#verdict{background:#f4f8fc;border:1px solid #c9d7ea;border-radius:6px;padding:4px 18px 10px;margin:16px 0}\
+#verdict h2{border:none;margin:10px 0 6px}\
+#verdict ul{margin:4px 0;padding-left:22px}#verdict li{margin:3px 0}\
+#verdict ul ul{padding-left:20px}\
+.better{color:#1a7f37}.worse{color:#b42318}.none,.too-few{color:#555}\
+.charts{display:grid;grid-template-columns:repeat(auto-fill,minmax(520px,1fr));gap:16px}\
+figure{margin:0;min-width:0}\
+div.chart{border:1px solid #e3e3e3;border-radius:4px;padding:8px 10px;min-width:0}\
+div.wide{grid-column:1/-1}\
+figcaption .title{display:block;font-weight:bold;font-size:15px}\
+figcaption .subtitle{display:block;font-size:13px;color:#555}\
+figure svg{display:block;width:100%;height:auto;max-height:640px}\
+.legend{font-size:13px;margin:4px 0}.legend .key{white-space:nowrap;margin-right:12px}\
+.panels{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:12px}\
+figure.panel{border:1px solid #e3e3e3;border-radius:4px;padding:6px}\
+figure.panel figcaption{font-size:14px;margin-bottom:4px}\
+p.key svg{display:inline-block;vertical-align:middle;width:auto;height:14px}\
 p.note{background:#fff3c4;padding:4px 8px}\
-.swatch{display:inline-block;width:12px;height:12px;margin:0 4px 0 10px;vertical-align:middle}";
+footer{margin-top:32px;font-size:12px;color:#777}\
+.swatch{display:inline-block;width:12px;height:12px;margin:0 4px 0 0;vertical-align:middle;border-radius:2px}";
 
-fn legend(planners: &[&str]) -> String {
-    let mut s = String::from(": ");
-    for (k, p) in planners.iter().enumerate() {
+/// The verdict: per planner, where it is better or worse than the baseline.
+fn verdict_section(v: &Verdict, index: &dyn Fn(&str) -> usize) -> String {
+    let mut s = String::from("<section id=\"verdict\">\n<h2>Verdict</h2>\n");
+    let Some(baseline) = &v.baseline else {
+        s.push_str("<p>No runs to compare.</p>\n</section>\n");
+        return s;
+    };
+    let _ = writeln!(
+        s,
+        "<p>Against the baseline {}<b>{}</b> ({}, p &lt; {ALPHA}; {}):</p>",
+        swatch(index(baseline)),
+        esc(baseline),
+        esc(&v.family),
+        esc(&v.read_on)
+    );
+    if v.planners.is_empty() {
+        s.push_str("<p>No planner paired with the baseline.</p>\n");
+    } else {
+        s.push_str("<ul>\n");
+    }
+    for p in &v.planners {
         let _ = write!(
             s,
-            "<span class=\"swatch\" style=\"background:{}\"></span>{}",
-            hex(k),
-            esc(p)
+            "<li class=\"planner-verdict\" data-planner=\"{}\">{}<b>{}</b>",
+            esc(&p.planner),
+            swatch(index(&p.planner)),
+            esc(&p.planner)
+        );
+        if p.better.is_empty() && p.worse.is_empty() {
+            let _ = writeln!(
+                s,
+                ": <span class=\"none\">no difference shown ({} pair{})</span></li>",
+                p.pairs,
+                if p.pairs == 1 { "" } else { "s" }
+            );
+            continue;
+        }
+        s.push_str("<ul>\n");
+        for (class, word, findings) in [
+            ("better", "better", &p.better),
+            ("worse", "worse", &p.worse),
+        ] {
+            for f in findings {
+                let _ = writeln!(
+                    s,
+                    "<li class=\"{class}\">{word} on <b>{}</b>: {}</li>",
+                    esc(&f.metric),
+                    esc(&f.effect)
+                );
+            }
+        }
+        if p.no_difference > 0 {
+            let _ = writeln!(
+                s,
+                "<li class=\"none\">no difference shown on {} other{} ({} pairs)</li>",
+                p.no_difference,
+                if p.no_difference == 1 { "" } else { "s" },
+                p.pairs
+            );
+        }
+        s.push_str("</ul></li>\n");
+    }
+    if !v.planners.is_empty() {
+        s.push_str("</ul>\n");
+    }
+    let mut said = BTreeSet::new();
+    for line in v.too_few.iter().filter(|l| said.insert(l.as_str())) {
+        let _ = writeln!(s, "<p class=\"too-few\">{}</p>", esc(line));
+    }
+    s.push_str("</section>\n");
+    s
+}
+
+/// The distinct values of `items`, joined.
+fn distinct(items: impl Iterator<Item = String>) -> String {
+    let set: BTreeSet<String> = items.collect();
+    if set.is_empty() {
+        "–".to_owned()
+    } else {
+        set.into_iter().collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// A length for people, metres.
+fn metres(v: f64) -> String {
+    if v.is_finite() {
+        format!("{} m", format::number(v))
+    } else {
+        "not a number".to_owned()
+    }
+}
+
+/// The UTC date (RFC 3339 `full-date`) of `secs` seconds since the Unix epoch; `None` for a
+/// time no calendar of people needs (not finite, or beyond ±3000 years).
+pub fn utc_date(secs: f64) -> Option<String> {
+    if !secs.is_finite() || secs.abs() > 1e11 {
+        return None;
+    }
+    // Days since 1970-01-01 to a civil date (the proleptic Gregorian calendar): Howard
+    // Hinnant's `civil_from_days`.
+    let days = (secs / 86_400.0).floor() as i64;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    Some(format!("{y:04}-{m:02}-{d:02}"))
+}
+
+/// The session's settings: what the runs were evaluated with, and how they are compared.
+fn settings_section(input: &ReportInput, verdict: &Verdict) -> String {
+    let reports = input.reports;
+    let mut rows: Vec<(String, String)> = vec![
+        (
+            "safety distance d_safe".into(),
+            distinct(reports.iter().map(|r| metres(r.d_safe))),
+        ),
+        (
+            "robot radius".into(),
+            distinct(
+                reports
+                    .iter()
+                    .map(|r| r.robot_radius.map_or_else(|| "not given".into(), metres)),
+            ),
+        ),
+        (
+            "pose source".into(),
+            distinct(reports.iter().map(|r| {
+                r.sources.as_ref().map_or_else(
+                    || "not said (the odometry)".into(),
+                    |s| s.pose.name().to_owned(),
+                )
+            })),
+        ),
+        (
+            "distance source".into(),
+            distinct(reports.iter().map(|r| {
+                r.sources.as_ref().map_or_else(
+                    || "not said (the static map)".into(),
+                    |s| s.distance.name().to_owned(),
+                )
+            })),
+        ),
+    ];
+    let walls: Vec<f64> = reports
+        .iter()
+        .flat_map(|r| [r.started_wall, r.ended_wall])
+        .flatten()
+        .filter(|t| t.is_finite())
+        .collect();
+    let first = walls.iter().copied().fold(f64::INFINITY, f64::min);
+    let last = walls.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let date = match (utc_date(first), utc_date(last)) {
+        (Some(a), Some(b)) if a == b => a,
+        (Some(a), Some(b)) => format!("{a} to {b}"),
+        _ => "not known (the reports carry no wall-clock times)".into(),
+    };
+    rows.push(("date (UTC)".into(), date));
+    rows.push((
+        "fleet-eval version".into(),
+        env!("CARGO_PKG_VERSION").to_owned(),
+    ));
+    rows.extend(input.settings.iter().cloned());
+    rows.push((
+        "metrics read on".into(),
+        match input.stats.filters.runs {
+            RunsRead::ByMetric => "safety, planning time, BARN score and counts on every run; \
+                 efficiency and smoothness on runs that reached their goal (pairs: both reached)"
+                .into(),
+            RunsRead::All => "every metric on every run".into(),
+        },
+    ));
+    rows.push((
+        "baseline of the comparison".into(),
+        verdict.baseline.clone().unwrap_or_else(|| "–".into()),
+    ));
+    rows.push((
+        "pairs".into(),
+        format!(
+            "runs paired on task and seed ({} of {} runs have a task)",
+            input.comparison.runs_with_task, input.comparison.runs
+        ),
+    ));
+    rows.push((
+        "correction family".into(),
+        format!("{}; differences shown at p < {ALPHA}", verdict.family),
+    ));
+    let mut s = String::from(
+        "<section id=\"settings\">\n<h2>Settings</h2>\n<div class=\"scroll\"><table class=\"settings\">\n",
+    );
+    for (name, value) in rows {
+        let _ = writeln!(
+            s,
+            "<tr><td>{}</td><td>{}</td></tr>",
+            esc(&name),
+            esc(&value)
         );
     }
+    s.push_str("</table></div>\n</section>\n");
     s
 }
 
 fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
-    let mut s = String::from("<h2>Per planner</h2>\n<table><tr><th>planner</th>");
-    for p in planners {
-        let _ = write!(s, "<th>{}</th>", esc(p));
+    let mut s =
+        String::from("<h2>Per planner</h2>\n<div class=\"scroll\"><table><tr><th>planner</th>");
+    for (k, p) in planners.iter().enumerate() {
+        let _ = write!(s, "<th>{}{}</th>", swatch(k), esc(p));
     }
     s.push_str("</tr>\n");
     let row =
@@ -181,7 +502,7 @@ fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
     });
     row(
         &mut s,
-        "success [95% Wilson CI]",
+        "success [95% Wilson CI] (higher is better)",
         &|p| match (p.success_rate, p.success_rate_ci95) {
             (Some(r), Some([lo, hi])) => {
                 format!("{:.0}% [{:.0}, {:.0}]", r * 100.0, lo * 100.0, hi * 100.0)
@@ -190,15 +511,28 @@ fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
         },
     );
     for m in Metric::ALL {
-        row(&mut s, &format!("{} [{}]", m.name(), m.unit()), &|p| {
+        let magnitude = planners
+            .iter()
+            .filter_map(|p| stats.planner(p)?.metrics.get(m).mean)
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let unit = fitting(m.unit(), magnitude);
+        let label = format!(
+            "{}{}, mean ± sd ({})",
+            m.name(),
+            unit.bracketed(),
+            direction(AnyMetric::Mrpb(m))
+        );
+        row(&mut s, &label, &|p| {
             let sum = p.metrics.get(m);
             match (sum.mean, sum.std) {
-                (Some(mean), Some(sd)) => format!("{} ± {}", num(Some(mean)), num(Some(sd))),
-                (mean, _) => num(mean),
+                (Some(mean), Some(sd)) => format!("{} ± {}", unit.number(mean), unit.number(sd)),
+                (Some(mean), None) => unit.number(mean),
+                _ => "–".into(),
             }
         });
     }
-    s.push_str("</table>\n");
+    s.push_str("</table></div>\n");
     s
 }
 
@@ -224,75 +558,172 @@ fn svg_of(
     Some(buf)
 }
 
+/// A chart: its title, subtitle, legend and SVG, in a `<figure>` of its own (`data` the
+/// caption's attributes).
+fn figure(class: &str, data: &str, title: &str, subtitle: &str, legend: &str, svg: &str) -> String {
+    format!(
+        "<div class=\"{class}\"><figure><figcaption{data}><span class=\"title\">{}</span>\
+         <span class=\"subtitle\">{}</span></figcaption>{legend}{svg}</figure></div>\n",
+        esc(title),
+        esc(subtitle)
+    )
+}
+
+/// Text for a plotters label: control characters escaped (plotters escapes XML's own).
+fn label(s: &str, max: usize) -> String {
+    clip(&format::visible(s), max)
+}
+
+/// The ticks' numbers of an axis from `lo` to `hi`: as many decimals as tell its ticks
+/// apart (about ten of them), in scientific notation for magnitudes from 100 000 up.
+fn ticks(lo: f64, hi: f64) -> impl Fn(f64) -> String {
+    let magnitude = lo.abs().max(hi.abs());
+    let step = ((hi - lo) / 10.0).abs();
+    let decimals = if step > 0.0 && step.is_finite() {
+        (-step.log10()).ceil().clamp(0.0, 9.0) as usize
+    } else {
+        0
+    };
+    move |v: f64| {
+        if !v.is_finite() {
+            String::new()
+        } else if magnitude >= 1e5 {
+            format!("{v:.2e}")
+        } else if v == 0.0 {
+            // Not "-0.0".
+            format!("{:.decimals$}", 0.0)
+        } else {
+            format!("{v:.decimals$}")
+        }
+    }
+}
+
 fn success_chart(stats: &FleetStats, planners: &[&str]) -> String {
-    let n = planners.len().max(1) as i32;
-    svg_of((140 + 90 * n as u32, 300), |root| {
+    let rows: Vec<(usize, &str, f64, f64, f64, u64)> = planners
+        .iter()
+        .enumerate()
+        .filter_map(|(k, p)| {
+            let ps = stats.planner(p)?;
+            let (rate, [lo, hi]) = (ps.success_rate?, ps.success_rate_ci95?);
+            [rate, lo, hi].iter().all(|v| v.is_finite()).then_some((
+                k,
+                *p,
+                rate * 100.0,
+                lo * 100.0,
+                hi * 100.0,
+                ps.runs,
+            ))
+        })
+        .collect();
+    if rows.is_empty() {
+        return "<p>No run with an outcome: no success rate.</p>\n".into();
+    }
+    let names: Vec<String> = rows.iter().map(|r| label(r.1, 24)).collect();
+    let longest = names.iter().map(|n| n.chars().count()).max().unwrap_or(4) as u32;
+    let n = rows.len() as i32;
+    let height = 90 + 34 * rows.len() as u32;
+    let svg = svg_of((CHART_W, height), |root| {
         let mut chart = ChartBuilder::on(&root)
-            .margin(12)
-            .caption("success rate, Wilson 95% interval", ("sans-serif", 16))
-            .x_label_area_size(30)
-            .y_label_area_size(50)
-            .build_cartesian_2d((0..n - 1).into_segmented(), 0.0f64..1.0)
+            .margin(10)
+            .margin_right(96)
+            .x_label_area_size(44)
+            .y_label_area_size((longest * 8 + 36).clamp(70, 230))
+            .build_cartesian_2d(0.0f64..100.0, (0..n - 1).into_segmented())
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
-            .disable_x_mesh()
-            .y_desc("reached / runs")
-            .x_label_formatter(&|v| segment_label(planners, v))
+            .disable_y_mesh()
+            .x_desc("success rate [%] (reached / runs)")
+            .y_desc("planner")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .y_label_formatter(&|v| segment_label(&names, v))
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .light_line_style(TRANSPARENT)
             .draw()
             .map_err(|e| e.to_string())?;
-        for (k, p) in planners.iter().enumerate() {
-            let Some(ps) = stats.planner(p) else { continue };
-            let (Some(rate), Some([lo, hi])) = (ps.success_rate, ps.success_rate_ci95) else {
-                continue;
-            };
-            let i = k as i32;
-            let c = colour(k);
-            chart
-                .draw_series([Rectangle::new(
-                    [
-                        (SegmentValue::Exact(i), 0.0),
-                        (SegmentValue::Exact(i + 1), rate),
-                    ],
-                    c.mix(0.35).filled(),
-                )])
-                .map_err(|e| e.to_string())?;
-            let mid = SegmentValue::CenterOf(i);
+        let font =
+            TextStyle::from(("sans-serif", 15).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+        for (i, (k, _, rate, lo, hi, runs)) in rows.iter().enumerate() {
+            let mid = SegmentValue::CenterOf(i as i32);
+            let c = colour(*k);
             chart
                 .draw_series([PathElement::new(
-                    vec![(mid.clone(), lo), (mid.clone(), hi)],
-                    c.stroke_width(3),
+                    vec![(0.0, mid.clone()), (*rate, mid.clone())],
+                    c.mix(0.35).stroke_width(16),
                 )])
                 .map_err(|e| e.to_string())?;
             chart
-                .draw_series([Circle::new((mid, rate), 5, c.filled())])
+                .draw_series([PathElement::new(
+                    vec![(*lo, mid.clone()), (*hi, mid.clone())],
+                    c.stroke_width(2),
+                )])
+                .map_err(|e| e.to_string())?;
+            for end in [*lo, *hi] {
+                chart
+                    .draw_series([EmptyElement::at((end, mid.clone()))
+                        + PathElement::new(vec![(0, -6), (0, 6)], c.stroke_width(2))])
+                    .map_err(|e| e.to_string())?;
+            }
+            chart
+                .draw_series([
+                    EmptyElement::at((*rate, mid.clone())) + Circle::new((0, 0), 5, c.filled())
+                ])
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series([EmptyElement::at((*hi, mid.clone()))
+                    + Text::new(format!("{rate:.0}% of {runs}"), (8, 0), font.clone())])
                 .map_err(|e| e.to_string())?;
         }
         Ok(())
-    })
-    .unwrap_or_default()
+    });
+    let Some(svg) = svg else { return String::new() };
+    figure(
+        "chart",
+        " data-chart=\"success_rate\"",
+        "Success rate — higher is better",
+        "Share of runs that reached their goal, every run counted; bar and dot: the rate, \
+         line: its Wilson 95% interval.",
+        &legend(planners, rows.iter().map(|r| r.0)),
+        &svg,
+    )
 }
 
-/// The largest magnitude a box plot draws. The plots draw in `f32` (plotters' boxes), whose
-/// range ends near 3.4e38, and their axes' ticks need a range that `f32` resolves: a value
-/// beyond this is left out of the plot and counted, never drawn (1e39 as an `f32` is
-/// infinite, and the axis code would not end).
+/// The largest magnitude a distribution chart draws. The plots draw in `f32` (plotters'
+/// boxes), whose range ends near 3.4e38, and their axes' ticks need a range that `f32`
+/// resolves: a value beyond this is left out of the plot and counted, never drawn (1e39 as an
+/// `f32` is infinite, and the axis code would not end).
 pub const PLOT_LIMIT: f64 = 1e12;
 
-/// A box plot, and how many defined values it left out.
-struct BoxPlot {
-    /// The SVG; `None` when nothing was left to draw, or the chart failed.
-    svg: Option<String>,
-    /// Values beyond ±[`PLOT_LIMIT`] or not finite.
-    left_out: usize,
+/// A number in [0, 1) from a run's name: its points' sideways place, the same on every
+/// rendering.
+fn jitter(robot: &str, run_id: &str) -> f64 {
+    // FNV-1a.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in robot.bytes().chain([0]).chain(run_id.bytes()) {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    (h >> 11) as f64 / (1u64 << 53) as f64
 }
 
-/// Box plots of one metric: per map, one box per planner; `None` when no run defines it.
-fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Option<BoxPlot> {
-    let mut values: BTreeMap<(&str, &str), Vec<f64>> = BTreeMap::new();
-    let mut left_out = 0;
+/// One metric's chart: per map, per planner, its runs' values as `rule` reads them, a point
+/// each (at most [`STRIP_MAX`]) or a box plot; `None` when no run defines the metric.
+fn distribution(
+    metric: AnyMetric,
+    reports: &[RunReport],
+    planners: &[&str],
+    rule: RunsRead,
+) -> Option<String> {
+    let index = |p: &str| planners.iter().position(|q| *q == p).unwrap_or(0);
+    let mut values: BTreeMap<(&str, usize), Vec<(f64, f64)>> = BTreeMap::new();
+    let (mut left_out, mut not_read) = (0usize, 0usize);
     for r in reports {
-        let Some(v) = metric.get(&r.metrics, &r.extra_metrics) else {
+        if metric.get(&r.metrics, &r.extra_metrics).is_none() {
+            continue;
+        }
+        let Some(v) = rule.value(metric, r) else {
+            not_read += 1;
             continue;
         };
         if !(v.is_finite() && v.abs() <= PLOT_LIMIT) {
@@ -300,15 +731,34 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
             continue;
         }
         values
-            .entry((r.map.as_deref().unwrap_or("unknown"), r.planner.as_str()))
+            .entry((r.map.as_deref().unwrap_or("unknown"), index(&r.planner)))
             .or_default()
-            .push(v);
+            .push((v, jitter(&r.robot, &r.run_id)));
     }
-    if values.is_empty() {
-        return (left_out > 0).then_some(BoxPlot {
-            svg: None,
-            left_out,
-        });
+    if values.is_empty() && left_out == 0 && not_read == 0 {
+        return None;
+    }
+    let read_on = match (rule, metric.read_on()) {
+        (RunsRead::ByMetric, ReadOn::Reached) => "read on runs that reached their goal".to_owned(),
+        _ => "read on every run".to_owned(),
+    };
+    let mut notes = vec![read_on];
+    if not_read > 0 {
+        notes.push(format!(
+            "{not_read} run{} that did not reach {} left out",
+            if not_read == 1 { "" } else { "s" },
+            if not_read == 1 {
+                "its goal"
+            } else {
+                "their goals"
+            }
+        ));
+    }
+    if left_out > 0 {
+        notes.push(format!(
+            "{left_out} value{} left out (beyond ±{PLOT_LIMIT:e} or not finite)",
+            if left_out == 1 { "" } else { "s" }
+        ));
     }
     let maps: Vec<&str> = values
         .keys()
@@ -316,11 +766,38 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
         .collect::<BTreeSet<_>>()
         .into_iter()
         .collect();
+    let strip = values.values().all(|v| v.len() <= STRIP_MAX);
+    notes.push(
+        if strip {
+            "a point per run, bar: median"
+        } else {
+            "a point per run where a planner has at most 20 in a map (bar: median), a box plot beyond"
+        }
+        .to_owned(),
+    );
+    let title = format!("{} — {}", metric.name(), direction(metric));
+    let shown: BTreeSet<usize> = values.keys().map(|k| k.1).collect();
+    let data = format!(" data-chart=\"{}\"", esc(metric.name()));
+    if values.is_empty() {
+        return Some(figure(
+            "chart",
+            &data,
+            &title,
+            &format!("{}: nothing left to draw.", notes.join("; ")),
+            "",
+            "",
+        ));
+    }
+    let magnitude = values
+        .values()
+        .flatten()
+        .fold(0.0f64, |a, (v, _)| a.max(v.abs()));
+    let unit = fitting(metric.unit(), magnitude);
     let (lo, hi) = values
         .values()
         .flatten()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(v, _)| {
+            (a.min(v * unit.factor), b.max(v * unit.factor))
         });
     // A metric equal on every run (no contact at all, say) gets a visible range around it.
     // And never a range narrower than f32 resolves at these magnitudes.
@@ -332,63 +809,118 @@ fn box_plot(metric: AnyMetric, reports: &[RunReport], planners: &[&str]) -> Opti
     .max(lo.abs().max(hi.abs()) * 1e-4);
     let (y0, y1) = ((lo - pad) as f32, (hi + pad) as f32);
     let n = maps.len() as i32;
-    let width = (120 + maps.len() as u32 * (30 + 26 * planners.len() as u32)).clamp(360, 1100);
-    let box_w = 18u32;
-    let svg = svg_of((width, 300), |root| {
+    let slots: usize = maps
+        .iter()
+        .map(|m| values.keys().filter(|k| k.0 == *m).count())
+        .sum();
+    let width = (120 + slots as u32 * 40 + maps.len() as u32 * 20).clamp(CHART_W, CHART_WIDE);
+    let y_desc = format!("{}{}", metric.name(), unit.bracketed());
+    let tick = ticks(f64::from(y0), f64::from(y1));
+    let svg = svg_of((width, 330), |root| {
         let mut chart = ChartBuilder::on(&root)
-            .margin(12)
-            .caption(
-                format!("{} [{}]", metric.name(), metric.unit()),
-                ("sans-serif", 16),
-            )
-            .x_label_area_size(30)
-            .y_label_area_size(60)
+            .margin(10)
+            .margin_right(16)
+            .x_label_area_size(46)
+            .y_label_area_size(66)
             .build_cartesian_2d((0..n - 1).into_segmented(), y0..y1)
             .map_err(|e| e.to_string())?;
+        let seg_px = f64::from(chart.plotting_area().dim_in_pixel().0) / f64::from(n.max(1));
+        let names: Vec<String> = maps
+            .iter()
+            .map(|m| label(m, (seg_px / 8.0) as usize))
+            .collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_label_formatter(&|v| segment_label(&maps, v))
+            .x_desc("map")
+            .y_desc(y_desc.as_str())
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .x_label_formatter(&|v| segment_label(&names, v))
+            .y_label_formatter(&|v| tick(f64::from(*v)))
+            .light_line_style(TRANSPARENT)
             .draw()
             .map_err(|e| e.to_string())?;
         for (mi, map) in maps.iter().enumerate() {
-            let here: Vec<(usize, &Vec<f64>)> = planners
+            let here: Vec<(usize, &Vec<(f64, f64)>)> = values
                 .iter()
-                .enumerate()
-                .filter_map(|(k, p)| values.get(&(*map, *p)).map(|v| (k, v)))
+                .filter(|(key, _)| key.0 == *map)
+                .map(|(key, v)| (key.1, v))
                 .collect();
             let count = here.len() as f64;
+            let slot = (seg_px * 0.9 / count.max(1.0)).min(60.0);
+            let centre = SegmentValue::CenterOf(mi as i32);
             for (j, (k, v)) in here.iter().enumerate() {
-                let offset = (j as f64 - (count - 1.0) / 2.0) * (box_w as f64 + 6.0);
-                let q = Quartiles::new(v);
-                chart
-                    .draw_series(
-                        [Boxplot::new_vertical(SegmentValue::CenterOf(mi as i32), &q)
-                            .width(box_w)
+                let offset = (j as f64 - (count - 1.0) / 2.0) * slot;
+                let c = colour(*k);
+                let scaled: Vec<f32> = v.iter().map(|(x, _)| (x * unit.factor) as f32).collect();
+                if v.len() > STRIP_MAX {
+                    let q = Quartiles::new(&scaled);
+                    chart
+                        .draw_series([Boxplot::new_vertical(centre.clone(), &q)
+                            .width((slot * 0.7).clamp(4.0, 28.0) as u32)
                             .whisker_width(0.6)
                             .offset(offset)
-                            .style(colour(*k).stroke_width(2))],
-                    )
+                            .style(c.stroke_width(2))])
+                        .map_err(|e| e.to_string())?;
+                    continue;
+                }
+                let spread = slot * 0.55;
+                chart
+                    .draw_series(v.iter().zip(&scaled).map(|((_, h), y)| {
+                        let dx = offset + (h - 0.5) * spread;
+                        EmptyElement::at((centre.clone(), *y))
+                            + Circle::new((dx.round() as i32, 0), 4, c.mix(0.75).filled())
+                    }))
+                    .map_err(|e| e.to_string())?;
+                let mut sorted = scaled.clone();
+                sorted.sort_by(f32::total_cmp);
+                let mid = sorted.len() / 2;
+                let median = if sorted.len().is_multiple_of(2) {
+                    (sorted[mid - 1] + sorted[mid]) / 2.0
+                } else {
+                    sorted[mid]
+                };
+                let half = (slot * 0.4).round() as i32;
+                let dx = offset.round() as i32;
+                chart
+                    .draw_series([EmptyElement::at((centre.clone(), median))
+                        + PathElement::new(
+                            vec![(dx - half, 0), (dx + half, 0)],
+                            BLACK.stroke_width(2),
+                        )])
                     .map_err(|e| e.to_string())?;
             }
         }
         Ok(())
-    });
-    Some(BoxPlot { svg, left_out })
+    })?;
+    Some(figure(
+        if width > CHART_W {
+            "chart wide"
+        } else {
+            "chart"
+        },
+        &data,
+        &title,
+        &format!("{}.", notes.join("; ")),
+        &legend(planners, shown.into_iter()),
+        &svg,
+    ))
 }
 
-fn comparison_table(c: &Comparison) -> String {
+fn comparison_table(c: &Comparison, verdict: &Verdict) -> String {
     let mut s = format!(
         "<h2>Paired comparison with {}</h2>\n<p>Runs paired on task and seed ({} of {} runs have a task). \
          Δ = planner − baseline: median with a bootstrap 95% interval (seed {}); p: Wilcoxon signed-rank \
-         (success: McNemar's exact test); Holm's correction over {} tests; highlighted rows: corrected p below {ALPHA}.</p>\n",
+         (success: McNemar's exact test); {} ({} tests in all); highlighted rows: corrected p below {ALPHA}.</p>\n",
         esc(c.baseline.as_deref().unwrap_or("–")),
         c.runs_with_task,
         c.runs,
         c.seed,
+        esc(&verdict.family),
         c.tests
     );
-    s.push_str("<table class=\"comparison\"><tr><th>planner</th><th>metric</th><th>pairs</th><th>median Δ</th><th>95% CI</th><th>p</th><th>Holm p</th><th>rank-biserial</th><th>better</th></tr>\n");
+    s.push_str("<div class=\"scroll\"><table class=\"comparison\"><tr><th>planner</th><th>metric</th><th>pairs</th><th>median Δ</th><th>95% CI</th><th>p</th><th>corrected p</th><th>rank-biserial</th><th>better</th></tr>\n");
     let pv = |p: Option<f64>| p.map_or_else(|| "–".into(), format::p_value);
     for m in &c.metrics {
         let sig = m.holm_p.is_some_and(|p| p < ALPHA);
@@ -397,17 +929,23 @@ fn comparison_table(c: &Comparison) -> String {
             Some(Better::Baseline) => c.baseline.clone().unwrap_or_default(),
             None => "–".into(),
         };
+        let magnitude = m
+            .median_difference
+            .into_iter()
+            .chain(m.median_difference_ci95.into_iter().flatten())
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let unit = fitting(&m.unit, magnitude);
         let _ = writeln!(
             s,
-            "<tr{}><td>{}</td><td>{} [{}] ({})</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr{}><td>{}</td><td>{} ({})</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             if sig { " class=\"significant\"" } else { "" },
             esc(&m.planner),
             esc(&m.metric),
-            esc(&m.unit),
             if m.lower_is_better { "lower is better" } else { "higher is better" },
             m.pairs,
-            num(m.median_difference),
-            m.median_difference_ci95.map_or("–".into(), |[a, b]| format!("[{}, {}]", num(Some(a)), num(Some(b)))),
+            m.median_difference.map_or("–".into(), |d| esc(&with_unit(&unit, d))),
+            m.median_difference_ci95.map_or("–".into(), |[a, b]| format!("[{}, {}]", unit.number(a), unit.number(b))),
             pv(m.wilcoxon_p),
             pv(m.holm_p),
             m.rank_biserial.map_or("–".into(), |r| format!("{r:.2}")),
@@ -424,7 +962,7 @@ fn comparison_table(c: &Comparison) -> String {
         let rate = |r: Option<f64>| r.map_or("–".into(), |r| format!("{:.0}%", r * 100.0));
         let _ = writeln!(
             s,
-            "<tr{}><td>{}</td><td>success rate</td><td>{}</td><td>{} vs {}</td><td>{} / {} discordant</td><td>{}</td><td>{}</td><td>–</td><td>{}</td></tr>",
+            "<tr{}><td>{}</td><td>success rate (higher is better)</td><td>{}</td><td>{} vs {}</td><td>{} / {} discordant</td><td>{}</td><td>{}</td><td>–</td><td>{}</td></tr>",
             if sig { " class=\"significant\"" } else { "" },
             esc(&x.planner),
             x.pairs,
@@ -437,7 +975,7 @@ fn comparison_table(c: &Comparison) -> String {
             esc(&better),
         );
     }
-    s.push_str("</table>\n");
+    s.push_str("</table></div>\n");
     s
 }
 
@@ -469,7 +1007,11 @@ fn grid_png(grid: &OccupancyGrid, step: u32) -> Option<Vec<u8>> {
         let j = g.height - 1 - (py * step).min(g.height - 1);
         for px in 0..w {
             let i = (px * step).min(g.width - 1);
-            let v = grid.data[(j * g.width + i) as usize];
+            let v = grid
+                .data
+                .get((j * g.width + i) as usize)
+                .copied()
+                .unwrap_or(-1);
             pixels.push(match v {
                 v if v >= 65 => 40u8,
                 v if v < 0 => 205,
@@ -488,8 +1030,70 @@ fn grid_png(grid: &OccupancyGrid, step: u32) -> Option<Vec<u8>> {
     Some(out)
 }
 
-/// Per map: the map (if its grid is known) and every archived run's trajectory on it.
-fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> usize) -> String {
+/// One archived run on a map: its report and its records in time order, finite poses only.
+struct Run<'a> {
+    report: &'a RunReport,
+    records: Vec<&'a LiveRecord>,
+}
+
+impl Run<'_> {
+    /// Whether the run collided: it ended `collided`, or its records hold contacts.
+    fn collided(&self) -> bool {
+        self.report.outcome == Outcome::Collided
+            || self.report.extra_metrics.collisions.is_some_and(|n| n > 0)
+    }
+
+    /// Where a collided run's collision marks go: the first record of each stretch of records
+    /// closer to an obstacle than the robot's radius (contacts), or the last record if the
+    /// records show none; nothing for a run that did not collide.
+    fn contacts(&self) -> Vec<(f64, f64)> {
+        if !self.collided() {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        if let Some(radius) = self.report.robot_radius.filter(|r| r.is_finite()) {
+            let mut inside = false;
+            for r in &self.records {
+                let contact = r.record.d.is_some_and(|d| d < radius);
+                if contact && !inside {
+                    out.push((r.record.x, r.record.y));
+                }
+                inside = contact;
+            }
+        }
+        if out.is_empty() {
+            out.extend(self.records.last().map(|r| (r.record.x, r.record.y)));
+        }
+        out
+    }
+}
+
+/// A scale bar's length for a view `width` metres wide: 1, 2 or 5 times a power of ten, at
+/// most a quarter of the width.
+fn scale_length(width: f64) -> f64 {
+    let quarter = (width / 4.0).max(1e-6);
+    let power = 10f64.powf(quarter.log10().floor());
+    [5.0, 2.0, 1.0]
+        .into_iter()
+        .map(|k| k * power)
+        .find(|l| *l <= quarter)
+        .unwrap_or(power)
+}
+
+/// A length of a scale bar, as people write it.
+fn scale_label(l: f64) -> String {
+    if l >= 1.0 {
+        format!("{l:.0} m")
+    } else if l >= 0.01 {
+        format!("{:.0} cm", l * 100.0)
+    } else {
+        format!("{} m", format::number(l))
+    }
+}
+
+/// Per map, one panel per planner: the map (if its grid is known) and every archived run's
+/// trajectory on it.
+fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
     let mut by_run: BTreeMap<(&str, &str), Vec<&LiveRecord>> = BTreeMap::new();
     for r in input.records {
         by_run
@@ -497,7 +1101,7 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
             .or_default()
             .push(r);
     }
-    let mut by_map: BTreeMap<&str, Vec<(&RunReport, Vec<&LiveRecord>)>> = BTreeMap::new();
+    let mut by_map: BTreeMap<&str, Vec<Run>> = BTreeMap::new();
     let mut seen = BTreeSet::new();
     for report in input.reports {
         let id = (report.robot.as_str(), report.run_id.as_str());
@@ -509,21 +1113,40 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
         };
         records.sort_by(|a, b| a.record.t.total_cmp(&b.record.t));
         records.dedup_by(|a, b| a.record.t == b.record.t);
-        records.retain(|r| r.record.x.is_finite() && r.record.y.is_finite());
+        records.retain(|r| {
+            r.record.x.is_finite()
+                && r.record.y.is_finite()
+                && r.record.x.abs() <= PLOT_LIMIT
+                && r.record.y.abs() <= PLOT_LIMIT
+        });
         if records.is_empty() {
             continue;
         }
         by_map
             .entry(report.map.as_deref().unwrap_or("unknown"))
             .or_default()
-            .push((report, records));
+            .push(Run { report, records });
     }
     if by_map.is_empty() {
         return "<p>No archived live records: no trajectory to draw.</p>\n".into();
     }
-    let mut s = String::new();
-    for (map, runs) in by_map {
-        let grid = input.maps.get(map);
+    let mut s = String::from(
+        "<p class=\"key\">One panel per planner and map; each line one run, in its planner's \
+         colour. <svg viewBox=\"0 0 28 14\"><line x1=\"1\" y1=\"7\" x2=\"27\" y2=\"7\" \
+         stroke=\"#f5a3a3\" stroke-width=\"8\" stroke-linecap=\"round\"/><line x1=\"1\" y1=\"7\" \
+         x2=\"27\" y2=\"7\" stroke=\"#555\" stroke-width=\"1.5\"/></svg> within d_safe of an \
+         obstacle; <svg viewBox=\"0 0 14 14\"><circle cx=\"7\" cy=\"7\" r=\"4.5\" fill=\"#555\" \
+         stroke=\"#fff\" stroke-width=\"1.5\"/></svg> start; <svg viewBox=\"0 0 14 14\"><path \
+         d=\"M3 13V1L12 4L3 7\" fill=\"#111\" stroke=\"#111\" stroke-width=\"1.2\"/></svg> goal; \
+         <svg viewBox=\"0 0 14 14\"><path d=\"M2 2L12 12M2 12L12 2\" stroke=\"#d62728\" \
+         stroke-width=\"2.5\"/></svg> collision (at the contact, else at the run's last pose); \
+         the bar: the scale.</p>\n",
+    );
+    // The maps' images, once each, for every panel of their map to use.
+    let mut defs = String::new();
+    let mut views = Vec::new();
+    for (mi, (map, runs)) in by_map.iter().enumerate() {
+        let grid = input.maps.get(*map);
         // The extent drawn: the map's, or the runs' with a margin.
         let (mut x0, mut y0, mut x1, mut y1) = (
             f64::INFINITY,
@@ -531,28 +1154,30 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
             f64::NEG_INFINITY,
             f64::NEG_INFINITY,
         );
-        for (_, recs) in &runs {
-            for r in recs {
+        for run in runs {
+            for r in &run.records {
                 x0 = x0.min(r.record.x);
                 x1 = x1.max(r.record.x);
                 y0 = y0.min(r.record.y);
                 y1 = y1.max(r.record.y);
             }
         }
-        let mut image = String::new();
+        let mut image = false;
         if let Some(grid) = grid {
             let g = &grid.geometry;
             // Only maps without rotation are drawn under the runs (the MRPB maps have none).
-            if g.origin.rotation.angle().abs() < 1e-9 {
+            if g.origin.rotation.angle().abs() < 1e-9 && g.width > 0 && g.height > 0 {
                 let (ox, oy) = (g.origin.translation.x, g.origin.translation.y);
                 x0 = ox;
                 y0 = oy;
                 x1 = ox + g.width as f64 * g.resolution;
                 y1 = oy + g.height as f64 * g.resolution;
-                let step = g.width.max(g.height).div_ceil(MAP_PIXELS * 2).max(1);
+                let step = g.width.max(g.height).div_ceil(MAP_PIXELS).max(1);
                 if let Some(png) = grid_png(grid, step) {
-                    image = format!(
-                        "<image x=\"{x0}\" y=\"{}\" width=\"{}\" height=\"{}\" preserveAspectRatio=\"none\" style=\"image-rendering:pixelated\" href=\"data:image/png;base64,{}\"/>",
+                    image = true;
+                    let _ = write!(
+                        defs,
+                        "<image id=\"map-{mi}\" x=\"{x0}\" y=\"{}\" width=\"{}\" height=\"{}\" preserveAspectRatio=\"none\" style=\"image-rendering:pixelated\" href=\"data:image/png;base64,{}\"/>",
                         -y1,
                         x1 - x0,
                         y1 - y0,
@@ -561,90 +1186,239 @@ fn trajectories(input: &ReportInput, planners: &[&str], index: &dyn Fn(&str) -> 
                 }
             }
         }
-        if !(x0.is_finite() && y0.is_finite()) {
-            continue;
-        }
-        let margin = if image.is_empty() {
-            ((x1 - x0).max(y1 - y0) * 0.05).max(0.5)
-        } else {
-            0.0
-        };
-        let (vx, vy, vw, vh) = (
-            x0 - margin,
-            -y1 - margin,
-            (x1 - x0) + 2.0 * margin,
-            (y1 - y0) + 2.0 * margin,
-        );
-        let px_w = MAP_PIXELS as f64;
-        let px_h = (px_w * vh / vw.max(1e-9)).clamp(120.0, 1400.0);
-        let stroke = vw.max(vh) / 400.0;
-        let _ = write!(
-            s,
-            "<figure><figcaption>{} — {} runs{}</figcaption>\n<svg class=\"map\" xmlns=\"http://www.w3.org/2000/svg\" width=\"{px_w:.0}\" height=\"{px_h:.0}\" viewBox=\"{vx} {vy} {vw} {vh}\">\n<rect x=\"{vx}\" y=\"{vy}\" width=\"{vw}\" height=\"{vh}\" fill=\"#f4f4f4\"/>\n{image}\n",
-            esc(map),
-            runs.len(),
-            if grid.is_none() { " (map image not available)" } else { "" },
-        );
-        for (report, recs) in &runs {
-            let k = index(&report.planner);
-            let points: String = recs
-                .iter()
-                .map(|r| format!("{:.3},{:.3}", r.record.x, -r.record.y))
-                .collect::<Vec<_>>()
-                .join(" ");
-            let _ = writeln!(
-                s,
-                "<polyline class=\"trajectory\" data-run=\"{}/{}\" data-planner=\"{}\" points=\"{points}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{stroke:.4}\" stroke-opacity=\"0.85\" stroke-linejoin=\"round\"/>",
-                esc(&report.robot),
-                esc(&report.run_id),
-                esc(&report.planner),
-                hex(k),
-            );
-            // Stretches within d_safe: consecutive records with d <= d_safe.
-            let mut stretch: Vec<String> = Vec::new();
-            let flush = |stretch: &mut Vec<String>, s: &mut String| {
-                if stretch.len() >= 2 {
-                    let _ = writeln!(
-                        s,
-                        "<polyline class=\"danger\" points=\"{}\" fill=\"none\" stroke=\"{DANGER}\" stroke-width=\"{:.4}\" stroke-opacity=\"0.9\" stroke-linecap=\"round\"/>",
-                        stretch.join(" "),
-                        stroke * 3.0
-                    );
-                } else if stretch.len() == 1 {
-                    let _ = writeln!(
-                        s,
-                        "<circle class=\"danger\" cx=\"{}\" r=\"{:.4}\" fill=\"{DANGER}\"/>",
-                        stretch[0].replacen(',', "\" cy=\"", 1),
-                        stroke * 2.0
-                    );
-                }
-                stretch.clear();
-            };
-            for r in recs {
-                if r.record.d.is_some_and(|d| d <= report.d_safe) {
-                    stretch.push(format!("{:.3},{:.3}", r.record.x, -r.record.y));
-                } else {
-                    flush(&mut stretch, &mut s);
-                }
-            }
-            flush(&mut stretch, &mut s);
-            // Start and end marks.
-            if let (Some(a), Some(b)) = (recs.first(), recs.last()) {
-                let _ = writeln!(
-                    s,
-                    "<circle cx=\"{:.3}\" cy=\"{:.3}\" r=\"{:.4}\" fill=\"{}\"/><circle cx=\"{:.3}\" cy=\"{:.3}\" r=\"{:.4}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{:.4}\"/>",
-                    a.record.x, -a.record.y, stroke * 2.5, hex(k),
-                    b.record.x, -b.record.y, stroke * 3.0, hex(k), stroke,
-                );
-            }
-        }
-        s.push_str("</svg>\n");
+        views.push((x0, y0, x1, y1, image));
+    }
+    if !defs.is_empty() {
         let _ = writeln!(
             s,
-            "<p>{}; red: records within d_safe of an obstacle; filled dot: start, ring: end.</p></figure>",
-            legend(planners).trim_start_matches(": ")
+            "<svg class=\"defs\" width=\"0\" height=\"0\" style=\"position:absolute;width:0;height:0\" aria-hidden=\"true\"><defs>{defs}</defs></svg>"
         );
     }
+    for (mi, ((map, runs), (x0, y0, x1, y1, image))) in by_map.iter().zip(views).enumerate() {
+        if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
+            continue;
+        }
+        let grid = input.maps.get(*map);
+        let margin = if image {
+            0.0
+        } else {
+            ((x1 - x0).max(y1 - y0) * 0.05).max(0.5)
+        };
+        let view = View {
+            x: x0 - margin,
+            y: -y1 - margin,
+            w: ((x1 - x0) + 2.0 * margin).max(1e-6),
+            h: ((y1 - y0) + 2.0 * margin).max(1e-6),
+        };
+        let _ = writeln!(
+            s,
+            "<h3>{} — {} run{}{}</h3>\n<div class=\"panels\">",
+            esc(map),
+            runs.len(),
+            if runs.len() == 1 { "" } else { "s" },
+            if grid.is_none() {
+                " (map image not available)"
+            } else {
+                ""
+            },
+        );
+        for (k, planner) in planners.iter().enumerate() {
+            let mine: Vec<&Run> = runs
+                .iter()
+                .filter(|r| r.report.planner == *planner)
+                .collect();
+            if mine.is_empty() {
+                continue;
+            }
+            s.push_str(&panel(map, planner, k, &mine, &view, image.then_some(mi)));
+        }
+        s.push_str("</div>\n");
+    }
+    s
+}
+
+/// The part of the map a panel shows, in SVG coordinates (x, −y), metres.
+struct View {
+    x: f64,
+    y: f64,
+    w: f64,
+    h: f64,
+}
+
+/// One planner's runs on one map.
+fn panel(
+    map: &str,
+    planner: &str,
+    k: usize,
+    runs: &[&Run],
+    v: &View,
+    image: Option<usize>,
+) -> String {
+    let collided = runs.iter().filter(|r| r.collided()).count();
+    let in_danger = runs
+        .iter()
+        .filter(|r| {
+            r.records
+                .iter()
+                .any(|x| x.record.d.is_some_and(|d| d <= r.report.d_safe))
+        })
+        .count();
+    let mut s = format!(
+        "<figure class=\"panel\" data-map=\"{}\" data-planner=\"{}\"><figcaption>{}<b>{}</b> on {}: {} run{}, {} collided, {} within d_safe</figcaption>\n",
+        esc(map),
+        esc(planner),
+        swatch(k),
+        esc(planner),
+        esc(map),
+        runs.len(),
+        if runs.len() == 1 { "" } else { "s" },
+        collided,
+        in_danger,
+    );
+    let (vx, vy, vw, vh) = (v.x, v.y, v.w, v.h);
+    let unit = vw.max(vh);
+    let stroke = unit / 260.0;
+    let _ = writeln!(
+        s,
+        "<svg class=\"map\" xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"{vx} {vy} {vw} {vh}\" preserveAspectRatio=\"xMidYMid meet\">\n<rect x=\"{vx}\" y=\"{vy}\" width=\"{vw}\" height=\"{vh}\" fill=\"#f4f4f4\"/>",
+    );
+    if let Some(mi) = image {
+        let _ = writeln!(s, "<use href=\"#map-{mi}\"/>");
+    }
+    let point = |r: &LiveRecord| format!("{:.3},{:.3}", r.record.x, -r.record.y);
+    // Halos under every path: stretches of consecutive records with d <= d_safe.
+    for run in runs {
+        let mut stretch: Vec<String> = Vec::new();
+        let flush = |stretch: &mut Vec<String>, s: &mut String| {
+            match stretch.len() {
+                0 => {}
+                1 => {
+                    let _ = writeln!(
+                        s,
+                        "<circle class=\"danger\" cx=\"{}\" r=\"{:.4}\" fill=\"{HALO}\"/>",
+                        stretch[0].replacen(',', "\" cy=\"", 1),
+                        stroke * 3.0
+                    );
+                }
+                _ => {
+                    let _ = writeln!(
+                        s,
+                        "<polyline class=\"danger\" points=\"{}\" fill=\"none\" stroke=\"{HALO}\" stroke-width=\"{:.4}\" stroke-linecap=\"round\" stroke-linejoin=\"round\"/>",
+                        stretch.join(" "),
+                        stroke * 6.0
+                    );
+                }
+            }
+            stretch.clear();
+        };
+        for r in &run.records {
+            if r.record.d.is_some_and(|d| d <= run.report.d_safe) {
+                stretch.push(point(r));
+            } else {
+                flush(&mut stretch, &mut s);
+            }
+        }
+        flush(&mut stretch, &mut s);
+    }
+    for run in runs {
+        let points: Vec<String> = run.records.iter().map(|r| point(r)).collect();
+        let _ = writeln!(
+            s,
+            "<polyline class=\"trajectory\" data-run=\"{}/{}\" data-planner=\"{}\" points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"{stroke:.4}\" stroke-opacity=\"0.85\" stroke-linejoin=\"round\"/>",
+            esc(&run.report.robot),
+            esc(&run.report.run_id),
+            esc(&run.report.planner),
+            points.join(" "),
+            hex(k),
+        );
+    }
+    // Starts, then the goals (each place once), then collisions over everything.
+    let mut starts = BTreeSet::new();
+    let mut goals = BTreeSet::new();
+    for run in runs {
+        if let Some(a) = run.records.first() {
+            starts.insert((
+                (a.record.x * 100.0).round() as i64,
+                (a.record.y * 100.0).round() as i64,
+            ));
+        }
+        let g = &run.report.goal;
+        if g.x.is_finite() && g.y.is_finite() && g.x.abs() <= PLOT_LIMIT && g.y.abs() <= PLOT_LIMIT
+        {
+            goals.insert(((g.x * 100.0).round() as i64, (g.y * 100.0).round() as i64));
+        }
+    }
+    for (x, y) in starts {
+        let _ = writeln!(
+            s,
+            "<circle class=\"start\" cx=\"{:.3}\" cy=\"{:.3}\" r=\"{:.4}\" fill=\"{}\" stroke=\"#fff\" stroke-width=\"{:.4}\"/>",
+            x as f64 / 100.0,
+            -(y as f64) / 100.0,
+            stroke * 3.5,
+            hex(k),
+            stroke,
+        );
+    }
+    let f = unit / 40.0;
+    for (x, y) in goals {
+        let (x, y) = (x as f64 / 100.0, -(y as f64) / 100.0);
+        let _ = writeln!(
+            s,
+            "<path class=\"goal\" d=\"M{x:.3} {y:.3}V{:.3}L{:.3} {:.3}L{x:.3} {:.3}\" fill=\"#111\" stroke=\"#111\" stroke-width=\"{:.4}\" stroke-linejoin=\"round\"/>",
+            y - f,
+            x + f * 0.8,
+            y - f * 0.78,
+            y - f * 0.55,
+            stroke,
+        );
+    }
+    for run in runs {
+        for (x, y) in run.contacts() {
+            let (x, y, a) = (x, -y, unit / 70.0);
+            let d = format!(
+                "M{:.3} {:.3}L{:.3} {:.3}M{:.3} {:.3}L{:.3} {:.3}",
+                x - a,
+                y - a,
+                x + a,
+                y + a,
+                x - a,
+                y + a,
+                x + a,
+                y - a
+            );
+            let _ = writeln!(
+                s,
+                "<g class=\"collision\" data-run=\"{}/{}\"><path d=\"{d}\" stroke=\"#fff\" stroke-width=\"{:.4}\" stroke-linecap=\"round\"/><path d=\"{d}\" stroke=\"{DANGER}\" stroke-width=\"{:.4}\" stroke-linecap=\"round\"/></g>",
+                esc(&run.report.robot),
+                esc(&run.report.run_id),
+                stroke * 4.5,
+                stroke * 2.2,
+            );
+        }
+    }
+    // The scale bar, bottom left, on a white card.
+    let length = scale_length(vw);
+    let font = unit / 24.0;
+    let (bx, by) = (vx + vw * 0.04, vy + vh - vh.min(vw) * 0.06);
+    let _ = writeln!(
+        s,
+        "<g class=\"scale\"><rect x=\"{:.3}\" y=\"{:.3}\" width=\"{:.3}\" height=\"{:.3}\" fill=\"#fff\" fill-opacity=\"0.85\" rx=\"{:.3}\"/>\
+         <path d=\"M{bx:.3} {:.3}V{by:.3}H{:.3}V{:.3}\" fill=\"none\" stroke=\"#111\" stroke-width=\"{:.4}\"/>\
+         <text x=\"{:.3}\" y=\"{:.3}\" font-size=\"{font:.3}\" font-family=\"sans-serif\" text-anchor=\"middle\" fill=\"#111\">{}</text></g>",
+        bx - font * 0.4,
+        by - font * 1.7,
+        length + font * 0.8,
+        font * 2.1,
+        font * 0.2,
+        by - font * 0.35,
+        bx + length,
+        by - font * 0.35,
+        stroke * 1.5,
+        bx + length / 2.0,
+        by - font * 0.6,
+        scale_label(length),
+    );
+    s.push_str("</svg></figure>\n");
     s
 }
 
@@ -678,5 +1452,46 @@ mod tests {
         ] {
             assert_eq!(base64(i.as_bytes()), o);
         }
+    }
+
+    #[test]
+    fn dates_are_utc_calendar_days() {
+        assert_eq!(utc_date(0.0).as_deref(), Some("1970-01-01"));
+        assert_eq!(utc_date(-1.0).as_deref(), Some("1969-12-31"));
+        // 2026-12-13T04:00:00Z, and a leap day.
+        assert_eq!(utc_date(1_797_134_400.5).as_deref(), Some("2026-12-13"));
+        assert_eq!(utc_date(951_782_400.0).as_deref(), Some("2000-02-29"));
+        assert_eq!(utc_date(f64::NAN), None);
+        assert_eq!(utc_date(1e300), None);
+    }
+
+    #[test]
+    fn scale_bars_are_round_and_at_most_a_quarter_of_the_view() {
+        assert_eq!(scale_length(10.0), 2.0);
+        assert_eq!(scale_length(4.0), 1.0);
+        assert_eq!(scale_length(30.0), 5.0);
+        assert_eq!(scale_length(0.3), 0.05);
+        assert_eq!(scale_label(2.0), "2 m");
+        assert_eq!(scale_label(0.5), "50 cm");
+    }
+
+    #[test]
+    fn ticks_have_the_decimals_that_tell_them_apart() {
+        let t = ticks(0.02, 0.07);
+        assert_eq!((t(0.05).as_str(), t(0.055).as_str()), ("0.050", "0.055"));
+        assert_eq!(ticks(18.0, 26.0)(20.0), "20.0");
+        assert_eq!(ticks(0.0, 100.0)(40.0), "40");
+        assert_eq!(ticks(0.0, 0.0)(0.0), "0");
+        assert_eq!(ticks(0.0, 9.0)(-0.0), "0.0");
+        assert_eq!(ticks(1e11, 1e12)(5e11), "5.00e11");
+        assert_eq!(ticks(f64::NAN, 1.0)(f64::NAN), "");
+    }
+
+    #[test]
+    fn jitter_is_the_same_every_time_and_within_its_range() {
+        let a = jitter("bot1", "r1");
+        assert_eq!(a, jitter("bot1", "r1"));
+        assert_ne!(a, jitter("bot1", "r2"));
+        assert!((0.0..1.0).contains(&a));
     }
 }

@@ -521,6 +521,44 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
             stats: &stats,
             comparison: &comparison,
             notes: &notes,
+            // The aggregators that archived the runs, from the archive files' session records
+            // (a file that cannot be read was said above; it is left out here).
+            settings: &{
+                let mut names = std::collections::BTreeSet::new();
+                for path in &args.archives {
+                    let files = if path.is_dir() {
+                        archive::files_in(path).unwrap_or_default()
+                    } else {
+                        vec![path.clone()]
+                    };
+                    for file in files {
+                        let Ok(meta) = archive::read_metadata(&file) else {
+                            continue;
+                        };
+                        if let Some(session) = meta.get(fleet_proto::archive::SESSION) {
+                            if let Some(name) = session.get("aggregator") {
+                                names.insert(match session.get("version") {
+                                    Some(v) => format!("{name} (fleet-aggregator {v})"),
+                                    None => name.clone(),
+                                });
+                            }
+                        }
+                    }
+                }
+                if names.is_empty() {
+                    Vec::new()
+                } else {
+                    vec![(
+                        if names.len() == 1 {
+                            "aggregator"
+                        } else {
+                            "aggregators"
+                        }
+                        .to_owned(),
+                        names.into_iter().collect::<Vec<_>>().join(", "),
+                    )]
+                }
+            },
         });
         std::fs::write(path, html).with_context(|| format!("cannot write {}", path.display()))?;
         eprintln!(

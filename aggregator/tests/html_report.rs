@@ -1,7 +1,15 @@
-//! The HTML report in a real browser: a real MCAP archive of four runs of two planners on a
+//! The HTML report in a real browser: a real MCAP archive of 30 runs of three planners on a
 //! small map (a map_server YAML + PGM), `fleet-aggregator report --html` as a process, then
-//! headless Chromium's screenshot of the page, decoded: not blank, the planners' colours on
-//! it, and one trajectory in the SVG per archived run.
+//! headless Chromium's screenshot of the page at 1280 px wide, decoded. The data are made so
+//! that the verdict has something to say: the three planners drive the same ten tasks with the
+//! same seed, `rpp` is clearly faster than the baseline `dwa` (by 1.5 s to 2.7 s on every
+//! task), `teb` as fast within noise but slower to plan, and one of `teb`'s runs collides with
+//! the pillar. The test checks what a person would: the verdict first and naming `rpp` better
+//! on travel time, the settings, every chart titled with its direction and a legend, one point
+//! per run where the runs are few, one path per run in each planner's panel, a collision mark
+//! on the run that collided and nowhere else, and a screenshot that is not blank, shows the
+//! planners' colours, the map, the danger halo and the collision mark, and draws nothing past
+//! the page's margin.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -10,7 +18,9 @@ use std::time::{Duration, Instant};
 
 use fleet_aggregator::archive::{Archive, ArchiveConfig};
 use fleet_proto::metrics::{ExtraMetrics, Metrics};
-use fleet_proto::report::{Outcome, Record, RunReport, SampleBatch};
+use fleet_proto::report::{
+    DistanceSource, Outcome, Pose2D, PoseSource, Record, RunReport, RunSources, SampleBatch,
+};
 
 /// A 10 m x 6 m room of 0.05 m cells, walled, with a pillar in its middle
 /// (x 4.5..5.5, y 2.5..3.5), as map_server files.
@@ -37,30 +47,149 @@ fn write_map(dir: &Path) {
     .unwrap();
 }
 
-/// A run from (1, 3) to (9, 3) around the pillar, above it (`up`) or below.
-fn records(up: bool, wobble: f64) -> Vec<Record> {
-    (0..=80)
+/// The distance from (x, y) to the nearest obstacle of the room: the pillar or a wall.
+fn clearance(x: f64, y: f64) -> f64 {
+    let pillar = ((x - 5.0).abs() - 0.5)
+        .max(0.0)
+        .hypot(((y - 3.0).abs() - 0.5).max(0.0));
+    pillar.min(y - 0.1).min(5.9 - y).min(x - 0.1).min(9.9 - x)
+}
+
+/// A run's records at 4 Hz along `(x, y)` of `s` in [0, 1].
+fn along(n: usize, t0: f64, path: impl Fn(f64) -> (f64, f64)) -> Vec<Record> {
+    (0..=n)
         .map(|k| {
-            let s = k as f64 / 80.0;
-            let x = 1.0 + 8.0 * s;
-            let bump = (std::f64::consts::PI * s).sin() * (0.85 + 0.3 * wobble);
-            let y = if up { 3.0 + bump } else { 3.0 - bump };
-            // Closest to the pillar in the middle: within d_safe 0.5 there.
-            let d = ((x - 5.0).abs() - 0.5)
-                .max(0.0)
-                .hypot(((y - 3.0).abs() - 0.5).max(0.0));
+            let (x, y) = path(k as f64 / n as f64);
             Record {
-                t: 100.0 + k as f64 * 0.25,
+                t: t0 + k as f64 * 0.25,
                 x,
                 y,
                 theta: 0.0,
                 v: 0.5,
                 omega: 0.0,
-                d: Some(d.min(y - 0.1).min(5.9 - y)),
+                d: Some(clearance(x, y)),
                 c: Some(0.001),
             }
         })
         .collect()
+}
+
+/// A run from (1, `y0`) to the goal (9, 3) around the pillar, above it (`up`) or below,
+/// passing `clear` metres from its centre line (the pillar is 0.5 m either side of it).
+fn around(y0: f64, up: bool, clear: f64, t0: f64) -> Vec<Record> {
+    along(80, t0, |s| {
+        let (line, mid) = (y0 + (3.0 - y0) * s, y0 + (3.0 - y0) * 0.5);
+        let pass = if up { 3.0 + clear } else { 3.0 - clear };
+        (
+            1.0 + 8.0 * s,
+            line + (pass - mid) * (std::f64::consts::PI * s).sin(),
+        )
+    })
+}
+
+/// A run from (1, 3) straight into the pillar, stopping in contact (0.15 m from it, the
+/// robot's radius 0.2 m).
+fn into_the_pillar(t0: f64) -> Vec<Record> {
+    along(40, t0, |s| (1.0 + 3.35 * s, 3.0))
+}
+
+const PLANNERS: [&str; 3] = ["dwa", "rpp", "teb"];
+const TASKS: usize = 10;
+/// 2026-12-13T04:00:00Z.
+const WALL: f64 = 1_797_134_400.0;
+
+/// The run of `planner` on task `k`: its report and its records.
+fn run(p: usize, k: usize) -> (RunReport, Vec<Record>) {
+    let planner = PLANNERS[p];
+    let kf = k as f64;
+    let collided = planner == "teb" && k == 3;
+    let t0 = 100.0 + 40.0 * (p * TASKS + k) as f64;
+    let recs = if collided {
+        into_the_pillar(t0)
+    } else {
+        around(
+            2.0 + 0.18 * kf,
+            k.is_multiple_of(2),
+            0.8 + 0.012 * kf + 0.03 * p as f64,
+            t0,
+        )
+    };
+    // Travel times: rpp faster than dwa by 1.5 s to 2.7 s (differences that vary: no ties);
+    // teb within ±1 s of dwa, either way.
+    let dwa = 20.0 + 0.5 * kf + 0.2 * kf.sin();
+    let travel = match planner {
+        "rpp" => dwa - (1.5 + 0.13 * kf),
+        "teb" => dwa + 0.1 * (kf + 1.0) * if k.is_multiple_of(2) { 1.0 } else { -1.0 },
+        _ => dwa,
+    };
+    let planning = match planner {
+        "rpp" => 0.4e-3 * (1.0 + 0.07 * kf),
+        "teb" => 8e-3 * (1.0 + 0.05 * (k % 3) as f64),
+        _ => 2e-3 * (1.0 + 0.1 * (k % 4) as f64),
+    };
+    let length: f64 = recs
+        .windows(2)
+        .map(|w| (w[1].x - w[0].x).hypot(w[1].y - w[0].y))
+        .sum();
+    let min_d = recs
+        .iter()
+        .filter_map(|r| r.d)
+        .fold(f64::INFINITY, f64::min);
+    let danger = recs
+        .iter()
+        .filter(|r| r.d.is_some_and(|d| d <= 0.5))
+        .count() as f64
+        * 0.25;
+    let first = &recs[0];
+    let mut report =
+        RunReport::builder(format!("bot-{planner}"), format!("{planner}-{k}"), planner)
+            .map("room")
+            .task(format!("room/{k}"))
+            .seed(1)
+            .start(Pose2D {
+                x: first.x,
+                y: first.y,
+                theta: 0.0,
+            })
+            .goal(Pose2D {
+                x: 9.0,
+                y: 3.0,
+                theta: 0.0,
+            })
+            .outcome(if collided {
+                Outcome::Collided
+            } else {
+                Outcome::Reached
+            })
+            .d_safe(0.5)
+            .times(t0, t0 + travel)
+            .records(recs.len() as u64)
+            .sources(RunSources {
+                pose: PoseSource::Tf,
+                distance: DistanceSource::Map,
+                map_frame: "map".into(),
+                base_frame: "base_link".into(),
+                distance_frame: "map".into(),
+                commands: None,
+            })
+            .metrics(Metrics {
+                travel_time: Some(if collided { 8.4 } else { travel }),
+                min_obstacle_distance: Some(min_d),
+                time_in_danger: Some(danger),
+                mean_planning_time: Some(planning),
+                path_smoothness: Some(0.02 + 0.003 * kf + 0.01 * p as f64),
+                ..Metrics::default()
+            })
+            .extra_metrics(ExtraMetrics {
+                path_length: Some(length),
+                collisions: Some(u64::from(collided)),
+                ..ExtraMetrics::default()
+            })
+            .build();
+    report.robot_radius = Some(0.2);
+    report.started_wall = Some(WALL + 60.0 * (p * TASKS + k) as f64);
+    report.ended_wall = report.started_wall.map(|w| w + travel);
+    (report, recs)
 }
 
 fn chromium() -> PathBuf {
@@ -78,55 +207,55 @@ fn chromium() -> PathBuf {
     panic!("no Chromium on PATH: install the Debian package `chromium` (.ci/run does)");
 }
 
+/// The parts of `html` that begin with `start`, each up to the next.
+fn parts<'a>(html: &'a str, start: &str) -> Vec<&'a str> {
+    html.split(start).skip(1).collect()
+}
+
+/// The texts of the SVG `<text>` elements in `html`, trimmed.
+fn texts(html: &str) -> Vec<&str> {
+    parts(html, "<text")
+        .into_iter()
+        .filter_map(|t| {
+            let t = &t[t.find('>')? + 1..];
+            Some(t[..t.find("</text>")?].trim())
+        })
+        .collect()
+}
+
+/// The screenshot's size: 1280 px wide, tall enough for the whole page.
+const SHOT: (u32, u32) = (1280, 6000);
+
 #[test]
-fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
+fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_run() {
     let dir = tempfile::tempdir().unwrap();
     let maps = dir.path().join("maps");
     write_map(&maps);
     let archive_dir = dir.path().join("archive");
-    let archive = Archive::start(ArchiveConfig::new(&archive_dir, "html")).unwrap();
-    let runs = [
-        ("bot1", "r1", "dwa", true, 0.0),
-        ("bot1", "r2", "dwa", false, 0.1),
-        ("bot2", "r3", "rpp", true, 0.3),
-        ("bot2", "r4", "rpp", false, 0.4),
-    ];
-    for (k, (robot, run, planner, up, wobble)) in runs.iter().enumerate() {
-        let recs = records(*up, *wobble);
+    let mut config = ArchiveConfig::new(&archive_dir, "html");
+    config.settings = [("aggregator".to_owned(), "lab-west".to_owned())]
+        .into_iter()
+        .collect();
+    let archive = Archive::start(config).unwrap();
+    let mut runs = Vec::new();
+    for p in 0..PLANNERS.len() {
+        for k in 0..TASKS {
+            runs.push(run(p, k));
+        }
+    }
+    for (report, recs) in &runs {
         assert!(archive.samples(SampleBatch {
-            robot: (*robot).into(),
-            run_id: (*run).into(),
+            robot: report.robot.clone(),
+            run_id: report.run_id.clone(),
             seq: 0,
             records: recs.clone(),
             dropped: 0,
             wall_offset: None,
         }));
-        let report = RunReport::builder(*robot, *run, *planner)
-            .map("room")
-            .task(if *up { "room/up" } else { "room/down" })
-            .seed(1)
-            .outcome(if k == 3 {
-                Outcome::Collided
-            } else {
-                Outcome::Reached
-            })
-            .times(100.0, 120.0)
-            .records(recs.len() as u64)
-            .metrics(Metrics {
-                travel_time: Some(20.0 + *wobble),
-                min_obstacle_distance: Some(0.3 + *wobble),
-                time_in_danger: Some(10.0 + 10.0 * wobble),
-                ..Metrics::default()
-            })
-            .extra_metrics(ExtraMetrics {
-                path_length: Some(9.0 + wobble),
-                ..ExtraMetrics::default()
-            })
-            .build();
         let (tx, rx) = mpsc::channel();
         archive
             .report(
-                report,
+                report.clone(),
                 Box::new(move |r| {
                     let _ = tx.send(r);
                 }),
@@ -152,20 +281,179 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
         String::from_utf8_lossy(&out.stderr)
     );
     let html = std::fs::read_to_string(&html_path).unwrap();
+    // For a person to look at: FLEET_EVAL_REPORT=<file.html> keeps the page.
+    if let Some(keep) = std::env::var_os("FLEET_EVAL_REPORT") {
+        std::fs::copy(&html_path, keep).expect("the page copied");
+    }
     // Self-contained: nothing fetched from elsewhere.
     assert!(!html.contains("<script"), "no script");
     assert!(!html.contains("src=\"http"), "nothing from the network");
+    assert!(!html.contains("href=\"http"), "nothing from the network");
+
+    // The verdict first, right after the title: rpp better than the baseline dwa on travel
+    // time (ten pairs, every difference negative: Wilcoxon's exact p = 2/2^10, Holm within
+    // the metric over rpp's and teb's tests: 0.0039), teb no faster and no slower but slower
+    // to plan.
+    let verdict_at = html.find("<section id=\"verdict\">").expect("the verdict");
+    let title_at = html.find("</h1>").unwrap();
+    assert!(title_at < verdict_at);
+    for later in [
+        "id=\"settings\"",
+        "Paired comparison",
+        "<h2>Per planner",
+        "<h2>Trajectories",
+    ] {
+        assert!(verdict_at < html.find(later).expect(later), "{later}");
+    }
+    let verdict = &html[verdict_at..html[verdict_at..].find("</section>").unwrap() + verdict_at];
+    assert!(verdict.contains("Against the baseline"), "{verdict}");
+    assert!(verdict.contains("<b>dwa</b>"), "{verdict}");
+    let planner = |name: &str| {
+        parts(verdict, "<li class=\"planner-verdict\"")
+            .into_iter()
+            .find(|p| p.contains(&format!("data-planner=\"{name}\"")))
+            .unwrap_or_else(|| panic!("{name} in {verdict}"))
+    };
+    let rpp = planner("rpp");
+    assert!(
+        rpp.contains("<li class=\"better\">better on <b>travel_time</b>: median Δ -")
+            && rpp.contains("p 0.0039"),
+        "{rpp}"
+    );
+    assert!(!rpp.contains("worse on <b>travel_time"), "{rpp}");
+    let teb = planner("teb");
+    assert!(!teb.contains("on <b>travel_time</b>"), "{teb}");
+    assert!(
+        teb.contains("<li class=\"worse\">worse on <b>mean_planning_time</b>: median Δ ")
+            && teb.contains(" ms ("),
+        "planning times in ms: {teb}"
+    );
+    assert!(teb.contains("no difference shown on"), "{teb}");
+
+    // The settings.
+    let settings = &html[html.find("id=\"settings\"").unwrap()..];
+    let settings = &settings[..settings.find("</section>").unwrap()];
+    for (name, value) in [
+        ("safety distance d_safe", "0.500 m"),
+        ("robot radius", "0.200 m"),
+        ("pose source", "tf"),
+        ("distance source", "map"),
+        ("date (UTC)", "2026-12-13"),
+        ("fleet-eval version", env!("CARGO_PKG_VERSION")),
+        ("aggregator", "lab-west"),
+        ("metrics read on", "safety, planning time, BARN score and counts on every run; efficiency and smoothness on runs that reached their goal"),
+        ("baseline of the comparison", "dwa"),
+        ("correction family", "Holm within each metric"),
+    ] {
+        let row = format!("<tr><td>{name}</td><td>{value}");
+        assert!(settings.contains(&row), "{row} in {settings}");
+    }
+
+    // Every chart has a title with its direction, a legend with a planner and axis titles.
+    let charts = parts(&html, "<figure><figcaption data-chart=");
+    assert!(charts.len() >= 6, "{} charts", charts.len());
+    for chart in &charts {
+        let chart = &chart[..chart.find("</figure>").unwrap()];
+        let title = &chart[chart.find("class=\"title\">").expect("a title")..];
+        let title = &title[..title.find("</span>").unwrap()];
+        assert!(
+            title.contains("lower is better") || title.contains("higher is better"),
+            "{title}"
+        );
+        assert!(
+            chart.contains("<div class=\"legend\"><span class=\"key\">"),
+            "a legend: {title}"
+        );
+        assert!(chart.contains("<svg"), "{title}");
+    }
+    let chart = |name: &str| -> &str {
+        let c = charts
+            .iter()
+            .find(|c| c.starts_with(&format!("\"{name}\"")))
+            .unwrap_or_else(|| panic!("a chart of {name}"));
+        &c[..c.find("</figure>").unwrap()]
+    };
+    // Axis titles with units that fit: planning times of 0.4 ms to 8.8 ms in ms.
+    for (name, x, y) in [
+        ("travel_time", "map", "travel_time [s]"),
+        ("mean_planning_time", "map", "mean_planning_time [ms]"),
+        (
+            "success_rate",
+            "success rate [%] (reached / runs)",
+            "planner",
+        ),
+    ] {
+        let t = texts(chart(name));
+        assert!(t.contains(&x) && t.contains(&y), "{name}: {t:?}");
+    }
+    // Ten runs a planner: every run a point. Travel time is read on the 29 runs that reached
+    // their goal (the page says so), the planning time on all 30.
+    assert_eq!(chart("travel_time").matches("<circle").count(), 29);
+    assert!(chart("travel_time").contains("read on runs that reached their goal"));
+    assert!(chart("travel_time").contains("1 run that did not reach its goal left out"));
+    assert_eq!(chart("mean_planning_time").matches("<circle").count(), 30);
+    assert!(chart("mean_planning_time").contains("read on every run"));
+
     // One trajectory per archived run, each named.
     assert_eq!(html.matches("class=\"trajectory\"").count(), runs.len());
-    for (robot, run, ..) in &runs {
+    for (report, _) in &runs {
         assert!(
-            html.contains(&format!("data-run=\"{robot}/{run}\"")),
-            "{robot}/{run}"
+            html.contains(&format!("data-run=\"{}/{}\"", report.robot, report.run_id)),
+            "{}/{}",
+            report.robot,
+            report.run_id
         );
     }
-    // Stretches within d_safe near the pillar are marked; the map is embedded.
-    assert!(html.contains("class=\"danger\""));
-    assert!(html.contains("data:image/png;base64,"));
+    // Small multiples: one panel per planner on the map, each with its ten paths, the map,
+    // a scale bar, starts and the goal; the collision marked in teb's panel only.
+    let panels = parts(&html, "<figure class=\"panel\"");
+    assert_eq!(panels.len(), PLANNERS.len());
+    for (panel, planner) in panels.iter().zip(PLANNERS) {
+        let panel = &panel[..panel.find("</figure>").unwrap()];
+        assert!(
+            panel.contains(&format!("data-planner=\"{planner}\"")),
+            "{planner}"
+        );
+        assert_eq!(
+            panel.matches("class=\"trajectory\"").count(),
+            TASKS,
+            "{planner}"
+        );
+        assert_eq!(
+            panel
+                .matches(&format!("data-planner=\"{planner}\" points="))
+                .count(),
+            TASKS,
+            "{planner}: its own runs only"
+        );
+        assert!(
+            panel.contains("<use href=\"#map-0\"/>"),
+            "{planner}: the map"
+        );
+        assert!(
+            panel.contains("class=\"scale\"") && panel.contains(">2 m</text>"),
+            "{planner}"
+        );
+        assert!(panel.contains("class=\"start\"") && panel.contains("class=\"goal\""));
+        // Stretches within d_safe near the pillar: halos drawn before (under) the paths.
+        let (halo, path) = (
+            panel.find("class=\"danger\"").expect("danger stretches"),
+            panel.find("class=\"trajectory\"").unwrap(),
+        );
+        assert!(halo < path, "{planner}: the halos under the paths");
+        let collisions = panel.matches("class=\"collision\"").count();
+        if planner == "teb" {
+            assert_eq!(collisions, 1, "teb's collided run");
+            assert!(panel.contains("<g class=\"collision\" data-run=\"bot-teb/teb-3\">"));
+        } else {
+            assert_eq!(collisions, 0, "{planner} did not collide");
+        }
+    }
+    assert_eq!(
+        html.matches("data:image/png;base64,").count(),
+        1,
+        "the map once"
+    );
     assert!(html.contains("Paired comparison"));
 
     // The browser.
@@ -182,7 +470,7 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
             dir.path().join("profile").display()
         ))
         .arg(format!("--screenshot={}", shot.display()))
-        .arg("--window-size=1200,3200")
+        .arg(format!("--window-size={},{}", SHOT.0, SHOT.1))
         .arg(format!("file://{}", html_path.display()))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -210,7 +498,7 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!((info.width, info.height), (1200, 3200));
+    assert_eq!((info.width, info.height), SHOT);
     let channels = info.color_type.samples();
     assert!(channels >= 3, "{:?}", info.color_type);
     let pixels: Vec<[u8; 3]> = buf[..info.buffer_size()]
@@ -225,25 +513,36 @@ fn the_html_report_renders_in_chromium_with_one_trajectory_per_run() {
     let mean = lum.iter().sum::<f64>() / lum.len() as f64;
     let var = lum.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / lum.len() as f64;
     assert!(var > 100.0, "a blank page? variance {var}");
-    // The planners' colours (dwa first, rpp second) and the danger red are drawn.
     let near = |c: [u8; 3]| {
         pixels
             .iter()
             .filter(|p| (0..3).all(|k| (p[k] as i32 - c[k] as i32).abs() <= 24))
             .count()
     };
-    let (dwa, rpp, danger) = (
+    // The planners' colours (dwa, rpp, teb in name order), the halos within d_safe and the
+    // collision's red are drawn.
+    let (dwa, rpp, teb) = (
         near([31, 119, 180]),
         near([255, 127, 14]),
-        near([218, 60, 60]),
+        near([44, 160, 44]),
     );
     assert!(
-        dwa > 200 && rpp > 200 && danger > 50,
-        "dwa {dwa}, rpp {rpp}, danger {danger}"
+        dwa > 500 && rpp > 500 && teb > 500,
+        "dwa {dwa}, rpp {rpp}, teb {teb}"
+    );
+    let (halo, collision) = (near([245, 163, 163]), near([214, 39, 40]));
+    assert!(
+        halo > 200 && collision > 20,
+        "halo {halo}, collision {collision}"
     );
     // Dark pixels of the map's walls.
     assert!(near([40, 40, 40]) > 1000, "the map image");
-    if let Ok(keep) = std::env::var("FLEET_REPORT_SCREENSHOT") {
-        let _ = std::fs::copy(&shot, keep);
-    }
+    // Nothing drawn past the page's margin at 1280 px: the rightmost columns are background.
+    let width = SHOT.0 as usize;
+    let spilled = pixels
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| i % width >= width - 12 && p.iter().any(|c| *c < 235))
+        .count();
+    assert_eq!(spilled, 0, "something drawn past the right margin");
 }
