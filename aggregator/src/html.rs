@@ -48,7 +48,7 @@ use crate::compare::{Better, Comparison, ALPHA};
 use crate::verdict::Verdict;
 
 /// The planners' colours, in name order (then again).
-const PALETTE: [(u8, u8, u8); 8] = [
+const PALETTE: [(u8, u8, u8); 14] = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),
@@ -57,6 +57,12 @@ const PALETTE: [(u8, u8, u8); 8] = [
     (227, 119, 194),
     (23, 190, 207),
     (188, 189, 34),
+    (0, 0, 128),
+    (128, 0, 0),
+    (0, 128, 128),
+    (255, 187, 120),
+    (152, 223, 138),
+    (197, 176, 213),
 ];
 
 /// The colour of collisions (and of the verdict's "worse").
@@ -246,7 +252,8 @@ table{border-collapse:collapse;margin:8px 0 16px;font-size:14px}\
 td,th{border:1px solid #ccc;padding:3px 8px;text-align:right;vertical-align:top}\
 th:first-child,td:first-child{text-align:left}\
 th{background:#f4f4f4}\
-table.comparison td:nth-child(2){text-align:left}\
+table.comparison td:nth-child(2),table.comparison th:nth-child(2){text-align:left}\
+.nw{white-space:nowrap}\
 table.settings td{text-align:left}table.settings td:first-child{color:#555;white-space:nowrap}\
 tr.significant td{background:#fff3c4;font-weight:bold}\
 #verdict{background:#f4f8fc;border:1px solid #c9d7ea;border-radius:6px;padding:4px 18px 10px;margin:16px 0}\
@@ -476,19 +483,38 @@ fn settings_section(input: &ReportInput, verdict: &Verdict) -> String {
     s
 }
 
+/// Most planners side by side in one table: more go on in further tables, so that a table
+/// fits the page.
+const TABLE_PLANNERS: usize = 7;
+
+/// The per-planner table, in parts of at most [`TABLE_PLANNERS`] planners.
 fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
-    let mut s =
-        String::from("<h2>Per planner</h2>\n<div class=\"scroll\"><table><tr><th>planner</th>");
-    for (k, p) in planners.iter().enumerate() {
-        let _ = write!(s, "<th>{}{}</th>", swatch(k), esc(p));
+    let mut s = String::from("<h2>Per planner</h2>\n");
+    let all: Vec<(usize, &str)> = planners.iter().copied().enumerate().collect();
+    for part in all.chunks(TABLE_PLANNERS) {
+        s.push_str(&planner_table_part(stats, part, planners));
+    }
+    s
+}
+
+/// One part of the per-planner table: `planners`, their units fitted to `all` planners.
+fn planner_table_part(stats: &FleetStats, planners: &[(usize, &str)], all: &[&str]) -> String {
+    let mut s = String::from("<div class=\"scroll\"><table><tr><th>planner</th>");
+    for (k, p) in planners {
+        let _ = write!(s, "<th>{}{}</th>", swatch(*k), esc(p));
     }
     s.push_str("</tr>\n");
     let row =
         |s: &mut String, name: &str, cell: &dyn Fn(&fleet_proto::stats::PlannerStats) -> String| {
             let _ = write!(s, "<tr><td>{}</td>", esc(name));
-            for p in planners {
+            for (_, p) in planners {
                 let c = stats.planner(p).map(cell).unwrap_or_default();
-                let _ = write!(s, "<td>{}</td>", esc(&c));
+                // A mean and its sd each on one line, if the column is narrow.
+                let _ = write!(
+                    s,
+                    "<td><span class=\"nw\">{}</span></td>",
+                    esc(&c).replace(" ± ", "</span> <span class=\"nw\">± ")
+                );
             }
             s.push_str("</tr>\n");
         };
@@ -511,7 +537,7 @@ fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
         },
     );
     for m in Metric::ALL {
-        let magnitude = planners
+        let magnitude = all
             .iter()
             .filter_map(|p| stats.planner(p)?.metrics.get(m).mean)
             .filter(|v| v.is_finite())
@@ -637,6 +663,7 @@ fn success_chart(stats: &FleetStats, planners: &[&str]) -> String {
             .y_desc("planner")
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))
+            .y_labels(rows.len())
             .y_label_formatter(&|v| segment_label(&names, v))
             .x_label_formatter(&|v| format!("{v:.0}"))
             .light_line_style(TRANSPARENT)
@@ -813,7 +840,12 @@ fn distribution(
         .iter()
         .map(|m| values.keys().filter(|k| k.0 == *m).count())
         .sum();
-    let width = (120 + slots as u32 * 40 + maps.len() as u32 * 20).clamp(CHART_W, CHART_WIDE);
+    // Across the page when the points need more room than a column has.
+    let width = if 120 + slots * 40 + maps.len() * 20 > CHART_W as usize {
+        CHART_WIDE
+    } else {
+        CHART_W
+    };
     let y_desc = format!("{}{}", metric.name(), unit.bracketed());
     let tick = ticks(f64::from(y0), f64::from(y1));
     let svg = svg_of((width, 330), |root| {
@@ -836,6 +868,7 @@ fn distribution(
             .y_desc(y_desc.as_str())
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))
+            .x_labels(maps.len())
             .x_label_formatter(&|v| segment_label(&names, v))
             .y_label_formatter(&|v| tick(f64::from(*v)))
             .light_line_style(TRANSPARENT)
@@ -1204,11 +1237,17 @@ fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
         } else {
             ((x1 - x0).max(y1 - y0) * 0.05).max(0.5)
         };
+        let (w, h) = (
+            ((x1 - x0) + 2.0 * margin).max(1e-6),
+            ((y1 - y0) + 2.0 * margin).max(1e-6),
+        );
+        // Panels no flatter than 4:1 and no taller than 1:2: what is drawn stays in sight.
+        let (pw, ph) = (w.max(h / 2.0), h.max(w / 4.0));
         let view = View {
-            x: x0 - margin,
-            y: -y1 - margin,
-            w: ((x1 - x0) + 2.0 * margin).max(1e-6),
-            h: ((y1 - y0) + 2.0 * margin).max(1e-6),
+            x: x0 - margin - (pw - w) / 2.0,
+            y: -y1 - margin - (ph - h) / 2.0,
+            w: pw,
+            h: ph,
         };
         let _ = writeln!(
             s,
@@ -1485,6 +1524,97 @@ mod tests {
         assert_eq!(ticks(0.0, 9.0)(-0.0), "0.0");
         assert_eq!(ticks(1e11, 1e12)(5e11), "5.00e11");
         assert_eq!(ticks(f64::NAN, 1.0)(f64::NAN), "");
+    }
+
+    /// 13 planners (one with a name made of HTML), one with 25 runs on a map (a box plot),
+    /// values not finite or beyond what the plots draw, records with odd poses, no map grid:
+    /// the page is made, its names escaped, its odd values left out and counted.
+    #[test]
+    fn odd_inputs_make_a_page_with_names_escaped_and_odd_values_left_out() {
+        use fleet_core::stats::FleetStatsOf;
+        use fleet_proto::compare::CompareQuery;
+        use fleet_proto::metrics::Metrics;
+        use fleet_proto::report::Record;
+        use fleet_proto::stats::StatsFilter;
+
+        let mut planners: Vec<String> = (0..12).map(|k| format!("p{k:02}")).collect();
+        planners.push("<b>\"x\"&</b>".into());
+        let mut reports = Vec::new();
+        let mut records = Vec::new();
+        for (p, planner) in planners.iter().enumerate() {
+            let n = if p == 0 { 25 } else { 3 };
+            for k in 0..n {
+                let odd = [f64::NAN, 1e39, f64::NEG_INFINITY, 1e200][k % 4];
+                let mut r = RunReport::builder("bot", format!("{p}-{k}"), planner.as_str())
+                    .map(if p == 1 { "<map>" } else { "hall" })
+                    .task(format!("t{k}"))
+                    .seed(1)
+                    .outcome(if k == 1 {
+                        Outcome::Collided
+                    } else {
+                        Outcome::Reached
+                    })
+                    .d_safe(if p == 2 { f64::NAN } else { 0.5 })
+                    .metrics(Metrics {
+                        travel_time: Some(10.0 + k as f64),
+                        min_obstacle_distance: Some(if k % 3 == 0 { odd } else { 0.3 }),
+                        mean_planning_time: Some(2e-6 * (1 + k) as f64),
+                        ..Metrics::default()
+                    })
+                    .build();
+                r.robot_radius = Some(if p == 3 { f64::NAN } else { 0.2 });
+                r.started_wall = Some(if p == 4 { f64::INFINITY } else { 1e9 });
+                reports.push(r);
+                for j in 0..5 {
+                    let x = if p == 5 && j == 2 { f64::NAN } else { j as f64 };
+                    records.push(LiveRecord {
+                        robot: "bot".into(),
+                        run_id: format!("{p}-{k}"),
+                        seq: 0,
+                        record: Record {
+                            t: j as f64,
+                            x: if p == 6 { x * 1e11 } else { x },
+                            y: k as f64 * 0.1,
+                            theta: 0.0,
+                            v: 0.0,
+                            omega: 0.0,
+                            d: Some(if j == 4 { 0.1 } else { odd }),
+                            c: None,
+                        },
+                    });
+                }
+            }
+        }
+        let stats = FleetStats::from_reports(&StatsFilter::default(), &reports);
+        let comparison = crate::compare::compare(&CompareQuery::default(), &reports);
+        let settings = [("aggregator".to_owned(), "<lab>".to_owned())];
+        let page = render(&ReportInput {
+            title: "t<i>",
+            reports: &reports,
+            records: &records,
+            maps: &BTreeMap::new(),
+            stats: &stats,
+            comparison: &comparison,
+            notes: &[],
+            settings: &settings,
+        });
+        assert!(!page.contains("<b>\"x\""), "a name as HTML");
+        assert!(!page.contains("<lab>") && !page.contains("<map>") && !page.contains("t<i>"));
+        assert!(page.contains("&lt;b&gt;&quot;x&quot;&amp;&lt;/b&gt;"));
+        assert!(page.contains("<section id=\"verdict\">"));
+        // min_obstacle_distance: on 9 of p00's runs and one of each other planner's, a value
+        // the plot cannot draw.
+        assert!(page.contains("21 values left out (beyond"), "{page}");
+        // Planning times of 2 µs to 50 µs.
+        assert!(page.contains("mean_planning_time [µs]"));
+        // p00's 25 runs: a box plot, the others' runs points.
+        assert!(page.contains("a box plot beyond"));
+        // One path per run (p05's NaN pose dropped, not the run); collisions marked.
+        assert_eq!(page.matches("class=\"trajectory\"").count(), reports.len());
+        assert_eq!(
+            page.matches("<g class=\"collision\"").count(),
+            planners.len()
+        );
     }
 
     #[test]
