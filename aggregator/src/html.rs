@@ -322,18 +322,24 @@ fn verdict_section(v: &Verdict, index: &dyn Fn(&str) -> usize) -> String {
             for f in findings {
                 let _ = writeln!(
                     s,
-                    "<li class=\"{class}\">{word} on <b>{}</b>: {}</li>",
+                    "<li class=\"{class}\">{word} on <b>{}</b>: {}{}</li>",
                     esc(&f.metric),
+                    // The success rate's effect is its two rates; a metric's, its median
+                    // difference.
+                    if f.metric == "success rate" {
+                        ""
+                    } else {
+                        "median Δ "
+                    },
                     esc(&f.effect)
                 );
             }
         }
-        if p.no_difference > 0 {
+        if !p.no_difference.is_empty() {
             let _ = writeln!(
                 s,
-                "<li class=\"none\">no difference shown on {} other{} ({} pairs)</li>",
-                p.no_difference,
-                if p.no_difference == 1 { "" } else { "s" },
+                "<li class=\"none\">no difference shown on {} ({} pairs)</li>",
+                esc(&p.no_difference.join(", ")),
                 p.pairs
             );
         }
