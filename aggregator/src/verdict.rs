@@ -240,11 +240,10 @@ fn too_few(c: &Comparison) -> Vec<String> {
         }
         let needed = rows.iter().filter_map(|m| m.pairs_needed).max();
         if let Some(needed) = needed.filter(|_| rows.iter().all(|m| m.pairs_needed.is_some())) {
-            let have = rows.iter().map(|m| m.pairs).max().unwrap_or(0);
             let tests = rows.iter().map(|m| m.family_tests).max().unwrap_or(0);
             out.push(format!(
-                "too few pairs: {name}: {have} pairs cannot reach p < {ALPHA} over {tests} \
-                 tests; about {needed} would be needed"
+                "too few pairs: {name}: too few pairs differ for any test of {tests} to reach \
+                 p < {ALPHA}; about {needed} differing pairs would be needed"
             ));
         }
     }
@@ -388,7 +387,7 @@ mod tests {
         assert!(
             lines
                 .iter()
-                .any(|l| l.contains("cannot reach p < 0.05") && l.contains("would be needed")),
+                .any(|l| l.contains("to reach p < 0.05") && l.contains("would be needed")),
             "{lines:#?}"
         );
         assert!(
