@@ -384,10 +384,12 @@ mod tests {
         let c = compare(&CompareQuery::default(), &reports);
         let v = Verdict::of(&c);
         let lines = v.lines(100);
+        let text = lines.join(" ");
         assert!(
-            lines
-                .iter()
-                .any(|l| l.contains("to reach p < 0.05") && l.contains("would be needed")),
+            text.contains(
+                "too few pairs: travel_time: too few pairs differ for any test of 1 to reach \
+                 p < 0.05; about 6       differing pairs would be needed"
+            ),
             "{lines:#?}"
         );
         assert!(
