@@ -121,18 +121,8 @@ fn counts(p: &PlannerStats) -> [String; 7] {
 }
 
 fn rows(stats: &FleetStats) -> (Vec<String>, Vec<Vec<String>>) {
-    let mut head: Vec<String> = [
-        "planner",
-        "runs",
-        "robots",
-        "reached",
-        "collided",
-        "timeout",
-        "aborted",
-        "success [95% CI]",
-    ]
-    .map(str::to_owned)
-    .to_vec();
+    let mut head: Vec<String> = vec!["planner".to_owned()];
+    head.extend(COUNT_ROWS.map(str::to_owned));
     head.extend(Metric::ALL.map(|m| format!("{} [{}]", m.name(), m.unit())));
     let rows = stats
         .planners

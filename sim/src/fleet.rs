@@ -105,6 +105,17 @@ pub struct SimRobot {
     pub goals: Goals,
 }
 
+impl SimRobot {
+    /// The episode settings of the robot's `k`-th task: its own, with that run's seed.
+    pub fn episode_of(&self, k: usize) -> EpisodeConfig {
+        let mut config = self.episode;
+        if let Some(&seed) = self.seeds.get(k) {
+            config.noise.seed = seed;
+        }
+        config
+    }
+}
+
 /// How the simulator sends each episode's goal.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Goals {
@@ -449,10 +460,7 @@ pub async fn drive(
     };
     let mut statuses: Vec<ros::GoalStatus> = Vec::new();
     for (k, task) in robot.tasks.iter().enumerate() {
-        let mut config = robot.episode;
-        if let Some(&seed) = robot.seeds.get(k) {
-            config.noise.seed = seed;
-        }
+        let config = robot.episode_of(k);
         let mut episode =
             Episode::with_planner(robot.map.clone(), task, robot.planner, robot.limits, config)?;
         let run_start = sim;

@@ -118,9 +118,11 @@ fn truth() -> Vec<Vec<Truth>> {
     let r = robot(1.0);
     r.tasks
         .iter()
-        .map(|task| {
-            let mut e = Episode::with_planner(r.map.clone(), task, r.planner, r.limits, r.episode)
-                .expect("episode");
+        .enumerate()
+        .map(|(k, task)| {
+            let mut e =
+                Episode::with_planner(r.map.clone(), task, r.planner, r.limits, r.episode_of(k))
+                    .expect("episode");
             let mut ticks = Vec::new();
             loop {
                 let people = e.crowd().people().iter().map(|p| p.position).collect();

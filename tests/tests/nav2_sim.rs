@@ -61,13 +61,14 @@ fn expected(robot: &SimRobot, field: &DistanceField, compute: &[f64]) -> Vec<Vec
     robot
         .tasks
         .iter()
-        .map(|task| {
+        .enumerate()
+        .map(|(k, task)| {
             let mut e = Episode::with_planner(
                 robot.map.clone(),
                 task,
                 robot.planner,
                 robot.limits,
-                robot.episode,
+                robot.episode_of(k),
             )
             .expect("episode");
             let mut records = Vec::new();
