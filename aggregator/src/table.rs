@@ -8,7 +8,7 @@ use fleet_edge::format::{csv_text, fitting, machine, number, visible};
 use fleet_proto::groups::{GroupStats, GroupedStats};
 use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
 
-use crate::compare::{Better, Comparison, Family};
+use crate::compare::{Better, Comparison};
 use fleet_proto::stats::{FleetStats, PlannerStats, RunsRead, StatsFilter};
 use fleet_proto::summary::MetricSummary;
 
@@ -185,14 +185,19 @@ fn metric_row(metric: AnyMetric, summaries: &[&MetricSummary]) -> (String, Vec<S
         })
         .collect();
     (
-        format!("{}{} {}", metric.name(), unit.bracketed(), arrow(metric)),
+        format!(
+            "{}{} {}",
+            metric.name(),
+            unit.bracketed(),
+            arrow(metric.lower_is_better())
+        ),
         cells,
     )
 }
 
-/// `↓` for a metric where lower is better, `↑` where higher is.
-fn arrow(metric: AnyMetric) -> &'static str {
-    if metric.lower_is_better() {
+/// `↓` where lower is better, `↑` where higher is.
+fn arrow(lower_is_better: bool) -> &'static str {
+    if lower_is_better {
         "↓"
     } else {
         "↑"
@@ -511,7 +516,7 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
                 c.runs_with_task,
                 c.runs_with_derived_task,
                 c.seed,
-                family_name(c)
+                crate::verdict::family_words(c)
             ));
             out
         }
@@ -595,15 +600,6 @@ fn comparison_as(format: StatsFormat, c: &Comparison) -> String {
     }
 }
 
-/// The correction's family as the outputs name it.
-fn family_name(c: &Comparison) -> String {
-    match c.family {
-        Family::Metric => "Holm within each metric".to_owned(),
-        Family::All => format!("Holm over all {} tests", c.tests),
-        Family::Bh => "Benjamini-Hochberg within each metric".to_owned(),
-    }
-}
-
 /// The terminal's comparison: the verdict in words, then per planner a table of one row per
 /// metric within [`TABLE_WIDTH`] columns, each difference in the unit that fits it, each
 /// metric with its direction; the raw p-values and rank-biserial correlations are in the
@@ -648,7 +644,7 @@ fn comparison_table(c: &Comparison, base: &str) -> String {
                 .map(f64::abs)
                 .fold(0.0, f64::max);
             let unit = fitting(&m.unit, magnitude);
-            let arrow = if m.lower_is_better { "↓" } else { "↑" };
+            let arrow = arrow(m.lower_is_better);
             let diff = match (m.median_difference, m.median_difference_ci95) {
                 (Some(d), Some([lo, hi])) => format!(
                     "{} [{}, {}]{}",
@@ -707,7 +703,7 @@ fn comparison_table(c: &Comparison, base: &str) -> String {
         c.runs,
         c.runs_with_task,
         c.runs_with_derived_task,
-        family_name(c)
+        crate::verdict::family_words(c)
     ));
     out
 }

@@ -7,7 +7,6 @@
 
 use fleet_edge::format::{fitting, visible};
 use fleet_proto::compare::{Better, Comparison, Family, MetricComparison, ALPHA};
-use fleet_proto::metrics::AnyMetric;
 use fleet_proto::stats::RunsRead;
 
 /// One metric on which a planner differs from the baseline at the answer's level.
@@ -209,8 +208,8 @@ fn effect(m: &MetricComparison) -> String {
     s
 }
 
-/// The family of the correction, in words.
-fn family_words(c: &Comparison) -> String {
+/// The family of the correction, in words: what every output says it corrected over.
+pub fn family_words(c: &Comparison) -> String {
     match c.family {
         Family::Metric => "Holm within each metric".to_owned(),
         Family::All => format!("Holm over all {} tests", c.tests),
@@ -294,14 +293,6 @@ fn wrap(out: &mut Vec<String>, text: &str, indent: &str, width: usize) {
     }
     if !empty {
         out.push(line);
-    }
-}
-
-/// The metric `name`'s direction, for people: `lower is better` or `higher is better`.
-pub fn direction(name: &str) -> &'static str {
-    match AnyMetric::from_name(name) {
-        Some(m) if !m.lower_is_better() => "higher is better",
-        _ => "lower is better",
     }
 }
 
