@@ -181,6 +181,13 @@ struct TrackerArgs {
     /// contacts by distance].
     #[arg(long)]
     contact_topic: Option<String>,
+    /// The people the robot's tracker sees (people_msgs/People): the social metrics are
+    /// measured against them.
+    #[arg(long, default_value = "people")]
+    people_topic: String,
+    /// A person's radius for the social metrics' edge-to-edge distances, metres.
+    #[arg(long, default_value_t = fleet_core::social::DEFAULT_PERSON_RADIUS, value_name = "M")]
+    person_radius: f64,
 }
 
 fn parse_label(text: &str) -> Result<(String, String), String> {
@@ -205,6 +212,7 @@ impl TrackerArgs {
         tracker.reference_speed = self.reference_speed;
         tracker.runs_from = self.runs_from;
         tracker.contact_sensor = self.contact_topic.is_some();
+        tracker.person_radius = self.person_radius;
         tracker
     }
 
@@ -226,6 +234,7 @@ impl TrackerArgs {
             plan: self.plan_topic.clone(),
             cmd_vel_nav: self.cmd_vel_nav_topic.clone(),
             contact: self.contact_topic.clone().unwrap_or_default(),
+            people: self.people_topic.clone(),
         }
     }
 

@@ -133,6 +133,7 @@ impl TestRobot {
             // The stamp as the wire carries it, in whole nanoseconds.
             let t = ros::Time::from_seconds(self.t).seconds();
             self.expected.push(Record {
+                people: Vec::new(),
                 t,
                 x,
                 y,
@@ -839,6 +840,7 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
     for k in 0..3 {
         let t = 100.0 + k as f64;
         let r = Record {
+            people: Vec::new(),
             t,
             x: k as f64,
             y: 5.0,

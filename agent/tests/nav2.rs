@@ -431,6 +431,7 @@ impl Nav2Robot {
                     Measure::Scan => self.scan_d,
                 };
                 self.expected.push(Record {
+                    people: Vec::new(),
                     // The stamp as the wire carries it, in whole nanoseconds.
                     t: ros::Time::from_seconds(t).seconds(),
                     x: here.x,

@@ -207,6 +207,7 @@ fn interrupted_run(run_id: &str) -> ActiveRun {
     for k in 0..3 {
         let t = 100.0 + k as f64;
         let record = fleet_core::metrics::Record {
+            people: Vec::new(),
             t,
             x: k as f64,
             y: 0.0,

@@ -179,6 +179,7 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
                 let v = 0.5 + 0.001 * k as f64;
                 let st = ros::Time::from_seconds(stamp).seconds();
                 runs[run].push(Record {
+                    people: Vec::new(),
                     t: st,
                     x,
                     y,
@@ -341,6 +342,7 @@ fn a_nav2_bag_replays_through_tf_and_the_local_costmap() {
             bag.write("/bot/cmd_vel", stamp, &ros::encode(&cmd).unwrap());
             if !reached {
                 expected.push(Record {
+                    people: Vec::new(),
                     t: ros::Time::from_seconds(stamp).seconds(),
                     x: map_pose.translation.x,
                     y: map_pose.translation.y,

@@ -44,6 +44,7 @@ fn batches(records: usize) -> Vec<SampleBatch> {
                     .map(|k| {
                         let t = 1_800_000_000.0 + (seq as f64 * BATCH as f64 + k as f64) * 0.05;
                         Record {
+                            people: Vec::new(),
                             t,
                             x: (t * 0.1).sin() * 10.0,
                             y: (t * 0.1).cos() * 10.0,

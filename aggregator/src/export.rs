@@ -305,6 +305,7 @@ mod tests {
             run_id: "r-1".into(),
             seq: 3,
             record: Record {
+                people: Vec::new(),
                 t: 1.5,
                 x: 2.0,
                 y: -1.0,

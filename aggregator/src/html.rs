@@ -1578,6 +1578,7 @@ mod tests {
                         run_id: format!("{p}-{k}"),
                         seq: 0,
                         record: Record {
+                            people: Vec::new(),
                             t: j as f64,
                             x: if p == 6 { x * 1e11 } else { x },
                             y: k as f64 * 0.1,

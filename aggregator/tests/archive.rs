@@ -48,6 +48,7 @@ fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {
         seq,
         records: (0..n)
             .map(|k| Record {
+                people: Vec::new(),
                 t: 1_800_000_000.0 + seq as f64 * 10.0 + k as f64 * 0.1,
                 x: k as f64,
                 y: -(k as f64),

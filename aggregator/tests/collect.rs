@@ -29,6 +29,7 @@ fn batch(robot: &str, run_id: &str, seq: u64, n: usize) -> SampleBatch {
         seq,
         records: (0..n)
             .map(|k| Record {
+                people: Vec::new(),
                 t: 100.0 + k as f64,
                 x: k as f64,
                 y: 0.0,

@@ -61,6 +61,7 @@ fn along(n: usize, t0: f64, path: impl Fn(f64) -> (f64, f64)) -> Vec<Record> {
         .map(|k| {
             let (x, y) = path(k as f64 / n as f64);
             Record {
+                people: Vec::new(),
                 t: t0 + k as f64 * 0.25,
                 x,
                 y,

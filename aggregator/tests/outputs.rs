@@ -49,6 +49,7 @@ fn records(robot: &str, run: &str) -> SampleBatch {
         seq: 0,
         records: (0..=10)
             .map(|k| Record {
+                people: Vec::new(),
                 t: k as f64,
                 x: k as f64 * 0.5,
                 y: 0.0,

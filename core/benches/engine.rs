@@ -37,6 +37,7 @@ fn bench(c: &mut Criterion) {
             t += 0.05;
             let d = field.sample(Point2::new(black_box(x), black_box(y)));
             let r = Record {
+                people: Vec::new(),
                 t,
                 x,
                 y,

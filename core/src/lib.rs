@@ -39,7 +39,7 @@
 //! for k in 0..=20 {
 //!     let (t, x, y) = (k as f64 * 0.1, 0.15 + k as f64 * 0.1, 0.55);
 //!     let d = field.sample(Point2::new(x, y));
-//!     engine.push(&Record { t, x, y, theta: 0.0, v: 1.0, omega: 0.0, d, c: Some(0.002) })?;
+//!     engine.push(&Record { people: Vec::new(), t, x, y, theta: 0.0, v: 1.0, omega: 0.0, d, c: Some(0.002) })?;
 //! }
 //! let m = engine.metrics();
 //! assert!((m.travel_time.unwrap() - 2.0).abs() < 1e-9);
@@ -56,6 +56,7 @@ pub mod nav2;
 pub mod reference;
 pub mod runlog;
 pub mod runs;
+pub mod social;
 pub mod stats;
 pub mod tf;
 pub mod topics;

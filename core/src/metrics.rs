@@ -28,7 +28,7 @@
 //!
 //! let mut engine = MetricsEngine::new(0.5).unwrap();
 //! for (t, x, d) in [(0.0, 0.0, 1.0), (1.0, 1.0, 0.4), (2.0, 2.0, 0.3), (3.0, 3.0, 1.0)] {
-//!     let record = Record { t, x, y: 0.0, theta: 0.0, v: 1.0, omega: 0.0, d: Some(d), c: Some(0.01) };
+//!     let record = Record { people: Vec::new(), t, x, y: 0.0, theta: 0.0, v: 1.0, omega: 0.0, d: Some(d), c: Some(0.01) };
 //!     engine.push(&record).unwrap();
 //! }
 //! let m = engine.metrics();
@@ -39,6 +39,8 @@
 //! ```
 
 use fleet_proto::metrics::{ExtraMetrics, Metrics};
+
+use crate::social::SocialState;
 /// One local-planning call: the robot's state when a velocity command was issued, the fields
 /// of an MRPB log line. The wire's type: what the engine takes is what the agent publishes
 /// live and what the archive keeps.
@@ -68,6 +70,13 @@ pub fn check(record: &Record) -> Result<(), Rejection> {
                 return Err(Rejection::NonFinite { field: name });
             }
         }
+    }
+    let people_finite = r
+        .people
+        .iter()
+        .all(|p| p.x.is_finite() && p.y.is_finite() && p.vx.is_finite() && p.vy.is_finite());
+    if !people_finite {
+        return Err(Rejection::NonFinite { field: "people" });
     }
     Ok(())
 }
@@ -115,6 +124,8 @@ pub enum SettingsError {
     DSafe(f64),
     #[error("the robot radius must be a finite distance above 0 m, got {0}")]
     RobotRadius(f64),
+    #[error("the person radius must be a finite distance of at least 0 m, got {0}")]
+    PersonRadius(f64),
 }
 
 /// The streaming evaluator of one run. Its whole state is a few numbers; it serialises, so a
@@ -143,6 +154,9 @@ pub struct MetricsEngine {
     /// The state of the extra metrics (absent in checkpoints of earlier agents).
     #[serde(default)]
     extra: ExtraState,
+    /// The social metrics' state (absent in checkpoints of earlier agents).
+    #[serde(default)]
+    social: SocialState,
 }
 
 /// Speed below which the robot counts as stopped (`stop_time`), m/s.
@@ -272,7 +286,24 @@ impl MetricsEngine {
             velocity_sum: 0.0,
             overflowed: Overflowed::default(),
             extra: ExtraState::default(),
+            social: SocialState::default(),
         })
+    }
+
+    /// The people's radius of the social metrics, metres (finite, at least 0); by default
+    /// [`DEFAULT_PERSON_RADIUS`](crate::social::DEFAULT_PERSON_RADIUS). Set before the first
+    /// record.
+    pub fn set_person_radius(&mut self, person_radius: f64) -> Result<(), SettingsError> {
+        if !(person_radius.is_finite() && person_radius >= 0.0) {
+            return Err(SettingsError::PersonRadius(person_radius));
+        }
+        self.social = SocialState::new(person_radius);
+        Ok(())
+    }
+
+    /// The people's radius of the social metrics, metres.
+    pub fn person_radius(&self) -> f64 {
+        self.social.person_radius()
     }
 
     /// An engine that also counts contacts (`collisions`): records with `d` below
@@ -332,6 +363,8 @@ impl MetricsEngine {
 
         let p = [r.x, r.y];
         self.push_extra(r);
+        let radius = self.extra.robot_radius.unwrap_or(0.0);
+        self.social.push(r, self.last_time(), radius);
         if self.n == 0 {
             self.t_first = r.t;
         } else {
@@ -409,8 +442,9 @@ impl MetricsEngine {
     }
 
     /// The extra metrics of the records so far that need nothing but the records:
-    /// `path_length`, `jerk`, `angle_over_length`, `stop_time` and `collisions` (the latter
-    /// only for an engine made [`with_robot_radius`](Self::with_robot_radius)).
+    /// `path_length`, `jerk`, `angle_over_length`, `stop_time`, `collisions` (only for an
+    /// engine made [`with_robot_radius`](Self::with_robot_radius)) and the social metrics
+    /// ([`crate::social`]; without a robot radius the robot counts as a point).
     /// `path_efficiency` and `barn_score` need the reference path: [`complete_extra`].
     pub fn extra_metrics(&self) -> ExtraMetrics {
         if self.n == 0 {
@@ -418,7 +452,7 @@ impl MetricsEngine {
         }
         let e = &self.extra;
         let ok = !e.overflowed;
-        ExtraMetrics {
+        let mut extra = ExtraMetrics {
             path_length: finite(ok.then_some(e.path_length)),
             path_efficiency: None,
             barn_score: None,
@@ -427,7 +461,11 @@ impl MetricsEngine {
             stop_time: finite(ok.then_some(e.stop_time)),
             collisions: e.sensed_contacts.or(e.robot_radius.map(|_| e.contacts)),
             recoveries: None,
-        }
+            ..ExtraMetrics::default()
+        };
+        let travel_time = self.t_last - self.t_first;
+        self.social.fill(&mut extra, travel_time, self.t_last);
+        extra
     }
 
     /// From now on a record is a contact only when its `d` is below the robot's radius by
@@ -517,6 +555,7 @@ mod tests {
 
     fn rec(t: f64, x: f64, y: f64, v: f64, d: f64, c: f64) -> Record {
         Record {
+            people: Vec::new(),
             t,
             x,
             y,
@@ -670,6 +709,7 @@ mod tests {
     fn no_planner_timing_leaves_mean_planning_time_absent() {
         let rs = [
             Record {
+                people: Vec::new(),
                 t: 0.0,
                 x: 0.0,
                 y: 0.0,
@@ -680,6 +720,7 @@ mod tests {
                 c: None,
             },
             Record {
+                people: Vec::new(),
                 t: 1.0,
                 x: 0.0,
                 y: 0.0,
@@ -699,6 +740,7 @@ mod tests {
     fn timing_from_some_records_is_averaged_over_those() {
         let rs = [
             Record {
+                people: Vec::new(),
                 t: 0.0,
                 x: 0.0,
                 y: 0.0,
@@ -709,6 +751,7 @@ mod tests {
                 c: None,
             },
             Record {
+                people: Vec::new(),
                 t: 1.0,
                 x: 0.0,
                 y: 0.0,
@@ -719,6 +762,7 @@ mod tests {
                 c: Some(0.2),
             },
             Record {
+                people: Vec::new(),
                 t: 2.0,
                 x: 0.0,
                 y: 0.0,
@@ -736,6 +780,7 @@ mod tests {
     fn no_obstacle_means_no_minimum_and_no_danger() {
         let rs = [
             Record {
+                people: Vec::new(),
                 t: 0.0,
                 x: 0.0,
                 y: 0.0,
@@ -746,6 +791,7 @@ mod tests {
                 c: Some(0.1),
             },
             Record {
+                people: Vec::new(),
                 t: 1.0,
                 x: 0.0,
                 y: 0.0,
@@ -768,15 +814,16 @@ mod tests {
             rec(1.0, 1.0, 0.0, 1.0, 0.4, 0.1),
             rec(2.0, 2.0, 0.5, 1.0, 0.3, 0.1),
         ];
-        let mut bad = vec![good[0], good[1]];
+        let mut bad = vec![good[0].clone(), good[1].clone()];
         bad.push(rec(f64::NAN, 9.0, 9.0, 9.0, 0.0, 9.0)); // non-finite t
         bad.push(Record {
+            people: Vec::new(),
             d: Some(f64::INFINITY),
             ..rec(1.5, 9.0, 9.0, 9.0, 0.0, 9.0)
         }); // non-finite d
         bad.push(rec(1.0, 9.0, 9.0, 9.0, 0.0, 9.0)); // same time as the previous
         bad.push(rec(0.5, 9.0, 9.0, 9.0, 0.0, 9.0)); // time going backwards
-        bad.push(good[2]);
+        bad.push(good[2].clone());
         let (m_good, _) = run(0.5, &good);
         let (m_bad, e) = run(0.5, &bad);
         assert_eq!(m_bad, m_good);
@@ -814,6 +861,7 @@ mod tests {
         );
         let err = e
             .push(&Record {
+                people: Vec::new(),
                 t: 3.0,
                 x: 0.0,
                 y: f64::NAN,
@@ -872,6 +920,7 @@ mod tests {
 
     fn rec_full(t: f64, x: f64, y: f64, theta: f64, v: f64, d: f64) -> Record {
         Record {
+            people: Vec::new(),
             t,
             x,
             y,

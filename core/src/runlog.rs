@@ -44,7 +44,7 @@ pub enum LogFormat {
 }
 
 /// One record of a log and the line it came from (1-based).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LogRecord {
     pub line: u64,
     pub record: Record,
@@ -259,6 +259,7 @@ fn mrpb_records(
             }
         }
         let record = Record {
+            people: Vec::new(),
             t: v[0],
             x: v[1],
             y: v[2],
@@ -329,6 +330,7 @@ fn csv_records(
         }
         let n = |k: usize| v[k].unwrap_or(f64::NAN);
         let record = Record {
+            people: Vec::new(),
             t: n(0),
             x: n(1),
             y: n(2),
@@ -357,7 +359,7 @@ mod tests {
         assert_eq!(recs.len(), 2);
         assert_eq!(recs[0].line, 3);
         assert_eq!(recs[1].line, 5);
-        let r = recs[1].record;
+        let r = recs[1].record.clone();
         assert_eq!(
             (r.t, r.x, r.y, r.theta, r.v, r.omega),
             (9.0, 10.0, 11.0, 12.0, 13.0, 14.0)
@@ -408,7 +410,7 @@ mod tests {
         assert_eq!(recs.len(), 2);
         assert_eq!(recs[0].line, 3);
         assert_eq!(recs[1].line, 4);
-        let (a, b) = (recs[0].record, recs[1].record);
+        let (a, b) = (recs[0].record.clone(), recs[1].record.clone());
         assert_eq!(
             (a.t, a.x, a.y, a.v, a.d, a.c),
             (0.5, 1.0, 2.0, 0.3, Some(0.9), None)

@@ -36,8 +36,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use fleet_proto::report::{
-    ContactCounting, GoalSource, Nav2Run, Outcome, Pose2D, RunEvent, RunEventKind, RunReport,
-    RunSources, RunsFrom, SampleBatch,
+    ContactCounting, GoalSource, Nav2Run, Outcome, Person, Pose2D, RunEvent, RunEventKind,
+    RunReport, RunSources, RunsFrom, SampleBatch,
 };
 pub use fleet_proto::report::{DistanceSource, PoseSource};
 use serde::{Deserialize, Serialize};
@@ -47,7 +47,7 @@ use crate::geometry::{self, Point2, Pose2};
 use crate::metrics::{MetricsEngine, Record, Rejection, SettingsError};
 use crate::nav2::{FollowedGoal, GoalChange, GoalEnd, GoalFollower};
 use crate::tf::{self, TfBuffer, TfConfig, TfInsertError};
-use crate::topics::{Input, StampedTransform, Topic};
+use crate::topics::{Input, PersonSeen, StampedTransform, Topic};
 
 /// How far back a robot's clock must go to be a new clock rather than jitter, seconds.
 pub const CLOCK_RESET: f64 = 1.0;
@@ -99,6 +99,8 @@ pub struct TrackerConfig {
     /// Whether the robot has a contact sensor (the contact topic): then `collisions` counts
     /// its contacts.
     pub contact_sensor: bool,
+    /// The people's radius of the social metrics, metres (`--person-radius`).
+    pub person_radius: f64,
 }
 
 /// What begins and ends runs (`fleet-agent run --runs-from`).
@@ -181,6 +183,7 @@ impl TrackerConfig {
             reference_speed: DEFAULT_REFERENCE_SPEED,
             runs_from: RunsFromSetting::Auto,
             contact_sensor: false,
+            person_radius: crate::social::DEFAULT_PERSON_RADIUS,
         }
     }
 
@@ -394,6 +397,7 @@ impl ActiveRun {
             reference_length: self.reference_length,
             robot_radius: self.engine.robot_radius(),
             reference_speed: Some(reference_speed),
+            person_radius: Some(self.engine.person_radius()),
             reference_unavailable: None,
             runs_from: self.runs_from,
             goal_source,
@@ -525,6 +529,8 @@ pub struct RunTracker {
     costmap: Option<Field>,
     /// The latest scan's distance (`None` inside: no valid beam), its stamp and frame.
     scan: Option<(f64, String, Option<f64>)>,
+    /// The latest people message, in the map frame, with its stamp.
+    people: Option<(f64, Vec<Person>)>,
     tf: TfBuffer,
     /// The latest stamp of the robot's clock seen since the last reset.
     clock: Option<f64>,
@@ -552,6 +558,12 @@ pub struct RunTracker {
     map_identity: Option<String>,
 }
 
+/// A generous estimate of a record's size in a batch's JSON, bytes: 200 for its own fields
+/// (about 120 in fact), 100 per person.
+fn record_bytes(r: &Record) -> usize {
+    200 + 100 * r.people.len()
+}
+
 /// Which kind of input [`RunTracker::handle`] is given, where its fields alone do not say.
 enum InputKind {
     ControllerCommand,
@@ -569,7 +581,8 @@ struct Located<'a> {
 impl RunTracker {
     /// A tracker with `config`, checked.
     pub fn new(config: TrackerConfig) -> Result<RunTracker, TrackerError> {
-        MetricsEngine::with_robot_radius(config.d_safe, config.robot_radius)?;
+        MetricsEngine::with_robot_radius(config.d_safe, config.robot_radius)?
+            .set_person_radius(config.person_radius)?;
         fleet_proto::task::check_labels(&config.labels)?;
         for (name, value) in [
             ("reference speed", config.reference_speed),
@@ -591,6 +604,7 @@ impl RunTracker {
             map: None,
             costmap: None,
             scan: None,
+            people: None,
             clock: None,
             run: None,
             pending: Vec::new(),
@@ -1066,10 +1080,64 @@ impl RunTracker {
                 self.clock(stamp, &mut out);
                 self.scan(stamp, frame, &points);
             }
+            Input::People {
+                stamp,
+                frame,
+                people,
+            } => self.people(stamp, &frame, &people),
             Input::Costmap { stamp, .. } => out = self.costmap_arrived(stamp),
             Input::Map { .. } => {}
         }
         out
+    }
+
+    /// A people message: its people brought into the map frame through TF at its stamp
+    /// (positions as points, velocities as vectors: rotated, as tf2 transforms a vector), kept
+    /// as the latest. Its stamp is not a reading of the robot's clock (a tracker may stamp
+    /// with its own); a stamp of zero is taken as the clock's latest reading. A message TF
+    /// cannot place is refused and counted.
+    fn people(&mut self, stamp: f64, frame: &str, people: &[PersonSeen]) {
+        let stamp = if stamp == 0.0 {
+            self.clock.unwrap_or(0.0)
+        } else {
+            stamp
+        };
+        if !stamp.is_finite() || people.len() > fleet_proto::bounds::MAX_PEOPLE {
+            self.reject_message(Topic::People);
+            return;
+        }
+        let frame = tf::frame_name(frame);
+        let map = self.map_frame();
+        let to_map = if frame.is_empty() || frame == map {
+            Ok(tf::Transform3::identity())
+        } else {
+            self.tf.lookup(map, frame, stamp)
+        };
+        let Ok(to_map) = to_map else {
+            self.reject_message(Topic::People);
+            return;
+        };
+        let in_map: Vec<Person> = people
+            .iter()
+            .map(|p| {
+                let q = to_map * nalgebra::Point3::new(p.position.x, p.position.y, 0.0);
+                let v = to_map * nalgebra::Vector3::new(p.velocity.x, p.velocity.y, 0.0);
+                Person {
+                    x: q.x,
+                    y: q.y,
+                    vx: v.x,
+                    vy: v.y,
+                }
+            })
+            .collect();
+        if in_map
+            .iter()
+            .any(|p| ![p.x, p.y, p.vx, p.vy].iter().all(|x| x.is_finite()))
+        {
+            self.reject_message(Topic::People);
+            return;
+        }
+        self.people = Some((stamp, in_map));
     }
 
     /// A costmap stamped `stamp` arrived (its field is being built): its stamp is a reading of
@@ -1196,7 +1264,17 @@ impl RunTracker {
         if self.pending.is_empty() {
             return None;
         }
-        let n = self.pending.len().min(self.config.max_batch);
+        // At most `max_batch` records, and about half the bytes a batch may have (records
+        // with many people are large).
+        let mut n = 0;
+        let mut bytes = 0;
+        for r in self.pending.iter().take(self.config.max_batch) {
+            bytes += record_bytes(r);
+            if n > 0 && bytes > fleet_proto::bounds::MAX_BATCH_BYTES / 2 {
+                break;
+            }
+            n += 1;
+        }
         let records: Vec<Record> = self.pending.drain(..n).collect();
         // The wall clock of the last message handled, against the newest record's time.
         let wall_offset = match (run.last_wall, records.last()) {
@@ -1359,7 +1437,14 @@ impl RunTracker {
         };
         let t = stamp.unwrap_or(stamp_of_pose);
         let p = Point2::from(map_pose.translation.vector);
+        // The people of the latest people message, unless it is older (or newer) than the
+        // maximum pose age.
+        let people = match &self.people {
+            Some((seen, people)) if (t - seen).abs() <= self.config.max_pose_age => people.clone(),
+            _ => Vec::new(),
+        };
         let record = Record {
+            people,
             t,
             x: p.x,
             y: p.y,
@@ -1403,6 +1488,7 @@ impl RunTracker {
         let task = self.run_task(next_task);
         let mut engine =
             MetricsEngine::with_robot_radius(self.config.d_safe, self.config.robot_radius)
+                .and_then(|mut e| e.set_person_radius(self.config.person_radius).map(|()| e))
                 .unwrap_or_else(|_| unreachable!("checked in new"));
         if self.config.contact_sensor {
             engine.use_contact_sensor();
@@ -2468,7 +2554,7 @@ mod tests {
         let mut out = feed(&mut t, vec![goal_at(10.0, "map", 5.0, 5.0)]);
         out.extend(nav2_step(&mut t, 10.0, 1.0, 0.0));
         out.extend(t.shutdown());
-        let rec = records_of(&out)[0];
+        let rec = records_of(&out)[0].clone();
         // As it is: (1, 0), not the map pose.
         assert_eq!((rec.x, rec.y), (1.0, 0.0));
         assert_eq!(
@@ -2680,7 +2766,7 @@ mod tests {
         t.set_costmap_field("odom", 10.0, field.clone());
         out.extend(nav2_step(&mut t, 10.1, 1.0, 0.0));
         out.extend(t.shutdown());
-        let rec = records_of(&out)[0];
+        let rec = records_of(&out)[0].clone();
         let want = field.sample(Point2::new(1.0, 0.0)).unwrap();
         assert!((want - 1.05_f64.hypot(0.05)).abs() < 0.02);
         assert_eq!(rec.d, Some(want));
@@ -2721,7 +2807,7 @@ mod tests {
         };
         out.extend(feed(&mut t, vec![scan, cmd()]));
         out.extend(t.shutdown());
-        let rec = records_of(&out)[0];
+        let rec = records_of(&out)[0].clone();
         assert!(
             (rec.d.unwrap() - 0.2_f64.hypot(1.0)).abs() < 1e-12,
             "{rec:?}"
@@ -2755,7 +2841,7 @@ mod tests {
             ],
         );
         out.extend(t.shutdown());
-        let rec = records_of(&out)[0];
+        let rec = records_of(&out)[0].clone();
         assert_eq!((rec.x, rec.y, rec.v), (4.0, 6.0, 0.3));
         assert!((rec.theta - 1.0).abs() < 1e-12);
     }

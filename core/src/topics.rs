@@ -49,10 +49,12 @@ pub enum Topic {
     /// A contact sensor: `std_msgs/Bool`, `ros_gz_interfaces/Contacts` or
     /// `gazebo_msgs/ContactsState` (told apart by their bytes).
     Contact,
+    /// `people_msgs/msg/People`: the people the robot's tracker sees.
+    People,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 18] = [
+    pub const ALL: [Topic; 19] = [
         Topic::Odometry,
         Topic::CmdVel,
         Topic::Map,
@@ -71,6 +73,7 @@ impl Topic {
         Topic::Plan,
         Topic::ControllerCmdVel,
         Topic::Contact,
+        Topic::People,
     ];
 
     /// The short name used in counters and reports.
@@ -94,6 +97,7 @@ impl Topic {
             Topic::Plan => "plan",
             Topic::ControllerCmdVel => "cmd_vel_nav",
             Topic::Contact => "contact",
+            Topic::People => "people",
         }
     }
 
@@ -140,6 +144,7 @@ pub struct TopicNames {
     /// nav2's controller's own commands (Jazzy and later).
     pub cmd_vel_nav: String,
     pub contact: String,
+    pub people: String,
 }
 
 impl Default for TopicNames {
@@ -161,6 +166,7 @@ impl Default for TopicNames {
             plan: "plan".into(),
             cmd_vel_nav: "cmd_vel_nav".into(),
             contact: "bumper".into(),
+            people: "people".into(),
         }
     }
 }
@@ -187,6 +193,7 @@ impl TopicNames {
             Topic::Plan => &self.plan,
             Topic::ControllerCmdVel => &self.cmd_vel_nav,
             Topic::Contact => &self.contact,
+            Topic::People => &self.people,
         }
     }
 
@@ -429,6 +436,22 @@ pub enum Input {
         stamp: Option<f64>,
         touching: bool,
     },
+    /// The people a tracker sees, in `frame` at `stamp`: at most
+    /// [`fleet_proto::bounds::MAX_PEOPLE`], each named in at most
+    /// [`fleet_proto::bounds::MAX_NAME`] bytes.
+    People {
+        stamp: f64,
+        frame: String,
+        people: Vec<PersonSeen>,
+    },
+}
+
+/// A person of a people message, in the message's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PersonSeen {
+    pub position: Point2<f64>,
+    /// Metres per second.
+    pub velocity: nalgebra::Vector2<f64>,
 }
 
 /// Why a message was refused.
@@ -529,6 +552,55 @@ fn decode_run_event(payload: &[u8], encoding: &str) -> Result<RunEvent, InputErr
     } else {
         serde_json::from_slice(payload).map_err(json)
     }
+}
+
+/// A people message: at most [`fleet_proto::bounds::MAX_PEOPLE_BYTES`] bytes,
+/// [`fleet_proto::bounds::MAX_PEOPLE`] people, names of at most
+/// [`fleet_proto::bounds::MAX_NAME`] bytes; every position and velocity finite. Whatever
+/// breaks a bound refuses the message whole.
+fn decode_people(payload: &[u8]) -> Result<Input, InputError> {
+    use fleet_proto::bounds::{MAX_NAME, MAX_PEOPLE, MAX_PEOPLE_BYTES};
+    let topic = Topic::People.name();
+    let invalid = |reason: String| InputError::Invalid { topic, reason };
+    if payload.len() > MAX_PEOPLE_BYTES {
+        return Err(invalid(format!(
+            "{} bytes, more than the {MAX_PEOPLE_BYTES} a people message may have",
+            payload.len()
+        )));
+    }
+    let m: ros::People =
+        ros::decode(payload).map_err(|source| InputError::Cdr { topic, source })?;
+    if m.people.len() > MAX_PEOPLE {
+        return Err(invalid(format!(
+            "{} people, more than the {MAX_PEOPLE} a message may hold",
+            m.people.len()
+        )));
+    }
+    let mut people = Vec::with_capacity(m.people.len());
+    for (i, p) in m.people.iter().enumerate() {
+        if p.name.len() > MAX_NAME {
+            return Err(invalid(format!(
+                "person {i}: a name of {} bytes (at most {MAX_NAME})",
+                p.name.len()
+            )));
+        }
+        let (q, v) = (p.position, p.velocity);
+        if ![q.x, q.y, v.x, v.y].iter().all(|x| x.is_finite()) {
+            return Err(invalid(format!(
+                "person {i}: position ({}, {}) or velocity ({}, {}) is not finite",
+                q.x, q.y, v.x, v.y
+            )));
+        }
+        people.push(PersonSeen {
+            position: Point2::new(q.x, q.y),
+            velocity: nalgebra::Vector2::new(v.x, v.y),
+        });
+    }
+    Ok(Input::People {
+        stamp: m.header.stamp.seconds(),
+        frame: m.header.frame_id,
+        people,
+    })
 }
 
 /// Decodes one message of `topic`. `encoding` is the Zenoh encoding of the sample as text.
@@ -713,6 +785,7 @@ pub fn decode(
                 })
             }
         }
+        Topic::People => decode_people(payload),
         Topic::RunEvent => unreachable!("handled above"),
     }
 }

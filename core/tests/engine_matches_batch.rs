@@ -85,6 +85,7 @@ fn raw_record() -> impl Strategy<Value = (f64, Record, bool)> {
     )
         .prop_map(|(dt, x, y, theta, v, d, c, spoil)| {
             let r = Record {
+                people: Vec::new(),
                 t: 0.0,
                 x,
                 y,
@@ -119,8 +120,8 @@ proptest! {
             let pushed = engine.push(&r).is_ok();
             prop_assert_eq!(pushed, valid);
             if valid {
-                accepted.push(r);
                 last_accepted_t = r.t;
+                accepted.push(r);
             } else {
                 rejected += 1;
             }

@@ -30,6 +30,7 @@ fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
         seq,
         records: (0..3)
             .map(|k| Record {
+                people: Vec::new(),
                 t: 100.0 + f64::from(k),
                 x: f64::from(k),
                 y: 0.0,

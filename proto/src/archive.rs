@@ -120,6 +120,7 @@ mod tests {
             run_id: "r1".into(),
             seq: 3,
             record: Record {
+                people: Vec::new(),
                 t: 1.5,
                 x: 1.0,
                 y: 2.0,

@@ -28,6 +28,12 @@ pub const MAX_TIME: f64 = 4_294_967_296.0;
 /// The most records one run can hold (a record per microsecond for a quarter of an hour, or
 /// 100 Hz for 317 years).
 pub const MAX_RECORDS: u64 = 1_000_000_000_000;
+/// The most people in one people message the agent reads, and so at one record (a dense
+/// crowd around one robot; a tracker sees a few dozen at most).
+pub const MAX_PEOPLE: usize = 64;
+/// The largest people message the agent reads, bytes of CDR (64 people with names and a few
+/// tags each fit in a tenth of it).
+pub const MAX_PEOPLE_BYTES: usize = 256 * 1024;
 /// The largest coordinate, metres (a map 20 000 km across).
 pub const MAX_COORDINATE: f64 = 1e7;
 /// The largest distance, speed, compute time or smoothness value accepted.
@@ -139,6 +145,32 @@ pub fn check_extra_metrics(m: &ExtraMetrics) -> Result<(), OutOfBounds> {
     if let Some(n) = m.recoveries {
         check_count("extra_metrics.recoveries", n, MAX_RECORDS)?;
     }
+    check_opt(
+        "extra_metrics.min_person_distance",
+        m.min_person_distance,
+        -MAX_MAGNITUDE,
+        big,
+    )?;
+    for (name, share) in [
+        ("intimate_zone_time", m.intimate_zone_time),
+        ("personal_zone_time", m.personal_zone_time),
+    ] {
+        check_opt(&format!("extra_metrics.{name}"), share, 0.0, 100.0)?;
+    }
+    check_opt(
+        "extra_metrics.min_time_to_collision",
+        m.min_time_to_collision,
+        0.0,
+        MAX_TIME,
+    )?;
+    for (name, count) in [
+        ("personal_space_intrusions", m.personal_space_intrusions),
+        ("person_collisions", m.person_collisions),
+    ] {
+        if let Some(n) = count {
+            check_count(&format!("extra_metrics.{name}"), n, MAX_RECORDS)?;
+        }
+    }
     Ok(())
 }
 
@@ -229,6 +261,7 @@ pub fn check_report(r: &RunReport) -> Result<(), OutOfBounds> {
     check_range("d_safe", r.d_safe, 0.0, 1e3)?;
     check_opt("robot_radius", r.robot_radius, 0.0, 1e3)?;
     check_opt("reference_speed", r.reference_speed, 0.0, 1e3)?;
+    check_opt("person_radius", r.person_radius, 0.0, 1e3)?;
     check_opt("reference_length", r.reference_length, 0.0, MAX_MAGNITUDE)?;
     if let Some(start) = &r.start {
         check_pose("start", start)?;
@@ -248,7 +281,21 @@ pub fn check_record(field: &str, r: &Record) -> Result<(), OutOfBounds> {
     check_range(&f("v"), r.v, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
     check_range(&f("omega"), r.omega, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
     check_opt(&f("d"), r.d, 0.0, MAX_MAGNITUDE)?;
-    check_opt(&f("c"), r.c, 0.0, MAX_MAGNITUDE)
+    check_opt(&f("c"), r.c, 0.0, MAX_MAGNITUDE)?;
+    if r.people.len() > MAX_PEOPLE {
+        return fail(
+            f("people"),
+            format!("{} people (at most {MAX_PEOPLE})", r.people.len()),
+        );
+    }
+    for (i, p) in r.people.iter().enumerate() {
+        let g = |name: &str| format!("{field}.people[{i}].{name}");
+        check_range(&g("x"), p.x, -MAX_COORDINATE, MAX_COORDINATE)?;
+        check_range(&g("y"), p.y, -MAX_COORDINATE, MAX_COORDINATE)?;
+        check_range(&g("vx"), p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
+        check_range(&g("vy"), p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
+    }
+    Ok(())
 }
 
 /// Every bound of a batch of live records.
@@ -354,6 +401,7 @@ mod tests {
     #[test]
     fn a_batch_is_bounded_in_records_and_values() {
         let rec = Record {
+            people: Vec::new(),
             t: 10.0,
             x: 1.0,
             y: 2.0,
@@ -367,7 +415,7 @@ mod tests {
             robot: "bot1".into(),
             run_id: "run-1".into(),
             seq: 0,
-            records: vec![rec; 3],
+            records: vec![rec.clone(); 3],
             dropped: 0,
             wall_offset: Some(1.7e9),
         };

@@ -126,6 +126,27 @@ pub struct ExtraMetrics {
     /// nav2's recoveries during the run (the action feedback's `number_of_recoveries`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recoveries: Option<u64>,
+    /// The smallest edge-to-edge distance to a person over the run, metres (negative: an
+    /// overlap). The social metrics are `null` for a run where no person was seen.
+    #[serde(default)]
+    pub min_person_distance: Option<f64>,
+    /// Share of the travel time with a person's centre within 0.45 m of the robot's (Hall's
+    /// intimate zone), %.
+    #[serde(default)]
+    pub intimate_zone_time: Option<f64>,
+    /// Share of the travel time with a person's centre within 1.2 m (the personal zone), %.
+    #[serde(default)]
+    pub personal_zone_time: Option<f64>,
+    /// Entries into the personal zone; one less than 2 s after the previous exit continues it.
+    #[serde(default)]
+    pub personal_space_intrusions: Option<u64>,
+    /// The smallest time to collision with a person on a closing course (closing faster than
+    /// 0.05 m/s, within 5 s), seconds; `null` when none was.
+    #[serde(default)]
+    pub min_time_to_collision: Option<f64>,
+    /// Entries into an overlap with a person (edge-to-edge distance at most 0).
+    #[serde(default)]
+    pub person_collisions: Option<u64>,
 }
 
 /// Which extra metric; [`ExtraMetric::ALL`] lists them in report order.
@@ -139,10 +160,16 @@ pub enum ExtraMetric {
     StopTime,
     Collisions,
     Recoveries,
+    MinPersonDistance,
+    IntimateZoneTime,
+    PersonalZoneTime,
+    PersonalSpaceIntrusions,
+    MinTimeToCollision,
+    PersonCollisions,
 }
 
 impl ExtraMetric {
-    pub const ALL: [ExtraMetric; 8] = [
+    pub const ALL: [ExtraMetric; 14] = [
         ExtraMetric::PathLength,
         ExtraMetric::PathEfficiency,
         ExtraMetric::BarnScore,
@@ -151,7 +178,28 @@ impl ExtraMetric {
         ExtraMetric::StopTime,
         ExtraMetric::Collisions,
         ExtraMetric::Recoveries,
+        ExtraMetric::MinPersonDistance,
+        ExtraMetric::IntimateZoneTime,
+        ExtraMetric::PersonalZoneTime,
+        ExtraMetric::PersonalSpaceIntrusions,
+        ExtraMetric::MinTimeToCollision,
+        ExtraMetric::PersonCollisions,
     ];
+
+    /// The social metrics: those measured against the people the robot's tracker sees.
+    pub const SOCIAL: [ExtraMetric; 6] = [
+        ExtraMetric::MinPersonDistance,
+        ExtraMetric::IntimateZoneTime,
+        ExtraMetric::PersonalZoneTime,
+        ExtraMetric::PersonalSpaceIntrusions,
+        ExtraMetric::MinTimeToCollision,
+        ExtraMetric::PersonCollisions,
+    ];
+
+    /// Whether this is one of the [`SOCIAL`](Self::SOCIAL) metrics.
+    pub fn is_social(self) -> bool {
+        ExtraMetric::SOCIAL.contains(&self)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -163,6 +211,12 @@ impl ExtraMetric {
             ExtraMetric::StopTime => "stop_time",
             ExtraMetric::Collisions => "collisions",
             ExtraMetric::Recoveries => "recoveries",
+            ExtraMetric::MinPersonDistance => "min_person_distance",
+            ExtraMetric::IntimateZoneTime => "intimate_zone_time",
+            ExtraMetric::PersonalZoneTime => "personal_zone_time",
+            ExtraMetric::PersonalSpaceIntrusions => "personal_space_intrusions",
+            ExtraMetric::MinTimeToCollision => "min_time_to_collision",
+            ExtraMetric::PersonCollisions => "person_collisions",
         }
     }
 
@@ -176,6 +230,12 @@ impl ExtraMetric {
             ExtraMetric::StopTime => "s",
             ExtraMetric::Collisions => "count",
             ExtraMetric::Recoveries => "count",
+            ExtraMetric::MinPersonDistance => "m",
+            ExtraMetric::IntimateZoneTime => "%",
+            ExtraMetric::PersonalZoneTime => "%",
+            ExtraMetric::PersonalSpaceIntrusions => "count",
+            ExtraMetric::MinTimeToCollision => "s",
+            ExtraMetric::PersonCollisions => "count",
         }
     }
 }
@@ -192,6 +252,14 @@ impl ExtraMetrics {
             ExtraMetric::StopTime => self.stop_time,
             ExtraMetric::Collisions => self.collisions.map(|c| c as f64),
             ExtraMetric::Recoveries => self.recoveries.map(|c| c as f64),
+            ExtraMetric::MinPersonDistance => self.min_person_distance,
+            ExtraMetric::IntimateZoneTime => self.intimate_zone_time,
+            ExtraMetric::PersonalZoneTime => self.personal_zone_time,
+            ExtraMetric::PersonalSpaceIntrusions => {
+                self.personal_space_intrusions.map(|c| c as f64)
+            }
+            ExtraMetric::MinTimeToCollision => self.min_time_to_collision,
+            ExtraMetric::PersonCollisions => self.person_collisions.map(|c| c as f64),
         }
     }
 }
@@ -231,14 +299,19 @@ impl AnyMetric {
         AnyMetric::all().find(|m| m.name() == name)
     }
 
-    /// Whether a lower value is better: true for all but `min_obstacle_distance`,
-    /// `path_efficiency` and `barn_score` (higher is better for those).
+    /// Whether a lower value is better: true for all but the distances
+    /// (`min_obstacle_distance`, `min_person_distance`), `path_efficiency`, `barn_score` and
+    /// `min_time_to_collision` (higher is better for those).
     pub fn lower_is_better(self) -> bool {
         !matches!(
             self,
             AnyMetric::Mrpb(Metric::MinObstacleDistance)
-                | AnyMetric::Extra(ExtraMetric::PathEfficiency)
-                | AnyMetric::Extra(ExtraMetric::BarnScore)
+                | AnyMetric::Extra(
+                    ExtraMetric::PathEfficiency
+                        | ExtraMetric::BarnScore
+                        | ExtraMetric::MinPersonDistance
+                        | ExtraMetric::MinTimeToCollision
+                )
         )
     }
 
@@ -254,7 +327,8 @@ impl AnyMetric {
 /// Which runs a metric is read on under the default rule (`docs/metrics.md`, "Which runs
 /// each metric is read on"): a run that failed early has a short travel time and a smooth
 /// path because it stopped, so efficiency and smoothness are read on reached runs only;
-/// safety, the planning time, the BARN score and the counts on every run.
+/// safety (the social metrics among it), the planning time, the BARN score and the counts
+/// on every run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ReadOn {
     /// Every run, whatever its outcome.
@@ -271,7 +345,15 @@ impl AnyMetric {
                 Metric::MinObstacleDistance | Metric::TimeInDanger | Metric::MeanPlanningTime,
             )
             | AnyMetric::Extra(
-                ExtraMetric::BarnScore | ExtraMetric::Collisions | ExtraMetric::Recoveries,
+                ExtraMetric::BarnScore
+                | ExtraMetric::Collisions
+                | ExtraMetric::Recoveries
+                | ExtraMetric::MinPersonDistance
+                | ExtraMetric::IntimateZoneTime
+                | ExtraMetric::PersonalZoneTime
+                | ExtraMetric::PersonalSpaceIntrusions
+                | ExtraMetric::MinTimeToCollision
+                | ExtraMetric::PersonCollisions,
             ) => ReadOn::EveryRun,
             AnyMetric::Mrpb(
                 Metric::TravelTime | Metric::PathSmoothness | Metric::VelocitySmoothness,
@@ -329,7 +411,7 @@ mod tests {
     #[test]
     fn every_metric_has_one_name_and_a_direction() {
         let names: std::collections::BTreeSet<&str> = AnyMetric::all().map(|m| m.name()).collect();
-        assert_eq!(names.len(), 14);
+        assert_eq!(names.len(), 20);
         for m in AnyMetric::all() {
             assert_eq!(AnyMetric::from_name(m.name()), Some(m));
         }
@@ -339,12 +421,34 @@ mod tests {
             .collect();
         assert_eq!(
             higher,
-            ["min_obstacle_distance", "path_efficiency", "barn_score"]
+            [
+                "min_obstacle_distance",
+                "path_efficiency",
+                "barn_score",
+                "min_person_distance",
+                "min_time_to_collision"
+            ]
         );
         let json = serde_json::to_value(ExtraMetrics::default()).unwrap();
         for m in ExtraMetric::ALL {
             assert!(json[m.name()].is_null(), "{}", m.name());
         }
+        let social: Vec<&str> = ExtraMetric::ALL
+            .into_iter()
+            .filter(|m| m.is_social())
+            .map(|m| m.name())
+            .collect();
+        assert_eq!(
+            social,
+            [
+                "min_person_distance",
+                "intimate_zone_time",
+                "personal_zone_time",
+                "personal_space_intrusions",
+                "min_time_to_collision",
+                "person_collisions"
+            ]
+        );
         let e: ExtraMetrics = serde_json::from_str(r#"{"collisions": 2}"#).unwrap();
         assert_eq!(e.get(ExtraMetric::Collisions), Some(2.0));
     }

@@ -352,6 +352,10 @@ pub struct RunReport {
     /// The speed the BARN-style score's optimal time is taken at, m/s.
     #[serde(default)]
     pub reference_speed: Option<f64>,
+    /// The people's radius the social metrics were computed with (`--person-radius`), m;
+    /// absent from reports of earlier agents.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub person_radius: Option<f64>,
     /// Why `reference_length` (and so `path_efficiency` and `barn_score`) is `null` although
     /// the run had a map and a start: the search did not end in the agent's time bound, or
     /// the agent stopped before it ended. Absent otherwise (and in older reports).
@@ -450,6 +454,7 @@ impl RunReport {
             reference_length: None,
             robot_radius: None,
             reference_speed: None,
+            person_radius: None,
             reference_unavailable: None,
             runs_from: None,
             goal_source: None,
@@ -576,7 +581,7 @@ impl RunReportBuilder {
 /// One local-planning call of a run: the robot's state when a velocity command was issued,
 /// the fields of an MRPB log line. The metrics engine takes it, the agent publishes it live
 /// (in a [`SampleBatch`]) and the archive keeps it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Record {
     /// Time of the call, seconds; strictly increasing within a run.
     pub t: f64,
@@ -594,6 +599,23 @@ pub struct Record {
     pub d: Option<f64>,
     /// Planner compute time of this call, seconds; `null` when there is no planner timing.
     pub c: Option<f64>,
+    /// The people around the robot at this call, in the map frame: those of the latest
+    /// people message not older than the maximum pose age (see `docs/metrics.md`, "People").
+    /// Absent (empty) when no person was seen, and in records of earlier agents.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub people: Vec<Person>,
+}
+
+/// A person at a record: position and velocity in the map frame, from the robot's people
+/// tracker (`people_msgs/msg/People`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Person {
+    /// Position, metres.
+    pub x: f64,
+    pub y: f64,
+    /// Velocity, m/s.
+    pub vx: f64,
+    pub vy: f64,
 }
 
 /// Live records of a run in progress, published a few times a second on

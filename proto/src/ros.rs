@@ -437,6 +437,26 @@ pub struct ContactsHead {
     pub count: u32,
 }
 
+/// `people_msgs/msg/Person`: one person as a people tracker gives it (`position` and
+/// `velocity` in the message's frame; `velocity` is a `Point` in the `.msg`, as here).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Person {
+    pub name: String,
+    pub position: Point,
+    pub velocity: Point,
+    pub reliability: f64,
+    pub tagnames: Vec<String>,
+    pub tags: Vec<String>,
+}
+
+/// `people_msgs/msg/People`: the people a tracker sees, in `header.frame_id` at
+/// `header.stamp`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct People {
+    pub header: Header,
+    pub people: Vec<Person>,
+}
+
 /// The ROS 2 type names, as `rmw_zenoh` writes them in its key expressions.
 pub mod type_names {
     pub const ODOMETRY: &str = "nav_msgs::msg::dds_::Odometry_";
@@ -459,6 +479,7 @@ pub mod type_names {
         "nav2_msgs::action::dds_::NavigateThroughPoses_FeedbackMessage_";
     pub const GZ_CONTACTS: &str = "ros_gz_interfaces::msg::dds_::Contacts_";
     pub const GAZEBO_CONTACTS_STATE: &str = "gazebo_msgs::msg::dds_::ContactsState_";
+    pub const PEOPLE: &str = "people_msgs::msg::dds_::People_";
 }
 
 #[cfg(test)]
@@ -825,6 +846,55 @@ mod tests {
         let mut through = b.clone();
         through.extend_from_slice(&5i16.to_le_bytes());
         assert_eq!(decode::<NavigationFeedbackMessage>(&through).unwrap(), m);
+    }
+
+    #[test]
+    fn people_decode_from_hand_written_bytes() {
+        // people_msgs/People in `odom`: two people, the first with one tag.
+        let mut b = LE.to_vec();
+        header(&mut b, 7, 500_000_000, "odom");
+        align(&mut b, 4);
+        b.extend_from_slice(&2u32.to_le_bytes());
+        let people = [
+            (
+                "alice",
+                [1.0, 2.0, 0.0],
+                [0.5, -0.25, 0.0],
+                0.9,
+                vec![("id", "7")],
+            ),
+            ("", [-3.0, 0.5, 0.0], [0.0, 0.0, 0.0], 1.0, vec![]),
+        ];
+        for (name, position, velocity, reliability, tags) in &people {
+            string(&mut b, name);
+            f64s(&mut b, position);
+            f64s(&mut b, velocity);
+            f64s(&mut b, &[*reliability]);
+            for pick in [0, 1] {
+                align(&mut b, 4);
+                b.extend_from_slice(&(tags.len() as u32).to_le_bytes());
+                for tag in tags {
+                    string(&mut b, if pick == 0 { tag.0 } else { tag.1 });
+                }
+            }
+        }
+        let m: People = decode(&b).unwrap();
+        assert_eq!(m.header.frame_id, "odom");
+        assert_eq!(m.header.stamp.seconds(), 7.5);
+        assert_eq!(m.people.len(), 2);
+        assert_eq!(m.people[0].name, "alice");
+        assert_eq!(m.people[0].velocity.y, -0.25);
+        assert_eq!(m.people[0].tagnames, ["id"]);
+        assert_eq!(m.people[0].tags, ["7"]);
+        assert_eq!(m.people[1].position.x, -3.0);
+        assert_eq!(m.people[1].reliability, 1.0);
+        assert_eq!(encode(&m).unwrap(), b);
+        // A count of people beyond the bytes there are is an error, not an allocation.
+        let mut huge = LE.to_vec();
+        header(&mut huge, 7, 0, "odom");
+        align(&mut huge, 4);
+        huge.extend_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode::<People>(&huge).is_err());
     }
 
     #[test]

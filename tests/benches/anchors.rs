@@ -143,6 +143,7 @@ fn mcap_rate(records: usize) -> anyhow::Result<()> {
             }
         };
         for record in batch.records {
+            let ns = (record.t * 1e9) as u64;
             let json = serde_json::to_vec(&LiveRecord {
                 robot: batch.robot.clone(),
                 run_id: batch.run_id.clone(),
@@ -150,7 +151,6 @@ fn mcap_rate(records: usize) -> anyhow::Result<()> {
                 record,
             })?;
             sequence = sequence.wrapping_add(1);
-            let ns = (record.t * 1e9) as u64;
             let header = mcap::records::MessageHeader {
                 channel_id: channel,
                 sequence,

@@ -44,6 +44,7 @@ fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
             .map(|k| {
                 let t = seq as f64 * 0.25 + k as f64 * 0.05;
                 Record {
+                    people: Vec::new(),
                     t,
                     x: 0.1 * t,
                     y: 0.0,

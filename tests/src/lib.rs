@@ -401,6 +401,7 @@ pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(Strin
             let seq = (k / robots) as u64;
             let records = (0..batch)
                 .map(|i| Record {
+                    people: Vec::new(),
                     t: 1000.0 + (seq as usize * batch + i) as f64 * 0.05,
                     x: i as f64 * 0.01,
                     y: 2.0,

@@ -76,6 +76,7 @@ fn expected(robot: &SimRobot, field: &DistanceField, compute: &[f64]) -> Vec<Vec
                 if t.control.is_some() {
                     let p = Point2::from(t.truth.pose.translation.vector);
                     records.push(Record {
+                        people: Vec::new(),
                         t: ros::Time::from_seconds(t.time).seconds(),
                         x: p.x,
                         y: p.y,

@@ -292,6 +292,7 @@ async fn the_agent_evaluates_a_dds_robot_through_a_real_bridge() {
             touching = now;
             engine
                 .push(&Record {
+                    people: Vec::new(),
                     t,
                     x,
                     y,

@@ -688,6 +688,7 @@ mod tests {
     fn live_record_messages_are_the_json_of_their_live_records_byte_for_byte() {
         let records = [
             Record {
+                people: Vec::new(),
                 t: 1_800_000_000.123456,
                 x: -3.5e-7,
                 y: 12.0,
@@ -698,6 +699,7 @@ mod tests {
                 c: Some(1e-300),
             },
             Record {
+                people: Vec::new(),
                 t: 0.1,
                 x: f64::NAN,
                 y: f64::INFINITY,
@@ -729,7 +731,7 @@ mod tests {
                     robot: robot.into(),
                     run_id: run_id.into(),
                     seq,
-                    record: *r,
+                    record: r.clone(),
                 })
                 .unwrap();
                 assert_eq!(
