@@ -14,9 +14,9 @@ use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_aggregator::compare::{CompareQuery, Family};
 use fleet_aggregator::matching::{self, Known};
 use fleet_aggregator::table::{self, render, StatsFormat};
-use fleet_core::stats::FleetStatsOf;
+use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
-use fleet_proto::groups::GroupField;
+use fleet_proto::groups::{GroupField, GroupedStats};
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, RunsRead, StatsFilter, StatsQuery};
 
@@ -98,6 +98,11 @@ struct ReportArgs {
     /// smoothness over reached runs) or all.
     #[arg(long, value_enum, default_value_t = RunsArg::ByMetric)]
     runs: RunsArg,
+    /// Group the statistics by these fields, comma-separated (planner, map, task, robot,
+    /// label.<key>), as `stats --group-by`: every metric, the extra and social ones among
+    /// them, per group.
+    #[arg(long, value_name = "FIELDS")]
+    group_by: Option<String>,
     /// Take the runs from the running aggregators (plus the live records of any archives
     /// given, for the trajectories).
     #[arg(long)]
@@ -498,7 +503,14 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
     let warned = warn_all(&unmatched);
     notes.extend(unmatched);
     let stats = FleetStats::from_reports(&filter, &reports);
-    print!("{}", render(args.format, &stats));
+    match &args.group_by {
+        Some(fields) => {
+            let fields = GroupField::parse_list(fields).context("bad --group-by")?;
+            let grouped = GroupedStats::from_reports(&filter, &fields, &reports);
+            print!("{}", table::render_grouped(args.format, &grouped));
+        }
+        None => print!("{}", render(args.format, &stats)),
+    }
     if matches!(args.format, StatsFormat::Table | StatsFormat::Markdown) {
         for note in &notes {
             println!("{}", fleet_edge::format::visible(note));
@@ -690,8 +702,12 @@ fn reevaluate(
         let radius = report
             .robot_radius
             .unwrap_or(fleet_core::runs::TrackerConfig::new("", "").robot_radius);
-        let mut engine = match fleet_core::metrics::MetricsEngine::with_robot_radius(d_safe, radius)
-        {
+        let person_radius = report
+            .person_radius
+            .unwrap_or(fleet_core::social::DEFAULT_PERSON_RADIUS);
+        let engine = fleet_core::metrics::MetricsEngine::with_robot_radius(d_safe, radius)
+            .and_then(|mut e| e.set_person_radius(person_radius).map(|()| e));
+        let mut engine = match engine {
             Ok(engine) => engine,
             Err(e) => {
                 skipped.push(Skipped {

@@ -249,6 +249,68 @@ fn a_run_that_cannot_be_re_evaluated_is_skipped_and_the_others_reported() {
     assert!(text.contains("bad-radius"), "{text}");
 }
 
+/// The social metrics are recomputed from the archived records' people, with each run's own
+/// person radius, when `report --d-safe` re-evaluates a session.
+#[test]
+fn re_evaluation_recomputes_the_social_metrics_from_the_archived_people() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ArchiveConfig::new(dir.path(), "session-1");
+    config.flush_interval = Duration::from_millis(10);
+    let archive = Archive::start(config).unwrap();
+    // Two runs; a person stands at (2.5, 1) beside the path x = 0.5 k (k = 0..10, t = k).
+    for (run, person_radius) in [("near", 0.5), ("blind", 0.3)] {
+        let mut batch = records("bot1", run);
+        if run == "near" {
+            for r in &mut batch.records {
+                r.people.push(fleet_proto::report::Person {
+                    x: 2.5,
+                    y: 1.0,
+                    ..Default::default()
+                });
+            }
+        }
+        assert!(archive.samples(batch));
+        let mut r = report("bot1", run, "dwa", 1000.0);
+        r.robot_radius = Some(0.25);
+        r.person_radius = Some(person_radius);
+        report_durably(&archive, r);
+    }
+    archive.finish(None).unwrap();
+    let out = aggregator(
+        &[
+            os("report"),
+            dir.path().as_os_str(),
+            os("--d-safe"),
+            os("0.3"),
+            os("--group-by"),
+            os("planner"),
+            os("--format"),
+            os("json"),
+        ],
+        DEADLINE,
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stats: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("statistics on stdout ({e}); stderr: {stderr}"));
+    let metrics = &stats["groups"][0]["extra_metrics"];
+    // Only the run that saw the person has social metrics.
+    let distance = &metrics["min_person_distance"];
+    assert_eq!(distance["n"], 1, "{metrics}");
+    // Nearest at x = 2.5: c = 1, e = 1 - 0.25 - 0.5 (the run's own person radius).
+    assert!(
+        (distance["mean"].as_f64().unwrap() - 0.25).abs() < 1e-9,
+        "{distance}"
+    );
+    // c < 1.2 at x = 2, 2.5, 3 (c = 1.118, 1, 1.118): t = 4..6, 2 s of 10.
+    let zone = &metrics["personal_zone_time"];
+    assert!(
+        (zone["mean"].as_f64().unwrap() - 20.0).abs() < 1e-9,
+        "{zone}"
+    );
+    assert_eq!(metrics["personal_space_intrusions"]["mean"], 1.0);
+    assert_eq!(metrics["person_collisions"]["mean"], 0.0);
+}
+
 /// Bytes a terminal acts on: C0 controls but the line feed, DEL, and C1 controls.
 fn control_chars(text: &str) -> Vec<char> {
     text.chars()

@@ -2775,6 +2775,99 @@ mod tests {
         assert_eq!(sources.distance_frame, "odom");
     }
 
+    fn people_in(frame: &str, stamp: f64, people: &[((f64, f64), (f64, f64))]) -> Input {
+        Input::People {
+            stamp,
+            frame: frame.into(),
+            people: people
+                .iter()
+                .map(|&((x, y), (vx, vy))| PersonSeen {
+                    position: Point2::new(x, y),
+                    velocity: nalgebra::Vector2::new(vx, vy),
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn people_seen_through_a_rotated_frame_come_in_the_map_frame() {
+        let mut t = tracker();
+        // The tracker's frame: turned 90° left of the map's and moved by (3, 2).
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let mut out = feed(
+            &mut t,
+            vec![
+                tf_at("map", "tracker", 9.5, 3.0, 2.0, half_pi),
+                tf_at("map", "tracker", 10.5, 3.0, 2.0, half_pi),
+                odom(10.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                // Tracker (1, 0), walking at (0.5, 0): in the map (3, 3), walking at (0, 0.5).
+                people_in(
+                    "/tracker",
+                    10.0,
+                    &[((1.0, 0.0), (0.5, 0.0)), ((0.0, -2.0), (0.0, 0.0))],
+                ),
+                cmd(),
+            ],
+        );
+        out.extend(t.shutdown());
+        let rec = &records_of(&out)[0];
+        assert_eq!(rec.people.len(), 2);
+        let p = rec.people[0];
+        for (got, want) in [(p.x, 3.0), (p.y, 3.0), (p.vx, 0.0), (p.vy, 0.5)] {
+            assert!((got - want).abs() < 1e-12, "{p:?}");
+        }
+        // (0, -2) turned 90° left is (2, 0), moved: (5, 2).
+        assert!((rec.people[1].x - 5.0).abs() < 1e-12 && (rec.people[1].y - 2.0).abs() < 1e-12);
+        // The robot at (5, 5): the nearest centre is (3, 3), √8 m away; edge to edge
+        // √8 - 0.25 - 0.3.
+        let report = reports(&out)[0];
+        let e = report.extra_metrics.min_person_distance.unwrap();
+        assert!((e - (8f64.sqrt() - 0.55)).abs() < 1e-12, "{e}");
+        assert_eq!(report.person_radius, Some(0.3));
+    }
+
+    #[test]
+    fn people_older_than_the_pose_age_are_not_at_a_record_and_bad_ones_are_counted() {
+        let mut t = tracker();
+        let mut out = feed(
+            &mut t,
+            vec![
+                odom(10.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                people_in("map", 10.0, &[((6.0, 5.0), (0.0, 0.0))]),
+                cmd(),
+                // 0.4 s later: still fresh (the maximum pose age is 0.5 s).
+                odom(10.4, 5.1, 5.0, 0.0),
+                cmd(),
+                // 0.6 s later: too old.
+                odom(10.6, 5.2, 5.0, 0.0),
+                cmd(),
+                // A frame TF does not know, and more people than a message may hold: refused,
+                // the latest people stay those of t = 10.
+                people_in("elsewhere", 10.7, &[((6.0, 5.0), (0.0, 0.0))]),
+                people_in(
+                    "map",
+                    10.7,
+                    &vec![((6.0, 5.0), (0.0, 0.0)); fleet_proto::bounds::MAX_PEOPLE + 1],
+                ),
+                // A stamp of zero is the clock's latest reading: fresh.
+                people_in("map", 0.0, &[((5.3, 6.0), (0.0, 0.0))]),
+                odom(10.8, 5.3, 5.0, 0.0),
+                cmd(),
+            ],
+        );
+        out.extend(t.shutdown());
+        let people: Vec<usize> = records_of(&out).iter().map(|r| r.people.len()).collect();
+        assert_eq!(people, [1, 1, 0, 1]);
+        let report = reports(&out)[0];
+        assert_eq!(report.rejected_messages.get("people"), Some(&2));
+        // Seen at three records, centres 1, 0.9 and 1 m away: the nearest edge at t = 10.4,
+        // 0.9 - 0.55 (at t = 10.6, 0.8 m away, the people were too old to count).
+        let e = report.extra_metrics.min_person_distance.unwrap();
+        assert!((e - 0.35).abs() < 1e-12, "{e}");
+    }
+
     #[test]
     fn the_scan_gives_the_nearest_beam_from_the_base() {
         let mut t = RunTracker::new(TrackerConfig {
