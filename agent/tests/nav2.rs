@@ -18,7 +18,7 @@ use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{self, pose, Point2, Pose2};
 use fleet_core::metrics::Record;
 use fleet_core::runs::{DistanceSource, PoseSource, TrackerConfig};
-use fleet_proto::report::{AgentStatus, Outcome, RunReport};
+use fleet_proto::report::{AgentStatus, Outcome, Person, RunReport};
 use fleet_proto::ros;
 use zenoh::Session;
 
@@ -151,6 +151,11 @@ struct Nav2Robot {
     rmw: Option<u32>,
     /// nav2's `navigate_to_pose` action server, when goals go through it.
     nav: Option<ActionServer>,
+    /// People walking at constant velocities, in the map frame: where each was at `t0`, and
+    /// its velocity. A people tracker publishes them at 10 Hz in the odometry frame.
+    people: Vec<(Point2<f64>, nalgebra::Vector2<f64>)>,
+    /// The people of the latest people message, the truth in the map frame, with its stamp.
+    people_seen: Option<(f64, Vec<Person>)>,
 }
 
 /// bt_navigator's side of `navigate_to_pose` (or `navigate_through_poses`): every goal it
@@ -182,6 +187,7 @@ fn type_of(topic: &str) -> &'static str {
         "navigate_to_pose/_action/feedback" => t::NAVIGATE_TO_POSE_FEEDBACK,
         "navigate_through_poses/_action/status" => t::GOAL_STATUS_ARRAY,
         "navigate_through_poses/_action/feedback" => t::NAVIGATE_THROUGH_POSES_FEEDBACK,
+        "people" => t::PEOPLE,
         other => panic!("no type for {other}"),
     }
 }
@@ -348,6 +354,7 @@ impl Nav2Robot {
         self.next_localization = t0;
         self.costmap = None;
         self.scan_d = None;
+        self.people_seen = None;
     }
 
     async fn goal(&mut self, target: Point2<f64>) {
@@ -404,6 +411,9 @@ impl Nav2Robot {
         if self.measure == Measure::Scan && self.steps.is_multiple_of(5) {
             self.publish_scan().await;
         }
+        if !self.people.is_empty() && self.steps.is_multiple_of(5) {
+            self.publish_people().await;
+        }
         // Without the action, the agent ends the run at the first pose within 0.3 m of the
         // goal; with it, only nav2's status ends it.
         let here = Point2::from(self.truth.translation.vector);
@@ -430,8 +440,13 @@ impl Nav2Robot {
                         .and_then(|f| f.sample(Point2::from(o.translation.vector))),
                     Measure::Scan => self.scan_d,
                 };
+                // The people of the latest message, if it is at most 0.5 s old.
+                let people = match &self.people_seen {
+                    Some((stamp, people)) if t - stamp <= 0.5 => people.clone(),
+                    _ => Vec::new(),
+                };
                 self.expected.push(Record {
-                    people: Vec::new(),
+                    people,
                     // The stamp as the wire carries it, in whole nanoseconds.
                     t: ros::Time::from_seconds(t).seconds(),
                     x: here.x,
@@ -493,6 +508,49 @@ impl Nav2Robot {
         self.costmap = Some(DistanceField::from_mask(geometry, &mask));
         self.put("local_costmap/costmap", ros::encode(&msg).expect("cdr"))
             .await;
+    }
+
+    /// A people tracker's `people_msgs/People`, in the drifting odometry frame (as a tracker
+    /// on the robot publishes them): positions through `map -> odom` at the stamp, velocities
+    /// turned by its rotation. The truth, in the map frame, is what the records must carry.
+    async fn publish_people(&mut self) {
+        let s = self.t - self.t0;
+        let to_odom = self.map_to_odom(self.t).inverse();
+        let mut truth = Vec::new();
+        let mut people = Vec::new();
+        for (k, (start, velocity)) in self.people.iter().enumerate() {
+            let p = start + velocity * s;
+            truth.push(Person {
+                x: p.x,
+                y: p.y,
+                vx: velocity.x,
+                vy: velocity.y,
+            });
+            let q = to_odom * p;
+            let v = to_odom.rotation * velocity;
+            people.push(ros::Person {
+                name: format!("person_{k}"),
+                position: ros::Point {
+                    x: q.x,
+                    y: q.y,
+                    z: 0.0,
+                },
+                velocity: ros::Point {
+                    x: v.x,
+                    y: v.y,
+                    z: 0.0,
+                },
+                reliability: 0.9,
+                tagnames: vec!["track".into()],
+                tags: vec![k.to_string()],
+            });
+        }
+        let msg = ros::People {
+            header: ros::Header::at(self.t, ODOM),
+            people,
+        };
+        self.people_seen = Some((ros::Time::from_seconds(self.t).seconds(), truth));
+        self.put("people", ros::encode(&msg).expect("cdr")).await;
     }
 
     /// 360 beams of 1° from the laser, ray-cast on the wall and the box, 0.1 to 12 m.
@@ -617,6 +675,8 @@ async fn robot_with(
         scan_d: None,
         rmw,
         nav: action.then(ActionServer::default),
+        people: Vec::new(),
+        people_seen: None,
     };
     (robot, latched)
 }
@@ -649,6 +709,9 @@ async fn start_agent(
             nav.topic("feedback"),
         ]
     });
+    if !robot.people.is_empty() {
+        topics.push("people");
+    }
     match robot.measure {
         Measure::Costmap => topics.push("local_costmap/costmap"),
         Measure::Scan => topics.push("scan"),
@@ -742,9 +805,26 @@ async fn check_runs_ending(
         for (name, got, want) in pairs {
             assert!(close(got, want), "{name}: {got:?} vs {want:?}");
         }
+        // The social metrics: the engine on the truth, with the agent's radii (0.25 m, 0.3 m).
+        let mut engine =
+            fleet_core::metrics::MetricsEngine::with_robot_radius(0.5, 0.25).expect("radius");
+        for r in want {
+            engine.push(r).expect("a valid record");
+        }
+        let social = engine.extra_metrics();
+        for metric in fleet_proto::metrics::ExtraMetric::SOCIAL {
+            let (got, want) = (report.extra_metrics.get(metric), social.get(metric));
+            assert!(close(got, want), "{}: {got:?} vs {want:?}", metric.name());
+        }
         let records = &live[&report.run_id];
         assert_eq!(records.len(), want.len());
         for (got, want) in records.iter().zip(want) {
+            assert_eq!(got.people.len(), want.people.len(), "at t = {}", want.t);
+            for (a, b) in got.people.iter().zip(&want.people) {
+                for (a, b) in [(a.x, b.x), (a.y, b.y), (a.vx, b.vx), (a.vy, b.vy)] {
+                    assert!((a - b).abs() < 1e-8, "{got:?} vs {want:?}");
+                }
+            }
             assert_eq!(got.t, want.t);
             assert_eq!(got.c, want.c);
             for (a, b) in [
@@ -792,6 +872,55 @@ async fn a_drifting_robot_through_tf_across_simulator_resets() {
     let first = &robot.runs[0][10];
     assert!((first.x - 3.0).abs() > 0.1);
     agent.stop().await;
+}
+
+/// People seen by a tracker that publishes them in the robot's drifting odometry frame: the
+/// agent brings them into the map frame through TF at each message's stamp, and its social
+/// metrics equal the engine's on the true positions.
+async fn people_episode(rmw: Option<u32>) {
+    let fleet = fleet().await;
+    let (mut robot, _latched) = robot_with(&fleet, Measure::Map, rmw, false).await;
+    // The robot drives towards a goal 4 m from (3, 2) heading 0.4 rad at 0.5 m/s (the run
+    // ends 0.3 m short of it, 7.4 s in). Person A stands 0.9 m beside the path 0.6 m in;
+    // person B walks the other way 0.8 m beside it, level with the robot 6.5 s in.
+    let spawn = pose(3.0, 2.0, 0.4);
+    let along = |s: f64, side: f64| spawn * Point2::new(s, side);
+    let back = spawn.rotation * nalgebra::Vector2::new(-0.5, 0.0);
+    robot.people = vec![
+        (along(0.6, 0.9), nalgebra::Vector2::zeros()),
+        (along(6.5, -0.8), back),
+    ];
+    let spool = tempfile::tempdir().expect("tempdir");
+    let mut tracker = TrackerConfig::new("bot", "dwa");
+    tracker.run_timeout = 60.0;
+    let agent = start_agent(&fleet, &robot, tracker, spool.path(), |s| {
+        s.has_map && s.messages.get("tf_static").is_some_and(|&n| n >= 1)
+    })
+    .await;
+    robot.episode(0.5, spawn, 4.005, false).await;
+    let reports = check_runs(&fleet, &robot, 1).await;
+    let m = &reports[0].extra_metrics;
+    // By the geometry: the nearest centre is B's 0.8 m (A's 0.9 m), edge to edge
+    // 0.8 - 0.25 - 0.3, up to the 2 cm between records and B's 5 cm per message.
+    let e = m.min_person_distance.expect("people seen");
+    assert!((e - 0.25).abs() < 0.01, "{e}");
+    // A's zone (within 0.79 m of its abeam point: from the start to 2.8 s in) and B's
+    // (within 0.89 m at 1 m/s: 5.6 s in to the end) are 2.8 s apart: two intrusions.
+    assert_eq!(m.personal_space_intrusions, Some(2));
+    assert_eq!(m.person_collisions, Some(0));
+    assert!(m.min_time_to_collision.is_some_and(|t| t > 0.0 && t <= 5.0));
+    assert_eq!(reports[0].rejected_messages.get("people"), None);
+    agent.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn people_from_a_tracker_in_the_odometry_frame() {
+    people_episode(None).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn people_from_a_tracker_in_rmw_zenoh_keys() {
+    people_episode(Some(7)).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
