@@ -9,7 +9,8 @@ use std::process::Command;
 
 use fleet_core::distance::DistanceField;
 use fleet_core::geometry::{self, Point2, Pose2};
-use fleet_core::metrics::Record;
+use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_proto::report::Person;
 use fleet_proto::ros;
 use mcap::records::MessageHeader;
 
@@ -75,6 +76,11 @@ impl Bag {
                 "nav_msgs/msg/OccupancyGrid",
                 GRID_MSG,
             ),
+            (
+                "/bot/people",
+                "people_msgs/msg/People",
+                "std_msgs/Header header\npeople_msgs/Person[] people\n",
+            ),
         ] {
             let schema = writer.add_schema(ty, "ros2msg", def.as_bytes()).unwrap();
             channels.insert(
@@ -138,6 +144,7 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
     bag.write("/bot/odom", t, &odom(t, 1.0, 1.0, 0.0));
     bag.write("/bot/goal_pose", t, &goal(t, 1.0, 4.0));
     let mut run = 0;
+    let mut seen: Option<(f64, Person)> = None;
     for k in 1..=120 {
         t = 100.0 + 0.02 * k as f64;
         // Up along x = 1, then back down after the second goal at k = 80.
@@ -149,6 +156,35 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
         let x = 0.4 + 0.01 * k as f64;
         bag.write("/bot/odom", t, &odom(t, x, y, 0.5 + 0.001 * k as f64));
         bag.write("/tf", t, &[0, 1, 0, 0, 0, 0, 0, 0]);
+        // A people tracker at 10 Hz: one person walking down x = 1.8 at 0.4 m/s.
+        if k % 5 == 0 {
+            let person = Person {
+                x: 1.8,
+                y: 4.0 - 0.4 * (t - 100.0),
+                vx: 0.0,
+                vy: -0.4,
+            };
+            let msg = ros::People {
+                header: header(t),
+                people: vec![ros::Person {
+                    name: "walker".into(),
+                    position: ros::Point {
+                        x: person.x,
+                        y: person.y,
+                        z: 0.0,
+                    },
+                    velocity: ros::Point {
+                        x: person.vx,
+                        y: person.vy,
+                        z: 0.0,
+                    },
+                    reliability: 1.0,
+                    ..Default::default()
+                }],
+            };
+            bag.write("/bot/people", t, &ros::encode(&msg).unwrap());
+            seen = Some((ros::Time::from_seconds(t).seconds(), person));
+        }
         if k == 80 {
             bag.write("/bot/goal_pose", t, &goal(t, 5.0, 1.0));
             run = 1;
@@ -179,7 +215,10 @@ fn write_bag(path: &Path) -> [Vec<Record>; 2] {
                 let v = 0.5 + 0.001 * k as f64;
                 let st = ros::Time::from_seconds(stamp).seconds();
                 runs[run].push(Record {
-                    people: Vec::new(),
+                    people: seen
+                        .filter(|(at, _)| (st - at).abs() <= 0.5)
+                        .map(|(_, p)| vec![p])
+                        .unwrap_or_default(),
                     t: st,
                     x,
                     y,
@@ -250,6 +289,24 @@ fn a_ros2_bag_replays_into_the_reports_of_its_runs() {
     assert_eq!(reports[1]["reason"], "the bag ended during the run");
     assert_eq!(reports[1]["records"], runs[1].len());
     assert_eq!(reports[1]["metrics"], metrics(&runs[1]));
+    // The people of the bag's tracker: the social metrics of the engine on those records.
+    for (report, run) in reports.iter().zip(&runs) {
+        let mut engine = MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        for r in run {
+            engine.push(r).unwrap();
+        }
+        let want = engine.extra_metrics();
+        assert!(want.min_person_distance.is_some());
+        for metric in fleet_proto::metrics::ExtraMetric::SOCIAL {
+            let got = report["extra_metrics"][metric.name()].as_f64();
+            let want = want.get(metric);
+            let same = match (got, want) {
+                (Some(a), Some(b)) => (a - b).abs() <= 1e-9,
+                (a, b) => a == b,
+            };
+            assert!(same, "{}: {got:?} vs {want:?}", metric.name());
+        }
+    }
 }
 
 #[test]
