@@ -7,21 +7,28 @@
 # With --floor, it measures instead a bare Zenoh session (with the agent's Zenoh runtimes)
 # subscribed to the same topics
 # (examples/subscriber_floor): what Zenoh alone costs at those rates.
-# Usage: scripts/measure-agent.sh [--nav2] [--floor] [SECONDS]   (default 60)
+# With --nav2 --people, a people tracker's 20 people at 10 Hz too (people_msgs/People in odom).
+# Usage: scripts/measure-agent.sh [--nav2 [--people]] [--floor] [SECONDS]   (default 60)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=""
 floor=""
+people=""
 agent_args=()
 while [[ "${1:-}" == --* ]]; do
   case "$1" in
     --nav2) mode=nav2; agent_args=(--distance-from local-costmap) ;;
+    --people) people=1 ;;
     --floor) floor=1 ;;
     *) echo "unknown option $1" >&2; exit 2 ;;
   esac
   shift
 done
 secs=${1:-60}
+if [[ -n "$people" ]]; then
+  [[ "$mode" == nav2 ]] || { echo "--people needs --nav2" >&2; exit 2; }
+  mode=nav2+people
+fi
 port=$((20000 + RANDOM % 20000))
 cargo build --release -q -p fleet-agent --bin fleet-agent --example robot_rates \
   --example subscriber_floor

@@ -4,10 +4,11 @@
 //! With `nav2`, as a nav2 robot shows itself (goals through the `navigate_to_pose` action: its
 //! status, its feedback at 10 Hz, the plan at 1 Hz): odometry in `odom`, `odom -> base_footprint` on
 //! `tf` at 50 Hz, `map -> odom` at 20 Hz, the laser's mount on `tf_static`, a 200 x 200 local
-//! costmap of the mall around the robot at 5 Hz and a 360-beam scan at 10 Hz.
+//! costmap of the mall around the robot at 5 Hz and a 360-beam scan at 10 Hz; with
+//! `nav2+people`, also a people tracker's 20 people at 10 Hz (`people_msgs/People` in `odom`).
 //!
 //! ```sh
-//! cargo run --release -p fleet-agent --example robot_rates -- tcp/127.0.0.1:7447 bot1 120 [nav2]
+//! cargo run --release -p fleet-agent --example robot_rates -- tcp/127.0.0.1:7447 bot1 120 [nav2|nav2+people]
 //! ```
 //! (endpoint to listen on, namespace, seconds). Run `fleet-agent run --robot bot1 --planner dwa
 //! --namespace bot1 --connect tcp/127.0.0.1:7447` beside it (with `--distance-from
@@ -85,7 +86,9 @@ async fn main() -> anyhow::Result<()> {
         .unwrap_or_else(|| "tcp/127.0.0.1:7447".into());
     let ns = args.get(2).cloned().unwrap_or_else(|| "bot1".into());
     let seconds: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60.0);
-    let nav2 = args.get(4).is_some_and(|a| a == "nav2");
+    let nav2 = args.get(4).is_some_and(|a| a.starts_with("nav2"));
+    // `nav2+people`: also a people tracker's 20 people at 10 Hz, in `odom`.
+    let people = args.get(4).is_some_and(|a| a == "nav2+people");
     let zenoh = ZenohArgs {
         listen: vec![endpoint],
         no_multicast_scouting: true,
@@ -254,6 +257,32 @@ async fn main() -> anyhow::Result<()> {
                     ..Default::default()
                 };
                 put("scan", ros::encode(&scan)?).await;
+            }
+            if people && k % 5 == 1 {
+                let crowd = ros::People {
+                    header: ros::Header::at(t, "odom"),
+                    people: (0..20)
+                        .map(|i| {
+                            let a = i as f64 * 0.3 + s;
+                            ros::Person {
+                                name: format!("person_{i}"),
+                                position: ros::Point {
+                                    x: x - 1.0 + 4.0 * a.cos(),
+                                    y: y + 4.0 * a.sin(),
+                                    z: 0.0,
+                                },
+                                velocity: ros::Point {
+                                    x: -0.5 * a.sin(),
+                                    y: 0.5 * a.cos(),
+                                    z: 0.0,
+                                },
+                                reliability: 0.9,
+                                ..Default::default()
+                            }
+                        })
+                        .collect(),
+                };
+                put("people", ros::encode(&crowd)?).await;
             }
         } else {
             let odom = ros::Odometry::planar(header(t), x, y, s + 1.57, 0.3, 0.1);

@@ -9,6 +9,7 @@ use fleet_core::distance::DistanceField;
 use fleet_core::geometry::Point2;
 use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_core::metrics::{MetricsEngine, Record};
+use fleet_proto::report::Person;
 
 fn bench(c: &mut Criterion) {
     let path =
@@ -50,6 +51,42 @@ fn bench(c: &mut Criterion) {
             let _ = engine.push(black_box(&r));
         });
         black_box(engine.metrics());
+    });
+    // The same, with 20 people around (a crowd scattered over the map, walking): the social
+    // metrics' nearest person and times to collision on every record.
+    let crowd: Vec<Person> = (0..20)
+        .map(|k| {
+            let a = k as f64 * 0.7;
+            Person {
+                x: -10.0 + (k as f64 * 1.1) % 20.0,
+                y: -10.0 + (k as f64 * 3.7) % 20.0,
+                vx: 0.8 * a.cos(),
+                vy: 0.8 * a.sin(),
+            }
+        })
+        .collect();
+    g.bench_function("record_with_bicubic_sample_and_20_people", |b| {
+        let mut engine = MetricsEngine::with_robot_radius(0.5, 0.25).expect("valid settings");
+        let mut r = Record {
+            people: crowd.clone(),
+            ..Record::default()
+        };
+        let mut k = 0_usize;
+        let mut t = 0.0;
+        b.iter(|| {
+            let (x, y) = poses[k & 4095];
+            k += 1;
+            t += 0.05;
+            r.t = t;
+            r.x = x;
+            r.y = y;
+            r.theta = k as f64 * 0.001;
+            r.v = 0.4;
+            r.c = Some(0.002);
+            r.d = field.sample(Point2::new(black_box(x), black_box(y)));
+            let _ = engine.push(black_box(&r));
+        });
+        black_box(engine.extra_metrics());
     });
     g.finish();
 }
