@@ -30,7 +30,17 @@ fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
         seq,
         records: (0..3)
             .map(|k| Record {
-                people: Vec::new(),
+                // One record with people, for mutations to work on.
+                people: if k == 1 {
+                    vec![fleet_proto::report::Person {
+                        x: 1.5,
+                        y: -0.5,
+                        vx: 0.3,
+                        vy: 0.0,
+                    }]
+                } else {
+                    Vec::new()
+                },
                 t: 100.0 + f64::from(k),
                 x: f64::from(k),
                 y: 0.0,

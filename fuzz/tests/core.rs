@@ -81,6 +81,28 @@ fn topic_seeds() -> Vec<Vec<u8>> {
             },
         })),
         encode(ros::encode(&scan)),
+        encode(ros::encode(&ros::People {
+            header: ros::Header::at(3.0, "odom"),
+            people: vec![
+                ros::Person {
+                    name: "a".into(),
+                    position: ros::Point {
+                        x: 1.0,
+                        y: 2.0,
+                        z: 0.0,
+                    },
+                    velocity: ros::Point {
+                        x: 0.5,
+                        y: 0.0,
+                        z: 0.0,
+                    },
+                    reliability: 0.9,
+                    tagnames: vec!["id".into()],
+                    tags: vec!["1".into()],
+                },
+                ros::Person::default(),
+            ],
+        })),
         br#"{"event": "end", "outcome": "reached"}"#.to_vec(),
     ]
 }
@@ -98,6 +120,13 @@ fn use_input(input: Input) {
         }
         Input::Scan { points, .. } => {
             assert!(points.iter().all(|p| p.x.is_finite() && p.y.is_finite()));
+        }
+        Input::People { people, .. } => {
+            assert!(people.len() <= fleet_proto::bounds::MAX_PEOPLE);
+            assert!(people.iter().all(|p| p.position.x.is_finite()
+                && p.position.y.is_finite()
+                && p.velocity.x.is_finite()
+                && p.velocity.y.is_finite()));
         }
         _ => {}
     }

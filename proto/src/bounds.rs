@@ -374,6 +374,19 @@ mod tests {
                 Box::new(|r| r.extra_metrics.collisions = Some(u64::MAX)),
             ),
             (
+                "extra_metrics.personal_zone_time",
+                Box::new(|r| r.extra_metrics.personal_zone_time = Some(100.5)),
+            ),
+            (
+                "extra_metrics.min_time_to_collision",
+                Box::new(|r| r.extra_metrics.min_time_to_collision = Some(-1.0)),
+            ),
+            (
+                "extra_metrics.person_collisions",
+                Box::new(|r| r.extra_metrics.person_collisions = Some(u64::MAX)),
+            ),
+            ("person_radius", Box::new(|r| r.person_radius = Some(-0.3))),
+            (
                 "planner",
                 Box::new(|r| r.planner = "dwa\u{1b}]0;owned\u{7}".into()),
             ),
@@ -422,8 +435,31 @@ mod tests {
         assert_eq!(check_batch(&b), Ok(()));
         b.records[2].d = Some(-1.0);
         assert_eq!(check_batch(&b).unwrap_err().field, "records[2].d");
-        b.records = vec![rec; MAX_BATCH_RECORDS + 1];
+        b.records = vec![rec.clone(); MAX_BATCH_RECORDS + 1];
         assert_eq!(check_batch(&b).unwrap_err().field, "records");
+        // People: at most MAX_PEOPLE at a record, each within the coordinates' bounds.
+        let person = crate::report::Person {
+            x: 1.0,
+            y: 2.0,
+            vx: 0.5,
+            vy: 0.0,
+        };
+        let mut crowded = rec;
+        crowded.people = vec![person; MAX_PEOPLE];
+        b.records = vec![crowded.clone()];
+        assert_eq!(check_batch(&b), Ok(()));
+        b.records[0].people.push(person);
+        assert_eq!(check_batch(&b).unwrap_err().field, "records[0].people");
+        b.records[0].people = vec![crate::report::Person { x: 2e7, ..person }];
+        assert_eq!(check_batch(&b).unwrap_err().field, "records[0].people[0].x");
+        b.records[0].people = vec![crate::report::Person {
+            vy: f64::NAN,
+            ..person
+        }];
+        assert_eq!(
+            check_batch(&b).unwrap_err().field,
+            "records[0].people[0].vy"
+        );
     }
 
     #[test]
