@@ -55,6 +55,11 @@ pub const EXPORT_RECORD_COLUMNS: [&str; 11] = [
     "robot", "run_id", "seq", "t", "x", "y", "theta", "v", "omega", "d", "c",
 ];
 
+/// The columns of the people export: one row per person at a live record.
+pub const EXPORT_PEOPLE_COLUMNS: [&str; 9] = [
+    "robot", "run_id", "seq", "t", "person", "x", "y", "vx", "vy",
+];
+
 /// Why an export could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
@@ -189,6 +194,52 @@ pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), Export
     Ok(())
 }
 
+/// The people of the live records, one row per person at a record (`person` its index in
+/// the record's list), map frame, in the columns of [`EXPORT_PEOPLE_COLUMNS`].
+fn people_rows(records: &[LiveRecord]) -> impl Iterator<Item = (&LiveRecord, usize)> {
+    records
+        .iter()
+        .flat_map(|l| (0..l.record.people.len()).map(move |k| (l, k)))
+}
+
+/// Writes one CSV row per person at a live record, with a header ([`EXPORT_PEOPLE_COLUMNS`]).
+pub fn people_csv(records: &[LiveRecord], out: impl Write) -> Result<(), ExportError> {
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(EXPORT_PEOPLE_COLUMNS)?;
+    for (l, k) in people_rows(records) {
+        let p = &l.record.people[k];
+        w.write_record([
+            csv_text(&l.robot),
+            csv_text(&l.run_id),
+            l.seq.to_string(),
+            l.record.t.to_string(),
+            k.to_string(),
+            p.x.to_string(),
+            p.y.to_string(),
+            p.vx.to_string(),
+            p.vy.to_string(),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Writes one JSON object per line and person at a live record, keyed as
+/// [`EXPORT_PEOPLE_COLUMNS`].
+pub fn people_jsonl(records: &[LiveRecord], mut out: impl Write) -> Result<(), ExportError> {
+    for (l, k) in people_rows(records) {
+        let p = &l.record.people[k];
+        let row = serde_json::json!({
+            "robot": l.robot, "run_id": l.run_id, "seq": l.seq, "t": l.record.t,
+            "person": k, "x": p.x, "y": p.y, "vx": p.vx, "vy": p.vy,
+        });
+        serde_json::to_writer(&mut out, &row)?;
+        out.write_all(b"\n")?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
 /// Writes one JSON object per line and run: the columns of [`run_header`] as keys, undefined
 /// values `null`, counts and seeds as JSON integers (exact up to 2^64 - 1), measured values
 /// as numbers, text as it is.
@@ -256,7 +307,7 @@ mod tests {
         let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
         assert_eq!(
             header.len(),
-            EXPORT_RUN_COLUMNS.len() + 6 + 8 + 2,
+            EXPORT_RUN_COLUMNS.len() + 6 + 14 + 2,
             "{header:?}"
         );
         assert_eq!(
@@ -327,5 +378,50 @@ mod tests {
         records_jsonl(&records, &mut out).unwrap();
         let back: LiveRecord = serde_json::from_slice(out.trim_ascii_end()).unwrap();
         assert_eq!(back, records[0]);
+    }
+
+    #[test]
+    fn people_rows_are_one_per_person_at_a_record() {
+        let person = |x: f64| fleet_proto::report::Person {
+            x,
+            y: 1.0,
+            vx: -0.5,
+            vy: 0.0,
+        };
+        let live = |seq: u64, t: f64, people| LiveRecord {
+            robot: "bot1".into(),
+            run_id: "r-1".into(),
+            seq,
+            record: Record {
+                people,
+                t,
+                ..Record::default()
+            },
+        };
+        let records = vec![
+            live(0, 1.0, vec![person(2.0), person(3.5)]),
+            live(0, 1.1, Vec::new()),
+            live(1, 1.2, vec![person(2.25)]),
+        ];
+        let mut out = Vec::new();
+        people_csv(&records, &mut out).unwrap();
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "robot,run_id,seq,t,person,x,y,vx,vy\n\
+             bot1,r-1,0,1,0,2,1,-0.5,0\n\
+             bot1,r-1,0,1,1,3.5,1,-0.5,0\n\
+             bot1,r-1,1,1.2,0,2.25,1,-0.5,0\n"
+        );
+        let mut out = Vec::new();
+        people_jsonl(&records, &mut out).unwrap();
+        let rows: Vec<serde_json::Value> = out
+            .split(|&b| b == b'\n')
+            .filter(|l| !l.is_empty())
+            .map(|l| serde_json::from_slice(l).unwrap())
+            .collect();
+        assert_eq!(rows.len(), 3);
+        assert_eq!(rows[1]["x"], 3.5);
+        assert_eq!(rows[1]["person"], 1);
+        assert_eq!(rows[2]["t"], 1.2);
     }
 }

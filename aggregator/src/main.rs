@@ -67,6 +67,10 @@ struct ExportArgs {
     /// Where the live records go (CSV; JSON Lines if the name ends in .jsonl).
     #[arg(long, value_name = "FILE")]
     records: Option<PathBuf>,
+    /// Where the people seen at the live records go, one row per person at a record, map
+    /// frame (CSV; JSON Lines if the name ends in .jsonl).
+    #[arg(long, value_name = "FILE")]
+    people: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -419,8 +423,8 @@ fn load_archive(dir: &Path) -> anyhow::Result<(Vec<RunReport>, Vec<RunReport>)> 
 /// `fleet-aggregator export`: the archives' runs and live records into files.
 fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
     use fleet_aggregator::export;
-    if args.runs.is_none() && args.records.is_none() {
-        anyhow::bail!("nothing to export: give --runs FILE, --records FILE or both");
+    if args.runs.is_none() && args.records.is_none() && args.people.is_none() {
+        anyhow::bail!("nothing to export: give --runs FILE, --records FILE, --people FILE");
     }
     let (contents, damaged) = archived(&args.archives)?;
     let (reports, records) = (contents.reports, contents.records);
@@ -453,6 +457,17 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
             records.len(),
             path.display()
         );
+    }
+    if let Some(path) = &args.people {
+        let out = create(path)?;
+        if jsonl(path) {
+            export::people_jsonl(&records, out)
+        } else {
+            export::people_csv(&records, out)
+        }
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        let n: usize = records.iter().map(|l| l.record.people.len()).sum();
+        eprintln!("{n} people at live records written to {}", path.display());
     }
     Ok(if damaged {
         ExitCode::FAILURE
