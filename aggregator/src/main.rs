@@ -17,6 +17,7 @@ use fleet_aggregator::table::{self, render, StatsFormat};
 use fleet_core::stats::{FleetStatsOf, GroupedStatsOf};
 use fleet_edge::{init_logging, shutdown_signal, ZenohArgs};
 use fleet_proto::groups::{GroupField, GroupedStats};
+use fleet_proto::metrics::AnyMetric;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, RunsRead, StatsFilter, StatsQuery};
 
@@ -107,6 +108,10 @@ struct ReportArgs {
     /// them, per group.
     #[arg(long, value_name = "FIELDS")]
     group_by: Option<String>,
+    /// With --group-by: the metrics to show (comma-separated names, or mrpb, extra, social)
+    /// [default: every metric].
+    #[arg(long, value_name = "METRICS", requires = "group_by", value_parser = parse_metrics)]
+    metrics: Option<MetricList>,
     /// Take the runs from the running aggregators (plus the live records of any archives
     /// given, for the trajectories).
     #[arg(long)]
@@ -151,6 +156,10 @@ struct StatsArgs {
     /// (comma-separated, at most 4).
     #[arg(long, value_name = "FIELDS")]
     group_by: Option<String>,
+    /// With --group-by: the metrics to show (comma-separated names, or mrpb, extra, social)
+    /// [default: every metric].
+    #[arg(long, value_name = "METRICS", requires = "group_by", value_parser = parse_metrics)]
+    metrics: Option<MetricList>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
     format: StatsFormat,
@@ -522,7 +531,7 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
         Some(fields) => {
             let fields = GroupField::parse_list(fields).context("bad --group-by")?;
             let grouped = GroupedStats::from_reports(&filter, &fields, &reports);
-            print!("{}", table::render_grouped(args.format, &grouped));
+            print!("{}", grouped_table(args.format, &grouped, &args.metrics));
         }
         None => print!("{}", render(args.format, &stats)),
     }
@@ -692,6 +701,27 @@ fn load_maps(
     maps
 }
 
+/// `--metrics`: the metrics a table shows.
+#[derive(Debug, Clone)]
+struct MetricList(Vec<AnyMetric>);
+
+/// `--metrics`: a metric list ([`AnyMetric::parse_list`]).
+fn parse_metrics(text: &str) -> Result<MetricList, String> {
+    AnyMetric::parse_list(text).map(MetricList)
+}
+
+/// Grouped statistics in `format`, with only `metrics` when given.
+fn grouped_table(
+    format: StatsFormat,
+    stats: &GroupedStats,
+    metrics: &Option<MetricList>,
+) -> String {
+    match metrics {
+        Some(MetricList(metrics)) => table::render_grouped_metrics(format, stats, metrics),
+        None => table::render_grouped(format, stats),
+    }
+}
+
 /// Recomputes each run's metrics from its archived live records with `d_safe`, through the
 /// metrics engine the agents run. A run without archived records keeps nothing it cannot
 /// back: its metrics are dropped to absent. A run whose own settings the engine refuses (a
@@ -776,7 +806,10 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
         })?;
         eprintln!("{}", served.how());
         check_filter_live(&args.live, &query.filter);
-        print!("{}", table::render_grouped(args.format, served.answer()));
+        print!(
+            "{}",
+            grouped_table(args.format, served.answer(), &args.metrics)
+        );
         return Ok(matched(&query.filter, served.answer().runs));
     }
     let filter = &filter;

@@ -6,7 +6,7 @@
 use comfy_table::{presets::UTF8_FULL_CONDENSED, Cell, CellAlignment, Table};
 use fleet_edge::format::{csv_text, fitting, machine, number, visible};
 use fleet_proto::groups::{GroupStats, GroupedStats};
-use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric};
+use fleet_proto::metrics::{AnyMetric, Metric};
 
 use crate::compare::{Better, Comparison};
 use fleet_proto::stats::{FleetStats, PlannerStats, RunsRead, StatsFilter};
@@ -36,7 +36,19 @@ pub fn render(format: StatsFormat, stats: &FleetStats) -> String {
 /// per group, its key's fields first; JSON as answered. Names from outside as [`shown`]
 /// writes them.
 pub fn render_grouped(format: StatsFormat, stats: &GroupedStats) -> String {
-    rendered(format, stats, grouped_as, |stats, show| {
+    let every: Vec<AnyMetric> = AnyMetric::all().collect();
+    render_grouped_metrics(format, stats, &every)
+}
+
+/// [`render_grouped`] with only the rows (table, Markdown and CSV columns) of `metrics`, in
+/// their order; JSON is the whole answer whatever they are.
+pub fn render_grouped_metrics(
+    format: StatsFormat,
+    stats: &GroupedStats,
+    metrics: &[AnyMetric],
+) -> String {
+    let write = |format, stats: &GroupedStats| grouped_as(format, stats, metrics);
+    rendered(format, stats, write, |stats, show| {
         for field in &mut stats.group_by {
             *field = show(field);
         }
@@ -69,7 +81,7 @@ pub fn render_comparison(format: StatsFormat, c: &Comparison) -> String {
 fn rendered<T: Clone>(
     format: StatsFormat,
     answer: &T,
-    write: fn(StatsFormat, &T) -> String,
+    write: impl FnOnce(StatsFormat, &T) -> String,
     rename: impl FnOnce(&mut T, fn(&str) -> String),
 ) -> String {
     if format == StatsFormat::Json {
@@ -288,8 +300,17 @@ fn key_values(g: &GroupStats, group_by: &[String]) -> Vec<String> {
 }
 
 /// [`render_grouped`] with the names as given.
-fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
-    let extra_names: Vec<&str> = ExtraMetric::ALL.iter().map(|m| m.name()).collect();
+fn grouped_as(format: StatsFormat, stats: &GroupedStats, metrics: &[AnyMetric]) -> String {
+    let summary = |g: &GroupStats, m: AnyMetric| -> MetricSummary {
+        match m {
+            AnyMetric::Mrpb(m) => *g.metrics.get(m),
+            AnyMetric::Extra(e) => g
+                .extra_metrics
+                .get(e.name())
+                .copied()
+                .unwrap_or(MetricSummary::EMPTY),
+        }
+    };
     let group_counts = |g: &GroupStats| -> Vec<String> {
         vec![
             g.runs.to_string(),
@@ -301,16 +322,18 @@ fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
         ]
     };
     let metric_cells = |g: &GroupStats| -> Vec<String> {
-        let mut cells: Vec<String> = Metric::ALL.map(|m| mean_std(g.metrics.get(m))).to_vec();
-        for name in &extra_names {
-            cells.push(g.extra_metrics.get(*name).map_or("-".to_owned(), mean_std));
-        }
-        cells
+        metrics
+            .iter()
+            .map(|&m| match m {
+                AnyMetric::Extra(e) if !g.extra_metrics.contains_key(e.name()) => "-".to_owned(),
+                m => mean_std(&summary(g, m)),
+            })
+            .collect()
     };
-    let mut metric_names: Vec<String> = Metric::ALL
+    let metric_names: Vec<String> = metrics
+        .iter()
         .map(|m| format!("{} [{}]", m.name(), m.unit()))
-        .to_vec();
-    metric_names.extend(ExtraMetric::ALL.map(|m| format!("{} [{}]", m.name(), m.unit())));
+        .collect();
     match format {
         StatsFormat::Json => serde_json::to_string_pretty(stats).unwrap_or_default(),
         StatsFormat::Table => {
@@ -329,18 +352,10 @@ fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
                     c
                 })
                 .collect();
-            for m in AnyMetric::all() {
-                let summaries: Vec<&MetricSummary> = stats
-                    .groups
-                    .iter()
-                    .map(|g| match m {
-                        AnyMetric::Mrpb(m) => g.metrics.get(m),
-                        AnyMetric::Extra(e) => g
-                            .extra_metrics
-                            .get(e.name())
-                            .unwrap_or(&MetricSummary::EMPTY),
-                    })
-                    .collect();
+            for &m in metrics {
+                let owned: Vec<MetricSummary> =
+                    stats.groups.iter().map(|g| summary(g, m)).collect();
+                let summaries: Vec<&MetricSummary> = owned.iter().collect();
                 let (name, cells) = metric_row(m, &summaries);
                 names.push(name);
                 for (col, cell) in columns.iter_mut().zip(cells) {
@@ -388,14 +403,9 @@ fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
                 ]
                 .map(str::to_owned),
             );
-            let all: Vec<&str> = Metric::ALL
-                .iter()
-                .map(|m| m.name())
-                .chain(extra_names.iter().copied())
-                .collect();
-            for m in &all {
+            for m in metrics {
                 for part in ["n", "mean", "std", "median"] {
-                    head.push(format!("{m}_{part}"));
+                    head.push(format!("{}_{part}", m.name()));
                 }
             }
             let _ = w.write_record(&head);
@@ -403,12 +413,8 @@ fn grouped_as(format: StatsFormat, stats: &GroupedStats) -> String {
                 let mut row: Vec<String> = key_values(g, &stats.group_by);
                 row.extend(group_counts(g));
                 row.push(machine(g.success_rate));
-                for m in &all {
-                    let s = match fleet_proto::metrics::Metric::from_name(m) {
-                        Some(metric) => Some(*g.metrics.get(metric)),
-                        None => g.extra_metrics.get(*m).copied(),
-                    };
-                    let s = s.unwrap_or(MetricSummary::EMPTY);
+                for &m in metrics {
+                    let s = summary(g, m);
                     row.extend([
                         s.n.to_string(),
                         machine(s.mean),

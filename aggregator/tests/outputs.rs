@@ -309,6 +309,42 @@ fn re_evaluation_recomputes_the_social_metrics_from_the_archived_people() {
     );
     assert_eq!(metrics["personal_space_intrusions"]["mean"], 1.0);
     assert_eq!(metrics["person_collisions"]["mean"], 0.0);
+    // The table of the social metrics alone.
+    let out = aggregator(
+        &[
+            os("report"),
+            dir.path().as_os_str(),
+            os("--group-by"),
+            os("planner"),
+            os("--metrics"),
+            os("social"),
+        ],
+        DEADLINE,
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    for m in fleet_proto::metrics::ExtraMetric::SOCIAL {
+        assert!(text.contains(m.name()), "{}: {text}", m.name());
+    }
+    assert!(!text.contains("travel_time"), "{text}");
+    // A metric no one knows is refused, naming the known ones.
+    let out = aggregator(
+        &[
+            os("report"),
+            dir.path().as_os_str(),
+            os("--group-by"),
+            os("planner"),
+            os("--metrics"),
+            os("social,speed"),
+        ],
+        DEADLINE,
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("speed") && err.contains("min_person_distance"),
+        "{err}"
+    );
 }
 
 /// Bytes a terminal acts on: C0 controls but the line feed, DEL, and C1 controls.

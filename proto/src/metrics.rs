@@ -324,6 +324,50 @@ impl AnyMetric {
     }
 }
 
+impl AnyMetric {
+    /// The names of the sets of metrics [`AnyMetric::parse_list`] takes beside single names.
+    pub const SETS: [&'static str; 3] = ["mrpb", "extra", "social"];
+
+    /// Metrics named in a comma-separated list: metric names, or the sets `mrpb` (the six),
+    /// `extra` (every extra metric) and `social` ([`ExtraMetric::SOCIAL`]); each once, in the
+    /// order given. An unknown name is an error that lists the known ones.
+    pub fn parse_list(text: &str) -> Result<Vec<AnyMetric>, String> {
+        let mut out: Vec<AnyMetric> = Vec::new();
+        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let named: Vec<AnyMetric> = match item {
+                "mrpb" => Metric::ALL.into_iter().map(AnyMetric::Mrpb).collect(),
+                "extra" => ExtraMetric::ALL.into_iter().map(AnyMetric::Extra).collect(),
+                "social" => ExtraMetric::SOCIAL
+                    .into_iter()
+                    .map(AnyMetric::Extra)
+                    .collect(),
+                name => match AnyMetric::from_name(name) {
+                    Some(m) => vec![m],
+                    None => {
+                        let known: Vec<&str> = AnyMetric::all()
+                            .map(|m| m.name())
+                            .chain(AnyMetric::SETS)
+                            .collect();
+                        return Err(format!(
+                            "unknown metric {name:?}: expected one of {}",
+                            known.join(", ")
+                        ));
+                    }
+                },
+            };
+            for m in named {
+                if !out.contains(&m) {
+                    out.push(m);
+                }
+            }
+        }
+        if out.is_empty() {
+            return Err("no metric named".into());
+        }
+        Ok(out)
+    }
+}
+
 /// Which runs a metric is read on under the default rule (`docs/metrics.md`, "Which runs
 /// each metric is read on"): a run that failed early has a short travel time and a smooth
 /// path because it stopped, so efficiency and smoothness are read on reached runs only;
@@ -451,6 +495,19 @@ mod tests {
         );
         let e: ExtraMetrics = serde_json::from_str(r#"{"collisions": 2}"#).unwrap();
         assert_eq!(e.get(ExtraMetric::Collisions), Some(2.0));
+    }
+
+    #[test]
+    fn metric_lists_name_metrics_and_sets() {
+        let m = AnyMetric::parse_list("travel_time, social,travel_time").unwrap();
+        assert_eq!(m.len(), 7);
+        assert_eq!(m[0].name(), "travel_time");
+        assert_eq!(m[1].name(), "min_person_distance");
+        assert_eq!(AnyMetric::parse_list("mrpb").unwrap().len(), 6);
+        assert_eq!(AnyMetric::parse_list("extra").unwrap().len(), 14);
+        let e = AnyMetric::parse_list("jerk,speed").unwrap_err();
+        assert!(e.contains("\"speed\"") && e.contains("social"), "{e}");
+        assert!(AnyMetric::parse_list(" , ").is_err());
     }
 
     #[test]
