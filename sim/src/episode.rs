@@ -29,7 +29,11 @@
 //! the obstacles of the costmap's lethal cells (DWA, RPP) or of the scan points (the
 //! potential field). With `people`, a [`Crowd`] walks the map (absent from the map the
 //! planners know), moved after the robot at each tick; touching a person, as touching a
-//! wall, is [`EpisodeEnd::Collided`].
+//! wall, is [`EpisodeEnd::Collided`]. A people tracker then reports them at
+//! [`TRACKER_RATE`] (10 Hz), on the first tick at or after each multiple of its period, as
+//! the crowd stands at that tick (before it moves on; see [`Crowd::tracked`] for the
+//! velocities): [`Tick::people`], [`Episode::tracked_people`]. An episode without people
+//! has no tracker.
 //!
 //! Noise comes from its own generator seeded from [`NoiseConfig::seed`], so the same seed
 //! gives the same trajectory; without noise (the default) the episode is deterministic
@@ -50,7 +54,7 @@ use crate::global_path::GlobalPath;
 use crate::laser::{Laser, LaserConfig, Scan};
 use crate::localization::{Fix, Localization};
 use crate::maps::SimMap;
-use crate::people::{Crowd, PeopleConfig};
+use crate::people::{Crowd, PeopleConfig, TrackedPerson, TRACKER_RATE};
 use crate::planners::{LocalPlanner, PlannerError, PlannerKind, Senses};
 use crate::robot::{position, Command, Robot, RobotError, RobotLimits, RobotState};
 use crate::scenario::{PreparedTask, Task};
@@ -364,6 +368,9 @@ pub struct Tick {
     pub scan: bool,
     /// A new local costmap at this tick ([`Episode::costmap`]).
     pub costmap: bool,
+    /// A new report of the people tracker at this tick ([`Episode::tracked_people`]): the
+    /// people as they stand at this tick's `time`.
+    pub people: bool,
     /// The planner call, on control ticks.
     pub control: Option<ControlTick>,
     /// How the episode ended, on its last tick.
@@ -408,6 +415,9 @@ pub struct Episode {
     last_position: Point2<f64>,
     localization: Option<Localization>,
     crowd: Crowd,
+    /// The people tracker's latest report, and how many it made.
+    tracked: Vec<TrackedPerson>,
+    trackings: u64,
     sensors: Option<Sensors>,
 }
 
@@ -533,6 +543,8 @@ impl Episode {
             last_position: start,
             localization,
             crowd,
+            tracked: Vec::new(),
+            trackings: 0,
             sensors,
         })
     }
@@ -620,6 +632,7 @@ impl Episode {
             fixes,
             scan: false,
             costmap: false,
+            people: false,
             control: None,
             outcome,
         };
@@ -667,6 +680,11 @@ impl Episode {
                     }
                 }
             }
+        }
+        if !self.crowd.people().is_empty() && time >= self.trackings as f64 / TRACKER_RATE - 1e-9 {
+            self.trackings += 1;
+            self.tracked = self.crowd.tracked();
+            tick.people = true;
         }
         if time >= self.controls as f64 * self.period - 1e-9 {
             self.controls += 1;
@@ -758,6 +776,12 @@ impl Episode {
     /// The people walking on the map (none without people).
     pub fn crowd(&self) -> &Crowd {
         &self.crowd
+    }
+
+    /// The people tracker's latest report (empty before the first, and in an episode
+    /// without people), as the people stood at the tick that made it ([`Tick::people`]).
+    pub fn tracked_people(&self) -> &[TrackedPerson] {
+        &self.tracked
     }
 
     /// The odometry frame's drift and localization, with [`Frames::Odom`].

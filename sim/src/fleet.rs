@@ -20,10 +20,14 @@
 //! and `odom -> base_footprint` at each odometry (which is then in `odom`, child
 //! `base_footprint`), and `base_footprint -> base_scan` on `<ns>/tf_static`, latched; with
 //! sensors, `<ns>/scan` (`sensor_msgs/LaserScan`, 10 Hz, frame `base_scan`) and
-//! `<ns>/local_costmap/costmap` (`nav_msgs/OccupancyGrid`, 5 Hz, frame `odom`). The latched
-//! topics (`map`, `tf_static`) are also served to late subscribers from a publication cache,
-//! as `zenoh-bridge-ros2dds` serves them: a queryable on `<key>/@adv/pub/<zid>/_` answers with
-//! the latest message on `<key>`.
+//! `<ns>/local_costmap/costmap` (`nav_msgs/OccupancyGrid`, 5 Hz, frame `odom`). With people
+//! (whatever the frames), `<ns>/people` (`people_msgs/People`, 10 Hz of the simulated clock,
+//! frame `map`): the people tracker's report of the tick (the true positions, and the
+//! velocities by the rule of [`Crowd::tracked`](crate::people::Crowd::tracked)), stamped
+//! with that tick's time, after its scan and costmap and before its planner call; an episode
+//! without people publishes nothing there. The latched topics (`map`, `tf_static`) are also
+//! served to late subscribers from a publication cache, as `zenoh-bridge-ros2dds` serves
+//! them: a queryable on `<key>/@adv/pub/<zid>/_` answers with the latest message on `<key>`.
 //!
 //! Header stamps are the simulation clock, which runs `speedup` times faster than the wall
 //! clock: with [`EpisodeClock::Reset`] it starts again from zero at each episode, as an
@@ -41,6 +45,7 @@ use zenoh::Session;
 
 use crate::episode::{Episode, EpisodeConfig, EpisodeEnd, Frames, Tick};
 use crate::maps::SimMap;
+use crate::people::people_message;
 use crate::planners::PlannerKind;
 use crate::robot::RobotLimits;
 use crate::scenario::{PreparedTask, ScenarioError, TaskPlanner};
@@ -348,7 +353,9 @@ impl Publisher {
     }
 
     async fn cdr<T: serde::Serialize>(&self, topic: &str, msg: &T) -> anyhow::Result<()> {
-        self.put(topic, ros::encode(msg)?).await
+        let bytes = ros::encode(msg)
+            .map_err(|e| anyhow::anyhow!("cannot encode {}/{topic}: {e}", self.ns))?;
+        self.put(topic, bytes).await
     }
 
     /// Publishes a latched topic's message and keeps it in the topic's publication cache.
@@ -561,6 +568,10 @@ pub async fn drive(
                     let msg = costmap_message(costmap.grid(), t, frames);
                     p.cdr("local_costmap/costmap", &msg).await?;
                 }
+            }
+            if tick.people {
+                let msg = people_message(episode.tracked_people(), t);
+                p.cdr("people", &msg).await?;
             }
             if let Some(control) = tick.control {
                 if let Some(c) = control.compute_time {

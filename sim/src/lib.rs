@@ -50,7 +50,8 @@
 //!   [`Rollout`](robot::Rollout) of its arc that the planners check commands with.
 //! - [`planners`]: the [`LocalPlanner`](planners::LocalPlanner) trait and DWA, Regulated
 //!   Pure Pursuit and a potential field.
-//! - [`people`]: people walking between random waypoints, giving way to each other.
+//! - [`people`]: people walking between random waypoints, giving way to each other, and
+//!   the people tracker's report of them (`people_msgs/People`).
 //! - [`laser`]: the laser ray-cast on the map's obstacles and the people.
 //! - [`costmap`]: nav2's rolling local costmap in the odometry frame, with its inflation.
 //! - [`localization`]: the odometry frame's drift and the `map -> odom` fixes undoing it.

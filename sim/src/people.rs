@@ -12,6 +12,11 @@
 //! Everything random comes from the crowd's own generator, seeded: the same seed gives the
 //! same walks for the same robot trajectory.
 //!
+//! The robot's people tracker ([`Crowd::tracked`], [`people_message`]) gives the true
+//! positions of the people and, as velocities, their displacements over the crowd's last
+//! step divided by its duration (see [`Crowd::tracked`]), as `people_msgs/msg/People` in
+//! the map frame.
+//!
 //! ```
 //! use fleet_core::geometry::Point2;
 //! use fleet_sim::maps::SimMap;
@@ -30,6 +35,7 @@
 //! ```
 
 use fleet_core::geometry::{Point2, Vector2};
+use fleet_proto::ros;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -81,12 +87,31 @@ pub struct Person {
     pub waiting: f64,
 }
 
+/// One person as the robot's people tracker gives it, in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackedPerson {
+    /// Where the person stands, m.
+    pub position: Point2<f64>,
+    /// Its velocity by the tracker's rule (see [`Crowd::tracked`]), m/s.
+    pub velocity: Vector2<f64>,
+}
+
+/// How often the robot's people tracker reports, Hz of the simulated clock.
+pub const TRACKER_RATE: f64 = 10.0;
+
+/// The frame the people tracker reports in.
+pub const TRACKER_FRAME: &str = "map";
+
 /// The people of one map (see the module docs).
 #[derive(Debug, Clone)]
 pub struct Crowd {
     config: PeopleConfig,
     people: Vec<Person>,
     rng: StdRng,
+    /// Everyone's position before the last step (empty before the first step).
+    before: Vec<Point2<f64>>,
+    /// The duration of the last step, s (0 before the first step).
+    last_dt: f64,
 }
 
 /// Clearance from walls a person keeps on its way, beyond its radius, m.
@@ -107,6 +132,8 @@ impl Crowd {
             config,
             people: Vec::with_capacity(config.count),
             rng: StdRng::seed_from_u64(seed),
+            before: Vec::new(),
+            last_dt: 0.0,
         };
         let g = map.grid().geometry;
         let (w, h) = (
@@ -156,6 +183,30 @@ impl Crowd {
         self.people.iter().map(|p| (p.position, self.config.radius))
     }
 
+    /// The people as the robot's people tracker gives them, by index (the `k`-th is
+    /// `person_<k>` in [`people_message`]): each one's true position and, the walking model
+    /// having no velocity of its own to state (people stop to give way, pause at waypoints
+    /// and stop short on reaching one), **the tracker's stated rule** for its velocity: the
+    /// displacement over the crowd's last [`step`](Self::step) divided by that step's
+    /// duration, `(p(t) - p(t - dt)) / dt`, with `p(t)` the position now and `dt` the last
+    /// step's; zero for everyone before the first step.
+    pub fn tracked(&self) -> Vec<TrackedPerson> {
+        self.people
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let velocity = match self.before.get(k) {
+                    Some(b) if self.last_dt > 0.0 => (p.position - b) / self.last_dt,
+                    _ => Vector2::zeros(),
+                };
+                TrackedPerson {
+                    position: p.position,
+                    velocity,
+                }
+            })
+            .collect()
+    }
+
     /// The distance from `p` to the closest person's edge (infinite without people).
     pub fn clearance(&self, p: Point2<f64>) -> f64 {
         self.people
@@ -167,6 +218,9 @@ impl Crowd {
     /// Moves everyone on by `dt` seconds; `robot` is the robot's disc (centre, radius), which
     /// people give way to as to each other.
     pub fn step(&mut self, map: &SimMap, dt: f64, robot: Option<(Point2<f64>, f64)>) {
+        self.before.clear();
+        self.before.extend(self.people.iter().map(|p| p.position));
+        self.last_dt = dt;
         let r = self.config.radius;
         for k in 0..self.people.len() {
             let me = self.people[k];
@@ -235,6 +289,35 @@ impl Crowd {
     }
 }
 
+/// The `people_msgs/msg/People` message of the tracker's people (see [`Crowd::tracked`]),
+/// stamped `stamp`, in [`TRACKER_FRAME`]: the `k`-th is `person_<k>`, at `z = 0`, with
+/// reliability 1 and no tags.
+pub fn people_message(tracked: &[TrackedPerson], stamp: f64) -> ros::People {
+    ros::People {
+        header: ros::Header::at(stamp, TRACKER_FRAME),
+        people: tracked
+            .iter()
+            .enumerate()
+            .map(|(k, p)| ros::Person {
+                name: format!("person_{k}"),
+                position: ros::Point {
+                    x: p.position.x,
+                    y: p.position.y,
+                    z: 0.0,
+                },
+                velocity: ros::Point {
+                    x: p.velocity.x,
+                    y: p.velocity.y,
+                    z: 0.0,
+                },
+                reliability: 1.0,
+                tagnames: Vec::new(),
+                tags: Vec::new(),
+            })
+            .collect(),
+    }
+}
+
 /// Whether the whole segment from `a` to `b` keeps `keep` metres from the map's obstacles
 /// (checked every half cell).
 fn in_sight(map: &SimMap, a: Point2<f64>, b: Point2<f64>, keep: f64) -> bool {
@@ -299,6 +382,36 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_tracker_states_the_last_steps_displacement_over_its_duration() {
+        let (map, mut c) = crowd(4, 3);
+        assert!(c.tracked().iter().all(|p| p.velocity == Vector2::zeros()));
+        let mut walked = false;
+        for _ in 0..200 {
+            let before: Vec<Point2<f64>> = c.people().iter().map(|p| p.position).collect();
+            c.step(&map, 0.02, None);
+            for ((t, p), b) in c.tracked().iter().zip(c.people()).zip(&before) {
+                assert_eq!(t.position, p.position);
+                assert!((t.velocity - (p.position - b) / 0.02).norm() < 1e-12);
+                assert!(t.velocity.norm() <= 1.2 + 1e-9, "faster than 1.2 m/s");
+                walked |= t.velocity.norm() > 0.1;
+            }
+        }
+        assert!(walked);
+        let tracked = c.tracked();
+        let msg = people_message(&tracked, 4.25);
+        assert_eq!(msg.header.frame_id, "map");
+        assert_eq!(msg.header.stamp, ros::Time::from_seconds(4.25));
+        assert_eq!(msg.people.len(), 4);
+        for (k, (m, t)) in msg.people.iter().zip(&tracked).enumerate() {
+            assert_eq!(m.name, format!("person_{k}"));
+            assert_eq!((m.position.x, m.position.y), (t.position.x, t.position.y));
+            assert_eq!((m.velocity.x, m.velocity.y), (t.velocity.x, t.velocity.y));
+            assert_eq!((m.position.z, m.velocity.z, m.reliability), (0.0, 0.0, 1.0));
+            assert!(m.tagnames.is_empty() && m.tags.is_empty());
         }
     }
 

@@ -90,6 +90,8 @@ async fn topics_decode_with_the_agents_decoders_at_the_documented_rates() {
     assert!(count(Topic::Map) >= 2, "the map at start and with the run");
     // The goal goes through nav2's action, not on goal_pose: accepted, executing, succeeded.
     assert_eq!(count(Topic::Goal), 0);
+    // A robot without people has no people tracker.
+    assert_eq!(count(Topic::People), 0);
     let statuses: Vec<Vec<i8>> = got
         .iter()
         .filter_map(|(_, i)| match i {
