@@ -211,6 +211,14 @@ fn run_fleet(args: FleetArgs) -> anyhow::Result<ExitCode> {
     };
     episode.people.count = args.people.iter().copied().max().unwrap_or(0);
     episode.validate()?;
+    if episode.people.count > fleet_proto::bounds::MAX_PEOPLE {
+        anyhow::bail!(
+            "--people {}: at most {} people on a map (the agent reads at most {} per people message)",
+            episode.people.count,
+            fleet_proto::bounds::MAX_PEOPLE,
+            fleet_proto::bounds::MAX_PEOPLE
+        );
+    }
     if args.people.len() > 1 && args.people.len() != args.maps.len() {
         anyhow::bail!(
             "--people has {} values for {} maps: give one, or one per map",
