@@ -356,6 +356,24 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         .stderr(cli_log()?)
         .status()
         .context("cannot run fleet-aggregator stats")?;
+    println!(
+        "\nSocial navigation: how the planners treat the people they meet, as `fleet-aggregator stats --group-by planner --metrics social` answers it:"
+    );
+    let social = Command::new(&aggregator_bin)
+        .args([
+            "stats",
+            "--group-by",
+            "planner",
+            "--metrics",
+            "social",
+            "--connect",
+            &endpoint,
+            "--no-multicast-scouting",
+        ])
+        .env("RUST_LOG", &quiet)
+        .stderr(cli_log()?)
+        .status()
+        .context("cannot run fleet-aggregator stats --group-by planner")?;
     println!("\nPaired comparison of the planners on the same tasks, as `fleet-aggregator compare` answers it:");
     let compared = Command::new(&aggregator_bin)
         .args(["compare", "--connect", &endpoint, "--no-multicast-scouting"])
@@ -397,7 +415,7 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     println!("MCAP archive of the session: {}", archive.display());
     println!("logs: {}", logs.display());
     Ok(
-        if status.success() && compared.success() && reported.success() {
+        if status.success() && social.success() && compared.success() && reported.success() {
             std::process::ExitCode::SUCCESS
         } else {
             std::process::ExitCode::FAILURE

@@ -7,7 +7,9 @@
 //! time the edge measures does not steer them); the records are built from it as the agent
 //! must pair them: at each planner call the true pose and velocities, the static map's
 //! distance at the true position (the field of the grid the robot publishes, as the agent
-//! builds it), and the compute time the robot published just before the command.
+//! builds it), the compute time the robot published just before the command, and the people
+//! of the simulator's latest people report (their true positions), so that the social
+//! metrics are checked too.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -17,7 +19,8 @@ use fleet_core::geometry::{self, Point2};
 use fleet_core::map::UnknownCells;
 use fleet_core::metrics::{MetricsEngine, Record};
 use fleet_core::topics::{decode, CmdVelType, Input, Topic};
-use fleet_proto::report::{Outcome, RunReport};
+use fleet_proto::metrics::ExtraMetric;
+use fleet_proto::report::{Outcome, Person, RunReport};
 use fleet_proto::ros;
 use fleet_sim::episode::{Episode, EpisodeConfig};
 use fleet_sim::fleet::{self, EpisodeClock, FleetPlan, SimRobot, TaskSource};
@@ -72,11 +75,32 @@ fn expected(robot: &SimRobot, field: &DistanceField, compute: &[f64]) -> Vec<Vec
             )
             .expect("episode");
             let mut records = Vec::new();
+            // The people tracker's latest report: its stamp and the people, true positions
+            // in the map frame.
+            let mut seen: Option<(f64, Vec<Person>)> = None;
             while let Some(t) = e.step() {
+                if t.people {
+                    let people = e
+                        .tracked_people()
+                        .iter()
+                        .map(|p| Person {
+                            x: p.position.x,
+                            y: p.position.y,
+                            vx: p.velocity.x,
+                            vy: p.velocity.y,
+                        })
+                        .collect();
+                    seen = Some((ros::Time::from_seconds(t.time).seconds(), people));
+                }
                 if t.control.is_some() {
                     let p = Point2::from(t.truth.pose.translation.vector);
+                    let at = ros::Time::from_seconds(t.time).seconds();
+                    let people = match &seen {
+                        Some((stamp, people)) if (at - stamp).abs() <= 0.5 => people.clone(),
+                        _ => Vec::new(),
+                    };
                     records.push(Record {
-                        people: Vec::new(),
+                        people,
                         t: ros::Time::from_seconds(t.time).seconds(),
                         x: p.x,
                         y: p.y,
@@ -227,12 +251,29 @@ async fn agents_with_their_defaults_evaluate_nav2_robots_across_resets() {
                 "{}: {}",
                 report.run_id, report.reason
             );
-            let mut engine = MetricsEngine::new(0.5).expect("d_safe");
+            // The agent's defaults: a robot of 0.25 m, people of 0.3 m.
+            let mut engine = MetricsEngine::with_robot_radius(0.5, 0.25).expect("d_safe");
             for rec in records {
                 engine.push(rec).expect("a valid record");
             }
             assert_eq!(report.records as usize, records.len(), "{}", report.run_id);
             fleet_tests::assert_metrics_close(&report.metrics, &engine.metrics());
+            // The social metrics, from the people the simulator's tracker published.
+            let social = engine.extra_metrics();
+            assert!(social.min_person_distance.is_some(), "{}", report.run_id);
+            for metric in ExtraMetric::SOCIAL {
+                let (got, want) = (report.extra_metrics.get(metric), social.get(metric));
+                let same = match (got, want) {
+                    (Some(a), Some(b)) => (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1e-3),
+                    (a, b) => a == b,
+                };
+                assert!(
+                    same,
+                    "{} {}: {got:?} vs {want:?}",
+                    report.run_id,
+                    metric.name()
+                );
+            }
         }
     }
     drop(agents);
