@@ -110,8 +110,8 @@ struct ReportArgs {
     group_by: Option<String>,
     /// With --group-by: the metrics to show (comma-separated names, or mrpb, extra, social)
     /// [default: every metric].
-    #[arg(long, value_name = "METRICS", requires = "group_by", value_parser = parse_metrics)]
-    metrics: Option<MetricList>,
+    #[arg(long, value_name = "METRICS", requires = "group_by")]
+    metrics: Option<String>,
     /// Take the runs from the running aggregators (plus the live records of any archives
     /// given, for the trajectories).
     #[arg(long)]
@@ -158,8 +158,8 @@ struct StatsArgs {
     group_by: Option<String>,
     /// With --group-by: the metrics to show (comma-separated names, or mrpb, extra, social)
     /// [default: every metric].
-    #[arg(long, value_name = "METRICS", requires = "group_by", value_parser = parse_metrics)]
-    metrics: Option<MetricList>,
+    #[arg(long, value_name = "METRICS", requires = "group_by")]
+    metrics: Option<String>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = StatsFormat::Table)]
     format: StatsFormat,
@@ -531,7 +531,11 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
         Some(fields) => {
             let fields = GroupField::parse_list(fields).context("bad --group-by")?;
             let grouped = GroupedStats::from_reports(&filter, &fields, &reports);
-            print!("{}", grouped_table(args.format, &grouped, &args.metrics));
+            let metrics = metric_list(&args.metrics)?;
+            print!(
+                "{}",
+                grouped_table(args.format, &grouped, metrics.as_deref())
+            );
         }
         None => print!("{}", render(args.format, &stats)),
     }
@@ -701,23 +705,25 @@ fn load_maps(
     maps
 }
 
-/// `--metrics`: the metrics a table shows.
-#[derive(Debug, Clone)]
-struct MetricList(Vec<AnyMetric>);
-
-/// `--metrics`: a metric list ([`AnyMetric::parse_list`]).
-fn parse_metrics(text: &str) -> Result<MetricList, String> {
-    AnyMetric::parse_list(text).map(MetricList)
+/// `--metrics`, parsed ([`AnyMetric::parse_list`]).
+fn metric_list(list: &Option<String>) -> anyhow::Result<Option<Vec<AnyMetric>>> {
+    list.as_deref()
+        .map(|l| {
+            AnyMetric::parse_list(l)
+                .map_err(anyhow::Error::msg)
+                .context("bad --metrics")
+        })
+        .transpose()
 }
 
 /// Grouped statistics in `format`, with only `metrics` when given.
 fn grouped_table(
     format: StatsFormat,
     stats: &GroupedStats,
-    metrics: &Option<MetricList>,
+    metrics: Option<&[AnyMetric]>,
 ) -> String {
     match metrics {
-        Some(MetricList(metrics)) => table::render_grouped_metrics(format, stats, metrics),
+        Some(metrics) => table::render_grouped_metrics(format, stats, metrics),
         None => table::render_grouped(format, stats),
     }
 }
@@ -794,6 +800,8 @@ fn reevaluate(
 /// runs are merged ([`client::fleet_stats`]), and the merge says what it did on stderr.
 fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
     let filter = args.filter.filter()?;
+    // A bad list of metrics is said before anything is asked.
+    let metrics = metric_list(&args.metrics)?;
     let timeout = Duration::from_secs_f64(args.live.timeout.max(0.1));
     if let Some(group_by) = &args.group_by {
         let query = StatsQuery {
@@ -808,7 +816,7 @@ fn stats(args: StatsArgs) -> anyhow::Result<ExitCode> {
         check_filter_live(&args.live, &query.filter);
         print!(
             "{}",
-            grouped_table(args.format, served.answer(), &args.metrics)
+            grouped_table(args.format, served.answer(), metrics.as_deref())
         );
         return Ok(matched(&query.filter, served.answer().runs));
     }
