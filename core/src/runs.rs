@@ -2775,7 +2775,10 @@ mod tests {
         assert_eq!(sources.distance_frame, "odom");
     }
 
-    fn people_in(frame: &str, stamp: f64, people: &[((f64, f64), (f64, f64))]) -> Input {
+    /// A person of a test's people message: position, velocity.
+    type Seen = ((f64, f64), (f64, f64));
+
+    fn people_in(frame: &str, stamp: f64, people: &[Seen]) -> Input {
         Input::People {
             stamp,
             frame: frame.into(),
