@@ -169,6 +169,15 @@ impl SocialState {
 
     /// One accepted record; `previous` is the time of the accepted record before it.
     pub fn push(&mut self, r: &Record, previous: Option<f64>, robot_radius: f64) {
+        // A record without people outside every zone changes nothing: the common case of a
+        // robot without a people tracker costs one test.
+        let idle = !self.in_personal
+            && !self.in_person_contact
+            && self.intimate.start.is_none()
+            && self.personal.start.is_none();
+        if r.people.is_empty() && idle {
+            return;
+        }
         let at = at_record(r, robot_radius, self.person_radius);
         let centre = at.map_or(f64::INFINITY, |a| a.centre);
         let o = &mut self.overflowed;
