@@ -8,13 +8,17 @@
 //!   the metrics where it is better or worse with the effect and the corrected p, "no
 //!   difference shown (n pairs)", and for families whose pairs are too few, how many would be
 //!   needed;
-//! - the session's settings (`<section id="settings">`): d_safe, robot radius, pose and
-//!   distance sources (the distinct values across the runs), the date (UTC, from the runs'
-//!   wall-clock times), the fleet-eval version, the settings given from outside (the archives'
-//!   aggregators), which runs the metrics are read on, the comparison's correction;
+//! - the session's settings (`<section id="settings">`): d_safe, robot radius (and the
+//!   people's, when some run saw people), pose and distance sources (the distinct values
+//!   across the runs), the date (UTC, from the runs' wall-clock times), the fleet-eval
+//!   version, the settings given from outside (the archives' aggregators), which runs the
+//!   metrics are read on, the comparison's correction;
 //! - the paired comparison, corrected p-values below 0.05 highlighted (the verdict's
 //!   numbers);
 //! - the per-planner table (planners as columns, the fleet table's numbers in fitted units);
+//! - when some run's robot saw people (`<section id="social">`, only then): the six social
+//!   metrics per planner in the same layout, each the median over the planner's runs with it
+//!   and how many those are, and how many of the planner's runs saw a person;
 //! - success rates with their Wilson 95% intervals;
 //! - per metric, its distribution per planner and map as the runs rule reads it
 //!   ([`RunsRead::value`] with the statistics' filter): every run a point (jittered sideways,
@@ -23,8 +27,12 @@
 //! - per map, one panel per planner (`<figure class="panel">`): the map, each run's trajectory
 //!   (one `<polyline class="trajectory">`), a scale bar, start (circle) and goal (flag) marks,
 //!   a light red halo under the stretches within the run's `d_safe` of an obstacle
-//!   (`class="danger"`), and a red cross where a run collided (`class="collision"`: at each
-//!   contact found in its records, else at its last pose).
+//!   (`class="danger"`), a red cross where a run collided (`class="collision"`: at each
+//!   contact found in its records, else at its last pose), and a yellow diamond where a run's
+//!   intrusion into the personal zone began (`class="zone-entry"`, as
+//!   [`fleet_core::social::intrusion_entries`] finds them: as many as
+//!   `personal_space_intrusions` counts on the records), the people then in the zone faintly
+//!   under the paths (`class="person"`). Runs without people draw neither.
 //!
 //! Every chart (a `<figure>` in a `<div class="chart">`, its caption's `data-chart` naming
 //! it) has a title that says its metric's direction, axis
@@ -35,11 +43,14 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 
 use fleet_core::map::OccupancyGrid;
+use fleet_core::social::{self, INTIMATE_ZONE, INTRUSION_GAP, PERSONAL_ZONE};
+use fleet_core::stats::Summarize;
 use fleet_edge::format::{self, fitting, Scaled};
 use fleet_proto::archive::LiveRecord;
-use fleet_proto::metrics::{AnyMetric, Metric, ReadOn};
+use fleet_proto::metrics::{AnyMetric, ExtraMetric, Metric, ReadOn};
 use fleet_proto::report::{Outcome, RunReport};
-use fleet_proto::stats::{FleetStats, RunsRead};
+use fleet_proto::stats::{FleetStats, PlannerStats, RunsRead};
+use fleet_proto::summary::MetricSummary;
 use plotters::coord::ranged1d::SegmentValue;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -71,6 +82,12 @@ const DANGER: &str = "#d62728";
 /// The colour of the halo under stretches within d_safe: light, opaque (the halos of all runs
 /// are drawn before any path, so none hides a path).
 const HALO: &str = "#f5a3a3";
+
+/// The colour of the marks where the personal zone was entered.
+const ENTRY: &str = "#ffd92f";
+
+/// The colour of the people drawn (faintly) at those marks.
+const PERSON: &str = "#6b6b6b";
 
 /// Widest map image, pixels (larger grids are sampled down).
 const MAP_PIXELS: u32 = 800;
@@ -185,6 +202,7 @@ pub fn render(input: &ReportInput) -> String {
         .iter()
         .map(|r| r.map.as_deref().unwrap_or("unknown"))
         .collect();
+    let rule = input.stats.filters.runs;
     let mut html = String::new();
     let _ = write!(
         html,
@@ -209,10 +227,10 @@ pub fn render(input: &ReportInput) -> String {
     html.push_str(&settings_section(input, &verdict));
     html.push_str(&comparison_table(input.comparison, &verdict));
     html.push_str(&planner_table(input.stats, &planners));
+    html.push_str(&social_section(input.reports, &planners, rule));
     html.push_str("<h2>Success rates</h2>\n<div class=\"charts\">\n");
     html.push_str(&success_chart(input.stats, &planners));
     html.push_str("</div>\n");
-    let rule = input.stats.filters.runs;
     let _ = writeln!(
         html,
         "<h2>Distributions per planner and map</h2>\n<p>Each metric as the statistics read \
@@ -375,6 +393,11 @@ fn metres(v: f64) -> String {
     }
 }
 
+/// A time for people, seconds.
+fn seconds(v: f64) -> String {
+    format!("{} s", format::number(v))
+}
+
 /// The UTC date (RFC 3339 `full-date`) of `secs` seconds since the Unix epoch; `None` for a
 /// time no calendar of people needs (not finite, or beyond ±3000 years).
 pub fn utc_date(secs: f64) -> Option<String> {
@@ -412,6 +435,19 @@ fn settings_section(input: &ReportInput, verdict: &Verdict) -> String {
                     .map(|r| r.robot_radius.map_or_else(|| "not given".into(), metres)),
             ),
         ),
+    ];
+    if reports.iter().any(saw_people) {
+        rows.push((
+            "person radius".into(),
+            distinct(
+                reports
+                    .iter()
+                    .filter(|r| saw_people(r))
+                    .map(|r| r.person_radius.map_or_else(|| "not given".into(), metres)),
+            ),
+        ));
+    }
+    rows.extend([
         (
             "pose source".into(),
             distinct(reports.iter().map(|r| {
@@ -430,7 +466,7 @@ fn settings_section(input: &ReportInput, verdict: &Verdict) -> String {
                 )
             })),
         ),
-    ];
+    ]);
     let walls: Vec<f64> = reports
         .iter()
         .flat_map(|r| [r.started_wall, r.ended_wall])
@@ -493,57 +529,72 @@ fn settings_section(input: &ReportInput, verdict: &Verdict) -> String {
 /// fits the page.
 const TABLE_PLANNERS: usize = 7;
 
-/// The per-planner table, in parts of at most [`TABLE_PLANNERS`] planners.
-fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
-    let mut s = String::from("<h2>Per planner</h2>\n");
+/// A row of a table of planners side by side: its name, and the cell of each planner.
+type Row<'a> = (String, Box<dyn Fn(&str) -> String + 'a>);
+
+/// Planners side by side, in parts of at most [`TABLE_PLANNERS`] planners: the planners as
+/// columns (headed in their colours), one row per [`Row`], a mean and its sd each kept on one
+/// line where the column is narrow.
+fn planners_table(planners: &[&str], rows: &[Row]) -> String {
     let all: Vec<(usize, &str)> = planners.iter().copied().enumerate().collect();
+    let mut s = String::new();
     for part in all.chunks(TABLE_PLANNERS) {
-        s.push_str(&planner_table_part(stats, part, planners));
+        s.push_str("<div class=\"scroll\"><table><tr><th>planner</th>");
+        for (k, p) in part {
+            let _ = write!(s, "<th>{}{}</th>", swatch(*k), esc(p));
+        }
+        s.push_str("</tr>\n");
+        for (name, cell) in rows {
+            let _ = write!(s, "<tr><td>{}</td>", esc(name));
+            for (_, p) in part {
+                let _ = write!(
+                    s,
+                    "<td><span class=\"nw\">{}</span></td>",
+                    esc(&cell(p)).replace(" ± ", "</span> <span class=\"nw\">± ")
+                );
+            }
+            s.push_str("</tr>\n");
+        }
+        s.push_str("</table></div>\n");
     }
     s
 }
 
-/// One part of the per-planner table: `planners`, their units fitted to `all` planners.
-fn planner_table_part(stats: &FleetStats, planners: &[(usize, &str)], all: &[&str]) -> String {
-    let mut s = String::from("<div class=\"scroll\"><table><tr><th>planner</th>");
-    for (k, p) in planners {
-        let _ = write!(s, "<th>{}{}</th>", swatch(*k), esc(p));
-    }
-    s.push_str("</tr>\n");
-    let row =
-        |s: &mut String, name: &str, cell: &dyn Fn(&fleet_proto::stats::PlannerStats) -> String| {
-            let _ = write!(s, "<tr><td>{}</td>", esc(name));
-            for (_, p) in planners {
-                let c = stats.planner(p).map(cell).unwrap_or_default();
-                // A mean and its sd each on one line, if the column is narrow.
-                let _ = write!(
-                    s,
-                    "<td><span class=\"nw\">{}</span></td>",
-                    esc(&c).replace(" ± ", "</span> <span class=\"nw\">± ")
-                );
-            }
-            s.push_str("</tr>\n");
-        };
-    row(&mut s, "runs", &|p| p.runs.to_string());
-    row(&mut s, "robots", &|p| p.robots.to_string());
-    row(&mut s, "reached / collided / timeout / aborted", &|p| {
-        format!(
-            "{} / {} / {} / {}",
-            p.outcomes.reached, p.outcomes.collided, p.outcomes.timeout, p.outcomes.aborted
+/// The per-planner table: the fleet table's numbers, units fitted to all planners.
+fn planner_table(stats: &FleetStats, planners: &[&str]) -> String {
+    /// A row of a planner's statistics: empty for a planner without.
+    fn row<'a>(
+        stats: &'a FleetStats,
+        name: impl Into<String>,
+        cell: impl Fn(&PlannerStats) -> String + 'a,
+    ) -> Row<'a> {
+        (
+            name.into(),
+            Box::new(move |p| stats.planner(p).map(&cell).unwrap_or_default()),
         )
-    });
-    row(
-        &mut s,
-        "success [95% Wilson CI] (higher is better)",
-        &|p| match (p.success_rate, p.success_rate_ci95) {
-            (Some(r), Some([lo, hi])) => {
-                format!("{:.0}% [{:.0}, {:.0}]", r * 100.0, lo * 100.0, hi * 100.0)
-            }
-            _ => "–".into(),
-        },
-    );
+    }
+    let mut rows = vec![
+        row(stats, "runs", |p| p.runs.to_string()),
+        row(stats, "robots", |p| p.robots.to_string()),
+        row(stats, "reached / collided / timeout / aborted", |p| {
+            format!(
+                "{} / {} / {} / {}",
+                p.outcomes.reached, p.outcomes.collided, p.outcomes.timeout, p.outcomes.aborted
+            )
+        }),
+        row(
+            stats,
+            "success [95% Wilson CI] (higher is better)",
+            |p| match (p.success_rate, p.success_rate_ci95) {
+                (Some(r), Some([lo, hi])) => {
+                    format!("{:.0}% [{:.0}, {:.0}]", r * 100.0, lo * 100.0, hi * 100.0)
+                }
+                _ => "–".into(),
+            },
+        ),
+    ];
     for m in Metric::ALL {
-        let magnitude = all
+        let magnitude = planners
             .iter()
             .filter_map(|p| stats.planner(p)?.metrics.get(m).mean)
             .filter(|v| v.is_finite())
@@ -555,17 +606,93 @@ fn planner_table_part(stats: &FleetStats, planners: &[(usize, &str)], all: &[&st
             unit.bracketed(),
             direction(AnyMetric::Mrpb(m))
         );
-        row(&mut s, &label, &|p| {
+        rows.push(row(stats, label, move |p| {
             let sum = p.metrics.get(m);
             match (sum.mean, sum.std) {
                 (Some(mean), Some(sd)) => format!("{} ± {}", unit.number(mean), unit.number(sd)),
                 (Some(mean), None) => unit.number(mean),
                 _ => "–".into(),
             }
-        });
+        }));
     }
-    s.push_str("</table></div>\n");
-    s
+    format!("<h2>Per planner</h2>\n{}", planners_table(planners, &rows))
+}
+
+/// Whether a run has a social metric: its robot saw a person.
+fn saw_people(r: &RunReport) -> bool {
+    ExtraMetric::SOCIAL
+        .iter()
+        .any(|m| r.extra_metrics.get(*m).is_some())
+}
+
+/// The social metrics per planner, beside each other (`<section id="social">`), when some run
+/// has one: per planner the runs whose robot saw a person, and per metric the median over the
+/// planner's runs with it as `rule` reads them, and how many those are. Nothing otherwise.
+fn social_section(reports: &[RunReport], planners: &[&str], rule: RunsRead) -> String {
+    if !reports.iter().any(saw_people) {
+        return String::new();
+    }
+    let mut rows: Vec<Row> = vec![(
+        "runs with a person seen".into(),
+        Box::new(|p: &str| {
+            let mine = reports.iter().filter(|r| r.planner == p);
+            let seen = mine.clone().filter(|r| saw_people(r)).count();
+            format!("{seen} of {}", mine.count())
+        }),
+    )];
+    for m in ExtraMetric::SOCIAL {
+        let metric = AnyMetric::Extra(m);
+        let summaries: BTreeMap<&str, MetricSummary> = planners
+            .iter()
+            .map(|p| {
+                let values = reports
+                    .iter()
+                    .filter(|r| r.planner == *p)
+                    .filter_map(|r| rule.value(metric, r));
+                (*p, MetricSummary::from_values(values))
+            })
+            .collect();
+        let magnitude = summaries
+            .values()
+            .filter_map(|s| s.median)
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let unit = fitting(m.unit(), magnitude);
+        let label = format!(
+            "{}{}, median ({})",
+            m.name(),
+            unit.bracketed(),
+            direction(metric)
+        );
+        rows.push((
+            label,
+            Box::new(move |p: &str| match summaries.get(p) {
+                Some(MetricSummary {
+                    n,
+                    median: Some(median),
+                    ..
+                }) => format!(
+                    "{} ({n} run{})",
+                    unit.number(*median),
+                    if *n == 1 { "" } else { "s" }
+                ),
+                _ => "–".into(),
+            }),
+        ));
+    }
+    format!(
+        "<section id=\"social\">\n<h2>Social navigation</h2>\n<p>The people the robots' \
+         trackers saw, on the runs where they saw any. min_person_distance is edge to edge (the \
+         robot's and the people's radii taken off, negative: an overlap); the zones are of \
+         centre distances: intimate below {}, personal below {}; an entry into the personal \
+         zone less than {} after the last exit continues the same intrusion. Each cell: the \
+         median over the planner's runs with the metric (how many, in brackets); the \
+         distributions are among the charts below, and where the personal zone was entered is \
+         marked on the trajectories.</p>\n{}</section>\n",
+        metres(INTIMATE_ZONE),
+        metres(PERSONAL_ZONE),
+        seconds(INTRUSION_GAP),
+        planners_table(planners, &rows)
+    )
 }
 
 /// An SVG chart drawn by plotters into a string.
@@ -1073,6 +1200,9 @@ fn grid_png(grid: &OccupancyGrid, step: u32) -> Option<Vec<u8>> {
 struct Run<'a> {
     report: &'a RunReport,
     records: Vec<&'a LiveRecord>,
+    /// The positions in `records` of those where an intrusion into the personal zone begins
+    /// ([`social::intrusion_entries`]).
+    entries: Vec<usize>,
 }
 
 impl Run<'_> {
@@ -1161,10 +1291,15 @@ fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
         if records.is_empty() {
             continue;
         }
+        let entries = social::intrusion_entries(records.iter().map(|r| &r.record));
         by_map
             .entry(report.map.as_deref().unwrap_or("unknown"))
             .or_default()
-            .push(Run { report, records });
+            .push(Run {
+                report,
+                records,
+                entries,
+            });
     }
     if by_map.is_empty() {
         return "<p>No archived live records: no trajectory to draw.</p>\n".into();
@@ -1179,8 +1314,23 @@ fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
          d=\"M3 13V1L12 4L3 7\" fill=\"#111\" stroke=\"#111\" stroke-width=\"1.2\"/></svg> goal; \
          <svg viewBox=\"0 0 14 14\"><path d=\"M2 2L12 12M2 12L12 2\" stroke=\"#d62728\" \
          stroke-width=\"2.5\"/></svg> collision (at the contact, else at the run's last pose); \
-         the bar: the scale.</p>\n",
+         the bar: the scale.",
     );
+    if by_map.values().flatten().any(|r| !r.entries.is_empty()) {
+        let _ = write!(
+            s,
+            " <svg viewBox=\"0 0 14 14\"><path d=\"{}\" fill=\"{ENTRY}\" stroke=\"#111\" \
+             stroke-width=\"1.4\"/></svg> personal zone entered (a person's centre within {} of \
+             the robot's; an entry less than {} after the last exit continues the intrusion, \
+             unmarked); <svg viewBox=\"0 0 14 14\"><circle cx=\"7\" cy=\"7\" r=\"5.5\" \
+             fill=\"{PERSON}\" fill-opacity=\"0.2\" stroke=\"{PERSON}\" stroke-width=\"1\"/></svg> \
+             a person in the zone then (at the person radius), dashed to the robot.",
+            diamond(7.0, 7.0, 5.5),
+            metres(PERSONAL_ZONE),
+            seconds(INTRUSION_GAP),
+        );
+    }
+    s.push_str("</p>\n");
     // The maps' images, once each, for every panel of their map to use.
     let mut defs = String::new();
     let mut views = Vec::new();
@@ -1282,6 +1432,17 @@ fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
     s
 }
 
+/// The path of a diamond centred on (`x`, `y`), `a` from its centre to each corner.
+fn diamond(x: f64, y: f64, a: f64) -> String {
+    format!(
+        "M{x:.3} {:.3}L{:.3} {y:.3}L{x:.3} {:.3}L{:.3} {y:.3}Z",
+        y - a,
+        x + a,
+        y + a,
+        x - a
+    )
+}
+
 /// The part of the map a panel shows, in SVG coordinates (x, −y), metres.
 struct View {
     x: f64,
@@ -1308,8 +1469,13 @@ fn panel(
                 .any(|x| x.record.d.is_some_and(|d| d <= r.report.d_safe))
         })
         .count();
+    // The personal zone's entries, said where some run of the panel saw a person.
+    let people_seen = runs
+        .iter()
+        .any(|r| r.records.iter().any(|x| !x.record.people.is_empty()));
+    let entries: usize = runs.iter().map(|r| r.entries.len()).sum();
     let mut s = format!(
-        "<figure class=\"panel\" data-map=\"{}\" data-planner=\"{}\"><figcaption>{}<b>{}</b> on {}: {} run{}, {} collided, {} within d_safe</figcaption>\n",
+        "<figure class=\"panel\" data-map=\"{}\" data-planner=\"{}\"><figcaption>{}<b>{}</b> on {}: {} run{}, {} collided, {} within d_safe{}</figcaption>\n",
         esc(map),
         esc(planner),
         swatch(k),
@@ -1319,6 +1485,14 @@ fn panel(
         if runs.len() == 1 { "" } else { "s" },
         collided,
         in_danger,
+        if people_seen {
+            format!(
+                ", {entries} personal zone entr{}",
+                if entries == 1 { "y" } else { "ies" }
+            )
+        } else {
+            String::new()
+        },
     );
     let (vx, vy, vw, vh) = (v.x, v.y, v.w, v.h);
     let unit = vw.max(vh);
@@ -1365,6 +1539,37 @@ fn panel(
         }
         flush(&mut stretch, &mut s);
     }
+    // The people in the personal zone where it was entered, faintly, under the paths: each
+    // at its radius, a dashed line to the robot.
+    for run in runs {
+        let radius = run
+            .report
+            .person_radius
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(social::DEFAULT_PERSON_RADIUS);
+        for r in run.entries.iter().filter_map(|&i| run.records.get(i)) {
+            let (x, y) = (r.record.x, r.record.y);
+            for p in &r.record.people {
+                if (p.x - x).hypot(p.y - y) >= PERSONAL_ZONE {
+                    continue;
+                }
+                let _ = writeln!(
+                    s,
+                    "<g class=\"person\" data-run=\"{}/{}\"><line x1=\"{x:.3}\" y1=\"{:.3}\" x2=\"{:.3}\" y2=\"{:.3}\" stroke=\"{PERSON}\" stroke-opacity=\"0.6\" stroke-width=\"{:.4}\" stroke-dasharray=\"{:.4}\"/><circle cx=\"{:.3}\" cy=\"{:.3}\" r=\"{radius:.3}\" fill=\"{PERSON}\" fill-opacity=\"0.2\" stroke=\"{PERSON}\" stroke-opacity=\"0.6\" stroke-width=\"{:.4}\"/></g>",
+                    esc(&run.report.robot),
+                    esc(&run.report.run_id),
+                    -y,
+                    p.x,
+                    -p.y,
+                    stroke * 0.8,
+                    stroke * 2.0,
+                    p.x,
+                    -p.y,
+                    stroke * 0.8,
+                );
+            }
+        }
+    }
     for run in runs {
         let points: Vec<String> = run.records.iter().map(|r| point(r)).collect();
         let _ = writeln!(
@@ -1377,7 +1582,51 @@ fn panel(
             hex(k),
         );
     }
-    // Starts, then the goals (each place once), then collisions over everything.
+    // The scale bar on a white card, in the corner with the fewest records under it (bottom
+    // left when several have as few): over the paths, under the marks (which it must not
+    // hide).
+    let length = scale_length(vw);
+    let font = unit / 24.0;
+    let m = vh.min(vw) * 0.06;
+    let corners = [
+        (vx + vw * 0.04, vy + vh - m),
+        (vx + vw * 0.96 - length, vy + vh - m),
+        (vx + vw * 0.04, vy + m + font * 1.3),
+        (vx + vw * 0.96 - length, vy + m + font * 1.3),
+    ];
+    let under = |&(bx, by): &(f64, f64)| {
+        let (x0, x1) = (bx - font * 0.6, bx + length + font * 0.6);
+        let (y0, y1) = (by - font * 1.9, by + font * 0.6);
+        runs.iter()
+            .flat_map(|r| &r.records)
+            .filter(|r| (x0..x1).contains(&r.record.x) && (y0..y1).contains(&-r.record.y))
+            .count()
+    };
+    let (bx, by) = corners
+        .iter()
+        .min_by_key(|c| under(c))
+        .copied()
+        .unwrap_or(corners[0]);
+    let _ = writeln!(
+        s,
+        "<g class=\"scale\"><rect x=\"{:.3}\" y=\"{:.3}\" width=\"{:.3}\" height=\"{:.3}\" fill=\"#fff\" fill-opacity=\"0.85\" rx=\"{:.3}\"/>\
+         <path d=\"M{bx:.3} {:.3}V{by:.3}H{:.3}V{:.3}\" fill=\"none\" stroke=\"#111\" stroke-width=\"{:.4}\"/>\
+         <text x=\"{:.3}\" y=\"{:.3}\" font-size=\"{font:.3}\" font-family=\"sans-serif\" text-anchor=\"middle\" fill=\"#111\">{}</text></g>",
+        bx - font * 0.4,
+        by - font * 1.7,
+        length + font * 0.8,
+        font * 2.1,
+        font * 0.2,
+        by - font * 0.35,
+        bx + length,
+        by - font * 0.35,
+        stroke * 1.5,
+        bx + length / 2.0,
+        by - font * 0.6,
+        scale_label(length),
+    );
+    // Starts, then the goals (each place once), the entries into the personal zone, then
+    // collisions over everything.
     let mut starts = BTreeSet::new();
     let mut goals = BTreeSet::new();
     for run in runs {
@@ -1417,6 +1666,22 @@ fn panel(
             stroke,
         );
     }
+    // Where the personal zone was entered, over the paths, under the collisions.
+    for run in runs {
+        for r in run.entries.iter().filter_map(|&i| run.records.get(i)) {
+            let _ = writeln!(
+                s,
+                "<g class=\"zone-entry\" data-run=\"{}/{}\" transform=\"translate({:.3} {:.3})\"><title>personal zone entered at t = {}</title><path d=\"{}\" fill=\"{ENTRY}\" stroke=\"#111\" stroke-width=\"{:.4}\" stroke-linejoin=\"round\"/></g>",
+                esc(&run.report.robot),
+                esc(&run.report.run_id),
+                r.record.x,
+                -r.record.y,
+                seconds(r.record.t),
+                diamond(0.0, 0.0, unit / 55.0),
+                stroke * 1.4,
+            );
+        }
+    }
     for run in runs {
         for (x, y) in run.contacts() {
             let (x, y, a) = (x, -y, unit / 70.0);
@@ -1441,28 +1706,6 @@ fn panel(
             );
         }
     }
-    // The scale bar, bottom left, on a white card.
-    let length = scale_length(vw);
-    let font = unit / 24.0;
-    let (bx, by) = (vx + vw * 0.04, vy + vh - vh.min(vw) * 0.06);
-    let _ = writeln!(
-        s,
-        "<g class=\"scale\"><rect x=\"{:.3}\" y=\"{:.3}\" width=\"{:.3}\" height=\"{:.3}\" fill=\"#fff\" fill-opacity=\"0.85\" rx=\"{:.3}\"/>\
-         <path d=\"M{bx:.3} {:.3}V{by:.3}H{:.3}V{:.3}\" fill=\"none\" stroke=\"#111\" stroke-width=\"{:.4}\"/>\
-         <text x=\"{:.3}\" y=\"{:.3}\" font-size=\"{font:.3}\" font-family=\"sans-serif\" text-anchor=\"middle\" fill=\"#111\">{}</text></g>",
-        bx - font * 0.4,
-        by - font * 1.7,
-        length + font * 0.8,
-        font * 2.1,
-        font * 0.2,
-        by - font * 0.35,
-        bx + length,
-        by - font * 0.35,
-        stroke * 1.5,
-        bx + length / 2.0,
-        by - font * 0.6,
-        scale_label(length),
-    );
     s.push_str("</svg></figure>\n");
     s
 }

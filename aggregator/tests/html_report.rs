@@ -9,7 +9,16 @@
 //! per run where the runs are few, one path per run in each planner's panel, a collision mark
 //! on the run that collided and nowhere else, and a screenshot that is not blank, shows the
 //! planners' colours, the map, the danger halo and the collision mark, and draws nothing past
-//! the page's margin.
+//! the page's margin; and, as these runs saw nobody, no social section and no person drawn.
+//!
+//! A second archive holds six runs past people standing by the lanes, their metrics the
+//! engine's: the social section with the medians worked out by hand, and on the trajectories
+//! a mark where each intrusion into the personal zone began (an entry less than 2 s after the
+//! last exit continues the intrusion, unmarked), as many per run as the metric counts.
+//!
+//! For a person to look at: FLEET_EVAL_REPORT=<file.html> and FLEET_EVAL_SCREENSHOT=<file.png>
+//! keep the first test's page and screenshot, and the second's with `-people` added to the
+//! files' stems.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -17,9 +26,10 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use fleet_aggregator::archive::{Archive, ArchiveConfig};
-use fleet_proto::metrics::{ExtraMetrics, Metrics};
+use fleet_core::metrics::MetricsEngine;
+use fleet_proto::metrics::{ExtraMetric, ExtraMetrics, Metrics};
 use fleet_proto::report::{
-    DistanceSource, Outcome, Pose2D, PoseSource, Record, RunReport, RunSources, SampleBatch,
+    DistanceSource, Outcome, Person, Pose2D, PoseSource, Record, RunReport, RunSources, SampleBatch,
 };
 
 /// A 10 m x 6 m room of 0.05 m cells, walled, with a pillar in its middle
@@ -227,24 +237,34 @@ fn texts(html: &str) -> Vec<&str> {
 /// The screenshot's size: 1280 px wide, tall enough for the whole page.
 const SHOT: (u32, u32) = (1280, 6000);
 
-#[test]
-fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_run() {
-    let dir = tempfile::tempdir().unwrap();
-    let maps = dir.path().join("maps");
+/// Where a person asked (the environment variable `var`) to keep a file of the test named
+/// `name`: the path given, `name` added to its stem for a test other than the first (`""`).
+fn kept(var: &str, name: &str) -> Option<PathBuf> {
+    let path = PathBuf::from(std::env::var_os(var)?);
+    if name.is_empty() {
+        return Some(path);
+    }
+    let stem = path.file_stem()?.to_string_lossy().into_owned();
+    let file = match path.extension() {
+        Some(ext) => format!("{stem}-{name}.{}", ext.to_string_lossy()),
+        None => format!("{stem}-{name}"),
+    };
+    Some(path.with_file_name(file))
+}
+
+/// `runs` archived (with the room as their map) and `fleet-aggregator report --html` of the
+/// archive, as a process: the page's path and its text. FLEET_EVAL_REPORT=<file.html> keeps
+/// the page (`name` added to the file's stem, if not empty).
+fn archived_report(dir: &Path, runs: &[(RunReport, Vec<Record>)], name: &str) -> (PathBuf, String) {
+    let maps = dir.join("maps");
     write_map(&maps);
-    let archive_dir = dir.path().join("archive");
+    let archive_dir = dir.join("archive");
     let mut config = ArchiveConfig::new(&archive_dir, "html");
     config.settings = [("aggregator".to_owned(), "lab-west".to_owned())]
         .into_iter()
         .collect();
     let archive = Archive::start(config).unwrap();
-    let mut runs = Vec::new();
-    for p in 0..PLANNERS.len() {
-        for k in 0..TASKS {
-            runs.push(run(p, k));
-        }
-    }
-    for (report, recs) in &runs {
+    for (report, recs) in runs {
         assert!(archive.samples(SampleBatch {
             robot: report.robot.clone(),
             run_id: report.run_id.clone(),
@@ -266,7 +286,7 @@ fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_r
     }
     archive.finish(None).unwrap();
 
-    let html_path = dir.path().join("report.html");
+    let html_path = dir.join("report.html");
     let out = Command::new(env!("CARGO_BIN_EXE_fleet-aggregator"))
         .arg("report")
         .arg(&archive_dir)
@@ -282,10 +302,82 @@ fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_r
         String::from_utf8_lossy(&out.stderr)
     );
     let html = std::fs::read_to_string(&html_path).unwrap();
-    // For a person to look at: FLEET_EVAL_REPORT=<file.html> keeps the page.
-    if let Some(keep) = std::env::var_os("FLEET_EVAL_REPORT") {
+    // For a person to look at.
+    if let Some(keep) = kept("FLEET_EVAL_REPORT", name) {
         std::fs::copy(&html_path, keep).expect("the page copied");
     }
+    (html_path, html)
+}
+
+/// Headless Chromium's screenshot of the page at `html_path`, `size` pixels (a window as wide
+/// and tall), as RGB pixels row by row. FLEET_EVAL_SCREENSHOT=<file.png> keeps it (`name` added to the file's
+/// stem, if not empty).
+fn screenshot(dir: &Path, html_path: &Path, size: (u32, u32), name: &str) -> Vec<[u8; 3]> {
+    let shot = dir.join("shot.png");
+    let mut child = Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+        ])
+        .arg(format!("--user-data-dir={}", dir.join("profile").display()))
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("--window-size={},{}", size.0, size.1))
+        .arg(format!("file://{}", html_path.display()))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // A guard against a browser that never exits, not a timed assertion.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("Chromium did not finish");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "Chromium failed: {status}");
+    // For a person to look at.
+    if let Some(keep) = kept("FLEET_EVAL_SCREENSHOT", name) {
+        std::fs::copy(&shot, keep).expect("the screenshot copied");
+    }
+
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), size);
+    let channels = info.color_type.samples();
+    assert!(channels >= 3, "{:?}", info.color_type);
+    buf[..info.buffer_size()]
+        .chunks(channels)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
+}
+
+/// How many of `pixels` are within 24 of `c` in each channel.
+fn count_near(pixels: &[[u8; 3]], c: [u8; 3]) -> usize {
+    pixels
+        .iter()
+        .filter(|p| (0..3).all(|k| (p[k] as i32 - c[k] as i32).abs() <= 24))
+        .count()
+}
+
+#[test]
+fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut runs = Vec::new();
+    for p in 0..PLANNERS.len() {
+        for k in 0..TASKS {
+            runs.push(run(p, k));
+        }
+    }
+    let (html_path, html) = archived_report(dir.path(), &runs, "");
     // Self-contained: nothing fetched from elsewhere.
     assert!(!html.contains("<script"), "no script");
     assert!(!html.contains("src=\"http"), "nothing from the network");
@@ -457,55 +549,14 @@ fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_r
     );
     assert!(html.contains("Paired comparison"));
 
-    // The browser.
-    let shot = dir.path().join("shot.png");
-    let mut child = Command::new(chromium())
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--hide-scrollbars",
-        ])
-        .arg(format!(
-            "--user-data-dir={}",
-            dir.path().join("profile").display()
-        ))
-        .arg(format!("--screenshot={}", shot.display()))
-        .arg(format!("--window-size={},{}", SHOT.0, SHOT.1))
-        .arg(format!("file://{}", html_path.display()))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // A guard against a browser that never exits, not a timed assertion.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("Chromium did not finish");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    assert!(status.success(), "Chromium failed: {status}");
-    // For a person to look at: FLEET_EVAL_SCREENSHOT=<file.png> keeps the screenshot.
-    if let Some(keep) = std::env::var_os("FLEET_EVAL_SCREENSHOT") {
-        std::fs::copy(&shot, keep).expect("the screenshot copied");
-    }
+    // No person in these runs: no social section, no person radius, no entry marks.
+    assert!(!html.contains("id=\"social\""));
+    assert!(!html.contains("<td>person radius</td>"));
+    assert!(!html.contains("zone-entry") && !html.contains("class=\"person\""));
+    assert!(!html.contains("personal zone"));
 
-    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
-    let mut reader = decoder.read_info().unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!((info.width, info.height), SHOT);
-    let channels = info.color_type.samples();
-    assert!(channels >= 3, "{:?}", info.color_type);
-    let pixels: Vec<[u8; 3]> = buf[..info.buffer_size()]
-        .chunks(channels)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    // The browser.
+    let pixels = screenshot(dir.path(), &html_path, SHOT, "");
     // Not blank: the brightness varies.
     let lum: Vec<f64> = pixels
         .iter()
@@ -514,12 +565,7 @@ fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_r
     let mean = lum.iter().sum::<f64>() / lum.len() as f64;
     let var = lum.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / lum.len() as f64;
     assert!(var > 100.0, "a blank page? variance {var}");
-    let near = |c: [u8; 3]| {
-        pixels
-            .iter()
-            .filter(|p| (0..3).all(|k| (p[k] as i32 - c[k] as i32).abs() <= 24))
-            .count()
-    };
+    let near = |c: [u8; 3]| count_near(&pixels, c);
     // The planners' colours (dwa, rpp, teb in name order), the halos within d_safe and the
     // collision's red are drawn.
     let (dwa, rpp, teb) = (
@@ -546,4 +592,286 @@ fn the_html_report_renders_in_chromium_with_the_verdict_first_and_one_path_per_r
         .filter(|(i, p)| i % width >= width - 12 && p.iter().any(|c| *c < 235))
         .count();
     assert_eq!(spilled, 0, "something drawn past the right margin");
+}
+
+/// The planners of the runs with people: `dwa` passes them 0.6 m off (centre to centre),
+/// `sfm` gives them room.
+const SOCIAL_PLANNERS: [&str; 2] = ["dwa", "sfm"];
+
+/// The people standing by the lane of `planner`'s task `k`, as (x, metres beside the lane):
+/// dwa's task 0 passes one person, its tasks 1 and 2 two; sfm's task 2 sees nobody.
+fn people_of(planner: &str, k: usize) -> Vec<(f64, f64)> {
+    match (planner, k) {
+        ("dwa", 0) => vec![(5.0, 0.6)],
+        ("dwa", 1) => vec![(3.0, 0.6), (7.0, 0.6)],
+        ("dwa", 2) => vec![(3.0, 0.6), (8.0, 0.6)],
+        ("sfm", 0) => vec![(5.0, 1.3)],
+        ("sfm", 1) => vec![(6.0, 1.1)],
+        _ => vec![],
+    }
+}
+
+/// The lane of task `k`: y = 0.8, 1.05, 1.3 (clear of the walls and the pillar by more than
+/// d_safe).
+fn lane(k: usize) -> f64 {
+    0.8 + 0.25 * k as f64
+}
+
+/// The run of `SOCIAL_PLANNERS[p]` on task `k`: along its lane from x = 1 to x = 9 at 1 m/s,
+/// a record every 0.5 s (x = 1 + 0.5 i, i = 0 .. 16), the standing people of [`people_of`]
+/// in every record. The report's metrics are the engine's on those records.
+fn social_run(p: usize, k: usize) -> (RunReport, Vec<Record>) {
+    let planner = SOCIAL_PLANNERS[p];
+    let y = lane(k);
+    let t0 = 100.0 + 40.0 * (p * 3 + k) as f64;
+    let people: Vec<Person> = people_of(planner, k)
+        .into_iter()
+        .map(|(x, beside)| Person {
+            x,
+            y: y + beside,
+            vx: 0.0,
+            vy: 0.0,
+        })
+        .collect();
+    let recs: Vec<Record> = (0..=16)
+        .map(|i| {
+            let x = 1.0 + 0.5 * i as f64;
+            Record {
+                people: people.clone(),
+                t: t0 + 0.5 * i as f64,
+                x,
+                y,
+                theta: 0.0,
+                v: 1.0,
+                omega: 0.0,
+                d: Some(clearance(x, y)),
+                c: Some(0.002),
+            }
+        })
+        .collect();
+    let mut engine = MetricsEngine::with_robot_radius(0.5, 0.2).unwrap();
+    for r in &recs {
+        engine.push(r).unwrap();
+    }
+    let mut report =
+        RunReport::builder(format!("bot-{planner}"), format!("{planner}-{k}"), planner)
+            .map("room")
+            .task(format!("room/{k}"))
+            .seed(1)
+            .start(Pose2D {
+                x: 1.0,
+                y,
+                theta: 0.0,
+            })
+            .goal(Pose2D {
+                x: 9.0,
+                y,
+                theta: 0.0,
+            })
+            .outcome(Outcome::Reached)
+            .d_safe(0.5)
+            .times(t0, t0 + 8.0)
+            .records(recs.len() as u64)
+            .metrics(engine.metrics())
+            .extra_metrics(engine.extra_metrics())
+            .build();
+    report.robot_radius = Some(0.2);
+    report.person_radius = Some(engine.person_radius());
+    report.started_wall = Some(WALL + 60.0 * (p * 3 + k) as f64);
+    report.ended_wall = report.started_wall.map(|w| w + 8.0);
+    (report, recs)
+}
+
+/// The cells of the row named `name` of the first table in `html` that has one, their
+/// markup taken off.
+fn row_cells(html: &str, name: &str) -> Vec<String> {
+    let row = parts(html, &format!("<tr><td>{name}</td>"))
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| panic!("a row {name}"));
+    let row = &row[..row.find("</tr>").unwrap()];
+    parts(row, "<td>")
+        .into_iter()
+        .map(|c| {
+            let c = &c[..c.find("</td>").unwrap()];
+            let mut text = String::new();
+            let mut in_tag = false;
+            for ch in c.chars() {
+                match ch {
+                    '<' => in_tag = true,
+                    '>' => in_tag = false,
+                    _ if !in_tag => text.push(ch),
+                    _ => {}
+                }
+            }
+            text
+        })
+        .collect()
+}
+
+#[test]
+fn runs_with_people_have_a_social_section_and_their_personal_zone_entries_marked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut runs = Vec::new();
+    for p in 0..SOCIAL_PLANNERS.len() {
+        for k in 0..3 {
+            runs.push(social_run(p, k));
+        }
+    }
+    let (html_path, html) = archived_report(dir.path(), &runs, "people");
+
+    // The section, after the per-planner table, before the success rates.
+    let at = html
+        .find("<section id=\"social\">")
+        .expect("the social section");
+    assert!(html.find("<h2>Per planner").unwrap() < at);
+    assert!(at < html.find("<h2>Success rates").unwrap());
+    let section = &html[at..at + html[at..].find("</section>").unwrap()];
+    assert!(section.contains("<th>planner</th>"), "{section}");
+    let header = parts(section, "<th>");
+    assert!(
+        header[1].contains("dwa") && header[2].contains("sfm"),
+        "{section}"
+    );
+
+    // By hand. The robot's radius 0.2 m and the people's 0.3 m: 0.5 m between centres is a
+    // contact. A person standing b metres beside the lane is in the personal zone (a centre
+    // distance below 1.2 m) while the robot is within sqrt(1.44 - b^2) of it along the lane;
+    // the records are 0.5 m (0.5 s) apart, the travel time 8 s.
+    // - dwa, b = 0.6, within 1.039 m: the records from 1 m before a person to 1 m after, 2 s
+    //   a person. Task 0: 2 s of 8 (25%), one intrusion; tasks 1 and 2: 4 s of 8 (50%), one
+    //   and two intrusions (see the entries below). Medians: 50%, 1. Edge to edge at the
+    //   nearest: 0.6 - 0.5 = 0.1 m on every run.
+    // - sfm, b = 1.3: never in the zone, 0.8 m at the nearest; b = 1.1: within 0.48 m, the one
+    //   record at x = 6 (a stretch of one record, no time: 0%), one intrusion, 0.6 m at the
+    //   nearest. Medians of the two runs that saw a person: 0.7 m, 0%, 0.5 intrusions.
+    // - Nobody within 0.45 m (intimate) or 0.5 m (a collision) of anyone.
+    let ttc_min = |beside: f64| {
+        // A person b beside the lane, the robot dx before it closing at 1 m/s: the closing
+        // speed dx / c, the time to collision (c - 0.5) c / dx, on the records' dx = 0.5 j.
+        (1..=16)
+            .map(|j| {
+                let dx = 0.5 * j as f64;
+                let c = dx.hypot(beside);
+                (c - 0.5) * c / dx
+            })
+            .filter(|t| *t <= 5.0)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let sfm_ttc = (ttc_min(1.3) + ttc_min(1.1)) / 2.0;
+    for (name, cells) in [
+        (
+            "runs with a person seen",
+            ["3 of 3".to_owned(), "2 of 3".into()],
+        ),
+        (
+            "min_person_distance [m], median (higher is better)",
+            ["0.100 (3 runs)".into(), "0.700 (2 runs)".into()],
+        ),
+        (
+            "intimate_zone_time [%], median (lower is better)",
+            ["0.000 (3 runs)".into(), "0.000 (2 runs)".into()],
+        ),
+        (
+            "personal_zone_time [%], median (lower is better)",
+            ["50.000 (3 runs)".into(), "0.000 (2 runs)".into()],
+        ),
+        (
+            "personal_space_intrusions, median (lower is better)",
+            ["1.000 (3 runs)".into(), "0.500 (2 runs)".into()],
+        ),
+        (
+            "min_time_to_collision [s], median (higher is better)",
+            [
+                format!("{:.3} (3 runs)", ttc_min(0.6)),
+                format!("{sfm_ttc:.3} (2 runs)"),
+            ],
+        ),
+        (
+            "person_collisions, median (lower is better)",
+            ["0.000 (3 runs)".into(), "0.000 (2 runs)".into()],
+        ),
+    ] {
+        assert_eq!(row_cells(section, name), cells, "{name}");
+    }
+    assert_eq!(row_cells(&html, "person radius"), ["0.300 m"]);
+    // The social metrics' distributions, as every metric's.
+    for m in ExtraMetric::SOCIAL {
+        assert!(
+            html.contains(&format!("<figcaption data-chart=\"{}\">", m.name())),
+            "{}",
+            m.name()
+        );
+    }
+
+    // The entries: dwa's task 0 at x = 4; task 1 at x = 2 only (the zone of the person at 7
+    // is entered at x = 6, t = 2.5, 1.5 s after the exit at x = 4.5: the same intrusion);
+    // task 2 at x = 2 and x = 7 (2.5 s after the exit at 4.5). sfm's task 1 at x = 6 only
+    // (b = 1.1: within 0.48 m), its task 0 never (b = 1.3).
+    let panels = parts(&html, "<figure class=\"panel\"");
+    assert_eq!(panels.len(), 2);
+    let expected: [&[(&str, f64, usize)]; 2] = [
+        &[
+            ("dwa-0", 4.0, 0),
+            ("dwa-1", 2.0, 1),
+            ("dwa-2", 2.0, 2),
+            ("dwa-2", 7.0, 2),
+        ],
+        &[("sfm-1", 6.0, 1)],
+    ];
+    for ((panel, planner), marks) in panels.iter().zip(SOCIAL_PLANNERS).zip(expected) {
+        let panel = &panel[..panel.find("</figure>").unwrap()];
+        assert!(panel.contains(&format!("data-planner=\"{planner}\"")));
+        assert_eq!(
+            panel.matches("<g class=\"zone-entry\"").count(),
+            marks.len(),
+            "{planner}"
+        );
+        for (run, x, k) in marks {
+            let mark = format!(
+                "<g class=\"zone-entry\" data-run=\"bot-{planner}/{run}\" transform=\"translate({x:.3} {:.3})\">",
+                -lane(*k)
+            );
+            assert!(panel.contains(&mark), "{mark} in {planner}'s panel");
+        }
+        // The person in the zone at each entry, drawn faintly.
+        assert_eq!(
+            panel.matches("<g class=\"person\"").count(),
+            marks.len(),
+            "{planner}"
+        );
+        let entries = marks.len();
+        assert!(
+            panel.contains(&format!(
+                ", {entries} personal zone entr{}</figcaption>",
+                if entries == 1 { "y" } else { "ies" }
+            )),
+            "{planner}"
+        );
+    }
+    // As many marks per run as the metric counts.
+    for (report, _) in &runs {
+        let marks = html
+            .matches(&format!(
+                "<g class=\"zone-entry\" data-run=\"{}/{}\"",
+                report.robot, report.run_id
+            ))
+            .count();
+        assert_eq!(
+            Some(marks as u64),
+            report.extra_metrics.personal_space_intrusions.or(Some(0)),
+            "{}",
+            report.run_id
+        );
+    }
+    assert!(
+        html.contains("personal zone entered"),
+        "the key says what the marks are"
+    );
+
+    // In the browser: the marks' yellow is drawn.
+    // The page is longer: every metric has a chart.
+    let pixels = screenshot(dir.path(), &html_path, (SHOT.0, 9000), "people");
+    let yellow = count_near(&pixels, [255, 217, 47]);
+    assert!(yellow > 20, "the entry marks: {yellow} pixels");
 }

@@ -81,6 +81,40 @@ pub fn at_record(r: &Record, robot_radius: f64, person_radius: f64) -> Option<At
     })
 }
 
+/// One record of the personal zone's intrusions: the record at `t` is `inside` the zone or
+/// not, `in_zone` says whether the record before was (and becomes this one's), `last_exit` is
+/// the time of the first record outside after the last one inside. Whether this record begins
+/// an intrusion: it enters the zone, and not less than [`INTRUSION_GAP`] after the last exit.
+fn intrusion_step(inside: bool, t: f64, in_zone: &mut bool, last_exit: &mut Option<f64>) -> bool {
+    let begins = inside && !*in_zone && !last_exit.is_some_and(|exit| t - exit < INTRUSION_GAP);
+    if !inside && *in_zone {
+        *last_exit = Some(t);
+    }
+    *in_zone = inside;
+    begins
+}
+
+/// Where a run's intrusions into the personal zone begin: the positions in `records` of the
+/// records that begin one, as `personal_space_intrusions` counts them (as many as it counts).
+/// The records are taken as the metrics engine takes them: one that is not finite, or not
+/// after the last one taken, is left out (its position is never among those returned). The
+/// zone is one of centre distances: the radii play no part in it.
+pub fn intrusion_entries<'a>(records: impl IntoIterator<Item = &'a Record>) -> Vec<usize> {
+    let mut entries = Vec::new();
+    let (mut in_zone, mut last_exit, mut last_t) = (false, None, None::<f64>);
+    for (i, r) in records.into_iter().enumerate() {
+        if crate::metrics::check(r).is_err() || last_t.is_some_and(|t| r.t <= t) {
+            continue;
+        }
+        last_t = Some(r.t);
+        let centre = at_record(r, 0.0, 0.0).map_or(f64::INFINITY, |a| a.centre);
+        if intrusion_step(centre < PERSONAL_ZONE, r.t, &mut in_zone, &mut last_exit) {
+            entries.push(i);
+        }
+    }
+    entries
+}
+
 /// A zone's time: maximal runs of records inside it, as `time_in_danger` integrates.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 struct ZoneTime {
@@ -174,18 +208,14 @@ impl SocialState {
         let o = &mut self.overflowed;
         self.intimate.push(centre < INTIMATE_ZONE, r.t, previous, o);
         self.personal.push(centre < PERSONAL_ZONE, r.t, previous, o);
-        let in_personal = centre < PERSONAL_ZONE;
-        if in_personal && !self.in_personal {
-            let continues = self
-                .last_exit
-                .is_some_and(|exit| r.t - exit < INTRUSION_GAP);
-            if !continues {
-                self.intrusions += 1;
-            }
-        } else if !in_personal && self.in_personal {
-            self.last_exit = Some(r.t);
+        if intrusion_step(
+            centre < PERSONAL_ZONE,
+            r.t,
+            &mut self.in_personal,
+            &mut self.last_exit,
+        ) {
+            self.intrusions += 1;
         }
-        self.in_personal = in_personal;
         let contact = at.is_some_and(|a| a.edge <= 0.0);
         if contact && !self.in_person_contact {
             self.person_collisions += 1;
@@ -411,6 +441,59 @@ mod tests {
     }
 
     #[test]
+    fn intrusion_entries_are_where_the_intrusions_begin_as_many_as_counted() {
+        // The records of the test above: inside for k <= 10, 30 .. 39 (1.9 s after the exit:
+        // the same intrusion) and from 61 on; then inside for k <= 10 and from 32 on.
+        let runs = [
+            (
+                (0..=70u32)
+                    .map(|k| k <= 10 || (30..40).contains(&k) || k >= 61)
+                    .collect::<Vec<_>>(),
+                vec![0, 61],
+            ),
+            (
+                (0..=40u32).map(|k| k <= 10 || k >= 32).collect(),
+                vec![0, 32],
+            ),
+            // Never inside; inside from the second record on.
+            (vec![false; 5], vec![]),
+            (vec![false, true, true], vec![1]),
+        ];
+        for (inside, entries) in runs {
+            let rs: Vec<Record> = inside
+                .iter()
+                .enumerate()
+                .map(|(k, &i)| record(k as f64 * 0.1, 0.0, &[(if i { 1.0 } else { 3.0 }, 0.0)]))
+                .collect();
+            assert_eq!(intrusion_entries(&rs), entries);
+            assert_eq!(
+                social(&rs).personal_space_intrusions,
+                Some(entries.len() as u64)
+            );
+        }
+        // Records the engine leaves out are left out here: one not after the one before, one
+        // with a person not finite. Outside at t = 0, inside at 5 (the entry at position 2),
+        // out again at 6, then (2.5 s after) in at 8.5 (position 6).
+        let rs = vec![
+            record(0.0, 0.0, &[(3.0, 0.0)]),
+            record(0.0, 0.0, &[(1.0, 0.0)]),
+            record(5.0, 0.0, &[(1.0, 0.0)]),
+            record(6.0, 0.0, &[(3.0, 0.0)]),
+            record(7.0, 0.0, &[(f64::NAN, 0.0)]),
+            record(7.5, 0.0, &[(3.0, 0.0)]),
+            record(8.5, 0.0, &[(0.5, 0.5)]),
+        ];
+        assert_eq!(intrusion_entries(&rs), [2, 6]);
+        let mut e = crate::metrics::MetricsEngine::with_robot_radius(0.5, 0.25).unwrap();
+        let rejected = rs.iter().filter(|r| e.push(r).is_err()).count();
+        assert_eq!(rejected, 2);
+        assert_eq!(e.extra_metrics().personal_space_intrusions, Some(2));
+        // A run without people has none.
+        let rs: Vec<Record> = (0..5).map(|k| record(k as f64, 0.0, &[])).collect();
+        assert!(intrusion_entries(&rs).is_empty());
+    }
+
+    #[test]
     fn records_without_people_are_outside_every_zone() {
         // A person at 1 m, then none (a stale tracker), then again: two entries 3 s apart.
         let rs: Vec<Record> = (0..=6)
@@ -425,6 +508,7 @@ mod tests {
             .collect();
         let m = social(&rs);
         assert_eq!(m.personal_space_intrusions, Some(2));
+        assert_eq!(intrusion_entries(&rs), [0, 6]);
         // Inside 0 .. 2 and 6: 2 s of 6.
         assert!(close(m.personal_zone_time, 2.0 / 6.0 * 100.0));
         assert_eq!(m.min_time_to_collision, None);
