@@ -565,10 +565,13 @@ pub async fn run(
         checkpoint: left,
         held,
         aggregators: known_aggregators,
-        // What the spool keeps of each run's live records, at most.
-        spooled_records: spooled
+        // What the spool keeps of each run's live records, bytes.
+        spooled_bytes: spooled
             .into_iter()
-            .map(|r| (r.run_id, r.records.saturating_sub(r.records_not_spooled)))
+            .map(|r| {
+                let bytes = spool.records_bytes(&r.run_id);
+                (r.run_id, bytes)
+            })
             .collect(),
     })));
 

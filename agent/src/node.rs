@@ -58,13 +58,17 @@ pub const MAX_AWAITING: usize = 16;
 /// robot sending goal after goal); beyond, the reports in front go without their reference.
 pub const MAX_QUEUED: usize = 1024;
 
-/// Live records of one run kept in the spool with its report (16 minutes at 100 Hz); beyond,
-/// they are published but not kept, and the report says how many (`records_not_spooled`).
-pub const MAX_SPOOLED_RECORDS_PER_RUN: u64 = 100_000;
+/// Bytes of live records of one run kept in the spool with its report, as
+/// [`fleet_core::runs::record_bytes`] counts them (an upper bound of their JSON: 250 000
+/// records without people, 40 minutes at 100 Hz; 19 000 with 20 people each), below what the
+/// spool reads back ([`crate::spool::MAX_RECORDS_FILE_BYTES`]); beyond, they are published but
+/// not kept, and the report says how many (`records_not_spooled`).
+pub const MAX_SPOOLED_BYTES_PER_RUN: u64 = 48 << 20;
 
-/// Live records kept in the spool in all, over the runs not yet acknowledged (about 100 MB of
-/// disk); beyond, a run's records are not kept, and its report says so.
-pub const MAX_SPOOLED_RECORDS: u64 = 1_000_000;
+/// Bytes of live records kept in the spool in all, over the runs not yet acknowledged, as
+/// [`MAX_SPOOLED_BYTES_PER_RUN`] counts them; beyond, a run's records are not kept, and its
+/// report says so.
+pub const MAX_SPOOLED_BYTES: u64 = 256 << 20;
 
 /// A run with no message from its robot for this long ends `aborted` (`--silence-timeout`).
 pub const SILENCE_TIMEOUT: Duration = Duration::from_secs(30);
@@ -168,8 +172,8 @@ pub struct Startup {
     pub held: Vec<RunReport>,
     /// The liveliness keys of the aggregators up already.
     pub aggregators: Vec<String>,
-    /// The live records the spool keeps, by run (see [`MAX_SPOOLED_RECORDS`]).
-    pub spooled_records: BTreeMap<String, u64>,
+    /// The bytes of live records the spool keeps, by run (see [`MAX_SPOOLED_BYTES`]).
+    pub spooled_bytes: BTreeMap<String, u64>,
 }
 
 /// What the node is told.
@@ -307,8 +311,8 @@ pub struct Node {
     tracker: RunTracker,
     /// Run ids of the reports the spool holds durably.
     spooled: BTreeSet<String>,
-    /// Live records kept in the spool, by run (the active one, those ended, those spooled),
-    /// and in all; records of the runs not yet reported that were not kept.
+    /// Bytes of live records kept in the spool, by run (the active one, those ended, those
+    /// spooled), and in all; records of the runs not yet reported that were not kept.
     kept: BTreeMap<String, u64>,
     kept_total: u64,
     not_kept: BTreeMap<String, u64>,
@@ -478,13 +482,11 @@ impl Node {
             checkpoint,
             held,
             aggregators,
-            spooled_records,
+            spooled_bytes,
         } = startup;
         self.spooled.extend(spooled);
-        self.kept_total = spooled_records
-            .values()
-            .fold(0, |a, &n| a.saturating_add(n));
-        self.kept = spooled_records;
+        self.kept_total = spooled_bytes.values().fold(0, |a, &n| a.saturating_add(n));
+        self.kept = spooled_bytes;
         for key in aggregators {
             self.remember_aggregator(&key);
         }
@@ -697,17 +699,22 @@ impl Node {
     }
 
     fn samples(&mut self, batch: SampleBatch, out: &mut Vec<Action>) {
-        // Kept in the spool within the run's and the spool's bounds, else counted.
-        let n = batch.records.len() as u64;
+        // Kept in the spool within the run's and the spool's bounds (in bytes: records with
+        // people are larger), else counted.
+        let bytes: u64 = batch
+            .records
+            .iter()
+            .map(|r| fleet_core::runs::record_bytes(r) as u64)
+            .sum();
         let kept = self.kept.get(&batch.run_id).copied().unwrap_or(0);
-        if kept.saturating_add(n) <= MAX_SPOOLED_RECORDS_PER_RUN
-            && self.kept_total.saturating_add(n) <= MAX_SPOOLED_RECORDS
+        if kept.saturating_add(bytes) <= MAX_SPOOLED_BYTES_PER_RUN
+            && self.kept_total.saturating_add(bytes) <= MAX_SPOOLED_BYTES
         {
-            self.kept.insert(batch.run_id.clone(), kept + n);
-            self.kept_total += n;
+            self.kept.insert(batch.run_id.clone(), kept + bytes);
+            self.kept_total += bytes;
             out.push(Action::SpoolSamples(batch.clone()));
         } else {
-            *self.not_kept.entry(batch.run_id.clone()).or_default() += n;
+            *self.not_kept.entry(batch.run_id.clone()).or_default() += batch.records.len() as u64;
         }
         let robot = &self.tracker.config().robot;
         let key = keys::run_samples(&self.config.prefix, robot, &batch.run_id);

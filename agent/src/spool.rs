@@ -15,7 +15,7 @@
 //! Lines, appended as they are published and flushed to disk before the report is stored, so
 //! that an aggregator that was not listening during the run gets the trajectory with the
 //! report. They go with the report's acknowledgement. What the agent keeps of them is bounded
-//! by the node ([`crate::node::MAX_SPOOLED_RECORDS_PER_RUN`]); a file is read back up to
+//! by the node ([`crate::node::MAX_SPOOLED_BYTES_PER_RUN`]); a file is read back up to
 //! [`MAX_RECORDS_FILE_BYTES`].
 
 use std::collections::BTreeMap;
@@ -268,6 +268,13 @@ impl Spool {
     /// The live records file of `run_id`, if it can name one.
     fn records_path(&self, run_id: &str) -> Option<PathBuf> {
         is_file_name(run_id).then(|| self.dir.join(format!("{run_id}.records")))
+    }
+
+    /// The size of a run's live records file, bytes (0 without one).
+    pub fn records_bytes(&self, run_id: &str) -> u64 {
+        self.records_path(run_id)
+            .and_then(|path| fs::metadata(path).ok())
+            .map_or(0, |m| m.len())
     }
 
     /// Appends a batch of live records to its run's records file (flushed to disk by

@@ -45,7 +45,7 @@ fn start(
             checkpoint: Ok(checkpoint),
             held: Vec::new(),
             aggregators: vec![AGG.to_owned()],
-            spooled_records: Default::default(),
+            spooled_bytes: Default::default(),
         })),
     )
 }
@@ -626,7 +626,7 @@ fn reports_held_by_a_previous_agent_are_stored_saying_why_they_have_no_reference
             checkpoint: Ok(Some(interrupted_run("run-held"))),
             held: vec![held, already],
             aggregators: Vec::new(),
-            spooled_records: Default::default(),
+            spooled_bytes: Default::default(),
         })),
     );
     let reports = stored(&actions);
@@ -872,7 +872,8 @@ fn the_spool_keeps_live_records_within_its_bound_and_the_report_says_what_it_did
     let mut t = tracker();
     t.set_field(walled_field());
     let mut node = node_with(NodeConfig::new("fleet"), t);
-    let room = 30;
+    // Room for 30 records without people (200 bytes each as the node counts them).
+    let room = 30 * 200;
     node.handle(
         now,
         Event::Start(Box::new(Startup {
@@ -880,9 +881,9 @@ fn the_spool_keeps_live_records_within_its_bound_and_the_report_says_what_it_did
             checkpoint: Ok(None),
             held: Vec::new(),
             aggregators: vec![AGG.to_owned()],
-            spooled_records: [(
+            spooled_bytes: [(
                 "old".to_owned(),
-                fleet_agent::node::MAX_SPOOLED_RECORDS - room,
+                fleet_agent::node::MAX_SPOOLED_BYTES - room,
             )]
             .into(),
         })),

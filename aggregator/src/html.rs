@@ -1282,16 +1282,30 @@ fn trajectories(input: &ReportInput, planners: &[&str]) -> String {
         };
         records.sort_by(|a, b| a.record.t.total_cmp(&b.record.t));
         records.dedup_by(|a, b| a.record.t == b.record.t);
-        records.retain(|r| {
-            r.record.x.is_finite()
+        // The entries among every record, as re-evaluation takes them; then only the records
+        // that can be drawn, with the entries among them.
+        let all_entries: BTreeSet<usize> =
+            social::intrusion_entries(records.iter().map(|r| &r.record))
+                .into_iter()
+                .collect();
+        let mut entries = Vec::new();
+        let mut drawn = Vec::with_capacity(records.len());
+        for (i, r) in records.into_iter().enumerate() {
+            let plottable = r.record.x.is_finite()
                 && r.record.y.is_finite()
                 && r.record.x.abs() <= PLOT_LIMIT
-                && r.record.y.abs() <= PLOT_LIMIT
-        });
+                && r.record.y.abs() <= PLOT_LIMIT;
+            if plottable {
+                if all_entries.contains(&i) {
+                    entries.push(drawn.len());
+                }
+                drawn.push(r);
+            }
+        }
+        let records = drawn;
         if records.is_empty() {
             continue;
         }
-        let entries = social::intrusion_entries(records.iter().map(|r| &r.record));
         by_map
             .entry(report.map.as_deref().unwrap_or("unknown"))
             .or_default()

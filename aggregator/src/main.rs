@@ -486,6 +486,8 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
+    // A bad list of metrics is said before the archives are read.
+    let metrics = metric_list(&args.metrics)?;
     let (contents, damaged) = archived(&args.archives)?;
     let (mut reports, records) = (contents.reports, contents.records);
     if args.live {
@@ -531,7 +533,6 @@ fn report(args: ReportArgs) -> anyhow::Result<ExitCode> {
         Some(fields) => {
             let fields = GroupField::parse_list(fields).context("bad --group-by")?;
             let grouped = GroupedStats::from_reports(&filter, &fields, &reports);
-            let metrics = metric_list(&args.metrics)?;
             print!(
                 "{}",
                 grouped_table(args.format, &grouped, metrics.as_deref())

@@ -124,8 +124,10 @@ pub enum SettingsError {
     DSafe(f64),
     #[error("the robot radius must be a finite distance above 0 m, got {0}")]
     RobotRadius(f64),
-    #[error("the person radius must be a finite distance of at least 0 m, got {0}")]
+    #[error("the person radius must be a finite distance from 0 to 1000 m, got {0}")]
     PersonRadius(f64),
+    #[error("the person radius is set before the first record")]
+    PersonRadiusAfterRecords,
 }
 
 /// The streaming evaluator of one run. Its whole state is a few numbers; it serialises, so a
@@ -294,8 +296,11 @@ impl MetricsEngine {
     /// [`DEFAULT_PERSON_RADIUS`](crate::social::DEFAULT_PERSON_RADIUS). Set before the first
     /// record.
     pub fn set_person_radius(&mut self, person_radius: f64) -> Result<(), SettingsError> {
-        if !(person_radius.is_finite() && person_radius >= 0.0) {
+        if !(person_radius.is_finite() && (0.0..=1e3).contains(&person_radius)) {
             return Err(SettingsError::PersonRadius(person_radius));
+        }
+        if self.n > 0 {
+            return Err(SettingsError::PersonRadiusAfterRecords);
         }
         self.social = SocialState::new(person_radius);
         Ok(())

@@ -558,10 +558,10 @@ pub struct RunTracker {
     map_identity: Option<String>,
 }
 
-/// A generous estimate of a record's size in a batch's JSON, bytes: 200 for its own fields
-/// (about 120 in fact), 100 per person.
-fn record_bytes(r: &Record) -> usize {
-    200 + 100 * r.people.len()
+/// An estimate of a record's size in JSON at most, bytes: its own fields in at most 200, each
+/// person in at most 120 (four numbers of at most 24 characters, and their keys).
+pub fn record_bytes(r: &Record) -> usize {
+    200 + 120 * r.people.len()
 }
 
 /// Which kind of input [`RunTracker::handle`] is given, where its fields alone do not say.
@@ -838,6 +838,7 @@ impl RunTracker {
         self.compute_time = None;
         self.costmap = None;
         self.scan = None;
+        self.people = None;
         self.tf.clear_dynamic();
         self.clock = Some(to);
     }
@@ -1106,14 +1107,7 @@ impl RunTracker {
             self.reject_message(Topic::People);
             return;
         }
-        let frame = tf::frame_name(frame);
-        let map = self.map_frame();
-        let to_map = if frame.is_empty() || frame == map {
-            Ok(tf::Transform3::identity())
-        } else {
-            self.tf.lookup(map, frame, stamp)
-        };
-        let Ok(to_map) = to_map else {
+        let Some(to_map) = self.frame_to_map(frame, stamp) else {
             self.reject_message(Topic::People);
             return;
         };
@@ -1130,9 +1124,11 @@ impl RunTracker {
                 }
             })
             .collect();
+        // What the aggregator would refuse in a record is refused here, before it is copied
+        // into every record of the next `max_pose_age`.
         if in_map
             .iter()
-            .any(|p| ![p.x, p.y, p.vx, p.vy].iter().all(|x| x.is_finite()))
+            .any(|p| fleet_proto::bounds::check_person("people", p).is_err())
         {
             self.reject_message(Topic::People);
             return;
@@ -1301,14 +1297,20 @@ impl RunTracker {
         }
     }
 
-    /// `pose` given in `frame` at `stamp`, in the map frame; `None` when TF cannot say.
-    fn to_map_frame(&self, frame: &str, stamp: f64, pose: &Pose2) -> Option<Pose2> {
+    /// The transform from `frame` to the map frame at `stamp` (the identity for the map frame
+    /// itself, or no frame); `None` when TF cannot say.
+    fn frame_to_map(&self, frame: &str, stamp: f64) -> Option<tf::Transform3> {
         let frame = tf::frame_name(frame);
         let map = self.map_frame();
         if frame.is_empty() || frame == map {
-            return Some(*pose);
+            return Some(tf::Transform3::identity());
         }
-        let to_map = self.tf.lookup(map, frame, stamp).ok()?;
+        self.tf.lookup(map, frame, stamp).ok()
+    }
+
+    /// `pose` given in `frame` at `stamp`, in the map frame; `None` when TF cannot say.
+    fn to_map_frame(&self, frame: &str, stamp: f64, pose: &Pose2) -> Option<Pose2> {
+        let to_map = self.frame_to_map(frame, stamp)?;
         Some(tf::planar(&to_map) * pose)
     }
 
@@ -2869,6 +2871,75 @@ mod tests {
         // 0.9 - 0.55 (at t = 10.6, 0.8 m away, the people were too old to count).
         let e = report.extra_metrics.min_person_distance.unwrap();
         assert!((e - 0.35).abs() < 1e-12, "{e}");
+    }
+
+    #[test]
+    fn a_clock_reset_forgets_the_people_and_far_people_are_refused() {
+        let mut t = tracker();
+        let mut out = feed(
+            &mut t,
+            vec![
+                odom(10.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                people_in("map", 10.0, &[((6.0, 5.0), (0.0, 0.0))]),
+                cmd(),
+                // A person beyond the coordinates a record may hold: the message is refused.
+                people_in("map", 10.1, &[((2e7, 5.0), (0.0, 0.0))]),
+                odom(10.2, 5.1, 5.0, 0.0),
+                cmd(),
+                // The clock restarts at 9 s: a new episode. At 9.8 s of the new clock, the
+                // people of the old one (stamped 10 s) would be 0.2 s away by coincidence:
+                // they are forgotten.
+                odom(9.0, 5.0, 5.0, 0.0),
+                goal(15.0, 5.0),
+                odom(9.8, 5.0, 5.0, 0.0),
+                cmd(),
+            ],
+        );
+        out.extend(t.shutdown());
+        let people: Vec<usize> = records_of(&out).iter().map(|r| r.people.len()).collect();
+        assert_eq!(people, [1, 1, 0]);
+        let report = reports(&out)[0];
+        assert_eq!(report.rejected_messages.get("people"), Some(&1));
+    }
+
+    #[test]
+    fn batches_of_records_with_many_people_stay_within_the_batch_bound() {
+        let mut t = tracker();
+        let crowd: Vec<Seen> = (0..fleet_proto::bounds::MAX_PEOPLE)
+            .map(|k| {
+                (
+                    (1.0 / 3.0 + k as f64 / 7.0, -1.0 / 7.0),
+                    (-1.0 / 3.0, 2.0 / 3.0),
+                )
+            })
+            .collect();
+        let mut inputs = vec![odom(10.0, 5.0, 5.0, 0.0), goal(15.0, 5.0)];
+        for k in 0..256 {
+            let at = 10.0 + k as f64 * 0.01;
+            inputs.push(odom(
+                at,
+                5.0 + 1.0 / 3.0 + k as f64 * 1e-3,
+                5.0 - 1.0 / 7.0,
+                0.1,
+            ));
+            inputs.push(people_in("map", at, &crowd));
+            inputs.push(cmd());
+        }
+        let out = feed(&mut t, inputs);
+        assert!(!out.iter().any(|o| matches!(o, Output::Samples(_))));
+        let batch = t.take_batch().expect("a batch");
+        let bytes = serde_json::to_vec(&batch).unwrap().len();
+        assert!(batch.records.len() < 256, "{}", batch.records.len());
+        assert!(
+            bytes <= fleet_proto::bounds::MAX_BATCH_BYTES,
+            "{bytes} bytes"
+        );
+        // Each record's estimate is at least what it takes.
+        for r in &batch.records {
+            assert!(serde_json::to_vec(r).unwrap().len() <= record_bytes(r));
+        }
+        assert_eq!(fleet_proto::bounds::check_batch(&batch), Ok(()));
     }
 
     #[test]

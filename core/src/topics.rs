@@ -959,6 +959,64 @@ mod tests {
     }
 
     #[test]
+    fn people_decode_within_their_bounds_and_are_refused_beyond() {
+        use fleet_proto::bounds::{MAX_NAME, MAX_PEOPLE, MAX_PEOPLE_BYTES};
+        let person = |name: &str, x: f64| ros::Person {
+            name: name.into(),
+            position: ros::Point { x, y: 2.0, z: 0.5 },
+            velocity: ros::Point {
+                x: 0.25,
+                y: -0.5,
+                z: 0.0,
+            },
+            reliability: 0.8,
+            tagnames: vec!["id".into()],
+            tags: vec!["4".into()],
+        };
+        let encode = |people: Vec<ros::Person>| {
+            ros::encode(&ros::People {
+                header: ros::Header::at(7.25, "odom"),
+                people,
+            })
+            .unwrap()
+        };
+        let decode_people = |bytes: &[u8]| decode(Topic::People, bytes, "", CmdVelType::Auto);
+        match decode_people(&encode(vec![person("a", 1.0); MAX_PEOPLE])) {
+            Ok(Input::People {
+                stamp,
+                frame,
+                people,
+            }) => {
+                assert_eq!(
+                    (stamp, frame.as_str(), people.len()),
+                    (7.25, "odom", MAX_PEOPLE)
+                );
+                assert_eq!(people[0].position, Point2::new(1.0, 2.0));
+                assert_eq!(people[0].velocity, nalgebra::Vector2::new(0.25, -0.5));
+            }
+            other => panic!("{other:?}"),
+        }
+        let refused = |bytes: Vec<u8>, says: &str| match decode_people(&bytes) {
+            Err(e) => assert!(e.to_string().contains(says), "{e}"),
+            Ok(i) => panic!("{i:?} decoded"),
+        };
+        refused(encode(vec![person("a", 1.0); MAX_PEOPLE + 1]), "65 people");
+        refused(
+            encode(vec![person(&"n".repeat(MAX_NAME + 1), 1.0)]),
+            "a name of 257 bytes",
+        );
+        refused(
+            encode(vec![person("a", 1.0), person("b", f64::NAN)]),
+            "person 1",
+        );
+        // Beyond the size bound, refused before it is decoded (tags alone make it big).
+        let mut big = person("a", 1.0);
+        big.tags = vec!["t".repeat(1024); MAX_PEOPLE_BYTES / 1024];
+        big.tagnames = big.tags.clone();
+        refused(encode(vec![big]), "more than the 262144");
+    }
+
+    #[test]
     fn bad_payloads_are_errors() {
         let twist = ros::encode(&ros::Twist::default()).unwrap();
         let e = decode(Topic::Odometry, &twist, "", CmdVelType::Auto).unwrap_err();

@@ -7,7 +7,7 @@
 //! enough that no finite value can overflow a sum of squares over a billion runs.
 
 use crate::metrics::{ExtraMetrics, Metrics};
-use crate::report::{Pose2D, Record, RunReport, SampleBatch};
+use crate::report::{Person, Pose2D, Record, RunReport, SampleBatch};
 
 /// The largest report accepted, bytes of JSON (a report is about 2 KiB).
 pub const MAX_REPORT_BYTES: usize = 256 * 1024;
@@ -289,13 +289,20 @@ pub fn check_record(field: &str, r: &Record) -> Result<(), OutOfBounds> {
         );
     }
     for (i, p) in r.people.iter().enumerate() {
-        let g = |name: &str| format!("{field}.people[{i}].{name}");
-        check_range(&g("x"), p.x, -MAX_COORDINATE, MAX_COORDINATE)?;
-        check_range(&g("y"), p.y, -MAX_COORDINATE, MAX_COORDINATE)?;
-        check_range(&g("vx"), p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
-        check_range(&g("vy"), p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
+        check_person(&format!("{field}.people[{i}]"), p)?;
     }
     Ok(())
+}
+
+/// A person at a record: its position within [`MAX_COORDINATE`], its velocity within
+/// [`MAX_MAGNITUDE`] (the agent refuses a people message with one beyond, the aggregator a
+/// record).
+pub fn check_person(field: &str, p: &Person) -> Result<(), OutOfBounds> {
+    let g = |name: &str| format!("{field}.{name}");
+    check_range(&g("x"), p.x, -MAX_COORDINATE, MAX_COORDINATE)?;
+    check_range(&g("y"), p.y, -MAX_COORDINATE, MAX_COORDINATE)?;
+    check_range(&g("vx"), p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
+    check_range(&g("vy"), p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE)
 }
 
 /// Every bound of a batch of live records.

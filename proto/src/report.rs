@@ -600,7 +600,7 @@ pub struct Record {
     /// Planner compute time of this call, seconds; `null` when there is no planner timing.
     pub c: Option<f64>,
     /// The people around the robot at this call, in the map frame: those of the latest
-    /// people message not older than the maximum pose age (see `docs/metrics.md`, "People").
+    /// people message, if its stamp is within the maximum pose age of this record's time (see `docs/metrics.md`, "People").
     /// Absent (empty) when no person was seen, and in records of earlier agents.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub people: Vec<Person>,
