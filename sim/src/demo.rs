@@ -357,7 +357,7 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
         .status()
         .context("cannot run fleet-aggregator stats")?;
     println!(
-        "\nSocial navigation: how the planners treat the people they meet, as `fleet-aggregator stats --group-by planner --metrics social` answers it:"
+        "\nSocial navigation, per planner (`fleet-aggregator stats --group-by planner --metrics social`):"
     );
     let social = Command::new(&aggregator_bin)
         .args([
