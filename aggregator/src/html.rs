@@ -1564,7 +1564,7 @@ fn panel(
         for r in run.entries.iter().filter_map(|&i| run.records.get(i)) {
             let (x, y) = (r.record.x, r.record.y);
             for p in &r.record.people {
-                if (p.x - x).hypot(p.y - y) >= PERSONAL_ZONE {
+                if social::centre_distance(&r.record, p) >= PERSONAL_ZONE {
                     continue;
                 }
                 let _ = writeln!(

@@ -259,6 +259,30 @@ fn add(sum: &mut f64, overflowed: &mut bool, x: f64) {
     }
 }
 
+/// One record of a time spent inside something (within `d_safe`, a person's zone), summed
+/// over maximal runs a..b of records inside as t_b − t_a: the record at `t` is `inside` or
+/// not, `previous` is the time of the record before it; `start` is the time of the first
+/// record of the run still open, `time` the closed runs' sum (reset to 0 with `overflowed`
+/// set if it goes beyond an `f64`). The one rule of `time_in_danger` and the social zones.
+pub(crate) fn time_inside(
+    start: &mut Option<f64>,
+    time: &mut f64,
+    overflowed: &mut bool,
+    inside: bool,
+    t: f64,
+    previous: f64,
+) {
+    match (inside, *start) {
+        (true, None) => *start = Some(t),
+        (false, Some(s)) => {
+            // The run ended at the previous record.
+            add(time, overflowed, previous - s);
+            *start = None;
+        }
+        _ => {}
+    }
+}
+
 /// `x` if it is a finite number.
 fn finite(x: Option<f64>) -> Option<f64> {
     x.filter(|x| x.is_finite())
@@ -388,16 +412,14 @@ impl MetricsEngine {
             self.d_min = Some(self.d_min.map_or(d, |m| m.min(d)));
         }
         let in_danger = r.d.is_some_and(|d| d <= self.d_safe);
-        match (in_danger, self.danger_start) {
-            (true, None) => self.danger_start = Some(r.t),
-            (false, Some(start)) => {
-                // The run of danger ended at the previous record.
-                let dt = self.t_last - start;
-                add(&mut self.danger_time, &mut self.overflowed.danger_time, dt);
-                self.danger_start = None;
-            }
-            _ => {}
-        }
+        time_inside(
+            &mut self.danger_start,
+            &mut self.danger_time,
+            &mut self.overflowed.danger_time,
+            in_danger,
+            r.t,
+            self.t_last,
+        );
 
         if let Some(c) = r.c {
             add(&mut self.c_sum, &mut self.overflowed.c_sum, c);

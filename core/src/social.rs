@@ -17,7 +17,7 @@
 //! is the only implementation, live and offline.
 
 use fleet_proto::metrics::ExtraMetrics;
-use fleet_proto::report::Record;
+use fleet_proto::report::{Person, Record};
 use serde::{Deserialize, Serialize};
 
 /// The radius a person counts with when the settings give none, metres (arena-evaluation's).
@@ -46,6 +46,12 @@ pub struct AtRecord {
     pub time_to_collision: Option<f64>,
 }
 
+/// The centre-to-centre distance from the robot at `r` to person `p`, metres.
+pub fn centre_distance(r: &Record, p: &Person) -> f64 {
+    let (dx, dy) = (p.x - r.x, p.y - r.y);
+    (dx * dx + dy * dy).sqrt()
+}
+
 /// The people of `r` seen from the robot of radius `robot_radius`, people of radius
 /// `person_radius`; `None` when the record has no person. The robot moves at `r.v` along
 /// its heading `r.theta`; every velocity is held constant for the time to collision.
@@ -60,7 +66,7 @@ pub fn at_record(r: &Record, robot_radius: f64, person_radius: f64) -> Option<At
     let mut ttc: Option<f64> = None;
     for p in &r.people {
         let (dx, dy) = (p.x - r.x, p.y - r.y);
-        let c = (dx * dx + dy * dy).sqrt();
+        let c = centre_distance(r, p);
         nearest = nearest.min(c);
         let e = c - radii;
         if e > 0.0 {
@@ -125,22 +131,18 @@ struct ZoneTime {
 }
 
 impl ZoneTime {
-    /// The record at `t` is `inside` or not; `previous` is the time of the record before.
+    /// The record at `t` is `inside` or not; `previous` is the time of the record before
+    /// (there is one whenever a run inside is open). As `time_in_danger` counts.
     fn push(&mut self, inside: bool, t: f64, previous: Option<f64>, overflowed: &mut bool) {
-        match (inside, self.start) {
-            (true, None) => self.start = Some(t),
-            (false, Some(start)) => {
-                let s = self.time + (previous.unwrap_or(start) - start);
-                if s.is_finite() {
-                    self.time = s;
-                } else {
-                    self.time = 0.0;
-                    *overflowed = true;
-                }
-                self.start = None;
-            }
-            _ => {}
-        }
+        let previous = previous.unwrap_or(t);
+        crate::metrics::time_inside(
+            &mut self.start,
+            &mut self.time,
+            overflowed,
+            inside,
+            t,
+            previous,
+        );
     }
 
     /// The time so far, a run still open counted up to `t_last`.
@@ -263,7 +265,6 @@ impl SocialState {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fleet_proto::report::Person;
 
     fn record(t: f64, x: f64, people: &[(f64, f64)]) -> Record {
         Record {
