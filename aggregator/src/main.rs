@@ -437,30 +437,27 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
     }
     let (contents, damaged) = archived(&args.archives)?;
     let (reports, records) = (contents.reports, contents.records);
-    let create = |path: &PathBuf| {
-        std::fs::File::create(path)
+    type Writer = std::io::BufWriter<std::fs::File>;
+    type Write<T> = fn(&[T], Writer) -> Result<(), export::ExportError>;
+    // One file: JSON Lines if its name ends in .jsonl, else CSV; how many rows it says.
+    fn write<T>(path: &PathBuf, rows: &[T], jsonl: Write<T>, csv: Write<T>) -> anyhow::Result<()> {
+        let out = std::fs::File::create(path)
             .map(std::io::BufWriter::new)
-            .with_context(|| format!("cannot create {}", path.display()))
-    };
-    let jsonl = |path: &PathBuf| path.extension().is_some_and(|e| e == "jsonl");
-    if let Some(path) = &args.runs {
-        let out = create(path)?;
-        if jsonl(path) {
-            export::runs_jsonl(&reports, out)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        let as_jsonl = path.extension().is_some_and(|e| e == "jsonl");
+        if as_jsonl {
+            jsonl(rows, out)
         } else {
-            export::runs_csv(&reports, out)
+            csv(rows, out)
         }
-        .with_context(|| format!("cannot write {}", path.display()))?;
+        .with_context(|| format!("cannot write {}", path.display()))
+    }
+    if let Some(path) = &args.runs {
+        write(path, &reports, export::runs_jsonl, export::runs_csv)?;
         eprintln!("{} runs written to {}", reports.len(), path.display());
     }
     if let Some(path) = &args.records {
-        let out = create(path)?;
-        if jsonl(path) {
-            export::records_jsonl(&records, out)
-        } else {
-            export::records_csv(&records, out)
-        }
-        .with_context(|| format!("cannot write {}", path.display()))?;
+        write(path, &records, export::records_jsonl, export::records_csv)?;
         eprintln!(
             "{} live records written to {}",
             records.len(),
@@ -468,13 +465,7 @@ fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
         );
     }
     if let Some(path) = &args.people {
-        let out = create(path)?;
-        if jsonl(path) {
-            export::people_jsonl(&records, out)
-        } else {
-            export::people_csv(&records, out)
-        }
-        .with_context(|| format!("cannot write {}", path.display()))?;
+        write(path, &records, export::people_jsonl, export::people_csv)?;
         let n: usize = records.iter().map(|l| l.record.people.len()).sum();
         eprintln!("{n} people at live records written to {}", path.display());
     }
