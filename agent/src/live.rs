@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use fleet_proto::keys;
+use fleet_proto::record_batch;
 use fleet_proto::report::{AgentStatus, RunReport, SampleBatch};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
@@ -34,6 +35,11 @@ use fleet_core::map::UnknownCells;
 use fleet_core::runs::{ActiveRun, RunTracker, TrackerConfig};
 use fleet_core::topics::{CmdVelType, KeyFormat, Topic, TopicNames};
 
+
+/// The Zenoh encoding of a batch of live records: CDR, the ROS 2 type as its schema.
+fn batch_encoding() -> Encoding {
+    Encoding::APPLICATION_CDR.with_schema(record_batch::TYPE_NAME)
+}
 /// Everything the live agent needs to know.
 #[derive(Debug, Clone)]
 pub struct AgentOptions {
@@ -289,12 +295,12 @@ async fn publish_records(
     };
     let key = keys::run_samples(prefix, robot, run_id);
     for batch in batches {
-        let Ok(json) = serde_json::to_vec(&batch) else {
+        let Ok(cdr) = record_batch::encode(&batch) else {
             continue;
         };
         if let Err(e) = session
-            .put(&key, json)
-            .encoding(Encoding::APPLICATION_JSON)
+            .put(&key, cdr)
+            .encoding(batch_encoding())
             .congestion_control(CongestionControl::Block)
             .await
         {
@@ -537,10 +543,10 @@ pub async fn run(
     let send_samples = {
         let session = session.clone();
         tokio::spawn(async move {
-            while let Ok((key, json)) = sample_rx.recv_async().await {
+            while let Ok((key, cdr)) = sample_rx.recv_async().await {
                 if let Err(e) = session
-                    .put(&key, json)
-                    .encoding(Encoding::APPLICATION_JSON)
+                    .put(&key, cdr)
+                    .encoding(batch_encoding())
                     .congestion_control(CongestionControl::Block)
                     .await
                 {
@@ -799,8 +805,8 @@ impl Shared {
             }
             Action::PublishSamples { key, batch } => {
                 let n = batch.records.len() as u64;
-                let sent = serde_json::to_vec(&batch)
-                    .is_ok_and(|json| self.samples.try_send((key, json)).is_ok());
+                let sent = record_batch::encode(&batch)
+                    .is_ok_and(|cdr| self.samples.try_send((key, cdr)).is_ok());
                 if !sent {
                     return Some(Event::SamplesDropped(n));
                 }

@@ -39,6 +39,7 @@ fn batches(records: usize) -> Vec<SampleBatch> {
             SampleBatch {
                 robot: format!("robot{robot:02}"),
                 run_id: format!("robot{robot:02}-run-0001"),
+                map: None,
                 seq,
                 records: (0..BATCH)
                     .map(|k| {

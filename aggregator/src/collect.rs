@@ -49,8 +49,9 @@ pub trait Sink: Send + Sync + 'static {
     /// Queues a report of a known run with other content (a conflict), kept apart from the
     /// run's report; as [`Sink::report`] otherwise.
     fn conflict(&self, report: RunReport, durable: DurableFn) -> Result<(), ArchiveError>;
-    /// Queues live records; returns false if they were dropped (counted by the sink).
-    fn samples(&self, batch: SampleBatch) -> bool;
+    /// Queues live records, with their CDR when they came as CDR (written as it is); returns
+    /// false if they were dropped (counted by the sink).
+    fn samples(&self, batch: SampleBatch, cdr: Option<Vec<u8>>) -> bool;
     /// Why the sink stopped taking reports for good, if it did (a full disk, say).
     fn failure(&self) -> Option<Arc<ArchiveError>> {
         None
@@ -66,8 +67,11 @@ impl Sink for Archive {
         Archive::conflict(self, report, durable)
     }
 
-    fn samples(&self, batch: SampleBatch) -> bool {
-        Archive::samples(self, batch)
+    fn samples(&self, batch: SampleBatch, cdr: Option<Vec<u8>>) -> bool {
+        match cdr {
+            Some(cdr) => Archive::encoded_samples(self, &batch, cdr),
+            None => Archive::samples(self, batch),
+        }
     }
 
     fn failure(&self) -> Option<Arc<ArchiveError>> {
@@ -150,6 +154,9 @@ impl Shared {
     }
 }
 
+/// The Zenoh encoding of CDR payloads, without a schema.
+const CDR_ENCODING: &str = "application/cdr";
+
 enum Event {
     Report {
         key: String,
@@ -158,6 +165,8 @@ enum Event {
     Samples {
         key: String,
         payload: Vec<u8>,
+        /// The payload is CDR (its Zenoh encoding says so), not JSON.
+        cdr: bool,
     },
     Durable {
         robot: String,
@@ -220,7 +229,9 @@ pub async fn run(
                 let event = if is_report {
                     Event::Report { key, payload }
                 } else {
-                    Event::Samples { key, payload }
+                    // `application/cdr`, with the type as its schema or without.
+                    let cdr = sample.encoding().to_string().starts_with(CDR_ENCODING);
+                    Event::Samples { key, payload, cdr }
                 };
                 if tx.try_send(event).is_err() {
                     overflow();
@@ -344,7 +355,12 @@ impl Collector {
     async fn event(&mut self, event: Event) {
         let actions = match event {
             Event::Report { key, payload } => self.intake().report(&key, &payload),
-            Event::Samples { key, payload } => self.intake().samples(&key, &payload),
+            Event::Samples {
+                key,
+                payload,
+                cdr: true,
+            } => self.intake().samples_cdr(&key, payload),
+            Event::Samples { key, payload, .. } => self.intake().samples(&key, &payload),
             Event::Durable {
                 robot,
                 run_id,
@@ -385,10 +401,10 @@ impl Collector {
                 Action::Archive(report) => queue.extend(self.archive(*report, false)),
                 Action::ArchiveConflict(report) => queue.extend(self.archive(*report, true)),
                 Action::Acknowledge(ack) => self.acknowledge(&ack).await,
-                Action::ArchiveSamples(batch) => {
+                Action::ArchiveSamples(batch, cdr) => {
                     let n = batch.records.len() as u64;
                     if let Some(sink) = &self.sink {
-                        if !sink.samples(batch) {
+                        if !sink.samples(batch, cdr) {
                             self.intake().samples_dropped(n);
                         }
                     }

@@ -60,6 +60,13 @@ pub struct CollectorStatus {
     pub skipped_at_start: u64,
     /// Live-record batches received.
     pub sample_batches: u64,
+    /// Of them, batches in CDR (`fleet_eval_msgs/msg/RecordBatch`, what agents send), archived
+    /// as they came.
+    #[serde(default)]
+    pub sample_batches_cdr: u64,
+    /// Of them, batches in JSON (agents of earlier versions), encoded to CDR for the archive.
+    #[serde(default)]
+    pub sample_batches_json: u64,
     /// Live records received.
     pub samples: u64,
     /// Batches of runs already reported (an agent's spool offered again): not archived again.
@@ -158,8 +165,9 @@ pub enum Action {
     /// Put this acknowledgement on the run's `ack` key; once it went out,
     /// [`Intake::acknowledged`].
     Acknowledge(Ack),
-    /// Hand these live records to the archive; if it drops them, [`Intake::samples_dropped`].
-    ArchiveSamples(SampleBatch),
+    /// Hand these live records to the archive, with their CDR when they came as CDR; if it
+    /// drops them, [`Intake::samples_dropped`].
+    ArchiveSamples(SampleBatch, Option<Vec<u8>>),
     /// A message was rejected; it is the `count`-th of its kind (already counted). For the log.
     Rejected {
         kind: MessageKind,
@@ -351,6 +359,7 @@ impl Intake {
             key,
             payload,
             bounds::MAX_REPORT_BYTES,
+            |p| serde_json::from_slice(p).map_err(|e| e.to_string()),
             |r: &RunReport| (r.robot.as_str(), r.run_id.as_str()),
             bounds::check_report,
         );
@@ -364,12 +373,14 @@ impl Intake {
     /// the payload is within `max` bytes (checked before it is parsed) and is JSON of the
     /// type, the message names the key's robot and run (`names`), its values are within
     /// their bounds (`check`).
-    fn decode<T: serde::de::DeserializeOwned>(
+    #[allow(clippy::too_many_arguments)]
+    fn decode<T>(
         &self,
         kind: MessageKind,
         key: &str,
         payload: &[u8],
         max: usize,
+        parse: impl Fn(&[u8]) -> Result<T, String>,
         names: impl Fn(&T) -> (&str, &str),
         check: impl Fn(&T) -> Result<(), bounds::OutOfBounds>,
     ) -> Result<T, Rejection> {
@@ -391,8 +402,7 @@ impl Intake {
             kind,
             error,
         })?;
-        let message: T = serde_json::from_slice(payload).map_err(|e| {
-            let error = e.to_string();
+        let message: T = parse(payload).map_err(|error| {
             match kind {
                 MessageKind::Report => Rejection::NotAReport { key: key(), error },
                 MessageKind::Samples => Rejection::NotABatch { key: key(), error },
@@ -512,17 +522,44 @@ impl Intake {
             key,
             payload,
             bounds::MAX_BATCH_BYTES,
+            |p| serde_json::from_slice(p).map_err(|e| e.to_string()),
             |b: &SampleBatch| (b.robot.as_str(), b.run_id.as_str()),
             bounds::check_batch,
         );
         match decoded {
-            Ok(batch) => self.sample_batch(batch),
+            Ok(batch) => {
+                self.status.sample_batches_json = self.status.sample_batches_json.saturating_add(1);
+                self.sample_batch(batch, None)
+            }
             Err(reason) => self.reject(kind, reason),
         }
     }
 
-    /// A decoded batch of live records whose key named its robot and run.
-    pub fn sample_batch(&mut self, batch: SampleBatch) -> Vec<Action> {
+    /// A batch of live records in CDR ([`fleet_proto::record_batch`]) on `key`: checked as
+    /// [`Intake::samples`] checks JSON, and archived as it came.
+    pub fn samples_cdr(&mut self, key: &str, payload: Vec<u8>) -> Vec<Action> {
+        let kind = MessageKind::Samples;
+        let decoded = self.decode(
+            kind,
+            key,
+            &payload,
+            bounds::MAX_BATCH_BYTES,
+            |p| fleet_proto::record_batch::decode(p).map_err(|e| e.to_string()),
+            |b: &SampleBatch| (b.robot.as_str(), b.run_id.as_str()),
+            bounds::check_batch,
+        );
+        match decoded {
+            Ok(batch) => {
+                self.status.sample_batches_cdr = self.status.sample_batches_cdr.saturating_add(1);
+                self.sample_batch(batch, Some(payload))
+            }
+            Err(reason) => self.reject(kind, reason),
+        }
+    }
+
+    /// A decoded batch of live records whose key named its robot and run, with the CDR it
+    /// came as, if it came as CDR.
+    pub fn sample_batch(&mut self, batch: SampleBatch, cdr: Option<Vec<u8>>) -> Vec<Action> {
         // The run is reported already: its live records came before its report (they always
         // go first), and these are them again, offered from an agent's spool with a report
         // whose acknowledgement it missed. Not archived twice.
@@ -538,7 +575,7 @@ impl Intake {
         s.sample_batches_lost = s.sample_batches_lost.saturating_add(up.lost);
         s.samples_dropped_by_agents = s.samples_dropped_by_agents.saturating_add(up.dropped);
         if self.archiving {
-            vec![Action::ArchiveSamples(batch)]
+            vec![Action::ArchiveSamples(batch, cdr)]
         } else {
             Vec::new()
         }
@@ -983,7 +1020,7 @@ mod tests {
         let b = batch("bot1", "r1", 0, 3);
         assert!(matches!(
             &intake.samples(&samples_key(&b), &batch_json(&b))[..],
-            [Action::ArchiveSamples(_)]
+            [Action::ArchiveSamples(..)]
         ));
         let r = report("bot1", "r1", 40.0);
         deliver(&mut intake, &r);
@@ -1189,7 +1226,7 @@ mod tests {
         for (run, seq) in [("r1", 0), ("r1", 1), ("r1", 4), ("r1", 5), ("r2", 2)] {
             let b = batch("bot1", run, seq, 10);
             let actions = intake.samples(&samples_key(&b), &batch_json(&b));
-            assert_eq!(actions, [Action::ArchiveSamples(b)]);
+            assert_eq!(actions, [Action::ArchiveSamples(b, None)]);
         }
         let s = intake.status();
         // r1 misses 2 and 3; r2 misses 0 and 1.

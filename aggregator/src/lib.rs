@@ -17,6 +17,7 @@
 //! - [`table`]: statistics printed as a table, Markdown, CSV or JSON.
 //! - [`verdict`]: a comparison's verdict in words (better, worse, no difference shown, too
 //!   few pairs), for the terminal and the HTML report.
+//! - [`maps`]: a folder of maps looked up by the names runs carry (plain names only).
 //! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
 //! - [`html`]: the HTML report, one self-contained file.
 //! - [`resync`]: when to ask the agents' spools again.
@@ -38,6 +39,7 @@ pub mod compare;
 pub mod export;
 pub mod html;
 pub mod intake;
+pub mod maps;
 pub mod matching;
 pub mod resync;
 pub mod stats;

@@ -144,6 +144,10 @@ struct RunArgs {
     /// Start a new archive file past this age, minutes.
     #[arg(long, default_value_t = 60.0, value_name = "MIN")]
     rotate_minutes: f64,
+    /// Where the maps are (`<DIR>/<map>/map.yaml` or `<DIR>/<map>.yaml`, map_server files as
+    /// `maps/mrpb/`): the archive holds the grid of each map the runs drove on, for Foxglove.
+    #[arg(long, value_name = "DIR")]
+    maps: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -358,6 +362,7 @@ fn run(mut args: RunArgs) -> anyhow::Result<ExitCode> {
         );
         let mut config = ArchiveConfig::new(&args.archive, session);
         config.max_bytes = args.rotate_mib.max(1) << 20;
+        config.maps = args.maps.clone();
         config.max_duration = Duration::from_secs_f64(args.rotate_minutes.max(0.1) * 60.0);
         config.settings = [
             ("aggregator", args.name.clone()),
@@ -659,9 +664,8 @@ fn maps_missing(
 }
 
 /// The grids of the reports' maps found in `dir` (`<dir>/<map>/map.yaml` or
-/// `<dir>/<map>.yaml`). Map names come from the network: only plain names (ASCII letters,
-/// digits, `_`, `-`, `.`, not starting with `.`) are looked up; a map that does not load is
-/// left out with a warning.
+/// `<dir>/<map>.yaml`, [`fleet_aggregator::maps`]); a map that does not load is left out with a
+/// warning.
 fn load_maps(
     dir: Option<&Path>,
     reports: &[RunReport],
@@ -673,25 +677,12 @@ fn load_maps(
     let names: std::collections::BTreeSet<&str> =
         reports.iter().filter_map(|r| r.map.as_deref()).collect();
     for name in names {
-        let plain = !name.is_empty()
-            && !name.starts_with('.')
-            && name
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
-        if !plain {
-            continue;
-        }
-        let candidates = [
-            dir.join(name).join("map.yaml"),
-            dir.join(format!("{name}.yaml")),
-        ];
-        if let Some(path) = candidates.iter().find(|p| p.is_file()) {
-            match fleet_core::map::OccupancyGrid::load_yaml(path) {
-                Ok(grid) => {
-                    maps.insert(name.to_owned(), grid);
-                }
-                Err(e) => eprintln!("fleet-aggregator: map {name}: {e}"),
+        match fleet_aggregator::maps::load(dir, name) {
+            Some(Ok(grid)) => {
+                maps.insert(name.to_owned(), grid);
             }
+            Some(Err(e)) => eprintln!("fleet-aggregator: map {name}: {e}"),
+            None => {}
         }
     }
     maps

@@ -28,6 +28,7 @@ pub fn batch(robot: &str, run_id: &str, seq: u64, n: usize) -> SampleBatch {
     SampleBatch {
         robot: robot.into(),
         run_id: run_id.into(),
+        map: None,
         seq,
         records: (0..n)
             .map(|k| Record {

@@ -268,6 +268,7 @@ fn archived_report(dir: &Path, runs: &[(RunReport, Vec<Record>)], name: &str) ->
         assert!(archive.samples(SampleBatch {
             robot: report.robot.clone(),
             run_id: report.run_id.clone(),
+            map: None,
             seq: 0,
             records: recs.clone(),
             dropped: 0,

@@ -69,6 +69,7 @@ pub fn batches() -> Vec<SampleBatch> {
             [(0, 0..3), (1, 3..5)].map(|(seq, ks)| SampleBatch {
                 robot: r.robot.clone(),
                 run_id: r.run_id.clone(),
+                map: None,
                 seq,
                 records: ks.map(record).collect(),
                 dropped: 0,

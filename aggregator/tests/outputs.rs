@@ -46,6 +46,7 @@ fn records(robot: &str, run: &str) -> SampleBatch {
     SampleBatch {
         robot: robot.into(),
         run_id: run.into(),
+        map: None,
         seq: 0,
         records: (0..=10)
             .map(|k| Record {

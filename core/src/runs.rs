@@ -1280,6 +1280,7 @@ impl RunTracker {
         let batch = SampleBatch {
             robot: run.robot.clone(),
             run_id: run.run_id.clone(),
+            map: run.map.clone(),
             seq: run.seq,
             records,
             dropped: run.samples_dropped,

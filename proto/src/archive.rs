@@ -1,15 +1,27 @@
 //! The layout of the fleet's MCAP archives, for every program that writes or reads them: the
 //! channel topics, schema and message encodings, metadata record names, the longest record a
-//! reader accepts, and [`LiveRecord`], the message of a records channel.
+//! reader accepts, and [`LiveRecord`], a live record as readers give it.
 //!
-//! Per robot, up to three channels, each declared when its first message comes:
-//! [`report_topic`] (`/<robot>/report`, one [`RunReport`] a message, log time = the run's end),
-//! [`records_topic`] (`/<robot>/records`, one [`LiveRecord`] a message, log time = the record's
-//! time) and [`conflicts_topic`] (`/<robot>/conflicts`, the reports of runs already archived
-//! that came again with other content, as [`RunReport`]s). Schemas are JSON Schemas ([`SCHEMA_ENCODING`]),
-//! messages JSON ([`MESSAGE_ENCODING`]). Each file holds a [`SESSION`] metadata record (the
-//! session's settings); the last file of a session, a [`FLEET_STATS`] record (the statistics as
-//! JSON under [`FLEET_STATS_JSON`]); a recovered file, a [`RECOVERED`] record.
+//! Per robot, channels declared when their first message comes:
+//! - [`report_topic`] (`/<robot>/report`): one [`RunReport`] a message, JSON with its JSON
+//!   Schema ([`REPORT_SCHEMA`]);
+//! - [`records_topic`] (`/<robot>/records`): one batch of live records a message, the ROS 2
+//!   message [`RECORD_BATCH_SCHEMA`] in CDR with its definition as the schema ([`ROS2MSG`],
+//!   [`CDR`]), as the agent published it. Archives of the first format hold one
+//!   [`LiveRecord`] a message there instead, JSON ([`RECORD_SCHEMA`]); readers take both;
+//! - [`pose_topic`] (`/<robot>/pose`): the newest pose of each batch,
+//!   `geometry_msgs/msg/PoseStamped` in the frame of the run's map ([`map_frame`]);
+//! - [`path_topic`] (`/<robot>/path`): each run's path at its end, `nav_msgs/msg/Path`;
+//! - [`conflicts_topic`] (`/<robot>/conflicts`): the reports of runs already archived that
+//!   came again with other content, as [`RunReport`]s.
+//!
+//! For the whole fleet: [`map_topic`] (`/maps/<map>`), each map the runs drove on as a
+//! `nav_msgs/msg/OccupancyGrid` in its own frame, and [`TF_STATIC_TOPIC`], where each map
+//! frame lies in [`WORLD_FRAME`] (`tf2_msgs/msg/TFMessage`). Every message's log time is the
+//! aggregator's wall clock when it came (nanoseconds since the Unix epoch, never decreasing);
+//! the robot's own times stay in the messages. Each file holds a [`SESSION`] metadata record
+//! (the session's settings); the last file of a session, a [`FLEET_STATS`] record (the
+//! statistics as JSON under [`FLEET_STATS_JSON`]); a recovered file, a [`RECOVERED`] record.
 //!
 //! [`RunReport`]: crate::report::RunReport
 
@@ -54,16 +66,76 @@ pub fn records_topic(robot: &str) -> String {
     format!("/{robot}{RECORDS_SUFFIX}")
 }
 
+/// The end of a pose channel's topic.
+pub const POSE_SUFFIX: &str = "/pose";
+
+/// The end of a path channel's topic.
+pub const PATH_SUFFIX: &str = "/path";
+
+/// The topic of a robot's newest pose per batch: `/<robot>/pose`.
+pub fn pose_topic(robot: &str) -> String {
+    format!("/{robot}{POSE_SUFFIX}")
+}
+
+/// The topic of a robot's paths, one a run: `/<robot>/path`.
+pub fn path_topic(robot: &str) -> String {
+    format!("/{robot}{PATH_SUFFIX}")
+}
+
+/// The start of a map channel's topic.
+pub const MAPS_PREFIX: &str = "/maps/";
+
+/// The topic of a map's grid: `/maps/<map>`.
+pub fn map_topic(map: &str) -> String {
+    format!("{MAPS_PREFIX}{map}")
+}
+
+/// The topic of the maps' placements in the world frame.
+pub const TF_STATIC_TOPIC: &str = "/tf_static";
+
+/// The frame the maps are placed in, side by side.
+pub const WORLD_FRAME: &str = "world";
+
+/// The frame of a map's grid and of the poses and paths of the runs on it: `map/<map>`, or
+/// `map` when the run's map is not known.
+pub fn map_frame(map: Option<&str>) -> String {
+    match map {
+        Some(m) => format!("map/{m}"),
+        None => "map".to_owned(),
+    }
+}
+
+/// The schema name of record batches ([`crate::record_batch`]).
+pub const RECORD_BATCH_SCHEMA: &str = crate::record_batch::TYPE_NAME;
+
+/// The schema name of the poses.
+pub const POSE_SCHEMA: &str = "geometry_msgs/msg/PoseStamped";
+
+/// The schema name of the paths.
+pub const PATH_SCHEMA: &str = "nav_msgs/msg/Path";
+
+/// The schema name of the maps.
+pub const MAP_SCHEMA: &str = "nav_msgs/msg/OccupancyGrid";
+
+/// The schema name of the maps' placements.
+pub const TF_SCHEMA: &str = "tf2_msgs/msg/TFMessage";
+
+/// The schema encoding of the ROS 2 channels: the message definition, dependencies after it.
+pub const ROS2MSG: &str = "ros2msg";
+
+/// The message encoding of the ROS 2 channels.
+pub const CDR: &str = "cdr";
+
 /// The schema name of report messages.
 pub const REPORT_SCHEMA: &str = "fleet_eval.RunReport";
 
-/// The schema name of live-record messages.
+/// The schema name of live-record messages in archives of the first format.
 pub const RECORD_SCHEMA: &str = "fleet_eval.LiveRecord";
 
-/// The schema encoding of every channel: the JSON Schema of the message type.
+/// The schema encoding of the JSON channels: the JSON Schema of the message type.
 pub const SCHEMA_ENCODING: &str = "jsonschema";
 
-/// The message encoding of every channel.
+/// The message encoding of the JSON channels.
 pub const MESSAGE_ENCODING: &str = "json";
 
 /// The metadata record of the session's settings, in every file; it also holds
@@ -88,7 +160,8 @@ pub const RECOVERED: &str = "recovered";
 /// The key of the [`RECOVERED`] record that says what broke (`none` if nothing did).
 pub const RECOVERED_DAMAGE: &str = "damage";
 
-/// One live record in the archive: a message of a records channel.
+/// One live record as a reader of the archive gives it (in archives of the first format, the
+/// message of a records channel).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LiveRecord {
     pub robot: String,
@@ -111,6 +184,10 @@ mod tests {
         assert!(report_topic("x").ends_with(REPORT_SUFFIX));
         assert!(records_topic("x").ends_with(RECORDS_SUFFIX));
         assert_eq!(conflicts_topic("bot1"), "/bot1/conflicts");
+        assert_eq!(pose_topic("bot1"), "/bot1/pose");
+        assert_eq!(path_topic("bot1"), "/bot1/path");
+        assert_eq!(map_topic("office02"), "/maps/office02");
+        assert_eq!(map_frame(Some("office02")), "map/office02");
     }
 
     #[test]

@@ -309,6 +309,9 @@ pub fn check_person(field: &str, p: &Person) -> Result<(), OutOfBounds> {
 pub fn check_batch(b: &SampleBatch) -> Result<(), OutOfBounds> {
     check_text("robot", &b.robot, MAX_NAME)?;
     check_text("run_id", &b.run_id, MAX_NAME)?;
+    if let Some(map) = &b.map {
+        check_text("map", map, MAX_NAME)?;
+    }
     if b.records.len() > MAX_BATCH_RECORDS {
         return fail(
             "records",
@@ -434,6 +437,7 @@ mod tests {
         let mut b = SampleBatch {
             robot: "bot1".into(),
             run_id: "run-1".into(),
+            map: None,
             seq: 0,
             records: vec![rec.clone(); 3],
             dropped: 0,

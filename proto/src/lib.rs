@@ -9,6 +9,9 @@
 //!   Student-t and Wilson intervals), as the fleet statistics report them.
 //! - [`report`]: run reports, live record batches, acknowledgements, run events, status.
 //! - [`keys`]: the Zenoh key expressions of the fleet.
+//! - [`definitions`]: the `ros2msg` definitions of the standard ROS 2 types the archive writes.
+//! - [`record_batch`]: the binary (ROS 2 CDR) form of a batch of live records, on the wire
+//!   and in the archive.
 //! - [`ros`]: the ROS 2 messages of a robot's local topics and their CDR encoding.
 //! - [`schema`]: the JSON Schemas of the messages.
 //! - [`stats`]: the fleet statistics an aggregator answers, and the filter of a query.
@@ -33,9 +36,11 @@
 pub mod archive;
 pub mod bounds;
 pub mod compare;
+pub mod definitions;
 pub mod groups;
 pub mod keys;
 pub mod metrics;
+pub mod record_batch;
 pub mod report;
 pub mod ros;
 pub mod schema;

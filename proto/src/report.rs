@@ -624,6 +624,9 @@ pub struct Person {
 pub struct SampleBatch {
     pub robot: String,
     pub run_id: String,
+    /// The map the run is on, when the agent knows it (absent from older agents).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<String>,
     /// 0, 1, 2, ... per run: a gap means a batch was lost on the way.
     pub seq: u64,
     pub records: Vec<Record>,

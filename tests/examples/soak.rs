@@ -39,6 +39,7 @@ fn batch(robot: &str, run_id: &str, seq: u64) -> SampleBatch {
     SampleBatch {
         robot: robot.into(),
         run_id: run_id.into(),
+        map: None,
         seq,
         records: (0..RECORDS_PER_BATCH)
             .map(|k| {

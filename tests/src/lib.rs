@@ -416,6 +416,7 @@ pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(Strin
             let b = SampleBatch {
                 robot,
                 run_id,
+                map: None,
                 seq,
                 records,
                 dropped: 0,

@@ -37,6 +37,7 @@ use fleet_proto::report::RunReport;
 mod lock;
 mod read;
 mod recover;
+pub mod scene;
 mod write;
 
 pub use fleet_proto::archive::LiveRecord;
@@ -171,10 +172,13 @@ pub struct ArchiveConfig {
     pub flush_interval: Duration,
     /// Messages that may wait for the writer.
     pub capacity: usize,
-    /// Robots a file holds channels for (up to three each, of the 65 535 ids an MCAP file
-    /// has); a new robot past this starts a new file, so that no number of robot names stops
-    /// the archive.
+    /// Robots a file holds channels for (up to five each, of the 65 535 ids an MCAP file
+    /// has; at most 12 000); a new robot past this starts a new file, so that no number of
+    /// robot names stops the archive.
     pub max_robots_per_file: usize,
+    /// The maps folder ([`crate::maps`]) whose grids the archive writes for the maps the runs
+    /// name; without one, maps are placed but drawn without their grids.
+    pub maps: Option<PathBuf>,
 }
 
 impl ArchiveConfig {
@@ -189,6 +193,7 @@ impl ArchiveConfig {
             flush_interval: Duration::from_secs(1),
             capacity: 65536,
             max_robots_per_file: 8192,
+            maps: None,
         }
     }
 }

@@ -9,7 +9,10 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use fleet_proto::archive::{CONFLICTS_SUFFIX, RECORDS_SUFFIX, RECORD_LIMIT, REPORT_SUFFIX};
+use fleet_proto::archive::{
+    LiveRecord, CONFLICTS_SUFFIX, MAPS_PREFIX, PATH_SUFFIX, POSE_SUFFIX, RECORDS_SUFFIX,
+    RECORD_LIMIT, REPORT_SUFFIX, TF_STATIC_TOPIC,
+};
 use mcap::sans_io::LinearReaderOptions;
 
 use super::{ArchiveContents, ArchiveError};
@@ -89,19 +92,47 @@ pub fn read_archive(path: &Path) -> Result<ArchiveContents, ArchiveError> {
 }
 
 impl ArchiveContents {
-    /// One message of `topic`, to the reports, conflicts or records it is.
+    /// One message of `topic`, to the reports, conflicts or records it is. A records
+    /// message is a batch in CDR (its encapsulation header starts with a zero byte) or, in
+    /// archives of the first format, one record as JSON (an object). The poses, paths, maps
+    /// and placements are for viewers: passed over.
     fn take(&mut self, topic: &str, data: &[u8]) {
         let taken = if topic.ends_with(REPORT_SUFFIX) {
-            serde_json::from_slice(data).map(|r| self.reports.push(r))
+            serde_json::from_slice(data)
+                .map(|r| self.reports.push(r))
+                .is_ok()
         } else if topic.ends_with(CONFLICTS_SUFFIX) {
-            serde_json::from_slice(data).map(|r| self.conflicts.push(r))
+            serde_json::from_slice(data)
+                .map(|r| self.conflicts.push(r))
+                .is_ok()
         } else if topic.ends_with(RECORDS_SUFFIX) {
-            serde_json::from_slice(data).map(|r| self.records.push(r))
+            if data.first() == Some(&0) {
+                match fleet_proto::record_batch::decode(data) {
+                    Ok(b) => {
+                        let (robot, run_id, seq) = (b.robot, b.run_id, b.seq);
+                        self.records
+                            .extend(b.records.into_iter().map(|record| LiveRecord {
+                                robot: robot.clone(),
+                                run_id: run_id.clone(),
+                                seq,
+                                record,
+                            }));
+                        true
+                    }
+                    Err(_) => false,
+                }
+            } else {
+                serde_json::from_slice(data)
+                    .map(|r| self.records.push(r))
+                    .is_ok()
+            }
         } else {
-            self.other_messages += 1;
-            return;
+            topic.ends_with(POSE_SUFFIX)
+                || topic.ends_with(PATH_SUFFIX)
+                || topic.starts_with(MAPS_PREFIX)
+                || topic == TF_STATIC_TOPIC
         };
-        if taken.is_err() {
+        if !taken {
             self.other_messages += 1;
         }
     }

@@ -314,7 +314,8 @@ mod tests {
         std::fs::copy(&path, &copy).unwrap();
         assert!(!is_finished(&copy).unwrap());
         let r = recover(&copy).unwrap();
-        assert_eq!(r.messages, 11);
+        // The map's placement, the batch, its pose, the report, the run's path.
+        assert_eq!(r.messages, 5);
         assert!(is_finished(&copy).unwrap());
         let c = read_archive(&copy).unwrap();
         assert_eq!(c.error, None);
@@ -353,13 +354,18 @@ mod tests {
             let path = dir.path().join(format!("cut{cut}.mcap"));
             std::fs::write(&path, &bytes[..cut]).unwrap();
             let r = recover(&path).unwrap();
-            assert!(
-                r.messages <= 100 && r.messages.is_multiple_of(20),
-                "whole chunks only: {r:?}"
-            );
             let c = read_archive(&path).unwrap();
             assert_eq!(c.error, None);
-            assert_eq!(c.records.len() as u64, r.messages);
+            // Whole chunks only: a chunk holds a batch of 20 and its pose (the first, the
+            // map's placement too).
+            let batches = c.records.len() as u64 / 20;
+            assert!(
+                c.records.len() <= 100
+                    && c.records.len().is_multiple_of(20)
+                    && r.messages == 2 * batches + u64::from(batches > 0),
+                "whole chunks only: {r:?}, {} records",
+                c.records.len()
+            );
         }
         // Garbage is an error or an empty recovery, never a panic.
         let junk = dir.path().join("junk.mcap");

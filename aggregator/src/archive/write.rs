@@ -1,25 +1,42 @@
 //! The archive's writer: the [`Archive`] handle, and the thread behind its bounded queue that
 //! writes the session's files, rotates them by size and age, closes a chunk and `fsync`s at
 //! least every flush interval, tells each report's sender once it is on disk, and records the
-//! failure that stops it.
+//! failure that stops it. Live records are written as their batches came, one message a batch
+//! in CDR ([`fleet_proto::record_batch`]), with the poses, paths, maps and placements of
+//! [`super::scene`] beside them; every message's log time is its wall-clock time of receipt.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
 
+use fleet_core::map::OccupancyGrid;
 use fleet_proto::archive as layout;
-use fleet_proto::report::{Record, RunReport, SampleBatch};
+use fleet_proto::definitions;
+use fleet_proto::record_batch;
+use fleet_proto::report::{RunReport, SampleBatch};
 use fleet_proto::schema::schema_of;
 use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
 
+use super::scene::{self, Poses, Scene};
 use super::{
     lock_folder, write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn,
-    FolderLock, LiveRecord, NotDurable,
+    FolderLock, NotDurable,
 };
+
+/// The most map names whose grids the writer keeps (loaded or found missing); a map named
+/// past it is drawn without its grid.
+const MAX_GRIDS: usize = 256;
+
+/// Now on the wall clock, nanoseconds since the Unix epoch.
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
 
 /// A report's durability callback, called exactly once: with `Ok` once the report is on disk,
 /// or with an error. Dropped uncalled (the writer failed, its queue was discarded), it says so.
@@ -50,12 +67,21 @@ enum Topic {
     Report,
     Records,
     Conflicts,
+    Pose,
+    Path,
+}
+
+/// A batch of live records for the archive: its CDR as it came, the poses the scene takes.
+struct Batch {
+    poses: Poses,
+    records: u64,
+    cdr: Vec<u8>,
 }
 
 enum Cmd {
-    /// A report; on the conflicts channel if the flag says so.
-    Report(Box<RunReport>, Durable, bool),
-    Samples(SampleBatch),
+    /// A report, received at the time given; on the conflicts channel if the flag says so.
+    Report(Box<RunReport>, Durable, bool, u64),
+    Samples(Box<Batch>, u64),
     Finish(Option<Box<FleetStats>>),
 }
 
@@ -121,7 +147,7 @@ impl Archive {
         durable: DurableFn,
         conflict: bool,
     ) -> Result<(), ArchiveError> {
-        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict);
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict, now_ns());
         let refused = match self.tx.try_send(cmd) {
             Ok(()) => return Ok(()),
             Err(flume::TrySendError::Full(cmd)) => {
@@ -139,7 +165,7 @@ impl Archive {
             Err(flume::TrySendError::Disconnected(cmd)) => cmd,
         };
         // Not queued: the caller hears it from the error, not from the callback.
-        if let Cmd::Report(_, mut durable, _) = refused {
+        if let Cmd::Report(_, mut durable, ..) = refused {
             durable.0.take();
         }
         Err(match self.failure() {
@@ -148,11 +174,32 @@ impl Archive {
         })
     }
 
-    /// Queues live records; if the queue is full they are dropped and counted (the report
-    /// of the run still gets through). Returns whether they were queued.
+    /// Queues live records, encoded here ([`record_batch::encode`]); as
+    /// [`Archive::encoded_samples`] otherwise.
     pub fn samples(&self, batch: SampleBatch) -> bool {
+        match record_batch::encode(&batch) {
+            Ok(cdr) => self.encoded_samples(&batch, cdr),
+            Err(_) => {
+                let n = batch.records.len() as u64;
+                self.counters
+                    .records_dropped
+                    .fetch_add(n, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Queues live records, `cdr` being `batch` as [`record_batch::encode`] gives it (the
+    /// bytes an agent sent), written as they are; if the queue is full they are dropped and
+    /// counted (the report of the run still gets through). Returns whether they were queued.
+    pub fn encoded_samples(&self, batch: &SampleBatch, cdr: Vec<u8>) -> bool {
         let n = batch.records.len() as u64;
-        match self.tx.try_send(Cmd::Samples(batch)) {
+        let b = Batch {
+            poses: Poses::of(batch),
+            records: n,
+            cdr,
+        };
+        match self.tx.try_send(Cmd::Samples(Box::new(b), now_ns())) {
             Ok(()) => true,
             Err(_) => {
                 self.counters
@@ -183,8 +230,25 @@ struct OpenFile {
     /// Channel ids by robot and topic, each declared with its first message.
     channels: BTreeMap<(String, Topic), u16>,
     /// The robots with a channel in this file.
-    robots: std::collections::BTreeSet<String>,
-    schemas: (u16, u16),
+    robots: BTreeSet<String>,
+    schemas: Schemas,
+    /// The maps (`None`: the unknown map) whose placement, and grid if there is one, this
+    /// file holds.
+    maps: BTreeSet<Option<String>>,
+    /// The channels of the maps' grids, and of their placements.
+    map_channels: BTreeMap<String, u16>,
+    tf_channel: Option<u16>,
+}
+
+/// The schema ids of a file.
+#[derive(Clone, Copy)]
+struct Schemas {
+    report: u16,
+    records: u16,
+    pose: u16,
+    path: u16,
+    map: u16,
+    tf: u16,
 }
 
 struct SessionWriter {
@@ -200,52 +264,11 @@ struct SessionWriter {
     last_flush: Instant,
     dirty: bool,
     sequence: u32,
-    /// The message being written, its buffer reused.
-    message: Vec<u8>,
-}
-
-/// The fields a batch's records share in their messages, as JSON: `{"robot":…,"run_id":…,
-/// "seq":…` (no closing brace), the start of each [`LiveRecord`] of the batch.
-fn shared_fields(batch: &SampleBatch) -> Result<Vec<u8>, ArchiveError> {
-    #[derive(serde::Serialize)]
-    struct Shared<'a> {
-        robot: &'a str,
-        run_id: &'a str,
-        seq: u64,
-    }
-    let mut json = serde_json::to_vec(&Shared {
-        robot: &batch.robot,
-        run_id: &batch.run_id,
-        seq: batch.seq,
-    })
-    .map_err(encoding_error)?;
-    // The closing brace: the record's fields follow.
-    json.pop();
-    Ok(json)
-}
-
-/// Writes the message of one live record to `out` (cleared first): byte for byte
-/// `serde_json::to_vec` of its [`LiveRecord`] (whose record is flattened into it), from the
-/// batch's [`shared_fields`] and the record's own JSON object, whose opening brace becomes the
-/// comma after `seq`. No copy of the robot's or the run's name, no allocation once `out` is
-/// large enough.
-fn encode_record(shared: &[u8], record: &Record, out: &mut Vec<u8>) -> Result<(), ArchiveError> {
-    out.clear();
-    out.extend_from_slice(shared);
-    serde_json::to_writer(&mut *out, record).map_err(encoding_error)?;
-    // `Record` serialises as a non-empty JSON object: `{"t":…}`.
-    if let Some(brace) = out.get_mut(shared.len()) {
-        *brace = b',';
-    }
-    Ok(())
-}
-
-/// A message that JSON cannot encode (unreachable for the archive's types).
-fn encoding_error(source: serde_json::Error) -> ArchiveError {
-    ArchiveError::Json {
-        path: PathBuf::from("live record"),
-        source,
-    }
+    /// The latest log time written, ns: log times never decrease.
+    last_ns: u64,
+    scene: Scene,
+    /// The grids of the maps named so far (`None`: not in the maps folder, or no folder).
+    grids: BTreeMap<String, Option<Arc<OccupancyGrid>>>,
 }
 
 impl SessionWriter {
@@ -265,7 +288,9 @@ impl SessionWriter {
             last_flush: Instant::now(),
             dirty: false,
             sequence: 0,
-            message: Vec::new(),
+            last_ns: 0,
+            scene: Scene::default(),
+            grids: BTreeMap::new(),
         };
         w.open()?;
         Ok(w)
@@ -299,23 +324,36 @@ impl SessionWriter {
             .create(file)
             .map_err(ArchiveError::mcap(&path))?;
         let report_schema = serde_json::to_vec(&schema_of::<RunReport>()).unwrap_or_default();
-        let record_schema = serde_json::to_vec(&schema_of::<LiveRecord>()).unwrap_or_default();
-        let schemas = (
+        let mut schema = |name: &str, encoding: &str, data: &[u8]| {
             writer
-                .add_schema(
-                    layout::REPORT_SCHEMA,
-                    layout::SCHEMA_ENCODING,
-                    &report_schema,
-                )
-                .map_err(ArchiveError::mcap(&path))?,
-            writer
-                .add_schema(
-                    layout::RECORD_SCHEMA,
-                    layout::SCHEMA_ENCODING,
-                    &record_schema,
-                )
-                .map_err(ArchiveError::mcap(&path))?,
-        );
+                .add_schema(name, encoding, data)
+                .map_err(ArchiveError::mcap(&path))
+        };
+        let ros2 = layout::ROS2MSG;
+        let schemas = Schemas {
+            report: schema(
+                layout::REPORT_SCHEMA,
+                layout::SCHEMA_ENCODING,
+                &report_schema,
+            )?,
+            records: schema(
+                layout::RECORD_BATCH_SCHEMA,
+                ros2,
+                record_batch::DEFINITION.as_bytes(),
+            )?,
+            pose: schema(
+                layout::POSE_SCHEMA,
+                ros2,
+                definitions::pose_stamped().as_bytes(),
+            )?,
+            path: schema(layout::PATH_SCHEMA, ros2, definitions::path().as_bytes())?,
+            map: schema(
+                layout::MAP_SCHEMA,
+                ros2,
+                definitions::occupancy_grid().as_bytes(),
+            )?,
+            tf: schema(layout::TF_SCHEMA, ros2, definitions::tf_message().as_bytes())?,
+        };
         let mut settings = self.config.settings.clone();
         settings.insert(layout::SESSION_NAME.into(), self.config.session.clone());
         settings.insert(layout::FILE_INDEX.into(), self.index.to_string());
@@ -333,8 +371,11 @@ impl SessionWriter {
             sync,
             opened: Instant::now(),
             channels: BTreeMap::new(),
-            robots: std::collections::BTreeSet::new(),
+            robots: BTreeSet::new(),
             schemas,
+            maps: BTreeSet::new(),
+            map_channels: BTreeMap::new(),
+            tf_channel: None,
         });
         Ok(())
     }
@@ -346,30 +387,33 @@ impl SessionWriter {
             return Ok(c);
         }
         let meta = BTreeMap::from([("robot".to_owned(), robot.to_owned())]);
-        let (schema, name) = match topic {
-            Topic::Report => (file.schemas.0, layout::report_topic(robot)),
-            Topic::Records => (file.schemas.1, layout::records_topic(robot)),
-            Topic::Conflicts => (file.schemas.0, layout::conflicts_topic(robot)),
+        let s = file.schemas;
+        let (json, cdr) = (layout::MESSAGE_ENCODING, layout::CDR);
+        let (schema, name, encoding) = match topic {
+            Topic::Report => (s.report, layout::report_topic(robot), json),
+            Topic::Records => (s.records, layout::records_topic(robot), cdr),
+            Topic::Conflicts => (s.report, layout::conflicts_topic(robot), json),
+            Topic::Pose => (s.pose, layout::pose_topic(robot), cdr),
+            Topic::Path => (s.path, layout::path_topic(robot), cdr),
         };
         let id = file
             .writer
-            .add_channel(schema, &name, layout::MESSAGE_ENCODING, &meta)
+            .add_channel(schema, &name, encoding, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
         file.channels.insert(key, id);
         file.robots.insert(robot.to_owned());
         Ok(id)
     }
 
-    fn write(&mut self, channel: u16, time: f64, data: &[u8]) -> Result<(), ArchiveError> {
+    /// Writes a message received at `ns` (later if an earlier message was written later:
+    /// log times never decrease).
+    fn write(&mut self, channel: u16, ns: u64, data: &[u8]) -> Result<(), ArchiveError> {
         let Some(file) = self.file.as_mut() else {
             return Err(ArchiveError::Stopped);
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let ns = if time.is_finite() && time > 0.0 {
-            (time * 1e9) as u64
-        } else {
-            0
-        };
+        let ns = ns.max(self.last_ns);
+        self.last_ns = ns;
         let header = MessageHeader {
             channel_id: channel,
             sequence: self.sequence,
@@ -387,7 +431,7 @@ impl SessionWriter {
     /// as a file may: channel ids never run out.
     fn make_room(&mut self, robot: &str) -> Result<(), ArchiveError> {
         let full = self.file.as_ref().is_some_and(|f| {
-            f.robots.len() >= self.config.max_robots_per_file.clamp(1, 16384)
+            f.robots.len() >= self.config.max_robots_per_file.clamp(1, 12_000)
                 && !f.robots.contains(robot)
         });
         if full {
@@ -397,14 +441,86 @@ impl SessionWriter {
         Ok(())
     }
 
+    /// The grid of `map`, loaded from the maps folder the first time it is named.
+    fn grid(&mut self, map: &str) -> Option<Arc<OccupancyGrid>> {
+        if let Some(g) = self.grids.get(map) {
+            return g.clone();
+        }
+        if self.grids.len() >= MAX_GRIDS {
+            return None;
+        }
+        let grid = match self.config.maps.as_deref().and_then(|d| crate::maps::load(d, map)) {
+            Some(Ok(grid)) => Some(Arc::new(grid)),
+            Some(Err(e)) => {
+                tracing::warn!("map {map:?} is archived without its grid: {e}");
+                None
+            }
+            None => None,
+        };
+        self.grids.insert(map.to_owned(), grid.clone());
+        grid
+    }
+
+    /// Writes `map`'s placement in the world frame, and its grid if it has one, unless this
+    /// file holds them already.
+    fn write_map(&mut self, map: Option<&str>, ns: u64) -> Result<(), ArchiveError> {
+        let key = map.map(str::to_owned);
+        if self.file.as_ref().is_none_or(|f| f.maps.contains(&key)) {
+            return Ok(());
+        }
+        let grid = map.and_then(|m| self.grid(m));
+        let x = self.scene.place(map, grid.as_deref());
+        let Some(file) = self.file.as_mut() else {
+            return Ok(());
+        };
+        file.maps.insert(key);
+        let tf = match file.tf_channel {
+            Some(c) => c,
+            None => {
+                let c = file
+                    .writer
+                    .add_channel(
+                        file.schemas.tf,
+                        layout::TF_STATIC_TOPIC,
+                        layout::CDR,
+                        &BTreeMap::new(),
+                    )
+                    .map_err(ArchiveError::mcap(&file.path))?;
+                file.tf_channel = Some(c);
+                c
+            }
+        };
+        let grid_channel = match (map, &grid) {
+            (Some(m), Some(_)) => Some(
+                file.writer
+                    .add_channel(
+                        file.schemas.map,
+                        &layout::map_topic(m),
+                        layout::CDR,
+                        &BTreeMap::from([("map".to_owned(), m.to_owned())]),
+                    )
+                    .map_err(ArchiveError::mcap(&file.path))?,
+            ),
+            _ => None,
+        };
+        if let (Some(m), Some(c)) = (map, grid_channel) {
+            file.map_channels.insert(m.to_owned(), c);
+        }
+        self.write(tf, ns, &scene::placement_message(map, x, ns))?;
+        if let (Some(m), Some(c), Some(g)) = (map, grid_channel, &grid) {
+            self.write(c, ns, &scene::grid_message(m, g, ns))?;
+        }
+        Ok(())
+    }
+
     fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
         if let Cmd::Report(report, ..) = &cmd {
             self.make_room(&report.robot)?;
-        } else if let Cmd::Samples(batch) = &cmd {
-            self.make_room(&batch.robot)?;
+        } else if let Cmd::Samples(batch, _) = &cmd {
+            self.make_room(&batch.poses.robot)?;
         }
         match cmd {
-            Cmd::Report(report, durable, conflict) => {
+            Cmd::Report(report, durable, conflict, ns) => {
                 let Some(file) = self.file.as_mut() else {
                     durable.done(Err(NotDurable::Closed));
                     return Ok(true);
@@ -419,35 +535,34 @@ impl SessionWriter {
                     path: file.path.clone(),
                     source,
                 })?;
-                // On the agent's wall clock when it has one: runs in the order they happened,
-                // whatever the robot's clock did between them.
-                self.write(channel, report.ended_wall.unwrap_or(report.ended_at), &json)?;
+                // On the aggregator's clock: runs in the order they came, whatever the
+                // robot's clock did between them.
+                self.write(channel, ns, &json)?;
                 self.counters
                     .reports_written
                     .fetch_add(1, Ordering::Relaxed);
                 self.waiting.push(durable);
+                if !conflict {
+                    self.write_path(&report, ns)?;
+                }
             }
-            Cmd::Samples(batch) => {
+            Cmd::Samples(batch, ns) => {
+                let map = batch.poses.map.clone();
+                self.write_map(map.as_deref(), ns)?;
                 let Some(file) = self.file.as_mut() else {
                     return Ok(true);
                 };
-                let channel = Self::channel(file, &batch.robot, Topic::Records)?;
-                let n = batch.records.len() as u64;
-                // One buffer for every message: taken out while the writer borrows `self`.
-                let mut message = std::mem::take(&mut self.message);
-                let encoded = (|| {
-                    let shared = shared_fields(&batch)?;
-                    for s in &batch.records {
-                        encode_record(&shared, s, &mut message)?;
-                        self.write(channel, s.t + batch.wall_offset.unwrap_or(0.0), &message)?;
-                    }
-                    Ok(())
-                })();
-                self.message = message;
-                encoded?;
+                let robot = &batch.poses.robot;
+                let records = Self::channel(file, robot, Topic::Records)?;
+                let pose = Self::channel(file, robot, Topic::Pose)?;
+                self.write(records, ns, &batch.cdr)?;
+                if let Some(p) = scene::pose_message(&batch.poses, ns) {
+                    self.write(pose, ns, &p)?;
+                }
+                self.scene.batch(&batch.poses);
                 self.counters
                     .records_written
-                    .fetch_add(n, Ordering::Relaxed);
+                    .fetch_add(batch.records, Ordering::Relaxed);
             }
             Cmd::Finish(stats) => {
                 if let (Some(stats), Some(file)) = (stats, self.file.as_mut()) {
@@ -464,6 +579,20 @@ impl SessionWriter {
             }
         }
         Ok(true)
+    }
+
+    /// Writes the path of the reported run, if its poses came, in the frame of its map.
+    fn write_path(&mut self, report: &RunReport, ns: u64) -> Result<(), ArchiveError> {
+        let Some(trail) = self.scene.end_run(&report.robot, &report.run_id) else {
+            return Ok(());
+        };
+        let map = report.map.clone().or_else(|| trail.map.clone());
+        self.write_map(map.as_deref(), ns)?;
+        let Some(file) = self.file.as_mut() else {
+            return Ok(());
+        };
+        let channel = Self::channel(file, &report.robot, Topic::Path)?;
+        self.write(channel, ns, &scene::path_message(&trail, map.as_deref(), ns))
     }
 
     /// Closes the current chunk, writes it out, `fsync`s, then tells the waiting reports.
@@ -590,8 +719,14 @@ mod tests {
                 && topics.contains(&"/bot2/records".to_owned())
         );
         for c in summary.channels.values() {
-            assert_eq!(c.message_encoding, "json");
-            assert_eq!(c.schema.as_ref().unwrap().encoding, "jsonschema");
+            let schema = c.schema.as_ref().unwrap();
+            if c.topic.ends_with("/report") {
+                assert_eq!(c.message_encoding, "json");
+                assert_eq!(schema.encoding, "jsonschema");
+            } else {
+                assert_eq!(c.message_encoding, "cdr", "{}", c.topic);
+                assert_eq!(schema.encoding, "ros2msg", "{}", c.topic);
+            }
         }
     }
 
@@ -677,69 +812,71 @@ mod tests {
         for f in &files {
             let bytes = std::fs::read(f).unwrap();
             let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-            assert!(summary.channels.len() <= 200);
+            // At most five channels for each of 100 robots, and the placements'.
+            assert!(summary.channels.len() <= 501, "{}", summary.channels.len());
             let c = read_archive(f).unwrap();
             (reports, records) = (reports + c.reports.len(), records + c.records.len());
         }
         assert_eq!((reports, records), (1000, 1000));
     }
 
+    /// A batch is written as it came, one message; the scene's messages beside it, log times
+    /// the wall clock of receipt, never decreasing.
     #[test]
-    fn live_record_messages_are_the_json_of_their_live_records_byte_for_byte() {
-        let records = [
-            Record {
-                people: Vec::new(),
-                t: 1_800_000_000.123456,
-                x: -3.5e-7,
-                y: 12.0,
-                theta: std::f64::consts::PI,
-                v: 0.0,
-                omega: -0.0,
-                d: None,
-                c: Some(1e-300),
-            },
-            Record {
-                people: Vec::new(),
-                t: 0.1,
-                x: f64::NAN,
-                y: f64::INFINITY,
-                theta: f64::NEG_INFINITY,
-                v: f64::MAX,
-                omega: f64::MIN_POSITIVE,
-                d: Some(0.8),
-                c: None,
-            },
-        ];
-        for (robot, run_id, seq) in [
-            ("bot1", "r1", 0),
-            ("a \"quoted\" \\ robot\n", "ü-run-\u{1}", u64::MAX),
-            ("", "", 7),
-        ] {
-            let batch = SampleBatch {
-                robot: robot.into(),
-                run_id: run_id.into(),
-                seq,
-                records: records.to_vec(),
-                dropped: 0,
-                wall_offset: None,
-            };
-            let shared = shared_fields(&batch).unwrap();
-            let mut out = vec![b'x'; 3];
-            for r in &records {
-                encode_record(&shared, r, &mut out).unwrap();
-                let want = serde_json::to_vec(&LiveRecord {
-                    robot: robot.into(),
-                    run_id: run_id.into(),
-                    seq,
-                    record: r.clone(),
-                })
-                .unwrap();
-                assert_eq!(
-                    String::from_utf8_lossy(&out),
-                    String::from_utf8_lossy(&want)
-                );
-            }
+    fn a_batch_is_one_message_of_its_bytes_with_its_pose_and_the_runs_path_at_its_end() {
+        let dir = tempfile::tempdir().unwrap();
+        let archive = Archive::start(ArchiveConfig::new(dir.path(), "cdr")).unwrap();
+        let before = now_ns();
+        let mut b0 = batch("bot1", "r1", 0, 4);
+        b0.map = Some("office02".into());
+        let mut b1 = batch("bot1", "r1", 1, 3);
+        b1.map = b0.map.clone();
+        let sent = record_batch::encode(&b0).unwrap();
+        assert!(archive.encoded_samples(&b0, sent.clone()));
+        assert!(archive.samples(b1.clone()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        archive
+            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap();
+        assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        let files = archive.finish(None).unwrap();
+        let after = now_ns();
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let mut seen: Vec<(String, u64, Vec<u8>)> = Vec::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            seen.push((m.channel.topic.clone(), m.log_time, m.data.to_vec()));
         }
+        let topics: Vec<&str> = seen.iter().map(|(t, ..)| t.as_str()).collect();
+        assert_eq!(
+            topics,
+            [
+                "/tf_static",
+                "/bot1/records",
+                "/bot1/pose",
+                "/bot1/records",
+                "/bot1/pose",
+                "/bot1/report",
+                "/bot1/path",
+            ]
+        );
+        assert_eq!(seen[1].2, sent);
+        assert_eq!(record_batch::decode(&seen[3].2).unwrap(), b1);
+        assert!(seen.windows(2).all(|w| w[0].1 <= w[1].1));
+        assert!(seen[0].1 >= before && seen[6].1 <= after);
+        // The path: the run's seven poses, in the frame of the batches' map.
+        let path: fleet_proto::ros::Path = fleet_proto::ros::decode(&seen[6].2).unwrap();
+        assert_eq!(path.header.frame_id, "map/office02");
+        let xs: Vec<f64> = path.poses.iter().map(|p| p.pose.position.x).collect();
+        assert_eq!(xs, [0.0, 1.0, 2.0, 3.0, 0.0, 1.0, 2.0]);
+        let pose: fleet_proto::ros::PoseStamped = fleet_proto::ros::decode(&seen[2].2).unwrap();
+        assert_eq!(pose.pose.position.x, 3.0);
+        // Without a maps folder the map is placed but has no grid.
+        let tf: fleet_proto::ros::TFMessage = fleet_proto::ros::decode(&seen[0].2).unwrap();
+        assert_eq!(tf.transforms[0].child_frame_id, "map/office02");
+        assert_eq!(tf.transforms[0].header.frame_id, "world");
+        let c = read_archive(&files[0]).unwrap();
+        assert_eq!((c.records.len(), c.other_messages), (7, 0));
     }
 
     #[test]
