@@ -13,7 +13,16 @@ use fleet_aggregator::archive::{
 use fleet_core::stats::FleetStatsOf;
 use fleet_proto::metrics::Metrics;
 use fleet_proto::report::{Pose2D, Record, RejectionCounts, RunReport, SampleBatch};
+use fleet_proto::ros;
 use fleet_proto::stats::{FleetStats, StatsFilter};
+
+/// Now on the wall clock, ns since the Unix epoch.
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
 
 fn report(robot: &str, run: &str, ended_at: f64) -> RunReport {
     RunReport::builder(robot, run, "dwa")
@@ -80,10 +89,11 @@ fn report_durably(archive: &Archive, r: RunReport) {
 }
 
 #[test]
-fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
+fn readers_see_per_robot_channels_with_their_schemas_and_the_metadata() {
     let dir = tempfile::tempdir().unwrap();
     let mut config = ArchiveConfig::new(dir.path(), "readers");
     config.settings = BTreeMap::from([("prefix".to_owned(), "fleet".to_owned())]);
+    let started_ns = now_ns();
     let archive = Archive::start(config).unwrap();
     for robot in ["alpha", "beta", "gamma"] {
         assert!(archive.samples(batch(robot, "run1", 0, 25)));
@@ -106,44 +116,69 @@ fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
         .map(|c| c.topic.as_str())
         .collect();
     topics.sort();
-    assert_eq!(topics.len(), 6, "{topics:?}");
+    let mut want = vec!["/tf_static".to_owned()];
     for robot in ["alpha", "beta", "gamma"] {
-        assert!(
-            topics.contains(&format!("/{robot}/report").as_str()),
-            "{topics:?}"
-        );
-    }
-    for c in summary.channels.values() {
-        assert_eq!(c.message_encoding, "json", "{}", c.topic);
-        let schema = c.schema.as_ref().expect("a schema");
-        assert_eq!(schema.encoding, "jsonschema", "{}", c.topic);
-        // The schema is the JSON Schema of the message type, valid JSON naming its fields.
-        let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
-        let props = s["properties"].as_object().expect("properties");
-        if c.topic.ends_with("/report") {
-            assert_eq!(schema.name, "fleet_eval.RunReport");
-            assert!(props.contains_key("run_id") && props.contains_key("metrics"));
-        } else {
-            assert_eq!(schema.name, "fleet_eval.LiveRecord");
-            assert!(props.contains_key("robot") && props.contains_key("t"));
+        for t in ["path", "pose", "records", "report"] {
+            want.push(format!("/{robot}/{t}"));
         }
     }
-    // Every message is JSON that the schema's type reads; log times are ns of robot time.
+    want.sort();
+    assert_eq!(topics, want);
+    for c in summary.channels.values() {
+        let schema = c.schema.as_ref().expect("a schema");
+        if c.topic.ends_with("/report") {
+            assert_eq!(c.message_encoding, "json", "{}", c.topic);
+            assert_eq!(schema.encoding, "jsonschema", "{}", c.topic);
+            // The schema is the JSON Schema of the message type, valid JSON naming its fields.
+            let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            let props = s["properties"].as_object().expect("properties");
+            assert_eq!(schema.name, "fleet_eval.RunReport");
+            assert!(props.contains_key("run_id") && props.contains_key("metrics"));
+            continue;
+        }
+        assert_eq!(c.message_encoding, "cdr", "{}", c.topic);
+        assert_eq!(schema.encoding, "ros2msg", "{}", c.topic);
+        let name = match c.topic.rsplit('/').next().unwrap() {
+            "records" => "fleet_eval_msgs/msg/RecordBatch",
+            "pose" => "geometry_msgs/msg/PoseStamped",
+            "path" => "nav_msgs/msg/Path",
+            "tf_static" => "tf2_msgs/msg/TFMessage",
+            other => panic!("unexpected topic {other}"),
+        };
+        assert_eq!(schema.name, name);
+        let definition = std::str::from_utf8(&schema.data).unwrap();
+        if name.ends_with("RecordBatch") {
+            assert_eq!(definition, fleet_proto::record_batch::DEFINITION);
+        }
+    }
+    // Every message decodes as its channel's type; log times are the wall clock of receipt.
     let mut messages = 0;
+    let (before, after) = (started_ns, now_ns());
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        if m.channel.topic.ends_with("/report") {
-            let r: RunReport = serde_json::from_value(json).unwrap();
-            assert_eq!(m.log_time, 1_800_000_100_000_000_000);
+        let topic = m.channel.topic.as_str();
+        assert!((before..=after).contains(&m.log_time), "{topic}");
+        if topic.ends_with("/report") {
+            let r: RunReport = serde_json::from_slice(&m.data).unwrap();
             assert_eq!(r.run_id, "run1");
+        } else if topic.ends_with("/records") {
+            let b = fleet_proto::record_batch::decode(&m.data).unwrap();
+            assert_eq!(b.records.len(), 25);
+            assert!(b.records[0].t >= 1.8e9);
+        } else if topic.ends_with("/pose") {
+            let p: ros::PoseStamped = ros::decode(&m.data).unwrap();
+            assert_eq!(p.pose.position.x, 24.0);
+        } else if topic.ends_with("/path") {
+            let p: ros::Path = ros::decode(&m.data).unwrap();
+            assert_eq!(p.poses.len(), 25);
         } else {
-            assert!(json["t"].as_f64().unwrap() >= 1.8e9);
-            assert!(m.log_time >= 1_800_000_000_000_000_000);
+            let tf: ros::TFMessage = ros::decode(&m.data).unwrap();
+            assert_eq!(tf.transforms.len(), 1);
         }
         messages += 1;
     }
-    assert_eq!(messages, 3 * 26);
+    // The batches name no map, the reports office02: two placements.
+    assert_eq!(messages, 3 * 4 + 2);
 
     let meta = read_metadata(path).unwrap();
     // The reader agrees with the file's own metadata index.
@@ -171,66 +206,52 @@ fn readers_see_per_robot_json_channels_with_json_schemas_and_the_metadata() {
 }
 
 /// Under a simulator that restarts its clock, two runs of one robot both start near 0 s of
-/// robot time. The archive's message times are the agent's wall clock (the reports'
-/// `ended_wall`, the batches' `wall_offset`): the second run's messages all come after the
-/// first's, never interleaved, while the records keep their robot times.
+/// robot time. The archive's message times are the aggregator's wall clock when each message
+/// came: the second run's messages all come after the first's, never interleaved, while the
+/// records keep their robot times.
 #[test]
-fn message_times_follow_the_agents_wall_clock_across_clock_resets() {
+fn message_times_are_the_wall_clock_of_receipt_across_clock_resets() {
     let dir = tempfile::tempdir().unwrap();
     let archive = Archive::start(ArchiveConfig::new(dir.path(), "walls")).unwrap();
-    // Run 1: robot times 40.0 .. 41.9 at wall 1 800 000 000 + (t - 40); run 2: robot times
-    // 0.0 .. 1.9, ten seconds of wall clock later.
-    let walls = [1_800_000_000.0 - 40.0, 1_800_000_012.0];
-    for (i, (run, t0)) in [("run1", 40.0), ("run2", 0.0)].into_iter().enumerate() {
-        let mut b = batch("alpha", run, 0, 20);
-        for (k, r) in b.records.iter_mut().enumerate() {
-            r.t = t0 + k as f64 * 0.1;
+    let before = now_ns();
+    // Run 1: robot times 40.0 .. 41.9; run 2: robot times 0.0 .. 1.9, after it.
+    for (run, t0) in [("run1", 40.0), ("run2", 0.0)] {
+        for half in 0..2 {
+            let mut b = batch("alpha", run, half, 10);
+            for (k, r) in b.records.iter_mut().enumerate() {
+                r.t = t0 + (half as usize * 10 + k) as f64 * 0.1;
+            }
+            assert!(archive.samples(b));
+            std::thread::sleep(Duration::from_millis(20));
         }
-        b.wall_offset = Some(walls[i]);
-        assert!(archive.samples(b));
-        let mut r = report("alpha", run, t0 + 1.9);
-        r.started_wall = Some(walls[i] + t0);
-        r.ended_wall = Some(walls[i] + t0 + 2.0);
-        report_durably(&archive, r);
+        report_durably(&archive, report("alpha", run, t0 + 1.9));
     }
     let files = archive.finish(None).unwrap();
+    let after = now_ns();
     let bytes = std::fs::read(&files[0]).unwrap();
-    let mut seen: Vec<(String, u64, f64)> = Vec::new();
+    // (run, log time, the records' robot times) of each records and report message.
+    let mut seen: Vec<(String, u64, Vec<f64>)> = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        let run = json["run_id"].as_str().unwrap().to_owned();
-        let t = json["t"].as_f64().unwrap_or(f64::NAN);
-        seen.push((run, m.log_time, t));
+        if m.channel.topic.ends_with("/records") {
+            let b = fleet_proto::record_batch::decode(&m.data).unwrap();
+            let ts = b.records.iter().map(|r| r.t).collect();
+            seen.push((b.run_id, m.log_time, ts));
+        } else if m.channel.topic.ends_with("/report") {
+            let r: RunReport = serde_json::from_slice(&m.data).unwrap();
+            seen.push((r.run_id, m.log_time, Vec::new()));
+        }
     }
-    assert_eq!(seen.len(), 2 * 21);
-    // Records: wall = robot time + offset, to the nanosecond's rounding.
-    for (run, log_time, t) in seen.iter().filter(|s| !s.2.is_nan()) {
-        let offset = if run == "run1" { walls[0] } else { walls[1] };
-        let want = ((t + offset) * 1e9) as u64;
-        assert!(
-            log_time.abs_diff(want) < 1_000,
-            "{run} at t {t}: {log_time} vs {want}"
-        );
-    }
-    // Reports at their runs' wall-clock ends.
-    let ends: Vec<u64> = seen.iter().filter(|s| s.2.is_nan()).map(|s| s.1).collect();
-    assert_eq!(
-        ends,
-        vec![1_800_000_002_000_000_000, 1_800_000_014_000_000_000]
-    );
-    // In time order, every message of run 1 comes before every message of run 2.
-    let mut by_time = seen.clone();
-    by_time.sort_by_key(|s| s.1);
-    let runs: Vec<&str> = by_time.iter().map(|s| s.0.as_str()).collect();
-    let switches = runs.windows(2).filter(|w| w[0] != w[1]).count();
-    assert_eq!(switches, 1, "{runs:?}");
+    assert_eq!(seen.len(), 6);
+    // In file order and in time order alike, run 1 then run 2; batches 20 ms apart.
+    let runs: Vec<&str> = seen.iter().map(|s| s.0.as_str()).collect();
+    assert_eq!(runs, ["run1", "run1", "run1", "run2", "run2", "run2"]);
+    assert!(seen.windows(2).all(|w| w[0].1 <= w[1].1), "{seen:?}");
+    assert!(seen[1].1 - seen[0].1 >= 15_000_000, "{seen:?}");
+    assert!(seen[0].1 >= before && seen[5].1 <= after);
     // The records keep the robot's own times.
-    let ts: Vec<f64> = seen
-        .iter()
-        .filter(|s| s.0 == "run2" && !s.2.is_nan())
-        .map(|s| s.2)
-        .collect();
+    let ts: Vec<f64> = seen[3].2.iter().chain(&seen[4].2).copied().collect();
+    assert_eq!(ts.len(), 20);
     assert!(
         (ts[0] - 0.0).abs() < 1e-12 && (ts[19] - 1.9).abs() < 1e-9,
         "{ts:?}"
@@ -301,7 +322,11 @@ fn truncated_files_recover_exactly_the_messages_of_their_complete_chunks() {
         assert!(is_finished(&path).unwrap(), "cut at {cut}");
         let c = read_archive(&path).unwrap();
         assert_eq!(c.error, None, "cut at {cut}");
-        assert_eq!(c.reports.len() + c.records.len(), expected, "cut at {cut}");
+        let again = std::fs::read(&path).unwrap();
+        let kept = mcap::MessageStream::new(&again).unwrap().count();
+        assert_eq!(kept, expected, "cut at {cut}");
+        // Whole batches only.
+        assert!(c.records.len().is_multiple_of(30), "cut at {cut}");
         // The recovered file is itself a valid indexed MCAP.
         let again = std::fs::read(&path).unwrap();
         assert!(
