@@ -4,7 +4,8 @@
 //! value is undefined, and nothing else, so that `pandas.read_csv(path)` reads it as it is.
 //! Text cells of the CSV have their control characters escaped and a leading `'` where a
 //! spreadsheet would take them for a formula ([`fleet_edge::format::csv_text`]); JSON Lines
-//! carry text as it is, and counts and seeds as exact integers.
+//! carry text as it is, and counts and seeds as exact integers. The Parquet export
+//! ([`crate::parquet`]) writes the same rows, typed.
 //!
 //! ```
 //! use fleet_aggregator::export::{runs_csv, EXPORT_RUN_COLUMNS};
@@ -69,10 +70,25 @@ pub enum ExportError {
     Csv(#[from] csv::Error),
     #[error("cannot write a JSON line: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("cannot write the Parquet {what}: {source}")]
+    Parquet {
+        /// What was being written: the file's schema, a column, a row group.
+        what: String,
+        #[source]
+        source: ::parquet::errors::ParquetError,
+    },
+    #[error("cannot partition {rows} by {field:?}: the fields there are {valid}")]
+    PartitionField {
+        rows: &'static str,
+        field: String,
+        valid: String,
+    },
+    #[error("{0} exists and is not an empty folder: a partitioned export writes a new one")]
+    FolderNotEmpty(std::path::PathBuf),
 }
 
 /// The label keys of `runs`, sorted.
-fn label_keys(runs: &[RunReport]) -> Vec<String> {
+pub(crate) fn label_keys(runs: &[RunReport]) -> Vec<String> {
     let keys: BTreeSet<&String> = runs.iter().flat_map(|r| r.labels.keys()).collect();
     keys.into_iter().cloned().collect()
 }
@@ -86,14 +102,21 @@ pub fn run_header(runs: &[RunReport]) -> Vec<String> {
     header
 }
 
-/// One cell of a run row, typed: text, an integer, or a measured value.
-enum Cell {
+/// One cell of a row, typed: text, an integer, a measured value or a time. Each column has
+/// one kind of cell, whatever the row (the Parquet export takes its schema from them).
+pub(crate) enum Cell {
     /// Text from the report (names, the task, the reason, label values); empty when absent.
     Text(String),
-    /// A count or a seed: an integer, exact in every export.
+    /// A count every row has: an integer, exact in every export.
+    Count(u64),
+    /// A seed: an integer, exact in every export, absent when not said.
     Int(Option<u64>),
-    /// A measured value: a floating-point number.
+    /// A measured value: a floating-point number, absent when undefined.
     Num(Option<f64>),
+    /// A value every row has (a pose, the safety distance).
+    Real(f64),
+    /// A time, seconds on the robot's clock (since the Unix epoch, or a simulator's start).
+    Time(f64),
 }
 
 impl Cell {
@@ -102,8 +125,10 @@ impl Cell {
     fn csv(&self) -> String {
         match self {
             Cell::Text(t) => csv_text(t),
+            Cell::Count(v) => v.to_string(),
             Cell::Int(v) => v.map(|v| v.to_string()).unwrap_or_default(),
             Cell::Num(v) => machine(*v),
+            Cell::Real(v) | Cell::Time(v) => machine(Some(*v)),
         }
     }
 
@@ -114,16 +139,20 @@ impl Cell {
         match self {
             Cell::Text(t) if t.is_empty() => Value::Null,
             Cell::Text(t) => Value::String(t),
+            Cell::Count(v) => Value::from(v),
             Cell::Int(v) => v.map_or(Value::Null, Value::from),
             Cell::Num(v) => v
                 .and_then(serde_json::Number::from_f64)
                 .map_or(Value::Null, Value::Number),
+            Cell::Real(v) | Cell::Time(v) => {
+                serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number)
+            }
         }
     }
 }
 
 /// One run as the cells of [`run_header`] (with the label keys `keys`).
-fn run_row(r: &RunReport, keys: &[String]) -> Vec<Cell> {
+pub(crate) fn run_row(r: &RunReport, keys: &[String]) -> Vec<Cell> {
     let text = |t: &str| Cell::Text(t.to_owned());
     let mut row = vec![
         text(&r.robot),
@@ -134,16 +163,16 @@ fn run_row(r: &RunReport, keys: &[String]) -> Vec<Cell> {
         Cell::Int(r.seed),
         Cell::Text(r.outcome.to_string()),
         text(&r.reason),
-        Cell::Num(Some(r.started_at)),
-        Cell::Num(Some(r.ended_at)),
-        Cell::Int(Some(r.records)),
-        Cell::Int(Some(r.rejected_records)),
-        Cell::Num(Some(r.d_safe)),
+        Cell::Time(r.started_at),
+        Cell::Time(r.ended_at),
+        Cell::Count(r.records),
+        Cell::Count(r.rejected_records),
+        Cell::Real(r.d_safe),
         Cell::Num(r.start.map(|s| s.x)),
         Cell::Num(r.start.map(|s| s.y)),
         Cell::Num(r.start.map(|s| s.theta)),
-        Cell::Num(Some(r.goal.x)),
-        Cell::Num(Some(r.goal.y)),
+        Cell::Real(r.goal.x),
+        Cell::Real(r.goal.y),
     ];
     row.extend(Metric::ALL.iter().map(|&m| Cell::Num(r.metrics.get(m))));
     row.extend(
@@ -170,25 +199,30 @@ pub fn runs_csv(runs: &[RunReport], out: impl Write) -> Result<(), ExportError> 
     Ok(())
 }
 
+/// One live record as the cells of [`EXPORT_RECORD_COLUMNS`].
+pub(crate) fn record_row(l: &LiveRecord) -> Vec<Cell> {
+    let r = &l.record;
+    vec![
+        Cell::Text(l.robot.clone()),
+        Cell::Text(l.run_id.clone()),
+        Cell::Count(l.seq),
+        Cell::Time(r.t),
+        Cell::Real(r.x),
+        Cell::Real(r.y),
+        Cell::Real(r.theta),
+        Cell::Real(r.v),
+        Cell::Real(r.omega),
+        Cell::Num(r.d),
+        Cell::Num(r.c),
+    ]
+}
+
 /// Writes one CSV row per live record, with a header. Text cells are [`csv_text`]s.
 pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), ExportError> {
     let mut w = csv::Writer::from_writer(out);
     w.write_record(EXPORT_RECORD_COLUMNS)?;
     for l in records {
-        let r = &l.record;
-        w.write_record([
-            csv_text(&l.robot),
-            csv_text(&l.run_id),
-            l.seq.to_string(),
-            r.t.to_string(),
-            r.x.to_string(),
-            r.y.to_string(),
-            r.theta.to_string(),
-            r.v.to_string(),
-            r.omega.to_string(),
-            machine(r.d),
-            machine(r.c),
-        ])?;
+        w.write_record(record_row(l).iter().map(Cell::csv))?;
     }
     w.flush()?;
     Ok(())
@@ -196,10 +230,26 @@ pub fn records_csv(records: &[LiveRecord], out: impl Write) -> Result<(), Export
 
 /// The people of the live records, one row per person at a record (`person` its index in
 /// the record's list), map frame, in the columns of [`EXPORT_PEOPLE_COLUMNS`].
-fn people_rows(records: &[LiveRecord]) -> impl Iterator<Item = (&LiveRecord, usize)> {
+pub(crate) fn people_rows(records: &[LiveRecord]) -> impl Iterator<Item = (&LiveRecord, usize)> {
     records
         .iter()
         .flat_map(|l| (0..l.record.people.len()).map(move |k| (l, k)))
+}
+
+/// Person `k` of live record `l` as the cells of [`EXPORT_PEOPLE_COLUMNS`].
+pub(crate) fn person_row(l: &LiveRecord, k: usize) -> Vec<Cell> {
+    let p = &l.record.people[k];
+    vec![
+        Cell::Text(l.robot.clone()),
+        Cell::Text(l.run_id.clone()),
+        Cell::Count(l.seq),
+        Cell::Time(l.record.t),
+        Cell::Count(k as u64),
+        Cell::Real(p.x),
+        Cell::Real(p.y),
+        Cell::Real(p.vx),
+        Cell::Real(p.vy),
+    ]
 }
 
 /// Writes one CSV row per person at a live record, with a header ([`EXPORT_PEOPLE_COLUMNS`]).
@@ -207,18 +257,7 @@ pub fn people_csv(records: &[LiveRecord], out: impl Write) -> Result<(), ExportE
     let mut w = csv::Writer::from_writer(out);
     w.write_record(EXPORT_PEOPLE_COLUMNS)?;
     for (l, k) in people_rows(records) {
-        let p = &l.record.people[k];
-        w.write_record([
-            csv_text(&l.robot),
-            csv_text(&l.run_id),
-            l.seq.to_string(),
-            l.record.t.to_string(),
-            k.to_string(),
-            p.x.to_string(),
-            p.y.to_string(),
-            p.vx.to_string(),
-            p.vy.to_string(),
-        ])?;
+        w.write_record(person_row(l, k).iter().map(Cell::csv))?;
     }
     w.flush()?;
     Ok(())

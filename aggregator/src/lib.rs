@@ -18,6 +18,7 @@
 //! - [`verdict`]: a comparison's verdict in words (better, worse, no difference shown, too
 //!   few pairs), for the terminal and the HTML report.
 //! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
+//! - [`parquet`]: the same rows as typed Parquet, one file or a Hive-partitioned folder.
 //! - [`html`]: the HTML report, one self-contained file.
 //! - [`resync`]: when to ask the agents' spools again.
 //! - [`matching`]: the values of a filter or a baseline that match no run, with the values
@@ -39,6 +40,7 @@ pub mod export;
 pub mod html;
 pub mod intake;
 pub mod matching;
+pub mod parquet;
 pub mod resync;
 pub mod stats;
 pub mod table;

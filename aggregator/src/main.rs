@@ -62,16 +62,25 @@ struct ExportArgs {
     /// Archive files, or folders of them.
     #[arg(required = true, value_name = "ARCHIVE.mcap")]
     archives: Vec<PathBuf>,
-    /// Where the runs go (CSV; JSON Lines if the name ends in .jsonl).
+    /// Where the runs go (CSV; JSON Lines if the name ends in .jsonl, Parquet if .parquet;
+    /// with --partition-by, a new folder of Parquet files).
     #[arg(long, value_name = "FILE")]
     runs: Option<PathBuf>,
-    /// Where the live records go (CSV; JSON Lines if the name ends in .jsonl).
+    /// Where the live records go, with their run's planner and map in Parquet (CSV; JSON
+    /// Lines if the name ends in .jsonl, Parquet if .parquet; with --partition-by, a folder).
     #[arg(long, value_name = "FILE")]
     records: Option<PathBuf>,
     /// Where the people seen at the live records go, one row per person at a record, map
-    /// frame (CSV; JSON Lines if the name ends in .jsonl).
+    /// frame (CSV; JSON Lines if the name ends in .jsonl, Parquet if .parquet; with
+    /// --partition-by, a folder).
     #[arg(long, value_name = "FILE")]
     people: Option<PathBuf>,
+    /// Write each output as a new folder of Parquet files partitioned Hive-style by these
+    /// fields, comma-separated: `<folder>/planner=dwa/map=office02/part-0.parquet`, without
+    /// the partition columns. Runs: planner, map, robot, task, outcome; live records and
+    /// people: planner, map, robot.
+    #[arg(long, value_name = "FIELDS")]
+    partition_by: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -432,42 +441,142 @@ fn load_archive(dir: &Path) -> anyhow::Result<(Vec<RunReport>, Vec<RunReport>)> 
 /// `fleet-aggregator export`: the archives' runs and live records into files.
 fn export(args: ExportArgs) -> anyhow::Result<ExitCode> {
     use fleet_aggregator::export;
+    use fleet_aggregator::parquet::{self, Rows};
     if args.runs.is_none() && args.records.is_none() && args.people.is_none() {
         anyhow::bail!("nothing to export: give --runs FILE, --records FILE, --people FILE");
+    }
+    let outputs = [
+        ("--runs", &args.runs),
+        ("--records", &args.records),
+        ("--people", &args.people),
+    ];
+    let has_extension = |path: &Path, ext: &str| path.extension().is_some_and(|e| e == ext);
+    let partition_by: Option<Vec<String>> = args.partition_by.as_deref().map(|list| {
+        list.split(',')
+            .map(|f| f.trim().to_owned())
+            .filter(|f| !f.is_empty())
+            .collect()
+    });
+    // A bad --partition-by is said before the archives are read.
+    if let Some(by) = &partition_by {
+        if by.is_empty() {
+            anyhow::bail!("--partition-by: no field given");
+        }
+        if let Some(dup) = by.iter().enumerate().find(|(i, f)| by[..*i].contains(f)) {
+            anyhow::bail!("--partition-by: {} is given twice", dup.1);
+        }
+        for (flag, path) in outputs {
+            let Some(path) = path else { continue };
+            if has_extension(path, "csv") || has_extension(path, "jsonl") {
+                anyhow::bail!(
+                    "--partition-by writes folders of Parquet files: {flag} {} is CSV or JSON \
+                     Lines; name a folder",
+                    path.display()
+                );
+            }
+            parquet::check_new_folder(path).context(flag)?;
+        }
+        let none: [RunReport; 0] = [];
+        let checks = [
+            (&args.runs, Rows::Runs(&none)),
+            (
+                &args.records,
+                Rows::Records {
+                    records: &[],
+                    runs: &none,
+                },
+            ),
+            (
+                &args.people,
+                Rows::People {
+                    records: &[],
+                    runs: &none,
+                },
+            ),
+        ];
+        for (path, rows) in checks {
+            if path.is_some() {
+                rows.check_partition(by).context("--partition-by")?;
+            }
+        }
     }
     let (contents, damaged) = archived(&args.archives)?;
     let (reports, records) = (contents.reports, contents.records);
     type Writer = std::io::BufWriter<std::fs::File>;
     type Write<T> = fn(&[T], Writer) -> Result<(), export::ExportError>;
-    // One file: JSON Lines if its name ends in .jsonl, else CSV; how many rows it says.
-    fn write<T>(path: &PathBuf, rows: &[T], jsonl: Write<T>, csv: Write<T>) -> anyhow::Result<()> {
+    // One output: a partitioned folder, or a file: Parquet if its name ends in .parquet,
+    // JSON Lines if .jsonl, else CSV. Where it went, in words.
+    fn write<T>(
+        path: &Path,
+        by: Option<&[String]>,
+        rows: Rows,
+        all: &[T],
+        jsonl: Write<T>,
+        csv: Write<T>,
+    ) -> anyhow::Result<String> {
+        if let Some(by) = by {
+            let files = parquet::write_hive(&rows, path, by)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let s = if files.len() == 1 { "" } else { "s" };
+            return Ok(format!("{} ({} file{s})", path.display(), files.len()));
+        }
         let out = std::fs::File::create(path)
             .map(std::io::BufWriter::new)
             .with_context(|| format!("cannot create {}", path.display()))?;
-        let as_jsonl = path.extension().is_some_and(|e| e == "jsonl");
-        if as_jsonl {
-            jsonl(rows, out)
+        let ext = |e: &str| path.extension().is_some_and(|x| x == e);
+        if ext("parquet") {
+            parquet::write_parquet(&rows, out)
+        } else if ext("jsonl") {
+            jsonl(all, out)
         } else {
-            csv(rows, out)
+            csv(all, out)
         }
-        .with_context(|| format!("cannot write {}", path.display()))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(path.display().to_string())
     }
+    let by = partition_by.as_deref();
     if let Some(path) = &args.runs {
-        write(path, &reports, export::runs_jsonl, export::runs_csv)?;
-        eprintln!("{} runs written to {}", reports.len(), path.display());
+        let rows = Rows::Runs(&reports);
+        let to = write(
+            path,
+            by,
+            rows,
+            &reports,
+            export::runs_jsonl,
+            export::runs_csv,
+        )?;
+        eprintln!("{} runs written to {to}", reports.len());
     }
     if let Some(path) = &args.records {
-        write(path, &records, export::records_jsonl, export::records_csv)?;
-        eprintln!(
-            "{} live records written to {}",
-            records.len(),
-            path.display()
-        );
+        let rows = Rows::Records {
+            records: &records,
+            runs: &reports,
+        };
+        let to = write(
+            path,
+            by,
+            rows,
+            &records,
+            export::records_jsonl,
+            export::records_csv,
+        )?;
+        eprintln!("{} live records written to {to}", records.len());
     }
     if let Some(path) = &args.people {
-        write(path, &records, export::people_jsonl, export::people_csv)?;
+        let rows = Rows::People {
+            records: &records,
+            runs: &reports,
+        };
+        let to = write(
+            path,
+            by,
+            rows,
+            &records,
+            export::people_jsonl,
+            export::people_csv,
+        )?;
         let n: usize = records.iter().map(|l| l.record.people.len()).sum();
-        eprintln!("{n} people at live records written to {}", path.display());
+        eprintln!("{n} people at live records written to {to}");
     }
     Ok(if damaged {
         ExitCode::FAILURE
