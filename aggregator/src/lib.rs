@@ -19,6 +19,7 @@
 //!   few pairs), for the terminal and the HTML report.
 //! - [`maps`]: a folder of maps looked up by the names runs carry (plain names only).
 //! - [`export`]: archived runs and live records as CSV or JSON Lines for analysis tools.
+//! - [`parquet`]: the same rows as typed Parquet, one file or a Hive-partitioned folder.
 //! - [`html`]: the HTML report, one self-contained file.
 //! - [`resync`]: when to ask the agents' spools again.
 //! - [`matching`]: the values of a filter or a baseline that match no run, with the values
@@ -41,6 +42,7 @@ pub mod html;
 pub mod intake;
 pub mod maps;
 pub mod matching;
+pub mod parquet;
 pub mod resync;
 pub mod stats;
 pub mod table;
