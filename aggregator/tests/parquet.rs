@@ -511,6 +511,7 @@ fn batch(robot: &str, run: &str, seq: u64, n: usize) -> SampleBatch {
     SampleBatch {
         robot: robot.into(),
         run_id: run.into(),
+        map: None,
         seq,
         records: (0..n)
             .map(|k| Record {

@@ -22,7 +22,6 @@ use anyhow::{bail, Context};
 use fleet_core::distance::DistanceField;
 use fleet_core::map::{OccupancyGrid, UnknownCells};
 use fleet_edge::ZenohArgs;
-use fleet_proto::archive::LiveRecord;
 use fleet_proto::report::SampleBatch;
 
 const ROBOTS: usize = 20;
@@ -97,8 +96,8 @@ fn zenoh_rate(records: usize) -> anyhow::Result<()> {
         let publisher = ZenohArgs::loopback(None, &[port]).open().await?;
         fleet_tests::wait_for_subscriber(&publisher, "fleet/robots/robot0/runs/run0/samples").await;
         let start = Instant::now();
-        for (key, json) in batches {
-            fleet_tests::put(&publisher, &key, json).await;
+        for (key, cdr) in batches {
+            fleet_tests::put_cdr(&publisher, &key, cdr).await;
         }
         let _ = tokio::time::timeout(Duration::from_secs(120), done_rx.recv_async()).await;
         let elapsed = start.elapsed();
@@ -115,51 +114,48 @@ fn zenoh_rate(records: usize) -> anyhow::Result<()> {
     })
 }
 
-/// The mcap crate alone: the live records as the archive writes them, one JSON message each.
+/// The mcap crate alone: the live records as the archive writes them, one CDR message a
+/// batch (the bytes an agent sent), log times from the records.
 fn mcap_rate(records: usize) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("anchor.mcap");
-    let batches: Vec<SampleBatch> = fleet_tests::sample_batches(records, ROBOTS, BATCH)
+    let batches: Vec<(SampleBatch, Vec<u8>)> = fleet_tests::sample_batches(records, ROBOTS, BATCH)
         .into_iter()
-        .map(|(_, json)| serde_json::from_slice(&json))
+        .map(|(_, cdr)| fleet_proto::record_batch::decode(&cdr).map(|b| (b, cdr)))
         .collect::<Result<_, _>>()?;
     let start = Instant::now();
     let file = std::fs::File::create(&path)?;
     let mut writer = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .create(BufWriter::new(file))?;
-    let schema = writer.add_schema("fleet_eval.LiveRecord", "jsonschema", b"{}")?;
+    let schema = writer.add_schema(
+        fleet_proto::record_batch::TYPE_NAME,
+        "ros2msg",
+        fleet_proto::record_batch::DEFINITION.as_bytes(),
+    )?;
     let mut channels = std::collections::HashMap::new();
     let mut sequence = 0u32;
     let mut written = 0usize;
-    for batch in batches {
+    for (batch, cdr) in batches {
         let channel = match channels.get(&batch.robot) {
             Some(&c) => c,
             None => {
                 let topic = format!("/{}/records", batch.robot);
-                let c = writer.add_channel(schema, &topic, "json", &Default::default())?;
+                let c = writer.add_channel(schema, &topic, "cdr", &Default::default())?;
                 channels.insert(batch.robot.clone(), c);
                 c
             }
         };
-        for record in batch.records {
-            let ns = (record.t * 1e9) as u64;
-            let json = serde_json::to_vec(&LiveRecord {
-                robot: batch.robot.clone(),
-                run_id: batch.run_id.clone(),
-                seq: batch.seq,
-                record,
-            })?;
-            sequence = sequence.wrapping_add(1);
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence,
-                log_time: ns,
-                publish_time: ns,
-            };
-            writer.write_to_known_channel(&header, &json)?;
-            written += 1;
-        }
+        let ns = batch.records.first().map_or(0, |r| (r.t * 1e9) as u64);
+        sequence = sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time: ns,
+            publish_time: ns,
+        };
+        writer.write_to_known_channel(&header, &cdr)?;
+        written += batch.records.len();
     }
     writer.finish()?;
     let elapsed = start.elapsed();

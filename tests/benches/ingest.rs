@@ -38,8 +38,8 @@ fn main() {
         let batches = fleet_tests::sample_batches(RECORDS, ROBOTS, BATCH);
         let total = (RECORDS / BATCH * BATCH) as u64;
         let start = Instant::now();
-        for (key, json) in batches {
-            fleet_tests::put(&publisher, &key, json).await;
+        for (key, cdr) in batches {
+            fleet_tests::put_cdr(&publisher, &key, cdr).await;
         }
         let put_done = start.elapsed();
         let c = archive.counters();

@@ -236,6 +236,19 @@ pub async fn put(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
         .expect("put");
 }
 
+/// Puts a batch of live records in CDR on `key`, with the encoding agents give it.
+pub async fn put_cdr(session: &zenoh::Session, key: &str, payload: Vec<u8>) {
+    session
+        .put(key, payload)
+        .encoding(
+            zenoh::bytes::Encoding::APPLICATION_CDR
+                .with_schema(fleet_proto::record_batch::TYPE_NAME),
+        )
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .expect("put");
+}
+
 /// Puts `report` on its robot's report key, as its agent would.
 pub async fn put_report(session: &zenoh::Session, report: &RunReport) {
     let key = format!(
@@ -390,8 +403,9 @@ pub async fn collected_runs(session: &zenoh::Session) -> Vec<(String, String)> {
 }
 
 /// `records` live records as agents publish them, in batches of `batch` (whole batches only),
-/// robots `robot0..robotN` taking turns: each batch's sample key and JSON payload. What the
-/// ingest bench puts through the aggregator and the anchors bench through Zenoh alone.
+/// robots `robot0..robotN` taking turns: each batch's sample key and CDR payload
+/// ([`fleet_proto::record_batch`], to be put with [`put_cdr`]). What the ingest bench puts
+/// through the aggregator and the anchors bench through Zenoh alone.
 pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(String, Vec<u8>)> {
     use fleet_proto::report::{Record, SampleBatch};
     (0..records / batch)
@@ -422,7 +436,10 @@ pub fn sample_batches(records: usize, robots: usize, batch: usize) -> Vec<(Strin
                 dropped: 0,
                 wall_offset: None,
             };
-            (key, serde_json::to_vec(&b).expect("a batch is JSON"))
+            (
+                key,
+                fleet_proto::record_batch::encode(&b).expect("a batch encodes"),
+            )
         })
         .collect()
 }
