@@ -155,6 +155,13 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     );
     println!("working folder: {}", dir.display());
 
+    // The maps the robots drive on, as map_server files: the archive holds their grids (for
+    // Foxglove) and the HTML report draws them.
+    let maps_dir = dir.join("maps");
+    for m in &options.maps {
+        crate::maps::write_builtin(m, &maps_dir)
+            .with_context(|| format!("cannot write the map {m} into {}", maps_dir.display()))?;
+    }
     let mut aggregator = Process::spawn(
         "fleet-aggregator",
         Command::new(&aggregator_bin)
@@ -168,6 +175,8 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
             ])
             .arg("--archive")
             .arg(&archive)
+            .arg("--maps")
+            .arg(&maps_dir)
             .env("RUST_LOG", "info"),
         &logs.join("aggregator.log"),
     )?;
@@ -386,11 +395,6 @@ pub fn run(options: DemoOptions) -> anyhow::Result<std::process::ExitCode> {
     }
     aggregator.stop(nix::sys::signal::Signal::SIGINT);
     // The HTML report of the archived session, with the maps the robots drove on.
-    let maps_dir = dir.join("maps");
-    for m in &options.maps {
-        crate::maps::write_builtin(m, &maps_dir)
-            .with_context(|| format!("cannot write the map {m} into {}", maps_dir.display()))?;
-    }
     let html = dir.join("report.html");
     let reported = Command::new(&aggregator_bin)
         .arg("report")
