@@ -35,7 +35,6 @@ use fleet_core::map::UnknownCells;
 use fleet_core::runs::{ActiveRun, RunTracker, TrackerConfig};
 use fleet_core::topics::{CmdVelType, KeyFormat, Topic, TopicNames};
 
-
 /// The Zenoh encoding of a batch of live records: CDR, the ROS 2 type as its schema.
 fn batch_encoding() -> Encoding {
     Encoding::APPLICATION_CDR.with_schema(record_batch::TYPE_NAME)

@@ -10,8 +10,7 @@
 //! records for that many seconds, files rotating at the default 256 MiB; it prints the rate and
 //! the process's resident memory (`VmRSS`) every minute, then the rate and the memory at the
 //! start, middle and end of the run. A thread streams each rotated file back as soon as it is
-//! finished, counts the messages of its records channels (MCAP decoding and decompression, no
-//! JSON), and deletes it, so the disk holds about two files at a time; the counts must add up
+//! finished, decodes the batches of its records channels and counts their records, and deletes it, so the disk holds about two files at a time; the counts must add up
 //! to the records pushed and to the archive's `records_written`. A batch the full queue
 //! refuses is offered again half a millisecond later. Criterion does not run then.
 //! On the 2-core development machine (see docs/benchmarks.md): about
@@ -110,8 +109,8 @@ fn rss_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-/// The live records in an archive file, streamed (every message of its records channels
-/// counted; chunks decompressed, messages not decoded), and its size.
+/// The live records in an archive file, streamed (every batch of its records channels decoded
+/// and its records counted), and its size.
 fn count_records(path: &Path) -> (u64, u64) {
     let file = match std::fs::File::open(path) {
         Ok(f) => f,
@@ -126,7 +125,10 @@ fn count_records(path: &Path) -> (u64, u64) {
                     .topic
                     .ends_with(fleet_proto::archive::RECORDS_SUFFIX) =>
             {
-                records += 1
+                match fleet_proto::record_batch::count(&m.data) {
+                    Ok(n) => records += n as u64,
+                    Err(e) => panic!("a batch of {} does not read: {e}", path.display()),
+                }
             }
             Ok(_) => {}
             Err(e) => panic!("cannot read {} back: {e}", path.display()),
@@ -195,24 +197,17 @@ fn sustained_for(dir: &Path, secs: u64) {
         let (dir, done, checked) = (dir.to_owned(), done.clone(), checked.clone());
         std::thread::spawn(move || check_files(&dir, &done, &checked))
     };
-    // One batch a robot, its records shifted in time for each batch pushed.
-    let templates = batches(ROBOTS * BATCH);
-    let span = BATCH as f64 * 0.05;
+    let stream = Stream::new();
     let duration = Duration::from_secs(secs);
     let mut samples: Vec<(f64, f64)> = vec![(0.0, rss_mb())];
     let (mut pushed, mut refused, mut seq) = (0u64, 0u64, 0u64);
     let (mut last_print, mut pushed_at_print) = (Duration::ZERO, 0u64);
     let t = Instant::now();
     'push: loop {
-        for template in &templates {
-            let mut b = template.clone();
-            b.seq = seq;
-            for r in &mut b.records {
-                r.t += seq as f64 * span;
-            }
+        for (batch, cdr) in stream.round(seq) {
             // The queue holds seconds of records: waiting a little when it is full leaves
             // the cores to the writer instead of spinning.
-            while !archive.samples(b.clone()) {
+            while !archive.encoded_samples(batch.clone(), cdr.clone()) {
                 refused += 1;
                 std::thread::sleep(Duration::from_micros(500));
             }
@@ -307,6 +302,142 @@ fn sustained_for(dir: &Path, secs: u64) {
     );
     assert_eq!(written, pushed, "records not written");
     assert_eq!(counted, pushed, "records lost on the way to the files");
+    let rate = pushed as f64 / elapsed.as_secs_f64();
+    let alone = mcap_alone(dir, &stream, pushed);
+    println!(
+        "  the mcap crate alone writing the same messages (each batch and its pose, zstd): \
+         {alone:.0} records/s; the archive at {:.2}x",
+        rate / alone
+    );
+}
+
+/// The batches the sustained run pushes, as agents send them (CDR): a round is one batch a
+/// robot, [`ROUNDS`] rounds encoded ahead and pushed in turn, so that the pusher costs a
+/// copy, as the collector's does, and leaves the cores to the archive.
+struct Stream {
+    rounds: Vec<Vec<(SampleBatch, Vec<u8>)>>,
+}
+
+/// Distinct rounds of batches the sustained run cycles through.
+const ROUNDS: usize = 64;
+
+impl Stream {
+    fn new() -> Stream {
+        let templates = batches(ROBOTS * BATCH);
+        let span = BATCH as f64 * 0.05;
+        let rounds = (0..ROUNDS)
+            .map(|k| {
+                templates
+                    .iter()
+                    .map(|t| {
+                        let mut b = t.clone();
+                        b.seq = k as u64;
+                        for r in &mut b.records {
+                            r.t += k as f64 * span;
+                        }
+                        match fleet_proto::record_batch::encode(&b) {
+                            Ok(cdr) => (b, cdr),
+                            Err(e) => panic!("a batch does not encode: {e}"),
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        Stream { rounds }
+    }
+
+    fn round(&self, seq: u64) -> &[(SampleBatch, Vec<u8>)] {
+        &self.rounds[seq as usize % ROUNDS]
+    }
+}
+
+/// The mcap crate alone, on this thread, writing the messages the archive writes for
+/// `records` records of the stream (each batch's bytes and its pose) into one file (no
+/// rotation, no fsync): records per second.
+fn mcap_alone(dir: &Path, stream: &Stream, records: u64) -> f64 {
+    use fleet_proto::ros::{self, Header, Point, Pose, PoseStamped, Quaternion};
+    let poses: Vec<Vec<Vec<u8>>> = stream
+        .rounds
+        .iter()
+        .map(|round| {
+            round
+                .iter()
+                .map(|(b, _)| {
+                    let r = b.records.last().cloned().unwrap_or_default();
+                    let p = PoseStamped {
+                        header: Header::at(r.t, "map"),
+                        pose: Pose {
+                            position: Point {
+                                x: r.x,
+                                y: r.y,
+                                z: 0.0,
+                            },
+                            orientation: Quaternion::from_yaw(r.theta),
+                        },
+                    };
+                    ros::encode(&p).unwrap_or_default()
+                })
+                .collect()
+        })
+        .collect();
+    let t = Instant::now();
+    let (mut written, mut file, mut sequence, mut log_time) = (0u64, 0, 0u32, 0u64);
+    while written < records {
+        file += 1;
+        let path = dir.join(format!("alone-{file}.mcap"));
+        let out = match std::fs::File::create(&path) {
+            Ok(f) => std::io::BufWriter::new(f),
+            Err(e) => panic!("cannot create {}: {e}", path.display()),
+        };
+        let mut w = match mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .create(out)
+        {
+            Ok(w) => w,
+            Err(e) => panic!("{e}"),
+        };
+        let mut channels = std::collections::HashMap::new();
+        let schema = w
+            .add_schema(
+                fleet_proto::record_batch::TYPE_NAME,
+                "ros2msg",
+                fleet_proto::record_batch::DEFINITION.as_bytes(),
+            )
+            .unwrap_or_default();
+        let mut seq = 0u64;
+        while written < records {
+            let round = stream.round(seq);
+            for (k, (b, cdr)) in round.iter().enumerate() {
+                let ids = *channels.entry(b.robot.clone()).or_insert_with(|| {
+                    let meta = Default::default();
+                    let records =
+                        w.add_channel(schema, &format!("/{}/records", b.robot), "cdr", &meta);
+                    let pose = w.add_channel(schema, &format!("/{}/pose", b.robot), "cdr", &meta);
+                    (records.unwrap_or_default(), pose.unwrap_or_default())
+                });
+                for (channel, data) in [(ids.0, cdr), (ids.1, &poses[seq as usize % ROUNDS][k])] {
+                    sequence = sequence.wrapping_add(1);
+                    log_time += 1;
+                    let header = mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence,
+                        log_time,
+                        publish_time: log_time,
+                    };
+                    if let Err(e) = w.write_to_known_channel(&header, data) {
+                        panic!("{e}");
+                    }
+                }
+                written += b.records.len() as u64;
+            }
+            seq += 1;
+        }
+        if let Err(e) = w.finish() {
+            panic!("{e}");
+        }
+        let _ = std::fs::remove_file(&path);
+    }
+    written as f64 / t.elapsed().as_secs_f64()
 }
 
 fn main() {

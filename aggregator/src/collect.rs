@@ -69,7 +69,7 @@ impl Sink for Archive {
 
     fn samples(&self, batch: SampleBatch, cdr: Option<Vec<u8>>) -> bool {
         match cdr {
-            Some(cdr) => Archive::encoded_samples(self, &batch, cdr),
+            Some(cdr) => Archive::encoded_samples(self, batch, cdr),
             None => Archive::samples(self, batch),
         }
     }

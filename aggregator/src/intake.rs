@@ -402,11 +402,9 @@ impl Intake {
             kind,
             error,
         })?;
-        let message: T = parse(payload).map_err(|error| {
-            match kind {
-                MessageKind::Report => Rejection::NotAReport { key: key(), error },
-                MessageKind::Samples => Rejection::NotABatch { key: key(), error },
-            }
+        let message: T = parse(payload).map_err(|error| match kind {
+            MessageKind::Report => Rejection::NotAReport { key: key(), error },
+            MessageKind::Samples => Rejection::NotABatch { key: key(), error },
         })?;
         let (r, id) = names(&message);
         if r != robot || id != run_id {

@@ -41,7 +41,17 @@ mod tests {
 
     #[test]
     fn only_plain_names_are_looked_up() {
-        for bad in ["", "..", ".hidden", "../etc", "a/b", "a\\b", "x\0y", "é", &"m".repeat(129)] {
+        for bad in [
+            "",
+            "..",
+            ".hidden",
+            "../etc",
+            "a/b",
+            "a\\b",
+            "x\0y",
+            "é",
+            &"m".repeat(129),
+        ] {
             assert!(!is_plain_name(bad), "{bad:?}");
         }
         for good in ["office02", "shopping_mall", "map-1.v2"] {

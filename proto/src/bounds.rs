@@ -273,18 +273,17 @@ pub fn check_report(r: &RunReport) -> Result<(), OutOfBounds> {
 
 /// One live record: its time, pose, velocities, distance and compute time within bounds.
 pub fn check_record(field: &str, r: &Record) -> Result<(), OutOfBounds> {
-    let f = |name: &str| format!("{field}.{name}");
-    check_range(&f("t"), r.t, 0.0, MAX_TIME)?;
-    check_range(&f("x"), r.x, -MAX_COORDINATE, MAX_COORDINATE)?;
-    check_range(&f("y"), r.y, -MAX_COORDINATE, MAX_COORDINATE)?;
-    check_range(&f("theta"), r.theta, -1e6, 1e6)?;
-    check_range(&f("v"), r.v, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
-    check_range(&f("omega"), r.omega, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
-    check_opt(&f("d"), r.d, 0.0, MAX_MAGNITUDE)?;
-    check_opt(&f("c"), r.c, 0.0, MAX_MAGNITUDE)?;
+    // The field's name is written only for the error: a batch of records in bounds costs
+    // comparisons, no formatting.
+    for (name, value, lo, hi) in record_ranges(r) {
+        let Some(value) = value else { continue };
+        if !(value.is_finite() && (lo..=hi).contains(&value)) {
+            return check_range(&format!("{field}.{name}"), value, lo, hi);
+        }
+    }
     if r.people.len() > MAX_PEOPLE {
         return fail(
-            f("people"),
+            format!("{field}.people"),
             format!("{} people (at most {MAX_PEOPLE})", r.people.len()),
         );
     }
@@ -292,6 +291,28 @@ pub fn check_record(field: &str, r: &Record) -> Result<(), OutOfBounds> {
         check_person(&format!("{field}.people[{i}]"), p)?;
     }
     Ok(())
+}
+
+/// Each value of a record with its name and bounds (`None`: undefined, in bounds).
+fn record_ranges(r: &Record) -> [(&'static str, Option<f64>, f64, f64); 8] {
+    [
+        ("t", Some(r.t), 0.0, MAX_TIME),
+        ("x", Some(r.x), -MAX_COORDINATE, MAX_COORDINATE),
+        ("y", Some(r.y), -MAX_COORDINATE, MAX_COORDINATE),
+        ("theta", Some(r.theta), -1e6, 1e6),
+        ("v", Some(r.v), -MAX_MAGNITUDE, MAX_MAGNITUDE),
+        ("omega", Some(r.omega), -MAX_MAGNITUDE, MAX_MAGNITUDE),
+        ("d", r.d, 0.0, MAX_MAGNITUDE),
+        ("c", r.c, 0.0, MAX_MAGNITUDE),
+    ]
+}
+
+/// Whether every value of a record without people is in bounds, at the cost of comparisons.
+fn plain_record_in_bounds(r: &Record) -> bool {
+    r.people.is_empty()
+        && record_ranges(r)
+            .iter()
+            .all(|&(_, v, lo, hi)| v.is_none_or(|v| v.is_finite() && (lo..=hi).contains(&v)))
 }
 
 /// A person at a record: its position within [`MAX_COORDINATE`], its velocity within
@@ -323,7 +344,9 @@ pub fn check_batch(b: &SampleBatch) -> Result<(), OutOfBounds> {
         check_range("wall_offset", o, -MAX_TIME, MAX_TIME)?;
     }
     for (i, r) in b.records.iter().enumerate() {
-        check_record(&format!("records[{i}]"), r)?;
+        if !plain_record_in_bounds(r) {
+            check_record(&format!("records[{i}]"), r)?;
+        }
     }
     Ok(())
 }

@@ -82,10 +82,7 @@ mod tests {
     #[test]
     fn every_dependency_is_there_once() {
         for d in [pose_stamped(), path(), occupancy_grid(), tf_message()] {
-            let defined: Vec<&str> = d
-                .lines()
-                .filter_map(|l| l.strip_prefix("MSG: "))
-                .collect();
+            let defined: Vec<&str> = d.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
             let mut unique = defined.clone();
             unique.sort();
             unique.dedup();

@@ -272,6 +272,47 @@ pub fn decode(bytes: &[u8]) -> Result<SampleBatch, BatchError> {
     })
 }
 
+/// How many records the batch in `bytes` holds, read from its header and the length of its
+/// `t` column without decoding the rest (for a reader that counts); the column's values must
+/// be there. [`decode`] checks everything.
+pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
+    let too_short = || BatchError::Cdr(CdrError::TooShort(bytes.len()));
+    let little = match bytes.get(..2) {
+        Some([0, 1]) => true,
+        Some([0, 0]) => false,
+        Some(&[a, b]) => return Err(BatchError::Cdr(CdrError::Encapsulation(a, b))),
+        _ => return Err(too_short()),
+    };
+    let body = &bytes[4.min(bytes.len())..];
+    let u32_at = |at: usize| -> Option<u32> {
+        let b: [u8; 4] = body.get(at..at + 4)?.try_into().ok()?;
+        Some(if little {
+            u32::from_le_bytes(b)
+        } else {
+            u32::from_be_bytes(b)
+        })
+    };
+    let align = |at: usize, to: usize| at.div_ceil(to) * to;
+    let mut at = 0;
+    // robot, run_id, map: a length (with the NUL), then the bytes.
+    for _ in 0..3 {
+        at = align(at, 4);
+        let len = u32_at(at).ok_or_else(too_short)? as usize;
+        at = at + 4 + len;
+    }
+    // seq, dropped, wall_offset.
+    at = align(at, 8) + 24;
+    let n = u32_at(at).ok_or_else(too_short)? as usize;
+    if n > MAX_BATCH_RECORDS {
+        return Err(BatchError::TooManyRecords(n));
+    }
+    let values = align(at + 4, 8);
+    if body.len() < values + n * 8 {
+        return Err(too_short());
+    }
+    Ok(n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,16 +432,37 @@ mod tests {
     }
 
     #[test]
+    fn count_reads_the_number_of_records_without_decoding() {
+        let b = batch();
+        let bytes = encode(&b).unwrap();
+        assert_eq!(count(&bytes).unwrap(), 4);
+        let mut big = b.clone();
+        big.robot = "a longer robot name".into();
+        big.map = Some("m".into());
+        big.records = vec![Record::default(); 300];
+        assert_eq!(count(&encode(&big).unwrap()).unwrap(), 300);
+        for cut in 0..bytes.len() {
+            // Cut inside the header or the t column: an error; past it, the count.
+            if let Ok(n) = count(&bytes[..cut]) {
+                assert_eq!(n, 4);
+                assert!(cut >= 4 + 64 + 32, "{cut}");
+            }
+        }
+    }
+
+    #[test]
     fn truncated_or_flipped_bytes_are_errors_never_panics() {
         let bytes = encode(&batch()).unwrap();
         for cut in 0..bytes.len() {
             let _ = decode(&bytes[..cut]);
+            let _ = count(&bytes[..cut]);
         }
         for i in 0..bytes.len() {
             for bit in [0x01, 0x80] {
                 let mut b = bytes.clone();
                 b[i] ^= bit;
                 let _ = decode(&b);
+                let _ = count(&b);
             }
         }
         // A sequence claiming four billion values is refused, not allocated: t's count, after

@@ -43,10 +43,19 @@ fn python() -> PathBuf {
             .expect("python3 runs");
         assert!(made.success(), "python3 -m venv {}", venv.display());
         let pip = Command::new(venv.join("bin/pip"))
-            .args(["install", "--quiet", "mcap", "mcap-ros2-support", "jsonschema"])
+            .args([
+                "install",
+                "--quiet",
+                "mcap",
+                "mcap-ros2-support",
+                "jsonschema",
+            ])
             .status()
             .expect("pip runs");
-        assert!(pip.success(), "pip install mcap mcap-ros2-support jsonschema");
+        assert!(
+            pip.success(),
+            "pip install mcap mcap-ros2-support jsonschema"
+        );
         assert!(ready(&py));
     }
     py
@@ -67,7 +76,10 @@ fn layout_topics(layout: &Value) -> BTreeSet<String> {
         if let Some(t) = config["topicPath"].as_str() {
             out.insert(topic_of(t));
         }
-        assert!(layout["layout"].to_string().contains(id.as_str()), "{id} unused");
+        assert!(
+            layout["layout"].to_string().contains(id.as_str()),
+            "{id} unused"
+        );
     }
     out
 }
@@ -120,7 +132,9 @@ fn the_archive_decodes_with_the_python_tools_and_shows_the_map_and_paths_as_they
         let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
         let stats = summary.stats.expect("statistics");
         for (id, n) in stats.channel_message_counts {
-            *counts.entry(summary.channels[&id].topic.clone()).or_default() += n;
+            *counts
+                .entry(summary.channels[&id].topic.clone())
+                .or_default() += n;
         }
     }
     let decoded: BTreeMap<String, u64> = got["channels"]
@@ -133,9 +147,15 @@ fn the_archive_decodes_with_the_python_tools_and_shows_the_map_and_paths_as_they
     for (topic, c) in got["channels"].as_object().unwrap() {
         let (schema, encoding) = (&c["schema_encoding"], &c["message_encoding"]);
         if topic.ends_with("/report") {
-            assert_eq!((schema.as_str(), encoding.as_str()), (Some("jsonschema"), Some("json")));
+            assert_eq!(
+                (schema.as_str(), encoding.as_str()),
+                (Some("jsonschema"), Some("json"))
+            );
         } else {
-            assert_eq!((schema.as_str(), encoding.as_str()), (Some("ros2msg"), Some("cdr")));
+            assert_eq!(
+                (schema.as_str(), encoding.as_str()),
+                (Some("ros2msg"), Some("cdr"))
+            );
         }
     }
 
@@ -207,7 +227,12 @@ fn the_archive_decodes_with_the_python_tools_and_shows_the_map_and_paths_as_they
             .as_array()
             .unwrap()
             .iter()
-            .map(|r| (r[1].as_f64().unwrap().to_bits(), r[2].as_f64().unwrap().to_bits()))
+            .map(|r| {
+                (
+                    r[1].as_f64().unwrap().to_bits(),
+                    r[2].as_f64().unwrap().to_bits(),
+                )
+            })
             .collect();
         assert!(
             poses
@@ -254,6 +279,9 @@ fn the_archive_decodes_with_the_python_tools_and_shows_the_map_and_paths_as_they
     let named = layout_topics(&layout);
     let have: BTreeSet<String> = counts.keys().cloned().collect();
     let missing: Vec<&String> = named.difference(&have).collect();
-    assert!(missing.is_empty(), "the layout names {missing:?}, not in {have:?}");
+    assert!(
+        missing.is_empty(),
+        "the layout names {missing:?}, not in {have:?}"
+    );
     assert!(named.len() >= 9, "{named:?}");
 }

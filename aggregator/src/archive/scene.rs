@@ -72,17 +72,17 @@ pub struct Poses {
     pub poses: Vec<(f64, Pose2)>,
 }
 
-impl Poses {
-    pub fn of(batch: &SampleBatch) -> Poses {
+impl From<SampleBatch> for Poses {
+    fn from(batch: SampleBatch) -> Poses {
         Poses {
-            robot: batch.robot.clone(),
-            run_id: batch.run_id.clone(),
-            map: batch.map.clone(),
             poses: batch
                 .records
                 .iter()
                 .map(|r| (r.t, [r.x, r.y, r.theta]))
                 .collect(),
+            robot: batch.robot,
+            run_id: batch.run_id,
+            map: batch.map,
         }
     }
 }
@@ -143,10 +143,7 @@ impl Scene {
         let (left, width) = match grid {
             Some(g) => {
                 let geo = &g.geometry;
-                (
-                    geo.origin.translation.x,
-                    geo.width as f64 * geo.resolution,
-                )
+                (geo.origin.translation.x, geo.width as f64 * geo.resolution)
             }
             None => (0.0, UNKNOWN_MAP_WIDTH),
         };
@@ -268,7 +265,7 @@ mod tests {
     }
 
     fn batch_from(run: &str, first: usize, n: usize) -> Poses {
-        Poses::of(&SampleBatch {
+        Poses::from(SampleBatch {
             robot: "bot".into(),
             run_id: run.into(),
             map: Some("m".into()),
@@ -296,7 +293,10 @@ mod tests {
         assert_eq!(t.poses[0].1[0], 0.0);
         // Taken evenly: consecutive poses equally far apart.
         let gaps: Vec<f64> = t.poses.windows(2).map(|w| w[1].0 - w[0].0).collect();
-        assert!(gaps.iter().all(|&g| g == gaps[0] || g == gaps[0] * 2.0), "{gaps:?}");
+        assert!(
+            gaps.iter().all(|&g| g == gaps[0] || g == gaps[0] * 2.0),
+            "{gaps:?}"
+        );
         assert!(s.end_run("bot", "r1").is_none());
     }
 

@@ -5,7 +5,7 @@
 //! in CDR ([`fleet_proto::record_batch`]), with the poses, paths, maps and placements of
 //! [`super::scene`] beside them; every message's log time is its wall-clock time of receipt.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -60,6 +60,9 @@ impl Drop for Durable {
 
 /// The writer thread: it returns the files it wrote.
 type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
+
+/// How many channels a robot may have.
+const TOPICS: usize = 5;
 
 /// The channels of a robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -178,7 +181,7 @@ impl Archive {
     /// [`Archive::encoded_samples`] otherwise.
     pub fn samples(&self, batch: SampleBatch) -> bool {
         match record_batch::encode(&batch) {
-            Ok(cdr) => self.encoded_samples(&batch, cdr),
+            Ok(cdr) => self.encoded_samples(batch, cdr),
             Err(_) => {
                 let n = batch.records.len() as u64;
                 self.counters
@@ -192,10 +195,10 @@ impl Archive {
     /// Queues live records, `cdr` being `batch` as [`record_batch::encode`] gives it (the
     /// bytes an agent sent), written as they are; if the queue is full they are dropped and
     /// counted (the report of the run still gets through). Returns whether they were queued.
-    pub fn encoded_samples(&self, batch: &SampleBatch, cdr: Vec<u8>) -> bool {
+    pub fn encoded_samples(&self, batch: SampleBatch, cdr: Vec<u8>) -> bool {
         let n = batch.records.len() as u64;
         let b = Batch {
-            poses: Poses::of(batch),
+            poses: Poses::from(batch),
             records: n,
             cdr,
         };
@@ -227,14 +230,15 @@ struct OpenFile {
     writer: mcap::Writer<File>,
     sync: File,
     opened: Instant,
-    /// Channel ids by robot and topic, each declared with its first message.
-    channels: BTreeMap<(String, Topic), u16>,
+    /// Channel ids by robot, by topic, each declared with its first message.
+    channels: HashMap<String, [Option<u16>; TOPICS]>,
     /// The robots with a channel in this file.
     robots: BTreeSet<String>,
     schemas: Schemas,
-    /// The maps (`None`: the unknown map) whose placement, and grid if there is one, this
-    /// file holds.
-    maps: BTreeSet<Option<String>>,
+    /// The maps whose placement, and grid if there is one, this file holds; and whether it
+    /// holds the unknown map's placement.
+    maps: BTreeSet<String>,
+    unknown_map: bool,
     /// The channels of the maps' grids, and of their placements.
     map_channels: BTreeMap<String, u16>,
     tf_channel: Option<u16>,
@@ -352,7 +356,11 @@ impl SessionWriter {
                 ros2,
                 definitions::occupancy_grid().as_bytes(),
             )?,
-            tf: schema(layout::TF_SCHEMA, ros2, definitions::tf_message().as_bytes())?,
+            tf: schema(
+                layout::TF_SCHEMA,
+                ros2,
+                definitions::tf_message().as_bytes(),
+            )?,
         };
         let mut settings = self.config.settings.clone();
         settings.insert(layout::SESSION_NAME.into(), self.config.session.clone());
@@ -370,10 +378,11 @@ impl SessionWriter {
             writer,
             sync,
             opened: Instant::now(),
-            channels: BTreeMap::new(),
+            channels: HashMap::new(),
             robots: BTreeSet::new(),
             schemas,
             maps: BTreeSet::new(),
+            unknown_map: false,
             map_channels: BTreeMap::new(),
             tf_channel: None,
         });
@@ -382,8 +391,7 @@ impl SessionWriter {
 
     /// The id of a robot's channel, declared now if it is its first message.
     fn channel(file: &mut OpenFile, robot: &str, topic: Topic) -> Result<u16, ArchiveError> {
-        let key = (robot.to_owned(), topic);
-        if let Some(&c) = file.channels.get(&key) {
+        if let Some(Some(c)) = file.channels.get(robot).map(|ids| ids[topic as usize]) {
             return Ok(c);
         }
         let meta = BTreeMap::from([("robot".to_owned(), robot.to_owned())]);
@@ -400,7 +408,7 @@ impl SessionWriter {
             .writer
             .add_channel(schema, &name, encoding, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
-        file.channels.insert(key, id);
+        file.channels.entry(robot.to_owned()).or_default()[topic as usize] = Some(id);
         file.robots.insert(robot.to_owned());
         Ok(id)
     }
@@ -449,7 +457,12 @@ impl SessionWriter {
         if self.grids.len() >= MAX_GRIDS {
             return None;
         }
-        let grid = match self.config.maps.as_deref().and_then(|d| crate::maps::load(d, map)) {
+        let grid = match self
+            .config
+            .maps
+            .as_deref()
+            .and_then(|d| crate::maps::load(d, map))
+        {
             Some(Ok(grid)) => Some(Arc::new(grid)),
             Some(Err(e)) => {
                 tracing::warn!("map {map:?} is archived without its grid: {e}");
@@ -464,8 +477,11 @@ impl SessionWriter {
     /// Writes `map`'s placement in the world frame, and its grid if it has one, unless this
     /// file holds them already.
     fn write_map(&mut self, map: Option<&str>, ns: u64) -> Result<(), ArchiveError> {
-        let key = map.map(str::to_owned);
-        if self.file.as_ref().is_none_or(|f| f.maps.contains(&key)) {
+        let held = |f: &OpenFile| match map {
+            Some(m) => f.maps.contains(m),
+            None => f.unknown_map,
+        };
+        if self.file.as_ref().is_none_or(held) {
             return Ok(());
         }
         let grid = map.and_then(|m| self.grid(m));
@@ -473,7 +489,12 @@ impl SessionWriter {
         let Some(file) = self.file.as_mut() else {
             return Ok(());
         };
-        file.maps.insert(key);
+        match map {
+            Some(m) => {
+                file.maps.insert(m.to_owned());
+            }
+            None => file.unknown_map = true,
+        }
         let tf = match file.tf_channel {
             Some(c) => c,
             None => {
@@ -592,7 +613,11 @@ impl SessionWriter {
             return Ok(());
         };
         let channel = Self::channel(file, &report.robot, Topic::Path)?;
-        self.write(channel, ns, &scene::path_message(&trail, map.as_deref(), ns))
+        self.write(
+            channel,
+            ns,
+            &scene::path_message(&trail, map.as_deref(), ns),
+        )
     }
 
     /// Closes the current chunk, writes it out, `fsync`s, then tells the waiting reports.
@@ -832,7 +857,7 @@ mod tests {
         let mut b1 = batch("bot1", "r1", 1, 3);
         b1.map = b0.map.clone();
         let sent = record_batch::encode(&b0).unwrap();
-        assert!(archive.encoded_samples(&b0, sent.clone()));
+        assert!(archive.encoded_samples(b0.clone(), sent.clone()));
         assert!(archive.samples(b1.clone()));
         let (tx, rx) = std::sync::mpsc::channel();
         archive
