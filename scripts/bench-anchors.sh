@@ -8,7 +8,7 @@
 # - `fleet-agent evaluate --map` against the same job in Python + OpenCV, as whole processes;
 # - live records through Zenoh into the aggregator's archive (benches/ingest.rs) against Zenoh
 #   alone on loopback, and the archive alone (aggregator/benches/archive.rs, sustained) against
-#   the mcap crate alone writing the same records (tests/benches/anchors.rs);
+#   the mcap crate alone writing the same messages in the same run (aggregator/benches/archive.rs);
 # - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates
 #   (scripts/measure-agent.sh --nav2), against their budgets; the agent also beside a bare Zenoh
 #   session subscribed to the same topics (--floor).
@@ -73,6 +73,8 @@ ingest=$(cargo bench -q -p fleet-tests --bench ingest | tee /dev/stderr | sed -n
 note ingest_records_per_s "$ingest" records/s
 archive_out=$(ARCHIVE_SUSTAINED_SECS=$sustained cargo bench -q -p fleet-aggregator --bench archive | tee /dev/stderr)
 note archive_records_per_s "$(echo "$archive_out" | sed -n 's/^sustained.* = \([0-9]*\) records\/s.*/\1/p')" records/s
+note mcap_alone_records_per_s "$(echo "$archive_out" | sed -n 's/^  the mcap crate alone.*: \([0-9]*\) records\/s.*/\1/p')" records/s
+bytes_per_record=$(echo "$archive_out" | sed -n 's/^  files: .*(\([0-9.]*\) bytes\/record).*/\1/p')
 rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
 
 echo "statistics at 1M runs" >&2
@@ -110,9 +112,11 @@ row "local costmap 200x200, vs OpenCV" "$(value ours_200_ms) ms" "$(value opencv
 row "evaluate --map, whole process, vs Python" "$(value evaluate_s) s" "$(value python_evaluate_s) s" \
   "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 2x"
 row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(value zenoh_records_per_s)/s" \
-  "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" "records/s"
-row "archive ${sustained} s sustained, vs mcap alone" "$(value archive_records_per_s)/s" "$(value mcap_records_per_s)/s" \
-  "$(ratio "$(value archive_records_per_s)" "$(value mcap_records_per_s)")" ">= 400k/s, RSS flat ($rss MB)"
+  "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" ">= 2M/s and >= 0.33"
+row "archive ${sustained} s sustained, vs mcap alone" "$(value archive_records_per_s)/s" "$(value mcap_alone_records_per_s)/s" \
+  "$(ratio "$(value archive_records_per_s)" "$(value mcap_alone_records_per_s)")" ">= 0.9, RSS flat ($rss MB)"
+row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
+  "$(ratio "$bytes_per_record" 23)" "<= 0.5"
 row "stats query p99 at 1M runs" "$p99 ms" "" "" "< 5 ms"
 row "agent at nav2 rates, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
   "< 2% of a core (${agent_cpus[*]})"

@@ -592,8 +592,13 @@ fn flipped_bits_in_chunks_are_never_a_clean_read_with_runs_missing() {
             );
             assert!(complete);
         } else {
+            // The damaged chunk by its offset; or, when the flip left what the chunk holds
+            // intact (a bit of its compressed frame's header that decoding ignores), the data
+            // section's CRC, which covers every byte.
             assert!(
-                stderr.contains(&path.display().to_string()) && stderr.contains(&offset),
+                stderr.contains(&path.display().to_string())
+                    && (stderr.contains(&offset)
+                        || (complete && stderr.contains("data section's CRC does not match"))),
                 "flip at {at} in the chunk at {start}: {stderr}"
             );
             assert!(stderr.contains("damaged"), "{stderr}");

@@ -66,6 +66,12 @@ fn json<T: serde::Serialize>(value: &T) -> Vec<u8> {
 enum Message {
     Report(String, Vec<u8>),
     Samples(String, Vec<u8>),
+    /// A batch in CDR, as agents send them.
+    SamplesCdr(String, Vec<u8>),
+}
+
+fn cdr(batch: &SampleBatch) -> Vec<u8> {
+    fleet_proto::record_batch::encode(batch).expect("encodes")
 }
 
 fn message() -> impl Strategy<Value = Message> {
@@ -79,13 +85,13 @@ fn message() -> impl Strategy<Value = Message> {
         json(&report("bot2", "r-2")),
         json(&batch("bot1", "r-1", 0)),
         json(&batch("bot1", "r-1", u64::MAX)),
+        cdr(&batch("bot1", "r-1", 1)),
+        cdr(&batch("bot1", "r-1", 2)),
     ]);
-    (any::<bool>(), keys, payloads).prop_map(|(is_report, key, payload)| {
-        if is_report {
-            Message::Report(key, payload)
-        } else {
-            Message::Samples(key, payload)
-        }
+    (0..3u8, keys, payloads).prop_map(|(kind, key, payload)| match kind {
+        0 => Message::Report(key, payload),
+        1 => Message::Samples(key, payload),
+        _ => Message::SamplesCdr(key, payload),
     })
 }
 
@@ -119,6 +125,7 @@ proptest! {
             let actions = match m {
                 Message::Report(key, payload) => intake.report(&key, &payload),
                 Message::Samples(key, payload) => intake.samples(&key, &payload),
+                Message::SamplesCdr(key, payload) => intake.samples_cdr(&key, payload),
             };
             let mut queue = actions;
             while let Some(action) = queue.pop() {
@@ -239,6 +246,27 @@ proptest! {
         }
         if items > fleet_proto::stats::MAX_QUERY_VALUES {
             prop_assert!(parsed.is_err());
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(config(512))]
+
+    /// Mutated batches in CDR: an error or a batch whose columns agree, never a panic; what
+    /// `count` reads from the header agrees with the decoded batch.
+    #[test]
+    fn record_batches(bytes in mutated(vec![
+        cdr(&batch("bot1", "r-1", 0)),
+        cdr(&SampleBatch { map: Some("office02".into()), ..batch("bot2", "r-2", 7) }),
+    ])) {
+        let decoded = fleet_proto::record_batch::decode(&bytes);
+        let counted = fleet_proto::record_batch::count(&bytes);
+        if let Ok(b) = &decoded {
+            prop_assert_eq!(counted.ok(), Some(b.records.len()));
+            let again = fleet_proto::record_batch::encode(b).expect("encodes");
+            let back = fleet_proto::record_batch::decode(&again).expect("decodes");
+            prop_assert_eq!(back.records.len(), b.records.len());
         }
     }
 }

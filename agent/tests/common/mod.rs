@@ -76,7 +76,7 @@ pub async fn fleet() -> Fleet {
     let port = free_port();
     let client = session(Some(port), &[]).await;
     let (reports, r) = subscribe(&client, "fleet/robots/*/runs/*/report").await;
-    let (samples, s) = subscribe(&client, "fleet/robots/*/runs/*/samples").await;
+    let (samples, s) = subscribe_with(&client, "fleet/robots/*/runs/*/samples", batch_of).await;
     let (status, q) = subscribe(&client, "fleet/robots/*/status").await;
     Fleet {
         port,
@@ -93,13 +93,33 @@ async fn subscribe<T: DeserializeOwned + Send + 'static>(
     client: &Session,
     key: &'static str,
 ) -> (flume::Receiver<T>, zenoh::pubsub::Subscriber<()>) {
+    subscribe_with(client, key, |s| {
+        serde_json::from_slice(&s.payload().to_bytes())
+            .unwrap_or_else(|e| panic!("JSON on {key}: {e}"))
+    })
+    .await
+}
+
+/// The agent's batches of live records: CDR, its encoding says so and names the type.
+fn batch_of(s: &zenoh::sample::Sample) -> SampleBatch {
+    assert_eq!(
+        s.encoding().to_string(),
+        format!("application/cdr;{}", fleet_proto::record_batch::TYPE_NAME)
+    );
+    fleet_proto::record_batch::decode(&s.payload().to_bytes())
+        .unwrap_or_else(|e| panic!("a batch on {}: {e}", s.key_expr()))
+}
+
+async fn subscribe_with<T: Send + 'static>(
+    client: &Session,
+    key: &'static str,
+    decode: impl Fn(&zenoh::sample::Sample) -> T + Send + Sync + 'static,
+) -> (flume::Receiver<T>, zenoh::pubsub::Subscriber<()>) {
     let (tx, rx) = flume::unbounded();
     let sub = client
         .declare_subscriber(key)
         .callback(move |s| {
-            let value = serde_json::from_slice(&s.payload().to_bytes())
-                .unwrap_or_else(|e| panic!("JSON on {key}: {e}"));
-            let _ = tx.send(value);
+            let _ = tx.send(decode(&s));
         })
         .await
         .expect("subscriber");

@@ -21,6 +21,11 @@ pub const MAX_PATH_POSES: usize = 4096;
 /// The most robots with a path in progress; a new robot past it gets no path (counted).
 pub const MAX_TRAILS: usize = 16384;
 
+/// The most runs of one robot whose paths are kept until their reports come: a run's report
+/// may come after the next run's first records (the agent computes its reference path
+/// first). A run past it drops the robot's oldest (counted).
+pub const RUNS_PER_ROBOT: usize = 4;
+
 /// Where a map with no grid is assumed to end, m: the next map is placed past it.
 const UNKNOWN_MAP_WIDTH: f64 = 50.0;
 
@@ -90,19 +95,21 @@ impl From<SampleBatch> for Poses {
 /// The runs in progress and the maps' placements.
 #[derive(Debug, Default)]
 pub struct Scene {
-    trails: HashMap<String, Trail>,
+    /// Each robot's runs in progress, oldest first.
+    trails: HashMap<String, Vec<Trail>>,
     /// Each map frame's offset along x in the world frame, by map name (`None`: the unknown map).
     placements: BTreeMap<Option<String>, f64>,
     next_x: f64,
-    /// Robots that got no path because [`MAX_TRAILS`] were in progress.
+    /// Robots that got no path because [`MAX_TRAILS`] were in progress, and runs whose path
+    /// was dropped for a newer one of their robot ([`RUNS_PER_ROBOT`]).
     pub trails_refused: u64,
 }
 
 impl Scene {
-    /// Takes a batch's poses into its robot's run (a new run replaces the robot's last).
+    /// Takes a batch's poses into its robot's run.
     pub fn batch(&mut self, batch: &Poses) {
         let full = self.trails.len() >= MAX_TRAILS;
-        let trail = match self.trails.get_mut(&batch.robot) {
+        let runs = match self.trails.get_mut(&batch.robot) {
             Some(t) => t,
             None if full => {
                 self.trails_refused += 1;
@@ -110,12 +117,21 @@ impl Scene {
             }
             None => self.trails.entry(batch.robot.clone()).or_default(),
         };
-        if trail.run_id != batch.run_id {
-            *trail = Trail {
-                run_id: batch.run_id.clone(),
-                ..Trail::default()
-            };
-        }
+        let at = match runs.iter().position(|t| t.run_id == batch.run_id) {
+            Some(at) => at,
+            None => {
+                if runs.len() >= RUNS_PER_ROBOT {
+                    runs.remove(0);
+                    self.trails_refused += 1;
+                }
+                runs.push(Trail {
+                    run_id: batch.run_id.clone(),
+                    ..Trail::default()
+                });
+                runs.len() - 1
+            }
+        };
+        let trail = &mut runs[at];
         if batch.map.is_some() {
             trail.map = batch.map.clone();
         }
@@ -126,10 +142,13 @@ impl Scene {
 
     /// The path of `robot`'s run `run_id`, taken out, if its poses came.
     pub fn end_run(&mut self, robot: &str, run_id: &str) -> Option<Trail> {
-        if self.trails.get(robot).is_some_and(|t| t.run_id == run_id) {
-            return self.trails.remove(robot);
+        let runs = self.trails.get_mut(robot)?;
+        let at = runs.iter().position(|t| t.run_id == run_id)?;
+        let trail = runs.remove(at);
+        if runs.is_empty() {
+            self.trails.remove(robot);
         }
-        None
+        Some(trail)
     }
 
     /// The x offset of `map`'s frame in the world frame, placing it now if it is new (past
@@ -301,12 +320,20 @@ mod tests {
     }
 
     #[test]
-    fn a_new_run_replaces_the_last_and_only_its_own_end_takes_it() {
+    fn a_runs_path_waits_for_its_report_past_the_next_runs_start() {
         let mut s = Scene::default();
         s.batch(&batch("r1", 3));
         s.batch(&batch("r2", 2));
+        assert_eq!(s.end_run("bot", "r1").unwrap().poses.len(), 3);
         assert!(s.end_run("bot", "r1").is_none());
         assert_eq!(s.end_run("bot", "r2").unwrap().poses.len(), 2);
+        // At most RUNS_PER_ROBOT in progress: the oldest goes.
+        for k in 0..=RUNS_PER_ROBOT {
+            s.batch(&batch(&format!("q{k}"), 1));
+        }
+        assert!(s.end_run("bot", "q0").is_none());
+        assert!(s.end_run("bot", "q1").is_some());
+        assert_eq!(s.trails_refused, 1);
     }
 
     #[test]
