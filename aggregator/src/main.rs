@@ -52,8 +52,9 @@ enum Command {
         file: PathBuf,
     },
     /// Writes archived runs and live records for analysis tools: one row per run with every
-    /// metric and label, one row per live record with its run's keys (CSV, or JSON Lines for
-    /// files ending in .jsonl), as pandas reads them without arguments.
+    /// metric and label, one row per live record with its run's keys (CSV; JSON Lines for
+    /// files ending in .jsonl; Parquet for .parquet, or Hive-partitioned Parquet folders with
+    /// --partition-by), as pandas reads them without arguments.
     Export(Box<ExportArgs>),
 }
 

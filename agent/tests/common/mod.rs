@@ -93,7 +93,7 @@ async fn subscribe<T: DeserializeOwned + Send + 'static>(
     client: &Session,
     key: &'static str,
 ) -> (flume::Receiver<T>, zenoh::pubsub::Subscriber<()>) {
-    subscribe_with(client, key, |s| {
+    subscribe_with(client, key, move |s| {
         serde_json::from_slice(&s.payload().to_bytes())
             .unwrap_or_else(|e| panic!("JSON on {key}: {e}"))
     })
