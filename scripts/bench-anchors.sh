@@ -7,8 +7,9 @@
 #   $FLEET_ANCHORS_VENV);
 # - `fleet-agent evaluate --map` against the same job in Python + OpenCV, as whole processes;
 # - live records through Zenoh into the aggregator's archive (benches/ingest.rs) against Zenoh
-#   alone on loopback, and the archive alone (aggregator/benches/archive.rs, sustained) against
-#   the mcap crate alone writing the same messages in the same run (aggregator/benches/archive.rs);
+#   alone on loopback; the archive alone sustained (aggregator/benches/archive.rs: its rate,
+#   memory and every record counted back), then in turns with the mcap crate alone writing the
+#   same messages with the same settings (15 rounds each, medians);
 # - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates
 #   (scripts/measure-agent.sh --nav2), against their budgets; the agent also beside a bare Zenoh
 #   session subscribed to the same topics (--floor).
@@ -73,7 +74,10 @@ ingest=$(cargo bench -q -p fleet-tests --bench ingest | tee /dev/stderr | sed -n
 note ingest_records_per_s "$ingest" records/s
 archive_out=$(ARCHIVE_SUSTAINED_SECS=$sustained cargo bench -q -p fleet-aggregator --bench archive | tee /dev/stderr)
 note archive_records_per_s "$(echo "$archive_out" | sed -n 's/^sustained.* = \([0-9]*\) records\/s.*/\1/p')" records/s
-note mcap_alone_records_per_s "$(echo "$archive_out" | sed -n 's/^  the mcap crate alone.*: \([0-9]*\) records\/s.*/\1/p')" records/s
+side=$(echo "$archive_out" | grep '^side by side')
+note archive_side_records_per_s "$(echo "$side" | sed -n 's/.*: the archive \([0-9]*\) records\/s.*/\1/p')" records/s
+note mcap_alone_records_per_s "$(echo "$side" | sed -n 's/.*the mcap crate alone ([^)]*) \([0-9]*\) records\/s.*/\1/p')" records/s
+side_ratio=$(echo "$side" | sed -n 's/.*the archive at \([0-9.]*\)x.*/\1/p')
 bytes_per_record=$(echo "$archive_out" | sed -n 's/^  files: .*(\([0-9.]*\) bytes\/record).*/\1/p')
 rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
 
@@ -100,7 +104,9 @@ ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) pri
 cpus=$(nproc)
 model=$(awk -F': ' '/model name/ { print $2; exit }' /proc/cpuinfo)
 echo
+vector=$(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -xE 'sse4_2|avx|avx2|fma|bmi2|avx512[a-z]*' | tr '\n' ' ')
 echo "fleet-eval beside its anchors on $cpus cores ($model), $(date -u +%Y-%m-%d)"
+echo "vector extensions: ${vector:-none of sse4_2 avx avx2 fma bmi2 avx512}"
 printf '%-44s %14s %14s %8s  %s\n' "figure" "fleet-eval" "anchor" "ratio" "target"
 row() { printf '%-44s %14s %14s %8s  %s\n' "$@"; }
 row "distance field 4000x4000 2%, vs OpenCV" "$(value ours_4000_ms) ms" "$(value opencv_4000_ms) ms" \
@@ -113,8 +119,9 @@ row "evaluate --map, whole process, vs Python" "$(value evaluate_s) s" "$(value 
   "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 2x"
 row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(value zenoh_records_per_s)/s" \
   "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" ">= 2M/s and >= 0.33"
-row "archive ${sustained} s sustained, vs mcap alone" "$(value archive_records_per_s)/s" "$(value mcap_alone_records_per_s)/s" \
-  "$(ratio "$(value archive_records_per_s)" "$(value mcap_alone_records_per_s)")" ">= 0.9, RSS flat ($rss MB)"
+row "archive ${sustained} s sustained" "$(value archive_records_per_s)/s" "" "" "RSS flat ($rss MB)"
+row "archive vs mcap alone, in turns (medians)" "$(value archive_side_records_per_s)/s" "$(value mcap_alone_records_per_s)/s" \
+  "$side_ratio" ">= 0.9 (median of 15 rounds)"
 row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
   "$(ratio "$bytes_per_record" 23)" "<= 0.5"
 row "stats query p99 at 1M runs" "$p99 ms" "" "" "< 5 ms"

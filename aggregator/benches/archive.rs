@@ -6,15 +6,16 @@
 //! (`cargo bench -p fleet-aggregator --bench archive`): 100k records a sample, fresh archive
 //! each time, timed from the first push to the finished file.
 //!
-//! With `ARCHIVE_SUSTAINED_SECS=<s>` (600 for ten minutes), the printed run instead pushes
-//! records for that many seconds, files rotating at the default 256 MiB; it prints the rate and
-//! the process's resident memory (`VmRSS`) every minute, then the rate and the memory at the
-//! start, middle and end of the run. A thread streams each rotated file back as soon as it is
-//! finished, decodes the batches of its records channels and counts their records, and deletes it, so the disk holds about two files at a time; the counts must add up
-//! to the records pushed and to the archive's `records_written`. A batch the full queue
-//! refuses is offered again half a millisecond later. Criterion does not run then.
-//! On the 2-core development machine (see docs/benchmarks.md): about
-//! 650k records/s for ten minutes, memory flat.
+//! With `ARCHIVE_SUSTAINED_SECS=<s>` (600 for ten minutes), the printed run instead pushes the
+//! batches as agents send them (CDR) for that many seconds, files rotating at the default
+//! 256 MiB; it prints the rate and the process's resident memory (`VmRSS`) every minute, then
+//! the rate and the memory at the start, middle and end of the run. A thread streams each
+//! rotated file back as soon as it is finished, decodes the batches of its records channels,
+//! counts their records and deletes it, so the disk holds about two files at a time; the counts
+//! must add up to the records pushed and to the archive's `records_written`. Then the archive
+//! and the `mcap` crate alone writing the same messages with the same settings take turns,
+//! five rounds of 20M records each, and the medians are printed: on a noisy machine one pair
+//! taken minutes apart says little. Criterion does not run then. Figures: docs/benchmarks.md.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
@@ -25,6 +26,11 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, Throughput};
 use fleet_aggregator::archive::{files_in, is_finished, read_archive, Archive, ArchiveConfig};
 use fleet_proto::report::{Record, SampleBatch};
+
+/// The allocator of `fleet-aggregator` (`aggregator/src/main.rs`), so that the archive is
+/// measured as the program runs it.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 const ROBOTS: usize = 20;
 const BATCH: usize = 50;
@@ -80,7 +86,7 @@ fn run(
     let mut refused = 0u64;
     let t = Instant::now();
     for b in batches {
-        while !archive.samples(b.clone()) {
+        while !archive.samples(b) {
             refused += 1;
             std::thread::yield_now();
         }
@@ -204,15 +210,8 @@ fn sustained_for(dir: &Path, secs: u64) {
     let (mut last_print, mut pushed_at_print) = (Duration::ZERO, 0u64);
     let t = Instant::now();
     'push: loop {
-        for (batch, cdr) in stream.round(seq) {
-            // The queue holds seconds of records: waiting a little when it is full leaves
-            // the cores to the writer instead of spinning.
-            while !archive.encoded_samples(batch.clone(), cdr.clone()) {
-                refused += 1;
-                std::thread::sleep(Duration::from_micros(500));
-            }
-            pushed += BATCH as u64;
-        }
+        refused += push_round(&archive, &stream, seq);
+        pushed += (ROBOTS * BATCH) as u64;
         seq += 1;
         if seq % 64 == 0 {
             let elapsed = t.elapsed();
@@ -302,13 +301,80 @@ fn sustained_for(dir: &Path, secs: u64) {
     );
     assert_eq!(written, pushed, "records not written");
     assert_eq!(counted, pushed, "records lost on the way to the files");
-    let rate = pushed as f64 / elapsed.as_secs_f64();
-    let alone = mcap_alone(dir, &stream, pushed);
+    side_by_side(dir, &stream);
+}
+
+/// Pushes round `seq` of the stream, as a collector does (a copy of each batch's bytes, as it
+/// takes them out of Zenoh's buffer, and the batch decoded from them lent to the archive);
+/// a batch the full queue refuses is offered again half a millisecond later (the queue holds
+/// seconds of records: waiting a little leaves the cores to the writer instead of spinning).
+/// Returns the refusals.
+fn push_round(archive: &Archive, stream: &Stream, seq: u64) -> u64 {
+    let mut refused = 0;
+    for (batch, cdr) in stream.round(seq) {
+        while !archive.encoded_samples(batch, cdr.clone()) {
+            refused += 1;
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    refused
+}
+
+/// Rounds of the archive against the mcap crate alone.
+const SIDE_BY_SIDE_ROUNDS: usize = 15;
+
+/// Records of each side in a round.
+const SIDE_BY_SIDE_RECORDS: u64 = 8_000_000;
+
+/// The archive alone (a fresh session, pushed as in the sustained run, timed until its file is
+/// finished) and the mcap crate alone on the same records, in turns, [`SIDE_BY_SIDE_ROUNDS`]
+/// times: this machine's noise moves both alike, and the medians are printed.
+fn side_by_side(dir: &Path, stream: &Stream) {
+    let (mut ours, mut alone, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for round in 0..SIDE_BY_SIDE_ROUNDS {
+        let session = format!("side-by-side-{round}");
+        let archive = match Archive::start(ArchiveConfig::new(dir, &session)) {
+            Ok(a) => a,
+            Err(e) => panic!("cannot start the archive in {}: {e}", dir.display()),
+        };
+        let t = Instant::now();
+        let mut seq = 0;
+        while seq * ((ROBOTS * BATCH) as u64) < SIDE_BY_SIDE_RECORDS {
+            push_round(&archive, stream, seq);
+            seq += 1;
+        }
+        let files = match archive.finish(None) {
+            Ok(f) => f,
+            Err(e) => panic!("cannot finish the archive: {e}"),
+        };
+        let rate = (seq * (ROBOTS * BATCH) as u64) as f64 / t.elapsed().as_secs_f64();
+        for f in files {
+            let _ = std::fs::remove_file(f);
+        }
+        let anchor = mcap_alone(dir, stream, SIDE_BY_SIDE_RECORDS);
+        println!(
+            "  round {}: the archive {rate:.0} records/s, the mcap crate alone {anchor:.0} \
+             records/s: {:.2}x",
+            round + 1,
+            rate / anchor
+        );
+        ours.push(rate);
+        alone.push(anchor);
+        ratios.push(rate / anchor);
+    }
     println!(
-        "  the mcap crate alone writing the same messages (each batch and its pose, zstd): \
-         {alone:.0} records/s; the archive at {:.2}x",
-        rate / alone
+        "side by side, {SIDE_BY_SIDE_ROUNDS} rounds of {SIDE_BY_SIDE_RECORDS} records: the \
+         archive {:.0} records/s, the mcap crate alone (the archive's settings, each batch and \
+         its pose) {:.0} records/s (medians): the archive at {:.2}x (median of the rounds)",
+        median(&mut ours),
+        median(&mut alone),
+        median(&mut ratios)
     );
+}
+
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// The batches the sustained run pushes, as agents send them (CDR): a round is one batch a
@@ -351,7 +417,8 @@ impl Stream {
     }
 }
 
-/// The mcap crate alone, on this thread, writing the messages the archive writes for
+/// The mcap crate alone, on this thread, with the archive's settings
+/// ([`fleet_aggregator::archive::write_options`]), writing the messages the archive writes for
 /// `records` records of the stream (each batch's bytes and its pose) into one file (no
 /// rotation, no fsync): records per second.
 fn mcap_alone(dir: &Path, stream: &Stream, records: u64) -> f64 {
@@ -389,10 +456,7 @@ fn mcap_alone(dir: &Path, stream: &Stream, records: u64) -> f64 {
             Ok(f) => std::io::BufWriter::new(f),
             Err(e) => panic!("cannot create {}: {e}", path.display()),
         };
-        let mut w = match mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .create(out)
-        {
+        let mut w = match fleet_aggregator::archive::write_options().create(out) {
             Ok(w) => w,
             Err(e) => panic!("{e}"),
         };

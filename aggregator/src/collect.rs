@@ -69,8 +69,8 @@ impl Sink for Archive {
 
     fn samples(&self, batch: SampleBatch, cdr: Option<Vec<u8>>) -> bool {
         match cdr {
-            Some(cdr) => Archive::encoded_samples(self, batch, cdr),
-            None => Archive::samples(self, batch),
+            Some(cdr) => Archive::encoded_samples(self, &batch, cdr),
+            None => Archive::samples(self, &batch),
         }
     }
 

@@ -21,6 +21,12 @@ use fleet_proto::metrics::AnyMetric;
 use fleet_proto::report::RunReport;
 use fleet_proto::stats::{FleetStats, RunsRead, StatsFilter, StatsQuery};
 
+/// Live records are allocated by the collectors and freed by the archive's writer thread:
+/// glibc's allocator serialises that on its arena locks (the writer waited on them more than
+/// it wrote), mimalloc frees across threads without them.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Collects the run reports of every robot of a fleet over Zenoh, records each evaluation
 /// session to MCAP, and answers per-planner statistics to any Zenoh client.
 #[derive(Parser)]

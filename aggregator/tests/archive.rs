@@ -96,7 +96,7 @@ fn readers_see_per_robot_channels_with_their_schemas_and_the_metadata() {
     let started_ns = now_ns();
     let archive = Archive::start(config).unwrap();
     for robot in ["alpha", "beta", "gamma"] {
-        assert!(archive.samples(batch(robot, "run1", 0, 25)));
+        assert!(archive.samples(&batch(robot, "run1", 0, 25)));
         report_durably(&archive, report(robot, "run1", 1_800_000_100.0));
     }
     let stats = FleetStats::from_reports(
@@ -221,7 +221,7 @@ fn message_times_are_the_wall_clock_of_receipt_across_clock_resets() {
             for (k, r) in b.records.iter_mut().enumerate() {
                 r.t = t0 + (half as usize * 10 + k) as f64 * 0.1;
             }
-            assert!(archive.samples(b));
+            assert!(archive.samples(&b));
             std::thread::sleep(Duration::from_millis(20));
         }
         report_durably(&archive, report("alpha", run, t0 + 1.9));
@@ -280,7 +280,7 @@ fn truncated_files_recover_exactly_the_messages_of_their_complete_chunks() {
     config.flush_interval = Duration::from_millis(15);
     let archive = Archive::start(config).unwrap();
     for k in 0..8u64 {
-        assert!(archive.samples(batch("bot", &format!("r{k}"), k, 30)));
+        assert!(archive.samples(&batch("bot", &format!("r{k}"), k, 30)));
         report_durably(
             &archive,
             report("bot", &format!("r{k}"), 1_800_000_000.0 + k as f64),
@@ -340,7 +340,7 @@ fn truncated_files_recover_exactly_the_messages_of_their_complete_chunks() {
 fn damaged_files_are_errors_or_partial_reads_never_panics() {
     let dir = tempfile::tempdir().unwrap();
     let archive = Archive::start(ArchiveConfig::new(dir.path(), "dmg")).unwrap();
-    assert!(archive.samples(batch("bot", "r", 0, 200)));
+    assert!(archive.samples(&batch("bot", "r", 0, 200)));
     report_durably(&archive, report("bot", "r", 1_800_000_000.0));
     let files = archive.finish(None).unwrap();
     let bytes = std::fs::read(&files[0]).unwrap();
@@ -413,8 +413,8 @@ fn export_writes_a_row_per_run_and_per_live_record() {
     let dir = tempfile::tempdir().unwrap();
     let archive = Archive::start(ArchiveConfig::new(dir.path(), "export")).unwrap();
     for (k, robot) in ["alpha", "beta"].into_iter().enumerate() {
-        assert!(archive.samples(batch(robot, "run1", 0, 25)));
-        assert!(archive.samples(batch(robot, "run1", 1, 5)));
+        assert!(archive.samples(&batch(robot, "run1", 0, 25)));
+        assert!(archive.samples(&batch(robot, "run1", 1, 5)));
         let mut r = report(robot, "run1", 1_800_000_100.0 + k as f64);
         r.labels.insert("stack".into(), format!("v{k}"));
         report_durably(&archive, r);

@@ -265,7 +265,7 @@ fn archived_report(dir: &Path, runs: &[(RunReport, Vec<Record>)], name: &str) ->
         .collect();
     let archive = Archive::start(config).unwrap();
     for (report, recs) in runs {
-        assert!(archive.samples(SampleBatch {
+        assert!(archive.samples(&SampleBatch {
             robot: report.robot.clone(),
             run_id: report.run_id.clone(),
             map: None,

@@ -87,7 +87,7 @@ fn archive_of(dir: &Path, runs: Vec<RunReport>, with_records: bool) -> Vec<PathB
     let archive = Archive::start(config).unwrap();
     for r in runs {
         if with_records {
-            assert!(archive.samples(records(&r.robot, &r.run_id)));
+            assert!(archive.samples(&records(&r.robot, &r.run_id)));
         }
         report_durably(&archive, r);
     }
@@ -270,7 +270,7 @@ fn re_evaluation_recomputes_the_social_metrics_from_the_archived_people() {
                 });
             }
         }
-        assert!(archive.samples(batch));
+        assert!(archive.samples(&batch));
         let mut r = report("bot1", run, "dwa", 1000.0);
         r.robot_radius = Some(0.25);
         r.person_radius = Some(person_radius);

@@ -558,7 +558,7 @@ fn export_writes_parquet_files_and_folders_from_an_archive() {
     let dir = tempfile::tempdir().unwrap();
     let archive = Archive::start(ArchiveConfig::new(dir.path(), "pq")).unwrap();
     for (k, (robot, planner)) in [("alpha", "dwa"), ("beta", "rpp")].into_iter().enumerate() {
-        assert!(archive.samples(batch(robot, "run1", 0, 6)));
+        assert!(archive.samples(&batch(robot, "run1", 0, 6)));
         let mut r = run(robot, "run1", planner, Some("office02"));
         r.outcome = [Outcome::Reached, Outcome::Timeout][k];
         r.labels.insert("stack".into(), format!("v{k}"));

@@ -102,7 +102,7 @@ fn archive_seed() -> &'static Vec<u8> {
         let dir = tempfile::tempdir().expect("temporary folder");
         let archive = Archive::start(ArchiveConfig::new(dir.path(), "fuzz")).expect("archive");
         for k in 0..4 {
-            assert!(archive.samples(batch("bot1", "r-1", k)));
+            assert!(archive.samples(&batch("bot1", "r-1", k)));
         }
         for (robot, run) in [("bot1", "r-1"), ("bot2", "r-2")] {
             archive
@@ -254,7 +254,7 @@ proptest! {
     #![proptest_config(config(512))]
 
     /// Mutated batches in CDR: an error or a batch whose columns agree, never a panic; what
-    /// `count` reads from the header agrees with the decoded batch.
+    /// `header` and `count` read agrees with the decoded batch.
     #[test]
     fn record_batches(bytes in mutated(vec![
         cdr(&batch("bot1", "r-1", 0)),
@@ -264,6 +264,12 @@ proptest! {
         let counted = fleet_proto::record_batch::count(&bytes);
         if let Ok(b) = &decoded {
             prop_assert_eq!(counted.ok(), Some(b.records.len()));
+            // The header the archive's writer files a batch by names what decode reads.
+            let h = fleet_proto::record_batch::header(&bytes).expect("a header");
+            prop_assert_eq!(
+                (h.robot, h.run_id, h.map),
+                (b.robot.as_str(), b.run_id.as_str(), b.map.as_deref())
+            );
             let again = fleet_proto::record_batch::encode(b).expect("encodes");
             let back = fleet_proto::record_batch::decode(&again).expect("decodes");
             prop_assert_eq!(back.records.len(), b.records.len());

@@ -272,10 +272,20 @@ pub fn decode(bytes: &[u8]) -> Result<SampleBatch, BatchError> {
     })
 }
 
-/// How many records the batch in `bytes` holds, read from its header and the length of its
-/// `t` column without decoding the rest (for a reader that counts); the column's values must
-/// be there. [`decode`] checks everything.
-pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
+/// What a batch's bytes say before its columns: whose it is and how many records it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Header<'a> {
+    pub robot: &'a str,
+    pub run_id: &'a str,
+    /// `None`: the map is not known (an empty string on the wire).
+    pub map: Option<&'a str>,
+    pub records: usize,
+}
+
+/// The header of the batch in `bytes`, its strings borrowed, and the length of its `t` column,
+/// without decoding the rest (for a writer that files batches by robot, and a reader that
+/// counts); the column's values must be there. [`decode`] checks everything.
+pub fn header(bytes: &[u8]) -> Result<Header<'_>, BatchError> {
     let too_short = || BatchError::Cdr(CdrError::TooShort(bytes.len()));
     let little = match bytes.get(..2) {
         Some([0, 1]) => true,
@@ -283,9 +293,9 @@ pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
         Some(&[a, b]) => return Err(BatchError::Cdr(CdrError::Encapsulation(a, b))),
         _ => return Err(too_short()),
     };
-    let body = &bytes[4.min(bytes.len())..];
+    let body = bytes.get(4..).ok_or_else(too_short)?;
     let u32_at = |at: usize| -> Option<u32> {
-        let b: [u8; 4] = body.get(at..at + 4)?.try_into().ok()?;
+        let b: [u8; 4] = body.get(at..at.checked_add(4)?)?.try_into().ok()?;
         Some(if little {
             u32::from_le_bytes(b)
         } else {
@@ -294,10 +304,16 @@ pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
     };
     let align = |at: usize, to: usize| at.div_ceil(to) * to;
     let mut at = 0;
-    // robot, run_id, map: a length (with the NUL), then the bytes.
-    for _ in 0..3 {
+    // robot, run_id, map: a length (with the NUL), then the bytes and the NUL.
+    let mut strings = [""; 3];
+    for (k, field) in ["robot", "run_id", "map"].into_iter().enumerate() {
         at = align(at, 4);
         let len = u32_at(at).ok_or_else(too_short)? as usize;
+        let text = body.get(at + 4..at + 4 + len).ok_or_else(too_short)?;
+        // The last byte is the NUL; dropped whatever it is, as the CDR decoder drops it, so
+        // that the header and `decode` read the same names.
+        let text = text.split_last().map_or(&[][..], |(_, text)| text);
+        strings[k] = std::str::from_utf8(text).map_err(|_| malformed(field, "is not UTF-8"))?;
         at = at + 4 + len;
     }
     // seq, dropped, wall_offset.
@@ -310,7 +326,22 @@ pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
     if body.len() < values + n * 8 {
         return Err(too_short());
     }
-    Ok(n)
+    let [robot, run_id, map] = strings;
+    Ok(Header {
+        robot,
+        run_id,
+        map: (!map.is_empty()).then_some(map),
+        records: n,
+    })
+}
+
+fn malformed(field: &str, what: &str) -> BatchError {
+    BatchError::Cdr(CdrError::Malformed(format!("{TYPE_NAME}.{field} {what}")))
+}
+
+/// How many records the batch in `bytes` holds ([`header`]).
+pub fn count(bytes: &[u8]) -> Result<usize, BatchError> {
+    header(bytes).map(|h| h.records)
 }
 
 #[cfg(test)]
@@ -429,6 +460,39 @@ mod tests {
         m.people = vec![1];
         let err = decode(&ros::encode(&m).unwrap()).unwrap_err();
         assert!(err.to_string().contains("values of people"), "{err}");
+    }
+
+    #[test]
+    fn the_header_names_the_batch_without_decoding_it() {
+        let mut b = batch();
+        b.map = Some("office02".into());
+        let bytes = encode(&b).unwrap();
+        let h = header(&bytes).unwrap();
+        assert_eq!(
+            (h.robot, h.run_id, h.map, h.records),
+            (
+                b.robot.as_str(),
+                b.run_id.as_str(),
+                b.map.as_deref(),
+                b.records.len()
+            )
+        );
+        b.map = None;
+        b.robot = "r\u{e9}bot".into();
+        let bytes = encode(&b).unwrap();
+        let h = header(&bytes).unwrap();
+        assert_eq!((h.robot, h.map), ("r\u{e9}bot", None));
+        // A robot name that is not UTF-8: named in the error, and refused by decode too.
+        let at = 4 + 4 + 1;
+        let mut bad = bytes.clone();
+        bad[at] = 0xff;
+        let e = header(&bad).unwrap_err().to_string();
+        assert!(e.contains("robot is not UTF-8"), "{e}");
+        assert!(decode(&bad).is_err());
+        // A NUL that is not one: dropped by both, as DDS peers' decoders do.
+        let mut bad = bytes.clone();
+        bad[4 + 4 + b.robot.len()] = b'x';
+        assert_eq!(header(&bad).unwrap().robot, decode(&bad).unwrap().robot);
     }
 
     #[test]

@@ -13,6 +13,11 @@ use fleet_aggregator::archive::{Archive, ArchiveConfig};
 use fleet_aggregator::collect::{self, CollectorOptions, Sink};
 use fleet_edge::ZenohArgs;
 
+/// The allocator of `fleet-aggregator` (`aggregator/src/main.rs`), so that the collector and
+/// its archive are measured as the program runs them.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const ROBOTS: usize = 20;
 const BATCH: usize = 64;
 const RECORDS: usize = 1_000_000;

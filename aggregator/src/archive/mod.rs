@@ -1,15 +1,20 @@
 //! The MCAP archive of evaluation sessions.
 //!
-//! A writer on its own thread, fed by a bounded channel: the Zenoh side never waits on the
-//! disk, and when the channel is full the wait is measured (reports) or the live records are
-//! dropped and counted (never silently). The file layout is
-//! [`fleet_proto::archive`]'s: per robot, up to three channels, `/<robot>/report` (one
-//! [`RunReport`] a message, log time = its end), `/<robot>/records` (one [`LiveRecord`] a
-//! message, log time = the record's time) and `/<robot>/conflicts` (reports of known runs
-//! with other content, kept so that acknowledging them loses nothing), schema encoding `jsonschema` (the schemas of `fleet-proto`),
-//! message encoding `json`, so that any MCAP reader (Foxglove) plots every field. The
-//! session's settings are a metadata record `session`; the fleet statistics at the end, a
-//! metadata record `fleet_stats` (the JSON under the key `json`).
+//! A writer on its own thread, fed by a bounded queue: the Zenoh side never waits on the disk,
+//! and when the queue is full the wait is measured (reports) or the live records are dropped
+//! and counted (never silently). The queue is bounded in messages and, for live records, in
+//! bytes ([`ArchiveConfig::queued_bytes`]). The file layout is [`fleet_proto::archive`]'s: per
+//! robot, `/<robot>/report` (one [`RunReport`] a message, JSON with its JSON Schema),
+//! `/<robot>/records` (one `fleet_eval_msgs/msg/RecordBatch` a message, the CDR bytes the
+//! agent sent), `/<robot>/conflicts` (reports of known runs with other content, kept so that
+//! acknowledging them loses nothing), and the scene Foxglove draws ([`scene`]): the pose of
+//! each batch, each run's path, the maps and where they lie. Log times are the aggregator's
+//! clock of receipt. The session's settings are a metadata record `session`; the fleet
+//! statistics at the end, a metadata record `fleet_stats` (the JSON under the key `json`).
+//!
+//! What can be built from a batch (its pose message, its run's path) is built on the sender's
+//! thread; the writer's thread, the archive's one serial step, only files messages and
+//! compresses chunks (zstd, on its own thread: [`write_options`]).
 //!
 //! Chunks are zstd-compressed and closed at least every `flush_interval` (1 s), then the file
 //! is `fsync`ed: a `kill -9` loses at most the last interval of live records. A report's
@@ -22,6 +27,7 @@
 //!   `fsync`, durability callbacks, failure.
 //! - `read.rs`: reading files back ([`read_archive`], [`read_metadata`], [`is_finished`],
 //!   [`files_in`]).
+//! - `scene.rs`: the messages Foxglove's 3D panel draws, and the runs in progress.
 //! - `recover.rs`: rewriting a file a crash left unfinished, or damaged ([`recover`]).
 //! - `lock.rs`: one aggregator per archive folder ([`lock_folder`], [`FolderLock`]): a second
 //!   one would write beside the first and, recovering its live file at start, replace it.
@@ -172,6 +178,10 @@ pub struct ArchiveConfig {
     pub flush_interval: Duration,
     /// Messages that may wait for the writer.
     pub capacity: usize,
+    /// Bytes of live records that may wait for the writer: past it, batches are dropped and
+    /// counted (reports still wait for room). Batches are up to a few MiB each, so a count of
+    /// messages alone would not bound the memory they take.
+    pub queued_bytes: usize,
     /// Robots a file holds channels for (up to five each, of the 65 535 ids an MCAP file
     /// has; at most 12 000); a new robot past this starts a new file, so that no number of
     /// robot names stops the archive.
@@ -182,7 +192,9 @@ pub struct ArchiveConfig {
 }
 
 impl ArchiveConfig {
-    /// Defaults: 256 MiB or 1 hour a file, chunks closed every second, 65536 messages queued.
+    /// Defaults: 256 MiB or 1 hour a file, chunks closed every second, 65536 messages queued,
+    /// 32 MiB of them live records (a tenth of a second of records at the archive's full rate,
+    /// minutes of a hundred robots').
     pub fn new(dir: impl Into<PathBuf>, session: impl Into<String>) -> ArchiveConfig {
         ArchiveConfig {
             dir: dir.into(),
@@ -192,6 +204,7 @@ impl ArchiveConfig {
             max_duration: Duration::from_secs(3600),
             flush_interval: Duration::from_secs(1),
             capacity: 65536,
+            queued_bytes: 32 << 20,
             max_robots_per_file: 8192,
             maps: None,
         }
@@ -240,10 +253,16 @@ pub struct Recovered {
 }
 
 /// The settings of every MCAP writer of the archive, the session writer's and recovery's:
-/// profile, library, zstd chunks.
-fn write_options() -> mcap::WriteOptions {
+/// profile, library, zstd chunks compressed on the writer's own thread.
+///
+/// The `mcap` crate's default hands each chunk to zstd worker threads, then waits for them
+/// when the chunk closes: the writer and the workers take turns, never overlap, and the
+/// hand-offs cost more than the workers save. On the writer's thread, the other cores stay
+/// with the collectors that feed it (2.0x the rate on a 2-core machine, docs/benchmarks.md).
+pub fn write_options() -> mcap::WriteOptions {
     mcap::WriteOptions::new()
         .profile(fleet_proto::archive::PROFILE)
         .library(concat!("fleet-aggregator ", env!("CARGO_PKG_VERSION")))
         .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
 }

@@ -303,7 +303,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let archive = Archive::start(ArchiveConfig::new(dir.path(), "crash")).unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
-        archive.samples(batch("bot1", "r1", 0, 10));
+        archive.samples(&batch("bot1", "r1", 0, 10));
         archive
             .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
             .unwrap();
@@ -345,7 +345,7 @@ mod tests {
         config.flush_interval = Duration::from_millis(20);
         let archive = Archive::start(config).unwrap();
         for k in 0..5 {
-            archive.samples(batch("bot1", &format!("r{k}"), 0, 20));
+            archive.samples(&batch("bot1", &format!("r{k}"), 0, 20));
             std::thread::sleep(Duration::from_millis(60));
         }
         let files = archive.finish(None).unwrap();

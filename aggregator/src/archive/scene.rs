@@ -3,8 +3,9 @@
 //! its end (`nav_msgs/msg/Path`), every map the runs drove on (`nav_msgs/msg/OccupancyGrid`,
 //! in a frame of its own, `map/<name>`) and where each map lies in the `world` frame
 //! (`tf2_msgs/msg/TFMessage` on `/tf_static`: maps side by side along x, 5 m apart, in the
-//! order the session met them). Sans IO: messages are built from values, as CDR; the writer
-//! decides when and where they go.
+//! order the session met them). Sans IO: messages are built from values, as CDR; the archive
+//! decides when and where they go. The runs in progress ([`Trails`]) are kept on the senders'
+//! side, the maps' placements ([`Placements`]) by the writer.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -67,52 +68,24 @@ impl Trail {
     }
 }
 
-/// The poses of a batch of live records, what the scene keeps of it.
-#[derive(Debug, Clone, Default)]
-pub struct Poses {
-    pub robot: String,
-    pub run_id: String,
-    pub map: Option<String>,
-    /// Each record's time on the robot's clock and pose.
-    pub poses: Vec<(f64, Pose2)>,
-}
-
-impl From<SampleBatch> for Poses {
-    fn from(batch: SampleBatch) -> Poses {
-        Poses {
-            poses: batch
-                .records
-                .iter()
-                .map(|r| (r.t, [r.x, r.y, r.theta]))
-                .collect(),
-            robot: batch.robot,
-            run_id: batch.run_id,
-            map: batch.map,
-        }
-    }
-}
-
-/// The runs in progress and the maps' placements.
+/// The runs in progress, each robot's.
 #[derive(Debug, Default)]
-pub struct Scene {
+pub struct Trails {
     /// Each robot's runs in progress, oldest first.
     trails: HashMap<String, Vec<Trail>>,
-    /// Each map frame's offset along x in the world frame, by map name (`None`: the unknown map).
-    placements: BTreeMap<Option<String>, f64>,
-    next_x: f64,
     /// Robots that got no path because [`MAX_TRAILS`] were in progress, and runs whose path
     /// was dropped for a newer one of their robot ([`RUNS_PER_ROBOT`]).
-    pub trails_refused: u64,
+    pub refused: u64,
 }
 
-impl Scene {
+impl Trails {
     /// Takes a batch's poses into its robot's run.
-    pub fn batch(&mut self, batch: &Poses) {
+    pub fn batch(&mut self, batch: &SampleBatch) {
         let full = self.trails.len() >= MAX_TRAILS;
         let runs = match self.trails.get_mut(&batch.robot) {
             Some(t) => t,
             None if full => {
-                self.trails_refused += 1;
+                self.refused += 1;
                 return;
             }
             None => self.trails.entry(batch.robot.clone()).or_default(),
@@ -122,7 +95,7 @@ impl Scene {
             None => {
                 if runs.len() >= RUNS_PER_ROBOT {
                     runs.remove(0);
-                    self.trails_refused += 1;
+                    self.refused += 1;
                 }
                 runs.push(Trail {
                     run_id: batch.run_id.clone(),
@@ -135,8 +108,8 @@ impl Scene {
         if batch.map.is_some() {
             trail.map = batch.map.clone();
         }
-        for &(t, pose) in &batch.poses {
-            trail.push(t, pose);
+        for r in &batch.records {
+            trail.push(r.t, [r.x, r.y, r.theta]);
         }
     }
 
@@ -150,7 +123,17 @@ impl Scene {
         }
         Some(trail)
     }
+}
 
+/// Where each map's frame lies in the world frame.
+#[derive(Debug, Default)]
+pub struct Placements {
+    /// Each map frame's offset along x in the world frame, by map name (`None`: the unknown map).
+    placements: BTreeMap<Option<String>, f64>,
+    next_x: f64,
+}
+
+impl Placements {
     /// The x offset of `map`'s frame in the world frame, placing it now if it is new (past
     /// the maps placed so far, by its grid's width).
     pub fn place(&mut self, map: Option<&str>, grid: Option<&OccupancyGrid>) -> f64 {
@@ -199,14 +182,14 @@ fn cdr<T: serde::Serialize>(message: &T) -> Vec<u8> {
 }
 
 /// The newest pose of a batch, stamped `ns` (its receipt), in its map's frame.
-pub fn pose_message(batch: &Poses, ns: u64) -> Option<Vec<u8>> {
-    let (_, pose) = batch.poses.last()?;
+pub fn pose_message(batch: &SampleBatch, ns: u64) -> Option<Vec<u8>> {
+    let r = batch.records.last()?;
     Some(cdr(&PoseStamped {
         header: Header {
             stamp: time_of(ns),
             frame_id: map_frame(batch.map.as_deref()),
         },
-        pose: pose_of(pose),
+        pose: pose_of(&[r.x, r.y, r.theta]),
     }))
 }
 
@@ -279,12 +262,12 @@ mod tests {
     use super::*;
     use fleet_proto::report::Record;
 
-    fn batch(run: &str, n: usize) -> Poses {
+    fn batch(run: &str, n: usize) -> SampleBatch {
         batch_from(run, 0, n)
     }
 
-    fn batch_from(run: &str, first: usize, n: usize) -> Poses {
-        Poses::from(SampleBatch {
+    fn batch_from(run: &str, first: usize, n: usize) -> SampleBatch {
+        SampleBatch {
             robot: "bot".into(),
             run_id: run.into(),
             map: Some("m".into()),
@@ -298,12 +281,12 @@ mod tests {
                 .collect(),
             dropped: 0,
             wall_offset: None,
-        })
+        }
     }
 
     #[test]
     fn a_long_run_keeps_its_ends_and_a_bounded_path() {
-        let mut s = Scene::default();
+        let mut s = Trails::default();
         for b in 0..10 {
             s.batch(&batch_from("r1", b * 2000, 2000));
         }
@@ -321,7 +304,7 @@ mod tests {
 
     #[test]
     fn a_runs_path_waits_for_its_report_past_the_next_runs_start() {
-        let mut s = Scene::default();
+        let mut s = Trails::default();
         s.batch(&batch("r1", 3));
         s.batch(&batch("r2", 2));
         assert_eq!(s.end_run("bot", "r1").unwrap().poses.len(), 3);
@@ -333,12 +316,12 @@ mod tests {
         }
         assert!(s.end_run("bot", "q0").is_none());
         assert!(s.end_run("bot", "q1").is_some());
-        assert_eq!(s.trails_refused, 1);
+        assert_eq!(s.refused, 1);
     }
 
     #[test]
     fn maps_are_placed_side_by_side_once_each() {
-        let mut s = Scene::default();
+        let mut s = Placements::default();
         assert_eq!(s.place(Some("a"), None), 0.0);
         assert_eq!(s.place(None, None), UNKNOWN_MAP_WIDTH + MAP_GAP);
         assert_eq!(s.place(Some("a"), None), 0.0);

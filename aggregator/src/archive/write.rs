@@ -7,8 +7,9 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Instant, SystemTime};
 
@@ -21,7 +22,7 @@ use fleet_proto::schema::schema_of;
 use fleet_proto::stats::FleetStats;
 use mcap::records::{MessageHeader, Metadata};
 
-use super::scene::{self, Poses, Scene};
+use super::scene::{self, Placements, Trails};
 use super::{
     lock_folder, write_options, ArchiveConfig, ArchiveCounters, ArchiveError, DurableFn,
     FolderLock, NotDurable,
@@ -61,6 +62,10 @@ impl Drop for Durable {
 /// The writer thread: it returns the files it wrote.
 type WriterThread = std::thread::JoinHandle<Result<Vec<PathBuf>, ArchiveError>>;
 
+/// The buffer between the MCAP writer and its file, bytes: a chunk's message indexes are many
+/// small records, written in one call instead of one each.
+const FILE_BUFFER: usize = 1 << 20;
+
 /// How many channels a robot may have.
 const TOPICS: usize = 5;
 
@@ -74,17 +79,33 @@ enum Topic {
     Path,
 }
 
-/// A batch of live records for the archive: its CDR as it came, the poses the scene takes.
+/// A batch of live records for the archive: its CDR as it came (the writer reads its robot and
+/// map from the header) and its newest pose's message. What can be built from a batch is built
+/// on the sender's thread: the writer's thread is the archive's one serial step, it only writes.
 struct Batch {
-    poses: Poses,
+    pose: Option<Vec<u8>>,
     records: u64,
     cdr: Vec<u8>,
 }
 
+impl Batch {
+    /// What it counts for in [`ArchiveConfig::queued_bytes`].
+    fn bytes(&self) -> usize {
+        self.cdr.len() + self.pose.as_ref().map_or(0, Vec::len)
+    }
+}
+
+/// A run's path, built when its report came.
+struct RunPath {
+    map: Option<String>,
+    cdr: Vec<u8>,
+}
+
 enum Cmd {
-    /// A report, received at the time given; on the conflicts channel if the flag says so.
-    Report(Box<RunReport>, Durable, bool, u64),
-    Samples(Box<Batch>, u64),
+    /// A report, received at the time given; on the conflicts channel if the flag says so;
+    /// with its run's path if its records came.
+    Report(Box<RunReport>, Durable, bool, u64, Option<Box<RunPath>>),
+    Samples(Batch, u64),
     Finish(Option<Box<FleetStats>>),
 }
 
@@ -92,6 +113,11 @@ enum Cmd {
 pub struct Archive {
     tx: flume::Sender<Cmd>,
     counters: Arc<ArchiveCounters>,
+    /// The runs in progress, their poses taken from the batches queued.
+    trails: std::sync::Mutex<Trails>,
+    /// Bytes of the batches queued, and how many may be.
+    queued: Arc<AtomicUsize>,
+    queued_bytes: usize,
     thread: std::sync::Mutex<Option<WriterThread>>,
 }
 
@@ -109,7 +135,9 @@ impl Archive {
         std::fs::create_dir_all(&config.dir).map_err(ArchiveError::io(&config.dir))?;
         let counters = Arc::new(ArchiveCounters::default());
         let (tx, rx) = flume::bounded(config.capacity);
-        let mut writer = SessionWriter::new(config, counters.clone(), lock)?;
+        let queued = Arc::new(AtomicUsize::new(0));
+        let queued_bytes = config.queued_bytes;
+        let mut writer = SessionWriter::new(config, counters.clone(), queued.clone(), lock)?;
         let thread = std::thread::Builder::new()
             .name("archive".into())
             .spawn(move || writer.run(rx))
@@ -117,6 +145,9 @@ impl Archive {
         Ok(Archive {
             tx,
             counters,
+            trails: std::sync::Mutex::new(Trails::default()),
+            queued,
+            queued_bytes,
             thread: std::sync::Mutex::new(Some(thread)),
         })
     }
@@ -150,7 +181,13 @@ impl Archive {
         durable: DurableFn,
         conflict: bool,
     ) -> Result<(), ArchiveError> {
-        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict, now_ns());
+        let ns = now_ns();
+        let path = if conflict {
+            None
+        } else {
+            self.run_path(&report, ns)
+        };
+        let cmd = Cmd::Report(Box::new(report), Durable(Some(durable)), conflict, ns, path);
         let refused = match self.tx.try_send(cmd) {
             Ok(()) => return Ok(()),
             Err(flume::TrySendError::Full(cmd)) => {
@@ -177,10 +214,25 @@ impl Archive {
         })
     }
 
+    /// The path of the reported run, taken out of the runs in progress, if its poses came,
+    /// in the frame of its map.
+    fn run_path(&self, report: &RunReport, ns: u64) -> Option<Box<RunPath>> {
+        let trail = self
+            .trails
+            .lock()
+            .ok()?
+            .end_run(&report.robot, &report.run_id)?;
+        let map = report.map.clone().or_else(|| trail.map.clone());
+        Some(Box::new(RunPath {
+            cdr: scene::path_message(&trail, map.as_deref(), ns),
+            map,
+        }))
+    }
+
     /// Queues live records, encoded here ([`record_batch::encode`]); as
     /// [`Archive::encoded_samples`] otherwise.
-    pub fn samples(&self, batch: SampleBatch) -> bool {
-        match record_batch::encode(&batch) {
+    pub fn samples(&self, batch: &SampleBatch) -> bool {
+        match record_batch::encode(batch) {
             Ok(cdr) => self.encoded_samples(batch, cdr),
             Err(_) => {
                 let n = batch.records.len() as u64;
@@ -193,17 +245,35 @@ impl Archive {
     }
 
     /// Queues live records, `cdr` being `batch` as [`record_batch::encode`] gives it (the
-    /// bytes an agent sent), written as they are; if the queue is full they are dropped and
-    /// counted (the report of the run still gets through). Returns whether they were queued.
-    pub fn encoded_samples(&self, batch: SampleBatch, cdr: Vec<u8>) -> bool {
+    /// bytes an agent sent), written as they are; if the queue is full (in messages, or in
+    /// [`ArchiveConfig::queued_bytes`]) they are dropped and counted (the report of the run
+    /// still gets through). Returns whether they were queued.
+    pub fn encoded_samples(&self, batch: &SampleBatch, cdr: Vec<u8>) -> bool {
         let n = batch.records.len() as u64;
+        let ns = now_ns();
         let b = Batch {
-            poses: Poses::from(batch),
+            pose: scene::pose_message(batch, ns),
             records: n,
             cdr,
         };
-        match self.tx.try_send(Cmd::Samples(Box::new(b), now_ns())) {
-            Ok(()) => true,
+        let bytes = b.bytes();
+        let before = self.queued.fetch_add(bytes, Ordering::AcqRel);
+        let sent = if before + bytes > self.queued_bytes {
+            Err(())
+        } else {
+            self.tx.try_send(Cmd::Samples(b, ns)).map_err(|_| ())
+        };
+        if sent.is_err() {
+            self.queued.fetch_sub(bytes, Ordering::AcqRel);
+        }
+        match sent {
+            Ok(()) => {
+                // The path holds the poses of the records archived, and only theirs.
+                if let Ok(mut trails) = self.trails.lock() {
+                    trails.batch(batch);
+                }
+                true
+            }
             Err(_) => {
                 self.counters
                     .records_dropped
@@ -227,13 +297,11 @@ impl Archive {
 
 struct OpenFile {
     path: PathBuf,
-    writer: mcap::Writer<File>,
+    writer: mcap::Writer<BufWriter<File>>,
     sync: File,
     opened: Instant,
     /// Channel ids by robot, by topic, each declared with its first message.
     channels: HashMap<String, [Option<u16>; TOPICS]>,
-    /// The robots with a channel in this file.
-    robots: BTreeSet<String>,
     schemas: Schemas,
     /// The maps whose placement, and grid if there is one, this file holds; and whether it
     /// holds the unknown map's placement.
@@ -257,6 +325,9 @@ struct Schemas {
 
 struct SessionWriter {
     config: ArchiveConfig,
+    /// Bytes of the batches queued ([`Archive::encoded_samples`]); the writer takes off each
+    /// one's once written.
+    queued: Arc<AtomicUsize>,
     /// The archive folder's lock, held while the writer lives.
     _lock: FolderLock,
     counters: Arc<ArchiveCounters>,
@@ -270,7 +341,7 @@ struct SessionWriter {
     sequence: u32,
     /// The latest log time written, ns: log times never decrease.
     last_ns: u64,
-    scene: Scene,
+    placements: Placements,
     /// The grids of the maps named so far (`None`: not in the maps folder, or no folder).
     grids: BTreeMap<String, Option<Arc<OccupancyGrid>>>,
 }
@@ -279,10 +350,12 @@ impl SessionWriter {
     fn new(
         config: ArchiveConfig,
         counters: Arc<ArchiveCounters>,
+        queued: Arc<AtomicUsize>,
         lock: FolderLock,
     ) -> Result<SessionWriter, ArchiveError> {
         let mut w = SessionWriter {
             config,
+            queued,
             _lock: lock,
             counters,
             file: None,
@@ -293,7 +366,7 @@ impl SessionWriter {
             dirty: false,
             sequence: 0,
             last_ns: 0,
-            scene: Scene::default(),
+            placements: Placements::default(),
             grids: BTreeMap::new(),
         };
         w.open()?;
@@ -325,7 +398,7 @@ impl SessionWriter {
         }
         let sync = file.try_clone().map_err(ArchiveError::io(&path))?;
         let mut writer = write_options()
-            .create(file)
+            .create(BufWriter::with_capacity(FILE_BUFFER, file))
             .map_err(ArchiveError::mcap(&path))?;
         let report_schema = serde_json::to_vec(&schema_of::<RunReport>()).unwrap_or_default();
         let mut schema = |name: &str, encoding: &str, data: &[u8]| {
@@ -379,7 +452,6 @@ impl SessionWriter {
             sync,
             opened: Instant::now(),
             channels: HashMap::new(),
-            robots: BTreeSet::new(),
             schemas,
             maps: BTreeSet::new(),
             unknown_map: false,
@@ -409,8 +481,20 @@ impl SessionWriter {
             .add_channel(schema, &name, encoding, &meta)
             .map_err(ArchiveError::mcap(&file.path))?;
         file.channels.entry(robot.to_owned()).or_default()[topic as usize] = Some(id);
-        file.robots.insert(robot.to_owned());
         Ok(id)
+    }
+
+    /// The ids of a robot's records and pose channels, in one lookup once both are declared.
+    fn channel_pair(file: &mut OpenFile, robot: &str) -> Result<(u16, u16), ArchiveError> {
+        if let Some(ids) = file.channels.get(robot) {
+            if let (Some(r), Some(p)) = (ids[Topic::Records as usize], ids[Topic::Pose as usize]) {
+                return Ok((r, p));
+            }
+        }
+        Ok((
+            Self::channel(file, robot, Topic::Records)?,
+            Self::channel(file, robot, Topic::Pose)?,
+        ))
     }
 
     /// Writes a message received at `ns` (later if an earlier message was written later:
@@ -439,8 +523,8 @@ impl SessionWriter {
     /// as a file may: channel ids never run out.
     fn make_room(&mut self, robot: &str) -> Result<(), ArchiveError> {
         let full = self.file.as_ref().is_some_and(|f| {
-            f.robots.len() >= self.config.max_robots_per_file.clamp(1, 12_000)
-                && !f.robots.contains(robot)
+            f.channels.len() >= self.config.max_robots_per_file.clamp(1, 12_000)
+                && !f.channels.contains_key(robot)
         });
         if full {
             self.close()?;
@@ -485,7 +569,7 @@ impl SessionWriter {
             return Ok(());
         }
         let grid = map.and_then(|m| self.grid(m));
-        let x = self.scene.place(map, grid.as_deref());
+        let x = self.placements.place(map, grid.as_deref());
         let Some(file) = self.file.as_mut() else {
             return Ok(());
         };
@@ -535,13 +619,9 @@ impl SessionWriter {
     }
 
     fn handle(&mut self, cmd: Cmd) -> Result<bool, ArchiveError> {
-        if let Cmd::Report(report, ..) = &cmd {
-            self.make_room(&report.robot)?;
-        } else if let Cmd::Samples(batch, _) = &cmd {
-            self.make_room(&batch.poses.robot)?;
-        }
         match cmd {
-            Cmd::Report(report, durable, conflict, ns) => {
+            Cmd::Report(report, durable, conflict, ns, path) => {
+                self.make_room(&report.robot)?;
                 let Some(file) = self.file.as_mut() else {
                     durable.done(Err(NotDurable::Closed));
                     return Ok(true);
@@ -563,27 +643,14 @@ impl SessionWriter {
                     .reports_written
                     .fetch_add(1, Ordering::Relaxed);
                 self.waiting.push(durable);
-                if !conflict {
-                    self.write_path(&report, ns)?;
+                if let Some(path) = path {
+                    self.write_path(&report.robot, &path, ns)?;
                 }
             }
             Cmd::Samples(batch, ns) => {
-                let map = batch.poses.map.clone();
-                self.write_map(map.as_deref(), ns)?;
-                let Some(file) = self.file.as_mut() else {
-                    return Ok(true);
-                };
-                let robot = &batch.poses.robot;
-                let records = Self::channel(file, robot, Topic::Records)?;
-                let pose = Self::channel(file, robot, Topic::Pose)?;
-                self.write(records, ns, &batch.cdr)?;
-                if let Some(p) = scene::pose_message(&batch.poses, ns) {
-                    self.write(pose, ns, &p)?;
-                }
-                self.scene.batch(&batch.poses);
-                self.counters
-                    .records_written
-                    .fetch_add(batch.records, Ordering::Relaxed);
+                let written = self.samples(&batch, ns);
+                self.queued.fetch_sub(batch.bytes(), Ordering::AcqRel);
+                written?;
             }
             Cmd::Finish(stats) => {
                 if let (Some(stats), Some(file)) = (stats, self.file.as_mut()) {
@@ -602,22 +669,41 @@ impl SessionWriter {
         Ok(true)
     }
 
-    /// Writes the path of the reported run, if its poses came, in the frame of its map.
-    fn write_path(&mut self, report: &RunReport, ns: u64) -> Result<(), ArchiveError> {
-        let Some(trail) = self.scene.end_run(&report.robot, &report.run_id) else {
+    /// Writes a batch and its pose, on the robot's channels, with the batch's map if this file
+    /// does not hold it yet.
+    fn samples(&mut self, batch: &Batch, ns: u64) -> Result<(), ArchiveError> {
+        // The sender encoded it or checked it whole: a header that does not read is the
+        // archive's own error, counted, never written.
+        let Ok(header) = record_batch::header(&batch.cdr) else {
+            self.counters
+                .records_dropped
+                .fetch_add(batch.records, Ordering::Relaxed);
             return Ok(());
         };
-        let map = report.map.clone().or_else(|| trail.map.clone());
-        self.write_map(map.as_deref(), ns)?;
+        self.make_room(header.robot)?;
+        self.write_map(header.map, ns)?;
         let Some(file) = self.file.as_mut() else {
             return Ok(());
         };
-        let channel = Self::channel(file, &report.robot, Topic::Path)?;
-        self.write(
-            channel,
-            ns,
-            &scene::path_message(&trail, map.as_deref(), ns),
-        )
+        let (records, pose) = Self::channel_pair(file, header.robot)?;
+        self.write(records, ns, &batch.cdr)?;
+        if let Some(p) = &batch.pose {
+            self.write(pose, ns, p)?;
+        }
+        self.counters
+            .records_written
+            .fetch_add(batch.records, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Writes a run's path, with its map if this file does not hold it yet.
+    fn write_path(&mut self, robot: &str, path: &RunPath, ns: u64) -> Result<(), ArchiveError> {
+        self.write_map(path.map.as_deref(), ns)?;
+        let Some(file) = self.file.as_mut() else {
+            return Ok(());
+        };
+        let channel = Self::channel(file, robot, Topic::Path)?;
+        self.write(channel, ns, &path.cdr)
     }
 
     /// Closes the current chunk, writes it out, `fsync`s, then tells the waiting reports.
@@ -647,7 +733,10 @@ impl SessionWriter {
             file.writer
                 .finish()
                 .map_err(ArchiveError::mcap(&file.path))?;
-            drop(file.writer);
+            file.writer
+                .into_inner()
+                .flush()
+                .map_err(ArchiveError::io(&file.path))?;
             file.sync.sync_all().map_err(ArchiveError::io(&file.path))?;
         }
         Ok(())
@@ -694,6 +783,13 @@ impl SessionWriter {
                     if !self.handle(cmd)? {
                         return Ok(self.files.clone());
                     }
+                    // What else waits, taken under one lock of the queue rather than one each:
+                    // the senders lock it for every batch.
+                    for cmd in rx.drain() {
+                        if !self.handle(cmd)? {
+                            return Ok(self.files.clone());
+                        }
+                    }
                 }
                 Err(flume::RecvTimeoutError::Timeout) => {}
                 Err(flume::RecvTimeoutError::Disconnected) => {
@@ -722,11 +818,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let archive = Archive::start(ArchiveConfig::new(dir.path(), "s")).unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
-        archive.samples(batch("bot1", "r1", 0, 5));
+        archive.samples(&batch("bot1", "r1", 0, 5));
         archive
             .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
             .unwrap();
-        archive.samples(batch("bot2", "r2", 0, 3));
+        archive.samples(&batch("bot2", "r2", 0, 3));
         assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
         let files = archive.finish(None).unwrap();
         assert_eq!(files.len(), 1);
@@ -821,7 +917,7 @@ mod tests {
         let (tx, rx) = std::sync::mpsc::channel();
         for k in 0..1000 {
             let robot = format!("forged{k}");
-            assert!(archive.samples(batch(&robot, "r", 0, 1)));
+            assert!(archive.samples(&batch(&robot, "r", 0, 1)));
             let tx = tx.clone();
             archive
                 .report(report(&robot, "r"), Box::new(move |r| tx.send(r).unwrap()))
@@ -857,8 +953,8 @@ mod tests {
         let mut b1 = batch("bot1", "r1", 1, 3);
         b1.map = b0.map.clone();
         let sent = record_batch::encode(&b0).unwrap();
-        assert!(archive.encoded_samples(b0.clone(), sent.clone()));
-        assert!(archive.samples(b1.clone()));
+        assert!(archive.encoded_samples(&b0, sent.clone()));
+        assert!(archive.samples(&b1));
         let (tx, rx) = std::sync::mpsc::channel();
         archive
             .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
@@ -905,6 +1001,61 @@ mod tests {
     }
 
     #[test]
+    fn live_records_past_the_queues_bytes_are_dropped_and_counted_and_the_report_still_comes() {
+        let dir = tempfile::tempdir().unwrap();
+        let b = batch("bot1", "r1", 0, 4);
+        let cdr = record_batch::encode(&b).unwrap();
+        let mut config = ArchiveConfig::new(dir.path(), "bytes");
+        // Room for the batch, not for its pose as well.
+        config.queued_bytes = cdr.len();
+        let archive = Archive::start(config).unwrap();
+        assert!(!archive.encoded_samples(&b, cdr.clone()));
+        assert!(!archive.samples(&b));
+        assert_eq!(
+            archive.counters().records_dropped.load(Ordering::Relaxed),
+            8
+        );
+        let (tx, rx) = std::sync::mpsc::channel();
+        archive
+            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
+            .unwrap();
+        assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        let files = archive.finish(None).unwrap();
+        let c = read_archive(&files[0]).unwrap();
+        // The report, without a path: the path holds only records that were archived.
+        assert_eq!(
+            (c.reports.len(), c.records.len(), c.other_messages),
+            (1, 0, 0)
+        );
+        assert_eq!(
+            archive.counters().records_written.load(Ordering::Relaxed),
+            0
+        );
+    }
+
+    #[test]
+    fn the_queues_bytes_come_back_as_batches_are_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let b = batch("bot1", "r1", 0, 4);
+        let cdr = record_batch::encode(&b).unwrap();
+        let mut config = ArchiveConfig::new(dir.path(), "bytes");
+        // Room for about two batches with their poses at a time.
+        config.queued_bytes = 2 * cdr.len() + 400;
+        let archive = Archive::start(config).unwrap();
+        let mut queued = 0;
+        for _ in 0..200 {
+            while !archive.encoded_samples(&b, cdr.clone()) {
+                std::thread::yield_now();
+            }
+            queued += 1;
+        }
+        let files = archive.finish(None).unwrap();
+        assert_eq!(queued, 200);
+        assert_eq!(read_archive(&files[0]).unwrap().records.len(), 800);
+        assert_eq!(archive.queued.load(Ordering::Relaxed), 0);
+    }
+
+    #[test]
     fn files_rotate_by_size() {
         let dir = tempfile::tempdir().unwrap();
         let mut config = ArchiveConfig::new(dir.path(), "rot");
@@ -912,7 +1063,7 @@ mod tests {
         config.flush_interval = Duration::from_millis(10);
         let archive = Archive::start(config).unwrap();
         for k in 0..6 {
-            archive.samples(batch("bot1", &format!("r{k}"), 0, 50));
+            archive.samples(&batch("bot1", &format!("r{k}"), 0, 50));
             std::thread::sleep(Duration::from_millis(40));
         }
         let files = archive.finish(None).unwrap();
