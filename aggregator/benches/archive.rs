@@ -420,7 +420,7 @@ impl Stream {
 /// The mcap crate alone, on this thread, with the archive's settings
 /// ([`fleet_aggregator::archive::write_options`]), writing the messages the archive writes for
 /// `records` records of the stream (each batch's bytes and its pose) into one file (no
-/// rotation, no fsync): records per second.
+/// rotation; `fsync`ed once finished, as the archive's files are): records per second.
 fn mcap_alone(dir: &Path, stream: &Stream, records: u64) -> f64 {
     use fleet_proto::ros::{self, Header, Point, Pose, PoseStamped, Quaternion};
     let poses: Vec<Vec<Vec<u8>>> = stream
@@ -498,6 +498,15 @@ fn mcap_alone(dir: &Path, stream: &Stream, records: u64) -> f64 {
         }
         if let Err(e) = w.finish() {
             panic!("{e}");
+        }
+        // On disk at the end, as the archive's files are when it finishes.
+        match w.into_inner().into_inner() {
+            Ok(f) => {
+                if let Err(e) = f.sync_all() {
+                    panic!("cannot sync {}: {e}", path.display());
+                }
+            }
+            Err(e) => panic!("cannot write {}: {e}", path.display()),
         }
         let _ = std::fs::remove_file(&path);
     }

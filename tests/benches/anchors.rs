@@ -8,8 +8,10 @@
 //! - `zenoh [RECORDS]`: Zenoh alone, on loopback: one session puts the ingest bench's batches
 //!   of live records (the same keys and JSON, blocking congestion control) and another counts
 //!   them in a subscriber callback; the rate at which they all arrive.
-//! - `mcap [RECORDS]`: the `mcap` crate alone, writing the same live records (one JSON message
-//!   each, as the archive writes them, zstd chunks) to a file and finishing it.
+//! - `mcap [RECORDS]`: the `mcap` crate alone with its default settings (zstd chunks
+//!   compressed by worker threads), writing the ingest bench's batches (one CDR message a
+//!   batch) to a file and finishing it. The archive's own anchor, the crate with the archive's
+//!   settings, runs in turns with the archive in `aggregator/benches/archive.rs`.
 //!
 //! `cargo bench -p fleet-tests --bench anchors -- zenoh`
 
@@ -114,8 +116,8 @@ fn zenoh_rate(records: usize) -> anyhow::Result<()> {
     })
 }
 
-/// The mcap crate alone: the live records as the archive writes them, one CDR message a
-/// batch (the bytes an agent sent), log times from the records.
+/// The mcap crate alone, with its default settings: the live records as the archive writes
+/// them, one CDR message a batch (the bytes an agent sent), log times from the records.
 fn mcap_rate(records: usize) -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("anchor.mcap");

@@ -8,7 +8,7 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Instant, SystemTime};
@@ -55,6 +55,84 @@ impl Drop for Durable {
     fn drop(&mut self) {
         if let Some(f) = self.0.take() {
             f(Err(NotDurable::Stopped));
+        }
+    }
+}
+
+/// A flushed file to `fsync`, with the reports whose chunks it holds.
+struct SyncJob {
+    file: Arc<File>,
+    path: PathBuf,
+    waiting: Vec<Durable>,
+}
+
+/// `fsync`s off the writer's thread: the writer hands each flushed file over with the reports
+/// it holds and goes on writing (an `fsync` of a second's chunks takes milliseconds to tens of
+/// them, which the writer spent waiting); their callbacks fire once the file is on disk. A sync
+/// that fails fails the archive: the writer stops at its next flush.
+struct Syncer {
+    tx: Option<flume::Sender<SyncJob>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    failure: Arc<std::sync::Mutex<Option<Arc<ArchiveError>>>>,
+}
+
+impl Syncer {
+    fn start() -> Result<Syncer, ArchiveError> {
+        // Two flushes in flight at most: a slower disk slows the writer, never the memory.
+        let (tx, rx) = flume::bounded::<SyncJob>(2);
+        let failure = Arc::new(std::sync::Mutex::new(None));
+        let failed = failure.clone();
+        let thread = std::thread::Builder::new()
+            .name("archive-sync".into())
+            .spawn(move || {
+                for job in rx.iter() {
+                    match job.file.sync_data() {
+                        Ok(()) => job.waiting.into_iter().for_each(|d| d.done(Ok(()))),
+                        Err(source) => {
+                            let e = Arc::new(ArchiveError::Io {
+                                path: job.path,
+                                source,
+                            });
+                            for d in job.waiting {
+                                d.done(Err(NotDurable::WriteFailed(e.clone())));
+                            }
+                            if let Ok(mut f) = failed.lock() {
+                                f.get_or_insert(e);
+                            }
+                        }
+                    }
+                }
+            })
+            .map_err(ArchiveError::io(Path::new("archive sync thread")))?;
+        Ok(Syncer {
+            tx: Some(tx),
+            thread: Some(thread),
+            failure,
+        })
+    }
+
+    /// Why a sync failed, if one did.
+    fn failed(&self) -> Option<Arc<ArchiveError>> {
+        self.failure.lock().ok().and_then(|f| f.clone())
+    }
+
+    /// Hands a flushed file over (waiting while two are being synced).
+    fn sync(&self, job: SyncJob) -> Result<(), ArchiveError> {
+        match &self.tx {
+            Some(tx) => tx.send(job).map_err(|_| ArchiveError::Stopped),
+            None => Err(ArchiveError::Stopped),
+        }
+    }
+
+    /// Waits for every file handed over to be synced; the first failure, if any.
+    fn wait(&mut self) -> Result<(), ArchiveError> {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        match self.failed() {
+            Some(f) => Err(ArchiveError::Writer(f)),
+            None => Ok(()),
         }
     }
 }
@@ -298,7 +376,8 @@ impl Archive {
 struct OpenFile {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
-    sync: File,
+    /// The file's own handle, for `fsync` and its size.
+    sync: Arc<File>,
     opened: Instant,
     /// Channel ids by robot, by topic, each declared with its first message.
     channels: HashMap<String, [Option<u16>; TOPICS]>,
@@ -336,6 +415,7 @@ struct SessionWriter {
     files: Vec<PathBuf>,
     /// Durability callbacks of reports written since the last flush.
     waiting: Vec<Durable>,
+    syncer: Syncer,
     last_flush: Instant,
     dirty: bool,
     sequence: u32,
@@ -362,6 +442,7 @@ impl SessionWriter {
             index: 0,
             files: Vec::new(),
             waiting: Vec::new(),
+            syncer: Syncer::start()?,
             last_flush: Instant::now(),
             dirty: false,
             sequence: 0,
@@ -396,7 +477,7 @@ impl SessionWriter {
         if let Ok(d) = File::open(&self.config.dir) {
             let _ = d.sync_all();
         }
-        let sync = file.try_clone().map_err(ArchiveError::io(&path))?;
+        let sync = Arc::new(file.try_clone().map_err(ArchiveError::io(&path))?);
         let mut writer = write_options()
             .create(BufWriter::with_capacity(FILE_BUFFER, file))
             .map_err(ArchiveError::mcap(&path))?;
@@ -706,9 +787,13 @@ impl SessionWriter {
         self.write(channel, ns, &path.cdr)
     }
 
-    /// Closes the current chunk, writes it out, `fsync`s, then tells the waiting reports.
+    /// Closes the current chunk and writes it out, then hands the file to the [`Syncer`] with
+    /// the waiting reports, told once it is `fsync`ed. Fails if an earlier sync did.
     fn flush(&mut self) -> Result<(), ArchiveError> {
         self.last_flush = Instant::now();
+        if let Some(f) = self.syncer.failed() {
+            return Err(ArchiveError::Writer(f));
+        }
         if !self.dirty {
             return Ok(());
         }
@@ -716,9 +801,11 @@ impl SessionWriter {
             file.writer
                 .flush()
                 .map_err(ArchiveError::mcap(&file.path))?;
-            file.sync
-                .sync_data()
-                .map_err(ArchiveError::io(&file.path))?;
+            self.syncer.sync(SyncJob {
+                file: file.sync.clone(),
+                path: file.path.clone(),
+                waiting: std::mem::take(&mut self.waiting),
+            })?;
         }
         self.dirty = false;
         for durable in self.waiting.drain(..) {
@@ -761,7 +848,10 @@ impl SessionWriter {
     /// they are not durable, the failure is recorded for [`Archive::failure`], and the queue is
     /// dropped (each queued report's callback then says the archive stopped).
     fn run(&mut self, rx: flume::Receiver<Cmd>) -> Result<Vec<PathBuf>, ArchiveError> {
-        let failure = match self.write_all(&rx) {
+        let written = self.write_all(&rx);
+        // Every file handed over synced, every callback told, before the files are returned.
+        let synced = self.syncer.wait();
+        let failure = match written.and_then(|files| synced.map(|()| files)) {
             Ok(files) => return Ok(files),
             Err(e) => Arc::new(e),
         };
