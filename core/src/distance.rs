@@ -266,7 +266,12 @@ fn transform_with<B: Below, T: Copy + Sync>(
     };
     let column_bands = threads.min(width / MIN_BAND_COLUMNS).max(1);
     let band_width = width.div_ceil(column_bands);
-    let band_rows = height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1);
+    // On one thread, one band: each band costs its own row solver.
+    let band_rows = if parallel {
+        height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1)
+    } else {
+        height
+    };
     // Step 1, one task per band of columns.
     let column_band = |b: usize| {
         let columns = b * band_width..((b + 1) * band_width).min(width);
