@@ -1090,15 +1090,24 @@ mod tests {
         assert_eq!((c.records.len(), c.other_messages), (7, 0));
     }
 
+    /// An archive in `dir` whose queue has room for `room(bytes of a batch)` bytes of live
+    /// records, with a batch of four records and its CDR.
+    fn archive_with_room(
+        dir: &std::path::Path,
+        room: impl Fn(usize) -> usize,
+    ) -> (Archive, SampleBatch, Vec<u8>) {
+        let b = batch("bot1", "r1", 0, 4);
+        let cdr = record_batch::encode(&b).unwrap();
+        let mut config = ArchiveConfig::new(dir, "bytes");
+        config.queued_bytes = room(cdr.len());
+        (Archive::start(config).unwrap(), b, cdr)
+    }
+
     #[test]
     fn live_records_past_the_queues_bytes_are_dropped_and_counted_and_the_report_still_comes() {
         let dir = tempfile::tempdir().unwrap();
-        let b = batch("bot1", "r1", 0, 4);
-        let cdr = record_batch::encode(&b).unwrap();
-        let mut config = ArchiveConfig::new(dir.path(), "bytes");
         // Room for the batch, not for its pose as well.
-        config.queued_bytes = cdr.len();
-        let archive = Archive::start(config).unwrap();
+        let (archive, b, cdr) = archive_with_room(dir.path(), |batch| batch);
         assert!(!archive.encoded_samples(&b, cdr.clone()));
         assert!(!archive.samples(&b));
         assert_eq!(
@@ -1126,12 +1135,8 @@ mod tests {
     #[test]
     fn the_queues_bytes_come_back_as_batches_are_written() {
         let dir = tempfile::tempdir().unwrap();
-        let b = batch("bot1", "r1", 0, 4);
-        let cdr = record_batch::encode(&b).unwrap();
-        let mut config = ArchiveConfig::new(dir.path(), "bytes");
         // Room for about two batches with their poses at a time.
-        config.queued_bytes = 2 * cdr.len() + 400;
-        let archive = Archive::start(config).unwrap();
+        let (archive, b, cdr) = archive_with_room(dir.path(), |batch| 2 * batch + 400);
         let mut queued = 0;
         for _ in 0..200 {
             while !archive.encoded_samples(&b, cdr.clone()) {
