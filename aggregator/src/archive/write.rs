@@ -335,30 +335,19 @@ impl Archive {
             cdr,
         };
         let bytes = b.bytes();
-        let before = self.queued.fetch_add(bytes, Ordering::AcqRel);
-        let sent = if before + bytes > self.queued_bytes {
-            Err(())
-        } else {
-            self.tx.try_send(Cmd::Samples(b, ns)).map_err(|_| ())
-        };
-        if sent.is_err() {
+        let room = self.queued.fetch_add(bytes, Ordering::AcqRel) + bytes <= self.queued_bytes;
+        if !room || self.tx.try_send(Cmd::Samples(b, ns)).is_err() {
             self.queued.fetch_sub(bytes, Ordering::AcqRel);
+            self.counters
+                .records_dropped
+                .fetch_add(n, Ordering::Relaxed);
+            return false;
         }
-        match sent {
-            Ok(()) => {
-                // The path holds the poses of the records archived, and only theirs.
-                if let Ok(mut trails) = self.trails.lock() {
-                    trails.batch(batch);
-                }
-                true
-            }
-            Err(_) => {
-                self.counters
-                    .records_dropped
-                    .fetch_add(n, Ordering::Relaxed);
-                false
-            }
+        // The path holds the poses of the records archived, and only theirs.
+        if let Ok(mut trails) = self.trails.lock() {
+            trails.batch(batch);
         }
+        true
     }
 
     /// Finishes the session: the statistics as metadata, the last file's summary. Returns
@@ -1045,11 +1034,7 @@ mod tests {
         let sent = record_batch::encode(&b0).unwrap();
         assert!(archive.encoded_samples(&b0, sent.clone()));
         assert!(archive.samples(&b1));
-        let (tx, rx) = std::sync::mpsc::channel();
-        archive
-            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
-            .unwrap();
-        assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        assert_eq!(report_on_disk(&archive, report("bot1", "r1")), Ok(()));
         let files = archive.finish(None).unwrap();
         let after = now_ns();
         let bytes = std::fs::read(&files[0]).unwrap();
@@ -1090,6 +1075,15 @@ mod tests {
         assert_eq!((c.records.len(), c.other_messages), (7, 0));
     }
 
+    /// Queues `r` and waits for its durability callback.
+    fn report_on_disk(archive: &Archive, r: RunReport) -> Result<(), NotDurable> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        archive
+            .report(r, Box::new(move |result| tx.send(result).unwrap()))
+            .unwrap();
+        rx.recv_timeout(Duration::from_secs(5)).unwrap()
+    }
+
     /// An archive in `dir` whose queue has room for `room(bytes of a batch)` bytes of live
     /// records, with a batch of four records and its CDR.
     fn archive_with_room(
@@ -1114,11 +1108,7 @@ mod tests {
             archive.counters().records_dropped.load(Ordering::Relaxed),
             8
         );
-        let (tx, rx) = std::sync::mpsc::channel();
-        archive
-            .report(report("bot1", "r1"), Box::new(move |r| tx.send(r).unwrap()))
-            .unwrap();
-        assert_eq!(rx.recv_timeout(Duration::from_secs(5)).unwrap(), Ok(()));
+        assert_eq!(report_on_disk(&archive, report("bot1", "r1")), Ok(()));
         let files = archive.finish(None).unwrap();
         let c = read_archive(&files[0]).unwrap();
         // The report, without a path: the path holds only records that were archived.
