@@ -9,13 +9,17 @@
 //! `DIST_L2` with `DIST_MASK_PRECISE` compute.
 //!
 //! How it is fast (see `transform` and `RowSolver`; `benches/distance.rs` measures it):
-//! - the column distances come from one sweep up (stored, as u16 when they fit) and one sweep
-//!   down fused into the row step, so the grid is read twice and no mask is built;
+//! - the grid is solved in bands of rows whose column distances stay in a core's cache: per
+//!   band one sweep up (stored, as u16 when they fit) and one sweep down fused into the row
+//!   step, so the grid's cells are read twice, a large grid's three times, and no mask is
+//!   built;
 //! - the row step looks near first: most cells of a map are within a few cells of an obstacle,
 //!   and a vectorised pass over the 8 cells on each side settles them exactly; the others go
 //!   on outwards, and rows far from everything take the lower envelope of parabolas, linear
 //!   in the row whatever the distances;
-//! - every step is parallel over the cores, in bands of columns or of rows.
+//! - the loops are written for the compiler to vectorise, and compiled twice: for the
+//!   baseline instruction set and for AVX2, chosen at run time (the same values either way);
+//! - a large grid's bands are solved in parallel over the cores.
 //!
 //! Sampling is cubic convolution with a = -0.5 (Catmull-Rom, as Ceres' `BiCubicInterpolator`)
 //! over the 4 x 4 cells around the point, indices clamped at the border, the result clamped
@@ -38,7 +42,7 @@
 use rayon::prelude::*;
 
 use crate::geometry::Point2;
-use crate::map::{GridGeometry, OccupancyGrid, UnknownCells};
+use crate::map::{GridGeometry, OccupancyGrid, UnknownCells, OCCUPIED, UNKNOWN};
 
 /// Marks "no obstacle in this column" in the column pass.
 const NONE: u32 = u32::MAX;
@@ -58,12 +62,20 @@ impl DistanceField {
     /// The field of an occupancy grid: obstacles are cells of value 100, and unknown cells too
     /// if `unknown` says so.
     pub fn from_grid(grid: &OccupancyGrid, unknown: UnknownCells) -> DistanceField {
-        DistanceField::from_cells(grid.geometry, &grid.data, |v| unknown.is_obstacle(v))
+        // One plain comparison per cell, without a branch, for the loops to vectorise.
+        match unknown {
+            UnknownCells::Free => {
+                DistanceField::from_cells(grid.geometry, &grid.data, |v| v == OCCUPIED)
+            }
+            UnknownCells::Obstacle => DistanceField::from_cells(grid.geometry, &grid.data, |v| {
+                (v == OCCUPIED) | (v == UNKNOWN)
+            }),
+        }
     }
 
     /// The field of a costmap: obstacles are cells of cost at least `lethal`.
     pub fn from_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
-        DistanceField::from_cells(grid.geometry, &grid.data, |v| v >= lethal)
+        DistanceField::from_cells(grid.geometry, &grid.data, move |v| v >= lethal)
     }
 
     /// The field of an obstacle mask (row-major from the bottom row, `geometry.cells()` long).
@@ -85,8 +97,10 @@ impl DistanceField {
         let (w, h) = (geometry.width as usize, geometry.height as usize);
         assert_eq!(cells.len(), w * h, "mask does not match the geometry");
         let res = geometry.resolution;
-        let metres =
-            transform(w, h, cells, obstacle, |d2| (d2.sqrt() * res) as f32).unwrap_or_default();
+        let metres = transform(Isa::detect(), w, h, cells, obstacle, |d2| {
+            (d2.sqrt() * res) as f32
+        })
+        .unwrap_or_default();
         DistanceField {
             geometry,
             metres,
@@ -168,24 +182,49 @@ fn catmull_rom(p: [f64; 4], t: f64) -> f64 {
 /// cell the squared distance from its centre to the nearest obstacle cell's centre;
 /// `f32::INFINITY` everywhere if there is no obstacle. `mask` is row-major, `width` a row.
 pub fn squared_edt(width: usize, height: usize, mask: &[bool]) -> Vec<f32> {
-    transform(width, height, mask, |m| m, |d2| d2 as f32)
+    transform(Isa::detect(), width, height, mask, |m| m, |d2| d2 as f32)
         .unwrap_or_else(|| vec![f32::INFINITY; width * height])
+}
+
+/// The instruction set the transform's loops are compiled for, chosen once per transform
+/// from what the processor has: the same code either way, so both give the same values
+/// (tests run both against brute force).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    /// What every processor of the target runs (SSE2 on x86-64).
+    Baseline,
+    /// x86-64 with AVX2: twice the lanes.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Isa {
+    fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Isa::Avx2;
+        }
+        Isa::Baseline
+    }
 }
 
 /// The distance transform of `cells` (row-major, `width` a row), the obstacles those for
 /// which `obstacle` holds, with each cell's squared distance (cells²) mapped through `value`
 /// on its way out; `None` if there is no obstacle.
 ///
-/// Three steps, each parallel over the cores:
-/// 1. *Below*, per band of columns: the distance from each cell to the nearest obstacle at or
-///    below it in its column, one row after the other (u16 when the grid is at most 65 535
-///    rows high, which halves the memory traffic), noting each band of rows' lowest obstacles,
-///    from which the distance to the nearest obstacle above each band of rows follows.
-/// 2. *Column distance*: each band of rows is swept from its top row down; the distance to
-///    the nearest obstacle above is carried from row to row, and `g`, the distance to the
-///    nearest obstacle of the column, is the smaller of the two.
-/// 3. *Row*: the squared distance is `min_p (q - p)² + g(p)²` along the row, by [`RowSolver`].
+/// The grid is cut into bands of rows small enough that a band's column distances stay in a
+/// core's cache, each band solved on its own (in parallel on a large grid):
+/// 1. *Edges*, per band: each column's lowest and highest obstacle in the band, from which
+///    follow, band after band, the distances into each band from the obstacles below and
+///    above it.
+/// 2. *Column distance*, per band: one sweep up stores the distance from each cell to the
+///    nearest obstacle at or below it in its column (u16 when the grid is at most 65 535
+///    rows high); one sweep down carries the distance to the nearest obstacle above, and
+///    `g`, the distance to the nearest obstacle of the column, is the smaller of the two.
+/// 3. *Row*, in the sweep down: the squared distance is `min_p (q - p)² + g(p)²` along the
+///    row, by [`RowSolver`].
 fn transform<T: Copy + Sync>(
+    isa: Isa,
     width: usize,
     height: usize,
     cells: &[T],
@@ -197,30 +236,45 @@ fn transform<T: Copy + Sync>(
         return None;
     }
     if height <= usize::from(u16::MAX) {
-        transform_with::<u16, T>(width, height, cells, &obstacle, &value)
+        transform_with::<u16, T>(isa, width, height, cells, &obstacle, &value)
     } else {
-        transform_with::<u32, T>(width, height, cells, &obstacle, &value)
+        transform_with::<u32, T>(isa, width, height, cells, &obstacle, &value)
     }
 }
 
-/// A distance to the nearest obstacle below, as the first step stores it.
-trait Below: Copy + Send + Sync + Default + Eq {
-    /// No obstacle at or below (the largest value).
+/// A distance along a column, in rows, as the column step stores it.
+trait Below: Copy + Send + Sync + Eq + Ord + std::fmt::Debug {
+    /// No obstacle (the largest value).
     const NONE: Self;
-    /// One row further from the obstacle; `NONE` stays `NONE`.
-    fn next(self) -> Self;
+    /// At an obstacle.
+    const ZERO: Self;
+    /// `rows` rows further from the obstacle; `NONE` stays `NONE`.
+    fn add(self, rows: usize) -> Self;
+    /// A distance of `rows` rows (less than the grid's height).
+    fn rows(rows: usize) -> Self;
     /// As a `u32`, `NONE` as [`NONE`].
     fn get(self) -> u32;
+    /// The square of the distance clamped at [`CLAMP`], for the vectorised passes.
+    fn clamped_square(self) -> i16;
+    /// `self` if `keep`, else `NONE`, by a bit mask (a branch would keep loops scalar).
+    fn or_none(self, keep: bool) -> Self;
+    /// `self` if `keep`, else `ZERO`, by a bit mask.
+    fn or_zero(self, keep: bool) -> Self;
 }
 
 impl Below for u16 {
     const NONE: u16 = u16::MAX;
-    #[inline]
-    fn next(self) -> u16 {
+    const ZERO: u16 = 0;
+    #[inline(always)]
+    fn add(self, rows: usize) -> u16 {
         // At most 65 535 rows: real distances stay below u16::MAX.
-        self.saturating_add(1)
+        self.saturating_add(rows.min(usize::from(u16::MAX)) as u16)
     }
-    #[inline]
+    #[inline(always)]
+    fn rows(rows: usize) -> u16 {
+        rows as u16
+    }
+    #[inline(always)]
     fn get(self) -> u32 {
         if self == u16::MAX {
             NONE
@@ -228,28 +282,72 @@ impl Below for u16 {
             u32::from(self)
         }
     }
+    #[inline(always)]
+    fn clamped_square(self) -> i16 {
+        let c = self.min(CLAMP as u16) as i16;
+        c * c
+    }
+    #[inline(always)]
+    fn or_none(self, keep: bool) -> u16 {
+        self | !u16::from(keep).wrapping_neg()
+    }
+    #[inline(always)]
+    fn or_zero(self, keep: bool) -> u16 {
+        self & u16::from(keep).wrapping_neg()
+    }
 }
 
 impl Below for u32 {
     const NONE: u32 = NONE;
-    #[inline]
-    fn next(self) -> u32 {
-        self.saturating_add(1)
+    const ZERO: u32 = 0;
+    #[inline(always)]
+    fn add(self, rows: usize) -> u32 {
+        self.saturating_add(rows.min(NONE as usize) as u32)
     }
-    #[inline]
+    #[inline(always)]
+    fn rows(rows: usize) -> u32 {
+        rows as u32
+    }
+    #[inline(always)]
     fn get(self) -> u32 {
         self
+    }
+    #[inline(always)]
+    fn clamped_square(self) -> i16 {
+        let c = self.min(CLAMP) as i16;
+        c * c
+    }
+    #[inline(always)]
+    fn or_none(self, keep: bool) -> u32 {
+        self | !u32::from(keep).wrapping_neg()
+    }
+    #[inline(always)]
+    fn or_zero(self, keep: bool) -> u32 {
+        self & u32::from(keep).wrapping_neg()
     }
 }
 
 /// Grids of fewer cells are transformed on the calling thread alone.
 const MIN_PARALLEL_CELLS: usize = 1 << 18;
-/// Columns of at least this many cells go to a band of their own in the first step.
-const MIN_BAND_COLUMNS: usize = 256;
-/// Bands of rows per thread in the second and third steps, for balance.
+/// A band of rows holds at most this many bytes of column distances: about half a core's L2
+/// cache, so that the sweep down reads what the sweep up wrote from the cache.
+const BAND_BYTES: usize = 1 << 18;
+/// Bands of rows per thread at least, for balance.
 const ROW_BANDS_PER_THREAD: usize = 4;
 
+/// How many rows each band of a `width` x `height` grid holds (the last may hold fewer).
+fn band_rows<B: Below>(width: usize, height: usize, threads: usize) -> usize {
+    let fit = BAND_BYTES / (width * std::mem::size_of::<B>()).max(1);
+    let balance = if threads > 1 {
+        height.div_ceil(threads * ROW_BANDS_PER_THREAD)
+    } else {
+        height
+    };
+    fit.min(balance).clamp(1, height)
+}
+
 fn transform_with<B: Below, T: Copy + Sync>(
+    isa: Isa,
     width: usize,
     height: usize,
     cells: &[T],
@@ -264,124 +362,284 @@ fn transform_with<B: Below, T: Copy + Sync>(
     } else {
         1
     };
-    let column_bands = threads.min(width / MIN_BAND_COLUMNS).max(1);
-    let band_width = width.div_ceil(column_bands);
-    // On one thread, one band: each band costs its own row solver.
-    let band_rows = if parallel {
-        height.div_ceil(threads * ROW_BANDS_PER_THREAD).max(1)
-    } else {
-        height
-    };
-    // Step 1, one task per band of columns.
-    let column_band = |b: usize| {
-        let columns = b * band_width..((b + 1) * band_width).min(width);
-        below_pass::<B, T>(width, height, columns, band_rows, cells, obstacle)
-    };
-    let column_count = width.div_ceil(band_width);
-    let columns: Vec<(Vec<B>, Vec<Vec<u32>>)> = if parallel {
-        (0..column_count).into_par_iter().map(column_band).collect()
-    } else {
-        (0..column_count).map(column_band).collect()
-    };
-    // The distance from the row above each band of rows to the nearest obstacle at or above
-    // it, band after band from the top: a band with an obstacle in a column starts that
-    // column's distance again from its lowest obstacle.
+    let band_rows = band_rows::<B>(width, height, threads);
     let bands = height.div_ceil(band_rows);
-    let mut tops = vec![Vec::new(); bands];
-    let mut above = vec![NONE; width];
-    let mut any = false;
-    for (band, top) in tops.iter_mut().enumerate().rev() {
-        *top = above.clone();
-        let rows = (((band + 1) * band_rows).min(height) - band * band_rows) as u32;
-        let mut i0 = 0;
-        for (_, lowest) in &columns {
-            let lowest = &lowest[band];
-            for (a, &l) in above[i0..i0 + lowest.len()].iter_mut().zip(lowest) {
-                any |= l != NONE;
-                *a = if l != NONE { l } else { a.saturating_add(rows) };
-            }
-            i0 += lowest.len();
-        }
-    }
-    if !any {
-        return None;
-    }
-    let below: Vec<Vec<B>> = columns.into_iter().map(|(below, _)| below).collect();
-    let mut out = vec![0.0_f32; width * height];
-    let band = |(band, (out, mut above)): (usize, (&mut [f32], Vec<u32>))| {
-        let mut solver = RowSolver::new(width, value);
-        let mut g = vec![0_u32; width];
-        let j0 = band * band_rows;
-        for (r, out_row) in out.chunks_mut(width).enumerate().rev() {
-            let j = j0 + r;
-            let row = &cells[j * width..(j + 1) * width];
-            for (a, &c) in above.iter_mut().zip(row) {
-                *a = if obstacle(c) { 0 } else { a.saturating_add(1) };
-            }
-            let mut i0 = 0;
-            for column in &below {
-                let n = column.len() / height;
-                let seg = &column[j * n..(j + 1) * n];
-                for ((g, &b), &a) in g[i0..].iter_mut().zip(seg).zip(&above[i0..]) {
-                    *g = b.get().min(a);
-                }
-                i0 += n;
-            }
-            solver.row(&g, out_row, value);
-        }
-    };
-    if parallel {
-        out.par_chunks_mut(band_rows * width)
-            .zip(tops)
-            .enumerate()
-            .for_each(band);
+    let band_cells = band_rows * width;
+    // Step 1: the distances into each band from the obstacles below (`from_below`) and above
+    // (`from_above`) it, each `width` per band. One band has no neighbour.
+    let (from_below, from_above) = if bands == 1 {
+        (vec![B::NONE; width], vec![B::NONE; width])
     } else {
-        out.chunks_mut(band_rows * width)
-            .zip(tops)
+        let mut edges = vec![B::NONE; 2 * bands * width];
+        let edge = |(band, edges): (usize, &mut [B])| {
+            let cells = &cells[band * band_cells..((band + 1) * band_cells).min(cells.len())];
+            let (low, high) = edges.split_at_mut(width);
+            band_edges_on(isa, width, cells, low, high, obstacle);
+        };
+        if parallel {
+            edges.par_chunks_mut(2 * width).enumerate().for_each(edge);
+        } else {
+            edges.chunks_mut(2 * width).enumerate().for_each(edge);
+        }
+        if edges
+            .chunks(2 * width)
+            .all(|e| e[..width].iter().all(|&l| l == B::NONE))
+        {
+            return None;
+        }
+        let rows = |band: usize| ((band + 1) * band_rows).min(height) - band * band_rows;
+        let mut from_below = vec![B::NONE; bands * width];
+        let mut from_above = vec![B::NONE; bands * width];
+        for band in 1..bands {
+            let (done, next) = from_below.split_at_mut(band * width);
+            let under = &done[(band - 1) * width..];
+            let high = &edges[(2 * band - 1) * width..2 * band * width];
+            let n = rows(band - 1);
+            for ((f, &u), &h) in next[..width].iter_mut().zip(under).zip(high) {
+                *f = if h != B::ZERO {
+                    B::rows(n + 1 - h.get() as usize)
+                } else {
+                    u.add(n)
+                };
+            }
+        }
+        for band in (0..bands - 1).rev() {
+            let (next, done) = from_above.split_at_mut((band + 1) * width);
+            let over = &done[..width];
+            let low = &edges[2 * (band + 1) * width..(2 * band + 3) * width];
+            let n = rows(band + 1);
+            for ((f, &o), &l) in next[band * width..].iter_mut().zip(over).zip(low) {
+                *f = if l != B::NONE { l.add(1) } else { o.add(n) };
+            }
+        }
+        (from_below, from_above)
+    };
+    let mut out = field_buffer(width * height);
+    let new_scratch = || BandScratch::<B>::new(width, band_rows, value);
+    let band = |scratch: &mut BandScratch<B>, (band, out): (usize, &mut [f32])| {
+        let cells = &cells[band * band_cells..band * band_cells + out.len()];
+        let from_below = &from_below[band * width..(band + 1) * width];
+        let from_above = &from_above[band * width..(band + 1) * width];
+        solve_band_on(
+            isa, width, cells, from_below, from_above, out, scratch, obstacle, value,
+        )
+    };
+    let any = if parallel {
+        out.par_chunks_mut(band_cells)
             .enumerate()
-            .for_each(band);
-    }
-    Some(out)
+            .map_init(new_scratch, band)
+            .reduce(|| false, |a, b| a | b)
+    } else {
+        let mut scratch = new_scratch();
+        out.chunks_mut(band_cells)
+            .enumerate()
+            .fold(false, |any, b| band(&mut scratch, b) | any)
+    };
+    any.then_some(out)
 }
 
-/// Step 1 for the columns `columns`: per cell, the distance to the nearest obstacle at or
-/// below it in its column, row-major over the band (`columns.len()` a row); and per band of
-/// `band_rows` rows, per column, how many rows above the band's bottom row its lowest obstacle
-/// is (`NONE` if it has none there).
-fn below_pass<B: Below, T: Copy>(
-    width: usize,
-    height: usize,
-    columns: std::ops::Range<usize>,
-    band_rows: usize,
-    cells: &[T],
-    obstacle: &impl Fn(T) -> bool,
-) -> (Vec<B>, Vec<Vec<u32>>) {
-    let n = columns.len();
-    let mut lowest = vec![vec![NONE; n]; height.div_ceil(band_rows)];
-    // Zeroed memory comes from the system untouched, so only the writes below touch it.
-    let mut below = vec![B::default(); n * height];
-    for j in 0..height {
-        let row = &cells[j * width + columns.start..j * width + columns.end];
-        let (done, rest) = below.split_at_mut(j * n);
-        let here = &mut rest[..n];
-        let low = &mut lowest[j / band_rows];
-        let offset = (j % band_rows) as u32;
-        if j == 0 {
-            for ((b, l), &c) in here.iter_mut().zip(low.iter_mut()).zip(row) {
-                let o = obstacle(c);
-                *b = if o { B::default() } else { B::NONE };
-                *l = if o { (*l).min(offset) } else { *l };
-            }
-        } else {
-            let under = &done[(j - 1) * n..];
-            for (((b, l), &c), &u) in here.iter_mut().zip(low.iter_mut()).zip(row).zip(under) {
-                let o = obstacle(c);
-                *b = if o { B::default() } else { u.next() };
-                *l = if o { (*l).min(offset) } else { *l };
+/// Buffers of at least this many bytes ask the system for huge pages.
+const HUGE_PAGE_BYTES: usize = 2 << 20;
+
+/// A zeroed buffer of `cells` values for a field. A large one asks Linux for transparent
+/// huge pages: a 4000 x 4000 field is 64 MB, 16 000 page faults in pages of 4 KiB, and the
+/// kernel spent a third of the transform's time in them; in huge pages it is 32. Only advice:
+/// where the system does not give them, the buffer is the same.
+fn field_buffer(cells: usize) -> Vec<f32> {
+    let buffer = vec![0.0_f32; cells];
+    #[cfg(target_os = "linux")]
+    {
+        let start = buffer.as_ptr() as usize;
+        let end = start + std::mem::size_of_val(buffer.as_slice());
+        let (from, to) = (
+            start.next_multiple_of(HUGE_PAGE_BYTES),
+            end & !(HUGE_PAGE_BYTES - 1),
+        );
+        if to > from {
+            // SAFETY: advice on pages of memory this function owns, not yet written (calloc
+            // leaves a large buffer's pages untouched); the advice changes no value.
+            unsafe {
+                libc::madvise(from as *mut libc::c_void, to - from, libc::MADV_HUGEPAGE);
             }
         }
     }
-    (below, lowest)
+    buffer
+}
+
+/// [`band_edges`] compiled for `isa`.
+fn band_edges_on<B: Below, T: Copy>(
+    isa: Isa,
+    width: usize,
+    cells: &[T],
+    low: &mut [B],
+    high: &mut [B],
+    obstacle: &impl Fn(T) -> bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        /// # Safety
+        /// Only on a processor with AVX2.
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<B: Below, T: Copy>(
+            width: usize,
+            cells: &[T],
+            low: &mut [B],
+            high: &mut [B],
+            obstacle: &impl Fn(T) -> bool,
+        ) {
+            band_edges(width, cells, low, high, obstacle)
+        }
+        if isa == Isa::Avx2 {
+            // SAFETY: `Isa::Avx2` is chosen only where the processor has AVX2.
+            return unsafe { avx2(width, cells, low, high, obstacle) };
+        }
+    }
+    band_edges(width, cells, low, high, obstacle)
+}
+
+/// [`solve_band`] compiled for `isa`.
+#[allow(clippy::too_many_arguments)]
+fn solve_band_on<B: Below, T: Copy>(
+    isa: Isa,
+    width: usize,
+    cells: &[T],
+    from_below: &[B],
+    from_above: &[B],
+    out: &mut [f32],
+    scratch: &mut BandScratch<B>,
+    obstacle: &impl Fn(T) -> bool,
+    value: &impl Fn(f64) -> f32,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        /// # Safety
+        /// Only on a processor with AVX2.
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn avx2<B: Below, T: Copy>(
+            width: usize,
+            cells: &[T],
+            from_below: &[B],
+            from_above: &[B],
+            out: &mut [f32],
+            scratch: &mut BandScratch<B>,
+            obstacle: &impl Fn(T) -> bool,
+            value: &impl Fn(f64) -> f32,
+        ) -> bool {
+            solve_band(
+                width, cells, from_below, from_above, out, scratch, obstacle, value,
+            )
+        }
+        if isa == Isa::Avx2 {
+            // SAFETY: `Isa::Avx2` is chosen only where the processor has AVX2.
+            return unsafe {
+                avx2(
+                    width, cells, from_below, from_above, out, scratch, obstacle, value,
+                )
+            };
+        }
+    }
+    solve_band(
+        width, cells, from_below, from_above, out, scratch, obstacle, value,
+    )
+}
+
+/// Step 1 for one band (`cells`, whole rows of `width`): per column, how many rows above the
+/// band's bottom row its lowest obstacle is (`low`, `NONE` if none), and one more than that
+/// for its highest (`high`, 0 if none): a minimum and a maximum, for the loop to vectorise.
+#[inline(always)]
+fn band_edges<B: Below, T: Copy>(
+    width: usize,
+    cells: &[T],
+    low: &mut [B],
+    high: &mut [B],
+    obstacle: &impl Fn(T) -> bool,
+) {
+    low.fill(B::NONE);
+    high.fill(B::ZERO);
+    for (r, row) in cells.chunks_exact(width).enumerate() {
+        let (r, r1) = (B::rows(r), B::rows(r + 1));
+        for ((l, h), &c) in low.iter_mut().zip(high.iter_mut()).zip(row) {
+            let o = obstacle(c);
+            *l = (*l).min(r.or_none(o));
+            *h = (*h).max(r1.or_zero(o));
+        }
+    }
+}
+
+/// What one thread reuses from band to band.
+struct BandScratch<B> {
+    /// The sweep up's distances to the obstacles below, the band's rows.
+    below: Vec<B>,
+    /// The sweep down's distance to the obstacles above, for the row below.
+    above: Vec<B>,
+    /// The column distances of the row being solved.
+    g: Vec<B>,
+    solver: RowSolver,
+}
+
+impl<B: Below> BandScratch<B> {
+    fn new(width: usize, band_rows: usize, value: &impl Fn(f64) -> f32) -> BandScratch<B> {
+        BandScratch {
+            below: vec![B::NONE; width * band_rows],
+            above: vec![B::NONE; width],
+            g: vec![B::NONE; width],
+            solver: RowSolver::new(width, value),
+        }
+    }
+}
+
+/// Steps 2 and 3 for one band (`cells` and `out`, whole rows of `width`), given the distances
+/// into it from the obstacles below and above; whether any column has an obstacle at or
+/// below the band's top row (for the top band: whether the grid has one).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn solve_band<B: Below, T: Copy>(
+    width: usize,
+    cells: &[T],
+    from_below: &[B],
+    from_above: &[B],
+    out: &mut [f32],
+    scratch: &mut BandScratch<B>,
+    obstacle: &impl Fn(T) -> bool,
+    value: &impl Fn(f64) -> f32,
+) -> bool {
+    let rows = out.len() / width;
+    let below = &mut scratch.below[..rows * width];
+    // The sweep up: an obstacle is at 0, any other cell one further than the cell under it
+    // (`from_below` is already one further than the row under the band).
+    for (r, row) in cells.chunks_exact(width).enumerate() {
+        let (done, rest) = below.split_at_mut(r * width);
+        let here = &mut rest[..width];
+        if r == 0 {
+            for ((b, &u), &c) in here.iter_mut().zip(from_below).zip(row) {
+                *b = if obstacle(c) { B::ZERO } else { u };
+            }
+        } else {
+            let under = &done[(r - 1) * width..];
+            for ((b, &u), &c) in here.iter_mut().zip(under).zip(row) {
+                *b = if obstacle(c) { B::ZERO } else { u.add(1) };
+            }
+        }
+    }
+    // Whether a column has an obstacle at or below the band's top row.
+    let any = below[(rows - 1) * width..].iter().any(|&b| b != B::NONE);
+    // The sweep down: `above` is the distance to the nearest obstacle at or above the row,
+    // unless the row's cell is one (`below` is 0 there).
+    let (above, g, solver) = (&mut scratch.above, &mut scratch.g, &mut scratch.solver);
+    above.copy_from_slice(from_above);
+    for (here, out) in below
+        .chunks_exact(width)
+        .zip(out.chunks_exact_mut(width))
+        .rev()
+    {
+        for ((g, a), &b) in g.iter_mut().zip(above.iter_mut()).zip(here) {
+            *g = b.min(*a);
+            *a = if b == B::ZERO { B::ZERO } else { *a }.add(1);
+        }
+        solver.row(g, out, value);
+    }
+    any
 }
 
 /// Offsets the row solver's first pass looks at on each side.
@@ -394,33 +652,17 @@ const CLAMP: u32 = 178;
 const FAR: usize = 64;
 
 /// `best[q] = min(best[q], d² + near[MID + q ± d])` for the offsets `d`: the vectorised
-/// passes of [`RowSolver`], in AVX2's 16 lanes where the processor has them.
+/// passes of [`RowSolver`], in as many i16 lanes as the instruction set has.
+#[inline(always)]
 fn near_pass(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
-    #[inline(always)]
-    fn body(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
-        let n = best.len();
-        for d in offsets {
-            let dd = (d * d) as i16;
-            let (left, right) = (&near[MID - d..MID - d + n], &near[MID + d..MID + d + n]);
-            for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
-                *b = (*b).min(l.min(r) + dd);
-            }
+    let n = best.len();
+    for d in offsets {
+        let dd = (d * d) as i16;
+        let (left, right) = (&near[MID - d..MID - d + n], &near[MID + d..MID + d + n]);
+        for ((b, &l), &r) in best.iter_mut().zip(left).zip(right) {
+            *b = (*b).min(l.min(r) + dd);
         }
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        /// # Safety
-        /// Only on a processor with AVX2.
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2(near: &[i16], best: &mut [i16], offsets: std::ops::RangeInclusive<usize>) {
-            body(near, best, offsets)
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the processor has AVX2, just checked.
-            return unsafe { avx2(near, best, offsets) };
-        }
-    }
-    body(near, best, offsets)
 }
 
 /// The row step: for each cell `q` of a row, `min_p (q - p)² + g(p)²`, exactly.
@@ -457,14 +699,15 @@ impl RowSolver {
             near: vec![0; width + 2 * MID],
             best: vec![0; width],
             exact: vec![0; width + 2 * FAR + 2],
-            pending: Vec::with_capacity(width / 8 + 1),
+            pending: Vec::with_capacity(width),
             envelope_row: vec![0.0; width],
             envelope: RowScratch::new(width),
             envelope_rows_left: 0,
         }
     }
 
-    fn row(&mut self, g: &[u32], out: &mut [f32], value: &impl Fn(f64) -> f32) {
+    #[inline(always)]
+    fn row<B: Below>(&mut self, g: &[B], out: &mut [f32], value: &impl Fn(f64) -> f32) {
         let n = g.len();
         if self.envelope_rows_left > 0 {
             self.envelope_rows_left -= 1;
@@ -477,8 +720,7 @@ impl RowSolver {
         near[..MID].fill(PADDING);
         near[MID + n..].fill(PADDING);
         for (f, &g) in near[MID..MID + n].iter_mut().zip(g) {
-            let c = g.min(CLAMP) as i16;
-            *f = c * c;
+            *f = g.clamped_square();
         }
         let best = &mut self.best[..n];
         best.copy_from_slice(&near[MID..MID + n]);
@@ -489,41 +731,57 @@ impl RowSolver {
         let left_over = |best: &[i16], exact: i16| best.iter().filter(|&&b| b > exact).count();
         pass(best, 1..=NEAR);
         let mut exact_below = ((NEAR + 1) * (NEAR + 1)) as i16;
-        if left_over(best, exact_below) > n / 8 {
+        let mut left = left_over(best, exact_below);
+        if left > n / 8 {
             pass(best, NEAR + 1..=MID);
             exact_below = ((MID + 1) * (MID + 1)) as i16;
-            if left_over(best, exact_below) > n / 8 {
+            left = left_over(best, exact_below);
+            if left > n / 8 {
                 self.envelope.row(g, out, value);
                 self.envelope_rows_left = 7;
                 return;
             }
         }
-        // Every cell from the table (those left over are written again below), then the ones
-        // left over: two loops without a branch to mispredict.
-        let last = self.values.len() - 1;
+        // Every cell from the table (those left over are written again below).
+        let values = &self.values[..];
+        let last = values.len() - 1;
         for (o, &b) in out.iter_mut().zip(best.iter()) {
-            *o = self.values[usize::from(b.unsigned_abs()).min(last)];
+            *o = values[usize::from(b as u16).min(last)];
         }
-        self.pending.clear();
-        self.pending.extend(
-            (0..n as u32)
-                .zip(best.iter())
+        if left == 0 {
+            return;
+        }
+        // The cells left over, found 16 at a time by a bit mask.
+        let pending = &mut self.pending;
+        pending.clear();
+        let mut chunks = best.chunks_exact(16);
+        for (c, chunk) in chunks.by_ref().enumerate() {
+            let mut mask = 0_u32;
+            for (k, &b) in chunk.iter().enumerate() {
+                mask |= u32::from(b > exact_below) << k;
+            }
+            while mask != 0 {
+                pending.push((c * 16) as u32 + mask.trailing_zeros());
+                mask &= mask - 1;
+            }
+        }
+        let tail = n - chunks.remainder().len();
+        pending.extend(
+            (tail as u32..n as u32)
+                .zip(chunks.remainder())
                 .filter(|&(_, &b)| b > exact_below)
                 .map(|(q, _)| q),
         );
-        if self.pending.is_empty() {
-            return;
-        }
         // Step 2, exact: u64 sums of squares; no obstacle is a value no sum reaches.
         const PAD: usize = FAR + 1;
         let exact = &mut self.exact[..n + 2 * PAD];
         exact[..PAD].fill(u64::MAX / 4);
         exact[PAD + n..].fill(u64::MAX / 4);
         for (f, &g) in exact[PAD..PAD + n].iter_mut().zip(g) {
-            *f = if g == NONE {
+            *f = if g == B::NONE {
                 u64::MAX / 4
             } else {
-                u64::from(g) * u64::from(g)
+                u64::from(g.get()) * u64::from(g.get())
             };
         }
         let mut envelope_done = false;
@@ -571,13 +829,13 @@ impl RowScratch {
 
     /// The 1-D squared distance transform of f(q) = g(q)² along one row (Felzenszwalb &
     /// Huttenlocher, algorithm DT(f)); cells with `g = NONE` carry no parabola.
-    fn row(&mut self, g: &[u32], out: &mut [f32], value: &impl Fn(f64) -> f32) {
+    fn row<B: Below>(&mut self, g: &[B], out: &mut [f32], value: &impl Fn(f64) -> f32) {
         let n = g.len();
         for (f, &g) in self.f.iter_mut().zip(g) {
-            *f = if g == NONE {
+            *f = if g == B::NONE {
                 f64::INFINITY
             } else {
-                (g as f64) * (g as f64)
+                f64::from(g.get()) * f64::from(g.get())
             };
         }
         let (v, z, f) = (&mut self.v, &mut self.z, &self.f);
@@ -666,17 +924,46 @@ mod tests {
         assert_equals_brute_force(7, &shapes, &[0.0, 0.01, 0.05, 0.3, 0.9, 1.0]);
     }
 
-    /// The transform of random masks of each shape and density equals brute force.
+    /// Every instruction set this processor runs.
+    fn isas() -> Vec<Isa> {
+        let mut isas = vec![Isa::Baseline];
+        if Isa::detect() != Isa::Baseline {
+            isas.push(Isa::detect());
+        }
+        isas
+    }
+
+    /// The transform of random masks of each shape and density equals brute force, with
+    /// every instruction set the processor runs.
     fn assert_equals_brute_force(seed: u64, shapes: &[(usize, usize)], densities: &[f64]) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         for &(w, h) in shapes {
             for &density in densities {
                 let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
-                assert_eq!(
-                    squared_edt(w, h, &mask),
-                    brute_force(w, h, &mask),
-                    "{w} x {h} at density {density}"
-                );
+                let truth = brute_force(w, h, &mask);
+                for isa in isas() {
+                    let d = transform(isa, w, h, &mask, |m| m, |d2| d2 as f32)
+                        .unwrap_or_else(|| vec![f32::INFINITY; w * h]);
+                    assert_eq!(d, truth, "{w} x {h} at density {density}, {isa:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_baseline_and_vector_instruction_sets_give_the_same_fields() {
+        // Bit for bit, through the metres that `value` maps out, on grids of one band and of
+        // many (split over the pool), from sparse to dense.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(29);
+        for (w, h) in [(200, 200), (640, 480), (1000, 700)] {
+            for density in [0.0001, 0.002, 0.02, 0.2] {
+                let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(density)).collect();
+                let metres =
+                    |isa| transform(isa, w, h, &mask, |m| m, |d2| (d2.sqrt() * 0.05) as f32);
+                let baseline = metres(Isa::Baseline);
+                for isa in isas() {
+                    assert_eq!(metres(isa), baseline, "{w} x {h} at {density}, {isa:?}");
+                }
             }
         }
     }
@@ -723,8 +1010,8 @@ mod tests {
                     r *= 2;
                 }
             };
-            let threads = rayon::current_num_threads();
-            let band_rows = h.div_ceil(threads * ROW_BANDS_PER_THREAD);
+            let band_rows = band_rows::<u16>(w, h, rayon::current_num_threads());
+            assert!(band_rows < h);
             let mut cells: Vec<usize> = (0..2000).map(|_| rng.gen_range(0..w * h)).collect();
             for j in (band_rows..h).step_by(band_rows) {
                 cells.extend((j - 1) * w..(j + 1) * w);

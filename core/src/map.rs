@@ -64,6 +64,8 @@ pub const MRPB_MAPS: [&str; 10] = with_mrpb_maps!(names);
 
 /// Cell value of an occupied cell in an `OccupancyGrid`.
 pub const OCCUPIED: i8 = 100;
+/// The value of an unknown cell in an occupancy grid.
+pub const UNKNOWN: i8 = -1;
 
 /// Why a map could not be loaded or built.
 #[derive(Debug, thiserror::Error)]
@@ -183,7 +185,7 @@ impl UnknownCells {
     /// Whether a cell of value `value` is an obstacle: 100, and -1 too when unknown cells are.
     #[inline]
     pub fn is_obstacle(self, value: i8) -> bool {
-        value == OCCUPIED || (self == UnknownCells::Obstacle && value == -1)
+        value == OCCUPIED || (self == UnknownCells::Obstacle && value == UNKNOWN)
     }
 }
 

@@ -1,7 +1,7 @@
-"""The inputs of scripts/bench-anchors.sh, written into the folder given: a 4000 x 4000
-map_server map with 2% of its cells obstacles at random (seed 42), a 200 x 200 window of the
-shopping_mall map around its centre (a local costmap's size), and a run log of 2 000 planner
-calls across the large map in MRPB's text format."""
+"""The inputs of scripts/bench-anchors.sh, written into the folder given: 4000 x 4000
+map_server maps with 2% and with 0.01% of their cells obstacles at random (seed 42), the whole
+760 x 760 shopping_mall map and a 200 x 200 window of it around its centre (a local costmap's
+size), and a run log of 2 000 planner calls across the large map in MRPB's text format."""
 import os
 import sys
 
@@ -23,6 +23,7 @@ def write_map(name, img):
 
 rng = np.random.default_rng(42)
 write_map("random_4000", np.where(rng.random((4000, 4000)) < 0.02, 0, 254).astype(np.uint8))
+write_map("open_4000", np.where(rng.random((4000, 4000)) < 0.0001, 0, 254).astype(np.uint8))
 
 with open(mall_pgm, "rb") as f:
     magic, dims, maxval = f.readline(), f.readline(), f.readline()
@@ -31,6 +32,7 @@ with open(mall_pgm, "rb") as f:
         maxval = f.readline()
     w, h = map(int, dims.split())
     mall = np.frombuffer(f.read(w * h), dtype=np.uint8).reshape(h, w)
+write_map("mall_760", mall)
 i0, j0 = w // 2 - 100, h // 2 - 100
 write_map("costmap_200", mall[j0:j0 + 200, i0:i0 + 200])
 
