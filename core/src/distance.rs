@@ -627,6 +627,11 @@ fn solve_band<B: Below, T: Copy>(
     // The sweep down: `above` is the distance to the nearest obstacle at or above the row,
     // unless the row's cell is one (`below` is 0 there).
     let (above, g, solver) = (&mut scratch.above, &mut scratch.g, &mut scratch.solver);
+    let top = &below[(rows - 1) * width..];
+    let columns = top.iter().zip(from_above);
+    solver
+        .envelope
+        .columns(columns.map(|(&b, &a)| b != B::NONE || a != B::NONE));
     above.copy_from_slice(from_above);
     for (here, out) in below
         .chunks_exact(width)
@@ -816,6 +821,10 @@ struct RowScratch {
     z: Vec<f64>,
     /// f(q) = g(q)², the parabolas' heights.
     f: Vec<f64>,
+    /// The cells that carry a parabola, in order: the columns with an obstacle, the same for
+    /// every row of a band (set by [`RowScratch::columns`]). In an open area most columns
+    /// have none, and a branch per cell to skip them mispredicted.
+    parabolas: Vec<u32>,
 }
 
 impl RowScratch {
@@ -824,65 +833,80 @@ impl RowScratch {
             v: vec![0; width],
             z: vec![0.0; width + 1],
             f: vec![0.0; width],
+            parabolas: Vec::with_capacity(width),
         }
+    }
+
+    /// Sets the columns with an obstacle, from whether each has one.
+    #[inline(always)]
+    fn columns(&mut self, obstacle: impl Iterator<Item = bool>) {
+        self.parabolas.clear();
+        self.parabolas
+            .extend((0..).zip(obstacle).filter(|&(_, o)| o).map(|(i, _)| i));
     }
 
     /// The 1-D squared distance transform of f(q) = g(q)² along one row (Felzenszwalb &
     /// Huttenlocher, algorithm DT(f)); cells with `g = NONE` carry no parabola.
+    ///
+    /// Exact in f64: heights and positions are integers below 2^53, and where an envelope
+    /// boundary falls within rounding of an integer `q`, the parabolas on either side agree
+    /// there. A boundary is compared by a product (`num > z * den`, `den > 0`), so a
+    /// parabola dropped costs no division.
+    #[inline(always)]
     fn row<B: Below>(&mut self, g: &[B], out: &mut [f32], value: &impl Fn(f64) -> f32) {
         let n = g.len();
-        for (f, &g) in self.f.iter_mut().zip(g) {
+        let (v, z, f) = (&mut self.v[..n], &mut self.z[..n + 1], &mut self.f[..n]);
+        for (f, &g) in f.iter_mut().zip(g) {
             *f = if g == B::NONE {
                 f64::INFINITY
             } else {
                 f64::from(g.get()) * f64::from(g.get())
             };
         }
-        let (v, z, f) = (&mut self.v, &mut self.z, &self.f);
+        let Some((&first, rest)) = self.parabolas.split_first() else {
+            out.iter_mut().for_each(|d| *d = value(f64::INFINITY));
+            return;
+        };
+        v[0] = first as usize;
+        z[0] = f64::NEG_INFINITY;
+        z[1] = f64::INFINITY;
         // k is the index of the rightmost parabola of the envelope.
         let mut k: usize = 0;
-        let mut empty = true;
-        for q in 0..n {
-            if f[q].is_infinite() {
-                continue;
-            }
-            if empty {
-                v[0] = q;
-                z[0] = f64::NEG_INFINITY;
-                z[1] = f64::INFINITY;
-                k = 0;
-                empty = false;
-                continue;
-            }
+        for &q in rest {
+            let q = q as usize;
             let qf = q as f64;
             let fq = f[q] + qf * qf;
             // Drop the parabolas that the new one hides; z[0] = -inf stops the loop at k = 0.
-            let mut s;
+            let (mut num, mut den);
             loop {
                 let p = v[k] as f64;
-                s = (fq - (f[v[k]] + p * p)) / (2.0 * (qf - p));
-                if s > z[k] {
+                num = fq - (f[v[k]] + p * p);
+                den = 2.0 * (qf - p);
+                if num > z[k] * den {
                     break;
                 }
                 k -= 1;
             }
             k += 1;
             v[k] = q;
-            z[k] = s;
+            z[k] = num / den;
             z[k + 1] = f64::INFINITY;
         }
-        if empty {
-            out.iter_mut().for_each(|d| *d = value(f64::INFINITY));
-            return;
-        }
-        let mut k = 0;
-        for (q, d) in out.iter_mut().enumerate() {
-            let qf = q as f64;
-            while z[k + 1] < qf {
-                k += 1;
+        // Each parabola of the envelope gives the cells up to its right boundary, in a loop
+        // that vectorises (with `value`'s square root).
+        let mut q0 = 0;
+        for j in 0..=k {
+            let end = if j == k {
+                n
+            } else {
+                (z[j + 1].floor() + 1.0).clamp(q0 as f64, n as f64) as usize
+            };
+            let (p, fp) = (v[j] as i32, f[v[j]]);
+            for (o, q) in out[q0..end].iter_mut().zip(q0 as i32..) {
+                let dq = f64::from(q - p);
+                *o = value(dq * dq + fp);
             }
-            let dq = qf - v[k] as f64;
-            *d = value(dq * dq + f[v[k]]);
+            q0 = end;
         }
     }
 }
