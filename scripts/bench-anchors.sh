@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # fleet-eval's performance figures beside their anchors, measured in one go on the machine at
 # hand, in one table of ratios:
-# - the distance field (4000 x 4000 grid, 2% obstacles; a 200 x 200 local costmap) against
-#   OpenCV's exact transform and scipy's, best of several runs each, in a throwaway Python venv
+# - the distance field (4000 x 4000 grids at 2% and 0.01% obstacles, the 760 x 760
+#   shopping_mall map, a 200 x 200 local costmap) against OpenCV's exact transform and scipy's, best of several runs each, in a throwaway Python venv
 #   created outside the repository (default ~/.cache/fleet-eval/anchors-venv, or
 #   $FLEET_ANCHORS_VENV);
 # - `fleet-agent evaluate --map` against the same job in Python + OpenCV, as whole processes;
@@ -60,8 +60,16 @@ note ours_4000_ms "$(value distance_ms)" ms
 sed -i '/^anchor distance_ms /d' "$figures"
 anchors distance "$work/costmap_200.yaml" 300
 note ours_200_ms "$(value distance_ms)" ms
+sed -i '/^anchor distance_ms /d' "$figures"
+anchors distance "$work/open_4000.yaml" 10
+note ours_open_ms "$(value distance_ms)" ms
+sed -i '/^anchor distance_ms /d' "$figures"
+anchors distance "$work/mall_760.yaml" 50
+note ours_mall_ms "$(value distance_ms)" ms
 "$py" scripts/anchors/distance.py 4000 "$work/random_4000.pgm" 10 | tee -a "$figures" >&2
 "$py" scripts/anchors/distance.py 200 "$work/costmap_200.pgm" 300 | tee -a "$figures" >&2
+"$py" scripts/anchors/distance.py open "$work/open_4000.pgm" 10 | tee -a "$figures" >&2
+"$py" scripts/anchors/distance.py mall "$work/mall_760.pgm" 50 | tee -a "$figures" >&2
 
 echo "whole processes: fleet-agent evaluate --map against Python + OpenCV" >&2
 note evaluate_s "$(best_of 5 "$bin/fleet-agent" evaluate --map "$work/random_4000.yaml" "$work/run.txt")" s
@@ -82,8 +90,16 @@ bytes_per_record=$(echo "$archive_out" | sed -n 's/^  files: .*(\([0-9.]*\) byte
 rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
 
 echo "statistics at 1M runs" >&2
-p99=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
-  | tee /dev/stderr | awk '$1 == "query" { for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) m = $(i+1) } END { print m }')
+stats=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
+  | tee /dev/stderr)
+# The worst p99 of the lines whose first words are $1 (and $2 if given).
+worst_p99() {
+  echo "$stats" | awk -v a="$1" -v b="${2:-}" '$1 == a && (b == "" || $2 == b) {
+    for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) { m = $(i+1); k = $2 } }
+    END { print m " ms (" k ")" }'
+}
+p99=$(worst_p99 query)
+grouped_p99=$(worst_p99 group_by=planner,map runs)
 
 # This machine's noise moves both alike: three of each, taken in turn, and their medians.
 echo "the agent at a nav2 robot's rates, and Zenoh alone subscribed to the same topics" >&2
@@ -110,13 +126,17 @@ echo "vector extensions: ${vector:-none of sse4_2 avx avx2 fma bmi2 avx512}"
 printf '%-44s %14s %14s %8s  %s\n' "figure" "fleet-eval" "anchor" "ratio" "target"
 row() { printf '%-44s %14s %14s %8s  %s\n' "$@"; }
 row "distance field 4000x4000 2%, vs OpenCV" "$(value ours_4000_ms) ms" "$(value opencv_4000_ms) ms" \
-  "$(ratio "$(value opencv_4000_ms)" "$(value ours_4000_ms)")x" ">= 2x"
+  "$(ratio "$(value opencv_4000_ms)" "$(value ours_4000_ms)")x" ">= 4x"
+row "distance field 4000x4000 0.01%, vs OpenCV" "$(value ours_open_ms) ms" "$(value opencv_open_ms) ms" \
+  "$(ratio "$(value opencv_open_ms)" "$(value ours_open_ms)")x" ">= 2x"
+row "distance field shopping_mall 760x760" "$(value ours_mall_ms) ms" "$(value opencv_mall_ms) ms" \
+  "$(ratio "$(value opencv_mall_ms)" "$(value ours_mall_ms)")x" ">= 2x"
 row "distance field 4000x4000 2%, vs scipy" "$(value ours_4000_ms) ms" "$(value scipy_4000_ms) ms" \
   "$(ratio "$(value scipy_4000_ms)" "$(value ours_4000_ms)")x" ""
-row "local costmap 200x200, vs OpenCV" "$(value ours_200_ms) ms" "$(value opencv_200_ms) ms" \
-  "$(ratio "$(value opencv_200_ms)" "$(value ours_200_ms)")x" "well under 1 ms"
+row "local costmap 200x200 (1 thread), vs OpenCV" "$(value ours_200_ms) ms" "$(value opencv_200_ms) ms" \
+  "$(ratio "$(value opencv_200_ms)" "$(value ours_200_ms)")x" ">= 1x (OpenCV on every core)"
 row "evaluate --map, whole process, vs Python" "$(value evaluate_s) s" "$(value python_evaluate_s) s" \
-  "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 2x"
+  "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 5x"
 row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(value zenoh_records_per_s)/s" \
   "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" ">= 2M/s and >= 0.33"
 row "archive ${sustained} s sustained" "$(value archive_records_per_s)/s" "" "" "RSS flat ($rss MB)"
@@ -124,7 +144,8 @@ row "archive vs mcap alone, in turns (medians)" "$(value archive_side_records_pe
   "$side_ratio" ">= 0.9 (median of 15 rounds)"
 row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
   "$(ratio "$bytes_per_record" 23)" "<= 0.5"
-row "stats query p99 at 1M runs" "$p99 ms" "" "" "< 5 ms"
+row "stats query p99 at 1M runs (worst filter)" "$p99" "" "" "< 5 ms"
+row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99" "" "" "< 10 ms"
 row "agent at nav2 rates, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
-  "< 2% of a core (${agent_cpus[*]})"
+  "<= 1.5 (${agent_cpus[*]} / ${floor_cpus[*]})"
 row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"

@@ -600,13 +600,20 @@ impl ValueColumn {
         if out.len() < self.len {
             out.resize(self.len, 0.0);
         }
+        let out = &mut out[..self.len];
         let mut k = 0;
         for block in &self.blocks {
+            // k <= entries seen before the block, so the block's values fit from k on; the
+            // slices hoisted out of the loop leave it a load, a store and an add per entry.
+            let Some(dst) = out.get_mut(k..k + block.values.len()) else {
+                break;
+            };
+            let mut j = 0;
             for (&v, &r) in block.values.iter().zip(&block.runs) {
-                // k <= entries seen so far < self.len <= out.len().
-                out[k] = v;
-                k += usize::from(bit(mask, r as usize));
+                dst[j] = v;
+                j += usize::from(bit(mask, r as usize));
             }
+            k += j;
         }
         k
     }
