@@ -27,7 +27,8 @@
 //!   extra ones), and the reports, the classes' keys and the dictionaries of names, in
 //!   append-only logs ([`AppendLog`]) whose snapshot costs O(N / 256 + 256): what grouped
 //!   statistics by any field, comparisons and run listings read after the lock on the index
-//!   is released ([`StatsIndex::snapshot`], [`IndexSnapshot`]).
+//!   is released ([`StatsIndex::snapshot`], [`IndexSnapshot`]). Each class's number of
+//!   runs: what a task or label filter without `since` counts instead of the runs.
 //! - Per planner and metric, a *column* of the metric's defined values over the planner's
 //!   runs, sorted by value, each entry with its run index and start time. A column is a list
 //!   of sorted blocks of at most 1 024 entries, so an insert costs a few binary searches and
@@ -36,7 +37,9 @@
 //!   deviations from a value of the block and of their squares over every suffix, so that the
 //!   entries of a block started since a time are counted by one binary search and summed by
 //!   one read. The blocks' last values and sizes sit side by side in two arrays, so that
-//!   finding a block reads no block.
+//!   finding a block reads no block. The same columns again per planner and *label set*
+//!   (the runs' whole set of labels), without run indices, for label filters: at 1M runs
+//!   they cost inserts about 45% more time and the index 10% more memory.
 //! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
 //!   a grouped answer carries (the six and the extra ones), without run indices: what grouped
 //!   statistics by planner and map read instead of the rows. These are shared with
@@ -66,6 +69,11 @@
 //!   the order statistics found by walking the blocks' counts to the block holding each, then
 //!   inside it; mean and variance combined from the blocks' sums (Chan et al.'s pairwise
 //!   combination; a block whose sums would cancel is summed again in two passes);
+//! - the same, with label filters (and no task filter): the columns of the label sets the
+//!   filters select, read as a grouped answer reads a group's cells (`summary_of_columns`:
+//!   one column as above; several by binary searches on their values for the order
+//!   statistics, or copied out with `since`). At 1M runs, a label value half the fleet
+//!   holds read through the mask had a p99 of 16 to 20 ms;
 //! - otherwise, the cheapest of: the value-sorted column read through the bitmask of selected
 //!   runs (the values come out sorted); the selected buckets' rows gathered, each run's tag
 //!   checked (the values come out unsorted; one histogram of their order keys finds the bins
@@ -1090,6 +1098,18 @@ pub(crate) struct Cell {
 struct PlannerData {
     runs: u64,
     by_value: [ValueColumn; 6],
+    /// The same columns per label set (its id) of the planner's runs: what a label filter
+    /// alone reads (`Plan::Labels`) instead of the planner's columns through a mask.
+    by_labels: BTreeMap<u32, [ValueColumn; 6]>,
+}
+
+/// What the task and label filters of a query select.
+#[derive(Debug, Clone, Copy)]
+struct TagSelection<'a> {
+    /// Per tag, whether it is selected; `None` when every tag is.
+    tags: Option<&'a [bool]>,
+    /// Per label set, whether it is selected (empty without a label filter).
+    label_sets: &'a [bool],
 }
 
 /// What a query selects of one planner.
@@ -1118,6 +1138,10 @@ enum Plan {
     /// The selected runs' values read from their rows, the runs found by a walk of the
     /// mask's set bits, order statistics selected: few runs selected among many (a task).
     Runs,
+    /// The filter selects label sets and nothing else of the planner (`since` may select
+    /// fewer): the selected label sets' value-sorted columns, as a group of cells is read
+    /// ([`summary_of_columns`]).
+    Labels,
 }
 
 /// Every collected run report, counted once, with the fleet statistics of any filter.
@@ -1154,6 +1178,9 @@ pub struct StatsIndex {
     class_ids: HashMap<BucketKey, u32>,
     /// The classes' keys, by class id, for snapshots.
     bucket_keys: AppendLog<BucketKey>,
+    /// Per class: its bucket, its tag and its number of runs, what a task or label filter
+    /// without `since` counts instead of the runs.
+    class_runs: Vec<(u32, u32, u64)>,
     /// (planner, map) → cell.
     cell_ids: HashMap<(u32, u32), u32>,
     /// Each behind an `Arc`, shared with snapshots: the first insert into a cell after a
@@ -1258,6 +1285,7 @@ impl StatsIndex {
         }
         let data = &mut self.planner_data[planner as usize];
         data.runs += 1;
+        let by_labels = data.by_labels.entry(key.labels).or_default();
         let mut values = [f64::NAN; 6];
         // The values as the default rule reads them (an efficiency metric of a run that did
         // not reach its goal is no value here); `runs=all` is answered from the reports.
@@ -1266,6 +1294,7 @@ impl StatsIndex {
             // Non-finite values are no statistic (MetricSummary leaves them out too).
             if let Some(value) = read(AnyMetric::Mrpb(metric)).filter(|v| v.is_finite()) {
                 data.by_value[k].insert(value, idx, began);
+                by_labels[k].insert_value(value, began);
                 values[k] = value;
             }
         }
@@ -1293,6 +1322,10 @@ impl StatsIndex {
             started: began,
             values: row,
         });
+        if class as usize == self.class_runs.len() {
+            self.class_runs.push((bucket, tag, 0));
+        }
+        self.class_runs[class as usize].2 += 1;
         self.run_bucket.push(bucket);
         self.run_started.push(began);
         self.by_key
@@ -1398,15 +1431,24 @@ impl StatsIndex {
         }
         let bucket_ok = self.select_buckets(filter);
         let tag_ok = self.select_tags(filter);
+        // Per label set, whether the label filters select it (for `Plan::Labels`).
+        let labels_sel = if filter.labels.is_empty() {
+            Vec::new()
+        } else {
+            labels_selected(self.labelsets.names.iter(), filter)
+        };
         let since = filter.since;
         let from = since.unwrap_or(f64::NEG_INFINITY);
         // With `since`, the selected runs of each bucket are counted either in the buckets
         // or, in order, by the pass over all runs that also makes the mask, whichever costs
-        // less (see `cost`). With a task or label filter, by the selected tags' run lists or
-        // that pass, whichever costs less.
+        // less (see `cost`). With a task or label filter, by classes (a bucket's runs of one
+        // tag) without `since`; with it, by the selected tags' run lists or that pass,
+        // whichever costs less.
         let mut mask: Option<Vec<u64>> = None;
         let hits: Option<Vec<u64>> = match (&tag_ok, since) {
-            (Some(tag_ok), _) => {
+            // Counted per class: no run read (the mask made below if a plan reads it).
+            (Some(tag_ok), None) => Some(self.count_in_classes(&bucket_ok, tag_ok)),
+            (Some(tag_ok), Some(_)) => {
                 let (m, hits) = if self.count_in_lists(tag_ok) {
                     self.select_listed(&bucket_ok, tag_ok, from)
                 } else {
@@ -1491,14 +1533,20 @@ impl StatsIndex {
                 s.robots.sort_unstable();
                 s.robots.dedup();
                 let data = &self.planner_data[p as usize];
-                let every_run = tag_ok.is_none() && category_runs[p as usize] == data.runs;
-                let plan = self.plan(data, &s, every_run, mask.is_some(), total_selected);
+                let whole = category_runs[p as usize] == data.runs;
+                let every_run = tag_ok.is_none() && whole;
+                let labels_only = whole && filter.task.is_empty() && !filter.labels.is_empty();
+                let plan = if labels_only && self.force_plan_allows(Plan::Labels) {
+                    Plan::Labels
+                } else {
+                    self.plan(data, &s, every_run, mask.is_some(), total_selected)
+                };
                 (p, s, plan)
             })
             .collect();
         let needs_mask = |plan: &Plan| matches!(plan, Plan::Scan | Plan::Runs);
         if mask.is_none() && plans.iter().any(|(_, _, plan)| needs_mask(plan)) {
-            mask = Some(self.select_runs(&bucket_ok, None, from).0);
+            mask = Some(self.select_runs(&bucket_ok, tag_ok.as_deref(), from).0);
         }
         let mask = mask.as_deref().unwrap_or(&[]);
         // The runs read from their rows: one walk of the mask for every such planner.
@@ -1515,7 +1563,13 @@ impl StatsIndex {
                             .collect();
                         MetricSummaries::from_fn(|m| summaries[metric_index(m)])
                     }
-                    None => self.planner_metrics(p, &s, plan, tag_ok.as_deref(), since, mask),
+                    None => {
+                        let tags = TagSelection {
+                            tags: tag_ok.as_deref(),
+                            label_sets: &labels_sel,
+                        };
+                        self.planner_metrics(p, &s, plan, tags, since, mask)
+                    }
                 };
                 let (success_rate, success_rate_ci95) = success_rate(&s.outcomes);
                 PlannerStats {
@@ -1544,10 +1598,14 @@ impl StatsIndex {
         p: u32,
         s: &PlannerSelection,
         plan: Plan,
-        tag_ok: Option<&[bool]>,
+        tags: TagSelection<'_>,
         since: Option<f64>,
         mask: &[u64],
     ) -> MetricSummaries {
+        let TagSelection {
+            tags: tag_ok,
+            label_sets: labels_sel,
+        } = tags;
         let data = &self.planner_data[p as usize];
         let from = since.unwrap_or(f64::NEG_INFINITY);
         let summaries: Vec<MetricSummary> = match plan {
@@ -1597,6 +1655,21 @@ impl StatsIndex {
             }
             // Read by `gather_runs`.
             Plan::Runs => vec![MetricSummary::from_sorted(&[]); 6],
+            Plan::Labels => {
+                let sets: Vec<&[ValueColumn; 6]> = data
+                    .by_labels
+                    .iter()
+                    .filter(|(&set, _)| labels_sel.get(set as usize).copied().unwrap_or(false))
+                    .map(|(_, columns)| columns)
+                    .collect();
+                (0..6)
+                    .into_par_iter()
+                    .map(|k| {
+                        let columns: Vec<&ValueColumn> = sets.iter().map(|c| &c[k]).collect();
+                        summary_of_columns(&columns, since, &mut Vec::new())
+                    })
+                    .collect()
+            }
         };
         MetricSummaries::from_fn(|m| summaries[metric_index(m)])
     }
@@ -1682,6 +1755,18 @@ impl StatsIndex {
         (!ok.iter().all(|&ok| ok)).then_some(ok)
     }
 
+    /// Per bucket, its runs in a selected bucket (`bucket_ok`) of a selected tag (`tag_ok`),
+    /// counted by classes.
+    fn count_in_classes(&self, bucket_ok: &[bool], tag_ok: &[bool]) -> Vec<u64> {
+        let mut hits = vec![0u64; self.buckets.len()];
+        for &(bucket, tag, runs) in &self.class_runs {
+            if bucket_ok[bucket as usize] && tag_ok[tag as usize] {
+                hits[bucket as usize] += runs;
+            }
+        }
+        hits
+    }
+
     /// Whether reading the selected tags' run lists costs less than the pass over every run.
     fn count_in_lists(&self, tag_ok: &[bool]) -> bool {
         let lens = tag_ok
@@ -1722,6 +1807,16 @@ impl StatsIndex {
         cost::count_in_buckets(buckets, self.run_bucket.len() as u64)
     }
 
+    /// Whether a test's forced plan, if any, lets `plan` be chosen.
+    fn force_plan_allows(&self, plan: Plan) -> bool {
+        #[cfg(test)]
+        if let Some(forced) = self.force_plan {
+            return forced == plan;
+        }
+        let _ = plan;
+        true
+    }
+
     /// Chooses how to read a planner's selected values: its columns' blocks when the
     /// categorical part of the filter selects `every_run` of the planner; otherwise the
     /// cheaper of reading its columns through the mask and gathering its selected buckets, by
@@ -1735,8 +1830,11 @@ impl StatsIndex {
         total_selected: u64,
     ) -> Plan {
         #[cfg(test)]
-        if let Some(plan) = self.force_plan.filter(|&p| every_run || p != Plan::Blocks) {
-            return plan;
+        {
+            let forced = self.force_plan.filter(|&p| p != Plan::Labels);
+            if let Some(plan) = forced.filter(|&p| every_run || p != Plan::Blocks) {
+                return plan;
+            }
         }
         if every_run {
             return Plan::Blocks;
@@ -2325,6 +2423,11 @@ mod tests {
             "label.stack=humble&since=20&robot=r2",
             "task=t2&label.stack=humble,jazzy&outcome=reached",
             "task=nothing",
+            // Label filters alone (and with a planner or `since`): the label sets' columns.
+            "label.stack=humble,jazzy",
+            "label.stack=jazzy&since=20",
+            "label.stack=humble&planner=dwa",
+            "label.stack=nothing",
         ];
         for plan in [
             None,
@@ -2332,6 +2435,7 @@ mod tests {
             Some(Plan::Scan),
             Some(Plan::Gather),
             Some(Plan::Runs),
+            Some(Plan::Labels),
         ] {
             let mut index = StatsIndex {
                 force_plan: plan,
