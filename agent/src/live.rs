@@ -209,7 +209,9 @@ fn spool_writer(
                         }
                     }
                 }
-                match spool.save_active(&run) {
+                // A run's first checkpoint durably, its updates atomically only.
+                let durable = checkpointed.as_deref() != Some(run.run_id.as_str());
+                match spool.save_active(&run, durable) {
                     Ok(()) => checkpointed = Some(run.run_id.clone()),
                     Err(e) => tracing::warn!("cannot checkpoint the active run: {e}"),
                 }

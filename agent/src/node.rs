@@ -146,6 +146,7 @@ impl FieldJob {
             stamp: self.stamp,
             field: Arc::new(field),
             identity,
+            grid: (self.source == FieldSource::Costmap).then_some(self.grid),
         }
     }
 }
@@ -159,6 +160,17 @@ pub struct BuiltField {
     pub field: Arc<DistanceField>,
     /// A map's identity from its content, the runs' map when no name is set.
     pub identity: Option<String>,
+    /// A costmap's grid: a costmap equal to it takes the same field, unbuilt.
+    pub grid: Option<OccupancyGrid>,
+}
+
+/// The last costmap whose field was built: a costmap whose frame, geometry and cells are the
+/// same (a robot standing still) takes its field with its own stamp, without a build.
+#[derive(Debug)]
+struct LastCostmap {
+    frame: String,
+    grid: OccupancyGrid,
+    field: Arc<DistanceField>,
 }
 
 /// What the agent finds when it starts.
@@ -323,6 +335,7 @@ pub struct Node {
     offer_pending: bool,
     map_builds: Builds,
     costmap_builds: Builds,
+    last_costmap: Option<LastCostmap>,
     /// Reports not yet stored, in the order their runs ended.
     waiting: VecDeque<Waiting>,
     /// The run whose reference is being computed, if any (one search at a time).
@@ -360,6 +373,7 @@ impl Node {
             offer_pending: false,
             map_builds: Builds::default(),
             costmap_builds: Builds::default(),
+            last_costmap: None,
             waiting: VecDeque::new(),
             searching: None,
             samples_dropped: 0,
@@ -563,7 +577,21 @@ impl Node {
                 let outputs = self.tracker.costmap_arrived(stamp);
                 self.outputs(now, outputs, out);
                 if stamp.is_finite() {
-                    self.build_field(FieldSource::Costmap, frame, stamp, grid, out);
+                    let builds = &self.costmap_builds;
+                    let same = self.last_costmap.as_ref().filter(|last| {
+                        !builds.busy
+                            && builds.next.is_none()
+                            && last.frame == frame
+                            && last.grid.geometry == grid.geometry
+                            && last.grid.data == grid.data
+                    });
+                    match same {
+                        Some(last) => {
+                            let field = last.field.clone();
+                            self.tracker.set_costmap_field(&frame, stamp, field);
+                        }
+                        None => self.build_field(FieldSource::Costmap, frame, stamp, grid, out),
+                    }
                 }
             }
             Ok(input) => {
@@ -637,7 +665,15 @@ impl Node {
             stamp,
             field,
             identity,
+            grid,
         } = built;
+        if let Some(grid) = grid {
+            self.last_costmap = Some(LastCostmap {
+                frame: frame.clone(),
+                grid,
+                field: field.clone(),
+            });
+        }
         if let Some(identity) = identity {
             self.tracker.set_map_identity(identity);
         }

@@ -3,7 +3,10 @@
 //!
 //! Each report is one file `<run_id>.json`, written to a temporary name, flushed to disk
 //! (`fsync`), renamed into place, and the directory flushed too: a report is either wholly
-//! there or not at all. The checkpoint `active.json` is written the same way.
+//! there or not at all. The checkpoint `active.json` is written the same way when a run
+//! starts; its updates (every second) are written and renamed into place without the flushes:
+//! an agent that crashes finds the latest (the kernel holds it), a machine that loses power an
+//! earlier one or the first, never a torn one (a rename replaces the file whole).
 //!
 //! The spool keeps an index of the reports it holds, in memory, keyed by run id: loaded from
 //! the directory when it opens, extended by [`Spool::put`] once a report is durable. Readers
@@ -152,17 +155,33 @@ impl Spool {
 
     /// Writes `bytes` to `name` in `dir` atomically and durably.
     fn write_atomic_in(&self, dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf, SpoolError> {
+        self.replace_in(dir, name, bytes, true)
+    }
+
+    /// Writes `bytes` to `name` in `dir` atomically: to a temporary name, then renamed over
+    /// it; with `durable`, the file and the directory flushed to disk too.
+    fn replace_in(
+        &self,
+        dir: &Path,
+        name: &str,
+        bytes: &[u8],
+        durable: bool,
+    ) -> Result<PathBuf, SpoolError> {
         let path = dir.join(name);
         let tmp = dir.join(format!(".{name}.tmp"));
         let mut f = File::create(&tmp).map_err(self.io(&tmp))?;
         f.write_all(bytes).map_err(self.io(&tmp))?;
-        f.sync_all().map_err(self.io(&tmp))?;
+        if durable {
+            f.sync_all().map_err(self.io(&tmp))?;
+        }
         drop(f);
         fs::rename(&tmp, &path).map_err(self.io(&path))?;
-        // Make the rename itself durable.
-        File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(self.io(dir))?;
+        if durable {
+            // Make the rename itself durable.
+            File::open(dir)
+                .and_then(|d| d.sync_all())
+                .map_err(self.io(dir))?;
+        }
         Ok(path)
     }
 
@@ -390,12 +409,14 @@ impl Spool {
         reports
     }
 
-    /// Checkpoints the run in progress.
-    pub fn save_active(&self, run: &ActiveRun) -> Result<(), SpoolError> {
+    /// Checkpoints the run in progress, durably (flushed to disk) or only atomically (see
+    /// the module doc: the first checkpoint of a run durably, its updates not).
+    pub fn save_active(&self, run: &ActiveRun, durable: bool) -> Result<(), SpoolError> {
         let path = self.dir.join(ACTIVE);
         let bytes =
             serde_json::to_vec(run).map_err(|source| SpoolError::Encode { path, source })?;
-        self.write_atomic(ACTIVE, &bytes).map(|_| ())
+        self.replace_in(&self.dir, ACTIVE, &bytes, durable)
+            .map(|_| ())
     }
 
     /// Removes the checkpoint (the run ended and its report is stored).
@@ -468,7 +489,7 @@ mod tests {
             fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
             0.0,
         );
-        spool.save_active(&run).unwrap();
+        spool.save_active(&run, true).unwrap();
         fs::write(spool.dir().join("notes.txt"), b"x").unwrap();
         fs::create_dir_all(spool.dir().join("sub")).unwrap();
         fs::write(spool.dir().join("sub/inner.json"), b"{}").unwrap();
@@ -533,6 +554,26 @@ mod tests {
         assert_eq!(again.set_aside().len(), 1);
         assert!(spool.dir().join("broken.json.corrupt").exists());
         assert!(again.contains("run-1") && !again.contains("active"));
+    }
+
+    #[test]
+    fn a_checkpoint_update_replaces_the_checkpoint_whole() {
+        let root = tempfile::tempdir().unwrap();
+        let spool = Spool::open(root.path().join("spool")).unwrap();
+        let mut run = fleet_core::runs::ActiveRun::new(
+            "run-7",
+            "bot",
+            "dwa",
+            fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
+            0.0,
+        );
+        spool.save_active(&run, true).unwrap();
+        run.seq = 41;
+        spool.save_active(&run, false).unwrap();
+        // One file, the update's, and no temporary left beside it.
+        assert_eq!(files(root.path()), [spool.dir().join(ACTIVE)].into());
+        let back = spool.take_active().unwrap().unwrap();
+        assert_eq!((back.run_id.as_str(), back.seq), ("run-7", 41));
     }
 
     #[test]

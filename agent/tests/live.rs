@@ -861,7 +861,7 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
         .clone()
         .into_report(Outcome::Reached, "within 0.3 m of the goal");
     spool.put(&finished).unwrap();
-    spool.save_active(&run).unwrap();
+    spool.save_active(&run, true).unwrap();
     drop(spool);
 
     let agent = start_agent(&fleet, options(spool_dir.path(), "bot8")).await;

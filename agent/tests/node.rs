@@ -283,6 +283,41 @@ fn map_message(node: &mut Node, now: Instant, payload: &[u8]) -> Vec<Action> {
 }
 
 #[test]
+fn a_costmap_equal_to_the_last_built_takes_its_field_without_a_build() {
+    let now = Instant::now();
+    let mut config = TrackerConfig::new(ROBOT, "dwa");
+    config.distance_source = fleet_core::runs::DistanceSource::LocalCostmap;
+    let tracker = RunTracker::new(config).expect("valid settings");
+    let mut node = node_with(NodeConfig::new("fleet"), tracker);
+    // The builds a costmap asks for, performed as the edge does and handed back.
+    let costmap = |node: &mut Node, marker: u32| -> usize {
+        let payload = grid_cdr(30, 30, marker);
+        let jobs: Vec<_> = node
+            .handle(now, cdr_message(Topic::Costmap, &payload))
+            .into_iter()
+            .filter_map(|a| match a {
+                Action::BuildField { job, .. } => Some(job),
+                _ => None,
+            })
+            .collect();
+        let n = jobs.len();
+        for job in jobs {
+            node.handle(now, Event::FieldBuilt(job.build()));
+        }
+        n
+    };
+    assert_eq!(costmap(&mut node, 1), 1);
+    assert!(node.tracker().has_field());
+    // The same cells again (a robot standing still): no build.
+    assert_eq!(costmap(&mut node, 1), 0);
+    assert_eq!(costmap(&mut node, 1), 0);
+    // Other cells: built, and then the first ones are no longer the last built.
+    assert_eq!(costmap(&mut node, 2), 1);
+    assert_eq!(costmap(&mut node, 1), 1);
+    assert_eq!(costmap(&mut node, 1), 0);
+}
+
+#[test]
 fn large_grids_build_one_at_a_time_and_only_the_newest_waits() {
     let now = Instant::now();
     let config = NodeConfig {
