@@ -10,8 +10,9 @@
 #   alone on loopback; the archive alone sustained (aggregator/benches/archive.rs: its rate,
 #   memory and every record counted back), then in turns with the mcap crate alone writing the
 #   same messages with the same settings (15 rounds each, medians);
-# - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates
-#   (scripts/measure-agent.sh --nav2), against their budgets; the agent also beside a bare Zenoh
+# - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates with the
+#   action's feedback and a tracker's 20 people (scripts/measure-agent.sh --nav2 --people),
+#   against their budgets; the agent also beside a bare Zenoh
 #   session subscribed to the same topics (--floor).
 # Usage: scripts/bench-anchors.sh [SUSTAINED_SECONDS]   (the archive's sustained run; default
 # 30, the issue's figure is 600). Run it on a quiet machine: it uses every core.
@@ -102,16 +103,16 @@ p99=$(worst_p99 query)
 grouped_p99=$(worst_p99 group_by=planner,map runs)
 
 # This machine's noise moves both alike: three of each, taken in turn, and their medians.
-echo "the agent at a nav2 robot's rates, and Zenoh alone subscribed to the same topics" >&2
+echo "the agent at a nav2 robot's rates with 20 people, and Zenoh alone subscribed to the same topics" >&2
 share() { sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p'; }
 median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
 agent_cpus=(); floor_cpus=(); agent_rss=0
 for _ in 1 2 3; do
-  agent=$(scripts/measure-agent.sh --nav2 30 | tee /dev/stderr | tail -1)
+  agent=$(scripts/measure-agent.sh --nav2 --people 30 | tee /dev/stderr | tail -1)
   agent_cpus+=("$(echo "$agent" | share)")
   agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
     | awk -v m="$agent_rss" '{ print ($1 > m ? $1 : m) }')
-  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --floor 30 | tee /dev/stderr | tail -1 | share)")
+  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee /dev/stderr | tail -1 | share)")
 done
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
@@ -146,6 +147,6 @@ row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
   "$(ratio "$bytes_per_record" 23)" "<= 0.5"
 row "stats query p99 at 1M runs (worst filter)" "$p99" "" "" "< 5 ms"
 row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99" "" "" "< 10 ms"
-row "agent at nav2 rates, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
+row "agent at nav2 rates + people, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
   "<= 1.5 (${agent_cpus[*]} / ${floor_cpus[*]})"
 row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"
