@@ -79,9 +79,9 @@ note python_evaluate_s "$(best_of 5 "$py" scripts/anchors/evaluate_opencv.py "$w
 echo "live records: Zenoh and mcap alone, then fleet-eval's ingest and archive" >&2
 anchors zenoh
 anchors mcap
-ingest=$(cargo bench -q -p fleet-tests --bench ingest | tee /dev/stderr | sed -n 's/^ingest:.*: \([0-9]*\) records\/s.*/\1/p')
+ingest=$(cargo bench -q -p fleet-tests --bench ingest | tee -a /dev/stderr | sed -n 's/^ingest:.*: \([0-9]*\) records\/s.*/\1/p')
 note ingest_records_per_s "$ingest" records/s
-archive_out=$(ARCHIVE_SUSTAINED_SECS=$sustained cargo bench -q -p fleet-aggregator --bench archive | tee /dev/stderr)
+archive_out=$(ARCHIVE_SUSTAINED_SECS=$sustained cargo bench -q -p fleet-aggregator --bench archive | tee -a /dev/stderr)
 note archive_records_per_s "$(echo "$archive_out" | sed -n 's/^sustained.* = \([0-9]*\) records\/s.*/\1/p')" records/s
 side=$(echo "$archive_out" | grep '^side by side')
 note archive_side_records_per_s "$(echo "$side" | sed -n 's/.*: the archive \([0-9]*\) records\/s.*/\1/p')" records/s
@@ -92,7 +92,7 @@ rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB o
 
 echo "statistics at 1M runs" >&2
 stats=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
-  | tee /dev/stderr)
+  | tee -a /dev/stderr)
 # The worst p99 of the lines whose first words are $1 (and $2 if given).
 worst_p99() {
   echo "$stats" | awk -v a="$1" -v b="${2:-}" '$1 == a && (b == "" || $2 == b) {
@@ -108,11 +108,11 @@ share() { sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p'; }
 median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
 agent_cpus=(); floor_cpus=(); agent_rss=0
 for _ in 1 2 3; do
-  agent=$(scripts/measure-agent.sh --nav2 --people 30 | tee /dev/stderr | tail -1)
+  agent=$(scripts/measure-agent.sh --nav2 --people 30 | tee -a /dev/stderr | tail -1)
   agent_cpus+=("$(echo "$agent" | share)")
   agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
     | awk -v m="$agent_rss" '{ print ($1 > m ? $1 : m) }')
-  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee /dev/stderr | tail -1 | share)")
+  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee -a /dev/stderr | tail -1 | share)")
 done
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
