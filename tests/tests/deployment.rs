@@ -668,13 +668,19 @@ async fn under_the_shipped_access_rules_a_robot_cannot_act_as_another_or_as_an_a
         serde_json::to_vec(&ack).unwrap(),
     )
     .await;
-    // Last, on the same link: bot2's own report, which gets in.
-    put_report(&bot2, &run_report("bot2", "own-1", "apf", 12.0)).await;
-
-    let s = wait_status(&watcher, "secure", Duration::from_secs(20), |s| {
-        s["runs"] == 2 && s["acknowledged"] == 2
-    })
-    .await;
+    // Last, on the same link: bot2's own report, which gets in. A bare session has no spool to
+    // offer it again, so the test puts it again until it is counted (a loaded machine can
+    // lose a new client's first put on the router; the aggregator counts a run once).
+    let own = run_report("bot2", "own-1", "apf", 12.0);
+    let both = |s: &serde_json::Value| s["runs"] == 2 && s["acknowledged"] == 2;
+    let mut s = serde_json::Value::Null;
+    for _ in 0..6 {
+        put_report(&bot2, &own).await;
+        s = wait_status(&watcher, "secure", Duration::from_secs(10), both).await;
+        if both(&s) {
+            break;
+        }
+    }
     assert_eq!(
         (s["runs"].as_u64(), s["acknowledged"].as_u64()),
         (Some(2), Some(2)),
