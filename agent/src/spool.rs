@@ -471,6 +471,12 @@ mod tests {
         out
     }
 
+    /// A run in progress of `bot` with `dwa`, just started.
+    fn active_run(run_id: &str) -> ActiveRun {
+        let engine = fleet_core::metrics::MetricsEngine::new(0.5).unwrap();
+        ActiveRun::new(run_id, "bot", "dwa", engine, 0.0)
+    }
+
     /// A spool inside `root`, with two reports, a checkpoint, a stray file and a folder, and
     /// files beside the spool.
     fn world(root: &Path) -> Spool {
@@ -482,14 +488,7 @@ mod tests {
                 .put(&RunReport::builder("bot", id, "dwa").build())
                 .unwrap();
         }
-        let run = fleet_core::runs::ActiveRun::new(
-            "run-3",
-            "bot",
-            "dwa",
-            fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
-            0.0,
-        );
-        spool.save_active(&run, true).unwrap();
+        spool.save_active(&active_run("run-3"), true).unwrap();
         fs::write(spool.dir().join("notes.txt"), b"x").unwrap();
         fs::create_dir_all(spool.dir().join("sub")).unwrap();
         fs::write(spool.dir().join("sub/inner.json"), b"{}").unwrap();
@@ -560,13 +559,7 @@ mod tests {
     fn a_checkpoint_update_replaces_the_checkpoint_whole() {
         let root = tempfile::tempdir().unwrap();
         let spool = Spool::open(root.path().join("spool")).unwrap();
-        let mut run = fleet_core::runs::ActiveRun::new(
-            "run-7",
-            "bot",
-            "dwa",
-            fleet_core::metrics::MetricsEngine::new(0.5).unwrap(),
-            0.0,
-        );
+        let mut run = active_run("run-7");
         spool.save_active(&run, true).unwrap();
         run.seq = 41;
         spool.save_active(&run, false).unwrap();

@@ -262,6 +262,25 @@ trait Below: Copy + Send + Sync + Eq + Ord + std::fmt::Debug {
     fn or_zero(self, keep: bool) -> Self;
 }
 
+/// The methods of [`Below`] written alike for each width: the clamped square and the masks.
+macro_rules! below_masks {
+    ($t:ty) => {
+        #[inline(always)]
+        fn clamped_square(self) -> i16 {
+            let c = self.min(CLAMP as $t) as i16;
+            c * c
+        }
+        #[inline(always)]
+        fn or_none(self, keep: bool) -> $t {
+            self | !<$t>::from(keep).wrapping_neg()
+        }
+        #[inline(always)]
+        fn or_zero(self, keep: bool) -> $t {
+            self & <$t>::from(keep).wrapping_neg()
+        }
+    };
+}
+
 impl Below for u16 {
     const NONE: u16 = u16::MAX;
     const ZERO: u16 = 0;
@@ -282,19 +301,7 @@ impl Below for u16 {
             u32::from(self)
         }
     }
-    #[inline(always)]
-    fn clamped_square(self) -> i16 {
-        let c = self.min(CLAMP as u16) as i16;
-        c * c
-    }
-    #[inline(always)]
-    fn or_none(self, keep: bool) -> u16 {
-        self | !u16::from(keep).wrapping_neg()
-    }
-    #[inline(always)]
-    fn or_zero(self, keep: bool) -> u16 {
-        self & u16::from(keep).wrapping_neg()
-    }
+    below_masks!(u16);
 }
 
 impl Below for u32 {
@@ -312,19 +319,7 @@ impl Below for u32 {
     fn get(self) -> u32 {
         self
     }
-    #[inline(always)]
-    fn clamped_square(self) -> i16 {
-        let c = self.min(CLAMP) as i16;
-        c * c
-    }
-    #[inline(always)]
-    fn or_none(self, keep: bool) -> u32 {
-        self | !u32::from(keep).wrapping_neg()
-    }
-    #[inline(always)]
-    fn or_zero(self, keep: bool) -> u32 {
-        self & u32::from(keep).wrapping_neg()
-    }
+    below_masks!(u32);
 }
 
 /// Grids of fewer cells are transformed on the calling thread alone.
