@@ -1144,6 +1144,15 @@ enum Plan {
     Labels,
 }
 
+/// What the filter's categorical part selects of one planner, for [`StatsIndex::plan`].
+#[derive(Debug, Clone, Copy)]
+struct Reads {
+    /// Every run of the planner, without a task or label filter (`since` may select fewer).
+    every_run: bool,
+    /// Every run of the planner but for label filters, and no task filter.
+    labels_only: bool,
+}
+
 /// Every collected run report, counted once, with the fleet statistics of any filter.
 #[derive(Debug, Clone, Default)]
 pub struct StatsIndex {
@@ -1536,11 +1545,11 @@ impl StatsIndex {
                 let whole = category_runs[p as usize] == data.runs;
                 let every_run = tag_ok.is_none() && whole;
                 let labels_only = whole && filter.task.is_empty() && !filter.labels.is_empty();
-                let plan = if labels_only && self.force_plan_allows(Plan::Labels) {
-                    Plan::Labels
-                } else {
-                    self.plan(data, &s, every_run, mask.is_some(), total_selected)
+                let reads = Reads {
+                    every_run,
+                    labels_only,
                 };
+                let plan = self.plan(data, &s, reads, mask.is_some(), total_selected);
                 (p, s, plan)
             })
             .collect();
@@ -1807,36 +1816,35 @@ impl StatsIndex {
         cost::count_in_buckets(buckets, self.run_bucket.len() as u64)
     }
 
-    /// Whether a test's forced plan, if any, lets `plan` be chosen.
-    fn force_plan_allows(&self, plan: Plan) -> bool {
-        #[cfg(test)]
-        if let Some(forced) = self.force_plan {
-            return forced == plan;
-        }
-        let _ = plan;
-        true
-    }
-
-    /// Chooses how to read a planner's selected values: its columns' blocks when the
-    /// categorical part of the filter selects `every_run` of the planner; otherwise the
-    /// cheaper of reading its columns through the mask and gathering its selected buckets, by
-    /// the work each does (see [`cost`]).
+    /// Chooses how to read a planner's selected values: the selected label sets' columns
+    /// when the filter selects label sets and nothing else of the planner; its columns'
+    /// blocks when the categorical part of the filter selects every run of the planner;
+    /// otherwise the cheaper of reading its columns through the mask and gathering its
+    /// selected buckets, by the work each does (see [`cost`]). A test's forced plan is taken
+    /// wherever it can read the selection.
     fn plan(
         &self,
         data: &PlannerData,
         s: &PlannerSelection,
-        every_run: bool,
+        reads: Reads,
         have_mask: bool,
         total_selected: u64,
     ) -> Plan {
         #[cfg(test)]
-        {
-            let forced = self.force_plan.filter(|&p| p != Plan::Labels);
-            if let Some(plan) = forced.filter(|&p| every_run || p != Plan::Blocks) {
-                return plan;
+        if let Some(forced) = self.force_plan {
+            let fits = match forced {
+                Plan::Labels => reads.labels_only,
+                Plan::Blocks => reads.every_run,
+                Plan::Scan | Plan::Gather | Plan::Runs => true,
+            };
+            if fits {
+                return forced;
             }
         }
-        if every_run {
+        if reads.labels_only {
+            return Plan::Labels;
+        }
+        if reads.every_run {
             return Plan::Blocks;
         }
         let fleet = self.run_bucket.len() as u64;

@@ -292,8 +292,24 @@ pub fn quantile_sorted(sorted: &[f64], p: f64) -> f64 {
     sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
 }
 
+/// From this many degrees of freedom on, [`student_t_975`] sums the Cornish-Fisher expansion
+/// instead of inverting the distribution function: within 4e-16 of the quantile there, and
+/// a thousand times faster (a grouped answer takes one per group and metric).
+const T_EXPANSION_DOF: u64 = 1000;
+
 /// The 0.975 quantile of Student's t distribution with `dof` degrees of freedom (`dof >= 1`).
 pub fn student_t_975(dof: u64) -> f64 {
+    if dof >= T_EXPANSION_DOF {
+        // The quantile's expansion about the normal's in powers of 1/dof, four terms
+        // (Abramowitz & Stegun 26.7.5).
+        let (z, n) = (Z_95, dof as f64);
+        let z2 = z * z;
+        let g1 = z * (z2 + 1.0) / 4.0;
+        let g2 = z * ((5.0 * z2 + 16.0) * z2 + 3.0) / 96.0;
+        let g3 = z * (((3.0 * z2 + 19.0) * z2 + 17.0) * z2 - 15.0) / 384.0;
+        let g4 = z * ((((79.0 * z2 + 776.0) * z2 + 1482.0) * z2 - 1920.0) * z2 - 945.0) / 92160.0;
+        return z + (g1 + (g2 + (g3 + g4 / n) / n) / n) / n;
+    }
     match StudentsT::new(0.0, 1.0, dof.max(1) as f64) {
         Ok(t) => t.inverse_cdf(0.975),
         // Unreachable for dof >= 1; the normal quantile is the limit.
@@ -462,6 +478,24 @@ mod tests {
         ] {
             assert!(close(student_t_975(dof), t, 1e-6), "dof {dof}");
         }
+        // Where the expansion takes over, and far past it: the quantiles as SciPy computes
+        // them (`scipy.stats.t.ppf(0.975, dof)`), to two ulps; and the inversion's value
+        // just below agrees with the expansion's at the threshold.
+        for (dof, t) in [
+            (1000, 1.962_339_080_826_408_3),
+            (2000, 1.961_150_826_099_437_7),
+            (25_000, 1.960_058_879_905_427_3),
+            (1_000_000, 1.959_966_356_814_107),
+        ] {
+            let got = student_t_975(dof);
+            assert!(
+                (got - t).abs() <= 4.5e-16 * t,
+                "dof {dof}: {got} against {t}"
+            );
+        }
+        let below = student_t_975(T_EXPANSION_DOF - 1);
+        let at = student_t_975(T_EXPANSION_DOF);
+        assert!(below > at && below - at < 1e-5, "{below} {at}");
     }
 
     #[test]
