@@ -412,6 +412,7 @@ pub async fn run(
         stop: stop_tx,
         runtime: tokio::runtime::Handle::current(),
         this: Weak::new(),
+        encoding: (Encoding::default(), Encoding::default().to_string()),
     });
     let writer = {
         let (spool, shared, delay) = (spool.clone(), Arc::downgrade(&shared), o.spool_write_delay);
@@ -731,6 +732,9 @@ struct Shared {
     runtime: tokio::runtime::Handle,
     /// This, for the builders to hand their results back.
     this: Weak<Mutex<Shared>>,
+    /// The encoding of the last message and its name: a robot's messages come with one or
+    /// two encodings, named once each time it changes rather than at every message.
+    encoding: (Encoding, String),
 }
 
 impl Shared {
@@ -759,7 +763,10 @@ impl Shared {
         let Ok(mut shared) = shared.lock() else {
             return;
         };
-        let encoding = sample.encoding().to_string();
+        if shared.encoding.0 != *sample.encoding() {
+            shared.encoding = (sample.encoding().clone(), sample.encoding().to_string());
+        }
+        let encoding = std::mem::take(&mut shared.encoding.1);
         let payload = sample.payload().to_bytes();
         shared.drive(Event::Message {
             topic,
@@ -767,6 +774,7 @@ impl Shared {
             encoding: &encoding,
             received: wall_clock(),
         });
+        shared.encoding.1 = encoding;
     }
 
     fn queued(&mut self, queued: Queued) {

@@ -782,11 +782,14 @@ impl RunTracker {
 
     /// Counts a message of `topic` that arrived.
     pub fn count_message(&mut self, topic: Topic) {
-        *self
-            .counters
-            .messages
-            .entry(topic.name().to_owned())
-            .or_default() += 1;
+        // The name is allocated once, at the topic's first message, not at each.
+        let messages = &mut self.counters.messages;
+        match messages.get_mut(topic.name()) {
+            Some(n) => *n += 1,
+            None => {
+                messages.insert(topic.name().to_owned(), 1);
+            }
+        }
     }
 
     /// Counts a message of `topic` that was refused (malformed, bad encoding, absurd grid...),
