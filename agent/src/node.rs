@@ -137,7 +137,7 @@ impl FieldJob {
     pub fn build(self) -> BuiltField {
         let field = match self.source {
             FieldSource::Map => DistanceField::from_grid(&self.grid, self.unknown),
-            FieldSource::Costmap => DistanceField::from_costmap(&self.grid, self.lethal),
+            FieldSource::Costmap => DistanceField::local_costmap(&self.grid, self.lethal),
         };
         let identity = (self.source == FieldSource::Map).then(|| self.grid.identity());
         BuiltField {

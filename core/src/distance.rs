@@ -21,6 +21,11 @@
 //!   baseline instruction set and for AVX2, chosen at run time (the same values either way);
 //! - a large grid's bands are solved in parallel over the cores.
 //!
+//! A local costmap's field is sampled at a few poses before the next costmap replaces it:
+//! [`DistanceField::sampled_from_costmap`] keeps the obstacles column by column and computes
+//! a cell's value only when a sample reads it (`ObstacleColumns`), the same value the
+//! transform gives that cell, to the bit.
+//!
 //! Sampling is cubic convolution with a = -0.5 (Catmull-Rom, as Ceres' `BiCubicInterpolator`)
 //! over the 4 x 4 cells around the point, indices clamped at the border, the result clamped
 //! at 0.
@@ -52,10 +57,109 @@ const NONE: u32 = u32::MAX;
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistanceField {
     geometry: GridGeometry,
-    /// Row-major from the bottom row; empty when the grid has no obstacle.
+    /// Row-major from the bottom row; empty when the grid has no obstacle, and for a field
+    /// computed where it is sampled.
     metres: Vec<f32>,
+    /// The obstacles by column, for a field computed where it is sampled
+    /// ([`DistanceField::sampled_from_costmap`]).
+    sampled: Option<ObstacleColumns>,
     /// 1 / resolution, for sampling.
     inv_res: f64,
+}
+
+/// The most cells of a costmap whose field [`DistanceField::local_costmap`] computes where
+/// it is sampled: a 256 x 256 local costmap (nav2's are 3 to 10 m at 5 cm: 60 to 200 cells a
+/// side).
+pub const SAMPLED_MAX_CELLS: usize = 1 << 16;
+
+/// A grid's obstacle cells by column, what a field computed where it is sampled keeps: a
+/// cell's squared distance is the least over the columns, taken outwards from the cell's
+/// own, of the column's distance squared plus the nearest obstacle row's, found by a binary
+/// search, until a column is too far for any of its cells to be nearer. Exactly the
+/// transform's value (the same integers, squared and summed).
+#[derive(Debug, Clone, PartialEq)]
+struct ObstacleColumns {
+    /// The columns holding an obstacle, in increasing order.
+    columns: Vec<u32>,
+    /// Per such column, where its rows start in `rows`; one more entry, their end.
+    starts: Vec<u32>,
+    /// Each such column's obstacle rows, in increasing order.
+    rows: Vec<u32>,
+}
+
+impl ObstacleColumns {
+    /// The obstacles of `cells` (row-major from the bottom row, `width` a row), the cells for
+    /// which `obstacle` holds: counted per column in one pass, placed in a second.
+    fn of<T: Copy>(width: usize, cells: &[T], obstacle: impl Fn(T) -> bool) -> ObstacleColumns {
+        let mut counts = vec![0u32; width];
+        for row in cells.chunks_exact(width) {
+            for (n, &v) in counts.iter_mut().zip(row) {
+                *n += u32::from(obstacle(v));
+            }
+        }
+        let columns: Vec<u32> = (0..width as u32)
+            .filter(|&i| counts[i as usize] > 0)
+            .collect();
+        let mut next = vec![0u32; width];
+        let mut starts = Vec::with_capacity(columns.len() + 1);
+        let mut total = 0u32;
+        for &i in &columns {
+            starts.push(total);
+            next[i as usize] = total;
+            total += counts[i as usize];
+        }
+        starts.push(total);
+        let mut rows = vec![0u32; total as usize];
+        for (j, row) in cells.chunks_exact(width).enumerate() {
+            for (i, &v) in row.iter().enumerate() {
+                if obstacle(v) {
+                    rows[next[i] as usize] = j as u32;
+                    next[i] += 1;
+                }
+            }
+        }
+        ObstacleColumns {
+            columns,
+            starts,
+            rows,
+        }
+    }
+
+    /// The squared distance, in cells², from cell `(i, j)` to the nearest obstacle cell;
+    /// `None` without one.
+    fn squared(&self, i: u32, j: u32) -> Option<u64> {
+        let at = self.columns.partition_point(|&c| c < i);
+        // The next columns to look at on either side: `left - 1` and `right`.
+        let (mut left, mut right) = (at, at);
+        let mut best: Option<u64> = None;
+        loop {
+            let dl = left.checked_sub(1).map(|l| u64::from(i - self.columns[l]));
+            let dr = self.columns.get(right).map(|&c| u64::from(c - i));
+            let (k, dx) = match (dl, dr) {
+                (Some(a), Some(b)) if a <= b => (left - 1, a),
+                (_, Some(b)) => (right, b),
+                (Some(a), None) => (left - 1, a),
+                (None, None) => break,
+            };
+            if best.is_some_and(|b| dx * dx >= b) {
+                break;
+            }
+            if k < left {
+                left -= 1;
+            } else {
+                right += 1;
+            }
+            let rows = &self.rows[self.starts[k] as usize..self.starts[k + 1] as usize];
+            let p = rows.partition_point(|&r| r < j);
+            let below = p.checked_sub(1).map(|q| j - rows[q]);
+            let above = rows.get(p).map(|&r| r - j);
+            if let Some(dy) = below.into_iter().chain(above).min() {
+                let d2 = dx * dx + u64::from(dy) * u64::from(dy);
+                best = Some(best.map_or(d2, |b| b.min(d2)));
+            }
+        }
+        best
+    }
 }
 
 impl DistanceField {
@@ -76,6 +180,35 @@ impl DistanceField {
     /// The field of a costmap: obstacles are cells of cost at least `lethal`.
     pub fn from_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
         DistanceField::from_cells(grid.geometry, &grid.data, move |v| v >= lethal)
+    }
+
+    /// The field of a local costmap for the records: up to [`SAMPLED_MAX_CELLS`] cells
+    /// [`sampled_from_costmap`](Self::sampled_from_costmap) (its values computed where the
+    /// records sample it), a larger grid's by the whole transform, whose cost does not ride
+    /// on each sample (a sample of a computed-where-read field searches columns outwards, up
+    /// to the grid's width).
+    pub fn local_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
+        if grid.geometry.cells() <= SAMPLED_MAX_CELLS {
+            DistanceField::sampled_from_costmap(grid, lethal)
+        } else {
+            DistanceField::from_costmap(grid, lethal)
+        }
+    }
+
+    /// The field of a costmap as [`from_costmap`](Self::from_costmap) gives it, computed
+    /// only at the cells read: its obstacles kept by column (two passes over the cells), each
+    /// cell's value found when a sample or [`cell`](Self::cell) reads it. For a grid read at
+    /// a few points before it is replaced, as a local costmap is; [`values`](Self::values)
+    /// is empty.
+    pub fn sampled_from_costmap(grid: &OccupancyGrid, lethal: i8) -> DistanceField {
+        let g = grid.geometry;
+        let obstacles = ObstacleColumns::of(g.width as usize, &grid.data, |v| v >= lethal);
+        DistanceField {
+            geometry: g,
+            metres: Vec::new(),
+            sampled: Some(obstacles),
+            inv_res: 1.0 / g.resolution,
+        }
     }
 
     /// The field of an obstacle mask (row-major from the bottom row, `geometry.cells()` long).
@@ -104,6 +237,7 @@ impl DistanceField {
         DistanceField {
             geometry,
             metres,
+            sampled: None,
             inv_res: 1.0 / geometry.resolution,
         }
     }
@@ -116,12 +250,30 @@ impl DistanceField {
     /// Whether the grid has at least one obstacle cell; without one every distance is
     /// unbounded and [`sample`](Self::sample) gives `None`.
     pub fn has_obstacle(&self) -> bool {
-        !self.metres.is_empty()
+        match &self.sampled {
+            None => !self.metres.is_empty(),
+            Some(o) => !o.columns.is_empty(),
+        }
     }
 
-    /// The field's values in metres, row-major from the bottom row; empty without obstacle.
+    /// The field's values in metres, row-major from the bottom row; empty without obstacle,
+    /// and for a field computed where it is sampled.
     pub fn values(&self) -> &[f32] {
         &self.metres
+    }
+
+    /// The value at cell `(i, j)` (inside the grid), in metres; NaN without obstacle.
+    #[inline]
+    fn metres_at(&self, i: usize, j: usize) -> f32 {
+        match &self.sampled {
+            None => self.metres[j * self.geometry.width as usize + i],
+            Some(o) => o
+                .squared(i as u32, j as u32)
+                // As the transform turns its squared distances into metres.
+                .map_or(f32::NAN, |d2| {
+                    ((d2 as f64).sqrt() * self.geometry.resolution) as f32
+                }),
+        }
     }
 
     /// The value at cell `(i, j)` in metres; `None` if the grid has no obstacle.
@@ -130,9 +282,8 @@ impl DistanceField {
     /// If the cell is outside the grid.
     pub fn cell(&self, i: u32, j: u32) -> Option<f64> {
         assert!(i < self.geometry.width && j < self.geometry.height);
-        self.metres
-            .get(j as usize * self.geometry.width as usize + i as usize)
-            .map(|&d| d as f64)
+        self.has_obstacle()
+            .then(|| self.metres_at(i as usize, j as usize) as f64)
     }
 
     /// The distance to the closest obstacle at the map-frame point `p`, in metres, by
@@ -149,7 +300,7 @@ impl DistanceField {
     /// centre at `(i, j)`.
     #[inline]
     pub fn sample_cell(&self, u: f64, v: f64) -> Option<f64> {
-        if self.metres.is_empty() {
+        if !self.has_obstacle() {
             return None;
         }
         let (w, h) = (self.geometry.width as i64, self.geometry.height as i64);
@@ -161,8 +312,7 @@ impl DistanceField {
         let mut rows = [0.0; 4];
         for (m, row) in rows.iter_mut().enumerate() {
             let j = (iv.saturating_add(m as i64 - 1)).clamp(0, h - 1) as usize;
-            let line = &self.metres[j * w as usize..(j + 1) * w as usize];
-            *row = catmull_rom(cols.map(|i| line[i] as f64), tu);
+            *row = catmull_rom(cols.map(|i| self.metres_at(i, j) as f64), tu);
         }
         Some(catmull_rom(rows, tv).max(0.0))
     }
@@ -1106,6 +1256,90 @@ mod tests {
         let mask: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(0.05)).collect();
         let origin = pose(-1.3, 2.1, 0.0);
         field(w as u32, h as u32, 0.05, origin, &mask)
+    }
+
+    /// The field computed where it is sampled gives every cell and every sample the
+    /// transform's value, to the bit: grids of every shape from one cell to thin and wide,
+    /// obstacle shares from none to all, points inside and outside the grid.
+    #[test]
+    fn sampled_costmap_field_matches_the_transform() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        for (w, h) in [(1, 1), (1, 9), (9, 1), (7, 5), (40, 3), (3, 40), (61, 47)] {
+            for share in [0.0, 0.002, 0.05, 0.3, 1.0] {
+                let geometry = GridGeometry {
+                    resolution: 0.05,
+                    width: w,
+                    height: h,
+                    origin: pose(-0.7, 1.3, 0.4),
+                };
+                let data: Vec<i8> = (0..w * h)
+                    .map(|_| {
+                        if rng.gen_bool(share) {
+                            100
+                        } else {
+                            rng.gen_range(0..99)
+                        }
+                    })
+                    .collect();
+                let Ok(grid) = OccupancyGrid::new(geometry, data) else {
+                    panic!("bad test grid {w} x {h}");
+                };
+                let dense = DistanceField::from_costmap(&grid, 99);
+                let sampled = DistanceField::sampled_from_costmap(&grid, 99);
+                assert_eq!(
+                    dense.has_obstacle(),
+                    sampled.has_obstacle(),
+                    "{w} x {h} {share}"
+                );
+                for j in 0..h {
+                    for i in 0..w {
+                        let (a, b) = (dense.cell(i, j), sampled.cell(i, j));
+                        assert_eq!(
+                            a.map(f64::to_bits),
+                            b.map(f64::to_bits),
+                            "{w} x {h} {share} ({i}, {j})"
+                        );
+                    }
+                }
+                for _ in 0..200 {
+                    let p = Point2::new(rng.gen_range(-4.0..4.0), rng.gen_range(-2.0..5.0));
+                    let (a, b) = (dense.sample(p), sampled.sample(p));
+                    assert_eq!(
+                        a.map(f64::to_bits),
+                        b.map(f64::to_bits),
+                        "{w} x {h} {share} {p:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A local costmap's field is computed where read up to [`SAMPLED_MAX_CELLS`] cells,
+    /// by the whole transform past them, with the same values either way.
+    #[test]
+    fn local_costmap_fields_are_computed_where_read_up_to_the_bound() {
+        for (w, h) in [(256, 256), (257, 256)] {
+            let geometry = GridGeometry {
+                resolution: 0.05,
+                width: w,
+                height: h,
+                origin: Pose2::identity(),
+            };
+            let mut data = vec![0i8; (w * h) as usize];
+            data[(w * 100 + 30) as usize] = 100;
+            let Ok(grid) = OccupancyGrid::new(geometry, data) else {
+                panic!("bad test grid {w} x {h}");
+            };
+            let field = DistanceField::local_costmap(&grid, 99);
+            let small = geometry.cells() <= SAMPLED_MAX_CELLS;
+            assert_eq!(field.values().is_empty(), small, "{w} x {h}");
+            let want = DistanceField::from_costmap(&grid, 99);
+            let p = Point2::new(3.3, 7.1);
+            assert_eq!(
+                field.sample(p).map(f64::to_bits),
+                want.sample(p).map(f64::to_bits)
+            );
+        }
     }
 
     #[test]

@@ -1167,7 +1167,7 @@ impl RunTracker {
                 Vec::new()
             }
             Input::Costmap { stamp, frame, grid } => {
-                let field = Arc::new(DistanceField::from_costmap(&grid, self.config.lethal_cost));
+                let field = Arc::new(DistanceField::local_costmap(&grid, self.config.lethal_cost));
                 let out = self.costmap_arrived(stamp);
                 if stamp.is_finite() {
                     self.set_costmap_field(&frame, stamp, field);
