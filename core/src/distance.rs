@@ -91,6 +91,14 @@ impl ObstacleColumns {
     /// The obstacles of `cells` (row-major from the bottom row, `width` a row), the cells for
     /// which `obstacle` holds: counted per column in one pass, placed in a second.
     fn of<T: Copy>(width: usize, cells: &[T], obstacle: impl Fn(T) -> bool) -> ObstacleColumns {
+        if width == 0 {
+            // No cell (a checked grid has none this narrow): no obstacle.
+            return ObstacleColumns {
+                columns: Vec::new(),
+                starts: vec![0],
+                rows: Vec::new(),
+            };
+        }
         let mut counts = vec![0u32; width];
         for row in cells.chunks_exact(width) {
             for (n, &v) in counts.iter_mut().zip(row) {
@@ -1316,6 +1324,13 @@ mod tests {
 
     /// A local costmap's field is computed where read up to [`SAMPLED_MAX_CELLS`] cells,
     /// by the whole transform past them, with the same values either way.
+    #[test]
+    fn a_grid_without_cells_has_no_obstacle_columns() {
+        let none = ObstacleColumns::of(0, &[] as &[i8], |v| v >= 99);
+        assert!(none.columns.is_empty());
+        assert_eq!(none.squared(0, 0), None);
+    }
+
     #[test]
     fn local_costmap_fields_are_computed_where_read_up_to_the_bound() {
         for (w, h) in [(256, 256), (257, 256)] {

@@ -117,8 +117,9 @@ fn use_input(input: Input) {
         }
         Input::Costmap { grid, .. } => {
             let _ = DistanceField::from_costmap(&grid, 100);
-            // What the agent builds of a costmap, sampled where the robot would be.
-            let field = DistanceField::sampled_from_costmap(&grid, 100);
+            // What the agent builds of a costmap (computed where sampled up to
+            // `SAMPLED_MAX_CELLS`), sampled where the robot would be.
+            let field = DistanceField::local_costmap(&grid, 100);
             let _ = field.sample(fleet_core::geometry::Point2::new(0.1, 0.1));
         }
         Input::Scan { points, .. } => {
