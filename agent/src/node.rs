@@ -1009,7 +1009,7 @@ impl Node {
             active_run: self.tracker.active().map(|r| r.run_id.clone()),
             spooled_reports: self.spooled.len() as u64,
             has_map: self.tracker.has_field(),
-            messages: counters.messages.clone(),
+            messages: counters.messages(),
             rejected_messages: counters.rejected_messages.clone(),
             samples_dropped: self.samples_dropped,
             queue_overflows,

@@ -168,6 +168,63 @@ impl ObstacleColumns {
         }
         best
     }
+
+    /// [`squared`](Self::squared) at each cell of a block, `cols` x `rows` (each increasing
+    /// by at most one from the one before, as a bicubic sample's clamped indices do), with one
+    /// outward walk over the columns: a column's rows are searched once per block row, and
+    /// the walk stops at the first column too far for any cell of the block to be nearer.
+    /// Element `[n][m]` is cell `(cols[m], rows[n])`; the same values as `squared`'s.
+    fn squared_block(&self, cols: [u32; 4], rows: [u32; 4]) -> [[Option<u64>; 4]; 4] {
+        let (lo, hi) = (cols[0], cols[3]);
+        let at = self.columns.partition_point(|&c| c < lo);
+        let (mut left, mut right) = (at, at);
+        let mut best = [[None::<u64>; 4]; 4];
+        // The largest of the block's best values: `None` while a cell has none.
+        let worst = |best: &[[Option<u64>; 4]; 4]| {
+            best.iter()
+                .flatten()
+                .try_fold(0u64, |w, b| b.map(|b| w.max(b)))
+        };
+        loop {
+            // The next column on either side and its least distance to the block's columns.
+            let dl = left.checked_sub(1).map(|l| u64::from(lo - self.columns[l]));
+            let dr = self
+                .columns
+                .get(right)
+                .map(|&c| u64::from(c.saturating_sub(hi)));
+            let (k, dx) = match (dl, dr) {
+                (Some(a), Some(b)) if a <= b => (left - 1, a),
+                (_, Some(b)) => (right, b),
+                (Some(a), None) => (left - 1, a),
+                (None, None) => break,
+            };
+            if worst(&best).is_some_and(|w| dx * dx >= w) {
+                break;
+            }
+            if k < left {
+                left -= 1;
+            } else {
+                right += 1;
+            }
+            let c = self.columns[k];
+            let obstacle_rows = &self.rows[self.starts[k] as usize..self.starts[k + 1] as usize];
+            for (n, &j) in rows.iter().enumerate() {
+                let p = obstacle_rows.partition_point(|&r| r < j);
+                let below = p.checked_sub(1).map(|q| j - obstacle_rows[q]);
+                let above = obstacle_rows.get(p).map(|&r| r - j);
+                let Some(dy) = below.into_iter().chain(above).min() else {
+                    continue;
+                };
+                for (m, &i) in cols.iter().enumerate() {
+                    let dx = u64::from(i.abs_diff(c));
+                    let d2 = dx * dx + u64::from(dy) * u64::from(dy);
+                    let b = &mut best[n][m];
+                    *b = Some(b.map_or(d2, |b| b.min(d2)));
+                }
+            }
+        }
+        best
+    }
 }
 
 impl DistanceField {
@@ -275,13 +332,16 @@ impl DistanceField {
     fn metres_at(&self, i: usize, j: usize) -> f32 {
         match &self.sampled {
             None => self.metres[j * self.geometry.width as usize + i],
-            Some(o) => o
-                .squared(i as u32, j as u32)
-                // As the transform turns its squared distances into metres.
-                .map_or(f32::NAN, |d2| {
-                    ((d2 as f64).sqrt() * self.geometry.resolution) as f32
-                }),
+            Some(o) => self.metres_of(o.squared(i as u32, j as u32)),
         }
+    }
+
+    /// A sampled field's squared distance (cells², `None` without an obstacle) in metres, as
+    /// the transform turns its squared distances into metres.
+    fn metres_of(&self, d2: Option<u64>) -> f32 {
+        d2.map_or(f32::NAN, |d2| {
+            ((d2 as f64).sqrt() * self.geometry.resolution) as f32
+        })
     }
 
     /// The value at cell `(i, j)` in metres; `None` if the grid has no obstacle.
@@ -317,10 +377,21 @@ impl DistanceField {
         // `as` saturates, so points far outside clamp to the border instead of overflowing.
         let (iu, iv) = (fu as i64, fv as i64);
         let cols = [-1, 0, 1, 2].map(|k| (iu.saturating_add(k)).clamp(0, w - 1) as usize);
+        let js = [-1, 0, 1, 2].map(|k| (iv.saturating_add(k)).clamp(0, h - 1) as usize);
         let mut rows = [0.0; 4];
-        for (m, row) in rows.iter_mut().enumerate() {
-            let j = (iv.saturating_add(m as i64 - 1)).clamp(0, h - 1) as usize;
-            *row = catmull_rom(cols.map(|i| self.metres_at(i, j) as f64), tu);
+        match &self.sampled {
+            None => {
+                for (row, &j) in rows.iter_mut().zip(&js) {
+                    *row = catmull_rom(cols.map(|i| self.metres_at(i, j) as f64), tu);
+                }
+            }
+            // The 16 cells found together (they share their columns' searches).
+            Some(o) => {
+                let block = o.squared_block(cols.map(|i| i as u32), js.map(|j| j as u32));
+                for (row, d2) in rows.iter_mut().zip(block) {
+                    *row = catmull_rom(d2.map(|d2| self.metres_of(d2) as f64), tu);
+                }
+            }
         }
         Some(catmull_rom(rows, tv).max(0.0))
     }
@@ -1317,6 +1388,17 @@ mod tests {
                         b.map(f64::to_bits),
                         "{w} x {h} {share} {p:?}"
                     );
+                    // Within the grid and across its borders, in cells.
+                    let (u, v) = (
+                        rng.gen_range(-2.0..w as f64 + 1.0),
+                        rng.gen_range(-2.0..h as f64 + 1.0),
+                    );
+                    let (a, b) = (dense.sample_cell(u, v), sampled.sample_cell(u, v));
+                    assert_eq!(
+                        a.map(f64::to_bits),
+                        b.map(f64::to_bits),
+                        "{w} x {h} {share} ({u}, {v})"
+                    );
                 }
             }
         }
@@ -1324,6 +1406,36 @@ mod tests {
 
     /// A local costmap's field is computed where read up to [`SAMPLED_MAX_CELLS`] cells,
     /// by the whole transform past them, with the same values either way.
+    /// A bicubic sample's 16 cells found together are each cell's own value, at every place
+    /// of the block, the borders' clamped blocks included.
+    #[test]
+    fn a_block_of_cells_has_each_cells_squared_distance() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(12);
+        for (w, h) in [(1, 1), (2, 7), (13, 1), (23, 19), (64, 9)] {
+            for share in [0.0, 0.01, 0.1, 0.6] {
+                let cells: Vec<bool> = (0..w * h).map(|_| rng.gen_bool(share)).collect();
+                let o = ObstacleColumns::of(w, &cells, |v| v);
+                let clamp = |x: i64, n: usize| x.clamp(0, n as i64 - 1) as u32;
+                for iv in -2..h as i64 + 1 {
+                    for iu in -2..w as i64 + 1 {
+                        let cols = [-1, 0, 1, 2].map(|k| clamp(iu + k, w));
+                        let rows = [-1, 0, 1, 2].map(|k| clamp(iv + k, h));
+                        let block = o.squared_block(cols, rows);
+                        for (n, &j) in rows.iter().enumerate() {
+                            for (m, &i) in cols.iter().enumerate() {
+                                assert_eq!(
+                                    block[n][m],
+                                    o.squared(i, j),
+                                    "{w} x {h} {share}: ({i}, {j}) of ({iu}, {iv})"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn a_grid_without_cells_has_no_obstacle_columns() {
         let none = ObstacleColumns::of(0, &[] as &[i8], |v| v >= 99);

@@ -513,10 +513,23 @@ pub enum Output {
 /// Counters of what the tracker saw, for the agent's status.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Counters {
-    pub messages: BTreeMap<String, u64>,
+    /// Messages that arrived, by [`Topic::index`]: see [`Counters::messages`].
+    arrived: [u64; Topic::ALL.len()],
     pub rejected_messages: BTreeMap<String, u64>,
     /// Clock resets seen.
     pub clock_resets: u64,
+}
+
+impl Counters {
+    /// Messages that arrived, by topic name (topics without any left out).
+    pub fn messages(&self) -> BTreeMap<String, u64> {
+        Topic::ALL
+            .iter()
+            .zip(self.arrived)
+            .filter(|&(_, n)| n > 0)
+            .map(|(t, n)| (t.name().to_owned(), n))
+            .collect()
+    }
 }
 
 /// Pairs one robot's messages into records and cuts them into runs.
@@ -782,14 +795,7 @@ impl RunTracker {
 
     /// Counts a message of `topic` that arrived.
     pub fn count_message(&mut self, topic: Topic) {
-        // The name is allocated once, at the topic's first message, not at each.
-        let messages = &mut self.counters.messages;
-        match messages.get_mut(topic.name()) {
-            Some(n) => *n += 1,
-            None => {
-                messages.insert(topic.name().to_owned(), 1);
-            }
-        }
+        self.counters.arrived[topic.index()] += 1;
     }
 
     /// Counts a message of `topic` that was refused (malformed, bad encoding, absurd grid...),
@@ -2721,6 +2727,21 @@ mod tests {
             ],
         );
         assert_eq!(t.counters().clock_resets, 1);
+    }
+
+    #[test]
+    fn messages_are_counted_by_topic_name() {
+        let mut t = tracker();
+        assert!(t.counters().messages().is_empty());
+        for topic in [Topic::Odometry, Topic::Tf, Topic::Odometry, Topic::People] {
+            t.count_message(topic);
+        }
+        t.count_message(Topic::Odometry);
+        let expected: BTreeMap<String, u64> = [("odom", 3), ("people", 1), ("tf", 1)]
+            .into_iter()
+            .map(|(k, n)| (k.to_owned(), n))
+            .collect();
+        assert_eq!(t.counters().messages(), expected);
     }
 
     #[test]

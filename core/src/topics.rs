@@ -76,6 +76,11 @@ impl Topic {
         Topic::People,
     ];
 
+    /// The topic's place in [`Topic::ALL`] (for counters kept per topic).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
     /// The short name used in counters and reports.
     pub fn name(self) -> &'static str {
         match self {
@@ -793,6 +798,15 @@ pub fn decode(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_topics_index_is_its_place_in_all_and_its_name_is_its_own() {
+        for (i, topic) in Topic::ALL.iter().enumerate() {
+            assert_eq!(topic.index(), i, "{topic:?}");
+        }
+        let names: std::collections::BTreeSet<_> = Topic::ALL.iter().map(|t| t.name()).collect();
+        assert_eq!(names.len(), Topic::ALL.len());
+    }
 
     #[test]
     fn nav2_topics_resolve_and_decode() {

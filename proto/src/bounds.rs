@@ -307,23 +307,45 @@ fn record_ranges(r: &Record) -> [(&'static str, Option<f64>, f64, f64); 8] {
     ]
 }
 
-/// Whether every value of a record without people is in bounds, at the cost of comparisons.
+/// Whether every value of a record, its people's included, is in bounds, at the cost of
+/// comparisons.
 fn plain_record_in_bounds(r: &Record) -> bool {
-    r.people.is_empty()
-        && record_ranges(r)
+    r.people.len() <= MAX_PEOPLE
+        && in_bounds(&record_ranges(r).map(|(_, v, lo, hi)| (v, lo, hi)))
+        && r.people
             .iter()
-            .all(|&(_, v, lo, hi)| v.is_none_or(|v| v.is_finite() && (lo..=hi).contains(&v)))
+            .all(|p| in_bounds(&person_ranges(p).map(|(_, v, lo, hi)| (Some(v), lo, hi))))
+}
+
+/// Whether each value (`None`: undefined) is finite and within its bounds.
+fn in_bounds(values: &[(Option<f64>, f64, f64)]) -> bool {
+    values
+        .iter()
+        .all(|&(v, lo, hi)| v.is_none_or(|v| v.is_finite() && (lo..=hi).contains(&v)))
+}
+
+/// Each value of a person with its name and bounds.
+fn person_ranges(p: &Person) -> [(&'static str, f64, f64, f64); 4] {
+    [
+        ("x", p.x, -MAX_COORDINATE, MAX_COORDINATE),
+        ("y", p.y, -MAX_COORDINATE, MAX_COORDINATE),
+        ("vx", p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE),
+        ("vy", p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE),
+    ]
 }
 
 /// A person at a record: its position within [`MAX_COORDINATE`], its velocity within
 /// [`MAX_MAGNITUDE`] (the agent refuses a people message with one beyond, the aggregator a
 /// record).
 pub fn check_person(field: &str, p: &Person) -> Result<(), OutOfBounds> {
-    let g = |name: &str| format!("{field}.{name}");
-    check_range(&g("x"), p.x, -MAX_COORDINATE, MAX_COORDINATE)?;
-    check_range(&g("y"), p.y, -MAX_COORDINATE, MAX_COORDINATE)?;
-    check_range(&g("vx"), p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE)?;
-    check_range(&g("vy"), p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE)
+    // The field's name is written only for the error: a people tracker's every person of
+    // every message passes through here.
+    for (name, x, lo, hi) in person_ranges(p) {
+        if !(x.is_finite() && (lo..=hi).contains(&x)) {
+            check_range(&format!("{field}.{name}"), x, lo, hi)?;
+        }
+    }
+    Ok(())
 }
 
 /// Every bound of a batch of live records.
