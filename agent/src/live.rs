@@ -545,13 +545,26 @@ pub async fn run(
     let send_samples = {
         let session = session.clone();
         tokio::spawn(async move {
+            // The run's publisher: Zenoh resolves its key and routes once, not per batch.
+            let mut publisher: Option<(String, zenoh::pubsub::Publisher<'static>)> = None;
             while let Ok((key, cdr)) = sample_rx.recv_async().await {
-                if let Err(e) = session
-                    .put(&key, cdr)
-                    .encoding(batch_encoding())
-                    .congestion_control(CongestionControl::Block)
-                    .await
-                {
+                if publisher.as_ref().is_none_or(|(k, _)| *k != key) {
+                    publisher = None;
+                    match session
+                        .declare_publisher(key.clone())
+                        .encoding(batch_encoding())
+                        .congestion_control(CongestionControl::Block)
+                        .await
+                    {
+                        Ok(p) => publisher = Some((key.clone(), p)),
+                        Err(e) => {
+                            tracing::warn!("cannot publish live records on {key}: {e}");
+                            continue;
+                        }
+                    }
+                }
+                let Some((_, p)) = &publisher else { continue };
+                if let Err(e) = p.put(cdr).await {
                     tracing::warn!("cannot publish live records on {key}: {e}");
                 }
             }

@@ -368,12 +368,18 @@ fn run_agent(args: RunArgs) -> anyhow::Result<ExitCode> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    runtime.block_on(async {
+    // The agent runs on the runtime's workers, not on this thread: its loop's timers fire on
+    // the worker that runs it, and the batches it hands to the publishing task are sent from
+    // there too, with no thread woken for the loop itself.
+    let agent = runtime.spawn(async move {
         let session = args.zenoh.open().await?;
         live::run(session.clone(), options, shutdown_signal()).await?;
         let _ = session.close().await;
         anyhow::Ok(())
-    })?;
+    });
+    runtime
+        .block_on(agent)
+        .context("the agent's task panicked")??;
     Ok(ExitCode::SUCCESS)
 }
 

@@ -70,6 +70,9 @@ pub struct Spool {
     dir: PathBuf,
     index: Arc<Mutex<BTreeMap<String, Entry>>>,
     set_aside: Arc<Vec<(PathBuf, String)>>,
+    /// The records file appended to last and its run id, kept open for the next batch of
+    /// the run (a batch every quarter of a second) until the run's records are flushed.
+    appending: Arc<Mutex<Option<(String, File)>>>,
 }
 
 /// Whether `run_id` can name a report file of the spool: one key chunk (no `/`, no
@@ -126,6 +129,7 @@ impl Spool {
             dir,
             index: Arc::new(Mutex::new(index)),
             set_aside: Arc::new(set_aside),
+            appending: Arc::default(),
         })
     }
 
@@ -310,16 +314,44 @@ impl Spool {
             source,
         })?;
         line.push(b'\n');
-        let mut f = fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(self.io(&path))?;
-        f.write_all(&line).map_err(self.io(&path))
+        let mut appending = self.appending();
+        if appending.as_ref().is_none_or(|(id, _)| *id != batch.run_id) {
+            *appending = None;
+            let f = fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .map_err(self.io(&path))?;
+            *appending = Some((batch.run_id.clone(), f));
+        }
+        let Some((_, f)) = appending.as_mut() else {
+            return Ok(());
+        };
+        let written = f.write_all(&line).map_err(self.io(&path));
+        if written.is_err() {
+            // Opened again for the next batch.
+            *appending = None;
+        }
+        written
     }
 
-    /// Flushes `run_id`'s live records to disk, if it has any.
+    /// The records file kept open for appending, if any.
+    fn appending(&self) -> MutexGuard<'_, Option<(String, File)>> {
+        self.appending.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Lets go of `run_id`'s records file if it is the one kept open.
+    fn stop_appending(&self, run_id: &str) {
+        let mut appending = self.appending();
+        if appending.as_ref().is_some_and(|(id, _)| id == run_id) {
+            *appending = None;
+        }
+    }
+
+    /// Flushes `run_id`'s live records to disk, if it has any (its run has ended: the file
+    /// is no longer kept open).
     pub fn sync_records(&self, run_id: &str) -> Result<(), SpoolError> {
+        self.stop_appending(run_id);
         let Some(path) = self.records_path(run_id) else {
             return Ok(());
         };
@@ -364,6 +396,7 @@ impl Spool {
         let Some(entry) = self.index().remove(run_id) else {
             return Ok(false);
         };
+        self.stop_appending(&entry.report.run_id);
         if let Some(path) = self.records_path(&entry.report.run_id) {
             match fs::remove_file(&path) {
                 Ok(()) => {}
@@ -553,6 +586,53 @@ mod tests {
         assert_eq!(again.set_aside().len(), 1);
         assert!(spool.dir().join("broken.json.corrupt").exists());
         assert!(again.contains("run-1") && !again.contains("active"));
+    }
+
+    /// Batches go to their own run's file in order, whichever run came before, and a run's
+    /// file kept open for appending goes with the run's acknowledgement.
+    #[test]
+    fn live_records_are_appended_to_their_runs_file() {
+        let root = tempfile::tempdir().unwrap();
+        let spool = Spool::open(root.path().join("spool")).unwrap();
+        let batch = |run_id: &str, seq: u64| SampleBatch {
+            robot: "bot".into(),
+            run_id: run_id.into(),
+            map: None,
+            seq,
+            records: Vec::new(),
+            dropped: 0,
+            wall_offset: None,
+        };
+        let seqs = |run_id: &str| {
+            let (batches, bad) = spool.records(run_id).unwrap();
+            assert_eq!(bad, 0);
+            batches.iter().map(|b| b.seq).collect::<Vec<_>>()
+        };
+        for (run_id, seq) in [("run-a", 0), ("run-a", 1), ("run-b", 0), ("run-a", 2)] {
+            spool.append_records(&batch(run_id, seq)).unwrap();
+        }
+        assert_eq!(seqs("run-a"), [0, 1, 2]);
+        assert_eq!(seqs("run-b"), [0]);
+        // Flushed when the run's report is stored; a later batch is still kept.
+        spool.sync_records("run-a").unwrap();
+        spool.append_records(&batch("run-a", 3)).unwrap();
+        assert_eq!(seqs("run-a"), [0, 1, 2, 3]);
+        assert!(spool.records_bytes("run-a") > 0);
+        // The acknowledgement removes the file, and a clone of the spool appends to it no
+        // more: a batch after it starts a new file.
+        spool
+            .put(&RunReport::builder("bot", "run-a", "dwa").build())
+            .unwrap();
+        let clone = spool.clone();
+        assert!(spool.remove("run-a").unwrap());
+        assert_eq!(spool.records_bytes("run-a"), 0);
+        clone.append_records(&batch("run-a", 4)).unwrap();
+        assert_eq!(seqs("run-a"), [4]);
+        let refused = spool.append_records(&batch("../x", 0));
+        assert!(
+            matches!(refused, Err(SpoolError::RunId { .. })),
+            "{refused:?}"
+        );
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Distance transform throughput: the 760 x 760 `shopping_mall` map, a 4000 x 4000 grid with
 //! 2% random obstacles (and one with 0.01%, nearly empty), and a local costmap's 200 x 200
 //! window of the mall (what the agent builds five times a second with `--distance-from
-//! local-costmap`). Criterion reports cells per second (`Melem/s` = Mcells/s).
+//! local-costmap`), also as the agent reads it: computed only at the cells its records sample.
+//! Criterion reports cells per second (`Melem/s` = Mcells/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fleet_core::distance::DistanceField;
@@ -40,6 +41,26 @@ fn bench(c: &mut Criterion) {
     g.throughput(Throughput::Elements((n * n) as u64));
     g.bench_function("local_costmap_200x200", |b| {
         b.iter(|| DistanceField::from_costmap(&costmap, 100))
+    });
+
+    // What the agent does with each such costmap: keeps its obstacles by column and reads
+    // the field at the poses of the records until the next costmap (ten, 1.5 cm apart).
+    g.throughput(Throughput::Elements((n * n) as u64));
+    g.bench_function("local_costmap_200x200_sampled_10_poses", |b| {
+        let centre = costmap.geometry.origin
+            * fleet_core::geometry::Point2::new(
+                n as f64 * 0.5 * costmap.geometry.resolution,
+                n as f64 * 0.5 * costmap.geometry.resolution,
+            );
+        b.iter(|| {
+            let field = DistanceField::sampled_from_costmap(&costmap, 100);
+            (0..10)
+                .map(|k| {
+                    let p = centre + nalgebra::Vector2::new(0.015 * k as f64, 0.004 * k as f64);
+                    field.sample(p).unwrap_or(0.0)
+                })
+                .sum::<f64>()
+        })
     });
 
     let (w, h) = (4000_u32, 4000_u32);

@@ -118,9 +118,19 @@ impl ObstacleColumns {
         }
         starts.push(total);
         let mut rows = vec![0u32; total as usize];
+        // The cells 16 at a time: their obstacles as the bits of a word (one vector compare),
+        // each then placed without a test of the cells around it.
+        const STRETCH: usize = 16;
         for (j, row) in cells.chunks_exact(width).enumerate() {
-            for (i, &v) in row.iter().enumerate() {
-                if obstacle(v) {
+            for (k, stretch) in row.chunks(STRETCH).enumerate() {
+                // Bit b: cell b of the stretch is an obstacle.
+                let mut bits = stretch
+                    .iter()
+                    .enumerate()
+                    .fold(0u32, |bits, (b, &v)| bits | (u32::from(obstacle(v)) << b));
+                while bits != 0 {
+                    let i = k * STRETCH + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
                     rows[next[i] as usize] = j as u32;
                     next[i] += 1;
                 }
