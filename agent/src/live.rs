@@ -151,8 +151,8 @@ enum SpoolWrite {
     /// Store a finished report durably (its live records flushed first), clear its run's
     /// checkpoint, then tell the node.
     Report(Box<RunReport>),
-    /// Append live records to their run's records file.
-    Records(SampleBatch),
+    /// Append batches of live records to their runs' records files, in order.
+    Records(Vec<SampleBatch>),
     /// Delete an acknowledged report (a run of the spool's index).
     Remove { run_id: String, aggregator: String },
 }
@@ -253,9 +253,11 @@ fn spool_writer(
                 }
                 tell(Event::ReportSpooled(report));
             }
-            SpoolWrite::Records(batch) => {
-                if let Err(e) = spool.append_records(&batch) {
-                    tracing::warn!("cannot keep live records of run {}: {e}", batch.run_id);
+            SpoolWrite::Records(batches) => {
+                for run in batches.chunk_by(|a, b| a.run_id == b.run_id) {
+                    if let Err(e) = spool.append_records(run) {
+                        tracing::warn!("cannot keep live records of run {}: {e}", run[0].run_id);
+                    }
                 }
             }
             SpoolWrite::Remove { run_id, aggregator } => match spool.remove(&run_id) {
@@ -413,6 +415,7 @@ pub async fn run(
         runtime: tokio::runtime::Handle::current(),
         this: Weak::new(),
         encoding: (Encoding::default(), Encoding::default().to_string()),
+        unspooled: Vec::new(),
     });
     let writer = {
         let (spool, shared, delay) = (spool.clone(), Arc::downgrade(&shared), o.spool_write_delay);
@@ -709,6 +712,7 @@ pub async fn run(
             shared.queued(queued);
         }
         // The writer stores what it was asked, then stops.
+        shared.spool_records();
         shared.writes = None;
     }
     drop(acks);
@@ -748,7 +752,16 @@ struct Shared {
     /// The encoding of the last message and its name: a robot's messages come with one or
     /// two encodings, named once each time it changes rather than at every message.
     encoding: (Encoding, String),
+    /// Batches of live records for the spool not handed to its writer yet: they go
+    /// [`SPOOL_RECORDS_EVERY`] at a time, or before any other write (a checkpoint, every
+    /// second, or the report), so the writer wakes once a second rather than per batch.
+    unspooled: Vec<SampleBatch>,
 }
+
+/// How many batches of live records (a batch every quarter of a second) go to the spool
+/// writer together, at most: two seconds of them, so that the checkpoint (every second)
+/// normally takes them first.
+const SPOOL_RECORDS_EVERY: usize = 8;
 
 impl Shared {
     fn new(shared: Shared) -> Arc<Mutex<Shared>> {
@@ -814,8 +827,39 @@ impl Shared {
         }
     }
 
+    /// Hands the batches of live records waiting for the spool to its writer.
+    fn spool_records(&mut self) {
+        if self.unspooled.is_empty() {
+            return;
+        }
+        let batches = std::mem::take(&mut self.unspooled);
+        if let Some(writes) = &self.writes {
+            let _ = writes.send(SpoolWrite::Records(batches));
+        }
+    }
+
     /// Performs `action`; what to tell the node right away, if anything.
     fn perform(&mut self, action: Action) -> Option<Event<'static>> {
+        if let Action::SpoolSamples(batch) = action {
+            self.unspooled.push(batch);
+            if self.unspooled.len() >= SPOOL_RECORDS_EVERY {
+                self.spool_records();
+            }
+            return None;
+        }
+        // Before another write to the spool, the batches waiting: a report's records are in
+        // the spool before the report.
+        if matches!(
+            action,
+            Action::Checkpoint(_)
+                | Action::ClearCheckpoint
+                | Action::Hold(_)
+                | Action::Release { .. }
+                | Action::Store(_)
+                | Action::Remove { .. }
+        ) {
+            self.spool_records();
+        }
         let write = |w: SpoolWrite| {
             if let Some(writes) = &self.writes {
                 let _ = writes.send(w);
@@ -859,7 +903,8 @@ impl Shared {
                     }
                 });
             }
-            Action::SpoolSamples(batch) => write(SpoolWrite::Records(batch)),
+            // Taken above.
+            Action::SpoolSamples(_) => {}
             Action::Checkpoint(run) => write(SpoolWrite::Checkpoint(run)),
             Action::ClearCheckpoint => write(SpoolWrite::ClearCheckpoint),
             Action::Hold(report) => write(SpoolWrite::Hold(report)),

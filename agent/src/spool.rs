@@ -300,20 +300,33 @@ impl Spool {
             .map_or(0, |m| m.len())
     }
 
-    /// Appends a batch of live records to its run's records file (flushed to disk by
-    /// [`sync_records`](Self::sync_records), before the report is stored).
-    pub fn append_records(&self, batch: &SampleBatch) -> Result<(), SpoolError> {
+    /// Appends batches of live records of one run to its records file, in one write
+    /// (flushed to disk by [`sync_records`](Self::sync_records), before the report is
+    /// stored). Batches of another run than the first's are refused.
+    pub fn append_records(&self, batches: &[SampleBatch]) -> Result<(), SpoolError> {
+        let Some(batch) = batches.first() else {
+            return Ok(());
+        };
         let Some(path) = self.records_path(&batch.run_id) else {
             return Err(SpoolError::RunId {
                 dir: self.dir.clone(),
                 run_id: batch.run_id.clone(),
             });
         };
-        let mut line = serde_json::to_vec(batch).map_err(|source| SpoolError::Encode {
-            path: path.clone(),
-            source,
-        })?;
-        line.push(b'\n');
+        if let Some(other) = batches.iter().find(|b| b.run_id != batch.run_id) {
+            return Err(SpoolError::RunId {
+                dir: self.dir.clone(),
+                run_id: other.run_id.clone(),
+            });
+        }
+        let mut line = Vec::new();
+        for b in batches {
+            serde_json::to_writer(&mut line, b).map_err(|source| SpoolError::Encode {
+                path: path.clone(),
+                source,
+            })?;
+            line.push(b'\n');
+        }
         let mut appending = self.appending();
         if appending.as_ref().is_none_or(|(id, _)| *id != batch.run_id) {
             *appending = None;
@@ -608,14 +621,20 @@ mod tests {
             assert_eq!(bad, 0);
             batches.iter().map(|b| b.seq).collect::<Vec<_>>()
         };
-        for (run_id, seq) in [("run-a", 0), ("run-a", 1), ("run-b", 0), ("run-a", 2)] {
-            spool.append_records(&batch(run_id, seq)).unwrap();
+        spool
+            .append_records(&[batch("run-a", 0), batch("run-a", 1)])
+            .unwrap();
+        for (run_id, seq) in [("run-b", 0), ("run-a", 2)] {
+            spool.append_records(&[batch(run_id, seq)]).unwrap();
         }
+        // A run's batches only, and none of them written otherwise.
+        let mixed = spool.append_records(&[batch("run-b", 1), batch("run-a", 9)]);
+        assert!(matches!(mixed, Err(SpoolError::RunId { .. })), "{mixed:?}");
         assert_eq!(seqs("run-a"), [0, 1, 2]);
         assert_eq!(seqs("run-b"), [0]);
         // Flushed when the run's report is stored; a later batch is still kept.
         spool.sync_records("run-a").unwrap();
-        spool.append_records(&batch("run-a", 3)).unwrap();
+        spool.append_records(&[batch("run-a", 3)]).unwrap();
         assert_eq!(seqs("run-a"), [0, 1, 2, 3]);
         assert!(spool.records_bytes("run-a") > 0);
         // The acknowledgement removes the file, and a clone of the spool appends to it no
@@ -626,9 +645,9 @@ mod tests {
         let clone = spool.clone();
         assert!(spool.remove("run-a").unwrap());
         assert_eq!(spool.records_bytes("run-a"), 0);
-        clone.append_records(&batch("run-a", 4)).unwrap();
+        clone.append_records(&[batch("run-a", 4)]).unwrap();
         assert_eq!(seqs("run-a"), [4]);
-        let refused = spool.append_records(&batch("../x", 0));
+        let refused = spool.append_records(&[batch("../x", 0)]);
         assert!(
             matches!(refused, Err(SpoolError::RunId { .. })),
             "{refused:?}"

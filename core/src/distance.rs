@@ -89,7 +89,8 @@ struct ObstacleColumns {
 
 impl ObstacleColumns {
     /// The obstacles of `cells` (row-major from the bottom row, `width` a row), the cells for
-    /// which `obstacle` holds: counted per column in one pass, placed in a second.
+    /// which `obstacle` holds: found in one pass over the cells, then sorted by column (a
+    /// counting sort over the obstacles alone, which keeps each column's rows in order).
     fn of<T: Copy>(width: usize, cells: &[T], obstacle: impl Fn(T) -> bool) -> ObstacleColumns {
         if width == 0 {
             // No cell (a checked grid has none this narrow): no obstacle.
@@ -99,28 +100,11 @@ impl ObstacleColumns {
                 rows: Vec::new(),
             };
         }
-        let mut counts = vec![0u32; width];
-        for row in cells.chunks_exact(width) {
-            for (n, &v) in counts.iter_mut().zip(row) {
-                *n += u32::from(obstacle(v));
-            }
-        }
-        let columns: Vec<u32> = (0..width as u32)
-            .filter(|&i| counts[i as usize] > 0)
-            .collect();
-        let mut next = vec![0u32; width];
-        let mut starts = Vec::with_capacity(columns.len() + 1);
-        let mut total = 0u32;
-        for &i in &columns {
-            starts.push(total);
-            next[i as usize] = total;
-            total += counts[i as usize];
-        }
-        starts.push(total);
-        let mut rows = vec![0u32; total as usize];
-        // The cells 16 at a time: their obstacles as the bits of a word (one vector compare),
-        // each then placed without a test of the cells around it.
+        // The cells 16 at a time: their obstacles as the bits of a word (vector compares),
+        // each then taken without a test of the cells around it. Most of a costmap is free.
         const STRETCH: usize = 16;
+        let mut counts = vec![0u32; width];
+        let mut found: Vec<(u32, u32)> = Vec::new();
         for (j, row) in cells.chunks_exact(width).enumerate() {
             for (k, stretch) in row.chunks(STRETCH).enumerate() {
                 // Bit b: cell b of the stretch is an obstacle.
@@ -131,10 +115,28 @@ impl ObstacleColumns {
                 while bits != 0 {
                     let i = k * STRETCH + bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    rows[next[i] as usize] = j as u32;
-                    next[i] += 1;
+                    counts[i] += 1;
+                    found.push((i as u32, j as u32));
                 }
             }
+        }
+        let columns: Vec<u32> = (0..width as u32)
+            .filter(|&i| counts[i as usize] > 0)
+            .collect();
+        let mut next = counts;
+        let mut starts = Vec::with_capacity(columns.len() + 1);
+        let mut total = 0u32;
+        for &i in &columns {
+            starts.push(total);
+            let n = next[i as usize];
+            next[i as usize] = total;
+            total += n;
+        }
+        starts.push(total);
+        let mut rows = vec![0u32; found.len()];
+        for (i, j) in found {
+            rows[next[i as usize] as usize] = j;
+            next[i as usize] += 1;
         }
         ObstacleColumns {
             columns,
