@@ -361,9 +361,12 @@ fn large_grids_build_one_at_a_time_and_only_the_newest_waits() {
         assert!(small[0].1, "inline");
     }
     // The same map again (a bridge's replay, then its cache): one message, no build.
-    let maps = node.tracker().counters().messages.get("map").copied();
+    let maps = node.tracker().counters().messages().get("map").copied();
     assert!(builds(map_message(&mut node, now, &grid_cdr(20, 20, 6))).is_empty());
-    assert_eq!(node.tracker().counters().messages.get("map").copied(), maps);
+    assert_eq!(
+        node.tracker().counters().messages().get("map").copied(),
+        maps
+    );
     assert_eq!(node.refusals().repeated_latched, 1);
     // A grid beyond the limit is refused and counted.
     let mut node = node_with(
@@ -693,9 +696,9 @@ fn after_shutdown_messages_are_not_part_of_the_run_and_the_node_is_done_once_sto
     assert!(!node.is_done());
     let (run_id, job, _) = reference_asks(&actions).into_iter().next().expect("an ask");
     // What comes after the shutdown is not taken.
-    let before = node.tracker().counters().messages.clone();
+    let before = node.tracker().counters().messages();
     feed(&mut node, now, &messages[100..]);
-    assert_eq!(node.tracker().counters().messages, before);
+    assert_eq!(node.tracker().counters().messages(), before);
     let done = node.handle(
         now,
         Event::ReferenceComputed {

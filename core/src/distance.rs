@@ -85,6 +85,32 @@ struct ObstacleColumns {
     starts: Vec<u32>,
     /// Each such column's obstacle rows, in increasing order.
     rows: Vec<u32>,
+    /// The last block found: a robot's consecutive records (50 a second) mostly sample the
+    /// same 16 cells.
+    last: LastBlock,
+}
+
+/// A block of [`ObstacleColumns::squared_block`] and its cells; a value of the field, never
+/// part of what it is (clones start without one, and it takes no part in comparisons).
+#[derive(Debug, Default)]
+struct LastBlock(std::sync::Mutex<Option<BlockAt>>);
+
+/// A block's columns, its rows and their cells' squared distances.
+type BlockAt = ([u32; 4], [u32; 4], Block);
+
+/// Squared distances (cells², `None` without an obstacle) of a block's 4 x 4 cells, by row.
+type Block = [[Option<u64>; 4]; 4];
+
+impl Clone for LastBlock {
+    fn clone(&self) -> Self {
+        LastBlock::default()
+    }
+}
+
+impl PartialEq for LastBlock {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 impl ObstacleColumns {
@@ -98,6 +124,7 @@ impl ObstacleColumns {
                 columns: Vec::new(),
                 starts: vec![0],
                 rows: Vec::new(),
+                last: LastBlock::default(),
             };
         }
         // The cells 16 at a time: their obstacles as the bits of a word (vector compares),
@@ -142,6 +169,7 @@ impl ObstacleColumns {
             columns,
             starts,
             rows,
+            last: LastBlock::default(),
         }
     }
 
@@ -186,7 +214,21 @@ impl ObstacleColumns {
     /// outward walk over the columns: a column's rows are searched once per block row, and
     /// the walk stops at the first column too far for any cell of the block to be nearer.
     /// Element `[n][m]` is cell `(cols[m], rows[n])`; the same values as `squared`'s.
-    fn squared_block(&self, cols: [u32; 4], rows: [u32; 4]) -> [[Option<u64>; 4]; 4] {
+    fn squared_block(&self, cols: [u32; 4], rows: [u32; 4]) -> Block {
+        // A poisoned memo is only a memo: found again.
+        let mut last = self.last.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((c, r, block)) = *last {
+            if (c, r) == (cols, rows) {
+                return block;
+            }
+        }
+        let block = self.search_block(cols, rows);
+        *last = Some((cols, rows, block));
+        block
+    }
+
+    /// [`squared_block`](Self::squared_block)'s search.
+    fn search_block(&self, cols: [u32; 4], rows: [u32; 4]) -> Block {
         let (lo, hi) = (cols[0], cols[3]);
         let at = self.columns.partition_point(|&c| c < lo);
         let (mut left, mut right) = (at, at);
@@ -1419,7 +1461,7 @@ mod tests {
     /// A local costmap's field is computed where read up to [`SAMPLED_MAX_CELLS`] cells,
     /// by the whole transform past them, with the same values either way.
     /// A bicubic sample's 16 cells found together are each cell's own value, at every place
-    /// of the block, the borders' clamped blocks included.
+    /// of the block, the borders' clamped blocks included, whether searched or remembered.
     #[test]
     fn a_block_of_cells_has_each_cells_squared_distance() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(12);
@@ -1433,6 +1475,9 @@ mod tests {
                         let cols = [-1, 0, 1, 2].map(|k| clamp(iu + k, w));
                         let rows = [-1, 0, 1, 2].map(|k| clamp(iv + k, h));
                         let block = o.squared_block(cols, rows);
+                        // The memo's answer is the search's.
+                        assert_eq!(o.squared_block(cols, rows), block);
+                        assert_eq!(o.search_block(cols, rows), block);
                         for (n, &j) in rows.iter().enumerate() {
                             for (m, &i) in cols.iter().enumerate() {
                                 assert_eq!(
