@@ -6,9 +6,9 @@
 //! Each robot message goes through the node in the subscriber callback that receives it (no
 //! queue, no thread woken per message). A large distance field and a run's reference path are
 //! computed on blocking threads and handed back. The record path never waits for the disk: a
-//! spool writer thread writes checkpoints (only the latest of those waiting), reports and
-//! deletions in the order asked, and a report goes out only once the writer has made it
-//! durable. Publishing goes through tasks of its own, so nothing under the node's lock waits
+//! spool writer thread writes checkpoints (only the latest of those waiting), live records (a
+//! second's worth at a time, with the checkpoint), reports and deletions in the order asked,
+//! and a report goes out only once the writer has made it durable. Publishing goes through tasks of its own, so nothing under the node's lock waits
 //! for the network.
 
 use std::collections::VecDeque;

@@ -15,7 +15,8 @@
 //! into a path.
 //!
 //! Beside a report, its run's live records: `<run_id>.records`, the run's batches as JSON
-//! Lines, appended as they are published and flushed to disk before the report is stored, so
+//! Lines, appended a second's worth at a time (the agent hands them over with the checkpoint;
+//! the file stays open while the run lasts) and flushed to disk before the report is stored, so
 //! that an aggregator that was not listening during the run gets the trajectory with the
 //! report. They go with the report's acknowledgement. What the agent keeps of them is bounded
 //! by the node ([`crate::node::MAX_SPOOLED_BYTES_PER_RUN`]); a file is read back up to
