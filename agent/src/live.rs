@@ -8,8 +8,8 @@
 //! computed on blocking threads and handed back. The record path never waits for the disk: a
 //! spool writer thread writes checkpoints (only the latest of those waiting), live records (a
 //! second's worth at a time, with the checkpoint), reports and deletions in the order asked,
-//! and a report goes out only once the writer has made it durable. Publishing goes through tasks of its own, so nothing under the node's lock waits
-//! for the network.
+//! and a report goes out only once the writer has made it durable. Publishing goes through
+//! tasks of its own, so nothing under the node's lock waits for the network.
 
 use std::collections::VecDeque;
 use std::future::Future;
@@ -829,42 +829,28 @@ impl Shared {
 
     /// Hands the batches of live records waiting for the spool to its writer.
     fn spool_records(&mut self) {
-        if self.unspooled.is_empty() {
-            return;
+        if !self.unspooled.is_empty() {
+            let batches = std::mem::take(&mut self.unspooled);
+            self.send_write(SpoolWrite::Records(batches));
         }
-        let batches = std::mem::take(&mut self.unspooled);
+    }
+
+    /// Asks the spool writer for `w`, after the batches of live records waiting: a report's
+    /// records are in the spool before the report.
+    fn write(&mut self, w: SpoolWrite) {
+        self.spool_records();
+        self.send_write(w);
+    }
+
+    /// Asks the spool writer for `w` now (none once the agent has stopped).
+    fn send_write(&self, w: SpoolWrite) {
         if let Some(writes) = &self.writes {
-            let _ = writes.send(SpoolWrite::Records(batches));
+            let _ = writes.send(w);
         }
     }
 
     /// Performs `action`; what to tell the node right away, if anything.
     fn perform(&mut self, action: Action) -> Option<Event<'static>> {
-        if let Action::SpoolSamples(batch) = action {
-            self.unspooled.push(batch);
-            if self.unspooled.len() >= SPOOL_RECORDS_EVERY {
-                self.spool_records();
-            }
-            return None;
-        }
-        // Before another write to the spool, the batches waiting: a report's records are in
-        // the spool before the report.
-        if matches!(
-            action,
-            Action::Checkpoint(_)
-                | Action::ClearCheckpoint
-                | Action::Hold(_)
-                | Action::Release { .. }
-                | Action::Store(_)
-                | Action::Remove { .. }
-        ) {
-            self.spool_records();
-        }
-        let write = |w: SpoolWrite| {
-            if let Some(writes) = &self.writes {
-                let _ = writes.send(w);
-            }
-        };
         match action {
             Action::BuildField { job, inline: true } => {
                 return Some(Event::FieldBuilt(job.build()));
@@ -903,16 +889,20 @@ impl Shared {
                     }
                 });
             }
-            // Taken above.
-            Action::SpoolSamples(_) => {}
-            Action::Checkpoint(run) => write(SpoolWrite::Checkpoint(run)),
-            Action::ClearCheckpoint => write(SpoolWrite::ClearCheckpoint),
-            Action::Hold(report) => write(SpoolWrite::Hold(report)),
-            Action::Release { run_id } => write(SpoolWrite::Release(run_id)),
+            Action::SpoolSamples(batch) => {
+                self.unspooled.push(batch);
+                if self.unspooled.len() >= SPOOL_RECORDS_EVERY {
+                    self.spool_records();
+                }
+            }
+            Action::Checkpoint(run) => self.write(SpoolWrite::Checkpoint(run)),
+            Action::ClearCheckpoint => self.write(SpoolWrite::ClearCheckpoint),
+            Action::Hold(report) => self.write(SpoolWrite::Hold(report)),
+            Action::Release { run_id } => self.write(SpoolWrite::Release(run_id)),
             // The spool writer stores it durably and only then is it published (reliably).
-            Action::Store(report) => write(SpoolWrite::Report(report)),
+            Action::Store(report) => self.write(SpoolWrite::Report(report)),
             Action::Remove { run_id, aggregator } => {
-                write(SpoolWrite::Remove { run_id, aggregator })
+                self.write(SpoolWrite::Remove { run_id, aggregator })
             }
             Action::Publish { key, report } => {
                 let _ = self.publish.send(Publication::Report { key, report });

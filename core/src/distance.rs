@@ -176,44 +176,12 @@ impl ObstacleColumns {
     /// The squared distance, in cells², from cell `(i, j)` to the nearest obstacle cell;
     /// `None` without one.
     fn squared(&self, i: u32, j: u32) -> Option<u64> {
-        let at = self.columns.partition_point(|&c| c < i);
-        // The next columns to look at on either side: `left - 1` and `right`.
-        let (mut left, mut right) = (at, at);
-        let mut best: Option<u64> = None;
-        loop {
-            let dl = left.checked_sub(1).map(|l| u64::from(i - self.columns[l]));
-            let dr = self.columns.get(right).map(|&c| u64::from(c - i));
-            let (k, dx) = match (dl, dr) {
-                (Some(a), Some(b)) if a <= b => (left - 1, a),
-                (_, Some(b)) => (right, b),
-                (Some(a), None) => (left - 1, a),
-                (None, None) => break,
-            };
-            if best.is_some_and(|b| dx * dx >= b) {
-                break;
-            }
-            if k < left {
-                left -= 1;
-            } else {
-                right += 1;
-            }
-            let rows = &self.rows[self.starts[k] as usize..self.starts[k + 1] as usize];
-            let p = rows.partition_point(|&r| r < j);
-            let below = p.checked_sub(1).map(|q| j - rows[q]);
-            let above = rows.get(p).map(|&r| r - j);
-            if let Some(dy) = below.into_iter().chain(above).min() {
-                let d2 = dx * dx + u64::from(dy) * u64::from(dy);
-                best = Some(best.map_or(d2, |b| b.min(d2)));
-            }
-        }
-        best
+        self.search([i], [j])[0][0]
     }
 
-    /// [`squared`](Self::squared) at each cell of a block, `cols` x `rows` (each increasing
-    /// by at most one from the one before, as a bicubic sample's clamped indices do), with one
-    /// outward walk over the columns: a column's rows are searched once per block row, and
-    /// the walk stops at the first column too far for any cell of the block to be nearer.
-    /// Element `[n][m]` is cell `(cols[m], rows[n])`; the same values as `squared`'s.
+    /// [`search`](Self::search) of a bicubic sample's 4 x 4 cells (its clamped indices),
+    /// the same values as [`squared`](Self::squared)'s cell by cell, the last block
+    /// remembered.
     fn squared_block(&self, cols: [u32; 4], rows: [u32; 4]) -> Block {
         // A poisoned memo is only a memo: found again.
         let mut last = self.last.0.lock().unwrap_or_else(|e| e.into_inner());
@@ -222,19 +190,26 @@ impl ObstacleColumns {
                 return block;
             }
         }
-        let block = self.search_block(cols, rows);
+        let block = self.search(cols, rows);
         *last = Some((cols, rows, block));
         block
     }
 
-    /// [`squared_block`](Self::squared_block)'s search.
-    fn search_block(&self, cols: [u32; 4], rows: [u32; 4]) -> Block {
-        let (lo, hi) = (cols[0], cols[3]);
+    /// The squared distances of the cells `cols` x `rows` (each increasing by at most one
+    /// from the one before), element `[n][m]` cell `(cols[m], rows[n])`: the columns taken
+    /// outwards from the block's, each column's obstacle rows searched once per row of the
+    /// block, until a column is too far for any of the cells to be nearer.
+    fn search<const C: usize, const R: usize>(
+        &self,
+        cols: [u32; C],
+        rows: [u32; R],
+    ) -> [[Option<u64>; C]; R] {
+        let (lo, hi) = (cols[0], cols[C - 1]);
         let at = self.columns.partition_point(|&c| c < lo);
         let (mut left, mut right) = (at, at);
-        let mut best = [[None::<u64>; 4]; 4];
-        // The largest of the block's best values: `None` while a cell has none.
-        let worst = |best: &[[Option<u64>; 4]; 4]| {
+        let mut best = [[None::<u64>; C]; R];
+        // The largest of the cells' best values: `None` while a cell has none.
+        let worst = |best: &[[Option<u64>; C]; R]| {
             best.iter()
                 .flatten()
                 .try_fold(0u64, |w, b| b.map(|b| w.max(b)))
@@ -315,7 +290,7 @@ impl DistanceField {
     }
 
     /// The field of a costmap as [`from_costmap`](Self::from_costmap) gives it, computed
-    /// only at the cells read: its obstacles kept by column (two passes over the cells), each
+    /// only at the cells read: its obstacles kept by column (one pass over the cells), each
     /// cell's value found when a sample or [`cell`](Self::cell) reads it. For a grid read at
     /// a few points before it is replaced, as a local costmap is; [`values`](Self::values)
     /// is empty.
@@ -436,7 +411,8 @@ impl DistanceField {
         match &self.sampled {
             None => {
                 for (row, &j) in rows.iter_mut().zip(&js) {
-                    *row = catmull_rom(cols.map(|i| self.metres_at(i, j) as f64), tu);
+                    let line = &self.metres[j * w as usize..(j + 1) * w as usize];
+                    *row = catmull_rom(cols.map(|i| line[i] as f64), tu);
                 }
             }
             // The 16 cells found together (they share their columns' searches).
@@ -1477,7 +1453,7 @@ mod tests {
                         let block = o.squared_block(cols, rows);
                         // The memo's answer is the search's.
                         assert_eq!(o.squared_block(cols, rows), block);
-                        assert_eq!(o.search_block(cols, rows), block);
+                        assert_eq!(o.search(cols, rows), block);
                         for (n, &j) in rows.iter().enumerate() {
                             for (m, &i) in cols.iter().enumerate() {
                                 assert_eq!(

@@ -273,14 +273,7 @@ pub fn check_report(r: &RunReport) -> Result<(), OutOfBounds> {
 
 /// One live record: its time, pose, velocities, distance and compute time within bounds.
 pub fn check_record(field: &str, r: &Record) -> Result<(), OutOfBounds> {
-    // The field's name is written only for the error: a batch of records in bounds costs
-    // comparisons, no formatting.
-    for (name, value, lo, hi) in record_ranges(r) {
-        let Some(value) = value else { continue };
-        if !(value.is_finite() && (lo..=hi).contains(&value)) {
-            return check_range(&format!("{field}.{name}"), value, lo, hi);
-        }
-    }
+    check_named(field, &record_ranges(r))?;
     if r.people.len() > MAX_PEOPLE {
         return fail(
             format!("{field}.people"),
@@ -311,26 +304,40 @@ fn record_ranges(r: &Record) -> [(&'static str, Option<f64>, f64, f64); 8] {
 /// comparisons.
 fn plain_record_in_bounds(r: &Record) -> bool {
     r.people.len() <= MAX_PEOPLE
-        && in_bounds(&record_ranges(r).map(|(_, v, lo, hi)| (v, lo, hi)))
-        && r.people
-            .iter()
-            .all(|p| in_bounds(&person_ranges(p).map(|(_, v, lo, hi)| (Some(v), lo, hi))))
+        && in_bounds(&record_ranges(r))
+        && r.people.iter().all(|p| in_bounds(&person_ranges(p)))
 }
 
 /// Whether each value (`None`: undefined) is finite and within its bounds.
-fn in_bounds(values: &[(Option<f64>, f64, f64)]) -> bool {
-    values
+fn in_bounds(ranges: &[(&'static str, Option<f64>, f64, f64)]) -> bool {
+    ranges
         .iter()
-        .all(|&(v, lo, hi)| v.is_none_or(|v| v.is_finite() && (lo..=hi).contains(&v)))
+        .all(|&(_, v, lo, hi)| v.is_none_or(|v| v.is_finite() && (lo..=hi).contains(&v)))
+}
+
+/// Each value of `ranges` (named, `None`: undefined) within its bounds, as `field.name`. The
+/// name is written only for the error: a batch of records in bounds, or a people tracker's
+/// every person of every message, costs comparisons, no formatting.
+fn check_named(
+    field: &str,
+    ranges: &[(&'static str, Option<f64>, f64, f64)],
+) -> Result<(), OutOfBounds> {
+    for &(name, value, lo, hi) in ranges {
+        let Some(value) = value else { continue };
+        if !(value.is_finite() && (lo..=hi).contains(&value)) {
+            return check_range(&format!("{field}.{name}"), value, lo, hi);
+        }
+    }
+    Ok(())
 }
 
 /// Each value of a person with its name and bounds.
-fn person_ranges(p: &Person) -> [(&'static str, f64, f64, f64); 4] {
+fn person_ranges(p: &Person) -> [(&'static str, Option<f64>, f64, f64); 4] {
     [
-        ("x", p.x, -MAX_COORDINATE, MAX_COORDINATE),
-        ("y", p.y, -MAX_COORDINATE, MAX_COORDINATE),
-        ("vx", p.vx, -MAX_MAGNITUDE, MAX_MAGNITUDE),
-        ("vy", p.vy, -MAX_MAGNITUDE, MAX_MAGNITUDE),
+        ("x", Some(p.x), -MAX_COORDINATE, MAX_COORDINATE),
+        ("y", Some(p.y), -MAX_COORDINATE, MAX_COORDINATE),
+        ("vx", Some(p.vx), -MAX_MAGNITUDE, MAX_MAGNITUDE),
+        ("vy", Some(p.vy), -MAX_MAGNITUDE, MAX_MAGNITUDE),
     ]
 }
 
@@ -338,14 +345,7 @@ fn person_ranges(p: &Person) -> [(&'static str, f64, f64, f64); 4] {
 /// [`MAX_MAGNITUDE`] (the agent refuses a people message with one beyond, the aggregator a
 /// record).
 pub fn check_person(field: &str, p: &Person) -> Result<(), OutOfBounds> {
-    // The field's name is written only for the error: a people tracker's every person of
-    // every message passes through here.
-    for (name, x, lo, hi) in person_ranges(p) {
-        if !(x.is_finite() && (lo..=hi).contains(&x)) {
-            check_range(&format!("{field}.{name}"), x, lo, hi)?;
-        }
-    }
-    Ok(())
+    check_named(field, &person_ranges(p))
 }
 
 /// Every bound of a batch of live records.
