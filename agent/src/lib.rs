@@ -5,6 +5,7 @@
 //!
 //! - [`node`]: the agent's core, sans-IO: one state machine deciding what the live agent does.
 //! - [`live`]: the live agent, the Zenoh edge that feeds the node and performs its actions.
+//! - [`inbox`]: the robot's messages on their way from the network thread to the node.
 //! - [`spool`]: finished reports on disk until an aggregator acknowledges them.
 //! - [`replay`]: a recorded robot (a ROS 2 bag in MCAP) through the same tracker, offline.
 //! - [`evaluate`]: offline evaluation of logs, the engine of `fleet-agent evaluate`.
@@ -20,6 +21,7 @@
 //! ```
 
 pub mod evaluate;
+pub mod inbox;
 pub mod live;
 pub mod node;
 pub mod output;

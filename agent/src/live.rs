@@ -3,8 +3,9 @@
 //! the spool writer say into its events, and performs its actions, as the `mcap` crate's
 //! tokio reader drives its sans-IO reader.
 //!
-//! Each robot message goes through the node in the subscriber callback that receives it (no
-//! queue, no thread woken per message). A large distance field and a run's reference path are
+//! Each robot message is copied into the [`Inbox`] by the subscriber callback that receives it
+//! (no thread woken per message); the loop hands what waits there to the node at each batch
+//! tick, and any other event first takes the messages that came before it. A large distance field and a run's reference path are
 //! computed on blocking threads and handed back. The record path never waits for the disk: a
 //! spool writer thread writes checkpoints (only the latest of those waiting), live records (a
 //! second's worth at a time, with the checkpoint), reports and deletions in the order asked,
@@ -27,6 +28,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
+use crate::inbox::Inbox;
 use crate::node::{self, Action, Event, Node, NodeConfig, Startup};
 pub use crate::node::{MAX_AGGREGATORS, REOFFER_PERIOD};
 use crate::spool::{Spool, SpoolError};
@@ -120,6 +122,13 @@ impl AgentOptions {
 
 /// The wall clock now, UTC seconds since the Unix epoch (0 before it, which no machine of a
 /// fleet is set to).
+/// The inbox, even after a panic elsewhere: it holds only copied messages.
+fn lock_inbox(inbox: &Mutex<Inbox>) -> MutexGuard<'_, Inbox> {
+    inbox
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn wall_clock() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -404,6 +413,7 @@ pub async fn run(
         .and_then(|l| l.as_ref())
         .map(|r| r.run_id.clone());
 
+    let inbox = Arc::new(Mutex::new(Inbox::default()));
     let shared = Shared::new(Shared {
         node: Node::new(o.node_config(), tracker, || {
             uuid::Uuid::now_v7().to_string()
@@ -414,7 +424,8 @@ pub async fn run(
         stop: stop_tx,
         runtime: tokio::runtime::Handle::current(),
         this: Weak::new(),
-        encoding: (Encoding::default(), Encoding::default().to_string()),
+        inbox: inbox.clone(),
+        spare: Inbox::default(),
         unspooled: Vec::new(),
     });
     let writer = {
@@ -605,10 +616,10 @@ pub async fn run(
         let key = o
             .key_format
             .subscription(&o.topics.resolve(&o.namespace, topic));
-        let record = record.clone();
+        let (record, inbox) = (record.clone(), inbox.clone());
         let sub = session
             .declare_subscriber(&key)
-            .callback(move |sample| Shared::message(&record, topic, &sample))
+            .callback(move |sample| Shared::message(&record, &inbox, topic, &sample))
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
         tracing::info!("{}: listening on {key}", topic.name());
@@ -624,7 +635,7 @@ pub async fn run(
             Topic::Map => format!("{}?_max=1", o.key_format.history(&resolved)),
             _ => o.key_format.history(&resolved),
         };
-        let (session, record) = (session.clone(), record.clone());
+        let (session, record, inbox) = (session.clone(), record.clone(), inbox.clone());
         history.push(tokio::spawn(async move {
             // A session that has just connected may not know the publisher's cache yet: ask
             // again, a little later each time, until it answers (at most about 30 s). A map
@@ -649,7 +660,7 @@ pub async fn run(
                 while let Ok(reply) = replies.recv_async().await {
                     if let Ok(sample) = reply.result() {
                         n += 1;
-                        Shared::message(&record, topic, sample);
+                        Shared::message(&record, &inbox, topic, sample);
                     }
                 }
                 if n > 0 {
@@ -749,9 +760,10 @@ struct Shared {
     runtime: tokio::runtime::Handle,
     /// This, for the builders to hand their results back.
     this: Weak<Mutex<Shared>>,
-    /// The encoding of the last message and its name: a robot's messages come with one or
-    /// two encodings, named once each time it changes rather than at every message.
-    encoding: (Encoding, String),
+    /// The robot's messages waiting for the node (locked after this, never before).
+    inbox: Arc<Mutex<Inbox>>,
+    /// The inbox's other buffers: the two trade places at each hand-over.
+    spare: Inbox,
     /// Batches of live records for the spool not handed to its writer yet: they go
     /// [`SPOOL_RECORDS_EVERY`] at a time, or before any other write (a checkpoint, every
     /// second, or the report), so the writer wakes once a second rather than per batch.
@@ -781,7 +793,16 @@ impl Shared {
     }
 
     /// A message on `topic`, handled now, in the callback that received it.
-    fn message(shared: &Weak<Mutex<Shared>>, topic: Topic, sample: &Sample) {
+    /// Takes a robot's message (on Zenoh's thread): into the inbox, which this thread hands
+    /// over itself once full; a message too large to wait goes to the node directly, after
+    /// those waiting.
+    fn message(shared: &Weak<Mutex<Shared>>, inbox: &Mutex<Inbox>, topic: Topic, sample: &Sample) {
+        let payload = sample.payload().to_bytes();
+        let (at, received) = (Instant::now(), wall_clock());
+        let direct = Inbox::too_large(&payload);
+        if !direct && !lock_inbox(inbox).push(topic, at, received, sample.encoding(), &payload) {
+            return;
+        }
         let Some(shared) = shared.upgrade() else {
             return;
         };
@@ -789,18 +810,39 @@ impl Shared {
         let Ok(mut shared) = shared.lock() else {
             return;
         };
-        if shared.encoding.0 != *sample.encoding() {
-            shared.encoding = (sample.encoding().clone(), sample.encoding().to_string());
+        shared.take_inbox();
+        if direct {
+            let encoding = sample.encoding().to_string();
+            shared.drive_at(
+                at,
+                Event::Message {
+                    topic,
+                    payload: &payload,
+                    encoding: &encoding,
+                    received,
+                },
+            );
         }
-        let encoding = std::mem::take(&mut shared.encoding.1);
-        let payload = sample.payload().to_bytes();
-        shared.drive(Event::Message {
-            topic,
-            payload: &payload,
-            encoding: &encoding,
-            received: wall_clock(),
-        });
-        shared.encoding.1 = encoding;
+    }
+
+    /// Hands the messages waiting in the inbox to the node, in arrival order, each at the
+    /// time it came.
+    fn take_inbox(&mut self) {
+        let mut waiting = std::mem::take(&mut self.spare);
+        std::mem::swap(&mut *lock_inbox(&self.inbox), &mut waiting);
+        for (arrival, payload, encoding) in waiting.iter() {
+            self.drive_at(
+                arrival.at,
+                Event::Message {
+                    topic: arrival.topic,
+                    payload,
+                    encoding,
+                    received: arrival.received,
+                },
+            );
+        }
+        waiting.clear();
+        self.spare = waiting;
     }
 
     fn queued(&mut self, queued: Queued) {
@@ -814,10 +856,16 @@ impl Shared {
         }
     }
 
-    /// Feeds `event` to the node now and performs what it asks; an inline field build is
-    /// performed here and handed straight back.
+    /// Feeds `event` to the node now (after the messages waiting in the inbox) and performs
+    /// what it asks.
     fn drive(&mut self, event: Event<'_>) {
-        let now = Instant::now();
+        self.take_inbox();
+        self.drive_at(Instant::now(), event);
+    }
+
+    /// Feeds `event` to the node at `now` and performs what it asks; an inline field build is
+    /// performed here and handed straight back.
+    fn drive_at(&mut self, now: Instant, event: Event<'_>) {
         let mut todo: VecDeque<Action> = self.node.handle(now, event).into();
         while let Some(action) = todo.pop_front() {
             // What the edge tells the node back at once (an inline build, samples dropped).
