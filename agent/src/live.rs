@@ -3,9 +3,11 @@
 //! the spool writer say into its events, and performs its actions, as the `mcap` crate's
 //! tokio reader drives its sans-IO reader.
 //!
-//! Each robot message is copied into the [`Inbox`] by the subscriber callback that receives it
-//! (no thread woken per message); the loop hands what waits there to the node at each batch
-//! tick, and any other event first takes the messages that came before it. A large distance field and a run's reference path are
+//! Each robot message is copied into the [`Inbox`] by the subscriber callback that receives it;
+//! the message that comes a batch period after the oldest one waiting hands them all to the
+//! node on the same thread, and the live records go out (no thread woken for messages or
+//! batches). The loop takes what is left at each status tick, and any other event first takes
+//! the messages that came before it. A large distance field and a run's reference path are
 //! computed on blocking threads and handed back. The record path never waits for the disk: a
 //! spool writer thread writes checkpoints (only the latest of those waiting), live records (a
 //! second's worth at a time, with the checkpoint), reports and deletions in the order asked,
@@ -28,7 +30,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
-use crate::inbox::Inbox;
+use crate::inbox::{Inbox, Messages};
 use crate::node::{self, Action, Event, Node, NodeConfig, Startup};
 pub use crate::node::{MAX_AGGREGATORS, REOFFER_PERIOD};
 use crate::spool::{Spool, SpoolError};
@@ -413,7 +415,7 @@ pub async fn run(
         .and_then(|l| l.as_ref())
         .map(|r| r.run_id.clone());
 
-    let inbox = Arc::new(Mutex::new(Inbox::default()));
+    let inbox = Arc::new(Mutex::new(Inbox::new(o.batch_period)));
     let shared = Shared::new(Shared {
         node: Node::new(o.node_config(), tracker, || {
             uuid::Uuid::now_v7().to_string()
@@ -425,7 +427,9 @@ pub async fn run(
         runtime: tokio::runtime::Handle::current(),
         this: Weak::new(),
         inbox: inbox.clone(),
-        spare: Inbox::default(),
+        spare: Messages::default(),
+        batch_period: o.batch_period,
+        last_batch: Instant::now(),
         unspooled: Vec::new(),
     });
     let writer = {
@@ -678,7 +682,6 @@ pub async fn run(
         }));
     }
 
-    let mut batch_tick = tokio::time::interval(o.batch_period);
     let mut status_tick = tokio::time::interval(o.status_period);
     tokio::pin!(shutdown);
     let mut failed = None;
@@ -692,10 +695,12 @@ pub async fn run(
                 failed = why.ok();
                 break;
             }
-            _ = batch_tick.tick() => Shared::lock(&shared)?.drive(Event::BatchTick),
             _ = status_tick.tick() => {
                 let queue_overflows = overflows.load(Ordering::Relaxed);
-                Shared::lock(&shared)?.drive(Event::StatusTick { queue_overflows });
+                let mut shared = Shared::lock(&shared)?;
+                // What a robot that fell silent left in the inbox, and its live records.
+                shared.hand_over(Instant::now());
+                shared.drive(Event::StatusTick { queue_overflows });
             }
             () = &mut shutdown => break,
         }
@@ -763,7 +768,10 @@ struct Shared {
     /// The robot's messages waiting for the node (locked after this, never before).
     inbox: Arc<Mutex<Inbox>>,
     /// The inbox's other buffers: the two trade places at each hand-over.
-    spare: Inbox,
+    spare: Messages,
+    /// How often live records go out, and when they last did (the batch tick).
+    batch_period: Duration,
+    last_batch: Instant,
     /// Batches of live records for the spool not handed to its writer yet: they go
     /// [`SPOOL_RECORDS_EVERY`] at a time, or before any other write (a checkpoint, every
     /// second, or the report), so the writer wakes once a second rather than per batch.
@@ -794,8 +802,8 @@ impl Shared {
 
     /// A message on `topic`, handled now, in the callback that received it.
     /// Takes a robot's message (on Zenoh's thread): into the inbox, which this thread hands
-    /// over itself once full; a message too large to wait goes to the node directly, after
-    /// those waiting.
+    /// over when it is due (a batch period after its oldest message, or full); a message too
+    /// large to wait goes to the node directly, after those waiting.
     fn message(shared: &Weak<Mutex<Shared>>, inbox: &Mutex<Inbox>, topic: Topic, sample: &Sample) {
         let payload = sample.payload().to_bytes();
         let (at, received) = (Instant::now(), wall_clock());
@@ -810,7 +818,7 @@ impl Shared {
         let Ok(mut shared) = shared.lock() else {
             return;
         };
-        shared.take_inbox();
+        shared.hand_over(at);
         if direct {
             let encoding = sample.encoding().to_string();
             shared.drive_at(
@@ -828,8 +836,8 @@ impl Shared {
     /// Hands the messages waiting in the inbox to the node, in arrival order, each at the
     /// time it came.
     fn take_inbox(&mut self) {
-        let mut waiting = std::mem::take(&mut self.spare);
-        std::mem::swap(&mut *lock_inbox(&self.inbox), &mut waiting);
+        let spare = std::mem::take(&mut self.spare);
+        let waiting = lock_inbox(&self.inbox).take(spare);
         for (arrival, payload, encoding) in waiting.iter() {
             self.drive_at(
                 arrival.at,
@@ -841,8 +849,17 @@ impl Shared {
                 },
             );
         }
-        waiting.clear();
         self.spare = waiting;
+    }
+
+    /// Hands the inbox to the node at `now`, then the batch tick if a batch period has gone
+    /// by since the last one: the live records made meanwhile go out.
+    fn hand_over(&mut self, now: Instant) {
+        self.take_inbox();
+        if now.saturating_duration_since(self.last_batch) >= self.batch_period {
+            self.last_batch = now;
+            self.drive_at(now, Event::BatchTick);
+        }
     }
 
     fn queued(&mut self, queued: Queued) {

@@ -256,6 +256,41 @@ async fn scripted_run_report_equals_the_offline_engine() {
     agent.stop().await;
 }
 
+/// A robot's messages wait in the agent's inbox until one comes a batch period after the
+/// oldest. A robot that falls silent right after a burst (this one publishes without pausing)
+/// still has its live records out, at the agent's next status tick, while its run goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_live_records_of_a_robot_that_falls_silent_still_go_out() {
+    let fleet = fleet().await;
+    let spool = tempfile::tempdir().unwrap();
+    let agent = start_agent(&fleet, options(spool.path(), "bot11")).await;
+    let field = field();
+    let mut robot = TestRobot::new(robot_session(&fleet, "bot11/odom").await, "bot11");
+    robot.map().await;
+    wait_map(&fleet).await;
+    robot.odom(2.0, 0.6, 0.0, 0.0, 0.02).await;
+    robot.goal(8.0, 1.2).await;
+    robot.drive(&field, 2.0, 3.0, 0.6, 0.5, 40).await;
+    assert_eq!(robot.expected.len(), 20);
+
+    let mut live = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    while live.len() < robot.expected.len() {
+        let batch = tokio::time::timeout_at(deadline, fleet.samples.recv_async())
+            .await
+            .unwrap_or_else(|_| panic!("{} of 20 live records within 5 s", live.len()))
+            .expect("samples");
+        live.extend(batch.records);
+    }
+    assert_eq!(live.len(), robot.expected.len());
+    assert!(live
+        .iter()
+        .zip(&robot.expected)
+        .all(|(s, r)| s.t == r.t && s.x == r.x && s.d == r.d));
+    assert!(fleet.reports.try_recv().is_err(), "the run goes on");
+    agent.stop().await;
+}
+
 /// A map too large to build its field on the spot (300 000 cells): its field is built on a
 /// blocking thread and handed back to the record path. A wall across it at x = 30.05 m, 1 to 3
 /// m ahead of the robot, makes the distances this map's alone.
