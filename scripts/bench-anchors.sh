@@ -13,7 +13,8 @@
 # - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates with the
 #   action's feedback and a tracker's 20 people (scripts/measure-agent.sh --nav2 --people),
 #   against their budgets; the agent also beside a bare Zenoh
-#   session subscribed to the same topics (--floor).
+#   session subscribed to the same topics (--floor), in turns and side by side
+#   (--side-by-side: both at once on one robot, the median of three ratios).
 # Usage: scripts/bench-anchors.sh [SUSTAINED_SECONDS]   (the archive's sustained run; default
 # 30, the issue's figure is 600). Run it on a quiet machine: it uses every core.
 set -euo pipefail
@@ -116,6 +117,14 @@ for _ in 1 2 3; do
 done
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
+# And side by side, both subscribed to one robot at once: the same machine at the same moments.
+side_ratios=(); side_agent=(); side_floor=()
+for _ in 1 2 3; do
+  out=$(scripts/measure-agent.sh --nav2 --people --side-by-side 60 | tee -a /dev/stderr)
+  side_agent+=("$(echo "$out" | sed -n 1p | share)")
+  side_floor+=("$(echo "$out" | sed -n 2p | share)")
+  side_ratios+=("$(echo "$out" | sed -n 's/.*the agent at \([0-9.]*\)x.*/\1/p')")
+done
 
 ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
 cpus=$(nproc)
@@ -148,5 +157,7 @@ row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
 row "stats query p99 at 1M runs (worst filter)" "$p99" "" "" "< 5 ms"
 row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99" "" "" "< 10 ms"
 row "agent at nav2 rates + people, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
-  "<= 1.5 (${agent_cpus[*]} / ${floor_cpus[*]})"
+  "<= 1.5 (in turns: ${agent_cpus[*]} / ${floor_cpus[*]})"
+row "agent vs Zenoh alone, side by side" "$(median "${side_agent[@]}")%" \
+  "$(median "${side_floor[@]}")%" "$(median "${side_ratios[@]}")" "<= 1.5 (ratios ${side_ratios[*]})"
 row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"

@@ -8,7 +8,12 @@
 # subscribed to the same topics
 # (examples/subscriber_floor): what Zenoh alone costs at those rates.
 # With --nav2 --people, a people tracker's 20 people at 10 Hz too (people_msgs/People in odom).
-# Usage: scripts/measure-agent.sh [--nav2 [--people]] [--floor] [SECONDS]   (default 60)
+# With --side-by-side, the agent and the bare session at once, subscribed to the same robot:
+# both see the same machine at the same moments (the ratio of runs in turns spreads with the
+# load of the machine between them), and a last line gives the agent's CPU over the bare
+# session's.
+# Usage: scripts/measure-agent.sh [--nav2 [--people]] [--floor | --side-by-side] [SECONDS]
+#   (default 60)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=""
@@ -20,6 +25,7 @@ while [[ "${1:-}" == --* ]]; do
     --nav2) mode=nav2; agent_args=(--distance-from local-costmap) ;;
     --people) people=1 ;;
     --floor) floor=1 ;;
+    --side-by-side) floor=both ;;
     *) echo "unknown option $1" >&2; exit 2 ;;
   esac
   shift
@@ -37,30 +43,42 @@ spool=$(mktemp -d)
 "$bin/examples/robot_rates" "tcp/127.0.0.1:$port" bot1 "$((secs + 5))" $mode &
 robot=$!
 sleep 1
-if [[ -n "$floor" ]]; then
-  name="Zenoh alone (subscriber_floor)"
-  "$bin/examples/subscriber_floor" "tcp/127.0.0.1:$port" bot1 >/dev/null &
-else
-  name=fleet-agent
+pids=(); names=()
+if [[ "$floor" != 1 ]]; then
   "$bin/fleet-agent" run --robot bot1 --planner dwa --namespace bot1 --spool "$spool" \
     --connect "tcp/127.0.0.1:$port" --no-multicast-scouting "${agent_args[@]}" &
+  pids+=($!); names+=(fleet-agent)
 fi
-agent=$!
+if [[ -n "$floor" ]]; then
+  "$bin/examples/subscriber_floor" "tcp/127.0.0.1:$port" bot1 >/dev/null &
+  pids+=($!); names+=("Zenoh alone (subscriber_floor)")
+fi
 sleep 5   # warm-up: connection, first grid, distance field
 ticks=$(getconf CLK_TCK)
-read -r u0 s0 < <(awk '{print $14, $15}' /proc/$agent/stat)
+cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; }
+c0=(); for p in "${pids[@]}"; do c0+=("$(cpu_ticks "$p")"); done
 t0=$(date +%s.%N)
-peak=0
+peak=(); for p in "${pids[@]}"; do peak+=(0); done
 for _ in $(seq "$secs"); do
   sleep 1
-  rss=$(awk '/VmRSS/ {print $2}' /proc/$agent/status)
-  (( rss > peak )) && peak=$rss
+  for i in "${!pids[@]}"; do
+    rss=$(awk '/VmRSS/ {print $2}' "/proc/${pids[$i]}/status")
+    (( rss > peak[i] )) && peak[i]=$rss
+  done
 done
-read -r u1 s1 < <(awk '{print $14, $15}' /proc/$agent/stat)
+c1=(); for p in "${pids[@]}"; do c1+=("$(cpu_ticks "$p")"); done
 t1=$(date +%s.%N)
-kill -INT $agent; wait $agent || true
+for p in "${pids[@]}"; do kill -INT "$p"; done
+for p in "${pids[@]}"; do wait "$p" || true; done
 kill $robot 2>/dev/null; wait $robot 2>/dev/null || true
 rm -rf "$spool"
-awk -v u0="$u0" -v s0="$s0" -v u1="$u1" -v s1="$s1" -v t0="$t0" -v t1="$t1" -v hz="$ticks" -v peak="$peak" -v name="$name" 'BEGIN {
-  cpu = ((u1 - u0) + (s1 - s0)) / hz; wall = t1 - t0;
-  printf "%s over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", name, wall, 100 * cpu / wall, cpu, peak / 1024 }'
+for i in "${!pids[@]}"; do
+  awk -v c0="${c0[$i]}" -v c1="${c1[$i]}" -v t0="$t0" -v t1="$t1" -v hz="$ticks" \
+    -v peak="${peak[$i]}" -v name="${names[$i]}" 'BEGIN {
+    cpu = (c1 - c0) / hz; wall = t1 - t0;
+    printf "%s over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", name, wall, 100 * cpu / wall, cpu, peak / 1024 }'
+done
+if [[ "$floor" == both ]]; then
+  awk -v a=$(( c1[0] - c0[0] )) -v f=$(( c1[1] - c0[1] )) 'BEGIN {
+    if (f > 0) printf "side by side: the agent at %.2fx the bare session\n", a / f }'
+fi
