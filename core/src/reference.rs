@@ -3,15 +3,18 @@
 //! BARN-style score compare the driven path with (`docs/metrics.md`).
 //!
 //! Cells are free when the distance field at their centre is at least the robot's radius (a
-//! map without obstacles is free everywhere). The search is Dijkstra's over the 8-connected
-//! free cells (steps of `res` and `res·√2`; a diagonal step needs both cells beside it free,
-//! so no corner is cut), from the start's cell to the goal's; the length adds the straight
+//! map without obstacles is free everywhere). The search is A* over the 8-connected free
+//! cells (steps of `res` and `res·√2`; a diagonal step needs both cells beside it free, so no
+//! corner is cut), from the start's cell to the goal's, guided by the octile distance to the
+//! goal's cell (what the path would cost with no obstacle: a consistent lower bound, so the
+//! length is Dijkstra's, found settling the cells towards the goal first); the length adds the straight
 //! pieces from the start to its cell's centre and from the goal's cell's centre to the goal.
 //! An 8-connected path is at most 8.2 % longer than the true shortest path, so a driven path
 //! can be slightly shorter than the reference.
 //!
-//! Cost: O(C log C) for C cells, once per run (a 1000 × 1000 map in a few tenths of a
-//! second at most; searches end when the goal's cell is settled).
+//! Cost: O(C log C) for C cells at most, once per run (a 1000 × 1000 map in a few tenths of a
+//! second at most; searches end when the goal's cell is settled, and an open map settles
+//! little more than the cells along the path).
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -75,17 +78,28 @@ pub fn shortest_path_length_until(
     let ends = (start - centre(s)).norm() + (goal - centre(t)).norm();
     let res = g.resolution;
     let diag = res * std::f64::consts::SQRT_2;
+    let (ti, tj) = ((t % w) as i64, (t / w) as i64);
+    // The octile distance to the goal's cell, a hair under (rounding never makes it more
+    // than a step costs).
+    let to_goal = |c: usize| {
+        let dx = ((c % w) as i64 - ti).unsigned_abs() as f64;
+        let dy = ((c / w) as i64 - tj).unsigned_abs() as f64;
+        let (lo, hi) = if dx < dy { (dx, dy) } else { (dy, dx) };
+        ((hi - lo) * res + lo * diag) * (1.0 - 1e-9)
+    };
     let mut dist = vec![f64::INFINITY; w * h];
+    let mut done = vec![false; w * h];
     let mut heap = BinaryHeap::new();
     dist[s] = 0.0;
-    // Non-negative f64 order as their bits' order.
-    heap.push(Reverse((0.0f64.to_bits(), s)));
+    // By the bound through each cell; non-negative f64 order as their bits' order.
+    heap.push(Reverse((to_goal(s).to_bits(), s)));
     let mut settled = 0usize;
-    while let Some(Reverse((bits, c))) = heap.pop() {
-        let d = f64::from_bits(bits);
-        if d > dist[c] {
+    while let Some(Reverse((_, c))) = heap.pop() {
+        if done[c] {
             continue;
         }
+        done[c] = true;
+        let d = dist[c];
         if c == t {
             return Ok(Some(d + ends));
         }
@@ -123,9 +137,9 @@ pub fn shortest_path_length_until(
                 res
             };
             let nd = d + step;
-            if nd < dist[n] {
+            if nd < dist[n] && !done[n] {
                 dist[n] = nd;
-                heap.push(Reverse((nd.to_bits(), n)));
+                heap.push(Reverse(((nd + to_goal(n)).to_bits(), n)));
             }
         }
     }
@@ -194,5 +208,121 @@ mod tests {
         }
         let same = shortest_path_length(&f, Point2::new(1.2, 1.5), Point2::new(1.5, 1.9), 0.5);
         assert!((same.unwrap() - 0.5).abs() < 1e-12, "{same:?}");
+    }
+
+    /// The same length by a second method: every free cell's 8 steps relaxed over and over
+    /// until no length changes (Bellman-Ford), from the start's cell.
+    fn relaxed_length(
+        f: &DistanceField,
+        start: Point2<f64>,
+        goal: Point2<f64>,
+        radius: f64,
+    ) -> Option<f64> {
+        let g = f.geometry();
+        let (w, h) = (g.width as i64, g.height as i64);
+        let cell = |p: Point2<f64>| {
+            let (u, v) = g.to_cell(p);
+            let (i, j) = (u.round() as i64, v.round() as i64);
+            (i >= 0 && j >= 0 && i < w && j < h).then_some((i, j))
+        };
+        // A map without obstacles keeps no values: free everywhere.
+        let free = |i: i64, j: i64| {
+            f.values().is_empty() || f64::from(f.values()[(j * w + i) as usize]) >= radius
+        };
+        let (s, t) = (cell(start)?, cell(goal)?);
+        if !(free(s.0, s.1) && free(t.0, t.1)) {
+            return None;
+        }
+        let ends = |c: (i64, i64)| g.cell_centre(c.0 as u32, c.1 as u32);
+        let extra = (start - ends(s)).norm() + (goal - ends(t)).norm();
+        if s == t {
+            return Some((goal - start).norm());
+        }
+        let mut len = vec![f64::INFINITY; (w * h) as usize];
+        len[(s.1 * w + s.0) as usize] = 0.0;
+        let mut changed = true;
+        while changed {
+            changed = false;
+            for j in 0..h {
+                for i in 0..w {
+                    let here = len[(j * w + i) as usize];
+                    if !here.is_finite() {
+                        continue;
+                    }
+                    for (di, dj) in [
+                        (1, 0),
+                        (-1, 0),
+                        (0, 1),
+                        (0, -1),
+                        (1, 1),
+                        (1, -1),
+                        (-1, 1),
+                        (-1, -1),
+                    ] {
+                        let (ni, nj) = (i + di, j + dj);
+                        if ni < 0 || nj < 0 || ni >= w || nj >= h || !free(ni, nj) {
+                            continue;
+                        }
+                        let diagonal = di != 0 && dj != 0;
+                        if diagonal && !(free(ni, j) && free(i, nj)) {
+                            continue;
+                        }
+                        let step = g.resolution * if diagonal { 2f64.sqrt() } else { 1.0 };
+                        let n = (nj * w + ni) as usize;
+                        if here + step < len[n] - 1e-12 {
+                            len[n] = here + step;
+                            changed = true;
+                        }
+                    }
+                }
+            }
+        }
+        let l = len[(t.1 * w + t.0) as usize];
+        l.is_finite().then_some(l + extra)
+    }
+
+    #[test]
+    fn a_star_finds_the_length_that_relaxing_every_cell_finds() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(26);
+        let mut found = 0;
+        for case in 0..300 {
+            let (w, h) = (rng.gen_range(2..32u32), rng.gen_range(2..32u32));
+            let geometry = GridGeometry {
+                resolution: [0.05, 0.1, 1.0][case % 3],
+                width: w,
+                height: h,
+                origin: pose(rng.gen_range(-5.0..5.0), rng.gen_range(-5.0..5.0), 0.0),
+            };
+            let density = rng.gen_range(0.0..0.4);
+            let cells = (0..w * h)
+                .map(|_| if rng.gen_bool(density) { 100 } else { 0 })
+                .collect();
+            let f = DistanceField::from_grid(
+                &OccupancyGrid::new(geometry, cells).unwrap(),
+                UnknownCells::Free,
+            );
+            let res = geometry.resolution;
+            let radius = res * [0.0, 0.5, 1.0, 2.0][rng.gen_range(0..4)];
+            let point = |rng: &mut rand::rngs::StdRng| {
+                let (u, v) = (rng.gen_range(0.0..w as f64), rng.gen_range(0.0..h as f64));
+                geometry.origin.translation * Point2::new(u * res, v * res)
+            };
+            let (a, b) = (point(&mut rng), point(&mut rng));
+            let got = shortest_path_length(&f, a, b, radius);
+            let want = relaxed_length(&f, a, b, radius);
+            match (got, want) {
+                (None, None) => {}
+                (Some(x), Some(y)) => {
+                    found += 1;
+                    assert!(
+                        (x - y).abs() <= 1e-9 * y.max(1.0),
+                        "case {case}: {x} against {y}"
+                    )
+                }
+                _ => panic!("case {case}: {got:?} against {want:?}"),
+            }
+        }
+        assert!(found > 100, "only {found} cases with a path");
     }
 }
