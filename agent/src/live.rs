@@ -122,8 +122,6 @@ impl AgentOptions {
     }
 }
 
-/// The wall clock now, UTC seconds since the Unix epoch (0 before it, which no machine of a
-/// fleet is set to).
 /// The inbox, even after a panic elsewhere: it holds only copied messages.
 fn lock_inbox(inbox: &Mutex<Inbox>) -> MutexGuard<'_, Inbox> {
     inbox
@@ -131,6 +129,8 @@ fn lock_inbox(inbox: &Mutex<Inbox>) -> MutexGuard<'_, Inbox> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+/// The wall clock now, UTC seconds since the Unix epoch (0 before it, which no machine of a
+/// fleet is set to).
 fn wall_clock() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -800,7 +800,6 @@ impl Shared {
             .map_err(|_| anyhow::anyhow!("the agent's node panicked"))
     }
 
-    /// A message on `topic`, handled now, in the callback that received it.
     /// Takes a robot's message (on Zenoh's thread): into the inbox, which this thread hands
     /// over when it is due (a batch period after its oldest message, or full); a message too
     /// large to wait goes to the node directly, after those waiting.
