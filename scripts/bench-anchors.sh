@@ -13,8 +13,9 @@
 # - the statistics query's p99 at 1M runs, and the agent at a nav2 robot's rates with the
 #   action's feedback and a tracker's 20 people (scripts/measure-agent.sh --nav2 --people),
 #   against their budgets; the agent also beside a bare Zenoh
-#   session subscribed to the same topics (--floor), in turns and side by side
-#   (--side-by-side: both at once on one robot, the median of three ratios).
+#   session subscribed to the same topics (--floor), in turns (five pairs back to back, the
+#   median of their ratios) and side by side (--side-by-side: both at once on one robot,
+#   the median of three ratios).
 # Usage: scripts/bench-anchors.sh [SUSTAINED_SECONDS]   (the archive's sustained run; default
 # 30, the issue's figure is 600). Run it on a quiet machine: it uses every core.
 set -euo pipefail
@@ -103,17 +104,27 @@ worst_p99() {
 p99=$(worst_p99 query)
 grouped_p99=$(worst_p99 group_by=planner,map runs)
 
-# This machine's noise moves both alike: three of each, taken in turn, and their medians.
+# This machine's noise moves both alike, but its load drifts over minutes: pairs taken
+# back to back, the first of each pair in turn the agent and the bare session, and the
+# median of the pairs' ratios (the medians of each alone are printed beside).
 echo "the agent at a nav2 robot's rates with 20 people, and Zenoh alone subscribed to the same topics" >&2
 share() { sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p'; }
 median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
-agent_cpus=(); floor_cpus=(); agent_rss=0
-for _ in 1 2 3; do
-  agent=$(scripts/measure-agent.sh --nav2 --people 30 | tee -a /dev/stderr | tail -1)
-  agent_cpus+=("$(echo "$agent" | share)")
-  agent_rss=$(echo "$agent" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
+agent_cpus=(); floor_cpus=(); pair_ratios=(); agent_rss=0
+agent_run() {
+  local out
+  out=$(scripts/measure-agent.sh --nav2 --people 20 | tee -a /dev/stderr | tail -1)
+  agent_cpus+=("$(echo "$out" | share)")
+  agent_rss=$(echo "$out" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
     | awk -v m="$agent_rss" '{ print ($1 > m ? $1 : m) }')
-  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee -a /dev/stderr | tail -1 | share)")
+}
+floor_run() {
+  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 20 | tee -a /dev/stderr | tail -1 | share)")
+}
+for k in 1 2 3 4 5; do
+  if (( k % 2 )); then agent_run; floor_run; else floor_run; agent_run; fi
+  pair_ratios+=("$(awk -v a="${agent_cpus[-1]}" -v b="${floor_cpus[-1]}" \
+    'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }')")
 done
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
@@ -156,8 +167,8 @@ row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
   "$(ratio "$bytes_per_record" 23)" "<= 0.5"
 row "stats query p99 at 1M runs (worst filter)" "$p99" "" "" "< 5 ms"
 row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99" "" "" "< 10 ms"
-row "agent at nav2 rates + people, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(ratio "$cpu" "$floor_cpu")" \
-  "<= 1.5 (in turns: ${agent_cpus[*]} / ${floor_cpus[*]})"
+row "agent at nav2 rates + people, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(median "${pair_ratios[@]}")" \
+  "<= 1.5 (pairs in turns: ${pair_ratios[*]}; medians alone $(ratio "$cpu" "$floor_cpu"))"
 row "agent vs Zenoh alone, side by side" "$(median "${side_agent[@]}")%" \
   "$(median "${side_floor[@]}")%" "$(median "${side_ratios[@]}")" "<= 1.5 (ratios ${side_ratios[*]})"
 row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"

@@ -208,15 +208,29 @@ async fn robot_session(fleet: &Fleet, key: &str) -> Session {
     s
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn scripted_run_report_equals_the_offline_engine() {
+/// What most of these tests start from: a fleet, an agent for `robot` (its options from
+/// [`options`], changed by `adjust`), a test robot whose map the agent has, the map's
+/// distance field (for the robot's expected records) and the agent's spool (removed when
+/// dropped).
+async fn mapped(
+    robot: &str,
+    adjust: impl FnOnce(&mut AgentOptions),
+) -> (Fleet, Agent, TestRobot, DistanceField, tempfile::TempDir) {
     let fleet = fleet().await;
     let spool = tempfile::tempdir().unwrap();
-    let agent = start_agent(&fleet, options(spool.path(), "bot1")).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot1/odom").await, "bot1");
-    robot.map().await;
+    let mut o = options(spool.path(), robot);
+    adjust(&mut o);
+    let agent = start_agent(&fleet, o).await;
+    let session = robot_session(&fleet, &format!("{robot}/odom")).await;
+    let test_robot = TestRobot::new(session, robot);
+    test_robot.map().await;
     wait_map(&fleet).await;
+    (fleet, agent, test_robot, field(), spool)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scripted_run_report_equals_the_offline_engine() {
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot1", |_| {}).await;
 
     robot.odom(2.0, 0.6, 0.0, 0.0, 0.02).await;
     robot.goal(8.0, 1.2).await;
@@ -261,13 +275,7 @@ async fn scripted_run_report_equals_the_offline_engine() {
 /// still has its live records out, at the agent's next status tick, while its run goes on.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_live_records_of_a_robot_that_falls_silent_still_go_out() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let agent = start_agent(&fleet, options(spool.path(), "bot11")).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot11/odom").await, "bot11");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot11", |_| {}).await;
     robot.odom(2.0, 0.6, 0.0, 0.0, 0.02).await;
     robot.goal(8.0, 1.2).await;
     robot.drive(&field, 2.0, 3.0, 0.6, 0.5, 40).await;
@@ -369,15 +377,10 @@ async fn a_reference_search_beyond_its_bound_leaves_the_report_without_one_sayin
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let mut o = options(spool.path(), "bot2");
-    o.tracker.run_timeout = 3.0;
-    let agent = start_agent(&fleet, o).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot2/odom").await, "bot2");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot2", |o| {
+        o.tracker.run_timeout = 3.0;
+    })
+    .await;
 
     // Run 1: reached.
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
@@ -431,16 +434,11 @@ async fn runs_back_to_back_a_replaced_goal_a_timeout_and_a_collision() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let mut o = options(spool.path(), "bot3");
     let g = grid_msg();
-    o.max_grid_cells = (g.info.width * g.info.height) as usize;
-    let agent = start_agent(&fleet, o).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot3/odom").await, "bot3");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot3", |o| {
+        o.max_grid_cells = (g.info.width * g.info.height) as usize;
+    })
+    .await;
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(6.0, 5.0).await;
     robot.drive(&field, 2.0, 4.0, 5.0, 0.5, 60).await;
@@ -496,14 +494,8 @@ async fn malformed_payloads_are_counted_and_leave_the_metrics_alone() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flooding_peer_is_counted_message_by_message_and_costs_the_robot_nothing() {
     const FLOOD: u64 = 20_000;
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let agent = start_agent(&fleet, options(spool.path(), "bot10")).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot10/odom").await, "bot10");
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot10", |_| {}).await;
     let intruder = robot_session(&fleet, "bot10/tf").await;
-    robot.map().await;
-    wait_map(&fleet).await;
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(6.0, 5.0).await;
 
@@ -528,13 +520,7 @@ async fn a_flooding_peer_is_counted_message_by_message_and_costs_the_robot_nothi
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reports_survive_a_restart_and_leave_the_spool_when_acknowledged() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let field = field();
-    let agent = start_agent(&fleet, options(spool.path(), "bot4")).await;
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot4/odom").await, "bot4");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, spool) = mapped("bot4", |_| {}).await;
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(3.0, 5.0).await;
     robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
@@ -936,15 +922,10 @@ async fn a_crash_after_the_report_and_before_the_checkpoint_cleared_keeps_the_re
 /// thread scheduler".)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_record_path_does_not_wait_for_the_disk() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let mut o = options(spool.path(), "bot9");
-    o.spool_write_delay = Duration::from_millis(1500);
-    let agent = start_agent(&fleet, o).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, spool) = mapped("bot9", |o| {
+        o.spool_write_delay = Duration::from_millis(1500);
+    })
+    .await;
     robot.odom(2.0, 5.0, 0.0, 0.0, 0.02).await;
     robot.goal(3.0, 5.0).await;
     robot.drive(&field, 2.0, 3.0, 5.0, 0.5, 50).await;
@@ -1016,16 +997,11 @@ async fn a_burst_of_aggregator_tokens_republishes_the_spool_once() {
 /// same records; an event out of bounds is counted and changes nothing.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_start_event_and_the_agents_labels_reach_the_report_with_its_extra_metrics() {
-    let fleet = fleet().await;
-    let spool = tempfile::tempdir().unwrap();
-    let mut o = options(spool.path(), "bot9");
-    o.tracker.labels.insert("stack".into(), "humble".into());
-    o.tracker.labels.insert("controller".into(), "a".into());
-    let agent = start_agent(&fleet, o).await;
-    let field = field();
-    let mut robot = TestRobot::new(robot_session(&fleet, "bot9/odom").await, "bot9");
-    robot.map().await;
-    wait_map(&fleet).await;
+    let (fleet, agent, mut robot, field, _spool) = mapped("bot9", |o| {
+        o.tracker.labels.insert("stack".into(), "humble".into());
+        o.tracker.labels.insert("controller".into(), "a".into());
+    })
+    .await;
     let too_many: String = (0..20)
         .map(|i| format!("\"k{i}\": \"v\""))
         .collect::<Vec<_>>()

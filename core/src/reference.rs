@@ -88,18 +88,18 @@ pub fn shortest_path_length_until(
         ((hi - lo) * res + lo * diag) * (1.0 - 1e-9)
     };
     let mut dist = vec![f64::INFINITY; w * h];
-    let mut done = vec![false; w * h];
     let mut heap = BinaryHeap::new();
     dist[s] = 0.0;
-    // By the bound through each cell; non-negative f64 order as their bits' order.
-    heap.push(Reverse((to_goal(s).to_bits(), s)));
+    // By the bound through each cell (non-negative f64 order as their bits' order), with the
+    // length it was reached by: an entry longer than its cell's length is stale, the cell
+    // reached shorter since (and settled then).
+    heap.push(Reverse((to_goal(s).to_bits(), s, 0.0f64.to_bits())));
     let mut settled = 0usize;
-    while let Some(Reverse((_, c))) = heap.pop() {
-        if done[c] {
+    while let Some(Reverse((_, c, d))) = heap.pop() {
+        let d = f64::from_bits(d);
+        if d > dist[c] {
             continue;
         }
-        done[c] = true;
-        let d = dist[c];
         if c == t {
             return Ok(Some(d + ends));
         }
@@ -137,9 +137,9 @@ pub fn shortest_path_length_until(
                 res
             };
             let nd = d + step;
-            if nd < dist[n] && !done[n] {
+            if nd < dist[n] {
                 dist[n] = nd;
-                heap.push(Reverse(((nd + to_goal(n)).to_bits(), n)));
+                heap.push(Reverse(((nd + to_goal(n)).to_bits(), n, nd.to_bits())));
             }
         }
     }
