@@ -113,13 +113,13 @@ median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int(
 agent_cpus=(); floor_cpus=(); pair_ratios=(); agent_rss=0
 agent_run() {
   local out
-  out=$(scripts/measure-agent.sh --nav2 --people 20 | tee -a /dev/stderr | tail -1)
+  out=$(scripts/measure-agent.sh --nav2 --people 30 | tee -a /dev/stderr | tail -1)
   agent_cpus+=("$(echo "$out" | share)")
   agent_rss=$(echo "$out" | sed -n 's/.*peak RSS \([0-9.]*\) MB.*/\1/p' \
     | awk -v m="$agent_rss" '{ print ($1 > m ? $1 : m) }')
 }
 floor_run() {
-  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 20 | tee -a /dev/stderr | tail -1 | share)")
+  floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee -a /dev/stderr | tail -1 | share)")
 }
 for k in 1 2 3 4 5; do
   if (( k % 2 )); then agent_run; floor_run; else floor_run; agent_run; fi
