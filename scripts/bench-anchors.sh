@@ -95,20 +95,22 @@ rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB o
 echo "statistics at 1M runs" >&2
 stats=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
   | tee -a /dev/stderr)
-# The worst p99 of the lines whose first words are $1 (and $2 if given).
+# The worst p99 of the lines whose first words are $1 (and $2 if given), and the line's
+# second word (the query's filter).
 worst_p99() {
   echo "$stats" | awk -v a="$1" -v b="${2:-}" '$1 == a && (b == "" || $2 == b) {
     for (i = 1; i < NF; i++) if ($i == "p99" && $(i+1) > m) { m = $(i+1); k = $2 } }
-    END { print m " ms (" k ")" }'
+    END { print m, k }'
 }
-p99=$(worst_p99 query)
-grouped_p99=$(worst_p99 group_by=planner,map runs)
+read -r p99 worst_filter < <(worst_p99 query)
+read -r grouped_p99 _ < <(worst_p99 group_by=planner,map runs)
 
 # This machine's noise moves both alike, but its load drifts over minutes: pairs taken
 # back to back, the first of each pair in turn the agent and the bare session, and the
 # median of the pairs' ratios (the medians of each alone are printed beside).
 echo "the agent at a nav2 robot's rates with 20 people, and Zenoh alone subscribed to the same topics" >&2
 share() { sed -n 's/.*: \([0-9.]*\)% of one core.*/\1/p'; }
+ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
 median() { printf '%s\n' "$@" | sort -g | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
 agent_cpus=(); floor_cpus=(); pair_ratios=(); agent_rss=0
 agent_run() {
@@ -123,8 +125,7 @@ floor_run() {
 }
 for k in 1 2 3 4 5; do
   if (( k % 2 )); then agent_run; floor_run; else floor_run; agent_run; fi
-  pair_ratios+=("$(awk -v a="${agent_cpus[-1]}" -v b="${floor_cpus[-1]}" \
-    'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }')")
+  pair_ratios+=("$(ratio "${agent_cpus[-1]}" "${floor_cpus[-1]}")")
 done
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
@@ -137,13 +138,12 @@ for _ in 1 2 3; do
   side_ratios+=("$(echo "$out" | sed -n 's/.*the agent at \([0-9.]*\)x.*/\1/p')")
 done
 
-ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b == "" || b == 0) print "-"; else printf "%.2f", a / b }'; }
 cpus=$(nproc)
 model=$(awk -F': ' '/model name/ { print $2; exit }' /proc/cpuinfo)
 echo
 vector=$(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -xE 'sse4_2|avx|avx2|fma|bmi2|avx512[a-z]*' | tr '\n' ' ')
 echo "fleet-eval beside its anchors on $cpus cores ($model), $(date -u +%Y-%m-%d)"
-echo "vector extensions: ${vector:-none of sse4_2 avx avx2 fma bmi2 avx512}"
+echo "vector extensions: ${vector:-none of sse4_2 avx avx2 fma bmi2 avx512}" | fold -s -w 100
 printf '%-44s %14s %14s %8s  %s\n' "figure" "fleet-eval" "anchor" "ratio" "target"
 row() { printf '%-44s %14s %14s %8s  %s\n' "$@"; }
 row "distance field 4000x4000 2%, vs OpenCV" "$(value ours_4000_ms) ms" "$(value opencv_4000_ms) ms" \
@@ -155,20 +155,26 @@ row "distance field shopping_mall 760x760" "$(value ours_mall_ms) ms" "$(value o
 row "distance field 4000x4000 2%, vs scipy" "$(value ours_4000_ms) ms" "$(value scipy_4000_ms) ms" \
   "$(ratio "$(value scipy_4000_ms)" "$(value ours_4000_ms)")x" ""
 row "local costmap 200x200 (1 thread), vs OpenCV" "$(value ours_200_ms) ms" "$(value opencv_200_ms) ms" \
-  "$(ratio "$(value opencv_200_ms)" "$(value ours_200_ms)")x" ">= 1x (OpenCV on every core)"
+  "$(ratio "$(value opencv_200_ms)" "$(value ours_200_ms)")x" ">= 1x"
 row "evaluate --map, whole process, vs Python" "$(value evaluate_s) s" "$(value python_evaluate_s) s" \
   "$(ratio "$(value python_evaluate_s)" "$(value evaluate_s)")x" ">= 5x"
 row "ingest through Zenoh, vs Zenoh alone" "$(value ingest_records_per_s)/s" "$(value zenoh_records_per_s)/s" \
-  "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" ">= 2M/s and >= 0.33"
-row "archive ${sustained} s sustained" "$(value archive_records_per_s)/s" "" "" "RSS flat ($rss MB)"
+  "$(ratio "$(value ingest_records_per_s)" "$(value zenoh_records_per_s)")" ">= 2M/s, 0.33"
+row "archive ${sustained} s sustained" "$(value archive_records_per_s)/s" "" "" "flat RSS"
 row "archive vs mcap alone, in turns (medians)" "$(value archive_side_records_per_s)/s" "$(value mcap_alone_records_per_s)/s" \
-  "$side_ratio" ">= 0.9 (median of 15 rounds)"
+  "$side_ratio" ">= 0.9"
 row "archive: bytes a record on disk" "$bytes_per_record" "23 (JSON)" \
   "$(ratio "$bytes_per_record" 23)" "<= 0.5"
-row "stats query p99 at 1M runs (worst filter)" "$p99" "" "" "< 5 ms"
-row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99" "" "" "< 10 ms"
+row "stats query p99 at 1M runs (worst filter)" "$p99 ms" "" "" "< 5 ms"
+row "stats group_by=planner,map p99 at 1M runs" "$grouped_p99 ms" "" "" "< 10 ms"
 row "agent at nav2 rates + people, vs Zenoh alone" "$cpu%" "$floor_cpu%" "$(median "${pair_ratios[@]}")" \
-  "<= 1.5 (pairs in turns: ${pair_ratios[*]}; medians alone $(ratio "$cpu" "$floor_cpu"))"
+  "<= 1.5"
 row "agent vs Zenoh alone, side by side" "$(median "${side_agent[@]}")%" \
-  "$(median "${side_floor[@]}")%" "$(median "${side_ratios[@]}")" "<= 1.5 (ratios ${side_ratios[*]})"
+  "$(median "${side_floor[@]}")%" "$(median "${side_ratios[@]}")" "<= 1.5"
 row "agent at nav2 rates: peak RSS" "$agent_rss MB" "" "" "< 30 MB"
+echo
+echo "the costmap: fleet-eval on one thread, OpenCV on every core"
+echo "the archive sustained: RSS $rss MB; beside the mcap crate: the median of 15 rounds"
+echo "the statistics' worst filter: $worst_filter"
+echo "the agent in turns: pairs ${pair_ratios[*]}; the ratio of the medians $(ratio "$cpu" "$floor_cpu")"
+echo "the agent side by side: runs ${side_ratios[*]}"

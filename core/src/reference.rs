@@ -7,8 +7,9 @@
 //! cells (steps of `res` and `res·√2`; a diagonal step needs both cells beside it free, so no
 //! corner is cut), from the start's cell to the goal's, guided by the octile distance to the
 //! goal's cell (what the path would cost with no obstacle: a consistent lower bound, so the
-//! length is Dijkstra's, found settling the cells towards the goal first); the length adds the straight
-//! pieces from the start to its cell's centre and from the goal's cell's centre to the goal.
+//! length is Dijkstra's, found settling the cells towards the goal first); the length adds
+//! the straight pieces from the start to its cell's centre and from the goal's cell's centre
+//! to the goal.
 //! An 8-connected path is at most 8.2 % longer than the true shortest path, so a driven path
 //! can be slightly shorter than the reference.
 //!
