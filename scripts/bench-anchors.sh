@@ -42,6 +42,19 @@ cargo bench -q --no-run -p fleet-core --bench stats 2>/dev/null
 bin="${CARGO_TARGET_DIR:-target}/release"
 
 note() { echo "anchor $1 $2 $3" >> "$figures"; }
+# The share of CPU time a hypervisor gave other machines (steal, /proc/stat) while the command
+# after the name ran, noted under the name: on a shared virtual machine it moves every figure.
+stolen() {
+  local name=$1 before after
+  shift
+  before=$(head -1 /proc/stat)
+  "$@"
+  after=$(head -1 /proc/stat)
+  note "steal_$name" "$(awk -v a="$before" -v b="$after" 'BEGIN {
+    n = split(a, x, " "); split(b, y, " "); t = 0
+    for (i = 2; i <= 9 && i <= n; i++) t += y[i] - x[i]
+    printf "%.1f", (t > 0 ? 100 * (y[9] - x[9]) / t : 0) }')" %
+}
 value() { awk -v k="$1" '$1 == "anchor" && $2 == k { print $3; exit }' "$figures"; }
 anchors() { cargo bench -q -p fleet-tests --bench anchors -- "$@" | grep '^anchor' | tee -a "$figures" >&2; }
 # The best wall time of $1 runs of the command after it, in seconds.
@@ -93,8 +106,9 @@ bytes_per_record=$(echo "$archive_out" | sed -n 's/^  files: .*(\([0-9.]*\) byte
 rss=$(echo "$archive_out" | sed -n 's/^  RSS: .* \([0-9.]*\) to \([0-9.]*\) MB over.*/\1-\2/p')
 
 echo "statistics at 1M runs" >&2
-stats=$(STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats -- no-criterion-bench-matches-this \
-  | tee -a /dev/stderr)
+stolen stats env STATS_RUNS=1000000 cargo bench -q -p fleet-core --bench stats \
+  -- no-criterion-bench-matches-this > "$work/stats"
+stats=$(tee -a /dev/stderr < "$work/stats")
 # The worst p99 of the lines whose first words are $1 (and $2 if given), and the line's
 # second word (the query's filter).
 worst_p99() {
@@ -123,20 +137,27 @@ agent_run() {
 floor_run() {
   floor_cpus+=("$(scripts/measure-agent.sh --nav2 --people --floor 30 | tee -a /dev/stderr | tail -1 | share)")
 }
-for k in 1 2 3 4 5; do
-  if (( k % 2 )); then agent_run; floor_run; else floor_run; agent_run; fi
-  pair_ratios+=("$(ratio "${agent_cpus[-1]}" "${floor_cpus[-1]}")")
-done
+pairs() {
+  for k in 1 2 3 4 5; do
+    if (( k % 2 )); then agent_run; floor_run; else floor_run; agent_run; fi
+    pair_ratios+=("$(ratio "${agent_cpus[-1]}" "${floor_cpus[-1]}")")
+  done
+}
+stolen agent pairs
 cpu=$(median "${agent_cpus[@]}")
 floor_cpu=$(median "${floor_cpus[@]}")
 # And side by side, both subscribed to one robot at once: the same machine at the same moments.
 side_ratios=(); side_agent=(); side_floor=()
-for _ in 1 2 3; do
-  out=$(scripts/measure-agent.sh --nav2 --people --side-by-side 60 | tee -a /dev/stderr)
-  side_agent+=("$(echo "$out" | sed -n 1p | share)")
-  side_floor+=("$(echo "$out" | sed -n 2p | share)")
-  side_ratios+=("$(echo "$out" | sed -n 's/.*the agent at \([0-9.]*\)x.*/\1/p')")
-done
+side_runs() {
+  local out
+  for _ in 1 2 3; do
+    out=$(scripts/measure-agent.sh --nav2 --people --side-by-side 60 | tee -a /dev/stderr)
+    side_agent+=("$(echo "$out" | sed -n 1p | share)")
+    side_floor+=("$(echo "$out" | sed -n 2p | share)")
+    side_ratios+=("$(echo "$out" | sed -n 's/.*the agent at \([0-9.]*\)x.*/\1/p')")
+  done
+}
+stolen side side_runs
 
 cpus=$(nproc)
 model=$(awk -F': ' '/model name/ { print $2; exit }' /proc/cpuinfo)
@@ -178,3 +199,5 @@ echo "the archive sustained: RSS $rss MB; beside the mcap crate: the median of 1
 echo "the statistics' worst filter: $worst_filter"
 echo "the agent in turns: pairs ${pair_ratios[*]}; the ratio of the medians $(ratio "$cpu" "$floor_cpu")"
 echo "the agent side by side: runs ${side_ratios[*]}"
+echo "CPU time stolen by the hypervisor: the statistics $(value steal_stats)%," \
+  "the agent in turns $(value steal_agent)%, side by side $(value steal_side)%"

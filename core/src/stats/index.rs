@@ -36,8 +36,11 @@
 //!   its entries in start-time order: their start times, and the sums of the values'
 //!   deviations from a value of the block and of their squares over every suffix, so that the
 //!   entries of a block started since a time are counted by one binary search and summed by
-//!   one read. The blocks' last values and sizes sit side by side in two arrays, so that
-//!   finding a block reads no block. The same columns again per planner and *label set*
+//!   one read. The search is among the few start times between two *cuts*: up to 128 start
+//!   times per column that split its entries into intervals of about equal size, with, per
+//!   block, the position of each in the block's start-time order (`cuts.rs`; columns of
+//!   8 192 entries or more). The blocks' last values and sizes sit side by side in two
+//!   arrays, so that finding a block reads no block. The same columns again per planner and *label set*
 //!   (the runs' whole set of labels), without run indices, for label filters: at 1M runs
 //!   they cost inserts about 45% more time and the index 10% more memory.
 //! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
@@ -96,10 +99,12 @@
 //! k_p of them selected in m_p buckets holding r_p runs)
 //!
 //! - [`StatsIndex::insert`]: O(1) expected for the keys, O(log N + 1 024) per defined metric
-//!   value, twice for the six (the planner's column and the cell's), once for the extra ones.
+//!   value, twice for the six (the planner's column and the cell's), once for the extra ones;
+//!   in a column with cuts, O(128) more for the block's row, and an interval's split, once
+//!   per about N / 128 inserts into it, O(N / 128 + 128 blocks).
 //! - [`StatsIndex::query`]: O(B + T) to select buckets and tags, O(N) for the mask if it is
 //!   made (or O(listed) from the run lists, or O(B log) to count `since` in the buckets); then
-//!   per selected planner and metric O(b_p log 1 024 + 1 024) from the blocks, O(n_p) read
+//!   per selected planner and metric O(b_p log(1 024 / cuts) + 1 024) from the blocks, O(n_p) read
 //!   through the mask, O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
 //! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(cells + B / 64) reference
 //!   counts for the shared columns, O(B) to copy the buckets' run counts.
@@ -108,7 +113,8 @@
 //!   its bucket's sorted start times, 120 for its row of every metric; 44 per defined value of
 //!   the six metrics in its planner's column (value, run, start time, and in start-time order
 //!   the start time and two sums) and 40 per defined value of any of the thirteen in its
-//!   cell's (no run index). With the bench's runs (eight of the thirteen metrics defined):
+//!   cell's (no run index); 256 bytes per block of a column with cuts (its row of
+//!   positions: about 0.3 bytes an entry). With the bench's runs (eight of the thirteen metrics defined):
 //!   about 800 bytes a run before the blocks' spare capacity, against about 470 before the
 //!   cells' columns and tags; measured at 1M runs, about 570 more resident bytes a run than
 //!   before (2 630 a run with the reports; see docs/benchmarks.md).
@@ -124,6 +130,7 @@ use fleet_proto::stats::{
 };
 use fleet_proto::summary::MetricSummary;
 
+use super::cuts::TimeCuts;
 use super::direct::FleetStatsOf;
 use super::log::AppendLog;
 pub use super::snapshot::IndexSnapshot;
@@ -169,6 +176,8 @@ pub(crate) struct ValueColumn {
     lasts: Vec<f64>,
     sizes: Vec<u32>,
     len: usize,
+    /// Where a `since` falls in each block, without searching the whole block.
+    cuts: TimeCuts,
 }
 
 /// One sorted block of a [`ValueColumn`]: values, their runs and the runs' start times side by
@@ -416,6 +425,7 @@ impl ValueColumn {
         }
         let block = Arc::make_mut(&mut self.blocks[b]);
         block.insert(value, run, started);
+        let interval = self.cuts.inserted(b, start_key(started));
         self.sizes[b] += 1;
         if value.total_cmp(&self.lasts[b]).is_gt() {
             self.lasts[b] = value;
@@ -438,6 +448,7 @@ impl ValueColumn {
                 std::mem::take(&mut block.started),
             );
             let (lower_last, lower_len) = (lower.values.last().copied(), lower.len());
+            self.cuts.block_split(b, &lower.by_start, &upper.by_start);
             *block = lower;
             self.lasts.insert(b + 1, self.lasts[b]);
             self.sizes.insert(b + 1, upper.len() as u32);
@@ -445,18 +456,54 @@ impl ValueColumn {
             self.sizes[b] = lower_len as u32;
             self.blocks.insert(b + 1, Arc::new(upper));
         }
+        if self.cuts.wants_split(interval, self.len) {
+            // The blocks' start keys (not `start_keys`, which borrows the cuts too).
+            let keys: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
+            self.cuts.refine(interval, self.len, &keys);
+        }
+    }
+
+    /// Each block's start keys, in order.
+    fn start_keys(&self) -> Vec<&[f64]> {
+        self.blocks.iter().map(|b| &b.by_start[..]).collect()
     }
 
     /// Per block, the position in its start-time order of the first entry `since` selects
-    /// (0 for every block without `since`), into `firsts`.
+    /// (0 for every block without `since`), into `firsts`: searched among the start times
+    /// between the two cuts around `since` ([`TimeCuts`]), or among all of them in a column
+    /// without cuts.
     fn firsts(&self, since: Option<f64>, firsts: &mut Vec<usize>) {
         firsts.clear();
-        match since {
-            None => firsts.resize(self.blocks.len(), 0),
-            Some(since) => {
-                let arrays: Vec<&[f64]> = self.blocks.iter().map(|b| &b.by_start[..]).collect();
-                firsts_since(&arrays, since, firsts);
-            }
+        let Some(since) = since else {
+            firsts.resize(self.blocks.len(), 0);
+            return;
+        };
+        let Some(c) = self.cuts.bracket(since) else {
+            firsts_since(&self.start_keys(), since, firsts);
+            return;
+        };
+        let mut los = Vec::with_capacity(self.blocks.len());
+        let arrays: Vec<&[f64]> = self
+            .blocks
+            .iter()
+            .enumerate()
+            .map(|(b, block)| {
+                let (lo, hi) = self.cuts.range(c, b, block.by_start.len());
+                match block.by_start.get(lo..hi) {
+                    Some(within) => {
+                        los.push(lo);
+                        within
+                    }
+                    None => {
+                        los.push(0); // unreachable: the positions are in order
+                        &block.by_start[..]
+                    }
+                }
+            })
+            .collect();
+        firsts_since(&arrays, since, firsts);
+        for (f, lo) in firsts.iter_mut().zip(los) {
+            *f += lo;
         }
     }
 
@@ -472,9 +519,18 @@ impl ValueColumn {
             self.blocks
                 .iter()
                 .zip(firsts)
-                .filter(|(b, &f)| f < b.len())
-                .map(|(b, &f)| b.moments_since(f, since)),
+                .zip(self.selected_counts(firsts))
+                .filter(|&(_, c)| c > 0)
+                .map(|((b, &f), _)| b.moments_since(f, since)),
         );
+    }
+
+    /// Per block, the number of its entries selected from start-time position `firsts[b]` on.
+    fn selected_counts<'a>(&'a self, firsts: &'a [usize]) -> impl Iterator<Item = usize> + 'a {
+        self.sizes
+            .iter()
+            .zip(firsts)
+            .map(|(&size, &f)| (size as usize).saturating_sub(f))
     }
 
     /// Appends the selected values, in value order, to `out`.
@@ -542,19 +598,15 @@ impl ValueColumn {
         firsts: &mut Vec<usize>,
     ) -> MetricSummary {
         self.firsts(since, firsts);
-        let n: usize = self
-            .blocks
-            .iter()
-            .zip(firsts.iter())
-            .map(|(b, &f)| b.len() - f)
-            .sum();
+        // Per block, its selected entries: from the blocks' sizes, side by side in memory.
+        let counts: Vec<usize> = self.selected_counts(firsts).collect();
+        let n: usize = counts.iter().sum();
         if n == 0 {
             return MetricSummary::from_sorted(&[]);
         }
         // The block holding rank r, and r's rank among that block's selected entries.
         let locate = |mut r: usize| -> Option<(usize, usize)> {
-            for (k, (b, &f)) in self.blocks.iter().zip(firsts.iter()).enumerate() {
-                let c = b.len() - f;
+            for (k, &c) in counts.iter().enumerate() {
                 if r < c {
                     return Some((k, r));
                 }
@@ -570,7 +622,7 @@ impl ValueColumn {
         // The values of ranks lo and lo + 1 (< n): one scan of a block when both are in it.
         let pair = |lo: usize| -> (f64, f64) {
             match locate(lo) {
-                Some((k, r)) if r + 1 < self.blocks[k].len() - firsts[k] => self.blocks[k]
+                Some((k, r)) if r + 1 < counts[k] => self.blocks[k]
                     .pair_since(firsts[k], since, r)
                     .unwrap_or((f64::NAN, f64::NAN)),
                 _ => (nth(lo), nth(lo + 1)),
@@ -586,13 +638,10 @@ impl ValueColumn {
             };
             quantile_sorted(&[lo_v, hi_v], frac)
         };
-        let max = self
-            .blocks
-            .iter()
-            .zip(firsts.iter())
+        let max = (0..counts.len())
             .rev()
-            .find(|(b, &f)| f < b.len())
-            .and_then(|(b, &f)| b.last_since(f, since))
+            .find(|&k| counts[k] > 0)
+            .and_then(|k| self.blocks[k].last_since(firsts[k], since))
             .unwrap_or(f64::NAN);
         let order = [nth(0), quantile(0.5), quantile(0.95), max];
         let mut parts = Vec::new();
@@ -673,12 +722,7 @@ pub(crate) fn summary_of_columns(
     let mut n = 0;
     for c in columns {
         c.firsts(since, firsts);
-        n += c
-            .blocks
-            .iter()
-            .zip(firsts.iter())
-            .map(|(b, &f)| b.len() - f)
-            .sum::<usize>();
+        n += c.selected_counts(firsts).sum::<usize>();
         all_firsts.push(firsts.clone());
     }
     if n == 0 {
@@ -2251,6 +2295,106 @@ mod tests {
                     "case {case} since {since:?}: {got:?} {want:?}"
                 );
             }
+        }
+    }
+
+    /// A column's start-time cuts stay those of its entries through inserts and block splits,
+    /// whatever order the start times come in (at random, rising as a live fleet's, falling,
+    /// few distinct ones, signed zeros and infinities); the first selected entry of each block
+    /// found between two cuts is the one a search of the whole block finds, for a `since` at
+    /// every cut, next to it, between cuts and past either end; and the cuts do their job, a
+    /// `since` leaving few entries between them in a block.
+    #[test]
+    fn start_time_cuts_find_what_a_whole_search_finds() {
+        let mut state = lcg(2026);
+        let mut next = move |n: u64| (state() >> 33) % n;
+        for case in 0..5 {
+            let mut column = ValueColumn::default();
+            let mut entries = Vec::new();
+            let runs = 40_000u32;
+            for i in 0..runs {
+                let v = next(1 << 20) as f64 * 1e-3;
+                let t = match case {
+                    0 if next(100) == 0 => f64::NAN,
+                    0 => next(1 << 30) as f64 * 1e-3,
+                    1 => f64::from(i) + next(50) as f64 * 0.1,
+                    2 => next(30) as f64,
+                    3 => f64::from(runs - i),
+                    _ => [-0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY, 1.0][next(5) as usize],
+                };
+                column.insert(v, i, t);
+                entries.push((v, t));
+                if i == 10_000 || i == 25_000 {
+                    column.cuts.check(&column.start_keys());
+                }
+            }
+            column.cuts.check(&column.start_keys());
+            let cuts = column.cuts.cuts().to_vec();
+            match case {
+                // Time ranges cut into about equal shares.
+                0 | 1 | 3 => assert!((32..=128).contains(&cuts.len()), "case {case}: {cuts:?}"),
+                // At most one cut between two of the distinct start times.
+                2 => assert!((1..30).contains(&cuts.len()), "case {case}: {cuts:?}"),
+                _ => assert!(cuts.len() <= 4, "case {case}: {cuts:?}"),
+            }
+            let mut sinces = vec![f64::NEG_INFINITY, f64::INFINITY, f64::NAN, -0.0, 0.0, 1e12];
+            for &c in &cuts {
+                sinces.extend([c, c.next_down(), c.next_up()]);
+            }
+            for _ in 0..20 {
+                sinces.push(match case {
+                    0 => next(1 << 30) as f64 * 1e-3,
+                    2 => next(300) as f64 * 0.1,
+                    _ => next(u64::from(runs)) as f64 + 0.5,
+                });
+            }
+            let mut firsts = Vec::new();
+            let mut whole = Vec::new();
+            for since in sinces {
+                column.firsts(Some(since), &mut firsts);
+                whole.clear();
+                firsts_since(&column.start_keys(), since, &mut whole);
+                assert_eq!(firsts, whole, "case {case} since {since}");
+                let counted: Vec<usize> = column
+                    .blocks
+                    .iter()
+                    .map(|b| {
+                        b.started
+                            .iter()
+                            .filter(|&&t| !selected_since(t, since))
+                            .count()
+                    })
+                    .collect();
+                assert_eq!(firsts, counted, "case {case} since {since}");
+                if case != 0 || !since.is_finite() {
+                    continue;
+                }
+                let c = column.cuts.bracket(since).unwrap_or(0);
+                let between: usize = (0..column.blocks.len())
+                    .map(|b| {
+                        let (lo, hi) = column.cuts.range(c, b, column.blocks[b].len());
+                        hi - lo
+                    })
+                    .sum();
+                let per_block = between as f64 / column.blocks.len() as f64;
+                assert!(
+                    per_block <= 32.0,
+                    "since {since}: {per_block} entries a block"
+                );
+            }
+            let since = Some(cuts.get(cuts.len() / 2).copied().unwrap_or(1.0));
+            let want = MetricSummary::from_values(
+                entries
+                    .iter()
+                    .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                    .map(|&(v, _)| v),
+            );
+            let got = column.summary_since(since, &mut firsts);
+            assert_eq!(
+                (got.n, got.min, got.median, got.p95, got.max),
+                (want.n, want.min, want.median, want.p95, want.max),
+                "case {case}"
+            );
         }
     }
 

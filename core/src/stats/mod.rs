@@ -7,6 +7,7 @@
 //! - [`index`]: the statistics index, kept up to date as runs arrive: each run counted once,
 //!   the statistics of any filter (planner, map, robot, outcome, since, task, labels) from
 //!   in-memory columns and buckets.
+//! - `cuts`: the start-time cuts of the index's columns, where a `since` falls in each block.
 //! - [`snapshot`]: a snapshot of the index, taken in microseconds, and what is computed from
 //!   it once the index's lock is released: grouped statistics, the runs of comparisons and
 //!   listings.
@@ -20,6 +21,7 @@
 //! parsers) are `fleet_proto`'s; this module computes them.
 
 pub mod compare;
+mod cuts;
 pub mod direct;
 pub mod index;
 pub mod log;
