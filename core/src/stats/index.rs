@@ -40,9 +40,9 @@
 //!   times per column that split its entries into intervals of about equal size, with, per
 //!   block, the position of each in the block's start-time order (`cuts.rs`; columns of
 //!   8 192 entries or more). The blocks' last values and sizes sit side by side in two
-//!   arrays, so that finding a block reads no block. The same columns again per planner and *label set*
-//!   (the runs' whole set of labels), without run indices, for label filters: at 1M runs
-//!   they cost inserts about 45% more time and the index 10% more memory.
+//!   arrays, so that finding a block reads no block. The same columns again per planner and
+//!   *label set* (the runs' whole set of labels), without run indices, for label filters: at
+//!   1M runs they cost inserts about 45% more time and the index 10% more memory.
 //! - Per *cell*, a (planner, map), a column of the same kind for each of the thirteen metrics
 //!   a grouped answer carries (the six and the extra ones), without run indices: what grouped
 //!   statistics by planner and map read instead of the rows. These are shared with
@@ -58,9 +58,13 @@
 //!
 //! The planner, map, robot and outcome filters select buckets; the task and label filters
 //! select tags. Without `since` or tags, run counts, outcomes and robots come from the
-//! buckets alone; with `since` alone, the selected runs of each bucket are counted either in
-//! the buckets' sorted start times (in parallel) or by one pass over the runs that also marks
-//! them in a bitmask (N bits: 125 KB for 1M runs), whichever costs less. With a task or label
+//! buckets alone. With `since` and no other filter than planners and outcomes, each
+//! planner's runs of each outcome are counted in their sorted start times (two binary
+//! searches), and a bucket holds selected runs (its robot counted) if its latest start is
+//! selected. With `since` and a map or robot filter, the selected runs of each bucket are
+//! counted either in the buckets' sorted start times (in parallel) or by one pass over the
+//! runs that also marks them in a bitmask (N bits: 125 KB for 1M runs), whichever costs
+//! less. With a task or label
 //! filter, the runs are marked and counted per bucket either from the selected tags' run
 //! lists (a task's 10 000 runs of 1M) or by that pass, checking each run's tag too (a label
 //! value half the fleet holds), whichever costs less (`cost::count_in_lists`). Then, for each
@@ -103,18 +107,20 @@
 //!   in a column with cuts, O(128) more for the block's row, and an interval's split, once
 //!   per about N / 128 inserts into it, O(N / 128 + 128 blocks).
 //! - [`StatsIndex::query`]: O(B + T) to select buckets and tags, O(N) for the mask if it is
-//!   made (or O(listed) from the run lists, or O(B log) to count `since` in the buckets); then
-//!   per selected planner and metric O(b_p log(1 024 / cuts) + 1 024) from the blocks, O(n_p) read
-//!   through the mask, O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
+//!   made (or O(listed) from the run lists, O(B + log N) to count `since` per planner and
+//!   outcome, O(B log) in the buckets); then per selected planner and metric
+//!   O(b_p log(1 024 / cuts) + 1 024) from the blocks, O(n_p) read through the mask,
+//!   O(m_p + r_p) when gathered, O(N / 64 + k_p) from the rows.
 //! - [`StatsIndex::snapshot`]: O(N / 256 + 256) for the logs, O(cells + B / 64) reference
 //!   counts for the shared columns, O(B) to copy the buckets' run counts.
 //! - Memory, per run (beyond the report itself and its key): 16 bytes (bucket, tag, start
-//!   time), 4 in its tag's run list, 60 in its bucket (start time, tag, six values) and 8 in
-//!   its bucket's sorted start times, 120 for its row of every metric; 44 per defined value of
-//!   the six metrics in its planner's column (value, run, start time, and in start-time order
-//!   the start time and two sums) and 40 per defined value of any of the thirteen in its
-//!   cell's (no run index); 256 bytes per block of a column with cuts (its row of
-//!   positions: about 0.3 bytes an entry). With the bench's runs (eight of the thirteen metrics defined):
+//!   time), 4 in its tag's run list, 60 in its bucket (start time, tag, six values), 8 in its
+//!   bucket's sorted start times and 8 in its planner and outcome's, 120 for its row of every
+//!   metric; 44 per defined value of the six metrics in its planner's column (value, run,
+//!   start time, and in start-time order the start time and two sums) and 40 per defined
+//!   value of any of the thirteen in its cell's (no run index); 256 bytes per block of a
+//!   column with cuts (its row of positions: about 0.3 bytes an entry). With the bench's
+//!   runs (eight of the thirteen metrics defined):
 //!   about 800 bytes a run before the blocks' spare capacity, against about 470 before the
 //!   cells' columns and tags; measured at 1M runs, about 570 more resident bytes a run than
 //!   before (2 630 a run with the reports; see docs/benchmarks.md).
@@ -1141,6 +1147,9 @@ pub(crate) struct Cell {
 #[derive(Debug, Clone, Default)]
 struct PlannerData {
     runs: u64,
+    /// Per outcome ([`outcome_index`]), the start times of the planner's runs, sorted: what
+    /// a `since` counts when no map or robot filter splits the planner's runs of an outcome.
+    started: [TimeColumn; 4],
     by_value: [ValueColumn; 6],
     /// The same columns per label set (its id) of the planner's runs: what a label filter
     /// alone reads (`Plan::Labels`) instead of the planner's columns through a mask.
@@ -1225,6 +1234,9 @@ pub struct StatsIndex {
     bucket_cells: AppendLog<u32>,
     bucket_runs: Vec<u32>,
     bucket_times: SharedTimes,
+    /// Per bucket, the latest start key of its runs ([`start_key`]; [`NAN_START`] while it
+    /// has none): whether a `since` selects any of them, read side by side in memory.
+    bucket_last: Vec<f64>,
     /// The buckets' keys, by bucket id, for snapshots.
     coarse_keys: AppendLog<CoarseKey>,
     /// Classes: a bucket's runs of one tag.
@@ -1331,6 +1343,7 @@ impl StatsIndex {
             self.bucket_cells.push(cell);
             self.bucket_runs.push(0);
             self.bucket_times.push();
+            self.bucket_last.push(NAN_START);
         }
         if self.planner_data.len() <= planner as usize {
             self.planner_data
@@ -1356,6 +1369,12 @@ impl StatsIndex {
         b.tags.push(tag);
         self.bucket_runs[bucket as usize] += 1;
         self.bucket_times.insert(bucket as usize, began);
+        if let Some(last) = self.bucket_last.get_mut(bucket as usize) {
+            if start_key(began).total_cmp(last).is_gt() {
+                *last = start_key(began);
+            }
+        }
+        data.started[outcome_index(key.outcome)].insert(began);
         b.values.push(values);
         let mut row = [f64::NAN; ALL_METRICS];
         row[..6].copy_from_slice(&values);
@@ -1498,6 +1517,10 @@ impl StatsIndex {
         // tag) without `since`; with it, by the selected tags' run lists or that pass,
         // whichever costs less.
         let mut mask: Option<Vec<u64>> = None;
+        // `since` without task, label, map or robot filters selects, of each planner and
+        // outcome, all of its runs' buckets or none: its runs are counted in its sorted start
+        // times, and a bucket holds some iff its latest start is selected.
+        let by_groups = tag_ok.is_none() && filter.map.is_empty() && filter.robot.is_empty();
         let hits: Option<Vec<u64>> = match (&tag_ok, since) {
             // Counted per class: no run read (the mask made below if a plan reads it).
             (Some(tag_ok), None) => Some(self.count_in_classes(&bucket_ok, tag_ok)),
@@ -1511,6 +1534,7 @@ impl StatsIndex {
                 Some(hits)
             }
             (None, None) => None,
+            (None, Some(_)) if by_groups => None,
             (None, Some(_)) if !self.count_in_buckets(&bucket_ok) => {
                 let (m, hits) = self.select_runs(&bucket_ok, None, from);
                 mask = Some(m);
@@ -1553,22 +1577,46 @@ impl StatsIndex {
         let mut sel = vec![PlannerSelection::default(); self.planners.len()];
         // Per planner, the runs of the buckets that the categorical part selects.
         let mut category_runs = vec![0u64; self.planners.len()];
+        let grouped_since = since.filter(|_| hits.is_none());
+        // Per planner and outcome, whether its buckets are selected (with `grouped_since`).
+        let mut groups = vec![[false; 4]; self.planners.len()];
         for (i, b) in self.buckets.iter().enumerate() {
             if !bucket_ok[i] {
                 continue;
             }
             category_runs[b.planner as usize] += b.started.len() as u64;
-            let n = match &hits {
-                Some(hits) => hits[i],
-                None => b.started.len() as u64,
+            let n = match (&hits, grouped_since) {
+                (Some(hits), _) => hits[i],
+                (None, None) => b.started.len() as u64,
+                (None, Some(since)) => {
+                    groups[b.planner as usize][outcome_index(b.outcome)] = true;
+                    let last = self.bucket_last.get(i).copied().unwrap_or(NAN_START);
+                    u64::from(selected_since(last, since))
+                }
             };
             if n > 0 {
                 let s = &mut sel[b.planner as usize];
-                s.runs += n;
-                s.outcomes.add(b.outcome, n);
+                if grouped_since.is_none() {
+                    s.runs += n;
+                    s.outcomes.add(b.outcome, n);
+                }
                 s.robots.push(b.robot);
                 s.buckets.push(i as u32);
                 s.bucket_runs += b.started.len() as u64;
+            }
+        }
+        if let Some(since) = grouped_since {
+            for ((s, data), groups) in sel.iter_mut().zip(&self.planner_data).zip(&groups) {
+                for ((outcome, times), _) in Outcome::ALL
+                    .into_iter()
+                    .zip(&data.started)
+                    .zip(groups)
+                    .filter(|(_, &ok)| ok)
+                {
+                    let n = times.count_since(since) as u64;
+                    s.runs += n;
+                    s.outcomes.add(outcome, n);
+                }
             }
         }
         let mut order: Vec<u32> = (0..self.planners.len() as u32)
@@ -2567,6 +2615,11 @@ mod tests {
             "robot=r1,r3",
             "map=a&outcome=reached,timeout",
             "since=25",
+            // `since` with planner and outcome filters alone: each planner's runs of an
+            // outcome counted in their sorted start times.
+            "since=49&outcome=collided,aborted",
+            "planner=dwa,apf&since=12",
+            "since=50",
             "since=49&robot=r0",
             "planner=teb,apf&map=b&since=10",
             "task=t1",
