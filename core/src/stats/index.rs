@@ -2306,7 +2306,6 @@ mod tests {
                 entries.push((v, t));
             }
             assert!(column.blocks.len() > 4, "case {case}");
-            let mut firsts = Vec::new();
             for since in [
                 None,
                 Some(f64::NEG_INFINITY),
@@ -2318,18 +2317,7 @@ mod tests {
                 Some(1000.0),
                 Some(f64::NAN),
             ] {
-                let want = MetricSummary::from_values(
-                    entries
-                        .iter()
-                        .filter(|(_, t)| since.is_none_or(|s| *t >= s))
-                        .map(|&(v, _)| v),
-                );
-                let got = column.summary_since(since, &mut firsts);
-                assert_eq!(
-                    (got.n, got.min, got.median, got.p95, got.max),
-                    (want.n, want.min, want.median, want.p95, want.max),
-                    "case {case} since {since:?}"
-                );
+                let (got, want) = summary_since_checked(&column, &entries, since, case);
                 let close = |x: Option<f64>, y: Option<f64>, tol: f64| match (x, y) {
                     (Some(x), Some(y)) => (x - y).abs() <= tol * y.abs() + 1e-12,
                     (x, y) => x == y,
@@ -2431,19 +2419,31 @@ mod tests {
                 );
             }
             let since = Some(cuts.get(cuts.len() / 2).copied().unwrap_or(1.0));
-            let want = MetricSummary::from_values(
-                entries
-                    .iter()
-                    .filter(|(_, t)| since.is_none_or(|s| *t >= s))
-                    .map(|&(v, _)| v),
-            );
-            let got = column.summary_since(since, &mut firsts);
-            assert_eq!(
-                (got.n, got.min, got.median, got.p95, got.max),
-                (want.n, want.min, want.median, want.p95, want.max),
-                "case {case}"
-            );
+            summary_since_checked(&column, &entries, since, case);
         }
+    }
+
+    /// `column`'s summary of the entries started since `since` and the direct computation's
+    /// over `entries` (value, start time), their count and order statistics asserted equal.
+    fn summary_since_checked(
+        column: &ValueColumn,
+        entries: &[(f64, f64)],
+        since: Option<f64>,
+        case: usize,
+    ) -> (MetricSummary, MetricSummary) {
+        let want = MetricSummary::from_values(
+            entries
+                .iter()
+                .filter(|(_, t)| since.is_none_or(|s| *t >= s))
+                .map(|&(v, _)| v),
+        );
+        let got = column.summary_since(since, &mut Vec::new());
+        assert_eq!(
+            (got.n, got.min, got.median, got.p95, got.max),
+            (want.n, want.min, want.median, want.p95, want.max),
+            "case {case} since {since:?}"
+        );
+        (got, want)
     }
 
     /// The lockstep searches find what one search at a time finds, over arrays of any length
