@@ -8,8 +8,8 @@
 //! column's entries into intervals of about equal size, each block keeps, per cut, how many of
 //! its entries started before it (a row of `u16`s). A query finds the two cuts around `since`
 //! once per column; in each block the search is then among the few entries between the two
-//! positions of its row (about eight of 1 024): one read of the row and one or two of the start
-//! times.
+//! positions of its row (six to twelve of a block's 700 or so in the bench's columns at 1M
+//! runs): one read of the row and one or two of the start times.
 //!
 //! The cuts follow the data: an interval that grows past twice its share of the column is
 //! split at its median start time, and when the cuts are [`CUTS_MAX`] the two neighbouring
@@ -121,8 +121,9 @@ impl TimeCuts {
         (lo.min(len), hi.min(len))
     }
 
-    /// After an insert into interval `c` of a column of `len` entries whose blocks' start
-    /// keys are `blocks`: whether [`TimeCuts::refine`] would split the interval.
+    /// After an insert into interval `c` of a column of `len` entries: whether
+    /// [`TimeCuts::refine`] would split the interval (its caller then gathers the blocks'
+    /// start keys).
     pub(crate) fn wants_split(&self, c: usize, len: usize) -> bool {
         let (Some(&n), Some(&retry)) = (self.counts.get(c), self.retry.get(c)) else {
             return false;
