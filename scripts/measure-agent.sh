@@ -54,9 +54,23 @@ if [[ -n "$floor" ]]; then
   pids+=($!); names+=("Zenoh alone (subscriber_floor)")
 fi
 sleep 5   # warm-up: connection, first grid, distance field
+# CPU time: each thread's time on a CPU in nanoseconds (`/proc/<pid>/task/<tid>/schedstat`),
+# read every second, so that a thread ending in between loses at most its last second. The
+# user+system clock ticks of `/proc/<pid>/stat` (100 a second) would count 10 to 20 ticks
+# for either process over 30 s, charged to whatever ran at each tick: a spread of a quarter
+# between runs. Without schedstat (a kernel built without it), the ticks.
+work=$(mktemp -d)
+schedstat=1
+for p in "${pids[@]}"; do [[ -r "/proc/$p/task/$p/schedstat" ]] || schedstat=""; done
 ticks=$(getconf CLK_TCK)
 cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; }
-c0=(); for p in "${pids[@]}"; do c0+=("$(cpu_ticks "$p")"); done
+# Appends every thread of process $1's schedstat line, after its path, to file $2: one
+# process a second, not one per thread.
+threads() { grep -sH '' /proc/"$1"/task/*/schedstat >> "$2" || true; }
+c0=(); for i in "${!pids[@]}"; do
+  c0+=("$(cpu_ticks "${pids[$i]}")")
+  [[ -n "$schedstat" ]] && threads "${pids[$i]}" "$work/first.$i"
+done
 t0=$(date +%s.%N)
 peak=(); for p in "${pids[@]}"; do peak+=(0); done
 for _ in $(seq "$secs"); do
@@ -64,6 +78,7 @@ for _ in $(seq "$secs"); do
   for i in "${!pids[@]}"; do
     rss=$(awk '/VmRSS/ {print $2}' "/proc/${pids[$i]}/status")
     (( rss > peak[i] )) && peak[i]=$rss
+    [[ -n "$schedstat" ]] && threads "${pids[$i]}" "$work/seen.$i"
   done
 done
 c1=(); for p in "${pids[@]}"; do c1+=("$(cpu_ticks "$p")"); done
@@ -72,13 +87,28 @@ for p in "${pids[@]}"; do kill -INT "$p"; done
 for p in "${pids[@]}"; do wait "$p" || true; done
 kill $robot 2>/dev/null; wait $robot 2>/dev/null || true
 rm -rf "$spool"
+# Each process's CPU seconds over the run: per thread, the latest time seen less the time at
+# the start (nothing for a thread started since); or the ticks.
+cpu=()
 for i in "${!pids[@]}"; do
-  awk -v c0="${c0[$i]}" -v c1="${c1[$i]}" -v t0="$t0" -v t1="$t1" -v hz="$ticks" \
+  if [[ -n "$schedstat" ]]; then
+    cpu+=("$(awk -F '[/:]' '{ split($7, v, " "); ns = v[1] + 0; t = $5 }
+      FNR == NR { first[t] = ns; next } ns > last[t] { last[t] = ns }
+      END { for (t in last) s += last[t] - first[t]; printf "%.4f", s / 1e9 }' \
+      "$work/first.$i" "$work/seen.$i")")
+  else
+    cpu+=("$(awk -v a="${c0[$i]}" -v b="${c1[$i]}" -v hz="$ticks" 'BEGIN { printf "%.4f", (b - a) / hz }')")
+  fi
+done
+rm -rf "$work"
+what=$([[ -n "$schedstat" ]] && echo "on a CPU" || echo "user+system")
+for i in "${!pids[@]}"; do
+  awk -v cpu="${cpu[$i]}" -v t0="$t0" -v t1="$t1" -v what="$what" \
     -v peak="${peak[$i]}" -v name="${names[$i]}" 'BEGIN {
-    cpu = (c1 - c0) / hz; wall = t1 - t0;
-    printf "%s over %.0f s: %.2f%% of one core (user+system %.2f s), peak RSS %.1f MB\n", name, wall, 100 * cpu / wall, cpu, peak / 1024 }'
+    wall = t1 - t0;
+    printf "%s over %.0f s: %.2f%% of one core (%s %.3f s), peak RSS %.1f MB\n", name, wall, 100 * cpu / wall, what, cpu, peak / 1024 }'
 done
 if [[ "$floor" == both ]]; then
-  awk -v a=$(( c1[0] - c0[0] )) -v f=$(( c1[1] - c0[1] )) 'BEGIN {
+  awk -v a="${cpu[0]}" -v f="${cpu[1]}" 'BEGIN {
     if (f > 0) printf "side by side: the agent at %.2fx the bare session\n", a / f }'
 fi
