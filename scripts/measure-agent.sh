@@ -57,8 +57,8 @@ sleep 5   # warm-up: connection, first grid, distance field
 # CPU time: each thread's time on a CPU in nanoseconds (`/proc/<pid>/task/<tid>/schedstat`),
 # read every second, so that a thread ending in between loses at most its last second. The
 # user+system clock ticks of `/proc/<pid>/stat` (100 a second) would count 10 to 20 ticks
-# for either process over 30 s, charged to whatever ran at each tick: a spread of a quarter
-# between runs. Without schedstat (a kernel built without it), the ticks.
+# for either process over 30 s, charged to whatever ran at each tick: a count that spreads
+# by about a quarter from run to run. Without schedstat (a kernel built without it), the ticks.
 work=$(mktemp -d)
 schedstat=1
 for p in "${pids[@]}"; do [[ -r "/proc/$p/task/$p/schedstat" ]] || schedstat=""; done
